@@ -1,0 +1,1 @@
+//! The push/pull `Interpolator` API (foundation issue).

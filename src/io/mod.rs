@@ -1,0 +1,1 @@
+//! placeholder: module io (see DESIGN.md).

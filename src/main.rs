@@ -1,0 +1,3 @@
+fn main() {
+    println!("brushflow {}", env!("CARGO_PKG_VERSION"));
+}

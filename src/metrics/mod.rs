@@ -1,0 +1,1 @@
+//! placeholder: module metrics (see DESIGN.md).

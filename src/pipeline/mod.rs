@@ -1,0 +1,1 @@
+//! placeholder: module pipeline (see DESIGN.md).

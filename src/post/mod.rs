@@ -1,0 +1,1 @@
+//! placeholder: module post (see DESIGN.md).

@@ -1,0 +1,1 @@
+//! placeholder: module synth (see DESIGN.md).
