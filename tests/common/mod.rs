@@ -1,0 +1,36 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// The `../shared` folder beside the repository, if present.
+///
+/// Tests that need it call this and return early (printing why) when it is missing; under
+/// `CI=true` a missing `../shared` is a failure instead, since CI always has it.
+pub fn shared_dir() -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared");
+    if p.join("data/dev").is_dir() {
+        return Some(p);
+    }
+    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+        panic!("CI=true but ../shared/data/dev is missing at {}", p.display());
+    }
+    eprintln!("SKIP: ../shared/data/dev not found beside the repository; test skipped");
+    None
+}
+
+/// `../shared/data/dev`, or None (see [`shared_dir`]).
+pub fn dev_dir() -> Option<PathBuf> {
+    shared_dir().map(|p| p.join("data/dev"))
+}
+
+/// Macro: `let dev = require_dev!();` returns from the test when the dev data is absent.
+#[macro_export]
+macro_rules! require_dev {
+    () => {
+        match common::dev_dir() {
+            Some(d) => d,
+            None => return,
+        }
+    };
+}
