@@ -18,11 +18,52 @@ pub enum Error {
     /// Invalid input data or parameters (the message says what was expected).
     #[error("{0}")]
     Invalid(String),
+    /// An image file that could not be decoded or encoded.
+    #[error("{path}: {source}")]
+    Image {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    /// An error inside one pipeline stage, with the frame it was working on.
+    #[error("stage `{stage}`, {at}")]
+    Stage {
+        /// The stage name (`decode`, `analyse`, `flow`, `synth`, `post`, `encode`).
+        stage: &'static str,
+        /// Which frame, in words (e.g. "source frame 4", "output frame 9 (t = 0.5)").
+        at: String,
+        #[source]
+        source: Box<Error>,
+    },
+    /// The run was stopped by Ctrl-C / SIGTERM after the frames in flight were written.
+    #[error("interrupted: stopped intake and wrote the {written} frames already in flight")]
+    Interrupted {
+        /// Output frames written before stopping.
+        written: u64,
+    },
 }
 
 impl Error {
     /// Shorthand for [`Error::Invalid`].
     pub fn invalid(msg: impl Into<String>) -> Self {
         Error::Invalid(msg.into())
+    }
+
+    /// Shorthand for [`Error::Io`].
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// True when this error (or the error it wraps) is a broken pipe on an output: the reader
+    /// went away (`| head`, a closed player), which a command line treats as a normal end.
+    pub fn is_broken_pipe(&self) -> bool {
+        match self {
+            Error::Io { source, .. } => source.kind() == std::io::ErrorKind::BrokenPipe,
+            Error::Stage { source, .. } => source.is_broken_pipe(),
+            _ => false,
+        }
     }
 }

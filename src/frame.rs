@@ -1,7 +1,13 @@
 //! Frames and image working forms.
 //!
-//! Storage is 8-bit RGB; the working form is `ndarray` f32: [`RgbF32`] of shape (height, width, 3)
-//! with values in [0, 1], and [`GrayF32`] of shape (height, width).
+//! Takes decoded pixels from [`crate::io`] and gives every later stage one [`Frame`] type: 8-bit
+//! RGB storage, an index, a presentation time ([`Rational`] seconds, from the source's frame
+//! rate) and, for y4m sources, the original YUV planes ([`YuvPlanes`]) so pass-through frames are
+//! written back byte-exact. The working form is `ndarray` f32: [`RgbF32`] of shape
+//! (height, width, 3) with values in [0, 1], and [`GrayF32`] of shape (height, width).
+//! No paper equation lives here; [`luma`] is the BT.601 weighting used by the stroke stages.
+
+use std::sync::Arc;
 
 use ndarray::{Array2, Array3};
 
@@ -41,4 +47,357 @@ pub fn luma(a: &RgbF32) -> GrayF32 {
     Array2::from_shape_fn((h, w), |(y, x)| {
         0.299 * a[[y, x, 0]] + 0.587 * a[[y, x, 1]] + 0.114 * a[[y, x, 2]]
     })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Time
+// ---------------------------------------------------------------------------------------------
+
+/// A non-negative rational number `num / den` in lowest terms, used for frame rates and
+/// presentation times (seconds). `den` is never 0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Rational {
+    num: u64,
+    den: u64,
+}
+
+fn gcd(mut a: u128, mut b: u128) -> u128 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
+}
+
+impl Rational {
+    /// Zero.
+    pub const ZERO: Rational = Rational { num: 0, den: 1 };
+
+    /// `num / den` reduced to lowest terms, or `None` when `den == 0` or the reduced value does
+    /// not fit 64-bit terms.
+    pub fn new(num: u64, den: u64) -> Option<Rational> {
+        Self::from_u128(num as u128, den as u128)
+    }
+
+    fn from_u128(num: u128, den: u128) -> Option<Rational> {
+        if den == 0 {
+            return None;
+        }
+        let g = gcd(num, den).max(1);
+        let (n, d) = (num / g, den / g);
+        Some(Rational {
+            num: u64::try_from(n).ok()?,
+            den: u64::try_from(d).ok()?,
+        })
+    }
+
+    /// The integer `n`.
+    pub fn from_int(n: u64) -> Rational {
+        Rational { num: n, den: 1 }
+    }
+
+    /// Numerator (lowest terms).
+    pub fn num(self) -> u64 {
+        self.num
+    }
+
+    /// Denominator (lowest terms, never 0).
+    pub fn den(self) -> u64 {
+        self.den
+    }
+
+    /// True for 0.
+    pub fn is_zero(self) -> bool {
+        self.num == 0
+    }
+
+    /// The value as f64.
+    pub fn to_f64(self) -> f64 {
+        self.num as f64 / self.den as f64
+    }
+
+    /// `1 / self`, `None` for 0.
+    pub fn recip(self) -> Option<Rational> {
+        Rational::new(self.den, self.num)
+    }
+
+    /// `self + o`, `None` on overflow.
+    pub fn checked_add(self, o: Rational) -> Option<Rational> {
+        let n = self.num as u128 * o.den as u128 + o.num as u128 * self.den as u128;
+        Self::from_u128(n, self.den as u128 * o.den as u128)
+    }
+
+    /// `self - o`, `None` when negative or on overflow.
+    pub fn checked_sub(self, o: Rational) -> Option<Rational> {
+        let a = self.num as u128 * o.den as u128;
+        let b = o.num as u128 * self.den as u128;
+        Self::from_u128(a.checked_sub(b)?, self.den as u128 * o.den as u128)
+    }
+
+    /// `self * o`, `None` on overflow.
+    pub fn checked_mul(self, o: Rational) -> Option<Rational> {
+        Self::from_u128(
+            self.num as u128 * o.num as u128,
+            self.den as u128 * o.den as u128,
+        )
+    }
+
+    /// `self / o`, `None` when `o` is 0 or on overflow.
+    pub fn checked_div(self, o: Rational) -> Option<Rational> {
+        Self::from_u128(
+            self.num as u128 * o.den as u128,
+            self.den as u128 * o.num as u128,
+        )
+    }
+
+    /// `floor(self)`.
+    pub fn floor(self) -> u64 {
+        self.num / self.den
+    }
+
+    /// `ceil(self)`.
+    pub fn ceil(self) -> u64 {
+        self.num.div_ceil(self.den)
+    }
+
+    /// Parses `N`, `N/D`, `N:D` or a decimal such as `29.97` (taken exactly: 2997/100).
+    pub fn parse(s: &str) -> Option<Rational> {
+        let s = s.trim();
+        if let Some((a, b)) = s.split_once(['/', ':']) {
+            return Rational::new(a.trim().parse().ok()?, b.trim().parse().ok()?);
+        }
+        if let Some((int, frac)) = s.split_once('.') {
+            if frac.len() > 9 || !frac.bytes().all(|c| c.is_ascii_digit()) {
+                return None;
+            }
+            let den = 10u64.pow(frac.len() as u32);
+            let int: u64 = if int.is_empty() { 0 } else { int.parse().ok()? };
+            let frac: u64 = if frac.is_empty() {
+                0
+            } else {
+                frac.parse().ok()?
+            };
+            return Rational::new(int.checked_mul(den)?.checked_add(frac)?, den);
+        }
+        Some(Rational::from_int(s.parse().ok()?))
+    }
+}
+
+impl PartialOrd for Rational {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+
+impl Ord for Rational {
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        (self.num as u128 * o.den as u128).cmp(&(o.num as u128 * self.den as u128))
+    }
+}
+
+impl std::fmt::Display for Rational {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.den == 1 {
+            write!(f, "{}", self.num)
+        } else {
+            write!(f, "{}/{}", self.num, self.den)
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Original YUV planes (y4m pass-through)
+// ---------------------------------------------------------------------------------------------
+
+/// Chroma subsampling and siting of a YUV frame, as the y4m `C` header tag names them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Chroma {
+    /// 4:4:4, no subsampling (`C444`).
+    C444,
+    /// 4:2:2, horizontal half resolution, chroma co-sited with even luma columns (`C422`).
+    C422,
+    /// 4:2:0, chroma centred between the 2x2 luma samples (`C420jpeg`, also plain `C420`).
+    C420Jpeg,
+    /// 4:2:0, chroma co-sited with even luma columns, centred vertically (`C420mpeg2`).
+    C420Mpeg2,
+    /// 4:2:0 PAL-DV: co-sited horizontally, Cr on the top and Cb on the bottom luma line of
+    /// each pair (`C420paldv`).
+    C420PalDv,
+    /// Luma only (`Cmono`).
+    Mono,
+}
+
+impl Chroma {
+    /// Chroma plane size for a luma size (odd sizes round up). Mono: (0, 0).
+    pub fn chroma_size(self, width: usize, height: usize) -> (usize, usize) {
+        match self {
+            Chroma::C444 => (width, height),
+            Chroma::C422 => (width.div_ceil(2), height),
+            Chroma::C420Jpeg | Chroma::C420Mpeg2 | Chroma::C420PalDv => {
+                (width.div_ceil(2), height.div_ceil(2))
+            }
+            Chroma::Mono => (0, 0),
+        }
+    }
+
+    /// Bytes of one frame's payload (all planes).
+    pub fn frame_bytes(self, width: usize, height: usize) -> usize {
+        let (cw, ch) = self.chroma_size(width, height);
+        width * height + 2 * cw * ch
+    }
+
+    /// The y4m header tag (`444`, `422`, `420jpeg`, `420mpeg2`, `420paldv`, `mono`).
+    pub fn y4m_tag(self) -> &'static str {
+        match self {
+            Chroma::C444 => "444",
+            Chroma::C422 => "422",
+            Chroma::C420Jpeg => "420jpeg",
+            Chroma::C420Mpeg2 => "420mpeg2",
+            Chroma::C420PalDv => "420paldv",
+            Chroma::Mono => "mono",
+        }
+    }
+}
+
+/// The YCbCr colour matrix.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Matrix {
+    /// ITU-R BT.601 (Kr 0.299, Kb 0.114), the default.
+    #[default]
+    Bt601,
+    /// ITU-R BT.709 (Kr 0.2126, Kb 0.0722).
+    Bt709,
+}
+
+impl Matrix {
+    /// (Kr, Kb).
+    pub fn coefficients(self) -> (f32, f32) {
+        match self {
+            Matrix::Bt601 => (0.299, 0.114),
+            Matrix::Bt709 => (0.2126, 0.0722),
+        }
+    }
+}
+
+/// The YCbCr code range.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Range {
+    /// Limited ("TV") range: Y in 16..=235, Cb/Cr in 16..=240, the default.
+    #[default]
+    Limited,
+    /// Full ("PC", JPEG) range: all codes 0..=255.
+    Full,
+}
+
+/// How a YUV frame is laid out and how it maps to RGB.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct YuvFormat {
+    /// Luma width.
+    pub width: usize,
+    /// Luma height.
+    pub height: usize,
+    /// Subsampling and siting.
+    pub chroma: Chroma,
+    /// Colour matrix.
+    pub matrix: Matrix,
+    /// Code range.
+    pub range: Range,
+}
+
+/// A frame's original YUV planes, stored as one y4m payload: Y plane, then Cb, then Cr (each
+/// row-major, no padding). Kept so that a y4m -> y4m run writes source frames byte-exact.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct YuvPlanes {
+    /// The layout of `data`.
+    pub format: YuvFormat,
+    /// `format.chroma.frame_bytes(width, height)` bytes.
+    pub data: Vec<u8>,
+}
+
+impl YuvPlanes {
+    /// The Y plane.
+    pub fn y(&self) -> &[u8] {
+        &self.data[..self.format.width * self.format.height]
+    }
+
+    /// The Cb plane (empty for mono).
+    pub fn cb(&self) -> &[u8] {
+        let (cw, ch) = self
+            .format
+            .chroma
+            .chroma_size(self.format.width, self.format.height);
+        let y = self.format.width * self.format.height;
+        &self.data[y..y + cw * ch]
+    }
+
+    /// The Cr plane (empty for mono).
+    pub fn cr(&self) -> &[u8] {
+        let (cw, ch) = self
+            .format
+            .chroma
+            .chroma_size(self.format.width, self.format.height);
+        let y = self.format.width * self.format.height;
+        &self.data[y + cw * ch..y + 2 * cw * ch]
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Frame
+// ---------------------------------------------------------------------------------------------
+
+/// One video frame: 8-bit RGB storage plus where it sits in time.
+///
+/// Source frames read from y4m also keep their original planes ([`Frame::yuv`]) so a y4m sink
+/// with the same format writes them back byte-exact; frames read with an alpha channel keep it
+/// aside in [`Frame::alpha`]. Clones are cheap (the pixel buffers are shared).
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// Position in its stream (source frames: 0-based source index; output frames: 0-based
+    /// output index).
+    pub index: u64,
+    /// Presentation time in seconds from the stream start.
+    pub pts: Rational,
+    /// The 8-bit RGB pixels.
+    pub rgb: Arc<image::RgbImage>,
+    /// Original YUV planes, when the frame came from y4m unchanged.
+    pub yuv: Option<Arc<YuvPlanes>>,
+    /// Alpha channel of a source that had one (not used by interpolation yet).
+    pub alpha: Option<Arc<image::GrayImage>>,
+}
+
+impl Frame {
+    /// A frame from 8-bit RGB pixels.
+    pub fn new(index: u64, pts: Rational, rgb: image::RgbImage) -> Frame {
+        Frame {
+            index,
+            pts,
+            rgb: Arc::new(rgb),
+            yuv: None,
+            alpha: None,
+        }
+    }
+
+    /// A frame from the f32 working form (quantized to 8 bits).
+    pub fn from_f32(index: u64, pts: Rational, img: &RgbF32) -> Frame {
+        Frame::new(index, pts, f32_to_rgb8(img))
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> usize {
+        self.rgb.width() as usize
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> usize {
+        self.rgb.height() as usize
+    }
+
+    /// (width, height).
+    pub fn size(&self) -> (usize, usize) {
+        (self.width(), self.height())
+    }
+
+    /// The f32 working form.
+    pub fn to_f32(&self) -> RgbF32 {
+        rgb8_to_f32(&self.rgb)
+    }
 }

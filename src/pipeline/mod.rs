@@ -1,1 +1,470 @@
-//! placeholder: module pipeline (see DESIGN.md).
+//! The staged pipeline: `decode` -> `analyse` -> `flow` -> `synth` -> `post` -> `encode`.
+//!
+//! Takes a [`Source`], a [`Sink`], a [`Method`] and a [`Timing`] and gives the output stream.
+//! Each stage is a named thread; stages are joined by bounded crossbeam channels, so a slow
+//! stage holds the others back (back pressure) and at most `queue` items wait between two
+//! stages. Stages work in order on one item at a time, so output order is the input order;
+//! data-parallel work inside a stage uses rayon. The stages and the method hooks they call:
+//!
+//! - `decode`: reads source frames (only in [`run`]; an [`Interpolator`](crate::interp::Interpolator)
+//!   caller plays this part by pushing);
+//! - `analyse` ([A]): [`Method::analyse`] once per keyframe;
+//! - `flow` ([B]): plans the output times between consecutive keyframes ([`Planner`]) and runs
+//!   [`Method::flow`] once per pair that has in-betweens; source frames at output times pass
+//!   through untouched;
+//! - `synth` ([C]-[E]): [`Method::synth`] per output time, with the stream's [`StreamState`];
+//! - `post` ([F]): [`Method::post`], then quantization to 8 bits;
+//! - `encode`: writes to the sink (only in [`run`]).
+//!
+//! An error (or a panic inside a hook) travels down the channels in order as an
+//! [`Error::Stage`] naming the stage and the frame, after every output before it; the stages
+//! then stop. A [`StopFlag`] (set by Ctrl-C / SIGTERM in the command line) stops intake: frames
+//! already past `decode` are finished and written, the sink is completed, and [`run`] returns
+//! [`Error::Interrupted`]. No paper equation lives here.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
+
+use crate::frame::{Frame, Rational, RgbF32};
+use crate::interp::{Keyframe, Method, Pair, Planner, Slot, StreamState, Timing};
+use crate::io::{Sink, Source};
+use crate::{Error, Result};
+
+/// The stage names, in order.
+pub const STAGES: [&str; 6] = ["decode", "analyse", "flow", "synth", "post", "encode"];
+
+/// A shared flag that asks a running pipeline to stop taking input.
+#[derive(Clone, Debug, Default)]
+pub struct StopFlag(Arc<AtomicBool>);
+
+impl StopFlag {
+    /// Asks the pipeline to stop intake.
+    pub fn stop(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    /// True once [`StopFlag::stop`] was called.
+    pub fn is_stopped(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// Runs a method hook, turning a panic into an error.
+fn guarded<T>(f: impl FnOnce() -> Result<T>) -> Result<T> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(r) => r,
+        Err(p) => {
+            let msg = p
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".into());
+            Err(Error::invalid(format!("the method panicked: {msg}")))
+        }
+    }
+}
+
+fn stage_err(stage: &'static str, at: String, e: Error) -> Error {
+    match e {
+        // Keep the innermost stage: an error passing through is not re-wrapped.
+        e @ Error::Stage { .. } => e,
+        e => Error::Stage {
+            stage,
+            at,
+            source: Box::new(e),
+        },
+    }
+}
+
+/// A keyframe on its way from `analyse` to `flow`: the source frame and its analysis.
+struct Analysed {
+    frame: Frame,
+    key: Arc<Keyframe>,
+}
+
+/// Work items between `flow`, `synth` and `post`.
+enum Work {
+    /// A source frame passing through as output frame `slot.index`.
+    Pass(Frame),
+    /// An in-between to synthesize.
+    Synth { pair: Arc<Pair>, slot: Slot },
+    /// A synthesized in-between to post-process.
+    Post {
+        pair: Arc<Pair>,
+        slot: Slot,
+        img: RgbF32,
+    },
+}
+
+fn describe(pair: &Pair, slot: &Slot) -> String {
+    format!(
+        "output frame {} (t = {:.4} between source frames {} and {})",
+        slot.index, slot.t, pair.k0.index, pair.k1.index
+    )
+}
+
+/// The running `analyse`, `flow`, `synth` and `post` threads.
+pub struct Core {
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Core {
+    /// Starts the four inner stages. Send source frames (or a source error) into the returned
+    /// sender and drop it at the end; output frames (or one error) come out of the receiver,
+    /// which closes when all is done.
+    #[allow(clippy::type_complexity)]
+    pub fn spawn(
+        method: Arc<dyn Method>,
+        timing: Timing,
+        queue: usize,
+        stop: StopFlag,
+    ) -> Result<(Core, Sender<Result<Frame>>, Receiver<Result<Frame>>)> {
+        timing.validate()?;
+        let (in_tx, in_rx) = bounded::<Result<Frame>>(queue);
+        let (a_tx, a_rx) = bounded::<Result<Analysed>>(queue);
+        let (f_tx, f_rx) = bounded::<Result<Work>>(queue);
+        let (s_tx, s_rx) = bounded::<Result<Work>>(queue);
+        let (out_tx, out_rx) = bounded::<Result<Frame>>(queue);
+        let mut threads = Vec::new();
+        let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
+            std::thread::Builder::new()
+                .name(name.into())
+                .spawn(f)
+                .map_err(|e| Error::io(format!("thread {name}"), e))
+        };
+        let m = method.clone();
+        threads.push(spawn(
+            "analyse",
+            Box::new(move || analyse_stage(&*m, in_rx, a_tx, stop)),
+        )?);
+        let m = method.clone();
+        threads.push(spawn(
+            "flow",
+            Box::new(move || flow_stage(&*m, timing, a_rx, f_tx)),
+        )?);
+        let m = method.clone();
+        threads.push(spawn(
+            "synth",
+            Box::new(move || synth_stage(&*m, f_rx, s_tx)),
+        )?);
+        let m = method;
+        threads.push(spawn(
+            "post",
+            Box::new(move || post_stage(&*m, s_rx, out_tx)),
+        )?);
+        Ok((Core { threads }, in_tx, out_rx))
+    }
+
+    /// Waits for the stage threads (they end once their input ends or their output closes).
+    pub fn join(self) {
+        for t in self.threads {
+            let _ = t.join();
+        }
+    }
+}
+
+fn analyse_stage(
+    method: &dyn Method,
+    rx: Receiver<Result<Frame>>,
+    tx: Sender<Result<Analysed>>,
+    stop: StopFlag,
+) {
+    let mut size: Option<(usize, usize)> = None;
+    loop {
+        if stop.is_stopped() {
+            return;
+        }
+        let item = match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(item) => item,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => return,
+        };
+        let out = item.and_then(|frame| {
+            let at = format!("source frame {}", frame.index);
+            let (w, h) = frame.size();
+            if let Some((w0, h0)) = size {
+                if (w, h) != (w0, h0) {
+                    return Err(stage_err(
+                        "analyse",
+                        at,
+                        Error::invalid(format!(
+                            "frame is {w}x{h} but the stream is {w0}x{h0} (every frame must have the first frame's size)"
+                        )),
+                    ));
+                }
+            }
+            size = Some((w, h));
+            let image = Arc::new(frame.to_f32());
+            let state =
+                guarded(|| method.analyse(&image)).map_err(|e| stage_err("analyse", at, e))?;
+            let key = Arc::new(Keyframe {
+                index: frame.index,
+                pts: frame.pts,
+                image,
+                state,
+            });
+            Ok(Analysed { frame, key })
+        });
+        let failed = out.is_err();
+        if tx.send(out).is_err() || failed {
+            return;
+        }
+    }
+}
+
+/// A source frame re-stamped as an output frame.
+fn as_output(frame: &Frame, slot: &Slot) -> Frame {
+    let mut f = frame.clone();
+    f.index = slot.index;
+    f.pts = slot.pts;
+    f
+}
+
+fn flow_stage(
+    method: &dyn Method,
+    timing: Timing,
+    rx: Receiver<Result<Analysed>>,
+    tx: Sender<Result<Work>>,
+) {
+    let mut planner = Planner::new(timing);
+    let mut prev: Option<Analysed> = None;
+    let send = |w: Result<Work>| -> bool {
+        let failed = w.is_err();
+        tx.send(w).is_ok() && !failed
+    };
+    for item in rx.iter() {
+        let cur = match item {
+            Ok(a) => a,
+            Err(e) => {
+                send(Err(e));
+                return;
+            }
+        };
+        if let Some(p) = prev.take() {
+            let at = format!("source frames {} and {}", p.key.index, cur.key.index);
+            let slots = match planner.interval(p.key.pts, cur.key.pts) {
+                Ok(s) => s,
+                Err(e) => {
+                    send(Err(stage_err("flow", at, e)));
+                    return;
+                }
+            };
+            let needs_pair = slots.iter().any(|s| !s.pass);
+            let pair = if needs_pair {
+                match guarded(|| method.flow(&p.key, &cur.key)) {
+                    Ok(state) => Some(Arc::new(Pair {
+                        k0: p.key.clone(),
+                        k1: cur.key.clone(),
+                        state,
+                    })),
+                    Err(e) => {
+                        send(Err(stage_err("flow", at, e)));
+                        return;
+                    }
+                }
+            } else {
+                None
+            };
+            for slot in slots {
+                let w = if slot.pass {
+                    Work::Pass(as_output(&p.frame, &slot))
+                } else {
+                    Work::Synth {
+                        pair: pair.clone().expect("pair made when needed"),
+                        slot,
+                    }
+                };
+                if !send(Ok(w)) {
+                    return;
+                }
+            }
+        }
+        prev = Some(cur);
+    }
+    if let Some(p) = prev {
+        if let Some(slot) = planner.last(p.key.pts) {
+            send(Ok(Work::Pass(as_output(&p.frame, &slot))));
+        }
+    }
+}
+
+fn synth_stage(method: &dyn Method, rx: Receiver<Result<Work>>, tx: Sender<Result<Work>>) {
+    let mut stream = StreamState::default();
+    for item in rx.iter() {
+        let out = match item {
+            Ok(Work::Synth { pair, slot }) => {
+                match guarded(|| method.synth(&pair, slot.t, &mut stream)) {
+                    Ok(img) => check_shape(&pair, img).map(|img| Work::Post { pair, slot, img }),
+                    Err(e) => Err(e),
+                }
+                .map_err(|e| stage_err("synth", describe_slot(&slot), e))
+            }
+            other => other,
+        };
+        let failed = out.is_err();
+        if tx.send(out).is_err() || failed {
+            return;
+        }
+    }
+}
+
+fn describe_slot(slot: &Slot) -> String {
+    format!("output frame {} (t = {:.4})", slot.index, slot.t)
+}
+
+fn check_shape(pair: &Pair, img: RgbF32) -> Result<RgbF32> {
+    if img.dim() != pair.k0.image.dim() {
+        return Err(Error::invalid(format!(
+            "the method returned an image of shape {:?}, expected {:?}",
+            img.dim(),
+            pair.k0.image.dim()
+        )));
+    }
+    Ok(img)
+}
+
+fn post_stage(method: &dyn Method, rx: Receiver<Result<Work>>, tx: Sender<Result<Frame>>) {
+    for item in rx.iter() {
+        let out = match item {
+            Ok(Work::Post { pair, slot, img }) => guarded(|| method.post(&pair, img, slot.t))
+                .and_then(|img| check_shape(&pair, img))
+                .map(|img| Frame::from_f32(slot.index, slot.pts, &img))
+                .map_err(|e| stage_err("post", describe(&pair, &slot), e)),
+            Ok(Work::Pass(f)) => Ok(f),
+            Ok(Work::Synth { slot, .. }) => Err(stage_err(
+                "post",
+                describe_slot(&slot),
+                Error::invalid("internal: unsynthesized work reached post"),
+            )),
+            Err(e) => Err(e),
+        };
+        let failed = out.is_err();
+        if tx.send(out).is_err() || failed {
+            return;
+        }
+    }
+}
+
+/// What a finished [`run`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RunReport {
+    /// Source frames read.
+    pub source_frames: u64,
+    /// Output frames written.
+    pub written: u64,
+}
+
+/// Options of [`run`].
+#[derive(Clone)]
+pub struct RunOptions {
+    /// Output times.
+    pub timing: Timing,
+    /// Channel capacity between stages (1..=64).
+    pub queue: usize,
+    /// Set to stop intake (Ctrl-C).
+    pub stop: StopFlag,
+    /// Called by `encode` after each written frame with the number written so far.
+    pub on_frame: Option<Arc<dyn Fn(u64) + Send + Sync>>,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            timing: Timing::default(),
+            queue: 4,
+            stop: StopFlag::default(),
+            on_frame: None,
+        }
+    }
+}
+
+/// Runs the whole pipeline from `source` to `sink` on six named threads. Returns when the sink
+/// is complete; the first error (by stream order) comes back as [`Error::Stage`]; a stop by
+/// [`RunOptions::stop`] completes the sink with the frames in flight and returns
+/// [`Error::Interrupted`].
+pub fn run(
+    source: Box<dyn Source>,
+    sink: Box<dyn Sink>,
+    method: Arc<dyn Method>,
+    opts: &RunOptions,
+) -> Result<RunReport> {
+    let (core, in_tx, out_rx) = Core::spawn(
+        method,
+        opts.timing,
+        opts.queue.clamp(1, 64),
+        opts.stop.clone(),
+    )?;
+    let stop = opts.stop.clone();
+    let decode = std::thread::Builder::new()
+        .name("decode".into())
+        .spawn(move || decode_stage(source, in_tx, stop))
+        .map_err(|e| Error::io("thread decode", e))?;
+    let on_frame = opts.on_frame.clone();
+    let encode = std::thread::Builder::new()
+        .name("encode".into())
+        .spawn(move || encode_stage(sink, out_rx, on_frame))
+        .map_err(|e| Error::io("thread encode", e))?;
+    let written = encode
+        .join()
+        .unwrap_or_else(|_| Err(Error::invalid("the encode stage panicked")));
+    core.join();
+    let source_frames = if opts.stop.is_stopped() && !decode.is_finished() {
+        // The decoder may be blocked reading a pipe; it ends with the process.
+        None
+    } else {
+        decode.join().ok()
+    };
+    let written = written?;
+    if opts.stop.is_stopped() {
+        return Err(Error::Interrupted { written });
+    }
+    Ok(RunReport {
+        source_frames: source_frames.unwrap_or(0),
+        written,
+    })
+}
+
+fn decode_stage(mut source: Box<dyn Source>, tx: Sender<Result<Frame>>, stop: StopFlag) -> u64 {
+    let mut n = 0;
+    while !stop.is_stopped() {
+        let Some(item) = guarded(|| Ok(source.next())).unwrap_or_else(|e| Some(Err(e))) else {
+            break;
+        };
+        let item = item.map_err(|e| stage_err("decode", format!("source frame {n}"), e));
+        let failed = item.is_err();
+        if tx.send(item).is_err() || failed {
+            break;
+        }
+        n += 1;
+    }
+    n
+}
+
+fn encode_stage(
+    mut sink: Box<dyn Sink>,
+    rx: Receiver<Result<Frame>>,
+    on_frame: Option<Arc<dyn Fn(u64) + Send + Sync>>,
+) -> Result<u64> {
+    let mut written = 0u64;
+    for item in rx.iter() {
+        let frame = item?;
+        guarded(|| sink.write(&frame))
+            .map_err(|e| stage_err("encode", format!("output frame {}", frame.index), e))?;
+        written += 1;
+        if let Some(f) = &on_frame {
+            f(written);
+        }
+    }
+    sink.finish()
+        .map_err(|e| stage_err("encode", "finishing the output".into(), e))
+}
+
+/// Frames per second of the output of `timing` for a source rate (see [`Timing::output_rate`]).
+pub fn output_rate(timing: Timing, source_rate: Rational) -> Result<Rational> {
+    timing.output_rate(source_rate)
+}

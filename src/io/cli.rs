@@ -1,0 +1,388 @@
+//! The command line: argument structs (clap derive) and their dispatch.
+//!
+//! Takes parsed arguments and gives a finished run: [`Command`] is the one subcommand enum
+//! (`brushflow interp`, ...), [`run`] the one `match` that dispatches it. `src/main.rs` only
+//! parses, calls [`run`], prints the error's cause chain and picks the exit code. A new
+//! subcommand is one variant of [`Command`] holding its `#[derive(clap::Args)]` struct and one
+//! arm in [`run`]. No paper equation lives here.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use clap::builder::PossibleValue;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use super::images::{read_image, IMAGE_EXTENSIONS};
+use super::{open_sink, open_source, Limits, SinkOptions, Source, SourceOptions};
+use crate::frame::{f32_to_rgb8, rgb8_to_f32, Chroma, Matrix, Range, Rational};
+use crate::interp::{interpolate_pair, method_by_name, InterpOptions, Quality, Timing, METHODS};
+use crate::pipeline::{self, RunOptions, StopFlag};
+use crate::{Error, Result};
+
+/// brushflow: frame interpolation for stylized video that keeps brushstrokes sharp.
+#[derive(Debug, Parser)]
+#[command(name = "brushflow", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Interpolate a video or image sequence (or one pair of images) to a higher frame rate.
+    Interp(InterpArgs),
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Interp(args) => run_interp(&args),
+    }
+}
+
+/// y4m colour matrix names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ColorspaceArg {
+    /// ITU-R BT.601.
+    Bt601,
+    /// ITU-R BT.709.
+    Bt709,
+}
+
+/// y4m code range names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RangeArg {
+    /// Limited (TV) range, 16-235.
+    Limited,
+    /// Full (PC) range, 0-255.
+    Full,
+}
+
+/// y4m output chroma layouts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ChromaArg {
+    /// 4:4:4.
+    #[value(name = "444")]
+    C444,
+    /// 4:2:2.
+    #[value(name = "422")]
+    C422,
+    /// 4:2:0, JPEG siting.
+    #[value(name = "420jpeg")]
+    C420Jpeg,
+    /// 4:2:0, MPEG-2 siting.
+    #[value(name = "420mpeg2")]
+    C420Mpeg2,
+    /// 4:2:0, PAL-DV siting.
+    #[value(name = "420paldv")]
+    C420PalDv,
+    /// Luma only.
+    Mono,
+}
+
+fn method_parser() -> clap::builder::PossibleValuesParser {
+    METHODS
+        .iter()
+        .map(|m| PossibleValue::new(m.name).help(m.help))
+        .collect::<Vec<_>>()
+        .into()
+}
+
+fn parse_rate(s: &str) -> std::result::Result<Rational, String> {
+    match Rational::parse(s) {
+        Some(r) if !r.is_zero() => Ok(r),
+        _ => Err(format!(
+            "`{s}` is not a frame rate (expected N, N/D or a decimal, > 0, e.g. 60 or 24000/1001)"
+        )),
+    }
+}
+
+/// `brushflow interp`: file to file (or pipe to pipe) interpolation.
+#[derive(Debug, Args)]
+pub struct InterpArgs {
+    /// Input: an image folder, a .y4m file, `-` (y4m on stdin) or any video ffmpeg reads.
+    /// Without it (and without --pair) the bundled demo clip is used.
+    #[arg(short, long, value_name = "PATH|-", conflicts_with = "pair")]
+    pub input: Option<PathBuf>,
+
+    /// Output: a folder (PNG frames), a .y4m file, `-` (y4m on stdout) or a video file
+    /// (.mp4, .mkv, .webm, ... encoded by ffmpeg). Default: out/<input name> (out/demo for the
+    /// demo, stdout for stdin). With --pair: the image file to write.
+    #[arg(short, long, value_name = "PATH|-")]
+    pub output: Option<PathBuf>,
+
+    /// Interpolate one pair of images and write the single in-between to --output.
+    #[arg(long, num_args = 2, value_names = ["A", "B"], requires = "output")]
+    pub pair: Option<Vec<PathBuf>>,
+
+    /// With --pair: the time of the in-between, 0 = A, 1 = B.
+    #[arg(long, default_value_t = 0.5, requires = "pair")]
+    pub t: f64,
+
+    /// Output frames per source frame interval (2 doubles the frame rate). Default 2.
+    #[arg(long, value_name = "N", conflicts_with = "fps")]
+    pub factor: Option<u32>,
+
+    /// Target frame rate instead of a factor: N, N/D or decimal (e.g. 60, 24000/1001).
+    #[arg(long, value_name = "R", value_parser = parse_rate)]
+    pub fps: Option<Rational>,
+
+    /// Interpolation method.
+    #[arg(long, default_value = "blend", value_parser = method_parser())]
+    pub method: String,
+
+    /// Quality preset passed to the method.
+    #[arg(long, value_enum, default_value_t = Quality::Balanced)]
+    pub quality: Quality,
+
+    /// Frame rate of an image-folder input (folders carry none).
+    #[arg(long, value_name = "R", default_value = "25", value_parser = parse_rate)]
+    pub input_fps: Rational,
+
+    /// y4m input colour matrix (overrides the header's XCOLORMATRIX tag; default BT.601).
+    #[arg(long, value_enum)]
+    pub colorspace: Option<ColorspaceArg>,
+
+    /// y4m input range (overrides the header's XCOLORRANGE tag; default limited).
+    #[arg(long, value_enum)]
+    pub range: Option<RangeArg>,
+
+    /// y4m output chroma layout (default: the y4m input's, else 444).
+    #[arg(long, value_enum)]
+    pub chroma: Option<ChromaArg>,
+
+    /// Frames in flight between two pipeline stages.
+    #[arg(long, default_value_t = 4, hide = true)]
+    pub queue: usize,
+
+    /// No progress bar and no warnings.
+    #[arg(short, long)]
+    pub quiet: bool,
+}
+
+impl InterpArgs {
+    /// The validated interpolation options.
+    pub fn options(&self) -> Result<InterpOptions> {
+        let timing = match (self.factor, self.fps) {
+            (_, Some(r)) => Timing::Fps(r),
+            (Some(n), None) => Timing::Factor(n),
+            (None, None) => Timing::Factor(2),
+        };
+        let opts = InterpOptions {
+            method: self.method.clone(),
+            quality: self.quality,
+            timing,
+            queue: self.queue,
+        };
+        opts.validate()?;
+        Ok(opts)
+    }
+
+    fn source_options(&self) -> SourceOptions {
+        SourceOptions {
+            sequence_rate: self.input_fps,
+            matrix: self.colorspace.map(|c| match c {
+                ColorspaceArg::Bt601 => Matrix::Bt601,
+                ColorspaceArg::Bt709 => Matrix::Bt709,
+            }),
+            range: self.range.map(|r| match r {
+                RangeArg::Limited => Range::Limited,
+                RangeArg::Full => Range::Full,
+            }),
+            warnings: !self.quiet,
+            ..SourceOptions::default()
+        }
+    }
+}
+
+/// Runs `brushflow interp`.
+pub fn run_interp(args: &InterpArgs) -> Result<()> {
+    let opts = args.options()?;
+    if let Some(pair) = &args.pair {
+        return run_pair(args, &opts, &pair[0], &pair[1]);
+    }
+    let sopts = args.source_options();
+    let (source, output, inputs): (Box<dyn Source>, PathBuf, Vec<PathBuf>) = match &args.input {
+        Some(input) => {
+            let source = open_source(input, &sopts)?;
+            let output = match &args.output {
+                Some(o) => o.clone(),
+                None if input.as_os_str() == "-" => PathBuf::from("-"),
+                None => {
+                    let stem = input
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_else(|| "output".into());
+                    PathBuf::from("out").join(stem)
+                }
+            };
+            (source, output, vec![input.clone()])
+        }
+        None => (
+            Box::new(super::demo::demo_source()?),
+            args.output
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("out/demo")),
+            Vec::new(),
+        ),
+    };
+    if output.as_os_str() == "-" && std::io::stdout().is_terminal() {
+        return Err(Error::invalid(
+            "refusing to write y4m video to a terminal: pipe it (e.g. `| mpv -`) or give --output PATH",
+        ));
+    }
+    let info = source.info().clone();
+    let rate = opts.timing.output_rate(info.rate)?;
+    let sink_opts = SinkOptions {
+        rate,
+        y4m_format: args.chroma.map(|c| {
+            let (matrix, range) = info
+                .yuv
+                .map(|f| (f.matrix, f.range))
+                .unwrap_or((Matrix::Bt601, Range::Limited));
+            (chroma_of(c), matrix, range)
+        }),
+        aspect: info.aspect,
+        protect: inputs,
+        ..SinkOptions::default()
+    };
+    let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;
+    let method = method_by_name(&opts.method, opts.quality)?;
+
+    let stop = StopFlag::default();
+    install_signal_handler(&stop);
+    let show_progress = !args.quiet && std::io::stderr().is_terminal();
+    let bar = show_progress.then(|| {
+        let expected = info
+            .frames
+            .map(|n| expected_outputs(n, &opts.timing, info.rate));
+        let bar = match expected {
+            Some(n) => indicatif::ProgressBar::new(n),
+            None => indicatif::ProgressBar::new_spinner(),
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} frames ({per_sec})",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar
+    });
+    let on_frame: Option<Arc<dyn Fn(u64) + Send + Sync>> = bar
+        .clone()
+        .map(|b| Arc::new(move |n: u64| b.set_position(n)) as Arc<dyn Fn(u64) + Send + Sync>);
+    let run_opts = RunOptions {
+        timing: opts.timing,
+        queue: opts.queue,
+        stop,
+        on_frame,
+    };
+    let result = pipeline::run(source, sink, method, &run_opts);
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let report = result?;
+    if !args.quiet && output.as_os_str() != "-" {
+        eprintln!(
+            "brushflow: {} source frames -> {} frames at {} fps in {}",
+            report.source_frames,
+            report.written,
+            rate,
+            output.display()
+        );
+    }
+    Ok(())
+}
+
+/// Output frames a run of `n` source frames gives (for the progress bar).
+fn expected_outputs(n: u64, timing: &Timing, rate: Rational) -> u64 {
+    match *timing {
+        Timing::Factor(k) => n.saturating_sub(1) * k as u64 + (n > 0) as u64,
+        Timing::Fps(r) => {
+            // Outputs at n' / r for n' / r <= (n - 1) / rate.
+            let span = Rational::from_int(n.saturating_sub(1)).checked_div(rate);
+            span.and_then(|s| s.checked_mul(r))
+                .map(|v| v.floor() + 1)
+                .unwrap_or(n)
+        }
+    }
+}
+
+fn chroma_of(c: ChromaArg) -> Chroma {
+    match c {
+        ChromaArg::C444 => Chroma::C444,
+        ChromaArg::C422 => Chroma::C422,
+        ChromaArg::C420Jpeg => Chroma::C420Jpeg,
+        ChromaArg::C420Mpeg2 => Chroma::C420Mpeg2,
+        ChromaArg::C420PalDv => Chroma::C420PalDv,
+        ChromaArg::Mono => Chroma::Mono,
+    }
+}
+
+/// First Ctrl-C / SIGTERM: stop intake and finish the frames in flight. Second: exit now
+/// (outputs are still only ever complete files: partial ones carry temporary names).
+fn install_signal_handler(stop: &StopFlag) {
+    let stop = stop.clone();
+    // Installing twice in one process (tests calling run_interp) fails harmlessly.
+    let _ = ctrlc::set_handler(move || {
+        if stop.is_stopped() {
+            std::process::exit(130);
+        }
+        eprintln!("brushflow: stopping: finishing the frames in flight (Ctrl-C again to quit now)");
+        stop.stop();
+    });
+}
+
+fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Result<()> {
+    let out = args
+        .output
+        .as_ref()
+        .ok_or_else(|| Error::invalid("--pair needs --output C.png"))?;
+    let ext_ok = out
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)));
+    if !ext_ok {
+        return Err(Error::invalid(format!(
+            "{}: --pair writes one image; give a file name ending in one of {}",
+            out.display(),
+            IMAGE_EXTENSIONS.join(", ")
+        )));
+    }
+    super::check_not_input(out, &[a.to_path_buf(), b.to_path_buf()])?;
+    let limits = Limits::default();
+    let (da, db) = (read_image(a, &limits)?, read_image(b, &limits)?);
+    if da.rgb.dimensions() != db.rgb.dimensions() {
+        return Err(Error::invalid(format!(
+            "frame size mismatch: {} is {}x{} but {} is {}x{}",
+            a.display(),
+            da.rgb.width(),
+            da.rgb.height(),
+            b.display(),
+            db.rgb.width(),
+            db.rgb.height()
+        )));
+    }
+    let method = method_by_name(&opts.method, opts.quality)?;
+    let img = interpolate_pair(
+        &*method,
+        &rgb8_to_f32(&da.rgb),
+        &rgb8_to_f32(&db.rgb),
+        args.t,
+    )?;
+    let rgb = f32_to_rgb8(&img);
+    super::ensure_parent(out)?;
+    let temp = super::TempFile::for_dest(out);
+    rgb.save(temp.path()).map_err(|e| Error::Image {
+        path: out.clone(),
+        source: e,
+    })?;
+    temp.commit()?;
+    if !args.quiet {
+        eprintln!("brushflow: wrote {} (t = {})", out.display(), args.t);
+    }
+    Ok(())
+}

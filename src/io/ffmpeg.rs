@@ -1,0 +1,438 @@
+//! Containers (mp4, mkv, webm, avi, gif, mov, ...) through `ffmpeg` child processes.
+//!
+//! Takes a video path and gives RGB [`Frame`]s: `ffprobe` reads the first video stream's size
+//! and frame rate, `ffmpeg` decodes it to raw `rgb24` over a pipe (ffmpeg does the YUV -> RGB
+//! conversion with the stream's own colour tags). The sink pipes raw `rgb24` into an `ffmpeg`
+//! encoder that writes `.<name>.partial.<ext>` (the extension picks the container), renamed when
+//! ffmpeg has finished cleanly. Children run in their own process group, so a terminal's Ctrl-C
+//! reaches only brushflow, which then finishes the output itself. Errors carry the tail of
+//! ffmpeg's stderr. No paper equation lives here.
+
+use std::io::{Read, Write};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use super::{Sink, SinkOptions, Source, SourceOptions, StreamInfo, TempFile};
+use crate::frame::{Frame, Rational};
+use crate::{Error, Result};
+
+/// How many bytes of a child's stderr are kept for error messages.
+const STDERR_TAIL: usize = 2000;
+
+fn not_found(program: &Path, path: &Path) -> Error {
+    Error::invalid(format!(
+        "{}: reading or writing this format needs ffmpeg, but `{}` was not found on PATH; install ffmpeg (Debian/Ubuntu: apt-get install ffmpeg) or use a y4m file or an image folder",
+        path.display(),
+        program.display()
+    ))
+}
+
+/// `ffprobe` beside the given `ffmpeg` program.
+fn ffprobe_for(ffmpeg: &Path) -> PathBuf {
+    match ffmpeg.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir.join("ffprobe"),
+        _ => PathBuf::from("ffprobe"),
+    }
+}
+
+fn spawn(cmd: &mut Command, program: &Path, path: &Path) -> Result<Child> {
+    cmd.process_group(0).spawn().map_err(|e| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            not_found(program, path)
+        } else {
+            Error::io(program, e)
+        }
+    })
+}
+
+/// Collects the last [`STDERR_TAIL`] bytes of a child's stderr on a thread.
+struct StderrTail {
+    buf: Arc<Mutex<Vec<u8>>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl StderrTail {
+    fn new(child: &mut Child) -> StderrTail {
+        let buf = Arc::new(Mutex::new(Vec::new()));
+        let mut err = child.stderr.take();
+        let b = buf.clone();
+        let thread = std::thread::Builder::new()
+            .name("ffmpeg-stderr".into())
+            .spawn(move || {
+                if let Some(e) = err.as_mut() {
+                    let mut chunk = [0u8; 4096];
+                    while let Ok(n) = e.read(&mut chunk) {
+                        if n == 0 {
+                            break;
+                        }
+                        let mut v = b.lock().unwrap_or_else(|p| p.into_inner());
+                        v.extend_from_slice(&chunk[..n]);
+                        if v.len() > 4 * STDERR_TAIL {
+                            let cut = v.len() - STDERR_TAIL;
+                            v.drain(..cut);
+                        }
+                    }
+                }
+            })
+            .ok();
+        StderrTail { buf, thread }
+    }
+
+    fn text(&mut self) -> String {
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        let v = self.buf.lock().unwrap_or_else(|p| p.into_inner());
+        let start = v.len().saturating_sub(STDERR_TAIL);
+        String::from_utf8_lossy(&v[start..]).trim().to_string()
+    }
+}
+
+fn failed(what: &str, status: Option<std::process::ExitStatus>, tail: String) -> Error {
+    let status = status.map(|s| s.to_string()).unwrap_or_default();
+    Error::invalid(format!(
+        "{what} failed ({status}); ffmpeg said: {}",
+        if tail.is_empty() { "(nothing)" } else { &tail }
+    ))
+}
+
+/// Stream facts from ffprobe.
+struct Probe {
+    width: usize,
+    height: usize,
+    rate: Rational,
+    aspect: Option<(u64, u64)>,
+    frames: Option<u64>,
+    alpha: bool,
+}
+
+fn probe(path: &Path, opts: &SourceOptions) -> Result<Probe> {
+    let program = ffprobe_for(&opts.ffmpeg);
+    let mut cmd = Command::new(&program);
+    cmd.args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+        .arg(
+            "stream=width,height,r_frame_rate,avg_frame_rate,sample_aspect_ratio,nb_frames,pix_fmt",
+        )
+        .args(["-of", "default=noprint_wrappers=1"])
+        .arg(path)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let child = spawn(&mut cmd, &program, path)?;
+    let out = child
+        .wait_with_output()
+        .map_err(|e| Error::io(&program, e))?;
+    let what = format!("{}: probing with ffprobe", path.display());
+    if !out.status.success() {
+        return Err(failed(
+            &what,
+            Some(out.status),
+            tail_of(&String::from_utf8_lossy(&out.stderr)),
+        ));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let get = |k: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(k).and_then(|r| r.strip_prefix('=')))
+            .map(str::trim)
+    };
+    let (Some(w), Some(h)) = (
+        get("width").and_then(|v| v.parse::<usize>().ok()),
+        get("height").and_then(|v| v.parse::<usize>().ok()),
+    ) else {
+        return Err(Error::invalid(format!(
+            "{}: no video stream found (ffprobe said: {})",
+            path.display(),
+            tail_of(&String::from_utf8_lossy(&out.stderr))
+        )));
+    };
+    opts.limits.check(&path.display().to_string(), w, h)?;
+    let rate = ["r_frame_rate", "avg_frame_rate"]
+        .iter()
+        .filter_map(|k| get(k).and_then(Rational::parse))
+        .find(|r| !r.is_zero())
+        .unwrap_or(Rational::from_int(25));
+    let aspect = get("sample_aspect_ratio").and_then(|v| {
+        let (a, b) = v.split_once(':')?;
+        let (a, b) = (a.parse().ok()?, b.parse().ok()?);
+        (a != 0 && b != 0).then_some((a, b))
+    });
+    let frames = get("nb_frames").and_then(|v| v.parse().ok());
+    let pix = get("pix_fmt").unwrap_or("");
+    let alpha = pix.starts_with("yuva")
+        || pix.starts_with("rgba")
+        || pix.starts_with("bgra")
+        || pix.starts_with("argb")
+        || pix.starts_with("abgr")
+        || pix.starts_with("gbrap")
+        || pix.starts_with("ya");
+    Ok(Probe {
+        width: w,
+        height: h,
+        rate,
+        aspect,
+        frames,
+        alpha,
+    })
+}
+
+fn tail_of(s: &str) -> String {
+    let s = s.trim();
+    let start = s.len().saturating_sub(STDERR_TAIL);
+    let mut start = start;
+    while !s.is_char_boundary(start) {
+        start += 1;
+    }
+    s[start..].to_string()
+}
+
+/// A container decoded by an ffmpeg child process.
+pub struct FfmpegSource {
+    child: Child,
+    stdout: ChildStdout,
+    stderr: StderrTail,
+    info: StreamInfo,
+    alpha: bool,
+    next: u64,
+    done: bool,
+    path: PathBuf,
+}
+
+impl FfmpegSource {
+    /// Probes `path` and starts decoding its first video stream.
+    pub fn open(path: &Path, opts: &SourceOptions) -> Result<Self> {
+        let p = probe(path, opts)?;
+        if p.alpha && opts.warnings {
+            eprintln!(
+                "warning: {}: alpha channel kept aside (not in the RGB output)",
+                path.display()
+            );
+        }
+        let mut cmd = Command::new(&opts.ffmpeg);
+        cmd.args(["-nostdin", "-v", "error", "-i"])
+            .arg(path)
+            .args(["-map", "0:v:0", "-vsync", "passthrough", "-f", "rawvideo"])
+            .args(["-pix_fmt", if p.alpha { "rgba" } else { "rgb24" }, "-"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = spawn(&mut cmd, &opts.ffmpeg, path)?;
+        let stderr = StderrTail::new(&mut child);
+        let stdout = child.stdout.take().expect("stdout was piped");
+        Ok(FfmpegSource {
+            child,
+            stdout,
+            stderr,
+            info: StreamInfo {
+                width: p.width,
+                height: p.height,
+                rate: p.rate,
+                aspect: p.aspect,
+                yuv: None,
+                frames: p.frames,
+                name: path.display().to_string(),
+            },
+            alpha: p.alpha,
+            next: 0,
+            done: false,
+            path: path.to_path_buf(),
+        })
+    }
+
+    fn read_frame(&mut self) -> Result<Option<Frame>> {
+        let (w, h) = (self.info.width, self.info.height);
+        let ch = if self.alpha { 4 } else { 3 };
+        let size = w * h * ch;
+        let mut buf = Vec::with_capacity(size);
+        (&mut self.stdout)
+            .take(size as u64)
+            .read_to_end(&mut buf)
+            .map_err(|e| Error::io(&self.path, e))?;
+        if buf.is_empty() {
+            let status = self.child.wait().ok();
+            if status.is_some_and(|s| s.success()) {
+                return Ok(None);
+            }
+            return Err(failed(
+                &format!("{}: decoding with ffmpeg", self.path.display()),
+                status,
+                self.stderr.text(),
+            ));
+        }
+        if buf.len() < size {
+            let status = self.child.wait().ok();
+            return Err(failed(
+                &format!(
+                    "{}: decoding frame {} with ffmpeg (got {} of {size} bytes)",
+                    self.path.display(),
+                    self.next,
+                    buf.len()
+                ),
+                status,
+                self.stderr.text(),
+            ));
+        }
+        let index = self.next;
+        let pts = Rational::from_int(index)
+            .checked_div(self.info.rate)
+            .ok_or_else(|| Error::invalid("presentation time overflow"))?;
+        let frame = if self.alpha {
+            let rgba = image::RgbaImage::from_raw(w as u32, h as u32, buf).expect("size");
+            let d = super::images::to_rgb(image::DynamicImage::ImageRgba8(rgba));
+            let mut f = Frame::new(index, pts, d.rgb);
+            f.alpha = d.alpha.map(Arc::new);
+            f
+        } else {
+            Frame::new(
+                index,
+                pts,
+                image::RgbImage::from_raw(w as u32, h as u32, buf).expect("size"),
+            )
+        };
+        self.next += 1;
+        Ok(Some(frame))
+    }
+}
+
+impl Iterator for FfmpegSource {
+    type Item = Result<Frame>;
+    fn next(&mut self) -> Option<Result<Frame>> {
+        if self.done {
+            return None;
+        }
+        match self.read_frame() {
+            Ok(Some(f)) => Some(Ok(f)),
+            Ok(None) => {
+                self.done = true;
+                None
+            }
+            Err(e) => {
+                self.done = true;
+                Some(Err(e))
+            }
+        }
+    }
+}
+
+impl Source for FfmpegSource {
+    fn info(&self) -> &StreamInfo {
+        &self.info
+    }
+}
+
+impl Drop for FfmpegSource {
+    fn drop(&mut self) {
+        if !self.done {
+            let _ = self.child.kill();
+        }
+        let _ = self.child.wait();
+    }
+}
+
+/// A container encoded by an ffmpeg child process.
+pub struct FfmpegSink {
+    child: Child,
+    stdin: Option<ChildStdin>,
+    stderr: StderrTail,
+    temp: Option<TempFile>,
+    size: (usize, usize),
+    written: u64,
+}
+
+impl FfmpegSink {
+    /// Starts an ffmpeg encoder writing `path` (under a temporary name until finished).
+    pub fn create(path: &Path, width: usize, height: usize, opts: &SinkOptions) -> Result<Self> {
+        super::ensure_parent(path)?;
+        let temp = TempFile::for_dest(path);
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase())
+            .unwrap_or_default();
+        let mut cmd = Command::new(&opts.ffmpeg);
+        cmd.args(["-nostdin", "-v", "error", "-y", "-f", "rawvideo"])
+            .args(["-pix_fmt", "rgb24", "-video_size"])
+            .arg(format!("{width}x{height}"))
+            .arg("-framerate")
+            .arg(format!("{}/{}", opts.rate.num(), opts.rate.den()))
+            .args(["-i", "pipe:0"]);
+        if ext != "gif" {
+            // yuv420p plays everywhere; 4:2:0 encoders need even sizes.
+            cmd.args(["-pix_fmt", "yuv420p"]);
+            if width % 2 == 1 || height % 2 == 1 {
+                cmd.args(["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"]);
+            }
+        }
+        cmd.arg(temp.path())
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        let mut child = spawn(&mut cmd, &opts.ffmpeg, path)?;
+        let stderr = StderrTail::new(&mut child);
+        let stdin = child.stdin.take();
+        Ok(FfmpegSink {
+            child,
+            stdin,
+            stderr,
+            temp: Some(temp),
+            size: (width, height),
+            written: 0,
+        })
+    }
+
+    fn dest(&self) -> String {
+        self.temp
+            .as_ref()
+            .map(|t| t.dest().display().to_string())
+            .unwrap_or_default()
+    }
+}
+
+impl Sink for FfmpegSink {
+    fn write(&mut self, frame: &Frame) -> Result<()> {
+        if frame.size() != self.size {
+            return Err(Error::invalid(format!(
+                "frame {} is {}x{} but the output is {}x{}",
+                frame.index,
+                frame.width(),
+                frame.height(),
+                self.size.0,
+                self.size.1
+            )));
+        }
+        let stdin = self.stdin.as_mut().expect("stdin present until finish");
+        if stdin.write_all(frame.rgb.as_raw()).is_err() {
+            // ffmpeg went away: that is its failure, not a closed output of ours.
+            self.stdin = None;
+            let status = self.child.wait().ok();
+            let what = format!("{}: encoding with ffmpeg", self.dest());
+            return Err(failed(&what, status, self.stderr.text()));
+        }
+        self.written += 1;
+        Ok(())
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<u64> {
+        drop(self.stdin.take());
+        let status = self.child.wait().map_err(|e| Error::io("ffmpeg", e))?;
+        if !status.success() {
+            let what = format!("{}: encoding with ffmpeg", self.dest());
+            return Err(failed(&what, Some(status), self.stderr.text()));
+        }
+        self.temp.take().expect("temp present").commit()?;
+        Ok(self.written)
+    }
+}
+
+impl Drop for FfmpegSink {
+    fn drop(&mut self) {
+        if self.temp.is_some() {
+            // Not finished: stop the encoder before the temporary file is removed.
+            drop(self.stdin.take());
+            let _ = self.child.kill();
+        }
+        let _ = self.child.wait();
+    }
+}

@@ -1,0 +1,284 @@
+//! Image files: folder sources, PNG sequence sinks and single-image reading / writing.
+//!
+//! Takes a folder of PNG, JPEG, BMP, TIFF or WebP files (as the `image` crate decodes them),
+//! sorted in natural order (`0002 < 0010`, `2 < 10`), and gives RGB [`Frame`]s; gray, 16-bit and
+//! alpha images are converted with a warning and the alpha kept aside in [`Frame::alpha`].
+//! Every frame must have the first frame's size. The PNG sink writes `000001.png`, ... each
+//! under a temporary name renamed when complete. No paper equation lives here.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use image::{DynamicImage, ImageReader};
+
+use super::{Limits, Sink, Source, SourceOptions, StreamInfo, TempFile};
+use crate::frame::{Frame, Rational};
+use crate::{Error, Result};
+
+/// File extensions read from a folder (case-insensitive).
+pub const IMAGE_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "bmp", "tif", "tiff", "webp"];
+
+/// An image after conversion to 8-bit RGB.
+pub struct Decoded {
+    /// The RGB pixels.
+    pub rgb: image::RgbImage,
+    /// The alpha channel, if the file had one.
+    pub alpha: Option<image::GrayImage>,
+    /// What was converted, in words (empty when the file was 8-bit RGB already).
+    pub converted: Vec<&'static str>,
+}
+
+/// Reads one image file and converts it to 8-bit RGB (errors name the file).
+pub fn read_image(path: &Path, limits: &Limits) -> Result<Decoded> {
+    let mut reader = ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    let mut il = image::Limits::default();
+    il.max_image_width = Some(limits.max_width.min(u32::MAX as usize) as u32);
+    il.max_image_height = Some(limits.max_height.min(u32::MAX as usize) as u32);
+    il.max_alloc = Some((limits.max_pixels as u64).saturating_mul(16));
+    reader.limits(il);
+    let img = reader.decode().map_err(|e| Error::Image {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    limits.check(
+        &path.display().to_string(),
+        img.width() as usize,
+        img.height() as usize,
+    )?;
+    Ok(to_rgb(img))
+}
+
+/// Converts any decoded image to 8-bit RGB, keeping its alpha aside.
+pub fn to_rgb(img: DynamicImage) -> Decoded {
+    let mut converted = Vec::new();
+    let color = img.color();
+    if color.channel_count() < 3 {
+        converted.push("gray converted to RGB");
+    }
+    if color.bytes_per_pixel() / color.channel_count() > 1 {
+        converted.push("more than 8 bits per channel reduced to 8");
+    }
+    let alpha = if color.has_alpha() {
+        let la = img.to_luma_alpha8();
+        let a = image::GrayImage::from_fn(la.width(), la.height(), |x, y| {
+            image::Luma([la.get_pixel(x, y)[1]])
+        });
+        // A fully opaque alpha carries nothing: drop it without a word.
+        if a.as_raw().iter().any(|&v| v != 255) {
+            converted.push("alpha channel kept aside (not in the RGB output)");
+            Some(a)
+        } else {
+            None
+        }
+    } else {
+        None
+    };
+    let rgb = match img {
+        DynamicImage::ImageRgb8(rgb) => rgb,
+        other => other.to_rgb8(),
+    };
+    Decoded {
+        rgb,
+        alpha,
+        converted,
+    }
+}
+
+/// Writes an RGB image as PNG under a temporary name, renamed to `path` when complete.
+pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+    super::ensure_parent(path)?;
+    let temp = TempFile::for_dest(path);
+    let file = std::fs::File::create(temp.path()).map_err(|e| Error::io(temp.path(), e))?;
+    let w = std::io::BufWriter::new(file);
+    let enc = image::codecs::png::PngEncoder::new_with_quality(
+        w,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Adaptive,
+    );
+    img.write_with_encoder(enc).map_err(|e| Error::Image {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    temp.commit()
+}
+
+/// The image files of `dir` in natural order (hidden files skipped).
+pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut files: Vec<(String, PathBuf)> = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        let path = entry.path();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let ext_ok = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)));
+        if ext_ok && !name.starts_with('.') && path.is_file() {
+            files.push((name, path));
+        }
+    }
+    files.sort_by(|a, b| super::natural_cmp(&a.0, &b.0));
+    Ok(files.into_iter().map(|(_, p)| p).collect())
+}
+
+/// A folder of images as a [`Source`].
+pub struct ImageSequence {
+    files: Vec<PathBuf>,
+    next: usize,
+    info: StreamInfo,
+    limits: Limits,
+    first: Option<(PathBuf, u32, u32)>,
+    warnings: bool,
+    warned: Vec<&'static str>,
+    failed: bool,
+}
+
+impl ImageSequence {
+    /// Lists `dir`; errors when it is missing or holds no image. The size is read from the
+    /// first file.
+    pub fn open(dir: &Path, opts: &SourceOptions) -> Result<Self> {
+        if !dir.exists() {
+            return Err(Error::io(
+                dir,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
+            ));
+        }
+        let files = list_images(dir)?;
+        if files.is_empty() {
+            return Err(Error::invalid(format!(
+                "{}: no image files in the folder (expected {})",
+                dir.display(),
+                IMAGE_EXTENSIONS.join(", ")
+            )));
+        }
+        let (w, h) = image::image_dimensions(&files[0]).map_err(|e| Error::Image {
+            path: files[0].clone(),
+            source: e,
+        })?;
+        opts.limits
+            .check(&files[0].display().to_string(), w as usize, h as usize)?;
+        let info = StreamInfo {
+            width: w as usize,
+            height: h as usize,
+            rate: opts.sequence_rate,
+            aspect: None,
+            yuv: None,
+            frames: Some(files.len() as u64),
+            name: dir.display().to_string(),
+        };
+        Ok(ImageSequence {
+            files,
+            next: 0,
+            info,
+            limits: opts.limits,
+            first: None,
+            warnings: opts.warnings,
+            warned: Vec::new(),
+            failed: false,
+        })
+    }
+
+    /// The files, in the order they are read.
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+
+    fn read(&mut self, i: usize) -> Result<Frame> {
+        let path = &self.files[i];
+        let d = read_image(path, &self.limits)?;
+        let (w, h) = d.rgb.dimensions();
+        match &self.first {
+            None => self.first = Some((path.clone(), w, h)),
+            Some((p0, w0, h0)) if (*w0, *h0) != (w, h) => {
+                return Err(Error::invalid(format!(
+                    "frame size mismatch: {} is {w0}x{h0} but {} is {w}x{h} (every frame must have the first frame's size)",
+                    p0.display(),
+                    path.display()
+                )));
+            }
+            Some(_) => {}
+        }
+        for c in &d.converted {
+            if self.warnings && !self.warned.contains(c) {
+                eprintln!("warning: {}: {c}", path.display());
+                self.warned.push(c);
+            }
+        }
+        let pts = Rational::from_int(i as u64)
+            .checked_div(self.info.rate)
+            .ok_or_else(|| Error::invalid("presentation time overflow"))?;
+        let mut f = Frame::new(i as u64, pts, d.rgb);
+        f.alpha = d.alpha.map(Arc::new);
+        Ok(f)
+    }
+}
+
+impl Iterator for ImageSequence {
+    type Item = Result<Frame>;
+    fn next(&mut self) -> Option<Result<Frame>> {
+        if self.failed || self.next >= self.files.len() {
+            return None;
+        }
+        let i = self.next;
+        self.next += 1;
+        let r = self.read(i);
+        self.failed = r.is_err();
+        Some(r)
+    }
+}
+
+impl Source for ImageSequence {
+    fn info(&self) -> &StreamInfo {
+        &self.info
+    }
+}
+
+/// A folder of PNG files `000001.png`, `000002.png`, ... as a [`Sink`].
+pub struct PngSequence {
+    dir: PathBuf,
+    size: (usize, usize),
+    written: u64,
+}
+
+impl PngSequence {
+    /// Creates the folder if needed.
+    pub fn create(dir: &Path, width: usize, height: usize) -> Result<Self> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        Ok(PngSequence {
+            dir: dir.to_path_buf(),
+            size: (width, height),
+            written: 0,
+        })
+    }
+
+    /// The path of the n-th (0-based) written frame.
+    pub fn frame_path(&self, n: u64) -> PathBuf {
+        self.dir.join(format!("{:06}.png", n + 1))
+    }
+}
+
+impl Sink for PngSequence {
+    fn write(&mut self, frame: &Frame) -> Result<()> {
+        if frame.size() != self.size {
+            return Err(Error::invalid(format!(
+                "frame {} is {}x{} but the output is {}x{}",
+                frame.index,
+                frame.width(),
+                frame.height(),
+                self.size.0,
+                self.size.1
+            )));
+        }
+        write_png(&self.frame_path(self.written), &frame.rgb)?;
+        self.written += 1;
+        Ok(())
+    }
+
+    fn finish(self: Box<Self>) -> Result<u64> {
+        Ok(self.written)
+    }
+}

@@ -1,0 +1,656 @@
+//! YUV4MPEG2 (y4m) reading and writing, and the YCbCr <-> RGB conversions.
+//!
+//! Takes a y4m byte stream (file or stdin) and gives [`Frame`]s whose RGB pixels are converted
+//! with the stream's matrix and range and whose original planes are kept ([`Frame::yuv`]);
+//! takes frames and writes a y4m stream, copying a frame's kept planes byte-exact when they
+//! match the output format and converting from RGB otherwise.
+//!
+//! Header: `YUV4MPEG2 W<w> H<h> F<n>:<d> [I<p|?>] [A<n>:<d>] [C<fmt>] [X<key>=<value>]...`.
+//! `W`, `H` and `F` are required; interlaced streams (`It`, `Ib`, `Im`) are refused. Chroma:
+//! `444`, `422`, `420jpeg` (also plain `420`, the default), `420mpeg2`, `420paldv`, `mono`, all
+//! 8-bit. Range from `XCOLORRANGE=FULL|LIMITED` (ffmpeg writes it), matrix from
+//! `XCOLORMATRIX=BT601|BT709` (brushflow's own tag), each overridable; defaults BT.601 and
+//! limited range.
+//!
+//! Conversion (ITU-R BT.601 / BT.709): `Y = Kr R + Kg G + Kb B`, `Cb = (B - Y) / (2 (1 - Kb))`,
+//! `Cr = (R - Y) / (2 (1 - Kr))`; limited range codes `16 + 219 Y`, `128 + 224 C`, full range
+//! `255 Y`, `128 + 255 C`. Chroma is upsampled bilinearly at its true siting (sample `i` of a
+//! half-resolution axis sits at luma position `2 i + s`, `s` = 0.5 centred, 0 co-sited, 1 for
+//! PAL-DV Cb) and downsampled with the matching box (`s` = 0.5) or [1 2 1] (integer `s`) filter.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use super::{Limits, Sink, SinkOptions, Source, SourceOptions, StreamInfo, TempFile};
+use crate::frame::{Chroma, Frame, Matrix, Range, Rational, YuvFormat, YuvPlanes};
+use crate::{Error, Result};
+
+/// A parsed y4m stream header.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Header {
+    /// Layout, matrix and range of every frame.
+    pub format: YuvFormat,
+    /// Frames per second.
+    pub rate: Rational,
+    /// Pixel aspect ratio, when stated and not `0:0`.
+    pub aspect: Option<(u64, u64)>,
+}
+
+/// Reads one `\n`-terminated line of at most `max` bytes (without the `\n`). `Ok(None)` at a
+/// clean end of stream (no byte read).
+fn read_line(r: &mut impl BufRead, max: usize, what: &str) -> Result<Option<Vec<u8>>> {
+    let mut line = Vec::new();
+    let n = r
+        .take(max as u64 + 1)
+        .read_until(b'\n', &mut line)
+        .map_err(|e| Error::io(what, e))?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if line.last() != Some(&b'\n') {
+        if line.len() > max {
+            return Err(Error::invalid(format!(
+                "{what}: y4m header line longer than {max} bytes (no newline found)"
+            )));
+        }
+        return Err(Error::invalid(format!(
+            "{what}: y4m stream ends inside a header line ({} bytes, no newline)",
+            line.len()
+        )));
+    }
+    line.pop();
+    Ok(Some(line))
+}
+
+fn parse_ratio(v: &str) -> Option<(u64, u64)> {
+    let (a, b) = v.split_once(':')?;
+    Some((a.parse().ok()?, b.parse().ok()?))
+}
+
+/// Parses a stream header line (without the newline). `matrix` / `range` override the tags.
+pub fn parse_header(
+    line: &[u8],
+    what: &str,
+    limits: &Limits,
+    matrix: Option<Matrix>,
+    range: Option<Range>,
+) -> Result<Header> {
+    let text = std::str::from_utf8(line)
+        .map_err(|_| Error::invalid(format!("{what}: y4m header is not ASCII text")))?;
+    let mut tokens = text.split(' ').filter(|t| !t.is_empty());
+    if tokens.next() != Some("YUV4MPEG2") {
+        let shown: String = text.chars().take(16).collect();
+        return Err(Error::invalid(format!(
+            "{what}: not a y4m stream (expected the signature `YUV4MPEG2`, found {shown:?})"
+        )));
+    }
+    let bad = |tag: &str| Error::invalid(format!("{what}: bad y4m header field `{tag}`"));
+    let (mut w, mut h, mut rate) = (None, None, None);
+    let mut aspect = None;
+    let mut chroma = Chroma::C420Jpeg;
+    let (mut tag_matrix, mut tag_range) = (None, None);
+    for tok in tokens {
+        let (key, val) = tok.split_at(1);
+        match key {
+            "W" => w = Some(val.parse::<usize>().map_err(|_| bad(tok))?),
+            "H" => h = Some(val.parse::<usize>().map_err(|_| bad(tok))?),
+            "F" => {
+                let (n, d) = parse_ratio(val).ok_or_else(|| bad(tok))?;
+                if n == 0 || d == 0 {
+                    return Err(Error::invalid(format!(
+                        "{what}: y4m frame rate `{tok}` is zero or undefined (expected F<num>:<den> with both > 0)"
+                    )));
+                }
+                rate = Some(Rational::new(n, d).ok_or_else(|| bad(tok))?);
+            }
+            "I" => match val {
+                "p" | "?" => {}
+                "t" | "b" | "m" => {
+                    return Err(Error::invalid(format!(
+                        "{what}: interlaced y4m (`{tok}`) is not supported; deinterlace first (e.g. ffmpeg -vf yadif)"
+                    )))
+                }
+                _ => return Err(bad(tok)),
+            },
+            "A" => {
+                let (n, d) = parse_ratio(val).ok_or_else(|| bad(tok))?;
+                aspect = (n != 0 && d != 0).then_some((n, d));
+            }
+            "C" => {
+                chroma = match val {
+                    "444" => Chroma::C444,
+                    "422" => Chroma::C422,
+                    "420" | "420jpeg" => Chroma::C420Jpeg,
+                    "420mpeg2" => Chroma::C420Mpeg2,
+                    "420paldv" => Chroma::C420PalDv,
+                    "mono" => Chroma::Mono,
+                    _ => {
+                        return Err(Error::invalid(format!(
+                            "{what}: unsupported y4m colour format `{tok}` (supported, 8-bit: C444, C422, C420jpeg, C420, C420mpeg2, C420paldv, Cmono)"
+                        )))
+                    }
+                }
+            }
+            "X" => {
+                if let Some((k, v)) = val.split_once('=') {
+                    match (k.to_ascii_uppercase().as_str(), v.to_ascii_uppercase().as_str()) {
+                        ("COLORRANGE", "FULL") => tag_range = Some(Range::Full),
+                        ("COLORRANGE", "LIMITED") => tag_range = Some(Range::Limited),
+                        ("COLORMATRIX", "BT709") => tag_matrix = Some(Matrix::Bt709),
+                        ("COLORMATRIX", "BT601") => tag_matrix = Some(Matrix::Bt601),
+                        _ => {}
+                    }
+                }
+            }
+            // Unknown tags are ignored, as the format asks of readers.
+            _ => {}
+        }
+    }
+    let missing = |f: &str| {
+        Error::invalid(format!(
+            "{what}: y4m header lacks the required field {f} (expected `YUV4MPEG2 W<width> H<height> F<num>:<den> ...`)"
+        ))
+    };
+    let width = w.ok_or_else(|| missing("W (width)"))?;
+    let height = h.ok_or_else(|| missing("H (height)"))?;
+    let rate = rate.ok_or_else(|| missing("F (frame rate)"))?;
+    limits.check(what, width, height)?;
+    Ok(Header {
+        format: YuvFormat {
+            width,
+            height,
+            chroma,
+            matrix: matrix.or(tag_matrix).unwrap_or_default(),
+            range: range.or(tag_range).unwrap_or_default(),
+        },
+        rate,
+        aspect,
+    })
+}
+
+/// The header line (with newline) for `header`.
+pub fn format_header(header: &Header) -> String {
+    let f = &header.format;
+    let mut s = format!(
+        "YUV4MPEG2 W{} H{} F{}:{} Ip",
+        f.width,
+        f.height,
+        header.rate.num(),
+        header.rate.den()
+    );
+    let (an, ad) = header.aspect.unwrap_or((1, 1));
+    s += &format!(" A{an}:{ad} C{}", f.chroma.y4m_tag());
+    s += match f.range {
+        Range::Limited => " XCOLORRANGE=LIMITED",
+        Range::Full => " XCOLORRANGE=FULL",
+    };
+    if f.matrix == Matrix::Bt709 {
+        s += " XCOLORMATRIX=BT709";
+    }
+    s.push('\n');
+    s
+}
+
+/// A y4m reader over any byte stream.
+pub struct Y4mReader<R: BufRead> {
+    reader: R,
+    header: Header,
+    what: String,
+    max_header: usize,
+    next_index: u64,
+    done: bool,
+}
+
+impl<R: BufRead> Y4mReader<R> {
+    /// Reads and checks the stream header; `what` names the stream in errors.
+    pub fn new(mut reader: R, what: &str, opts: &SourceOptions) -> Result<Self> {
+        let line =
+            read_line(&mut reader, opts.limits.max_header_bytes, what)?.ok_or_else(|| {
+                Error::invalid(format!("{what}: empty stream (expected a y4m header)"))
+            })?;
+        let header = parse_header(&line, what, &opts.limits, opts.matrix, opts.range)?;
+        Ok(Y4mReader {
+            reader,
+            header,
+            what: what.to_string(),
+            max_header: opts.limits.max_header_bytes,
+            next_index: 0,
+            done: false,
+        })
+    }
+
+    /// The stream header.
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// The next frame's planes, `Ok(None)` at the end of the stream.
+    pub fn read_planes(&mut self) -> Result<Option<YuvPlanes>> {
+        if self.done {
+            return Ok(None);
+        }
+        let n = self.next_index;
+        let r = self.read_planes_inner(n);
+        match &r {
+            Ok(Some(_)) => self.next_index += 1,
+            _ => self.done = true,
+        }
+        r
+    }
+
+    fn read_planes_inner(&mut self, n: u64) -> Result<Option<YuvPlanes>> {
+        let what = format!("{}: frame {n} (0-based)", self.what);
+        let Some(line) = read_line(&mut self.reader, self.max_header, &what)? else {
+            return Ok(None);
+        };
+        if !line.starts_with(b"FRAME") || line.get(5).is_some_and(|&c| c != b' ') {
+            let shown: String = String::from_utf8_lossy(&line).chars().take(16).collect();
+            return Err(Error::invalid(format!(
+                "{what}: expected a `FRAME` marker, found {shown:?}"
+            )));
+        }
+        let fmt = self.header.format;
+        let size = fmt.chroma.frame_bytes(fmt.width, fmt.height);
+        // Grow with the data actually present: a lying header cannot force a huge allocation.
+        let mut data = Vec::with_capacity(size.min(1 << 22));
+        (&mut self.reader)
+            .take(size as u64)
+            .read_to_end(&mut data)
+            .map_err(|e| Error::io(&self.what, e))?;
+        if data.len() < size {
+            return Err(Error::invalid(format!(
+                "{what}: truncated y4m frame ({} of {size} bytes); frames before it were delivered",
+                data.len()
+            )));
+        }
+        Ok(Some(YuvPlanes { format: fmt, data }))
+    }
+}
+
+/// A y4m [`Source`] (file or stdin).
+pub struct Y4mSource {
+    reader: Y4mReader<Box<dyn BufRead + Send>>,
+    info: StreamInfo,
+}
+
+impl Y4mSource {
+    /// Opens a y4m file.
+    pub fn open(path: &Path, opts: &SourceOptions) -> Result<Self> {
+        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let len = file.metadata().map(|m| m.len()).ok();
+        let mut s = Self::from_reader(
+            Box::new(BufReader::with_capacity(1 << 20, file)),
+            &path.display().to_string(),
+            opts,
+        )?;
+        if let Some(len) = len {
+            let f = s.reader.header.format;
+            let per = f.chroma.frame_bytes(f.width, f.height) as u64 + 6;
+            s.info.frames = Some(len / per);
+        }
+        Ok(s)
+    }
+
+    /// Reads y4m from stdin.
+    pub fn stdin(opts: &SourceOptions) -> Result<Self> {
+        let stdin = std::io::stdin();
+        Self::from_reader(
+            Box::new(BufReader::with_capacity(1 << 20, stdin)),
+            "stdin",
+            opts,
+        )
+    }
+
+    /// Reads y4m from any reader.
+    pub fn from_reader(
+        reader: Box<dyn BufRead + Send>,
+        what: &str,
+        opts: &SourceOptions,
+    ) -> Result<Self> {
+        let reader = Y4mReader::new(reader, what, opts)?;
+        let h = reader.header().clone();
+        let info = StreamInfo {
+            width: h.format.width,
+            height: h.format.height,
+            rate: h.rate,
+            aspect: h.aspect,
+            yuv: Some(h.format),
+            frames: None,
+            name: what.to_string(),
+        };
+        Ok(Y4mSource { reader, info })
+    }
+}
+
+impl Iterator for Y4mSource {
+    type Item = Result<Frame>;
+    fn next(&mut self) -> Option<Result<Frame>> {
+        let index = self.reader.next_index;
+        match self.reader.read_planes() {
+            Ok(None) => None,
+            Err(e) => Some(Err(e)),
+            Ok(Some(planes)) => {
+                let rgb = yuv_to_rgb(&planes);
+                let pts = match Rational::from_int(index).checked_div(self.info.rate) {
+                    Some(p) => p,
+                    None => return Some(Err(Error::invalid("presentation time overflow"))),
+                };
+                let mut f = Frame::new(index, pts, rgb);
+                f.yuv = Some(Arc::new(planes));
+                Some(Ok(f))
+            }
+        }
+    }
+}
+
+impl Source for Y4mSource {
+    fn info(&self) -> &StreamInfo {
+        &self.info
+    }
+}
+
+/// Writes a y4m stream.
+pub struct Y4mWriter<W: Write> {
+    writer: W,
+    format: YuvFormat,
+    frames: u64,
+}
+
+impl<W: Write> Y4mWriter<W> {
+    /// Writes the stream header.
+    pub fn new(mut writer: W, header: &Header) -> std::io::Result<Self> {
+        writer.write_all(format_header(header).as_bytes())?;
+        Ok(Y4mWriter {
+            writer,
+            format: header.format,
+            frames: 0,
+        })
+    }
+
+    /// Writes one frame: its kept planes when they have this stream's exact format, else the
+    /// conversion of its RGB pixels.
+    pub fn write_frame(&mut self, frame: &Frame) -> Result<()> {
+        if frame.size() != (self.format.width, self.format.height) {
+            return Err(Error::invalid(format!(
+                "frame {} is {}x{} but the y4m stream is {}x{}",
+                frame.index,
+                frame.width(),
+                frame.height(),
+                self.format.width,
+                self.format.height
+            )));
+        }
+        let converted;
+        let planes = match &frame.yuv {
+            Some(p) if p.format == self.format => p.as_ref(),
+            _ => {
+                converted = rgb_to_yuv(&frame.rgb, self.format);
+                &converted
+            }
+        };
+        self.write_planes(planes)
+            .map_err(|e| Error::io("y4m output", e))
+    }
+
+    /// Writes one frame's planes (their format must be the stream's).
+    pub fn write_planes(&mut self, planes: &YuvPlanes) -> std::io::Result<()> {
+        debug_assert_eq!(planes.format, self.format);
+        self.writer.write_all(b"FRAME\n")?;
+        self.writer.write_all(&planes.data)?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Flushes and returns the writer.
+    pub fn into_inner(mut self) -> std::io::Result<W> {
+        self.writer.flush()?;
+        Ok(self.writer)
+    }
+}
+
+/// A y4m [`Sink`]: a file (temporary name, renamed on finish) or stdout.
+pub struct Y4mSink {
+    writer: Option<Y4mWriter<Box<dyn Write + Send>>>,
+    temp: Option<TempFile>,
+    name: PathBuf,
+}
+
+impl Y4mSink {
+    fn header(format: YuvFormat, opts: &SinkOptions) -> Header {
+        Header {
+            format,
+            rate: opts.rate,
+            aspect: opts.aspect,
+        }
+    }
+
+    /// A y4m file at `path`, written as `.<name>.partial.y4m` until finished.
+    pub fn create(path: &Path, format: YuvFormat, opts: &SinkOptions) -> Result<Self> {
+        super::ensure_parent(path)?;
+        let temp = TempFile::for_dest(path);
+        let file = File::create(temp.path()).map_err(|e| Error::io(temp.path(), e))?;
+        let w: Box<dyn Write + Send> = Box::new(BufWriter::with_capacity(1 << 20, file));
+        let writer =
+            Y4mWriter::new(w, &Self::header(format, opts)).map_err(|e| Error::io(path, e))?;
+        Ok(Y4mSink {
+            writer: Some(writer),
+            temp: Some(temp),
+            name: path.to_path_buf(),
+        })
+    }
+
+    /// y4m on stdout.
+    pub fn stdout(format: YuvFormat, opts: &SinkOptions) -> Result<Self> {
+        let w: Box<dyn Write + Send> =
+            Box::new(BufWriter::with_capacity(1 << 20, std::io::stdout()));
+        let writer =
+            Y4mWriter::new(w, &Self::header(format, opts)).map_err(|e| Error::io("stdout", e))?;
+        Ok(Y4mSink {
+            writer: Some(writer),
+            temp: None,
+            name: PathBuf::from("stdout"),
+        })
+    }
+}
+
+impl Sink for Y4mSink {
+    fn write(&mut self, frame: &Frame) -> Result<()> {
+        let w = self.writer.as_mut().expect("writer present until finish");
+        w.write_frame(frame).map_err(|e| match e {
+            Error::Io { source, .. } => Error::io(&self.name, source),
+            other => other,
+        })
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<u64> {
+        let w = self.writer.take().expect("writer present until finish");
+        let frames = w.frames;
+        let inner = w.into_inner().map_err(|e| Error::io(&self.name, e))?;
+        drop(inner);
+        if let Some(t) = self.temp.take() {
+            t.commit()?;
+        }
+        Ok(frames)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Colour conversion
+// ---------------------------------------------------------------------------------------------
+
+/// Siting offset `s` of chroma sample `i` at luma position `2 i + s` along one half-resolution
+/// axis; `None` for a full-resolution axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Siting {
+    Full,
+    Half(f32),
+}
+
+/// (horizontal, vertical Cb, vertical Cr) siting of a layout.
+fn sitings(chroma: Chroma) -> (Siting, Siting, Siting) {
+    use Siting::*;
+    match chroma {
+        Chroma::C444 | Chroma::Mono => (Full, Full, Full),
+        Chroma::C422 => (Half(0.0), Full, Full),
+        Chroma::C420Jpeg => (Half(0.5), Half(0.5), Half(0.5)),
+        Chroma::C420Mpeg2 => (Half(0.0), Half(0.5), Half(0.5)),
+        Chroma::C420PalDv => (Half(0.0), Half(1.0), Half(0.0)),
+    }
+}
+
+/// Per luma position: (first chroma index, second chroma index, weight of the second).
+fn upsample_taps(n: usize, cn: usize, s: Siting) -> Vec<(usize, usize, f32)> {
+    (0..n)
+        .map(|x| match s {
+            Siting::Full => (x, x, 0.0),
+            Siting::Half(off) => {
+                let c = ((x as f32 - off) / 2.0).clamp(0.0, (cn - 1) as f32);
+                let i0 = c.floor() as usize;
+                let i1 = (i0 + 1).min(cn - 1);
+                (i0, i1, c - i0 as f32)
+            }
+        })
+        .collect()
+}
+
+/// Per chroma position: luma taps with weights (normalised, clamped at the edges).
+fn downsample_taps(n: usize, cn: usize, s: Siting) -> Vec<Vec<(usize, f32)>> {
+    (0..cn)
+        .map(|i| match s {
+            Siting::Full => vec![(i, 1.0)],
+            Siting::Half(off) if off == 0.5 => {
+                let a = 2 * i;
+                let b = (2 * i + 1).min(n - 1);
+                vec![(a, 0.5), (b, 0.5)]
+            }
+            Siting::Half(off) => {
+                let c = 2 * i + off as usize;
+                let c = c.min(n - 1);
+                let l = c.saturating_sub(1);
+                let r = (c + 1).min(n - 1);
+                vec![(l, 0.25), (c, 0.5), (r, 0.25)]
+            }
+        })
+        .collect()
+}
+
+fn upsample_plane(
+    plane: &[u8],
+    cw: usize,
+    ch: usize,
+    w: usize,
+    h: usize,
+    sx: Siting,
+    sy: Siting,
+) -> Vec<f32> {
+    let tx = upsample_taps(w, cw, sx);
+    let ty = upsample_taps(h, ch, sy);
+    let mut out = vec![0f32; w * h];
+    for (y, &(y0, y1, wy)) in ty.iter().enumerate() {
+        let r0 = &plane[y0 * cw..(y0 + 1) * cw];
+        let r1 = &plane[y1 * cw..(y1 + 1) * cw];
+        let row = &mut out[y * w..(y + 1) * w];
+        for (o, &(x0, x1, wx)) in row.iter_mut().zip(&tx) {
+            let a = r0[x0] as f32 * (1.0 - wx) + r0[x1] as f32 * wx;
+            let b = r1[x0] as f32 * (1.0 - wx) + r1[x1] as f32 * wx;
+            *o = a * (1.0 - wy) + b * wy;
+        }
+    }
+    out
+}
+
+fn range_scale(range: Range) -> (f32, f32, f32) {
+    // (luma offset, luma span, chroma span) in 8-bit codes.
+    match range {
+        Range::Limited => (16.0, 219.0, 224.0),
+        Range::Full => (0.0, 255.0, 255.0),
+    }
+}
+
+#[inline]
+fn code(v: f32) -> u8 {
+    (v + 0.5).clamp(0.0, 255.0) as u8
+}
+
+/// Converts YUV planes to 8-bit RGB (bilinear chroma upsampling at the layout's siting).
+pub fn yuv_to_rgb(p: &YuvPlanes) -> image::RgbImage {
+    let f = p.format;
+    let (w, h) = (f.width, f.height);
+    let (kr, kb) = f.matrix.coefficients();
+    let kg = 1.0 - kr - kb;
+    let (yo, ys, cs) = range_scale(f.range);
+    let mut out = vec![0u8; w * h * 3];
+    let yplane = p.y();
+    if f.chroma == Chroma::Mono {
+        for (o, &y) in out.chunks_exact_mut(3).zip(yplane) {
+            let v = code((y as f32 - yo) / ys * 255.0);
+            o.copy_from_slice(&[v, v, v]);
+        }
+        return image::RgbImage::from_raw(w as u32, h as u32, out).expect("size matches");
+    }
+    let (cw, ch) = f.chroma.chroma_size(w, h);
+    let (sx, sy_cb, sy_cr) = sitings(f.chroma);
+    let cb = upsample_plane(p.cb(), cw, ch, w, h, sx, sy_cb);
+    let cr = upsample_plane(p.cr(), cw, ch, w, h, sx, sy_cr);
+    for i in 0..w * h {
+        let yn = (yplane[i] as f32 - yo) / ys;
+        let cbn = (cb[i] - 128.0) / cs;
+        let crn = (cr[i] - 128.0) / cs;
+        let r = yn + 2.0 * (1.0 - kr) * crn;
+        let b = yn + 2.0 * (1.0 - kb) * cbn;
+        let g = (yn - kr * r - kb * b) / kg;
+        out[3 * i] = code(r * 255.0);
+        out[3 * i + 1] = code(g * 255.0);
+        out[3 * i + 2] = code(b * 255.0);
+    }
+    image::RgbImage::from_raw(w as u32, h as u32, out).expect("size matches")
+}
+
+/// Converts 8-bit RGB to YUV planes of `format` (its width and height must be the image's).
+pub fn rgb_to_yuv(img: &image::RgbImage, format: YuvFormat) -> YuvPlanes {
+    let (w, h) = (format.width, format.height);
+    assert_eq!((img.width() as usize, img.height() as usize), (w, h));
+    let (kr, kb) = format.matrix.coefficients();
+    let kg = 1.0 - kr - kb;
+    let (yo, ys, cs) = range_scale(format.range);
+    let n = w * h;
+    let (cw, ch) = format.chroma.chroma_size(w, h);
+    let mut data = vec![0u8; format.chroma.frame_bytes(w, h)];
+    let mut cbf = vec![0f32; if format.chroma == Chroma::Mono { 0 } else { n }];
+    let mut crf = cbf.clone();
+    for (i, px) in img.as_raw().chunks_exact(3).enumerate() {
+        let (r, g, b) = (
+            px[0] as f32 / 255.0,
+            px[1] as f32 / 255.0,
+            px[2] as f32 / 255.0,
+        );
+        let y = kr * r + kg * g + kb * b;
+        data[i] = code(yo + ys * y);
+        if !cbf.is_empty() {
+            cbf[i] = (b - y) / (2.0 * (1.0 - kb));
+            crf[i] = (r - y) / (2.0 * (1.0 - kr));
+        }
+    }
+    if format.chroma != Chroma::Mono {
+        let (sx, sy_cb, sy_cr) = sitings(format.chroma);
+        let tx = downsample_taps(w, cw, sx);
+        for (plane, full, sy) in [(0usize, &cbf, sy_cb), (1, &crf, sy_cr)] {
+            let ty = downsample_taps(h, ch, sy);
+            let base = n + plane * cw * ch;
+            for (cy, ytaps) in ty.iter().enumerate() {
+                for (cx, xtaps) in tx.iter().enumerate() {
+                    let mut acc = 0.0;
+                    for &(yy, wy) in ytaps {
+                        for &(xx, wx) in xtaps {
+                            acc += wy * wx * full[yy * w + xx];
+                        }
+                    }
+                    data[base + cy * cw + cx] = code(128.0 + cs * acc);
+                }
+            }
+        }
+    }
+    YuvPlanes { format, data }
+}
