@@ -245,9 +245,15 @@ pub struct PngSequence {
 }
 
 impl PngSequence {
-    /// Creates the folder if needed.
+    /// A sink writing into `dir` (created with the first frame, so a run that fails before
+    /// any output leaves nothing behind).
     pub fn create(dir: &Path, width: usize, height: usize) -> Result<Self> {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        if dir.exists() && !dir.is_dir() {
+            return Err(Error::invalid(format!(
+                "{}: exists and is not a folder (PNG output needs a folder)",
+                dir.display()
+            )));
+        }
         Ok(PngSequence {
             dir: dir.to_path_buf(),
             size: (width, height),
@@ -272,6 +278,9 @@ impl Sink for PngSequence {
                 self.size.0,
                 self.size.1
             )));
+        }
+        if self.written == 0 {
+            std::fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
         }
         write_png(&self.frame_path(self.written), &frame.rgb)?;
         self.written += 1;

@@ -241,6 +241,14 @@ fn flow_stage(
         let cur = match item {
             Ok(a) => a,
             Err(e) => {
+                // Deliver everything before the error: the last good frame ends its stream.
+                if let Some(p) = prev.take() {
+                    if let Some(slot) = planner.last(p.key.pts) {
+                        if !send(Ok(Work::Pass(as_output(&p.frame, &slot)))) {
+                            return;
+                        }
+                    }
+                }
                 send(Err(e));
                 return;
             }
