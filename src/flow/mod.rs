@@ -1,4 +1,300 @@
-//! Stage [B]: dense optical flow (DIS-style), occlusion, motion-boundary and motion-heatmap masks.
+//! Stage [B]: dense optical flow, occlusion, motion-boundary and motion-heatmap masks.
+//!
+//! Takes two BT.601 luma images in [0, 1] ([`crate::frame::luma`]) and gives dense flow fields:
+//! [`estimate_flow`] for one direction, [`bidirectional`] for V01 and V10 with their masks
+//! (section II.C of the paper): the forward-backward occlusion mask (error > 2 px) with a soft
+//! confidence, the motion-boundary confidence `M_edge = exp(-|grad V| / sigma_v)`, the motion
+//! heatmap `M_high_motion = 1 / (1 + exp(-k (|V| - tau)))` (eq. 21, tau = 5, k = 2) and the static
+//! mask `M_static = 1 - |V| / max|V|` (used by eqs. 18-19).
+//!
+//! The estimator follows Dense Inverse Search (Kroeger et al., ECCV 2016), written here from the
+//! paper: a 2x2-area image pyramid; at each scale from coarse to fine, inverse compositional
+//! Gauss-Newton on mean-normalized patches laid on a stride (initialized from the coarser scale,
+//! with spatial propagation between neighbours), densification by weighted patch averaging, and
+//! variational refinement (brightness and gradient constancy, robust smoothness; SOR). Work stops
+//! at `finest_scale` and the flow is upsampled (optionally refined once more at full size).
+//! Options and presets: [`FlowOptions`]. Also: Middlebury `.flo` I/O ([`FlowField`]), colour-wheel
+//! visualization ([`flow_to_color`]), backward warping ([`backward_warp_bilinear`]) and the CLI
+//! entry ([`cli::run_flow_cli`]).
 
+pub mod cli;
 mod field;
+mod masks;
+mod options;
+mod patch;
+mod plane;
+mod variational;
+mod viz;
+mod warp;
+
 pub use field::FlowField;
+pub use masks::{compute_masks, FlowMasks};
+pub use options::{FlowOptions, MaskOptions, Quality};
+pub use viz::flow_to_color;
+pub use warp::{backward_warp_bilinear, backward_warp_bilinear_rgb, reference_backward_warp};
+
+use crate::error::{Error, Result};
+use crate::frame::GrayF32;
+use patch::{Grid, LevelImages};
+use plane::{Padded, Plane};
+use variational::VarParams;
+
+/// Intensities are scaled from [0, 1] to this range internally (see [`FlowOptions`]).
+const INTENSITY_SCALE: f32 = 255.0;
+
+/// Both flows of a pair and the masks of each direction.
+#[derive(Clone, Debug)]
+pub struct FlowPair {
+    /// V01: frame 0 -> frame 1, defined on frame 0's pixels.
+    pub forward: FlowField,
+    /// V10: frame 1 -> frame 0, defined on frame 1's pixels.
+    pub backward: FlowField,
+    /// Masks of V01 (on frame 0's pixels).
+    pub forward_masks: FlowMasks,
+    /// Masks of V10 (on frame 1's pixels).
+    pub backward_masks: FlowMasks,
+}
+
+/// The scales a run uses: patch search from `coarsest` down to `finest`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Scales {
+    finest: usize,
+    coarsest: usize,
+}
+
+fn scales_for(w: usize, h: usize, o: &FlowOptions) -> Result<Scales> {
+    let p = o.patch_size;
+    if w < p || h < p {
+        return Err(Error::invalid(format!(
+            "flow: image {w}x{h} is smaller than the patch size {p} (expected at least {p}x{p})"
+        )));
+    }
+    // Largest scale whose image still holds a patch in both directions.
+    let mut smax = 0;
+    while (w >> (smax + 1)) >= p && (h >> (smax + 1)) >= p && smax < 12 {
+        smax += 1;
+    }
+    let finest = o.finest_scale.min(smax);
+    let auto = {
+        // Coarsest side about 4 patches long.
+        let r = w.max(h) as f32 / (4 * p) as f32;
+        if r > 1.0 {
+            (r.log2() + 0.5).floor() as usize
+        } else {
+            0
+        }
+    };
+    let coarsest = o.coarsest_scale.unwrap_or(auto).clamp(finest, smax);
+    Ok(Scales { finest, coarsest })
+}
+
+/// One image's pyramid with what both roles (reference and target) need.
+struct Prepared {
+    levels: Vec<Plane>,
+    /// Sobel gradients, `grads[s]` for scales `finest..=coarsest` (empty planes elsewhere).
+    grads: Vec<(Plane, Plane)>,
+    /// Padded copies for sampling as a target, same indexing.
+    padded: Vec<Padded>,
+}
+
+fn prepare(img: &GrayF32, sc: Scales, p: usize) -> Prepared {
+    let levels = plane::pyramid(Plane::from_array(img, INTENSITY_SCALE), sc.coarsest);
+    let mut grads = Vec::with_capacity(levels.len());
+    let mut padded = Vec::with_capacity(levels.len());
+    for (s, l) in levels.iter().enumerate() {
+        if s >= sc.finest {
+            grads.push(plane::sobel(l));
+            padded.push(Padded::new(l, p + 2));
+        } else {
+            grads.push((Plane::zeros(0, 0), Plane::zeros(0, 0)));
+            padded.push(Padded {
+                w: 0,
+                h: 0,
+                pad: 0,
+                stride: 0,
+                data: Vec::new(),
+            });
+        }
+    }
+    Prepared {
+        levels,
+        grads,
+        padded,
+    }
+}
+
+fn check_image(name: &str, img: &GrayF32) -> Result<()> {
+    if img.iter().any(|v| !v.is_finite()) {
+        return Err(Error::invalid(format!(
+            "flow: image {name} has non-finite values (expected luma in [0, 1])"
+        )));
+    }
+    Ok(())
+}
+
+fn check_pair(a: &GrayF32, b: &GrayF32) -> Result<()> {
+    if a.dim() != b.dim() {
+        return Err(Error::invalid(format!(
+            "flow: frames differ in size ({}x{} vs {}x{})",
+            a.ncols(),
+            a.nrows(),
+            b.ncols(),
+            b.nrows()
+        )));
+    }
+    check_image("A", a)?;
+    check_image("B", b)
+}
+
+/// One direction: flow from `a` (reference) to `b` (target), at full resolution.
+fn run_direction(
+    a: &Prepared,
+    b: &Prepared,
+    sc: Scales,
+    o: &FlowOptions,
+    init: Option<&FlowField>,
+) -> FlowField {
+    let p = o.patch_size;
+    let var = VarParams {
+        alpha: o.alpha,
+        delta: o.delta,
+        gamma: o.gamma,
+        outer: o.var_iterations,
+        inner: o.sor_iterations,
+        omega: o.sor_omega,
+    };
+    let top = &a.levels[sc.coarsest];
+    let (mut fu, mut fv) = match init {
+        Some(fl) => {
+            let f = 1.0 / (1u32 << sc.coarsest) as f32;
+            let iu = Plane::from_array(&fl.u, 1.0);
+            let iv = Plane::from_array(&fl.v, 1.0);
+            (
+                plane::downsample_flow(&iu, top.w, top.h, f),
+                plane::downsample_flow(&iv, top.w, top.h, f),
+            )
+        }
+        None => (Plane::zeros(top.w, top.h), Plane::zeros(top.w, top.h)),
+    };
+    for s in (sc.finest..=sc.coarsest).rev() {
+        let (i0, i1) = (&a.levels[s], &b.levels[s]);
+        if fu.w != i0.w || fu.h != i0.h {
+            fu = plane::upsample_flow(&fu, i0.w, i0.h, 2.0);
+            fv = plane::upsample_flow(&fv, i0.w, i0.h, 2.0);
+        }
+        let grid = Grid::new(i0.w, i0.h, p, o.patch_stride);
+        let mut start = Vec::with_capacity(grid.len());
+        for &y0 in &grid.ys {
+            for &x0 in &grid.xs {
+                let k = (y0 + p / 2) * i0.w + x0 + p / 2;
+                start.push([fu.data[k], fv.data[k]]);
+            }
+        }
+        let lv = LevelImages {
+            i0,
+            gx: &a.grads[s].0,
+            gy: &a.grads[s].1,
+            i1: &b.padded[s],
+        };
+        let found = patch::search_level(&lv, &grid, &start, o.gd_iterations, o.spatial_propagation);
+        patch::densify(i0, &b.padded[s], &grid, &found, &mut fu, &mut fv);
+        variational::refine(i0, i1, &mut fu, &mut fv, &var);
+    }
+    for s in (0..sc.finest).rev() {
+        let l = &a.levels[s];
+        fu = plane::upsample_flow(&fu, l.w, l.h, 2.0);
+        fv = plane::upsample_flow(&fv, l.w, l.h, 2.0);
+    }
+    if sc.finest > 0 && o.full_res_iterations > 0 {
+        let full = VarParams {
+            outer: o.full_res_iterations,
+            ..var
+        };
+        variational::refine(&a.levels[0], &b.levels[0], &mut fu, &mut fv, &full);
+    }
+    FlowField {
+        u: fu.to_array(),
+        v: fv.to_array(),
+    }
+}
+
+fn check_init(a: &GrayF32, init: Option<&FlowField>) -> Result<()> {
+    if let Some(f) = init {
+        if f.u.dim() != a.dim() || f.v.dim() != a.dim() {
+            return Err(Error::invalid(format!(
+                "flow: initial flow is {}x{} but the frames are {}x{}",
+                f.width(),
+                f.height(),
+                a.ncols(),
+                a.nrows()
+            )));
+        }
+        if f.u.iter().chain(f.v.iter()).any(|v| !v.is_finite()) {
+            return Err(Error::invalid("flow: initial flow has non-finite values"));
+        }
+    }
+    Ok(())
+}
+
+/// Dense flow from `a` to `b`: pixel (x, y) of `a` matches (x + u, y + v) of `b`.
+///
+/// `a`, `b` are BT.601 luma in [0, 1] of the same size, at least `patch_size` pixels in each
+/// direction. `init` (same size; e.g. the previous pair's flow in a stream) replaces the zero
+/// start at the coarsest scale. Errors on invalid options, mismatched sizes, non-finite values
+/// or images smaller than a patch.
+pub fn estimate_flow(
+    a: &GrayF32,
+    b: &GrayF32,
+    opts: &FlowOptions,
+    init: Option<&FlowField>,
+) -> Result<FlowField> {
+    opts.validate()?;
+    check_pair(a, b)?;
+    check_init(a, init)?;
+    let sc = scales_for(a.ncols(), a.nrows(), opts)?;
+    let (pa, pb) = rayon::join(
+        || prepare(a, sc, opts.patch_size),
+        || prepare(b, sc, opts.patch_size),
+    );
+    Ok(run_direction(&pa, &pb, sc, opts, init))
+}
+
+/// Both flows of a pair (V01 and V10, computed in parallel on shared pyramids) and the masks of
+/// each direction with default [`MaskOptions`].
+pub fn bidirectional(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> {
+    bidirectional_with(a, b, opts, &MaskOptions::default())
+}
+
+/// [`bidirectional`] with explicit mask options.
+pub fn bidirectional_with(
+    a: &GrayF32,
+    b: &GrayF32,
+    opts: &FlowOptions,
+    mopts: &MaskOptions,
+) -> Result<FlowPair> {
+    opts.validate()?;
+    mopts.validate()?;
+    check_pair(a, b)?;
+    let sc = scales_for(a.ncols(), a.nrows(), opts)?;
+    let (pa, pb) = rayon::join(
+        || prepare(a, sc, opts.patch_size),
+        || prepare(b, sc, opts.patch_size),
+    );
+    let (forward, backward) = rayon::join(
+        || run_direction(&pa, &pb, sc, opts, None),
+        || run_direction(&pb, &pa, sc, opts, None),
+    );
+    let (forward_masks, backward_masks) = rayon::join(
+        || masks::compute_masks_unchecked(&forward, &backward, mopts),
+        || masks::compute_masks_unchecked(&backward, &forward, mopts),
+    );
+    Ok(FlowPair {
+        forward,
+        backward,
+        forward_masks,
+        backward_masks,
+    })
+}
+
+#[cfg(test)]
+mod tests;

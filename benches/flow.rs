@@ -1,0 +1,84 @@
+//! Criterion bench of the flow stage: `bidirectional` (V01, V10 and all masks) and one-direction
+//! `estimate_flow` per preset at 640x360 (Sintel alley_1) and 1280x720 (Big Buck Bunny HD), then
+//! OpenCV DIS FAST / MEDIUM timed in the same run by `benches/peers/dis_compare.py --time-only`
+//! (2 threads, as `RAYON_NUM_THREADS` defaults to the 2 cores here). Skips when ../shared is
+//! absent. Run: `cargo bench --bench flow`.
+
+use brushflow::flow::{bidirectional, estimate_flow, FlowOptions};
+use brushflow::frame::{luma, rgb8_to_f32, GrayF32};
+use criterion::{criterion_group, Criterion};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+fn dev() -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/dev");
+    p.is_dir().then_some(p)
+}
+
+fn load(p: &Path) -> GrayF32 {
+    luma(&rgb8_to_f32(&image::open(p).expect("dev frame").to_rgb8()))
+}
+
+fn bench_flow(c: &mut Criterion) {
+    let Some(dev) = dev() else {
+        eprintln!("SKIP: ../shared/data/dev not found; flow bench skipped");
+        return;
+    };
+    let pairs = [
+        (
+            "640x360",
+            dev.join("triplets/anim_sintel_alley1_final_f0001"),
+        ),
+        ("1280x720", dev.join("triplets/anim_bbb_hd_f0033")),
+    ];
+    for (size, d) in &pairs {
+        let a = load(&d.join("frame1.png"));
+        let b = load(&d.join("frame2.png"));
+        let mut g = c.benchmark_group(format!("flow_{size}"));
+        g.sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(2));
+        for q in ["fast", "balanced", "best"] {
+            let o = FlowOptions::from_name(q).unwrap();
+            g.bench_function(format!("bidirectional_{q}"), |bch| {
+                bch.iter(|| bidirectional(&a, &b, &o).unwrap())
+            });
+            g.bench_function(format!("one_direction_{q}"), |bch| {
+                bch.iter(|| estimate_flow(&a, &b, &o, None).unwrap())
+            });
+        }
+        g.finish();
+    }
+}
+
+fn opencv_peer() {
+    let Some(dev) = dev() else { return };
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/peers/dis_compare.py");
+    let threads = rayon::current_num_threads().to_string();
+    match std::process::Command::new("python3")
+        .arg(&script)
+        .args(["--time-only", "--threads", &threads, "--dev"])
+        .arg(&dev)
+        .output()
+    {
+        Ok(out) if out.status.success() => {
+            println!(
+                "OpenCV DIS peer, same run, {threads} threads: {}",
+                String::from_utf8_lossy(&out.stdout).trim()
+            );
+        }
+        Ok(out) => eprintln!(
+            "OpenCV peer timing failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ),
+        Err(e) => eprintln!("OpenCV peer timing not run (python3: {e})"),
+    }
+}
+
+criterion_group!(benches, bench_flow);
+
+fn main() {
+    benches();
+    opencv_peer();
+    Criterion::default().configure_from_args().final_summary();
+}

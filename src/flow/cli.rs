@@ -1,0 +1,109 @@
+//! `brushflow flow A.png B.png --output AB.flo [--quality balanced] [--viz AB.png]
+//! [--backward BA.flo] [--masks DIR]`: the flow stage as a command. [`FlowArgs`] is the clap
+//! argument struct; [`run_flow_cli`] does the work (the binary only parses and calls it).
+
+use super::{bidirectional, estimate_flow, flow_to_color, FlowField, FlowMasks, FlowOptions};
+use crate::error::{Error, Result};
+use crate::frame::{luma, rgb8_to_f32, GrayF32};
+use ndarray::Array2;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `brushflow flow`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct FlowArgs {
+    /// First frame (any format the `image` crate reads).
+    pub a: PathBuf,
+    /// Second frame, same size.
+    pub b: PathBuf,
+    /// Output `.flo` of the flow A -> B.
+    #[arg(long, short)]
+    pub output: PathBuf,
+    /// Quality preset: fast, balanced or best.
+    #[arg(long, default_value = "balanced")]
+    pub quality: String,
+    /// Also write a colour-wheel PNG of the flow A -> B.
+    #[arg(long)]
+    pub viz: Option<PathBuf>,
+    /// Also write the backward flow B -> A as `.flo`.
+    #[arg(long)]
+    pub backward: Option<PathBuf>,
+    /// Write the masks of both directions as 8-bit PNGs into this folder (created if needed):
+    /// `{fwd,bwd}_{occlusion,occlusion_confidence,edge,high_motion,static}.png`.
+    #[arg(long)]
+    pub masks: Option<PathBuf>,
+}
+
+fn load_luma(path: &Path) -> Result<GrayF32> {
+    let img = image::open(path)
+        .map_err(|e| Error::invalid(format!("{}: cannot read image: {e}", path.display())))?;
+    Ok(luma(&rgb8_to_f32(&img.to_rgb8())))
+}
+
+fn save_png(img: &image::GrayImage, path: &Path) -> Result<()> {
+    img.save(path)
+        .map_err(|e| Error::invalid(format!("{}: cannot write PNG: {e}", path.display())))
+}
+
+fn to_gray(a: &Array2<f32>) -> image::GrayImage {
+    let (h, w) = a.dim();
+    image::GrayImage::from_fn(w as u32, h as u32, |x, y| {
+        image::Luma([crate::frame::quantize(a[[y as usize, x as usize]])])
+    })
+}
+
+fn write_masks(dir: &Path, tag: &str, m: &FlowMasks) -> Result<()> {
+    let occ = m.occlusion.mapv(|o| if o { 1.0 } else { 0.0 });
+    for (name, a) in [
+        ("occlusion", &occ),
+        ("occlusion_confidence", &m.occlusion_confidence),
+        ("edge", &m.edge),
+        ("high_motion", &m.high_motion),
+        ("static", &m.static_region),
+    ] {
+        save_png(&to_gray(a), &dir.join(format!("{tag}_{name}.png")))?;
+    }
+    Ok(())
+}
+
+/// Runs `brushflow flow`: reads A and B, estimates the flow with the chosen preset and writes
+/// the requested outputs. Errors name the offending file or option.
+pub fn run_flow_cli(args: &FlowArgs) -> Result<()> {
+    let opts = FlowOptions::from_name(&args.quality)?;
+    let a = load_luma(&args.a)?;
+    let b = load_luma(&args.b)?;
+    if a.dim() != b.dim() {
+        return Err(Error::invalid(format!(
+            "{} is {}x{} but {} is {}x{} (expected the same size)",
+            args.a.display(),
+            a.ncols(),
+            a.nrows(),
+            args.b.display(),
+            b.ncols(),
+            b.nrows()
+        )));
+    }
+    let forward: FlowField = if args.backward.is_some() || args.masks.is_some() {
+        let pair = bidirectional(&a, &b, &opts)?;
+        if let Some(p) = &args.backward {
+            pair.backward.write_flo(p)?;
+        }
+        if let Some(dir) = &args.masks {
+            std::fs::create_dir_all(dir).map_err(|e| Error::Io {
+                path: dir.clone(),
+                source: e,
+            })?;
+            write_masks(dir, "fwd", &pair.forward_masks)?;
+            write_masks(dir, "bwd", &pair.backward_masks)?;
+        }
+        pair.forward
+    } else {
+        estimate_flow(&a, &b, &opts, None)?
+    };
+    forward.write_flo(&args.output)?;
+    if let Some(p) = &args.viz {
+        flow_to_color(&forward)
+            .save(p)
+            .map_err(|e| Error::invalid(format!("{}: cannot write PNG: {e}", p.display())))?;
+    }
+    Ok(())
+}

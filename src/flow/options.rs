@@ -1,0 +1,239 @@
+//! Options of the flow estimator and of the bidirectional masks, with the named quality presets
+//! `fast`, `balanced` (the default) and `best` shared with `--quality` of `interp`.
+
+use crate::error::{Error, Result};
+
+/// Named quality preset.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Quality {
+    /// Coarse patch grid, work stops at quarter resolution.
+    Fast,
+    /// Default: denser grid, work stops at half resolution, refinement at full resolution.
+    #[default]
+    Balanced,
+    /// Densest grid, patch search down to full resolution.
+    Best,
+}
+
+impl Quality {
+    /// Parses `fast`, `balanced` or `best`.
+    pub fn from_name(name: &str) -> Result<Quality> {
+        match name {
+            "fast" => Ok(Quality::Fast),
+            "balanced" => Ok(Quality::Balanced),
+            "best" => Ok(Quality::Best),
+            other => Err(Error::invalid(format!(
+                "unknown flow quality '{other}' (expected fast, balanced or best)"
+            ))),
+        }
+    }
+    /// The preset's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Quality::Fast => "fast",
+            Quality::Balanced => "balanced",
+            Quality::Best => "best",
+        }
+    }
+}
+
+/// Parameters of the DIS-style estimator (Kroeger et al. 2016) and its variational refinement.
+///
+/// Intensities are BT.601 luma in [0, 1]; internally they are scaled to [0, 255] so that the
+/// refinement weights (`alpha`, `delta`, `gamma`) and the densification weight
+/// `1 / max(1, |I1(x + u) - I0(x)|)` have their usual meaning. Scale `s` of the pyramid is the
+/// input downsampled by `2^s`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlowOptions {
+    /// Side of the square patches of the inverse search (one of 4, 8, 12, 16).
+    pub patch_size: usize,
+    /// Distance between neighbouring patch origins (1..=patch_size).
+    pub patch_stride: usize,
+    /// Finest pyramid scale where patches are searched; the result is upsampled from there.
+    pub finest_scale: usize,
+    /// Coarsest scale; `None` picks it from the image size (coarsest side about 4 patches).
+    pub coarsest_scale: Option<usize>,
+    /// Gauss-Newton iterations of the inverse compositional search per patch and scale.
+    pub gd_iterations: usize,
+    /// Try the flow of the left/upper (then right/lower) neighbour patch as a start.
+    pub spatial_propagation: bool,
+    /// Fixed-point (outer) iterations of the variational refinement per scale (0 = off).
+    pub var_iterations: usize,
+    /// SOR sweeps per fixed-point iteration.
+    pub sor_iterations: usize,
+    /// SOR relaxation factor in (0, 2).
+    pub sor_omega: f32,
+    /// Smoothness weight of the refinement.
+    pub alpha: f32,
+    /// Brightness-constancy weight of the refinement.
+    pub delta: f32,
+    /// Gradient-constancy weight of the refinement.
+    pub gamma: f32,
+    /// Fixed-point iterations of an extra refinement at full resolution after upsampling
+    /// from `finest_scale > 0` (0 = none).
+    pub full_res_iterations: usize,
+}
+
+impl Default for FlowOptions {
+    fn default() -> Self {
+        FlowOptions::preset(Quality::Balanced)
+    }
+}
+
+impl FlowOptions {
+    /// The parameters of a named preset.
+    ///
+    /// | preset   | patch | stride | finest scale | GN iters | refinement (outer x SOR) | full-res |
+    /// |----------|-------|--------|--------------|----------|--------------------------|----------|
+    /// | fast     | 8     | 4      | 2            | 12       | 4 x 5                    | 0        |
+    /// | balanced | 8     | 3      | 1            | 16       | 5 x 5                    | 1        |
+    /// | best     | 8     | 2      | 0            | 25       | 5 x 5                    | 0        |
+    pub fn preset(q: Quality) -> FlowOptions {
+        let base = FlowOptions {
+            patch_size: 8,
+            patch_stride: 3,
+            finest_scale: 1,
+            coarsest_scale: None,
+            gd_iterations: 16,
+            spatial_propagation: true,
+            var_iterations: 5,
+            sor_iterations: 5,
+            sor_omega: 1.6,
+            alpha: 20.0,
+            delta: 5.0,
+            gamma: 10.0,
+            full_res_iterations: 1,
+        };
+        match q {
+            Quality::Balanced => base,
+            Quality::Fast => FlowOptions {
+                patch_stride: 4,
+                finest_scale: 2,
+                gd_iterations: 12,
+                var_iterations: 4,
+                full_res_iterations: 0,
+                ..base
+            },
+            Quality::Best => FlowOptions {
+                patch_stride: 2,
+                finest_scale: 0,
+                gd_iterations: 25,
+                full_res_iterations: 0,
+                ..base
+            },
+        }
+    }
+
+    /// The preset named `fast`, `balanced` or `best`.
+    pub fn from_name(name: &str) -> Result<FlowOptions> {
+        Quality::from_name(name).map(FlowOptions::preset)
+    }
+
+    /// Checks every field; the message names the field and its allowed range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::invalid(format!("flow options: {m}")));
+        if ![4, 8, 12, 16].contains(&self.patch_size) {
+            return bad(format!(
+                "patch_size {} (expected 4, 8, 12 or 16)",
+                self.patch_size
+            ));
+        }
+        if self.patch_stride == 0 || self.patch_stride > self.patch_size {
+            return bad(format!(
+                "patch_stride {} (expected 1..={})",
+                self.patch_stride, self.patch_size
+            ));
+        }
+        if self.finest_scale > 10 {
+            return bad(format!(
+                "finest_scale {} (expected 0..=10)",
+                self.finest_scale
+            ));
+        }
+        if let Some(c) = self.coarsest_scale {
+            if c < self.finest_scale || c > 12 {
+                return bad(format!(
+                    "coarsest_scale {c} (expected finest_scale {}..=12)",
+                    self.finest_scale
+                ));
+            }
+        }
+        if self.gd_iterations > 1000 {
+            return bad(format!(
+                "gd_iterations {} (expected 0..=1000)",
+                self.gd_iterations
+            ));
+        }
+        if self.var_iterations > 100 || self.full_res_iterations > 100 {
+            return bad("var_iterations / full_res_iterations (expected 0..=100)".into());
+        }
+        if self.sor_iterations == 0 || self.sor_iterations > 100 {
+            return bad(format!(
+                "sor_iterations {} (expected 1..=100)",
+                self.sor_iterations
+            ));
+        }
+        if !(self.sor_omega > 0.0 && self.sor_omega < 2.0) {
+            return bad(format!("sor_omega {} (expected in (0, 2))", self.sor_omega));
+        }
+        for (name, v) in [
+            ("alpha", self.alpha),
+            ("delta", self.delta),
+            ("gamma", self.gamma),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{name} {v} (expected finite, >= 0)"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Parameters of the masks computed by [`bidirectional`](super::bidirectional).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MaskOptions {
+    /// Forward-backward error (px) above which a pixel is occluded (the paper: 2 px).
+    pub occlusion_threshold: f32,
+    /// Scale (px) of the soft occlusion confidence `exp(-(e / occlusion_sigma)^2)`.
+    pub occlusion_sigma: f32,
+    /// `sigma_v` of `M_edge = exp(-|grad V| / sigma_v)` (|grad V| in px per px).
+    pub sigma_v: f32,
+    /// `tau` of eq. 21 (px/frame).
+    pub tau: f32,
+    /// `k` of eq. 21.
+    pub k: f32,
+}
+
+impl Default for MaskOptions {
+    fn default() -> Self {
+        MaskOptions {
+            occlusion_threshold: 2.0,
+            occlusion_sigma: 2.0,
+            sigma_v: 1.0,
+            tau: 5.0,
+            k: 2.0,
+        }
+    }
+}
+
+impl MaskOptions {
+    /// Checks that every scale is finite and positive.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("occlusion_threshold", self.occlusion_threshold),
+            ("occlusion_sigma", self.occlusion_sigma),
+            ("sigma_v", self.sigma_v),
+            ("k", self.k),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::invalid(format!(
+                    "mask options: {name} {v} (expected finite, > 0)"
+                )));
+            }
+        }
+        if !self.tau.is_finite() {
+            return Err(Error::invalid("mask options: tau must be finite"));
+        }
+        Ok(())
+    }
+}

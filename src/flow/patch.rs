@@ -1,0 +1,615 @@
+//! Dense Inverse Search, one pyramid scale: inverse compositional Gauss-Newton on mean-normalized
+//! square patches laid on a stride (Kroeger et al. 2016, sec. 2.1, eqs. 1-3), optional spatial
+//! propagation between neighbouring patches, and densification by weighted patch averaging
+//! (sec. 2.2, eq. 4: weight `1 / max(1, |I1(x + u_i) - I0(x)|)`).
+//!
+//! In the inverse compositional form the Hessian `H = sum grad T grad T^T` of the reference patch
+//! `T` does not depend on the flow, so it is inverted once per patch; each iteration samples the
+//! target patch bilinearly (translation only: the four bilinear weights are the same for every
+//! pixel of the patch) and needs only the sums `sum W`, `sum gx W`, `sum gy W` (plus `sum W^2`,
+//! `sum W T` for the SSD). The patch size is a const generic so the row loops vectorize.
+//!
+//! Every fast kernel here has a plain reference (`reference_*`) used by the tests.
+
+use super::plane::{Padded, Plane};
+use rayon::prelude::*;
+
+/// Patch origins along one axis: `0, s, 2s, ...` and always `n - p` last, so every pixel is
+/// covered. Empty when `n < p`.
+pub(crate) fn positions(n: usize, p: usize, s: usize) -> Vec<usize> {
+    if n < p {
+        return Vec::new();
+    }
+    let last = n - p;
+    let mut v: Vec<usize> = (0..last).step_by(s).collect();
+    v.push(last);
+    v
+}
+
+/// The patch grid of one scale.
+#[derive(Clone, Debug)]
+pub(crate) struct Grid {
+    pub p: usize,
+    pub xs: Vec<usize>,
+    pub ys: Vec<usize>,
+}
+
+impl Grid {
+    pub fn new(w: usize, h: usize, p: usize, s: usize) -> Grid {
+        Grid {
+            p,
+            xs: positions(w, p, s),
+            ys: positions(h, p, s),
+        }
+    }
+    pub fn len(&self) -> usize {
+        self.xs.len() * self.ys.len()
+    }
+}
+
+/// The images of one scale as the search needs them.
+pub(crate) struct LevelImages<'a> {
+    /// Reference image (patches are taken from here).
+    pub i0: &'a Plane,
+    /// Sobel derivatives of `i0`.
+    pub gx: &'a Plane,
+    pub gy: &'a Plane,
+    /// Target image, replicate-padded by at least the patch size.
+    pub i1: &'a Padded,
+}
+
+/// Bounds of a patch's top-left position in the target so the padded sampling stays inside.
+#[inline]
+fn pos_bounds(i1: &Padded, p: usize) -> (f32, f32, f32, f32) {
+    let pad = i1.pad as f32;
+    (
+        -pad,
+        (i1.w + i1.pad - p - 1) as f32,
+        -pad,
+        (i1.h + i1.pad - p - 1) as f32,
+    )
+}
+
+/// Clamps a flow so the displaced patch at (x0, y0) stays sampleable.
+#[inline]
+fn clamp_flow(i1: &Padded, p: usize, x0: usize, y0: usize, u: f32, v: f32) -> (f32, f32) {
+    let (xl, xh, yl, yh) = pos_bounds(i1, p);
+    let u = if u.is_finite() { u } else { 0.0 };
+    let v = if v.is_finite() { v } else { 0.0 };
+    (
+        u.clamp(xl - x0 as f32, xh - x0 as f32),
+        v.clamp(yl - y0 as f32, yh - y0 as f32),
+    )
+}
+
+/// A prepared reference patch.
+struct Template<const P: usize> {
+    /// Mean-normalized intensities.
+    t: [[f32; P]; P],
+    gx: [[f32; P]; P],
+    gy: [[f32; P]; P],
+    /// Inverse Hessian [a b; b c] stored as (a, b, c).
+    hinv: [f32; 3],
+    sgx: f32,
+    sgy: f32,
+    sgxt: f32,
+    sgyt: f32,
+    stt: f32,
+    /// False for texture-less patches (singular Hessian): no Gauss-Newton steps.
+    ok: bool,
+}
+
+#[inline(always)]
+fn prepare<const P: usize>(lv: &LevelImages, x0: usize, y0: usize) -> Template<P> {
+    let w = lv.i0.w;
+    let mut tp = Template::<P> {
+        t: [[0.0; P]; P],
+        gx: [[0.0; P]; P],
+        gy: [[0.0; P]; P],
+        hinv: [0.0; 3],
+        sgx: 0.0,
+        sgy: 0.0,
+        sgxt: 0.0,
+        sgyt: 0.0,
+        stt: 0.0,
+        ok: false,
+    };
+    let mut sum = 0.0f32;
+    let (mut hxx, mut hxy, mut hyy) = (0.0f32, 0.0f32, 0.0f32);
+    for i in 0..P {
+        let o = (y0 + i) * w + x0;
+        let r = &lv.i0.data[o..o + P];
+        let gxr = &lv.gx.data[o..o + P];
+        let gyr = &lv.gy.data[o..o + P];
+        for j in 0..P {
+            tp.t[i][j] = r[j];
+            tp.gx[i][j] = gxr[j];
+            tp.gy[i][j] = gyr[j];
+            sum += r[j];
+            hxx += gxr[j] * gxr[j];
+            hxy += gxr[j] * gyr[j];
+            hyy += gyr[j] * gyr[j];
+            tp.sgx += gxr[j];
+            tp.sgy += gyr[j];
+        }
+    }
+    let mean = sum / (P * P) as f32;
+    for i in 0..P {
+        for j in 0..P {
+            let t = tp.t[i][j] - mean;
+            tp.t[i][j] = t;
+            tp.sgxt += tp.gx[i][j] * t;
+            tp.sgyt += tp.gy[i][j] * t;
+            tp.stt += t * t;
+        }
+    }
+    let det = hxx * hyy - hxy * hxy;
+    // Intensities are in [0, 255]; a patch whose gradient energy is this small has no texture.
+    if det > 1e-6 * (P * P) as f32 && det.is_finite() {
+        tp.hinv = [hyy / det, -hxy / det, hxx / det];
+        tp.ok = true;
+    }
+    tp
+}
+
+/// `[sum W, sum gx W, sum gy W, sum W^2, sum W T]` of the target patch at top-left (xw, yw).
+#[inline(always)]
+fn sums<const P: usize>(tp: &Template<P>, i1: &Padded, xw: f32, yw: f32) -> [f32; 5] {
+    let xf = xw.floor();
+    let yf = yw.floor();
+    let fx = xw - xf;
+    let fy = yw - yf;
+    let w00 = (1.0 - fx) * (1.0 - fy);
+    let w01 = fx * (1.0 - fy);
+    let w10 = (1.0 - fx) * fy;
+    let w11 = fx * fy;
+    let base = (yf as isize + i1.pad as isize) as usize * i1.stride
+        + (xf as isize + i1.pad as isize) as usize;
+    let mut aw = [0.0f32; P];
+    let mut agx = [0.0f32; P];
+    let mut agy = [0.0f32; P];
+    let mut aww = [0.0f32; P];
+    let mut awt = [0.0f32; P];
+    let d = &i1.data;
+    let mut r0 = &d[base..base + P + 1];
+    for i in 0..P {
+        let o1 = base + (i + 1) * i1.stride;
+        let r1 = &d[o1..o1 + P + 1];
+        let (tr, gxr, gyr) = (&tp.t[i], &tp.gx[i], &tp.gy[i]);
+        for j in 0..P {
+            let wv = w00 * r0[j] + w01 * r0[j + 1] + w10 * r1[j] + w11 * r1[j + 1];
+            aw[j] += wv;
+            agx[j] += gxr[j] * wv;
+            agy[j] += gyr[j] * wv;
+            aww[j] += wv * wv;
+            awt[j] += tr[j] * wv;
+        }
+        r0 = r1;
+    }
+    [
+        aw.iter().sum(),
+        agx.iter().sum(),
+        agy.iter().sum(),
+        aww.iter().sum(),
+        awt.iter().sum(),
+    ]
+}
+
+/// SSD between the mean-normalized target patch and the template, from the sums.
+#[inline(always)]
+fn ssd_of<const P: usize>(tp: &Template<P>, s: &[f32; 5]) -> f32 {
+    let n = (P * P) as f32;
+    let m = s[0] / n;
+    (s[3] - n * m * m - 2.0 * s[4] + tp.stt).max(0.0)
+}
+
+/// SSD of the template at flow (u, v) (after clamping).
+#[inline(always)]
+fn eval<const P: usize>(
+    tp: &Template<P>,
+    i1: &Padded,
+    x0: usize,
+    y0: usize,
+    u: f32,
+    v: f32,
+) -> (f32, f32, f32) {
+    let (u, v) = clamp_flow(i1, P, x0, y0, u, v);
+    let s = sums(tp, i1, x0 as f32 + u, y0 as f32 + v);
+    (u, v, ssd_of(tp, &s))
+}
+
+/// Gauss-Newton from (u, v): returns the best (u, v, ssd) seen. Stops early once a step is
+/// below 0.01 px.
+#[inline(always)]
+fn descend<const P: usize>(
+    tp: &Template<P>,
+    i1: &Padded,
+    x0: usize,
+    y0: usize,
+    u: f32,
+    v: f32,
+    iters: usize,
+) -> (f32, f32, f32) {
+    let (mut u, mut v) = clamp_flow(i1, P, x0, y0, u, v);
+    let mut best = (u, v, f32::INFINITY);
+    let n = (P * P) as f32;
+    for _ in 0..iters {
+        let s = sums(tp, i1, x0 as f32 + u, y0 as f32 + v);
+        let e = ssd_of(tp, &s);
+        if e < best.2 {
+            best = (u, v, e);
+        }
+        if !tp.ok {
+            return best;
+        }
+        let m = s[0] / n;
+        let bx = s[1] - m * tp.sgx - tp.sgxt;
+        let by = s[2] - m * tp.sgy - tp.sgyt;
+        let du = tp.hinv[0] * bx + tp.hinv[1] * by;
+        let dv = tp.hinv[1] * bx + tp.hinv[2] * by;
+        let (nu, nv) = clamp_flow(i1, P, x0, y0, u - du, v - dv);
+        u = nu;
+        v = nv;
+        if du * du + dv * dv < 1e-4 {
+            break;
+        }
+    }
+    let last = eval(tp, i1, x0, y0, u, v);
+    if last.2 < best.2 {
+        last
+    } else {
+        best
+    }
+}
+
+/// Searches every patch of one scale. `init[k]` is the start flow of patch k (row-major over
+/// the grid). With `propagate`, patch rows are processed in fixed stripes: a forward sweep
+/// (candidates: start, left, upper neighbour) and a backward sweep (current, right, lower),
+/// each with half of the iterations. A result that moved more than a patch size from its start
+/// is replaced by the start.
+pub(crate) fn search_level(
+    lv: &LevelImages,
+    grid: &Grid,
+    init: &[[f32; 2]],
+    iters: usize,
+    propagate: bool,
+) -> Vec<[f32; 2]> {
+    match grid.p {
+        4 => search_level_p::<4>(lv, grid, init, iters, propagate),
+        8 => search_level_p::<8>(lv, grid, init, iters, propagate),
+        12 => search_level_p::<12>(lv, grid, init, iters, propagate),
+        16 => search_level_p::<16>(lv, grid, init, iters, propagate),
+        p => unreachable!("patch size {p} is rejected by FlowOptions::validate"),
+    }
+}
+
+/// Number of independent stripes of patch rows (fixed, so results do not depend on the thread
+/// count).
+const STRIPES: usize = 8;
+
+fn search_level_p<const P: usize>(
+    lv: &LevelImages,
+    grid: &Grid,
+    init: &[[f32; 2]],
+    iters: usize,
+    propagate: bool,
+) -> Vec<[f32; 2]> {
+    let nc = grid.xs.len();
+    let nr = grid.ys.len();
+    let mut out = vec![[0.0f32; 2]; nr * nc];
+    if nr == 0 || nc == 0 {
+        return out;
+    }
+    let rows_per = nr.div_ceil(STRIPES.min(nr));
+    let maxd2 = (P * P) as f32;
+    let (it1, it2) = if propagate {
+        (iters.div_ceil(2), iters / 2)
+    } else {
+        (iters, 0)
+    };
+    out.par_chunks_mut(rows_per * nc)
+        .enumerate()
+        .for_each(|(si, chunk)| {
+            let r0 = si * rows_per;
+            let nrows = chunk.len() / nc;
+            // Forward sweep.
+            for r in 0..nrows {
+                let y0 = grid.ys[r0 + r];
+                for c in 0..nc {
+                    let x0 = grid.xs[c];
+                    let k = r * nc + c;
+                    let tp = prepare::<P>(lv, x0, y0);
+                    let st = init[(r0 + r) * nc + c];
+                    let mut start = eval(&tp, lv.i1, x0, y0, st[0], st[1]);
+                    if propagate {
+                        if c > 0 {
+                            let q = chunk[k - 1];
+                            let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                            if e.2 < start.2 {
+                                start = e;
+                            }
+                        }
+                        if r > 0 {
+                            let q = chunk[k - nc];
+                            let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                            if e.2 < start.2 {
+                                start = e;
+                            }
+                        }
+                    }
+                    let res = descend(&tp, lv.i1, x0, y0, start.0, start.1, it1);
+                    let (du, dv) = (res.0 - start.0, res.1 - start.1);
+                    chunk[k] = if du * du + dv * dv > maxd2 {
+                        [start.0, start.1]
+                    } else {
+                        [res.0, res.1]
+                    };
+                }
+            }
+            if !propagate {
+                return;
+            }
+            // Backward sweep.
+            for r in (0..nrows).rev() {
+                let y0 = grid.ys[r0 + r];
+                for c in (0..nc).rev() {
+                    let x0 = grid.xs[c];
+                    let k = r * nc + c;
+                    let tp = prepare::<P>(lv, x0, y0);
+                    let cur = chunk[k];
+                    let mut start = eval(&tp, lv.i1, x0, y0, cur[0], cur[1]);
+                    if c + 1 < nc {
+                        let q = chunk[k + 1];
+                        let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                        if e.2 < start.2 {
+                            start = e;
+                        }
+                    }
+                    if r + 1 < nrows {
+                        let q = chunk[k + nc];
+                        let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                        if e.2 < start.2 {
+                            start = e;
+                        }
+                    }
+                    if it2 > 0 {
+                        let res = descend(&tp, lv.i1, x0, y0, start.0, start.1, it2);
+                        let (du, dv) = (res.0 - start.0, res.1 - start.1);
+                        chunk[k] = if du * du + dv * dv > maxd2 {
+                            [start.0, start.1]
+                        } else {
+                            [res.0, res.1]
+                        };
+                    } else {
+                        chunk[k] = [start.0, start.1];
+                    }
+                }
+            }
+        });
+    out
+}
+
+/// Plain reference of one patch's Gauss-Newton search without propagation (f64, explicit mean
+/// normalization of both patches at every step, clamped bilinear sampling of the unpadded
+/// target). Same algorithm and stopping rules as the fast path.
+pub(crate) fn reference_search_patch(
+    i0: &Plane,
+    i1: &Plane,
+    pad: usize,
+    p: usize,
+    x0: usize,
+    y0: usize,
+    init: [f32; 2],
+    iters: usize,
+) -> [f32; 2] {
+    let (gx, gy) = super::plane::sobel(i0);
+    let n = (p * p) as f64;
+    let xl = -(pad as f64);
+    let xh = (i1.w + pad - p - 1) as f64;
+    let yh = (i1.h + pad - p - 1) as f64;
+    let clamp = |u: f64, v: f64| {
+        (
+            u.clamp(xl - x0 as f64, xh - x0 as f64),
+            v.clamp(xl - y0 as f64, yh - y0 as f64),
+        )
+    };
+    let mut t = vec![0.0f64; p * p];
+    let mut g = vec![(0.0f64, 0.0f64); p * p];
+    for i in 0..p {
+        for j in 0..p {
+            t[i * p + j] = i0.data[(y0 + i) * i0.w + x0 + j] as f64;
+            g[i * p + j] = (
+                gx.data[(y0 + i) * i0.w + x0 + j] as f64,
+                gy.data[(y0 + i) * i0.w + x0 + j] as f64,
+            );
+        }
+    }
+    let tm = t.iter().sum::<f64>() / n;
+    t.iter_mut().for_each(|v| *v -= tm);
+    let (mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0);
+    for &(a, b) in &g {
+        hxx += a * a;
+        hxy += a * b;
+        hyy += b * b;
+    }
+    let det = hxx * hyy - hxy * hxy;
+    let ok = det > 1e-6 * n;
+    let ssd_grad = |u: f64, v: f64| {
+        let mut wv: Vec<f64> = (0..p * p)
+            .map(|k| {
+                i1.bilinear(
+                    (x0 + k % p) as f32 + u as f32,
+                    (y0 + k / p) as f32 + v as f32,
+                ) as f64
+            })
+            .collect();
+        let m = wv.iter().sum::<f64>() / n;
+        wv.iter_mut().for_each(|x| *x -= m);
+        let (mut e, mut bx, mut by) = (0.0, 0.0, 0.0);
+        for k in 0..p * p {
+            let r = wv[k] - t[k];
+            e += r * r;
+            bx += g[k].0 * r;
+            by += g[k].1 * r;
+        }
+        (e, bx, by)
+    };
+    let (mut u, mut v) = clamp(init[0] as f64, init[1] as f64);
+    let mut best = (u, v, f64::INFINITY);
+    for _ in 0..iters {
+        let (e, bx, by) = ssd_grad(u, v);
+        if e < best.2 {
+            best = (u, v, e);
+        }
+        if !ok {
+            return [best.0 as f32, best.1 as f32];
+        }
+        let du = (hyy * bx - hxy * by) / det;
+        let dv = (-hxy * bx + hxx * by) / det;
+        let c = clamp(u - du, v - dv);
+        u = c.0;
+        v = c.1;
+        if du * du + dv * dv < 1e-4 {
+            break;
+        }
+    }
+    let (e, _, _) = ssd_grad(u, v);
+    if e < best.2 {
+        best = (u, v, e);
+    }
+    [best.0 as f32, best.1 as f32]
+}
+
+/// Fast path of one patch's search without propagation (for the reference test).
+pub(crate) fn fast_search_patch(
+    lv: &LevelImages,
+    p: usize,
+    x0: usize,
+    y0: usize,
+    init: [f32; 2],
+    iters: usize,
+) -> [f32; 2] {
+    fn go<const P: usize>(
+        lv: &LevelImages,
+        x0: usize,
+        y0: usize,
+        init: [f32; 2],
+        iters: usize,
+    ) -> [f32; 2] {
+        let tp = prepare::<P>(lv, x0, y0);
+        let r = descend(&tp, lv.i1, x0, y0, init[0], init[1], iters);
+        [r.0, r.1]
+    }
+    match p {
+        4 => go::<4>(lv, x0, y0, init, iters),
+        8 => go::<8>(lv, x0, y0, init, iters),
+        12 => go::<12>(lv, x0, y0, init, iters),
+        _ => go::<16>(lv, x0, y0, init, iters),
+    }
+}
+
+/// Densification (eq. 4): each pixel's flow is the average of the flows of the patches that
+/// cover it, weighted by `1 / max(1, |I1(x + u_i) - I0(x)|)` (intensities in [0, 255]).
+/// Parallel over output rows; each row gathers from the patch rows covering it.
+pub(crate) fn densify(
+    i0: &Plane,
+    i1: &Padded,
+    grid: &Grid,
+    flows: &[[f32; 2]],
+    out_u: &mut Plane,
+    out_v: &mut Plane,
+) {
+    let (w, p) = (i0.w, grid.p);
+    let nc = grid.xs.len();
+    let (xl, xh, yl, _) = pos_bounds(i1, p);
+    // A single row is sampled: its bound is one row below the patch bound.
+    let yh = (i1.h + i1.pad - 2) as f32;
+    out_u
+        .data
+        .par_chunks_mut(w)
+        .zip(out_v.data.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (ru, rv))| {
+            let mut au = vec![0.0f32; w];
+            let mut av = vec![0.0f32; w];
+            let mut aw = vec![0.0f32; w];
+            let i0r = i0.row(y);
+            for (r, &py) in grid.ys.iter().enumerate() {
+                if y < py || y >= py + p {
+                    continue;
+                }
+                for (c, &x0) in grid.xs.iter().enumerate() {
+                    let [u, v] = flows[r * nc + c];
+                    let xw = (x0 as f32 + u).clamp(xl, xh);
+                    let yw = (y as f32 + v).clamp(yl, yh);
+                    let xf = xw.floor();
+                    let yf = yw.floor();
+                    let fx = xw - xf;
+                    let fy = yw - yf;
+                    let base = (yf as isize + i1.pad as isize) as usize * i1.stride
+                        + (xf as isize + i1.pad as isize) as usize;
+                    let r0 = &i1.data[base..base + p + 1];
+                    let r1 = &i1.data[base + i1.stride..base + i1.stride + p + 1];
+                    let a = &i0r[x0..x0 + p];
+                    let (su, sv, sw) = (
+                        &mut au[x0..x0 + p],
+                        &mut av[x0..x0 + p],
+                        &mut aw[x0..x0 + p],
+                    );
+                    for j in 0..p {
+                        let top = r0[j] + fx * (r0[j + 1] - r0[j]);
+                        let bot = r1[j] + fx * (r1[j + 1] - r1[j]);
+                        let d = (top + fy * (bot - top)) - a[j];
+                        let wt = 1.0 / d.abs().max(1.0);
+                        su[j] += wt * u;
+                        sv[j] += wt * v;
+                        sw[j] += wt;
+                    }
+                }
+            }
+            for x in 0..w {
+                if aw[x] > 0.0 {
+                    ru[x] = au[x] / aw[x];
+                    rv[x] = av[x] / aw[x];
+                }
+            }
+        });
+}
+
+/// Plain reference of [`densify`]: scatter every patch into full-size accumulators.
+pub(crate) fn reference_densify(
+    i0: &Plane,
+    i1: &Plane,
+    grid: &Grid,
+    flows: &[[f32; 2]],
+) -> (Plane, Plane) {
+    let (w, h, p) = (i0.w, i0.h, grid.p);
+    let mut au = vec![0.0f64; w * h];
+    let mut av = vec![0.0f64; w * h];
+    let mut aw = vec![0.0f64; w * h];
+    let nc = grid.xs.len();
+    for (r, &y0) in grid.ys.iter().enumerate() {
+        for (c, &x0) in grid.xs.iter().enumerate() {
+            let [u, v] = flows[r * nc + c];
+            for i in 0..p {
+                for j in 0..p {
+                    let (x, y) = (x0 + j, y0 + i);
+                    let d = i1.bilinear(x as f32 + u, y as f32 + v) - i0.data[y * w + x];
+                    let wt = 1.0 / (d.abs().max(1.0) as f64);
+                    au[y * w + x] += wt * u as f64;
+                    av[y * w + x] += wt * v as f64;
+                    aw[y * w + x] += wt;
+                }
+            }
+        }
+    }
+    let mut ou = Plane::zeros(w, h);
+    let mut ov = Plane::zeros(w, h);
+    for k in 0..w * h {
+        if aw[k] > 0.0 {
+            ou.data[k] = (au[k] / aw[k]) as f32;
+            ov.data[k] = (av[k] / aw[k]) as f32;
+        }
+    }
+    (ou, ov)
+}

@@ -1,0 +1,192 @@
+//! Single-channel f32 planes (row-major `Vec<f32>`), the working form of the flow estimator:
+//! 2x2 area pyramids, Sobel gradients, replicate-padded copies for patch sampling, bilinear
+//! sampling and flow upsampling. Hot loops index slices, never `ndarray`.
+
+use ndarray::Array2;
+
+/// A row-major single-channel image.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Plane {
+    pub w: usize,
+    pub h: usize,
+    pub data: Vec<f32>,
+}
+
+impl Plane {
+    pub fn zeros(w: usize, h: usize) -> Plane {
+        Plane {
+            w,
+            h,
+            data: vec![0.0; w * h],
+        }
+    }
+
+    /// Copies an `Array2` (any memory layout) scaled by `scale`.
+    pub fn from_array(a: &Array2<f32>, scale: f32) -> Plane {
+        let (h, w) = a.dim();
+        let data = a.iter().map(|&v| v * scale).collect();
+        Plane { w, h, data }
+    }
+
+    pub fn to_array(&self) -> Array2<f32> {
+        Array2::from_shape_vec((self.h, self.w), self.data.clone()).expect("plane size")
+    }
+
+    #[inline]
+    pub fn row(&self, y: usize) -> &[f32] {
+        &self.data[y * self.w..(y + 1) * self.w]
+    }
+
+    /// Value with coordinates clamped to the image (replicate border).
+    #[inline]
+    pub fn at_clamped(&self, x: isize, y: isize) -> f32 {
+        let x = x.clamp(0, self.w as isize - 1) as usize;
+        let y = y.clamp(0, self.h as isize - 1) as usize;
+        self.data[y * self.w + x]
+    }
+
+    /// Bilinear sample at (x, y) with replicate border.
+    #[inline]
+    pub fn bilinear(&self, x: f32, y: f32) -> f32 {
+        let xf = x.floor();
+        let yf = y.floor();
+        let fx = x - xf;
+        let fy = y - yf;
+        let (xi, yi) = (xf as isize, yf as isize);
+        let p00 = self.at_clamped(xi, yi);
+        let p01 = self.at_clamped(xi + 1, yi);
+        let p10 = self.at_clamped(xi, yi + 1);
+        let p11 = self.at_clamped(xi + 1, yi + 1);
+        (1.0 - fy) * ((1.0 - fx) * p00 + fx * p01) + fy * ((1.0 - fx) * p10 + fx * p11)
+    }
+}
+
+/// 2x2 area downsampling: output pixel (x, y) is the mean of input pixels (2x..2x+1, 2y..2y+1);
+/// the output is `max(1, w / 2) x max(1, h / 2)`. Coarse pixel xc has its centre at fine
+/// coordinate `2 xc + 0.5`.
+pub(crate) fn downsample2(p: &Plane) -> Plane {
+    let (w2, h2) = ((p.w / 2).max(1), (p.h / 2).max(1));
+    let mut out = Plane::zeros(w2, h2);
+    for y in 0..h2 {
+        let r0 = p.row((2 * y).min(p.h - 1));
+        let r1 = p.row((2 * y + 1).min(p.h - 1));
+        let o = &mut out.data[y * w2..(y + 1) * w2];
+        for (x, ov) in o.iter_mut().enumerate() {
+            let x0 = (2 * x).min(p.w - 1);
+            let x1 = (2 * x + 1).min(p.w - 1);
+            *ov = 0.25 * (r0[x0] + r0[x1] + r1[x0] + r1[x1]);
+        }
+    }
+    out
+}
+
+/// Sobel derivatives divided by 8 (so they estimate d/dx and d/dy), replicate border.
+pub(crate) fn sobel(p: &Plane) -> (Plane, Plane) {
+    let (w, h) = (p.w, p.h);
+    let mut gx = Plane::zeros(w, h);
+    let mut gy = Plane::zeros(w, h);
+    for y in 0..h {
+        let ru = p.row(y.saturating_sub(1));
+        let rc = p.row(y);
+        let rd = p.row((y + 1).min(h - 1));
+        let ox = &mut gx.data[y * w..(y + 1) * w];
+        let oy = &mut gy.data[y * w..(y + 1) * w];
+        for x in 0..w {
+            let xl = x.saturating_sub(1);
+            let xr = (x + 1).min(w - 1);
+            ox[x] = 0.125 * ((ru[xr] - ru[xl]) + 2.0 * (rc[xr] - rc[xl]) + (rd[xr] - rd[xl]));
+            oy[x] = 0.125 * ((rd[xl] - ru[xl]) + 2.0 * (rd[x] - ru[x]) + (rd[xr] - ru[xr]));
+        }
+    }
+    (gx, gy)
+}
+
+/// A replicate-padded copy, so that patch sampling needs no bounds checks.
+#[derive(Clone, Debug)]
+pub(crate) struct Padded {
+    pub w: usize,
+    pub h: usize,
+    pub pad: usize,
+    pub stride: usize,
+    pub data: Vec<f32>,
+}
+
+impl Padded {
+    pub fn new(p: &Plane, pad: usize) -> Padded {
+        let stride = p.w + 2 * pad;
+        let hp = p.h + 2 * pad;
+        let mut data = vec![0.0; stride * hp];
+        for yp in 0..hp {
+            let src = p.row((yp as isize - pad as isize).clamp(0, p.h as isize - 1) as usize);
+            let dst = &mut data[yp * stride..(yp + 1) * stride];
+            dst[..pad].fill(src[0]);
+            dst[pad..pad + p.w].copy_from_slice(src);
+            dst[pad + p.w..].fill(src[p.w - 1]);
+        }
+        Padded {
+            w: p.w,
+            h: p.h,
+            pad,
+            stride,
+            data,
+        }
+    }
+}
+
+/// Gaussian-free image pyramid: level 0 is the input, level l+1 = `downsample2(level l)`.
+pub(crate) fn pyramid(base: Plane, levels: usize) -> Vec<Plane> {
+    let mut v = Vec::with_capacity(levels + 1);
+    v.push(base);
+    for l in 0..levels {
+        let next = downsample2(&v[l]);
+        v.push(next);
+    }
+    v
+}
+
+/// Upsamples a flow component from a coarse level to the next finer one (size `wf x hf`),
+/// bilinearly with the coarse/fine pixel-centre relation of [`downsample2`], and scales it by
+/// `factor` (2 for one pyramid step).
+pub(crate) fn upsample_flow(c: &Plane, wf: usize, hf: usize, factor: f32) -> Plane {
+    let mut out = Plane::zeros(wf, hf);
+    let sx = c.w as f32 / wf as f32;
+    let sy = c.h as f32 / hf as f32;
+    for y in 0..hf {
+        let yc = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (c.h - 1) as f32);
+        let y0 = yc.floor() as usize;
+        let y1 = (y0 + 1).min(c.h - 1);
+        let fy = yc - y0 as f32;
+        let r0 = c.row(y0);
+        let r1 = c.row(y1);
+        let o = &mut out.data[y * wf..(y + 1) * wf];
+        for (x, ov) in o.iter_mut().enumerate() {
+            let xc = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (c.w - 1) as f32);
+            let x0 = xc.floor() as usize;
+            let x1 = (x0 + 1).min(c.w - 1);
+            let fx = xc - x0 as f32;
+            let top = r0[x0] + fx * (r0[x1] - r0[x0]);
+            let bot = r1[x0] + fx * (r1[x1] - r1[x0]);
+            *ov = factor * (top + fy * (bot - top));
+        }
+    }
+    out
+}
+
+/// Area-downsamples a flow component to `wc x hc` (mean over the covered fine pixels) and scales.
+pub(crate) fn downsample_flow(f: &Plane, wc: usize, hc: usize, factor: f32) -> Plane {
+    let mut out = Plane::zeros(wc, hc);
+    for y in 0..hc {
+        let ya = y * f.h / hc;
+        let yb = ((y + 1) * f.h / hc).max(ya + 1).min(f.h);
+        for x in 0..wc {
+            let xa = x * f.w / wc;
+            let xb = ((x + 1) * f.w / wc).max(xa + 1).min(f.w);
+            let mut s = 0.0;
+            for yy in ya..yb {
+                s += f.row(yy)[xa..xb].iter().sum::<f32>();
+            }
+            out.data[y * wc + x] = factor * s / ((yb - ya) * (xb - xa)) as f32;
+        }
+    }
+    out
+}
