@@ -1,0 +1,295 @@
+//! Adaptive Canny edge detection (paper section II.A.1, eq. 1-3).
+//!
+//! Takes a grayscale plane, gives the binary edge map E (1 = edge, one pixel wide) and the
+//! thresholds it used. Steps: Gaussian smoothing (eq. 1), Sobel gradients (eq. 2), magnitude
+//! M = sqrt(Gx^2 + Gy^2) and direction (eq. 3), non-maximum suppression along the gradient
+//! direction quantized to four sectors, the adaptive double threshold
+//! `T_high = max(mu_M + k sigma_M, floor)`, `T_low = ratio * T_high` (mu_M, sigma_M: mean and
+//! standard deviation of M over all pixels), hysteresis linking (8-connected), and a final
+//! topology-preserving thinning pass that removes the redundant pixels of staircase corners so
+//! that the contour tracer sees a true one-pixel-wide 8-connected skeleton.
+
+use ndarray::Array2;
+use rayon::prelude::*;
+
+use super::filter::{
+    convolve_separable, gaussian_kernel, plane_slice, sobel_slices, ROWS_PER_TASK,
+};
+use super::StrokeOptions;
+use crate::frame::GrayF32;
+use crate::Result;
+
+/// The gradient-magnitude statistics and the double threshold a Canny run used.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CannyThresholds {
+    /// Mean mu_M of the gradient magnitude over all pixels.
+    pub mean: f32,
+    /// Standard deviation sigma_M of the gradient magnitude over all pixels.
+    pub std: f32,
+    /// T_high = max(mu_M + k sigma_M, min_high_threshold).
+    pub high: f32,
+    /// T_low = low_ratio * T_high.
+    pub low: f32,
+}
+
+impl CannyThresholds {
+    /// The thresholds of the formula for given statistics and options.
+    pub fn from_stats(mean: f32, std: f32, opts: &StrokeOptions) -> Self {
+        let high = (mean + opts.canny_k * std).max(opts.min_high_threshold);
+        CannyThresholds {
+            mean,
+            std,
+            high,
+            low: opts.low_ratio * high,
+        }
+    }
+}
+
+/// Adaptive Canny on a grayscale plane (values in [0, 1]): edge map (1 = edge) and thresholds.
+///
+/// Validates `opts` first. An empty, constant or 1x1 image gives an all-zero map.
+pub fn canny(gray: &GrayF32, opts: &StrokeOptions) -> Result<(Array2<u8>, CannyThresholds)> {
+    opts.validate()?;
+    let (h, w) = gray.dim();
+    let src = plane_slice(gray);
+    let smooth = convolve_separable(&src, w, h, &gaussian_kernel(opts.gaussian_sigma));
+    let (gx, gy) = sobel_slices(&smooth, w, h);
+    let (edges, th) = canny_from_gradients(&gx, &gy, w, h, opts);
+    Ok((
+        Array2::from_shape_vec((h, w), edges).expect("shape matches"),
+        th,
+    ))
+}
+
+/// Canny from precomputed Sobel gradients (row-major planes of `w * h`).
+pub(crate) fn canny_from_gradients(
+    gx: &[f32],
+    gy: &[f32],
+    w: usize,
+    h: usize,
+    opts: &StrokeOptions,
+) -> (Vec<u8>, CannyThresholds) {
+    let mag = magnitude(gx, gy);
+    let (mean, std) = mean_std(&mag);
+    let th = CannyThresholds::from_stats(mean, std, opts);
+    let mut class = non_max_suppression(&mag, gx, gy, w, h, th);
+    hysteresis(&mut class, w, h);
+    thin(&mut class, w, h);
+    (class, th)
+}
+
+/// Gradient magnitude M of eq. 3.
+pub(crate) fn magnitude(gx: &[f32], gy: &[f32]) -> Vec<f32> {
+    let mut m = vec![0.0f32; gx.len()];
+    m.par_chunks_mut(4096)
+        .zip(gx.par_chunks(4096).zip(gy.par_chunks(4096)))
+        .for_each(|(m, (x, y))| {
+            for ((m, &x), &y) in m.iter_mut().zip(x).zip(y) {
+                *m = (x * x + y * y).sqrt();
+            }
+        });
+    m
+}
+
+/// Mean and (population) standard deviation, accumulated in f64.
+pub(crate) fn mean_std(v: &[f32]) -> (f32, f32) {
+    if v.is_empty() {
+        return (0.0, 0.0);
+    }
+    let (s, s2) = v
+        .par_chunks(4096)
+        .map(|c| {
+            let (mut a, mut b) = (0.0f64, 0.0f64);
+            for &x in c {
+                a += x as f64;
+                b += (x as f64) * (x as f64);
+            }
+            (a, b)
+        })
+        .reduce(|| (0.0, 0.0), |p, q| (p.0 + q.0, p.1 + q.1));
+    let n = v.len() as f64;
+    let mean = s / n;
+    let var = (s2 / n - mean * mean).max(0.0);
+    (mean as f32, var.sqrt() as f32)
+}
+
+const WEAK: u8 = 1;
+const STRONG: u8 = 2;
+
+/// tan(22.5 deg) and tan(67.5 deg): the sector bounds of the quantized gradient direction.
+const TAN_22_5: f32 = 0.414_213_57;
+const TAN_67_5: f32 = 2.414_213_6;
+
+/// Non-maximum suppression + classification: 0 (none), WEAK (T_low < M <= T_high, local max),
+/// STRONG (M > T_high, local max). The comparison is `>` on one side and `>=` on the other, so a
+/// plateau of two equal pixels keeps exactly one.
+fn non_max_suppression(
+    mag: &[f32],
+    gx: &[f32],
+    gy: &[f32],
+    w: usize,
+    h: usize,
+    th: CannyThresholds,
+) -> Vec<u8> {
+    let mut out = vec![0u8; w * h];
+    if w * h == 0 {
+        return out;
+    }
+    out.par_chunks_mut(w * ROWS_PER_TASK)
+        .enumerate()
+        .for_each(|(ci, chunk)| {
+            for (j, orow) in chunk.chunks_mut(w).enumerate() {
+                let y = ci * ROWS_PER_TASK + j;
+                let yu = y.saturating_sub(1);
+                let yd = (y + 1).min(h - 1);
+                for x in 0..w {
+                    let i = y * w + x;
+                    let m = mag[i];
+                    if m <= th.low {
+                        continue;
+                    }
+                    let (ax, ay) = (gx[i].abs(), gy[i].abs());
+                    let xl = x.saturating_sub(1);
+                    let xr = (x + 1).min(w - 1);
+                    // (a, b): the two neighbours along the gradient direction.
+                    let (a, b) = if ay <= TAN_22_5 * ax {
+                        (mag[y * w + xl], mag[y * w + xr])
+                    } else if ay >= TAN_67_5 * ax {
+                        (mag[yu * w + x], mag[yd * w + x])
+                    } else if (gx[i] > 0.0) == (gy[i] > 0.0) {
+                        // Gradient along +x+y (down-right in image coordinates).
+                        (mag[yu * w + xl], mag[yd * w + xr])
+                    } else {
+                        (mag[yu * w + xr], mag[yd * w + xl])
+                    };
+                    if m > a && m >= b {
+                        orow[x] = if m > th.high { STRONG } else { WEAK };
+                    }
+                }
+            }
+        });
+    out
+}
+
+/// Hysteresis: keeps WEAK pixels 8-connected to a STRONG one; the result is 0/1.
+fn hysteresis(class: &mut [u8], w: usize, h: usize) {
+    let mut stack: Vec<usize> = Vec::new();
+    // Mark kept pixels as 3 while flooding, then map to 1.
+    for start in 0..class.len() {
+        if class[start] != STRONG {
+            continue;
+        }
+        class[start] = 3;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            let (x, y) = (i % w, i / w);
+            for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                    let j = ny * w + nx;
+                    if class[j] == WEAK || class[j] == STRONG {
+                        class[j] = 3;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+    }
+    class.iter_mut().for_each(|c| *c = (*c == 3) as u8);
+}
+
+/// Ring code of the 8 neighbours of (x, y), bit k set when neighbour k is foreground; order
+/// N, NE, E, SE, S, SW, W, NW (clockwise, y down). Outside the image is background.
+#[inline]
+pub(crate) fn ring_code(map: &[u8], w: usize, h: usize, x: usize, y: usize) -> u8 {
+    const OFF: [(isize, isize); 8] = [
+        (0, -1),
+        (1, -1),
+        (1, 0),
+        (1, 1),
+        (0, 1),
+        (-1, 1),
+        (-1, 0),
+        (-1, -1),
+    ];
+    let mut code = 0u8;
+    for (k, &(dx, dy)) in OFF.iter().enumerate() {
+        let nx = x as isize + dx;
+        let ny = y as isize + dy;
+        if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
+            if map[ny as usize * w + nx as usize] != 0 {
+                code |= 1 << k;
+            }
+        }
+    }
+    code
+}
+
+/// Number of 8-connected components formed by the foreground ring pixels of a code, where two
+/// ring pixels are adjacent when they touch in the plane (consecutive in the ring, or two
+/// 4-neighbours around a corner, e.g. N and E).
+pub(crate) fn ring_components(code: u8) -> u32 {
+    let bit = |k: usize| code >> (k % 8) & 1 == 1;
+    let mut seen = [false; 8];
+    let mut comps = 0;
+    for s in 0..8 {
+        if !bit(s) || seen[s] {
+            continue;
+        }
+        comps += 1;
+        let mut stack = vec![s];
+        seen[s] = true;
+        while let Some(k) = stack.pop() {
+            let mut nbrs = vec![(k + 1) % 8, (k + 7) % 8];
+            if k % 2 == 0 {
+                // A 4-neighbour also touches the next 4-neighbours around the corner.
+                nbrs.push((k + 2) % 8);
+                nbrs.push((k + 6) % 8);
+            }
+            for n in nbrs {
+                if bit(n) && !seen[n] {
+                    seen[n] = true;
+                    stack.push(n);
+                }
+            }
+        }
+    }
+    comps
+}
+
+/// Table over ring codes: true when the centre pixel can be removed without changing the
+/// 8-connectivity of the edge set and without shortening a line (at least two neighbours, all in
+/// one component, and a background 4-neighbour).
+fn removable_table() -> &'static [bool; 256] {
+    static T: std::sync::OnceLock<[bool; 256]> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        let mut t = [false; 256];
+        for (code, v) in t.iter_mut().enumerate() {
+            let c = code as u8;
+            let has_bg4 = (0..4).any(|k| c >> (2 * k) & 1 == 0);
+            *v = c.count_ones() >= 2 && ring_components(c) == 1 && has_bg4;
+        }
+        t
+    })
+}
+
+/// Sequential thinning in raster order until stable (at most a few passes): removes the
+/// redundant pixels of staircase corners and two-pixel-thick runs left by non-maximum
+/// suppression.
+pub(crate) fn thin(map: &mut [u8], w: usize, h: usize) {
+    let table = removable_table();
+    for _pass in 0..8 {
+        let mut changed = false;
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if map[i] != 0 && table[ring_code(map, w, h, x, y) as usize] {
+                    map[i] = 0;
+                    changed = true;
+                }
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+}

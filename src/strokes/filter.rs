@@ -1,0 +1,277 @@
+//! Pixel filters of the stroke analysis: BT.601 grayscale, CIE Lab lightness, separable Gaussian
+//! smoothing (eq. 1) and the Sobel gradient (eq. 2).
+//!
+//! All filters take and give (height, width) `f32` planes, replicate the border pixels, work on
+//! contiguous row slices and run rows in parallel with rayon. `super::reference` holds the plain
+//! per-pixel versions the tests compare these with.
+
+use ndarray::{Array2, ArrayView3};
+use rayon::prelude::*;
+
+use crate::frame::{GrayF32, RgbF32};
+
+/// Rows per rayon task: big enough to amortize scheduling, small enough to balance two cores.
+pub(crate) const ROWS_PER_TASK: usize = 8;
+
+/// Normalized 1D Gaussian taps for `sigma`, radius `ceil(3 sigma)` (at least 1).
+///
+/// The 2D kernel of eq. 1 is the outer product of these taps with themselves.
+pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
+    let r = ((3.0 * sigma).ceil() as usize).max(1);
+    let s2 = 2.0 * (sigma as f64) * (sigma as f64);
+    let mut k: Vec<f64> = (0..=2 * r)
+        .map(|i| {
+            let d = i as f64 - r as f64;
+            (-d * d / s2).exp()
+        })
+        .collect();
+    let sum: f64 = k.iter().sum();
+    k.iter_mut().for_each(|v| *v /= sum);
+    k.into_iter().map(|v| v as f32).collect()
+}
+
+/// Contiguous (height, width) data of a plane, copying only when the array is not in standard
+/// layout.
+pub(crate) fn plane_slice(a: &Array2<f32>) -> std::borrow::Cow<'_, [f32]> {
+    match a.as_slice() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(a.iter().copied().collect()),
+    }
+}
+
+/// Separable convolution with a symmetric kernel, border replicated.
+pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) -> Vec<f32> {
+    let n = w * h;
+    if n == 0 {
+        return Vec::new();
+    }
+    let r = taps.len() / 2;
+    // Vertical pass: each output row is a weighted sum of whole (clamped) input rows.
+    let mut tmp = vec![0.0f32; n];
+    tmp.par_chunks_mut(w * ROWS_PER_TASK)
+        .enumerate()
+        .for_each(|(ci, chunk)| {
+            for (j, out) in chunk.chunks_mut(w).enumerate() {
+                let y = ci * ROWS_PER_TASK + j;
+                out.fill(0.0);
+                for (k, &wk) in taps.iter().enumerate() {
+                    let yy = (y + k).saturating_sub(r).min(h - 1);
+                    let row = &src[yy * w..yy * w + w];
+                    for (o, &v) in out.iter_mut().zip(row) {
+                        *o += wk * v;
+                    }
+                }
+            }
+        });
+    // Horizontal pass on a padded copy of each row.
+    let mut dst = vec![0.0f32; n];
+    dst.par_chunks_mut(w * ROWS_PER_TASK)
+        .enumerate()
+        .for_each(|(ci, chunk)| {
+            let mut pad = vec![0.0f32; w + 2 * r];
+            for (j, out) in chunk.chunks_mut(w).enumerate() {
+                let y = ci * ROWS_PER_TASK + j;
+                let row = &tmp[y * w..y * w + w];
+                pad[..r].fill(row[0]);
+                pad[r..r + w].copy_from_slice(row);
+                pad[r + w..].fill(row[w - 1]);
+                out.fill(0.0);
+                for (k, &wk) in taps.iter().enumerate() {
+                    for (o, &v) in out.iter_mut().zip(&pad[k..k + w]) {
+                        *o += wk * v;
+                    }
+                }
+            }
+        });
+    dst
+}
+
+/// Gaussian smoothing `I * G` of eq. 1 (separable, radius `ceil(3 sigma)`, border replicated).
+///
+/// `sigma <= 0` (or not finite) returns a copy of the input.
+pub fn gaussian_blur(img: &GrayF32, sigma: f32) -> GrayF32 {
+    let (h, w) = img.dim();
+    if !(sigma > 0.0) || !sigma.is_finite() || w * h == 0 {
+        return img.clone();
+    }
+    let taps = gaussian_kernel(sigma);
+    let out = convolve_separable(&plane_slice(img), w, h, &taps);
+    Array2::from_shape_vec((h, w), out).expect("shape matches")
+}
+
+/// Sobel gradients `(G_x, G_y)` of eq. 2 (unnormalized kernels as in the paper, border
+/// replicated). `G_x` grows to the right (+x = columns), `G_y` downwards (+y = rows).
+pub fn sobel(img: &GrayF32) -> (GrayF32, GrayF32) {
+    let (h, w) = img.dim();
+    let (gx, gy) = sobel_slices(&plane_slice(img), w, h);
+    (
+        Array2::from_shape_vec((h, w), gx).expect("shape matches"),
+        Array2::from_shape_vec((h, w), gy).expect("shape matches"),
+    )
+}
+
+/// Sobel on a contiguous plane; returns `(gx, gy)` row-major.
+pub(crate) fn sobel_slices(src: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
+    let n = w * h;
+    let mut gx = vec![0.0f32; n];
+    let mut gy = vec![0.0f32; n];
+    if n == 0 {
+        return (gx, gy);
+    }
+    gx.par_chunks_mut(w * ROWS_PER_TASK)
+        .zip(gy.par_chunks_mut(w * ROWS_PER_TASK))
+        .enumerate()
+        .for_each(|(ci, (cx, cy))| {
+            // s = vertical [1 2 1] smoothing, d = vertical [-1 0 1] difference, padded by one.
+            let mut s = vec![0.0f32; w + 2];
+            let mut d = vec![0.0f32; w + 2];
+            for (j, (ox, oy)) in cx.chunks_mut(w).zip(cy.chunks_mut(w)).enumerate() {
+                let y = ci * ROWS_PER_TASK + j;
+                let up = &src[y.saturating_sub(1) * w..][..w];
+                let mid = &src[y * w..][..w];
+                let dn = &src[(y + 1).min(h - 1) * w..][..w];
+                for x in 0..w {
+                    s[x + 1] = up[x] + 2.0 * mid[x] + dn[x];
+                    d[x + 1] = dn[x] - up[x];
+                }
+                s[0] = s[1];
+                s[w + 1] = s[w];
+                d[0] = d[1];
+                d[w + 1] = d[w];
+                for x in 0..w {
+                    ox[x] = s[x + 2] - s[x];
+                    oy[x] = d[x] + 2.0 * d[x + 1] + d[x + 2];
+                }
+            }
+        });
+    (gx, gy)
+}
+
+/// BT.601 luma of a working image as a contiguous plane (the `I_gray` of section II.A).
+pub(crate) fn gray_slice(img: ArrayView3<f32>) -> Vec<f32> {
+    let (h, w, _) = img.dim();
+    let n = w * h;
+    let mut out = vec![0.0f32; n];
+    if n == 0 {
+        return out;
+    }
+    match img.as_slice() {
+        Some(src) => out
+            .par_chunks_mut(w * ROWS_PER_TASK)
+            .zip(src.par_chunks(3 * w * ROWS_PER_TASK))
+            .for_each(|(o, s)| {
+                for (v, p) in o.iter_mut().zip(s.chunks_exact(3)) {
+                    *v = 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2];
+                }
+            }),
+        None => {
+            for ((y, x), v) in ndarray::indices((h, w)).into_iter().zip(out.iter_mut()) {
+                *v = 0.299 * img[[y, x, 0]] + 0.587 * img[[y, x, 1]] + 0.114 * img[[y, x, 2]];
+            }
+        }
+    }
+    out
+}
+
+/// BT.601 grayscale (same values as [`crate::frame::luma`], computed in parallel).
+pub fn gray(img: &RgbF32) -> GrayF32 {
+    let (h, w, _) = img.dim();
+    Array2::from_shape_vec((h, w), gray_slice(img.view())).expect("shape matches")
+}
+
+/// Entries of the lookup tables below (linear interpolation between entries).
+const LUT_N: usize = 4096;
+
+/// Lookup tables for sRGB decoding and for CIE L* of the relative luminance Y, each sampled at
+/// `LUT_N + 1` points of [0, 1] (one extra so interpolation never reads past the end).
+struct LabLuts {
+    srgb_to_linear: Vec<f32>,
+    y_to_l: Vec<f32>,
+}
+
+fn lab_luts() -> &'static LabLuts {
+    static LUTS: std::sync::OnceLock<LabLuts> = std::sync::OnceLock::new();
+    LUTS.get_or_init(|| {
+        let grid = |f: fn(f64) -> f64| -> Vec<f32> {
+            (0..=LUT_N + 1)
+                .map(|i| f((i as f64 / LUT_N as f64).min(1.0)) as f32)
+                .collect()
+        };
+        LabLuts {
+            srgb_to_linear: grid(srgb_to_linear_exact),
+            y_to_l: grid(y_to_lstar_exact),
+        }
+    })
+}
+
+/// Exact sRGB electro-optical transfer function (IEC 61966-2-1).
+pub(crate) fn srgb_to_linear_exact(c: f64) -> f64 {
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+/// Exact CIE 1976 lightness L* in [0, 100] of the relative luminance Y in [0, 1] (Yn = 1).
+pub(crate) fn y_to_lstar_exact(y: f64) -> f64 {
+    const E: f64 = 216.0 / 24389.0;
+    const K: f64 = 24389.0 / 27.0;
+    if y <= E {
+        K * y
+    } else {
+        116.0 * y.cbrt() - 16.0
+    }
+}
+
+#[inline]
+fn lut_lookup(lut: &[f32], v: f32) -> f32 {
+    let t = v.clamp(0.0, 1.0) * LUT_N as f32;
+    let i = t as usize; // t >= 0, i <= LUT_N
+    let f = t - i as f32;
+    lut[i] + f * (lut[i + 1] - lut[i])
+}
+
+/// CIE Lab lightness L* in [0, 100] of an sRGB working image (D65 white, the L channel that
+/// eq. 6-7 are computed on). Uses interpolated lookup tables; within 0.01 L* of the exact
+/// formula (see `reference::lab_l`).
+pub fn lab_l(img: &RgbF32) -> GrayF32 {
+    let (h, w, _) = img.dim();
+    let mut out = lab_l_slice(img.view());
+    out.iter_mut().for_each(|v| *v *= 100.0);
+    Array2::from_shape_vec((h, w), out).expect("shape matches")
+}
+
+/// L* / 100 (in [0, 1]) as a contiguous plane.
+pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
+    let (h, w, _) = img.dim();
+    let n = w * h;
+    let mut out = vec![0.0f32; n];
+    if n == 0 {
+        return out;
+    }
+    let luts = lab_luts();
+    let px = |r: f32, g: f32, b: f32| -> f32 {
+        let lr = lut_lookup(&luts.srgb_to_linear, r);
+        let lg = lut_lookup(&luts.srgb_to_linear, g);
+        let lb = lut_lookup(&luts.srgb_to_linear, b);
+        let y = 0.212_672_9 * lr + 0.715_152_2 * lg + 0.072_175 * lb;
+        lut_lookup(&luts.y_to_l, y) * 0.01
+    };
+    match img.as_slice() {
+        Some(src) => out
+            .par_chunks_mut(w * ROWS_PER_TASK)
+            .zip(src.par_chunks(3 * w * ROWS_PER_TASK))
+            .for_each(|(o, s)| {
+                for (v, p) in o.iter_mut().zip(s.chunks_exact(3)) {
+                    *v = px(p[0], p[1], p[2]);
+                }
+            }),
+        None => {
+            for ((y, x), v) in ndarray::indices((h, w)).into_iter().zip(out.iter_mut()) {
+                *v = px(img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]);
+            }
+        }
+    }
+    out
+}
