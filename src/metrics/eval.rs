@@ -76,6 +76,10 @@ pub struct EvalArgs {
     /// Write the tables as Markdown.
     #[arg(long, value_name = "OUT")]
     pub markdown: Option<PathBuf>,
+    /// Also write the method's predictions: DIR/<name>/pred.png (triplets) or
+    /// DIR/<seq>/NNNN.png (sequences), the layouts `--pred` reads.
+    #[arg(long, value_name = "DIR")]
+    pub save_pred: Option<PathBuf>,
     /// Quality preset handed to the method (the caller's predictor reads it).
     #[arg(long, value_name = "Q")]
     pub quality: Option<String>,
@@ -173,6 +177,7 @@ pub fn run_eval_cli(args: &EvalArgs, hooks: &EvalHooks) -> Result<EvalReport> {
         source,
         hooks,
         flows_dir: args.flows.clone(),
+        save_pred: args.save_pred.clone(),
     };
     let items = match mode {
         Mode::Triplets => triplet_items(&dir, &ctx, &cats)?,
@@ -241,6 +246,26 @@ struct Ctx<'a> {
     source: Source<'a>,
     hooks: &'a EvalHooks<'a>,
     flows_dir: Option<PathBuf>,
+    save_pred: Option<PathBuf>,
+}
+
+impl Ctx<'_> {
+    /// Writes a method's prediction under `--save-pred` (temporary name, then renamed).
+    fn save(&self, sub: &str, file: &str, img: &image::RgbImage) -> Result<()> {
+        let (Some(root), Source::Method(..)) = (&self.save_pred, &self.source) else {
+            return Ok(());
+        };
+        let dir = root.join(sub);
+        std::fs::create_dir_all(&dir).map_err(|e| Error::Io {
+            path: dir.clone(),
+            source: e,
+        })?;
+        let path = dir.join(file);
+        let tmp = dir.join(format!(".{file}.partial"));
+        img.save_with_format(&tmp, image::ImageFormat::Png)
+            .map_err(|e| Error::invalid(format!("{}: cannot write PNG: {e}", tmp.display())))?;
+        std::fs::rename(&tmp, &path).map_err(|e| Error::Io { path, source: e })
+    }
 }
 
 static BLEND: &PredictFn<'static> = &blend;
@@ -455,6 +480,7 @@ fn score_triplet(item: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
             let f3 = read_rgb8(&item.join("frame3.png"))?;
             let (img, ms) = predict(*f, &f1, &f3, t)?;
             row.insert("predict_ms".into(), Value::from(ms));
+            ctx.save(name, "pred.png", &img)?;
             img
         }
     };
@@ -585,6 +611,7 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
             Source::Method(_, f) => {
                 let (img, ms) = predict(*f, &truth[k - 1], &truth[k + 1], t)?;
                 fr.insert("predict_ms".into(), Value::from(ms));
+                ctx.save(name, &fname, &img)?;
                 img
             }
         };
