@@ -1,1 +1,730 @@
-//! placeholder: module synth (see DESIGN.md).
+//! Stages [C]-[E]: the model-free, stroke-preserving synthesis of in-between frames.
+//!
+//! Takes the two keyframes I0, I1 ([`RgbF32`]), the bidirectional flows V01, V10
+//! ([`FlowField`]), the pair's masks ([`PairMasks`]: forward-backward error behind M_occ,
+//! motion-boundary confidence M_edge, paper II.C) and optionally the keyframes'
+//! [`StrokeFields`]; gives I_t for any t in [0, 1]. Everything that does not depend on t lives
+//! in a [`PairContext`], built once per pair; [`synthesize`] then costs one splat, one warp and
+//! one composite per t.
+//!
+//! Steps (issue 6 items; paper equations as inference-time counterparts):
+//! 1. flow to t by forward splatting with fb-error ordering, holes filled from the other
+//!    direction ([`splat`](self::splat));
+//! 2. bicubic (Keys) or bilinear backward warp of both keyframes;
+//! 3. compositing that blends agreeing candidates by (1 - t, t) and confidence and selects where
+//!    they disagree ([`composite`](self::composite));
+//! 4. stroke targets: keyframe edges / Bezier control points carried to t (eq. 12) and rasterized
+//!    into E_target, used to bias the selection towards the candidate whose edges land on it
+//!    ([`targets`](self::targets));
+//! 5. motion heatmap M_high_motion (eq. 21, tau = 5 px, k = 2): strong motion with occlusion makes
+//!    the selection hard (the visible source alone);
+//! 6. temporal rigidity (eq. 18-19): in static (M_static), low-entropy (w_style = 1 - H/H_max)
+//!    regions where the keyframes agree, the in-between takes the keyframe-consistent value
+//!    (1 - t) I0(x) + t I1(x) instead of a resampled one; [`TemporalState`] carries the last
+//!    emitted frame across in-betweens and pairs so such pixels hold their value exactly;
+//! 8. scene cuts: little flow support and different colour histograms -> the nearer keyframe.
+//!
+//! Post-processing (eq. 23-25) is [`crate::post`].
+
+pub mod standin;
+
+mod composite;
+mod splat;
+mod targets;
+mod warp;
+
+pub use warp::warp_reference;
+
+use crate::error::{Error, Result};
+use crate::flow::FlowField;
+use crate::frame::RgbF32;
+use crate::strokes::StrokeFields;
+use ndarray::{Array2, Array3};
+use rayon::prelude::*;
+
+/// Backward-warp interpolation kernel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// 2x2 bilinear.
+    Bilinear,
+    /// 4x4 Keys cubic convolution (parameter [`SynthOptions::bicubic_a`]), clamped to [0, 1].
+    Bicubic,
+}
+
+/// Steps that can be switched off (`--ablate LIST`); `true` means OFF.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Ablate {
+    /// No stroke targets (E_target bias of the selection).
+    pub stroke_targets: bool,
+    /// No candidate selection: plain confidence-weighted (1 - t, t) blending.
+    pub select: bool,
+    /// No post anti-aliasing (eq. 23-24).
+    pub aa: bool,
+    /// No local histogram matching (eq. 25).
+    pub histmatch: bool,
+    /// No temporal rigidity (eq. 18-19).
+    pub rigidity: bool,
+}
+
+impl Ablate {
+    /// Parses a comma-separated list of `stroke-targets`, `select`, `aa`, `histmatch`,
+    /// `rigidity` (empty = nothing ablated).
+    pub fn parse(list: &str) -> Result<Self> {
+        let mut a = Ablate::default();
+        for item in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            match item {
+                "stroke-targets" => a.stroke_targets = true,
+                "select" => a.select = true,
+                "aa" => a.aa = true,
+                "histmatch" => a.histmatch = true,
+                "rigidity" => a.rigidity = true,
+                other => {
+                    return Err(Error::invalid(format!(
+                        "unknown ablation '{other}' (expected stroke-targets, select, aa, \
+                         histmatch or rigidity)"
+                    )))
+                }
+            }
+        }
+        Ok(a)
+    }
+}
+
+/// Options of the synthesis. Plain fields; [`SynthOptions::validate`] checks them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SynthOptions {
+    /// Warp kernel.
+    pub kernel: Kernel,
+    /// Keys parameter of the bicubic kernel (-0.5 = Catmull-Rom), in [-1, 0].
+    pub bicubic_a: f32,
+    /// fb error (px) above which a pixel counts as occluded (paper: 2 px).
+    pub occ_threshold_px: f32,
+    /// Depth tolerance of the splat z-buffer, px of fb error.
+    pub splat_tolerance_px: f32,
+    /// Weight of M_edge in a candidate's confidence, in [0, 1].
+    pub edge_weight: f32,
+    /// Disagreement (max channel difference, [0, 1] units) below which candidates are blended.
+    pub agree_lo: f32,
+    /// Disagreement at which the selection is fully hard.
+    pub agree_hi: f32,
+    /// Exponent p of the hard selection a_i^p / sum a_j^p, >= 1.
+    pub select_power: f32,
+    /// Motion heatmap threshold tau (px per pair, eq. 21).
+    pub motion_tau: f32,
+    /// Motion heatmap steepness k (eq. 21).
+    pub motion_k: f32,
+    /// Gain of the stroke-target bias on the selection's log-odds.
+    pub target_gain: f32,
+    /// Motion (px) below which a pixel can be rigid (eq. 18-19).
+    pub rigid_motion_px: f32,
+    /// Keyframe difference (max channel, [0, 1] units) below which a static pixel is rigid.
+    pub rigid_agree: f32,
+    /// Scene cut: fraction of flow-supported pixels below which the flow counts as failed.
+    pub cut_supported_min: f32,
+    /// Scene cut: colour-histogram distance (0..1) above which the pair counts as a cut.
+    pub cut_hist_min: f32,
+    /// Switched-off steps.
+    pub ablate: Ablate,
+}
+
+impl Default for SynthOptions {
+    fn default() -> Self {
+        Self::balanced()
+    }
+}
+
+impl SynthOptions {
+    /// The default preset.
+    pub fn balanced() -> Self {
+        SynthOptions {
+            kernel: Kernel::Bicubic,
+            bicubic_a: -0.5,
+            occ_threshold_px: 2.0,
+            splat_tolerance_px: 1.0,
+            edge_weight: 0.5,
+            agree_lo: 0.04,
+            agree_hi: 0.15,
+            select_power: 4.0,
+            motion_tau: 5.0,
+            motion_k: 2.0,
+            target_gain: 1.0,
+            rigid_motion_px: 0.5,
+            rigid_agree: 4.0 / 255.0,
+            cut_supported_min: 0.3,
+            cut_hist_min: 0.35,
+            ablate: Ablate::default(),
+        }
+    }
+    /// Cheapest preset: bilinear warp, no stroke targets.
+    pub fn fast() -> Self {
+        SynthOptions {
+            kernel: Kernel::Bilinear,
+            ablate: Ablate {
+                stroke_targets: true,
+                ..Ablate::default()
+            },
+            ..Self::balanced()
+        }
+    }
+    /// Costliest preset.
+    pub fn best() -> Self {
+        Self::balanced()
+    }
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        let chk = |ok: bool, what: &str| {
+            if ok {
+                Ok(())
+            } else {
+                Err(Error::invalid(format!("invalid synthesis option: {what}")))
+            }
+        };
+        chk(
+            (-1.0..=0.0).contains(&self.bicubic_a),
+            "bicubic_a (expected -1 ..= 0)",
+        )?;
+        chk(
+            self.occ_threshold_px > 0.0 && self.occ_threshold_px.is_finite(),
+            "occ_threshold_px (expected > 0)",
+        )?;
+        chk(
+            self.splat_tolerance_px >= 0.0 && self.splat_tolerance_px.is_finite(),
+            "splat_tolerance_px (expected >= 0)",
+        )?;
+        chk(
+            (0.0..=1.0).contains(&self.edge_weight),
+            "edge_weight (expected 0 ..= 1)",
+        )?;
+        chk(
+            self.agree_lo >= 0.0 && self.agree_hi > self.agree_lo && self.agree_hi.is_finite(),
+            "agree_lo / agree_hi (expected 0 <= lo < hi)",
+        )?;
+        chk(
+            self.select_power >= 1.0 && self.select_power <= 64.0,
+            "select_power (expected 1 ..= 64)",
+        )?;
+        chk(
+            self.motion_tau >= 0.0 && self.motion_k > 0.0 && self.motion_tau.is_finite(),
+            "motion_tau >= 0, motion_k > 0",
+        )?;
+        chk(
+            self.target_gain >= 0.0 && self.target_gain <= 10.0,
+            "target_gain (expected 0 ..= 10)",
+        )?;
+        chk(
+            self.rigid_motion_px >= 0.0 && self.rigid_agree >= 0.0,
+            "rigid_motion_px, rigid_agree (expected >= 0)",
+        )?;
+        chk(
+            (0.0..=1.0).contains(&self.cut_supported_min)
+                && (0.0..=1.0).contains(&self.cut_hist_min),
+            "cut_supported_min, cut_hist_min (expected 0 ..= 1)",
+        )
+    }
+}
+
+/// The masks of one pair that the synthesis reads, each of shape (height, width).
+///
+/// Built by [`standin::pair_masks`] until `crate::flow` lands; then copied from its `FlowPair`.
+#[derive(Clone, Debug)]
+pub struct PairMasks {
+    /// Forward-backward error of I0's pixels, px: |V01(x) + V10(x + V01(x))|.
+    pub fb_err0: Array2<f32>,
+    /// Forward-backward error of I1's pixels, px.
+    pub fb_err1: Array2<f32>,
+    /// Motion-boundary confidence M_edge of V01 in [0, 1] (1 = smooth flow).
+    pub m_edge0: Array2<f32>,
+    /// Motion-boundary confidence M_edge of V10.
+    pub m_edge1: Array2<f32>,
+}
+
+/// Everything about a pair (I0, I1) that does not depend on t.
+pub struct PairContext {
+    w: usize,
+    h: usize,
+    i0: Vec<f32>,
+    i1: Vec<f32>,
+    v01: FlowField,
+    v10: FlowField,
+    masks: PairMasks,
+    /// Temporal-rigidity weight per pixel (eq. 18-19), 0 when rigidity is ablated.
+    rigid: Vec<f32>,
+    targets: Option<targets::PairTargets>,
+    identical: bool,
+    cut: Option<SceneCut>,
+}
+
+/// Why a pair was judged a scene cut.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SceneCut {
+    /// Fraction of I0's pixels with a consistent, photometrically supported flow.
+    pub supported: f32,
+    /// Colour-histogram distance of I0 and I1 (0 = same, 1 = disjoint).
+    pub hist_distance: f32,
+}
+
+fn to_vec(img: &RgbF32) -> Vec<f32> {
+    img.as_standard_layout().iter().copied().collect()
+}
+
+fn check_flow(name: &str, f: &FlowField, w: usize, h: usize) -> Result<()> {
+    if f.width() != w || f.height() != h {
+        return Err(Error::invalid(format!(
+            "flow {name} is {}x{}, expected {w}x{h} like the keyframes",
+            f.width(),
+            f.height()
+        )));
+    }
+    if let Some(i) =
+        f.u.iter()
+            .zip(f.v.iter())
+            .position(|(a, b)| !a.is_finite() || !b.is_finite())
+    {
+        return Err(Error::invalid(format!(
+            "flow {name} has a non-finite value at x={}, y={}",
+            i % w,
+            i / w
+        )));
+    }
+    Ok(())
+}
+
+impl PairContext {
+    /// Builds the context with the stand-in masks computed from the flows.
+    pub fn new(
+        i0: &RgbF32,
+        i1: &RgbF32,
+        v01: &FlowField,
+        v10: &FlowField,
+        strokes: Option<(&StrokeFields, &StrokeFields)>,
+        opts: &SynthOptions,
+    ) -> Result<Self> {
+        let (h, w, _) = i0.dim();
+        check_flow("V01", v01, w, h)?;
+        check_flow("V10", v10, w, h)?;
+        let masks = standin::pair_masks(v01, v10);
+        Self::with_masks(i0, i1, v01, v10, masks, strokes, opts)
+    }
+
+    /// Builds the context from explicit masks (those of `crate::flow` once it lands).
+    pub fn with_masks(
+        i0: &RgbF32,
+        i1: &RgbF32,
+        v01: &FlowField,
+        v10: &FlowField,
+        masks: PairMasks,
+        strokes: Option<(&StrokeFields, &StrokeFields)>,
+        opts: &SynthOptions,
+    ) -> Result<Self> {
+        opts.validate()?;
+        let (h, w, c) = i0.dim();
+        if c != 3 || w == 0 || h == 0 {
+            return Err(Error::invalid(format!(
+                "keyframe I0 is {w}x{h}x{c}, expected a non-empty RGB image"
+            )));
+        }
+        if i1.dim() != (h, w, 3) {
+            let (h1, w1, c1) = i1.dim();
+            return Err(Error::invalid(format!(
+                "keyframe I1 is {w1}x{h1}x{c1}, expected {w}x{h}x3 like I0"
+            )));
+        }
+        check_flow("V01", v01, w, h)?;
+        check_flow("V10", v10, w, h)?;
+        for (name, m) in [
+            ("fb_err0", &masks.fb_err0),
+            ("fb_err1", &masks.fb_err1),
+            ("m_edge0", &masks.m_edge0),
+            ("m_edge1", &masks.m_edge1),
+        ] {
+            if m.dim() != (h, w) {
+                return Err(Error::invalid(format!(
+                    "mask {name} is {}x{}, expected {w}x{h}",
+                    m.ncols(),
+                    m.nrows()
+                )));
+            }
+        }
+        if let Some((s0, s1)) = strokes {
+            for (name, s) in [("I0", s0), ("I1", s1)] {
+                if (s.width, s.height) != (w, h) || s.edges.dim() != (h, w) {
+                    return Err(Error::invalid(format!(
+                        "stroke fields of {name} are {}x{}, expected {w}x{h}",
+                        s.width, s.height
+                    )));
+                }
+            }
+        }
+        let v01 = FlowField {
+            u: v01.u.as_standard_layout().into_owned(),
+            v: v01.v.as_standard_layout().into_owned(),
+        };
+        let v10 = FlowField {
+            u: v10.u.as_standard_layout().into_owned(),
+            v: v10.v.as_standard_layout().into_owned(),
+        };
+        let masks = PairMasks {
+            fb_err0: masks.fb_err0.as_standard_layout().into_owned(),
+            fb_err1: masks.fb_err1.as_standard_layout().into_owned(),
+            m_edge0: masks.m_edge0.as_standard_layout().into_owned(),
+            m_edge1: masks.m_edge1.as_standard_layout().into_owned(),
+        };
+        let (a0, a1) = (to_vec(i0), to_vec(i1));
+        let identical = a0 == a1;
+        let cut = detect_cut(&a0, &a1, w, h, &v01, &masks, opts);
+        let rigid = if opts.ablate.rigidity {
+            Vec::new()
+        } else {
+            rigidity_weights(&a0, &a1, w, h, &v01, &v10, strokes, opts)
+        };
+        let targets = if opts.ablate.stroke_targets || opts.ablate.select {
+            None
+        } else {
+            Some(targets::PairTargets::new(&a0, &a1, w, h, strokes))
+        };
+        Ok(PairContext {
+            w,
+            h,
+            i0: a0,
+            i1: a1,
+            v01,
+            v10,
+            masks,
+            rigid,
+            targets,
+            identical,
+            cut,
+        })
+    }
+
+    /// Width of the pair's frames.
+    pub fn width(&self) -> usize {
+        self.w
+    }
+    /// Height of the pair's frames.
+    pub fn height(&self) -> usize {
+        self.h
+    }
+    /// `Some` when the pair was judged a scene cut (in-betweens repeat the nearer keyframe).
+    pub fn scene_cut(&self) -> Option<SceneCut> {
+        self.cut
+    }
+    /// The pair's masks.
+    pub fn masks(&self) -> &PairMasks {
+        &self.masks
+    }
+    fn keyframe(&self, first: bool) -> RgbF32 {
+        let d = if first { &self.i0 } else { &self.i1 };
+        Array3::from_shape_vec((self.h, self.w, 3), d.clone()).expect("shape")
+    }
+}
+
+/// Colour histogram distance (mean over R, G, B of half the L1 distance of 16-bin histograms).
+fn hist_distance(a: &[f32], b: &[f32]) -> f32 {
+    const BINS: usize = 16;
+    let hist = |img: &[f32]| {
+        let mut hst = [[0f32; BINS]; 3];
+        for p in img.chunks_exact(3) {
+            for c in 0..3 {
+                hst[c][((p[c].clamp(0.0, 1.0) * BINS as f32) as usize).min(BINS - 1)] += 1.0;
+            }
+        }
+        hst
+    };
+    let (ha, hb) = (hist(a), hist(b));
+    let n = (a.len() / 3).max(1) as f32;
+    let mut d = 0.0;
+    for c in 0..3 {
+        for k in 0..BINS {
+            d += (ha[c][k] - hb[c][k]).abs() / n;
+        }
+    }
+    d / 6.0
+}
+
+fn detect_cut(
+    i0: &[f32],
+    i1: &[f32],
+    w: usize,
+    h: usize,
+    v01: &FlowField,
+    masks: &PairMasks,
+    opts: &SynthOptions,
+) -> Option<SceneCut> {
+    let (u, v) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
+    let e0 = masks.fb_err0.as_slice().unwrap();
+    let lum = |img: &[f32]| -> Vec<f32> {
+        img.chunks_exact(3)
+            .map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2])
+            .collect()
+    };
+    let (l0, l1) = (lum(i0), lum(i1));
+    let supported: usize = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let mut s = 0;
+            for x in 0..w {
+                let i = y * w + x;
+                let (sx, sy) = (x as f32 + u[i], y as f32 + v[i]);
+                if e0[i] < opts.occ_threshold_px
+                    && (standin::sample_clamped(&l1, w, h, sx, sy) - l0[i]).abs() < 0.1
+                {
+                    s += 1;
+                }
+            }
+            s
+        })
+        .sum();
+    let supported = supported as f32 / (w * h) as f32;
+    let hd = hist_distance(i0, i1);
+    (supported < opts.cut_supported_min && hd > opts.cut_hist_min).then_some(SceneCut {
+        supported,
+        hist_distance: hd,
+    })
+}
+
+/// Temporal-rigidity weight r(x) = M_static(x) w_style(x) agree(x) (inference form of eq. 19):
+/// M_static = 1 - |V|/max|V| gated by |V| < rigid_motion_px, w_style = 1 - H/H_max (entropy of
+/// the stroke fields; 1 without them), agree = keyframes equal at x within `rigid_agree`.
+#[allow(clippy::too_many_arguments)]
+fn rigidity_weights(
+    i0: &[f32],
+    i1: &[f32],
+    w: usize,
+    h: usize,
+    v01: &FlowField,
+    v10: &FlowField,
+    strokes: Option<(&StrokeFields, &StrokeFields)>,
+    opts: &SynthOptions,
+) -> Vec<f32> {
+    let (u0, w0) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
+    let (u1, w1) = (v10.u.as_slice().unwrap(), v10.v.as_slice().unwrap());
+    let mag: Vec<f32> = (0..w * h)
+        .map(|i| (u0[i].hypot(w0[i])).max(u1[i].hypot(w1[i])))
+        .collect();
+    let vmax = mag.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
+    let style: Option<(Vec<f32>, Vec<f32>)> = strokes.map(|(s0, s1)| {
+        let norm = |s: &StrokeFields| {
+            let e = s.entropy.as_standard_layout();
+            let hmax = e.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
+            e.iter().map(|&x| 1.0 - x / hmax).collect::<Vec<f32>>()
+        };
+        (norm(s0), norm(s1))
+    });
+    let gate = opts.rigid_motion_px.max(1e-6);
+    let agree = opts.rigid_agree.max(1e-6);
+    (0..w * h)
+        .map(|i| {
+            let ms = (1.0 - mag[i] / vmax) * (1.0 - mag[i] / gate).clamp(0.0, 1.0);
+            let d = (0..3)
+                .map(|c| (i0[i * 3 + c] - i1[i * 3 + c]).abs())
+                .fold(0f32, f32::max);
+            let ag = (1.0 - d / agree).clamp(0.0, 1.0);
+            let ws = style.as_ref().map_or(1.0, |(a, b)| a[i].min(b[i]));
+            (ms * ag * ws).clamp(0.0, 1.0)
+        })
+        .collect()
+}
+
+/// Synthesizes I_t from a pair's context; `t` in [0, 1].
+pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF32> {
+    opts.validate()?;
+    if !(0.0..=1.0).contains(&t) {
+        return Err(Error::invalid(format!(
+            "t = {t} out of range (expected 0 ..= 1)"
+        )));
+    }
+    if ctx.identical || t == 0.0 || (ctx.cut.is_some() && t <= 0.5) {
+        return Ok(ctx.keyframe(true));
+    }
+    if t == 1.0 || ctx.cut.is_some() {
+        return Ok(ctx.keyframe(false));
+    }
+    let (w, h) = (ctx.w, ctx.h);
+    let n = w * h;
+    let thr = opts.occ_threshold_px;
+    let tol = opts.splat_tolerance_px;
+    let (s0, s1) = rayon::join(
+        || {
+            splat::splat(
+                ctx.v01.u.as_slice().unwrap(),
+                ctx.v01.v.as_slice().unwrap(),
+                ctx.masks.fb_err0.as_slice().unwrap(),
+                w,
+                h,
+                t,
+                tol,
+                thr,
+            )
+        },
+        || {
+            splat::splat(
+                ctx.v10.u.as_slice().unwrap(),
+                ctx.v10.v.as_slice().unwrap(),
+                ctx.masks.fb_err1.as_slice().unwrap(),
+                w,
+                h,
+                1.0 - t,
+                tol,
+                thr,
+            )
+        },
+    );
+    // Backward flows at t to each keyframe: each from its own splat, else from the other's
+    // (linear motion: F_t0 = t V10, F_t1 = (1 - t) V01 of the pixel passing x), else push-pull.
+    let mut ft0 = vec![[0f32; 2]; n];
+    let mut ft1 = vec![[0f32; 2]; n];
+    let mut wt = vec![0f32; n];
+    let mut vmag = vec![0f32; n];
+    for i in 0..n {
+        let (a, b) = (s0.cov[i].min(1.0), 0.01 * s1.cov[i].min(1.0));
+        let (f0, f1) = (s0.flow[i], s1.flow[i]);
+        if a + b > 0.0 {
+            let k = 1.0 / (a + b);
+            ft0[i] = [
+                (a * -t * f0[0] + b * t * f1[0]) * k,
+                (a * -t * f0[1] + b * t * f1[1]) * k,
+            ];
+            let (a1, b1) = (s1.cov[i].min(1.0), 0.01 * s0.cov[i].min(1.0));
+            let k1 = 1.0 / (a1 + b1);
+            ft1[i] = [
+                (a1 * -(1.0 - t) * f1[0] + b1 * (1.0 - t) * f0[0]) * k1,
+                (a1 * -(1.0 - t) * f1[1] + b1 * (1.0 - t) * f0[1]) * k1,
+            ];
+            wt[i] = 1.0;
+            vmag[i] = if s0.cov[i] >= s1.cov[i] {
+                f0[0].hypot(f0[1])
+            } else {
+                f1[0].hypot(f1[1])
+            };
+        } else if s1.cov[i] > 0.0 {
+            let f1 = s1.flow[i];
+            ft0[i] = [t * f1[0], t * f1[1]];
+            ft1[i] = [-(1.0 - t) * f1[0], -(1.0 - t) * f1[1]];
+            wt[i] = 1.0;
+            vmag[i] = f1[0].hypot(f1[1]);
+        }
+    }
+    splat::push_pull_fill(&mut ft0, &wt, w, h);
+    splat::push_pull_fill(&mut ft1, &wt, w, h);
+    // Confidences and motion heatmap (eq. 21) at t.
+    let (ge0, ge1) = (
+        ctx.masks.m_edge0.as_slice().unwrap(),
+        ctx.masks.m_edge1.as_slice().unwrap(),
+    );
+    let ew = opts.edge_weight;
+    let mut c0 = vec![0f32; n];
+    let mut c1 = vec![0f32; n];
+    let mut m_hm = vec![0f32; n];
+    c0.par_chunks_mut(w)
+        .zip(c1.par_chunks_mut(w))
+        .zip(m_hm.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, ((r0, r1), rm))| {
+            for x in 0..w {
+                let i = y * w + x;
+                let (px, py) = (x as f32, y as f32);
+                let e0 = standin::sample_clamped(ge0, w, h, px + ft0[i][0], py + ft0[i][1]);
+                let e1 = standin::sample_clamped(ge1, w, h, px + ft1[i][0], py + ft1[i][1]);
+                r0[x] = s0.cov[i].min(1.0) * s0.conf[i] * (1.0 - ew + ew * e0);
+                r1[x] = s1.cov[i].min(1.0) * s1.conf[i] * (1.0 - ew + ew * e1);
+                rm[x] = 1.0 / (1.0 + (-opts.motion_k * (vmag[i] - opts.motion_tau)).exp());
+            }
+        });
+    let bias = ctx
+        .targets
+        .as_ref()
+        .filter(|_| !opts.ablate.stroke_targets && !opts.ablate.select)
+        .map(|tg| {
+            tg.bias(
+                [
+                    (
+                        ctx.v01.u.as_slice().unwrap(),
+                        ctx.v01.v.as_slice().unwrap(),
+                        ctx.masks.fb_err0.as_slice().unwrap(),
+                    ),
+                    (
+                        ctx.v10.u.as_slice().unwrap(),
+                        ctx.v10.v.as_slice().unwrap(),
+                        ctx.masks.fb_err1.as_slice().unwrap(),
+                    ),
+                ],
+                w,
+                h,
+                t,
+                &ft0,
+                &ft1,
+                (&s0, &s1),
+                thr,
+            )
+        });
+    let tf = composite::TimeFlows {
+        ft0: &ft0,
+        ft1: &ft1,
+        c0: &c0,
+        c1: &c1,
+        m_hm: &m_hm,
+        target_bias: bias.as_deref(),
+    };
+    let mut out = composite::composite(&ctx.i0, &ctx.i1, w, h, t, &tf, opts, !opts.ablate.select);
+    if !opts.ablate.rigidity && !ctx.rigid.is_empty() {
+        out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
+            for x in 0..w {
+                let i = y * w + x;
+                let r = ctx.rigid[i];
+                if r > 0.0 {
+                    for c in 0..3 {
+                        let k = (1.0 - t) * ctx.i0[i * 3 + c] + t * ctx.i1[i * 3 + c];
+                        row[x * 3 + c] = (1.0 - r) * row[x * 3 + c] + r * k;
+                    }
+                }
+            }
+        });
+    }
+    Ok(Array3::from_shape_vec((h, w, 3), out).expect("shape"))
+}
+
+/// Stream state for temporal rigidity across in-betweens and consecutive pairs (eq. 18-19).
+///
+/// The caller keeps one per output stream and passes every emitted frame (keyframes included,
+/// in display order) through [`TemporalState::apply`] with the context of the pair it belongs
+/// to: where the pair's rigidity weight is above one half and the new value differs from the
+/// previously emitted one by less than `hold` in every channel, the previous value is kept
+/// exactly, so static low-entropy regions cannot shimmer by re-quantization. A new size resets
+/// the state.
+#[derive(Clone, Debug)]
+pub struct TemporalState {
+    prev: Option<RgbF32>,
+    /// Largest change (in [0, 1] units) that a rigid pixel suppresses; default 1.5 / 255.
+    pub hold: f32,
+}
+
+impl Default for TemporalState {
+    fn default() -> Self {
+        TemporalState {
+            prev: None,
+            hold: 1.5 / 255.0,
+        }
+    }
+}
+
+impl TemporalState {
+    /// Applies the hold rule to `frame` (in place) and remembers it as the last emitted frame.
+    pub fn apply(&mut self, ctx: &PairContext, frame: &mut RgbF32) {
+        let (h, w, _) = frame.dim();
+        if let Some(prev) = &self.prev {
+            if prev.dim() == frame.dim() && (w, h) == (ctx.w, ctx.h) && !ctx.rigid.is_empty() {
+                for ((y, x, c), v) in frame.indexed_iter_mut() {
+                    if ctx.rigid[y * w + x] > 0.5 && (*v - prev[[y, x, c]]).abs() < self.hold {
+                        *v = prev[[y, x, c]];
+                    }
+                }
+            }
+        }
+        self.prev = Some(frame.clone());
+    }
+    /// Forgets the last frame (e.g. after a seek or a scene cut).
+    pub fn reset(&mut self) {
+        self.prev = None;
+    }
+}

@@ -1,0 +1,152 @@
+//! Edge-direction adaptive anti-aliasing (paper eq. 23-24).
+//!
+//! At a pixel whose Sobel luma gradient magnitude M exceeds the threshold, a 1-D neighbourhood
+//! is laid along the gradient direction theta (across the edge), half-length
+//! L = 1 + round((max_len - 1) * clamp((M - thr) / (1 - thr))) growing with the local contrast;
+//! samples (bilinear) at offsets k in -L..=L get the weight of eq. 24,
+//! exp(-k^2 / 2 sigma_s^2) exp(-|I(u) - I(x)|^2 / 2 sigma_c^2), and the pixel becomes their
+//! weighted mean (eq. 23). Pixels under the threshold are copied unchanged.
+
+use super::{check_rgb, PostOptions};
+use crate::error::Result;
+use crate::frame::RgbF32;
+use rayon::prelude::*;
+
+#[inline]
+fn lum(p: &[f32]) -> f32 {
+    0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]
+}
+
+#[inline]
+fn bilinear(img: &[f32], w: usize, h: usize, x: f32, y: f32) -> [f32; 3] {
+    let x = x.clamp(0.0, (w - 1) as f32);
+    let y = y.clamp(0.0, (h - 1) as f32);
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let mut o = [0f32; 3];
+    for (c, oc) in o.iter_mut().enumerate() {
+        let a = img[(y0 * w + x0) * 3 + c] * (1.0 - fx) + img[(y0 * w + x1) * 3 + c] * fx;
+        let b = img[(y1 * w + x0) * 3 + c] * (1.0 - fx) + img[(y1 * w + x1) * 3 + c] * fx;
+        *oc = a * (1.0 - fy) + b * fy;
+    }
+    o
+}
+
+/// Half-length of the neighbourhood for gradient magnitude `m` (0 = pixel untouched).
+#[inline]
+fn half_len(m: f32, opts: &PostOptions) -> usize {
+    if m <= opts.aa_threshold {
+        return 0;
+    }
+    let s = ((m - opts.aa_threshold) / (1.0 - opts.aa_threshold).max(1e-6)).clamp(0.0, 1.0);
+    1 + ((opts.aa_max_len - 1) as f32 * s).round() as usize
+}
+
+/// Anti-aliases `img` (eq. 23-24); see the module text.
+pub fn antialias(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
+    opts.validate()?;
+    let (w, h) = check_rgb("image to anti-alias", img)?;
+    let src: Vec<f32> = img.as_standard_layout().iter().copied().collect();
+    let y: Vec<f32> = src.chunks_exact(3).map(lum).collect();
+    let mut out = src.clone();
+    let inv_s = 1.0 / (2.0 * opts.sigma_s * opts.sigma_s);
+    let inv_c = 1.0 / (2.0 * opts.sigma_c * opts.sigma_c);
+    out.par_chunks_mut(w * 3).enumerate().for_each(|(r, row)| {
+        let (rm, rp) = (r.saturating_sub(1), (r + 1).min(h - 1));
+        for x in 0..w {
+            let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let p = |yy: usize, xx: usize| y[yy * w + xx];
+            let gx =
+                (p(rm, xp) + 2.0 * p(r, xp) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(r, xm) + p(rp, xm));
+            let gy =
+                (p(rp, xm) + 2.0 * p(rp, x) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(rm, x) + p(rm, xp));
+            let m = 0.25 * (gx * gx + gy * gy).sqrt();
+            let l = half_len(m, opts);
+            if l == 0 {
+                continue;
+            }
+            let (nx, ny) = (gx / (4.0 * m), gy / (4.0 * m));
+            let c0 = &src[(r * w + x) * 3..(r * w + x) * 3 + 3];
+            let mut acc = [c0[0], c0[1], c0[2]];
+            let mut wsum = 1.0;
+            for k in 1..=l as i32 {
+                for sgn in [-1.0f32, 1.0] {
+                    let d = sgn * k as f32;
+                    let q = bilinear(&src, w, h, x as f32 + d * nx, r as f32 + d * ny);
+                    let dc =
+                        (q[0] - c0[0]).powi(2) + (q[1] - c0[1]).powi(2) + (q[2] - c0[2]).powi(2);
+                    let wt = (-(d * d) * inv_s - dc * inv_c).exp();
+                    acc[0] += wt * q[0];
+                    acc[1] += wt * q[1];
+                    acc[2] += wt * q[2];
+                    wsum += wt;
+                }
+            }
+            for c in 0..3 {
+                row[x * 3 + c] = acc[c] / wsum;
+            }
+        }
+    });
+    Ok(RgbF32::from_shape_vec((h, w, 3), out).expect("shape"))
+}
+
+/// Plain reference of [`antialias`] (ndarray indexing, one pixel at a time, no threads).
+pub fn antialias_reference(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
+    opts.validate()?;
+    let (w, h) = check_rgb("image to anti-alias", img)?;
+    let yl = |yy: isize, xx: isize| {
+        let (yy, xx) = (
+            yy.clamp(0, h as isize - 1) as usize,
+            xx.clamp(0, w as isize - 1) as usize,
+        );
+        0.299 * img[[yy, xx, 0]] + 0.587 * img[[yy, xx, 1]] + 0.114 * img[[yy, xx, 2]]
+    };
+    let samp = |sx: f32, sy: f32, c: usize| {
+        let sx = sx.clamp(0.0, (w - 1) as f32);
+        let sy = sy.clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
+        (1.0 - fy) * ((1.0 - fx) * img[[y0, x0, c]] + fx * img[[y0, x1, c]])
+            + fy * ((1.0 - fx) * img[[y1, x0, c]] + fx * img[[y1, x1, c]])
+    };
+    let mut out = img.clone();
+    for r in 0..h as isize {
+        for x in 0..w as isize {
+            let gx = yl(r - 1, x + 1) + 2.0 * yl(r, x + 1) + yl(r + 1, x + 1)
+                - yl(r - 1, x - 1)
+                - 2.0 * yl(r, x - 1)
+                - yl(r + 1, x - 1);
+            let gy = yl(r + 1, x - 1) + 2.0 * yl(r + 1, x) + yl(r + 1, x + 1)
+                - yl(r - 1, x - 1)
+                - 2.0 * yl(r - 1, x)
+                - yl(r - 1, x + 1);
+            let m = 0.25 * (gx * gx + gy * gy).sqrt();
+            let l = half_len(m, opts) as i32;
+            if l == 0 {
+                continue;
+            }
+            let theta = gy.atan2(gx);
+            let (ru, cu) = (r as usize, x as usize);
+            let mut num = [0f32; 3];
+            let mut den = 0f32;
+            for k in -l..=l {
+                let d = k as f32;
+                let (sx, sy) = (x as f32 + d * theta.cos(), r as f32 + d * theta.sin());
+                let q: Vec<f32> = (0..3).map(|c| samp(sx, sy, c)).collect();
+                let dc: f32 = (0..3).map(|c| (q[c] - img[[ru, cu, c]]).powi(2)).sum();
+                let wt = (-(d * d) / (2.0 * opts.sigma_s.powi(2))).exp()
+                    * (-dc / (2.0 * opts.sigma_c.powi(2))).exp();
+                for c in 0..3 {
+                    num[c] += wt * q[c];
+                }
+                den += wt;
+            }
+            for c in 0..3 {
+                out[[ru, cu, c]] = num[c] / den;
+            }
+        }
+    }
+    Ok(out)
+}

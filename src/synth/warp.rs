@@ -1,0 +1,126 @@
+//! Backward warping kernels (issue item 2): bilinear and bicubic (Keys, parameter `a`) samplers
+//! of an interleaved RGB f32 image, borders replicated, plus a plain whole-image reference.
+
+use crate::frame::RgbF32;
+use crate::synth::Kernel;
+
+/// Keys cubic convolution weights for taps at offsets -1, 0, 1, 2 around a fraction `f`.
+#[inline]
+pub(crate) fn cubic_weights(f: f32, a: f32) -> [f32; 4] {
+    let near = |x: f32| ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0;
+    let far = |x: f32| ((a * x - 5.0 * a) * x + 8.0 * a) * x - 4.0 * a;
+    [far(1.0 + f), near(f), near(1.0 - f), far(2.0 - f)]
+}
+
+/// Samples RGB image `img` (w x h, interleaved) at (x, y) with `kernel`; borders replicated.
+/// The bicubic result is clamped to [0, 1].
+#[inline]
+pub(crate) fn sample_rgb(
+    img: &[f32],
+    w: usize,
+    h: usize,
+    x: f32,
+    y: f32,
+    kernel: Kernel,
+    a: f32,
+) -> [f32; 3] {
+    let xc = x.clamp(0.0, (w - 1) as f32);
+    let yc = y.clamp(0.0, (h - 1) as f32);
+    let x0 = xc.floor();
+    let y0 = yc.floor();
+    let (fx, fy) = (xc - x0, yc - y0);
+    let (x0, y0) = (x0 as isize, y0 as isize);
+    let (wm, hm) = (w as isize - 1, h as isize - 1);
+    match kernel {
+        Kernel::Bilinear => {
+            let x1 = (x0 + 1).min(wm) as usize;
+            let y1 = (y0 + 1).min(hm) as usize;
+            let (x0, y0) = (x0 as usize, y0 as usize);
+            let mut out = [0f32; 3];
+            let r0 = y0 * w;
+            let r1 = y1 * w;
+            for (c, o) in out.iter_mut().enumerate() {
+                let top = img[(r0 + x0) * 3 + c] * (1.0 - fx) + img[(r0 + x1) * 3 + c] * fx;
+                let bot = img[(r1 + x0) * 3 + c] * (1.0 - fx) + img[(r1 + x1) * 3 + c] * fx;
+                *o = top * (1.0 - fy) + bot * fy;
+            }
+            out
+        }
+        Kernel::Bicubic => {
+            let wx = cubic_weights(fx, a);
+            let wy = cubic_weights(fy, a);
+            let xs = [
+                (x0 - 1).clamp(0, wm) as usize,
+                x0 as usize,
+                (x0 + 1).min(wm) as usize,
+                (x0 + 2).min(wm) as usize,
+            ];
+            let mut out = [0f32; 3];
+            for (j, &wyj) in wy.iter().enumerate() {
+                let yy = (y0 + j as isize - 1).clamp(0, hm) as usize;
+                let row = &img[yy * w * 3..(yy + 1) * w * 3];
+                let mut acc = [0f32; 3];
+                for (k, &xx) in xs.iter().enumerate() {
+                    let p = &row[xx * 3..xx * 3 + 3];
+                    acc[0] += wx[k] * p[0];
+                    acc[1] += wx[k] * p[1];
+                    acc[2] += wx[k] * p[2];
+                }
+                out[0] += wyj * acc[0];
+                out[1] += wyj * acc[1];
+                out[2] += wyj * acc[2];
+            }
+            out.map(|v| v.clamp(0.0, 1.0))
+        }
+    }
+}
+
+/// Plain reference backward warp: out(y, x) = img(y + fv(y, x), x + fu(y, x)), written with
+/// ndarray indexing and the kernel formulas spelled out (for tests of the fast paths).
+pub fn warp_reference(
+    img: &RgbF32,
+    fu: &ndarray::Array2<f32>,
+    fv: &ndarray::Array2<f32>,
+    kernel: Kernel,
+    a: f32,
+) -> RgbF32 {
+    let (h, w, _) = img.dim();
+    let px = |yy: isize, xx: isize, c: usize| {
+        img[[
+            yy.clamp(0, h as isize - 1) as usize,
+            xx.clamp(0, w as isize - 1) as usize,
+            c,
+        ]]
+    };
+    let cubic = |d: f32| {
+        let d = d.abs();
+        if d <= 1.0 {
+            (a + 2.0) * d.powi(3) - (a + 3.0) * d * d + 1.0
+        } else if d < 2.0 {
+            a * d.powi(3) - 5.0 * a * d * d + 8.0 * a * d - 4.0 * a
+        } else {
+            0.0
+        }
+    };
+    RgbF32::from_shape_fn((h, w, 3), |(y, x, c)| {
+        let sx = (x as f32 + fu[[y, x]]).clamp(0.0, (w - 1) as f32);
+        let sy = (y as f32 + fv[[y, x]]).clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = (sx.floor() as isize, sy.floor() as isize);
+        let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
+        match kernel {
+            Kernel::Bilinear => {
+                (1.0 - fy) * ((1.0 - fx) * px(y0, x0, c) + fx * px(y0, x0 + 1, c))
+                    + fy * ((1.0 - fx) * px(y0 + 1, x0, c) + fx * px(y0 + 1, x0 + 1, c))
+            }
+            Kernel::Bicubic => {
+                let mut s = 0.0;
+                for j in -1..=2isize {
+                    for k in -1..=2isize {
+                        s += cubic(fy - j as f32) * cubic(fx - k as f32) * px(y0 + j, x0 + k, c);
+                    }
+                }
+                s.clamp(0.0, 1.0)
+            }
+        }
+    })
+}
