@@ -118,6 +118,7 @@ fn apply_set(kv: &str, s: &mut SynthOptions, p: &mut PostOptions) {
         "agree_hi" => s.agree_hi = f(),
         "select_power" => s.select_power = f(),
         "edge_weight" => s.edge_weight = f(),
+        "occluded_weight" => s.occluded_weight = f(),
         "splat_tolerance_px" => s.splat_tolerance_px = f(),
         "occ_threshold_px" => s.occ_threshold_px = f(),
         "target_gain" => s.target_gain = f(),
@@ -208,11 +209,12 @@ fn main() {
         let s = grad_energy(&pred) / grad_energy(&truth);
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
         println!(
-            "{name:36} t={t:.3} psnr {p:6.2} sharp {s:.3}  ctx {:5.1} ms synth {:5.1} ms post {:5.1} ms{}",
+            "{name:36} t={t:.3} psnr {p:6.2} sharp {s:.3}  ctx {:5.1} ms synth {:5.1} ms post {:5.1} ms{} sup {:.2}",
             ms(t0, t1),
             ms(t1, t2),
             ms(t2, t3),
-            if ctx.scene_cut().is_some() { "  CUT" } else { "" }
+            if ctx.scene_cut().is_some() { "  CUT" } else { "" },
+            ctx.cut_stats().supported
         );
         if i0.dim() == (360, 640, 3) {
             ms_ctx.push(ms(t0, t1));

@@ -33,7 +33,7 @@ mod splat;
 mod targets;
 mod warp;
 
-pub use warp::warp_reference;
+pub use warp::{warp, warp_reference};
 
 use crate::error::{Error, Result};
 use crate::flow::FlowField;
@@ -101,6 +101,10 @@ pub struct SynthOptions {
     pub occ_threshold_px: f32,
     /// Depth tolerance of the splat z-buffer, px of fb error.
     pub splat_tolerance_px: f32,
+    /// Confidence left to a candidate whose source pixel is fb-inconsistent (occluded in the
+    /// other keyframe: still a valid view of the scene at t, its flow is just less sure), in
+    /// [0, 1].
+    pub occluded_weight: f32,
     /// Weight of M_edge in a candidate's confidence, in [0, 1].
     pub edge_weight: f32,
     /// Disagreement (max channel difference, [0, 1] units) below which candidates are blended.
@@ -141,6 +145,7 @@ impl SynthOptions {
             bicubic_a: -0.5,
             occ_threshold_px: 2.0,
             splat_tolerance_px: 1.0,
+            occluded_weight: 0.1,
             edge_weight: 0.5,
             agree_lo: 0.04,
             agree_hi: 0.15,
@@ -150,8 +155,8 @@ impl SynthOptions {
             target_gain: 1.0,
             rigid_motion_px: 0.5,
             rigid_agree: 4.0 / 255.0,
-            cut_supported_min: 0.3,
-            cut_hist_min: 0.35,
+            cut_supported_min: 0.15,
+            cut_hist_min: 0.5,
             ablate: Ablate::default(),
         }
     }
@@ -190,6 +195,10 @@ impl SynthOptions {
         chk(
             self.splat_tolerance_px >= 0.0 && self.splat_tolerance_px.is_finite(),
             "splat_tolerance_px (expected >= 0)",
+        )?;
+        chk(
+            (0.0..=1.0).contains(&self.occluded_weight),
+            "occluded_weight (expected 0 ..= 1)",
         )?;
         chk(
             (0.0..=1.0).contains(&self.edge_weight),
@@ -251,6 +260,7 @@ pub struct PairContext {
     rigid: Vec<f32>,
     targets: Option<targets::PairTargets>,
     identical: bool,
+    cut_stats: SceneCut,
     cut: Option<SceneCut>,
 }
 
@@ -299,7 +309,12 @@ impl PairContext {
         strokes: Option<(&StrokeFields, &StrokeFields)>,
         opts: &SynthOptions,
     ) -> Result<Self> {
-        let (h, w, _) = i0.dim();
+        let (h, w, c) = i0.dim();
+        if c != 3 || w == 0 || h == 0 {
+            return Err(Error::invalid(format!(
+                "keyframe I0 is {w}x{h}x{c}, expected a non-empty RGB image"
+            )));
+        }
         check_flow("V01", v01, w, h)?;
         check_flow("V10", v10, w, h)?;
         let masks = standin::pair_masks(v01, v10);
@@ -371,7 +386,10 @@ impl PairContext {
         };
         let (a0, a1) = (to_vec(i0), to_vec(i1));
         let identical = a0 == a1;
-        let cut = detect_cut(&a0, &a1, w, h, &v01, &masks, opts);
+        let cut_stats = cut_stats(&a0, &a1, w, h, &v01, &masks, opts);
+        let cut = (cut_stats.supported < opts.cut_supported_min
+            && cut_stats.hist_distance > opts.cut_hist_min)
+            .then_some(cut_stats);
         let rigid = if opts.ablate.rigidity {
             Vec::new()
         } else {
@@ -393,6 +411,7 @@ impl PairContext {
             rigid,
             targets,
             identical,
+            cut_stats,
             cut,
         })
     }
@@ -408,6 +427,10 @@ impl PairContext {
     /// `Some` when the pair was judged a scene cut (in-betweens repeat the nearer keyframe).
     pub fn scene_cut(&self) -> Option<SceneCut> {
         self.cut
+    }
+    /// The scene-cut measures of the pair, cut or not.
+    pub fn cut_stats(&self) -> SceneCut {
+        self.cut_stats
     }
     /// The pair's masks.
     pub fn masks(&self) -> &PairMasks {
@@ -442,7 +465,7 @@ fn hist_distance(a: &[f32], b: &[f32]) -> f32 {
     d / 6.0
 }
 
-fn detect_cut(
+fn cut_stats(
     i0: &[f32],
     i1: &[f32],
     w: usize,
@@ -450,7 +473,7 @@ fn detect_cut(
     v01: &FlowField,
     masks: &PairMasks,
     opts: &SynthOptions,
-) -> Option<SceneCut> {
+) -> SceneCut {
     let (u, v) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
     let e0 = masks.fb_err0.as_slice().unwrap();
     let lum = |img: &[f32]| -> Vec<f32> {
@@ -476,11 +499,10 @@ fn detect_cut(
         })
         .sum();
     let supported = supported as f32 / (w * h) as f32;
-    let hd = hist_distance(i0, i1);
-    (supported < opts.cut_supported_min && hd > opts.cut_hist_min).then_some(SceneCut {
+    SceneCut {
         supported,
-        hist_distance: hd,
-    })
+        hist_distance: hist_distance(i0, i1),
+    }
 }
 
 /// Temporal-rigidity weight r(x) = M_static(x) w_style(x) agree(x) (inference form of eq. 19):
@@ -613,6 +635,7 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         ctx.masks.m_edge1.as_slice().unwrap(),
     );
     let ew = opts.edge_weight;
+    let ow = opts.occluded_weight;
     let mut c0 = vec![0f32; n];
     let mut c1 = vec![0f32; n];
     let mut m_hm = vec![0f32; n];
@@ -626,8 +649,9 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
                 let (px, py) = (x as f32, y as f32);
                 let e0 = standin::sample_clamped(ge0, w, h, px + ft0[i][0], py + ft0[i][1]);
                 let e1 = standin::sample_clamped(ge1, w, h, px + ft1[i][0], py + ft1[i][1]);
-                r0[x] = s0.cov[i].min(1.0) * s0.conf[i] * (1.0 - ew + ew * e0);
-                r1[x] = s1.cov[i].min(1.0) * s1.conf[i] * (1.0 - ew + ew * e1);
+                let (g0, g1) = (ow + (1.0 - ow) * s0.conf[i], ow + (1.0 - ow) * s1.conf[i]);
+                r0[x] = s0.cov[i].min(1.0) * g0 * (1.0 - ew + ew * e0);
+                r1[x] = s1.cov[i].min(1.0) * g1 * (1.0 - ew + ew * e1);
                 rm[x] = 1.0 / (1.0 + (-opts.motion_k * (vmag[i] - opts.motion_tau)).exp());
             }
         });

@@ -124,3 +124,37 @@ pub fn warp_reference(
         }
     })
 }
+
+/// Backward warp of `img` by the per-pixel displacement (fu, fv), rows in parallel:
+/// out(y, x) = img(y + fv, x + fu) with `kernel`, borders replicated (the fast path of
+/// [`warp_reference`]).
+pub fn warp(
+    img: &RgbF32,
+    fu: &ndarray::Array2<f32>,
+    fv: &ndarray::Array2<f32>,
+    kernel: Kernel,
+    a: f32,
+) -> crate::Result<RgbF32> {
+    use rayon::prelude::*;
+    let (h, w, c) = img.dim();
+    if c != 3 || w == 0 || h == 0 || fu.dim() != (h, w) || fv.dim() != (h, w) {
+        return Err(crate::Error::invalid(format!(
+            "warp: image is {w}x{h}x{c}, flow {}x{}; expected a non-empty RGB image and a flow \
+             of the same size",
+            fu.ncols(),
+            fu.nrows()
+        )));
+    }
+    let src: Vec<f32> = img.as_standard_layout().iter().copied().collect();
+    let (fu, fv) = (fu.as_standard_layout(), fv.as_standard_layout());
+    let (fu, fv) = (fu.as_slice().unwrap(), fv.as_slice().unwrap());
+    let mut out = vec![0f32; w * h * 3];
+    out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
+        for x in 0..w {
+            let i = y * w + x;
+            let p = sample_rgb(&src, w, h, x as f32 + fu[i], y as f32 + fv[i], kernel, a);
+            row[x * 3..x * 3 + 3].copy_from_slice(&p);
+        }
+    });
+    Ok(RgbF32::from_shape_vec((h, w, 3), out).expect("shape"))
+}
