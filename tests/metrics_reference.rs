@@ -34,30 +34,58 @@ fn pairs(dev: &Path) -> Vec<(Value, image::RgbImage, image::RgbImage)> {
         .collect()
 }
 
-fn close(what: &str, r: &Value, key: &str, got: f64, tol: f64) {
+fn close(what: &str, r: &Value, key: &str, got: f64, tol: f64) -> f64 {
     let want = r[key].as_f64().unwrap();
+    let d = (got - want).abs();
     assert!(
         (got - want).abs() <= tol,
         "{what} {} {}: {key} = {got}, reference {want} (tolerance {tol})",
         r["item"],
         r["pred"]
     );
+    d
+}
+
+/// Prints the largest difference seen per metric (visible with `--nocapture`).
+fn report(what: &str, diffs: &[f64]) {
+    eprintln!(
+        "{what}: max |brushflow - reference| = {:.3e} over {} pairs",
+        diffs.iter().fold(0.0f64, |a, &b| a.max(b)),
+        diffs.len()
+    );
 }
 
 #[test]
 fn psnr_ssim_sharpness_equal_score_py_and_skimage() {
     let dev = require_dev!();
+    let mut d: [Vec<f64>; 4] = Default::default();
     for (r, gt, pr) in pairs(&dev) {
-        close("psnr", &r, "psnr", psnr_rgb8(&gt, &pr).unwrap().db, 1e-4);
-        close("ssim", &r, "ssim", ssim_rgb8(&gt, &pr).unwrap(), 1e-4);
-        close("ssim_y", &r, "ssim_y", ssim_y8(&gt, &pr).unwrap(), 1e-4);
-        close(
-            "sharpness",
+        d[0].push(close(
+            "psnr",
             &r,
-            "sharpness",
-            sharpness_ratio(&gt, &pr).unwrap().unwrap(),
+            "psnr",
+            psnr_rgb8(&gt, &pr).unwrap().db,
             1e-4,
-        );
+        ));
+        d[1].push(close(
+            "ssim",
+            &r,
+            "ssim",
+            ssim_rgb8(&gt, &pr).unwrap(),
+            1e-4,
+        ));
+        d[2].push(close(
+            "ssim_y",
+            &r,
+            "ssim_y",
+            ssim_y8(&gt, &pr).unwrap(),
+            1e-4,
+        ));
+        let sh = sharpness_ratio(&gt, &pr).unwrap().unwrap();
+        d[3].push(close("sharpness", &r, "sharpness", sh, 1e-4));
+    }
+    for (name, v) in ["psnr", "ssim", "ssim_y", "sharpness"].iter().zip(&d) {
+        report(name, v);
     }
 }
 
@@ -65,17 +93,21 @@ fn psnr_ssim_sharpness_equal_score_py_and_skimage() {
 fn lpips_equals_score_py_and_the_pytorch_export() {
     let dev = require_dev!();
     let lp = LpipsAlex::load(&NetOptions::default()).unwrap();
+    let (mut ds, mut de) = (vec![], vec![]);
     for (r, gt, pr) in pairs(&dev) {
         let d = lp.distance(&gt, &pr).unwrap();
-        close("lpips vs score.py", &r, "lpips_alex", d, 1e-3);
-        close("lpips vs torch export", &r, "lpips_export", d, 2e-5);
+        ds.push(close("lpips vs score.py", &r, "lpips_alex", d, 1e-3));
+        de.push(close("lpips vs torch export", &r, "lpips_export", d, 2e-5));
     }
+    report("lpips vs score.py", &ds);
+    report("lpips vs torch export", &de);
 }
 
 #[test]
 fn style_equals_the_pytorch_export_and_the_fp32_style_loss() {
     let dev = require_dev!();
     let vgg = VggStyle::load(&NetOptions::default()).unwrap();
+    let (mut re, mut rf): (Vec<f64>, Vec<f64>) = (vec![], vec![]);
     for (r, gt, pr) in pairs(&dev) {
         let hw = &r["truth_resized_hw"];
         let res = resize_longer(&gt, STYLE_SIDE);
@@ -110,5 +142,9 @@ fn style_equals_the_pytorch_export_and_the_fp32_style_loss() {
             r["item"],
             r["style_fp32"]
         );
+        re.push(rel("style_export"));
+        rf.push(rel("style_fp32"));
     }
+    report("style vs torch export (relative)", &re);
+    report("style vs fp32 torch style loss (relative)", &rf);
 }
