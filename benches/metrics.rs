@@ -32,6 +32,15 @@ fn pair() -> (image::RgbImage, image::RgbImage) {
     }
 }
 
+/// CPU seconds (user + system) this process has used so far, from /proc/self/stat (Linux).
+fn cpu_seconds() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0) // USER_HZ is 100 on Linux
+}
+
 fn bench(c: &mut Criterion) {
     let (a, b) = pair();
     let opts = NetOptions::default();
@@ -39,6 +48,20 @@ fn bench(c: &mut Criterion) {
     let vgg = VggStyle::load(&opts).expect("vgg16_gram.onnx");
     lp.distance(&a, &b).unwrap();
     vgg.distance(&a, &b).unwrap();
+    // CPU time per LPIPS + style pair: on a shared machine wall time moves with the load, CPU
+    // time much less; CPU time / cores is what an idle machine's wall time would be at best.
+    let (n, t0, c0) = (5, std::time::Instant::now(), cpu_seconds());
+    for _ in 0..n {
+        black_box(lp.distance(&a, &b).unwrap() + vgg.distance(&a, &b).unwrap());
+    }
+    if let (Some(c0), Some(c1)) = (c0, cpu_seconds()) {
+        eprintln!(
+            "lpips_plus_style_pair: {:.3} s CPU and {:.3} s wall per pair ({} threads available)",
+            (c1 - c0) / n as f64,
+            t0.elapsed().as_secs_f64() / n as f64,
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        );
+    }
     let mut g = c.benchmark_group("metrics_640x360");
     g.sample_size(10)
         .measurement_time(Duration::from_secs(8))
