@@ -103,7 +103,9 @@ pub struct EvalArgs {
 /// What the caller (the CLI) plugs into the evaluation.
 #[derive(Default, Clone, Copy)]
 pub struct EvalHooks<'a> {
-    /// Predictor for `--method` (its name is `args.method`); `None` = built-in methods only.
+    /// Predictor for `--method`: when given it makes every prediction whatever the name (the
+    /// caller dispatches on `args.method` / `args.quality`; [`blend`] is there for it to reuse);
+    /// `None` = the built-in methods only ([`BUILTIN_METHODS`]).
     pub predictor: Option<&'a PredictFn<'a>>,
     /// Flow estimator for motion error and the temporal metrics.
     pub flow: Option<&'a FlowFn<'a>>,

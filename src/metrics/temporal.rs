@@ -308,3 +308,10 @@ pub fn temporal_scores(
     s.lpips_t_gt = mean(&lt_gt);
     Ok(s)
 }
+
+/// The stroke mask TCM and SSIM-temporal average over, from a frame's stroke fields: the pixels
+/// with a positive thickness T (T is the distance transform of the strokes module's stroke
+/// mask, so T > 0 exactly on that mask).
+pub fn stroke_mask_from_fields(fields: &crate::strokes::StrokeFields) -> Array2<bool> {
+    fields.thickness.mapv(|t| t > 0.0)
+}
