@@ -44,6 +44,26 @@ fn shift(w: usize, h: usize, u: f32) -> FlowField {
     }
 }
 
+/// A stand-in flow estimator for a horizontal integer pan: the shift u in -4..=4 for which
+/// b(x + u) best matches a(x) (sum of absolute differences).
+fn best_shift(a: &Array2<f32>, b: &Array2<f32>) -> f32 {
+    let (h, w) = a.dim();
+    (-4i64..=4)
+        .min_by(|&p, &q| {
+            let sad = |u: i64| {
+                let mut s = 0.0f64;
+                for y in 0..h {
+                    for x in 4..w - 4 {
+                        s += (a[[y, x]] - b[[y, (x as i64 + u) as usize]]).abs() as f64;
+                    }
+                }
+                s
+            };
+            sad(p).total_cmp(&sad(q))
+        })
+        .unwrap() as f32
+}
+
 #[test]
 fn triplets_with_pred_match_direct_scores_and_report_errors() {
     let dev = require_dev!();
@@ -224,5 +244,22 @@ fn sequences_follow_the_seq_flicker_protocol() {
     assert!(r["tlp"].as_f64().unwrap() > 0.0);
     assert!(r["e_warp"].as_f64().unwrap() > 0.0);
     assert_eq!(b.json["overall"]["n"], 1);
+
+    // flows from an estimator instead of files: both directions, so the occlusion test runs
+    let est = |a: &Array2<f32>, b: &Array2<f32>| Ok(shift(a.ncols(), a.nrows(), best_shift(a, b)));
+    let flow: &FlowFn = &est;
+    let hooks = EvalHooks {
+        flow: Some(flow),
+        ..Default::default()
+    };
+    let no_files = EvalArgs {
+        flows: None,
+        ..args.clone()
+    };
+    let e = run_eval_cli(&no_files, &hooks).unwrap();
+    let r = &e.json["items"][0];
+    assert_eq!(r["e_warp"], 0.0, "{r}");
+    assert_eq!(r["e_warp_gt"], 0.0);
+    assert_eq!(r["tcm"], 1.0);
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -648,7 +648,7 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
         let v = acc.get(key).filter(|v| !v.is_empty());
         put(row, key, v.map(|v| v.iter().sum::<f64>() / v.len() as f64));
     }
-    let flows = pair_flows(seq, name, &truth, ctx)?;
+    let flows = pair_flows(name, &truth, ctx)?;
     let masks = match ctx.hooks.stroke_mask {
         Some(m) => Some(
             truth[..l - 1]
@@ -676,12 +676,7 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
 
 /// Truth flows of every consecutive pair: from --flows files when present, else the estimator
 /// (both directions), else none.
-fn pair_flows(
-    seq: &Path,
-    name: &str,
-    truth: &[image::RgbImage],
-    ctx: &Ctx,
-) -> Result<Option<Vec<PairFlow>>> {
+fn pair_flows(name: &str, truth: &[image::RgbImage], ctx: &Ctx) -> Result<Option<Vec<PairFlow>>> {
     let n = truth.len();
     if let Some(d) = &ctx.flows_dir {
         let fdir = d.join(name).join("flow");
@@ -699,7 +694,6 @@ fn pair_flows(
                 .map(Some);
         }
     }
-    let _ = seq;
     let Some(flow) = ctx.hooks.flow else {
         return Ok(None);
     };
