@@ -804,6 +804,28 @@ fn markdown_table(doc: &Value, metrics: &[&str], label: &str) -> String {
 mod tests {
     use super::*;
 
+    #[derive(clap::Parser, Debug)]
+    struct Cli {
+        #[command(flatten)]
+        eval: EvalArgs,
+    }
+
+    #[test]
+    fn arguments_parse_and_conflict() {
+        use clap::{CommandFactory, Parser};
+        Cli::command().debug_assert();
+        let ok =
+            Cli::try_parse_from(["eval", "--triplets", "d", "--pred", "p", "--json", "o"]).unwrap();
+        assert_eq!(ok.eval.triplets, Some(PathBuf::from("d")));
+        assert_eq!(ok.eval.pred, Some(PathBuf::from("p")));
+        assert!(Cli::try_parse_from(["eval", "--triplets", "a", "--sequences", "b"]).is_err());
+        assert!(
+            Cli::try_parse_from(["eval", "--triplets", "a", "--method", "m", "--pred", "p"])
+                .is_err()
+        );
+        assert!(Cli::try_parse_from(["eval", "--method", "blend"]).is_err());
+    }
+
     #[test]
     fn t_from_frame_times() {
         assert_eq!(t_between(None, 1), 0.5);
