@@ -215,7 +215,8 @@ pub fn run_eval_cli(args: &EvalArgs, hooks: &EvalHooks) -> Result<EvalReport> {
         )?;
     }
     if let Some(p) = &args.markdown {
-        write_atomic(p, markdown.as_bytes())?;
+        let full = format!("{markdown}\n{}", item_table(&doc, metrics));
+        write_atomic(p, full.as_bytes())?;
     }
     Ok(EvalReport {
         json: doc,
@@ -751,6 +752,29 @@ fn fmt(v: &Value, key: &str) -> String {
             _ => format!("{x:.4}"),
         },
     }
+}
+
+/// Per-item rows (the `--markdown` file has them after the means).
+fn item_table(doc: &Value, metrics: &[&str]) -> String {
+    let mut s = format!(
+        "Per item:\n\n| item | category | {} |\n|---|---|{}\n",
+        metrics.join(" | "),
+        "---|".repeat(metrics.len())
+    );
+    for r in doc["items"].as_array().into_iter().flatten() {
+        let cells = if r.get("error").is_some() {
+            vec!["error".to_string(); metrics.len()]
+        } else {
+            metrics.iter().map(|k| fmt(&r[*k], k)).collect()
+        };
+        s.push_str(&format!(
+            "| {} | {} | {} |\n",
+            r["name"].as_str().unwrap_or("?"),
+            r["category"].as_str().unwrap_or("?"),
+            cells.join(" | ")
+        ));
+    }
+    s
 }
 
 fn markdown_table(doc: &Value, metrics: &[&str], label: &str) -> String {
