@@ -136,6 +136,10 @@ fn triplets_with_pred_match_direct_scores_and_report_errors() {
         md.contains("| pan | 1 |") && md.contains("anim_bbb_f0011"),
         "{md}"
     );
+    assert!(
+        md.contains("| paint_scream_pan | pan |") && md.contains("| anim_bbb_f0011 | anim | error"),
+        "{md}"
+    );
     let _ = std::fs::remove_dir_all(&root);
 }
 
