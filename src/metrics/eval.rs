@@ -103,7 +103,9 @@ pub struct EvalArgs {
 /// What the caller (the CLI) plugs into the evaluation.
 #[derive(Default, Clone, Copy)]
 pub struct EvalHooks<'a> {
-    /// Predictor for `--method` (its name is `args.method`); `None` = built-in methods only.
+    /// Predictor for `--method`: when given it makes every prediction whatever the name (the
+    /// caller dispatches on `args.method` / `args.quality`; [`blend`] is there for it to reuse);
+    /// `None` = the built-in methods only ([`BUILTIN_METHODS`]).
     pub predictor: Option<&'a PredictFn<'a>>,
     /// Flow estimator for motion error and the temporal metrics.
     pub flow: Option<&'a FlowFn<'a>>,
@@ -213,7 +215,8 @@ pub fn run_eval_cli(args: &EvalArgs, hooks: &EvalHooks) -> Result<EvalReport> {
         )?;
     }
     if let Some(p) = &args.markdown {
-        write_atomic(p, markdown.as_bytes())?;
+        let full = format!("{markdown}\n{}", item_table(&doc, metrics));
+        write_atomic(p, full.as_bytes())?;
     }
     Ok(EvalReport {
         json: doc,
@@ -646,7 +649,7 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
         let v = acc.get(key).filter(|v| !v.is_empty());
         put(row, key, v.map(|v| v.iter().sum::<f64>() / v.len() as f64));
     }
-    let flows = pair_flows(seq, name, &truth, ctx)?;
+    let flows = pair_flows(name, &truth, ctx)?;
     let masks = match ctx.hooks.stroke_mask {
         Some(m) => Some(
             truth[..l - 1]
@@ -674,12 +677,7 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
 
 /// Truth flows of every consecutive pair: from --flows files when present, else the estimator
 /// (both directions), else none.
-fn pair_flows(
-    seq: &Path,
-    name: &str,
-    truth: &[image::RgbImage],
-    ctx: &Ctx,
-) -> Result<Option<Vec<PairFlow>>> {
+fn pair_flows(name: &str, truth: &[image::RgbImage], ctx: &Ctx) -> Result<Option<Vec<PairFlow>>> {
     let n = truth.len();
     if let Some(d) = &ctx.flows_dir {
         let fdir = d.join(name).join("flow");
@@ -697,7 +695,6 @@ fn pair_flows(
                 .map(Some);
         }
     }
-    let _ = seq;
     let Some(flow) = ctx.hooks.flow else {
         return Ok(None);
     };
@@ -757,6 +754,29 @@ fn fmt(v: &Value, key: &str) -> String {
     }
 }
 
+/// Per-item rows (the `--markdown` file has them after the means).
+fn item_table(doc: &Value, metrics: &[&str]) -> String {
+    let mut s = format!(
+        "Per item:\n\n| item | category | {} |\n|---|---|{}\n",
+        metrics.join(" | "),
+        "---|".repeat(metrics.len())
+    );
+    for r in doc["items"].as_array().into_iter().flatten() {
+        let cells = if r.get("error").is_some() {
+            vec!["error".to_string(); metrics.len()]
+        } else {
+            metrics.iter().map(|k| fmt(&r[*k], k)).collect()
+        };
+        s.push_str(&format!(
+            "| {} | {} | {} |\n",
+            r["name"].as_str().unwrap_or("?"),
+            r["category"].as_str().unwrap_or("?"),
+            cells.join(" | ")
+        ));
+    }
+    s
+}
+
 fn markdown_table(doc: &Value, metrics: &[&str], label: &str) -> String {
     let mut s = format!(
         "brushflow eval: {} {} ({label})\n\n| category | n | {} |\n|---|---|{}\n",
@@ -807,6 +827,28 @@ fn markdown_table(doc: &Value, metrics: &[&str], label: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(clap::Parser, Debug)]
+    struct Cli {
+        #[command(flatten)]
+        eval: EvalArgs,
+    }
+
+    #[test]
+    fn arguments_parse_and_conflict() {
+        use clap::{CommandFactory, Parser};
+        Cli::command().debug_assert();
+        let ok =
+            Cli::try_parse_from(["eval", "--triplets", "d", "--pred", "p", "--json", "o"]).unwrap();
+        assert_eq!(ok.eval.triplets, Some(PathBuf::from("d")));
+        assert_eq!(ok.eval.pred, Some(PathBuf::from("p")));
+        assert!(Cli::try_parse_from(["eval", "--triplets", "a", "--sequences", "b"]).is_err());
+        assert!(
+            Cli::try_parse_from(["eval", "--triplets", "a", "--method", "m", "--pred", "p"])
+                .is_err()
+        );
+        assert!(Cli::try_parse_from(["eval", "--method", "blend"]).is_err());
+    }
 
     #[test]
     fn t_from_frame_times() {
