@@ -28,7 +28,7 @@
 use std::any::Any;
 use std::sync::Arc;
 
-use crossbeam_channel::{Receiver, Sender, TrySendError};
+use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
 
 use crate::frame::{Frame, Rational, RgbF32};
 use crate::pipeline::{self, Core};
@@ -463,6 +463,7 @@ pub struct Interpolator {
     owed: u64,
     output_rate: Rational,
     failed: bool,
+    input_failed: bool,
 }
 
 impl Interpolator {
@@ -500,6 +501,7 @@ impl Interpolator {
             owed: 0,
             output_rate,
             failed: false,
+            input_failed: false,
         })
     }
 
@@ -513,9 +515,14 @@ impl Interpolator {
         self.owed
     }
 
-    /// Pushes the next source frame (timestamps must increase).
+    /// Pushes the next source frame (timestamps must increase). When a stage has failed the
+    /// frame is dropped and the input ends; [`Interpolator::pull`] then returns the outputs
+    /// before the failure and then the error.
     pub fn push(&mut self, frame: Frame) -> Result<Push> {
         let Some(input) = &self.input else {
+            if self.input_failed {
+                return Ok(Push::Accepted);
+            }
             return Err(Error::invalid("push after finish"));
         };
         let mut planner = self.planner.clone();
@@ -535,7 +542,11 @@ impl Interpolator {
             }
         };
         if sent.is_err() {
-            return Err(self.pipeline_error());
+            // A stage has failed and closed the input. Its error is queued behind the outputs
+            // before it, so end the input here and let `pull` deliver both in order.
+            self.input = None;
+            self.input_failed = true;
+            return Ok(Push::Accepted);
         }
         self.planner = planner;
         self.last_pts = Some(pts);
@@ -559,9 +570,9 @@ impl Interpolator {
             return Ok(None);
         }
         let item = if self.owed > 0 || self.input.is_none() {
-            self.output.recv().ok()
+            self.output.recv().map_err(|_| TryRecvError::Disconnected)
         } else {
-            self.output.try_recv().ok()
+            self.output.try_recv()
         };
         self.take(item)
     }
@@ -571,39 +582,32 @@ impl Interpolator {
         if self.failed {
             return Ok(None);
         }
-        let item = self.output.try_recv().ok();
+        let item = self.output.try_recv();
         self.take(item)
     }
 
-    fn take(&mut self, item: Option<Result<Frame>>) -> Result<Option<Frame>> {
+    fn take(
+        &mut self,
+        item: std::result::Result<Result<Frame>, TryRecvError>,
+    ) -> Result<Option<Frame>> {
         match item {
-            Some(Ok(f)) => {
+            Ok(Ok(f)) => {
                 self.owed = self.owed.saturating_sub(1);
                 Ok(Some(f))
             }
-            Some(Err(e)) => {
+            Ok(Err(e)) => {
                 self.failed = true;
                 Err(e)
             }
-            None => {
-                if self.input.is_none() {
-                    if let Some(core) = self.core.take() {
-                        core.join();
-                    }
+            Err(TryRecvError::Empty) => Ok(None),
+            Err(TryRecvError::Disconnected) => {
+                // All stages have ended (only after finish, or after an error).
+                if let Some(core) = self.core.take() {
+                    core.join();
                 }
                 Ok(None)
             }
         }
-    }
-
-    fn pipeline_error(&mut self) -> Error {
-        self.failed = true;
-        while let Ok(item) = self.output.recv() {
-            if let Err(e) = item {
-                return e;
-            }
-        }
-        Error::invalid("the interpolation pipeline stopped unexpectedly")
     }
 
     /// An iterator of output frames over a source of frames (it pushes and pulls for you).
@@ -662,7 +666,12 @@ impl<I: Iterator<Item = Result<Frame>>> Iterator for Frames<I> {
         loop {
             if let Some(f) = self.pending.take() {
                 match self.interp.push(f) {
-                    Ok(Push::Accepted) => {}
+                    Ok(Push::Accepted) => {
+                        if self.interp.input.is_none() {
+                            // A stage failed: stop reading, drain, then report.
+                            self.source_done = true;
+                        }
+                    }
                     Ok(Push::Full(f)) => {
                         // Full only happens while outputs are owed: pull one first.
                         self.pending = Some(f);

@@ -10,8 +10,11 @@ use brushflow::Error;
 
 /// A real picture: the first demo frame (a public-domain painting), cropped to `w` x `h`.
 fn picture(w: u32, h: u32) -> image::RgbImage {
-    let png = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/demo/0001.png"))
-        .expect("demo frame");
+    let png = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/demo/0001.png"
+    ))
+    .expect("demo frame");
     let img = image::load_from_memory(&png).unwrap().to_rgb8();
     image::imageops::crop_imm(&img, 20, 30, w, h).to_image()
 }
@@ -40,7 +43,11 @@ fn write_stream(fmt: YuvFormat, frames: &[YuvPlanes]) -> Vec<u8> {
 }
 
 fn open(bytes: Vec<u8>) -> brushflow::Result<Y4mSource> {
-    Y4mSource::from_reader(Box::new(Cursor::new(bytes)), "test.y4m", &SourceOptions::default())
+    Y4mSource::from_reader(
+        Box::new(Cursor::new(bytes)),
+        "test.y4m",
+        &SourceOptions::default(),
+    )
 }
 
 fn read_all(bytes: Vec<u8>) -> (Vec<Frame>, Option<Error>) {
@@ -105,7 +112,12 @@ fn roundtrip_444_is_bit_exact() {
 #[test]
 fn roundtrip_420_within_chroma_error() {
     let img = picture(96, 64);
-    for chroma in [Chroma::C420Jpeg, Chroma::C420Mpeg2, Chroma::C420PalDv, Chroma::C422] {
+    for chroma in [
+        Chroma::C420Jpeg,
+        Chroma::C420Mpeg2,
+        Chroma::C420PalDv,
+        Chroma::C422,
+    ] {
         let fmt = format(96, 64, chroma, Matrix::Bt601, Range::Limited);
         let planes = rgb_to_yuv(&img, fmt);
         let bytes = write_stream(fmt, std::slice::from_ref(&planes));
@@ -123,7 +135,8 @@ fn roundtrip_420_within_chroma_error() {
                 .collect()
         };
         let (la, lb) = (l(&img), l(&frames[0].rgb));
-        let mean: f32 = la.iter().zip(&lb).map(|(a, b)| (a - b).abs()).sum::<f32>() / la.len() as f32;
+        let mean: f32 =
+            la.iter().zip(&lb).map(|(a, b)| (a - b).abs()).sum::<f32>() / la.len() as f32;
         assert!(mean < 2.0, "{chroma:?}: mean luma error {mean}");
     }
 }
@@ -133,9 +146,18 @@ fn smooth_chroma_survives_420_exactly_enough() {
     // A smooth colour ramp has no detail above the chroma grid: 4:2:0 at the right siting
     // must reproduce it to within 3 codes everywhere (a half-pixel siting error would not).
     let img = image::RgbImage::from_fn(40, 30, |x, y| {
-        image::Rgb([(60 + 3 * x) as u8, (40 + 4 * y) as u8, (200 - 2 * x - y) as u8])
+        image::Rgb([
+            (60 + 3 * x) as u8,
+            (40 + 4 * y) as u8,
+            (200 - 2 * x - y) as u8,
+        ])
     });
-    for chroma in [Chroma::C420Jpeg, Chroma::C420Mpeg2, Chroma::C420PalDv, Chroma::C422] {
+    for chroma in [
+        Chroma::C420Jpeg,
+        Chroma::C420Mpeg2,
+        Chroma::C420PalDv,
+        Chroma::C422,
+    ] {
         let fmt = format(40, 30, chroma, Matrix::Bt709, Range::Full);
         let back = yuv_to_rgb(&rgb_to_yuv(&img, fmt));
         // Inside: interpolation of a linear ramp is exact up to rounding. The outermost
@@ -161,9 +183,17 @@ fn odd_sizes_with_420_are_handled() {
     assert!(psnr(&img, &frames[0].rgb) > 28.0);
     // One pixel works too.
     let one = format(1, 1, Chroma::C420Jpeg, Matrix::Bt601, Range::Limited);
-    let p = rgb_to_yuv(&image::RgbImage::from_pixel(1, 1, image::Rgb([200, 10, 90])), one);
+    let p = rgb_to_yuv(
+        &image::RgbImage::from_pixel(1, 1, image::Rgb([200, 10, 90])),
+        one,
+    );
     let back = yuv_to_rgb(&p);
-    assert!(max_abs_diff(&back, &image::RgbImage::from_pixel(1, 1, image::Rgb([200, 10, 90]))) <= 2);
+    assert!(
+        max_abs_diff(
+            &back,
+            &image::RgbImage::from_pixel(1, 1, image::Rgb([200, 10, 90]))
+        ) <= 2
+    );
 }
 
 #[test]
@@ -181,18 +211,25 @@ fn matrices_and_ranges_decode_known_colours() {
         data.push(ycbcr[2]);
         let rgb = yuv_to_rgb(&YuvPlanes { format: fmt, data });
         let p = rgb.get_pixel(0, 0);
-        assert!(p[0] >= 252 && p[1] <= 3 && p[2] <= 3, "{matrix:?} {range:?}: {p:?}");
+        assert!(
+            p[0] >= 252 && p[1] <= 3 && p[2] <= 3,
+            "{matrix:?} {range:?}: {p:?}"
+        );
     }
     // Mono: limited-range black and white.
     let fmt = format(2, 1, Chroma::Mono, Matrix::Bt601, Range::Limited);
-    let rgb = yuv_to_rgb(&YuvPlanes { format: fmt, data: vec![16, 235] });
+    let rgb = yuv_to_rgb(&YuvPlanes {
+        format: fmt,
+        data: vec![16, 235],
+    });
     assert_eq!(rgb.get_pixel(0, 0).0, [0, 0, 0]);
     assert_eq!(rgb.get_pixel(1, 0).0, [255, 255, 255]);
 }
 
 #[test]
 fn header_tags_choose_range_and_matrix_and_options_override() {
-    let mut bytes = b"YUV4MPEG2 W2 H2 F25:1 Ip A1:1 C420jpeg XCOLORRANGE=FULL XCOLORMATRIX=BT709\n".to_vec();
+    let mut bytes =
+        b"YUV4MPEG2 W2 H2 F25:1 Ip A1:1 C420jpeg XCOLORRANGE=FULL XCOLORMATRIX=BT709\n".to_vec();
     bytes.extend_from_slice(b"FRAME\n");
     bytes.extend_from_slice(&[128; 6]);
     let src = open(bytes.clone()).unwrap();
@@ -210,7 +247,10 @@ fn header_tags_choose_range_and_matrix_and_options_override() {
     // Defaults: C420jpeg, BT.601, limited.
     let src = open(b"YUV4MPEG2 W4 H4 F24000:1001\n".to_vec()).unwrap();
     let f = src.info().yuv.unwrap();
-    assert_eq!((f.chroma, f.matrix, f.range), (Chroma::C420Jpeg, Matrix::Bt601, Range::Limited));
+    assert_eq!(
+        (f.chroma, f.matrix, f.range),
+        (Chroma::C420Jpeg, Matrix::Bt601, Range::Limited)
+    );
     assert_eq!(src.info().rate, Rational::new(24000, 1001).unwrap());
 }
 
@@ -242,7 +282,10 @@ fn missing_or_unsupported_fields_are_rejected() {
         ("YUV4MPEG2 W4 H4\n", "F (frame rate)"),
         ("YUV4MPEG2 W4 H4 F0:1\n", "zero"),
         ("YUV4MPEG2 W4 H4 F25:0\n", "zero"),
-        ("YUV4MPEG2 W4 H4 F25:1 C420p10\n", "unsupported y4m colour format"),
+        (
+            "YUV4MPEG2 W4 H4 F25:1 C420p10\n",
+            "unsupported y4m colour format",
+        ),
         ("YUV4MPEG2 W4 H4 F25:1 C444alpha\n", "unsupported"),
         ("YUV4MPEG2 W4 H4 F25:1 It\n", "interlaced"),
         ("YUV4MPEG2 Wx H4 F25:1\n", "bad y4m header field `Wx`"),

@@ -13,7 +13,10 @@ pub fn shared_dir() -> Option<PathBuf> {
         return Some(p);
     }
     if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!("CI=true but ../shared/data/dev is missing at {}", p.display());
+        panic!(
+            "CI=true but ../shared/data/dev is missing at {}",
+            p.display()
+        );
     }
     eprintln!("SKIP: ../shared/data/dev not found beside the repository; test skipped");
     None
