@@ -1,0 +1,511 @@
+//! The `brushflow` binary: version and help, the demo run, the issue's end-to-end commands,
+//! pair mode, y4m pipes, a closed output pipe, Ctrl-C, and bad inputs (non-zero exit, a message
+//! naming the problem, no partial output).
+
+mod common;
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_brushflow");
+
+fn demo_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/demo")
+}
+
+fn run_in(dir: &Path, args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(dir)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn have_ffmpeg() -> bool {
+    let ok = |p: &str| {
+        Command::new(p)
+            .arg("-version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if ok("ffmpeg") && ok("ffprobe") {
+        return true;
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("CI=true but ffmpeg/ffprobe is not on PATH (.ci/run installs it)");
+    }
+    eprintln!("SKIP: ffmpeg/ffprobe not on PATH; test skipped");
+    false
+}
+
+/// Names in `dir`, sorted; asserts no temporary (`.partial`) file is among them.
+fn listing(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = match std::fs::read_dir(dir) {
+        Ok(rd) => rd
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    names.sort();
+    for n in &names {
+        assert!(
+            !n.contains(".partial"),
+            "temporary file left in {}: {n}",
+            dir.display()
+        );
+    }
+    names
+}
+
+/// Final (non-temporary) names in `dir` while a run may still be writing.
+fn finished_names(dir: &Path) -> usize {
+    match std::fs::read_dir(dir) {
+        Ok(rd) => rd
+            .filter(|e| {
+                let n = e.as_ref().unwrap().file_name();
+                !n.to_string_lossy().contains(".partial")
+            })
+            .count(),
+        Err(_) => 0,
+    }
+}
+
+/// Every PNG in `dir` decodes completely.
+fn all_pngs_complete(dir: &Path) -> usize {
+    let names = listing(dir);
+    for n in &names {
+        image::open(dir.join(n)).unwrap_or_else(|e| panic!("{n} is not a complete PNG: {e}"));
+    }
+    names.len()
+}
+
+/// A y4m stream of `n` demo frames (4:2:0), made with the library.
+fn demo_y4m(n: usize) -> Vec<u8> {
+    use brushflow::frame::{Chroma, Matrix, Range, Rational, YuvFormat};
+    use brushflow::io::y4m::{rgb_to_yuv, Header, Y4mWriter};
+    let fmt = YuvFormat {
+        width: 320,
+        height: 320,
+        chroma: Chroma::C420Jpeg,
+        matrix: Matrix::Bt601,
+        range: Range::Limited,
+    };
+    let header = Header {
+        format: fmt,
+        rate: Rational::from_int(12),
+        aspect: None,
+    };
+    let mut w = Y4mWriter::new(Vec::new(), &header).unwrap();
+    for i in 0..n {
+        let img = image::open(demo_dir().join(format!("{:04}.png", i % 12 + 1)))
+            .unwrap()
+            .to_rgb8();
+        w.write_planes(&rgb_to_yuv(&img, fmt)).unwrap();
+    }
+    w.into_inner().unwrap()
+}
+
+fn y4m_frames(bytes: &[u8]) -> Vec<Vec<u8>> {
+    use brushflow::io::y4m::Y4mReader;
+    let mut r = Y4mReader::new(
+        std::io::Cursor::new(bytes.to_vec()),
+        "stdout",
+        &brushflow::io::SourceOptions::default(),
+    )
+    .unwrap();
+    let mut v = Vec::new();
+    while let Some(p) = r.read_planes().unwrap() {
+        v.push(p.data);
+    }
+    v
+}
+
+#[test]
+fn version_and_help() {
+    let o = Command::new(BIN).arg("--version").output().unwrap();
+    assert!(o.status.success());
+    assert_eq!(
+        String::from_utf8_lossy(&o.stdout).trim(),
+        format!("brushflow {}", env!("CARGO_PKG_VERSION"))
+    );
+    let o = Command::new(BIN)
+        .args(["interp", "--help"])
+        .output()
+        .unwrap();
+    let help = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        help.contains("blend") && help.contains("baseline"),
+        "{help}"
+    );
+    assert!(help.contains("--pair") && help.contains("--fps") && help.contains("--quality"));
+}
+
+#[test]
+fn demo_runs_from_any_folder_without_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = run_in(dir.path(), &["interp", "-q"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.path().join("out/demo");
+    assert_eq!(all_pngs_complete(&out), 12 * 2 - 1);
+    // Sources pass through bit-exact.
+    for (src, out_name) in [("0001.png", "000001.png"), ("0007.png", "000013.png")] {
+        let a = image::open(demo_dir().join(src)).unwrap().to_rgb8();
+        let b = image::open(out.join(out_name)).unwrap().to_rgb8();
+        assert_eq!(a.as_raw(), b.as_raw(), "{src}");
+    }
+}
+
+#[test]
+fn fox_sequence_gives_39_frames_for_20_with_sources_bit_exact() {
+    let dev = require_dev!();
+    let dir = tempfile::tempdir().unwrap();
+    let input = dev.join("sequences/stylized_fox_udnie");
+    let o = run_in(
+        dir.path(),
+        &[
+            "interp",
+            "--input",
+            input.to_str().unwrap(),
+            "--output",
+            "out/fox",
+            "--factor",
+            "2",
+            "-q",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.path().join("out/fox");
+    assert_eq!(all_pngs_complete(&out), 39);
+    for i in 0..20 {
+        let a = image::open(input.join(format!("{:04}.png", i + 1)))
+            .unwrap()
+            .to_rgb8();
+        let b = image::open(out.join(format!("{:06}.png", 2 * i + 1)))
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(a.as_raw(), b.as_raw(), "source frame {i} not bit-exact");
+    }
+}
+
+#[test]
+fn fox_through_ffmpeg_pipes_and_containers() {
+    let dev = require_dev!();
+    if !have_ffmpeg() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dev.join("sequences/stylized_fox_udnie/%04d.png");
+    let script = format!(
+        "set -euo pipefail
+         ffmpeg -v error -y -i '{seq}' clip.mp4
+         ffmpeg -v error -i clip.mp4 -f yuv4mpegpipe - | '{BIN}' interp --input - --output - --factor 2 | ffmpeg -v error -y -f yuv4mpegpipe -i - out.mp4
+         '{BIN}' interp -q --input clip.mp4 --output out.mkv",
+        seq = seq.display()
+    );
+    let o = Command::new("bash")
+        .args(["-c", &script])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let count = |name: &str| -> String {
+        let o = Command::new("ffprobe")
+            .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
+            .args([
+                "-show_entries",
+                "stream=nb_read_frames,r_frame_rate",
+                "-of",
+                "csv=p=0",
+            ])
+            .arg(dir.path().join(name))
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&o.stdout).trim().to_string()
+    };
+    assert_eq!(count("out.mp4"), "50/1,39");
+    assert_eq!(count("out.mkv"), "50/1,39");
+    listing(dir.path());
+}
+
+#[test]
+fn y4m_stdin_to_stdout_passes_sources_through_byte_exact() {
+    let input = demo_y4m(4);
+    let mut child = Command::new(BIN)
+        .args([
+            "interp", "--input", "-", "--output", "-", "--factor", "3", "-q",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let feed = input.clone();
+    let writer = std::thread::spawn(move || stdin.write_all(&feed));
+    let o = child.wait_with_output().unwrap();
+    writer.join().unwrap().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (fin, fout) = (y4m_frames(&input), y4m_frames(&o.stdout));
+    assert_eq!(fout.len(), 3 * 3 + 1);
+    for i in 0..4 {
+        assert!(fout[3 * i] == fin[i], "source frame {i} not byte-exact");
+    }
+    let header = String::from_utf8_lossy(&o.stdout[..60]).into_owned();
+    assert!(header.starts_with("YUV4MPEG2 W320 H320 F36:1"), "{header}");
+    assert!(header.contains("C420jpeg"), "{header}");
+}
+
+#[test]
+fn closed_output_pipe_ends_quietly_with_exit_0() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(BIN)
+        .args(["interp", "--output", "-", "--factor", "8"])
+        .current_dir(dir.path())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = child.stdout.take().unwrap();
+    let mut buf = vec![0u8; 1000];
+    out.read_exact(&mut buf).unwrap();
+    assert!(buf.starts_with(b"YUV4MPEG2 "));
+    drop(out); // like `| head -c 1000`
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "exit {:?}: {}", o.status, stderr(&o));
+    assert!(!stderr(&o).contains("error"), "{}", stderr(&o));
+}
+
+#[test]
+fn pair_mode_writes_the_one_in_between() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (demo_dir().join("0001.png"), demo_dir().join("0005.png"));
+    let c = dir.path().join("sub/c.png");
+    let o = run_in(
+        dir.path(),
+        &[
+            "interp",
+            "--pair",
+            a.to_str().unwrap(),
+            b.to_str().unwrap(),
+            "--t",
+            "0.25",
+            "--output",
+            c.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (ia, ib, ic) = (
+        image::open(&a).unwrap().to_rgb8(),
+        image::open(&b).unwrap().to_rgb8(),
+        image::open(&c).unwrap().to_rgb8(),
+    );
+    for ((&x, &y), &z) in ia.as_raw().iter().zip(ib.as_raw()).zip(ic.as_raw()) {
+        let want = 0.75 * x as f64 + 0.25 * y as f64;
+        assert!((z as f64 - want).abs() <= 0.51);
+    }
+    listing(&dir.path().join("sub"));
+    // --pair and --input conflict; t outside [0, 1] is refused; sizes must match.
+    let o = run_in(
+        dir.path(),
+        &[
+            "interp", "--input", "x", "--pair", "a.png", "b.png", "--output", "c.png",
+        ],
+    );
+    assert!(!o.status.success());
+    let o = run_in(
+        dir.path(),
+        &[
+            "interp",
+            "--pair",
+            a.to_str().unwrap(),
+            b.to_str().unwrap(),
+            "--t",
+            "1.5",
+            "--output",
+            "d.png",
+        ],
+    );
+    assert!(
+        !o.status.success() && stderr(&o).contains("outside [0, 1]"),
+        "{}",
+        stderr(&o)
+    );
+    image::RgbImage::new(10, 10)
+        .save(dir.path().join("small.png"))
+        .unwrap();
+    let o = run_in(
+        dir.path(),
+        &[
+            "interp",
+            "--pair",
+            a.to_str().unwrap(),
+            "small.png",
+            "--output",
+            "e.png",
+        ],
+    );
+    assert!(!o.status.success() && stderr(&o).contains("320x320") && stderr(&o).contains("10x10"));
+    assert!(!dir.path().join("d.png").exists() && !dir.path().join("e.png").exists());
+}
+
+#[test]
+fn ctrl_c_leaves_only_complete_frames_and_exits_non_zero() {
+    // Deterministic: 6 frames arrive on stdin, which then stays open; once their outputs are
+    // written, SIGINT must end the run with the frames in flight (the last source frame too).
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let mut child = Command::new(BIN)
+        .args([
+            "interp",
+            "--input",
+            "-",
+            "--output",
+            out.to_str().unwrap(),
+            "-q",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    stdin.write_all(&demo_y4m(6)).unwrap();
+    stdin.flush().unwrap();
+    let start = Instant::now();
+    while finished_names(&out) < 10 {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "outputs never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let st = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let o = child.wait_with_output().unwrap();
+    drop(stdin);
+    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
+    assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
+    assert_eq!(all_pngs_complete(&out), 11);
+
+    // Under load: frames stream in while SIGINT arrives mid-run; whatever was written is whole.
+    let out2 = dir.path().join("out2");
+    let mut child = Command::new(BIN)
+        .args([
+            "interp",
+            "--input",
+            "-",
+            "--output",
+            out2.to_str().unwrap(),
+            "--factor",
+            "6",
+            "-q",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let data = demo_y4m(60);
+    let writer = std::thread::spawn(move || {
+        let _ = stdin.write_all(&data); // fails with a broken pipe once brushflow is gone
+    });
+    let start = Instant::now();
+    while finished_names(&out2) == 0 {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "outputs never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    writer.join().unwrap();
+    assert_ne!(o.status.code(), Some(0), "{}", stderr(&o));
+    let n = all_pngs_complete(&out2);
+    assert!(n >= 1 && n < 59 * 6 + 1, "{n} frames");
+}
+
+#[test]
+fn bad_inputs_exit_non_zero_with_a_message_and_no_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::create_dir(d.join("empty")).unwrap();
+    std::fs::create_dir(d.join("mixed")).unwrap();
+    image::RgbImage::new(8, 6)
+        .save(d.join("mixed/1.png"))
+        .unwrap();
+    image::RgbImage::new(8, 7)
+        .save(d.join("mixed/2.png"))
+        .unwrap();
+    std::fs::create_dir(d.join("corrupt")).unwrap();
+    image::RgbImage::new(8, 6)
+        .save(d.join("corrupt/1.png"))
+        .unwrap();
+    std::fs::write(d.join("corrupt/2.png"), b"\x89PNG\r\n\x1a\n broken").unwrap();
+    std::fs::write(d.join("badsig.y4m"), b"YUV4MPEG3 W4 H4 F25:1\n").unwrap();
+    std::fs::write(d.join("nofps.y4m"), b"YUV4MPEG2 W4 H4\n").unwrap();
+    std::fs::write(
+        d.join("bomb.y4m"),
+        b"YUV4MPEG2 W99999999 H99999999 F25:1\nFRAME\n",
+    )
+    .unwrap();
+    let mut trunc = demo_y4m(3);
+    trunc.truncate(trunc.len() - 1000);
+    std::fs::write(d.join("trunc.y4m"), &trunc).unwrap();
+    for (input, output, want) in [
+        ("missing_folder", "o1", "missing_folder"),
+        ("empty", "o2", "no image files"),
+        ("mixed", "o3", "2.png is 8x7"),
+        ("corrupt", "o4", "2.png"),
+        ("badsig.y4m", "o5.y4m", "YUV4MPEG2"),
+        ("nofps.y4m", "o6.y4m", "F (frame rate)"),
+        ("bomb.y4m", "o7.y4m", "over the limit"),
+        ("trunc.y4m", "o8.y4m", "frame 2"),
+        ("mixed", "mixed/out", "overwrite the input"),
+    ] {
+        let o = run_in(d, &["interp", "-q", "--input", input, "--output", output]);
+        assert_eq!(o.status.code(), Some(1), "{input}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.starts_with("error: ") && e.contains(want), "{input}: {e}");
+        assert!(!e.contains("panicked"), "{input}: {e}");
+        if !output.starts_with("mixed") {
+            // A PNG folder may hold the complete frames before the error; a file never exists.
+            if output.ends_with(".y4m") {
+                assert!(!d.join(output).exists(), "{input}: {output} left behind");
+            }
+        }
+        listing(d);
+    }
+    // Bad timing values are refused before any work.
+    for args in [["--factor", "0"], ["--fps", "0"], ["--fps", "abc"]] {
+        let o = run_in(d, &["interp", "-q", "--output", "o9", args[0], args[1]]);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(!d.join("o9").exists());
+    }
+    // The truncated y4m to PNG: the complete frames before the bad one are delivered.
+    let o = run_in(
+        d,
+        &["interp", "-q", "--input", "trunc.y4m", "--output", "o10"],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(
+        all_pngs_complete(&d.join("o10")),
+        3,
+        "frames 0 and 1 and the blend between"
+    );
+}
