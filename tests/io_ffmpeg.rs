@@ -10,7 +10,7 @@ use std::process::Command;
 
 use brushflow::frame::{Frame, Rational};
 use brushflow::io::ffmpeg::{FfmpegSink, FfmpegSource};
-use brushflow::io::{open_sink, Sink, SinkOptions, Source, SourceOptions};
+use brushflow::io::{open_sink, SinkOptions, Source, SourceOptions};
 
 fn have_ffmpeg() -> bool {
     let ok = |p: &str| {
