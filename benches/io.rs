@@ -67,7 +67,12 @@ fn bench_y4m(c: &mut Criterion) {
                     &SourceOptions::default(),
                 )
                 .unwrap();
-                src.map(|f| f.unwrap()).count()
+                let mut n = 0;
+                for f in src {
+                    std::hint::black_box(f.unwrap());
+                    n += 1;
+                }
+                n
             })
         });
         let frame = Frame::new(0, Rational::ZERO, img.clone());

@@ -437,7 +437,7 @@ fn ctrl_c_leaves_only_complete_frames_and_exits_non_zero() {
     writer.join().unwrap();
     assert_ne!(o.status.code(), Some(0), "{}", stderr(&o));
     let n = all_pngs_complete(&out2);
-    assert!(n >= 1 && n < 59 * 6 + 1, "{n} frames");
+    assert!((1..59 * 6 + 1).contains(&n), "{n} frames");
 }
 
 #[test]

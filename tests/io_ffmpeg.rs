@@ -232,8 +232,7 @@ fn ffmpeg_failing_reports_its_stderr() {
         Some(e) => e,
         None => sink
             .finish()
-            .err()
-            .expect("encoding to an unknown format succeeded"),
+            .expect_err("encoding to an unknown format succeeded"),
     }
     .to_string();
     assert!(e.contains("ffmpeg said:") && e.contains("format"), "{e}");

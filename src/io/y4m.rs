@@ -520,7 +520,7 @@ fn downsample_taps(n: usize, cn: usize, s: Siting) -> Vec<Vec<(usize, f32)>> {
     (0..cn)
         .map(|i| match s {
             Siting::Full => vec![(i, 1.0)],
-            Siting::Half(off) if off == 0.5 => {
+            Siting::Half(0.5) => {
                 let a = 2 * i;
                 let b = (2 * i + 1).min(n - 1);
                 vec![(a, 0.5), (b, 0.5)]
