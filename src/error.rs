@@ -36,7 +36,7 @@ pub enum Error {
         source: Box<Error>,
     },
     /// The run was stopped by Ctrl-C / SIGTERM after the frames in flight were written.
-    #[error("interrupted: stopped intake and wrote the {written} frames already in flight")]
+    #[error("interrupted: stopped reading input after finishing the frames in flight; the output is complete with {written} frames")]
     Interrupted {
         /// Output frames written before stopping.
         written: u64,

@@ -491,6 +491,11 @@ fn bad_inputs_exit_non_zero_with_a_message_and_no_output() {
         }
         listing(d);
     }
+    // A single image file name is not a place for a stream of frames.
+    let o = run_in(d, &["interp", "-q", "--output", "frames.png"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("folder"), "{}", stderr(&o));
+    assert!(!d.join("frames.png").exists());
     // Bad timing values are refused before any work.
     for args in [["--factor", "0"], ["--fps", "0"], ["--fps", "abc"]] {
         let o = run_in(d, &["interp", "-q", "--output", "o9", args[0], args[1]]);

@@ -207,6 +207,11 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let sopts = args.source_options();
     let (source, output, inputs): (Box<dyn Source>, PathBuf, Vec<PathBuf>) = match &args.input {
         Some(input) => {
+            if input.as_os_str() == "-" && std::io::stdin().is_terminal() {
+                return Err(Error::invalid(
+                    "--input - reads y4m from stdin, but stdin is a terminal: pipe a stream in (e.g. `ffmpeg -i clip.mp4 -f yuv4mpegpipe - | brushflow interp -i - ...`)",
+                ));
+            }
             let source = open_source(input, &sopts)?;
             let output = match &args.output {
                 Some(o) => o.clone(),

@@ -246,6 +246,18 @@ pub fn open_sink(
     if kind != Kind::Stdio {
         check_not_input(path, &opts.protect)?;
     }
+    if kind == Kind::Ffmpeg && !path.is_dir() {
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase())
+            .unwrap_or_default();
+        if images::IMAGE_EXTENSIONS.contains(&ext.as_str()) {
+            return Err(Error::invalid(format!(
+                "{}: is one image file name, but a stream of frames is written to a folder of PNG files: give a folder path (e.g. out/frames)",
+                path.display()
+            )));
+        }
+    }
     let yuv = match opts.y4m_format {
         Some((chroma, matrix, range)) => YuvFormat {
             width,
