@@ -575,7 +575,10 @@ fn code(v: f32) -> u8 {
 }
 
 /// Converts YUV planes to 8-bit RGB (bilinear chroma upsampling at the layout's siting).
-pub fn yuv_to_rgb(p: &YuvPlanes) -> image::RgbImage {
+///
+/// The plain reference: whole chroma planes upsampled first, then one pixel at a time.
+/// [`yuv_to_rgb`] is the fast path and is tested against it.
+pub fn yuv_to_rgb_reference(p: &YuvPlanes) -> image::RgbImage {
     let f = p.format;
     let (w, h) = (f.width, f.height);
     let (kr, kb) = f.matrix.coefficients();
@@ -609,7 +612,9 @@ pub fn yuv_to_rgb(p: &YuvPlanes) -> image::RgbImage {
 }
 
 /// Converts 8-bit RGB to YUV planes of `format` (its width and height must be the image's).
-pub fn rgb_to_yuv(img: &image::RgbImage, format: YuvFormat) -> YuvPlanes {
+///
+/// The plain reference, one pixel at a time; [`rgb_to_yuv`] is the fast path.
+pub fn rgb_to_yuv_reference(img: &image::RgbImage, format: YuvFormat) -> YuvPlanes {
     let (w, h) = (format.width, format.height);
     assert_eq!((img.width() as usize, img.height() as usize), (w, h));
     let (kr, kb) = format.matrix.coefficients();
@@ -653,4 +658,212 @@ pub fn rgb_to_yuv(img: &image::RgbImage, format: YuvFormat) -> YuvPlanes {
         }
     }
     YuvPlanes { format, data }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fast paths: the same arithmetic, rows in parallel (rayon), chroma upsampled row by row and
+// divisions replaced by precomputed factors. Tested against the references above.
+// ---------------------------------------------------------------------------------------------
+
+/// Converts YUV planes to 8-bit RGB: the fast path of [`yuv_to_rgb_reference`] (rows in
+/// parallel; results within 1 code of the reference).
+pub fn yuv_to_rgb(p: &YuvPlanes) -> image::RgbImage {
+    use rayon::prelude::*;
+    let f = p.format;
+    let (w, h) = (f.width, f.height);
+    if f.chroma == Chroma::Mono {
+        return yuv_to_rgb_reference(p);
+    }
+    let (kr, kb) = f.matrix.coefficients();
+    let kg = 1.0 - kr - kb;
+    let (yo, ys, cs) = range_scale(f.range);
+    // RGB codes straight from codes: R = a (Y - yo) + cr_r (Cr - 128), and so on.
+    let ya = 255.0 / ys;
+    let cr_r = 255.0 * 2.0 * (1.0 - kr) / cs;
+    let cb_b = 255.0 * 2.0 * (1.0 - kb) / cs;
+    let cr_g = -kr * cr_r / kg;
+    let cb_g = -kb * cb_b / kg;
+    let (cw, ch) = f.chroma.chroma_size(w, h);
+    let (sx, sy_cb, sy_cr) = sitings(f.chroma);
+    let tx = upsample_taps(w, cw, sx);
+    let ty_cb = upsample_taps(h, ch, sy_cb);
+    let ty_cr = upsample_taps(h, ch, sy_cr);
+    let (yplane, cbp, crp) = (p.y(), p.cb(), p.cr());
+    let mut out = vec![0u8; w * h * 3];
+    out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
+        let vrow = |plane: &[u8], (y0, y1, wy): (usize, usize, f32), buf: &mut Vec<f32>| {
+            let (r0, r1) = (
+                &plane[y0 * cw..(y0 + 1) * cw],
+                &plane[y1 * cw..(y1 + 1) * cw],
+            );
+            buf.clear();
+            buf.extend(
+                r0.iter()
+                    .zip(r1)
+                    .map(|(&a, &b)| a as f32 * (1.0 - wy) + b as f32 * wy - 128.0),
+            );
+        };
+        let (mut cbr, mut crr) = (Vec::with_capacity(cw), Vec::with_capacity(cw));
+        vrow(cbp, ty_cb[y], &mut cbr);
+        vrow(crp, ty_cr[y], &mut crr);
+        let yrow = &yplane[y * w..(y + 1) * w];
+        for (x, (px, &(x0, x1, wx))) in row.chunks_exact_mut(3).zip(&tx).enumerate() {
+            let cb = cbr[x0] * (1.0 - wx) + cbr[x1] * wx;
+            let cr = crr[x0] * (1.0 - wx) + crr[x1] * wx;
+            let yv = (yrow[x] as f32 - yo) * ya;
+            px[0] = code(yv + cr_r * cr);
+            px[1] = code(yv + cb_g * cb + cr_g * cr);
+            px[2] = code(yv + cb_b * cb);
+        }
+    });
+    image::RgbImage::from_raw(w as u32, h as u32, out).expect("size matches")
+}
+
+/// Converts 8-bit RGB to YUV planes of `format`: the fast path of [`rgb_to_yuv_reference`]
+/// (rows in parallel; results within 1 code of the reference).
+pub fn rgb_to_yuv(img: &image::RgbImage, format: YuvFormat) -> YuvPlanes {
+    use rayon::prelude::*;
+    let (w, h) = (format.width, format.height);
+    assert_eq!((img.width() as usize, img.height() as usize), (w, h));
+    if format.chroma == Chroma::Mono {
+        return rgb_to_yuv_reference(img, format);
+    }
+    let (kr, kb) = format.matrix.coefficients();
+    let kg = 1.0 - kr - kb;
+    let (yo, ys, cs) = range_scale(format.range);
+    let inv = 1.0 / 255.0;
+    let (cb_k, cr_k) = (1.0 / (2.0 * (1.0 - kb)), 1.0 / (2.0 * (1.0 - kr)));
+    let n = w * h;
+    let (cw, ch) = format.chroma.chroma_size(w, h);
+    let mut data = vec![0u8; format.chroma.frame_bytes(w, h)];
+    let mut cbf = vec![0f32; n];
+    let mut crf = vec![0f32; n];
+    let src = img.as_raw();
+    {
+        let (yplane, _) = data.split_at_mut(n);
+        yplane
+            .par_chunks_mut(w)
+            .zip(cbf.par_chunks_mut(w))
+            .zip(crf.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, ((yr, cbr), crr))| {
+                let px = &src[y * w * 3..(y + 1) * w * 3];
+                for x in 0..w {
+                    let (r, g, b) = (
+                        px[3 * x] as f32 * inv,
+                        px[3 * x + 1] as f32 * inv,
+                        px[3 * x + 2] as f32 * inv,
+                    );
+                    let l = kr * r + kg * g + kb * b;
+                    yr[x] = code(yo + ys * l);
+                    cbr[x] = (b - l) * cb_k;
+                    crr[x] = (r - l) * cr_k;
+                }
+            });
+    }
+    let (sx, sy_cb, sy_cr) = sitings(format.chroma);
+    let tx = downsample_taps(w, cw, sx);
+    let (_, chroma) = data.split_at_mut(n);
+    let (cb_out, cr_out) = chroma.split_at_mut(cw * ch);
+    for (plane_out, full, sy) in [(cb_out, &cbf, sy_cb), (cr_out, &crf, sy_cr)] {
+        if sx == Siting::Full && sy == Siting::Full {
+            // 4:4:4: no filtering, one sample per pixel.
+            plane_out
+                .par_chunks_mut(w)
+                .zip(full.par_chunks(w))
+                .for_each(|(row, src)| {
+                    for (o, &v) in row.iter_mut().zip(src) {
+                        *o = code(128.0 + cs * v);
+                    }
+                });
+            continue;
+        }
+        let ty = downsample_taps(h, ch, sy);
+        plane_out
+            .par_chunks_mut(cw)
+            .zip(ty.par_iter())
+            .for_each(|(row, ytaps)| {
+                for (o, xtaps) in row.iter_mut().zip(&tx) {
+                    let mut acc = 0.0;
+                    for &(yy, wy) in ytaps {
+                        let r = &full[yy * w..(yy + 1) * w];
+                        for &(xx, wx) in xtaps {
+                            acc += wy * wx * r[xx];
+                        }
+                    }
+                    *o = code(128.0 + cs * acc);
+                }
+            });
+    }
+    YuvPlanes { format, data }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn picture(w: u32, h: u32) -> image::RgbImage {
+        let png = include_bytes!("../../tests/data/demo/0003.png");
+        let img = image::load_from_memory(png).unwrap().to_rgb8();
+        image::imageops::crop_imm(&img, 7, 11, w, h).to_image()
+    }
+
+    fn compare(a: &[u8], b: &[u8]) -> (u8, usize) {
+        assert_eq!(a.len(), b.len());
+        let max = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| x.abs_diff(*y))
+            .max()
+            .unwrap_or(0);
+        let diff = a.iter().zip(b).filter(|(x, y)| x != y).count();
+        (max, diff)
+    }
+
+    /// Fast and reference conversions agree within 1 code (float operation order differs),
+    /// and on at least 99.5% of the samples exactly, for every layout, matrix, range and odd
+    /// sizes, on a real picture.
+    #[test]
+    fn fast_conversions_match_the_references() {
+        for (w, h) in [(64u32, 48u32), (33, 17), (1, 1), (2, 3)] {
+            let img = picture(w, h);
+            for chroma in [
+                Chroma::C444,
+                Chroma::C422,
+                Chroma::C420Jpeg,
+                Chroma::C420Mpeg2,
+                Chroma::C420PalDv,
+                Chroma::Mono,
+            ] {
+                for (matrix, range) in [
+                    (Matrix::Bt601, Range::Limited),
+                    (Matrix::Bt709, Range::Full),
+                ] {
+                    let fmt = YuvFormat {
+                        width: w as usize,
+                        height: h as usize,
+                        chroma,
+                        matrix,
+                        range,
+                    };
+                    let (fast, reference) =
+                        (rgb_to_yuv(&img, fmt), rgb_to_yuv_reference(&img, fmt));
+                    let (max, diff) = compare(&fast.data, &reference.data);
+                    assert!(max <= 1, "{chroma:?} {w}x{h}: rgb_to_yuv off by {max}");
+                    assert!(
+                        diff * 200 <= fast.data.len().max(200),
+                        "{chroma:?}: {diff} differ"
+                    );
+                    let (fast, reference) =
+                        (yuv_to_rgb(&reference), yuv_to_rgb_reference(&reference));
+                    let (max, diff) = compare(fast.as_raw(), reference.as_raw());
+                    assert!(max <= 1, "{chroma:?} {w}x{h}: yuv_to_rgb off by {max}");
+                    assert!(
+                        diff * 200 <= fast.as_raw().len().max(200),
+                        "{chroma:?}: {diff} differ"
+                    );
+                }
+            }
+        }
+    }
 }
