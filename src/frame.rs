@@ -401,3 +401,36 @@ impl Frame {
         rgb8_to_f32(&self.rgb)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rationals_parse_reduce_and_compare() {
+        let r = |s| Rational::parse(s).unwrap();
+        assert_eq!(r("24000/1001"), Rational::new(24000, 1001).unwrap());
+        assert_eq!(r("30:1"), Rational::from_int(30));
+        assert_eq!(r("29.97"), Rational::new(2997, 100).unwrap());
+        assert_eq!(r("50/2"), Rational::from_int(25));
+        assert_eq!(r(" 60 "), Rational::from_int(60));
+        for bad in ["", "abc", "1/0", "1.2.3", "-5", "1.x"] {
+            assert!(Rational::parse(bad).is_none(), "{bad}");
+        }
+        let a = Rational::new(1, 3).unwrap();
+        let b = Rational::new(1, 6).unwrap();
+        assert_eq!(a.checked_add(b), Rational::new(1, 2));
+        assert_eq!(a.checked_sub(b), Some(b));
+        assert_eq!(b.checked_sub(a), None);
+        assert_eq!(a.checked_mul(b), Rational::new(1, 18));
+        assert_eq!(a.checked_div(b), Some(Rational::from_int(2)));
+        assert_eq!(a.checked_div(Rational::ZERO), None);
+        assert!(b < a && a > Rational::ZERO);
+        assert_eq!(Rational::new(7, 2).unwrap().floor(), 3);
+        assert_eq!(Rational::new(7, 2).unwrap().ceil(), 4);
+        assert_eq!(format!("{}", Rational::new(3, 6).unwrap()), "1/2");
+        // Big terms stay exact through u128 intermediates.
+        let big = Rational::new(u64::MAX - 1, u64::MAX).unwrap();
+        assert!(big < Rational::from_int(1));
+    }
+}

@@ -359,44 +359,47 @@ fn pair_mode_writes_the_one_in_between() {
 #[test]
 fn ctrl_c_leaves_only_complete_frames_and_exits_non_zero() {
     // Deterministic: 6 frames arrive on stdin, which then stays open; once their outputs are
-    // written, SIGINT must end the run with the frames in flight (the last source frame too).
+    // written, SIGINT (or SIGTERM) must end the run with the frames in flight (the last
+    // source frame too), complete, and a non-zero exit.
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("out");
-    let mut child = Command::new(BIN)
-        .args([
-            "interp",
-            "--input",
-            "-",
-            "--output",
-            out.to_str().unwrap(),
-            "-q",
-        ])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stdin = child.stdin.take().unwrap();
-    stdin.write_all(&demo_y4m(6)).unwrap();
-    stdin.flush().unwrap();
-    let start = Instant::now();
-    while finished_names(&out) < 10 {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "outputs never appeared"
-        );
-        std::thread::sleep(Duration::from_millis(20));
+    for signal in ["-INT", "-TERM"] {
+        let out = dir.path().join(format!("out{signal}"));
+        let mut child = Command::new(BIN)
+            .args([
+                "interp",
+                "--input",
+                "-",
+                "--output",
+                out.to_str().unwrap(),
+                "-q",
+            ])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        stdin.write_all(&demo_y4m(6)).unwrap();
+        stdin.flush().unwrap();
+        let start = Instant::now();
+        while finished_names(&out) < 10 {
+            assert!(
+                start.elapsed() < Duration::from_secs(60),
+                "outputs never appeared"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let st = Command::new("kill")
+            .args([signal, &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let o = child.wait_with_output().unwrap();
+        drop(stdin);
+        assert_eq!(o.status.code(), Some(130), "{signal}: {}", stderr(&o));
+        assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
+        assert_eq!(all_pngs_complete(&out), 11, "{signal}");
     }
-    let st = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
-    let o = child.wait_with_output().unwrap();
-    drop(stdin);
-    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
-    assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
-    assert_eq!(all_pngs_complete(&out), 11);
 
     // Under load: frames stream in while SIGINT arrives mid-run; whatever was written is whole.
     let out2 = dir.path().join("out2");
