@@ -270,7 +270,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         };
         bar.set_style(
             indicatif::ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} frames ({per_sec})",
+                "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} frames, eta {eta}",
             )
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
