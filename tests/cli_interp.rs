@@ -517,3 +517,36 @@ fn bad_inputs_exit_non_zero_with_a_message_and_no_output() {
         "frames 0 and 1 and the blend between"
     );
 }
+
+/// Regression: with an idle stdin (the writer keeps it open and sends nothing more), a closed
+/// output pipe must still end the run (exit 0) instead of waiting for input forever.
+#[test]
+fn closed_output_pipe_with_idle_stdin_still_ends() {
+    let mut child = Command::new(BIN)
+        .args(["interp", "--input", "-", "--output", "-", "--factor", "4"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    stdin.write_all(&demo_y4m(4)).unwrap();
+    stdin.flush().unwrap();
+    let mut out = child.stdout.take().unwrap();
+    let mut buf = vec![0u8; 1000];
+    out.read_exact(&mut buf).unwrap();
+    drop(out);
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            panic!("brushflow kept running after its output closed");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    drop(stdin);
+    assert!(status.success(), "exit {status:?}");
+}

@@ -420,6 +420,9 @@ pub fn run(
     let written = encode
         .join()
         .unwrap_or_else(|_| Err(Error::invalid("the encode stage panicked")));
+    // On an error, upstream stages may be waiting on a source that blocks (an idle pipe);
+    // they end on their next channel operation. Do not wait for them.
+    let written = written?;
     core.join();
     let source_frames = if opts.stop.is_stopped() && !decode.is_finished() {
         // The decoder may be blocked reading a pipe; it ends with the process.
@@ -427,7 +430,6 @@ pub fn run(
     } else {
         decode.join().ok()
     };
-    let written = written?;
     if opts.stop.is_stopped() {
         return Err(Error::Interrupted { written });
     }
