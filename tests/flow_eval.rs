@@ -55,6 +55,9 @@ fn items(dev: &Path) -> Vec<(String, PathBuf, PathBuf, PathBuf)> {
     if let Ok(extra) = std::env::var("BRUSHFLOW_EXTRA_DEV") {
         add(Path::new(&extra), "extra:");
     }
+    // An extra folder is a copy of the dev set: keep each flow once.
+    let mut seen = std::collections::HashSet::new();
+    v.retain(|it| seen.insert(it.0.trim_start_matches("extra:").to_string()));
     v
 }
 
@@ -82,12 +85,42 @@ fn errors(f: &FlowField, gt: &FlowField) -> (f64, f64, f64) {
     (all / n, inf / ninf.max(1) as f64, ang / n)
 }
 
+/// `BRUSHFLOW_EVAL_OVERRIDE="field=value,..."` for parameter studies.
+fn apply_overrides(o: &mut FlowOptions, spec: &str) {
+    for kv in spec.split(',').filter(|s| !s.is_empty()) {
+        let (k, v) = kv.split_once('=').expect("field=value");
+        let f: f32 = v.parse().expect("number");
+        match k {
+            "patch_size" => o.patch_size = f as usize,
+            "patch_stride" => o.patch_stride = f as usize,
+            "finest_scale" => o.finest_scale = f as usize,
+            "coarsest_scale" => o.coarsest_scale = Some(f as usize),
+            "gd_iterations" => o.gd_iterations = f as usize,
+            "spatial_propagation" => o.spatial_propagation = f != 0.0,
+            "var_iterations" => o.var_iterations = f as usize,
+            "sor_iterations" => o.sor_iterations = f as usize,
+            "sor_omega" => o.sor_omega = f,
+            "alpha" => o.alpha = f,
+            "delta" => o.delta = f,
+            "gamma" => o.gamma = f,
+            "full_res_iterations" => o.full_res_iterations = f as usize,
+            _ => panic!("unknown field {k}"),
+        }
+    }
+}
+
 #[test]
 #[ignore]
 fn flow_eval_table() {
     let dev = require_dev!();
     let list = items(&dev);
-    let presets = ["fast", "balanced", "best"];
+    let presets: Vec<String> = std::env::var("BRUSHFLOW_EVAL_PRESETS")
+        .unwrap_or_else(|_| "fast,balanced,best".into())
+        .split(',')
+        .map(String::from)
+        .collect();
+    let overrides = std::env::var("BRUSHFLOW_EVAL_OVERRIDE").unwrap_or_default();
+    let mut elapsed = vec![0.0f64; presets.len()];
     let mut json = String::from("[\n");
     println!(
         "{:<48} {:>9} {:>10} {:>10} {:>8}",
@@ -98,8 +131,11 @@ fn flow_eval_table() {
         let (ia, ib) = (load(a), load(b));
         let gt = FlowField::read_flo(f).unwrap();
         for (pi, p) in presets.iter().enumerate() {
-            let o = FlowOptions::from_name(p).unwrap();
+            let mut o = FlowOptions::from_name(p).unwrap();
+            apply_overrides(&mut o, &overrides);
+            let t = std::time::Instant::now();
             let fl = estimate_flow(&ia, &ib, &o, None).unwrap();
+            elapsed[pi] += t.elapsed().as_secs_f64() * 1000.0;
             let (e_all, e_in, aae) = errors(&fl, &gt);
             mean[pi].0 += e_all / list.len() as f64;
             mean[pi].1 += e_in / list.len() as f64;
@@ -114,6 +150,10 @@ fn flow_eval_table() {
         println!(
             "{:<48} {p:>9} {:>10.4} {:>10.4} {:>8.3}",
             "MEAN", mean[pi].0, mean[pi].1, mean[pi].2
+        );
+        println!(
+            "(rough wall time, not a benchmark: {p} {:.1} ms per pair)",
+            elapsed[pi] / list.len() as f64
         );
     }
     if json.ends_with(",\n") {

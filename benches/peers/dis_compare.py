@@ -111,6 +111,8 @@ def main():
         print(json.dumps(result))
         return 0
     lst = items(args.dev) + (items(args.extra, "extra:") if args.extra else [])
+    seen = set()  # an extra folder is a copy of the dev set: keep each flow once
+    lst = [it for it in lst if not (it[0].replace("extra:", "") in seen or seen.add(it[0].replace("extra:", "")))]
     rows = []
     for name, fa, fb, ff in lst:
         a, b, gt = luma8(fa), luma8(fb), read_flo(ff)

@@ -48,69 +48,101 @@ pub fn compute_masks(v: &FlowField, w: &FlowField, o: &MaskOptions) -> Result<Fl
 }
 
 pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOptions) -> FlowMasks {
+    use rayon::prelude::*;
     let (h, wd) = v.u.dim();
-    let mut m = FlowMasks {
-        occlusion: Array2::from_elem((h, wd), false),
-        occlusion_confidence: Array2::zeros((h, wd)),
-        fb_error: Array2::zeros((h, wd)),
-        edge: Array2::zeros((h, wd)),
-        high_motion: Array2::zeros((h, wd)),
-        static_region: Array2::zeros((h, wd)),
-    };
     if h == 0 || wd == 0 {
-        return m;
+        return FlowMasks {
+            occlusion: Array2::from_elem((h, wd), false),
+            occlusion_confidence: Array2::zeros((h, wd)),
+            fb_error: Array2::zeros((h, wd)),
+            edge: Array2::zeros((h, wd)),
+            high_motion: Array2::zeros((h, wd)),
+            static_region: Array2::zeros((h, wd)),
+        };
     }
-    let sample = |f: &Array2<f32>, xs: f32, ys: f32| -> f32 {
+    let std = |a: &Array2<f32>| {
+        a.as_standard_layout()
+            .into_owned()
+            .into_raw_vec_and_offset()
+            .0
+    };
+    let (vu, vv, wu, wv) = (std(&v.u), std(&v.v), std(&w.u), std(&w.v));
+    let sample = |f: &[f32], xs: f32, ys: f32| -> f32 {
         let xc = xs.clamp(0.0, (wd - 1) as f32);
         let yc = ys.clamp(0.0, (h - 1) as f32);
         let (x0, y0) = (xc.floor() as usize, yc.floor() as usize);
         let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
         let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
-        let top = f[[y0, x0]] + fx * (f[[y0, x1]] - f[[y0, x0]]);
-        let bot = f[[y1, x0]] + fx * (f[[y1, x1]] - f[[y1, x0]]);
+        let top = f[y0 * wd + x0] + fx * (f[y0 * wd + x1] - f[y0 * wd + x0]);
+        let bot = f[y1 * wd + x0] + fx * (f[y1 * wd + x1] - f[y1 * wd + x0]);
         top + fy * (bot - top)
     };
-    let mut maxmag = 0.0f32;
-    for y in 0..h {
-        for x in 0..wd {
-            let (u, vv) = (v.u[[y, x]], v.v[[y, x]]);
-            let (xs, ys) = (x as f32 + u, y as f32 + vv);
-            let inside = xs >= 0.0 && xs <= (wd - 1) as f32 && ys >= 0.0 && ys <= (h - 1) as f32;
-            let eu = u + sample(&w.u, xs, ys);
-            let ev = vv + sample(&w.v, xs, ys);
-            let e = (eu * eu + ev * ev).sqrt();
-            m.fb_error[[y, x]] = e;
-            m.occlusion[[y, x]] = !inside || !(e <= o.occlusion_threshold);
-            m.occlusion_confidence[[y, x]] = if inside {
-                (-(e / o.occlusion_sigma).powi(2)).exp()
-            } else {
-                0.0
-            };
-            // Jacobian by central differences (one-sided at borders).
-            let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
+    let n = wd * h;
+    let mut occ = vec![false; n];
+    let mut conf = vec![0.0f32; n];
+    let mut fb = vec![0.0f32; n];
+    let mut edge = vec![0.0f32; n];
+    let mut high = vec![0.0f32; n];
+    let mut mag = vec![0.0f32; n];
+    occ.par_chunks_mut(wd)
+        .zip(conf.par_chunks_mut(wd))
+        .zip(fb.par_chunks_mut(wd))
+        .zip(edge.par_chunks_mut(wd))
+        .zip(high.par_chunks_mut(wd))
+        .zip(mag.par_chunks_mut(wd))
+        .enumerate()
+        .for_each(|(y, (((((ro, rc), rf), re), rh), rm))| {
             let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
-            let sx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
             let sy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
-            let ux = (v.u[[y, xr]] - v.u[[y, xl]]) * sx;
-            let vx = (v.v[[y, xr]] - v.v[[y, xl]]) * sx;
-            let uy = (v.u[[yd, x]] - v.u[[yu, x]]) * sy;
-            let vy = (v.v[[yd, x]] - v.v[[yu, x]]) * sy;
-            let g = (ux * ux + vx * vx + uy * uy + vy * vy).sqrt();
-            m.edge[[y, x]] = (-g / o.sigma_v).exp();
-            let mag = (u * u + vv * vv).sqrt();
-            m.high_motion[[y, x]] = 1.0 / (1.0 + (-o.k * (mag - o.tau)).exp());
-            m.static_region[[y, x]] = mag;
-            if mag.is_finite() {
-                maxmag = maxmag.max(mag);
+            for x in 0..wd {
+                let k = y * wd + x;
+                let (u, vy) = (vu[k], vv[k]);
+                let (xs, ys) = (x as f32 + u, y as f32 + vy);
+                let inside =
+                    xs >= 0.0 && xs <= (wd - 1) as f32 && ys >= 0.0 && ys <= (h - 1) as f32;
+                let eu = u + sample(&wu, xs, ys);
+                let ev = vy + sample(&wv, xs, ys);
+                let e = (eu * eu + ev * ev).sqrt();
+                rf[x] = e;
+                ro[x] = !inside || !(e <= o.occlusion_threshold);
+                rc[x] = if inside {
+                    (-(e / o.occlusion_sigma).powi(2)).exp()
+                } else {
+                    0.0
+                };
+                // Jacobian by central differences (one-sided at borders).
+                let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
+                let sx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
+                let ux = (vu[y * wd + xr] - vu[y * wd + xl]) * sx;
+                let vx = (vv[y * wd + xr] - vv[y * wd + xl]) * sx;
+                let uy = (vu[yd * wd + x] - vu[yu * wd + x]) * sy;
+                let vyy = (vv[yd * wd + x] - vv[yu * wd + x]) * sy;
+                let g = (ux * ux + vx * vx + uy * uy + vyy * vyy).sqrt();
+                re[x] = (-g / o.sigma_v).exp();
+                let m = (u * u + vy * vy).sqrt();
+                rh[x] = 1.0 / (1.0 + (-o.k * (m - o.tau)).exp());
+                rm[x] = m;
             }
-        }
-    }
-    m.static_region.mapv_inplace(|mag| {
-        if maxmag > 0.0 {
-            (1.0 - mag / maxmag).clamp(0.0, 1.0)
+        });
+    let maxmag = mag
+        .iter()
+        .copied()
+        .filter(|m| m.is_finite())
+        .fold(0.0f32, f32::max);
+    mag.par_iter_mut().for_each(|m| {
+        *m = if maxmag > 0.0 {
+            (1.0 - *m / maxmag).clamp(0.0, 1.0)
         } else {
             1.0
-        }
+        };
     });
-    m
+    let arr = |d: Vec<f32>| Array2::from_shape_vec((h, wd), d).expect("size");
+    FlowMasks {
+        occlusion: Array2::from_shape_vec((h, wd), occ).expect("size"),
+        occlusion_confidence: arr(conf),
+        fb_error: arr(fb),
+        edge: arr(edge),
+        high_motion: arr(high),
+        static_region: arr(mag),
+    }
 }

@@ -218,8 +218,9 @@ fn eval<const P: usize>(
     (u, v, ssd_of(tp, &s))
 }
 
-/// Gauss-Newton from (u, v): returns the best (u, v, ssd) seen. Stops early once a step is
-/// below 0.01 px.
+/// Gauss-Newton from (u, v): returns the last iterate and its SSD. Stops early once a step is
+/// below 0.01 px. (Returning the lowest-SSD iterate instead biases sub-pixel flow towards whole
+/// pixels: bilinear sampling blurs the target least at integer offsets.)
 #[inline(always)]
 fn descend<const P: usize>(
     tp: &Template<P>,
@@ -231,35 +232,24 @@ fn descend<const P: usize>(
     iters: usize,
 ) -> (f32, f32, f32) {
     let (mut u, mut v) = clamp_flow(i1, P, x0, y0, u, v);
-    let mut best = (u, v, f32::INFINITY);
     let n = (P * P) as f32;
-    for _ in 0..iters {
-        let s = sums(tp, i1, x0 as f32 + u, y0 as f32 + v);
-        let e = ssd_of(tp, &s);
-        if e < best.2 {
-            best = (u, v, e);
-        }
-        if !tp.ok {
-            return best;
-        }
-        let m = s[0] / n;
-        let bx = s[1] - m * tp.sgx - tp.sgxt;
-        let by = s[2] - m * tp.sgy - tp.sgyt;
-        let du = tp.hinv[0] * bx + tp.hinv[1] * by;
-        let dv = tp.hinv[1] * bx + tp.hinv[2] * by;
-        let (nu, nv) = clamp_flow(i1, P, x0, y0, u - du, v - dv);
-        u = nu;
-        v = nv;
-        if du * du + dv * dv < 1e-4 {
-            break;
+    if tp.ok {
+        for _ in 0..iters {
+            let s = sums(tp, i1, x0 as f32 + u, y0 as f32 + v);
+            let m = s[0] / n;
+            let bx = s[1] - m * tp.sgx - tp.sgxt;
+            let by = s[2] - m * tp.sgy - tp.sgyt;
+            let du = tp.hinv[0] * bx + tp.hinv[1] * by;
+            let dv = tp.hinv[1] * bx + tp.hinv[2] * by;
+            let (nu, nv) = clamp_flow(i1, P, x0, y0, u - du, v - dv);
+            u = nu;
+            v = nv;
+            if du * du + dv * dv < 1e-4 {
+                break;
+            }
         }
     }
-    let last = eval(tp, i1, x0, y0, u, v);
-    if last.2 < best.2 {
-        last
-    } else {
-        best
-    }
+    eval(tp, i1, x0, y0, u, v)
 }
 
 /// Searches every patch of one scale. `init[k]` is the start flow of patch k (row-major over
@@ -455,29 +445,20 @@ pub(crate) fn reference_search_patch(
         (e, bx, by)
     };
     let (mut u, mut v) = clamp(init[0] as f64, init[1] as f64);
-    let mut best = (u, v, f64::INFINITY);
-    for _ in 0..iters {
-        let (e, bx, by) = ssd_grad(u, v);
-        if e < best.2 {
-            best = (u, v, e);
-        }
-        if !ok {
-            return [best.0 as f32, best.1 as f32];
-        }
-        let du = (hyy * bx - hxy * by) / det;
-        let dv = (-hxy * bx + hxx * by) / det;
-        let c = clamp(u - du, v - dv);
-        u = c.0;
-        v = c.1;
-        if du * du + dv * dv < 1e-4 {
-            break;
+    if ok {
+        for _ in 0..iters {
+            let (_, bx, by) = ssd_grad(u, v);
+            let du = (hyy * bx - hxy * by) / det;
+            let dv = (-hxy * bx + hxx * by) / det;
+            let c = clamp(u - du, v - dv);
+            u = c.0;
+            v = c.1;
+            if du * du + dv * dv < 1e-4 {
+                break;
+            }
         }
     }
-    let (e, _, _) = ssd_grad(u, v);
-    if e < best.2 {
-        best = (u, v, e);
-    }
-    [best.0 as f32, best.1 as f32]
+    [u as f32, v as f32]
 }
 
 /// Fast path of one patch's search without propagation (for the reference test).

@@ -148,27 +148,31 @@ pub(crate) fn pyramid(base: Plane, levels: usize) -> Vec<Plane> {
 /// bilinearly with the coarse/fine pixel-centre relation of [`downsample2`], and scales it by
 /// `factor` (2 for one pyramid step).
 pub(crate) fn upsample_flow(c: &Plane, wf: usize, hf: usize, factor: f32) -> Plane {
+    use rayon::prelude::*;
     let mut out = Plane::zeros(wf, hf);
     let sx = c.w as f32 / wf as f32;
     let sy = c.h as f32 / hf as f32;
-    for y in 0..hf {
+    // Horizontal taps are the same for every row.
+    let taps: Vec<(usize, usize, f32)> = (0..wf)
+        .map(|x| {
+            let xc = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (c.w - 1) as f32);
+            let x0 = xc.floor() as usize;
+            (x0, (x0 + 1).min(c.w - 1), xc - x0 as f32)
+        })
+        .collect();
+    out.data.par_chunks_mut(wf).enumerate().for_each(|(y, o)| {
         let yc = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (c.h - 1) as f32);
         let y0 = yc.floor() as usize;
         let y1 = (y0 + 1).min(c.h - 1);
         let fy = yc - y0 as f32;
         let r0 = c.row(y0);
         let r1 = c.row(y1);
-        let o = &mut out.data[y * wf..(y + 1) * wf];
-        for (x, ov) in o.iter_mut().enumerate() {
-            let xc = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (c.w - 1) as f32);
-            let x0 = xc.floor() as usize;
-            let x1 = (x0 + 1).min(c.w - 1);
-            let fx = xc - x0 as f32;
+        for (ov, &(x0, x1, fx)) in o.iter_mut().zip(taps.iter()) {
             let top = r0[x0] + fx * (r0[x1] - r0[x0]);
             let bot = r1[x0] + fx * (r1[x1] - r1[x0]);
             *ov = factor * (top + fy * (bot - top));
         }
-    }
+    });
     out
 }
 

@@ -14,6 +14,7 @@
 //! the same algorithm written plainly in f64 for the tests.
 
 use super::plane::Plane;
+use rayon::prelude::*;
 
 /// `eps` of the robust penalty.
 const EPS: f32 = 0.001;
@@ -31,105 +32,107 @@ pub(crate) struct VarParams {
     pub omega: f32,
 }
 
-/// Central differences with replicate border.
+/// A plane built row by row in parallel.
+fn par_plane(w: usize, h: usize, f: impl Fn(usize, &mut [f32]) + Sync) -> Plane {
+    let mut p = Plane::zeros(w, h);
+    p.data
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| f(y, row));
+    p
+}
+
+/// Central differences with replicate border (`0.5 (p[x+1] - p[x-1])`, clamped indices).
 fn dx(p: &Plane) -> Plane {
-    let mut o = Plane::zeros(p.w, p.h);
-    for y in 0..p.h {
+    let w = p.w;
+    par_plane(w, p.h, |y, o| {
         let r = p.row(y);
-        let or = &mut o.data[y * p.w..(y + 1) * p.w];
-        for x in 0..p.w {
-            let xl = x.saturating_sub(1);
-            let xr = (x + 1).min(p.w - 1);
-            or[x] = 0.5 * (r[xr] - r[xl]);
+        if w == 1 {
+            o[0] = 0.0;
+            return;
         }
-    }
-    o
+        o[0] = 0.5 * (r[1] - r[0]);
+        for x in 1..w - 1 {
+            o[x] = 0.5 * (r[x + 1] - r[x - 1]);
+        }
+        o[w - 1] = 0.5 * (r[w - 1] - r[w - 2]);
+    })
 }
 
 fn dy(p: &Plane) -> Plane {
-    let mut o = Plane::zeros(p.w, p.h);
-    for y in 0..p.h {
+    par_plane(p.w, p.h, |y, o| {
         let ru = p.row(y.saturating_sub(1));
         let rd = p.row((y + 1).min(p.h - 1));
-        let or = &mut o.data[y * p.w..(y + 1) * p.w];
-        for x in 0..p.w {
-            or[x] = 0.5 * (rd[x] - ru[x]);
+        for x in 0..o.len() {
+            o[x] = 0.5 * (rd[x] - ru[x]);
         }
-    }
-    o
+    })
 }
 
-/// The linearized data terms of one scale.
-struct DataTerms {
-    ix: Vec<f32>,
-    iy: Vec<f32>,
-    iz: Vec<f32>,
-    ixx: Vec<f32>,
-    ixy: Vec<f32>,
-    iyy: Vec<f32>,
-    ixz: Vec<f32>,
-    iyz: Vec<f32>,
-    /// Brightness normalization times `delta` (0 where the warp leaves the frame).
-    bb: Vec<f32>,
-    /// Gradient normalizations times `gamma` (0 where the warp leaves the frame).
-    bgx: Vec<f32>,
-    bgy: Vec<f32>,
+/// Red-black ("checkerboard") split layout. Colour `c` holds the pixels with `(x + y) % 2 == c`;
+/// its row `y` holds `x = 2 j + o`, `o = (y + c) % 2`, at slot `j + 1` of a row of `rs = hw + 2`
+/// slots (`hw = ceil(w / 2)`), with a zero row above and below and zero slots where no pixel
+/// is. A quantity with `nf` fields stores, per colour and row, `nf` consecutive slot rows. All
+/// four neighbours of a pixel lie in the other colour, at slot `j + o` (left), `j + 1 + o`
+/// (right) and `j + 1` of the rows above and below: contiguous, so every pass over a colour
+/// vectorizes and its rows run in parallel.
+struct Layout {
+    w: usize,
+    h: usize,
+    hw: usize,
+    rs: usize,
 }
 
-fn data_terms(i0: &Plane, i1: &Plane, u: &Plane, v: &Plane, prm: &VarParams) -> DataTerms {
-    let (w, h) = (i0.w, i0.h);
-    let mut i1w = Plane::zeros(w, h);
-    let mut valid = vec![false; w * h];
-    let (xm, ym) = ((w - 1) as f32, (h - 1) as f32);
-    for y in 0..h {
-        for x in 0..w {
-            let k = y * w + x;
-            let xs = x as f32 + u.data[k];
-            let ys = y as f32 + v.data[k];
-            valid[k] = xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym;
-            i1w.data[k] = i1.bilinear(xs, ys);
+/// One quantity in split layout: `[colour 0, colour 1]`.
+type Split = [Vec<f32>; 2];
+
+impl Layout {
+    fn new(w: usize, h: usize) -> Layout {
+        let hw = w.div_ceil(2);
+        Layout {
+            w,
+            h,
+            hw,
+            rs: hw + 2,
         }
     }
-    let (dx0, dy0) = (dx(i0), dy(i0));
-    let (dx1, dy1) = (dx(&i1w), dy(&i1w));
-    let (dxx0, dxy0, dyy0) = (dx(&dx0), dy(&dx0), dy(&dy0));
-    let (dxx1, dxy1, dyy1) = (dx(&dx1), dy(&dx1), dy(&dy1));
-    let n = w * h;
-    let mut t = DataTerms {
-        ix: vec![0.0; n],
-        iy: vec![0.0; n],
-        iz: vec![0.0; n],
-        ixx: vec![0.0; n],
-        ixy: vec![0.0; n],
-        iyy: vec![0.0; n],
-        ixz: vec![0.0; n],
-        iyz: vec![0.0; n],
-        bb: vec![0.0; n],
-        bgx: vec![0.0; n],
-        bgy: vec![0.0; n],
-    };
-    let z2 = ZETA * ZETA;
-    for k in 0..n {
-        let ix = 0.5 * (dx0.data[k] + dx1.data[k]);
-        let iy = 0.5 * (dy0.data[k] + dy1.data[k]);
-        let ixx = 0.5 * (dxx0.data[k] + dxx1.data[k]);
-        let ixy = 0.5 * (dxy0.data[k] + dxy1.data[k]);
-        let iyy = 0.5 * (dyy0.data[k] + dyy1.data[k]);
-        t.ix[k] = ix;
-        t.iy[k] = iy;
-        t.iz[k] = i1w.data[k] - i0.data[k];
-        t.ixx[k] = ixx;
-        t.ixy[k] = ixy;
-        t.iyy[k] = iyy;
-        t.ixz[k] = dx1.data[k] - dx0.data[k];
-        t.iyz[k] = dy1.data[k] - dy0.data[k];
-        if valid[k] {
-            t.bb[k] = prm.delta / (ix * ix + iy * iy + z2);
-            t.bgx[k] = prm.gamma / (ixx * ixx + ixy * ixy + z2);
-            t.bgy[k] = prm.gamma / (ixy * ixy + iyy * iyy + z2);
-        }
+    fn zeros(&self, nf: usize) -> Split {
+        let n = (self.h + 2) * nf * self.rs;
+        [vec![0.0; n], vec![0.0; n]]
     }
-    t
+    /// Scatters natural-layout planes into the `nf = fields.len()` fields of a split quantity.
+    fn scatter(&self, fields: &[&[f32]]) -> Split {
+        let nf = fields.len();
+        let mut out = self.zeros(nf);
+        for (c, buf) in out.iter_mut().enumerate() {
+            buf[nf * self.rs..(self.h + 1) * nf * self.rs]
+                .par_chunks_mut(nf * self.rs)
+                .enumerate()
+                .for_each(|(y, row)| {
+                    let o = (y + c) & 1;
+                    for (f, src) in fields.iter().enumerate() {
+                        let dst = &mut row[f * self.rs + 1..f * self.rs + 1 + self.hw];
+                        let sr = &src[y * self.w..(y + 1) * self.w];
+                        for (j, d) in dst.iter_mut().enumerate() {
+                            let x = 2 * j + o;
+                            if x < self.w {
+                                *d = sr[x];
+                            }
+                        }
+                    }
+                });
+        }
+        out
+    }
+    /// Adds a single-field split quantity to a natural-layout plane.
+    fn add_to(&self, s: &Split, dst: &mut [f32]) {
+        dst.par_chunks_mut(self.w).enumerate().for_each(|(y, row)| {
+            for (x, d) in row.iter_mut().enumerate() {
+                let c = (x + y) & 1;
+                *d += s[c][(y + 1) * self.rs + (x >> 1) + 1];
+            }
+        });
+    }
 }
 
 /// `Psi'(s^2) = 1 / (2 sqrt(s^2 + eps^2))`.
@@ -138,109 +141,346 @@ fn psi_d(s2: f32) -> f32 {
     0.5 / (s2 + EPS * EPS).sqrt()
 }
 
+/// Fields of the linearized data terms (split layout, in this order).
+const D_IX: usize = 0;
+const D_IY: usize = 1;
+const D_IZ: usize = 2;
+const D_IXX: usize = 3;
+const D_IXY: usize = 4;
+const D_IYY: usize = 5;
+const D_IXZ: usize = 6;
+const D_IYZ: usize = 7;
+/// `delta * b_b` (0 where the warp leaves the frame) and `b_b`.
+const D_BB: usize = 8;
+const D_NB: usize = 9;
+/// `gamma * b_x`, `b_x`, `gamma * b_y`, `b_y`.
+const D_BGX: usize = 10;
+const D_NGX: usize = 11;
+const D_BGY: usize = 12;
+const D_NGY: usize = 13;
+const D_N: usize = 14;
+
+/// Fields of the neighbour masks: has left, right, upper, lower neighbour (1 or 0).
+const M_L: usize = 0;
+const M_R: usize = 1;
+const M_U: usize = 2;
+const M_D: usize = 3;
+const M_N: usize = 4;
+
+/// Fields of the sweep constants.
+const C_WL: usize = 0;
+const C_WR: usize = 1;
+const C_WU: usize = 2;
+const C_WD: usize = 3;
+const C_A12: usize = 4;
+/// `b + sum_n w_n (u_n - u_p)` for u and v (the flow itself is fixed during the sweeps).
+const C_R1: usize = 5;
+const C_R2: usize = 6;
+/// `omega / (a11 + sum w)` and `omega / (a22 + sum w)`.
+const C_I1: usize = 7;
+const C_I2: usize = 8;
+const C_N: usize = 9;
+
+/// The linearized data terms of one scale, natural layout, then split.
+fn data_terms(
+    lay: &Layout,
+    i0: &Plane,
+    i1: &Plane,
+    u: &Plane,
+    v: &Plane,
+    prm: &VarParams,
+) -> Split {
+    let (w, h) = (i0.w, i0.h);
+    let (xm, ym) = ((w - 1) as f32, (h - 1) as f32);
+    let valid = par_plane(w, h, |y, o| {
+        for (x, ov) in o.iter_mut().enumerate() {
+            let k = y * w + x;
+            let xs = x as f32 + u.data[k];
+            let ys = y as f32 + v.data[k];
+            *ov = if xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym {
+                1.0
+            } else {
+                0.0
+            };
+        }
+    });
+    let i1w = par_plane(w, h, |y, o| {
+        for (x, ov) in o.iter_mut().enumerate() {
+            let k = y * w + x;
+            *ov = i1.bilinear(x as f32 + u.data[k], y as f32 + v.data[k]);
+        }
+    });
+    let ((dx0, dy0), (dx1, dy1)) = rayon::join(|| (dx(i0), dy(i0)), || (dx(&i1w), dy(&i1w)));
+    let (dxx0, dxy0, dyy0) = (dx(&dx0), dy(&dx0), dy(&dy0));
+    let (dxx1, dxy1, dyy1) = (dx(&dx1), dy(&dx1), dy(&dy1));
+    let avg = |a: &Plane, b: &Plane| {
+        par_plane(w, h, |y, o| {
+            let (ra, rb) = (a.row(y), b.row(y));
+            for x in 0..w {
+                o[x] = 0.5 * (ra[x] + rb[x]);
+            }
+        })
+    };
+    let diff = |a: &Plane, b: &Plane| {
+        par_plane(w, h, |y, o| {
+            let (ra, rb) = (a.row(y), b.row(y));
+            for x in 0..w {
+                o[x] = rb[x] - ra[x];
+            }
+        })
+    };
+    let ix = avg(&dx0, &dx1);
+    let iy = avg(&dy0, &dy1);
+    let ixx = avg(&dxx0, &dxx1);
+    let ixy = avg(&dxy0, &dxy1);
+    let iyy = avg(&dyy0, &dyy1);
+    let iz = diff(i0, &i1w);
+    let ixz = diff(&dx0, &dx1);
+    let iyz = diff(&dy0, &dy1);
+    let z2 = ZETA * ZETA;
+    let norm = |a: &Plane, b: &Plane| {
+        par_plane(w, h, |y, o| {
+            let (ra, rb) = (a.row(y), b.row(y));
+            for x in 0..w {
+                o[x] = 1.0 / (ra[x] * ra[x] + rb[x] * rb[x] + z2);
+            }
+        })
+    };
+    let nb = norm(&ix, &iy);
+    let ngx = norm(&ixx, &ixy);
+    let ngy = norm(&ixy, &iyy);
+    let weighted = |n: &Plane, s: f32| {
+        par_plane(w, h, |y, o| {
+            let (rn, rv) = (n.row(y), valid.row(y));
+            for x in 0..w {
+                o[x] = s * rn[x] * rv[x];
+            }
+        })
+    };
+    let bb = weighted(&nb, prm.delta);
+    let bgx = weighted(&ngx, prm.gamma);
+    let bgy = weighted(&ngy, prm.gamma);
+    lay.scatter(&[
+        &ix.data, &iy.data, &iz.data, &ixx.data, &ixy.data, &iyy.data, &ixz.data, &iyz.data,
+        &bb.data, &nb.data, &bgx.data, &ngx.data, &bgy.data, &ngy.data,
+    ])
+}
+
+/// Neighbour masks in split layout.
+fn neighbour_masks(lay: &Layout) -> Split {
+    let (w, h) = (lay.w, lay.h);
+    let l = par_plane(w, h, |_, o| {
+        o.iter_mut()
+            .enumerate()
+            .for_each(|(x, v)| *v = (x > 0) as u8 as f32)
+    });
+    let r = par_plane(w, h, |_, o| {
+        o.iter_mut()
+            .enumerate()
+            .for_each(|(x, v)| *v = (x + 1 < w) as u8 as f32)
+    });
+    let u = par_plane(w, h, |y, o| o.fill((y > 0) as u8 as f32));
+    let d = par_plane(w, h, |y, o| o.fill((y + 1 < h) as u8 as f32));
+    lay.scatter(&[&l.data, &r.data, &u.data, &d.data])
+}
+
+/// Runs `f(y, row_of_colour_c)` over the interior rows of colour `c` of `buf` (nf fields) in
+/// parallel.
+fn for_rows(lay: &Layout, buf: &mut [f32], nf: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+    let n = nf * lay.rs;
+    buf[n..(lay.h + 1) * n]
+        .par_chunks_mut(n)
+        .enumerate()
+        .with_min_len(4)
+        .for_each(|(y, row)| f(y, row));
+}
+
 /// Refines (u, v) in place (one linearization, `prm.outer` fixed-point iterations of
-/// `prm.inner` SOR sweeps each). Images are in [0, 255].
+/// `prm.inner` red-black SOR sweeps each). Images are in [0, 255].
 pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: &VarParams) {
     let (w, h) = (i0.w, i0.h);
     if prm.outer == 0 || w * h == 0 {
         return;
     }
-    let t = data_terms(i0, i1, u, v, prm);
-    let n = w * h;
-    let mut du = vec![0.0f32; n];
-    let mut dv = vec![0.0f32; n];
-    let mut a11 = vec![0.0f32; n];
-    let mut a12 = vec![0.0f32; n];
-    let mut a22 = vec![0.0f32; n];
-    let mut b1 = vec![0.0f32; n];
-    let mut b2 = vec![0.0f32; n];
-    // Smoothness weight of the edge to the right (wr) and below (wd) of each pixel.
-    let mut wr = vec![0.0f32; n];
-    let mut wd = vec![0.0f32; n];
+    let lay = Layout::new(w, h);
+    let (rs, hw) = (lay.rs, lay.hw);
+    let dt = data_terms(&lay, i0, i1, u, v, prm);
+    let nm = neighbour_masks(&lay);
+    let us = lay.scatter(&[&u.data]);
+    let vs = lay.scatter(&[&v.data]);
+    let mut du = lay.zeros(1);
+    let mut dv = lay.zeros(1);
+    let mut ws = lay.zeros(1);
+    let mut cf = lay.zeros(C_N);
     let om = prm.omega;
+    let keep = 1.0 - om;
+    let alpha = prm.alpha;
     for _ in 0..prm.outer {
-        for k in 0..n {
-            let (dk, ek) = (du[k], dv[k]);
-            let rb = t.iz[k] + t.ix[k] * dk + t.iy[k] * ek;
-            let wb = t.bb[k] * psi_d(t.bb[k] / prm.delta.max(1e-30) * rb * rb);
-            let rx = t.ixz[k] + t.ixx[k] * dk + t.ixy[k] * ek;
-            let ry = t.iyz[k] + t.ixy[k] * dk + t.iyy[k] * ek;
-            let g2 = (t.bgx[k] * rx * rx + t.bgy[k] * ry * ry) / prm.gamma.max(1e-30);
-            let pg = psi_d(g2);
-            let (wx, wy) = (t.bgx[k] * pg, t.bgy[k] * pg);
-            let (ix, iy, ixx, ixy, iyy) = (t.ix[k], t.iy[k], t.ixx[k], t.ixy[k], t.iyy[k]);
-            a11[k] = wb * ix * ix + wx * ixx * ixx + wy * ixy * ixy;
-            a12[k] = wb * ix * iy + wx * ixx * ixy + wy * ixy * iyy;
-            a22[k] = wb * iy * iy + wx * ixy * ixy + wy * iyy * iyy;
-            b1[k] = -(wb * ix * t.iz[k] + wx * ixx * t.ixz[k] + wy * ixy * t.iyz[k]);
-            b2[k] = -(wb * iy * t.iz[k] + wx * ixy * t.ixz[k] + wy * iyy * t.iyz[k]);
+        // Smoothness weights alpha Psi'(|grad(u + du)|^2), forward differences.
+        for c in 0..2 {
+            let oc = 1 - c;
+            let (us, vs, du, dv, nm) = (&us, &vs, &du, &dv, &nm);
+            for_rows(&lay, &mut ws[c], 1, |y, out| {
+                let o = (y + c) & 1;
+                let r = (y + 1) * rs;
+                let m = (y + 1) * M_N * rs;
+                let out = &mut out[1..1 + hw];
+                let (uc, vc) = (&us[c][r + 1..], &vs[c][r + 1..]);
+                let (dc, ec) = (&du[c][r + 1..], &dv[c][r + 1..]);
+                let (ur, vr) = (&us[oc][r + 1 + o..], &vs[oc][r + 1 + o..]);
+                let (dr, er) = (&du[oc][r + 1 + o..], &dv[oc][r + 1 + o..]);
+                let (ud, vd) = (&us[oc][r + rs + 1..], &vs[oc][r + rs + 1..]);
+                let (dd, ed) = (&du[oc][r + rs + 1..], &dv[oc][r + rs + 1..]);
+                let mr = &nm[c][m + M_R * rs + 1..];
+                let md = &nm[c][m + M_D * rs + 1..];
+                for j in 0..hw {
+                    let (pu, pv) = (uc[j] + dc[j], vc[j] + ec[j]);
+                    let ux = (ur[j] + dr[j] - pu) * mr[j];
+                    let vx = (vr[j] + er[j] - pv) * mr[j];
+                    let uy = (ud[j] + dd[j] - pu) * md[j];
+                    let vy = (vd[j] + ed[j] - pv) * md[j];
+                    out[j] = alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
+                }
+            });
         }
-        for y in 0..h {
-            for x in 0..w {
-                let k = y * w + x;
-                let (uk, vk) = (u.data[k] + du[k], v.data[k] + dv[k]);
-                let (mut ux, mut vx, mut uy, mut vy) = (0.0, 0.0, 0.0, 0.0);
-                if x + 1 < w {
-                    ux = u.data[k + 1] + du[k + 1] - uk;
-                    vx = v.data[k + 1] + dv[k + 1] - vk;
+        // Sweep constants at the current increment.
+        for c in 0..2 {
+            let oc = 1 - c;
+            let (us, vs, du, dv, nm, dt, ws) = (&us, &vs, &du, &dv, &nm, &dt, &ws);
+            for_rows(&lay, &mut cf[c], C_N, |y, out| {
+                let o = (y + c) & 1;
+                let r = (y + 1) * rs;
+                let dtr = (y + 1) * D_N * rs;
+                let m = (y + 1) * M_N * rs;
+                let fld = |f: usize| &dt[c][dtr + f * rs + 1..dtr + f * rs + 1 + hw];
+                let (ix, iy, iz) = (fld(D_IX), fld(D_IY), fld(D_IZ));
+                let (ixx, ixy, iyy) = (fld(D_IXX), fld(D_IXY), fld(D_IYY));
+                let (ixz, iyz) = (fld(D_IXZ), fld(D_IYZ));
+                let (bb, nb) = (fld(D_BB), fld(D_NB));
+                let (bgx, ngx, bgy, ngy) = (fld(D_BGX), fld(D_NGX), fld(D_BGY), fld(D_NGY));
+                let msk = |f: usize| &nm[c][m + f * rs + 1..m + f * rs + 1 + hw];
+                let (ml, mr, mu, md) = (msk(M_L), msk(M_R), msk(M_U), msk(M_D));
+                let (dc, ec) = (&du[c][r + 1..r + 1 + hw], &dv[c][r + 1..r + 1 + hw]);
+                let (uc, vc) = (&us[c][r + 1..r + 1 + hw], &vs[c][r + 1..r + 1 + hw]);
+                let (ul, vl) = (&us[oc][r + o..r + o + hw], &vs[oc][r + o..r + o + hw]);
+                let (ur, vr) = (
+                    &us[oc][r + 1 + o..r + 1 + o + hw],
+                    &vs[oc][r + 1 + o..r + 1 + o + hw],
+                );
+                let (uu, vu) = (
+                    &us[oc][r - rs + 1..r - rs + 1 + hw],
+                    &vs[oc][r - rs + 1..r - rs + 1 + hw],
+                );
+                let (ud, vd) = (
+                    &us[oc][r + rs + 1..r + rs + 1 + hw],
+                    &vs[oc][r + rs + 1..r + rs + 1 + hw],
+                );
+                let wsl = &ws[oc][r + o..r + o + hw];
+                let wsc = &ws[c][r + 1..r + 1 + hw];
+                let wsu = &ws[oc][r - rs + 1..r - rs + 1 + hw];
+                let (o_wl, rest) = out.split_at_mut(rs);
+                let (o_wr, rest) = rest.split_at_mut(rs);
+                let (o_wu, rest) = rest.split_at_mut(rs);
+                let (o_wd, rest) = rest.split_at_mut(rs);
+                let (o_a12, rest) = rest.split_at_mut(rs);
+                let (o_r1, rest) = rest.split_at_mut(rs);
+                let (o_r2, rest) = rest.split_at_mut(rs);
+                let (o_i1, o_i2) = rest.split_at_mut(rs);
+                for j in 0..hw {
+                    let (dk, ek) = (dc[j], ec[j]);
+                    let rb = iz[j] + ix[j] * dk + iy[j] * ek;
+                    let wb = bb[j] * psi_d(nb[j] * rb * rb);
+                    let rx = ixz[j] + ixx[j] * dk + ixy[j] * ek;
+                    let ry = iyz[j] + ixy[j] * dk + iyy[j] * ek;
+                    let pg = psi_d(ngx[j] * rx * rx + ngy[j] * ry * ry);
+                    let (wx, wy) = (bgx[j] * pg, bgy[j] * pg);
+                    let a11 = wb * ix[j] * ix[j] + wx * ixx[j] * ixx[j] + wy * ixy[j] * ixy[j];
+                    let a12 = wb * ix[j] * iy[j] + wx * ixx[j] * ixy[j] + wy * ixy[j] * iyy[j];
+                    let a22 = wb * iy[j] * iy[j] + wx * ixy[j] * ixy[j] + wy * iyy[j] * iyy[j];
+                    let b1 = -(wb * ix[j] * iz[j] + wx * ixx[j] * ixz[j] + wy * ixy[j] * iyz[j]);
+                    let b2 = -(wb * iy[j] * iz[j] + wx * ixy[j] * ixz[j] + wy * iyy[j] * iyz[j]);
+                    let wl = wsl[j] * ml[j];
+                    let wr = wsc[j] * mr[j];
+                    let wu = wsu[j] * mu[j];
+                    let wd = wsc[j] * md[j];
+                    let r1 = b1
+                        + wl * (ul[j] - uc[j])
+                        + wr * (ur[j] - uc[j])
+                        + wu * (uu[j] - uc[j])
+                        + wd * (ud[j] - uc[j]);
+                    let r2 = b2
+                        + wl * (vl[j] - vc[j])
+                        + wr * (vr[j] - vc[j])
+                        + wu * (vu[j] - vc[j])
+                        + wd * (vd[j] - vc[j]);
+                    let sw = wl + wr + wu + wd;
+                    o_wl[1 + j] = wl;
+                    o_wr[1 + j] = wr;
+                    o_wu[1 + j] = wu;
+                    o_wd[1 + j] = wd;
+                    o_a12[1 + j] = a12;
+                    o_r1[1 + j] = r1;
+                    o_r2[1 + j] = r2;
+                    o_i1[1 + j] = om / (a11 + sw).max(1e-12);
+                    o_i2[1 + j] = om / (a22 + sw).max(1e-12);
                 }
-                if y + 1 < h {
-                    uy = u.data[k + w] + du[k + w] - uk;
-                    vy = v.data[k + w] + dv[k + w] - vk;
-                }
-                let s = prm.alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
-                wr[k] = if x + 1 < w { s } else { 0.0 };
-                wd[k] = if y + 1 < h { s } else { 0.0 };
-            }
+            });
         }
         for _ in 0..prm.inner {
-            for y in 0..h {
-                for x in 0..w {
-                    let k = y * w + x;
-                    let mut sw = 0.0f32;
-                    let mut su = 0.0f32;
-                    let mut sv = 0.0f32;
-                    if x > 0 {
-                        let q = wr[k - 1];
-                        sw += q;
-                        su += q * (u.data[k - 1] + du[k - 1]);
-                        sv += q * (v.data[k - 1] + dv[k - 1]);
-                    }
-                    if x + 1 < w {
-                        let q = wr[k];
-                        sw += q;
-                        su += q * (u.data[k + 1] + du[k + 1]);
-                        sv += q * (v.data[k + 1] + dv[k + 1]);
-                    }
-                    if y > 0 {
-                        let q = wd[k - w];
-                        sw += q;
-                        su += q * (u.data[k - w] + du[k - w]);
-                        sv += q * (v.data[k - w] + dv[k - w]);
-                    }
-                    if y + 1 < h {
-                        let q = wd[k];
-                        sw += q;
-                        su += q * (u.data[k + w] + du[k + w]);
-                        sv += q * (v.data[k + w] + dv[k + w]);
-                    }
-                    let d1 = a11[k] + sw;
-                    if d1 > 1e-12 {
-                        let nu = (b1[k] - a12[k] * dv[k] + su - sw * u.data[k]) / d1;
-                        du[k] += om * (nu - du[k]);
-                    }
-                    let d2 = a22[k] + sw;
-                    if d2 > 1e-12 {
-                        let nv = (b2[k] - a12[k] * du[k] + sv - sw * v.data[k]) / d2;
-                        dv[k] += om * (nv - dv[k]);
-                    }
-                }
+            for c in 0..2 {
+                let (mu, ou) = split_pair(&mut du, c);
+                let (mv, ov) = split_pair(&mut dv, c);
+                let f = &cf[c];
+                let (mu_i, mv_i) = (&mut mu[rs..rs * (h + 1)], &mut mv[rs..rs * (h + 1)]);
+                mu_i.par_chunks_mut(rs)
+                    .zip(mv_i.par_chunks_mut(rs))
+                    .enumerate()
+                    .with_min_len(8)
+                    .for_each(|(y, (cu, cv))| {
+                        let o = (y + c) & 1;
+                        let r = (y + 1) * rs;
+                        let fr = (y + 1) * C_N * rs;
+                        let g = |k: usize| &f[fr + k * rs + 1..fr + k * rs + 1 + hw];
+                        let (wl, wr, wu, wd) = (g(C_WL), g(C_WR), g(C_WU), g(C_WD));
+                        let (a12, r1, r2, i1, i2) = (g(C_A12), g(C_R1), g(C_R2), g(C_I1), g(C_I2));
+                        let (lu, lv) = (&ou[r + o..r + o + hw], &ov[r + o..r + o + hw]);
+                        let (ru, rv) = (
+                            &ou[r + 1 + o..r + 1 + o + hw],
+                            &ov[r + 1 + o..r + 1 + o + hw],
+                        );
+                        let (au, av) = (
+                            &ou[r - rs + 1..r - rs + 1 + hw],
+                            &ov[r - rs + 1..r - rs + 1 + hw],
+                        );
+                        let (bu, bv) = (
+                            &ou[r + rs + 1..r + rs + 1 + hw],
+                            &ov[r + rs + 1..r + rs + 1 + hw],
+                        );
+                        let cu = &mut cu[1..1 + hw];
+                        let cv = &mut cv[1..1 + hw];
+                        for j in 0..hw {
+                            let su = wl[j] * lu[j] + wr[j] * ru[j] + wu[j] * au[j] + wd[j] * bu[j];
+                            let sv = wl[j] * lv[j] + wr[j] * rv[j] + wu[j] * av[j] + wd[j] * bv[j];
+                            let nu = keep * cu[j] + i1[j] * (r1[j] - a12[j] * cv[j] + su);
+                            let nv = keep * cv[j] + i2[j] * (r2[j] - a12[j] * nu + sv);
+                            cu[j] = nu;
+                            cv[j] = nv;
+                        }
+                    });
             }
         }
     }
-    for k in 0..n {
-        u.data[k] += du[k];
-        v.data[k] += dv[k];
+    lay.add_to(&du, &mut u.data);
+    lay.add_to(&dv, &mut v.data);
+}
+
+/// (`&mut v[c]`, `&v[1 - c]`).
+fn split_pair(v: &mut Split, c: usize) -> (&mut [f32], &[f32]) {
+    let (a, b) = v.split_at_mut(1);
+    if c == 0 {
+        (&mut a[0], &b[0])
+    } else {
+        (&mut b[0], &a[0])
     }
 }
 
