@@ -8,10 +8,27 @@ use brushflow::flow::{bidirectional, estimate_flow, FlowField, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, GrayF32};
 use ndarray::Array2;
 
-/// Luma of a dev source painting.
+/// Luma of a dev source painting, lightly band-limited (separable binomial [1 4 6 4 1] / 16)
+/// so that bilinear rendering at sub-pixel offsets is close to ideal resampling: the rendered
+/// frames then differ by the motion, not by interpolation blur.
 fn source(dev: &std::path::Path, name: &str) -> GrayF32 {
     let p = dev.join("sources/paintings").join(name);
-    luma(&rgb8_to_f32(&image::open(p).unwrap().to_rgb8()))
+    let g = luma(&rgb8_to_f32(&image::open(p).unwrap().to_rgb8()));
+    let (h, w) = g.dim();
+    let k = [1.0f32, 4.0, 6.0, 4.0, 1.0];
+    let blur = |a: &GrayF32, dx: isize, dy: isize| {
+        Array2::from_shape_fn((h, w), |(y, x)| {
+            let mut s = 0.0;
+            for (i, kv) in k.iter().enumerate() {
+                let o = i as isize - 2;
+                let xx = (x as isize + o * dx).clamp(0, w as isize - 1) as usize;
+                let yy = (y as isize + o * dy).clamp(0, h as isize - 1) as usize;
+                s += kv * a[[yy, xx]];
+            }
+            s / 16.0
+        })
+    };
+    blur(&blur(&g, 1, 0), 0, 1)
 }
 
 /// Bilinear sample of `s` at (x, y) (inside by construction).
@@ -63,115 +80,6 @@ fn global_shifts_are_recovered() {
         let e = interior_aee(&f, MARGIN, |_, _| (du, dv));
         println!("shift ({du}, {dv}): interior AEE {e:.4} px");
         assert!(e < 0.1, "shift ({du}, {dv}): interior AEE {e} px");
-    }
-}
-
-#[test]
-#[ignore]
-fn debug_subpixel() {
-    let dev = require_dev!();
-    let s = source(&dev, "wesnoth_landscape-castle.jpg");
-    let (ox, oy) = (400.0, 300.0);
-    let a = render(&s, W, H, |x, y| (x + ox, y + oy));
-    let (du, dv) = (-1.25, 0.5);
-    let b = render(&s, W, H, |x, y| (x - du + ox, y - dv + oy));
-    for (name, o) in [
-        ("default", FlowOptions::default()),
-        (
-            "novar",
-            FlowOptions {
-                var_iterations: 0,
-                full_res_iterations: 0,
-                ..FlowOptions::default()
-            },
-        ),
-        (
-            "nofull",
-            FlowOptions {
-                full_res_iterations: 0,
-                ..FlowOptions::default()
-            },
-        ),
-        ("best", FlowOptions::from_name("best").unwrap()),
-        (
-            "best-novar",
-            FlowOptions {
-                var_iterations: 0,
-                ..FlowOptions::from_name("best").unwrap()
-            },
-        ),
-        (
-            "gamma0",
-            FlowOptions {
-                gamma: 0.0,
-                ..FlowOptions::default()
-            },
-        ),
-        (
-            "delta0",
-            FlowOptions {
-                delta: 0.0,
-                ..FlowOptions::default()
-            },
-        ),
-    ] {
-        let f = estimate_flow(&a, &b, &o, None).unwrap();
-        let e = interior_aee(&f, MARGIN, |_, _| (du, dv));
-        let mu = f.u.slice(ndarray::s![24..216, 24..296]).mean().unwrap();
-        let mv = f.v.slice(ndarray::s![24..216, 24..296]).mean().unwrap();
-        println!("{name}: AEE {e:.4} mean ({mu:.4}, {mv:.4})");
-    }
-}
-
-#[test]
-#[ignore]
-fn debug_castle() {
-    let d = std::path::Path::new("/tmp/devcopy/triplets/digiart_wesnoth_castle_pan");
-    let ld = |n: &str| luma(&rgb8_to_f32(&image::open(d.join(n)).unwrap().to_rgb8()));
-    let (a, b) = (ld("frame1.png"), ld("frame2.png"));
-    let gt = FlowField::read_flo(&d.join("flow12.flo")).unwrap();
-    println!("gt ({}, {})", gt.u[[100, 100]], gt.v[[100, 100]]);
-    for (name, o) in [
-        ("default", FlowOptions::default()),
-        (
-            "novar",
-            FlowOptions {
-                var_iterations: 0,
-                full_res_iterations: 0,
-                ..FlowOptions::default()
-            },
-        ),
-        (
-            "nofull",
-            FlowOptions {
-                full_res_iterations: 0,
-                ..FlowOptions::default()
-            },
-        ),
-        ("best", FlowOptions::from_name("best").unwrap()),
-        (
-            "best-novar",
-            FlowOptions {
-                var_iterations: 0,
-                ..FlowOptions::from_name("best").unwrap()
-            },
-        ),
-        (
-            "fin0-novar-noprop",
-            FlowOptions {
-                var_iterations: 0,
-                spatial_propagation: false,
-                ..FlowOptions::from_name("best").unwrap()
-            },
-        ),
-    ] {
-        let f = estimate_flow(&a, &b, &o, None).unwrap();
-        let e = interior_aee(&f, MARGIN, |x, y| {
-            (gt.u[[y, x]] as f64, gt.v[[y, x]] as f64)
-        });
-        let mu = f.u.slice(ndarray::s![24..488, 24..488]).mean().unwrap();
-        let mv = f.v.slice(ndarray::s![24..488, 24..488]).mean().unwrap();
-        println!("{name}: AEE {e:.4} mean ({mu:.4}, {mv:.4})");
     }
 }
 

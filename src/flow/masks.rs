@@ -70,7 +70,8 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
     let sample = |f: &[f32], xs: f32, ys: f32| -> f32 {
         let xc = xs.clamp(0.0, (wd - 1) as f32);
         let yc = ys.clamp(0.0, (h - 1) as f32);
-        let (x0, y0) = (xc.floor() as usize, yc.floor() as usize);
+        // Non-negative after the clamp: truncation is floor.
+        let (x0, y0) = (xc as usize, yc as usize);
         let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
         let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
         let top = f[y0 * wd + x0] + fx * (f[y0 * wd + x1] - f[y0 * wd + x0]);

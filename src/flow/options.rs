@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 /// Named quality preset.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Quality {
-    /// Coarse patch grid, work stops at quarter resolution.
+    /// Work stops at quarter resolution (upsampled from there).
     Fast,
     /// Default: denser grid, work stops at half resolution, refinement at full resolution.
     #[default]
@@ -85,8 +85,8 @@ impl FlowOptions {
     ///
     /// | preset   | patch | stride | finest scale | GN iters | refinement (outer x SOR) | full-res |
     /// |----------|-------|--------|--------------|----------|--------------------------|----------|
-    /// | fast     | 8     | 4      | 2            | 12       | 4 x 5                    | 0        |
-    /// | balanced | 8     | 3      | 1            | 16       | 5 x 5                    | 1        |
+    /// | fast     | 8     | 3      | 2            | 16       | 5 x 5                    | 0        |
+    /// | balanced | 8     | 3      | 1            | 16       | 5 x 5                    | 2        |
     /// | best     | 8     | 2      | 0            | 25       | 5 x 5                    | 0        |
     pub fn preset(q: Quality) -> FlowOptions {
         let base = FlowOptions {
@@ -102,15 +102,12 @@ impl FlowOptions {
             alpha: 20.0,
             delta: 5.0,
             gamma: 10.0,
-            full_res_iterations: 1,
+            full_res_iterations: 2,
         };
         match q {
             Quality::Balanced => base,
             Quality::Fast => FlowOptions {
-                patch_stride: 4,
                 finest_scale: 2,
-                gd_iterations: 12,
-                var_iterations: 4,
                 full_res_iterations: 0,
                 ..base
             },

@@ -11,7 +11,7 @@
 //!
 //! Every fast kernel here has a plain reference (`reference_*`) used by the tests.
 
-use super::plane::{Padded, Plane};
+use super::plane::{floor_fast, Padded, Plane};
 use rayon::prelude::*;
 
 /// Patch origins along one axis: `0, s, 2s, ...` and always `n - p` last, so every pixel is
@@ -155,8 +155,8 @@ fn prepare<const P: usize>(lv: &LevelImages, x0: usize, y0: usize) -> Template<P
 /// `[sum W, sum gx W, sum gy W, sum W^2, sum W T]` of the target patch at top-left (xw, yw).
 #[inline(always)]
 fn sums<const P: usize>(tp: &Template<P>, i1: &Padded, xw: f32, yw: f32) -> [f32; 5] {
-    let xf = xw.floor();
-    let yf = yw.floor();
+    let xf = floor_fast(xw);
+    let yf = floor_fast(yw);
     let fx = xw - xf;
     let fy = yw - yf;
     let w00 = (1.0 - fx) * (1.0 - fy);
@@ -382,6 +382,7 @@ fn search_level_p<const P: usize>(
 /// Plain reference of one patch's Gauss-Newton search without propagation (f64, explicit mean
 /// normalization of both patches at every step, clamped bilinear sampling of the unpadded
 /// target). Same algorithm and stopping rules as the fast path.
+#[cfg(test)]
 pub(crate) fn reference_search_patch(
     i0: &Plane,
     i1: &Plane,
@@ -462,6 +463,7 @@ pub(crate) fn reference_search_patch(
 }
 
 /// Fast path of one patch's search without propagation (for the reference test).
+#[cfg(test)]
 pub(crate) fn fast_search_patch(
     lv: &LevelImages,
     p: usize,
@@ -523,8 +525,8 @@ pub(crate) fn densify(
                     let [u, v] = flows[r * nc + c];
                     let xw = (x0 as f32 + u).clamp(xl, xh);
                     let yw = (y as f32 + v).clamp(yl, yh);
-                    let xf = xw.floor();
-                    let yf = yw.floor();
+                    let xf = floor_fast(xw);
+                    let yf = floor_fast(yw);
                     let fx = xw - xf;
                     let fy = yw - yf;
                     let base = (yf as isize + i1.pad as isize) as usize * i1.stride
@@ -558,6 +560,7 @@ pub(crate) fn densify(
 }
 
 /// Plain reference of [`densify`]: scatter every patch into full-size accumulators.
+#[cfg(test)]
 pub(crate) fn reference_densify(
     i0: &Plane,
     i1: &Plane,

@@ -4,6 +4,17 @@
 
 use ndarray::Array2;
 
+/// `x.floor()` for finite |x| < 2^31 without a libm call (baseline x86-64 has no SSE4.1 round).
+#[inline(always)]
+pub(crate) fn floor_fast(x: f32) -> f32 {
+    let t = x as i32 as f32;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
 /// A row-major single-channel image.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Plane {
@@ -48,8 +59,8 @@ impl Plane {
     /// Bilinear sample at (x, y) with replicate border.
     #[inline]
     pub fn bilinear(&self, x: f32, y: f32) -> f32 {
-        let xf = x.floor();
-        let yf = y.floor();
+        let xf = floor_fast(x);
+        let yf = floor_fast(y);
         let fx = x - xf;
         let fy = y - yf;
         let (xi, yi) = (xf as isize, yf as isize);
@@ -156,13 +167,13 @@ pub(crate) fn upsample_flow(c: &Plane, wf: usize, hf: usize, factor: f32) -> Pla
     let taps: Vec<(usize, usize, f32)> = (0..wf)
         .map(|x| {
             let xc = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (c.w - 1) as f32);
-            let x0 = xc.floor() as usize;
+            let x0 = xc as usize;
             (x0, (x0 + 1).min(c.w - 1), xc - x0 as f32)
         })
         .collect();
     out.data.par_chunks_mut(wf).enumerate().for_each(|(y, o)| {
         let yc = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (c.h - 1) as f32);
-        let y0 = yc.floor() as usize;
+        let y0 = yc as usize;
         let y1 = (y0 + 1).min(c.h - 1);
         let fy = yc - y0 as f32;
         let r0 = c.row(y0);

@@ -32,43 +32,6 @@ pub(crate) struct VarParams {
     pub omega: f32,
 }
 
-/// A plane built row by row in parallel.
-fn par_plane(w: usize, h: usize, f: impl Fn(usize, &mut [f32]) + Sync) -> Plane {
-    let mut p = Plane::zeros(w, h);
-    p.data
-        .par_chunks_mut(w)
-        .enumerate()
-        .for_each(|(y, row)| f(y, row));
-    p
-}
-
-/// Central differences with replicate border (`0.5 (p[x+1] - p[x-1])`, clamped indices).
-fn dx(p: &Plane) -> Plane {
-    let w = p.w;
-    par_plane(w, p.h, |y, o| {
-        let r = p.row(y);
-        if w == 1 {
-            o[0] = 0.0;
-            return;
-        }
-        o[0] = 0.5 * (r[1] - r[0]);
-        for x in 1..w - 1 {
-            o[x] = 0.5 * (r[x + 1] - r[x - 1]);
-        }
-        o[w - 1] = 0.5 * (r[w - 1] - r[w - 2]);
-    })
-}
-
-fn dy(p: &Plane) -> Plane {
-    par_plane(p.w, p.h, |y, o| {
-        let ru = p.row(y.saturating_sub(1));
-        let rd = p.row((y + 1).min(p.h - 1));
-        for x in 0..o.len() {
-            o[x] = 0.5 * (rd[x] - ru[x]);
-        }
-    })
-}
-
 /// Red-black ("checkerboard") split layout. Colour `c` holds the pixels with `(x + y) % 2 == c`;
 /// its row `y` holds `x = 2 j + o`, `o = (y + c) % 2`, at slot `j + 1` of a row of `rs = hw + 2`
 /// slots (`hw = ceil(w / 2)`), with a zero row above and below and zero slots where no pixel
@@ -100,27 +63,28 @@ impl Layout {
         let n = (self.h + 2) * nf * self.rs;
         [vec![0.0; n], vec![0.0; n]]
     }
-    /// Scatters natural-layout planes into the `nf = fields.len()` fields of a split quantity.
-    fn scatter(&self, fields: &[&[f32]]) -> Split {
-        let nf = fields.len();
-        let mut out = self.zeros(nf);
+    /// Runs `f(y, row)` over the interior rows of colour `c` of `buf` (nf fields) in parallel.
+    fn for_rows(&self, buf: &mut [f32], nf: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+        let n = nf * self.rs;
+        buf[n..(self.h + 1) * n]
+            .par_chunks_mut(n)
+            .enumerate()
+            .with_min_len(4)
+            .for_each(|(y, row)| f(y, row));
+    }
+    /// Natural-layout plane -> single-field split quantity.
+    fn scatter(&self, src: &[f32]) -> Split {
+        let mut out = self.zeros(1);
         for (c, buf) in out.iter_mut().enumerate() {
-            buf[nf * self.rs..(self.h + 1) * nf * self.rs]
-                .par_chunks_mut(nf * self.rs)
-                .enumerate()
-                .for_each(|(y, row)| {
-                    let o = (y + c) & 1;
-                    for (f, src) in fields.iter().enumerate() {
-                        let dst = &mut row[f * self.rs + 1..f * self.rs + 1 + self.hw];
-                        let sr = &src[y * self.w..(y + 1) * self.w];
-                        for (j, d) in dst.iter_mut().enumerate() {
-                            let x = 2 * j + o;
-                            if x < self.w {
-                                *d = sr[x];
-                            }
-                        }
+            self.for_rows(buf, 1, |y, row| {
+                let o = (y + c) & 1;
+                let sr = &src[y * self.w..(y + 1) * self.w];
+                for (j, d) in row[1..1 + self.hw].iter_mut().enumerate() {
+                    if 2 * j + o < self.w {
+                        *d = sr[2 * j + o];
                     }
-                });
+                }
+            });
         }
         out
     }
@@ -132,6 +96,18 @@ impl Layout {
                 *d += s[c][(y + 1) * self.rs + (x >> 1) + 1];
             }
         });
+    }
+    /// Neighbour masks (left, right, up, down exist: 1 or 0) of slot j of row y, colour c.
+    #[inline(always)]
+    fn masks(&self, y: usize, o: usize, j: usize) -> (f32, f32, f32, f32) {
+        let x = 2 * j + o;
+        let e = (x < self.w) as u8 as f32;
+        (
+            e * (x > 0) as u8 as f32,
+            e * (x + 1 < self.w) as u8 as f32,
+            e * (y > 0) as u8 as f32,
+            e * (y + 1 < self.h) as u8 as f32,
+        )
     }
 }
 
@@ -150,149 +126,112 @@ const D_IXY: usize = 4;
 const D_IYY: usize = 5;
 const D_IXZ: usize = 6;
 const D_IYZ: usize = 7;
-/// `delta * b_b` (0 where the warp leaves the frame) and `b_b`.
-const D_BB: usize = 8;
-const D_NB: usize = 9;
-/// `gamma * b_x`, `b_x`, `gamma * b_y`, `b_y`.
-const D_BGX: usize = 10;
-const D_NGX: usize = 11;
-const D_BGY: usize = 12;
-const D_NGY: usize = 13;
-const D_N: usize = 14;
-
-/// Fields of the neighbour masks: has left, right, upper, lower neighbour (1 or 0).
-const M_L: usize = 0;
-const M_R: usize = 1;
-const M_U: usize = 2;
-const M_D: usize = 3;
-const M_N: usize = 4;
+/// Normalizations `b_b`, `b_x`, `b_y`, set to 0 where the warp leaves the frame.
+const D_NB: usize = 8;
+const D_NGX: usize = 9;
+const D_NGY: usize = 10;
+const D_N: usize = 11;
 
 /// Fields of the sweep constants.
-const C_WL: usize = 0;
-const C_WR: usize = 1;
-const C_WU: usize = 2;
-const C_WD: usize = 3;
-const C_A12: usize = 4;
+const C_A12: usize = 0;
 /// `b + sum_n w_n (u_n - u_p)` for u and v (the flow itself is fixed during the sweeps).
-const C_R1: usize = 5;
-const C_R2: usize = 6;
+const C_R1: usize = 1;
+const C_R2: usize = 2;
 /// `omega / (a11 + sum w)` and `omega / (a22 + sum w)`.
-const C_I1: usize = 7;
-const C_I2: usize = 8;
-const C_N: usize = 9;
+const C_I1: usize = 3;
+const C_I2: usize = 4;
+const C_N: usize = 5;
 
-/// The linearized data terms of one scale, natural layout, then split.
-fn data_terms(
-    lay: &Layout,
-    i0: &Plane,
-    i1: &Plane,
-    u: &Plane,
-    v: &Plane,
-    prm: &VarParams,
-) -> Split {
+/// Clamped neighbour index tables of one axis: (i-1, i+1, (i-1)-1, (i-1)+1, (i+1)-1, (i+1)+1),
+/// each clamped to [0, n) after every step, as nested clamped central differences need.
+fn taps(n: usize) -> Vec<[usize; 6]> {
+    let c = |i: isize| i.clamp(0, n as isize - 1) as usize;
+    (0..n as isize)
+        .map(|i| {
+            let (m, p) = (c(i - 1), c(i + 1));
+            [
+                m,
+                p,
+                c(m as isize - 1),
+                c(m as isize + 1),
+                c(p as isize - 1),
+                c(p as isize + 1),
+            ]
+        })
+        .collect()
+}
+
+/// Derivatives of `p` at (x, y): (dx, dy, dxx, dxy, dyy), nested clamped central differences.
+#[inline(always)]
+fn derivs(p: &[f32], w: usize, x: usize, y: usize, tx: &[usize; 6], ty: &[usize; 6]) -> [f32; 5] {
+    let at = |xx: usize, yy: usize| p[yy * w + xx];
+    let dx = 0.5 * (at(tx[1], y) - at(tx[0], y));
+    let dy = 0.5 * (at(x, ty[1]) - at(x, ty[0]));
+    let dxx = 0.25 * (at(tx[5], y) - at(tx[4], y) - at(tx[3], y) + at(tx[2], y));
+    let dyy = 0.25 * (at(x, ty[5]) - at(x, ty[4]) - at(x, ty[3]) + at(x, ty[2]));
+    let dxy = 0.25 * (at(tx[1], ty[1]) - at(tx[0], ty[1]) - at(tx[1], ty[0]) + at(tx[0], ty[0]));
+    [dx, dy, dxx, dxy, dyy]
+}
+
+/// The linearized data terms of one scale, computed straight into the split layout.
+fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Plane) -> Split {
     let (w, h) = (i0.w, i0.h);
     let (xm, ym) = ((w - 1) as f32, (h - 1) as f32);
-    let valid = par_plane(w, h, |y, o| {
-        for (x, ov) in o.iter_mut().enumerate() {
-            let k = y * w + x;
-            let xs = x as f32 + u.data[k];
-            let ys = y as f32 + v.data[k];
-            *ov = if xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym {
-                1.0
-            } else {
-                0.0
-            };
-        }
-    });
-    let i1w = par_plane(w, h, |y, o| {
+    let mut i1w = Plane::zeros(w, h);
+    i1w.data.par_chunks_mut(w).enumerate().for_each(|(y, o)| {
         for (x, ov) in o.iter_mut().enumerate() {
             let k = y * w + x;
             *ov = i1.bilinear(x as f32 + u.data[k], y as f32 + v.data[k]);
         }
     });
-    let ((dx0, dy0), (dx1, dy1)) = rayon::join(|| (dx(i0), dy(i0)), || (dx(&i1w), dy(&i1w)));
-    let (dxx0, dxy0, dyy0) = (dx(&dx0), dy(&dx0), dy(&dy0));
-    let (dxx1, dxy1, dyy1) = (dx(&dx1), dy(&dx1), dy(&dy1));
-    let avg = |a: &Plane, b: &Plane| {
-        par_plane(w, h, |y, o| {
-            let (ra, rb) = (a.row(y), b.row(y));
-            for x in 0..w {
-                o[x] = 0.5 * (ra[x] + rb[x]);
-            }
-        })
-    };
-    let diff = |a: &Plane, b: &Plane| {
-        par_plane(w, h, |y, o| {
-            let (ra, rb) = (a.row(y), b.row(y));
-            for x in 0..w {
-                o[x] = rb[x] - ra[x];
-            }
-        })
-    };
-    let ix = avg(&dx0, &dx1);
-    let iy = avg(&dy0, &dy1);
-    let ixx = avg(&dxx0, &dxx1);
-    let ixy = avg(&dxy0, &dxy1);
-    let iyy = avg(&dyy0, &dyy1);
-    let iz = diff(i0, &i1w);
-    let ixz = diff(&dx0, &dx1);
-    let iyz = diff(&dy0, &dy1);
+    let (tx, ty) = (taps(w), taps(h));
     let z2 = ZETA * ZETA;
-    let norm = |a: &Plane, b: &Plane| {
-        par_plane(w, h, |y, o| {
-            let (ra, rb) = (a.row(y), b.row(y));
-            for x in 0..w {
-                o[x] = 1.0 / (ra[x] * ra[x] + rb[x] * rb[x] + z2);
+    let mut out = lay.zeros(D_N);
+    for (c, buf) in out.iter_mut().enumerate() {
+        lay.for_rows(buf, D_N, |y, row| {
+            let o = (y + c) & 1;
+            for j in 0..lay.hw {
+                let x = 2 * j + o;
+                if x >= w {
+                    break;
+                }
+                let k = y * w + x;
+                let xs = x as f32 + u.data[k];
+                let ys = y as f32 + v.data[k];
+                let valid = (xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym) as u8 as f32;
+                let a = derivs(&i0.data, w, x, y, &tx[x], &ty[y]);
+                let b = derivs(&i1w.data, w, x, y, &tx[x], &ty[y]);
+                let ix = 0.5 * (a[0] + b[0]);
+                let iy = 0.5 * (a[1] + b[1]);
+                let ixx = 0.5 * (a[2] + b[2]);
+                let ixy = 0.5 * (a[3] + b[3]);
+                let iyy = 0.5 * (a[4] + b[4]);
+                let f = [
+                    ix,
+                    iy,
+                    i1w.data[k] - i0.data[k],
+                    ixx,
+                    ixy,
+                    iyy,
+                    b[0] - a[0],
+                    b[1] - a[1],
+                    valid / (ix * ix + iy * iy + z2),
+                    valid / (ixx * ixx + ixy * ixy + z2),
+                    valid / (ixy * ixy + iyy * iyy + z2),
+                ];
+                for (fi, val) in f.iter().enumerate() {
+                    row[fi * lay.rs + 1 + j] = *val;
+                }
             }
-        })
-    };
-    let nb = norm(&ix, &iy);
-    let ngx = norm(&ixx, &ixy);
-    let ngy = norm(&ixy, &iyy);
-    let weighted = |n: &Plane, s: f32| {
-        par_plane(w, h, |y, o| {
-            let (rn, rv) = (n.row(y), valid.row(y));
-            for x in 0..w {
-                o[x] = s * rn[x] * rv[x];
-            }
-        })
-    };
-    let bb = weighted(&nb, prm.delta);
-    let bgx = weighted(&ngx, prm.gamma);
-    let bgy = weighted(&ngy, prm.gamma);
-    lay.scatter(&[
-        &ix.data, &iy.data, &iz.data, &ixx.data, &ixy.data, &iyy.data, &ixz.data, &iyz.data,
-        &bb.data, &nb.data, &bgx.data, &ngx.data, &bgy.data, &ngy.data,
-    ])
+        });
+    }
+    out
 }
 
-/// Neighbour masks in split layout.
-fn neighbour_masks(lay: &Layout) -> Split {
-    let (w, h) = (lay.w, lay.h);
-    let l = par_plane(w, h, |_, o| {
-        o.iter_mut()
-            .enumerate()
-            .for_each(|(x, v)| *v = (x > 0) as u8 as f32)
-    });
-    let r = par_plane(w, h, |_, o| {
-        o.iter_mut()
-            .enumerate()
-            .for_each(|(x, v)| *v = (x + 1 < w) as u8 as f32)
-    });
-    let u = par_plane(w, h, |y, o| o.fill((y > 0) as u8 as f32));
-    let d = par_plane(w, h, |y, o| o.fill((y + 1 < h) as u8 as f32));
-    lay.scatter(&[&l.data, &r.data, &u.data, &d.data])
-}
-
-/// Runs `f(y, row_of_colour_c)` over the interior rows of colour `c` of `buf` (nf fields) in
-/// parallel.
-fn for_rows(lay: &Layout, buf: &mut [f32], nf: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
-    let n = nf * lay.rs;
-    buf[n..(lay.h + 1) * n]
-        .par_chunks_mut(n)
-        .enumerate()
-        .with_min_len(4)
-        .for_each(|(y, row)| f(y, row));
+/// `&a[off..off + n]`.
+#[inline(always)]
+fn nbr(a: &[f32], off: usize, n: usize) -> &[f32] {
+    &a[off..off + n]
 }
 
 /// Refines (u, v) in place (one linearization, `prm.outer` fixed-point iterations of
@@ -304,26 +243,24 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
     }
     let lay = Layout::new(w, h);
     let (rs, hw) = (lay.rs, lay.hw);
-    let dt = data_terms(&lay, i0, i1, u, v, prm);
-    let nm = neighbour_masks(&lay);
-    let us = lay.scatter(&[&u.data]);
-    let vs = lay.scatter(&[&v.data]);
+    let dt = data_terms(&lay, i0, i1, u, v);
+    let us = lay.scatter(&u.data);
+    let vs = lay.scatter(&v.data);
     let mut du = lay.zeros(1);
     let mut dv = lay.zeros(1);
     let mut ws = lay.zeros(1);
     let mut cf = lay.zeros(C_N);
     let om = prm.omega;
     let keep = 1.0 - om;
-    let alpha = prm.alpha;
+    let (alpha, delta, gamma) = (prm.alpha, prm.delta, prm.gamma);
     for _ in 0..prm.outer {
         // Smoothness weights alpha Psi'(|grad(u + du)|^2), forward differences.
         for c in 0..2 {
             let oc = 1 - c;
-            let (us, vs, du, dv, nm) = (&us, &vs, &du, &dv, &nm);
-            for_rows(&lay, &mut ws[c], 1, |y, out| {
+            let (us, vs, du, dv, lay) = (&us, &vs, &du, &dv, &lay);
+            lay.for_rows(&mut ws[c], 1, |y, out| {
                 let o = (y + c) & 1;
                 let r = (y + 1) * rs;
-                let m = (y + 1) * M_N * rs;
                 let out = &mut out[1..1 + hw];
                 let (uc, vc) = (&us[c][r + 1..], &vs[c][r + 1..]);
                 let (dc, ec) = (&du[c][r + 1..], &dv[c][r + 1..]);
@@ -331,14 +268,13 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                 let (dr, er) = (&du[oc][r + 1 + o..], &dv[oc][r + 1 + o..]);
                 let (ud, vd) = (&us[oc][r + rs + 1..], &vs[oc][r + rs + 1..]);
                 let (dd, ed) = (&du[oc][r + rs + 1..], &dv[oc][r + rs + 1..]);
-                let mr = &nm[c][m + M_R * rs + 1..];
-                let md = &nm[c][m + M_D * rs + 1..];
                 for j in 0..hw {
+                    let (_, mr, _, md) = lay.masks(y, o, j);
                     let (pu, pv) = (uc[j] + dc[j], vc[j] + ec[j]);
-                    let ux = (ur[j] + dr[j] - pu) * mr[j];
-                    let vx = (vr[j] + er[j] - pv) * mr[j];
-                    let uy = (ud[j] + dd[j] - pu) * md[j];
-                    let vy = (vd[j] + ed[j] - pv) * md[j];
+                    let ux = (ur[j] + dr[j] - pu) * mr;
+                    let vx = (vr[j] + er[j] - pv) * mr;
+                    let uy = (ud[j] + dd[j] - pu) * md;
+                    let vy = (vd[j] + ed[j] - pv) * md;
                     out[j] = alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
                 }
             });
@@ -346,63 +282,47 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
         // Sweep constants at the current increment.
         for c in 0..2 {
             let oc = 1 - c;
-            let (us, vs, du, dv, nm, dt, ws) = (&us, &vs, &du, &dv, &nm, &dt, &ws);
-            for_rows(&lay, &mut cf[c], C_N, |y, out| {
+            let (us, vs, du, dv, dt, ws, lay) = (&us, &vs, &du, &dv, &dt, &ws, &lay);
+            lay.for_rows(&mut cf[c], C_N, |y, out| {
                 let o = (y + c) & 1;
                 let r = (y + 1) * rs;
                 let dtr = (y + 1) * D_N * rs;
-                let m = (y + 1) * M_N * rs;
                 let fld = |f: usize| &dt[c][dtr + f * rs + 1..dtr + f * rs + 1 + hw];
                 let (ix, iy, iz) = (fld(D_IX), fld(D_IY), fld(D_IZ));
                 let (ixx, ixy, iyy) = (fld(D_IXX), fld(D_IXY), fld(D_IYY));
                 let (ixz, iyz) = (fld(D_IXZ), fld(D_IYZ));
-                let (bb, nb) = (fld(D_BB), fld(D_NB));
-                let (bgx, ngx, bgy, ngy) = (fld(D_BGX), fld(D_NGX), fld(D_BGY), fld(D_NGY));
-                let msk = |f: usize| &nm[c][m + f * rs + 1..m + f * rs + 1 + hw];
-                let (ml, mr, mu, md) = (msk(M_L), msk(M_R), msk(M_U), msk(M_D));
+                let (nb, ngx, ngy) = (fld(D_NB), fld(D_NGX), fld(D_NGY));
                 let (dc, ec) = (&du[c][r + 1..r + 1 + hw], &dv[c][r + 1..r + 1 + hw]);
                 let (uc, vc) = (&us[c][r + 1..r + 1 + hw], &vs[c][r + 1..r + 1 + hw]);
-                let (ul, vl) = (&us[oc][r + o..r + o + hw], &vs[oc][r + o..r + o + hw]);
-                let (ur, vr) = (
-                    &us[oc][r + 1 + o..r + 1 + o + hw],
-                    &vs[oc][r + 1 + o..r + 1 + o + hw],
-                );
-                let (uu, vu) = (
-                    &us[oc][r - rs + 1..r - rs + 1 + hw],
-                    &vs[oc][r - rs + 1..r - rs + 1 + hw],
-                );
-                let (ud, vd) = (
-                    &us[oc][r + rs + 1..r + rs + 1 + hw],
-                    &vs[oc][r + rs + 1..r + rs + 1 + hw],
-                );
-                let wsl = &ws[oc][r + o..r + o + hw];
-                let wsc = &ws[c][r + 1..r + 1 + hw];
-                let wsu = &ws[oc][r - rs + 1..r - rs + 1 + hw];
-                let (o_wl, rest) = out.split_at_mut(rs);
-                let (o_wr, rest) = rest.split_at_mut(rs);
-                let (o_wu, rest) = rest.split_at_mut(rs);
-                let (o_wd, rest) = rest.split_at_mut(rs);
-                let (o_a12, rest) = rest.split_at_mut(rs);
+                let (ul, vl) = (nbr(&us[oc], r + o, hw), nbr(&vs[oc], r + o, hw));
+                let (ur, vr) = (nbr(&us[oc], r + 1 + o, hw), nbr(&vs[oc], r + 1 + o, hw));
+                let (uu, vu) = (nbr(&us[oc], r - rs + 1, hw), nbr(&vs[oc], r - rs + 1, hw));
+                let (ud, vd) = (nbr(&us[oc], r + rs + 1, hw), nbr(&vs[oc], r + rs + 1, hw));
+                let wsl = nbr(&ws[oc], r + o, hw);
+                let wsc = nbr(&ws[c], r + 1, hw);
+                let wsu = nbr(&ws[oc], r - rs + 1, hw);
+                let (o_a12, rest) = out.split_at_mut(rs);
                 let (o_r1, rest) = rest.split_at_mut(rs);
                 let (o_r2, rest) = rest.split_at_mut(rs);
                 let (o_i1, o_i2) = rest.split_at_mut(rs);
                 for j in 0..hw {
+                    let (ml, mr, mu, md) = lay.masks(y, o, j);
                     let (dk, ek) = (dc[j], ec[j]);
                     let rb = iz[j] + ix[j] * dk + iy[j] * ek;
-                    let wb = bb[j] * psi_d(nb[j] * rb * rb);
+                    let wb = delta * nb[j] * psi_d(nb[j] * rb * rb);
                     let rx = ixz[j] + ixx[j] * dk + ixy[j] * ek;
                     let ry = iyz[j] + ixy[j] * dk + iyy[j] * ek;
-                    let pg = psi_d(ngx[j] * rx * rx + ngy[j] * ry * ry);
-                    let (wx, wy) = (bgx[j] * pg, bgy[j] * pg);
+                    let pg = gamma * psi_d(ngx[j] * rx * rx + ngy[j] * ry * ry);
+                    let (wx, wy) = (ngx[j] * pg, ngy[j] * pg);
                     let a11 = wb * ix[j] * ix[j] + wx * ixx[j] * ixx[j] + wy * ixy[j] * ixy[j];
                     let a12 = wb * ix[j] * iy[j] + wx * ixx[j] * ixy[j] + wy * ixy[j] * iyy[j];
                     let a22 = wb * iy[j] * iy[j] + wx * ixy[j] * ixy[j] + wy * iyy[j] * iyy[j];
                     let b1 = -(wb * ix[j] * iz[j] + wx * ixx[j] * ixz[j] + wy * ixy[j] * iyz[j]);
                     let b2 = -(wb * iy[j] * iz[j] + wx * ixy[j] * ixz[j] + wy * iyy[j] * iyz[j]);
-                    let wl = wsl[j] * ml[j];
-                    let wr = wsc[j] * mr[j];
-                    let wu = wsu[j] * mu[j];
-                    let wd = wsc[j] * md[j];
+                    let wl = wsl[j] * ml;
+                    let wr = wsc[j] * mr;
+                    let wu = wsu[j] * mu;
+                    let wd = wsc[j] * md;
                     let r1 = b1
                         + wl * (ul[j] - uc[j])
                         + wr * (ur[j] - uc[j])
@@ -414,10 +334,6 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                         + wu * (vu[j] - vc[j])
                         + wd * (vd[j] - vc[j]);
                     let sw = wl + wr + wu + wd;
-                    o_wl[1 + j] = wl;
-                    o_wr[1 + j] = wr;
-                    o_wu[1 + j] = wu;
-                    o_wd[1 + j] = wd;
                     o_a12[1 + j] = a12;
                     o_r1[1 + j] = r1;
                     o_r2[1 + j] = r2;
@@ -428,9 +344,10 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
         }
         for _ in 0..prm.inner {
             for c in 0..2 {
+                let oc = 1 - c;
                 let (mu, ou) = split_pair(&mut du, c);
                 let (mv, ov) = split_pair(&mut dv, c);
-                let f = &cf[c];
+                let (f, ws, lay) = (&cf[c], &ws, &lay);
                 let (mu_i, mv_i) = (&mut mu[rs..rs * (h + 1)], &mut mv[rs..rs * (h + 1)]);
                 mu_i.par_chunks_mut(rs)
                     .zip(mv_i.par_chunks_mut(rs))
@@ -441,26 +358,22 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                         let r = (y + 1) * rs;
                         let fr = (y + 1) * C_N * rs;
                         let g = |k: usize| &f[fr + k * rs + 1..fr + k * rs + 1 + hw];
-                        let (wl, wr, wu, wd) = (g(C_WL), g(C_WR), g(C_WU), g(C_WD));
                         let (a12, r1, r2, i1, i2) = (g(C_A12), g(C_R1), g(C_R2), g(C_I1), g(C_I2));
-                        let (lu, lv) = (&ou[r + o..r + o + hw], &ov[r + o..r + o + hw]);
-                        let (ru, rv) = (
-                            &ou[r + 1 + o..r + 1 + o + hw],
-                            &ov[r + 1 + o..r + 1 + o + hw],
-                        );
-                        let (au, av) = (
-                            &ou[r - rs + 1..r - rs + 1 + hw],
-                            &ov[r - rs + 1..r - rs + 1 + hw],
-                        );
-                        let (bu, bv) = (
-                            &ou[r + rs + 1..r + rs + 1 + hw],
-                            &ov[r + rs + 1..r + rs + 1 + hw],
-                        );
+                        let (lu, lv) = (nbr(ou, r + o, hw), nbr(ov, r + o, hw));
+                        let (ru, rv) = (nbr(ou, r + 1 + o, hw), nbr(ov, r + 1 + o, hw));
+                        let (au, av) = (nbr(ou, r - rs + 1, hw), nbr(ov, r - rs + 1, hw));
+                        let (bu, bv) = (nbr(ou, r + rs + 1, hw), nbr(ov, r + rs + 1, hw));
+                        let wsl = nbr(&ws[oc], r + o, hw);
+                        let wsc = nbr(&ws[c], r + 1, hw);
+                        let wsu = nbr(&ws[oc], r - rs + 1, hw);
                         let cu = &mut cu[1..1 + hw];
                         let cv = &mut cv[1..1 + hw];
                         for j in 0..hw {
-                            let su = wl[j] * lu[j] + wr[j] * ru[j] + wu[j] * au[j] + wd[j] * bu[j];
-                            let sv = wl[j] * lv[j] + wr[j] * rv[j] + wu[j] * av[j] + wd[j] * bv[j];
+                            let (ml, mr, mu, md) = lay.masks(y, o, j);
+                            let (wl, wr, wu, wd) =
+                                (wsl[j] * ml, wsc[j] * mr, wsu[j] * mu, wsc[j] * md);
+                            let su = wl * lu[j] + wr * ru[j] + wu * au[j] + wd * bu[j];
+                            let sv = wl * lv[j] + wr * rv[j] + wu * av[j] + wd * bv[j];
                             let nu = keep * cu[j] + i1[j] * (r1[j] - a12[j] * cv[j] + su);
                             let nv = keep * cv[j] + i2[j] * (r2[j] - a12[j] * nu + sv);
                             cu[j] = nu;
@@ -486,6 +399,7 @@ fn split_pair(v: &mut Split, c: usize) -> (&mut [f32], &[f32]) {
 
 /// Plain f64 reference of [`refine`]: same discretization, written pixel by pixel with 2-D
 /// indexing and explicit neighbour checks.
+#[cfg(test)]
 pub(crate) fn reference_refine(
     i0: &Plane,
     i1: &Plane,
@@ -585,35 +499,41 @@ pub(crate) fn reference_refine(
             }
         }
         for _ in 0..prm.inner {
-            for y in 0..h {
-                for x in 0..w {
-                    let k = y * w + x;
-                    // (neighbour index, weight of the shared edge)
-                    let mut nbrs = Vec::with_capacity(4);
-                    if x > 0 {
-                        nbrs.push((k - 1, ws[k - 1]));
-                    }
-                    if x + 1 < w {
-                        nbrs.push((k + 1, ws[k]));
-                    }
-                    if y > 0 {
-                        nbrs.push((k - w, ws[k - w]));
-                    }
-                    if y + 1 < h {
-                        nbrs.push((k + w, ws[k]));
-                    }
-                    let sw: f64 = nbrs.iter().map(|n| n.1).sum();
-                    let su: f64 = nbrs.iter().map(|&(q, c)| c * (uu[q] + du[q])).sum();
-                    let sv: f64 = nbrs.iter().map(|&(q, c)| c * (vv[q] + dv[q])).sum();
-                    let [a11, a12, a22, b1, b2] = coef[k];
-                    let om = prm.omega as f64;
-                    if a11 + sw > 1e-12 {
-                        let nu = (b1 - a12 * dv[k] + su - sw * uu[k]) / (a11 + sw);
-                        du[k] += om * (nu - du[k]);
-                    }
-                    if a22 + sw > 1e-12 {
-                        let nv = (b2 - a12 * du[k] + sv - sw * vv[k]) / (a22 + sw);
-                        dv[k] += om * (nv - dv[k]);
+            // Red-black order: all pixels with even x + y, then the others.
+            for colour in 0..2 {
+                for y in 0..h {
+                    for x in 0..w {
+                        if (x + y) % 2 != colour {
+                            continue;
+                        }
+                        let k = y * w + x;
+                        // (neighbour index, weight of the shared edge)
+                        let mut nbrs = Vec::with_capacity(4);
+                        if x > 0 {
+                            nbrs.push((k - 1, ws[k - 1]));
+                        }
+                        if x + 1 < w {
+                            nbrs.push((k + 1, ws[k]));
+                        }
+                        if y > 0 {
+                            nbrs.push((k - w, ws[k - w]));
+                        }
+                        if y + 1 < h {
+                            nbrs.push((k + w, ws[k]));
+                        }
+                        let sw: f64 = nbrs.iter().map(|n| n.1).sum();
+                        let su: f64 = nbrs.iter().map(|&(q, c)| c * (uu[q] + du[q])).sum();
+                        let sv: f64 = nbrs.iter().map(|&(q, c)| c * (vv[q] + dv[q])).sum();
+                        let [a11, a12, a22, b1, b2] = coef[k];
+                        let om = prm.omega as f64;
+                        if a11 + sw > 1e-12 {
+                            let nu = (b1 - a12 * dv[k] + su - sw * uu[k]) / (a11 + sw);
+                            du[k] += om * (nu - du[k]);
+                        }
+                        if a22 + sw > 1e-12 {
+                            let nv = (b2 - a12 * du[k] + sv - sw * vv[k]) / (a22 + sw);
+                            dv[k] += om * (nv - dv[k]);
+                        }
                     }
                 }
             }

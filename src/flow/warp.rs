@@ -34,8 +34,9 @@ fn coords(xs: f32, ys: f32, w: usize, h: usize) -> (usize, usize, f32, usize, us
     let ys = if ys.is_finite() { ys } else { 0.0 };
     let xc = xs.clamp(0.0, (w - 1) as f32);
     let yc = ys.clamp(0.0, (h - 1) as f32);
-    let x0 = xc.floor() as usize;
-    let y0 = yc.floor() as usize;
+    // Non-negative after the clamp: truncation is floor.
+    let x0 = xc as usize;
+    let y0 = yc as usize;
     (
         x0,
         (x0 + 1).min(w - 1),
