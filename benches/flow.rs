@@ -51,6 +51,46 @@ fn bench_flow(c: &mut Criterion) {
     }
 }
 
+/// Process CPU time (user + system) in ms from /proc/self/stat (Linux; 0 elsewhere).
+fn cpu_ms() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let f: Vec<&str> = s
+        .rsplit_once(')')
+        .map(|r| r.1)
+        .unwrap_or("")
+        .split_whitespace()
+        .collect();
+    if f.len() < 13 {
+        return 0.0;
+    }
+    let tick = 10.0; // USER_HZ = 100 on Linux
+    (f[11].parse::<f64>().unwrap_or(0.0) + f[12].parse::<f64>().unwrap_or(0.0)) * tick
+}
+
+/// CPU time per call (all threads), which a busy shared machine disturbs far less than wall
+/// time; printed beside OpenCV's CPU time measured the same way.
+fn cpu_times() {
+    let Some(dev) = dev() else { return };
+    let d = dev.join("triplets/anim_sintel_alley1_final_f0001");
+    let (a, b) = (load(&d.join("frame1.png")), load(&d.join("frame2.png")));
+    for q in ["fast", "balanced", "best"] {
+        let o = FlowOptions::from_name(q).unwrap();
+        let n = if q == "best" { 5 } else { 20 };
+        bidirectional(&a, &b, &o).unwrap();
+        let c = cpu_ms();
+        for _ in 0..n {
+            bidirectional(&a, &b, &o).unwrap();
+        }
+        let bi = (cpu_ms() - c) / n as f64;
+        let c = cpu_ms();
+        for _ in 0..n {
+            estimate_flow(&a, &b, &o, None).unwrap();
+        }
+        let one = (cpu_ms() - c) / n as f64;
+        println!("brushflow CPU time 640x360 {q}: bidirectional {bi:.1} ms, one direction {one:.1} ms per call");
+    }
+}
+
 fn opencv_peer() {
     let Some(dev) = dev() else { return };
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/peers/dis_compare.py");
@@ -79,6 +119,7 @@ criterion_group!(benches, bench_flow);
 
 fn main() {
     benches();
+    cpu_times();
     opencv_peer();
     Criterion::default().configure_from_args().final_summary();
 }

@@ -68,14 +68,18 @@ def errors(flow, gt):
 
 
 def time_calls(a, b, preset, reps):
+    """(median wall ms, mean CPU ms of the process) per call."""
     d = cv2.DISOpticalFlow_create(preset)
     d.calc(a, b, None)
     ts = []
+    c0 = os.times()
     for _ in range(reps):
         t = time.perf_counter()
         d.calc(a, b, None)
         ts.append(time.perf_counter() - t)
-    return float(np.median(ts)) * 1000.0
+    c1 = os.times()
+    cpu = ((c1.user - c0.user) + (c1.system - c0.system)) / reps * 1000.0
+    return float(np.median(ts)) * 1000.0, cpu
 
 
 def timing(dev, reps):
@@ -85,8 +89,9 @@ def timing(dev, reps):
     for size, d in pairs:
         a, b = luma8(os.path.join(d, "frame1.png")), luma8(os.path.join(d, "frame2.png"))
         for name, p in PRESETS.items():
-            ms = time_calls(a, b, p, reps)
-            rows.append({"size": size, "method": name, "ms_one_call": ms, "ms_two_calls": 2 * ms})
+            ms, cpu = time_calls(a, b, p, reps)
+            rows.append({"size": size, "method": name, "ms_one_call": ms, "ms_two_calls": 2 * ms,
+                         "cpu_ms_one_call": cpu})
     return rows
 
 
@@ -140,7 +145,7 @@ def main():
     result["timing"] = timing(args.dev, args.reps)
     for t in result["timing"]:
         print(f"timing {t['size']:>9} {t['method']:>11}: {t['ms_one_call']:.2f} ms per call, "
-              f"{t['ms_two_calls']:.2f} ms for two ({args.threads} threads)")
+              f"{t['ms_two_calls']:.2f} ms for two ({args.threads} threads); CPU {t['cpu_ms_one_call']:.1f} ms per call")
     if args.json:
         json.dump(result, open(args.json, "w"), indent=1)
     return 0

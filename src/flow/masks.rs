@@ -105,7 +105,8 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
                 let ev = vy + sample(&wv, xs, ys);
                 let e = (eu * eu + ev * ev).sqrt();
                 rf[x] = e;
-                ro[x] = !inside || !(e <= o.occlusion_threshold);
+                // A NaN error counts as occluded.
+                ro[x] = !inside || e.is_nan() || e > o.occlusion_threshold;
                 rc[x] = if inside {
                     (-(e / o.occlusion_sigma).powi(2)).exp()
                 } else {

@@ -383,6 +383,7 @@ fn search_level_p<const P: usize>(
 /// normalization of both patches at every step, clamped bilinear sampling of the unpadded
 /// target). Same algorithm and stopping rules as the fast path.
 #[cfg(test)]
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn reference_search_patch(
     i0: &Plane,
     i1: &Plane,
