@@ -4,6 +4,17 @@
 
 use ndarray::Array2;
 
+/// `x.floor()` for finite |x| < 2^31 without a libm call (baseline x86-64 has no SSE4.1 round).
+#[inline(always)]
+pub(crate) fn floor_fast(x: f32) -> f32 {
+    let t = x as i32 as f32;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
 /// A row-major single-channel image.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Plane {
@@ -48,8 +59,8 @@ impl Plane {
     /// Bilinear sample at (x, y) with replicate border.
     #[inline]
     pub fn bilinear(&self, x: f32, y: f32) -> f32 {
-        let xf = x.floor();
-        let yf = y.floor();
+        let xf = floor_fast(x);
+        let yf = floor_fast(y);
         let fx = x - xf;
         let fy = y - yf;
         let (xi, yi) = (xf as isize, yf as isize);
@@ -148,27 +159,31 @@ pub(crate) fn pyramid(base: Plane, levels: usize) -> Vec<Plane> {
 /// bilinearly with the coarse/fine pixel-centre relation of [`downsample2`], and scales it by
 /// `factor` (2 for one pyramid step).
 pub(crate) fn upsample_flow(c: &Plane, wf: usize, hf: usize, factor: f32) -> Plane {
+    use rayon::prelude::*;
     let mut out = Plane::zeros(wf, hf);
     let sx = c.w as f32 / wf as f32;
     let sy = c.h as f32 / hf as f32;
-    for y in 0..hf {
+    // Horizontal taps are the same for every row.
+    let taps: Vec<(usize, usize, f32)> = (0..wf)
+        .map(|x| {
+            let xc = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (c.w - 1) as f32);
+            let x0 = xc as usize;
+            (x0, (x0 + 1).min(c.w - 1), xc - x0 as f32)
+        })
+        .collect();
+    out.data.par_chunks_mut(wf).enumerate().for_each(|(y, o)| {
         let yc = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (c.h - 1) as f32);
-        let y0 = yc.floor() as usize;
+        let y0 = yc as usize;
         let y1 = (y0 + 1).min(c.h - 1);
         let fy = yc - y0 as f32;
         let r0 = c.row(y0);
         let r1 = c.row(y1);
-        let o = &mut out.data[y * wf..(y + 1) * wf];
-        for (x, ov) in o.iter_mut().enumerate() {
-            let xc = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (c.w - 1) as f32);
-            let x0 = xc.floor() as usize;
-            let x1 = (x0 + 1).min(c.w - 1);
-            let fx = xc - x0 as f32;
+        for (ov, &(x0, x1, fx)) in o.iter_mut().zip(taps.iter()) {
             let top = r0[x0] + fx * (r0[x1] - r0[x0]);
             let bot = r1[x0] + fx * (r1[x1] - r1[x0]);
             *ov = factor * (top + fy * (bot - top));
         }
-    }
+    });
     out
 }
 

@@ -14,6 +14,7 @@
 //! the same algorithm written plainly in f64 for the tests.
 
 use super::plane::Plane;
+use rayon::prelude::*;
 
 /// `eps` of the robust penalty.
 const EPS: f32 = 0.001;
@@ -31,105 +32,83 @@ pub(crate) struct VarParams {
     pub omega: f32,
 }
 
-/// Central differences with replicate border.
-fn dx(p: &Plane) -> Plane {
-    let mut o = Plane::zeros(p.w, p.h);
-    for y in 0..p.h {
-        let r = p.row(y);
-        let or = &mut o.data[y * p.w..(y + 1) * p.w];
-        for x in 0..p.w {
-            let xl = x.saturating_sub(1);
-            let xr = (x + 1).min(p.w - 1);
-            or[x] = 0.5 * (r[xr] - r[xl]);
-        }
-    }
-    o
+/// Red-black ("checkerboard") split layout. Colour `c` holds the pixels with `(x + y) % 2 == c`;
+/// its row `y` holds `x = 2 j + o`, `o = (y + c) % 2`, at slot `j + 1` of a row of `rs = hw + 2`
+/// slots (`hw = ceil(w / 2)`), with a zero row above and below and zero slots where no pixel
+/// is. A quantity with `nf` fields stores, per colour and row, `nf` consecutive slot rows. All
+/// four neighbours of a pixel lie in the other colour, at slot `j + o` (left), `j + 1 + o`
+/// (right) and `j + 1` of the rows above and below: contiguous, so every pass over a colour
+/// vectorizes and its rows run in parallel.
+struct Layout {
+    w: usize,
+    h: usize,
+    hw: usize,
+    rs: usize,
 }
 
-fn dy(p: &Plane) -> Plane {
-    let mut o = Plane::zeros(p.w, p.h);
-    for y in 0..p.h {
-        let ru = p.row(y.saturating_sub(1));
-        let rd = p.row((y + 1).min(p.h - 1));
-        let or = &mut o.data[y * p.w..(y + 1) * p.w];
-        for x in 0..p.w {
-            or[x] = 0.5 * (rd[x] - ru[x]);
-        }
-    }
-    o
-}
+/// One quantity in split layout: `[colour 0, colour 1]`.
+type Split = [Vec<f32>; 2];
 
-/// The linearized data terms of one scale.
-struct DataTerms {
-    ix: Vec<f32>,
-    iy: Vec<f32>,
-    iz: Vec<f32>,
-    ixx: Vec<f32>,
-    ixy: Vec<f32>,
-    iyy: Vec<f32>,
-    ixz: Vec<f32>,
-    iyz: Vec<f32>,
-    /// Brightness normalization times `delta` (0 where the warp leaves the frame).
-    bb: Vec<f32>,
-    /// Gradient normalizations times `gamma` (0 where the warp leaves the frame).
-    bgx: Vec<f32>,
-    bgy: Vec<f32>,
-}
-
-fn data_terms(i0: &Plane, i1: &Plane, u: &Plane, v: &Plane, prm: &VarParams) -> DataTerms {
-    let (w, h) = (i0.w, i0.h);
-    let mut i1w = Plane::zeros(w, h);
-    let mut valid = vec![false; w * h];
-    let (xm, ym) = ((w - 1) as f32, (h - 1) as f32);
-    for y in 0..h {
-        for x in 0..w {
-            let k = y * w + x;
-            let xs = x as f32 + u.data[k];
-            let ys = y as f32 + v.data[k];
-            valid[k] = xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym;
-            i1w.data[k] = i1.bilinear(xs, ys);
+impl Layout {
+    fn new(w: usize, h: usize) -> Layout {
+        let hw = w.div_ceil(2);
+        Layout {
+            w,
+            h,
+            hw,
+            rs: hw + 2,
         }
     }
-    let (dx0, dy0) = (dx(i0), dy(i0));
-    let (dx1, dy1) = (dx(&i1w), dy(&i1w));
-    let (dxx0, dxy0, dyy0) = (dx(&dx0), dy(&dx0), dy(&dy0));
-    let (dxx1, dxy1, dyy1) = (dx(&dx1), dy(&dx1), dy(&dy1));
-    let n = w * h;
-    let mut t = DataTerms {
-        ix: vec![0.0; n],
-        iy: vec![0.0; n],
-        iz: vec![0.0; n],
-        ixx: vec![0.0; n],
-        ixy: vec![0.0; n],
-        iyy: vec![0.0; n],
-        ixz: vec![0.0; n],
-        iyz: vec![0.0; n],
-        bb: vec![0.0; n],
-        bgx: vec![0.0; n],
-        bgy: vec![0.0; n],
-    };
-    let z2 = ZETA * ZETA;
-    for k in 0..n {
-        let ix = 0.5 * (dx0.data[k] + dx1.data[k]);
-        let iy = 0.5 * (dy0.data[k] + dy1.data[k]);
-        let ixx = 0.5 * (dxx0.data[k] + dxx1.data[k]);
-        let ixy = 0.5 * (dxy0.data[k] + dxy1.data[k]);
-        let iyy = 0.5 * (dyy0.data[k] + dyy1.data[k]);
-        t.ix[k] = ix;
-        t.iy[k] = iy;
-        t.iz[k] = i1w.data[k] - i0.data[k];
-        t.ixx[k] = ixx;
-        t.ixy[k] = ixy;
-        t.iyy[k] = iyy;
-        t.ixz[k] = dx1.data[k] - dx0.data[k];
-        t.iyz[k] = dy1.data[k] - dy0.data[k];
-        if valid[k] {
-            t.bb[k] = prm.delta / (ix * ix + iy * iy + z2);
-            t.bgx[k] = prm.gamma / (ixx * ixx + ixy * ixy + z2);
-            t.bgy[k] = prm.gamma / (ixy * ixy + iyy * iyy + z2);
-        }
+    fn zeros(&self, nf: usize) -> Split {
+        let n = (self.h + 2) * nf * self.rs;
+        [vec![0.0; n], vec![0.0; n]]
     }
-    t
+    /// Runs `f(y, row)` over the interior rows of colour `c` of `buf` (nf fields) in parallel.
+    fn for_rows(&self, buf: &mut [f32], nf: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+        let n = nf * self.rs;
+        buf[n..(self.h + 1) * n]
+            .par_chunks_mut(n)
+            .enumerate()
+            .with_min_len(4)
+            .for_each(|(y, row)| f(y, row));
+    }
+    /// Natural-layout plane -> single-field split quantity.
+    fn scatter(&self, src: &[f32]) -> Split {
+        let mut out = self.zeros(1);
+        for (c, buf) in out.iter_mut().enumerate() {
+            self.for_rows(buf, 1, |y, row| {
+                let o = (y + c) & 1;
+                let sr = &src[y * self.w..(y + 1) * self.w];
+                for (j, d) in row[1..1 + self.hw].iter_mut().enumerate() {
+                    if 2 * j + o < self.w {
+                        *d = sr[2 * j + o];
+                    }
+                }
+            });
+        }
+        out
+    }
+    /// Adds a single-field split quantity to a natural-layout plane.
+    fn add_to(&self, s: &Split, dst: &mut [f32]) {
+        dst.par_chunks_mut(self.w).enumerate().for_each(|(y, row)| {
+            for (x, d) in row.iter_mut().enumerate() {
+                let c = (x + y) & 1;
+                *d += s[c][(y + 1) * self.rs + (x >> 1) + 1];
+            }
+        });
+    }
+    /// Neighbour masks (left, right, up, down exist: 1 or 0) of slot j of row y, colour c.
+    #[inline(always)]
+    fn masks(&self, y: usize, o: usize, j: usize) -> (f32, f32, f32, f32) {
+        let x = 2 * j + o;
+        let e = (x < self.w) as u8 as f32;
+        (
+            e * (x > 0) as u8 as f32,
+            e * (x + 1 < self.w) as u8 as f32,
+            e * (y > 0) as u8 as f32,
+            e * (y + 1 < self.h) as u8 as f32,
+        )
+    }
 }
 
 /// `Psi'(s^2) = 1 / (2 sqrt(s^2 + eps^2))`.
@@ -138,114 +117,289 @@ fn psi_d(s2: f32) -> f32 {
     0.5 / (s2 + EPS * EPS).sqrt()
 }
 
+/// Fields of the linearized data terms (split layout, in this order).
+const D_IX: usize = 0;
+const D_IY: usize = 1;
+const D_IZ: usize = 2;
+const D_IXX: usize = 3;
+const D_IXY: usize = 4;
+const D_IYY: usize = 5;
+const D_IXZ: usize = 6;
+const D_IYZ: usize = 7;
+/// Normalizations `b_b`, `b_x`, `b_y`, set to 0 where the warp leaves the frame.
+const D_NB: usize = 8;
+const D_NGX: usize = 9;
+const D_NGY: usize = 10;
+const D_N: usize = 11;
+
+/// Fields of the sweep constants.
+const C_A12: usize = 0;
+/// `b + sum_n w_n (u_n - u_p)` for u and v (the flow itself is fixed during the sweeps).
+const C_R1: usize = 1;
+const C_R2: usize = 2;
+/// `omega / (a11 + sum w)` and `omega / (a22 + sum w)`.
+const C_I1: usize = 3;
+const C_I2: usize = 4;
+const C_N: usize = 5;
+
+/// Clamped neighbour index tables of one axis: (i-1, i+1, (i-1)-1, (i-1)+1, (i+1)-1, (i+1)+1),
+/// each clamped to [0, n) after every step, as nested clamped central differences need.
+fn taps(n: usize) -> Vec<[usize; 6]> {
+    let c = |i: isize| i.clamp(0, n as isize - 1) as usize;
+    (0..n as isize)
+        .map(|i| {
+            let (m, p) = (c(i - 1), c(i + 1));
+            [
+                m,
+                p,
+                c(m as isize - 1),
+                c(m as isize + 1),
+                c(p as isize - 1),
+                c(p as isize + 1),
+            ]
+        })
+        .collect()
+}
+
+/// Derivatives of `p` at (x, y): (dx, dy, dxx, dxy, dyy), nested clamped central differences.
+#[inline(always)]
+fn derivs(p: &[f32], w: usize, x: usize, y: usize, tx: &[usize; 6], ty: &[usize; 6]) -> [f32; 5] {
+    let at = |xx: usize, yy: usize| p[yy * w + xx];
+    let dx = 0.5 * (at(tx[1], y) - at(tx[0], y));
+    let dy = 0.5 * (at(x, ty[1]) - at(x, ty[0]));
+    let dxx = 0.25 * (at(tx[5], y) - at(tx[4], y) - at(tx[3], y) + at(tx[2], y));
+    let dyy = 0.25 * (at(x, ty[5]) - at(x, ty[4]) - at(x, ty[3]) + at(x, ty[2]));
+    let dxy = 0.25 * (at(tx[1], ty[1]) - at(tx[0], ty[1]) - at(tx[1], ty[0]) + at(tx[0], ty[0]));
+    [dx, dy, dxx, dxy, dyy]
+}
+
+/// The linearized data terms of one scale, computed straight into the split layout.
+fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Plane) -> Split {
+    let (w, h) = (i0.w, i0.h);
+    let (xm, ym) = ((w - 1) as f32, (h - 1) as f32);
+    let mut i1w = Plane::zeros(w, h);
+    i1w.data.par_chunks_mut(w).enumerate().for_each(|(y, o)| {
+        for (x, ov) in o.iter_mut().enumerate() {
+            let k = y * w + x;
+            *ov = i1.bilinear(x as f32 + u.data[k], y as f32 + v.data[k]);
+        }
+    });
+    let (tx, ty) = (taps(w), taps(h));
+    let z2 = ZETA * ZETA;
+    let mut out = lay.zeros(D_N);
+    for (c, buf) in out.iter_mut().enumerate() {
+        lay.for_rows(buf, D_N, |y, row| {
+            let o = (y + c) & 1;
+            for j in 0..lay.hw {
+                let x = 2 * j + o;
+                if x >= w {
+                    break;
+                }
+                let k = y * w + x;
+                let xs = x as f32 + u.data[k];
+                let ys = y as f32 + v.data[k];
+                let valid = (xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym) as u8 as f32;
+                let a = derivs(&i0.data, w, x, y, &tx[x], &ty[y]);
+                let b = derivs(&i1w.data, w, x, y, &tx[x], &ty[y]);
+                let ix = 0.5 * (a[0] + b[0]);
+                let iy = 0.5 * (a[1] + b[1]);
+                let ixx = 0.5 * (a[2] + b[2]);
+                let ixy = 0.5 * (a[3] + b[3]);
+                let iyy = 0.5 * (a[4] + b[4]);
+                let f = [
+                    ix,
+                    iy,
+                    i1w.data[k] - i0.data[k],
+                    ixx,
+                    ixy,
+                    iyy,
+                    b[0] - a[0],
+                    b[1] - a[1],
+                    valid / (ix * ix + iy * iy + z2),
+                    valid / (ixx * ixx + ixy * ixy + z2),
+                    valid / (ixy * ixy + iyy * iyy + z2),
+                ];
+                for (fi, val) in f.iter().enumerate() {
+                    row[fi * lay.rs + 1 + j] = *val;
+                }
+            }
+        });
+    }
+    out
+}
+
+/// `&a[off..off + n]`.
+#[inline(always)]
+fn nbr(a: &[f32], off: usize, n: usize) -> &[f32] {
+    &a[off..off + n]
+}
+
 /// Refines (u, v) in place (one linearization, `prm.outer` fixed-point iterations of
-/// `prm.inner` SOR sweeps each). Images are in [0, 255].
+/// `prm.inner` red-black SOR sweeps each). Images are in [0, 255].
 pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: &VarParams) {
     let (w, h) = (i0.w, i0.h);
     if prm.outer == 0 || w * h == 0 {
         return;
     }
-    let t = data_terms(i0, i1, u, v, prm);
-    let n = w * h;
-    let mut du = vec![0.0f32; n];
-    let mut dv = vec![0.0f32; n];
-    let mut a11 = vec![0.0f32; n];
-    let mut a12 = vec![0.0f32; n];
-    let mut a22 = vec![0.0f32; n];
-    let mut b1 = vec![0.0f32; n];
-    let mut b2 = vec![0.0f32; n];
-    // Smoothness weight of the edge to the right (wr) and below (wd) of each pixel.
-    let mut wr = vec![0.0f32; n];
-    let mut wd = vec![0.0f32; n];
+    let lay = Layout::new(w, h);
+    let (rs, hw) = (lay.rs, lay.hw);
+    let dt = data_terms(&lay, i0, i1, u, v);
+    let us = lay.scatter(&u.data);
+    let vs = lay.scatter(&v.data);
+    let mut du = lay.zeros(1);
+    let mut dv = lay.zeros(1);
+    let mut ws = lay.zeros(1);
+    let mut cf = lay.zeros(C_N);
     let om = prm.omega;
+    let keep = 1.0 - om;
+    let (alpha, delta, gamma) = (prm.alpha, prm.delta, prm.gamma);
     for _ in 0..prm.outer {
-        for k in 0..n {
-            let (dk, ek) = (du[k], dv[k]);
-            let rb = t.iz[k] + t.ix[k] * dk + t.iy[k] * ek;
-            let wb = t.bb[k] * psi_d(t.bb[k] / prm.delta.max(1e-30) * rb * rb);
-            let rx = t.ixz[k] + t.ixx[k] * dk + t.ixy[k] * ek;
-            let ry = t.iyz[k] + t.ixy[k] * dk + t.iyy[k] * ek;
-            let g2 = (t.bgx[k] * rx * rx + t.bgy[k] * ry * ry) / prm.gamma.max(1e-30);
-            let pg = psi_d(g2);
-            let (wx, wy) = (t.bgx[k] * pg, t.bgy[k] * pg);
-            let (ix, iy, ixx, ixy, iyy) = (t.ix[k], t.iy[k], t.ixx[k], t.ixy[k], t.iyy[k]);
-            a11[k] = wb * ix * ix + wx * ixx * ixx + wy * ixy * ixy;
-            a12[k] = wb * ix * iy + wx * ixx * ixy + wy * ixy * iyy;
-            a22[k] = wb * iy * iy + wx * ixy * ixy + wy * iyy * iyy;
-            b1[k] = -(wb * ix * t.iz[k] + wx * ixx * t.ixz[k] + wy * ixy * t.iyz[k]);
-            b2[k] = -(wb * iy * t.iz[k] + wx * ixy * t.ixz[k] + wy * iyy * t.iyz[k]);
+        // Smoothness weights alpha Psi'(|grad(u + du)|^2), forward differences.
+        for c in 0..2 {
+            let oc = 1 - c;
+            let (us, vs, du, dv, lay) = (&us, &vs, &du, &dv, &lay);
+            lay.for_rows(&mut ws[c], 1, |y, out| {
+                let o = (y + c) & 1;
+                let r = (y + 1) * rs;
+                let out = &mut out[1..1 + hw];
+                let (uc, vc) = (&us[c][r + 1..], &vs[c][r + 1..]);
+                let (dc, ec) = (&du[c][r + 1..], &dv[c][r + 1..]);
+                let (ur, vr) = (&us[oc][r + 1 + o..], &vs[oc][r + 1 + o..]);
+                let (dr, er) = (&du[oc][r + 1 + o..], &dv[oc][r + 1 + o..]);
+                let (ud, vd) = (&us[oc][r + rs + 1..], &vs[oc][r + rs + 1..]);
+                let (dd, ed) = (&du[oc][r + rs + 1..], &dv[oc][r + rs + 1..]);
+                for j in 0..hw {
+                    let (_, mr, _, md) = lay.masks(y, o, j);
+                    let (pu, pv) = (uc[j] + dc[j], vc[j] + ec[j]);
+                    let ux = (ur[j] + dr[j] - pu) * mr;
+                    let vx = (vr[j] + er[j] - pv) * mr;
+                    let uy = (ud[j] + dd[j] - pu) * md;
+                    let vy = (vd[j] + ed[j] - pv) * md;
+                    out[j] = alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
+                }
+            });
         }
-        for y in 0..h {
-            for x in 0..w {
-                let k = y * w + x;
-                let (uk, vk) = (u.data[k] + du[k], v.data[k] + dv[k]);
-                let (mut ux, mut vx, mut uy, mut vy) = (0.0, 0.0, 0.0, 0.0);
-                if x + 1 < w {
-                    ux = u.data[k + 1] + du[k + 1] - uk;
-                    vx = v.data[k + 1] + dv[k + 1] - vk;
+        // Sweep constants at the current increment.
+        for c in 0..2 {
+            let oc = 1 - c;
+            let (us, vs, du, dv, dt, ws, lay) = (&us, &vs, &du, &dv, &dt, &ws, &lay);
+            lay.for_rows(&mut cf[c], C_N, |y, out| {
+                let o = (y + c) & 1;
+                let r = (y + 1) * rs;
+                let dtr = (y + 1) * D_N * rs;
+                let fld = |f: usize| &dt[c][dtr + f * rs + 1..dtr + f * rs + 1 + hw];
+                let (ix, iy, iz) = (fld(D_IX), fld(D_IY), fld(D_IZ));
+                let (ixx, ixy, iyy) = (fld(D_IXX), fld(D_IXY), fld(D_IYY));
+                let (ixz, iyz) = (fld(D_IXZ), fld(D_IYZ));
+                let (nb, ngx, ngy) = (fld(D_NB), fld(D_NGX), fld(D_NGY));
+                let (dc, ec) = (&du[c][r + 1..r + 1 + hw], &dv[c][r + 1..r + 1 + hw]);
+                let (uc, vc) = (&us[c][r + 1..r + 1 + hw], &vs[c][r + 1..r + 1 + hw]);
+                let (ul, vl) = (nbr(&us[oc], r + o, hw), nbr(&vs[oc], r + o, hw));
+                let (ur, vr) = (nbr(&us[oc], r + 1 + o, hw), nbr(&vs[oc], r + 1 + o, hw));
+                let (uu, vu) = (nbr(&us[oc], r - rs + 1, hw), nbr(&vs[oc], r - rs + 1, hw));
+                let (ud, vd) = (nbr(&us[oc], r + rs + 1, hw), nbr(&vs[oc], r + rs + 1, hw));
+                let wsl = nbr(&ws[oc], r + o, hw);
+                let wsc = nbr(&ws[c], r + 1, hw);
+                let wsu = nbr(&ws[oc], r - rs + 1, hw);
+                let (o_a12, rest) = out.split_at_mut(rs);
+                let (o_r1, rest) = rest.split_at_mut(rs);
+                let (o_r2, rest) = rest.split_at_mut(rs);
+                let (o_i1, o_i2) = rest.split_at_mut(rs);
+                for j in 0..hw {
+                    let (ml, mr, mu, md) = lay.masks(y, o, j);
+                    let (dk, ek) = (dc[j], ec[j]);
+                    let rb = iz[j] + ix[j] * dk + iy[j] * ek;
+                    let wb = delta * nb[j] * psi_d(nb[j] * rb * rb);
+                    let rx = ixz[j] + ixx[j] * dk + ixy[j] * ek;
+                    let ry = iyz[j] + ixy[j] * dk + iyy[j] * ek;
+                    let pg = gamma * psi_d(ngx[j] * rx * rx + ngy[j] * ry * ry);
+                    let (wx, wy) = (ngx[j] * pg, ngy[j] * pg);
+                    let a11 = wb * ix[j] * ix[j] + wx * ixx[j] * ixx[j] + wy * ixy[j] * ixy[j];
+                    let a12 = wb * ix[j] * iy[j] + wx * ixx[j] * ixy[j] + wy * ixy[j] * iyy[j];
+                    let a22 = wb * iy[j] * iy[j] + wx * ixy[j] * ixy[j] + wy * iyy[j] * iyy[j];
+                    let b1 = -(wb * ix[j] * iz[j] + wx * ixx[j] * ixz[j] + wy * ixy[j] * iyz[j]);
+                    let b2 = -(wb * iy[j] * iz[j] + wx * ixy[j] * ixz[j] + wy * iyy[j] * iyz[j]);
+                    let wl = wsl[j] * ml;
+                    let wr = wsc[j] * mr;
+                    let wu = wsu[j] * mu;
+                    let wd = wsc[j] * md;
+                    let r1 = b1
+                        + wl * (ul[j] - uc[j])
+                        + wr * (ur[j] - uc[j])
+                        + wu * (uu[j] - uc[j])
+                        + wd * (ud[j] - uc[j]);
+                    let r2 = b2
+                        + wl * (vl[j] - vc[j])
+                        + wr * (vr[j] - vc[j])
+                        + wu * (vu[j] - vc[j])
+                        + wd * (vd[j] - vc[j]);
+                    let sw = wl + wr + wu + wd;
+                    o_a12[1 + j] = a12;
+                    o_r1[1 + j] = r1;
+                    o_r2[1 + j] = r2;
+                    o_i1[1 + j] = om / (a11 + sw).max(1e-12);
+                    o_i2[1 + j] = om / (a22 + sw).max(1e-12);
                 }
-                if y + 1 < h {
-                    uy = u.data[k + w] + du[k + w] - uk;
-                    vy = v.data[k + w] + dv[k + w] - vk;
-                }
-                let s = prm.alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
-                wr[k] = if x + 1 < w { s } else { 0.0 };
-                wd[k] = if y + 1 < h { s } else { 0.0 };
-            }
+            });
         }
         for _ in 0..prm.inner {
-            for y in 0..h {
-                for x in 0..w {
-                    let k = y * w + x;
-                    let mut sw = 0.0f32;
-                    let mut su = 0.0f32;
-                    let mut sv = 0.0f32;
-                    if x > 0 {
-                        let q = wr[k - 1];
-                        sw += q;
-                        su += q * (u.data[k - 1] + du[k - 1]);
-                        sv += q * (v.data[k - 1] + dv[k - 1]);
-                    }
-                    if x + 1 < w {
-                        let q = wr[k];
-                        sw += q;
-                        su += q * (u.data[k + 1] + du[k + 1]);
-                        sv += q * (v.data[k + 1] + dv[k + 1]);
-                    }
-                    if y > 0 {
-                        let q = wd[k - w];
-                        sw += q;
-                        su += q * (u.data[k - w] + du[k - w]);
-                        sv += q * (v.data[k - w] + dv[k - w]);
-                    }
-                    if y + 1 < h {
-                        let q = wd[k];
-                        sw += q;
-                        su += q * (u.data[k + w] + du[k + w]);
-                        sv += q * (v.data[k + w] + dv[k + w]);
-                    }
-                    let d1 = a11[k] + sw;
-                    if d1 > 1e-12 {
-                        let nu = (b1[k] - a12[k] * dv[k] + su - sw * u.data[k]) / d1;
-                        du[k] += om * (nu - du[k]);
-                    }
-                    let d2 = a22[k] + sw;
-                    if d2 > 1e-12 {
-                        let nv = (b2[k] - a12[k] * du[k] + sv - sw * v.data[k]) / d2;
-                        dv[k] += om * (nv - dv[k]);
-                    }
-                }
+            for c in 0..2 {
+                let oc = 1 - c;
+                let (mu, ou) = split_pair(&mut du, c);
+                let (mv, ov) = split_pair(&mut dv, c);
+                let (f, ws, lay) = (&cf[c], &ws, &lay);
+                let (mu_i, mv_i) = (&mut mu[rs..rs * (h + 1)], &mut mv[rs..rs * (h + 1)]);
+                mu_i.par_chunks_mut(rs)
+                    .zip(mv_i.par_chunks_mut(rs))
+                    .enumerate()
+                    .with_min_len(8)
+                    .for_each(|(y, (cu, cv))| {
+                        let o = (y + c) & 1;
+                        let r = (y + 1) * rs;
+                        let fr = (y + 1) * C_N * rs;
+                        let g = |k: usize| &f[fr + k * rs + 1..fr + k * rs + 1 + hw];
+                        let (a12, r1, r2, i1, i2) = (g(C_A12), g(C_R1), g(C_R2), g(C_I1), g(C_I2));
+                        let (lu, lv) = (nbr(ou, r + o, hw), nbr(ov, r + o, hw));
+                        let (ru, rv) = (nbr(ou, r + 1 + o, hw), nbr(ov, r + 1 + o, hw));
+                        let (au, av) = (nbr(ou, r - rs + 1, hw), nbr(ov, r - rs + 1, hw));
+                        let (bu, bv) = (nbr(ou, r + rs + 1, hw), nbr(ov, r + rs + 1, hw));
+                        let wsl = nbr(&ws[oc], r + o, hw);
+                        let wsc = nbr(&ws[c], r + 1, hw);
+                        let wsu = nbr(&ws[oc], r - rs + 1, hw);
+                        let cu = &mut cu[1..1 + hw];
+                        let cv = &mut cv[1..1 + hw];
+                        for j in 0..hw {
+                            let (ml, mr, mu, md) = lay.masks(y, o, j);
+                            let (wl, wr, wu, wd) =
+                                (wsl[j] * ml, wsc[j] * mr, wsu[j] * mu, wsc[j] * md);
+                            let su = wl * lu[j] + wr * ru[j] + wu * au[j] + wd * bu[j];
+                            let sv = wl * lv[j] + wr * rv[j] + wu * av[j] + wd * bv[j];
+                            let nu = keep * cu[j] + i1[j] * (r1[j] - a12[j] * cv[j] + su);
+                            let nv = keep * cv[j] + i2[j] * (r2[j] - a12[j] * nu + sv);
+                            cu[j] = nu;
+                            cv[j] = nv;
+                        }
+                    });
             }
         }
     }
-    for k in 0..n {
-        u.data[k] += du[k];
-        v.data[k] += dv[k];
+    lay.add_to(&du, &mut u.data);
+    lay.add_to(&dv, &mut v.data);
+}
+
+/// (`&mut v[c]`, `&v[1 - c]`).
+fn split_pair(v: &mut Split, c: usize) -> (&mut [f32], &[f32]) {
+    let (a, b) = v.split_at_mut(1);
+    if c == 0 {
+        (&mut a[0], &b[0])
+    } else {
+        (&mut b[0], &a[0])
     }
 }
 
 /// Plain f64 reference of [`refine`]: same discretization, written pixel by pixel with 2-D
 /// indexing and explicit neighbour checks.
+#[cfg(test)]
 pub(crate) fn reference_refine(
     i0: &Plane,
     i1: &Plane,
@@ -345,35 +499,41 @@ pub(crate) fn reference_refine(
             }
         }
         for _ in 0..prm.inner {
-            for y in 0..h {
-                for x in 0..w {
-                    let k = y * w + x;
-                    // (neighbour index, weight of the shared edge)
-                    let mut nbrs = Vec::with_capacity(4);
-                    if x > 0 {
-                        nbrs.push((k - 1, ws[k - 1]));
-                    }
-                    if x + 1 < w {
-                        nbrs.push((k + 1, ws[k]));
-                    }
-                    if y > 0 {
-                        nbrs.push((k - w, ws[k - w]));
-                    }
-                    if y + 1 < h {
-                        nbrs.push((k + w, ws[k]));
-                    }
-                    let sw: f64 = nbrs.iter().map(|n| n.1).sum();
-                    let su: f64 = nbrs.iter().map(|&(q, c)| c * (uu[q] + du[q])).sum();
-                    let sv: f64 = nbrs.iter().map(|&(q, c)| c * (vv[q] + dv[q])).sum();
-                    let [a11, a12, a22, b1, b2] = coef[k];
-                    let om = prm.omega as f64;
-                    if a11 + sw > 1e-12 {
-                        let nu = (b1 - a12 * dv[k] + su - sw * uu[k]) / (a11 + sw);
-                        du[k] += om * (nu - du[k]);
-                    }
-                    if a22 + sw > 1e-12 {
-                        let nv = (b2 - a12 * du[k] + sv - sw * vv[k]) / (a22 + sw);
-                        dv[k] += om * (nv - dv[k]);
+            // Red-black order: all pixels with even x + y, then the others.
+            for colour in 0..2 {
+                for y in 0..h {
+                    for x in 0..w {
+                        if (x + y) % 2 != colour {
+                            continue;
+                        }
+                        let k = y * w + x;
+                        // (neighbour index, weight of the shared edge)
+                        let mut nbrs = Vec::with_capacity(4);
+                        if x > 0 {
+                            nbrs.push((k - 1, ws[k - 1]));
+                        }
+                        if x + 1 < w {
+                            nbrs.push((k + 1, ws[k]));
+                        }
+                        if y > 0 {
+                            nbrs.push((k - w, ws[k - w]));
+                        }
+                        if y + 1 < h {
+                            nbrs.push((k + w, ws[k]));
+                        }
+                        let sw: f64 = nbrs.iter().map(|n| n.1).sum();
+                        let su: f64 = nbrs.iter().map(|&(q, c)| c * (uu[q] + du[q])).sum();
+                        let sv: f64 = nbrs.iter().map(|&(q, c)| c * (vv[q] + dv[q])).sum();
+                        let [a11, a12, a22, b1, b2] = coef[k];
+                        let om = prm.omega as f64;
+                        if a11 + sw > 1e-12 {
+                            let nu = (b1 - a12 * dv[k] + su - sw * uu[k]) / (a11 + sw);
+                            du[k] += om * (nu - du[k]);
+                        }
+                        if a22 + sw > 1e-12 {
+                            let nv = (b2 - a12 * du[k] + sv - sw * vv[k]) / (a22 + sw);
+                            dv[k] += om * (nv - dv[k]);
+                        }
                     }
                 }
             }
