@@ -95,7 +95,7 @@ fn mapping(gen: &[f32], refh: &[f32]) -> Vec<f32> {
 fn apply_lut(lut: &[f32], v: f32) -> f32 {
     let bins = lut.len();
     let x = (v.clamp(0.0, 1.0) * bins as f32 - 0.5).clamp(0.0, (bins - 1) as f32);
-    let k = (x.floor() as usize).min(bins.saturating_sub(2));
+    let k = (x as usize).min(bins.saturating_sub(2));
     let f = x - k as f32;
     if bins == 1 {
         return lut[0];
@@ -181,17 +181,18 @@ pub fn histogram_match(
     };
     let s = opts.hist_strength;
     let mut out = vec![0f32; w * h * 3];
+    let cols: Vec<(usize, usize, f32)> = (0..w).map(|x| locate(&cx, x as f32)).collect();
     out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
         let (ya, yb, fy) = locate(&cy, y as f32);
-        for x in 0..w {
-            let (xa, xb, fx) = locate(&cx, x as f32);
+        for (x, &(xa, xb, fx)) in cols.iter().enumerate() {
             let p = g[y * w + x];
             let mut q = [0f32; 3];
             for (c, qc) in q.iter_mut().enumerate() {
-                let m = |tx: usize, ty: usize| p[c] + apply_lut(&luts[ty * nx + tx][c], p[c]);
+                // M(v) = v + d(v): blend the four tiles' displacements.
+                let m = |tx: usize, ty: usize| apply_lut(&luts[ty * nx + tx][c], p[c]);
                 let top = m(xa, ya) * (1.0 - fx) + m(xb, ya) * fx;
                 let bot = m(xa, yb) * (1.0 - fx) + m(xb, yb) * fx;
-                *qc = s * (top * (1.0 - fy) + bot * fy) + (1.0 - s) * p[c];
+                *qc = p[c] + s * (top * (1.0 - fy) + bot * fy);
             }
             let rgb = from_ycbcr(q);
             for c in 0..3 {

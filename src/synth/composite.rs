@@ -66,10 +66,10 @@ pub(crate) fn composite(
                     .max((p0[2] - p1[2]).abs());
             }
         });
-    // Pass 2: weights and output.
+    // Pass 2: the weight of W0 per pixel.
     let pmax = opts.select_power.max(1.0);
-    let mut out = vec![0f32; n * 3];
-    out.par_chunks_mut(w * 3).enumerate().for_each(|(y, ro)| {
+    let mut wt = vec![0f32; n];
+    wt.par_chunks_mut(w).enumerate().for_each(|(y, rw)| {
         let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
         for x in 0..w {
             let i = y * w + x;
@@ -79,7 +79,7 @@ pub(crate) fn composite(
             let c1 = if inside1 { tf.c1[i] } else { 0.0 };
             let mut a0 = (1.0 - t) * (c0 + 1e-4);
             let mut a1 = t * (c1 + 1e-4);
-            let wt0 = if select {
+            rw[x] = if select {
                 let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
                 let mut d = 0f32;
                 for yy in [ym, y, yp] {
@@ -99,6 +99,26 @@ pub(crate) fn composite(
                 1.0 / (1.0 + (-z).exp())
             } else {
                 a0 / (a0 + a1)
+            };
+        }
+    });
+    // Pass 3: output, the weight optionally box-smoothed (radius `select_smooth`) so that a
+    // selection switches between candidates over a few pixels instead of one.
+    let r = if select { opts.select_smooth } else { 0 };
+    let mut out = vec![0f32; n * 3];
+    out.par_chunks_mut(w * 3).enumerate().for_each(|(y, ro)| {
+        let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1));
+        for x in 0..w {
+            let i = y * w + x;
+            let wt0 = if r == 0 {
+                wt[i]
+            } else {
+                let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1));
+                let mut s = 0f32;
+                for yy in y0..=y1 {
+                    s += wt[yy * w + x0..=yy * w + x1].iter().sum::<f32>();
+                }
+                s / ((y1 - y0 + 1) * (x1 - x0 + 1)) as f32
             };
             let q0 = &w0[i * 3..i * 3 + 3];
             let q1 = &w1[i * 3..i * 3 + 3];

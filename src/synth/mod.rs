@@ -99,8 +99,8 @@ pub struct SynthOptions {
     pub bicubic_a: f32,
     /// fb error (px) above which a pixel counts as occluded (paper: 2 px).
     pub occ_threshold_px: f32,
-    /// Depth tolerance of the splat z-buffer, px of fb error.
-    pub splat_tolerance_px: f32,
+    /// Gain of the splat's soft z-buffer: a splat weighs exp(-gain * fb error in px).
+    pub splat_depth_gain: f32,
     /// Confidence left to a candidate whose source pixel is fb-inconsistent (occluded in the
     /// other keyframe: still a valid view of the scene at t, its flow is just less sure), in
     /// [0, 1].
@@ -113,6 +113,13 @@ pub struct SynthOptions {
     pub agree_hi: f32,
     /// Exponent p of the hard selection a_i^p / sum a_j^p, >= 1.
     pub select_power: f32,
+    /// Box radius (px) over which the selection weight is smoothed (0 = none).
+    pub select_smooth: usize,
+    /// Flow failure: below this fraction of flow-supported pixels the pair degrades fully to
+    /// the plain keyframe blend (1 - t) I0 + t I1 ...
+    pub fail_supported_lo: f32,
+    /// ... and above this one not at all (smooth in between).
+    pub fail_supported_hi: f32,
     /// Motion heatmap threshold tau (px per pair, eq. 21).
     pub motion_tau: f32,
     /// Motion heatmap steepness k (eq. 21).
@@ -144,12 +151,15 @@ impl SynthOptions {
             kernel: Kernel::Bicubic,
             bicubic_a: -0.5,
             occ_threshold_px: 2.0,
-            splat_tolerance_px: 1.0,
+            splat_depth_gain: 3.0,
             occluded_weight: 0.1,
             edge_weight: 0.5,
             agree_lo: 0.04,
             agree_hi: 0.15,
             select_power: 4.0,
+            select_smooth: 1,
+            fail_supported_lo: 0.1,
+            fail_supported_hi: 0.3,
             motion_tau: 5.0,
             motion_k: 2.0,
             target_gain: 1.0,
@@ -193,8 +203,8 @@ impl SynthOptions {
             "occ_threshold_px (expected > 0)",
         )?;
         chk(
-            self.splat_tolerance_px >= 0.0 && self.splat_tolerance_px.is_finite(),
-            "splat_tolerance_px (expected >= 0)",
+            (0.0..=5.0).contains(&self.splat_depth_gain),
+            "splat_depth_gain (expected 0 ..= 5)",
         )?;
         chk(
             (0.0..=1.0).contains(&self.occluded_weight),
@@ -211,6 +221,13 @@ impl SynthOptions {
         chk(
             self.select_power >= 1.0 && self.select_power <= 64.0,
             "select_power (expected 1 ..= 64)",
+        )?;
+        chk(self.select_smooth <= 8, "select_smooth (expected 0 ..= 8)")?;
+        chk(
+            (0.0..=1.0).contains(&self.fail_supported_lo)
+                && self.fail_supported_hi >= self.fail_supported_lo
+                && self.fail_supported_hi <= 1.0,
+            "fail_supported_lo <= fail_supported_hi in 0 ..= 1",
         )?;
         chk(
             self.motion_tau >= 0.0 && self.motion_k > 0.0 && self.motion_tau.is_finite(),
@@ -482,11 +499,14 @@ fn cut_stats(
             .collect()
     };
     let (l0, l1) = (lum(i0), lum(i1));
-    let supported: usize = (0..h)
+    // Every other row and column suffices for a fraction.
+    let (rows, cols) = (h.div_ceil(2), w.div_ceil(2));
+    let supported: usize = (0..rows)
         .into_par_iter()
-        .map(|y| {
+        .map(|yr| {
+            let y = yr * 2;
             let mut s = 0;
-            for x in 0..w {
+            for x in (0..w).step_by(2) {
                 let i = y * w + x;
                 let (sx, sy) = (x as f32 + u[i], y as f32 + v[i]);
                 if e0[i] < opts.occ_threshold_px
@@ -498,7 +518,7 @@ fn cut_stats(
             s
         })
         .sum();
-    let supported = supported as f32 / (w * h) as f32;
+    let supported = supported as f32 / (rows * cols) as f32;
     SceneCut {
         supported,
         hist_distance: hist_distance(i0, i1),
@@ -548,6 +568,14 @@ fn rigidity_weights(
         .collect()
 }
 
+/// Nearest-pixel sample of a scalar field, coordinates clamped to the image.
+#[inline]
+fn nearest(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+    let xi = (x + 0.5).clamp(0.0, (w - 1) as f32) as usize;
+    let yi = (y + 0.5).clamp(0.0, (h - 1) as f32) as usize;
+    a[yi * w + xi]
+}
+
 /// Synthesizes I_t from a pair's context; `t` in [0, 1].
 pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF32> {
     opts.validate()?;
@@ -565,7 +593,7 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let (w, h) = (ctx.w, ctx.h);
     let n = w * h;
     let thr = opts.occ_threshold_px;
-    let tol = opts.splat_tolerance_px;
+    let tol = opts.splat_depth_gain;
     let (s0, s1) = rayon::join(
         || {
             splat::splat(
@@ -647,8 +675,8 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
             for x in 0..w {
                 let i = y * w + x;
                 let (px, py) = (x as f32, y as f32);
-                let e0 = standin::sample_clamped(ge0, w, h, px + ft0[i][0], py + ft0[i][1]);
-                let e1 = standin::sample_clamped(ge1, w, h, px + ft1[i][0], py + ft1[i][1]);
+                let e0 = nearest(ge0, w, h, px + ft0[i][0], py + ft0[i][1]);
+                let e1 = nearest(ge1, w, h, px + ft1[i][0], py + ft1[i][1]);
                 let (g0, g1) = (ow + (1.0 - ow) * s0.conf[i], ow + (1.0 - ow) * s1.conf[i]);
                 r0[x] = s0.cov[i].min(1.0) * g0 * (1.0 - ew + ew * e0);
                 r1[x] = s1.cov[i].min(1.0) * g1 * (1.0 - ew + ew * e1);
@@ -691,6 +719,26 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         target_bias: bias.as_deref(),
     };
     let mut out = composite::composite(&ctx.i0, &ctx.i1, w, h, t, &tf, opts, !opts.ablate.select);
+    // Flow failure (too little of I0 supported by a consistent flow): degrade towards the plain
+    // blend instead of compositing from wrong correspondences.
+    let fail = {
+        let (lo, hi) = (opts.fail_supported_lo, opts.fail_supported_hi);
+        let s = if hi > lo {
+            ((ctx.cut_stats.supported - lo) / (hi - lo)).clamp(0.0, 1.0)
+        } else {
+            (ctx.cut_stats.supported >= hi) as u8 as f32
+        };
+        1.0 - s * s * (3.0 - 2.0 * s)
+    };
+    if fail > 0.0 {
+        out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
+            let o = y * w * 3;
+            for (k, v) in row.iter_mut().enumerate() {
+                let b = (1.0 - t) * ctx.i0[o + k] + t * ctx.i1[o + k];
+                *v = (1.0 - fail) * *v + fail * b;
+            }
+        });
+    }
     if !opts.ablate.rigidity && !ctx.rigid.is_empty() {
         out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
             for x in 0..w {

@@ -1,27 +1,26 @@
 //! Flow to time t by forward splatting with occlusion ordering (issue item 1).
 //!
 //! Every pixel p of keyframe a moves to p + s V_ab(p) at time t (s = t for I0, 1 - t for I1).
-//! Its flow is splatted onto the four pixels around that point with bilinear weights; where
-//! several source pixels land on one target pixel, only those whose forward-backward error is
-//! within a tolerance of the smallest one there count (a z-buffer whose depth is the fb error: a
-//! point visible in both keyframes lies in front of one about to be covered). The result per
-//! target pixel x is the mean source flow, the splat coverage (0 = visible from a at t nowhere
-//! near x) and the mean consistency of the winners.
+//! Its flow is splatted onto the four pixels around that point with bilinear weights, each
+//! splat further weighted by z = exp(-depth_gain * e(p)), e the forward-backward error: where
+//! several source pixels land on one target pixel the consistent ones (visible in both
+//! keyframes, so in front of one about to be covered) dominate by orders of magnitude, a soft
+//! z-buffer in a single pass. The result per target pixel x is the z-weighted mean source flow,
+//! the plain splat coverage (0 = visible from a at t nowhere near x) and the z-weighted mean
+//! consistency of what landed there.
 
 /// Accumulated splat of one keyframe's flow to time t.
 pub(crate) struct Splat {
     /// Mean flow V_ab of the source pixels landing on each target pixel (u, v interleaved).
     pub flow: Vec<[f32; 2]>,
-    /// Sum of bilinear weights of the winning source pixels.
+    /// Sum of bilinear weights of the source pixels landing there.
     pub cov: Vec<f32>,
-    /// Weighted mean of the winners' fb-consistency confidence (in [0, 1]).
+    /// Weighted mean of their fb-consistency confidence (in [0, 1]).
     pub conf: Vec<f32>,
 }
 
-/// Depth quantization of the fb error (keys per pixel of error).
-const KEY_SCALE: f32 = 32.0;
-/// Largest fb error that still orders splats; above it all are equally unreliable.
-const KEY_MAX_PX: f32 = 16.0;
+/// Largest fb error (px) that still orders splats; above it all are equally unreliable.
+const DEPTH_MAX_PX: f32 = 16.0;
 
 /// Soft occlusion confidence from the fb error: 1 well below `thr_px`, 0 well above
 /// (paper II.C: occluded where the error exceeds 2 px).
@@ -33,7 +32,8 @@ pub(crate) fn occ_conf(err_px: f32, thr_px: f32) -> f32 {
 }
 
 /// Forward-splats `flow` (u, v slices of keyframe a, size w x h) scaled by `s`.
-/// `err` is the fb error of a; `tol_px` the depth tolerance; `thr_px` the occlusion threshold.
+/// `err` is the fb error of a; `depth_gain` the z-weight gain per px of error; `thr_px` the
+/// occlusion threshold.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn splat(
     u: &[f32],
@@ -42,71 +42,53 @@ pub(crate) fn splat(
     w: usize,
     h: usize,
     s: f32,
-    tol_px: f32,
+    depth_gain: f32,
     thr_px: f32,
 ) -> Splat {
     let n = w * h;
-    let mut zbuf = vec![u32::MAX; n];
-    let key = |e: f32| (e.clamp(0.0, KEY_MAX_PX) * KEY_SCALE) as u32;
-    let tol = (tol_px * KEY_SCALE) as u32;
-    // Visits the (up to) four target pixels of source pixel i with their bilinear weights.
-    let cells = |i: usize| -> ([usize; 4], [f32; 4]) {
+    // Accumulators per target pixel: z-weighted u, v, conf, the z weight, plain coverage.
+    let mut acc = vec![[0f32; 5]; n];
+    let (wi, hi) = (w as isize, h as isize);
+    for i in 0..n {
         let (x, y) = ((i % w) as f32, (i / w) as f32);
         let tx = x + s * u[i];
         let ty = y + s * v[i];
-        let mut idx = [usize::MAX; 4];
-        let mut wt = [0f32; 4];
         if !(tx > -1.0 && ty > -1.0 && tx < w as f32 && ty < h as f32) {
-            return (idx, wt);
+            continue;
         }
-        let x0 = tx.floor();
-        let y0 = ty.floor();
-        let (fx, fy) = (tx - x0, ty - y0);
-        let (x0, y0) = (x0 as isize, y0 as isize);
-        let cand = [
+        // floor by truncation (tx, ty > -1 here; avoids a libm call on baseline x86-64)
+        let x0 = (tx + 1.0) as isize - 1;
+        let y0 = (ty + 1.0) as isize - 1;
+        let (fx, fy) = (tx - x0 as f32, ty - y0 as f32);
+        let e = err[i].min(DEPTH_MAX_PX);
+        let z = (-depth_gain * e).exp();
+        let g = occ_conf(e, thr_px);
+        let (zu, zv, zg) = (z * u[i], z * v[i], z * g);
+        for (cx, cy, cw) in [
             (x0, y0, (1.0 - fx) * (1.0 - fy)),
             (x0 + 1, y0, fx * (1.0 - fy)),
             (x0, y0 + 1, (1.0 - fx) * fy),
             (x0 + 1, y0 + 1, fx * fy),
-        ];
-        for (k, &(cx, cy, cw)) in cand.iter().enumerate() {
-            if cx >= 0 && cy >= 0 && (cx as usize) < w && (cy as usize) < h && cw > 0.0 {
-                idx[k] = cy as usize * w + cx as usize;
-                wt[k] = cw;
-            }
-        }
-        (idx, wt)
-    };
-    for i in 0..n {
-        let k = key(err[i]);
-        let (idx, _) = cells(i);
-        for &c in idx.iter().filter(|&&c| c != usize::MAX) {
-            if k < zbuf[c] {
-                zbuf[c] = k;
+        ] {
+            if cx >= 0 && cy >= 0 && cx < wi && cy < hi {
+                let a = &mut acc[cy as usize * w + cx as usize];
+                a[0] += cw * zu;
+                a[1] += cw * zv;
+                a[2] += cw * zg;
+                a[3] += cw * z;
+                a[4] += cw;
             }
         }
     }
     let mut flow = vec![[0f32; 2]; n];
     let mut cov = vec![0f32; n];
     let mut conf = vec![0f32; n];
-    for i in 0..n {
-        let k = key(err[i]);
-        let g = occ_conf(err[i], thr_px);
-        let (idx, wt) = cells(i);
-        for (&c, &cw) in idx.iter().zip(wt.iter()) {
-            if c != usize::MAX && k <= zbuf[c].saturating_add(tol) {
-                flow[c][0] += cw * u[i];
-                flow[c][1] += cw * v[i];
-                cov[c] += cw;
-                conf[c] += cw * g;
-            }
-        }
-    }
-    for ((f, &c), g) in flow.iter_mut().zip(cov.iter()).zip(conf.iter_mut()) {
-        if c > 0.0 {
-            f[0] /= c;
-            f[1] /= c;
-            *g /= c;
+    for (k, a) in acc.iter().enumerate() {
+        if a[3] > 0.0 {
+            let r = 1.0 / a[3];
+            flow[k] = [a[0] * r, a[1] * r];
+            conf[k] = a[2] * r;
+            cov[k] = a[4];
         }
     }
     Splat { flow, cov, conf }

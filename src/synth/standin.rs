@@ -18,8 +18,9 @@ use rayon::prelude::*;
 pub(crate) fn sample_clamped(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
     let x = x.clamp(0.0, (w - 1) as f32);
     let y = y.clamp(0.0, (h - 1) as f32);
-    let x0 = x.floor() as usize;
-    let y0 = y.floor() as usize;
+    // x, y >= 0 after the clamp: truncation is the floor.
+    let x0 = x as usize;
+    let y0 = y as usize;
     let x1 = (x0 + 1).min(w - 1);
     let y1 = (y0 + 1).min(h - 1);
     let fx = x - x0 as f32;

@@ -26,8 +26,9 @@ pub(crate) fn sample_rgb(
 ) -> [f32; 3] {
     let xc = x.clamp(0.0, (w - 1) as f32);
     let yc = y.clamp(0.0, (h - 1) as f32);
-    let x0 = xc.floor();
-    let y0 = yc.floor();
+    // xc, yc >= 0: truncation is the floor (no libm call on baseline x86-64).
+    let x0 = (xc as usize) as f32;
+    let y0 = (yc as usize) as f32;
     let (fx, fy) = (xc - x0, yc - y0);
     let (x0, y0) = (x0 as isize, y0 as isize);
     let (wm, hm) = (w as isize - 1, h as isize - 1);

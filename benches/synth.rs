@@ -1,0 +1,91 @@
+//! Synthesis + post at 640x360, split per step: pair context (t-independent: stand-in masks,
+//! cut measures, rigidity, stroke-target points), one synthesize() call, anti-aliasing, histogram
+//! matching, and the whole synthesis + post for one in-between.
+//!
+//! Input: the dev triplet anim_bbb_f0011 with its DIS stand-in flows from tools/dev_flows.py
+//! (/tmp/devflows/dis) when both are present, else a synthetic textured pan with an exact flow.
+//! `cargo bench --bench synth`
+
+use brushflow::flow::FlowField;
+use brushflow::frame::{rgb8_to_f32, RgbF32};
+use brushflow::post::{antialias, histogram_match, postprocess, PostOptions};
+use brushflow::synth::{standin, synthesize, PairContext, SynthOptions};
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::time::Duration;
+
+fn inputs() -> (RgbF32, RgbF32, FlowField, FlowField, &'static str) {
+    let dev = PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/dev/triplets/anim_bbb_f0011"
+    ));
+    let fl = PathBuf::from("/tmp/devflows/dis/anim_bbb_f0011");
+    if dev.is_dir() && fl.is_dir() {
+        let ld = |p: PathBuf| rgb8_to_f32(&image::open(p).unwrap().to_rgb8());
+        return (
+            ld(dev.join("frame1.png")),
+            ld(dev.join("frame3.png")),
+            FlowField::read_flo(&fl.join("flow13.flo")).unwrap(),
+            FlowField::read_flo(&fl.join("flow31.flo")).unwrap(),
+            "dev anim_bbb_f0011 + DIS flows",
+        );
+    }
+    let (w, h) = (640, 360);
+    let tex = |dx: f32| {
+        RgbF32::from_shape_fn((h, w, 3), |(y, x, c)| {
+            let xf = x as f32 - dx;
+            0.5 + 0.4 * ((xf * 0.13 + c as f32).sin() * (y as f32 * 0.09).cos())
+        })
+    };
+    let mut v01 = FlowField::zeros(w, h);
+    v01.u.fill(3.5);
+    let mut v10 = FlowField::zeros(w, h);
+    v10.u.fill(-3.5);
+    (tex(0.0), tex(3.5), v01, v10, "synthetic pan")
+}
+
+fn bench(c: &mut Criterion) {
+    let (i0, i1, v01, v10, what) = inputs();
+    eprintln!("synth bench input: {what}, {}x{}", i0.dim().1, i0.dim().0);
+    let opts = SynthOptions::default();
+    let popt = PostOptions::default();
+    let mut g = c.benchmark_group("synth_640x360");
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_millis(500));
+    g.bench_function("standin_masks", |b| {
+        b.iter(|| black_box(standin::pair_masks(&v01, &v10)))
+    });
+    let masks = standin::pair_masks(&v01, &v10);
+    g.bench_function("context", |b| {
+        b.iter(|| {
+            black_box(
+                PairContext::with_masks(&i0, &i1, &v01, &v10, masks.clone(), None, &opts).unwrap(),
+            )
+        })
+    });
+    let ctx = PairContext::with_masks(&i0, &i1, &v01, &v10, masks.clone(), None, &opts).unwrap();
+    g.bench_function("synthesize", |b| {
+        b.iter(|| black_box(synthesize(&ctx, 0.5, &opts).unwrap()))
+    });
+    let out = synthesize(&ctx, 0.5, &opts).unwrap();
+    g.bench_function("post_antialias", |b| {
+        b.iter(|| black_box(antialias(&out, &popt).unwrap()))
+    });
+    g.bench_function("post_histmatch", |b| {
+        b.iter(|| black_box(histogram_match(&out, &i0, &i1, 0.5, &popt).unwrap()))
+    });
+    g.bench_function("context_synth_post", |b| {
+        b.iter(|| {
+            let ctx =
+                PairContext::with_masks(&i0, &i1, &v01, &v10, masks.clone(), None, &opts).unwrap();
+            let s = synthesize(&ctx, 0.5, &opts).unwrap();
+            black_box(postprocess(&s, &i0, &i1, 0.5, &popt).unwrap())
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
