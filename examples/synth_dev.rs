@@ -118,11 +118,12 @@ fn apply_set(kv: &str, s: &mut SynthOptions, p: &mut PostOptions) {
         "agree_hi" => s.agree_hi = f(),
         "select_power" => s.select_power = f(),
         "edge_weight" => s.edge_weight = f(),
+        "flow_smooth" => s.flow_smooth = v == "1",
         "select_smooth" => s.select_smooth = f() as usize,
         "fail_lo" => s.fail_supported_lo = f(),
         "fail_hi" => s.fail_supported_hi = f(),
         "occluded_weight" => s.occluded_weight = f(),
-        "splat_depth_gain" => s.splat_depth_gain = f(),
+        "splat_depth_px" => s.splat_depth_px = f(),
         "occ_threshold_px" => s.occ_threshold_px = f(),
         "target_gain" => s.target_gain = f(),
         "motion_tau" => s.motion_tau = f(),
@@ -131,6 +132,9 @@ fn apply_set(kv: &str, s: &mut SynthOptions, p: &mut PostOptions) {
         "hist_strength" => p.hist_strength = f(),
         "bins" => p.bins = f() as usize,
         "block" => p.block = f() as usize,
+        "histmatch" => p.histmatch = v == "1",
+        "aa" => p.aa = v == "1",
+        "stroke_targets" => s.stroke_targets = v == "1",
         _ => panic!("unknown --set key {k}"),
     }
 }
@@ -172,8 +176,8 @@ fn main() {
         apply_set(kv, &mut sopt, &mut popt);
     }
     sopt.ablate = ablate;
-    popt.aa = !ablate.aa;
-    popt.histmatch = !ablate.histmatch;
+    popt.aa = popt.aa && !ablate.aa;
+    popt.histmatch = popt.histmatch && !ablate.histmatch;
     let trip = dev.join("triplets");
     let mut names: Vec<String> = std::fs::read_dir(&trip)
         .unwrap()

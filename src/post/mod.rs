@@ -30,7 +30,8 @@ pub struct PostOptions {
     pub aa_threshold: f32,
     /// Largest half-length of the 1-D neighbourhood, px (reached at full contrast).
     pub aa_max_len: usize,
-    /// Run the local histogram matching (eq. 25).
+    /// Run the local histogram matching (eq. 25). Off by default: on the dev triplets it lowers
+    /// PSNR and raises LPIPS (see the synth report); [`PostOptions::with_histmatch`] turns it on.
     pub histmatch: bool,
     /// Block side, px (paper: 64).
     pub block: usize,
@@ -50,7 +51,7 @@ impl Default for PostOptions {
             sigma_c: 0.05,
             aa_threshold: 0.1,
             aa_max_len: 3,
-            histmatch: true,
+            histmatch: false,
             block: 64,
             overlap: 0.25,
             bins: 64,
@@ -60,6 +61,13 @@ impl Default for PostOptions {
 }
 
 impl PostOptions {
+    /// The default with local histogram matching switched on.
+    pub fn with_histmatch() -> Self {
+        PostOptions {
+            histmatch: true,
+            ..PostOptions::default()
+        }
+    }
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
         let bad = |what: &str| Err(Error::invalid(format!("invalid post option: {what}")));

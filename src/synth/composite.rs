@@ -16,8 +16,8 @@ pub(crate) struct TimeFlows<'a> {
     pub ft1: &'a [[f32; 2]],
     pub c0: &'a [f32],
     pub c1: &'a [f32],
-    /// Motion heatmap M_high_motion (eq. 21) at t.
-    pub m_hm: &'a [f32],
+    /// Magnitude of the pair's motion at x (px), for M_high_motion (eq. 21).
+    pub vmag: &'a [f32],
     /// Optional stroke-target bonus in [-1, 1]: > 0 favours W0, < 0 favours W1.
     pub target_bias: Option<&'a [f32]>,
 }
@@ -67,7 +67,7 @@ pub(crate) fn composite(
             }
         });
     // Pass 2: the weight of W0 per pixel.
-    let pmax = opts.select_power.max(1.0);
+    let pmax = opts.select_power.round().clamp(1.0, 16.0) as i32;
     let mut wt = vec![0f32; n];
     wt.par_chunks_mut(w).enumerate().for_each(|(y, rw)| {
         let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
@@ -86,40 +86,56 @@ pub(crate) fn composite(
                     let r = &dis[yy * w..yy * w + w];
                     d = d.max(r[xm]).max(r[x]).max(r[xp]);
                 }
+                let mut s = smoothstep(d, opts.agree_lo, opts.agree_hi);
                 let occ = 1.0 - c0.min(c1);
-                let s = smoothstep(d, opts.agree_lo, opts.agree_hi).max(tf.m_hm[i] * occ);
+                if occ > 1e-3 && s < 1.0 {
+                    // M_high_motion (eq. 21) of the motion at x.
+                    let m = 1.0 / (1.0 + (-opts.motion_k * (tf.vmag[i] - opts.motion_tau)).exp());
+                    s = s.max(m * occ);
+                }
                 if let Some(b) = tf.target_bias {
                     let k = (opts.target_gain * b[i]).exp();
                     a0 *= k;
                     a1 /= k;
                 }
-                let p = 1.0 + (pmax - 1.0) * s;
-                // a0^p / (a0^p + a1^p) computed stably as a logistic of p * ln(a0 / a1).
-                let z = p * (a0.ln() - a1.ln());
-                1.0 / (1.0 + (-z).exp())
+                // Soft: a0 / (a0 + a1); hard: a0^p / (a0^p + a1^p); mixed by s.
+                let r = (a0 / a1).clamp(1e-8, 1e8);
+                let rp = r.powi(pmax);
+                (1.0 - s) * (r / (1.0 + r)) + s * (rp / (1.0 + rp))
             } else {
                 a0 / (a0 + a1)
             };
         }
     });
-    // Pass 3: output, the weight optionally box-smoothed (radius `select_smooth`) so that a
-    // selection switches between candidates over a few pixels instead of one.
+    // Pass 3: output, the weight optionally box-smoothed (radius `select_smooth`, separable) so
+    // that a selection switches between candidates over a few pixels instead of one.
     let r = if select { opts.select_smooth } else { 0 };
+    if r > 0 {
+        let mut tmp = vec![0f32; n];
+        tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let src = &wt[y * w..y * w + w];
+            for (x, o) in row.iter_mut().enumerate() {
+                let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1));
+                *o = src[x0..=x1].iter().sum::<f32>() / (x1 - x0 + 1) as f32;
+            }
+        });
+        wt.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1));
+            let k = 1.0 / (y1 - y0 + 1) as f32;
+            row.fill(0.0);
+            for yy in y0..=y1 {
+                for (o, &v) in row.iter_mut().zip(&tmp[yy * w..yy * w + w]) {
+                    *o += v;
+                }
+            }
+            row.iter_mut().for_each(|o| *o *= k);
+        });
+    }
     let mut out = vec![0f32; n * 3];
     out.par_chunks_mut(w * 3).enumerate().for_each(|(y, ro)| {
-        let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1));
         for x in 0..w {
             let i = y * w + x;
-            let wt0 = if r == 0 {
-                wt[i]
-            } else {
-                let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1));
-                let mut s = 0f32;
-                for yy in y0..=y1 {
-                    s += wt[yy * w + x0..=yy * w + x1].iter().sum::<f32>();
-                }
-                s / ((y1 - y0 + 1) * (x1 - x0 + 1)) as f32
-            };
+            let wt0 = wt[i];
             let q0 = &w0[i * 3..i * 3 + 3];
             let q1 = &w1[i * 3..i * 3 + 3];
             for c in 0..3 {

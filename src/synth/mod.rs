@@ -99,8 +99,9 @@ pub struct SynthOptions {
     pub bicubic_a: f32,
     /// fb error (px) above which a pixel counts as occluded (paper: 2 px).
     pub occ_threshold_px: f32,
-    /// Gain of the splat's soft z-buffer: a splat weighs exp(-gain * fb error in px).
-    pub splat_depth_gain: f32,
+    /// Error scale (px) of the splat's soft z-buffer: a splat weighs 1 / (1 + (e / scale)^4)
+    /// for fb error e.
+    pub splat_depth_px: f32,
     /// Confidence left to a candidate whose source pixel is fb-inconsistent (occluded in the
     /// other keyframe: still a valid view of the scene at t, its flow is just less sure), in
     /// [0, 1].
@@ -111,8 +112,10 @@ pub struct SynthOptions {
     pub agree_lo: f32,
     /// Disagreement at which the selection is fully hard.
     pub agree_hi: f32,
-    /// Exponent p of the hard selection a_i^p / sum a_j^p, >= 1.
+    /// Exponent p of the hard selection a_i^p / sum a_j^p (rounded to an integer, 1 ..= 16).
     pub select_power: f32,
+    /// Smooth the flows at t with a 3x3 coverage-weighted mean (closes splat cracks).
+    pub flow_smooth: bool,
     /// Box radius (px) over which the selection weight is smoothed (0 = none).
     pub select_smooth: usize,
     /// Flow failure: below this fraction of flow-supported pixels the pair degrades fully to
@@ -134,7 +137,10 @@ pub struct SynthOptions {
     pub cut_supported_min: f32,
     /// Scene cut: colour-histogram distance (0..1) above which the pair counts as a cut.
     pub cut_hist_min: f32,
-    /// Switched-off steps.
+    /// Use stroke targets (E_target bias of the selection, eq. 12). Off in the presets: on the
+    /// dev triplets it lowers PSNR and raises LPIPS (see the synth report).
+    pub stroke_targets: bool,
+    /// Switched-off steps (override the fields above).
     pub ablate: Ablate,
 }
 
@@ -151,13 +157,14 @@ impl SynthOptions {
             kernel: Kernel::Bicubic,
             bicubic_a: -0.5,
             occ_threshold_px: 2.0,
-            splat_depth_gain: 3.0,
+            splat_depth_px: 0.5,
             occluded_weight: 0.1,
             edge_weight: 0.5,
             agree_lo: 0.04,
             agree_hi: 0.15,
             select_power: 4.0,
-            select_smooth: 1,
+            select_smooth: 2,
+            flow_smooth: false,
             fail_supported_lo: 0.1,
             fail_supported_hi: 0.3,
             motion_tau: 5.0,
@@ -167,19 +174,21 @@ impl SynthOptions {
             rigid_agree: 4.0 / 255.0,
             cut_supported_min: 0.15,
             cut_hist_min: 0.5,
+            stroke_targets: false,
             ablate: Ablate::default(),
         }
     }
-    /// Cheapest preset: bilinear warp, no stroke targets.
+    /// Cheapest preset: bilinear warp, no selection smoothing.
     pub fn fast() -> Self {
         SynthOptions {
             kernel: Kernel::Bilinear,
-            ablate: Ablate {
-                stroke_targets: true,
-                ..Ablate::default()
-            },
+            select_smooth: 0,
             ..Self::balanced()
         }
+    }
+    /// Whether the stroke-target step runs with these options.
+    pub fn uses_stroke_targets(&self) -> bool {
+        self.stroke_targets && !self.ablate.stroke_targets && !self.ablate.select
     }
     /// Costliest preset.
     pub fn best() -> Self {
@@ -203,8 +212,8 @@ impl SynthOptions {
             "occ_threshold_px (expected > 0)",
         )?;
         chk(
-            (0.0..=5.0).contains(&self.splat_depth_gain),
-            "splat_depth_gain (expected 0 ..= 5)",
+            self.splat_depth_px > 0.0 && self.splat_depth_px.is_finite(),
+            "splat_depth_px (expected > 0)",
         )?;
         chk(
             (0.0..=1.0).contains(&self.occluded_weight),
@@ -219,8 +228,8 @@ impl SynthOptions {
             "agree_lo / agree_hi (expected 0 <= lo < hi)",
         )?;
         chk(
-            self.select_power >= 1.0 && self.select_power <= 64.0,
-            "select_power (expected 1 ..= 64)",
+            self.select_power >= 1.0 && self.select_power <= 16.0,
+            "select_power (expected 1 ..= 16)",
         )?;
         chk(self.select_smooth <= 8, "select_smooth (expected 0 ..= 8)")?;
         chk(
@@ -412,7 +421,7 @@ impl PairContext {
         } else {
             rigidity_weights(&a0, &a1, w, h, &v01, &v10, strokes, opts)
         };
-        let targets = if opts.ablate.stroke_targets || opts.ablate.select {
+        let targets = if !opts.uses_stroke_targets() {
             None
         } else {
             Some(targets::PairTargets::new(&a0, &a1, w, h, strokes))
@@ -593,7 +602,7 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let (w, h) = (ctx.w, ctx.h);
     let n = w * h;
     let thr = opts.occ_threshold_px;
-    let tol = opts.splat_depth_gain;
+    let tol = opts.splat_depth_px;
     let (s0, s1) = rayon::join(
         || {
             splat::splat(
@@ -626,37 +635,43 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let mut ft1 = vec![[0f32; 2]; n];
     let mut wt = vec![0f32; n];
     let mut vmag = vec![0f32; n];
-    for i in 0..n {
-        let (a, b) = (s0.cov[i].min(1.0), 0.01 * s1.cov[i].min(1.0));
-        let (f0, f1) = (s0.flow[i], s1.flow[i]);
-        if a + b > 0.0 {
-            let k = 1.0 / (a + b);
-            ft0[i] = [
-                (a * -t * f0[0] + b * t * f1[0]) * k,
-                (a * -t * f0[1] + b * t * f1[1]) * k,
-            ];
-            let (a1, b1) = (s1.cov[i].min(1.0), 0.01 * s0.cov[i].min(1.0));
-            let k1 = 1.0 / (a1 + b1);
-            ft1[i] = [
-                (a1 * -(1.0 - t) * f1[0] + b1 * (1.0 - t) * f0[0]) * k1,
-                (a1 * -(1.0 - t) * f1[1] + b1 * (1.0 - t) * f0[1]) * k1,
-            ];
-            wt[i] = 1.0;
-            vmag[i] = if s0.cov[i] >= s1.cov[i] {
-                f0[0].hypot(f0[1])
-            } else {
-                f1[0].hypot(f1[1])
-            };
-        } else if s1.cov[i] > 0.0 {
-            let f1 = s1.flow[i];
-            ft0[i] = [t * f1[0], t * f1[1]];
-            ft1[i] = [-(1.0 - t) * f1[0], -(1.0 - t) * f1[1]];
-            wt[i] = 1.0;
-            vmag[i] = f1[0].hypot(f1[1]);
-        }
-    }
+    ft0.par_chunks_mut(w)
+        .zip(ft1.par_chunks_mut(w))
+        .zip(wt.par_chunks_mut(w))
+        .zip(vmag.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (((r0, r1), rw), rm))| {
+            for x in 0..w {
+                let i = y * w + x;
+                let (c0, c1) = (s0.cov[i].min(1.0), s1.cov[i].min(1.0));
+                if c0 + c1 <= 0.0 {
+                    continue;
+                }
+                let (f0, f1) = (s0.flow[i], s1.flow[i]);
+                // Own splat first; the other's counts only where the own one is (nearly) empty.
+                let (a, b) = (c0, 0.01 * c1);
+                let k = 1.0 / (a + b);
+                r0[x] = [
+                    (a * -t * f0[0] + b * t * f1[0]) * k,
+                    (a * -t * f0[1] + b * t * f1[1]) * k,
+                ];
+                let (a1, b1) = (c1, 0.01 * c0);
+                let k1 = 1.0 / (a1 + b1);
+                r1[x] = [
+                    (a1 * -(1.0 - t) * f1[0] + b1 * (1.0 - t) * f0[0]) * k1,
+                    (a1 * -(1.0 - t) * f1[1] + b1 * (1.0 - t) * f0[1]) * k1,
+                ];
+                rw[x] = 1.0;
+                let f = if c0 >= c1 { f0 } else { f1 };
+                rm[x] = (f[0] * f[0] + f[1] * f[1]).sqrt();
+            }
+        });
     splat::push_pull_fill(&mut ft0, &wt, w, h);
     splat::push_pull_fill(&mut ft1, &wt, w, h);
+    if opts.flow_smooth {
+        ft0 = splat::smooth3(&ft0, &s0.cov, w, h);
+        ft1 = splat::smooth3(&ft1, &s1.cov, w, h);
+    }
     // Confidences and motion heatmap (eq. 21) at t.
     let (ge0, ge1) = (
         ctx.masks.m_edge0.as_slice().unwrap(),
@@ -666,12 +681,10 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let ow = opts.occluded_weight;
     let mut c0 = vec![0f32; n];
     let mut c1 = vec![0f32; n];
-    let mut m_hm = vec![0f32; n];
     c0.par_chunks_mut(w)
         .zip(c1.par_chunks_mut(w))
-        .zip(m_hm.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(y, ((r0, r1), rm))| {
+        .for_each(|(y, (r0, r1))| {
             for x in 0..w {
                 let i = y * w + x;
                 let (px, py) = (x as f32, y as f32);
@@ -680,13 +693,12 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
                 let (g0, g1) = (ow + (1.0 - ow) * s0.conf[i], ow + (1.0 - ow) * s1.conf[i]);
                 r0[x] = s0.cov[i].min(1.0) * g0 * (1.0 - ew + ew * e0);
                 r1[x] = s1.cov[i].min(1.0) * g1 * (1.0 - ew + ew * e1);
-                rm[x] = 1.0 / (1.0 + (-opts.motion_k * (vmag[i] - opts.motion_tau)).exp());
             }
         });
     let bias = ctx
         .targets
         .as_ref()
-        .filter(|_| !opts.ablate.stroke_targets && !opts.ablate.select)
+        .filter(|_| opts.uses_stroke_targets())
         .map(|tg| {
             tg.bias(
                 [
@@ -715,7 +727,7 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         ft1: &ft1,
         c0: &c0,
         c1: &c1,
-        m_hm: &m_hm,
+        vmag: &vmag,
         target_bias: bias.as_deref(),
     };
     let mut out = composite::composite(&ctx.i0, &ctx.i1, w, h, t, &tf, opts, !opts.ablate.select);

@@ -2,7 +2,7 @@
 //!
 //! Every pixel p of keyframe a moves to p + s V_ab(p) at time t (s = t for I0, 1 - t for I1).
 //! Its flow is splatted onto the four pixels around that point with bilinear weights, each
-//! splat further weighted by z = exp(-depth_gain * e(p)), e the forward-backward error: where
+//! splat further weighted by z = 1 / (1 + (e(p) / depth_px)^4), e the forward-backward error: where
 //! several source pixels land on one target pixel the consistent ones (visible in both
 //! keyframes, so in front of one about to be covered) dominate by orders of magnitude, a soft
 //! z-buffer in a single pass. The result per target pixel x is the z-weighted mean source flow,
@@ -32,7 +32,7 @@ pub(crate) fn occ_conf(err_px: f32, thr_px: f32) -> f32 {
 }
 
 /// Forward-splats `flow` (u, v slices of keyframe a, size w x h) scaled by `s`.
-/// `err` is the fb error of a; `depth_gain` the z-weight gain per px of error; `thr_px` the
+/// `err` is the fb error of a; `depth_px` the error scale of the soft z-buffer; `thr_px` the
 /// occlusion threshold.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn splat(
@@ -42,7 +42,7 @@ pub(crate) fn splat(
     w: usize,
     h: usize,
     s: f32,
-    depth_gain: f32,
+    depth_px: f32,
     thr_px: f32,
 ) -> Splat {
     let n = w * h;
@@ -61,7 +61,7 @@ pub(crate) fn splat(
         let y0 = (ty + 1.0) as isize - 1;
         let (fx, fy) = (tx - x0 as f32, ty - y0 as f32);
         let e = err[i].min(DEPTH_MAX_PX);
-        let z = (-depth_gain * e).exp();
+        let z = occ_conf(e, depth_px);
         let g = occ_conf(e, thr_px);
         let (zu, zv, zg) = (z * u[i], z * v[i], z * g);
         for (cx, cy, cw) in [
@@ -136,4 +136,29 @@ pub(crate) fn push_pull_fill(val: &mut [[f32; 2]], wgt: &[f32], w: usize, h: usi
             }
         }
     }
+}
+
+/// 3x3 mean of a field of 2-vectors weighted by `wgt` (clamped to [0.05, 1] so that every pixel
+/// counts a little), rows in parallel.
+pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &[f32], w: usize, h: usize) -> Vec<[f32; 2]> {
+    use rayon::prelude::*;
+    let mut out = vec![[0f32; 2]; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        for (x, o) in row.iter_mut().enumerate() {
+            let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let (mut su, mut sv, mut sw) = (0f32, 0f32, 0f32);
+            for yy in y0..=y1 {
+                for xx in x0..=x1 {
+                    let k = yy * w + xx;
+                    let c = wgt[k].clamp(0.05, 1.0);
+                    su += c * val[k][0];
+                    sv += c * val[k][1];
+                    sw += c;
+                }
+            }
+            *o = [su / sw, sv / sw];
+        }
+    });
+    out
 }

@@ -14,7 +14,7 @@ pub(crate) fn cubic_weights(f: f32, a: f32) -> [f32; 4] {
 
 /// Samples RGB image `img` (w x h, interleaved) at (x, y) with `kernel`; borders replicated.
 /// The bicubic result is clamped to [0, 1].
-#[inline]
+#[inline(always)]
 pub(crate) fn sample_rgb(
     img: &[f32],
     w: usize,
@@ -50,6 +50,25 @@ pub(crate) fn sample_rgb(
         Kernel::Bicubic => {
             let wx = cubic_weights(fx, a);
             let wy = cubic_weights(fy, a);
+            if x0 >= 1 && y0 >= 1 && x0 + 2 <= wm && y0 + 2 <= hm {
+                // Interior: the 4x4 window needs no clamping; fixed-size rows, no bounds checks.
+                let (xb, yb) = (x0 as usize - 1, y0 as usize - 1);
+                let mut out = [0f32; 3];
+                for (j, &wyj) in wy.iter().enumerate() {
+                    let o = ((yb + j) * w + xb) * 3;
+                    let r: &[f32; 12] = img[o..o + 12].try_into().expect("12 floats");
+                    let mut acc = [0f32; 3];
+                    for k in 0..4 {
+                        acc[0] += wx[k] * r[k * 3];
+                        acc[1] += wx[k] * r[k * 3 + 1];
+                        acc[2] += wx[k] * r[k * 3 + 2];
+                    }
+                    out[0] += wyj * acc[0];
+                    out[1] += wyj * acc[1];
+                    out[2] += wyj * acc[2];
+                }
+                return out.map(|v| v.clamp(0.0, 1.0));
+            }
             let xs = [
                 (x0 - 1).clamp(0, wm) as usize,
                 x0 as usize,

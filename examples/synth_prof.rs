@@ -1,0 +1,84 @@
+//! Minimum-of-N timing of the synthesis pieces at 640x360 (robust to a loaded machine; the
+//! criterion bench `benches/synth.rs` gives the full statistics).
+//! cargo run --release --example synth_prof [-- REPS]
+
+use brushflow::flow::FlowField;
+use brushflow::frame::rgb8_to_f32;
+use brushflow::post::{antialias, histogram_match, PostOptions};
+use brushflow::synth::{standin, synthesize, warp, Ablate, Kernel, PairContext, SynthOptions};
+use std::time::Instant;
+
+fn main() {
+    let reps: usize = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(15);
+    let only: Option<String> = std::env::args().nth(2);
+    let d = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/dev/triplets/anim_bbb_f0011"
+    );
+    let ld = |p: &str| rgb8_to_f32(&image::open(format!("{d}/{p}")).unwrap().to_rgb8());
+    let (i0, i1) = (ld("frame1.png"), ld("frame3.png"));
+    let f = "/tmp/devflows/dis/anim_bbb_f0011";
+    let v01 = FlowField::read_flo(format!("{f}/flow13.flo").as_ref()).unwrap();
+    let v10 = FlowField::read_flo(format!("{f}/flow31.flo").as_ref()).unwrap();
+    let time = |name: &str, f: &mut dyn FnMut()| {
+        if only.as_ref().is_some_and(|o| !name.contains(o.as_str())) {
+            return;
+        }
+        let mut best = f64::MAX;
+        for _ in 0..reps {
+            let t = Instant::now();
+            f();
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+        }
+        println!("{name:40} {best:7.2} ms (min of {reps})");
+    };
+    let o = SynthOptions::default();
+    let p = PostOptions::default();
+    time("standin masks", &mut || {
+        drop(standin::pair_masks(&v01, &v10))
+    });
+    let m = standin::pair_masks(&v01, &v10);
+    time("context", &mut || {
+        drop(PairContext::with_masks(&i0, &i1, &v01, &v10, m.clone(), None, &o).unwrap())
+    });
+    let ctx = PairContext::with_masks(&i0, &i1, &v01, &v10, m.clone(), None, &o).unwrap();
+    time("synthesize default", &mut || {
+        drop(synthesize(&ctx, 0.5, &o).unwrap())
+    });
+    let ob = SynthOptions {
+        ablate: Ablate::parse("select").unwrap(),
+        ..o.clone()
+    };
+    time("synthesize no-select", &mut || {
+        drop(synthesize(&ctx, 0.5, &ob).unwrap())
+    });
+    let ol = SynthOptions {
+        kernel: Kernel::Bilinear,
+        ..o.clone()
+    };
+    time("synthesize bilinear", &mut || {
+        drop(synthesize(&ctx, 0.5, &ol).unwrap())
+    });
+    let ot = SynthOptions {
+        stroke_targets: true,
+        ..o.clone()
+    };
+    let ctxt = PairContext::with_masks(&i0, &i1, &v01, &v10, m.clone(), None, &ot).unwrap();
+    time("synthesize with stroke targets", &mut || {
+        drop(synthesize(&ctxt, 0.5, &ot).unwrap())
+    });
+    time("warp bicubic (one frame)", &mut || {
+        drop(warp(&i0, &v01.u, &v01.v, Kernel::Bicubic, -0.5).unwrap())
+    });
+    time("warp bilinear (one frame)", &mut || {
+        drop(warp(&i0, &v01.u, &v01.v, Kernel::Bilinear, -0.5).unwrap())
+    });
+    let s = synthesize(&ctx, 0.5, &o).unwrap();
+    time("post antialias", &mut || drop(antialias(&s, &p).unwrap()));
+    time("post histmatch", &mut || {
+        drop(histogram_match(&s, &i0, &i1, 0.5, &p).unwrap())
+    });
+}
