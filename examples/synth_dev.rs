@@ -5,6 +5,8 @@
 //! cargo run --release --example synth_dev -- --flows /tmp/devflows/dis --out /tmp/synth_out/v
 //!   [--dev ../shared/data/dev] [--ablate LIST] [--quality fast|balanced|best] [--only SUBSTR]
 //!   [--exact-pans DIR] [--set key=value ...]   (keys: see `apply_set`)
+//! One pair: synth_dev --pair IN0.png IN1.png V01.flo V10.flo T OUT.png [--ablate ..] [--set ..]
+//! (used by tools/seq_eval.py for the sequence protocol).
 
 use brushflow::flow::FlowField;
 use brushflow::frame::{f32_to_rgb8, rgb8_to_f32, RgbF32};
@@ -149,10 +151,16 @@ fn main() {
     let mut sopt = SynthOptions::balanced();
     let mut popt = PostOptions::default();
     let mut sets = Vec::new();
+    let mut pair: Option<Vec<String>> = None;
     let mut i = 0;
     while i < args.len() {
         let v = args.get(i + 1).cloned().unwrap_or_default();
         match args[i].as_str() {
+            "--pair" => {
+                pair = Some(args[i + 1..i + 7].to_vec());
+                i += 7;
+                continue;
+            }
             "--dev" => dev = v.into(),
             "--flows" => flows = v.into(),
             "--exact-pans" => exact = Some(v.into()),
@@ -178,6 +186,17 @@ fn main() {
     sopt.ablate = ablate;
     popt.aa = popt.aa && !ablate.aa;
     popt.histmatch = popt.histmatch && !ablate.histmatch;
+    if let Some(p) = pair {
+        let (i0, i1) = (load(Path::new(&p[0])), load(Path::new(&p[1])));
+        let v01 = FlowField::read_flo(Path::new(&p[2])).unwrap();
+        let v10 = FlowField::read_flo(Path::new(&p[3])).unwrap();
+        let t: f32 = p[4].parse().expect("t");
+        let ctx = PairContext::new(&i0, &i1, &v01, &v10, None, &sopt).unwrap();
+        let syn = synthesize(&ctx, t, &sopt).unwrap();
+        let fin = postprocess(&syn, &i0, &i1, t, &popt).unwrap();
+        f32_to_rgb8(&fin).save(&p[5]).unwrap();
+        return;
+    }
     let trip = dev.join("triplets");
     let mut names: Vec<String> = std::fs::read_dir(&trip)
         .unwrap()
