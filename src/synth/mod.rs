@@ -164,7 +164,7 @@ impl SynthOptions {
             agree_hi: 0.15,
             select_power: 4.0,
             select_smooth: 2,
-            flow_smooth: false,
+            flow_smooth: true,
             fail_supported_lo: 0.1,
             fail_supported_hi: 0.3,
             motion_tau: 5.0,
@@ -190,9 +190,13 @@ impl SynthOptions {
     pub fn uses_stroke_targets(&self) -> bool {
         self.stroke_targets && !self.ablate.stroke_targets && !self.ablate.select
     }
-    /// Costliest preset.
+    /// Costliest preset: adds the stroke targets (neutral on the dev triplets: LPIPS -0.0002,
+    /// PSNR -0.01 dB; see the synth report).
     pub fn best() -> Self {
-        Self::balanced()
+        SynthOptions {
+            stroke_targets: true,
+            ..Self::balanced()
+        }
     }
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
