@@ -139,7 +139,8 @@ pub(crate) fn push_pull_fill(val: &mut [[f32; 2]], wgt: &[f32], w: usize, h: usi
 }
 
 /// 3x3 mean of a field of 2-vectors weighted by `wgt` (clamped to [0.05, 1] so that every pixel
-/// counts a little), rows in parallel.
+/// counts a little) over the neighbours whose vector lies within 1 px of the centre's (so motion
+/// boundaries stay sharp), rows in parallel.
 pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &[f32], w: usize, h: usize) -> Vec<[f32; 2]> {
     use rayon::prelude::*;
     let mut out = vec![[0f32; 2]; w * h];
@@ -148,9 +149,14 @@ pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &[f32], w: usize, h: usize) -> Vec<
         for (x, o) in row.iter_mut().enumerate() {
             let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
             let (mut su, mut sv, mut sw) = (0f32, 0f32, 0f32);
+            let f = val[y * w + x];
             for yy in y0..=y1 {
                 for xx in x0..=x1 {
                     let k = yy * w + xx;
+                    let (du, dv) = (val[k][0] - f[0], val[k][1] - f[1]);
+                    if du * du + dv * dv > 1.0 {
+                        continue; // another motion: keep motion boundaries sharp
+                    }
                     let c = wgt[k].clamp(0.05, 1.0);
                     su += c * val[k][0];
                     sv += c * val[k][1];
