@@ -99,8 +99,9 @@ pub struct SynthOptions {
     pub bicubic_a: f32,
     /// fb error (px) above which a pixel counts as occluded (paper: 2 px).
     pub occ_threshold_px: f32,
-    /// Depth tolerance of the splat z-buffer, px of fb error.
-    pub splat_tolerance_px: f32,
+    /// Error scale (px) of the splat's soft z-buffer: a splat weighs 1 / (1 + (e / scale)^4)
+    /// for fb error e.
+    pub splat_depth_px: f32,
     /// Confidence left to a candidate whose source pixel is fb-inconsistent (occluded in the
     /// other keyframe: still a valid view of the scene at t, its flow is just less sure), in
     /// [0, 1].
@@ -111,8 +112,17 @@ pub struct SynthOptions {
     pub agree_lo: f32,
     /// Disagreement at which the selection is fully hard.
     pub agree_hi: f32,
-    /// Exponent p of the hard selection a_i^p / sum a_j^p, >= 1.
+    /// Exponent p of the hard selection a_i^p / sum a_j^p (rounded to an integer, 1 ..= 16).
     pub select_power: f32,
+    /// Smooth the flows at t with a 3x3 coverage-weighted mean (closes splat cracks).
+    pub flow_smooth: bool,
+    /// Box radius (px) over which the selection weight is smoothed (0 = none).
+    pub select_smooth: usize,
+    /// Flow failure: below this fraction of flow-supported pixels the pair degrades fully to
+    /// the plain keyframe blend (1 - t) I0 + t I1 ...
+    pub fail_supported_lo: f32,
+    /// ... and above this one not at all (smooth in between).
+    pub fail_supported_hi: f32,
     /// Motion heatmap threshold tau (px per pair, eq. 21).
     pub motion_tau: f32,
     /// Motion heatmap steepness k (eq. 21).
@@ -127,7 +137,10 @@ pub struct SynthOptions {
     pub cut_supported_min: f32,
     /// Scene cut: colour-histogram distance (0..1) above which the pair counts as a cut.
     pub cut_hist_min: f32,
-    /// Switched-off steps.
+    /// Use stroke targets (E_target bias of the selection, eq. 12). Off in the presets: on the
+    /// dev triplets it lowers PSNR and raises LPIPS (see the synth report).
+    pub stroke_targets: bool,
+    /// Switched-off steps (override the fields above).
     pub ablate: Ablate,
 }
 
@@ -144,12 +157,16 @@ impl SynthOptions {
             kernel: Kernel::Bicubic,
             bicubic_a: -0.5,
             occ_threshold_px: 2.0,
-            splat_tolerance_px: 1.0,
+            splat_depth_px: 0.5,
             occluded_weight: 0.1,
             edge_weight: 0.5,
             agree_lo: 0.04,
             agree_hi: 0.15,
             select_power: 4.0,
+            select_smooth: 2,
+            flow_smooth: true,
+            fail_supported_lo: 0.1,
+            fail_supported_hi: 0.3,
             motion_tau: 5.0,
             motion_k: 2.0,
             target_gain: 1.0,
@@ -157,23 +174,29 @@ impl SynthOptions {
             rigid_agree: 4.0 / 255.0,
             cut_supported_min: 0.15,
             cut_hist_min: 0.5,
+            stroke_targets: false,
             ablate: Ablate::default(),
         }
     }
-    /// Cheapest preset: bilinear warp, no stroke targets.
+    /// Cheapest preset: bilinear warp, no selection smoothing.
     pub fn fast() -> Self {
         SynthOptions {
             kernel: Kernel::Bilinear,
-            ablate: Ablate {
-                stroke_targets: true,
-                ..Ablate::default()
-            },
+            select_smooth: 0,
             ..Self::balanced()
         }
     }
-    /// Costliest preset.
+    /// Whether the stroke-target step runs with these options.
+    pub fn uses_stroke_targets(&self) -> bool {
+        self.stroke_targets && !self.ablate.stroke_targets && !self.ablate.select
+    }
+    /// Costliest preset: adds the stroke targets (neutral on the dev triplets: LPIPS -0.0002,
+    /// PSNR -0.01 dB; see the synth report).
     pub fn best() -> Self {
-        Self::balanced()
+        SynthOptions {
+            stroke_targets: true,
+            ..Self::balanced()
+        }
     }
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
@@ -193,8 +216,8 @@ impl SynthOptions {
             "occ_threshold_px (expected > 0)",
         )?;
         chk(
-            self.splat_tolerance_px >= 0.0 && self.splat_tolerance_px.is_finite(),
-            "splat_tolerance_px (expected >= 0)",
+            self.splat_depth_px > 0.0 && self.splat_depth_px.is_finite(),
+            "splat_depth_px (expected > 0)",
         )?;
         chk(
             (0.0..=1.0).contains(&self.occluded_weight),
@@ -209,8 +232,15 @@ impl SynthOptions {
             "agree_lo / agree_hi (expected 0 <= lo < hi)",
         )?;
         chk(
-            self.select_power >= 1.0 && self.select_power <= 64.0,
-            "select_power (expected 1 ..= 64)",
+            self.select_power >= 1.0 && self.select_power <= 16.0,
+            "select_power (expected 1 ..= 16)",
+        )?;
+        chk(self.select_smooth <= 8, "select_smooth (expected 0 ..= 8)")?;
+        chk(
+            (0.0..=1.0).contains(&self.fail_supported_lo)
+                && self.fail_supported_hi >= self.fail_supported_lo
+                && self.fail_supported_hi <= 1.0,
+            "fail_supported_lo <= fail_supported_hi in 0 ..= 1",
         )?;
         chk(
             self.motion_tau >= 0.0 && self.motion_k > 0.0 && self.motion_tau.is_finite(),
@@ -395,7 +425,7 @@ impl PairContext {
         } else {
             rigidity_weights(&a0, &a1, w, h, &v01, &v10, strokes, opts)
         };
-        let targets = if opts.ablate.stroke_targets || opts.ablate.select {
+        let targets = if !opts.uses_stroke_targets() {
             None
         } else {
             Some(targets::PairTargets::new(&a0, &a1, w, h, strokes))
@@ -482,11 +512,14 @@ fn cut_stats(
             .collect()
     };
     let (l0, l1) = (lum(i0), lum(i1));
-    let supported: usize = (0..h)
+    // Every other row and column suffices for a fraction.
+    let (rows, cols) = (h.div_ceil(2), w.div_ceil(2));
+    let supported: usize = (0..rows)
         .into_par_iter()
-        .map(|y| {
+        .map(|yr| {
+            let y = yr * 2;
             let mut s = 0;
-            for x in 0..w {
+            for x in (0..w).step_by(2) {
                 let i = y * w + x;
                 let (sx, sy) = (x as f32 + u[i], y as f32 + v[i]);
                 if e0[i] < opts.occ_threshold_px
@@ -498,7 +531,7 @@ fn cut_stats(
             s
         })
         .sum();
-    let supported = supported as f32 / (w * h) as f32;
+    let supported = supported as f32 / (rows * cols) as f32;
     SceneCut {
         supported,
         hist_distance: hist_distance(i0, i1),
@@ -548,6 +581,14 @@ fn rigidity_weights(
         .collect()
 }
 
+/// Nearest-pixel sample of a scalar field, coordinates clamped to the image.
+#[inline]
+fn nearest(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+    let xi = (x + 0.5).clamp(0.0, (w - 1) as f32) as usize;
+    let yi = (y + 0.5).clamp(0.0, (h - 1) as f32) as usize;
+    a[yi * w + xi]
+}
+
 /// Synthesizes I_t from a pair's context; `t` in [0, 1].
 pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF32> {
     opts.validate()?;
@@ -565,7 +606,7 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let (w, h) = (ctx.w, ctx.h);
     let n = w * h;
     let thr = opts.occ_threshold_px;
-    let tol = opts.splat_tolerance_px;
+    let tol = opts.splat_depth_px;
     let (s0, s1) = rayon::join(
         || {
             splat::splat(
@@ -598,37 +639,43 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let mut ft1 = vec![[0f32; 2]; n];
     let mut wt = vec![0f32; n];
     let mut vmag = vec![0f32; n];
-    for i in 0..n {
-        let (a, b) = (s0.cov[i].min(1.0), 0.01 * s1.cov[i].min(1.0));
-        let (f0, f1) = (s0.flow[i], s1.flow[i]);
-        if a + b > 0.0 {
-            let k = 1.0 / (a + b);
-            ft0[i] = [
-                (a * -t * f0[0] + b * t * f1[0]) * k,
-                (a * -t * f0[1] + b * t * f1[1]) * k,
-            ];
-            let (a1, b1) = (s1.cov[i].min(1.0), 0.01 * s0.cov[i].min(1.0));
-            let k1 = 1.0 / (a1 + b1);
-            ft1[i] = [
-                (a1 * -(1.0 - t) * f1[0] + b1 * (1.0 - t) * f0[0]) * k1,
-                (a1 * -(1.0 - t) * f1[1] + b1 * (1.0 - t) * f0[1]) * k1,
-            ];
-            wt[i] = 1.0;
-            vmag[i] = if s0.cov[i] >= s1.cov[i] {
-                f0[0].hypot(f0[1])
-            } else {
-                f1[0].hypot(f1[1])
-            };
-        } else if s1.cov[i] > 0.0 {
-            let f1 = s1.flow[i];
-            ft0[i] = [t * f1[0], t * f1[1]];
-            ft1[i] = [-(1.0 - t) * f1[0], -(1.0 - t) * f1[1]];
-            wt[i] = 1.0;
-            vmag[i] = f1[0].hypot(f1[1]);
-        }
-    }
+    ft0.par_chunks_mut(w)
+        .zip(ft1.par_chunks_mut(w))
+        .zip(wt.par_chunks_mut(w))
+        .zip(vmag.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (((r0, r1), rw), rm))| {
+            for x in 0..w {
+                let i = y * w + x;
+                let (c0, c1) = (s0.cov[i].min(1.0), s1.cov[i].min(1.0));
+                if c0 + c1 <= 0.0 {
+                    continue;
+                }
+                let (f0, f1) = (s0.flow[i], s1.flow[i]);
+                // Own splat first; the other's counts only where the own one is (nearly) empty.
+                let (a, b) = (c0, 0.01 * c1);
+                let k = 1.0 / (a + b);
+                r0[x] = [
+                    (a * -t * f0[0] + b * t * f1[0]) * k,
+                    (a * -t * f0[1] + b * t * f1[1]) * k,
+                ];
+                let (a1, b1) = (c1, 0.01 * c0);
+                let k1 = 1.0 / (a1 + b1);
+                r1[x] = [
+                    (a1 * -(1.0 - t) * f1[0] + b1 * (1.0 - t) * f0[0]) * k1,
+                    (a1 * -(1.0 - t) * f1[1] + b1 * (1.0 - t) * f0[1]) * k1,
+                ];
+                rw[x] = 1.0;
+                let f = if c0 >= c1 { f0 } else { f1 };
+                rm[x] = (f[0] * f[0] + f[1] * f[1]).sqrt();
+            }
+        });
     splat::push_pull_fill(&mut ft0, &wt, w, h);
     splat::push_pull_fill(&mut ft1, &wt, w, h);
+    if opts.flow_smooth {
+        ft0 = splat::smooth3(&ft0, &s0.cov, w, h);
+        ft1 = splat::smooth3(&ft1, &s1.cov, w, h);
+    }
     // Confidences and motion heatmap (eq. 21) at t.
     let (ge0, ge1) = (
         ctx.masks.m_edge0.as_slice().unwrap(),
@@ -638,27 +685,24 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let ow = opts.occluded_weight;
     let mut c0 = vec![0f32; n];
     let mut c1 = vec![0f32; n];
-    let mut m_hm = vec![0f32; n];
     c0.par_chunks_mut(w)
         .zip(c1.par_chunks_mut(w))
-        .zip(m_hm.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(y, ((r0, r1), rm))| {
+        .for_each(|(y, (r0, r1))| {
             for x in 0..w {
                 let i = y * w + x;
                 let (px, py) = (x as f32, y as f32);
-                let e0 = standin::sample_clamped(ge0, w, h, px + ft0[i][0], py + ft0[i][1]);
-                let e1 = standin::sample_clamped(ge1, w, h, px + ft1[i][0], py + ft1[i][1]);
+                let e0 = nearest(ge0, w, h, px + ft0[i][0], py + ft0[i][1]);
+                let e1 = nearest(ge1, w, h, px + ft1[i][0], py + ft1[i][1]);
                 let (g0, g1) = (ow + (1.0 - ow) * s0.conf[i], ow + (1.0 - ow) * s1.conf[i]);
                 r0[x] = s0.cov[i].min(1.0) * g0 * (1.0 - ew + ew * e0);
                 r1[x] = s1.cov[i].min(1.0) * g1 * (1.0 - ew + ew * e1);
-                rm[x] = 1.0 / (1.0 + (-opts.motion_k * (vmag[i] - opts.motion_tau)).exp());
             }
         });
     let bias = ctx
         .targets
         .as_ref()
-        .filter(|_| !opts.ablate.stroke_targets && !opts.ablate.select)
+        .filter(|_| opts.uses_stroke_targets())
         .map(|tg| {
             tg.bias(
                 [
@@ -687,10 +731,30 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         ft1: &ft1,
         c0: &c0,
         c1: &c1,
-        m_hm: &m_hm,
+        vmag: &vmag,
         target_bias: bias.as_deref(),
     };
     let mut out = composite::composite(&ctx.i0, &ctx.i1, w, h, t, &tf, opts, !opts.ablate.select);
+    // Flow failure (too little of I0 supported by a consistent flow): degrade towards the plain
+    // blend instead of compositing from wrong correspondences.
+    let fail = {
+        let (lo, hi) = (opts.fail_supported_lo, opts.fail_supported_hi);
+        let s = if hi > lo {
+            ((ctx.cut_stats.supported - lo) / (hi - lo)).clamp(0.0, 1.0)
+        } else {
+            (ctx.cut_stats.supported >= hi) as u8 as f32
+        };
+        1.0 - s * s * (3.0 - 2.0 * s)
+    };
+    if fail > 0.0 {
+        out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
+            let o = y * w * 3;
+            for (k, v) in row.iter_mut().enumerate() {
+                let b = (1.0 - t) * ctx.i0[o + k] + t * ctx.i1[o + k];
+                *v = (1.0 - fail) * *v + fail * b;
+            }
+        });
+    }
     if !opts.ablate.rigidity && !ctx.rigid.is_empty() {
         out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
             for x in 0..w {
