@@ -143,14 +143,36 @@ pub struct MethodInfo {
 }
 
 /// Every method [`method_by_name`] knows, in `--help` order.
-pub const METHODS: &[MethodInfo] = &[MethodInfo {
-    name: "blend",
-    help: "plain cross-fade (1-t)*I0 + t*I1: a baseline for comparison, not the product",
-}];
+pub const METHODS: &[MethodInfo] = &[
+    MethodInfo {
+        name: "composite",
+        help: "the default: stroke-preserving flow compositing with post-processing",
+    },
+    MethodInfo {
+        name: "warp",
+        help: "plain flow blending (both keyframes warped to t, averaged): a baseline",
+    },
+    MethodInfo {
+        name: "blend",
+        help: "plain cross-fade (1-t)*I0 + t*I1: a baseline for comparison, not the product",
+    },
+];
 
 /// Builds the method registered as `name` with the quality preset.
 pub fn method_by_name(name: &str, quality: Quality) -> Result<Arc<dyn Method>> {
+    method_by_name_with(name, quality, "")
+}
+
+/// [`method_by_name`] with an `--ablate` list for `composite` (comma-separated steps to switch
+/// off: `stroke-targets`, `select`, `aa`, `histmatch`, `rigidity`).
+pub fn method_by_name_with(name: &str, quality: Quality, ablate: &str) -> Result<Arc<dyn Method>> {
+    if name != "composite" && !ablate.is_empty() {
+        return Err(Error::invalid(format!(
+            "--ablate applies to the composite method only, not `{name}`"
+        )));
+    }
     match name {
+        "composite" | "warp" => crate::methods::build(name, quality, ablate),
         "blend" => {
             let _ = quality; // the cross-fade has no settings
             Ok(Arc::new(Blend))

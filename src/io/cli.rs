@@ -34,12 +34,15 @@ pub struct Cli {
 pub enum Command {
     /// Interpolate a video or image sequence (or one pair of images) to a higher frame rate.
     Interp(InterpArgs),
+    #[command(flatten)]
+    Tools(crate::commands::ToolCommand),
 }
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Interp(args) => run_interp(&args),
+        Command::Tools(cmd) => crate::commands::run(cmd),
     }
 }
 

@@ -1,0 +1,212 @@
+//! The product's interpolation methods, assembled from the stages: `composite` (the default:
+//! stroke analysis [A], bidirectional flow and masks [B], stroke-aware compositing [C]-[E],
+//! post-processing [F]) and `warp` (plain flow blending, a named baseline). They implement
+//! [`Method`](crate::interp::Method), so the pipeline, `interp --pair` and `eval` all run the same
+//! code.
+
+use std::sync::Arc;
+
+use crate::flow::{self, FlowOptions, FlowPair};
+use crate::frame::{luma, GrayF32, RgbF32};
+use crate::interp::{KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState};
+use crate::post::{self, PostOptions};
+use crate::strokes::{self, StrokeFields, StrokeOptions};
+use crate::synth::{self, Ablate, PairContext, PairMasks, SynthOptions, TemporalState};
+use crate::{Error, Result};
+
+/// What `analyse` keeps per keyframe: its luma (for the flow) and its stroke fields.
+pub struct KeyAnalysis {
+    /// BT.601 luma in [0, 1].
+    pub gray: GrayF32,
+    /// Stroke fields (None when the method does not use them).
+    pub strokes: Option<StrokeFields>,
+}
+
+/// What `flow` keeps per pair: the flows, their masks and the synthesis context.
+pub struct PairAnalysis {
+    /// Bidirectional flow V01, V10 with masks.
+    pub flows: FlowPair,
+    /// Everything the synthesis needs that does not depend on t.
+    pub ctx: PairContext,
+}
+
+/// Options of the `composite` / `warp` methods.
+#[derive(Clone, Debug)]
+pub struct CompositeOptions {
+    /// Flow preset.
+    pub flow: FlowOptions,
+    /// Stroke analysis options.
+    pub strokes: StrokeOptions,
+    /// Synthesis options (with the `--ablate` switches).
+    pub synth: SynthOptions,
+    /// Post-processing options.
+    pub post: PostOptions,
+    /// Compute stroke fields per keyframe (needed for stroke targets).
+    pub use_strokes: bool,
+}
+
+impl CompositeOptions {
+    /// The options of a quality preset with nothing ablated.
+    pub fn preset(q: Quality) -> Self {
+        let name = match q {
+            Quality::Fast => "fast",
+            Quality::Balanced => "balanced",
+            Quality::Best => "best",
+        };
+        let flow = FlowOptions::from_name(name).expect("preset names are valid");
+        let synth = match q {
+            Quality::Fast => SynthOptions::fast(),
+            Quality::Balanced => SynthOptions::balanced(),
+            Quality::Best => SynthOptions::best(),
+        };
+        let use_strokes = synth.uses_stroke_targets();
+        CompositeOptions {
+            flow,
+            strokes: StrokeOptions::default(),
+            synth,
+            post: PostOptions::default(),
+            use_strokes,
+        }
+    }
+
+    /// Applies an ablation set (`--ablate`).
+    pub fn with_ablate(mut self, ablate: Ablate) -> Self {
+        self.synth.ablate = ablate;
+        self.post.aa &= !ablate.aa;
+        self.post.histmatch &= !ablate.histmatch;
+        self.use_strokes = self.synth.uses_stroke_targets();
+        self
+    }
+}
+
+/// The default method: stroke-preserving compositing with post-processing.
+pub struct Composite {
+    name: &'static str,
+    opts: CompositeOptions,
+}
+
+impl Composite {
+    /// `composite` with the given options (validated here).
+    pub fn new(opts: CompositeOptions) -> Result<Self> {
+        opts.flow.validate()?;
+        opts.strokes.validate()?;
+        opts.synth.validate()?;
+        opts.post.validate()?;
+        Ok(Composite {
+            name: "composite",
+            opts,
+        })
+    }
+
+    /// `warp`: plain flow blending (both keyframes warped to t and averaged by (1 - t, t) and
+    /// flow confidence; no candidate selection, no stroke targets, no post-processing).
+    pub fn warp(q: Quality) -> Result<Self> {
+        let mut opts = CompositeOptions::preset(q).with_ablate(Ablate {
+            stroke_targets: true,
+            select: true,
+            aa: true,
+            histmatch: true,
+            rigidity: true,
+        });
+        opts.use_strokes = false;
+        let mut m = Composite::new(opts)?;
+        m.name = "warp";
+        Ok(m)
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> &CompositeOptions {
+        &self.opts
+    }
+}
+
+fn key_analysis(k: &Keyframe) -> Result<&KeyAnalysis> {
+    k.state
+        .downcast_ref::<KeyAnalysis>()
+        .ok_or_else(|| Error::invalid("keyframe was not analysed by this method"))
+}
+
+fn pair_analysis(p: &Pair) -> Result<&PairAnalysis> {
+    p.state
+        .downcast_ref::<PairAnalysis>()
+        .ok_or_else(|| Error::invalid("pair was not prepared by this method"))
+}
+
+impl Method for Composite {
+    fn name(&self) -> &str {
+        self.name
+    }
+
+    fn analyse(&self, frame: &RgbF32) -> Result<KeyState> {
+        let gray = luma(frame);
+        let strokes = if self.opts.use_strokes {
+            Some(strokes::analyze(frame, &self.opts.strokes)?)
+        } else {
+            None
+        };
+        Ok(Arc::new(KeyAnalysis { gray, strokes }))
+    }
+
+    fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
+        let (a0, a1) = (key_analysis(k0)?, key_analysis(k1)?);
+        let flows = flow::bidirectional(&a0.gray, &a1.gray, &self.opts.flow)?;
+        let masks = PairMasks {
+            fb_err0: flows.forward_masks.fb_error.clone(),
+            fb_err1: flows.backward_masks.fb_error.clone(),
+            m_edge0: flows.forward_masks.edge.clone(),
+            m_edge1: flows.backward_masks.edge.clone(),
+        };
+        let strokes = match (&a0.strokes, &a1.strokes) {
+            (Some(s0), Some(s1)) => Some((s0, s1)),
+            _ => None,
+        };
+        let ctx = PairContext::with_masks(
+            &k0.image,
+            &k1.image,
+            &flows.forward,
+            &flows.backward,
+            masks,
+            strokes,
+            &self.opts.synth,
+        )?;
+        Ok(Arc::new(PairAnalysis { flows, ctx }))
+    }
+
+    fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
+        let pa = pair_analysis(pair)?;
+        let mut out = synth::synthesize(&pa.ctx, t as f32, &self.opts.synth)?;
+        if !self.opts.synth.ablate.rigidity {
+            let state = stream.get_or_insert_with(TemporalState::default);
+            state.apply(&pa.ctx, &mut out);
+        }
+        Ok(out)
+    }
+
+    fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
+        if !self.opts.post.aa && !self.opts.post.histmatch {
+            return Ok(img);
+        }
+        post::postprocess(
+            &img,
+            &pair.k0.image,
+            &pair.k1.image,
+            t as f32,
+            &self.opts.post,
+        )
+    }
+}
+
+/// Builds `composite` or `warp` with a quality preset and an `--ablate` list (comma-separated:
+/// `stroke-targets`, `select`, `aa`, `histmatch`, `rigidity`; empty = none).
+pub fn build(name: &str, quality: Quality, ablate: &str) -> Result<Arc<dyn Method>> {
+    let ablate = Ablate::parse(ablate)?;
+    match name {
+        "composite" => Ok(Arc::new(Composite::new(
+            CompositeOptions::preset(quality).with_ablate(ablate),
+        )?)),
+        "warp" => Ok(Arc::new(Composite::warp(quality)?)),
+        other => Err(Error::invalid(format!(
+            "unknown method `{other}` (expected composite or warp)"
+        ))),
+    }
+}
