@@ -141,6 +141,55 @@ fn apply_set(kv: &str, s: &mut SynthOptions, p: &mut PostOptions) {
     }
 }
 
+/// The `warp` baseline (plain flow blending): backward warp with the flow at x scaled to t
+/// (bilinear), blended by (1 - t, t) / (1 + fb error^2), like the opencv_dis peer.
+fn warp_baseline(
+    i0: &RgbF32,
+    i1: &RgbF32,
+    v01: &FlowField,
+    v10: &FlowField,
+    ctx: &PairContext,
+    t: f32,
+) -> RgbF32 {
+    use brushflow::synth::warp;
+    let k = Kernel::Bilinear;
+    let w0 = warp(
+        i0,
+        &v01.u.mapv(|a| -t * a),
+        &v01.v.mapv(|a| -t * a),
+        k,
+        -0.5,
+    )
+    .unwrap();
+    let w1 = warp(
+        i1,
+        &v10.u.mapv(|a| -(1.0 - t) * a),
+        &v10.v.mapv(|a| -(1.0 - t) * a),
+        k,
+        -0.5,
+    )
+    .unwrap();
+    let m = ctx.masks();
+    let (h, w, _) = i0.dim();
+    let samp = |e: &ndarray::Array2<f32>, x: f32, y: f32| {
+        let xi = x.round().clamp(0.0, (w - 1) as f32) as usize;
+        let yi = y.round().clamp(0.0, (h - 1) as f32) as usize;
+        e[[yi, xi]]
+    };
+    RgbF32::from_shape_fn((h, w, 3), |(y, x, c)| {
+        let (xf, yf) = (x as f32, y as f32);
+        let e0 = samp(&m.fb_err0, xf - t * v01.u[[y, x]], yf - t * v01.v[[y, x]]);
+        let e1 = samp(
+            &m.fb_err1,
+            xf - (1.0 - t) * v10.u[[y, x]],
+            yf - (1.0 - t) * v10.v[[y, x]],
+        );
+        let c0 = (1.0 - t) / (1.0 + e0 * e0) + 1e-6;
+        let c1 = t / (1.0 + e1 * e1) + 1e-6;
+        (c0 * w0[[y, x, c]] + c1 * w1[[y, x, c]]) / (c0 + c1)
+    })
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut dev = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/dev"));
@@ -152,6 +201,7 @@ fn main() {
     let mut popt = PostOptions::default();
     let mut sets = Vec::new();
     let mut pair: Option<Vec<String>> = None;
+    let mut method_warp = false;
     let mut i = 0;
     while i < args.len() {
         let v = args.get(i + 1).cloned().unwrap_or_default();
@@ -175,6 +225,7 @@ fn main() {
             }
             "--ablate" => sopt.ablate = Ablate::parse(&v).expect("ablate list"),
             "--set" => sets.push(v),
+            "--method" => method_warp = v == "warp",
             a => panic!("unknown argument {a}"),
         }
         i += 2;
@@ -223,7 +274,11 @@ fn main() {
         let t0 = Instant::now();
         let ctx = PairContext::new(&i0, &i1, &v01, &v10, None, &sopt).unwrap();
         let t1 = Instant::now();
-        let syn = synthesize(&ctx, t, &sopt).unwrap();
+        let syn = if method_warp {
+            warp_baseline(&i0, &i1, &v01, &v10, &ctx, t)
+        } else {
+            synthesize(&ctx, t, &sopt).unwrap()
+        };
         let t2 = Instant::now();
         let fin = postprocess(&syn, &i0, &i1, t, &popt).unwrap();
         let t3 = Instant::now();

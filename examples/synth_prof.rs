@@ -23,17 +23,27 @@ fn main() {
     let f = "/tmp/devflows/dis/anim_bbb_f0011";
     let v01 = FlowField::read_flo(format!("{f}/flow13.flo").as_ref()).unwrap();
     let v10 = FlowField::read_flo(format!("{f}/flow31.flo").as_ref()).unwrap();
+    // CPU time of the whole process (all threads), ms, from /proc/self/stat (Linux; 100 Hz ticks).
+    let cpu_ms = || -> f64 {
+        let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+        let rest = s.rsplit(')').next().unwrap_or("");
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+        (tick(11) + tick(12)) * 10.0
+    };
     let time = |name: &str, f: &mut dyn FnMut()| {
         if only.as_ref().is_some_and(|o| !name.contains(o.as_str())) {
             return;
         }
         let mut best = f64::MAX;
+        let c0 = cpu_ms();
         for _ in 0..reps {
             let t = Instant::now();
             f();
             best = best.min(t.elapsed().as_secs_f64() * 1e3);
         }
-        println!("{name:40} {best:7.2} ms (min of {reps})");
+        let cpu = (cpu_ms() - c0) / reps as f64;
+        println!("{name:40} wall min {best:7.2} ms, CPU {cpu:6.1} ms per call (all threads, {reps} calls)");
     };
     let o = SynthOptions::default();
     let p = PostOptions::default();

@@ -68,6 +68,11 @@ impl PostOptions {
             ..PostOptions::default()
         }
     }
+    /// Switches off the post steps named in an ablation set (`aa`, `histmatch`).
+    pub fn apply_ablate(&mut self, a: &crate::synth::Ablate) {
+        self.aa &= !a.aa;
+        self.histmatch &= !a.histmatch;
+    }
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
         let bad = |what: &str| Err(Error::invalid(format!("invalid post option: {what}")));
