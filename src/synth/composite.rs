@@ -5,8 +5,8 @@
 //! the sample falls outside the frame). With a_0 = (1 - t) c_0 and a_1 = t c_1 the weight of W0 is
 //! a_0^p / (a_0^p + a_1^p): p = 1 where the candidates agree (a (1 - t, t) blend by confidence) and
 //! grows to `select_power` where they disagree, or where the motion is strong (eq. 21) and one
-//! side is occluded, so disagreeing texture is chosen, not averaged. The disagreement is taken
-//! as the 3x3 maximum so a selection is spatially coherent.
+//! side is occluded, so disagreeing texture is chosen, not averaged. The weight map is then
+//! box-smoothed so a selection is spatially coherent.
 
 use super::{Kernel, SynthOptions};
 
@@ -44,15 +44,13 @@ pub(crate) fn composite(
     let n = w * h;
     let kernel = opts.kernel;
     let a = opts.bicubic_a;
-    // Pass 1: candidates and their per-pixel disagreement.
+    // Pass 1: the two candidates.
     let mut w0 = vec![0f32; n * 3];
     let mut w1 = vec![0f32; n * 3];
-    let mut dis = vec![0f32; n];
     w0.par_chunks_mut(w * 3)
         .zip(w1.par_chunks_mut(w * 3))
-        .zip(dis.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(y, ((r0, r1), rd))| {
+        .for_each(|(y, (r0, r1))| {
             for x in 0..w {
                 let i = y * w + x;
                 let (fx, fy) = (x as f32, y as f32);
@@ -60,17 +58,12 @@ pub(crate) fn composite(
                 let p1 = sample(i1, w, h, fx + tf.ft1[i][0], fy + tf.ft1[i][1], kernel, a);
                 r0[x * 3..x * 3 + 3].copy_from_slice(&p0);
                 r1[x * 3..x * 3 + 3].copy_from_slice(&p1);
-                rd[x] = (p0[0] - p1[0])
-                    .abs()
-                    .max((p0[1] - p1[1]).abs())
-                    .max((p0[2] - p1[2]).abs());
             }
         });
     // Pass 2: the weight of W0 per pixel.
     let pmax = opts.select_power.round().clamp(1.0, 16.0) as i32;
     let mut wt = vec![0f32; n];
     wt.par_chunks_mut(w).enumerate().for_each(|(y, rw)| {
-        let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
         for x in 0..w {
             let i = y * w + x;
             let inside0 = inside(x, y, tf.ft0[i], w, h);
@@ -80,12 +73,13 @@ pub(crate) fn composite(
             let mut a0 = (1.0 - t) * (c0 + 1e-4);
             let mut a1 = t * (c1 + 1e-4);
             rw[x] = if select {
-                let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
-                let mut d = 0f32;
-                for yy in [ym, y, yp] {
-                    let r = &dis[yy * w..yy * w + w];
-                    d = d.max(r[xm]).max(r[x]).max(r[xp]);
-                }
+                // Disagreement: largest channel difference of the candidates (the weight is
+                // box-smoothed below, which keeps the selection spatially coherent).
+                let (q0, q1) = (&w0[i * 3..i * 3 + 3], &w1[i * 3..i * 3 + 3]);
+                let d = (q0[0] - q1[0])
+                    .abs()
+                    .max((q0[1] - q1[1]).abs())
+                    .max((q0[2] - q1[2]).abs());
                 let mut s = smoothstep(d, opts.agree_lo, opts.agree_hi);
                 let occ = 1.0 - c0.min(c1);
                 if occ > 1e-3 && s < 1.0 {
