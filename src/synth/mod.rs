@@ -164,7 +164,7 @@ impl SynthOptions {
             agree_hi: 0.15,
             select_power: 4.0,
             select_smooth: 2,
-            flow_smooth: true,
+            flow_smooth: false,
             fail_supported_lo: 0.1,
             fail_supported_hi: 0.3,
             motion_tau: 5.0,
@@ -190,11 +190,12 @@ impl SynthOptions {
     pub fn uses_stroke_targets(&self) -> bool {
         self.stroke_targets && !self.ablate.stroke_targets && !self.ablate.select
     }
-    /// Costliest preset: adds the stroke targets (neutral on the dev triplets: LPIPS -0.0002,
-    /// PSNR -0.01 dB; see the synth report).
+    /// Costliest preset: adds the stroke targets and the flow smoothing at t (together on the
+    /// dev triplets: LPIPS -0.0003, PSNR -0.02 dB against `balanced`; see the synth report).
     pub fn best() -> Self {
         SynthOptions {
             stroke_targets: true,
+            flow_smooth: true,
             ..Self::balanced()
         }
     }
