@@ -4,27 +4,49 @@
 //! ([`FlowField`]), the pair's masks ([`PairMasks`]: forward-backward error behind M_occ,
 //! motion-boundary confidence M_edge, paper II.C) and optionally the keyframes'
 //! [`StrokeFields`]; gives I_t for any t in [0, 1]. Everything that does not depend on t lives
-//! in a [`PairContext`], built once per pair; [`synthesize`] then costs one splat, one warp and
+//! in a [`PairContext`], built once per pair; [`synthesize`] then costs two splats, two warps and
 //! one composite per t.
 //!
 //! Steps (issue 6 items; paper equations as inference-time counterparts):
-//! 1. flow to t by forward splatting with fb-error ordering, holes filled from the other
-//!    direction ([`splat`](self::splat));
-//! 2. bicubic (Keys) or bilinear backward warp of both keyframes;
+//! 1. flow to t by forward splatting with a soft fb-error z-buffer, holes filled from the other
+//!    direction, then push-pull;
+//! 2. bicubic (Keys, a = -0.5) backward warp of both keyframes (bilinear in `fast`: on dev it
+//!    loses 0.35 dB and 0.010 LPIPS);
 //! 3. compositing that blends agreeing candidates by (1 - t, t) and confidence and selects where
-//!    they disagree ([`composite`](self::composite));
-//! 4. stroke targets: keyframe edges / Bezier control points carried to t (eq. 12) and rasterized
-//!    into E_target, used to bias the selection towards the candidate whose edges land on it
-//!    ([`targets`](self::targets));
+//!    they disagree (soft a^p selection, weight map box-smoothed);
+//! 4. stroke targets (opt-in, `best`): keyframe edges / Bezier contour points carried to t
+//!    (eq. 12) and rasterized into E_target, biasing the selection towards the candidate whose
+//!    edges land on it;
 //! 5. motion heatmap M_high_motion (eq. 21, tau = 5 px, k = 2): strong motion with occlusion makes
-//!    the selection hard (the visible source alone);
+//!    the selection hard (the visible source alone); a pair whose flow supports too little of
+//!    I0 degrades smoothly to the plain keyframe blend;
 //! 6. temporal rigidity (eq. 18-19): in static (M_static), low-entropy (w_style = 1 - H/H_max)
 //!    regions where the keyframes agree, the in-between takes the keyframe-consistent value
 //!    (1 - t) I0(x) + t I1(x) instead of a resampled one; [`TemporalState`] carries the last
 //!    emitted frame across in-betweens and pairs so such pixels hold their value exactly;
-//! 8. scene cuts: little flow support and different colour histograms -> the nearer keyframe.
+//! 8. scene cuts: little flow support and different colour histograms -> the nearer keyframe
+//!    ([`PairContext::scene_cut`]).
 //!
+//! Not done: the thin-plate-spline flow regularization along strokes and the patch-based fill
+//! of regions visible in neither keyframe (such pixels take the push-pull filled flow).
 //! Post-processing (eq. 23-25) is [`crate::post`].
+//!
+//! Use, per pair and per t:
+//! ```no_run
+//! # use brushflow::{synth::*, post::*, flow::FlowField, frame::RgbF32};
+//! # fn f(i0: RgbF32, i1: RgbF32, v01: FlowField, v10: FlowField) -> brushflow::Result<()> {
+//! let opts = SynthOptions::balanced();
+//! let mut popts = PostOptions::default();
+//! popts.apply_ablate(&opts.ablate);
+//! let ctx = PairContext::new(&i0, &i1, &v01, &v10, None, &opts)?;
+//! let mut state = TemporalState::default(); // one per output stream
+//! for t in [0.25, 0.5, 0.75] {
+//!     let it = synthesize(&ctx, t, &opts)?;
+//!     let mut out = postprocess(&it, &i0, &i1, t, &popts)?;
+//!     state.apply(&ctx, &mut out);
+//! }
+//! # Ok(()) }
+//! ```
 
 pub mod standin;
 
