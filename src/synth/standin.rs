@@ -31,11 +31,22 @@ pub(crate) fn sample_clamped(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f
 }
 
 /// Forward-backward consistency error |V_ab(x) + V_ba(x + V_ab(x))| in pixels, for every x of
-/// image a.
+/// image a (all zeros, of a's size, when the sizes differ or are empty).
 pub fn fb_error(vab: &FlowField, vba: &FlowField) -> Array2<f32> {
     let (w, h) = (vab.width(), vab.height());
-    let (ua, va) = (vab.u.as_slice().unwrap(), vab.v.as_slice().unwrap());
-    let (ub, vb) = (vba.u.as_slice().unwrap(), vba.v.as_slice().unwrap());
+    if w == 0 || h == 0 || (vba.width(), vba.height()) != (w, h) {
+        return Array2::zeros((h, w));
+    }
+    let (ua, va) = (vab.u.as_standard_layout(), vab.v.as_standard_layout());
+    let (ub, vb) = (vba.u.as_standard_layout(), vba.v.as_standard_layout());
+    let (ua, va) = (
+        ua.as_slice().expect("standard"),
+        va.as_slice().expect("standard"),
+    );
+    let (ub, vb) = (
+        ub.as_slice().expect("standard"),
+        vb.as_slice().expect("standard"),
+    );
     let mut out = vec![0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         for (x, o) in row.iter_mut().enumerate() {
@@ -53,7 +64,14 @@ pub fn fb_error(vab: &FlowField, vba: &FlowField) -> Array2<f32> {
 /// differences, one-sided at the border.
 pub fn m_edge(v: &FlowField, sigma_v: f32) -> Array2<f32> {
     let (w, h) = (v.width(), v.height());
-    let (u, vv) = (v.u.as_slice().unwrap(), v.v.as_slice().unwrap());
+    if w == 0 || h == 0 {
+        return Array2::zeros((h, w));
+    }
+    let (u, vv) = (v.u.as_standard_layout(), v.v.as_standard_layout());
+    let (u, vv) = (
+        u.as_slice().expect("standard"),
+        vv.as_slice().expect("standard"),
+    );
     let mut out = vec![0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
@@ -89,6 +107,9 @@ pub fn pair_masks(v01: &FlowField, v10: &FlowField) -> PairMasks {
 /// Binary Sobel edge map of a grey image: 1 where the gradient magnitude exceeds `threshold`
 /// (stand-in for the adaptive Canny of `crate::strokes`).
 pub fn sobel_edges(gray: &[f32], w: usize, h: usize, threshold: f32) -> Array2<u8> {
+    if w == 0 || h == 0 || gray.len() != w * h {
+        return Array2::zeros((h, w));
+    }
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
