@@ -550,3 +550,38 @@ fn closed_output_pipe_with_idle_stdin_still_ends() {
     drop(stdin);
     assert!(status.success(), "exit {status:?}");
 }
+
+/// Gray, 16-bit and alpha inputs are converted with a warning that says so (not silently).
+#[test]
+fn conversions_are_announced() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::create_dir(d.join("in")).unwrap();
+    image::RgbaImage::from_fn(8, 6, |x, _| image::Rgba([9, 9, 9, (x * 30) as u8]))
+        .save(d.join("in/1.png"))
+        .unwrap();
+    image::GrayImage::new(8, 6)
+        .save(d.join("in/2.png"))
+        .unwrap();
+    image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::new(8, 6)
+        .save(d.join("in/3.png"))
+        .unwrap();
+    let o = run_in(d, &["interp", "--input", "in", "--output", "out"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e = stderr(&o);
+    for want in [
+        "alpha channel kept aside",
+        "gray converted to RGB",
+        "more than 8 bits",
+    ] {
+        assert!(e.contains(want), "missing warning {want:?}: {e}");
+    }
+    assert_eq!(all_pngs_complete(&d.join("out")), 5);
+    // -q silences them.
+    let o = run_in(d, &["interp", "-q", "--input", "in", "--output", "out2"]);
+    assert!(
+        o.status.success() && stderr(&o).is_empty(),
+        "{}",
+        stderr(&o)
+    );
+}
