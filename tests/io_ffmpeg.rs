@@ -239,3 +239,39 @@ fn ffmpeg_failing_reports_its_stderr() {
     assert!(!out.exists());
     no_temporaries(dir.path());
 }
+
+#[test]
+fn ffmpeg_source_keeps_alpha_aside() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for i in 0..3u32 {
+        image::RgbaImage::from_fn(16, 8, |x, y| {
+            image::Rgba([
+                (x * 15) as u8,
+                (y * 30) as u8,
+                (i * 80) as u8,
+                (x * 16) as u8,
+            ])
+        })
+        .save(dir.path().join(format!("{i:02}.png")))
+        .unwrap();
+    }
+    let clip = dir.path().join("alpha.mkv");
+    let pattern = dir.path().join("%02d.png");
+    ffmpeg(&[
+        "-i",
+        pattern.to_str().unwrap(),
+        "-c:v",
+        "png",
+        clip.to_str().unwrap(),
+    ]);
+    let frames = read_all(FfmpegSource::open(&clip, &quiet()).unwrap());
+    assert_eq!(frames.len(), 3);
+    for (i, f) in frames.iter().enumerate() {
+        let a = f.alpha.as_ref().expect("alpha kept");
+        assert_eq!(a.get_pixel(5, 2)[0], 80);
+        assert_eq!(f.rgb.get_pixel(5, 2).0, [75, 60, (i * 80) as u8]);
+    }
+}

@@ -196,6 +196,7 @@ pub struct FfmpegSource {
     stderr: StderrTail,
     info: StreamInfo,
     alpha: bool,
+    warn_alpha: bool,
     next: u64,
     done: bool,
     path: PathBuf,
@@ -205,12 +206,6 @@ impl FfmpegSource {
     /// Probes `path` and starts decoding its first video stream.
     pub fn open(path: &Path, opts: &SourceOptions) -> Result<Self> {
         let p = probe(path, opts)?;
-        if p.alpha && opts.warnings {
-            eprintln!(
-                "warning: {}: alpha channel kept aside (not in the RGB output)",
-                path.display()
-            );
-        }
         let mut cmd = Command::new(&opts.ffmpeg);
         cmd.args(["-nostdin", "-v", "error", "-i"])
             .arg(path)
@@ -236,6 +231,7 @@ impl FfmpegSource {
                 name: path.display().to_string(),
             },
             alpha: p.alpha,
+            warn_alpha: opts.warnings,
             next: 0,
             done: false,
             path: path.to_path_buf(),
@@ -282,6 +278,14 @@ impl FfmpegSource {
         let frame = if self.alpha {
             let rgba = image::RgbaImage::from_raw(w as u32, h as u32, buf).expect("size");
             let d = super::images::to_rgb(image::DynamicImage::ImageRgba8(rgba));
+            if d.alpha.is_some() && self.warn_alpha {
+                // Said once, and only when some pixel is not opaque.
+                eprintln!(
+                    "warning: {}: alpha channel kept aside (not in the RGB output)",
+                    self.path.display()
+                );
+                self.warn_alpha = false;
+            }
             let mut f = Frame::new(index, pts, d.rgb);
             f.alpha = d.alpha.map(Arc::new);
             f

@@ -8,12 +8,12 @@
 //!
 //! - `decode`: reads source frames (only in [`run`]; an [`Interpolator`](crate::interp::Interpolator)
 //!   caller plays this part by pushing);
-//! - `analyse` ([A]): [`Method::analyse`] once per keyframe;
-//! - `flow` ([B]): plans the output times between consecutive keyframes ([`Planner`]) and runs
+//! - `analyse` (stage A): [`Method::analyse`] once per keyframe;
+//! - `flow` (stage B): plans the output times between consecutive keyframes ([`Planner`]) and runs
 //!   [`Method::flow`] once per pair that has in-betweens; source frames at output times pass
 //!   through untouched;
-//! - `synth` ([C]-[E]): [`Method::synth`] per output time, with the stream's [`StreamState`];
-//! - `post` ([F]): [`Method::post`], then quantization to 8 bits;
+//! - `synth` (stages C-E): [`Method::synth`] per output time, with the stream's [`StreamState`];
+//! - `post` (stage F): [`Method::post`], then quantization to 8 bits;
 //! - `encode`: writes to the sink (only in [`run`]).
 //!
 //! An error (or a panic inside a hook) travels down the channels in order as an
