@@ -464,6 +464,7 @@ pub struct Interpolator {
     output_rate: Rational,
     failed: bool,
     input_failed: bool,
+    stats: Arc<pipeline::StageStats>,
 }
 
 impl Interpolator {
@@ -493,6 +494,7 @@ impl Interpolator {
             pipeline::StopFlag::default(),
         )?;
         Ok(Interpolator {
+            stats: core.stats(),
             input: Some(input),
             output,
             core: Some(core),
@@ -508,6 +510,12 @@ impl Interpolator {
     /// Frames per second of the output.
     pub fn output_rate(&self) -> Rational {
         self.output_rate
+    }
+
+    /// Work counts and busy time of the `analyse`, `flow`, `synth` and `post` stages so far
+    /// (`decode` and `encode` are the caller's and stay at 0).
+    pub fn stage_times(&self) -> Vec<pipeline::StageTime> {
+        self.stats.snapshot()
     }
 
     /// Output frames owed for what was pushed and not yet pulled.

@@ -490,6 +490,19 @@ fn y4m_to_y4m_passes_source_planes_through_byte_exact() {
     let m = method_by_name("blend", Quality::Balanced).unwrap();
     let report = pipeline::run(Box::new(src), sink, m, &RunOptions::default()).unwrap();
     assert_eq!(report.written, 11);
+    let calls: Vec<(&str, u64)> = report.stages.iter().map(|s| (s.stage, s.calls)).collect();
+    // decode: 6 frames and the end; blend's analyse/flow/post are the defaults, still counted.
+    assert_eq!(
+        calls,
+        [
+            ("decode", 7),
+            ("analyse", 6),
+            ("flow", 5),
+            ("synth", 5),
+            ("post", 5),
+            ("encode", 11)
+        ]
+    );
     let read = |bytes: Vec<u8>| {
         let mut r = Y4mReader::new(Cursor::new(bytes), "x", &SourceOptions::default()).unwrap();
         let h = r.header().clone();
@@ -583,4 +596,41 @@ fn stop_flag_finishes_frames_in_flight_and_completes_the_sink() {
         n += 1;
     }
     assert_eq!(n, written);
+}
+
+#[test]
+fn interpolator_counts_stage_work() {
+    let rate = Rational::from_int(10);
+    let mut interp = Interpolator::new(&opts(Timing::Factor(3)), rate).unwrap();
+    let mut n = 0;
+    for i in 0..5 {
+        assert!(matches!(
+            interp.push(frame(i, rate, 12, 8)).unwrap(),
+            Push::Accepted
+        ));
+        while let Some(_f) = interp.pull().unwrap() {
+            n += 1;
+        }
+    }
+    interp.finish();
+    while interp.pull().unwrap().is_some() {
+        n += 1;
+    }
+    assert_eq!(n, 13);
+    let t: Vec<(&str, u64)> = interp
+        .stage_times()
+        .iter()
+        .map(|s| (s.stage, s.calls))
+        .collect();
+    assert_eq!(
+        t,
+        [
+            ("decode", 0),
+            ("analyse", 5),
+            ("flow", 4),
+            ("synth", 8),
+            ("post", 8),
+            ("encode", 0)
+        ]
+    );
 }

@@ -23,10 +23,10 @@
 //! [`Error::Interrupted`]. No paper equation lives here.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
 
@@ -53,6 +53,55 @@ impl StopFlag {
         self.0.load(Ordering::SeqCst)
     }
 }
+
+/// Per-stage counters: hook calls (or frames read / written) and the time spent in them.
+#[derive(Debug, Default)]
+pub struct StageStats {
+    calls: [AtomicU64; 6],
+    busy_ns: [AtomicU64; 6],
+}
+
+/// One stage's totals (see [`StageStats::snapshot`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StageTime {
+    /// Stage name (one of [`STAGES`]).
+    pub stage: &'static str,
+    /// Work items done (hook calls; frames read for `decode`, written for `encode`).
+    pub calls: u64,
+    /// Time spent doing them.
+    pub busy: Duration,
+}
+
+impl StageStats {
+    fn timed<T>(&self, stage: usize, f: impl FnOnce() -> T) -> T {
+        let start = Instant::now();
+        let r = f();
+        let ns = start.elapsed().as_nanos().min(u64::MAX as u128) as u64;
+        self.calls[stage].fetch_add(1, Ordering::Relaxed);
+        self.busy_ns[stage].fetch_add(ns, Ordering::Relaxed);
+        r
+    }
+
+    /// The totals so far, in [`STAGES`] order.
+    pub fn snapshot(&self) -> Vec<StageTime> {
+        STAGES
+            .iter()
+            .enumerate()
+            .map(|(i, &stage)| StageTime {
+                stage,
+                calls: self.calls[i].load(Ordering::Relaxed),
+                busy: Duration::from_nanos(self.busy_ns[i].load(Ordering::Relaxed)),
+            })
+            .collect()
+    }
+}
+
+const DECODE: usize = 0;
+const ANALYSE: usize = 1;
+const FLOW: usize = 2;
+const SYNTH: usize = 3;
+const POST: usize = 4;
+const ENCODE: usize = 5;
 
 /// Runs a method hook, turning a panic into an error.
 fn guarded<T>(f: impl FnOnce() -> Result<T>) -> Result<T> {
@@ -111,6 +160,7 @@ fn describe(pair: &Pair, slot: &Slot) -> String {
 /// The running `analyse`, `flow`, `synth` and `post` threads.
 pub struct Core {
     threads: Vec<JoinHandle<()>>,
+    stats: Arc<StageStats>,
 }
 
 impl Core {
@@ -137,27 +187,33 @@ impl Core {
                 .spawn(f)
                 .map_err(|e| Error::io(format!("thread {name}"), e))
         };
-        let m = method.clone();
+        let stats = Arc::new(StageStats::default());
+        let (m, st) = (method.clone(), stats.clone());
         threads.push(spawn(
             "analyse",
-            Box::new(move || analyse_stage(&*m, in_rx, a_tx, stop)),
+            Box::new(move || analyse_stage(&*m, &st, in_rx, a_tx, stop)),
         )?);
-        let m = method.clone();
+        let (m, st) = (method.clone(), stats.clone());
         threads.push(spawn(
             "flow",
-            Box::new(move || flow_stage(&*m, timing, a_rx, f_tx)),
+            Box::new(move || flow_stage(&*m, &st, timing, a_rx, f_tx)),
         )?);
-        let m = method.clone();
+        let (m, st) = (method.clone(), stats.clone());
         threads.push(spawn(
             "synth",
-            Box::new(move || synth_stage(&*m, f_rx, s_tx)),
+            Box::new(move || synth_stage(&*m, &st, f_rx, s_tx)),
         )?);
-        let m = method;
+        let (m, st) = (method, stats.clone());
         threads.push(spawn(
             "post",
-            Box::new(move || post_stage(&*m, s_rx, out_tx)),
+            Box::new(move || post_stage(&*m, &st, s_rx, out_tx)),
         )?);
-        Ok((Core { threads }, in_tx, out_rx))
+        Ok((Core { threads, stats }, in_tx, out_rx))
+    }
+
+    /// The per-stage counters (shared; they keep counting while the stages run).
+    pub fn stats(&self) -> Arc<StageStats> {
+        self.stats.clone()
     }
 
     /// Waits for the stage threads (they end once their input ends or their output closes).
@@ -170,6 +226,7 @@ impl Core {
 
 fn analyse_stage(
     method: &dyn Method,
+    stats: &StageStats,
     rx: Receiver<Result<Frame>>,
     tx: Sender<Result<Analysed>>,
     stop: StopFlag,
@@ -201,7 +258,9 @@ fn analyse_stage(
             size = Some((w, h));
             let image = Arc::new(frame.to_f32());
             let state =
-                guarded(|| method.analyse(&image)).map_err(|e| stage_err("analyse", at, e))?;
+                stats
+                .timed(ANALYSE, || guarded(|| method.analyse(&image)))
+                .map_err(|e| stage_err("analyse", at, e))?;
             let key = Arc::new(Keyframe {
                 index: frame.index,
                 pts: frame.pts,
@@ -227,6 +286,7 @@ fn as_output(frame: &Frame, slot: &Slot) -> Frame {
 
 fn flow_stage(
     method: &dyn Method,
+    stats: &StageStats,
     timing: Timing,
     rx: Receiver<Result<Analysed>>,
     tx: Sender<Result<Work>>,
@@ -264,7 +324,7 @@ fn flow_stage(
             };
             let needs_pair = slots.iter().any(|s| !s.pass);
             let pair = if needs_pair {
-                match guarded(|| method.flow(&p.key, &cur.key)) {
+                match stats.timed(FLOW, || guarded(|| method.flow(&p.key, &cur.key))) {
                     Ok(state) => Some(Arc::new(Pair {
                         k0: p.key.clone(),
                         k1: cur.key.clone(),
@@ -301,17 +361,22 @@ fn flow_stage(
     }
 }
 
-fn synth_stage(method: &dyn Method, rx: Receiver<Result<Work>>, tx: Sender<Result<Work>>) {
+fn synth_stage(
+    method: &dyn Method,
+    stats: &StageStats,
+    rx: Receiver<Result<Work>>,
+    tx: Sender<Result<Work>>,
+) {
     let mut stream = StreamState::default();
     for item in rx.iter() {
         let out = match item {
-            Ok(Work::Synth { pair, slot }) => {
-                match guarded(|| method.synth(&pair, slot.t, &mut stream)) {
-                    Ok(img) => check_shape(&pair, img).map(|img| Work::Post { pair, slot, img }),
-                    Err(e) => Err(e),
-                }
-                .map_err(|e| stage_err("synth", describe_slot(&slot), e))
+            Ok(Work::Synth { pair, slot }) => match stats.timed(SYNTH, || {
+                guarded(|| method.synth(&pair, slot.t, &mut stream))
+            }) {
+                Ok(img) => check_shape(&pair, img).map(|img| Work::Post { pair, slot, img }),
+                Err(e) => Err(e),
             }
+            .map_err(|e| stage_err("synth", describe_slot(&slot), e)),
             other => other,
         };
         let failed = out.is_err();
@@ -336,10 +401,16 @@ fn check_shape(pair: &Pair, img: RgbF32) -> Result<RgbF32> {
     Ok(img)
 }
 
-fn post_stage(method: &dyn Method, rx: Receiver<Result<Work>>, tx: Sender<Result<Frame>>) {
+fn post_stage(
+    method: &dyn Method,
+    stats: &StageStats,
+    rx: Receiver<Result<Work>>,
+    tx: Sender<Result<Frame>>,
+) {
     for item in rx.iter() {
         let out = match item {
-            Ok(Work::Post { pair, slot, img }) => guarded(|| method.post(&pair, img, slot.t))
+            Ok(Work::Post { pair, slot, img }) => stats
+                .timed(POST, || guarded(|| method.post(&pair, img, slot.t)))
                 .and_then(|img| check_shape(&pair, img))
                 .map(|img| Frame::from_f32(slot.index, slot.pts, &img))
                 .map_err(|e| stage_err("post", describe(&pair, &slot), e)),
@@ -359,12 +430,14 @@ fn post_stage(method: &dyn Method, rx: Receiver<Result<Work>>, tx: Sender<Result
 }
 
 /// What a finished [`run`] did.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RunReport {
     /// Source frames read.
     pub source_frames: u64,
     /// Output frames written.
     pub written: u64,
+    /// Per-stage work counts and busy time, in [`STAGES`] order.
+    pub stages: Vec<StageTime>,
 }
 
 /// Options of [`run`].
@@ -408,14 +481,19 @@ pub fn run(
         opts.stop.clone(),
     )?;
     let stop = opts.stop.clone();
+    let stats = core.stats();
+    let st = stats.clone();
     let decode = std::thread::Builder::new()
         .name("decode".into())
-        .spawn(move || decode_stage(source, in_tx, stop))
+        .spawn(move || decode_stage(source, &st, in_tx, stop))
         .map_err(|e| Error::io("thread decode", e))?;
     let on_frame = opts.on_frame.clone();
     let encode = std::thread::Builder::new()
         .name("encode".into())
-        .spawn(move || encode_stage(sink, out_rx, on_frame))
+        .spawn({
+            let st = stats.clone();
+            move || encode_stage(sink, &st, out_rx, on_frame)
+        })
         .map_err(|e| Error::io("thread encode", e))?;
     let written = encode
         .join()
@@ -436,13 +514,20 @@ pub fn run(
     Ok(RunReport {
         source_frames: source_frames.unwrap_or(0),
         written,
+        stages: stats.snapshot(),
     })
 }
 
-fn decode_stage(mut source: Box<dyn Source>, tx: Sender<Result<Frame>>, stop: StopFlag) -> u64 {
+fn decode_stage(
+    mut source: Box<dyn Source>,
+    stats: &StageStats,
+    tx: Sender<Result<Frame>>,
+    stop: StopFlag,
+) -> u64 {
     let mut n = 0;
     while !stop.is_stopped() {
-        let Some(item) = guarded(|| Ok(source.next())).unwrap_or_else(|e| Some(Err(e))) else {
+        let next = stats.timed(DECODE, || guarded(|| Ok(source.next())));
+        let Some(item) = next.unwrap_or_else(|e| Some(Err(e))) else {
             break;
         };
         let item = item.map_err(|e| stage_err("decode", format!("source frame {n}"), e));
@@ -457,13 +542,15 @@ fn decode_stage(mut source: Box<dyn Source>, tx: Sender<Result<Frame>>, stop: St
 
 fn encode_stage(
     mut sink: Box<dyn Sink>,
+    stats: &StageStats,
     rx: Receiver<Result<Frame>>,
     on_frame: Option<Arc<dyn Fn(u64) + Send + Sync>>,
 ) -> Result<u64> {
     let mut written = 0u64;
     for item in rx.iter() {
         let frame = item?;
-        guarded(|| sink.write(&frame))
+        stats
+            .timed(ENCODE, || guarded(|| sink.write(&frame)))
             .map_err(|e| stage_err("encode", format!("output frame {}", frame.index), e))?;
         written += 1;
         if let Some(f) = &on_frame {
