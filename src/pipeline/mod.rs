@@ -30,7 +30,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
 
-use crate::frame::{Frame, Rational, RgbF32};
+use crate::frame::{Frame, RgbF32};
 use crate::interp::{Keyframe, Method, Pair, Planner, Slot, StreamState, Timing};
 use crate::io::{Sink, Source};
 use crate::{Error, Result};
@@ -559,9 +559,4 @@ fn encode_stage(
     }
     sink.finish()
         .map_err(|e| stage_err("encode", "finishing the output".into(), e))
-}
-
-/// Frames per second of the output of `timing` for a source rate (see [`Timing::output_rate`]).
-pub fn output_rate(timing: Timing, source_rate: Rational) -> Result<Rational> {
-    timing.output_rate(source_rate)
 }
