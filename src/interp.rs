@@ -404,10 +404,12 @@ impl Planner {
 /// Options of an [`Interpolator`]; checked by [`InterpOptions::validate`] before any work.
 #[derive(Clone, Debug, PartialEq)]
 pub struct InterpOptions {
-    /// Registry name of the method (see [`METHODS`]). Default `blend`.
+    /// Registry name of the method (see [`METHODS`]). Default `composite`.
     pub method: String,
     /// Quality preset handed to the method. Default `balanced`.
     pub quality: Quality,
+    /// Steps of `composite` switched off (`--ablate`), comma-separated; empty = none.
+    pub ablate: String,
     /// Output times. Default `Factor(2)`.
     pub timing: Timing,
     /// Capacity of each channel between stages (frames in flight per stage), 1..=64. Default 4.
@@ -417,8 +419,9 @@ pub struct InterpOptions {
 impl Default for InterpOptions {
     fn default() -> Self {
         InterpOptions {
-            method: "blend".into(),
+            method: "composite".into(),
             quality: Quality::Balanced,
+            ablate: String::new(),
             timing: Timing::default(),
             queue: 4,
         }
@@ -452,7 +455,7 @@ impl InterpOptions {
             )));
         }
         if !METHODS.iter().any(|m| m.name == self.method) {
-            method_by_name(&self.method, self.quality)?;
+            method_by_name_with(&self.method, self.quality, &self.ablate)?;
         }
         Ok(())
     }
@@ -493,7 +496,7 @@ impl Interpolator {
     /// Validates `opts`, builds the method from the registry and starts the stage threads.
     pub fn new(opts: &InterpOptions, source_rate: Rational) -> Result<Self> {
         opts.validate()?;
-        let method = method_by_name(&opts.method, opts.quality)?;
+        let method = method_by_name_with(&opts.method, opts.quality, &opts.ablate)?;
         Self::with_method(opts, method, source_rate)
     }
 

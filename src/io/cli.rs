@@ -16,7 +16,9 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use super::images::{read_image, IMAGE_EXTENSIONS};
 use super::{open_sink, open_source, Limits, SinkOptions, Source, SourceOptions};
 use crate::frame::{f32_to_rgb8, rgb8_to_f32, Chroma, Matrix, Range, Rational};
-use crate::interp::{interpolate_pair, method_by_name, InterpOptions, Quality, Timing, METHODS};
+use crate::interp::{
+    interpolate_pair, method_by_name_with, InterpOptions, Quality, Timing, METHODS,
+};
 use crate::pipeline::{self, RunOptions, StopFlag};
 use crate::{Error, Result};
 
@@ -134,8 +136,13 @@ pub struct InterpArgs {
     pub fps: Option<Rational>,
 
     /// Interpolation method.
-    #[arg(long, default_value = "blend", value_parser = method_parser())]
+    #[arg(long, default_value = "composite", value_parser = method_parser())]
     pub method: String,
+
+    /// Steps of `composite` to switch off, comma-separated: stroke-targets, select, aa,
+    /// histmatch, rigidity (for ablations and debugging a clip).
+    #[arg(long, value_name = "LIST", default_value = "")]
+    pub ablate: String,
 
     /// Quality preset passed to the method.
     #[arg(long, value_enum, default_value_t = Quality::Balanced)]
@@ -177,6 +184,7 @@ impl InterpArgs {
         let opts = InterpOptions {
             method: self.method.clone(),
             quality: self.quality,
+            ablate: self.ablate.clone(),
             timing,
             queue: self.queue,
         };
@@ -258,7 +266,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         ..SinkOptions::default()
     };
     let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;
-    let method = method_by_name(&opts.method, opts.quality)?;
+    let method = method_by_name_with(&opts.method, opts.quality, &opts.ablate)?;
 
     let stop = StopFlag::default();
     install_signal_handler(&stop);
@@ -374,7 +382,7 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
             db.rgb.height()
         )));
     }
-    let method = method_by_name(&opts.method, opts.quality)?;
+    let method = method_by_name_with(&opts.method, opts.quality, &opts.ablate)?;
     let img = interpolate_pair(
         &*method,
         &rgb8_to_f32(&da.rgb),
