@@ -178,7 +178,7 @@ pub fn fit_bezier_stats(points: &[[f32; 2]], tol: f32) -> (Vec<CubicBezier>, Fit
 }
 
 /// Most Newton reparameterization rounds per attempt.
-const NEWTON_ROUNDS: usize = 20;
+const NEWTON_ROUNDS: usize = 8;
 
 /// Fits one segment to `d` (>= 2 points). Ok((segment, max error)) when the maximum distance is
 /// below `tol`; Err(split index into `d`) otherwise. `u` receives the final parameters.
@@ -205,7 +205,7 @@ fn fit_one(d: &[P], ta: P, tb: P, tol: f32, u: &mut Vec<f32>) -> Result<(CubicBe
             reparameterize(d, &bez, u);
             bez = generate_bezier(d, u, ta, tb);
             let (e, s) = max_error(d, &bez, u);
-            let improved = e < err * 0.999;
+            let improved = e < err * 0.99;
             err = e;
             split = s;
             if err < tol {

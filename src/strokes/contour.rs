@@ -25,12 +25,15 @@ const NBR: [(isize, isize); 8] = [
 
 /// Traces an edge map (nonzero = edge) into ordered chains of pixel centres.
 ///
-/// Open chains start and end at end points or junction centroids; closed loops repeat their
-/// first point at the end (so `first == last` marks a closed chain). Deterministic: chains are
-/// found in raster order.
+/// The map is first thinned to a one-pixel-wide skeleton (the same topology-preserving pass
+/// [`super::canny`] ends with; a Canny map is unchanged by it), so staircase corners do not
+/// read as junctions. Open chains start and end at end points or junction centroids; closed
+/// loops repeat their first point at the end (so `first == last` marks a closed chain).
+/// Deterministic: chains are found in raster order.
 pub fn trace_contours(edges: &Array2<u8>) -> Vec<Vec<[f32; 2]>> {
     let (h, w) = edges.dim();
-    let map: Vec<u8> = edges.iter().map(|&v| (v != 0) as u8).collect();
+    let mut map: Vec<u8> = edges.iter().map(|&v| (v != 0) as u8).collect();
+    super::canny::thin(&mut map, w, h);
     trace_slice(&map, w, h)
 }
 

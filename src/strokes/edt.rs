@@ -5,9 +5,9 @@
 //! 0 pixel), the convention of `scipy.ndimage.distance_transform_edt`. Linear time after
 //! Felzenszwalb & Huttenlocher ("Distance transforms of sampled functions", 2012): a 1D pass
 //! down every column (for a binary input the 1D transform is the distance to the nearest 0 in
-//! the column, found by two scans, run over column blocks in parallel), then the 1D squared
+//! the column, found by a downward and an upward scan that run over whole rows at once), then the 1D squared
 //! transform of those values along every row by the lower envelope of parabolas (rows in
-//! parallel). Squared distances are exact integers held in f64.
+//! parallel). Squared distances are exact integers (i64).
 
 use ndarray::Array2;
 use rayon::prelude::*;
@@ -22,78 +22,60 @@ pub fn edt(mask: &Array2<u8>) -> Array2<f32> {
     Array2::from_shape_vec((h, w), edt_slice(&m, w, h)).expect("shape matches")
 }
 
-/// "No zero pixel in reach" for the squared 1D values: larger than any real squared distance.
-const FAR: f64 = 1e30;
+/// "No zero pixel in the column" for the squared 1D values: larger than any real squared
+/// distance (images are at most 2^31 pixels a side), small enough that sums never overflow.
+const FAR: i64 = 1 << 62;
 
 pub(crate) fn edt_slice(mask: &[u8], w: usize, h: usize) -> Vec<f32> {
     let n = w * h;
     if n == 0 {
         return Vec::new();
     }
-    // Pass 1: vertical distance (in rows) to the nearest 0 in the column, as f64 squares.
-    let mut col = vec![0.0f64; n];
-    {
-        // Column blocks: each task owns a range of columns and scans all rows for them.
-        const BLK: usize = 64;
-        let blocks: Vec<(usize, usize)> = (0..w)
-            .step_by(BLK)
-            .map(|x0| (x0, (x0 + BLK).min(w)))
-            .collect();
-        let parts: Vec<Vec<f64>> = blocks
-            .par_iter()
-            .map(|&(x0, x1)| {
-                let bw = x1 - x0;
-                let mut d = vec![0u32; bw * h];
-                let inf = u32::MAX;
-                for y in 0..h {
-                    let row = &mask[y * w + x0..y * w + x1];
-                    for k in 0..bw {
-                        d[y * bw + k] = if row[k] == 0 {
-                            0
-                        } else if y == 0 || d[(y - 1) * bw + k] == inf {
-                            inf
-                        } else {
-                            d[(y - 1) * bw + k] + 1
-                        };
-                    }
-                }
-                for y in (0..h.saturating_sub(1)).rev() {
-                    for k in 0..bw {
-                        let below = d[(y + 1) * bw + k];
-                        if below != inf && below + 1 < d[y * bw + k] {
-                            d[y * bw + k] = below + 1;
-                        }
-                    }
-                }
-                d.into_iter()
-                    .map(|v| {
-                        if v == inf {
-                            FAR
-                        } else {
-                            (v as f64) * (v as f64)
-                        }
-                    })
-                    .collect()
-            })
-            .collect();
-        for (&(x0, x1), part) in blocks.iter().zip(&parts) {
-            let bw = x1 - x0;
-            for y in 0..h {
-                col[y * w + x0..y * w + x1].copy_from_slice(&part[y * bw..y * bw + bw]);
+    // Pass 1: vertical distance (in rows) to the nearest 0 in the column: a downward and an
+    // upward scan, each a whole-row vector operation, then squared into f64.
+    const BIG: u32 = 1 << 30;
+    let mut d = vec![0u32; n];
+    for y in 0..h {
+        let row = &mask[y * w..y * w + w];
+        if y == 0 {
+            for (o, &m) in d[..w].iter_mut().zip(row) {
+                *o = if m == 0 { 0 } else { BIG };
             }
+        } else {
+            let (prev, cur) = d.split_at_mut(y * w);
+            let prev = &prev[(y - 1) * w..];
+            for ((o, &p), &m) in cur[..w].iter_mut().zip(prev).zip(row) {
+                *o = if m == 0 { 0 } else { (p + 1).min(BIG) };
+            }
+        }
+    }
+    for y in (0..h.saturating_sub(1)).rev() {
+        let (cur, next) = d.split_at_mut((y + 1) * w);
+        let cur = &mut cur[y * w..];
+        for (o, &b) in cur.iter_mut().zip(&next[..w]) {
+            *o = (*o).min(b + 1);
         }
     }
     // Pass 2: squared 1D transform along every row (lower envelope of parabolas).
     let mut out = vec![0.0f32; n];
-    out.par_chunks_mut(w).zip(col.par_chunks(w)).for_each_init(
-        || (vec![0usize; w], vec![0.0f64; w + 1], vec![0.0f64; w]),
-        |(v, z, dst), (orow, f)| {
-            dt1d_sq(f, v, z, dst);
-            for (o, &d2) in orow.iter_mut().zip(dst.iter()) {
-                *o = if d2 >= FAR * 0.5 {
+    out.par_chunks_mut(w).zip(d.par_chunks(w)).for_each_init(
+        || Scratch {
+            f: vec![0; w],
+            v: vec![0; w],
+            zn: vec![0; w + 1],
+            zd: vec![0; w + 1],
+            dst: vec![0; w],
+        },
+        |sc, (orow, drow)| {
+            for (f, &v) in sc.f.iter_mut().zip(drow) {
+                *f = if v >= BIG { FAR } else { v as i64 * v as i64 };
+            }
+            dt1d_sq(sc);
+            for (o, &d2) in orow.iter_mut().zip(sc.dst.iter()) {
+                *o = if d2 >= FAR {
                     f32::INFINITY
                 } else {
-                    d2.sqrt() as f32
+                    (d2 as f64).sqrt() as f32
                 };
             }
         },
@@ -101,58 +83,65 @@ pub(crate) fn edt_slice(mask: &[u8], w: usize, h: usize) -> Vec<f32> {
     out
 }
 
-/// 1D squared distance transform of sampled function `f` (Felzenszwalb-Huttenlocher):
-/// `dst[q] = min_p (q - p)^2 + f[p]`. `v`, `z` are scratch of lengths n and n + 1.
-fn dt1d_sq(f: &[f64], v: &mut [usize], z: &mut [f64], dst: &mut [f64]) {
+/// Per-row buffers of the 1D transform.
+struct Scratch {
+    /// Sampled function (squared column distances; `FAR` = no 0 in the column).
+    f: Vec<i64>,
+    /// Apex positions of the parabolas of the lower envelope.
+    v: Vec<usize>,
+    /// Envelope breakpoints z[k] = zn[k] / zd[k] (zd > 0), kept as exact integer fractions.
+    zn: Vec<i64>,
+    zd: Vec<i64>,
+    /// Result: squared distances.
+    dst: Vec<i64>,
+}
+
+/// 1D squared distance transform `dst[q] = min_p (q - p)^2 + f[p]` (Felzenszwalb-Huttenlocher).
+/// The breakpoints are compared as integer cross products, so there is no division and no
+/// rounding: every squared distance is exact.
+fn dt1d_sq(sc: &mut Scratch) {
+    let Scratch { f, v, zn, zd, dst } = sc;
     let n = f.len();
-    // Only samples with a finite value can be parabola apexes.
-    let mut k: isize = -1;
+    let mut k: usize = 0;
+    let mut any = false;
     for q in 0..n {
         if f[q] >= FAR {
             continue;
         }
-        if k < 0 {
-            k = 0;
+        if !any {
+            any = true;
             v[0] = q;
-            z[0] = f64::NEG_INFINITY;
-            z[1] = f64::INFINITY;
             continue;
         }
+        let fq = f[q] + (q * q) as i64;
         loop {
-            let p = v[k as usize];
-            let s =
-                ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
-            if s <= z[k as usize] {
+            let p = v[k];
+            let num = fq - (f[p] + (p * p) as i64);
+            let den = 2 * (q - p) as i64;
+            // Pop while the new breakpoint s = num / den lies at or before z[k] (z[0] = -inf).
+            if k > 0 && num * zd[k] <= zn[k] * den {
                 k -= 1;
-                if k < 0 {
-                    break;
-                }
             } else {
                 k += 1;
-                v[k as usize] = q;
-                z[k as usize] = s;
-                z[k as usize + 1] = f64::INFINITY;
+                v[k] = q;
+                zn[k] = num;
+                zd[k] = den;
                 break;
             }
         }
-        if k < 0 {
-            k = 0;
-            v[0] = q;
-            z[0] = f64::NEG_INFINITY;
-            z[1] = f64::INFINITY;
-        }
     }
-    if k < 0 {
+    if !any {
         dst.iter_mut().for_each(|d| *d = FAR);
         return;
     }
     let mut j = 0usize;
     for q in 0..n {
-        while z[j + 1] < q as f64 {
+        // Advance while z[j + 1] < q (z[k + 1] = +inf).
+        while j < k && zn[j + 1] < q as i64 * zd[j + 1] {
             j += 1;
         }
         let p = v[j];
-        let dq = q as f64 - p as f64;
+        let dq = q as i64 - p as i64;
         dst[q] = dq * dq + f[p];
     }
 }

@@ -39,8 +39,96 @@ pub(crate) fn plane_slice(a: &Array2<f32>) -> std::borrow::Cow<'_, [f32]> {
     }
 }
 
+/// True when the CPU runs the AVX2 variants of the row kernels (detected once at run time; the
+/// portable variant is the same code compiled for the baseline target).
+#[inline]
+pub(crate) fn use_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| {
+            std::env::var_os("BRUSHFLOW_NO_SIMD").is_none()
+                && is_x86_feature_detected!("avx2")
+                && is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// One output row of the vertical pass: `out = sum_k taps[k] * src[clamp(y + k - r)]`.
+#[inline(always)]
+fn vrow_body(out: &mut [f32], src: &[f32], w: usize, h: usize, y: usize, taps: &[f32]) {
+    let r = taps.len() / 2;
+    out.fill(0.0);
+    for (k, &wk) in taps.iter().enumerate() {
+        let yy = (y + k).saturating_sub(r).min(h - 1);
+        let row = &src[yy * w..yy * w + w];
+        for (o, &v) in out.iter_mut().zip(row) {
+            *o += wk * v;
+        }
+    }
+}
+
+/// One output row of the horizontal pass on a padded row: `out[x] = sum_k taps[k] pad[x + k]`.
+#[inline(always)]
+fn hrow_body(out: &mut [f32], pad: &[f32], taps: &[f32]) {
+    let w = out.len();
+    out.fill(0.0);
+    for (k, &wk) in taps.iter().enumerate() {
+        for (o, &v) in out.iter_mut().zip(&pad[k..k + w]) {
+            *o += wk * v;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn vrow_avx2(out: &mut [f32], src: &[f32], w: usize, h: usize, y: usize, taps: &[f32]) {
+    vrow_body(out, src, w, h, y, taps)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn hrow_avx2(out: &mut [f32], pad: &[f32], taps: &[f32]) {
+    hrow_body(out, pad, taps)
+}
+
+fn vrow(out: &mut [f32], src: &[f32], w: usize, h: usize, y: usize, taps: &[f32], avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only true when `use_avx2` detected AVX2 and FMA on this CPU.
+        return unsafe { vrow_avx2(out, src, w, h, y, taps) };
+    }
+    let _ = avx2;
+    vrow_body(out, src, w, h, y, taps)
+}
+
+fn hrow(out: &mut [f32], pad: &[f32], taps: &[f32], avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: as in `vrow`.
+        return unsafe { hrow_avx2(out, pad, taps) };
+    }
+    let _ = avx2;
+    hrow_body(out, pad, taps)
+}
+
 /// Separable convolution with a symmetric kernel, border replicated.
 pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) -> Vec<f32> {
+    convolve_separable_with(src, w, h, taps, use_avx2())
+}
+
+/// [`convolve_separable`] with the kernel variant chosen by the caller (tests compare both).
+pub(crate) fn convolve_separable_with(
+    src: &[f32],
+    w: usize,
+    h: usize,
+    taps: &[f32],
+    avx2: bool,
+) -> Vec<f32> {
     let n = w * h;
     if n == 0 {
         return Vec::new();
@@ -52,15 +140,7 @@ pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) 
         .enumerate()
         .for_each(|(ci, chunk)| {
             for (j, out) in chunk.chunks_mut(w).enumerate() {
-                let y = ci * ROWS_PER_TASK + j;
-                out.fill(0.0);
-                for (k, &wk) in taps.iter().enumerate() {
-                    let yy = (y + k).saturating_sub(r).min(h - 1);
-                    let row = &src[yy * w..yy * w + w];
-                    for (o, &v) in out.iter_mut().zip(row) {
-                        *o += wk * v;
-                    }
-                }
+                vrow(out, src, w, h, ci * ROWS_PER_TASK + j, taps, avx2);
             }
         });
     // Horizontal pass on a padded copy of each row.
@@ -75,12 +155,7 @@ pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) 
                 pad[..r].fill(row[0]);
                 pad[r..r + w].copy_from_slice(row);
                 pad[r + w..].fill(row[w - 1]);
-                out.fill(0.0);
-                for (k, &wk) in taps.iter().enumerate() {
-                    for (o, &v) in out.iter_mut().zip(&pad[k..k + w]) {
-                        *o += wk * v;
-                    }
-                }
+                hrow(out, &pad, taps, avx2);
             }
         });
     dst
@@ -179,27 +254,30 @@ pub fn gray(img: &RgbF32) -> GrayF32 {
     Array2::from_shape_vec((h, w), gray_slice(img.view())).expect("shape matches")
 }
 
-/// Entries of the lookup tables below (linear interpolation between entries).
-const LUT_N: usize = 4096;
+/// Intervals of the lookup tables below (nearest-entry lookup).
+const LUT_N: usize = 65535;
 
-/// Lookup tables for sRGB decoding and for CIE L* of the relative luminance Y, each sampled at
-/// `LUT_N + 1` points of [0, 1] (one extra so interpolation never reads past the end).
+/// Lookup tables for sRGB decoding and for CIE L* / 100 of the relative luminance Y, each
+/// sampled at `LUT_N + 1` points of [0, 1].
 struct LabLuts {
     srgb_to_linear: Vec<f32>,
     y_to_l: Vec<f32>,
+    /// Exact decoding of the 256 codes k / 255 (the values 8-bit sources give).
+    srgb8: [f32; 256],
 }
 
 fn lab_luts() -> &'static LabLuts {
     static LUTS: std::sync::OnceLock<LabLuts> = std::sync::OnceLock::new();
     LUTS.get_or_init(|| {
         let grid = |f: fn(f64) -> f64| -> Vec<f32> {
-            (0..=LUT_N + 1)
-                .map(|i| f((i as f64 / LUT_N as f64).min(1.0)) as f32)
+            (0..=LUT_N)
+                .map(|i| f(i as f64 / LUT_N as f64) as f32)
                 .collect()
         };
         LabLuts {
             srgb_to_linear: grid(srgb_to_linear_exact),
-            y_to_l: grid(y_to_lstar_exact),
+            y_to_l: grid(|y| y_to_lstar_exact(y) * 0.01),
+            srgb8: std::array::from_fn(|k| srgb_to_linear_exact(k as f64 / 255.0) as f32),
         }
     })
 }
@@ -226,15 +304,14 @@ pub(crate) fn y_to_lstar_exact(y: f64) -> f64 {
 
 #[inline]
 fn lut_lookup(lut: &[f32], v: f32) -> f32 {
-    let t = v.clamp(0.0, 1.0) * LUT_N as f32;
-    let i = t as usize; // t >= 0, i <= LUT_N
-    let f = t - i as f32;
-    lut[i] + f * (lut[i + 1] - lut[i])
+    // NaN maps to entry 0; the index is at most LUT_N.
+    let i = (v.clamp(0.0, 1.0) * LUT_N as f32 + 0.5) as usize;
+    lut[i.min(LUT_N)]
 }
 
 /// CIE Lab lightness L* in [0, 100] of an sRGB working image (D65 white, the L channel that
-/// eq. 6-7 are computed on). Uses interpolated lookup tables; within 0.01 L* of the exact
-/// formula (see `reference::lab_l`).
+/// eq. 6-7 are computed on). Uses 65536-entry lookup tables (nearest entry); within 0.03 L* of
+/// the exact formula (see `reference::lab_l`).
 pub fn lab_l(img: &RgbF32) -> GrayF32 {
     let (h, w, _) = img.dim();
     let mut out = lab_l_slice(img.view());
@@ -251,12 +328,21 @@ pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
         return out;
     }
     let luts = lab_luts();
+    // 8-bit codes (v = k / 255 exactly, as decoded frames give) use the exact 256-entry table;
+    // other values the 65536-entry one.
+    let decode = |v: f32| -> f32 {
+        let t = v * 255.0;
+        let k = (t + 0.5).clamp(0.0, 255.0) as u8;
+        if (t - k as f32).abs() < 1e-3 {
+            luts.srgb8[k as usize]
+        } else {
+            lut_lookup(&luts.srgb_to_linear, v)
+        }
+    };
     let px = |r: f32, g: f32, b: f32| -> f32 {
-        let lr = lut_lookup(&luts.srgb_to_linear, r);
-        let lg = lut_lookup(&luts.srgb_to_linear, g);
-        let lb = lut_lookup(&luts.srgb_to_linear, b);
+        let (lr, lg, lb) = (decode(r), decode(g), decode(b));
         let y = 0.212_672_9 * lr + 0.715_152_2 * lg + 0.072_175 * lb;
-        lut_lookup(&luts.y_to_l, y) * 0.01
+        lut_lookup(&luts.y_to_l, y)
     };
     match img.as_slice() {
         Some(src) => out

@@ -36,6 +36,7 @@ pub use contour::trace_contours;
 pub use edt::edt;
 pub use filter::{gaussian_blur, gaussian_kernel, gray, lab_l, sobel};
 pub use tensor::{direction_coherence, fast_atan2, structure_tensor, StructureTensor};
+pub use texture::fast_exp;
 
 /// A cubic Bezier segment, control points P0..P3 as (x, y) in pixels (eq. 4).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -115,7 +116,10 @@ pub struct StrokeOptions {
     /// Default 0.04 (4 L*): flat washes and compression noise (< 1-2 L*) stay transparent,
     /// painted texture (typically 5-15 L*) becomes opaque.
     pub tau1: f32,
-    /// Number of gray levels of the entropy histogram (eq. 7); H_max = log2(bins). Default 32.
+    /// Number of gray levels of the entropy histogram (eq. 7); H_max = log2(bins). Default 16
+    /// (levels 6.25 L* apart): a 9x9 window holds 81 samples, about 5 per level, so the
+    /// histogram estimate of H is far less biased than with 32 or more levels (and each window
+    /// sum costs half as much).
     pub entropy_bins: usize,
     /// Largest accepted frame (width * height). Default 2^25 (about 8K UHD).
     pub max_pixels: usize,
@@ -134,7 +138,7 @@ impl Default for StrokeOptions {
             window: 9,
             kappa1: 60.0,
             tau1: 0.04,
-            entropy_bins: 32,
+            entropy_bins: 16,
             max_pixels: 1 << 25,
         }
     }
@@ -386,57 +390,115 @@ pub fn edges_and_contours(img: &RgbF32, opts: &StrokeOptions) -> Result<EdgeCont
 
 /// All stroke fields of one frame (see [`StrokeFields`]); `img` is (h, w, 3) RGB in [0, 1].
 ///
-/// A 0-pixel, 1-pixel or constant image gives a valid result with no edges and no contours
-/// (thickness is then the image diagonal everywhere: no stroke boundary within the frame).
+/// After the shared gray / Gaussian / Sobel steps, the geometric branch (Canny, tracing, Bezier
+/// fit, EDT, partly sequential) and the texture branch (structure tensor, Lab, variance,
+/// entropy, alpha / density) run side by side with `rayon::join`, so the sequential parts of one
+/// overlap the parallel work of the other. A 0-pixel, 1-pixel or constant image gives a valid
+/// result with no edges and no contours (thickness is then the image diagonal everywhere: no
+/// stroke boundary within the frame).
 pub fn analyze(img: &RgbF32, opts: &StrokeOptions) -> Result<StrokeFields> {
-    analyze_with_report(img, opts).map(|(f, _)| f)
+    analyze_impl(img, opts, true).map(|(f, _)| f)
 }
 
-/// [`analyze`] plus contour statistics and the wall time of every step.
+/// [`analyze`] plus contour statistics and the wall time of every step. The steps run one after
+/// the other here (no branch overlap), so each time is that step's own; the fields are identical
+/// to [`analyze`]'s.
 pub fn analyze_with_report(
     img: &RgbF32,
     opts: &StrokeOptions,
 ) -> Result<(StrokeFields, AnalysisReport)> {
-    let (h, w) = check_image(img, opts)?;
-    let t_all = Instant::now();
-    let mut timings = Vec::with_capacity(12);
-    let mut clock = Instant::now();
-    let mut lap = |step: &'static str, timings: &mut Vec<StepTiming>| {
+    analyze_impl(img, opts, false)
+}
+
+/// Records the wall time of consecutive steps.
+struct Laps {
+    clock: Instant,
+    timings: Vec<StepTiming>,
+}
+
+impl Laps {
+    fn new() -> Self {
+        Laps {
+            clock: Instant::now(),
+            timings: Vec::with_capacity(12),
+        }
+    }
+    fn lap(&mut self, step: &'static str) {
         let now = Instant::now();
-        timings.push(StepTiming {
+        self.timings.push(StepTiming {
             step,
-            ms: (now - clock).as_secs_f64() * 1e3,
+            ms: (now - self.clock).as_secs_f64() * 1e3,
         });
-        clock = now;
-    };
-    let n = w * h;
-    let g = filter::gray_slice(img.view());
-    lap("gray", &mut timings);
-    let smooth = filter::convolve_separable(&g, w, h, &gaussian_kernel(opts.gaussian_sigma));
-    lap("gaussian", &mut timings);
-    let (gx, gy) = filter::sobel_slices(&smooth, w, h);
-    lap("sobel", &mut timings);
-    let (edges, th) = canny::canny_from_gradients(&gx, &gy, w, h, opts);
-    lap("canny", &mut timings);
+        self.clock = now;
+    }
+}
+
+/// Output of the geometric branch: edges, contours, fit statistics, thickness.
+struct Geometry {
+    edges: Vec<u8>,
+    thresholds: CannyThresholds,
+    contours: Vec<Contour>,
+    fit: FitStats,
+    thickness: Vec<f32>,
+}
+
+/// Output of the texture branch.
+struct Texture {
+    direction: Vec<f32>,
+    coherence: Vec<f32>,
+    variance: Vec<f32>,
+    entropy: Vec<f32>,
+    alpha: Vec<f32>,
+    density: Vec<f32>,
+}
+
+fn geometry_branch(
+    gx: &[f32],
+    gy: &[f32],
+    w: usize,
+    h: usize,
+    opts: &StrokeOptions,
+    laps: &mut Laps,
+) -> Geometry {
+    let (edges, thresholds) = canny::canny_from_gradients(gx, gy, w, h, opts);
+    laps.lap("canny");
     let chains = contour::trace_slice(&edges, w, h);
-    lap("trace", &mut timings);
+    laps.lap("trace");
     let (contours, fit) = vectorize(&chains, opts);
-    lap("bezier", &mut timings);
-    let (jxx, jxy, jyy) = tensor::tensor_slices(&gx, &gy, w, h, opts.tensor_sigma);
-    let (direction, coherence) = tensor::direction_slices(&jxx, &jxy, &jyy);
-    drop((jxx, jxy, jyy, gx, gy));
-    lap("tensor", &mut timings);
+    laps.lap("bezier");
     let stroke_mask: Vec<u8> = edges.iter().map(|&e| (e == 0) as u8).collect();
     let diag = ((w * w + h * h) as f32).sqrt();
     let mut thickness = edt::edt_slice(&stroke_mask, w, h);
     thickness.iter_mut().for_each(|t| *t = t.min(diag));
-    lap("edt", &mut timings);
+    laps.lap("edt");
+    Geometry {
+        edges,
+        thresholds,
+        contours,
+        fit,
+        thickness,
+    }
+}
+
+fn texture_branch(
+    img: &RgbF32,
+    gx: &[f32],
+    gy: &[f32],
+    w: usize,
+    h: usize,
+    opts: &StrokeOptions,
+    laps: &mut Laps,
+) -> Texture {
+    let (jxx, jxy, jyy) = tensor::tensor_slices(gx, gy, w, h, opts.tensor_sigma);
+    let (direction, coherence) = tensor::direction_slices(&jxx, &jxy, &jyy);
+    drop((jxx, jxy, jyy));
+    laps.lap("tensor");
     let l = filter::lab_l_slice(img.view());
-    lap("lab", &mut timings);
+    laps.lap("lab");
     let variance = texture::local_variance(&l, w, h, opts.window);
-    lap("variance", &mut timings);
+    laps.lap("variance");
     let entropy = texture::local_entropy(&l, w, h, opts.window, opts.entropy_bins);
-    lap("entropy", &mut timings);
+    laps.lap("entropy");
     let (alpha, density) = texture::alpha_density(
         &variance,
         &entropy,
@@ -444,13 +506,53 @@ pub fn analyze_with_report(
         opts.tau1,
         opts.entropy_bins,
     );
-    lap("alpha_density", &mut timings);
-    debug_assert_eq!(thickness.len(), n);
+    laps.lap("alpha_density");
+    Texture {
+        direction,
+        coherence,
+        variance,
+        entropy,
+        alpha,
+        density,
+    }
+}
+
+fn analyze_impl(
+    img: &RgbF32,
+    opts: &StrokeOptions,
+    overlap: bool,
+) -> Result<(StrokeFields, AnalysisReport)> {
+    let (h, w) = check_image(img, opts)?;
+    let t_all = Instant::now();
+    let mut laps = Laps::new();
+    let g = filter::gray_slice(img.view());
+    laps.lap("gray");
+    let smooth = filter::convolve_separable(&g, w, h, &gaussian_kernel(opts.gaussian_sigma));
+    drop(g);
+    laps.lap("gaussian");
+    let (gx, gy) = filter::sobel_slices(&smooth, w, h);
+    drop(smooth);
+    laps.lap("sobel");
+    let (geo, tex) = if overlap {
+        let (mut la, mut lb) = (Laps::new(), Laps::new());
+        let (geo, tex) = rayon::join(
+            || geometry_branch(&gx, &gy, w, h, opts, &mut la),
+            || texture_branch(img, &gx, &gy, w, h, opts, &mut lb),
+        );
+        laps.timings.extend(la.timings);
+        laps.timings.extend(lb.timings);
+        (geo, tex)
+    } else {
+        let geo = geometry_branch(&gx, &gy, w, h, opts, &mut laps);
+        let tex = texture_branch(img, &gx, &gy, w, h, opts, &mut laps);
+        (geo, tex)
+    };
     let mk = |v: Vec<f32>| Array2::from_shape_vec((h, w), v).expect("shape matches");
-    let segment_count = contours.iter().map(|c| c.segments.len()).sum();
+    let fit = geo.fit;
+    let segment_count = geo.contours.iter().map(|c| c.segments.len()).sum();
     let report = AnalysisReport {
-        thresholds: Some(th),
-        contour_count: contours.len(),
+        thresholds: Some(geo.thresholds),
+        contour_count: geo.contours.len(),
         segment_count,
         fitted_points: fit.points,
         mean_fit_error: if fit.points > 0 {
@@ -459,21 +561,21 @@ pub fn analyze_with_report(
             0.0
         },
         max_fit_error: fit.error_max,
-        timings,
+        timings: laps.timings,
         total_ms: t_all.elapsed().as_secs_f64() * 1e3,
     };
     let fields = StrokeFields {
         width: w,
         height: h,
-        edges: Array2::from_shape_vec((h, w), edges).expect("shape matches"),
-        contours,
-        direction: mk(direction),
-        coherence: mk(coherence),
-        thickness: mk(thickness),
-        variance: mk(variance),
-        entropy: mk(entropy),
-        alpha: mk(alpha),
-        density: mk(density),
+        edges: Array2::from_shape_vec((h, w), geo.edges).expect("shape matches"),
+        contours: geo.contours,
+        direction: mk(tex.direction),
+        coherence: mk(tex.coherence),
+        thickness: mk(geo.thickness),
+        variance: mk(tex.variance),
+        entropy: mk(tex.entropy),
+        alpha: mk(tex.alpha),
+        density: mk(tex.density),
     };
     Ok((fields, report))
 }

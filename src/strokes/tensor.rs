@@ -111,41 +111,32 @@ pub(crate) fn direction_slices(xx: &[f32], xy: &[f32], yy: &[f32]) -> (Vec<f32>,
                 let dx = jxx - jyy;
                 let dy = 2.0 * jxy;
                 let r = (dx * dx + dy * dy).sqrt();
-                if tr > FLAT_TRACE {
-                    c[i] = (r / tr).min(1.0);
-                    d[i] = 0.5 * fast_atan2(dy, dx);
-                } else {
-                    c[i] = 0.0;
-                    d[i] = 0.0;
-                }
+                let flat = tr <= FLAT_TRACE;
+                let cv = (r / tr.max(FLAT_TRACE)).min(1.0);
+                let dv = 0.5 * fast_atan2(dy, dx);
+                c[i] = if flat { 0.0 } else { cv };
+                d[i] = if flat { 0.0 } else { dv };
             }
         });
     (dir, coh)
 }
 
 /// atan2 with a degree-11 odd minimax polynomial for atan on [-1, 1] (max error ~1e-5 rad).
-/// atan2(0, 0) = 0; the result is in [-pi, pi].
+/// atan2(0, 0) = 0; the result is in [-pi, pi]. Branch-free, so loops over it vectorize.
 #[inline]
 pub fn fast_atan2(y: f32, x: f32) -> f32 {
     use std::f32::consts::{FRAC_PI_2, PI};
     let (ax, ay) = (x.abs(), y.abs());
-    let mx = ax.max(ay);
-    if mx == 0.0 {
-        return 0.0;
-    }
+    let mx = ax.max(ay).max(f32::MIN_POSITIVE);
     let a = ax.min(ay) / mx;
     let s = a * a;
-    let mut r = a
+    let p = a
         * (0.999_977_26
             + s * (-0.332_623_47
                 + s * (0.193_543_46
                     + s * (-0.116_432_87 + s * (0.052_653_32 + s * -0.011_721_2)))));
-    if ay > ax {
-        r = FRAC_PI_2 - r;
-    }
-    if x < 0.0 {
-        r = PI - r;
-    }
+    let r = if ay > ax { FRAC_PI_2 - p } else { p };
+    let r = if x < 0.0 { PI - r } else { r };
     if y < 0.0 {
         -r
     } else {
