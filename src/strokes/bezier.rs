@@ -178,7 +178,7 @@ pub fn fit_bezier_stats(points: &[[f32; 2]], tol: f32) -> (Vec<CubicBezier>, Fit
 }
 
 /// Most Newton reparameterization rounds per attempt.
-const NEWTON_ROUNDS: usize = 8;
+const NEWTON_ROUNDS: usize = 6;
 
 /// Fits one segment to `d` (>= 2 points). Ok((segment, max error)) when the maximum distance is
 /// below `tol`; Err(split index into `d`) otherwise. `u` receives the final parameters.
@@ -196,7 +196,7 @@ fn fit_one(d: &[P], ta: P, tb: P, tol: f32, u: &mut Vec<f32>) -> Result<(CubicBe
     }
     chord_length_parameterize(d, u);
     let mut bez = generate_bezier(d, u, ta, tb);
-    let (mut err, mut split) = max_error(d, &bez, u);
+    let (mut err, mut split) = max_error(d, &bez, u, tol);
     if err < tol {
         return Ok((bez, err));
     }
@@ -204,7 +204,7 @@ fn fit_one(d: &[P], ta: P, tb: P, tol: f32, u: &mut Vec<f32>) -> Result<(CubicBe
         for _ in 0..NEWTON_ROUNDS {
             reparameterize(d, &bez, u);
             bez = generate_bezier(d, u, ta, tb);
-            let (e, s) = max_error(d, &bez, u);
+            let (e, s) = max_error(d, &bez, u, tol);
             let improved = e < err * 0.99;
             err = e;
             split = s;
@@ -276,7 +276,7 @@ fn generate_bezier(d: &[P], u: &[f32], ta: P, tb: P) -> CubicBezier {
 /// Maximum distance from the points to the curve at their parameters, and where (never an end).
 /// The curve between two consecutive points is checked too (its point at the mid parameter
 /// against the chord of the two points), so a loop or bulge between samples cannot pass.
-fn max_error(d: &[P], bez: &CubicBezier, u: &[f32]) -> (f32, usize) {
+fn max_error(d: &[P], bez: &CubicBezier, u: &[f32], tol: f32) -> (f32, usize) {
     let n = d.len();
     let mut best = (0.0f32, n / 2);
     for i in 1..n - 1 {
@@ -284,6 +284,10 @@ fn max_error(d: &[P], bez: &CubicBezier, u: &[f32]) -> (f32, usize) {
         if e > best.0 {
             best = (e, i);
         }
+    }
+    if best.0 >= tol {
+        // Fails already; the split point is the worst data point.
+        return best;
     }
     for i in 0..n - 1 {
         let m = bez.eval(0.5 * (u[i] + u[i + 1]));

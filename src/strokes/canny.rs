@@ -122,7 +122,8 @@ const TAN_67_5: f32 = 2.414_213_6;
 
 /// Non-maximum suppression + classification: 0 (none), WEAK (T_low < M <= T_high, local max),
 /// STRONG (M > T_high, local max). The comparison is `>` on one side and `>=` on the other, so a
-/// plateau of two equal pixels keeps exactly one.
+/// plateau of two equal pixels keeps exactly one. Neighbours outside the image are the border
+/// pixel itself (so a border pixel is never a maximum across the border).
 fn non_max_suppression(
     mag: &[f32],
     gx: &[f32],
@@ -135,47 +136,118 @@ fn non_max_suppression(
     if w * h == 0 {
         return out;
     }
+    let avx2 = super::filter::use_avx2();
     out.par_chunks_mut(w * ROWS_PER_TASK)
         .enumerate()
         .for_each(|(ci, chunk)| {
             for (j, orow) in chunk.chunks_mut(w).enumerate() {
                 let y = ci * ROWS_PER_TASK + j;
-                let yu = y.saturating_sub(1);
-                let yd = (y + 1).min(h - 1);
-                for x in 0..w {
-                    let i = y * w + x;
-                    let m = mag[i];
-                    if m <= th.low {
-                        continue;
-                    }
-                    let (ax, ay) = (gx[i].abs(), gy[i].abs());
-                    let xl = x.saturating_sub(1);
-                    let xr = (x + 1).min(w - 1);
-                    // (a, b): the two neighbours along the gradient direction.
-                    let (a, b) = if ay <= TAN_22_5 * ax {
-                        (mag[y * w + xl], mag[y * w + xr])
-                    } else if ay >= TAN_67_5 * ax {
-                        (mag[yu * w + x], mag[yd * w + x])
-                    } else if (gx[i] > 0.0) == (gy[i] > 0.0) {
-                        // Gradient along +x+y (down-right in image coordinates).
-                        (mag[yu * w + xl], mag[yd * w + xr])
-                    } else {
-                        (mag[yu * w + xr], mag[yd * w + xl])
-                    };
-                    if m > a && m >= b {
-                        orow[x] = if m > th.high { STRONG } else { WEAK };
-                    }
-                }
+                let rows = NmsRows {
+                    up: &mag[y.saturating_sub(1) * w..][..w],
+                    mid: &mag[y * w..][..w],
+                    dn: &mag[(y + 1).min(h - 1) * w..][..w],
+                    gx: &gx[y * w..][..w],
+                    gy: &gy[y * w..][..w],
+                };
+                nms_row(&rows, orow, th, avx2);
             }
         });
     out
 }
 
+/// The magnitude rows above, at and below one row, and the row's gradients.
+struct NmsRows<'a> {
+    up: &'a [f32],
+    mid: &'a [f32],
+    dn: &'a [f32],
+    gx: &'a [f32],
+    gy: &'a [f32],
+}
+
+/// Classification of one pixel from its magnitude, gradient and the 8 neighbouring magnitudes
+/// (`n[k]` in the order up-left, up, up-right, left, right, down-left, down, down-right).
+#[inline(always)]
+fn nms_pixel(m: f32, gx: f32, gy: f32, n: [f32; 8], th: CannyThresholds) -> u8 {
+    let (ax, ay) = (gx.abs(), gy.abs());
+    let horiz = ay <= TAN_22_5 * ax;
+    let vert = ay >= TAN_67_5 * ax;
+    // Gradient along +x+y (down-right in image coordinates) or along +x-y.
+    let diag_main = (gx > 0.0) == (gy > 0.0);
+    let (da, db) = if diag_main {
+        (n[0], n[7])
+    } else {
+        (n[2], n[5])
+    };
+    let (va, vb) = if vert { (n[1], n[6]) } else { (da, db) };
+    let (a, b) = if horiz { (n[3], n[4]) } else { (va, vb) };
+    let keep = m > th.low && m > a && m >= b;
+    let strong = m > th.high;
+    (keep as u8) * (1 + strong as u8)
+}
+
+#[inline(always)]
+fn nms_row_body(r: &NmsRows, orow: &mut [u8], th: CannyThresholds) {
+    let w = orow.len();
+    let at = |row: &[f32], x: isize| row[x.clamp(0, w as isize - 1) as usize];
+    let border = |x: usize| -> u8 {
+        let xi = x as isize;
+        let n = [
+            at(r.up, xi - 1),
+            r.up[x],
+            at(r.up, xi + 1),
+            at(r.mid, xi - 1),
+            at(r.mid, xi + 1),
+            at(r.dn, xi - 1),
+            r.dn[x],
+            at(r.dn, xi + 1),
+        ];
+        nms_pixel(r.mid[x], r.gx[x], r.gy[x], n, th)
+    };
+    orow[0] = border(0);
+    if w > 1 {
+        orow[w - 1] = border(w - 1);
+    }
+    if w > 2 {
+        let (up, mid, dn) = (&r.up[..w], &r.mid[..w], &r.dn[..w]);
+        let (gx, gy) = (&r.gx[..w], &r.gy[..w]);
+        for x in 1..w - 1 {
+            let n = [
+                up[x - 1],
+                up[x],
+                up[x + 1],
+                mid[x - 1],
+                mid[x + 1],
+                dn[x - 1],
+                dn[x],
+                dn[x + 1],
+            ];
+            orow[x] = nms_pixel(mid[x], gx[x], gy[x], n, th);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn nms_row_avx2(r: &NmsRows, orow: &mut [u8], th: CannyThresholds) {
+    nms_row_body(r, orow, th)
+}
+
+fn nms_row(r: &NmsRows, orow: &mut [u8], th: CannyThresholds, avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only true when AVX2 and FMA were detected on this CPU.
+        return unsafe { nms_row_avx2(r, orow, th) };
+    }
+    let _ = avx2;
+    nms_row_body(r, orow, th)
+}
+
 /// Hysteresis: keeps WEAK pixels 8-connected to a STRONG one; the result is 0/1.
 fn hysteresis(class: &mut [u8], w: usize, h: usize) {
     let mut stack: Vec<usize> = Vec::new();
+    let strong: Vec<usize> = (0..class.len()).filter(|&i| class[i] == STRONG).collect();
     // Mark kept pixels as 3 while flooding, then map to 1.
-    for start in 0..class.len() {
+    for start in strong {
         if class[start] != STRONG {
             continue;
         }
@@ -272,24 +344,49 @@ fn removable_table() -> &'static [bool; 256] {
     })
 }
 
+/// Ring code of (x, y) by direct offsets: valid only for interior pixels (1 <= x < w - 1,
+/// 1 <= y < h - 1). Same bit order as [`ring_code`].
+#[inline]
+fn ring_code_interior(map: &[u8], w: usize, i: usize) -> u8 {
+    let b = |j: usize| (map[j] != 0) as u8;
+    b(i - w)
+        | b(i - w + 1) << 1
+        | b(i + 1) << 2
+        | b(i + w + 1) << 3
+        | b(i + w) << 4
+        | b(i + w - 1) << 5
+        | b(i - 1) << 6
+        | b(i - w - 1) << 7
+}
+
+/// Ring code of pixel index `i`, interior fast path or bounds-checked border path.
+#[inline]
+pub(crate) fn ring_code_at(map: &[u8], w: usize, h: usize, i: usize) -> u8 {
+    let (x, y) = (i % w, i / w);
+    if x >= 1 && y >= 1 && x + 1 < w && y + 1 < h {
+        ring_code_interior(map, w, i)
+    } else {
+        ring_code(map, w, h, x, y)
+    }
+}
+
 /// Sequential thinning in raster order until stable (at most a few passes): removes the
 /// redundant pixels of staircase corners and two-pixel-thick runs left by non-maximum
-/// suppression.
+/// suppression. Only the edge pixels (listed once, in raster order) are visited.
 pub(crate) fn thin(map: &mut [u8], w: usize, h: usize) {
     let table = removable_table();
+    let mut pixels: Vec<usize> = (0..map.len()).filter(|&i| map[i] != 0).collect();
     for _pass in 0..8 {
         let mut changed = false;
-        for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                if map[i] != 0 && table[ring_code(map, w, h, x, y) as usize] {
-                    map[i] = 0;
-                    changed = true;
-                }
+        for &i in &pixels {
+            if map[i] != 0 && table[ring_code_at(map, w, h, i) as usize] {
+                map[i] = 0;
+                changed = true;
             }
         }
         if !changed {
             break;
         }
+        pixels.retain(|&i| map[i] != 0);
     }
 }

@@ -42,28 +42,28 @@ pub(crate) fn trace_slice(map: &[u8], w: usize, h: usize) -> Vec<Vec<[f32; 2]>> 
     if n == 0 {
         return Vec::new();
     }
+    // Ring code (bit k = neighbour k of NBR is an edge pixel) and degree of every edge pixel.
+    let pixels: Vec<usize> = (0..n).filter(|&i| map[i] != 0).collect();
+    let mut code = vec![0u8; n];
+    let mut degree = vec![0u8; n];
+    for &i in &pixels {
+        let c = super::canny::ring_code_at(map, w, h, i);
+        code[i] = c;
+        degree[i] = c.count_ones() as u8;
+    }
+    let offs: [isize; 8] = NBR.map(|(dx, dy)| dy * w as isize + dx);
     let nbrs = |i: usize| -> ([usize; 8], usize) {
-        let (x, y) = ((i % w) as isize, (i / w) as isize);
         let mut out = [0usize; 8];
         let mut c = 0;
-        for &(dx, dy) in &NBR {
-            let (nx, ny) = (x + dx, y + dy);
-            if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
-                let j = ny as usize * w + nx as usize;
-                if map[j] != 0 {
-                    out[c] = j;
-                    c += 1;
-                }
-            }
+        let mut bits = code[i];
+        while bits != 0 {
+            let k = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            out[c] = (i as isize + offs[k]) as usize;
+            c += 1;
         }
         (out, c)
     };
-    // Degree of every edge pixel (0 for background).
-    let mut degree = vec![0u8; n];
-    let pixels: Vec<usize> = (0..n).filter(|&i| map[i] != 0).collect();
-    for &i in &pixels {
-        degree[i] = nbrs(i).1 as u8;
-    }
     // Junction clusters: label 8-connected groups of degree >= 3 pixels, centroid per label.
     const NONE: u32 = u32::MAX;
     let mut cluster = vec![NONE; n];

@@ -97,6 +97,7 @@ pub(crate) fn direction_slices(xx: &[f32], xy: &[f32], yy: &[f32]) -> (Vec<f32>,
     let mut dir = vec![0.0f32; n];
     let mut coh = vec![0.0f32; n];
     const CH: usize = 4096;
+    let avx2 = super::filter::use_avx2();
     dir.par_chunks_mut(CH)
         .zip(coh.par_chunks_mut(CH))
         .zip(
@@ -104,21 +105,42 @@ pub(crate) fn direction_slices(xx: &[f32], xy: &[f32], yy: &[f32]) -> (Vec<f32>,
                 .zip(xy.par_chunks(CH))
                 .zip(yy.par_chunks(CH)),
         )
-        .for_each(|((d, c), ((a, b), e))| {
-            for i in 0..d.len() {
-                let (jxx, jxy, jyy) = (a[i], b[i], e[i]);
-                let tr = jxx + jyy;
-                let dx = jxx - jyy;
-                let dy = 2.0 * jxy;
-                let r = (dx * dx + dy * dy).sqrt();
-                let flat = tr <= FLAT_TRACE;
-                let cv = (r / tr.max(FLAT_TRACE)).min(1.0);
-                let dv = 0.5 * fast_atan2(dy, dx);
-                c[i] = if flat { 0.0 } else { cv };
-                d[i] = if flat { 0.0 } else { dv };
-            }
-        });
+        .for_each(|((d, c), ((a, b), e))| direction_chunk(d, c, a, b, e, avx2));
     (dir, coh)
+}
+
+#[inline(always)]
+fn direction_body(d: &mut [f32], c: &mut [f32], a: &[f32], b: &[f32], e: &[f32]) {
+    let n = d.len().min(c.len()).min(a.len()).min(b.len()).min(e.len());
+    let (d, c, a, b, e) = (&mut d[..n], &mut c[..n], &a[..n], &b[..n], &e[..n]);
+    for i in 0..n {
+        let (jxx, jxy, jyy) = (a[i], b[i], e[i]);
+        let tr = jxx + jyy;
+        let dx = jxx - jyy;
+        let dy = 2.0 * jxy;
+        let r = (dx * dx + dy * dy).sqrt();
+        let flat = tr <= FLAT_TRACE;
+        let cv = (r / tr.max(FLAT_TRACE)).min(1.0);
+        let dv = 0.5 * fast_atan2(dy, dx);
+        c[i] = if flat { 0.0 } else { cv };
+        d[i] = if flat { 0.0 } else { dv };
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn direction_avx2(d: &mut [f32], c: &mut [f32], a: &[f32], b: &[f32], e: &[f32]) {
+    direction_body(d, c, a, b, e)
+}
+
+fn direction_chunk(d: &mut [f32], c: &mut [f32], a: &[f32], b: &[f32], e: &[f32], avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only true when AVX2 and FMA were detected on this CPU.
+        return unsafe { direction_avx2(d, c, a, b, e) };
+    }
+    let _ = avx2;
+    direction_body(d, c, a, b, e)
 }
 
 /// atan2 with a degree-11 odd minimax polynomial for atan on [-1, 1] (max error ~1e-5 rad).
