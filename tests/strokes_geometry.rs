@@ -2,6 +2,8 @@
 //! known shapes, Bezier fitting of known cubics, rasterization, and the direction field on an
 //! oriented sinusoidal grating.
 
+mod common;
+
 use brushflow::frame::GrayF32;
 use brushflow::strokes::{
     self, canny, direction_coherence, fit_bezier, fit_bezier_stats, rasterize_contours, reference,
@@ -417,4 +419,45 @@ fn direction_field_matches_the_exact_reference() {
         }
     }
     assert!(structure_tensor(&gx, &Array2::zeros((3, 3)), 1.0).is_err());
+}
+
+#[test]
+fn fast_canny_matches_the_plain_reference() {
+    // Discs, a ramp and a deterministic texture: many edge directions and some plateaus.
+    let img = disk(150, 110, 70.3, 52.1, 33.0, 0.85, 0.15)
+        + Array2::from_shape_fn((110, 150), |(y, x)| {
+            0.25 * ((x as f32 * 0.31).sin() * (y as f32 * 0.23).cos()) + 0.001 * x as f32
+        });
+    let mut images = vec![img];
+    if let Some(dev) = common::dev_dir() {
+        for name in ["paint_scream_pan", "anim_bbb_f0011"] {
+            let p = dev.join("triplets").join(name).join("frame1.png");
+            let rgb = brushflow::frame::rgb8_to_f32(&image::open(p).unwrap().to_rgb8());
+            images.push(strokes::gray(&rgb));
+        }
+    }
+    for (img, opts) in images.iter().flat_map(|i| {
+        [
+            StrokeOptions::default(),
+            StrokeOptions::fine(),
+            StrokeOptions::coarse(),
+        ]
+        .map(|o| (i, o))
+    }) {
+        let (fast, th) = canny(img, &opts).unwrap();
+        let (slow, rth) = reference::canny(img, &opts);
+        assert!((th.high - rth.high).abs() < 1e-4 * rth.high);
+        let differ = fast.iter().zip(slow.iter()).filter(|(a, b)| a != b).count();
+        let edges = slow.iter().filter(|&&e| e != 0).count();
+        // Float rounding between the separable and the 2D blur can flip a near-tie pixel.
+        eprintln!(
+            "canny sigma {}: {differ} of {edges} edge pixels differ",
+            opts.gaussian_sigma
+        );
+        assert!(edges > 100, "reference found {edges} edge pixels");
+        assert!(
+            differ * 1000 <= edges,
+            "{differ} of {edges} edge pixels differ"
+        );
+    }
 }

@@ -174,3 +174,70 @@ pub fn direction_coherence(t: &super::StructureTensor) -> (GrayF32, GrayF32) {
     }
     (dir, coh)
 }
+
+/// Plain adaptive Canny: 2D Gaussian, 3x3 Sobel, the gradient angle by `atan2` quantized to four
+/// sectors, the same threshold formula and tie rule (`>` before, `>=` after along the gradient),
+/// hysteresis by breadth-first search, then the shared thinning pass.
+pub fn canny(img: &GrayF32, opts: &super::StrokeOptions) -> (Array2<u8>, super::CannyThresholds) {
+    let (h, w) = img.dim();
+    let s = gaussian_blur(img, opts.gaussian_sigma);
+    let (gx, gy) = sobel(&s);
+    let m = Array2::from_shape_fn((h, w), |(y, x)| {
+        (gx[[y, x]].powi(2) + gy[[y, x]].powi(2)).sqrt()
+    });
+    let n = (w * h).max(1) as f64;
+    let mean = m.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = m.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+    let th = super::CannyThresholds::from_stats(mean as f32, var.sqrt() as f32, opts);
+    let at = |y: isize, x: isize| m[[clamp_idx(y, h), clamp_idx(x, w)]];
+    let mut class = Array2::<u8>::zeros((h, w));
+    for y in 0..h as isize {
+        for x in 0..w as isize {
+            let v = m[[y as usize, x as usize]];
+            if v <= th.low {
+                continue;
+            }
+            // Angle of the gradient in [0, 180) degrees, y down.
+            let a = (gy[[y as usize, x as usize]] as f64)
+                .atan2(gx[[y as usize, x as usize]] as f64)
+                .to_degrees()
+                .rem_euclid(180.0);
+            let (dx, dy) = if !(22.5..157.5).contains(&a) {
+                (1, 0)
+            } else if (67.5..112.5).contains(&a) {
+                (0, 1)
+            } else if a < 90.0 {
+                (1, 1)
+            } else {
+                (-1, 1)
+            };
+            if v > at(y - dy, x - dx) && v >= at(y + dy, x + dx) {
+                class[[y as usize, x as usize]] = if v > th.high { 2 } else { 1 };
+            }
+        }
+    }
+    let mut keep = Array2::<u8>::zeros((h, w));
+    let mut queue = std::collections::VecDeque::new();
+    for ((y, x), &c) in class.indexed_iter() {
+        if c == 2 {
+            keep[[y, x]] = 1;
+            queue.push_back((y, x));
+        }
+    }
+    while let Some((y, x)) = queue.pop_front() {
+        for ny in y.saturating_sub(1)..(y + 2).min(h) {
+            for nx in x.saturating_sub(1)..(x + 2).min(w) {
+                if class[[ny, nx]] != 0 && keep[[ny, nx]] == 0 {
+                    keep[[ny, nx]] = 1;
+                    queue.push_back((ny, nx));
+                }
+            }
+        }
+    }
+    let mut flat: Vec<u8> = keep.iter().copied().collect();
+    super::canny::thin(&mut flat, w, h);
+    (
+        Array2::from_shape_vec((h, w), flat).expect("shape matches"),
+        th,
+    )
+}
