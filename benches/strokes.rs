@@ -96,27 +96,37 @@ fn cpu_seconds() -> f64 {
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
-/// Wall and process CPU time of whole `analyze` calls: on a shared machine the CPU time (work
-/// actually done, all threads) is steadier than the wall time.
+/// Wall and process CPU time of whole calls, `analyze` (branches overlapped) and
+/// `analyze_with_report` (steps in sequence) interleaved so both see the same machine load: on a
+/// shared machine the CPU time (work actually done, all threads) is steadier than the wall time.
 fn wall_and_cpu(img: &RgbF32, opts: &StrokeOptions) {
     let runs = 40;
-    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
-    for _ in 0..runs {
+    let mut t: [(Vec<f64>, Vec<f64>); 2] = Default::default();
+    for i in 0..2 * runs {
         let (t0, c0) = (std::time::Instant::now(), cpu_seconds());
-        analyze(img, opts).expect("analyze");
-        wall.push(t0.elapsed().as_secs_f64() * 1e3);
-        cpu.push((cpu_seconds() - c0) * 1e3);
+        if i % 2 == 0 {
+            analyze(img, opts).expect("analyze");
+        } else {
+            analyze_with_report(img, opts).expect("analyze");
+        }
+        t[i % 2].0.push(t0.elapsed().as_secs_f64() * 1e3);
+        t[i % 2].1.push((cpu_seconds() - c0) * 1e3);
     }
-    wall.sort_by(|a, b| a.total_cmp(b));
-    cpu.sort_by(|a, b| a.total_cmp(b));
-    println!(
-        "analyze (branches overlapped), {runs} calls: wall median {:.3} ms (min {:.3}); process CPU median {:.3} ms (min {:.3}) over {} threads",
-        wall[runs / 2],
-        wall[0],
-        cpu[runs / 2],
-        cpu[0],
-        rayon::current_num_threads()
-    );
+    for (name, (mut wall, mut cpu)) in ["analyze (overlapped)", "analyze_with_report (sequential)"]
+        .into_iter()
+        .zip(t)
+    {
+        wall.sort_by(|a, b| a.total_cmp(b));
+        cpu.sort_by(|a, b| a.total_cmp(b));
+        println!(
+            "{name}, {runs} calls: wall median {:.3} ms (min {:.3}); process CPU median {:.3} ms (min {:.3}), {} threads",
+            wall[runs / 2],
+            wall[0],
+            cpu[runs / 2],
+            cpu[0],
+            rayon::current_num_threads()
+        );
+    }
 }
 
 fn dis_for_scale() {

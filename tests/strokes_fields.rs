@@ -71,6 +71,15 @@ fn edt_equals_brute_force_on_random_masks() {
             }
         }
     }
+    // Features only at the left: near blocks take the windowed path, far ones the envelope.
+    let mask = Array2::from_shape_fn((40, 200), |(y, x)| {
+        !(x < 25 && (x * 7 + y * 13) % 17 == 0) as u8
+    });
+    let (fast, slow) = (edt(&mask), reference::edt(&mask));
+    assert!(slow.iter().any(|&d| d > 60.0) && slow.iter().any(|&d| d > 0.0 && d < 5.0));
+    for (a, b) in fast.iter().zip(slow.iter()) {
+        assert!((a - b).abs() <= 1e-5 * b.max(1.0), "{a} vs {b}");
+    }
     assert_eq!(edt(&Array2::zeros((0, 5))).dim(), (0, 5));
 }
 

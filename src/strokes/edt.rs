@@ -5,9 +5,11 @@
 //! 0 pixel), the convention of `scipy.ndimage.distance_transform_edt`. Linear time after
 //! Felzenszwalb & Huttenlocher ("Distance transforms of sampled functions", 2012): a 1D pass
 //! down every column (for a binary input the 1D transform is the distance to the nearest 0 in
-//! the column, found by a downward and an upward scan that run over whole rows at once), then the 1D squared
-//! transform of those values along every row by the lower envelope of parabolas (rows in
-//! parallel). Squared distances are exact integers (i64).
+//! //! the column, found by a downward and an upward scan that run over whole rows at once), then
+//! the 1D squared transform of those values along every row by the lower envelope of parabolas
+//! (rows in parallel). Blocks of 32 pixels whose distances are bounded by 48 take an exact
+//! windowed minimum instead, which vectorizes. Squared distances are exact integers (i64, or
+//! f32 below 2^24).
 
 use ndarray::Array2;
 use rayon::prelude::*;
@@ -22,6 +24,9 @@ pub fn edt(mask: &Array2<u8>) -> Array2<f32> {
     Array2::from_shape_vec((h, w), edt_slice(&m, w, h)).expect("shape matches")
 }
 
+/// Column distance of a column without any 0 pixel.
+const BIG: u32 = 1 << 30;
+
 /// "No zero pixel in the column" for the squared 1D values: larger than any real squared
 /// distance (images are at most 2^31 pixels a side), small enough that sums never overflow.
 const FAR: i64 = 1 << 62;
@@ -33,7 +38,6 @@ pub(crate) fn edt_slice(mask: &[u8], w: usize, h: usize) -> Vec<f32> {
     }
     // Pass 1: vertical distance (in rows) to the nearest 0 in the column: a downward and an
     // upward scan, each a whole-row vector operation, then squared into f64.
-    const BIG: u32 = 1 << 30;
     let mut d = vec![0u32; n];
     for y in 0..h {
         let row = &mask[y * w..y * w + w];
@@ -56,7 +60,10 @@ pub(crate) fn edt_slice(mask: &[u8], w: usize, h: usize) -> Vec<f32> {
             *o = (*o).min(b + 1);
         }
     }
-    // Pass 2: squared 1D transform along every row (lower envelope of parabolas).
+    // Pass 2: squared 1D transform along every row, rows in parallel. Blocks of a row whose
+    // pixels all have a near zero take an exact windowed minimum (vectorized); the lower
+    // envelope of parabolas serves the rest of the row when any block needs it.
+    let avx2 = super::filter::use_avx2();
     let mut out = vec![0.0f32; n];
     out.par_chunks_mut(w).zip(d.par_chunks(w)).for_each_init(
         || Scratch {
@@ -65,22 +72,98 @@ pub(crate) fn edt_slice(mask: &[u8], w: usize, h: usize) -> Vec<f32> {
             zn: vec![0; w + 1],
             zd: vec![0; w + 1],
             dst: vec![0; w],
+            pad: vec![f32::INFINITY; w + 2 * PAD],
+            bound: vec![0; w],
         },
-        |sc, (orow, drow)| {
-            for (f, &v) in sc.f.iter_mut().zip(drow) {
-                *f = if v >= BIG { FAR } else { v as i64 * v as i64 };
-            }
-            dt1d_sq(sc);
-            for (o, &d2) in orow.iter_mut().zip(sc.dst.iter()) {
-                *o = if d2 >= FAR {
-                    f32::INFINITY
-                } else {
-                    (d2 as f64).sqrt() as f32
-                };
-            }
-        },
+        |sc, (orow, drow)| row_transform(sc, drow, orow, avx2),
     );
     out
+}
+
+/// Pixels per block of the windowed path.
+const BLOCK: usize = 32;
+/// Largest window radius of the windowed path (and the padding of its row copy). A block of
+/// radius R costs 2R + 1 vector passes over the block; the envelope costs a fixed but branchy
+/// ~30 cycles per pixel.
+const PAD: usize = 48;
+
+/// One row of pass 2: squared column distances `g` in, distances out.
+fn row_transform(sc: &mut Scratch, g: &[u32], out: &mut [f32], avx2: bool) {
+    let w = g.len();
+    // bound[x] = min_x' |x - x'| + g(x') >= the true distance of x (triangle inequality), so the
+    // nearest zero of x lies within bound[x] columns: two running-minimum scans.
+    let mut run = BIG;
+    for (b, &v) in sc.bound.iter_mut().zip(g) {
+        run = (run.saturating_add(1)).min(v);
+        *b = run;
+    }
+    run = BIG;
+    for (b, &v) in sc.bound.iter_mut().zip(g).rev() {
+        run = (run.saturating_add(1)).min(v);
+        *b = (*b).min(run);
+    }
+    for (p, &v) in sc.pad[PAD..PAD + w].iter_mut().zip(g) {
+        *p = if v >= BIG {
+            f32::INFINITY
+        } else {
+            (v as f32) * (v as f32)
+        };
+    }
+    let mut envelope_done = false;
+    for x0 in (0..w).step_by(BLOCK) {
+        let x1 = (x0 + BLOCK).min(w);
+        let r = sc.bound[x0..x1].iter().copied().max().unwrap_or(0);
+        if (r as usize) <= PAD {
+            window_block(&sc.pad, &mut out[x0..x1], x0, r as usize, avx2);
+        } else {
+            if !envelope_done {
+                for (f, &v) in sc.f.iter_mut().zip(g) {
+                    *f = if v >= BIG { FAR } else { v as i64 * v as i64 };
+                }
+                dt1d_sq(sc);
+                envelope_done = true;
+            }
+            for (o, &d2) in out[x0..x1].iter_mut().zip(&sc.dst[x0..x1]) {
+                *o = if d2 >= FAR { f32::INFINITY } else { d2 as f32 };
+            }
+        }
+    }
+    for o in out.iter_mut() {
+        *o = o.sqrt();
+    }
+}
+
+/// Squared distances of pixels `x0..x0 + out.len()` by direct minimum over `|dx| <= r`:
+/// `d^2(x) = min dx^2 + g(x + dx)^2`. Exact: the nearest zero is at most r columns away, and the
+/// values are integers below 2^24, which f32 holds exactly.
+fn window_block(pad: &[f32], out: &mut [f32], x0: usize, r: usize, avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only true when AVX2 and FMA were detected on this CPU.
+        return unsafe { window_block_avx2(pad, out, x0, r) };
+    }
+    let _ = avx2;
+    window_block_body(pad, out, x0, r)
+}
+
+#[inline(always)]
+fn window_block_body(pad: &[f32], out: &mut [f32], x0: usize, r: usize) {
+    let n = out.len();
+    let c = PAD + x0;
+    out.copy_from_slice(&pad[c..c + n]);
+    for dx in 1..=r {
+        let d2 = (dx * dx) as f32;
+        let (left, right) = (&pad[c - dx..c - dx + n], &pad[c + dx..c + dx + n]);
+        for ((o, &l), &rr) in out.iter_mut().zip(left).zip(right) {
+            *o = o.min(d2 + l.min(rr));
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn window_block_avx2(pad: &[f32], out: &mut [f32], x0: usize, r: usize) {
+    window_block_body(pad, out, x0, r)
 }
 
 /// Per-row buffers of the 1D transform.
@@ -94,13 +177,19 @@ struct Scratch {
     zd: Vec<i64>,
     /// Result: squared distances.
     dst: Vec<i64>,
+    /// Squared column distances as f32, padded by `PAD` infinities on each side.
+    pad: Vec<f32>,
+    /// Upper bound of every pixel's distance (running minimum of |dx| + g).
+    bound: Vec<u32>,
 }
 
 /// 1D squared distance transform `dst[q] = min_p (q - p)^2 + f[p]` (Felzenszwalb-Huttenlocher).
 /// The breakpoints are compared as integer cross products, so there is no division and no
 /// rounding: every squared distance is exact.
 fn dt1d_sq(sc: &mut Scratch) {
-    let Scratch { f, v, zn, zd, dst } = sc;
+    let Scratch {
+        f, v, zn, zd, dst, ..
+    } = sc;
     let n = f.len();
     let mut k: usize = 0;
     let mut any = false;
