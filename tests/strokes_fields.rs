@@ -150,7 +150,7 @@ fn fast_filters_match_their_references() {
     // fast atan2 and exp.
     let mut worst = 0.0f32;
     for i in 0..20000 {
-        let a = i as f32 * 0.000_314_159_3 * 2.0 - 3.141_592_6;
+        let a = (i as f32 / 10000.0 - 1.0) * std::f32::consts::PI;
         for r in [1e-6f32, 0.3, 1.0, 1e4] {
             let (y, x) = (r * a.sin(), r * a.cos());
             worst = worst.max((fast_atan2(y, x) - y.atan2(x)).abs());

@@ -263,7 +263,8 @@ fn generate_bezier(d: &[P], u: &[f32], ta: P, tb: P) -> CubicBezier {
     } else {
         (0.0, 0.0)
     };
-    if !(a1 > eps) || !(a2 > eps) || !(a1 <= arc) || !(a2 <= arc) {
+    let sane = |a: f32| a > eps && a <= arc; // false for NaN
+    if !sane(a1) || !sane(a2) {
         // Degenerate, backwards or runaway handles: Wu/Barsky heuristic, a third of the chord.
         a1 = seg / 3.0;
         a2 = seg / 3.0;

@@ -287,10 +287,13 @@ pub(crate) fn ring_code(map: &[u8], w: usize, h: usize, x: usize, y: usize) -> u
     for (k, &(dx, dy)) in OFF.iter().enumerate() {
         let nx = x as isize + dx;
         let ny = y as isize + dy;
-        if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
-            if map[ny as usize * w + nx as usize] != 0 {
-                code |= 1 << k;
-            }
+        if nx >= 0
+            && ny >= 0
+            && (nx as usize) < w
+            && (ny as usize) < h
+            && map[ny as usize * w + nx as usize] != 0
+        {
+            code |= 1 << k;
         }
     }
     code

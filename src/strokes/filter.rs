@@ -166,7 +166,7 @@ pub(crate) fn convolve_separable_with(
 /// `sigma <= 0` (or not finite) returns a copy of the input.
 pub fn gaussian_blur(img: &GrayF32, sigma: f32) -> GrayF32 {
     let (h, w) = img.dim();
-    if !(sigma > 0.0) || !sigma.is_finite() || w * h == 0 {
+    if sigma.is_nan() || sigma <= 0.0 || !sigma.is_finite() || w * h == 0 {
         return img.clone();
     }
     let taps = gaussian_kernel(sigma);
@@ -257,11 +257,9 @@ pub fn gray(img: &RgbF32) -> GrayF32 {
 /// Intervals of the lookup tables below (nearest-entry lookup).
 const LUT_N: usize = 65535;
 
-/// Lookup tables for sRGB decoding and for CIE L* / 100 of the relative luminance Y, each
-/// sampled at `LUT_N + 1` points of [0, 1].
+/// Lookup tables for sRGB decoding (`LUT_N + 1` points of [0, 1], and the 256 8-bit codes).
 struct LabLuts {
     srgb_to_linear: Vec<f32>,
-    y_to_l: Vec<f32>,
     /// Exact decoding of the 256 codes k / 255 (the values 8-bit sources give).
     srgb8: [f32; 256],
 }
@@ -276,7 +274,6 @@ fn lab_luts() -> &'static LabLuts {
         };
         LabLuts {
             srgb_to_linear: grid(srgb_to_linear_exact),
-            y_to_l: grid(|y| y_to_lstar_exact(y) * 0.01),
             srgb8: std::array::from_fn(|k| srgb_to_linear_exact(k as f64 / 255.0) as f32),
         }
     })
@@ -310,8 +307,9 @@ fn lut_lookup(lut: &[f32], v: f32) -> f32 {
 }
 
 /// CIE Lab lightness L* in [0, 100] of an sRGB working image (D65 white, the L channel that
-/// eq. 6-7 are computed on). Uses 65536-entry lookup tables (nearest entry); within 0.03 L* of
-/// the exact formula (see `reference::lab_l`).
+/// eq. 6-7 are computed on). sRGB decoding by table (exact for 8-bit codes, a 65536-entry
+/// nearest-entry table otherwise), cube root by Newton steps; within 0.03 L* of the exact
+/// formula (see `reference::lab_l`).
 pub fn lab_l(img: &RgbF32) -> GrayF32 {
     let (h, w, _) = img.dim();
     let mut out = lab_l_slice(img.view());
@@ -320,6 +318,10 @@ pub fn lab_l(img: &RgbF32) -> GrayF32 {
 }
 
 /// L* / 100 (in [0, 1]) as a contiguous plane.
+///
+/// Two passes per row block: the relative luminance Y from table-decoded sRGB (8-bit codes hit
+/// an exact 256-entry table, other values a 65536-entry one), then L* from Y by a cube root
+/// (bit-level first guess and three Newton steps, branch-free so it vectorizes).
 pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
     let (h, w, _) = img.dim();
     let n = w * h;
@@ -328,8 +330,6 @@ pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
         return out;
     }
     let luts = lab_luts();
-    // 8-bit codes (v = k / 255 exactly, as decoded frames give) use the exact 256-entry table;
-    // other values the 65536-entry one.
     let decode = |v: f32| -> f32 {
         let t = v * 255.0;
         let k = (t + 0.5).clamp(0.0, 255.0) as u8;
@@ -339,25 +339,62 @@ pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
             lut_lookup(&luts.srgb_to_linear, v)
         }
     };
-    let px = |r: f32, g: f32, b: f32| -> f32 {
-        let (lr, lg, lb) = (decode(r), decode(g), decode(b));
-        let y = 0.212_672_9 * lr + 0.715_152_2 * lg + 0.072_175 * lb;
-        lut_lookup(&luts.y_to_l, y)
+    let lum = |r: f32, g: f32, b: f32| -> f32 {
+        0.212_672_9 * decode(r) + 0.715_152_2 * decode(g) + 0.072_175 * decode(b)
     };
+    let avx2 = use_avx2();
     match img.as_slice() {
         Some(src) => out
             .par_chunks_mut(w * ROWS_PER_TASK)
             .zip(src.par_chunks(3 * w * ROWS_PER_TASK))
             .for_each(|(o, s)| {
                 for (v, p) in o.iter_mut().zip(s.chunks_exact(3)) {
-                    *v = px(p[0], p[1], p[2]);
+                    *v = lum(p[0], p[1], p[2]);
                 }
+                y_to_l01(o, avx2);
             }),
         None => {
             for ((y, x), v) in ndarray::indices((h, w)).into_iter().zip(out.iter_mut()) {
-                *v = px(img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]);
+                *v = lum(img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]);
             }
+            y_to_l01(&mut out, avx2);
         }
     }
     out
+}
+
+/// In place: relative luminance Y -> L* / 100 (Y clamped to [0, 1]).
+fn y_to_l01(v: &mut [f32], avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only true when AVX2 and FMA were detected on this CPU.
+        return unsafe { y_to_l01_avx2(v) };
+    }
+    let _ = avx2;
+    y_to_l01_body(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn y_to_l01_avx2(v: &mut [f32]) {
+    y_to_l01_body(v)
+}
+
+#[inline(always)]
+fn y_to_l01_body(v: &mut [f32]) {
+    const E: f32 = 216.0 / 24389.0;
+    const K: f32 = 24389.0 / 27.0 / 100.0;
+    for y in v.iter_mut() {
+        // max / min (not clamp) map NaN to 0.
+        #[allow(clippy::manual_clamp)]
+        let yy = y.max(0.0).min(1.0);
+        // Cube root for yy in [E, 1]: the bit pattern / 3 guess, then Newton c = (2c + y / c^2) / 3.
+        let z = yy.max(E);
+        let mut c = f32::from_bits(z.to_bits() / 3 + 709_921_077);
+        for _ in 0..3 {
+            c = (2.0 * c + z / (c * c)) * (1.0 / 3.0);
+        }
+        let l = 1.16 * c - 0.16;
+        *y = if yy <= E { K * yy } else { l };
+    }
 }

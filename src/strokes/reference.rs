@@ -16,7 +16,7 @@ fn clamp_idx(v: isize, n: usize) -> usize {
 /// Gaussian blur by the direct 2D sum of eq. 1 (border replicated).
 pub fn gaussian_blur(img: &GrayF32, sigma: f32) -> GrayF32 {
     let (h, w) = img.dim();
-    if !(sigma > 0.0) || w * h == 0 {
+    if sigma.is_nan() || sigma <= 0.0 || w * h == 0 {
         return img.clone();
     }
     let k = gaussian_kernel(sigma);
@@ -38,7 +38,7 @@ pub fn gaussian_blur(img: &GrayF32, sigma: f32) -> GrayF32 {
 /// comparing the run-time selected SIMD variant with it.
 pub fn gaussian_blur_portable(img: &GrayF32, sigma: f32) -> GrayF32 {
     let (h, w) = img.dim();
-    if !(sigma > 0.0) || w * h == 0 {
+    if sigma.is_nan() || sigma <= 0.0 || w * h == 0 {
         return img.clone();
     }
     let src: Vec<f32> = img.iter().copied().collect();

@@ -264,6 +264,7 @@ pub fn fast_exp(x: f32) -> f32 {
     const LN2_LO: f32 = 1.428_606_8e-6;
     const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer
                                      // max / min (not clamp) so that NaN maps to a bound.
+    #[allow(clippy::manual_clamp)]
     let x = x.max(-87.0).min(88.0);
     let n = (x * LOG2E + ROUND) - ROUND;
     let f = x - n * LN2_HI - n * LN2_LO;
