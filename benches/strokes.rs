@@ -5,7 +5,10 @@
 //! DIS MEDIUM flow on the same frame pair timed in the same session by
 //! `benches/peers/strokes_scale_dis.py` (skipped with a note when python3/cv2 is missing).
 //! Frames: `../shared/data/dev/triplets/anim_bbb_f0011` frame1/frame3 (640x360) when present,
-//! otherwise a generated 640x360 pattern (then no DIS comparison).
+//! otherwise a generated 640x360 pattern (then no DIS comparison). `STROKES_KERNELS=1` also
+//! times each public building block alone; `RAYON_NUM_THREADS=1` gives the single-core cost.
+//!
+//! Run: `cargo bench --bench strokes` (about 30 s).
 
 use std::path::PathBuf;
 use std::time::Duration;

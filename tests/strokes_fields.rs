@@ -118,7 +118,7 @@ fn variance_and_entropy_equal_the_per_pixel_recount() {
 #[test]
 fn fast_filters_match_their_references() {
     let img = test_plane(73, 41, 11);
-    for sigma in [0.5f32, 1.4, 2.0, 3.3] {
+    for sigma in [0.5f32, 1.4, 2.0, 3.3, 25.0] {
         let d = max_abs_diff(
             &gaussian_blur(&img, sigma),
             &reference::gaussian_blur(&img, sigma),

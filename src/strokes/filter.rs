@@ -58,29 +58,74 @@ pub(crate) fn use_avx2() -> bool {
     }
 }
 
+/// Lanes of the register-blocked row kernels: one AVX2 register (two SSE registers).
+const LANES: usize = 8;
+
 /// One output row of the vertical pass: `out = sum_k taps[k] * src[clamp(y + k - r)]`.
+/// Register-blocked: each block of `LANES` outputs is accumulated over all taps before it is
+/// stored, so the inner work per tap is one load and one multiply-add.
 #[inline(always)]
 fn vrow_body(out: &mut [f32], src: &[f32], w: usize, h: usize, y: usize, taps: &[f32]) {
     let r = taps.len() / 2;
-    out.fill(0.0);
-    for (k, &wk) in taps.iter().enumerate() {
-        let yy = (y + k).saturating_sub(r).min(h - 1);
-        let row = &src[yy * w..yy * w + w];
-        for (o, &v) in out.iter_mut().zip(row) {
-            *o += wk * v;
+    if taps.len() > 128 {
+        // Very wide kernels (sigma > 21): plain tap-by-tap accumulation.
+        out.fill(0.0);
+        for (k, &wk) in taps.iter().enumerate() {
+            let yy = (y + k).saturating_sub(r).min(h - 1);
+            for (o, &v) in out.iter_mut().zip(&src[yy * w..yy * w + w]) {
+                *o += wk * v;
+            }
         }
+        return;
+    }
+    // The row slices of all taps (at most 128) in a small fixed array.
+    let mut rows: [&[f32]; 128] = [&[]; 128];
+    let nt = taps.len();
+    for (k, row) in rows.iter_mut().enumerate().take(nt) {
+        let yy = (y + k).saturating_sub(r).min(h - 1);
+        *row = &src[yy * w..yy * w + w];
+    }
+    let rows = &rows[..nt];
+    let blocks = w / LANES;
+    for b in 0..blocks {
+        let x0 = b * LANES;
+        let mut acc = [0.0f32; LANES];
+        for (row, &wk) in rows.iter().zip(taps) {
+            let v = &row[x0..x0 + LANES];
+            for j in 0..LANES {
+                acc[j] += wk * v[j];
+            }
+        }
+        out[x0..x0 + LANES].copy_from_slice(&acc);
+    }
+    for x in blocks * LANES..w {
+        out[x] = rows.iter().zip(taps).map(|(row, &wk)| wk * row[x]).sum();
     }
 }
 
-/// One output row of the horizontal pass on a padded row: `out[x] = sum_k taps[k] pad[x + k]`.
+/// One output row of the horizontal pass on a padded row: `out[x] = sum_k taps[k] pad[x + k]`,
+/// register-blocked like [`vrow_body`].
 #[inline(always)]
 fn hrow_body(out: &mut [f32], pad: &[f32], taps: &[f32]) {
     let w = out.len();
-    out.fill(0.0);
-    for (k, &wk) in taps.iter().enumerate() {
-        for (o, &v) in out.iter_mut().zip(&pad[k..k + w]) {
-            *o += wk * v;
+    let blocks = w / LANES;
+    for b in 0..blocks {
+        let x0 = b * LANES;
+        let mut acc = [0.0f32; LANES];
+        for (k, &wk) in taps.iter().enumerate() {
+            let v = &pad[x0 + k..x0 + k + LANES];
+            for j in 0..LANES {
+                acc[j] += wk * v[j];
+            }
         }
+        out[x0..x0 + LANES].copy_from_slice(&acc);
+    }
+    for x in blocks * LANES..w {
+        out[x] = taps
+            .iter()
+            .enumerate()
+            .map(|(k, &wk)| wk * pad[x + k])
+            .sum();
     }
 }
 

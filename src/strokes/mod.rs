@@ -1,4 +1,4 @@
-//! Stage [A]: stroke analysis (paper section II.A, eq. 1-8).
+//! Stage \[A\]: stroke analysis (paper section II.A, eq. 1-8).
 //!
 //! Takes one RGB working frame, gives its [`StrokeFields`]: the adaptive Canny edge map E
 //! (eq. 1-3), the Bezier contour set C (eq. 4), the structure-tensor direction field D with its
@@ -8,10 +8,13 @@
 //! E and C (what the synthesis stage needs for a generated frame). The building blocks are public
 //! for reuse: [`gaussian_blur`], [`sobel`], [`canny`], [`trace_contours`], [`fit_bezier`],
 //! [`rasterize_contours`], [`edt`], [`structure_tensor`], [`lab_l`]. Each fast kernel has a
-//! plain per-pixel twin in [`reference`] that the tests compare it with.
+//! plain per-pixel twin in [`mod@reference`] that the tests compare it with.
 //!
 //! Coordinates: x = column, y = row (down), pixel centres at integer positions; angles in
-//! radians in that frame. The `cli` module implements `brushflow analyze`.
+//! radians in that frame. Data parallel work runs on the current rayon pool (call inside
+//! `pool.install(..)` to use a pool of your own). Hot loops pick an AVX2 variant at run time
+//! when the CPU has it (set `BRUSHFLOW_NO_SIMD` to force the portable one). The `cli` module
+//! implements `brushflow analyze`.
 
 use std::time::Instant;
 
@@ -61,13 +64,17 @@ pub struct StrokeFields {
     pub edges: Array2<u8>,
     /// Bezier contour set C.
     pub contours: Vec<Contour>,
-    /// Direction field D: angle in radians of the dominant (stroke-crossing) gradient direction.
+    /// Direction field D: angle in radians of the dominant (stroke-crossing) gradient direction,
+    /// in (-pi/2, pi/2] (an orientation: theta and theta + pi are the same), x right, y down;
+    /// D = (cos theta, sin theta). 0 where the coherence is 0.
     pub direction: Array2<f32>,
     /// Structure-tensor coherence (l1 - l2) / (l1 + l2), 0 where flat.
     pub coherence: Array2<f32>,
-    /// Thickness field T (Euclidean distance transform of the stroke mask), pixels.
+    /// Thickness field T (Euclidean distance transform of the stroke mask), pixels: the stroke
+    /// mask is every non-edge pixel, so T is the exact distance to the nearest edge pixel (0 on
+    /// edges, the image diagonal when the frame has no edge at all).
     pub thickness: Array2<f32>,
-    /// Local variance of Lab L (eq. 6).
+    /// Local variance of Lab L (eq. 6), with L = L* / 100 in [0, 1].
     pub variance: Array2<f32>,
     /// Local Shannon entropy H of the gray-level histogram (eq. 7), bits.
     pub entropy: Array2<f32>,

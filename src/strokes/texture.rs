@@ -239,19 +239,55 @@ pub(crate) fn alpha_density(
     let mut dens = vec![0.0f32; n];
     let inv_hmax = 1.0 / (bins as f32).log2().max(1e-6);
     const CH: usize = 4096;
+    let avx2 = super::filter::use_avx2();
     alpha
         .par_chunks_mut(CH)
         .zip(dens.par_chunks_mut(CH))
         .zip(variance.par_chunks(CH).zip(entropy.par_chunks(CH)))
         .for_each(|((a, d), (v, e))| {
-            for i in 0..a.len() {
-                let s = v[i].sqrt();
-                let al = 1.0 / (1.0 + fast_exp(-kappa1 * (s - tau1)));
-                a[i] = al;
-                d[i] = (e[i] * inv_hmax).min(1.0) * al;
-            }
+            let p = AlphaParams {
+                kappa1,
+                tau1,
+                inv_hmax,
+            };
+            alpha_chunk(a, d, v, e, p, avx2)
         });
     (alpha, dens)
+}
+
+#[derive(Clone, Copy)]
+struct AlphaParams {
+    kappa1: f32,
+    tau1: f32,
+    inv_hmax: f32,
+}
+
+#[inline(always)]
+fn alpha_body(a: &mut [f32], d: &mut [f32], v: &[f32], e: &[f32], p: AlphaParams) {
+    let n = a.len().min(d.len()).min(v.len()).min(e.len());
+    let (a, d, v, e) = (&mut a[..n], &mut d[..n], &v[..n], &e[..n]);
+    for i in 0..n {
+        let s = v[i].sqrt();
+        let al = 1.0 / (1.0 + fast_exp(-p.kappa1 * (s - p.tau1)));
+        a[i] = al;
+        d[i] = (e[i] * p.inv_hmax).min(1.0) * al;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn alpha_avx2(a: &mut [f32], d: &mut [f32], v: &[f32], e: &[f32], p: AlphaParams) {
+    alpha_body(a, d, v, e, p)
+}
+
+fn alpha_chunk(a: &mut [f32], d: &mut [f32], v: &[f32], e: &[f32], p: AlphaParams, avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only true when AVX2 and FMA were detected on this CPU.
+        return unsafe { alpha_avx2(a, d, v, e, p) };
+    }
+    let _ = avx2;
+    alpha_body(a, d, v, e, p)
 }
 
 /// e^x for f32, branch-free (vectorizes): 2^n e^f with n = round(x / ln 2), |f| <= ln(2) / 2,
