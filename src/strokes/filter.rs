@@ -39,8 +39,141 @@ pub(crate) fn plane_slice(a: &Array2<f32>) -> std::borrow::Cow<'_, [f32]> {
     }
 }
 
+/// True when the CPU runs the AVX2 variants of the row kernels (detected once at run time; the
+/// portable variant is the same code compiled for the baseline target).
+#[inline]
+pub(crate) fn use_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| {
+            std::env::var_os("BRUSHFLOW_NO_SIMD").is_none()
+                && is_x86_feature_detected!("avx2")
+                && is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Lanes of the register-blocked row kernels: one AVX2 register (two SSE registers).
+const LANES: usize = 8;
+
+/// One output row of the vertical pass: `out = sum_k taps[k] * src[clamp(y + k - r)]`.
+/// Register-blocked: each block of `LANES` outputs is accumulated over all taps before it is
+/// stored, so the inner work per tap is one load and one multiply-add.
+#[inline(always)]
+fn vrow_body(out: &mut [f32], src: &[f32], w: usize, h: usize, y: usize, taps: &[f32]) {
+    let r = taps.len() / 2;
+    if taps.len() > 128 {
+        // Very wide kernels (sigma > 21): plain tap-by-tap accumulation.
+        out.fill(0.0);
+        for (k, &wk) in taps.iter().enumerate() {
+            let yy = (y + k).saturating_sub(r).min(h - 1);
+            for (o, &v) in out.iter_mut().zip(&src[yy * w..yy * w + w]) {
+                *o += wk * v;
+            }
+        }
+        return;
+    }
+    // The row slices of all taps (at most 128) in a small fixed array.
+    let mut rows: [&[f32]; 128] = [&[]; 128];
+    let nt = taps.len();
+    for (k, row) in rows.iter_mut().enumerate().take(nt) {
+        let yy = (y + k).saturating_sub(r).min(h - 1);
+        *row = &src[yy * w..yy * w + w];
+    }
+    let rows = &rows[..nt];
+    let blocks = w / LANES;
+    for b in 0..blocks {
+        let x0 = b * LANES;
+        let mut acc = [0.0f32; LANES];
+        for (row, &wk) in rows.iter().zip(taps) {
+            let v = &row[x0..x0 + LANES];
+            for j in 0..LANES {
+                acc[j] += wk * v[j];
+            }
+        }
+        out[x0..x0 + LANES].copy_from_slice(&acc);
+    }
+    for x in blocks * LANES..w {
+        out[x] = rows.iter().zip(taps).map(|(row, &wk)| wk * row[x]).sum();
+    }
+}
+
+/// One output row of the horizontal pass on a padded row: `out[x] = sum_k taps[k] pad[x + k]`,
+/// register-blocked like [`vrow_body`].
+#[inline(always)]
+fn hrow_body(out: &mut [f32], pad: &[f32], taps: &[f32]) {
+    let w = out.len();
+    let blocks = w / LANES;
+    for b in 0..blocks {
+        let x0 = b * LANES;
+        let mut acc = [0.0f32; LANES];
+        for (k, &wk) in taps.iter().enumerate() {
+            let v = &pad[x0 + k..x0 + k + LANES];
+            for j in 0..LANES {
+                acc[j] += wk * v[j];
+            }
+        }
+        out[x0..x0 + LANES].copy_from_slice(&acc);
+    }
+    for x in blocks * LANES..w {
+        out[x] = taps
+            .iter()
+            .enumerate()
+            .map(|(k, &wk)| wk * pad[x + k])
+            .sum();
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn vrow_avx2(out: &mut [f32], src: &[f32], w: usize, h: usize, y: usize, taps: &[f32]) {
+    vrow_body(out, src, w, h, y, taps)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn hrow_avx2(out: &mut [f32], pad: &[f32], taps: &[f32]) {
+    hrow_body(out, pad, taps)
+}
+
+fn vrow(out: &mut [f32], src: &[f32], w: usize, h: usize, y: usize, taps: &[f32], avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only true when `use_avx2` detected AVX2 and FMA on this CPU.
+        return unsafe { vrow_avx2(out, src, w, h, y, taps) };
+    }
+    let _ = avx2;
+    vrow_body(out, src, w, h, y, taps)
+}
+
+fn hrow(out: &mut [f32], pad: &[f32], taps: &[f32], avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: as in `vrow`.
+        return unsafe { hrow_avx2(out, pad, taps) };
+    }
+    let _ = avx2;
+    hrow_body(out, pad, taps)
+}
+
 /// Separable convolution with a symmetric kernel, border replicated.
 pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) -> Vec<f32> {
+    convolve_separable_with(src, w, h, taps, use_avx2())
+}
+
+/// [`convolve_separable`] with the kernel variant chosen by the caller (tests compare both).
+pub(crate) fn convolve_separable_with(
+    src: &[f32],
+    w: usize,
+    h: usize,
+    taps: &[f32],
+    avx2: bool,
+) -> Vec<f32> {
     let n = w * h;
     if n == 0 {
         return Vec::new();
@@ -52,15 +185,7 @@ pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) 
         .enumerate()
         .for_each(|(ci, chunk)| {
             for (j, out) in chunk.chunks_mut(w).enumerate() {
-                let y = ci * ROWS_PER_TASK + j;
-                out.fill(0.0);
-                for (k, &wk) in taps.iter().enumerate() {
-                    let yy = (y + k).saturating_sub(r).min(h - 1);
-                    let row = &src[yy * w..yy * w + w];
-                    for (o, &v) in out.iter_mut().zip(row) {
-                        *o += wk * v;
-                    }
-                }
+                vrow(out, src, w, h, ci * ROWS_PER_TASK + j, taps, avx2);
             }
         });
     // Horizontal pass on a padded copy of each row.
@@ -75,12 +200,7 @@ pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) 
                 pad[..r].fill(row[0]);
                 pad[r..r + w].copy_from_slice(row);
                 pad[r + w..].fill(row[w - 1]);
-                out.fill(0.0);
-                for (k, &wk) in taps.iter().enumerate() {
-                    for (o, &v) in out.iter_mut().zip(&pad[k..k + w]) {
-                        *o += wk * v;
-                    }
-                }
+                hrow(out, &pad, taps, avx2);
             }
         });
     dst
@@ -91,7 +211,7 @@ pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) 
 /// `sigma <= 0` (or not finite) returns a copy of the input.
 pub fn gaussian_blur(img: &GrayF32, sigma: f32) -> GrayF32 {
     let (h, w) = img.dim();
-    if !(sigma > 0.0) || !sigma.is_finite() || w * h == 0 {
+    if sigma.is_nan() || sigma <= 0.0 || !sigma.is_finite() || w * h == 0 {
         return img.clone();
     }
     let taps = gaussian_kernel(sigma);
@@ -179,27 +299,27 @@ pub fn gray(img: &RgbF32) -> GrayF32 {
     Array2::from_shape_vec((h, w), gray_slice(img.view())).expect("shape matches")
 }
 
-/// Entries of the lookup tables below (linear interpolation between entries).
-const LUT_N: usize = 4096;
+/// Intervals of the lookup tables below (nearest-entry lookup).
+const LUT_N: usize = 65535;
 
-/// Lookup tables for sRGB decoding and for CIE L* of the relative luminance Y, each sampled at
-/// `LUT_N + 1` points of [0, 1] (one extra so interpolation never reads past the end).
+/// Lookup tables for sRGB decoding (`LUT_N + 1` points of [0, 1], and the 256 8-bit codes).
 struct LabLuts {
     srgb_to_linear: Vec<f32>,
-    y_to_l: Vec<f32>,
+    /// Exact decoding of the 256 codes k / 255 (the values 8-bit sources give).
+    srgb8: [f32; 256],
 }
 
 fn lab_luts() -> &'static LabLuts {
     static LUTS: std::sync::OnceLock<LabLuts> = std::sync::OnceLock::new();
     LUTS.get_or_init(|| {
         let grid = |f: fn(f64) -> f64| -> Vec<f32> {
-            (0..=LUT_N + 1)
-                .map(|i| f((i as f64 / LUT_N as f64).min(1.0)) as f32)
+            (0..=LUT_N)
+                .map(|i| f(i as f64 / LUT_N as f64) as f32)
                 .collect()
         };
         LabLuts {
             srgb_to_linear: grid(srgb_to_linear_exact),
-            y_to_l: grid(y_to_lstar_exact),
+            srgb8: std::array::from_fn(|k| srgb_to_linear_exact(k as f64 / 255.0) as f32),
         }
     })
 }
@@ -226,14 +346,14 @@ pub(crate) fn y_to_lstar_exact(y: f64) -> f64 {
 
 #[inline]
 fn lut_lookup(lut: &[f32], v: f32) -> f32 {
-    let t = v.clamp(0.0, 1.0) * LUT_N as f32;
-    let i = t as usize; // t >= 0, i <= LUT_N
-    let f = t - i as f32;
-    lut[i] + f * (lut[i + 1] - lut[i])
+    // NaN maps to entry 0; the index is at most LUT_N.
+    let i = (v.clamp(0.0, 1.0) * LUT_N as f32 + 0.5) as usize;
+    lut[i.min(LUT_N)]
 }
 
 /// CIE Lab lightness L* in [0, 100] of an sRGB working image (D65 white, the L channel that
-/// eq. 6-7 are computed on). Uses interpolated lookup tables; within 0.01 L* of the exact
+/// eq. 6-7 are computed on). sRGB decoding by table (exact for 8-bit codes, a 65536-entry
+/// nearest-entry table otherwise), cube root by Newton steps; within 0.03 L* of the exact
 /// formula (see `reference::lab_l`).
 pub fn lab_l(img: &RgbF32) -> GrayF32 {
     let (h, w, _) = img.dim();
@@ -243,6 +363,10 @@ pub fn lab_l(img: &RgbF32) -> GrayF32 {
 }
 
 /// L* / 100 (in [0, 1]) as a contiguous plane.
+///
+/// Two passes per row block: the relative luminance Y from table-decoded sRGB (8-bit codes hit
+/// an exact 256-entry table, other values a 65536-entry one), then L* from Y by a cube root
+/// (bit-level first guess and three Newton steps, branch-free so it vectorizes).
 pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
     let (h, w, _) = img.dim();
     let n = w * h;
@@ -251,27 +375,71 @@ pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
         return out;
     }
     let luts = lab_luts();
-    let px = |r: f32, g: f32, b: f32| -> f32 {
-        let lr = lut_lookup(&luts.srgb_to_linear, r);
-        let lg = lut_lookup(&luts.srgb_to_linear, g);
-        let lb = lut_lookup(&luts.srgb_to_linear, b);
-        let y = 0.212_672_9 * lr + 0.715_152_2 * lg + 0.072_175 * lb;
-        lut_lookup(&luts.y_to_l, y) * 0.01
+    let decode = |v: f32| -> f32 {
+        let t = v * 255.0;
+        let k = (t + 0.5).clamp(0.0, 255.0) as u8;
+        if (t - k as f32).abs() < 1e-3 {
+            luts.srgb8[k as usize]
+        } else {
+            lut_lookup(&luts.srgb_to_linear, v)
+        }
     };
+    let lum = |r: f32, g: f32, b: f32| -> f32 {
+        0.212_672_9 * decode(r) + 0.715_152_2 * decode(g) + 0.072_175 * decode(b)
+    };
+    let avx2 = use_avx2();
     match img.as_slice() {
         Some(src) => out
             .par_chunks_mut(w * ROWS_PER_TASK)
             .zip(src.par_chunks(3 * w * ROWS_PER_TASK))
             .for_each(|(o, s)| {
                 for (v, p) in o.iter_mut().zip(s.chunks_exact(3)) {
-                    *v = px(p[0], p[1], p[2]);
+                    *v = lum(p[0], p[1], p[2]);
                 }
+                y_to_l01(o, avx2);
             }),
         None => {
             for ((y, x), v) in ndarray::indices((h, w)).into_iter().zip(out.iter_mut()) {
-                *v = px(img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]);
+                *v = lum(img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]);
             }
+            y_to_l01(&mut out, avx2);
         }
     }
     out
+}
+
+/// In place: relative luminance Y -> L* / 100 (Y clamped to [0, 1]).
+fn y_to_l01(v: &mut [f32], avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only true when AVX2 and FMA were detected on this CPU.
+        return unsafe { y_to_l01_avx2(v) };
+    }
+    let _ = avx2;
+    y_to_l01_body(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn y_to_l01_avx2(v: &mut [f32]) {
+    y_to_l01_body(v)
+}
+
+#[inline(always)]
+fn y_to_l01_body(v: &mut [f32]) {
+    const E: f32 = 216.0 / 24389.0;
+    const K: f32 = 24389.0 / 27.0 / 100.0;
+    for y in v.iter_mut() {
+        // max / min (not clamp) map NaN to 0.
+        #[allow(clippy::manual_clamp)]
+        let yy = y.max(0.0).min(1.0);
+        // Cube root for yy in [E, 1]: the bit pattern / 3 guess, then Newton c = (2c + y / c^2) / 3.
+        let z = yy.max(E);
+        let mut c = f32::from_bits(z.to_bits() / 3 + 709_921_077);
+        for _ in 0..3 {
+            c = (2.0 * c + z / (c * c)) * (1.0 / 3.0);
+        }
+        let l = 1.16 * c - 0.16;
+        *y = if yy <= E { K * yy } else { l };
+    }
 }
