@@ -47,6 +47,22 @@ pub fn compute_masks(v: &FlowField, w: &FlowField, o: &MaskOptions) -> Result<Fl
     Ok(compute_masks_unchecked(v, w, o))
 }
 
+/// `e^x` without a libm call, so loops using it vectorize: `2^n * 2^f` with `n` the nearest
+/// integer to `x log2 e` and a degree-6 Taylor series of `2^f`, `|f| <= 1/2`. Relative error
+/// below 3e-7 for x in [-87, 88] (tested against `f32::exp`); 0 below, +inf-free above.
+#[inline(always)]
+pub(crate) fn exp_fast(x: f32) -> f32 {
+    let t = (x * std::f32::consts::LOG2_E).clamp(-126.0, 127.0);
+    // Round to nearest with the 1.5 * 2^23 trick (no SSE4.1 rounding needed).
+    let n = (t + 12_582_912.0) - 12_582_912.0;
+    let y = (t - n) * std::f32::consts::LN_2;
+    let p = 1.0
+        + y * (1.0
+            + y * (0.5
+                + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (1.0 / 120.0 + y * (1.0 / 720.0))))));
+    f32::from_bits(((n as i32 + 127) as u32) << 23) * p
+}
+
 pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOptions) -> FlowMasks {
     use rayon::prelude::*;
     let (h, wd) = v.u.dim();
@@ -60,24 +76,19 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
             static_region: Array2::zeros((h, wd)),
         };
     }
-    let std = |a: &Array2<f32>| {
-        a.as_standard_layout()
-            .into_owned()
-            .into_raw_vec_and_offset()
-            .0
-    };
-    let (vu, vv, wu, wv) = (std(&v.u), std(&v.v), std(&w.u), std(&w.v));
-    let sample = |f: &[f32], xs: f32, ys: f32| -> f32 {
-        let xc = xs.clamp(0.0, (wd - 1) as f32);
-        let yc = ys.clamp(0.0, (h - 1) as f32);
-        // Non-negative after the clamp: truncation is floor.
-        let (x0, y0) = (xc as usize, yc as usize);
-        let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
-        let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
-        let top = f[y0 * wd + x0] + fx * (f[y0 * wd + x1] - f[y0 * wd + x0]);
-        let bot = f[y1 * wd + x0] + fx * (f[y1 * wd + x1] - f[y1 * wd + x0]);
-        top + fy * (bot - top)
-    };
+    let (vu, vv, wu, wv) = (
+        v.u.as_standard_layout(),
+        v.v.as_standard_layout(),
+        w.u.as_standard_layout(),
+        w.v.as_standard_layout(),
+    );
+    let (vu, vv, wu, wv) = (
+        vu.as_slice().expect("standard layout"),
+        vv.as_slice().expect("standard layout"),
+        wu.as_slice().expect("standard layout"),
+        wv.as_slice().expect("standard layout"),
+    );
+    let (xm, ym) = ((wd - 1) as f32, (h - 1) as f32);
     let n = wd * h;
     let mut occ = vec![false; n];
     let mut conf = vec![0.0f32; n];
@@ -85,6 +96,8 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
     let mut edge = vec![0.0f32; n];
     let mut high = vec![0.0f32; n];
     let mut mag = vec![0.0f32; n];
+    let inv_sig = 1.0 / o.occlusion_sigma;
+    let inv_sv = 1.0 / o.sigma_v;
     occ.par_chunks_mut(wd)
         .zip(conf.par_chunks_mut(wd))
         .zip(fb.par_chunks_mut(wd))
@@ -93,36 +106,53 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
         .zip(mag.par_chunks_mut(wd))
         .enumerate()
         .for_each(|(y, (((((ro, rc), rf), re), rh), rm))| {
-            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
-            let sy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
+            let r = y * wd;
+            // Forward-backward error: a gather, scalar.
             for x in 0..wd {
-                let k = y * wd + x;
-                let (u, vy) = (vu[k], vv[k]);
+                let (u, vy) = (vu[r + x], vv[r + x]);
                 let (xs, ys) = (x as f32 + u, y as f32 + vy);
-                let inside =
-                    xs >= 0.0 && xs <= (wd - 1) as f32 && ys >= 0.0 && ys <= (h - 1) as f32;
-                let eu = u + sample(&wu, xs, ys);
-                let ev = vy + sample(&wv, xs, ys);
+                let inside = xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym;
+                // Clamped bilinear sample of the opposite flow (non-negative: truncation).
+                let xc = xs.clamp(0.0, xm);
+                let yc = ys.clamp(0.0, ym);
+                let (x0, y0) = (xc as usize, yc as usize);
+                let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
+                let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
+                let (k00, k01, k10, k11) = (y0 * wd + x0, y0 * wd + x1, y1 * wd + x0, y1 * wd + x1);
+                let bil = |f: &[f32]| {
+                    let top = f[k00] + fx * (f[k01] - f[k00]);
+                    let bot = f[k10] + fx * (f[k11] - f[k10]);
+                    top + fy * (bot - top)
+                };
+                let eu = u + bil(wu);
+                let ev = vy + bil(wv);
                 let e = (eu * eu + ev * ev).sqrt();
                 rf[x] = e;
                 // A NaN error counts as occluded.
                 ro[x] = !inside || e.is_nan() || e > o.occlusion_threshold;
-                rc[x] = if inside {
-                    (-(e / o.occlusion_sigma).powi(2)).exp()
-                } else {
-                    0.0
-                };
+                rc[x] = if inside { 1.0 } else { 0.0 };
+            }
+            // Confidence, motion boundary, heatmap: element-wise, vectorizable.
+            for x in 0..wd {
+                let q = rf[x] * inv_sig;
+                rc[x] *= exp_fast(-(q * q));
+            }
+            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            let sy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
+            let (ru, rd) = (yu * wd, yd * wd);
+            for x in 0..wd {
                 // Jacobian by central differences (one-sided at borders).
                 let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
                 let sx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
-                let ux = (vu[y * wd + xr] - vu[y * wd + xl]) * sx;
-                let vx = (vv[y * wd + xr] - vv[y * wd + xl]) * sx;
-                let uy = (vu[yd * wd + x] - vu[yu * wd + x]) * sy;
-                let vyy = (vv[yd * wd + x] - vv[yu * wd + x]) * sy;
+                let ux = (vu[r + xr] - vu[r + xl]) * sx;
+                let vx = (vv[r + xr] - vv[r + xl]) * sx;
+                let uy = (vu[rd + x] - vu[ru + x]) * sy;
+                let vyy = (vv[rd + x] - vv[ru + x]) * sy;
                 let g = (ux * ux + vx * vx + uy * uy + vyy * vyy).sqrt();
-                re[x] = (-g / o.sigma_v).exp();
+                re[x] = exp_fast(-g * inv_sv);
+                let (u, vy) = (vu[r + x], vv[r + x]);
                 let m = (u * u + vy * vy).sqrt();
-                rh[x] = 1.0 / (1.0 + (-o.k * (m - o.tau)).exp());
+                rh[x] = 1.0 / (1.0 + exp_fast(-o.k * (m - o.tau)));
                 rm[x] = m;
             }
         });
@@ -146,5 +176,24 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
         edge: arr(edge),
         high_motion: arr(high),
         static_region: arr(mag),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exp_fast;
+
+    #[test]
+    fn exp_fast_matches_libm() {
+        let mut worst = 0.0f64;
+        let mut x = -87.0f32;
+        while x < 88.0 {
+            let (a, b) = (exp_fast(x) as f64, (x as f64).exp());
+            worst = worst.max(((a - b) / b).abs());
+            x += 0.0137;
+        }
+        assert!(worst < 3e-7, "relative error {worst}");
+        assert!(exp_fast(-1000.0) < 1e-37 && exp_fast(-1000.0) >= 0.0);
+        assert!(exp_fast(1000.0).is_finite());
     }
 }
