@@ -49,7 +49,8 @@ pub fn compute_masks(v: &FlowField, w: &FlowField, o: &MaskOptions) -> Result<Fl
 
 /// `e^x` without a libm call, so loops using it vectorize: `2^n * 2^f` with `n` the nearest
 /// integer to `x log2 e` and a degree-6 Taylor series of `2^f`, `|f| <= 1/2`. Relative error
-/// below 3e-7 for x in [-87, 88] (tested against `f32::exp`); 0 below, +inf-free above.
+/// below 5e-6 for x in [-87, 88] (limited by the f32 product `x log2 e`; tested against f64
+/// `exp`), about 0 below, finite above.
 #[inline(always)]
 pub(crate) fn exp_fast(x: f32) -> f32 {
     let t = (x * std::f32::consts::LOG2_E).clamp(-126.0, 127.0);
@@ -192,7 +193,8 @@ mod tests {
             worst = worst.max(((a - b) / b).abs());
             x += 0.0137;
         }
-        assert!(worst < 3e-7, "relative error {worst}");
+        // The f32 product x * log2(e) limits accuracy for large |x|: 5e-6 relative.
+        assert!(worst < 5e-6, "relative error {worst}");
         assert!(exp_fast(-1000.0) < 1e-37 && exp_fast(-1000.0) >= 0.0);
         assert!(exp_fast(1000.0).is_finite());
     }
