@@ -15,6 +15,45 @@ pub(crate) fn floor_fast(x: f32) -> f32 {
     }
 }
 
+/// A small process-wide pool of large f32 buffers. Fresh multi-megabyte allocations are
+/// expensive here (the allocator returns freed arena memory to the OS, so every call pays the
+/// page faults again); the refinement takes its scratch buffers from this pool and gives them
+/// back when done.
+static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+/// Buffers kept at most.
+const POOL_MAX: usize = 96;
+
+/// A zeroed buffer of `n` values, reusing a pooled allocation when one is large enough.
+pub(crate) fn pool_take(n: usize) -> Vec<f32> {
+    let reused = POOL.lock().ok().and_then(|mut p| {
+        // Smallest buffer that fits.
+        let k = p
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.capacity() >= n)
+            .min_by_key(|(_, b)| b.capacity())
+            .map(|(k, _)| k)?;
+        Some(p.swap_remove(k))
+    });
+    match reused {
+        Some(mut b) => {
+            b.clear();
+            b.resize(n, 0.0);
+            b
+        }
+        None => vec![0.0; n],
+    }
+}
+
+/// Returns a buffer to the pool (dropped when the pool is full).
+pub(crate) fn pool_give(b: Vec<f32>) {
+    if let Ok(mut p) = POOL.lock() {
+        if p.len() < POOL_MAX {
+            p.push(b);
+        }
+    }
+}
+
 /// A row-major single-channel image.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct Plane {

@@ -184,3 +184,109 @@ fn refinement_moves_towards_the_true_flow() {
     let after = ((u.data[k] - 0.7).powi(2) + (v.data[k] - 0.4).powi(2)).sqrt();
     assert!(after < 0.3 * before, "error {before} -> {after}");
 }
+
+/// Process CPU time (user + system) in ms, from /proc/self/stat (Linux only).
+fn cpu_ms() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let f: Vec<&str> = s
+        .rsplit_once(')')
+        .map(|r| r.1)
+        .unwrap_or("")
+        .split_whitespace()
+        .collect();
+    if f.len() < 13 {
+        return 0.0;
+    }
+    (f[11].parse::<f64>().unwrap_or(0.0) + f[12].parse::<f64>().unwrap_or(0.0)) * 10.0
+}
+
+/// Diagnostic (ignored): CPU time per stage on the Sintel pair, `cargo test --release --lib
+/// stage_cpu -- --ignored --nocapture`. Prints, asserts nothing.
+#[test]
+#[ignore]
+fn stage_cpu() {
+    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/dev/triplets/anim_sintel_alley1_final_f0001");
+    let ld = |n: &str| {
+        let img = image::open(p.join(n)).unwrap().to_rgb8();
+        Plane::from_array(&crate::frame::luma(&crate::frame::rgb8_to_f32(&img)), 255.0)
+    };
+    let (a, b) = (ld("frame2.png"), ld("frame3.png"));
+    let n = 20;
+    let time = |name: &str, f: &mut dyn FnMut()| {
+        f();
+        let c = cpu_ms();
+        for _ in 0..n {
+            f();
+        }
+        eprintln!("{name}: {:.2} ms CPU", (cpu_ms() - c) / n as f64);
+    };
+    let pa = super::plane::pyramid(a.clone(), 4);
+    let pb = super::plane::pyramid(b.clone(), 4);
+    time("pyramid+sobel+pad one image", &mut || {
+        let q = super::plane::pyramid(a.clone(), 4);
+        for l in &q[1..] {
+            let _ = sobel(l);
+            let _ = Padded::new(l, 10);
+        }
+    });
+    let (i0, i1) = (&pa[1], &pb[1]);
+    let (gx, gy) = sobel(i0);
+    let pad = Padded::new(i1, 10);
+    let grid = Grid::new(i0.w, i0.h, 8, 3);
+    let init = vec![[0.0f32; 2]; grid.len()];
+    let lv = LevelImages {
+        i0,
+        gx: &gx,
+        gy: &gy,
+        i1: &pad,
+    };
+    let mut found = Vec::new();
+    time("scale 1 search", &mut || {
+        found = super::patch::search_level(&lv, &grid, &init, 16, true)
+    });
+    let mut u = Plane::zeros(i0.w, i0.h);
+    let mut v = Plane::zeros(i0.w, i0.h);
+    time("scale 1 densify", &mut || {
+        densify(i0, &pad, &grid, &found, &mut u, &mut v)
+    });
+    let prm = VarParams {
+        alpha: 20.0,
+        delta: 5.0,
+        gamma: 10.0,
+        outer: 5,
+        inner: 5,
+        omega: 1.6,
+    };
+    time("scale 1 refine 5x5", &mut || {
+        let (mut uu, mut vv) = (u.clone(), v.clone());
+        refine(i0, i1, &mut uu, &mut vv, &prm)
+    });
+    let uf = super::plane::upsample_flow(&u, a.w, a.h, 2.0);
+    let vf = super::plane::upsample_flow(&v, a.w, a.h, 2.0);
+    for outer in [1, 2] {
+        let prm = VarParams { outer, ..prm };
+        time(&format!("full refine {outer}x5"), &mut || {
+            let (mut uu, mut vv) = (uf.clone(), vf.clone());
+            refine(&a, &b, &mut uu, &mut vv, &prm)
+        });
+    }
+    let lay = super::variational::Layout::new(a.w, a.h);
+    time("full data terms", &mut || {
+        let _ = super::variational::data_terms(&lay, &a, &b, &uf, &vf);
+    });
+    time("zeros 20 planes", &mut || {
+        let v: Vec<Vec<f32>> = (0..20).map(|_| vec![0.0f32; a.w * a.h]).collect();
+        assert!(v[3][5] == 0.0);
+    });
+    let ff = super::FlowField {
+        u: uf.to_array(),
+        v: vf.to_array(),
+    };
+    time("masks", &mut || {
+        super::compute_masks(&ff, &ff, &Default::default()).unwrap();
+    });
+    time("upsample x2 to full", &mut || {
+        let _ = super::plane::upsample_flow(&u, a.w, a.h, 2.0);
+    });
+}

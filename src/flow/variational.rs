@@ -13,7 +13,7 @@
 //! [`refine`] is the optimized form (slices, precomputed coefficients); [`reference_refine`] is
 //! the same algorithm written plainly in f64 for the tests.
 
-use super::plane::Plane;
+use super::plane::{pool_give, pool_take, Plane};
 use rayon::prelude::*;
 
 /// `eps` of the robust penalty.
@@ -39,7 +39,7 @@ pub(crate) struct VarParams {
 /// four neighbours of a pixel lie in the other colour, at slot `j + o` (left), `j + 1 + o`
 /// (right) and `j + 1` of the rows above and below: contiguous, so every pass over a colour
 /// vectorizes and its rows run in parallel.
-struct Layout {
+pub(crate) struct Layout {
     w: usize,
     h: usize,
     hw: usize,
@@ -49,8 +49,15 @@ struct Layout {
 /// One quantity in split layout: `[colour 0, colour 1]`.
 type Split = [Vec<f32>; 2];
 
+/// Returns a quantity's buffers to the pool.
+fn give(s: Split) {
+    let [a, b] = s;
+    pool_give(a);
+    pool_give(b);
+}
+
 impl Layout {
-    fn new(w: usize, h: usize) -> Layout {
+    pub(crate) fn new(w: usize, h: usize) -> Layout {
         let hw = w.div_ceil(2);
         Layout {
             w,
@@ -59,9 +66,10 @@ impl Layout {
             rs: hw + 2,
         }
     }
+    /// A zeroed quantity with `nf` fields (buffers from the pool; see [`give`]).
     fn zeros(&self, nf: usize) -> Split {
         let n = (self.h + 2) * nf * self.rs;
-        [vec![0.0; n], vec![0.0; n]]
+        [pool_take(n), pool_take(n)]
     }
     /// Runs `f(y, row)` over the interior rows of colour `c` of `buf` (nf fields) in parallel.
     fn for_rows(&self, buf: &mut [f32], nf: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
@@ -161,23 +169,51 @@ fn taps(n: usize) -> Vec<[usize; 6]> {
         .collect()
 }
 
-/// Derivatives of `p` at (x, y): (dx, dy, dxx, dxy, dyy), nested clamped central differences.
-#[inline(always)]
-fn derivs(p: &[f32], w: usize, x: usize, y: usize, tx: &[usize; 6], ty: &[usize; 6]) -> [f32; 5] {
-    let at = |xx: usize, yy: usize| p[yy * w + xx];
-    let dx = 0.5 * (at(tx[1], y) - at(tx[0], y));
-    let dy = 0.5 * (at(x, ty[1]) - at(x, ty[0]));
-    let dxx = 0.25 * (at(tx[5], y) - at(tx[4], y) - at(tx[3], y) + at(tx[2], y));
-    let dyy = 0.25 * (at(x, ty[5]) - at(x, ty[4]) - at(x, ty[3]) + at(x, ty[2]));
-    let dxy = 0.25 * (at(tx[1], ty[1]) - at(tx[0], ty[1]) - at(tx[1], ty[0]) + at(tx[0], ty[0]));
-    [dx, dy, dxx, dxy, dyy]
+/// Derivatives along one row y of an image: `dx, dy, dxx, dxy, dyy` (nested clamped central
+/// differences) from the rows `r = [y, y-1, y+1, (y-1)-1, (y-1)+1, (y+1)-1, (y+1)+1]` (clamped
+/// as [`taps`] does). Interior columns use fixed offsets (vectorizable), the two columns at
+/// each border the clamped tables.
+fn row_derivs(r: [&[f32]; 7], tx: &[[usize; 6]], out: &mut [Vec<f32>; 5]) {
+    let w = r[0].len();
+    let [c, m, p, mm, mp, pm, pp] = r;
+    let [dx, dy, dxx, dxy, dyy] = out;
+    // Row-direction terms need no x taps.
+    for x in 0..w {
+        dy[x] = 0.5 * (p[x] - m[x]);
+        dyy[x] = 0.25 * (pp[x] - pm[x] - mp[x] + mm[x]);
+    }
+    let edge = |x: usize, dx: &mut [f32], dxx: &mut [f32], dxy: &mut [f32]| {
+        let t = &tx[x];
+        dx[x] = 0.5 * (c[t[1]] - c[t[0]]);
+        dxx[x] = 0.25 * (c[t[5]] - c[t[4]] - c[t[3]] + c[t[2]]);
+        dxy[x] = 0.25 * (p[t[1]] - p[t[0]] - m[t[1]] + m[t[0]]);
+    };
+    if w < 5 {
+        for x in 0..w {
+            edge(x, dx, dxx, dxy);
+        }
+        return;
+    }
+    for x in [0, 1, w - 2, w - 1] {
+        edge(x, dx, dxx, dxy);
+    }
+    for x in 2..w - 2 {
+        dx[x] = 0.5 * (c[x + 1] - c[x - 1]);
+        dxx[x] = 0.25 * (c[x + 2] - 2.0 * c[x] + c[x - 2]);
+        dxy[x] = 0.25 * (p[x + 1] - p[x - 1] - m[x + 1] + m[x - 1]);
+    }
 }
 
-/// The linearized data terms of one scale, computed straight into the split layout.
-fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Plane) -> Split {
+/// The linearized data terms of one scale, computed row by row (in parallel) and scattered into
+/// the split layout.
+pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Plane) -> Split {
     let (w, h) = (i0.w, i0.h);
     let (xm, ym) = ((w - 1) as f32, (h - 1) as f32);
-    let mut i1w = Plane::zeros(w, h);
+    let mut i1w = Plane {
+        w,
+        h,
+        data: pool_take(w * h),
+    };
     i1w.data.par_chunks_mut(w).enumerate().for_each(|(y, o)| {
         for (x, ov) in o.iter_mut().enumerate() {
             let k = y * w + x;
@@ -187,44 +223,59 @@ fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Plane) -> Spl
     let (tx, ty) = (taps(w), taps(h));
     let z2 = ZETA * ZETA;
     let mut out = lay.zeros(D_N);
-    for (c, buf) in out.iter_mut().enumerate() {
-        lay.for_rows(buf, D_N, |y, row| {
-            let o = (y + c) & 1;
-            for j in 0..lay.hw {
-                let x = 2 * j + o;
-                if x >= w {
-                    break;
-                }
-                let k = y * w + x;
-                let xs = x as f32 + u.data[k];
-                let ys = y as f32 + v.data[k];
+    let n = D_N * lay.rs;
+    let [o0, o1] = &mut out;
+    o0[n..(h + 1) * n]
+        .par_chunks_mut(n)
+        .zip(o1[n..(h + 1) * n].par_chunks_mut(n))
+        .enumerate()
+        .for_each(|(y, (c0, c1))| {
+            let t = &ty[y];
+            fn rows<'a>(p: &'a Plane, y: usize, t: &[usize; 6]) -> [&'a [f32]; 7] {
+                [y, t[0], t[1], t[2], t[3], t[4], t[5]].map(|yy| p.row(yy))
+            }
+            let z = || vec![0.0f32; w];
+            let mut a = [z(), z(), z(), z(), z()];
+            let mut b = [z(), z(), z(), z(), z()];
+            row_derivs(rows(i0, y, t), &tx, &mut a);
+            row_derivs(rows(&i1w, y, t), &tx, &mut b);
+            let (r0, r1) = (i0.row(y), i1w.row(y));
+            let (ur, vr) = (u.row(y), v.row(y));
+            let mut f: [Vec<f32>; D_N] = std::array::from_fn(|_| z());
+            for x in 0..w {
+                let xs = x as f32 + ur[x];
+                let ys = y as f32 + vr[x];
                 let valid = (xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym) as u8 as f32;
-                let a = derivs(&i0.data, w, x, y, &tx[x], &ty[y]);
-                let b = derivs(&i1w.data, w, x, y, &tx[x], &ty[y]);
-                let ix = 0.5 * (a[0] + b[0]);
-                let iy = 0.5 * (a[1] + b[1]);
-                let ixx = 0.5 * (a[2] + b[2]);
-                let ixy = 0.5 * (a[3] + b[3]);
-                let iyy = 0.5 * (a[4] + b[4]);
-                let f = [
-                    ix,
-                    iy,
-                    i1w.data[k] - i0.data[k],
-                    ixx,
-                    ixy,
-                    iyy,
-                    b[0] - a[0],
-                    b[1] - a[1],
-                    valid / (ix * ix + iy * iy + z2),
-                    valid / (ixx * ixx + ixy * ixy + z2),
-                    valid / (ixy * ixy + iyy * iyy + z2),
-                ];
-                for (fi, val) in f.iter().enumerate() {
-                    row[fi * lay.rs + 1 + j] = *val;
+                let ix = 0.5 * (a[0][x] + b[0][x]);
+                let iy = 0.5 * (a[1][x] + b[1][x]);
+                let ixx = 0.5 * (a[2][x] + b[2][x]);
+                let ixy = 0.5 * (a[3][x] + b[3][x]);
+                let iyy = 0.5 * (a[4][x] + b[4][x]);
+                f[D_IX][x] = ix;
+                f[D_IY][x] = iy;
+                f[D_IZ][x] = r1[x] - r0[x];
+                f[D_IXX][x] = ixx;
+                f[D_IXY][x] = ixy;
+                f[D_IYY][x] = iyy;
+                f[D_IXZ][x] = b[0][x] - a[0][x];
+                f[D_IYZ][x] = b[1][x] - a[1][x];
+                f[D_NB][x] = valid / (ix * ix + iy * iy + z2);
+                f[D_NGX][x] = valid / (ixx * ixx + ixy * ixy + z2);
+                f[D_NGY][x] = valid / (ixy * ixy + iyy * iyy + z2);
+            }
+            for (c, dst) in [(0usize, c0), (1, c1)] {
+                let o = (y + c) & 1;
+                for (fi, src) in f.iter().enumerate() {
+                    let d = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + lay.hw];
+                    for (j, dv) in d.iter_mut().enumerate() {
+                        if 2 * j + o < w {
+                            *dv = src[2 * j + o];
+                        }
+                    }
                 }
             }
         });
-    }
+    pool_give(i1w.data);
     out
 }
 
@@ -385,6 +436,9 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
     }
     lay.add_to(&du, &mut u.data);
     lay.add_to(&dv, &mut v.data);
+    for q in [dt, us, vs, du, dv, ws, cf] {
+        give(q);
+    }
 }
 
 /// (`&mut v[c]`, `&v[1 - c]`).
