@@ -36,8 +36,8 @@ fn bench_flow(c: &mut Criterion) {
         let b = load(&d.join("frame2.png"));
         let mut g = c.benchmark_group(format!("flow_{size}"));
         g.sample_size(10)
-            .warm_up_time(Duration::from_millis(500))
-            .measurement_time(Duration::from_secs(2));
+            .warm_up_time(Duration::from_millis(200))
+            .measurement_time(Duration::from_secs(1));
         for q in ["fast", "balanced", "best"] {
             let o = FlowOptions::from_name(q).unwrap();
             g.bench_function(format!("bidirectional_{q}"), |bch| {
@@ -75,7 +75,7 @@ fn cpu_times() {
     let (a, b) = (load(&d.join("frame1.png")), load(&d.join("frame2.png")));
     for q in ["fast", "balanced", "best"] {
         let o = FlowOptions::from_name(q).unwrap();
-        let n = if q == "best" { 5 } else { 20 };
+        let n = if q == "best" { 3 } else { 20 };
         bidirectional(&a, &b, &o).unwrap();
         let c = cpu_ms();
         for _ in 0..n {

@@ -290,3 +290,42 @@ fn stage_cpu() {
         let _ = super::plane::upsample_flow(&u, a.w, a.h, 2.0);
     });
 }
+
+/// Diagnostic (ignored): wall vs CPU time of `bidirectional` and of two `estimate_flow` calls.
+#[test]
+#[ignore]
+fn bidir_wall_vs_cpu() {
+    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/dev/triplets/anim_sintel_alley1_final_f0001");
+    let ld = |n: &str| {
+        let img = image::open(p.join(n)).unwrap().to_rgb8();
+        crate::frame::luma(&crate::frame::rgb8_to_f32(&img))
+    };
+    let (a, b) = (ld("frame2.png"), ld("frame3.png"));
+    let q = std::env::var("BF_Q").unwrap_or("fast".into());
+    let o = super::FlowOptions::from_name(&q).unwrap();
+    let n = 20;
+    for name in ["bidirectional", "two estimates", "masks only"] {
+        let f = super::estimate_flow(&a, &b, &o, None).unwrap();
+        let (c, t) = (cpu_ms(), std::time::Instant::now());
+        for _ in 0..n {
+            match name {
+                "bidirectional" => {
+                    super::bidirectional(&a, &b, &o).unwrap();
+                }
+                "two estimates" => {
+                    super::estimate_flow(&a, &b, &o, None).unwrap();
+                    super::estimate_flow(&b, &a, &o, None).unwrap();
+                }
+                _ => {
+                    super::compute_masks(&f, &f, &Default::default()).unwrap();
+                }
+            }
+        }
+        eprintln!(
+            "{q} {name}: wall {:.1} ms, CPU {:.1} ms per call",
+            t.elapsed().as_secs_f64() * 1000.0 / n as f64,
+            (cpu_ms() - c) / n as f64
+        );
+    }
+}
