@@ -79,6 +79,35 @@ impl CompositeOptions {
     }
 }
 
+/// Bidirectional flow of a pair; frames smaller than one flow patch (tiny sprites, 1-pixel
+/// strips) have no measurable motion and get zero flow, so the compositor degrades to the
+/// keyframe blend instead of failing.
+fn pair_flows(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> {
+    let (h, w) = a.dim();
+    if w >= opts.patch_size && h >= opts.patch_size {
+        return flow::bidirectional(a, b, opts);
+    }
+    if b.dim() != a.dim() {
+        return Err(Error::invalid(format!(
+            "flow: frames differ in size ({}x{} vs {}x{})",
+            w,
+            h,
+            b.ncols(),
+            b.nrows()
+        )));
+    }
+    let zero = flow::FlowField::zeros(w, h);
+    let mopts = flow::MaskOptions::default();
+    let forward_masks = flow::compute_masks(&zero, &zero, &mopts)?;
+    let backward_masks = forward_masks.clone();
+    Ok(FlowPair {
+        forward: zero.clone(),
+        backward: zero,
+        forward_masks,
+        backward_masks,
+    })
+}
+
 /// The default method: stroke-preserving compositing with post-processing.
 pub struct Composite {
     name: &'static str,
@@ -149,7 +178,7 @@ impl Method for Composite {
 
     fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
         let (a0, a1) = (key_analysis(k0)?, key_analysis(k1)?);
-        let flows = flow::bidirectional(&a0.gray, &a1.gray, &self.opts.flow)?;
+        let flows = pair_flows(&a0.gray, &a1.gray, &self.opts.flow)?;
         let masks = PairMasks {
             fb_err0: flows.forward_masks.fb_error.clone(),
             fb_err1: flows.backward_masks.fb_error.clone(),

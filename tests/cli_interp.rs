@@ -297,6 +297,8 @@ fn pair_mode_writes_the_one_in_between() {
             b.to_str().unwrap(),
             "--t",
             "0.25",
+            "--method",
+            "blend",
             "--output",
             c.to_str().unwrap(),
         ],
