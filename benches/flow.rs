@@ -73,8 +73,14 @@ fn cpu_times() {
     let Some(dev) = dev() else { return };
     let d = dev.join("triplets/anim_sintel_alley1_final_f0001");
     let (a, b) = (load(&d.join("frame1.png")), load(&d.join("frame2.png")));
-    for q in ["fast", "balanced", "best"] {
-        let o = FlowOptions::from_name(q).unwrap();
+    let presets = std::env::var("BRUSHFLOW_BENCH_PRESETS").unwrap_or("fast,balanced,best".into());
+    let overrides = std::env::var("BRUSHFLOW_BENCH_OVERRIDE").unwrap_or_default();
+    for q in presets.split(',') {
+        let mut o = FlowOptions::from_name(q).unwrap();
+        apply_overrides(&mut o, &overrides);
+        if !overrides.is_empty() {
+            println!("({q} with overrides {overrides})");
+        }
         let n = if q == "best" { 3 } else { 20 };
         bidirectional(&a, &b, &o).unwrap();
         let c = cpu_ms();
@@ -88,6 +94,24 @@ fn cpu_times() {
         }
         let one = (cpu_ms() - c) / n as f64;
         println!("brushflow CPU time 640x360 {q}: bidirectional {bi:.1} ms, one direction {one:.1} ms per call");
+    }
+}
+
+/// `BRUSHFLOW_BENCH_OVERRIDE="field=value,..."` (integer fields) for parameter studies of the
+/// CPU-time figures.
+fn apply_overrides(o: &mut FlowOptions, spec: &str) {
+    for kv in spec.split(',').filter(|s| !s.is_empty()) {
+        let (k, v) = kv.split_once('=').expect("field=value");
+        let n: usize = v.parse().expect("integer");
+        match k {
+            "patch_stride" => o.patch_stride = n,
+            "finest_scale" => o.finest_scale = n,
+            "gd_iterations" => o.gd_iterations = n,
+            "var_iterations" => o.var_iterations = n,
+            "sor_iterations" => o.sor_iterations = n,
+            "full_res_iterations" => o.full_res_iterations = n,
+            _ => panic!("unknown field {k}"),
+        }
     }
 }
 
@@ -117,8 +141,11 @@ fn opencv_peer() {
 
 criterion_group!(benches, bench_flow);
 
+/// `BRUSHFLOW_BENCH_QUICK=1` skips the criterion groups (CPU-time figures and OpenCV only).
 fn main() {
-    benches();
+    if std::env::var_os("BRUSHFLOW_BENCH_QUICK").is_none() {
+        benches();
+    }
     cpu_times();
     opencv_peer();
     Criterion::default().configure_from_args().final_summary();

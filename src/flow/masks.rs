@@ -141,20 +141,39 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
             let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
             let sy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
             let (ru, rd) = (yu * wd, yd * wd);
-            for x in 0..wd {
-                // Jacobian by central differences (one-sided at borders).
+            let (cu, cv) = (&vu[r..r + wd], &vv[r..r + wd]);
+            let (uu, uv) = (&vu[ru..ru + wd], &vv[ru..ru + wd]);
+            let (du, dv) = (&vu[rd..rd + wd], &vv[rd..rd + wd]);
+            let edge_at = |ux: f32, vx: f32, uy: f32, vy: f32| {
+                exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv)
+            };
+            // Jacobian by central differences, one-sided at the left and right borders.
+            let border = |x: usize| {
                 let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
                 let sx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
-                let ux = (vu[r + xr] - vu[r + xl]) * sx;
-                let vx = (vv[r + xr] - vv[r + xl]) * sx;
-                let uy = (vu[rd + x] - vu[ru + x]) * sy;
-                let vyy = (vv[rd + x] - vv[ru + x]) * sy;
-                let g = (ux * ux + vx * vx + uy * uy + vyy * vyy).sqrt();
-                re[x] = exp_fast(-g * inv_sv);
-                let (u, vy) = (vu[r + x], vv[r + x]);
+                edge_at(
+                    (cu[xr] - cu[xl]) * sx,
+                    (cv[xr] - cv[xl]) * sx,
+                    (du[x] - uu[x]) * sy,
+                    (dv[x] - uv[x]) * sy,
+                )
+            };
+            let re = &mut re[..wd];
+            re[0] = border(0);
+            re[wd - 1] = border(wd - 1);
+            // Interior columns: fixed offsets, vectorizable.
+            for x in 1..wd.saturating_sub(1) {
+                re[x] = edge_at(
+                    (cu[x + 1] - cu[x - 1]) * 0.5,
+                    (cv[x + 1] - cv[x - 1]) * 0.5,
+                    (du[x] - uu[x]) * sy,
+                    (dv[x] - uv[x]) * sy,
+                );
+            }
+            for ((rh, rm), (&u, &vy)) in rh.iter_mut().zip(rm.iter_mut()).zip(cu.iter().zip(cv)) {
                 let m = (u * u + vy * vy).sqrt();
-                rh[x] = 1.0 / (1.0 + exp_fast(-o.k * (m - o.tau)));
-                rm[x] = m;
+                *rh = 1.0 / (1.0 + exp_fast(-o.k * (m - o.tau)));
+                *rm = m;
             }
         });
     let maxmag = mag

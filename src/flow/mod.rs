@@ -213,8 +213,8 @@ fn run_direction(
         variational::refine(&a.levels[0], &b.levels[0], &mut fu, &mut fv, &full);
     }
     FlowField {
-        u: fu.to_array(),
-        v: fv.to_array(),
+        u: fu.into_array(),
+        v: fv.into_array(),
     }
 }
 

@@ -85,16 +85,21 @@ impl FlowOptions {
     ///
     /// | preset   | patch | stride | finest scale | GN iters | refinement (outer x SOR) | full-res |
     /// |----------|-------|--------|--------------|----------|--------------------------|----------|
-    /// | fast     | 8     | 3      | 2            | 16       | 5 x 5                    | 0        |
-    /// | balanced | 8     | 3      | 1            | 16       | 5 x 5                    | 2        |
+    /// | fast     | 8     | 3      | 2            | 4        | 5 x 5                    | 0        |
+    /// | balanced | 8     | 3      | 1            | 4        | 5 x 5                    | 1        |
     /// | best     | 8     | 2      | 0            | 25       | 5 x 5                    | 0        |
+    ///
+    /// Few Gauss-Newton iterations suffice where each scale is initialized from the refined
+    /// coarser one: on the dev ground truth 4 iterations gave a lower mean AEE than 16 for
+    /// `fast` and `balanced` (the variational refinement does most of the fine work), at a
+    /// quarter of the patch-search cost.
     pub fn preset(q: Quality) -> FlowOptions {
         let base = FlowOptions {
             patch_size: 8,
             patch_stride: 3,
             finest_scale: 1,
             coarsest_scale: None,
-            gd_iterations: 16,
+            gd_iterations: 4,
             spatial_propagation: true,
             var_iterations: 5,
             sor_iterations: 5,
@@ -102,7 +107,7 @@ impl FlowOptions {
             alpha: 20.0,
             delta: 5.0,
             gamma: 10.0,
-            full_res_iterations: 2,
+            full_res_iterations: 1,
         };
         match q {
             Quality::Balanced => base,

@@ -78,8 +78,14 @@ impl Plane {
         Plane { w, h, data }
     }
 
+    #[cfg(test)]
     pub fn to_array(&self) -> Array2<f32> {
         Array2::from_shape_vec((self.h, self.w), self.data.clone()).expect("plane size")
+    }
+
+    /// Moves the data into an `Array2` (no copy).
+    pub fn into_array(self) -> Array2<f32> {
+        Array2::from_shape_vec((self.h, self.w), self.data).expect("plane size")
     }
 
     #[inline]

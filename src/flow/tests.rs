@@ -158,6 +158,54 @@ fn fast_refinement_matches_reference() {
     }
 }
 
+/// The AVX2 copies of the refinement row kernels compute the same values as the portable ones
+/// (same scalar code, no FMA, no reordering): tolerance 0. Other tests running meanwhile see
+/// either form, which is harmless for the same reason.
+#[test]
+fn avx2_refinement_equals_portable() {
+    for (w, h) in [(67usize, 45usize), (40, 31), (3, 17)] {
+        let a = texture(w, h, 0.0, 0.0);
+        let b = texture(w, h, 1.3, 0.7);
+        let u0 = Plane {
+            w,
+            h,
+            data: (0..w * h)
+                .map(|k| 0.3 * ((k % 11) as f32 - 5.0) / 5.0)
+                .collect(),
+        };
+        let v0 = Plane {
+            w,
+            h,
+            data: (0..w * h).map(|k| 0.2 * ((k % 5) as f32 - 2.0)).collect(),
+        };
+        let prm = VarParams {
+            alpha: 20.0,
+            delta: 5.0,
+            gamma: 10.0,
+            outer: 3,
+            inner: 4,
+            omega: 1.6,
+        };
+        let run = |simd: bool| {
+            super::variational::set_simd(simd);
+            let (mut fu, mut fv) = (u0.clone(), v0.clone());
+            refine(&a, &b, &mut fu, &mut fv, &prm);
+            super::variational::set_simd(true);
+            (fu, fv)
+        };
+        let (pu, pv) = run(false);
+        let (su, sv) = run(true);
+        assert_eq!(
+            pu.data, su.data,
+            "{w}x{h}: u differs between AVX2 and portable"
+        );
+        assert_eq!(
+            pv.data, sv.data,
+            "{w}x{h}: v differs between AVX2 and portable"
+        );
+    }
+}
+
 #[test]
 fn refinement_moves_towards_the_true_flow() {
     let (w, h) = (64, 48);

@@ -15,6 +15,7 @@
 
 use super::plane::{pool_give, pool_take, Plane};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// `eps` of the robust penalty.
 const EPS: f32 = 0.001;
@@ -285,6 +286,167 @@ fn nbr(a: &[f32], off: usize, n: usize) -> &[f32] {
     &a[off..off + n]
 }
 
+/// Whether the AVX2 forms of the row kernels may run (where the CPU has AVX2). The tests switch
+/// it off to compare them with the portable forms.
+static SIMD: AtomicBool = AtomicBool::new(true);
+
+/// Enables or disables the AVX2 row kernels (process-wide; both forms give the same numbers).
+#[cfg(test)]
+pub(crate) fn set_simd(on: bool) {
+    SIMD.store(on, Ordering::Relaxed);
+}
+
+/// True where the AVX2 row kernels are used.
+#[cfg(target_arch = "x86_64")]
+fn use_avx2() -> bool {
+    SIMD.load(Ordering::Relaxed) && std::arch::is_x86_feature_detected!("avx2")
+}
+
+/// Calls `$fast(args)` (the same body compiled with AVX2 enabled) where [`use_avx2`], else the
+/// portable `$plain(args)`.
+macro_rules! dispatch {
+    ($plain:ident, $fast:ident, ($($a:expr),*)) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            if use_avx2() {
+                // SAFETY: `use_avx2` checked that the CPU supports AVX2.
+                unsafe { $fast($($a),*) }
+            } else {
+                $plain($($a),*)
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            $plain($($a),*)
+        }
+    }};
+}
+
+/// Defines `$fast`, an AVX2-enabled copy of the `#[inline(always)]` kernel `$plain`, so the
+/// compiler vectorizes the same scalar code 8 lanes wide. No FMA is enabled and Rust never
+/// contracts or reorders float operations, so both copies compute identical values.
+macro_rules! avx2_copy {
+    ($plain:ident, $fast:ident, ($($a:ident: $t:ty),*)) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        unsafe fn $fast($($a: $t),*) {
+            $plain($($a),*)
+        }
+    };
+}
+
+/// Smoothness weights `alpha Psi'(|grad(u + du)|^2)` (forward differences) of one row of one
+/// colour. `s`: u, v, du, dv at the pixel, at its right neighbour, at its lower neighbour.
+#[inline(always)]
+fn weights_row(lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s: [&[f32]; 12]) {
+    let n = lay.hw;
+    let [uc, vc, dc, ec, ur, vr, dr, er, ud, vd, dd, ed] = s.map(|a| &a[..n]);
+    let out = &mut out[..n];
+    for j in 0..n {
+        let (_, mr, _, md) = lay.masks(y, o, j);
+        let (pu, pv) = (uc[j] + dc[j], vc[j] + ec[j]);
+        let ux = (ur[j] + dr[j] - pu) * mr;
+        let vx = (vr[j] + er[j] - pv) * mr;
+        let uy = (ud[j] + dd[j] - pu) * md;
+        let vy = (vd[j] + ed[j] - pv) * md;
+        out[j] = alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
+    }
+}
+avx2_copy!(weights_row, weights_row_avx2, (lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s: [&[f32]; 12]));
+
+/// Weights of one [`consts_row`] call.
+struct ConstK {
+    delta: f32,
+    gamma: f32,
+    om: f32,
+}
+
+/// Sweep constants of one row of one colour (fields `C_*` of `out`, each `rs` long, slot 1 on).
+/// `s`: the 11 data-term fields, du, dv, u, v at the pixel, u, v at the left, right, upper and
+/// lower neighbours, the smoothness weights of the left, own and upper edges.
+#[inline(always)]
+fn consts_row(lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: [&[f32]; 26]) {
+    let [ix, iy, iz, ixx, ixy, iyy, ixz, iyz, nb, ngx, ngy, dc, ec, uc, vc, ul, vl, ur, vr, uu, vu, ud, vd, wsl, wsc, wsu] =
+        s.map(|a| &a[..lay.hw]);
+    let (rs, n) = (lay.rs, lay.hw);
+    let (delta, gamma, om) = (k.delta, k.gamma, k.om);
+    let (o_a12, rest) = out.split_at_mut(rs);
+    let (o_r1, rest) = rest.split_at_mut(rs);
+    let (o_r2, rest) = rest.split_at_mut(rs);
+    let (o_i1, o_i2) = rest.split_at_mut(rs);
+    let (o_a12, o_r1, o_r2) = (
+        &mut o_a12[1..1 + n],
+        &mut o_r1[1..1 + n],
+        &mut o_r2[1..1 + n],
+    );
+    let (o_i1, o_i2) = (&mut o_i1[1..1 + n], &mut o_i2[1..1 + n]);
+    for j in 0..n {
+        let (ml, mr, mu, md) = lay.masks(y, o, j);
+        let (dk, ek) = (dc[j], ec[j]);
+        let rb = iz[j] + ix[j] * dk + iy[j] * ek;
+        let wb = delta * nb[j] * psi_d(nb[j] * rb * rb);
+        let rx = ixz[j] + ixx[j] * dk + ixy[j] * ek;
+        let ry = iyz[j] + ixy[j] * dk + iyy[j] * ek;
+        let pg = gamma * psi_d(ngx[j] * rx * rx + ngy[j] * ry * ry);
+        let (wx, wy) = (ngx[j] * pg, ngy[j] * pg);
+        let a11 = wb * ix[j] * ix[j] + wx * ixx[j] * ixx[j] + wy * ixy[j] * ixy[j];
+        let a12 = wb * ix[j] * iy[j] + wx * ixx[j] * ixy[j] + wy * ixy[j] * iyy[j];
+        let a22 = wb * iy[j] * iy[j] + wx * ixy[j] * ixy[j] + wy * iyy[j] * iyy[j];
+        let b1 = -(wb * ix[j] * iz[j] + wx * ixx[j] * ixz[j] + wy * ixy[j] * iyz[j]);
+        let b2 = -(wb * iy[j] * iz[j] + wx * ixy[j] * ixz[j] + wy * iyy[j] * iyz[j]);
+        let wl = wsl[j] * ml;
+        let wr = wsc[j] * mr;
+        let wu = wsu[j] * mu;
+        let wd = wsc[j] * md;
+        let r1 = b1
+            + wl * (ul[j] - uc[j])
+            + wr * (ur[j] - uc[j])
+            + wu * (uu[j] - uc[j])
+            + wd * (ud[j] - uc[j]);
+        let r2 = b2
+            + wl * (vl[j] - vc[j])
+            + wr * (vr[j] - vc[j])
+            + wu * (vu[j] - vc[j])
+            + wd * (vd[j] - vc[j]);
+        let sw = wl + wr + wu + wd;
+        o_a12[j] = a12;
+        o_r1[j] = r1;
+        o_r2[j] = r2;
+        o_i1[j] = om / (a11 + sw).max(1e-12);
+        o_i2[j] = om / (a22 + sw).max(1e-12);
+    }
+}
+avx2_copy!(consts_row, consts_row_avx2, (lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: [&[f32]; 26]));
+
+/// One SOR half-sweep over a row of one colour: updates the increments `cu`, `cv` in place.
+/// `s`: the constants a12, r1, r2, i1, i2, the other colour's du, dv at the left, right, upper
+/// and lower neighbours, the smoothness weights of the left, own and upper edges.
+#[inline(always)]
+fn sweep_row(
+    lay: &Layout,
+    y: usize,
+    o: usize,
+    keep: f32,
+    cu: &mut [f32],
+    cv: &mut [f32],
+    s: [&[f32]; 16],
+) {
+    let n = lay.hw;
+    let [a12, r1, r2, i1, i2, lu, lv, ru, rv, au, av, bu, bv, wsl, wsc, wsu] = s.map(|a| &a[..n]);
+    let (cu, cv) = (&mut cu[..n], &mut cv[..n]);
+    for j in 0..n {
+        let (ml, mr, mu, md) = lay.masks(y, o, j);
+        let (wl, wr, wu, wd) = (wsl[j] * ml, wsc[j] * mr, wsu[j] * mu, wsc[j] * md);
+        let su = wl * lu[j] + wr * ru[j] + wu * au[j] + wd * bu[j];
+        let sv = wl * lv[j] + wr * rv[j] + wu * av[j] + wd * bv[j];
+        let nu = keep * cu[j] + i1[j] * (r1[j] - a12[j] * cv[j] + su);
+        let nv = keep * cv[j] + i2[j] * (r2[j] - a12[j] * nu + sv);
+        cu[j] = nu;
+        cv[j] = nv;
+    }
+}
+avx2_copy!(sweep_row, sweep_row_avx2, (lay: &Layout, y: usize, o: usize, keep: f32, cu: &mut [f32], cv: &mut [f32], s: [&[f32]; 16]));
+
 /// Refines (u, v) in place (one linearization, `prm.outer` fixed-point iterations of
 /// `prm.inner` red-black SOR sweeps each). Images are in [0, 255].
 pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: &VarParams) {
@@ -313,21 +475,21 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                 let o = (y + c) & 1;
                 let r = (y + 1) * rs;
                 let out = &mut out[1..1 + hw];
-                let (uc, vc) = (&us[c][r + 1..], &vs[c][r + 1..]);
-                let (dc, ec) = (&du[c][r + 1..], &dv[c][r + 1..]);
-                let (ur, vr) = (&us[oc][r + 1 + o..], &vs[oc][r + 1 + o..]);
-                let (dr, er) = (&du[oc][r + 1 + o..], &dv[oc][r + 1 + o..]);
-                let (ud, vd) = (&us[oc][r + rs + 1..], &vs[oc][r + rs + 1..]);
-                let (dd, ed) = (&du[oc][r + rs + 1..], &dv[oc][r + rs + 1..]);
-                for j in 0..hw {
-                    let (_, mr, _, md) = lay.masks(y, o, j);
-                    let (pu, pv) = (uc[j] + dc[j], vc[j] + ec[j]);
-                    let ux = (ur[j] + dr[j] - pu) * mr;
-                    let vx = (vr[j] + er[j] - pv) * mr;
-                    let uy = (ud[j] + dd[j] - pu) * md;
-                    let vy = (vd[j] + ed[j] - pv) * md;
-                    out[j] = alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
-                }
+                let s = [
+                    &us[c][r + 1..],
+                    &vs[c][r + 1..],
+                    &du[c][r + 1..],
+                    &dv[c][r + 1..],
+                    &us[oc][r + 1 + o..],
+                    &vs[oc][r + 1 + o..],
+                    &du[oc][r + 1 + o..],
+                    &dv[oc][r + 1 + o..],
+                    &us[oc][r + rs + 1..],
+                    &vs[oc][r + rs + 1..],
+                    &du[oc][r + rs + 1..],
+                    &dv[oc][r + rs + 1..],
+                ];
+                dispatch!(weights_row, weights_row_avx2, (lay, y, o, alpha, out, s));
             });
         }
         // Sweep constants at the current increment.
@@ -339,58 +501,36 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                 let r = (y + 1) * rs;
                 let dtr = (y + 1) * D_N * rs;
                 let fld = |f: usize| &dt[c][dtr + f * rs + 1..dtr + f * rs + 1 + hw];
-                let (ix, iy, iz) = (fld(D_IX), fld(D_IY), fld(D_IZ));
-                let (ixx, ixy, iyy) = (fld(D_IXX), fld(D_IXY), fld(D_IYY));
-                let (ixz, iyz) = (fld(D_IXZ), fld(D_IYZ));
-                let (nb, ngx, ngy) = (fld(D_NB), fld(D_NGX), fld(D_NGY));
-                let (dc, ec) = (&du[c][r + 1..r + 1 + hw], &dv[c][r + 1..r + 1 + hw]);
-                let (uc, vc) = (&us[c][r + 1..r + 1 + hw], &vs[c][r + 1..r + 1 + hw]);
-                let (ul, vl) = (nbr(&us[oc], r + o, hw), nbr(&vs[oc], r + o, hw));
-                let (ur, vr) = (nbr(&us[oc], r + 1 + o, hw), nbr(&vs[oc], r + 1 + o, hw));
-                let (uu, vu) = (nbr(&us[oc], r - rs + 1, hw), nbr(&vs[oc], r - rs + 1, hw));
-                let (ud, vd) = (nbr(&us[oc], r + rs + 1, hw), nbr(&vs[oc], r + rs + 1, hw));
-                let wsl = nbr(&ws[oc], r + o, hw);
-                let wsc = nbr(&ws[c], r + 1, hw);
-                let wsu = nbr(&ws[oc], r - rs + 1, hw);
-                let (o_a12, rest) = out.split_at_mut(rs);
-                let (o_r1, rest) = rest.split_at_mut(rs);
-                let (o_r2, rest) = rest.split_at_mut(rs);
-                let (o_i1, o_i2) = rest.split_at_mut(rs);
-                for j in 0..hw {
-                    let (ml, mr, mu, md) = lay.masks(y, o, j);
-                    let (dk, ek) = (dc[j], ec[j]);
-                    let rb = iz[j] + ix[j] * dk + iy[j] * ek;
-                    let wb = delta * nb[j] * psi_d(nb[j] * rb * rb);
-                    let rx = ixz[j] + ixx[j] * dk + ixy[j] * ek;
-                    let ry = iyz[j] + ixy[j] * dk + iyy[j] * ek;
-                    let pg = gamma * psi_d(ngx[j] * rx * rx + ngy[j] * ry * ry);
-                    let (wx, wy) = (ngx[j] * pg, ngy[j] * pg);
-                    let a11 = wb * ix[j] * ix[j] + wx * ixx[j] * ixx[j] + wy * ixy[j] * ixy[j];
-                    let a12 = wb * ix[j] * iy[j] + wx * ixx[j] * ixy[j] + wy * ixy[j] * iyy[j];
-                    let a22 = wb * iy[j] * iy[j] + wx * ixy[j] * ixy[j] + wy * iyy[j] * iyy[j];
-                    let b1 = -(wb * ix[j] * iz[j] + wx * ixx[j] * ixz[j] + wy * ixy[j] * iyz[j]);
-                    let b2 = -(wb * iy[j] * iz[j] + wx * ixy[j] * ixz[j] + wy * iyy[j] * iyz[j]);
-                    let wl = wsl[j] * ml;
-                    let wr = wsc[j] * mr;
-                    let wu = wsu[j] * mu;
-                    let wd = wsc[j] * md;
-                    let r1 = b1
-                        + wl * (ul[j] - uc[j])
-                        + wr * (ur[j] - uc[j])
-                        + wu * (uu[j] - uc[j])
-                        + wd * (ud[j] - uc[j]);
-                    let r2 = b2
-                        + wl * (vl[j] - vc[j])
-                        + wr * (vr[j] - vc[j])
-                        + wu * (vu[j] - vc[j])
-                        + wd * (vd[j] - vc[j]);
-                    let sw = wl + wr + wu + wd;
-                    o_a12[1 + j] = a12;
-                    o_r1[1 + j] = r1;
-                    o_r2[1 + j] = r2;
-                    o_i1[1 + j] = om / (a11 + sw).max(1e-12);
-                    o_i2[1 + j] = om / (a22 + sw).max(1e-12);
-                }
+                let s = [
+                    fld(D_IX),
+                    fld(D_IY),
+                    fld(D_IZ),
+                    fld(D_IXX),
+                    fld(D_IXY),
+                    fld(D_IYY),
+                    fld(D_IXZ),
+                    fld(D_IYZ),
+                    fld(D_NB),
+                    fld(D_NGX),
+                    fld(D_NGY),
+                    &du[c][r + 1..r + 1 + hw],
+                    &dv[c][r + 1..r + 1 + hw],
+                    &us[c][r + 1..r + 1 + hw],
+                    &vs[c][r + 1..r + 1 + hw],
+                    nbr(&us[oc], r + o, hw),
+                    nbr(&vs[oc], r + o, hw),
+                    nbr(&us[oc], r + 1 + o, hw),
+                    nbr(&vs[oc], r + 1 + o, hw),
+                    nbr(&us[oc], r - rs + 1, hw),
+                    nbr(&vs[oc], r - rs + 1, hw),
+                    nbr(&us[oc], r + rs + 1, hw),
+                    nbr(&vs[oc], r + rs + 1, hw),
+                    nbr(&ws[oc], r + o, hw),
+                    nbr(&ws[c], r + 1, hw),
+                    nbr(&ws[oc], r - rs + 1, hw),
+                ];
+                let k = ConstK { delta, gamma, om };
+                dispatch!(consts_row, consts_row_avx2, (lay, y, o, &k, out, s));
             });
         }
         for _ in 0..prm.inner {
@@ -409,27 +549,27 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                         let r = (y + 1) * rs;
                         let fr = (y + 1) * C_N * rs;
                         let g = |k: usize| &f[fr + k * rs + 1..fr + k * rs + 1 + hw];
-                        let (a12, r1, r2, i1, i2) = (g(C_A12), g(C_R1), g(C_R2), g(C_I1), g(C_I2));
-                        let (lu, lv) = (nbr(ou, r + o, hw), nbr(ov, r + o, hw));
-                        let (ru, rv) = (nbr(ou, r + 1 + o, hw), nbr(ov, r + 1 + o, hw));
-                        let (au, av) = (nbr(ou, r - rs + 1, hw), nbr(ov, r - rs + 1, hw));
-                        let (bu, bv) = (nbr(ou, r + rs + 1, hw), nbr(ov, r + rs + 1, hw));
-                        let wsl = nbr(&ws[oc], r + o, hw);
-                        let wsc = nbr(&ws[c], r + 1, hw);
-                        let wsu = nbr(&ws[oc], r - rs + 1, hw);
+                        let s = [
+                            g(C_A12),
+                            g(C_R1),
+                            g(C_R2),
+                            g(C_I1),
+                            g(C_I2),
+                            nbr(ou, r + o, hw),
+                            nbr(ov, r + o, hw),
+                            nbr(ou, r + 1 + o, hw),
+                            nbr(ov, r + 1 + o, hw),
+                            nbr(ou, r - rs + 1, hw),
+                            nbr(ov, r - rs + 1, hw),
+                            nbr(ou, r + rs + 1, hw),
+                            nbr(ov, r + rs + 1, hw),
+                            nbr(&ws[oc], r + o, hw),
+                            nbr(&ws[c], r + 1, hw),
+                            nbr(&ws[oc], r - rs + 1, hw),
+                        ];
                         let cu = &mut cu[1..1 + hw];
                         let cv = &mut cv[1..1 + hw];
-                        for j in 0..hw {
-                            let (ml, mr, mu, md) = lay.masks(y, o, j);
-                            let (wl, wr, wu, wd) =
-                                (wsl[j] * ml, wsc[j] * mr, wsu[j] * mu, wsc[j] * md);
-                            let su = wl * lu[j] + wr * ru[j] + wu * au[j] + wd * bu[j];
-                            let sv = wl * lv[j] + wr * rv[j] + wu * av[j] + wd * bv[j];
-                            let nu = keep * cu[j] + i1[j] * (r1[j] - a12[j] * cv[j] + su);
-                            let nv = keep * cv[j] + i2[j] * (r2[j] - a12[j] * nu + sv);
-                            cu[j] = nu;
-                            cv[j] = nv;
-                        }
+                        dispatch!(sweep_row, sweep_row_avx2, (lay, y, o, keep, cu, cv, s));
                     });
             }
         }
