@@ -6,13 +6,14 @@
 //! (/tmp/devflows/dis) when both are present, else a synthetic textured pan with an exact flow.
 //! `cargo bench --bench synth`
 
-use brushflow::flow::FlowField;
-use brushflow::frame::{rgb8_to_f32, RgbF32};
+use brushflow::flow::{self, FlowField, FlowOptions};
+use brushflow::frame::{luma, rgb8_to_f32, RgbF32};
 use brushflow::post::{antialias, histogram_match, postprocess, PostOptions};
-use brushflow::synth::{standin, synthesize, PairContext, SynthOptions};
+use brushflow::synth::{standin, synthesize, PairContext, PairMasks, SynthOptions};
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 fn inputs() -> (RgbF32, RgbF32, FlowField, FlowField, &'static str) {
@@ -80,6 +81,35 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             let ctx =
                 PairContext::with_masks(&i0, &i1, &v01, &v10, masks.clone(), None, &opts).unwrap();
+            let s = synthesize(&ctx, 0.5, &opts).unwrap();
+            black_box(postprocess(&s, &i0, &i1, 0.5, &popt).unwrap())
+        })
+    });
+    // One in-between end to end as the stream runs it: luma, bidirectional flow at the balanced
+    // preset, context from the owned flows (no copies), synthesis, post (stroke analysis is off
+    // in `balanced`).
+    let fopts = FlowOptions::from_name("balanced").unwrap();
+    let (a0, a1) = (Arc::new(i0.clone()), Arc::new(i1.clone()));
+    g.bench_function("end_to_end_flow_context_synth_post", |b| {
+        b.iter(|| {
+            let (l0, l1) = (luma(&a0), luma(&a1));
+            let fp = flow::bidirectional(&l0, &l1, &fopts).unwrap();
+            let m = PairMasks {
+                fb_err0: fp.forward_masks.fb_error,
+                fb_err1: fp.backward_masks.fb_error,
+                m_edge0: fp.forward_masks.edge,
+                m_edge1: fp.backward_masks.edge,
+            };
+            let ctx = PairContext::from_owned(
+                a0.clone(),
+                a1.clone(),
+                fp.forward,
+                fp.backward,
+                m,
+                None,
+                &opts,
+            )
+            .unwrap();
             let s = synthesize(&ctx, 0.5, &opts).unwrap();
             black_box(postprocess(&s, &i0, &i1, 0.5, &popt).unwrap())
         })

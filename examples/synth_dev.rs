@@ -121,6 +121,7 @@ fn apply_set(kv: &str, s: &mut SynthOptions, p: &mut PostOptions) {
         "select_power" => s.select_power = f(),
         "edge_weight" => s.edge_weight = f(),
         "flow_smooth" => s.flow_smooth = v == "1",
+        "select_gated" => s.select_gated = v == "1",
         "select_smooth" => s.select_smooth = f() as usize,
         "fail_lo" => s.fail_supported_lo = f(),
         "fail_hi" => s.fail_supported_hi = f(),

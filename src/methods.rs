@@ -22,10 +22,9 @@ pub struct KeyAnalysis {
     pub strokes: Option<StrokeFields>,
 }
 
-/// What `flow` keeps per pair: the flows, their masks and the synthesis context.
+/// What `flow` keeps per pair: the synthesis context, which owns the pair's flows and masks
+/// ([`PairContext::flows`], [`PairContext::masks`]).
 pub struct PairAnalysis {
-    /// Bidirectional flow V01, V10 with masks.
-    pub flows: FlowPair,
     /// Everything the synthesis needs that does not depend on t.
     pub ctx: PairContext,
 }
@@ -149,27 +148,33 @@ impl Method for Composite {
 
     fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
         let (a0, a1) = (key_analysis(k0)?, key_analysis(k1)?);
-        let flows = flow::bidirectional(&a0.gray, &a1.gray, &self.opts.flow)?;
+        let FlowPair {
+            forward,
+            backward,
+            forward_masks,
+            backward_masks,
+        } = flow::bidirectional(&a0.gray, &a1.gray, &self.opts.flow)?;
+        // The flows and masks move into the context: nothing is copied.
         let masks = PairMasks {
-            fb_err0: flows.forward_masks.fb_error.clone(),
-            fb_err1: flows.backward_masks.fb_error.clone(),
-            m_edge0: flows.forward_masks.edge.clone(),
-            m_edge1: flows.backward_masks.edge.clone(),
+            fb_err0: forward_masks.fb_error,
+            fb_err1: backward_masks.fb_error,
+            m_edge0: forward_masks.edge,
+            m_edge1: backward_masks.edge,
         };
         let strokes = match (&a0.strokes, &a1.strokes) {
             (Some(s0), Some(s1)) => Some((s0, s1)),
             _ => None,
         };
-        let ctx = PairContext::with_masks(
-            &k0.image,
-            &k1.image,
-            &flows.forward,
-            &flows.backward,
+        let ctx = PairContext::from_owned(
+            k0.image.clone(),
+            k1.image.clone(),
+            forward,
+            backward,
             masks,
             strokes,
             &self.opts.synth,
         )?;
-        Ok(Arc::new(PairAnalysis { flows, ctx }))
+        Ok(Arc::new(PairAnalysis { ctx }))
     }
 
     fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {

@@ -14,12 +14,26 @@ use super::{Kernel, SynthOptions};
 pub(crate) struct TimeFlows<'a> {
     pub ft0: &'a [[f32; 2]],
     pub ft1: &'a [[f32; 2]],
-    pub c0: &'a [f32],
-    pub c1: &'a [f32],
+    /// Splat coverage of each keyframe at t.
+    pub cov0: &'a [f32],
+    pub cov1: &'a [f32],
+    /// Splatted fb-consistency confidence of each keyframe at t.
+    pub conf0: &'a [f32],
+    pub conf1: &'a [f32],
+    /// Motion-boundary confidence M_edge of V01 (on I0) and V10 (on I1).
+    pub medge0: &'a [f32],
+    pub medge1: &'a [f32],
     /// Magnitude of the pair's motion at x (px), for M_high_motion (eq. 21).
     pub vmag: &'a [f32],
     /// Optional stroke-target bonus in [-1, 1]: > 0 favours W0, < 0 favours W1.
     pub target_bias: Option<&'a [f32]>,
+}
+
+/// The two warped candidates (interleaved RGB, w*h*3 each) and the weight of W0 (w*h).
+pub(crate) struct Candidates {
+    pub w0: Vec<f32>,
+    pub w1: Vec<f32>,
+    pub wt: Vec<f32>,
 }
 
 #[inline]
@@ -28,9 +42,18 @@ fn smoothstep(x: f32, lo: f32, hi: f32) -> f32 {
     s * s * (3.0 - 2.0 * s)
 }
 
-/// Warps and composites; returns the interleaved RGB result (w*h*3).
+/// Nearest-pixel sample of a scalar field, coordinates clamped to the image.
+#[inline]
+fn nearest(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+    let xi = (x + 0.5).clamp(0.0, (w - 1) as f32) as usize;
+    let yi = (y + 0.5).clamp(0.0, (h - 1) as f32) as usize;
+    a[yi * w + xi]
+}
+
+/// Warps both keyframes to t and computes the (box-smoothed) weight of W0, in one fused pass
+/// over the rows (confidence, both samples, selection) plus the separable box filter.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn composite(
+pub(crate) fn candidates(
     i0: &[f32],
     i1: &[f32],
     w: usize,
@@ -39,115 +62,173 @@ pub(crate) fn composite(
     tf: &TimeFlows<'_>,
     opts: &SynthOptions,
     select: bool,
-) -> Vec<f32> {
+) -> Candidates {
     use rayon::prelude::*;
     let n = w * h;
     let kernel = opts.kernel;
     let a = opts.bicubic_a;
-    // Pass 1: the two candidates.
+    let ew = opts.edge_weight;
+    let ow = opts.occluded_weight;
+    let pmax = opts.select_power.round().clamp(1.0, 16.0) as i32;
     let mut w0 = vec![0f32; n * 3];
     let mut w1 = vec![0f32; n * 3];
+    let mut wt = vec![0f32; n];
     w0.par_chunks_mut(w * 3)
         .zip(w1.par_chunks_mut(w * 3))
+        .zip(wt.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(y, (r0, r1))| {
+        .for_each(|(y, ((r0, r1), rw))| {
+            let py = y as f32;
             for x in 0..w {
                 let i = y * w + x;
-                let (fx, fy) = (x as f32, y as f32);
-                let p0 = sample(i0, w, h, fx + tf.ft0[i][0], fy + tf.ft0[i][1], kernel, a);
-                let p1 = sample(i1, w, h, fx + tf.ft1[i][0], fy + tf.ft1[i][1], kernel, a);
-                r0[x * 3..x * 3 + 3].copy_from_slice(&p0);
-                r1[x * 3..x * 3 + 3].copy_from_slice(&p1);
+                let px = x as f32;
+                let (f0, f1) = (tf.ft0[i], tf.ft1[i]);
+                let (sx0, sy0) = (px + f0[0], py + f0[1]);
+                let (sx1, sy1) = (px + f1[0], py + f1[1]);
+                let q0 = sample(i0, w, h, sx0, sy0, kernel, a);
+                let q1 = sample(i1, w, h, sx1, sy1, kernel, a);
+                r0[x * 3..x * 3 + 3].copy_from_slice(&q0);
+                r1[x * 3..x * 3 + 3].copy_from_slice(&q1);
+                // Confidence: coverage x fb consistency x motion-boundary confidence, 0 when
+                // the sample falls outside the frame.
+                let c0 = if inside(sx0, sy0, w, h) {
+                    let e0 = nearest(tf.medge0, w, h, sx0, sy0);
+                    tf.cov0[i].min(1.0) * (ow + (1.0 - ow) * tf.conf0[i]) * (1.0 - ew + ew * e0)
+                } else {
+                    0.0
+                };
+                let c1 = if inside(sx1, sy1, w, h) {
+                    let e1 = nearest(tf.medge1, w, h, sx1, sy1);
+                    tf.cov1[i].min(1.0) * (ow + (1.0 - ow) * tf.conf1[i]) * (1.0 - ew + ew * e1)
+                } else {
+                    0.0
+                };
+                let mut a0 = (1.0 - t) * (c0 + 1e-4);
+                let mut a1 = t * (c1 + 1e-4);
+                rw[x] = if select {
+                    // Disagreement: largest channel difference of the candidates.
+                    let d = (q0[0] - q1[0])
+                        .abs()
+                        .max((q0[1] - q1[1]).abs())
+                        .max((q0[2] - q1[2]).abs());
+                    let occ = 1.0 - c0.min(c1);
+                    // Disagreement is grounds to select only where one candidate is doubtful
+                    // (low coverage, fb-inconsistent or on a motion boundary): where both are
+                    // well supported the difference is unpredictable per-frame variation and the
+                    // confidence-weighted (1 - t, t) blend is the best estimate.
+                    let gate = if opts.select_gated {
+                        occ.clamp(0.0, 1.0)
+                    } else {
+                        1.0
+                    };
+                    let mut s = gate * smoothstep(d, opts.agree_lo, opts.agree_hi);
+                    if occ > 1e-3 && s < 1.0 {
+                        // M_high_motion (eq. 21) of the motion at x.
+                        let m =
+                            1.0 / (1.0 + (-opts.motion_k * (tf.vmag[i] - opts.motion_tau)).exp());
+                        s = s.max(m * occ);
+                    }
+                    if let Some(b) = tf.target_bias {
+                        let k = (opts.target_gain * b[i]).exp();
+                        a0 *= k;
+                        a1 /= k;
+                    }
+                    // Soft: a0 / (a0 + a1); hard: a0^p / (a0^p + a1^p); mixed by s.
+                    let r = (a0 / a1).clamp(1e-8, 1e8);
+                    let rp = r.powi(pmax);
+                    (1.0 - s) * (r / (1.0 + r)) + s * (rp / (1.0 + rp))
+                } else {
+                    a0 / (a0 + a1)
+                };
             }
         });
-    // Pass 2: the weight of W0 per pixel.
-    let pmax = opts.select_power.round().clamp(1.0, 16.0) as i32;
-    let mut wt = vec![0f32; n];
-    wt.par_chunks_mut(w).enumerate().for_each(|(y, rw)| {
-        for x in 0..w {
-            let i = y * w + x;
-            let inside0 = inside(x, y, tf.ft0[i], w, h);
-            let inside1 = inside(x, y, tf.ft1[i], w, h);
-            let c0 = if inside0 { tf.c0[i] } else { 0.0 };
-            let c1 = if inside1 { tf.c1[i] } else { 0.0 };
-            let mut a0 = (1.0 - t) * (c0 + 1e-4);
-            let mut a1 = t * (c1 + 1e-4);
-            rw[x] = if select {
-                // Disagreement: largest channel difference of the candidates (the weight is
-                // box-smoothed below, which keeps the selection spatially coherent).
-                let (q0, q1) = (&w0[i * 3..i * 3 + 3], &w1[i * 3..i * 3 + 3]);
-                let d = (q0[0] - q1[0])
-                    .abs()
-                    .max((q0[1] - q1[1]).abs())
-                    .max((q0[2] - q1[2]).abs());
-                let mut s = smoothstep(d, opts.agree_lo, opts.agree_hi);
-                let occ = 1.0 - c0.min(c1);
-                if occ > 1e-3 && s < 1.0 {
-                    // M_high_motion (eq. 21) of the motion at x.
-                    let m = 1.0 / (1.0 + (-opts.motion_k * (tf.vmag[i] - opts.motion_tau)).exp());
-                    s = s.max(m * occ);
-                }
-                if let Some(b) = tf.target_bias {
-                    let k = (opts.target_gain * b[i]).exp();
-                    a0 *= k;
-                    a1 /= k;
-                }
-                // Soft: a0 / (a0 + a1); hard: a0^p / (a0^p + a1^p); mixed by s.
-                let r = (a0 / a1).clamp(1e-8, 1e8);
-                let rp = r.powi(pmax);
-                (1.0 - s) * (r / (1.0 + r)) + s * (rp / (1.0 + rp))
-            } else {
-                a0 / (a0 + a1)
-            };
-        }
-    });
-    // Pass 3: output, the weight optionally box-smoothed (radius `select_smooth`, separable) so
-    // that a selection switches between candidates over a few pixels instead of one.
+    // The weight box-smoothed (radius `select_smooth`, separable) so that a selection switches
+    // between candidates over a few pixels instead of one.
     let r = if select { opts.select_smooth } else { 0 };
     if r > 0 {
-        let mut tmp = vec![0f32; n];
-        tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            let src = &wt[y * w..y * w + w];
-            for (x, o) in row.iter_mut().enumerate() {
-                let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1));
-                *o = src[x0..=x1].iter().sum::<f32>() / (x1 - x0 + 1) as f32;
-            }
-        });
-        wt.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1));
-            let k = 1.0 / (y1 - y0 + 1) as f32;
-            row.fill(0.0);
-            for yy in y0..=y1 {
-                for (o, &v) in row.iter_mut().zip(&tmp[yy * w..yy * w + w]) {
-                    *o += v;
-                }
-            }
-            row.iter_mut().for_each(|o| *o *= k);
-        });
+        box_smooth(&mut wt, w, h, r);
     }
-    let mut out = vec![0f32; n * 3];
-    out.par_chunks_mut(w * 3).enumerate().for_each(|(y, ro)| {
-        for x in 0..w {
-            let i = y * w + x;
-            let wt0 = wt[i];
-            let q0 = &w0[i * 3..i * 3 + 3];
-            let q1 = &w1[i * 3..i * 3 + 3];
-            for c in 0..3 {
-                ro[x * 3 + c] = wt0 * q0[c] + (1.0 - wt0) * q1[c];
+    Candidates { w0, w1, wt }
+}
+
+/// Separable box mean of radius `r` (windows clipped at the borders), in place.
+pub(crate) fn box_smooth(wt: &mut [f32], w: usize, h: usize, r: usize) {
+    use rayon::prelude::*;
+    let n = w * h;
+    let mut tmp = vec![0f32; n];
+    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let src = &wt[y * w..y * w + w];
+        // Running sum along the row.
+        let mut s: f32 = src[..=r.min(w - 1)].iter().sum();
+        for (x, o) in row.iter_mut().enumerate() {
+            let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1));
+            *o = s / (x1 - x0 + 1) as f32;
+            if x + r + 1 < w {
+                s += src[x + r + 1];
+            }
+            if x >= r {
+                s -= src[x - r];
             }
         }
     });
+    wt.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1));
+        let k = 1.0 / (y1 - y0 + 1) as f32;
+        row.fill(0.0);
+        for yy in y0..=y1 {
+            for (o, &v) in row.iter_mut().zip(&tmp[yy * w..yy * w + w]) {
+                *o += v;
+            }
+        }
+        row.iter_mut().for_each(|o| *o *= k);
+    });
+}
+
+/// Plain reference of [`box_smooth`]: every window summed directly.
+#[cfg(test)]
+pub(crate) fn box_smooth_reference(wt: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (mut s, mut c) = (0f64, 0usize);
+            for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+                for xx in x.saturating_sub(r)..=(x + r).min(w - 1) {
+                    s += wt[yy * w + xx] as f64;
+                    c += 1;
+                }
+            }
+            out[y * w + x] = (s / c as f64) as f32;
+        }
+    }
     out
 }
 
 #[inline]
-fn inside(x: usize, y: usize, f: [f32; 2], w: usize, h: usize) -> bool {
-    let sx = x as f32 + f[0];
-    let sy = y as f32 + f[1];
+fn inside(sx: f32, sy: f32, w: usize, h: usize) -> bool {
     sx >= -0.5 && sy >= -0.5 && sx <= w as f32 - 0.5 && sy <= h as f32 - 0.5
 }
 
 #[inline]
 fn sample(img: &[f32], w: usize, h: usize, x: f32, y: f32, k: Kernel, a: f32) -> [f32; 3] {
     super::warp::sample_rgb(img, w, h, x, y, k, a)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_smooth_matches_reference() {
+        for (w, h, r) in [(17, 9, 2), (1, 1, 2), (3, 5, 4), (40, 3, 1)] {
+            let v: Vec<f32> = (0..w * h)
+                .map(|i| ((i * 7919) % 97) as f32 / 97.0)
+                .collect();
+            let mut fast = v.clone();
+            box_smooth(&mut fast, w, h, r);
+            let slow = box_smooth_reference(&v, w, h, r);
+            for (a, b) in fast.iter().zip(&slow) {
+                assert!((a - b).abs() < 1e-5, "{w}x{h} r={r}: {a} vs {b}");
+            }
+        }
+    }
 }

@@ -63,6 +63,7 @@ use crate::frame::RgbF32;
 use crate::strokes::StrokeFields;
 use ndarray::{Array2, Array3};
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// Backward-warp interpolation kernel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -136,6 +137,9 @@ pub struct SynthOptions {
     pub agree_hi: f32,
     /// Exponent p of the hard selection a_i^p / sum a_j^p (rounded to an integer, 1 ..= 16).
     pub select_power: f32,
+    /// Gate the disagreement-driven selection by the weaker candidate's doubt 1 - min(c0, c1):
+    /// two well-supported candidates that disagree are blended, not selected (default on).
+    pub select_gated: bool,
     /// Smooth the flows at t with a 3x3 coverage-weighted mean (closes splat cracks).
     pub flow_smooth: bool,
     /// Box radius (px) over which the selection weight is smoothed (0 = none).
@@ -186,6 +190,7 @@ impl SynthOptions {
             agree_hi: 0.15,
             select_power: 4.0,
             select_smooth: 2,
+            select_gated: true,
             flow_smooth: false,
             fail_supported_lo: 0.1,
             fail_supported_hi: 0.3,
@@ -304,8 +309,8 @@ pub struct PairMasks {
 pub struct PairContext {
     w: usize,
     h: usize,
-    i0: Vec<f32>,
-    i1: Vec<f32>,
+    i0: Arc<RgbF32>,
+    i1: Arc<RgbF32>,
     v01: FlowField,
     v10: FlowField,
     masks: PairMasks,
@@ -326,8 +331,22 @@ pub struct SceneCut {
     pub hist_distance: f32,
 }
 
-fn to_vec(img: &RgbF32) -> Vec<f32> {
-    img.as_standard_layout().iter().copied().collect()
+/// `a` itself when it is in standard layout, else a standard-layout copy.
+fn standard2(a: Array2<f32>) -> Array2<f32> {
+    if a.is_standard_layout() {
+        a
+    } else {
+        a.as_standard_layout().into_owned()
+    }
+}
+
+/// `a` itself (shared) when it is in standard layout, else a standard-layout copy.
+fn standard3(a: Arc<RgbF32>) -> Arc<RgbF32> {
+    if a.is_standard_layout() {
+        a
+    } else {
+        Arc::new(a.as_standard_layout().into_owned())
+    }
 }
 
 fn check_flow(name: &str, f: &FlowField, w: usize, h: usize) -> Result<()> {
@@ -374,12 +393,35 @@ impl PairContext {
         Self::with_masks(i0, i1, v01, v10, masks, strokes, opts)
     }
 
-    /// Builds the context from explicit masks (those of `crate::flow` once it lands).
+    /// Builds the context from explicit masks (those of `crate::flow`), copying the keyframes
+    /// and flows; [`PairContext::from_owned`] takes them without a copy.
     pub fn with_masks(
         i0: &RgbF32,
         i1: &RgbF32,
         v01: &FlowField,
         v10: &FlowField,
+        masks: PairMasks,
+        strokes: Option<(&StrokeFields, &StrokeFields)>,
+        opts: &SynthOptions,
+    ) -> Result<Self> {
+        Self::from_owned(
+            Arc::new(i0.clone()),
+            Arc::new(i1.clone()),
+            v01.clone(),
+            v10.clone(),
+            masks,
+            strokes,
+            opts,
+        )
+    }
+
+    /// Builds the context from shared keyframes and owned flows and masks (the stream's path:
+    /// nothing is copied when they are in standard layout).
+    pub fn from_owned(
+        i0: Arc<RgbF32>,
+        i1: Arc<RgbF32>,
+        v01: FlowField,
+        v10: FlowField,
         masks: PairMasks,
         strokes: Option<(&StrokeFields, &StrokeFields)>,
         opts: &SynthOptions,
@@ -397,8 +439,8 @@ impl PairContext {
                 "keyframe I1 is {w1}x{h1}x{c1}, expected {w}x{h}x3 like I0"
             )));
         }
-        check_flow("V01", v01, w, h)?;
-        check_flow("V10", v10, w, h)?;
+        check_flow("V01", &v01, w, h)?;
+        check_flow("V10", &v10, w, h)?;
         for (name, m) in [
             ("fb_err0", &masks.fb_err0),
             ("fb_err1", &masks.fb_err1),
@@ -424,40 +466,41 @@ impl PairContext {
             }
         }
         let v01 = FlowField {
-            u: v01.u.as_standard_layout().into_owned(),
-            v: v01.v.as_standard_layout().into_owned(),
+            u: standard2(v01.u),
+            v: standard2(v01.v),
         };
         let v10 = FlowField {
-            u: v10.u.as_standard_layout().into_owned(),
-            v: v10.v.as_standard_layout().into_owned(),
+            u: standard2(v10.u),
+            v: standard2(v10.v),
         };
         let masks = PairMasks {
-            fb_err0: masks.fb_err0.as_standard_layout().into_owned(),
-            fb_err1: masks.fb_err1.as_standard_layout().into_owned(),
-            m_edge0: masks.m_edge0.as_standard_layout().into_owned(),
-            m_edge1: masks.m_edge1.as_standard_layout().into_owned(),
+            fb_err0: standard2(masks.fb_err0),
+            fb_err1: standard2(masks.fb_err1),
+            m_edge0: standard2(masks.m_edge0),
+            m_edge1: standard2(masks.m_edge1),
         };
-        let (a0, a1) = (to_vec(i0), to_vec(i1));
-        let identical = a0 == a1;
-        let cut_stats = cut_stats(&a0, &a1, w, h, &v01, &masks, opts);
+        let (i0, i1) = (standard3(i0), standard3(i1));
+        let (a0, a1) = (i0.as_slice().unwrap(), i1.as_slice().unwrap());
+        let identical = Arc::ptr_eq(&i0, &i1) || a0 == a1;
+        let cut_stats = cut_stats(a0, a1, w, h, &v01, &masks, opts);
         let cut = (cut_stats.supported < opts.cut_supported_min
             && cut_stats.hist_distance > opts.cut_hist_min)
             .then_some(cut_stats);
         let rigid = if opts.ablate.rigidity {
             Vec::new()
         } else {
-            rigidity_weights(&a0, &a1, w, h, &v01, &v10, strokes, opts)
+            rigidity_weights(a0, a1, w, h, &v01, &v10, strokes, opts)
         };
         let targets = if !opts.uses_stroke_targets() {
             None
         } else {
-            Some(targets::PairTargets::new(&a0, &a1, w, h, strokes))
+            Some(targets::PairTargets::new(a0, a1, w, h, strokes))
         };
         Ok(PairContext {
             w,
             h,
-            i0: a0,
-            i1: a1,
+            i0,
+            i1,
             v01,
             v10,
             masks,
@@ -489,9 +532,19 @@ impl PairContext {
     pub fn masks(&self) -> &PairMasks {
         &self.masks
     }
+    /// The pair's flows V01, V10 (standard layout).
+    pub fn flows(&self) -> (&FlowField, &FlowField) {
+        (&self.v01, &self.v10)
+    }
     fn keyframe(&self, first: bool) -> RgbF32 {
         let d = if first { &self.i0 } else { &self.i1 };
-        Array3::from_shape_vec((self.h, self.w, 3), d.clone()).expect("shape")
+        d.as_ref().clone()
+    }
+    fn img0(&self) -> &[f32] {
+        self.i0.as_slice().expect("standard layout")
+    }
+    fn img1(&self) -> &[f32] {
+        self.i1.as_slice().expect("standard layout")
     }
 }
 
@@ -530,11 +583,11 @@ fn cut_stats(
     let (u, v) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
     let e0 = masks.fb_err0.as_slice().unwrap();
     let lum = |img: &[f32]| -> Vec<f32> {
-        img.chunks_exact(3)
+        img.par_chunks_exact(3)
             .map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2])
             .collect()
     };
-    let (l0, l1) = (lum(i0), lum(i1));
+    let (l0, l1) = rayon::join(|| lum(i0), || lum(i1));
     // Every other row and column suffices for a fraction.
     let (rows, cols) = (h.div_ceil(2), w.div_ceil(2));
     let supported: usize = (0..rows)
@@ -578,7 +631,12 @@ fn rigidity_weights(
     let (u0, w0) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
     let (u1, w1) = (v10.u.as_slice().unwrap(), v10.v.as_slice().unwrap());
     let mag: Vec<f32> = (0..w * h)
-        .map(|i| (u0[i].hypot(w0[i])).max(u1[i].hypot(w1[i])))
+        .into_par_iter()
+        .map(|i| {
+            (u0[i] * u0[i] + w0[i] * w0[i])
+                .max(u1[i] * u1[i] + w1[i] * w1[i])
+                .sqrt()
+        })
         .collect();
     let vmax = mag.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
     let style: Option<(Vec<f32>, Vec<f32>)> = strokes.map(|(s0, s1)| {
@@ -592,6 +650,7 @@ fn rigidity_weights(
     let gate = opts.rigid_motion_px.max(1e-6);
     let agree = opts.rigid_agree.max(1e-6);
     (0..w * h)
+        .into_par_iter()
         .map(|i| {
             let ms = (1.0 - mag[i] / vmax) * (1.0 - mag[i] / gate).clamp(0.0, 1.0);
             let d = (0..3)
@@ -604,12 +663,21 @@ fn rigidity_weights(
         .collect()
 }
 
-/// Nearest-pixel sample of a scalar field, coordinates clamped to the image.
+/// Temporal rigidity at one pixel (eq. 18-19, inference form): with weight r >= 1/2 the
+/// in-between takes the nearer keyframe's value exactly (so a static, low-entropy pixel is
+/// bit-identical to the keyframe around it and cannot shimmer between keyframes and
+/// in-betweens); below 1/2 it moves towards that value by 2 r.
 #[inline]
-fn nearest(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
-    let xi = (x + 0.5).clamp(0.0, (w - 1) as f32) as usize;
-    let yi = (y + 0.5).clamp(0.0, (h - 1) as f32) as usize;
-    a[yi * w + xi]
+fn rigid_value(out: &mut [f32], p0: &[f32], p1: &[f32], r: f32, t: f32) {
+    let near = if t < 0.5 { p0 } else { p1 };
+    let g = (2.0 * r).min(1.0);
+    for c in 0..3 {
+        out[c] = if g >= 1.0 {
+            near[c]
+        } else {
+            (1.0 - g) * out[c] + g * near[c]
+        };
+    }
 }
 
 /// Synthesizes I_t from a pair's context; `t` in [0, 1].
@@ -699,29 +767,7 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         ft0 = splat::smooth3(&ft0, &s0.cov, w, h);
         ft1 = splat::smooth3(&ft1, &s1.cov, w, h);
     }
-    // Confidences and motion heatmap (eq. 21) at t.
-    let (ge0, ge1) = (
-        ctx.masks.m_edge0.as_slice().unwrap(),
-        ctx.masks.m_edge1.as_slice().unwrap(),
-    );
-    let ew = opts.edge_weight;
-    let ow = opts.occluded_weight;
-    let mut c0 = vec![0f32; n];
-    let mut c1 = vec![0f32; n];
-    c0.par_chunks_mut(w)
-        .zip(c1.par_chunks_mut(w))
-        .enumerate()
-        .for_each(|(y, (r0, r1))| {
-            for x in 0..w {
-                let i = y * w + x;
-                let (px, py) = (x as f32, y as f32);
-                let e0 = nearest(ge0, w, h, px + ft0[i][0], py + ft0[i][1]);
-                let e1 = nearest(ge1, w, h, px + ft1[i][0], py + ft1[i][1]);
-                let (g0, g1) = (ow + (1.0 - ow) * s0.conf[i], ow + (1.0 - ow) * s1.conf[i]);
-                r0[x] = s0.cov[i].min(1.0) * g0 * (1.0 - ew + ew * e0);
-                r1[x] = s1.cov[i].min(1.0) * g1 * (1.0 - ew + ew * e1);
-            }
-        });
+    let (i0, i1) = (ctx.img0(), ctx.img1());
     let bias = ctx
         .targets
         .as_ref()
@@ -752,12 +798,16 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let tf = composite::TimeFlows {
         ft0: &ft0,
         ft1: &ft1,
-        c0: &c0,
-        c1: &c1,
+        cov0: &s0.cov,
+        cov1: &s1.cov,
+        conf0: &s0.conf,
+        conf1: &s1.conf,
+        medge0: ctx.masks.m_edge0.as_slice().unwrap(),
+        medge1: ctx.masks.m_edge1.as_slice().unwrap(),
         vmag: &vmag,
         target_bias: bias.as_deref(),
     };
-    let mut out = composite::composite(&ctx.i0, &ctx.i1, w, h, t, &tf, opts, !opts.ablate.select);
+    let cand = composite::candidates(i0, i1, w, h, t, &tf, opts, !opts.ablate.select);
     // Flow failure (too little of I0 supported by a consistent flow): degrade towards the plain
     // blend instead of compositing from wrong correspondences.
     let fail = {
@@ -769,29 +819,40 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         };
         1.0 - s * s * (3.0 - 2.0 * s)
     };
-    if fail > 0.0 {
-        out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
-            let o = y * w * 3;
-            for (k, v) in row.iter_mut().enumerate() {
-                let b = (1.0 - t) * ctx.i0[o + k] + t * ctx.i1[o + k];
-                *v = (1.0 - fail) * *v + fail * b;
+    let rigid: &[f32] = if opts.ablate.rigidity {
+        &[]
+    } else {
+        &ctx.rigid
+    };
+    // Output: the weighted candidates, then the flow-failure blend, then temporal rigidity
+    // (one fused pass).
+    let mut out = vec![0f32; n * 3];
+    out.par_chunks_mut(w * 3).enumerate().for_each(|(y, ro)| {
+        for x in 0..w {
+            let i = y * w + x;
+            let k = i * 3;
+            let wt0 = cand.wt[i];
+            for c in 0..3 {
+                let mut v = wt0 * cand.w0[k + c] + (1.0 - wt0) * cand.w1[k + c];
+                if fail > 0.0 {
+                    let b = (1.0 - t) * i0[k + c] + t * i1[k + c];
+                    v = (1.0 - fail) * v + fail * b;
+                }
+                ro[x * 3 + c] = v;
             }
-        });
-    }
-    if !opts.ablate.rigidity && !ctx.rigid.is_empty() {
-        out.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
-            for x in 0..w {
-                let i = y * w + x;
-                let r = ctx.rigid[i];
+            if let Some(&r) = rigid.get(i) {
                 if r > 0.0 {
-                    for c in 0..3 {
-                        let k = (1.0 - t) * ctx.i0[i * 3 + c] + t * ctx.i1[i * 3 + c];
-                        row[x * 3 + c] = (1.0 - r) * row[x * 3 + c] + r * k;
-                    }
+                    rigid_value(
+                        &mut ro[x * 3..x * 3 + 3],
+                        &i0[k..k + 3],
+                        &i1[k..k + 3],
+                        r,
+                        t,
+                    );
                 }
             }
-        });
-    }
+        }
+    });
     Ok(Array3::from_shape_vec((h, w, 3), out).expect("shape"))
 }
 
@@ -825,9 +886,27 @@ impl TemporalState {
         let (h, w, _) = frame.dim();
         if let Some(prev) = &self.prev {
             if prev.dim() == frame.dim() && (w, h) == (ctx.w, ctx.h) && !ctx.rigid.is_empty() {
-                for ((y, x, c), v) in frame.indexed_iter_mut() {
-                    if ctx.rigid[y * w + x] > 0.5 && (*v - prev[[y, x, c]]).abs() < self.hold {
-                        *v = prev[[y, x, c]];
+                let hold = self.hold;
+                let apply = |f: &mut [f32], p: &[f32]| {
+                    for ((fp, pp), &r) in
+                        f.chunks_exact_mut(3).zip(p.chunks_exact(3)).zip(&ctx.rigid)
+                    {
+                        if r > 0.5 {
+                            for (v, &q) in fp.iter_mut().zip(pp) {
+                                if (*v - q).abs() < hold {
+                                    *v = q;
+                                }
+                            }
+                        }
+                    }
+                };
+                match (frame.as_slice_mut(), prev.as_slice()) {
+                    (Some(f), Some(p)) => apply(f, p),
+                    _ => {
+                        let p = prev.as_standard_layout().into_owned();
+                        let mut f = frame.as_standard_layout().into_owned();
+                        apply(f.as_slice_mut().unwrap(), p.as_slice().unwrap());
+                        *frame = f;
                     }
                 }
             }
