@@ -54,8 +54,8 @@ fn nearest(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
 /// over the rows (confidence, both samples, selection) plus the separable box filter.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn candidates(
-    i0: &[f32],
-    i1: &[f32],
+    (i0, flat0): (&[f32], &[bool]),
+    (i1, flat1): (&[f32], &[bool]),
     w: usize,
     h: usize,
     t: f32,
@@ -85,8 +85,8 @@ pub(crate) fn candidates(
                 let (f0, f1) = (tf.ft0[i], tf.ft1[i]);
                 let (sx0, sy0) = (px + f0[0], py + f0[1]);
                 let (sx1, sy1) = (px + f1[0], py + f1[1]);
-                let q0 = sample(i0, w, h, sx0, sy0, kernel, a);
-                let q1 = sample(i1, w, h, sx1, sy1, kernel, a);
+                let q0 = sample(i0, flat0, w, h, sx0, sy0, kernel, a);
+                let q1 = sample(i1, flat1, w, h, sx1, sy1, kernel, a);
                 r0[x * 3..x * 3 + 3].copy_from_slice(&q0);
                 r1[x * 3..x * 3 + 3].copy_from_slice(&q1);
                 // Confidence: coverage x fb consistency x motion-boundary confidence, 0 when
@@ -208,14 +208,71 @@ fn inside(sx: f32, sy: f32, w: usize, h: usize) -> bool {
     sx >= -0.5 && sy >= -0.5 && sx <= w as f32 - 0.5 && sy <= h as f32 - 0.5
 }
 
+/// Samples with kernel `k`, except that a bicubic sample whose 4x4 window is flat (`flat`, per
+/// window origin pixel; empty = never) takes the cheaper bilinear kernel: there the two differ by
+/// less than 1/255 (see `warp::FLAT_RANGE`).
+#[allow(clippy::too_many_arguments)]
 #[inline]
-fn sample(img: &[f32], w: usize, h: usize, x: f32, y: f32, k: Kernel, a: f32) -> [f32; 3] {
+fn sample(
+    img: &[f32],
+    flat: &[bool],
+    w: usize,
+    h: usize,
+    x: f32,
+    y: f32,
+    k: Kernel,
+    a: f32,
+) -> [f32; 3] {
+    let k = if k == Kernel::Bicubic && !flat.is_empty() {
+        let xi = x.clamp(0.0, (w - 1) as f32) as usize;
+        let yi = y.clamp(0.0, (h - 1) as f32) as usize;
+        if flat[yi * w + xi] {
+            Kernel::Bilinear
+        } else {
+            k
+        }
+    } else {
+        k
+    };
     super::warp::sample_rgb(img, w, h, x, y, k, a)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn flat_window_bilinear_matches_bicubic() {
+        // A smooth image with a sharp edge: the flat-window shortcut must stay within 1/255 of
+        // the full bicubic sample everywhere.
+        let (w, h) = (48, 40);
+        let img: Vec<f32> = (0..w * h * 3)
+            .map(|k| {
+                let (i, c) = (k / 3, k % 3);
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let base = 0.4 + 0.001 * x + 0.0005 * y + 0.01 * c as f32;
+                if x > 30.0 {
+                    base + 0.3
+                } else {
+                    base
+                }
+            })
+            .collect();
+        let flat = super::super::warp::flat_windows(&img, w, h);
+        assert!(flat.iter().any(|&f| f) && flat.iter().any(|&f| !f));
+        for k in 0..2000 {
+            let x = (k as f32 * 0.377) % (w as f32 + 2.0) - 1.0;
+            let y = (k as f32 * 0.611) % (h as f32 + 2.0) - 1.0;
+            let fast = sample(&img, &flat, w, h, x, y, Kernel::Bicubic, -0.5);
+            let full = sample(&img, &[], w, h, x, y, Kernel::Bicubic, -0.5);
+            for c in 0..3 {
+                assert!(
+                    (fast[c] - full[c]).abs() < 1.0 / 255.0,
+                    "({x}, {y}): {fast:?} vs {full:?}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn box_smooth_matches_reference() {

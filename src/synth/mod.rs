@@ -317,6 +317,10 @@ pub struct PairContext {
     /// Temporal-rigidity weight per pixel (eq. 18-19), 0 when rigidity is ablated.
     rigid: Vec<f32>,
     targets: Option<targets::PairTargets>,
+    /// Per keyframe pixel: its bicubic 4x4 window is flat (every channel's range below
+    /// [`warp::FLAT_RANGE`]), so a sample there may use the bilinear kernel (within 1/255).
+    flat0: Vec<bool>,
+    flat1: Vec<bool>,
     identical: bool,
     cut_stats: SceneCut,
     cut: Option<SceneCut>,
@@ -491,6 +495,14 @@ impl PairContext {
         } else {
             rigidity_weights(a0, a1, w, h, &v01, &v10, strokes, opts)
         };
+        let (flat0, flat1) = if opts.kernel == Kernel::Bicubic {
+            rayon::join(
+                || warp::flat_windows(a0, w, h),
+                || warp::flat_windows(a1, w, h),
+            )
+        } else {
+            (Vec::new(), Vec::new())
+        };
         let targets = if !opts.uses_stroke_targets() {
             None
         } else {
@@ -506,6 +518,8 @@ impl PairContext {
             masks,
             rigid,
             targets,
+            flat0,
+            flat1,
             identical,
             cut_stats,
             cut,
@@ -807,7 +821,16 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         vmag: &vmag,
         target_bias: bias.as_deref(),
     };
-    let cand = composite::candidates(i0, i1, w, h, t, &tf, opts, !opts.ablate.select);
+    let cand = composite::candidates(
+        (i0, &ctx.flat0),
+        (i1, &ctx.flat1),
+        w,
+        h,
+        t,
+        &tf,
+        opts,
+        !opts.ablate.select,
+    );
     // Flow failure (too little of I0 supported by a consistent flow): degrade towards the plain
     // blend instead of compositing from wrong correspondences.
     let fail = {

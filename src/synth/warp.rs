@@ -4,6 +4,54 @@
 use crate::frame::RgbF32;
 use crate::synth::Kernel;
 
+/// Largest per-channel range of a 4x4 window that counts as flat: a Keys (a = -0.5) sample is a
+/// weighted mean of the window with weights summing to 1 and absolute sum below 1.6, the
+/// bilinear one a convex mean of its inner 2x2, so on such a window they differ by less than
+/// 1.6 x 0.5/255 < 1/255.
+pub(crate) const FLAT_RANGE: f32 = 0.5 / 255.0;
+
+/// For every pixel (x, y) of an interleaved RGB image: whether the bicubic window of a sample
+/// whose floor is (x, y) (pixels x-1 ..= x+2, y-1 ..= y+2, clamped) is flat in every channel
+/// (range below [`FLAT_RANGE`]). Computed once per keyframe pair, rows in parallel.
+pub(crate) fn flat_windows(img: &[f32], w: usize, h: usize) -> Vec<bool> {
+    use rayon::prelude::*;
+    // Per-pixel channel-wise min and max over the 4 columns x-1 ..= x+2 (clamped) of its row.
+    let mut rmin = vec![[0f32; 3]; w * h];
+    let mut rmax = vec![[0f32; 3]; w * h];
+    rmin.par_chunks_mut(w)
+        .zip(rmax.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (rn, rx))| {
+            for x in 0..w {
+                let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+                for xx in x.saturating_sub(1)..=(x + 2).min(w - 1) {
+                    let p = &img[(y * w + xx) * 3..(y * w + xx) * 3 + 3];
+                    for c in 0..3 {
+                        lo[c] = lo[c].min(p[c]);
+                        hi[c] = hi[c].max(p[c]);
+                    }
+                }
+                rn[x] = lo;
+                rx[x] = hi;
+            }
+        });
+    let mut flat = vec![false; w * h];
+    flat.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, f) in row.iter_mut().enumerate() {
+            let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+            for yy in y.saturating_sub(1)..=(y + 2).min(h - 1) {
+                let (a, b) = (rmin[yy * w + x], rmax[yy * w + x]);
+                for c in 0..3 {
+                    lo[c] = lo[c].min(a[c]);
+                    hi[c] = hi[c].max(b[c]);
+                }
+            }
+            *f = (0..3).all(|c| hi[c] - lo[c] < FLAT_RANGE);
+        }
+    });
+    flat
+}
+
 /// Keys cubic convolution weights for taps at offsets -1, 0, 1, 2 around a fraction `f`.
 #[inline]
 pub(crate) fn cubic_weights(f: f32, a: f32) -> [f32; 4] {
