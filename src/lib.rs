@@ -5,12 +5,14 @@
 //! [`strokes`] (stage A), [`flow`] (stage B), [`synth`] (stages C-E), [`post`] (stage F), run by
 //! the staged [`pipeline`] behind the push/pull [`Interpolator`](crate::interp::Interpolator) API.
 
+pub mod bench;
 pub mod commands;
 pub mod error;
 pub mod flow;
 pub mod frame;
 pub mod interp;
 pub mod io;
+pub mod live;
 pub mod methods;
 pub mod metrics;
 pub mod pipeline;

@@ -36,6 +36,8 @@ pub enum Command {
     Interp(InterpArgs),
     #[command(flatten)]
     Tools(crate::commands::ToolCommand),
+    #[command(flatten)]
+    Stream(crate::live::StreamCommand),
 }
 
 /// Runs a parsed command line.
@@ -43,6 +45,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Interp(args) => run_interp(&args),
         Command::Tools(cmd) => crate::commands::run(cmd),
+        Command::Stream(cmd) => crate::live::run(cmd),
     }
 }
 

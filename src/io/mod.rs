@@ -18,6 +18,7 @@ pub mod cli;
 pub mod demo;
 pub mod ffmpeg;
 pub mod images;
+pub mod v4l2;
 pub mod y4m;
 
 use std::cmp::Ordering;

@@ -35,6 +35,10 @@ use crate::interp::{Keyframe, Method, Pair, Planner, Slot, StreamState, Timing};
 use crate::io::{Sink, Source};
 use crate::{Error, Result};
 
+pub mod controller;
+pub mod ladder;
+pub mod stats;
+
 /// The stage names, in order.
 pub const STAGES: [&str; 6] = ["decode", "analyse", "flow", "synth", "post", "encode"];
 
@@ -323,6 +327,14 @@ fn flow_stage(
                 }
             };
             let needs_pair = slots.iter().any(|s| !s.pass);
+            // Source frames before the first in-between go out before the pair's flow is
+            // computed, so their latency does not include it.
+            let lead = slots.iter().take_while(|s| s.pass).count();
+            for slot in &slots[..lead] {
+                if !send(Ok(Work::Pass(as_output(&p.frame, slot)))) {
+                    return;
+                }
+            }
             let pair = if needs_pair {
                 match stats.timed(FLOW, || guarded(|| method.flow(&p.key, &cur.key))) {
                     Ok(state) => Some(Arc::new(Pair {
@@ -338,7 +350,7 @@ fn flow_stage(
             } else {
                 None
             };
-            for slot in slots {
+            for slot in slots.into_iter().skip(lead) {
                 let w = if slot.pass {
                     Work::Pass(as_output(&p.frame, &slot))
                 } else {

@@ -1,0 +1,342 @@
+//! The latency controller: picks a quality level per keyframe pair so that output frames meet
+//! their deadlines, and says so every time it changes its mind.
+//!
+//! Takes a latency budget, the quality ladder of `DESIGN.md` ([`Level`]: `composite-best` ->
+//! `composite-balanced` -> `composite-fast` -> `composite-half` -> `repeat`) and, after each
+//! emitted in-between, the end-to-end latency it had (from the arrival of the pair's later
+//! keyframe to emission). Gives the level for the next pair. It steps down one level when the
+//! current level's recent latency (an exponentially weighted mean, plus any miss) says the next
+//! frame would miss, and steps back up only after `up_after` consecutive frames with latency
+//! under `up_fraction` of the budget (hysteresis), and only when the level above was not seen to
+//! be too slow recently. Every step and every missed deadline is counted ([`ControllerCounts`]).
+//! Time is read through the [`Clock`] trait so tests drive it with a [`ManualClock`]. No paper
+//! equation lives here.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::{Error, Result};
+
+/// A source of monotonic time, as a duration since some fixed start.
+pub trait Clock: Send + Sync {
+    /// Time now since the clock's start.
+    fn now(&self) -> Duration;
+}
+
+/// The real monotonic clock, started at construction.
+#[derive(Clone, Copy, Debug)]
+pub struct MonotonicClock(Instant);
+
+impl MonotonicClock {
+    /// A clock that reads zero now.
+    pub fn new() -> Self {
+        MonotonicClock(Instant::now())
+    }
+}
+
+impl Default for MonotonicClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Clock for MonotonicClock {
+    fn now(&self) -> Duration {
+        self.0.elapsed()
+    }
+}
+
+/// A clock that moves only when told to (for deterministic tests).
+#[derive(Debug, Default)]
+pub struct ManualClock(AtomicU64);
+
+impl ManualClock {
+    /// A clock at zero.
+    pub fn new() -> Self {
+        ManualClock(AtomicU64::new(0))
+    }
+
+    /// Moves the clock forward by `d`.
+    pub fn advance(&self, d: Duration) {
+        self.0.fetch_add(d.as_nanos() as u64, Ordering::SeqCst);
+    }
+}
+
+impl Clock for ManualClock {
+    fn now(&self) -> Duration {
+        Duration::from_nanos(self.0.load(Ordering::SeqCst))
+    }
+}
+
+/// One rung of the quality ladder, best first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Level {
+    /// `composite` with the `best` preset.
+    CompositeBest,
+    /// `composite` with the `balanced` preset.
+    CompositeBalanced,
+    /// `composite` with the `fast` preset.
+    CompositeFast,
+    /// `composite` (fast preset) run at half the working resolution, then upscaled.
+    CompositeHalf,
+    /// The nearest keyframe, repeated.
+    Repeat,
+}
+
+impl Level {
+    /// Every level, best first.
+    pub const ALL: [Level; 5] = [
+        Level::CompositeBest,
+        Level::CompositeBalanced,
+        Level::CompositeFast,
+        Level::CompositeHalf,
+        Level::Repeat,
+    ];
+
+    /// The name used everywhere (`--level`, bench JSON).
+    pub fn name(self) -> &'static str {
+        match self {
+            Level::CompositeBest => "composite-best",
+            Level::CompositeBalanced => "composite-balanced",
+            Level::CompositeFast => "composite-fast",
+            Level::CompositeHalf => "composite-half",
+            Level::Repeat => "repeat",
+        }
+    }
+
+    /// The level named `name`.
+    pub fn from_name(name: &str) -> Result<Level> {
+        Level::ALL
+            .into_iter()
+            .find(|l| l.name() == name)
+            .ok_or_else(|| {
+                Error::invalid(format!(
+                    "unknown quality level `{name}` (expected one of: {})",
+                    Level::ALL.map(|l| l.name()).join(", ")
+                ))
+            })
+    }
+
+    /// Position on the ladder (0 = best).
+    pub fn rank(self) -> usize {
+        Level::ALL.iter().position(|&l| l == self).expect("listed")
+    }
+}
+
+/// Settings of the [`Controller`]; checked by [`ControllerOptions::validate`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ControllerOptions {
+    /// End-to-end latency budget per frame.
+    pub budget: Duration,
+    /// Step down when the recent latency passes this fraction of the budget. Default 0.85.
+    pub down_fraction: f64,
+    /// Frames under `up_fraction` of the budget needed before a step up. Default 0.5.
+    pub up_fraction: f64,
+    /// Consecutive good frames before a step up (hysteresis). Default 12.
+    pub up_after: u32,
+    /// Weight of a new observation in the running latency mean, in (0, 1]. Default 0.3.
+    pub smoothing: f64,
+    /// Observations after which a level's "too slow" verdict is forgotten. Default 120.
+    pub memory: u64,
+    /// Highest (best) level the controller may use. Default `composite-best`.
+    pub top: Level,
+}
+
+impl Default for ControllerOptions {
+    fn default() -> Self {
+        ControllerOptions {
+            budget: Duration::from_millis(66),
+            down_fraction: 0.85,
+            up_fraction: 0.5,
+            up_after: 12,
+            smoothing: 0.3,
+            memory: 120,
+            top: Level::CompositeBest,
+        }
+    }
+}
+
+impl ControllerOptions {
+    /// Checks the values.
+    pub fn validate(&self) -> Result<()> {
+        if self.budget.is_zero() {
+            return Err(Error::invalid(
+                "latency budget 0 ms is invalid (expected > 0)",
+            ));
+        }
+        let frac = |v: f64| v.is_finite() && v > 0.0 && v <= 1.0;
+        if !frac(self.down_fraction) || !frac(self.up_fraction) || !frac(self.smoothing) {
+            return Err(Error::invalid(
+                "controller fractions must be in (0, 1] (down_fraction, up_fraction, smoothing)",
+            ));
+        }
+        if self.up_fraction >= self.down_fraction {
+            return Err(Error::invalid(format!(
+                "up_fraction {} must be below down_fraction {} (hysteresis)",
+                self.up_fraction, self.down_fraction
+            )));
+        }
+        if self.up_after == 0 {
+            return Err(Error::invalid("up_after must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+/// What the controller did, counted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ControllerCounts {
+    /// Steps down the ladder.
+    pub steps_down: u64,
+    /// Steps up the ladder.
+    pub steps_up: u64,
+    /// Observed frames over the budget.
+    pub misses: u64,
+    /// Observed frames.
+    pub observed: u64,
+}
+
+/// The latency controller (see the module docs).
+#[derive(Clone, Debug)]
+pub struct Controller {
+    opts: ControllerOptions,
+    current: Level,
+    /// Running latency mean of the current level (seconds), None until observed.
+    mean: Option<f64>,
+    /// A miss was observed since the last decision.
+    missed: bool,
+    good_streak: u32,
+    /// Per level: the observation count at which it was last found too slow.
+    too_slow_at: [Option<u64>; 5],
+    counts: ControllerCounts,
+}
+
+impl Controller {
+    /// A controller starting at `opts.top`.
+    pub fn new(opts: ControllerOptions) -> Result<Controller> {
+        opts.validate()?;
+        Ok(Controller {
+            opts,
+            current: opts.top,
+            mean: None,
+            missed: false,
+            good_streak: 0,
+            too_slow_at: [None; 5],
+            counts: ControllerCounts::default(),
+        })
+    }
+
+    /// The level now in use.
+    pub fn level(&self) -> Level {
+        self.current
+    }
+
+    /// The counts so far.
+    pub fn counts(&self) -> ControllerCounts {
+        self.counts
+    }
+
+    /// The budget.
+    pub fn budget(&self) -> Duration {
+        self.opts.budget
+    }
+
+    /// Records one emitted frame made at `level` with end-to-end `latency`. Returns true when it
+    /// missed its deadline.
+    pub fn observe(&mut self, level: Level, latency: Duration) -> bool {
+        self.counts.observed += 1;
+        let budget = self.opts.budget.as_secs_f64();
+        let l = latency.as_secs_f64();
+        let miss = latency > self.opts.budget;
+        if miss {
+            self.counts.misses += 1;
+        }
+        if level != self.current {
+            // A frame of an earlier decision still in flight: it tells about that level only.
+            if miss || l > self.opts.down_fraction * budget {
+                self.too_slow_at[level.rank()] = Some(self.counts.observed);
+            }
+            return miss;
+        }
+        let a = self.opts.smoothing;
+        self.mean = Some(match self.mean {
+            Some(m) => (1.0 - a) * m + a * l,
+            None => l,
+        });
+        self.missed |= miss;
+        if l < self.opts.up_fraction * budget {
+            self.good_streak += 1;
+        } else {
+            self.good_streak = 0;
+        }
+        miss
+    }
+
+    /// Decides the level for the next pair (stepping at most one rung) and returns it.
+    pub fn decide(&mut self) -> Level {
+        let budget = self.opts.budget.as_secs_f64();
+        let slow = self.missed
+            || self
+                .mean
+                .is_some_and(|m| m > self.opts.down_fraction * budget);
+        let rank = self.current.rank();
+        if slow && rank + 1 < Level::ALL.len() {
+            self.too_slow_at[rank] = Some(self.counts.observed);
+            self.set(Level::ALL[rank + 1]);
+            self.counts.steps_down += 1;
+        } else if !slow && self.good_streak >= self.opts.up_after && rank > self.opts.top.rank() {
+            let up = Level::ALL[rank - 1];
+            let recently_slow = self.too_slow_at[up.rank()]
+                .is_some_and(|at| self.counts.observed.saturating_sub(at) < self.opts.memory);
+            if !recently_slow {
+                self.set(up);
+                self.counts.steps_up += 1;
+            }
+        }
+        self.missed = false;
+        self.current
+    }
+
+    fn set(&mut self, level: Level) {
+        self.current = level;
+        self.mean = None;
+        self.good_streak = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn level_names_round_trip_and_order() {
+        for (i, l) in Level::ALL.into_iter().enumerate() {
+            assert_eq!(Level::from_name(l.name()).unwrap(), l);
+            assert_eq!(l.rank(), i);
+        }
+        let e = Level::from_name("learned").unwrap_err().to_string();
+        assert!(e.contains("composite-half"), "{e}");
+    }
+
+    #[test]
+    fn options_are_validated() {
+        let bad = ControllerOptions {
+            up_fraction: 0.9,
+            ..ControllerOptions::default()
+        };
+        assert!(Controller::new(bad).is_err());
+        let zero = ControllerOptions {
+            budget: Duration::ZERO,
+            ..ControllerOptions::default()
+        };
+        assert!(Controller::new(zero).is_err());
+    }
+
+    #[test]
+    fn manual_clock_moves_only_when_advanced() {
+        let c = ManualClock::new();
+        assert_eq!(c.now(), Duration::ZERO);
+        c.advance(Duration::from_millis(5));
+        assert_eq!(c.now(), Duration::from_millis(5));
+    }
+}

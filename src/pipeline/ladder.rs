@@ -1,0 +1,526 @@
+//! The quality ladder as one [`Method`]: every level of `DESIGN.md` behind the pipeline's hooks,
+//! chosen per keyframe pair by the latency [`Controller`] (or pinned to one level), with every
+//! hook timed into a [`Recorder`].
+//!
+//! Takes the budget, the output factor, a [`Clock`] and the arrival time of each source frame
+//! ([`Ladder::arrived`], called by the source side); gives in-betweens at the level the
+//! controller picked, and, for each emitted output frame ([`Ladder::emitted`], called by the sink
+//! side), its end-to-end latency: from the arrival of the pair's later keyframe (source frames:
+//! their own arrival) to emission. A frame whose level would miss its deadline by the level's
+//! recent synthesis time is made by `repeat` instead (counted as a fallback). [`HalfRes`] runs a
+//! method at half the working resolution (2x2 box downscale, bilinear upscale). No paper
+//! equation lives here.
+
+use std::collections::{BTreeMap, HashSet};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Duration;
+
+use super::controller::{Clock, Controller, ControllerOptions, Level};
+use super::stats::Recorder;
+use crate::frame::RgbF32;
+use crate::interp::{
+    method_by_name, KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState,
+};
+use crate::{Error, Result};
+
+/// Halves an image with 2x2 box averaging (odd edges average what exists); 1-pixel sides stay 1.
+pub fn downscale2(img: &RgbF32) -> RgbF32 {
+    let (h, w, c) = img.dim();
+    let (sh, sw) = (h.div_ceil(2).max(1), w.div_ceil(2).max(1));
+    let mut out = RgbF32::zeros((sh, sw, c));
+    for y in 0..sh {
+        for x in 0..sw {
+            for ch in 0..c {
+                let (mut sum, mut n) = (0.0f32, 0.0f32);
+                for yy in (2 * y)..(2 * y + 2).min(h) {
+                    for xx in (2 * x)..(2 * x + 2).min(w) {
+                        sum += img[[yy, xx, ch]];
+                        n += 1.0;
+                    }
+                }
+                out[[y, x, ch]] = if n > 0.0 { sum / n } else { 0.0 };
+            }
+        }
+    }
+    out
+}
+
+/// Resizes to (h, w) by bilinear interpolation with pixel-centre alignment.
+pub fn upscale_to(img: &RgbF32, h: usize, w: usize) -> RgbF32 {
+    let (sh, sw, c) = img.dim();
+    let mut out = RgbF32::zeros((h, w, c));
+    if sh == 0 || sw == 0 {
+        return out;
+    }
+    let (fy, fx) = (sh as f32 / h as f32, sw as f32 / w as f32);
+    for y in 0..h {
+        let sy = ((y as f32 + 0.5) * fy - 0.5).clamp(0.0, (sh - 1) as f32);
+        let (y0, ay) = (sy.floor() as usize, sy - sy.floor());
+        let y1 = (y0 + 1).min(sh - 1);
+        for x in 0..w {
+            let sx = ((x as f32 + 0.5) * fx - 0.5).clamp(0.0, (sw - 1) as f32);
+            let (x0, ax) = (sx.floor() as usize, sx - sx.floor());
+            let x1 = (x0 + 1).min(sw - 1);
+            for ch in 0..c {
+                let top = img[[y0, x0, ch]] * (1.0 - ax) + img[[y0, x1, ch]] * ax;
+                let bot = img[[y1, x0, ch]] * (1.0 - ax) + img[[y1, x1, ch]] * ax;
+                out[[y, x, ch]] = top * (1.0 - ay) + bot * ay;
+            }
+        }
+    }
+    out
+}
+
+/// A method run at half resolution: keyframes are halved before `analyse`, the in-between is
+/// synthesized and post-processed small, then upscaled to the input size.
+pub struct HalfRes {
+    inner: Arc<dyn Method>,
+    name: String,
+}
+
+impl HalfRes {
+    /// Wraps `inner`.
+    pub fn new(inner: Arc<dyn Method>) -> HalfRes {
+        let name = format!("{}-half", inner.name());
+        HalfRes { inner, name }
+    }
+}
+
+struct HalfKey {
+    small: Arc<RgbF32>,
+    state: KeyState,
+}
+
+fn small_key(k: &Keyframe) -> Result<Arc<Keyframe>> {
+    let hk = k
+        .state
+        .downcast_ref::<HalfKey>()
+        .ok_or_else(|| Error::invalid("keyframe was not analysed at half resolution"))?;
+    Ok(Arc::new(Keyframe {
+        index: k.index,
+        pts: k.pts,
+        image: hk.small.clone(),
+        state: hk.state.clone(),
+    }))
+}
+
+impl Method for HalfRes {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn analyse(&self, frame: &RgbF32) -> Result<KeyState> {
+        let small = Arc::new(downscale2(frame));
+        let state = self.inner.analyse(&small)?;
+        Ok(Arc::new(HalfKey { small, state }))
+    }
+
+    fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
+        let (s0, s1) = (small_key(k0)?, small_key(k1)?);
+        let state = self.inner.flow(&s0, &s1)?;
+        Ok(Arc::new(Pair {
+            k0: s0,
+            k1: s1,
+            state,
+        }))
+    }
+
+    fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
+        let small = pair
+            .state
+            .downcast_ref::<Pair>()
+            .ok_or_else(|| Error::invalid("pair was not prepared at half resolution"))?;
+        let img = self.inner.synth(small, t, stream)?;
+        let img = self.inner.post(small, img, t)?;
+        let (h, w, _) = pair.k0.image.dim();
+        Ok(upscale_to(&img, h, w))
+    }
+}
+
+/// The nearest keyframe (`repeat`): I0 for t < 0.5, else I1.
+pub fn repeat(pair: &Pair, t: f64) -> RgbF32 {
+    if t < 0.5 {
+        pair.k0.image.as_ref().clone()
+    } else {
+        pair.k1.image.as_ref().clone()
+    }
+}
+
+/// Builds the method of one level (`None` for `repeat`, which needs none).
+pub fn level_method(level: Level) -> Result<Option<Arc<dyn Method>>> {
+    Ok(match level {
+        Level::CompositeBest => Some(method_by_name("composite", Quality::Best)?),
+        Level::CompositeBalanced => Some(method_by_name("composite", Quality::Balanced)?),
+        Level::CompositeFast => Some(method_by_name("composite", Quality::Fast)?),
+        Level::CompositeHalf => Some(Arc::new(HalfRes::new(method_by_name(
+            "composite",
+            Quality::Fast,
+        )?))),
+        Level::Repeat => None,
+    })
+}
+
+enum Mode {
+    Pinned(Level),
+    Control(Controller),
+}
+
+/// Per-keyframe state: the analysis of each level that needed it.
+#[derive(Default)]
+struct LadderKey {
+    per: [OnceLock<KeyState>; 4],
+}
+
+/// Per-pair state: the level, the inner pair, the times that fell back to `repeat`.
+struct LadderPair {
+    level: Level,
+    inner: Option<Pair>,
+    fallback: Mutex<HashSet<u64>>,
+}
+
+#[derive(Default)]
+struct LadderStreams {
+    per: [StreamState; 4],
+}
+
+/// Options of a [`Ladder`].
+#[derive(Clone, Copy, Debug)]
+pub struct LadderOptions {
+    /// Output frames per source interval (the timing must be `Timing::Factor(factor)`).
+    pub factor: u32,
+    /// Latency budget; `None` runs without deadlines.
+    pub budget: Option<Duration>,
+    /// Pin one level (no controller).
+    pub pinned: Option<Level>,
+    /// Controller settings (its budget is replaced by `budget`).
+    pub controller: ControllerOptions,
+}
+
+impl Default for LadderOptions {
+    fn default() -> Self {
+        LadderOptions {
+            factor: 2,
+            budget: Some(Duration::from_millis(66)),
+            pinned: None,
+            controller: ControllerOptions::default(),
+        }
+    }
+}
+
+/// The quality ladder behind the [`Method`] hooks (see the module docs).
+pub struct Ladder {
+    methods: Vec<Option<Arc<dyn Method>>>,
+    mode: Mutex<Mode>,
+    clock: Arc<dyn Clock>,
+    recorder: Arc<Recorder>,
+    opts: LadderOptions,
+    arrivals: Mutex<BTreeMap<u64, Duration>>,
+    pair_levels: Mutex<BTreeMap<u64, Level>>,
+    /// Recent synth + post seconds per level.
+    cost: Mutex<[Option<f64>; 5]>,
+}
+
+impl Ladder {
+    /// A ladder whose levels are the built-in ones ([`level_method`]).
+    pub fn new(
+        opts: LadderOptions,
+        clock: Arc<dyn Clock>,
+        recorder: Arc<Recorder>,
+    ) -> Result<Ladder> {
+        let methods = Level::ALL
+            .into_iter()
+            .map(|l| {
+                let needed = opts.pinned.is_none_or(|p| p == l);
+                if needed {
+                    level_method(l)
+                } else {
+                    Ok(None)
+                }
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ladder::with_methods(opts, methods, clock, recorder)
+    }
+
+    /// A ladder with given level methods (index = [`Level::rank`]; `repeat`'s entry is unused;
+    /// tests put slowed methods here).
+    pub fn with_methods(
+        opts: LadderOptions,
+        methods: Vec<Option<Arc<dyn Method>>>,
+        clock: Arc<dyn Clock>,
+        recorder: Arc<Recorder>,
+    ) -> Result<Ladder> {
+        if opts.factor == 0 {
+            return Err(Error::invalid("factor 0 is invalid (expected >= 1)"));
+        }
+        if methods.len() != Level::ALL.len() {
+            return Err(Error::invalid(format!(
+                "a ladder needs {} level methods, got {}",
+                Level::ALL.len(),
+                methods.len()
+            )));
+        }
+        let mode = match (opts.pinned, opts.budget) {
+            (Some(l), _) => Mode::Pinned(l),
+            (None, None) => Mode::Pinned(opts.controller.top),
+            (None, Some(b)) => Mode::Control(Controller::new(ControllerOptions {
+                budget: b,
+                ..opts.controller
+            })?),
+        };
+        for l in Level::ALL {
+            let usable = match &mode {
+                Mode::Pinned(p) => *p == l,
+                Mode::Control(_) => true,
+            };
+            if usable && l != Level::Repeat && methods[l.rank()].is_none() {
+                return Err(Error::invalid(format!("level {} has no method", l.name())));
+            }
+        }
+        Ok(Ladder {
+            methods,
+            mode: Mutex::new(mode),
+            clock,
+            recorder,
+            opts,
+            arrivals: Mutex::new(BTreeMap::new()),
+            pair_levels: Mutex::new(BTreeMap::new()),
+            cost: Mutex::new([None; 5]),
+        })
+    }
+
+    /// The recorder the hooks write to.
+    pub fn recorder(&self) -> &Arc<Recorder> {
+        &self.recorder
+    }
+
+    /// The clock.
+    pub fn clock(&self) -> &Arc<dyn Clock> {
+        &self.clock
+    }
+
+    /// (steps down, steps up) of the controller so far (0, 0 when pinned).
+    pub fn steps(&self) -> (u64, u64) {
+        match &*lock(&self.mode) {
+            Mode::Control(c) => (c.counts().steps_down, c.counts().steps_up),
+            Mode::Pinned(_) => (0, 0),
+        }
+    }
+
+    /// The level the next pair would get.
+    pub fn current(&self) -> Level {
+        match &*lock(&self.mode) {
+            Mode::Control(c) => c.level(),
+            Mode::Pinned(l) => *l,
+        }
+    }
+
+    /// Records that source frame `index` arrived at `at` (clock time).
+    pub fn arrived(&self, index: u64, at: Duration) {
+        lock(&self.arrivals).insert(index, at);
+    }
+
+    /// Records the emission of output frame `index` now: its latency goes into the recorder and,
+    /// for an in-between, into the controller. Returns the latency.
+    pub fn emitted(&self, index: u64) -> Duration {
+        let now = self.clock.now();
+        let n = self.opts.factor as u64;
+        let (k, j) = (index / n, index % n);
+        let reference = if j == 0 { k } else { k + 1 };
+        let arrival = {
+            let mut a = lock(&self.arrivals);
+            let at = a.get(&reference).copied();
+            if j == 0 {
+                // Earlier source frames are no longer needed.
+                *a = a.split_off(&k);
+            }
+            at
+        };
+        let latency = arrival.map(|a| now.saturating_sub(a)).unwrap_or_default();
+        let missed = self.opts.budget.is_some_and(|b| latency > b);
+        self.recorder.emitted(latency, missed);
+        if j != 0 {
+            let level = {
+                let mut p = lock(&self.pair_levels);
+                let l = p.get(&k).copied();
+                *p = p.split_off(&k);
+                l
+            };
+            if let (Some(level), Mode::Control(c)) = (level, &mut *lock(&self.mode)) {
+                c.observe(level, latency);
+            }
+        }
+        latency
+    }
+
+    fn method(&self, level: Level) -> Result<&Arc<dyn Method>> {
+        self.methods[level.rank()]
+            .as_ref()
+            .ok_or_else(|| Error::invalid(format!("level {} has no method", level.name())))
+    }
+
+    fn key_state(&self, k: &Keyframe, level: Level) -> Result<KeyState> {
+        let lk = k
+            .state
+            .downcast_ref::<LadderKey>()
+            .ok_or_else(|| Error::invalid("keyframe was not analysed by the ladder"))?;
+        let cell = &lk.per[level.rank()];
+        if let Some(s) = cell.get() {
+            return Ok(s.clone());
+        }
+        let s = self.method(level)?.analyse(&k.image)?;
+        let _ = cell.set(s.clone());
+        Ok(s)
+    }
+
+    fn timed<T>(&self, stage: &'static str, f: impl FnOnce() -> T) -> T {
+        let t0 = self.clock.now();
+        let out = f();
+        self.recorder
+            .stage(stage, self.clock.now().saturating_sub(t0));
+        out
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn ladder_pair(p: &Pair) -> Result<&LadderPair> {
+    p.state
+        .downcast_ref::<LadderPair>()
+        .ok_or_else(|| Error::invalid("pair was not prepared by the ladder"))
+}
+
+impl Method for Ladder {
+    fn name(&self) -> &str {
+        "ladder"
+    }
+
+    fn analyse(&self, frame: &RgbF32) -> Result<KeyState> {
+        self.timed("analyse", || {
+            let key = LadderKey::default();
+            let level = self.current();
+            if level != Level::Repeat {
+                let s = self.method(level)?.analyse(frame)?;
+                let _ = key.per[level.rank()].set(s);
+            }
+            Ok(Arc::new(key) as KeyState)
+        })
+    }
+
+    fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
+        self.timed("flow", || {
+            let level = match &mut *lock(&self.mode) {
+                Mode::Control(c) => c.decide(),
+                Mode::Pinned(l) => *l,
+            };
+            lock(&self.pair_levels).insert(k0.index, level);
+            let inner = if level == Level::Repeat {
+                None
+            } else {
+                let key = |k: &Keyframe| -> Result<Arc<Keyframe>> {
+                    Ok(Arc::new(Keyframe {
+                        index: k.index,
+                        pts: k.pts,
+                        image: k.image.clone(),
+                        state: self.key_state(k, level)?,
+                    }))
+                };
+                let (i0, i1) = (key(k0)?, key(k1)?);
+                let state = self.method(level)?.flow(&i0, &i1)?;
+                Some(Pair {
+                    k0: i0,
+                    k1: i1,
+                    state,
+                })
+            };
+            Ok(Arc::new(LadderPair {
+                level,
+                inner,
+                fallback: Mutex::new(HashSet::new()),
+            }) as PairState)
+        })
+    }
+
+    fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
+        let t0 = self.clock.now();
+        let lp = ladder_pair(pair)?;
+        let would_miss = match (&lp.inner, self.opts.budget, &*lock(&self.mode)) {
+            (Some(_), Some(budget), Mode::Control(_)) => {
+                let cost = lock(&self.cost)[lp.level.rank()];
+                let arrival = lock(&self.arrivals).get(&pair.k1.index).copied();
+                match (cost, arrival) {
+                    (Some(c), Some(a)) => t0 + Duration::from_secs_f64(c) > a + budget,
+                    _ => false,
+                }
+            }
+            _ => false,
+        };
+        let out = match &lp.inner {
+            Some(inner) if !would_miss => {
+                let streams = stream.get_or_insert_with(LadderStreams::default);
+                let img =
+                    self.method(lp.level)?
+                        .synth(inner, t, &mut streams.per[lp.level.rank()])?;
+                self.recorder.level(lp.level, false);
+                img
+            }
+            _ => {
+                if would_miss {
+                    lock(&lp.fallback).insert(t.to_bits());
+                }
+                self.recorder.level(Level::Repeat, would_miss);
+                repeat(pair, t)
+            }
+        };
+        let d = self.clock.now().saturating_sub(t0);
+        self.recorder.stage("synth", d);
+        if lp.inner.is_some() && !would_miss {
+            let mut c = lock(&self.cost);
+            let slot = &mut c[lp.level.rank()];
+            *slot = Some(match *slot {
+                Some(m) => 0.7 * m + 0.3 * d.as_secs_f64(),
+                None => d.as_secs_f64(),
+            });
+        }
+        Ok(out)
+    }
+
+    fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
+        self.timed("post", || {
+            let lp = ladder_pair(pair)?;
+            match &lp.inner {
+                Some(inner) if !lock(&lp.fallback).contains(&t.to_bits()) => {
+                    self.method(lp.level)?.post(inner, img, t)
+                }
+                _ => Ok(img),
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn downscale_then_upscale_keeps_smooth_content() {
+        let img = RgbF32::from_shape_fn((9, 13, 3), |(y, x, c)| {
+            (0.05 * x as f32 + 0.03 * y as f32 + 0.1 * c as f32).min(1.0)
+        });
+        let small = downscale2(&img);
+        assert_eq!(small.dim(), (5, 7, 3));
+        let back = upscale_to(&small, 9, 13);
+        assert_eq!(back.dim(), img.dim());
+        let err = (&back - &img)
+            .mapv(f32::abs)
+            .iter()
+            .cloned()
+            .fold(0.0, f32::max);
+        // A linear ramp survives box-down / bilinear-up up to edge effects of one step.
+        assert!(err < 0.06, "max error {err}");
+        let one = RgbF32::from_elem((1, 1, 3), 0.5);
+        assert_eq!(downscale2(&one).dim(), (1, 1, 3));
+        assert_eq!(upscale_to(&downscale2(&one), 1, 1)[[0, 0, 1]], 0.5);
+    }
+}
