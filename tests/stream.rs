@@ -348,11 +348,10 @@ fn an_error_in_any_stage_names_stage_and_frame_through_the_ladder() {
         // Everything before the failing frame was delivered, in order.
         let seen = seen.lock().unwrap().clone();
         assert_eq!(seen, (0..seen.len() as u64).collect::<Vec<_>>());
-        assert!(
-            seen.len() >= 10,
-            "{stage}: {} frames before the error",
-            seen.len()
-        );
+        // analyse fails on source frame 5: outputs 0..=8 (source frame 4 is output 8); the
+        // other stages fail on pair (5, 6) after source frame 5 (output 10) went out.
+        let want = if stage == "analyse" { 9 } else { 11 };
+        assert_eq!(seen.len(), want, "{stage}: frames before the error");
     }
 }
 
