@@ -358,10 +358,11 @@ fn errors_name_stage_and_frame_after_all_earlier_outputs() {
             }
             // Everything before the failing frame came out, in order: analyse fails on source
             // 3, so outputs 0-3 and source 2 (which ends the good part) = 5; flow on pair
-            // (3, 4): the 6 outputs of pairs up to (2, 3); synth / post on output 7: 7.
+            // (3, 4): the 6 outputs of pairs up to (2, 3) and source 3, which goes out before its
+            // pair's flow is computed = 7; synth / post on output 7: 7.
             let want_before = match stage {
                 "analyse" => 5,
-                "flow" => 6,
+                "flow" => 7,
                 _ => 7,
             };
             assert_eq!(out.len(), want_before, "{stage}: outputs before the error");
