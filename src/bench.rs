@@ -252,6 +252,9 @@ pub struct BenchArgs {
     /// Frame rate of an image-folder input.
     #[arg(long, value_name = "R", default_value = "24", value_parser = parse_rate)]
     pub input_fps: Rational,
+    /// Frames in flight between two stages (smaller: lower latency).
+    #[arg(long, default_value_t = 1)]
+    pub queue: usize,
     /// Write the JSON report here (`-`: stdout).
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
@@ -329,6 +332,11 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let recorder = Arc::new(Recorder::new());
     let ladder = Arc::new(Ladder::new(lopts, clock.clone(), recorder.clone())?);
+    if lopts.pinned.is_none() && lopts.budget.is_some() {
+        let b = &frames[1.min(frames.len() - 1)];
+        let start = ladder.calibrate(&frames[0].to_f32(), &b.to_f32())?;
+        eprintln!("brushflow bench: calibrated, starting at {}", start.name());
+    }
     let duration = Duration::from_secs_f64(args.duration);
     let sampler = RssSampler::start(recorder.clone(), Duration::from_secs(10));
     let stop = StopFlag::default();
@@ -348,6 +356,7 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
         let opts = RunOptions {
             timing: Timing::Factor(args.factor),
             stop,
+            queue: args.queue.clamp(1, 64),
             ..RunOptions::default()
         };
         pipeline::run(Box::new(source), Box::new(sink), ladder.clone(), &opts)?;

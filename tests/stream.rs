@@ -533,6 +533,7 @@ fn bench_reports_the_stable_json_layout() {
         level: Some("repeat".into()),
         serial: false,
         max_frames: None,
+        queue: 1,
         input_fps: Rational::from_int(24),
         json: Some(json.clone()),
     };

@@ -208,6 +208,11 @@ pub struct Controller {
     good_streak: u32,
     /// Per level: the observation count at which it was last found too slow.
     too_slow_at: [Option<u64>; 5],
+    /// Per level: how many times in a row it was found too slow after a step up to it (each
+    /// doubles the wait before the next try, up to 64 x `memory`).
+    failures: [u32; 5],
+    /// Per level: its last measured per-pair cost (seconds) and the observation count then.
+    cost: [Option<(f64, u64)>; 5],
     counts: ControllerCounts,
 }
 
@@ -222,6 +227,8 @@ impl Controller {
             missed: false,
             good_streak: 0,
             too_slow_at: [None; 5],
+            failures: [0; 5],
+            cost: [None; 5],
             counts: ControllerCounts::default(),
         })
     }
@@ -266,6 +273,9 @@ impl Controller {
         self.missed |= miss;
         if l < self.opts.up_fraction * budget {
             self.good_streak += 1;
+            if self.good_streak >= self.opts.up_after {
+                self.failures[level.rank()] = 0;
+            }
         } else {
             self.good_streak = 0;
         }
@@ -282,18 +292,60 @@ impl Controller {
         let rank = self.current.rank();
         if slow && rank + 1 < Level::ALL.len() {
             self.too_slow_at[rank] = Some(self.counts.observed);
-            self.set(Level::ALL[rank + 1]);
-            self.counts.steps_down += 1;
+            self.failures[rank] = (self.failures[rank] + 1).min(7);
+            // One rung, or past the rungs below whose measured cost is known not to fit.
+            let mut to = rank + 1;
+            while to + 1 < Level::ALL.len() && self.known_too_slow(Level::ALL[to]) {
+                to += 1;
+            }
+            self.set(Level::ALL[to]);
+            self.counts.steps_down += (to - rank) as u64;
         } else if !slow && self.good_streak >= self.opts.up_after && rank > self.opts.top.rank() {
             let up = Level::ALL[rank - 1];
+            let wait = self.opts.memory << self.failures[up.rank()].saturating_sub(1).min(6);
             let recently_slow = self.too_slow_at[up.rank()]
-                .is_some_and(|at| self.counts.observed.saturating_sub(at) < self.opts.memory);
-            if !recently_slow {
+                .is_some_and(|at| self.counts.observed.saturating_sub(at) < wait);
+            if !recently_slow && !self.known_too_slow(up) {
                 self.set(up);
                 self.counts.steps_up += 1;
             }
         }
         self.missed = false;
+        self.current
+    }
+
+    /// Records that one pair at `level` cost `secs` of stage time (flow + synth + post).
+    pub fn note_cost(&mut self, level: Level, secs: f64) {
+        self.cost[level.rank()] = Some((secs, self.counts.observed));
+    }
+
+    /// True when `level`'s last measured cost exceeds `down_fraction` of the budget and was
+    /// measured recently: within the level's backoff wait (`memory` doubled per failure), or,
+    /// for a hopeless cost over 4 x the budget, within 64 x `memory` observations. After that
+    /// it may be tried again.
+    pub fn known_too_slow(&self, level: Level) -> bool {
+        let budget = self.opts.budget.as_secs_f64();
+        let limit = self.opts.down_fraction * budget;
+        let backoff = self.opts.memory << self.failures[level.rank()].saturating_sub(1).min(6);
+        self.cost[level.rank()].is_some_and(|(c, at)| {
+            let wait = if c > 4.0 * budget {
+                64 * self.opts.memory
+            } else {
+                backoff
+            };
+            c > limit && self.counts.observed.saturating_sub(at) < wait
+        })
+    }
+
+    /// Moves from the top to the best level whose measured cost fits (after calibration with
+    /// [`Controller::note_cost`]); the rungs skipped count as steps down. Returns the level.
+    pub fn start_at_fitting(&mut self) -> Level {
+        let mut to = self.current.rank();
+        while to + 1 < Level::ALL.len() && self.known_too_slow(Level::ALL[to]) {
+            to += 1;
+        }
+        self.counts.steps_down += (to - self.current.rank()) as u64;
+        self.set(Level::ALL[to]);
         self.current
     }
 

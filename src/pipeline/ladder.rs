@@ -174,6 +174,8 @@ struct LadderKey {
 /// Per-pair state: the level, the inner pair, the times that fell back to `repeat`.
 struct LadderPair {
     level: Level,
+    /// Seconds the pair's flow took.
+    flow_s: f64,
     inner: Option<Pair>,
     fallback: Mutex<HashSet<u64>>,
 }
@@ -352,6 +354,56 @@ impl Ladder {
         latency
     }
 
+    /// Measures each composite level top-down on one pair (`a`, `b`) until one fits the budget
+    /// and starts the controller there (the rungs skipped count as steps down). Does nothing
+    /// when pinned. Returns the starting level.
+    pub fn calibrate(&self, a: &RgbF32, b: &RgbF32) -> Result<Level> {
+        if let Mode::Pinned(l) = &*lock(&self.mode) {
+            return Ok(*l);
+        }
+        for level in Level::ALL {
+            if level == Level::Repeat {
+                break;
+            }
+            let Some(m) = &self.methods[level.rank()] else {
+                continue;
+            };
+            let t0 = self.clock.now();
+            let key = |index: u64, img: &RgbF32| -> Result<Arc<Keyframe>> {
+                Ok(Arc::new(Keyframe {
+                    index,
+                    pts: crate::frame::Rational::from_int(index),
+                    image: Arc::new(img.clone()),
+                    state: m.analyse(img)?,
+                }))
+            };
+            let k0 = key(0, a)?;
+            let t1 = self.clock.now();
+            let k1 = key(1, b)?;
+            let t2 = self.clock.now();
+            let state = m.flow(&k0, &k1)?;
+            let pair = Pair { k0, k1, state };
+            let img = m.synth(&pair, 0.5, &mut StreamState::default())?;
+            m.post(&pair, img, 0.5)?;
+            // One keyframe analysis per pair, plus the pair's own work.
+            let cost = (t1 - t0) + self.clock.now().saturating_sub(t2);
+            let fits = match &mut *lock(&self.mode) {
+                Mode::Control(c) => {
+                    c.note_cost(level, cost.as_secs_f64());
+                    !c.known_too_slow(level)
+                }
+                Mode::Pinned(_) => true,
+            };
+            if fits {
+                break;
+            }
+        }
+        Ok(match &mut *lock(&self.mode) {
+            Mode::Control(c) => c.start_at_fitting(),
+            Mode::Pinned(l) => *l,
+        })
+    }
+
     fn method(&self, level: Level) -> Result<&Arc<dyn Method>> {
         self.methods[level.rank()]
             .as_ref()
@@ -409,6 +461,7 @@ impl Method for Ladder {
     }
 
     fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
+        let t0 = self.clock.now();
         self.timed("flow", || {
             let level = match &mut *lock(&self.mode) {
                 Mode::Control(c) => c.decide(),
@@ -436,6 +489,7 @@ impl Method for Ladder {
             };
             Ok(Arc::new(LadderPair {
                 level,
+                flow_s: self.clock.now().saturating_sub(t0).as_secs_f64(),
                 inner,
                 fallback: Mutex::new(HashSet::new()),
             }) as PairState)
@@ -476,6 +530,9 @@ impl Method for Ladder {
         let d = self.clock.now().saturating_sub(t0);
         self.recorder.stage("synth", d);
         if lp.inner.is_some() && !would_miss {
+            if let Mode::Control(c) = &mut *lock(&self.mode) {
+                c.note_cost(lp.level, lp.flow_s + d.as_secs_f64());
+            }
             let mut c = lock(&self.cost);
             let slot = &mut c[lp.level.rank()];
             *slot = Some(match *slot {
