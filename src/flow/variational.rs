@@ -10,7 +10,9 @@
 //! flow (the target is warped once) and minimized over the increment by fixed-point iterations
 //! on the robust weights, each solving the linear system by SOR sweeps.
 //!
-//! [`refine`] is the optimized form (slices, precomputed coefficients); [`reference_refine`] is
+//! [`refine`] is the optimized form (slices, precomputed coefficients; its three row kernels
+//! also exist as AVX2-enabled copies of the same scalar code, picked at run time with
+//! `is_x86_feature_detected!` and tested equal to the portable ones); [`reference_refine`] is
 //! the same algorithm written plainly in f64 for the tests.
 
 use super::plane::{pool_give, pool_take, Plane};
