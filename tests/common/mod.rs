@@ -18,7 +18,13 @@ pub fn shared_dir() -> Option<PathBuf> {
             p.display()
         );
     }
-    eprintln!("SKIP: ../shared/data/dev not found beside the repository; test skipped");
+    // Written to the stderr handle directly (not `eprintln!`), so the test harness's output
+    // capture does not hide the reason.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIP: ../shared/data/dev not found beside the repository; test skipped"
+    );
     None
 }
 
