@@ -56,9 +56,9 @@ fn bench(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(3))
         .warm_up_time(Duration::from_millis(500));
     g.bench_function("standin_masks", |b| {
-        b.iter(|| black_box(standin::pair_masks(&v01, &v10)))
+        b.iter(|| black_box(standin::pair_masks(&v01, &v10).unwrap()))
     });
-    let masks = standin::pair_masks(&v01, &v10);
+    let masks = standin::pair_masks(&v01, &v10).unwrap();
     g.bench_function("context", |b| {
         b.iter(|| {
             black_box(

@@ -48,9 +48,9 @@ fn main() {
     let o = SynthOptions::default();
     let p = PostOptions::default();
     time("standin masks", &mut || {
-        drop(standin::pair_masks(&v01, &v10))
+        drop(standin::pair_masks(&v01, &v10).unwrap())
     });
-    let m = standin::pair_masks(&v01, &v10);
+    let m = standin::pair_masks(&v01, &v10).unwrap();
     time("context", &mut || {
         drop(PairContext::with_masks(&i0, &i1, &v01, &v10, m.clone(), None, &o).unwrap())
     });

@@ -292,7 +292,7 @@ impl SynthOptions {
 
 /// The masks of one pair that the synthesis reads, each of shape (height, width).
 ///
-/// Built by [`standin::pair_masks`] until `crate::flow` lands; then copied from its `FlowPair`.
+/// Copied from the flow stage's `FlowPair` (or computed by [`standin::pair_masks`] from bare flows).
 #[derive(Clone, Debug)]
 pub struct PairMasks {
     /// Forward-backward error of I0's pixels, px: |V01(x) + V10(x + V01(x))|.
@@ -393,7 +393,7 @@ impl PairContext {
         }
         check_flow("V01", v01, w, h)?;
         check_flow("V10", v10, w, h)?;
-        let masks = standin::pair_masks(v01, v10);
+        let masks = standin::pair_masks(v01, v10)?;
         Self::with_masks(i0, i1, v01, v10, masks, strokes, opts)
     }
 

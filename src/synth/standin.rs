@@ -1,15 +1,13 @@
-//! TEMPORARY stand-ins for stage [A]/[B] outputs the synthesis needs before `crate::flow` and
-//! `crate::strokes` land: forward-backward flow consistency error (the occlusion measure behind
-//! M_occ, paper II.C: occluded where the error exceeds 2 px), the motion-boundary confidence
-//! M_edge = exp(-|grad V| / sigma_v) (II.C) and a Sobel/threshold edge map.
-//!
-//! **The lead replaces this file at merge** with the real `crate::flow::bidirectional` masks and
-//! `crate::strokes::analyze` edges: [`pair_masks`] becomes a field-by-field copy of
-//! `crate::flow::FlowPair` into [`PairMasks`](super::PairMasks), [`sobel_edges`] becomes
-//! `StrokeFields::edges`. Nothing else in `synth` depends on how these are computed.
+//! Helpers for synthesis callers that have bare flows instead of the flow stage's `FlowPair`
+//! (unit tests, benches, the dev harness): [`pair_masks`] runs the flow stage's own mask code
+//! (paper II.C: fb error behind M_occ, M_edge = exp(-|grad V| / sigma_v)), and [`sobel_edges`]
+//! is the thresholded-Sobel edge map the stroke-target bias falls back to when a caller gives no
+//! `StrokeFields` (the `composite` method always passes the real Canny edges when stroke targets
+//! are on). The bilinear sampler is shared by the synthesis.
 
 use super::PairMasks;
 use crate::flow::FlowField;
+use crate::Result;
 use ndarray::Array2;
 use rayon::prelude::*;
 
@@ -30,78 +28,22 @@ pub(crate) fn sample_clamped(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f
     top * (1.0 - fy) + bot * fy
 }
 
-/// Forward-backward consistency error |V_ab(x) + V_ba(x + V_ab(x))| in pixels, for every x of
-/// image a (all zeros, of a's size, when the sizes differ or are empty).
-pub fn fb_error(vab: &FlowField, vba: &FlowField) -> Array2<f32> {
-    let (w, h) = (vab.width(), vab.height());
-    if w == 0 || h == 0 || (vba.width(), vba.height()) != (w, h) {
-        return Array2::zeros((h, w));
-    }
-    let (ua, va) = (vab.u.as_standard_layout(), vab.v.as_standard_layout());
-    let (ub, vb) = (vba.u.as_standard_layout(), vba.v.as_standard_layout());
-    let (ua, va) = (
-        ua.as_slice().expect("standard"),
-        va.as_slice().expect("standard"),
+/// The masks of one pair from the two flows, computed by the flow stage's own
+/// [`crate::flow::compute_masks`] (default [`crate::flow::MaskOptions`]: occlusion above 2 px,
+/// sigma_v = 1), for callers that have flows but no [`crate::flow::FlowPair`].
+pub fn pair_masks(v01: &FlowField, v10: &FlowField) -> Result<PairMasks> {
+    let mo = crate::flow::MaskOptions::default();
+    let (m0, m1) = rayon::join(
+        || crate::flow::compute_masks(v01, v10, &mo),
+        || crate::flow::compute_masks(v10, v01, &mo),
     );
-    let (ub, vb) = (
-        ub.as_slice().expect("standard"),
-        vb.as_slice().expect("standard"),
-    );
-    let mut out = vec![0f32; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate() {
-            let i = y * w + x;
-            let (px, py) = (x as f32 + ua[i], y as f32 + va[i]);
-            let du = ua[i] + sample_clamped(ub, w, h, px, py);
-            let dv = va[i] + sample_clamped(vb, w, h, px, py);
-            *o = (du * du + dv * dv).sqrt();
-        }
-    });
-    Array2::from_shape_vec((h, w), out).unwrap()
-}
-
-/// Motion-boundary confidence M_edge(x) = exp(-|grad V(x)|_2 / sigma_v) (paper II.C), central
-/// differences, one-sided at the border.
-pub fn m_edge(v: &FlowField, sigma_v: f32) -> Array2<f32> {
-    let (w, h) = (v.width(), v.height());
-    if w == 0 || h == 0 {
-        return Array2::zeros((h, w));
-    }
-    let (u, vv) = (v.u.as_standard_layout(), v.v.as_standard_layout());
-    let (u, vv) = (
-        u.as_slice().expect("standard"),
-        vv.as_slice().expect("standard"),
-    );
-    let mut out = vec![0f32; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
-        for (x, o) in row.iter_mut().enumerate() {
-            let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            let sx = 1.0 / ((xp - xm).max(1) as f32);
-            let sy = 1.0 / ((yp - ym).max(1) as f32);
-            let ux = (u[y * w + xp] - u[y * w + xm]) * sx;
-            let uy = (u[yp * w + x] - u[ym * w + x]) * sy;
-            let vx = (vv[y * w + xp] - vv[y * w + xm]) * sx;
-            let vy = (vv[yp * w + x] - vv[ym * w + x]) * sy;
-            let g = (ux * ux + uy * uy + vx * vx + vy * vy).sqrt();
-            *o = (-g / sigma_v).exp();
-        }
-    });
-    Array2::from_shape_vec((h, w), out).unwrap()
-}
-
-/// The masks of one pair computed from the two flows alone (stand-in for `crate::flow`).
-pub fn pair_masks(v01: &FlowField, v10: &FlowField) -> PairMasks {
-    let ((e0, e1), (g0, g1)) = rayon::join(
-        || (fb_error(v01, v10), fb_error(v10, v01)),
-        || (m_edge(v01, 1.0), m_edge(v10, 1.0)),
-    );
-    PairMasks {
-        fb_err0: e0,
-        fb_err1: e1,
-        m_edge0: g0,
-        m_edge1: g1,
-    }
+    let (m0, m1) = (m0?, m1?);
+    Ok(PairMasks {
+        fb_err0: m0.fb_error,
+        fb_err1: m1.fb_error,
+        m_edge0: m0.edge,
+        m_edge1: m1.edge,
+    })
 }
 
 /// Binary Sobel edge map of a grey image: 1 where the gradient magnitude exceeds `threshold`
