@@ -509,6 +509,60 @@ fn a_missing_v4l2_device_is_a_clear_error() {
     assert!(v4l2::list_devices().is_ok());
 }
 
+#[test]
+fn a_node_that_is_not_a_v4l2_device_is_a_clear_error() {
+    // /dev/null opens but answers no V4L2 ioctl: the capture path must say so, not panic.
+    let opts = v4l2::CaptureOptions::default();
+    let err = match v4l2::open_capture(std::path::Path::new("/dev/null"), &opts) {
+        Ok(_) => panic!("/dev/null opened as a capture device"),
+        Err(e) => e,
+    };
+    let text = err.to_string();
+    assert!(
+        text.contains("/dev/null") && text.contains("V4L2"),
+        "{text}"
+    );
+}
+
+#[test]
+fn v4l2_strided_buffers_decode_like_tight_ones() {
+    let dev = require_dev!();
+    let img = dev_image(&dev);
+    let crop = image::imageops::crop_imm(&img, 1, 2, 157, 91).to_image();
+    let (w, h) = (crop.width() as usize, crop.height() as usize);
+    for (fmt, tight) in [
+        (PixelFormat::Yuyv, to_yuyv(&crop)),
+        (PixelFormat::Nv12, to_nv12(&crop)),
+        (PixelFormat::Rgb24, crop.as_raw().clone()),
+    ] {
+        let (row, rows) = match fmt {
+            PixelFormat::Yuyv => (w.div_ceil(2) * 4, h),
+            PixelFormat::Rgb24 => (w * 3, h),
+            _ => (w, h + h.div_ceil(2)),
+        };
+        // Drivers pad rows to an alignment: rebuild the buffer with a 64-byte-aligned stride
+        // and junk in the padding.
+        let stride = (row.max(2 * w.div_ceil(2)) + 63) / 64 * 64;
+        let mut padded = vec![0xA5u8; stride * rows];
+        let mut off = 0;
+        for r in 0..rows {
+            let len = if fmt == PixelFormat::Nv12 && r >= h {
+                2 * w.div_ceil(2)
+            } else {
+                row
+            };
+            padded[r * stride..r * stride + len].copy_from_slice(&tight[off..off + len]);
+            off += len;
+        }
+        let back = v4l2::unstride(fmt, &padded, w, h, stride).unwrap();
+        assert_eq!(back, tight, "{fmt:?}");
+        let a = v4l2::decode(fmt, &back, w, h).unwrap();
+        let b = v4l2::decode(fmt, &tight, w, h).unwrap();
+        assert_eq!(a, b, "{fmt:?}");
+        assert!(v4l2::unstride(fmt, &padded[..padded.len() - stride], w, h, stride).is_err());
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // The bench report
 // ---------------------------------------------------------------------------------------------

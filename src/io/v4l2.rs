@@ -6,15 +6,20 @@
 //! MJPEG (`MJPG`, decoded by the image crate's JPEG decoder). YUV is BT.601 limited range (the
 //! V4L2 default colorspace of these formats, SMPTE 170M): R = 1.164 (Y - 16) + 1.596 (V - 128),
 //! G = 1.164 (Y - 16) - 0.392 (U - 128) - 0.813 (V - 128), B = 1.164 (Y - 16) + 2.017 (U - 128).
-//! A missing device is an [`Error::Io`] naming the path. Streaming capture itself needs the
-//! kernel's V4L2 ioctls, which this build does not bind (see [`open_capture`]). No paper
+//! A missing device is an [`Error::Io`] naming the path. Capture ([`open_capture`]) uses the
+//! `v4l` crate's mmap streaming on a dedicated thread; when the pipeline falls behind, the
+//! oldest waiting frame is dropped so live output follows the newest picture. No paper
 //! equation lives here.
 
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
 
-use super::Source;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+
+use super::{Source, StreamInfo};
+use crate::frame::{Frame, Rational};
 use crate::{Error, Result};
 
 /// A V4L2 device found on this machine.
@@ -240,10 +245,120 @@ impl CaptureOptions {
     }
 }
 
-/// Opens a V4L2 capture device as a [`Source`]. A missing device is an [`Error::Io`] naming
-/// it (with the devices that do exist); a device that is present but cannot be opened (busy,
-/// no permission) is the open error naming it. This build has no V4L2 streaming ioctl binding,
-/// so a present device gives an error saying so.
+/// The FourCC bytes of a pixel format, as V4L2 names it.
+pub fn fourcc_bytes(format: PixelFormat) -> [u8; 4] {
+    match format {
+        PixelFormat::Yuyv => *b"YUYV",
+        PixelFormat::Nv12 => *b"NV12",
+        PixelFormat::Rgb24 => *b"RGB3",
+        PixelFormat::Mjpeg => *b"MJPG",
+    }
+}
+
+/// Copies a strided frame (rows `stride` bytes apart, `stride >= row`) into a tight buffer of
+/// `row`-byte rows, as the decoders above expect. Planar NV12 has `height` luma rows followed
+/// by `ceil(height / 2)` chroma rows of the same stride.
+pub fn unstride(
+    format: PixelFormat,
+    data: &[u8],
+    width: usize,
+    height: usize,
+    stride: usize,
+) -> Result<Vec<u8>> {
+    let (row, rows) = match format {
+        PixelFormat::Yuyv => (width.div_ceil(2) * 4, height),
+        PixelFormat::Rgb24 => (width * 3, height),
+        PixelFormat::Nv12 => (width, height + height.div_ceil(2)),
+        PixelFormat::Mjpeg => return Ok(data.to_vec()),
+    };
+    let (row, stride) = match format {
+        // NV12 chroma rows are `2 * ceil(w / 2)` bytes; with odd widths that is one more than
+        // the luma row, so copy the wider of the two.
+        PixelFormat::Nv12 => (row.max(2 * width.div_ceil(2)), stride.max(row)),
+        _ => (row, stride.max(row)),
+    };
+    let need = stride * (rows - 1) + row;
+    if rows == 0 || data.len() < need {
+        return Err(Error::invalid(format!(
+            "V4L2 frame of {width}x{height} with stride {stride} needs {need} bytes, the buffer has {}",
+            data.len()
+        )));
+    }
+    let mut out = Vec::with_capacity(row * rows);
+    for r in 0..rows {
+        out.extend_from_slice(&data[r * stride..r * stride + row]);
+    }
+    if format == PixelFormat::Nv12 && row != width {
+        // Re-pack: luma rows are `width` wide, chroma rows `2 * ceil(w / 2)`.
+        let cw = 2 * width.div_ceil(2);
+        let mut packed = Vec::with_capacity(width * height + cw * height.div_ceil(2));
+        for r in 0..rows {
+            let take = if r < height { width } else { cw };
+            packed.extend_from_slice(&out[r * row..r * row + take]);
+        }
+        return Ok(packed);
+    }
+    Ok(out)
+}
+
+/// What the capture thread hands the pipeline.
+type Captured = Result<(image::RgbImage, Rational)>;
+
+/// A V4L2 capture device as a [`Source`]: a named thread owns the device and its mmap buffer
+/// queue, decodes each dequeued buffer to RGB and hands it over a small channel. When the
+/// pipeline falls behind, the capture thread drops the OLDEST waiting frame, so live output
+/// always works on the newest picture (the count of dropped frames is logged at the end).
+pub struct V4l2Source {
+    info: StreamInfo,
+    rx: crossbeam_channel::Receiver<Captured>,
+    stop: Arc<AtomicBool>,
+    dropped: Arc<AtomicU64>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    next_index: u64,
+}
+
+impl Iterator for V4l2Source {
+    type Item = Result<Frame>;
+
+    fn next(&mut self) -> Option<Result<Frame>> {
+        let item = self.rx.recv().ok()?;
+        Some(item.map(|(rgb, pts)| {
+            let f = Frame::new(self.next_index, pts, rgb);
+            self.next_index += 1;
+            f
+        }))
+    }
+}
+
+impl Source for V4l2Source {
+    fn info(&self) -> &StreamInfo {
+        &self.info
+    }
+}
+
+impl Drop for V4l2Source {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        // Unblock a capture thread waiting on a full channel.
+        while self.rx.try_recv().is_ok() {}
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        let d = self.dropped.load(Ordering::SeqCst);
+        if d > 0 {
+            eprintln!(
+                "brushflow: {}: dropped {d} captured frame(s) the pipeline could not keep up with",
+                self.info.name
+            );
+        }
+    }
+}
+
+/// Opens a V4L2 capture device as a [`Source`] (mmap streaming, 4 buffers). A missing device is
+/// an [`Error::Io`] naming the path (with the devices that do exist); a device that is present
+/// but cannot be opened (busy, no permission) is the open error naming it; a device that is not
+/// a capture device, or whose format is none of YUYV, NV12, RGB3, MJPG (after asking for the
+/// requested one), is an [`Error::Invalid`] naming the device and what it offers.
 pub fn open_capture(path: &Path, opts: &CaptureOptions) -> Result<Box<dyn Source>> {
     let _ = opts;
     if let Err(e) = std::fs::OpenOptions::new()
@@ -266,10 +381,184 @@ pub fn open_capture(path: &Path, opts: &CaptureOptions) -> Result<Box<dyn Source
             source: std::io::Error::new(e.kind(), format!("cannot open V4L2 device: {e}; {hint}")),
         });
     }
-    Err(Error::invalid(format!(
-        "{}: V4L2 streaming capture is not built into this brushflow (no device binding); \
-         pipe the camera in instead, e.g. `ffmpeg -f v4l2 -i {} -f yuv4mpegpipe - | brushflow live --input -`",
-        path.display(),
-        path.display()
-    )))
+    start_capture(path, opts)
+}
+
+fn v4l_err(path: &Path, what: &str, e: std::io::Error) -> Error {
+    Error::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::new(e.kind(), format!("V4L2 {what}: {e}")),
+    }
+}
+
+fn start_capture(path: &Path, opts: &CaptureOptions) -> Result<Box<dyn Source>> {
+    use v4l::video::Capture;
+    let dev = v4l::Device::with_path(path).map_err(|e| v4l_err(path, "open", e))?;
+    let caps = dev
+        .query_caps()
+        .map_err(|e| v4l_err(path, "query capabilities", e))?;
+    if !caps
+        .capabilities
+        .contains(v4l::capability::Flags::VIDEO_CAPTURE)
+    {
+        return Err(Error::invalid(format!(
+            "{}: `{}` ({}) is not a single-planar video capture device",
+            path.display(),
+            caps.card,
+            caps.driver
+        )));
+    }
+    let mut fmt = dev.format().map_err(|e| v4l_err(path, "get format", e))?;
+    if opts.size.is_some() || opts.format.is_some() {
+        if let Some((w, h)) = opts.size {
+            fmt.width = w as u32;
+            fmt.height = h as u32;
+        }
+        if let Some(f) = opts.format {
+            fmt.fourcc = v4l::FourCC::new(&fourcc_bytes(f));
+        }
+        fmt = dev
+            .set_format(&fmt)
+            .map_err(|e| v4l_err(path, "set format", e))?;
+    }
+    let fourcc = fmt.fourcc.str().unwrap_or("????").to_string();
+    let format = PixelFormat::from_fourcc(&fourcc).map_err(|_| {
+        let offered = dev
+            .enum_formats()
+            .map(|v| {
+                v.iter()
+                    .map(|d| d.fourcc.str().unwrap_or("????").to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            })
+            .unwrap_or_default();
+        Error::invalid(format!(
+            "{}: the device delivers `{fourcc}`, brushflow decodes YUYV, NV12, RGB3 and MJPG \
+             (the device offers: {offered}); pick one with --format",
+            path.display()
+        ))
+    })?;
+    if let Some(f) = opts.format {
+        if f != format {
+            return Err(Error::invalid(format!(
+                "{}: asked for {f:?}, the device gave `{fourcc}`",
+                path.display()
+            )));
+        }
+    }
+    let (width, height) = (fmt.width as usize, fmt.height as usize);
+    if width == 0 || height == 0 {
+        return Err(Error::invalid(format!(
+            "{}: the device reports an empty frame size {width}x{height}",
+            path.display()
+        )));
+    }
+    let stride = fmt.stride as usize;
+    let rate = dev
+        .params()
+        .ok()
+        .and_then(|p| Rational::new(p.interval.denominator as u64, p.interval.numerator as u64))
+        .filter(|r| !r.is_zero())
+        .unwrap_or_else(|| Rational::from_int(30));
+    let name = format!("{} ({})", path.display(), caps.card);
+    let info = StreamInfo {
+        width,
+        height,
+        rate,
+        aspect: None,
+        yuv: None,
+        frames: None,
+        name: name.clone(),
+    };
+
+    let (tx, rx) = crossbeam_channel::bounded::<Captured>(2);
+    let stop = Arc::new(AtomicBool::new(false));
+    let dropped = Arc::new(AtomicU64::new(0));
+    let (stop2, dropped2, rx2) = (stop.clone(), dropped.clone(), rx.clone());
+    let dev_path = path.to_path_buf();
+    // The mmap stream borrows the device: both live on the capture thread. Its setup result
+    // comes back over a oneshot channel so that open errors surface here, not as frame errors.
+    let (ready_tx, ready_rx) = crossbeam_channel::bounded::<Result<()>>(1);
+    let thread = std::thread::Builder::new()
+        .name("capture".into())
+        .spawn(move || {
+            use v4l::io::traits::CaptureStream;
+            let mut stream =
+                match v4l::io::mmap::Stream::with_buffers(&dev, v4l::buffer::Type::VideoCapture, 4)
+                {
+                    Ok(s) => s,
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(v4l_err(&dev_path, "request mmap buffers", e)));
+                        return;
+                    }
+                };
+            stream.set_timeout(std::time::Duration::from_millis(500));
+            let _ = ready_tx.send(Ok(()));
+            let mut t0: Option<u64> = None;
+            while !stop2.load(Ordering::SeqCst) {
+                let item: Captured = match stream.next() {
+                    Ok((buf, meta)) => {
+                        let used = (meta.bytesused as usize).min(buf.len());
+                        let us = meta.timestamp.sec.max(0) as u64 * 1_000_000
+                            + meta.timestamp.usec.max(0) as u64;
+                        let first = *t0.get_or_insert(us);
+                        let pts = Rational::new(us.saturating_sub(first), 1_000_000)
+                            .unwrap_or_else(|| Rational::from_int(0));
+                        unstride(format, &buf[..used], width, height, stride)
+                            .and_then(|tight| decode(format, &tight, width, height))
+                            .map(|rgb| (rgb, pts))
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
+                    Err(e) => Err(v4l_err(&dev_path, "dequeue buffer", e)),
+                };
+                let fatal = item.is_err();
+                // Newest frame wins: make room by dropping the oldest waiting one.
+                let mut item = item;
+                loop {
+                    match tx.try_send(item) {
+                        Ok(()) => break,
+                        Err(crossbeam_channel::TrySendError::Full(back)) => {
+                            if rx2.try_recv().is_ok() {
+                                dropped2.fetch_add(1, Ordering::SeqCst);
+                            }
+                            item = back;
+                            if stop2.load(Ordering::SeqCst) {
+                                return;
+                            }
+                        }
+                        Err(crossbeam_channel::TrySendError::Disconnected(_)) => return,
+                    }
+                }
+                if fatal {
+                    return;
+                }
+            }
+        })
+        .map_err(|e| Error::io(path, e))?;
+    match ready_rx.recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            let _ = thread.join();
+            return Err(e);
+        }
+        Err(_) => {
+            let _ = thread.join();
+            return Err(Error::invalid(format!(
+                "{}: the capture thread ended during setup",
+                path.display()
+            )));
+        }
+    }
+    eprintln!(
+        "brushflow: capturing {name}: {width}x{height} {fourcc} at {:.3} fps",
+        rate.to_f64()
+    );
+    Ok(Box::new(V4l2Source {
+        info,
+        rx,
+        stop,
+        dropped,
+        thread: Some(thread),
+        next_index: 0,
+    }))
 }
