@@ -59,11 +59,16 @@ impl CompositeOptions {
             Quality::Best => SynthOptions::best(),
         };
         let use_strokes = synth.uses_stroke_targets();
+        // `fast` skips the anti-aliasing pass (about a fifth of synthesis + post).
+        let post = PostOptions {
+            aa: q != Quality::Fast,
+            ..PostOptions::default()
+        };
         CompositeOptions {
             flow,
             strokes: StrokeOptions::default(),
             synth,
-            post: PostOptions::default(),
+            post,
             use_strokes,
         }
     }

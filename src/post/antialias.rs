@@ -47,9 +47,10 @@ fn half_len(m: f32, opts: &PostOptions) -> usize {
 pub fn antialias(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
     opts.validate()?;
     let (w, h) = check_rgb("image to anti-alias", img)?;
-    let src: Vec<f32> = img.as_standard_layout().iter().copied().collect();
-    let y: Vec<f32> = src.chunks_exact(3).map(lum).collect();
-    let mut out = src.clone();
+    let std = img.as_standard_layout();
+    let src = std.as_slice().expect("standard layout");
+    let y: Vec<f32> = src.par_chunks_exact(3).map(lum).collect();
+    let mut out = src.to_vec();
     let inv_s = 1.0 / (2.0 * opts.sigma_s * opts.sigma_s);
     let inv_c = 1.0 / (2.0 * opts.sigma_c * opts.sigma_c);
     out.par_chunks_mut(w * 3).enumerate().for_each(|(r, row)| {
@@ -73,7 +74,7 @@ pub fn antialias(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
             for k in 1..=l as i32 {
                 for sgn in [-1.0f32, 1.0] {
                     let d = sgn * k as f32;
-                    let q = bilinear(&src, w, h, x as f32 + d * nx, r as f32 + d * ny);
+                    let q = bilinear(src, w, h, x as f32 + d * nx, r as f32 + d * ny);
                     let dc =
                         (q[0] - c0[0]).powi(2) + (q[1] - c0[1]).powi(2) + (q[2] - c0[2]).powi(2);
                     let wt = (-(d * d) * inv_s - dc * inv_c).exp();

@@ -8,18 +8,16 @@
 //! side is occluded, so disagreeing texture is chosen, not averaged. The weight map is then
 //! box-smoothed so a selection is spatially coherent.
 
-use super::{Kernel, SynthOptions};
+use super::splat::Splat;
+use super::SynthOptions;
 
 /// Per-pixel inputs of the compositor at one t (all slices of length w*h).
 pub(crate) struct TimeFlows<'a> {
     pub ft0: &'a [[f32; 2]],
     pub ft1: &'a [[f32; 2]],
-    /// Splat coverage of each keyframe at t.
-    pub cov0: &'a [f32],
-    pub cov1: &'a [f32],
-    /// Splatted fb-consistency confidence of each keyframe at t.
-    pub conf0: &'a [f32],
-    pub conf1: &'a [f32],
+    /// Splat of each keyframe at t (coverage, fb-consistency confidence).
+    pub s0: &'a Splat,
+    pub s1: &'a Splat,
     /// Motion-boundary confidence M_edge of V01 (on I0) and V10 (on I1).
     pub medge0: &'a [f32],
     pub medge1: &'a [f32],
@@ -29,10 +27,10 @@ pub(crate) struct TimeFlows<'a> {
     pub target_bias: Option<&'a [f32]>,
 }
 
-/// The two warped candidates (interleaved RGB, w*h*3 each) and the weight of W0 (w*h).
+/// The two warped candidates (padded RGB, w*h each) and the weight of W0 (w*h).
 pub(crate) struct Candidates {
-    pub w0: Vec<f32>,
-    pub w1: Vec<f32>,
+    pub w0: Vec<[f32; 4]>,
+    pub w1: Vec<[f32; 4]>,
     pub wt: Vec<f32>,
 }
 
@@ -54,8 +52,8 @@ fn nearest(a: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
 /// over the rows (confidence, both samples, selection) plus the separable box filter.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn candidates(
-    (i0, flat0): (&[f32], &[bool]),
-    (i1, flat1): (&[f32], &[bool]),
+    i0: &[[f32; 4]],
+    i1: &[[f32; 4]],
     w: usize,
     h: usize,
     t: f32,
@@ -63,6 +61,7 @@ pub(crate) fn candidates(
     opts: &SynthOptions,
     select: bool,
 ) -> Candidates {
+    use super::warp::sample_rgba;
     use rayon::prelude::*;
     let n = w * h;
     let kernel = opts.kernel;
@@ -70,11 +69,11 @@ pub(crate) fn candidates(
     let ew = opts.edge_weight;
     let ow = opts.occluded_weight;
     let pmax = opts.select_power.round().clamp(1.0, 16.0) as i32;
-    let mut w0 = vec![0f32; n * 3];
-    let mut w1 = vec![0f32; n * 3];
-    let mut wt = vec![0f32; n];
-    w0.par_chunks_mut(w * 3)
-        .zip(w1.par_chunks_mut(w * 3))
+    let mut w0 = super::scratch::F4.take(n);
+    let mut w1 = super::scratch::F4.take(n);
+    let mut wt = super::scratch::F1.take(n);
+    w0.par_chunks_mut(w)
+        .zip(w1.par_chunks_mut(w))
         .zip(wt.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, ((r0, r1), rw))| {
@@ -85,21 +84,21 @@ pub(crate) fn candidates(
                 let (f0, f1) = (tf.ft0[i], tf.ft1[i]);
                 let (sx0, sy0) = (px + f0[0], py + f0[1]);
                 let (sx1, sy1) = (px + f1[0], py + f1[1]);
-                let q0 = sample(i0, flat0, w, h, sx0, sy0, kernel, a);
-                let q1 = sample(i1, flat1, w, h, sx1, sy1, kernel, a);
-                r0[x * 3..x * 3 + 3].copy_from_slice(&q0);
-                r1[x * 3..x * 3 + 3].copy_from_slice(&q1);
+                let q0 = sample_rgba(i0, w, h, sx0, sy0, kernel, a);
+                let q1 = sample_rgba(i1, w, h, sx1, sy1, kernel, a);
+                r0[x] = q0;
+                r1[x] = q1;
                 // Confidence: coverage x fb consistency x motion-boundary confidence, 0 when
                 // the sample falls outside the frame.
                 let c0 = if inside(sx0, sy0, w, h) {
                     let e0 = nearest(tf.medge0, w, h, sx0, sy0);
-                    tf.cov0[i].min(1.0) * (ow + (1.0 - ow) * tf.conf0[i]) * (1.0 - ew + ew * e0)
+                    tf.s0.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s0.conf(i)) * (1.0 - ew + ew * e0)
                 } else {
                     0.0
                 };
                 let c1 = if inside(sx1, sy1, w, h) {
                     let e1 = nearest(tf.medge1, w, h, sx1, sy1);
-                    tf.cov1[i].min(1.0) * (ow + (1.0 - ow) * tf.conf1[i]) * (1.0 - ew + ew * e1)
+                    tf.s1.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s1.conf(i)) * (1.0 - ew + ew * e1)
                 } else {
                     0.0
                 };
@@ -155,7 +154,7 @@ pub(crate) fn candidates(
 pub(crate) fn box_smooth(wt: &mut [f32], w: usize, h: usize, r: usize) {
     use rayon::prelude::*;
     let n = w * h;
-    let mut tmp = vec![0f32; n];
+    let mut tmp = super::scratch::F1.take(n);
     tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let src = &wt[y * w..y * w + w];
         // Running sum along the row.
@@ -182,6 +181,7 @@ pub(crate) fn box_smooth(wt: &mut [f32], w: usize, h: usize, r: usize) {
         }
         row.iter_mut().for_each(|o| *o *= k);
     });
+    super::scratch::F1.give(tmp);
 }
 
 /// Plain reference of [`box_smooth`]: every window summed directly.
@@ -208,71 +208,9 @@ fn inside(sx: f32, sy: f32, w: usize, h: usize) -> bool {
     sx >= -0.5 && sy >= -0.5 && sx <= w as f32 - 0.5 && sy <= h as f32 - 0.5
 }
 
-/// Samples with kernel `k`, except that a bicubic sample whose 4x4 window is flat (`flat`, per
-/// window origin pixel; empty = never) takes the cheaper bilinear kernel: there the two differ by
-/// less than 1/255 (see `warp::FLAT_RANGE`).
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn sample(
-    img: &[f32],
-    flat: &[bool],
-    w: usize,
-    h: usize,
-    x: f32,
-    y: f32,
-    k: Kernel,
-    a: f32,
-) -> [f32; 3] {
-    let k = if k == Kernel::Bicubic && !flat.is_empty() {
-        let xi = x.clamp(0.0, (w - 1) as f32) as usize;
-        let yi = y.clamp(0.0, (h - 1) as f32) as usize;
-        if flat[yi * w + xi] {
-            Kernel::Bilinear
-        } else {
-            k
-        }
-    } else {
-        k
-    };
-    super::warp::sample_rgb(img, w, h, x, y, k, a)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn flat_window_bilinear_matches_bicubic() {
-        // A smooth image with a sharp edge: the flat-window shortcut must stay within 1/255 of
-        // the full bicubic sample everywhere.
-        let (w, h) = (48, 40);
-        let img: Vec<f32> = (0..w * h * 3)
-            .map(|k| {
-                let (i, c) = (k / 3, k % 3);
-                let (x, y) = ((i % w) as f32, (i / w) as f32);
-                let base = 0.4 + 0.001 * x + 0.0005 * y + 0.01 * c as f32;
-                if x > 30.0 {
-                    base + 0.3
-                } else {
-                    base
-                }
-            })
-            .collect();
-        let flat = super::super::warp::flat_windows(&img, w, h);
-        assert!(flat.iter().any(|&f| f) && flat.iter().any(|&f| !f));
-        for k in 0..2000 {
-            let x = (k as f32 * 0.377) % (w as f32 + 2.0) - 1.0;
-            let y = (k as f32 * 0.611) % (h as f32 + 2.0) - 1.0;
-            let fast = sample(&img, &flat, w, h, x, y, Kernel::Bicubic, -0.5);
-            let full = sample(&img, &[], w, h, x, y, Kernel::Bicubic, -0.5);
-            for c in 0..3 {
-                assert!(
-                    (fast[c] - full[c]).abs() < 1.0 / 255.0,
-                    "({x}, {y}): {fast:?} vs {full:?}"
-                );
-            }
-        }
-    }
 
     #[test]
     fn box_smooth_matches_reference() {

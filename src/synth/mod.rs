@@ -51,6 +51,7 @@
 pub mod standin;
 
 mod composite;
+mod scratch;
 mod splat;
 mod targets;
 mod warp;
@@ -155,9 +156,12 @@ pub struct SynthOptions {
     pub motion_k: f32,
     /// Gain of the stroke-target bias on the selection's log-odds.
     pub target_gain: f32,
-    /// Motion (px) below which a pixel can be rigid (eq. 18-19).
+    /// Motion at t (px) at which temporal rigidity is fully released (eq. 18-19: the rigid
+    /// value only holds where nothing passes x at t); must stay below the motion that the
+    /// neighbourhood test of `rigid_agree` can see (about 2 x 2 px).
     pub rigid_motion_px: f32,
-    /// Keyframe difference (max channel, [0, 1] units) below which a static pixel is rigid.
+    /// Keyframe difference (max channel over the 5x5 neighbourhood, [0, 1] units) at which a
+    /// pixel stops counting as static.
     pub rigid_agree: f32,
     /// Scene cut: fraction of flow-supported pixels below which the flow counts as failed.
     pub cut_supported_min: f32,
@@ -197,7 +201,7 @@ impl SynthOptions {
             motion_tau: 5.0,
             motion_k: 2.0,
             target_gain: 1.0,
-            rigid_motion_px: 0.5,
+            rigid_motion_px: 4.0,
             rigid_agree: 4.0 / 255.0,
             cut_supported_min: 0.15,
             cut_hist_min: 0.5,
@@ -317,10 +321,12 @@ pub struct PairContext {
     /// Temporal-rigidity weight per pixel (eq. 18-19), 0 when rigidity is ablated.
     rigid: Vec<f32>,
     targets: Option<targets::PairTargets>,
-    /// Per keyframe pixel: its bicubic 4x4 window is flat (every channel's range below
-    /// [`warp::FLAT_RANGE`]), so a sample there may use the bilinear kernel (within 1/255).
-    flat0: Vec<bool>,
-    flat1: Vec<bool>,
+    /// The keyframes in the sampling layout (`warp::to_rgba`).
+    rgba0: Vec<[f32; 4]>,
+    rgba1: Vec<[f32; 4]>,
+    /// The t-independent splat weights of each keyframe's pixels (`splat::source_weights`).
+    src0: Vec<[f32; 4]>,
+    src1: Vec<[f32; 4]>,
     identical: bool,
     cut_stats: SceneCut,
     cut: Option<SceneCut>,
@@ -495,14 +501,21 @@ impl PairContext {
         } else {
             rigidity_weights(a0, a1, w, h, &v01, &v10, strokes, opts)
         };
-        let (flat0, flat1) = if opts.kernel == Kernel::Bicubic {
-            rayon::join(
-                || warp::flat_windows(a0, w, h),
-                || warp::flat_windows(a1, w, h),
-            )
-        } else {
-            (Vec::new(), Vec::new())
-        };
+        let ((rgba0, rgba1), (src0, src1)) = rayon::join(
+            || rayon::join(|| warp::to_rgba(a0), || warp::to_rgba(a1)),
+            || {
+                let sw = |f: &FlowField, e: &Array2<f32>| {
+                    splat::source_weights(
+                        f.u.as_slice().unwrap(),
+                        f.v.as_slice().unwrap(),
+                        e.as_slice().unwrap(),
+                        opts.splat_depth_px,
+                        opts.occ_threshold_px,
+                    )
+                };
+                rayon::join(|| sw(&v01, &masks.fb_err0), || sw(&v10, &masks.fb_err1))
+            },
+        );
         let targets = if !opts.uses_stroke_targets() {
             None
         } else {
@@ -518,8 +531,10 @@ impl PairContext {
             masks,
             rigid,
             targets,
-            flat0,
-            flat1,
+            rgba0,
+            rgba1,
+            src0,
+            src1,
             identical,
             cut_stats,
             cut,
@@ -628,9 +643,38 @@ fn cut_stats(
     }
 }
 
-/// Temporal-rigidity weight r(x) = M_static(x) w_style(x) agree(x) (inference form of eq. 19):
-/// M_static = 1 - |V|/max|V| gated by |V| < rigid_motion_px, w_style = 1 - H/H_max (entropy of
-/// the stroke fields; 1 without them), agree = keyframes equal at x within `rigid_agree`.
+/// Radius of the neighbourhood over which the keyframes must agree for a pixel to be static.
+const RIGID_RADIUS: usize = 2;
+
+/// Max filter of radius `r` (square window, clipped at the borders), rows in parallel.
+fn max_filter(d: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let mut tmp = vec![0f32; w * h];
+    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let src = &d[y * w..y * w + w];
+        for (x, o) in row.iter_mut().enumerate() {
+            *o = src[x.saturating_sub(r)..=(x + r).min(w - 1)]
+                .iter()
+                .fold(0f32, |a, &b| a.max(b));
+        }
+    });
+    let mut out = vec![0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+            for (o, &v) in row.iter_mut().zip(&tmp[yy * w..yy * w + w]) {
+                *o = o.max(v);
+            }
+        }
+    });
+    out
+}
+
+/// Temporal-rigidity weight r(x) = M_static(x) w_style(x) still(x) (inference form of eq. 19):
+/// M_static = 1 - |V|/max|V| of the pair's flows at x (eq. 18), w_style = 1 - H/H_max (entropy of
+/// the stroke fields; 1 without them), still = 1 - D/rigid_agree (clamped) with D the largest
+/// keyframe difference over the 5x5 neighbourhood of x: the keyframe-consistent value is only
+/// right where the keyframes agree around x, and the photometric test holds in flat and static
+/// areas where the flow itself is noisy. The motion that passes x at t gates it further in
+/// [`synthesize`] (`rigid_motion_px`), for content that moves further than the neighbourhood.
 #[allow(clippy::too_many_arguments)]
 fn rigidity_weights(
     i0: &[f32],
@@ -644,15 +688,20 @@ fn rigidity_weights(
 ) -> Vec<f32> {
     let (u0, w0) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
     let (u1, w1) = (v10.u.as_slice().unwrap(), v10.v.as_slice().unwrap());
-    let mag: Vec<f32> = (0..w * h)
+    let (mag, diff): (Vec<f32>, Vec<f32>) = (0..w * h)
         .into_par_iter()
         .map(|i| {
-            (u0[i] * u0[i] + w0[i] * w0[i])
+            let m = (u0[i] * u0[i] + w0[i] * w0[i])
                 .max(u1[i] * u1[i] + w1[i] * w1[i])
-                .sqrt()
+                .sqrt();
+            let d = (0..3)
+                .map(|c| (i0[i * 3 + c] - i1[i * 3 + c]).abs())
+                .fold(0f32, f32::max);
+            (m, d)
         })
-        .collect();
+        .unzip();
     let vmax = mag.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
+    let diff = max_filter(&diff, w, h, RIGID_RADIUS);
     let style: Option<(Vec<f32>, Vec<f32>)> = strokes.map(|(s0, s1)| {
         let norm = |s: &StrokeFields| {
             let e = s.entropy.as_standard_layout();
@@ -661,18 +710,14 @@ fn rigidity_weights(
         };
         (norm(s0), norm(s1))
     });
-    let gate = opts.rigid_motion_px.max(1e-6);
     let agree = opts.rigid_agree.max(1e-6);
     (0..w * h)
         .into_par_iter()
         .map(|i| {
-            let ms = (1.0 - mag[i] / vmax) * (1.0 - mag[i] / gate).clamp(0.0, 1.0);
-            let d = (0..3)
-                .map(|c| (i0[i * 3 + c] - i1[i * 3 + c]).abs())
-                .fold(0f32, f32::max);
-            let ag = (1.0 - d / agree).clamp(0.0, 1.0);
+            let ms = 1.0 - mag[i] / vmax;
+            let still = (1.0 - diff[i] / agree).clamp(0.0, 1.0);
             let ws = style.as_ref().map_or(1.0, |(a, b)| a[i].min(b[i]));
-            (ms * ag * ws).clamp(0.0, 1.0)
+            (ms * still * ws).clamp(0.0, 1.0)
         })
         .collect()
 }
@@ -710,40 +755,34 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     }
     let (w, h) = (ctx.w, ctx.h);
     let n = w * h;
-    let thr = opts.occ_threshold_px;
-    let tol = opts.splat_depth_px;
     let (s0, s1) = rayon::join(
         || {
             splat::splat(
                 ctx.v01.u.as_slice().unwrap(),
                 ctx.v01.v.as_slice().unwrap(),
-                ctx.masks.fb_err0.as_slice().unwrap(),
+                &ctx.src0,
                 w,
                 h,
                 t,
-                tol,
-                thr,
             )
         },
         || {
             splat::splat(
                 ctx.v10.u.as_slice().unwrap(),
                 ctx.v10.v.as_slice().unwrap(),
-                ctx.masks.fb_err1.as_slice().unwrap(),
+                &ctx.src1,
                 w,
                 h,
                 1.0 - t,
-                tol,
-                thr,
             )
         },
     );
     // Backward flows at t to each keyframe: each from its own splat, else from the other's
     // (linear motion: F_t0 = t V10, F_t1 = (1 - t) V01 of the pixel passing x), else push-pull.
-    let mut ft0 = vec![[0f32; 2]; n];
-    let mut ft1 = vec![[0f32; 2]; n];
-    let mut wt = vec![0f32; n];
-    let mut vmag = vec![0f32; n];
+    let mut ft0 = scratch::F2.take(n);
+    let mut ft1 = scratch::F2.take(n);
+    let mut wt = scratch::F1.take(n);
+    let mut vmag = scratch::F1.take(n);
     ft0.par_chunks_mut(w)
         .zip(ft1.par_chunks_mut(w))
         .zip(wt.par_chunks_mut(w))
@@ -752,11 +791,11 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         .for_each(|(y, (((r0, r1), rw), rm))| {
             for x in 0..w {
                 let i = y * w + x;
-                let (c0, c1) = (s0.cov[i].min(1.0), s1.cov[i].min(1.0));
+                let (c0, c1) = (s0.cov(i).min(1.0), s1.cov(i).min(1.0));
                 if c0 + c1 <= 0.0 {
                     continue;
                 }
-                let (f0, f1) = (s0.flow[i], s1.flow[i]);
+                let (f0, f1) = (s0.flow(i), s1.flow(i));
                 // Own splat first; the other's counts only where the own one is (nearly) empty.
                 let (a, b) = (c0, 0.01 * c1);
                 let k = 1.0 / (a + b);
@@ -778,10 +817,11 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     splat::push_pull_fill(&mut ft0, &wt, w, h);
     splat::push_pull_fill(&mut ft1, &wt, w, h);
     if opts.flow_smooth {
-        ft0 = splat::smooth3(&ft0, &s0.cov, w, h);
-        ft1 = splat::smooth3(&ft1, &s1.cov, w, h);
+        ft0 = splat::smooth3(&ft0, &s0, w, h);
+        ft1 = splat::smooth3(&ft1, &s1, w, h);
     }
     let (i0, i1) = (ctx.img0(), ctx.img1());
+    let thr = opts.occ_threshold_px;
     let bias = ctx
         .targets
         .as_ref()
@@ -805,25 +845,22 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
                 t,
                 &ft0,
                 &ft1,
-                (&s0, &s1),
                 thr,
             )
         });
     let tf = composite::TimeFlows {
         ft0: &ft0,
         ft1: &ft1,
-        cov0: &s0.cov,
-        cov1: &s1.cov,
-        conf0: &s0.conf,
-        conf1: &s1.conf,
+        s0: &s0,
+        s1: &s1,
         medge0: ctx.masks.m_edge0.as_slice().unwrap(),
         medge1: ctx.masks.m_edge1.as_slice().unwrap(),
         vmag: &vmag,
         target_bias: bias.as_deref(),
     };
     let cand = composite::candidates(
-        (i0, &ctx.flat0),
-        (i1, &ctx.flat1),
+        &ctx.rgba0,
+        &ctx.rgba1,
         w,
         h,
         t,
@@ -847,16 +884,18 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     } else {
         &ctx.rigid
     };
+    let release = 1.0 / opts.rigid_motion_px.max(1e-6);
     // Output: the weighted candidates, then the flow-failure blend, then temporal rigidity
-    // (one fused pass).
+    // (released by the motion passing x at t; one fused pass).
     let mut out = vec![0f32; n * 3];
     out.par_chunks_mut(w * 3).enumerate().for_each(|(y, ro)| {
         for x in 0..w {
             let i = y * w + x;
             let k = i * 3;
             let wt0 = cand.wt[i];
+            let (q0, q1) = (&cand.w0[i], &cand.w1[i]);
             for c in 0..3 {
-                let mut v = wt0 * cand.w0[k + c] + (1.0 - wt0) * cand.w1[k + c];
+                let mut v = wt0 * q0[c] + (1.0 - wt0) * q1[c];
                 if fail > 0.0 {
                     let b = (1.0 - t) * i0[k + c] + t * i1[k + c];
                     v = (1.0 - fail) * v + fail * b;
@@ -864,6 +903,7 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
                 ro[x * 3 + c] = v;
             }
             if let Some(&r) = rigid.get(i) {
+                let r = r * (1.0 - vmag[i] * release).clamp(0.0, 1.0);
                 if r > 0.0 {
                     rigid_value(
                         &mut ro[x * 3..x * 3 + 3],
@@ -876,6 +916,15 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
             }
         }
     });
+    for b in [s0.px, s1.px, cand.w0, cand.w1] {
+        scratch::F4.give(b);
+    }
+    for b in [ft0, ft1] {
+        scratch::F2.give(b);
+    }
+    for b in [wt, vmag, cand.wt] {
+        scratch::F1.give(b);
+    }
     Ok(Array3::from_shape_vec((h, w, 3), out).expect("shape"))
 }
 

@@ -9,14 +9,28 @@
 //! the plain splat coverage (0 = visible from a at t nowhere near x) and the z-weighted mean
 //! consistency of what landed there.
 
-/// Accumulated splat of one keyframe's flow to time t.
+/// Accumulated splat of one keyframe's flow to time t: per target pixel
+/// `[u, v, conf, cov]`, the z-weighted mean flow V_ab of the source pixels landing there, the
+/// z-weighted mean of their fb-consistency confidence (in [0, 1]) and the plain sum of their
+/// bilinear weights (the coverage; 0 = nothing landed).
 pub(crate) struct Splat {
-    /// Mean flow V_ab of the source pixels landing on each target pixel (u, v interleaved).
-    pub flow: Vec<[f32; 2]>,
-    /// Sum of bilinear weights of the source pixels landing there.
-    pub cov: Vec<f32>,
-    /// Weighted mean of their fb-consistency confidence (in [0, 1]).
-    pub conf: Vec<f32>,
+    pub px: Vec<[f32; 4]>,
+}
+
+impl Splat {
+    #[inline]
+    pub fn flow(&self, i: usize) -> [f32; 2] {
+        let p = self.px[i];
+        [p[0], p[1]]
+    }
+    #[inline]
+    pub fn conf(&self, i: usize) -> f32 {
+        self.px[i][2]
+    }
+    #[inline]
+    pub fn cov(&self, i: usize) -> f32 {
+        self.px[i][3]
+    }
 }
 
 /// Largest fb error (px) that still orders splats; above it all are equally unreliable.
@@ -31,67 +45,80 @@ pub(crate) fn occ_conf(err_px: f32, thr_px: f32) -> f32 {
     1.0 / (1.0 + r2 * r2)
 }
 
-/// Forward-splats `flow` (u, v slices of keyframe a, size w x h) scaled by `s`.
-/// `err` is the fb error of a; `depth_px` the error scale of the soft z-buffer; `thr_px` the
-/// occlusion threshold.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn splat(
+/// The t-independent part of a keyframe's splat, per source pixel: `[z u, z v, z g, z]` with
+/// z = occ_conf(e, depth_px) the soft z-buffer weight and g = occ_conf(e, thr_px) the
+/// consistency confidence of fb error e (computed once per pair).
+pub(crate) fn source_weights(
     u: &[f32],
     v: &[f32],
     err: &[f32],
-    w: usize,
-    h: usize,
-    s: f32,
     depth_px: f32,
     thr_px: f32,
-) -> Splat {
+) -> Vec<[f32; 4]> {
+    use rayon::prelude::*;
+    u.par_iter()
+        .zip(v.par_iter())
+        .zip(err.par_iter())
+        .map(|((&u, &v), &e)| {
+            let e = e.min(DEPTH_MAX_PX);
+            let z = occ_conf(e, depth_px);
+            let g = occ_conf(e, thr_px);
+            [z * u, z * v, z * g, z]
+        })
+        .collect()
+}
+
+/// Forward-splats keyframe a's flow (u, v slices, size w x h) scaled by `s`, with the source
+/// weights of [`source_weights`] (any consistent `depth_px`, `thr_px`).
+pub(crate) fn splat(u: &[f32], v: &[f32], src: &[[f32; 4]], w: usize, h: usize, s: f32) -> Splat {
     let n = w * h;
-    // Accumulators per target pixel: z-weighted u, v, conf, the z weight, plain coverage.
-    let mut acc = vec![[0f32; 5]; n];
+    // Accumulators per target pixel: z-weighted u, v, conf, the z weight; plain coverage.
+    let mut acc = super::scratch::F4.take(n);
+    let mut cov = super::scratch::F1.take(n);
     let (wi, hi) = (w as isize, h as isize);
-    for i in 0..n {
-        let (x, y) = ((i % w) as f32, (i / w) as f32);
-        let tx = x + s * u[i];
-        let ty = y + s * v[i];
-        if !(tx > -1.0 && ty > -1.0 && tx < w as f32 && ty < h as f32) {
-            continue;
-        }
-        // floor by truncation (tx, ty > -1 here; avoids a libm call on baseline x86-64)
-        let x0 = (tx + 1.0) as isize - 1;
-        let y0 = (ty + 1.0) as isize - 1;
-        let (fx, fy) = (tx - x0 as f32, ty - y0 as f32);
-        let e = err[i].min(DEPTH_MAX_PX);
-        let z = occ_conf(e, depth_px);
-        let g = occ_conf(e, thr_px);
-        let (zu, zv, zg) = (z * u[i], z * v[i], z * g);
-        for (cx, cy, cw) in [
-            (x0, y0, (1.0 - fx) * (1.0 - fy)),
-            (x0 + 1, y0, fx * (1.0 - fy)),
-            (x0, y0 + 1, (1.0 - fx) * fy),
-            (x0 + 1, y0 + 1, fx * fy),
-        ] {
-            if cx >= 0 && cy >= 0 && cx < wi && cy < hi {
-                let a = &mut acc[cy as usize * w + cx as usize];
-                a[0] += cw * zu;
-                a[1] += cw * zv;
-                a[2] += cw * zg;
-                a[3] += cw * z;
-                a[4] += cw;
+    let (wf, hf) = (w as f32, h as f32);
+    for y in 0..h {
+        let yf = y as f32;
+        for x in 0..w {
+            let i = y * w + x;
+            let tx = x as f32 + s * u[i];
+            let ty = yf + s * v[i];
+            if !(tx > -1.0 && ty > -1.0 && tx < wf && ty < hf) {
+                continue;
+            }
+            // floor by truncation (tx, ty > -1 here; avoids a libm call on baseline x86-64)
+            let x0 = (tx + 1.0) as isize - 1;
+            let y0 = (ty + 1.0) as isize - 1;
+            let (fx, fy) = (tx - x0 as f32, ty - y0 as f32);
+            let sw = src[i];
+            let inner = x0 >= 0 && y0 >= 0 && x0 + 1 < wi && y0 + 1 < hi;
+            for (cx, cy, cw) in [
+                (x0, y0, (1.0 - fx) * (1.0 - fy)),
+                (x0 + 1, y0, fx * (1.0 - fy)),
+                (x0, y0 + 1, (1.0 - fx) * fy),
+                (x0 + 1, y0 + 1, fx * fy),
+            ] {
+                if inner || (cx >= 0 && cy >= 0 && cx < wi && cy < hi) {
+                    let k = cy as usize * w + cx as usize;
+                    let a = &mut acc[k];
+                    for c in 0..4 {
+                        a[c] += cw * sw[c];
+                    }
+                    cov[k] += cw;
+                }
             }
         }
     }
-    let mut flow = vec![[0f32; 2]; n];
-    let mut cov = vec![0f32; n];
-    let mut conf = vec![0f32; n];
-    for (k, a) in acc.iter().enumerate() {
-        if a[3] > 0.0 {
+    for (a, &c) in acc.iter_mut().zip(&cov) {
+        *a = if a[3] > 0.0 {
             let r = 1.0 / a[3];
-            flow[k] = [a[0] * r, a[1] * r];
-            conf[k] = a[2] * r;
-            cov[k] = a[4];
-        }
+            [a[0] * r, a[1] * r, a[2] * r, c]
+        } else {
+            [0.0; 4]
+        };
     }
-    Splat { flow, cov, conf }
+    super::scratch::F1.give(cov);
+    Splat { px: acc }
 }
 
 /// Fills pixels with weight 0 of a field of 2-vectors by push-pull over an image pyramid
@@ -138,10 +165,10 @@ pub(crate) fn push_pull_fill(val: &mut [[f32; 2]], wgt: &[f32], w: usize, h: usi
     }
 }
 
-/// 3x3 mean of a field of 2-vectors weighted by `wgt` (clamped to [0.05, 1] so that every pixel
+/// 3x3 mean of a field of 2-vectors weighted by the splat coverage of `wgt` (clamped to [0.05, 1] so that every pixel
 /// counts a little) over the neighbours whose vector lies within 1 px of the centre's (so motion
 /// boundaries stay sharp), rows in parallel.
-pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &[f32], w: usize, h: usize) -> Vec<[f32; 2]> {
+pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &Splat, w: usize, h: usize) -> Vec<[f32; 2]> {
     use rayon::prelude::*;
     let mut out = vec![[0f32; 2]; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
@@ -157,7 +184,7 @@ pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &[f32], w: usize, h: usize) -> Vec<
                     if du * du + dv * dv > 1.0 {
                         continue; // another motion: keep motion boundaries sharp
                     }
-                    let c = wgt[k].clamp(0.05, 1.0);
+                    let c = wgt.cov(k).clamp(0.05, 1.0);
                     su += c * val[k][0];
                     sv += c * val[k][1];
                     sw += c;

@@ -8,7 +8,6 @@
 //! per pixel, the candidate whose own keyframe edges land on E_target: bias = e0 - e1 on E_target,
 //! (e1 - e0) / 2 off it, where e_i says whether candidate i samples an edge of its keyframe.
 
-use super::splat::Splat;
 use super::standin;
 use crate::strokes::StrokeFields;
 
@@ -112,7 +111,6 @@ impl PairTargets {
         t: f32,
         ft0: &[[f32; 2]],
         ft1: &[[f32; 2]],
-        _s: (&Splat, &Splat),
         thr_px: f32,
     ) -> Vec<f32> {
         let n = w * h;

@@ -4,54 +4,6 @@
 use crate::frame::RgbF32;
 use crate::synth::Kernel;
 
-/// Largest per-channel range of a 4x4 window that counts as flat: a Keys (a = -0.5) sample is a
-/// weighted mean of the window with weights summing to 1 and absolute sum below 1.6, the
-/// bilinear one a convex mean of its inner 2x2, so on such a window they differ by less than
-/// 1.6 x 0.5/255 < 1/255.
-pub(crate) const FLAT_RANGE: f32 = 0.5 / 255.0;
-
-/// For every pixel (x, y) of an interleaved RGB image: whether the bicubic window of a sample
-/// whose floor is (x, y) (pixels x-1 ..= x+2, y-1 ..= y+2, clamped) is flat in every channel
-/// (range below [`FLAT_RANGE`]). Computed once per keyframe pair, rows in parallel.
-pub(crate) fn flat_windows(img: &[f32], w: usize, h: usize) -> Vec<bool> {
-    use rayon::prelude::*;
-    // Per-pixel channel-wise min and max over the 4 columns x-1 ..= x+2 (clamped) of its row.
-    let mut rmin = vec![[0f32; 3]; w * h];
-    let mut rmax = vec![[0f32; 3]; w * h];
-    rmin.par_chunks_mut(w)
-        .zip(rmax.par_chunks_mut(w))
-        .enumerate()
-        .for_each(|(y, (rn, rx))| {
-            for x in 0..w {
-                let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
-                for xx in x.saturating_sub(1)..=(x + 2).min(w - 1) {
-                    let p = &img[(y * w + xx) * 3..(y * w + xx) * 3 + 3];
-                    for c in 0..3 {
-                        lo[c] = lo[c].min(p[c]);
-                        hi[c] = hi[c].max(p[c]);
-                    }
-                }
-                rn[x] = lo;
-                rx[x] = hi;
-            }
-        });
-    let mut flat = vec![false; w * h];
-    flat.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, f) in row.iter_mut().enumerate() {
-            let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
-            for yy in y.saturating_sub(1)..=(y + 2).min(h - 1) {
-                let (a, b) = (rmin[yy * w + x], rmax[yy * w + x]);
-                for c in 0..3 {
-                    lo[c] = lo[c].min(a[c]);
-                    hi[c] = hi[c].max(b[c]);
-                }
-            }
-            *f = (0..3).all(|c| hi[c] - lo[c] < FLAT_RANGE);
-        }
-    });
-    flat
-}
-
 /// Keys cubic convolution weights for taps at offsets -1, 0, 1, 2 around a fraction `f`.
 #[inline]
 pub(crate) fn cubic_weights(f: f32, a: f32) -> [f32; 4] {
@@ -143,6 +95,79 @@ pub(crate) fn sample_rgb(
     }
 }
 
+/// The keyframe as padded RGBA-like pixels `[r, g, b, 0]` (the synthesis' sampling layout: a
+/// pixel is one 4-lane vector).
+pub(crate) fn to_rgba(img: &[f32]) -> Vec<[f32; 4]> {
+    use rayon::prelude::*;
+    img.par_chunks_exact(3)
+        .map(|p| [p[0], p[1], p[2], 0.0])
+        .collect()
+}
+
+/// [`sample_rgb`] on the padded layout of [`to_rgba`] (same kernels, same clamping; the fourth
+/// lane stays 0). The interior bicubic case is 16 four-lane multiply-adds.
+#[inline(always)]
+pub(crate) fn sample_rgba(
+    img: &[[f32; 4]],
+    w: usize,
+    h: usize,
+    x: f32,
+    y: f32,
+    kernel: Kernel,
+    a: f32,
+) -> [f32; 4] {
+    let xc = x.clamp(0.0, (w - 1) as f32);
+    let yc = y.clamp(0.0, (h - 1) as f32);
+    let (x0, y0) = (xc as usize, yc as usize);
+    let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
+    let mad = |acc: &mut [f32; 4], wgt: f32, p: &[f32; 4]| {
+        for c in 0..4 {
+            acc[c] += wgt * p[c];
+        }
+    };
+    match kernel {
+        Kernel::Bilinear => {
+            let x1 = (x0 + 1).min(w - 1);
+            let y1 = (y0 + 1).min(h - 1);
+            let mut out = [0f32; 4];
+            mad(&mut out, (1.0 - fx) * (1.0 - fy), &img[y0 * w + x0]);
+            mad(&mut out, fx * (1.0 - fy), &img[y0 * w + x1]);
+            mad(&mut out, (1.0 - fx) * fy, &img[y1 * w + x0]);
+            mad(&mut out, fx * fy, &img[y1 * w + x1]);
+            out
+        }
+        Kernel::Bicubic => {
+            let wx = cubic_weights(fx, a);
+            let wy = cubic_weights(fy, a);
+            let mut out = [0f32; 4];
+            if x0 >= 1 && y0 >= 1 && x0 + 2 < w && y0 + 2 < h {
+                for (j, &wyj) in wy.iter().enumerate() {
+                    let o = (y0 + j - 1) * w + x0 - 1;
+                    let r: &[[f32; 4]; 4] = img[o..o + 4].try_into().expect("4 pixels");
+                    let mut acc = [0f32; 4];
+                    for k in 0..4 {
+                        mad(&mut acc, wx[k], &r[k]);
+                    }
+                    mad(&mut out, wyj, &acc);
+                }
+            } else {
+                let (wm, hm) = (w as isize - 1, h as isize - 1);
+                let (x0, y0) = (x0 as isize, y0 as isize);
+                for (j, &wyj) in wy.iter().enumerate() {
+                    let yy = (y0 + j as isize - 1).clamp(0, hm) as usize;
+                    let mut acc = [0f32; 4];
+                    for (k, &wxk) in wx.iter().enumerate() {
+                        let xx = (x0 + k as isize - 1).clamp(0, wm) as usize;
+                        mad(&mut acc, wxk, &img[yy * w + xx]);
+                    }
+                    mad(&mut out, wyj, &acc);
+                }
+            }
+            out.map(|v| v.clamp(0.0, 1.0))
+        }
+    }
+}
+
 /// Plain reference backward warp: out(y, x) = img(y + fv(y, x), x + fu(y, x)), written with
 /// ndarray indexing and the kernel formulas spelled out (for tests of the fast paths).
 pub fn warp_reference(
@@ -225,4 +250,33 @@ pub fn warp(
         }
     });
     Ok(RgbF32::from_shape_vec((h, w, 3), out).expect("shape"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgba_sampler_matches_rgb_sampler() {
+        let (w, h) = (23, 17);
+        let img: Vec<f32> = (0..w * h * 3)
+            .map(|k| ((k * 7919) % 251) as f32 / 250.0)
+            .collect();
+        let rgba = to_rgba(&img);
+        for kernel in [Kernel::Bilinear, Kernel::Bicubic] {
+            for k in 0..3000 {
+                let x = (k as f32 * 0.377) % (w as f32 + 4.0) - 2.0;
+                let y = (k as f32 * 0.611) % (h as f32 + 4.0) - 2.0;
+                let a = sample_rgb(&img, w, h, x, y, kernel, -0.5);
+                let b = sample_rgba(&rgba, w, h, x, y, kernel, -0.5);
+                for c in 0..3 {
+                    assert!(
+                        (a[c] - b[c]).abs() < 1e-5,
+                        "{kernel:?} ({x}, {y}): {a:?} {b:?}"
+                    );
+                }
+                assert_eq!(b[3], 0.0);
+            }
+        }
+    }
 }
