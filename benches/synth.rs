@@ -1,6 +1,7 @@
 //! Synthesis + post at 640x360, split per step: pair context (t-independent: stand-in masks,
 //! cut measures, rigidity, stroke-target points), one synthesize() call, anti-aliasing, histogram
-//! matching, and the whole synthesis + post for one in-between.
+//! matching, and the whole context + synthesis + post for one in-between (balanced and fast), as
+//! the stream runs it (the context takes the flows and masks by value).
 //!
 //! Input: the dev triplet anim_bbb_f0011 with its DIS stand-in flows from tools/dev_flows.py
 //! (/tmp/devflows/dis) when both are present, else a synthetic textured pan with an exact flow.
@@ -10,7 +11,7 @@ use brushflow::flow::{self, FlowField, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, RgbF32};
 use brushflow::post::{antialias, histogram_match, postprocess, PostOptions};
 use brushflow::synth::{standin, synthesize, PairContext, PairMasks, SynthOptions};
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use std::hint::black_box;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -77,19 +78,38 @@ fn bench(c: &mut Criterion) {
     g.bench_function("post_histmatch", |b| {
         b.iter(|| black_box(histogram_match(&out, &i0, &i1, 0.5, &popt).unwrap()))
     });
-    g.bench_function("context_synth_post", |b| {
-        b.iter(|| {
-            let ctx =
-                PairContext::with_masks(&i0, &i1, &v01, &v10, masks.clone(), None, &opts).unwrap();
-            let s = synthesize(&ctx, 0.5, &opts).unwrap();
-            black_box(postprocess(&s, &i0, &i1, 0.5, &popt).unwrap())
-        })
-    });
+    // The stream's path: the context takes the pair's flows and masks by value (the copies made
+    // here for each iteration are set-up, outside the timing), then one synthesis and post.
+    let (a0, a1) = (Arc::new(i0.clone()), Arc::new(i1.clone()));
+    for (name, so, po) in [
+        ("context_synth_post", opts.clone(), popt.clone()),
+        (
+            "context_synth_post_fast",
+            SynthOptions::fast(),
+            PostOptions {
+                aa: false,
+                ..popt.clone()
+            },
+        ),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter_batched(
+                || (v01.clone(), v10.clone(), masks.clone()),
+                |(f01, f10, m)| {
+                    let ctx =
+                        PairContext::from_owned(a0.clone(), a1.clone(), f01, f10, m, None, &so)
+                            .unwrap();
+                    let s = synthesize(&ctx, 0.5, &so).unwrap();
+                    black_box(postprocess(&s, &i0, &i1, 0.5, &po).unwrap())
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
     // One in-between end to end as the stream runs it: luma, bidirectional flow at the balanced
     // preset, context from the owned flows (no copies), synthesis, post (stroke analysis is off
     // in `balanced`).
     let fopts = FlowOptions::from_name("balanced").unwrap();
-    let (a0, a1) = (Arc::new(i0.clone()), Arc::new(i1.clone()));
     g.bench_function("end_to_end_flow_context_synth_post", |b| {
         b.iter(|| {
             let (l0, l1) = (luma(&a0), luma(&a1));

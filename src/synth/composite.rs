@@ -69,9 +69,10 @@ pub(crate) fn candidates(
     let ew = opts.edge_weight;
     let ow = opts.occluded_weight;
     let pmax = opts.select_power.round().clamp(1.0, 16.0) as i32;
-    let mut w0 = super::scratch::F4.take(n);
-    let mut w1 = super::scratch::F4.take(n);
-    let mut wt = super::scratch::F1.take(n);
+    // Every element of these three is written below.
+    let mut w0 = super::scratch::F4.take_dirty(n);
+    let mut w1 = super::scratch::F4.take_dirty(n);
+    let mut wt = super::scratch::F1.take_dirty(n);
     w0.par_chunks_mut(w)
         .zip(w1.par_chunks_mut(w))
         .zip(wt.par_chunks_mut(w))
@@ -154,7 +155,7 @@ pub(crate) fn candidates(
 pub(crate) fn box_smooth(wt: &mut [f32], w: usize, h: usize, r: usize) {
     use rayon::prelude::*;
     let n = w * h;
-    let mut tmp = super::scratch::F1.take(n);
+    let mut tmp = super::scratch::F1.take_dirty(n); // every element is written
     tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let src = &wt[y * w..y * w + w];
         // Running sum along the row.

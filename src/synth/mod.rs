@@ -20,15 +20,20 @@
 //! 5. motion heatmap M_high_motion (eq. 21, tau = 5 px, k = 2): strong motion with occlusion makes
 //!    the selection hard (the visible source alone); a pair whose flow supports too little of
 //!    I0 degrades smoothly to the plain keyframe blend;
-//! 6. temporal rigidity (eq. 18-19): in static (M_static), low-entropy (w_style = 1 - H/H_max)
-//!    regions where the keyframes agree, the in-between takes the keyframe-consistent value
-//!    (1 - t) I0(x) + t I1(x) instead of a resampled one; [`TemporalState`] carries the last
-//!    emitted frame across in-betweens and pairs so such pixels hold their value exactly;
+//! 6. temporal rigidity (eq. 18-19): in static (M_static = 1 - |V|/max|V|), low-entropy
+//!    (w_style = 1 - H/H_max) regions where the keyframes agree over a 5x5 neighbourhood, and
+//!    where nothing moving passes x at t, the in-between takes the nearer keyframe's value
+//!    instead of a resampled one; [`TemporalState`] carries the last emitted frame across
+//!    in-betweens and pairs so such pixels hold their value exactly;
 //! 8. scene cuts: little flow support and different colour histograms -> the nearer keyframe
 //!    ([`PairContext::scene_cut`]).
 //!
 //! Not done: the thin-plate-spline flow regularization along strokes and the patch-based fill
 //! of regions visible in neither keyframe (such pixels take the push-pull filled flow).
+//!
+//! Speed: the pair context keeps the keyframes in a padded 4-lane layout for the samplers and
+//! the t-independent splat weights; the per-call temporaries come from a recycled pool
+//! (`scratch`), so a `synthesize` call allocates only its output.
 //! Post-processing (eq. 23-25) is [`crate::post`].
 //!
 //! Use, per pair and per t:
@@ -589,7 +594,7 @@ fn hist_distance(a: &[f32], b: &[f32]) -> f32 {
         }
         hst
     };
-    let (ha, hb) = (hist(a), hist(b));
+    let (ha, hb) = rayon::join(|| hist(a), || hist(b));
     let n = (a.len() / 3).max(1) as f32;
     let mut d = 0.0;
     for c in 0..3 {
@@ -988,5 +993,31 @@ impl TemporalState {
     /// Forgets the last frame (e.g. after a seek or a scene cut).
     pub fn reset(&mut self) {
         self.prev = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn max_filter_matches_brute_force() {
+        for (w, h, r) in [(13, 7, 2), (1, 1, 2), (4, 9, 3), (30, 2, 1)] {
+            let d: Vec<f32> = (0..w * h)
+                .map(|i| ((i * 7919) % 89) as f32 / 89.0)
+                .collect();
+            let fast = max_filter(&d, w, h, r);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut m = 0f32;
+                    for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+                        for xx in x.saturating_sub(r)..=(x + r).min(w - 1) {
+                            m = m.max(d[yy * w + xx]);
+                        }
+                    }
+                    assert_eq!(fast[y * w + x], m, "{w}x{h} r={r} at ({x}, {y})");
+                }
+            }
+        }
     }
 }

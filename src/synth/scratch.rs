@@ -16,20 +16,33 @@ impl<T: Copy + Default> Pool<T> {
     const fn new() -> Self {
         Pool(Mutex::new(Vec::new()))
     }
-    /// A zero-filled (`T::default()`) buffer of length `n`.
-    pub fn take(&self, n: usize) -> Vec<T> {
-        let mut v = self
-            .0
+    /// Some pooled buffer (preferably one of capacity >= `n`), or a new empty one.
+    fn pop(&self, n: usize) -> Vec<T> {
+        self.0
             .lock()
             .ok()
             .and_then(|mut p| {
-                // Prefer a buffer that is already large enough.
                 let k = p.iter().position(|b| b.capacity() >= n);
                 k.map(|k| p.swap_remove(k)).or_else(|| p.pop())
             })
-            .unwrap_or_default();
+            .unwrap_or_default()
+    }
+    /// A zero-filled (`T::default()`) buffer of length `n`.
+    pub fn take(&self, n: usize) -> Vec<T> {
+        let mut v = self.pop(n);
         v.clear();
         v.resize(n, T::default());
+        v
+    }
+    /// A buffer of length `n` holding whatever values it held before (zeros where it grew), for
+    /// outputs that the caller overwrites completely: saves the zero fill.
+    pub fn take_dirty(&self, n: usize) -> Vec<T> {
+        let mut v = self.pop(n);
+        if v.len() >= n {
+            v.truncate(n);
+        } else {
+            v.resize(n, T::default());
+        }
         v
     }
     /// Returns a buffer to the pool (dropped when the pool is full).
@@ -65,5 +78,8 @@ mod tests {
         let c = p.take(20);
         assert_eq!(c.len(), 20);
         assert!(c.iter().all(|&v| v == 0.0));
+        p.give(c);
+        let d = p.take_dirty(15);
+        assert_eq!(d.len(), 15);
     }
 }
