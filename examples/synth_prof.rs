@@ -54,6 +54,34 @@ fn main() {
     time("context", &mut || {
         drop(PairContext::with_masks(&i0, &i1, &v01, &v10, m.clone(), None, &o).unwrap())
     });
+    {
+        // The stream's path: flows and masks moved in (their copies are made before the timer).
+        let (a0, a1) = (
+            std::sync::Arc::new(i0.clone()),
+            std::sync::Arc::new(i1.clone()),
+        );
+        if only
+            .as_ref()
+            .is_none_or(|o| "context from_owned".contains(o.as_str()))
+        {
+            let (mut best, mut cpu) = (f64::MAX, 0.0);
+            for _ in 0..reps {
+                let (f01, f10, mm) = (v01.clone(), v10.clone(), m.clone());
+                let (t, c0) = (Instant::now(), cpu_ms());
+                drop(
+                    PairContext::from_owned(a0.clone(), a1.clone(), f01, f10, mm, None, &o)
+                        .unwrap(),
+                );
+                cpu += cpu_ms() - c0;
+                best = best.min(t.elapsed().as_secs_f64() * 1e3);
+            }
+            println!(
+                "{:40} wall min {best:7.2} ms, CPU {:6.1} ms per call (all threads, {reps} calls)",
+                "context from_owned",
+                cpu / reps as f64
+            );
+        }
+    }
     let ctx = PairContext::with_masks(&i0, &i1, &v01, &v10, m.clone(), None, &o).unwrap();
     time("synthesize default", &mut || {
         drop(synthesize(&ctx, 0.5, &o).unwrap())

@@ -582,6 +582,20 @@ impl PairContext {
     }
 }
 
+impl Drop for PairContext {
+    /// The per-pixel buffers go back to the scratch pool for the next pair.
+    fn drop(&mut self) {
+        for b in [
+            std::mem::take(&mut self.rgba0),
+            std::mem::take(&mut self.rgba1),
+            std::mem::take(&mut self.src0),
+            std::mem::take(&mut self.src1),
+        ] {
+            scratch::F4.give(b);
+        }
+    }
+}
+
 /// Colour histogram distance (mean over R, G, B of half the L1 distance of 16-bin histograms).
 fn hist_distance(a: &[f32], b: &[f32]) -> f32 {
     const BINS: usize = 16;

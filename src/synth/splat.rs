@@ -56,16 +56,18 @@ pub(crate) fn source_weights(
     thr_px: f32,
 ) -> Vec<[f32; 4]> {
     use rayon::prelude::*;
-    u.par_iter()
+    let mut out = super::scratch::F4.take_dirty(u.len()); // every element is written
+    out.par_iter_mut()
+        .zip(u.par_iter())
         .zip(v.par_iter())
         .zip(err.par_iter())
-        .map(|((&u, &v), &e)| {
+        .for_each(|(((o, &u), &v), &e)| {
             let e = e.min(DEPTH_MAX_PX);
             let z = occ_conf(e, depth_px);
             let g = occ_conf(e, thr_px);
-            [z * u, z * v, z * g, z]
-        })
-        .collect()
+            *o = [z * u, z * v, z * g, z];
+        });
+    out
 }
 
 /// Forward-splats keyframe a's flow (u, v slices, size w x h) scaled by `s`, with the source
