@@ -1,5 +1,5 @@
-//! The analysis and evaluation subcommands of the `brushflow` binary (`flow`, `analyze`,
-//! `eval`), flattened into the main command enum of [`crate::io::cli`]. Each is a thin client of
+//! The analysis, evaluation and planning subcommands of the `brushflow` binary (`flow`,
+//! `analyze`, `eval`, `plan`), flattened into the main command enum of [`crate::io::cli`]. Each is a thin client of
 //! its module's library entry point; `eval --method` predictions run the registered
 //! [`Method`](crate::interp::Method)s through [`interpolate_pair`].
 
@@ -25,6 +25,10 @@ pub enum ToolCommand {
     /// Quality and temporal metrics of a method's (or another program's) in-betweens against
     /// ground truth: `--triplets DIR` or `--sequences DIR`.
     Eval(EvalCmd),
+    /// Split a source into frame-exact segments for batch runs across processes or machines
+    /// (JSON: each segment's `--start/--frames` and its output frame range), borders at scene
+    /// cuts where one is near.
+    Plan(crate::plan::PlanArgs),
 }
 
 /// `brushflow eval`: the metrics module's arguments plus the method's ablation switches.
@@ -44,6 +48,7 @@ pub fn run(cmd: ToolCommand) -> Result<()> {
         ToolCommand::Flow(a) => flow::cli::run_flow_cli(&a),
         ToolCommand::Analyze(a) => strokes::cli::run_analyze_cli(&a),
         ToolCommand::Eval(a) => run_eval(a),
+        ToolCommand::Plan(a) => crate::plan::run_plan_cli(&a),
     }
 }
 

@@ -16,6 +16,7 @@ pub mod live;
 pub mod methods;
 pub mod metrics;
 pub mod pipeline;
+pub mod plan;
 pub mod post;
 pub mod strokes;
 pub mod synth;
