@@ -1,0 +1,119 @@
+"""The Ray runner end to end: local Ray and a two-node loopback cluster give output
+bit-identical to one `brushflow interp` run; a segment whose first attempt kills its worker
+mid-write is retried and the output is still bit-identical; a plan of a clip with a scene cut
+has a border there; bad arguments are refused before anything is written."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import HERE, make_clip
+
+from brushflow_ray import ConvertError, convert, make_plan
+from brushflow_ray import y4m
+
+
+def same_folder(a: Path, b: Path) -> None:
+    names_a = sorted(p.name for p in a.iterdir())
+    names_b = sorted(p.name for p in b.iterdir())
+    assert names_a == names_b, f"{len(names_a)} files vs {len(names_b)}"
+    for n in names_a:
+        assert (a / n).read_bytes() == (b / n).read_bytes(), f"{n} differs"
+
+
+def no_leftovers(out: Path) -> None:
+    """Nothing but the output beside it: no work folder, no temporary names."""
+    left = [p.name for p in out.parent.iterdir() if p.name != out.name]
+    assert left == [], left
+
+
+def test_local_ray_png_and_y4m_bit_identical(brushflow_bin, clip, reference_png, reference_y4m,
+                                             ray_local, tmp_path):
+    out = tmp_path / "png" / "frames"
+    out.parent.mkdir()
+    rep = convert(str(clip), str(out), segment_frames=6, binary=brushflow_bin)
+    assert rep.segments == 3 and rep.output_frames == 39
+    same_folder(out, reference_png)
+    no_leftovers(out)
+
+    out = tmp_path / "y4m" / "out.y4m"
+    out.parent.mkdir()
+    rep = convert(str(clip), str(out), segment_frames=6, binary=brushflow_bin)
+    assert out.read_bytes() == reference_y4m.read_bytes()
+    assert y4m.count_frames(out) == 39
+    no_leftovers(out)
+
+
+def test_killed_segment_is_retried_and_output_still_identical(brushflow_bin, clip,
+                                                              reference_png, ray_local, tmp_path):
+    out = tmp_path / "frames"
+    lines = []
+    rep = convert(str(clip), str(out), segment_frames=6, binary=brushflow_bin, kill_segment=1,
+                  progress=lines.append)
+    assert rep.attempts_killed == 1, "the hook must have killed the first attempt"
+    same_folder(out, reference_png)
+    no_leftovers(out)
+    assert any("segments 3/3 done" in line for line in lines), lines
+
+
+def test_failed_segments_leave_no_output(brushflow_bin, clip, ray_local, tmp_path):
+    # An interp option the binary refuses fails every attempt: after the retries the run
+    # fails and nothing is written.
+    out = tmp_path / "frames"
+    with pytest.raises(ConvertError):
+        convert(str(clip), str(out), segment_frames=6, binary=brushflow_bin, max_retries=1,
+                interp_args=["--method", "no-such-method"])
+    assert list(tmp_path.iterdir()) == []
+    # Options the runner sets itself are refused up front.
+    with pytest.raises(ConvertError, match="--start"):
+        convert(str(clip), str(out), binary=brushflow_bin, interp_args=["--start", "3"])
+    with pytest.raises(ConvertError, match="already exists"):
+        convert(str(clip), str(clip), binary=brushflow_bin)
+
+
+def test_two_node_loopback_cluster_bit_identical(brushflow_bin, clip, reference_y4m,
+                                                 ray_cluster, tmp_path):
+    out = tmp_path / "out.y4m"
+    rep = convert(str(clip), str(out), address=ray_cluster, segment_frames=6,
+                  binary=brushflow_bin)
+    assert out.read_bytes() == reference_y4m.read_bytes()
+    assert len(rep.nodes) == 2, f"segments ran on {rep.nodes}"
+    no_leftovers(out)
+
+
+def test_command_line_with_interp_options(brushflow_bin, clip, tmp_path):
+    # `python -m brushflow_ray` with its own local Ray, --fps passed through to plan and interp.
+    ref = tmp_path / "ref.y4m"
+    subprocess.run([brushflow_bin, "interp", "-q", "--input", str(clip), "--output", str(ref),
+                    "--fps", "60"], check=True, timeout=600)
+    out = tmp_path / "out" / "ray.y4m"
+    report = tmp_path / "report.json"
+    env = dict(os.environ, BRUSHFLOW_BIN=brushflow_bin)
+    r = subprocess.run(
+        [sys.executable, "-m", "brushflow_ray", str(clip), str(out), "--num-cpus", "2",
+         "--segment-frames", "7", "--fps", "60", "--report", str(report)],
+        cwd=HERE.parent, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "segments 3/3 done" in r.stderr
+    assert out.read_bytes() == ref.read_bytes()
+    rep = json.loads(report.read_text())
+    assert rep["segments"] == 3 and rep["output_frames"] == y4m.count_frames(ref)
+
+
+def test_plan_puts_a_border_at_the_scene_cut(brushflow_bin, dev, tmp_path):
+    seqs = [dev / "sequences" / "anim2d_synfig_eye", dev / "sequences" / "anim_sintel_alley1_clean"]
+    clip = tmp_path / "cut"
+    n = make_clip(clip, seqs)
+    first = len(list(seqs[0].glob("*.png")))
+    plan = make_plan(brushflow_bin, clip, tmp_path / "plan.json", 10)
+    assert plan["source_frames"] == n
+    assert plan["cuts"] == [first]
+    starts = [s["start"] for s in plan["segments"]]
+    assert first in starts, starts
+    assert plan["segments"][starts.index(first)]["at_cut"]
