@@ -393,7 +393,9 @@ def convert(
         rep.plan_s = t_plan - t0
         if not ray.is_initialized():
             if address is None:
-                ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+                # "local": a new instance, never a cluster some earlier `ray start` left behind.
+                ray.init(address="local", num_cpus=num_cpus, include_dashboard=False,
+                         log_to_driver=False)
             else:
                 ray.init(address=address, log_to_driver=False)
         # Ship this package with the task (by value), so workers need nothing installed but

@@ -27,7 +27,7 @@ def frame_bytes(header: bytes) -> int:
     fields = header.split()
     if not fields or fields[0] != b"YUV4MPEG2":
         raise ValueError(f"not a y4m header: {header[:60]!r}")
-    tags = {f[:1]: f[1:].decode("ascii", "replace") for f in fields[1:]}
+    tags = {f[:1].decode("ascii", "replace"): f[1:].decode("ascii", "replace") for f in fields[1:]}
     try:
         w, h = int(tags["W"]), int(tags["H"])
     except (KeyError, ValueError):

@@ -102,7 +102,7 @@ def ray_local():
 
     if ray.is_initialized():
         ray.shutdown()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield ray
     finally:
@@ -134,35 +134,28 @@ def ray_cluster(tmp_path):
     def start(args, name):
         log = open(tmp_path / f"{name}.log", "w")
         logs.append(log)
+        # A loaded machine (CI, 2 cores) can take longer than Ray's default 10 s to register
+        # a node.
+        env = dict(os.environ, RAY_raylet_start_wait_time_s="60")
         p = subprocess.Popen([exe, "start", *args, *common], stdout=log, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, start_new_session=True)
+                             stdin=subprocess.DEVNULL, start_new_session=True, env=env)
         procs.append(p)
         return p
 
     address = f"127.0.0.1:{port}"
     try:
-        start(["--head", "--port", str(port), "--include-dashboard", "false",
-               "--ray-client-server-port", str(free_port())], "head")
-        deadline = time.time() + 90
-        worker_started = False
-        while time.time() < deadline:
-            if any(p.poll() is not None for p in procs):
-                raise RuntimeError("ray start exited: " + (tmp_path / "head.log").read_text())
-            try:
-                ray.init(address=address, log_to_driver=False)
-            except Exception:
-                time.sleep(1)
-                continue
-            if not worker_started:
-                start(["--address", address], "worker")
-                worker_started = True
-            alive = [n for n in ray.nodes() if n["Alive"]]
-            if len(alive) >= 2:
-                break
-            ray.shutdown()
-            time.sleep(1)
-        else:
-            raise RuntimeError("the two-node cluster did not come up within 90 s")
+        start(["--head", "--port", str(port), "--include-dashboard", "false"], "head")
+        deadline = time.time() + 120
+        # A node is up once `ray start` says so (its GCS port opens earlier, before the
+        # node has registered; on a loaded machine that can take long).
+        _wait_started(procs[0], tmp_path / "head.log", deadline)
+        start(["--address", address], "worker")
+        _wait_started(procs[1], tmp_path / "worker.log", deadline)
+        ray.init(address=address, log_to_driver=False)
+        while len([n for n in ray.nodes() if n["Alive"]]) < 2:
+            if time.time() > deadline:
+                raise RuntimeError("the second node did not join within 120 s")
+            time.sleep(0.5)
         yield address
     finally:
         if ray.is_initialized():
@@ -171,6 +164,15 @@ def ray_cluster(tmp_path):
             _stop_group(p)
         for log in logs:
             log.close()
+
+
+def _wait_started(p: subprocess.Popen, log: Path, deadline: float) -> None:
+    while "Ray runtime started" not in log.read_text(errors="replace"):
+        if p.poll() is not None:
+            raise RuntimeError(f"`ray start` exited ({p.returncode}):\n{log.read_text()}")
+        if time.time() > deadline:
+            raise RuntimeError(f"`ray start` did not come up in time:\n{log.read_text()}")
+        time.sleep(0.5)
 
 
 def _stop_group(p: subprocess.Popen) -> None:

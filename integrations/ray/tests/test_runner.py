@@ -79,7 +79,8 @@ def test_failed_segments_leave_no_output(brushflow_bin, clip, ray_local, tmp_pat
 
 def test_two_node_loopback_cluster_bit_identical(brushflow_bin, clip, reference_y4m,
                                                  ray_cluster, tmp_path):
-    out = tmp_path / "out.y4m"
+    out = tmp_path / "out" / "out.y4m"
+    out.parent.mkdir()
     rep = convert(str(clip), str(out), address=ray_cluster, segment_frames=6,
                   binary=brushflow_bin)
     assert out.read_bytes() == reference_y4m.read_bytes()
