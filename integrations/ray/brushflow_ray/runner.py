@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import shutil
 import signal
 import socket
@@ -166,6 +167,7 @@ def run_segment(
     if kill_now:
         marker.write_text(f"first attempt {attempt.name} killed itself mid-write\n")
     t_proc = time.time()
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.Popen(
         cmd,
         env=env,
@@ -187,6 +189,8 @@ def run_segment(
         os.kill(os.getpid(), signal.SIGKILL)
     _, err = proc.communicate()
     t_proc_end = time.time()
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     if proc.returncode != 0:
         raise SegmentFailed(
             f"segment {seg['index']} (source frames {seg['start']}..+{seg['frames']}): "
@@ -204,10 +208,10 @@ def run_segment(
     except OSError:
         # A duplicate run of the same segment finished first; outputs are bit-identical.
         shutil.rmtree(attempt, ignore_errors=True)
-    return _report(seg, final, fmt, t_start, t_proc, t_proc_end)
+    return _report(seg, final, fmt, t_start, t_proc, t_proc_end, cpu_s=cpu_s)
 
 
-def _report(seg, final, fmt, t_start, t_proc, t_proc_end, reused=False) -> dict:
+def _report(seg, final, fmt, t_start, t_proc, t_proc_end, reused=False, cpu_s=0.0) -> dict:
     return {
         "index": seg["index"],
         "path": str(final / "out"),
@@ -220,6 +224,7 @@ def _report(seg, final, fmt, t_start, t_proc, t_proc_end, reused=False) -> dict:
         "t_proc_end": t_proc_end,
         "t_end": time.time(),
         "reused": reused,
+        "brushflow_cpu_s": cpu_s,
     }
 
 
@@ -331,6 +336,7 @@ class Report:
             "dispatch_s_mean_first_wave": sum(first_wave) / max(1, len(first_wave)),
             "merge_s_per_segment": self.merge_s / n,
             "brushflow_s_sum": sum(s["t_proc_end"] - s["t_proc"] for s in self.per_segment),
+            "brushflow_cpu_s_sum": sum(s.get("brushflow_cpu_s", 0.0) for s in self.per_segment),
         }
 
     def to_dict(self) -> dict:
