@@ -246,7 +246,12 @@ def _merge_images(plan: dict, results: Dict[int, dict], work: Path, out: Path) -
         if len(files) != seg["output_frames"]:
             raise ConvertError(f"segment {seg['index']}: {len(files)} frames on disk")
         for k, f in enumerate(files):
-            os.rename(f, merged / f"{seg['output_start'] + k + 1:06d}.png")
+            # A hard link: the segment stays whole for a resume (--keep-work); same file system.
+            dst = merged / f"{seg['output_start'] + k + 1:06d}.png"
+            try:
+                os.link(f, dst)
+            except OSError:
+                shutil.copyfile(f, dst)
     if out.is_dir():
         out.rmdir()  # empty (checked before the run)
     os.rename(merged, out)
@@ -389,9 +394,19 @@ def convert(
         kill_segment = int(os.environ[KILL_HOOK_ENV])
 
     work = out_p.parent / f".{out_p.name}.brushflow_ray"
-    if work.exists():
-        shutil.rmtree(work)
-    work.mkdir(parents=True)
+    st = os.stat(binary)
+    job = {
+        "src": str(src_p),
+        "out": str(out_p),
+        "segment_frames": segment_frames,
+        "interp_args": list(interp_args),
+        "cuts": cuts,
+        "binary": [binary, st.st_size, st.st_mtime_ns],
+    }
+    resumed = _prepare_work(work, job)
+    if resumed:
+        say(f"brushflow_ray: resuming from {work} ({resumed} segments already done)")
+    ok = False
     try:
         plan = make_plan(binary, src_p, work / "plan.json", segment_frames, interp_args, cuts)
         t_plan = time.time()
@@ -439,7 +454,12 @@ def convert(
                 try:
                     r = ray.get(ref)
                 except Exception as e:  # retries exhausted
-                    raise ConvertError(f"segment {seg['index']} failed: {e}") from e
+                    for other in pending:
+                        ray.cancel(other, force=True)
+                    raise ConvertError(
+                        f"segment {seg['index']} failed: {e}\n(finished segments are kept in "
+                        f"{work}: the same command again resumes)"
+                    ) from e
                 r["t_submit"] = submit[seg["index"]]
                 results[seg["index"]] = r
                 frames_done += r["frames"]
@@ -471,7 +491,36 @@ def convert(
             f"(plan {rep.plan_s:.1f} s, ray {rep.init_s:.1f} s, segments {rep.tasks_s:.1f} s, "
             f"merge {rep.merge_s:.2f} s)"
         )
+        ok = True
         return rep
     finally:
-        if not keep_work:
+        if ok and not keep_work:
             shutil.rmtree(work, ignore_errors=True)
+        elif work.exists():
+            # Finished segments stay for a resume; half-written attempts never count.
+            for a in work.glob("seg_*.attempt-*"):
+                shutil.rmtree(a, ignore_errors=True)
+
+
+def _prepare_work(work: Path, job: dict) -> int:
+    """Makes the work folder; keeps the finished segments of an earlier run of the same job
+    (same source, output, options and binary) and returns how many, else starts empty."""
+    job_file = work / "job.json"
+    if work.is_dir() and job_file.is_file():
+        try:
+            same = json.loads(job_file.read_text()) == job
+        except ValueError:
+            same = False
+        if same:
+            for a in work.glob("seg_*.attempt-*"):
+                shutil.rmtree(a, ignore_errors=True)
+            for stale in ("merged", "frames"):
+                shutil.rmtree(work / stale, ignore_errors=True)
+            for k in work.glob("kill-hook-*"):
+                k.unlink()
+            return len([d for d in work.glob("seg_*") if d.is_dir()])
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    job_file.write_text(json.dumps(job))
+    return 0

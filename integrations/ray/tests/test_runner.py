@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -69,12 +70,34 @@ def test_failed_segments_leave_no_output(brushflow_bin, clip, ray_local, tmp_pat
     with pytest.raises(ConvertError):
         convert(str(clip), str(out), segment_frames=6, binary=brushflow_bin, max_retries=1,
                 interp_args=["--method", "no-such-method"])
-    assert list(tmp_path.iterdir()) == []
+    assert not out.exists()
+    work = tmp_path / ".frames.brushflow_ray"
+    assert not list(work.glob("seg_*")), "no segment finished, none is kept"
     # Options the runner sets itself are refused up front.
     with pytest.raises(ConvertError, match="--start"):
         convert(str(clip), str(out), binary=brushflow_bin, interp_args=["--start", "3"])
     with pytest.raises(ConvertError, match="already exists"):
         convert(str(clip), str(clip), binary=brushflow_bin)
+
+
+def test_a_rerun_resumes_from_finished_segments(brushflow_bin, clip, reference_png, ray_local,
+                                                tmp_path):
+    out = tmp_path / "frames"
+    convert(str(clip), str(out), segment_frames=6, binary=brushflow_bin, keep_work=True)
+    same_folder(out, reference_png)
+    shutil.rmtree(out)
+    lines = []
+    rep = convert(str(clip), str(out), segment_frames=6, binary=brushflow_bin,
+                  progress=lines.append)
+    assert any("3 segments already done" in line for line in lines), lines
+    assert all(s["reused"] for s in rep.per_segment)
+    same_folder(out, reference_png)
+    no_leftovers(out)
+    # A different job in the same place starts afresh.
+    shutil.rmtree(out)
+    rep = convert(str(clip), str(out), segment_frames=7, binary=brushflow_bin)
+    assert not any(s["reused"] for s in rep.per_segment)
+    same_folder(out, reference_png)
 
 
 def test_two_node_loopback_cluster_bit_identical(brushflow_bin, clip, reference_y4m,
