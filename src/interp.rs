@@ -321,6 +321,21 @@ impl Planner {
         }
     }
 
+    /// A planner that continues a whole run's numbering at source frame `index` (time `pts`),
+    /// for a stream whose source times start at 0: output `n` is at `n / R` (`Fps(R)`), and
+    /// `Factor(n)` numbers `n` outputs per source interval before it.
+    pub fn resume(timing: Timing, index: u64, pts: Rational) -> Planner {
+        let next = match timing {
+            Timing::Factor(n) => index.saturating_mul(n as u64),
+            Timing::Fps(rate) => pts.checked_mul(rate).map_or(0, |v| v.ceil()),
+        };
+        Planner {
+            timing,
+            first: Some(Rational::ZERO),
+            next,
+        }
+    }
+
     /// Output slots with times in `[p0, p1)`, for consecutive source frames at `p0 < p1`.
     pub fn interval(&mut self, p0: Rational, p1: Rational) -> Result<Vec<Slot>> {
         if p1 <= p0 {

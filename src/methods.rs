@@ -107,6 +107,13 @@ fn pair_flows(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> 
     })
 }
 
+/// The temporal-rigidity state of one output stream: the pair it belongs to and the hold state.
+#[derive(Default)]
+struct PairRigidity {
+    pair: Option<(u64, u64)>,
+    state: TemporalState,
+}
+
 /// The default method: stroke-preserving compositing with post-processing.
 pub struct Composite {
     name: &'static str,
@@ -210,8 +217,19 @@ impl Method for Composite {
         let pa = pair_analysis(pair)?;
         let mut out = synth::synthesize(&pa.ctx, t as f32, &self.opts.synth)?;
         if !self.opts.synth.ablate.rigidity {
-            let state = stream.get_or_insert_with(TemporalState::default);
-            state.apply(&pa.ctx, &mut out);
+            // Temporal rigidity compares with the frame emitted before: for the first
+            // in-between of a pair that is the pair's first keyframe (it passed through just
+            // before). Restarting per pair bounds the carried state to one pair, so a segment's
+            // output does not depend on where it starts (see `pipeline::timeline`).
+            let s = stream.get_or_insert_with(PairRigidity::default);
+            let key = (pair.k0.index, pair.k1.index);
+            if s.pair != Some(key) {
+                s.state.reset();
+                let mut seed = (*pair.k0.image).clone();
+                s.state.apply(&pa.ctx, &mut seed);
+                s.pair = Some(key);
+            }
+            s.state.apply(&pa.ctx, &mut out);
         }
         Ok(out)
     }

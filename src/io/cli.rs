@@ -69,6 +69,52 @@ pub enum RangeArg {
     Full,
 }
 
+/// `--dedup` values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DedupArg {
+    /// Detect held frames and interpolate through them (default).
+    Auto,
+    /// Every source frame is distinct.
+    Off,
+}
+
+impl DedupArg {
+    /// The dedup options this value stands for.
+    pub fn options(self) -> Option<crate::pipeline::DedupOptions> {
+        match self {
+            DedupArg::Auto => Some(crate::pipeline::DedupOptions::default()),
+            DedupArg::Off => None,
+        }
+    }
+}
+
+/// The timeline plan of the command-line flags (see [`crate::pipeline::Plan`]).
+pub fn plan_of(
+    dedup: DedupArg,
+    gap_cut: u64,
+    start: Option<u64>,
+    frames: Option<u64>,
+    rate: Rational,
+) -> Result<crate::pipeline::Plan> {
+    let segment = match (start, frames) {
+        (None, None) => None,
+        (s, Some(m)) => Some(crate::pipeline::Segment {
+            start: s.unwrap_or(0),
+            frames: m,
+        }),
+        (Some(_), None) => return Err(Error::invalid("--start needs --frames M")),
+    };
+    let plan = crate::pipeline::Plan {
+        dedup: dedup.options(),
+        gap: (gap_cut > 0)
+            .then(|| crate::pipeline::Plan::gap_for(rate, gap_cut))
+            .flatten(),
+        segment,
+    };
+    plan.validate()?;
+    Ok(plan)
+}
+
 /// y4m output chroma layouts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ChromaArg {
@@ -167,6 +213,28 @@ pub struct InterpArgs {
     #[arg(long, value_enum)]
     pub chroma: Option<ChromaArg>,
 
+    /// Held frames (animation on twos / threes, repeated frames): `auto` finds runs of held
+    /// source frames and interpolates between the distinct drawings at their true times (the
+    /// first frame of a run passes through, its repeats are replaced); `off` treats every
+    /// source frame as distinct.
+    #[arg(long, value_enum, default_value_t = DedupArg::Auto)]
+    pub dedup: DedupArg,
+
+    /// A timestamp step larger than this many nominal frame intervals is a cut (nothing is
+    /// interpolated across it; 0 = never).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub gap_cut: u64,
+
+    /// Segment: the first source frame to emit (0-based). With --frames M it emits source
+    /// frames N..N+M-1 and every in-between up to frame N+M, so consecutive segments
+    /// concatenate to the whole run bit for bit.
+    #[arg(long, value_name = "N", requires = "frames")]
+    pub start: Option<u64>,
+
+    /// Segment: the number of source frames (and their intervals) to emit.
+    #[arg(long, value_name = "M")]
+    pub frames: Option<u64>,
+
     /// Frames in flight between two pipeline stages.
     #[arg(long, default_value_t = 4, hide = true)]
     pub queue: usize,
@@ -255,6 +323,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     }
     let info = source.info().clone();
     let rate = opts.timing.output_rate(info.rate)?;
+    let plan = plan_of(args.dedup, args.gap_cut, args.start, args.frames, info.rate)?;
     let sink_opts = SinkOptions {
         rate,
         y4m_format: args.chroma.map(|c| {
@@ -298,6 +367,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         queue: opts.queue,
         stop,
         on_frame,
+        plan,
     };
     let result = pipeline::run(source, sink, method, &run_opts);
     if let Some(b) = &bar {
@@ -306,8 +376,10 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let report = result?;
     if !args.quiet && output.as_os_str() != "-" {
         eprintln!(
-            "brushflow: {} source frames -> {} frames at {} fps in {}",
+            "brushflow: {} source frames ({} held, {} timestamp cuts) -> {} frames at {} fps in {}",
             report.source_frames,
+            report.held,
+            report.cuts,
             report.written,
             rate,
             output.display()

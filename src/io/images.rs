@@ -261,7 +261,7 @@ impl PngSequence {
         })
     }
 
-    /// The path of the n-th (0-based) written frame.
+    /// The path of output frame `n` (0-based output index; a whole run writes 0, 1, 2, ...).
     pub fn frame_path(&self, n: u64) -> PathBuf {
         self.dir.join(format!("{:06}.png", n + 1))
     }
@@ -282,7 +282,8 @@ impl Sink for PngSequence {
         if self.written == 0 {
             std::fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
         }
-        write_png(&self.frame_path(self.written), &frame.rgb)?;
+        // Named by the output index, so the segments of one run fill one folder.
+        write_png(&self.frame_path(frame.index), &frame.rgb)?;
         self.written += 1;
         Ok(())
     }

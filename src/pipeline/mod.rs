@@ -30,7 +30,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
 
-use crate::frame::{Frame, RgbF32};
+use crate::frame::{Frame, Rational, RgbF32};
 use crate::interp::{Keyframe, Method, Pair, Planner, Slot, StreamState, Timing};
 use crate::io::{Sink, Source};
 use crate::{Error, Result};
@@ -38,6 +38,51 @@ use crate::{Error, Result};
 pub mod controller;
 pub mod ladder;
 pub mod stats;
+pub mod timeline;
+
+pub use timeline::{DedupOptions, Segment};
+
+/// How source frames map to output times beyond the [`Timing`]: held frames, timestamp cuts
+/// and segments (see [`timeline`]). `Default`: none of them (every frame distinct, no cut, the
+/// whole stream).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Plan {
+    /// Held-frame detection (`--dedup auto`); `None` treats every source frame as distinct.
+    pub dedup: Option<DedupOptions>,
+    /// The largest step between consecutive source timestamps that is not a cut (seconds);
+    /// across a larger one nothing is interpolated (each output time shows the nearer source
+    /// frame). `None`: no timestamp cuts.
+    pub gap: Option<Rational>,
+    /// Emit only this part of the source (the caller, or [`run`], feeds it the frames
+    /// [`Segment::first_read`] ..= [`Segment::last_read`]).
+    pub segment: Option<Segment>,
+}
+
+impl Plan {
+    /// The gap limit for a stream of nominal rate `rate`: `intervals` frame intervals.
+    pub fn gap_for(rate: Rational, intervals: u64) -> Option<Rational> {
+        rate.recip()
+            .and_then(|d| d.checked_mul(Rational::from_int(intervals)))
+    }
+
+    /// Checks the values.
+    pub fn validate(&self) -> Result<()> {
+        if let Some(d) = &self.dedup {
+            d.validate()?;
+        }
+        if let Some(s) = &self.segment {
+            s.validate()?;
+        }
+        if self.gap.is_some_and(|g| g.is_zero()) {
+            return Err(Error::invalid("a timestamp gap limit of 0 s is invalid"));
+        }
+        Ok(())
+    }
+
+    fn emits(&self, source_index: u64) -> bool {
+        self.segment.is_none_or(|s| s.emits(source_index))
+    }
+}
 
 /// The stage names, in order.
 pub const STAGES: [&str; 6] = ["decode", "analyse", "flow", "synth", "post", "encode"];
@@ -63,6 +108,8 @@ impl StopFlag {
 pub struct StageStats {
     calls: [AtomicU64; 6],
     busy_ns: [AtomicU64; 6],
+    held: AtomicU64,
+    cuts: AtomicU64,
 }
 
 /// One stage's totals (see [`StageStats::snapshot`]).
@@ -84,6 +131,16 @@ impl StageStats {
         self.calls[stage].fetch_add(1, Ordering::Relaxed);
         self.busy_ns[stage].fetch_add(ns, Ordering::Relaxed);
         r
+    }
+
+    /// Held source frames replaced by in-betweens so far (in the emitted range).
+    pub fn held(&self) -> u64 {
+        self.held.load(Ordering::Relaxed)
+    }
+
+    /// Timestamp cuts met so far (in the emitted range).
+    pub fn cuts(&self) -> u64 {
+        self.cuts.load(Ordering::Relaxed)
     }
 
     /// The totals so far, in [`STAGES`] order.
@@ -134,10 +191,12 @@ fn stage_err(stage: &'static str, at: String, e: Error) -> Error {
     }
 }
 
-/// A keyframe on its way from `analyse` to `flow`: the source frame and its analysis.
+/// A source frame on its way from `analyse` to `flow`: the frame and, for a distinct drawing,
+/// its analysis (`None`: a held repeat, see [`timeline`]).
 struct Analysed {
     frame: Frame,
-    key: Arc<Keyframe>,
+    key: Option<Arc<Keyframe>>,
+    cut_before: bool,
 }
 
 /// Work items between `flow`, `synth` and `post`.
@@ -178,7 +237,21 @@ impl Core {
         queue: usize,
         stop: StopFlag,
     ) -> Result<(Core, Sender<Result<Frame>>, Receiver<Result<Frame>>)> {
+        Self::spawn_plan(method, timing, Plan::default(), queue, stop)
+    }
+
+    /// [`Core::spawn`] with a [`Plan`] (held frames, timestamp cuts, a segment). With dedup
+    /// on, outputs can wait for up to `max_hold` later source frames.
+    #[allow(clippy::type_complexity)]
+    pub fn spawn_plan(
+        method: Arc<dyn Method>,
+        timing: Timing,
+        plan: Plan,
+        queue: usize,
+        stop: StopFlag,
+    ) -> Result<(Core, Sender<Result<Frame>>, Receiver<Result<Frame>>)> {
         timing.validate()?;
+        plan.validate()?;
         let (in_tx, in_rx) = bounded::<Result<Frame>>(queue);
         let (a_tx, a_rx) = bounded::<Result<Analysed>>(queue);
         let (f_tx, f_rx) = bounded::<Result<Work>>(queue);
@@ -195,12 +268,12 @@ impl Core {
         let (m, st) = (method.clone(), stats.clone());
         threads.push(spawn(
             "analyse",
-            Box::new(move || analyse_stage(&*m, &st, in_rx, a_tx, stop)),
+            Box::new(move || analyse_stage(&*m, &st, plan, in_rx, a_tx, stop)),
         )?);
         let (m, st) = (method.clone(), stats.clone());
         threads.push(spawn(
             "flow",
-            Box::new(move || flow_stage(&*m, &st, timing, a_rx, f_tx)),
+            Box::new(move || flow_stage(&*m, &st, timing, plan, a_rx, f_tx)),
         )?);
         let (m, st) = (method.clone(), stats.clone());
         threads.push(spawn(
@@ -231,28 +304,68 @@ impl Core {
 fn analyse_stage(
     method: &dyn Method,
     stats: &StageStats,
+    plan: Plan,
     rx: Receiver<Result<Frame>>,
     tx: Sender<Result<Analysed>>,
     stop: StopFlag,
 ) {
     let mut size: Option<(usize, usize)> = None;
+    let mut classifier = timeline::Classifier::new(plan.dedup, plan.gap);
+    // Analyses the frames the classifier resolved and sends them on; false when done.
+    let deliver = |resolved: Vec<(Frame, timeline::Role)>| -> bool {
+        for (frame, role) in resolved {
+            let out = match role {
+                timeline::Role::Held => Ok(Analysed {
+                    frame,
+                    key: None,
+                    cut_before: false,
+                }),
+                timeline::Role::Distinct { cut_before } => {
+                    let at = format!("source frame {}", frame.index);
+                    let image = Arc::new(frame.to_f32());
+                    stats
+                        .timed(ANALYSE, || guarded(|| method.analyse(&image)))
+                        .map_err(|e| stage_err("analyse", at, e))
+                        .map(|state| Analysed {
+                            key: Some(Arc::new(Keyframe {
+                                index: frame.index,
+                                pts: frame.pts,
+                                image,
+                                state,
+                            })),
+                            frame,
+                            cut_before,
+                        })
+                }
+            };
+            let failed = out.is_err();
+            if tx.send(out).is_err() || failed {
+                return false;
+            }
+        }
+        true
+    };
     loop {
         if stop.is_stopped() {
+            // Frames past decode are finished: repeats still waiting stay as they are.
+            deliver(classifier.finish());
             return;
         }
         let item = match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(item) => item,
             Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => return,
+            Err(RecvTimeoutError::Disconnected) => {
+                deliver(classifier.finish());
+                return;
+            }
         };
-        let out = item.and_then(|frame| {
-            let at = format!("source frame {}", frame.index);
+        let checked = item.and_then(|frame| {
             let (w, h) = frame.size();
             if let Some((w0, h0)) = size {
                 if (w, h) != (w0, h0) {
                     return Err(stage_err(
                         "analyse",
-                        at,
+                        format!("source frame {}", frame.index),
                         Error::invalid(format!(
                             "frame is {w}x{h} but the stream is {w0}x{h0} (every frame must have the first frame's size)"
                         )),
@@ -260,22 +373,21 @@ fn analyse_stage(
                 }
             }
             size = Some((w, h));
-            let image = Arc::new(frame.to_f32());
-            let state =
-                stats
-                .timed(ANALYSE, || guarded(|| method.analyse(&image)))
-                .map_err(|e| stage_err("analyse", at, e))?;
-            let key = Arc::new(Keyframe {
-                index: frame.index,
-                pts: frame.pts,
-                image,
-                state,
-            });
-            Ok(Analysed { frame, key })
+            Ok(frame)
         });
-        let failed = out.is_err();
-        if tx.send(out).is_err() || failed {
-            return;
+        match checked {
+            Ok(frame) => {
+                if !deliver(classifier.push(frame)) {
+                    return;
+                }
+            }
+            Err(e) => {
+                // Frames before the error are delivered first, in order.
+                if deliver(classifier.finish()) {
+                    let _ = tx.send(Err(e));
+                }
+                return;
+            }
         }
     }
 }
@@ -288,27 +400,52 @@ fn as_output(frame: &Frame, slot: &Slot) -> Frame {
     f
 }
 
+/// The planner of a stream whose first frame (after any segment warm-up) is `first`.
+fn start_planner(timing: Timing, plan: &Plan, first: &Frame) -> Planner {
+    match plan.segment {
+        None => Planner::new(timing),
+        // A segment continues the whole run's numbering (source times start at 0).
+        Some(_) => Planner::resume(timing, first.index, first.pts),
+    }
+}
+
+/// What one planned output slot becomes.
+enum Act {
+    /// A source frame passes through (a keyframe, or the nearer one across a cut).
+    Pass(Frame),
+    /// An in-between at the slot's `t` (relative to the pair of distinct drawings).
+    Synth,
+}
+
 fn flow_stage(
     method: &dyn Method,
     stats: &StageStats,
     timing: Timing,
+    plan: Plan,
     rx: Receiver<Result<Analysed>>,
     tx: Sender<Result<Work>>,
 ) {
-    let mut planner = Planner::new(timing);
+    let mut planner: Option<Planner> = None;
+    // The last distinct drawing, and the held repeats after it.
     let mut prev: Option<Analysed> = None;
+    let mut held: Vec<Frame> = Vec::new();
     let send = |w: Result<Work>| -> bool {
         let failed = w.is_err();
         tx.send(w).is_ok() && !failed
+    };
+    let last = |planner: &mut Option<Planner>, p: &Analysed| -> Option<Work> {
+        let slot = planner.as_mut()?.last(p.frame.pts)?;
+        plan.emits(p.frame.index)
+            .then(|| Work::Pass(as_output(&p.frame, &slot)))
     };
     for item in rx.iter() {
         let cur = match item {
             Ok(a) => a,
             Err(e) => {
                 // Deliver everything before the error: the last good frame ends its stream.
-                if let Some(p) = prev.take() {
-                    if let Some(slot) = planner.last(p.key.pts) {
-                        if !send(Ok(Work::Pass(as_output(&p.frame, &slot)))) {
+                if held.is_empty() {
+                    if let Some(w) = prev.take().and_then(|p| last(&mut planner, &p)) {
+                        if !send(Ok(w)) {
                             return;
                         }
                     }
@@ -317,60 +454,153 @@ fn flow_stage(
                 return;
             }
         };
+        let pl = planner.get_or_insert_with(|| start_planner(timing, &plan, &cur.frame));
+        if cur.key.is_none() {
+            if prev.is_none() {
+                send(Err(stage_err(
+                    "flow",
+                    format!("source frame {}", cur.frame.index),
+                    Error::invalid("internal: a held frame before any drawing"),
+                )));
+                return;
+            }
+            held.push(cur.frame);
+            continue;
+        }
         if let Some(p) = prev.take() {
-            let at = format!("source frames {} and {}", p.key.index, cur.key.index);
-            let slots = match planner.interval(p.key.pts, cur.key.pts) {
-                Ok(s) => s,
-                Err(e) => {
-                    send(Err(stage_err("flow", at, e)));
-                    return;
-                }
-            };
-            let needs_pair = slots.iter().any(|s| !s.pass);
-            // Source frames before the first in-between go out before the pair's flow is
-            // computed, so their latency does not include it.
-            let lead = slots.iter().take_while(|s| s.pass).count();
-            for slot in &slots[..lead] {
-                if !send(Ok(Work::Pass(as_output(&p.frame, slot)))) {
-                    return;
-                }
+            if !flow_span(method, stats, pl, &plan, &p, &held, &cur, &send) {
+                return;
             }
-            let pair = if needs_pair {
-                match stats.timed(FLOW, || guarded(|| method.flow(&p.key, &cur.key))) {
-                    Ok(state) => Some(Arc::new(Pair {
-                        k0: p.key.clone(),
-                        k1: cur.key.clone(),
-                        state,
-                    })),
-                    Err(e) => {
-                        send(Err(stage_err("flow", at, e)));
-                        return;
-                    }
-                }
-            } else {
-                None
-            };
-            for slot in slots.into_iter().skip(lead) {
-                let w = if slot.pass {
-                    Work::Pass(as_output(&p.frame, &slot))
-                } else {
-                    Work::Synth {
-                        pair: pair.clone().expect("pair made when needed"),
-                        slot,
-                    }
-                };
-                if !send(Ok(w)) {
-                    return;
-                }
-            }
+            held.clear();
         }
         prev = Some(cur);
     }
-    if let Some(p) = prev {
-        if let Some(slot) = planner.last(p.key.pts) {
-            send(Ok(Work::Pass(as_output(&p.frame, &slot))));
+    if let Some(w) = prev.and_then(|p| last(&mut planner, &p)) {
+        send(Ok(w));
+    }
+}
+
+/// Plans and sends the outputs between the distinct drawings `p` and `cur` (with the held
+/// repeats of `p` between them); false when the stage must stop.
+#[allow(clippy::too_many_arguments)]
+fn flow_span(
+    method: &dyn Method,
+    stats: &StageStats,
+    planner: &mut Planner,
+    plan: &Plan,
+    p: &Analysed,
+    held: &[Frame],
+    cur: &Analysed,
+    send: &dyn Fn(Result<Work>) -> bool,
+) -> bool {
+    let (k0, k1) = match (&p.key, &cur.key) {
+        (Some(a), Some(b)) => (a, b),
+        _ => unreachable!("flow_span is called with two drawings"),
+    };
+    let at = || format!("source frames {} and {}", p.frame.index, cur.frame.index);
+    let (pa, pb) = (p.frame.pts, cur.frame.pts);
+    let span = match pb.checked_sub(pa).filter(|s| !s.is_zero()) {
+        Some(s) => s,
+        None => {
+            return send(Err(stage_err(
+                "flow",
+                at(),
+                Error::invalid(format!(
+                    "source timestamps must increase (got {pb} s after {pa} s)"
+                )),
+            )))
+        }
+    };
+    // Every source interval from p through its repeats to cur keeps its planned slots; their
+    // times are placed between the two drawings.
+    let starts: Vec<&Frame> = std::iter::once(&p.frame).chain(held.iter()).collect();
+    let mut acts: Vec<(Slot, Act)> = Vec::new();
+    for (j, q0) in starts.iter().enumerate() {
+        let q1 = starts.get(j + 1).map_or(pb, |f| f.pts);
+        let slots = match planner.interval(q0.pts, q1) {
+            Ok(s) => s,
+            Err(e) => return send(Err(stage_err("flow", at(), e))),
+        };
+        if !plan.emits(q0.index) {
+            continue;
+        }
+        if j > 0 {
+            stats.held.fetch_add(1, Ordering::Relaxed);
+        }
+        for mut slot in slots {
+            if j == 0 && slot.pass {
+                acts.push((slot, Act::Pass(as_output(&p.frame, &slot))));
+                continue;
+            }
+            let t = slot
+                .pts
+                .checked_sub(pa)
+                .and_then(|o| o.checked_div(span))
+                .map(|t| t.to_f64());
+            let Some(t) = t else {
+                return send(Err(stage_err(
+                    "flow",
+                    at(),
+                    Error::invalid("timestamp arithmetic overflows"),
+                )));
+            };
+            slot.t = t;
+            slot.pass = false;
+            if cur.cut_before {
+                let near = if t < 0.5 { &p.frame } else { &cur.frame };
+                acts.push((slot, Act::Pass(as_output(near, &slot))));
+            } else {
+                acts.push((slot, Act::Synth));
+            }
         }
     }
+    if cur.cut_before && plan.emits(p.frame.index) {
+        stats.cuts.fetch_add(1, Ordering::Relaxed);
+    }
+    // Source frames before the first in-between go out before the pair's flow is computed, so
+    // their latency does not include it.
+    let lead = acts
+        .iter()
+        .take_while(|(_, a)| matches!(a, Act::Pass(_)))
+        .count();
+    let mut acts = acts.into_iter();
+    for (_, act) in acts.by_ref().take(lead) {
+        if let Act::Pass(f) = act {
+            if !send(Ok(Work::Pass(f))) {
+                return false;
+            }
+        }
+    }
+    let rest: Vec<(Slot, Act)> = acts.collect();
+    if rest.is_empty() {
+        return true;
+    }
+    let needs_pair = rest.iter().any(|(_, a)| matches!(a, Act::Synth));
+    let pair = if needs_pair {
+        match stats.timed(FLOW, || guarded(|| method.flow(k0, k1))) {
+            Ok(state) => Some(Arc::new(Pair {
+                k0: k0.clone(),
+                k1: k1.clone(),
+                state,
+            })),
+            Err(e) => return send(Err(stage_err("flow", at(), e))),
+        }
+    } else {
+        None
+    };
+    for (slot, act) in rest {
+        let w = match act {
+            Act::Pass(f) => Work::Pass(f),
+            Act::Synth => Work::Synth {
+                pair: pair.clone().expect("pair made when needed"),
+                slot,
+            },
+        };
+        if !send(Ok(w)) {
+            return false;
+        }
+    }
+    true
 }
 
 fn synth_stage(
@@ -450,6 +680,10 @@ pub struct RunReport {
     pub written: u64,
     /// Per-stage work counts and busy time, in [`STAGES`] order.
     pub stages: Vec<StageTime>,
+    /// Held source frames whose output times were synthesized between drawings (dedup).
+    pub held: u64,
+    /// Timestamp jumps treated as cuts.
+    pub cuts: u64,
 }
 
 /// Options of [`run`].
@@ -463,6 +697,9 @@ pub struct RunOptions {
     pub stop: StopFlag,
     /// Called by `encode` after each written frame with the number written so far.
     pub on_frame: Option<Arc<dyn Fn(u64) + Send + Sync>>,
+    /// Held frames, timestamp cuts and the segment (default: none). With a segment, [`run`]
+    /// reads only the frames the segment needs from the source.
+    pub plan: Plan,
 }
 
 impl Default for RunOptions {
@@ -472,6 +709,7 @@ impl Default for RunOptions {
             queue: 4,
             stop: StopFlag::default(),
             on_frame: None,
+            plan: Plan::default(),
         }
     }
 }
@@ -486,12 +724,21 @@ pub fn run(
     method: Arc<dyn Method>,
     opts: &RunOptions,
 ) -> Result<RunReport> {
-    let (core, in_tx, out_rx) = Core::spawn(
+    let (core, in_tx, out_rx) = Core::spawn_plan(
         method,
         opts.timing,
+        opts.plan,
         opts.queue.clamp(1, 64),
         opts.stop.clone(),
     )?;
+    let source: Box<dyn Source> = match &opts.plan.segment {
+        Some(seg) => Box::new(timeline::SegmentSource::new(
+            source,
+            seg,
+            opts.plan.dedup.as_ref(),
+        )),
+        None => source,
+    };
     let stop = opts.stop.clone();
     let stats = core.stats();
     let st = stats.clone();
@@ -527,6 +774,8 @@ pub fn run(
         source_frames: source_frames.unwrap_or(0),
         written,
         stages: stats.snapshot(),
+        held: stats.held(),
+        cuts: stats.cuts(),
     })
 }
 
