@@ -3,13 +3,15 @@
 //!
 //! Takes a source (any [`Source`]) and a target segment length; gives a [`Plan`]: consecutive
 //! segments that together cover every source frame once, each listing the `--start N --frames M`
-//! that `brushflow interp` runs it with, the source frames it reads (its
-//! [`WARMUP_FRAMES`] warm-up frames before N, which it does not emit, and frame N+M, which it
-//! reads but does not emit) and the output frames it produces. The output ranges come from the
+//! that `brushflow interp` runs it with, the source frames it reads (its K =
+//! [`Segment::warmup`](crate::pipeline::Segment::warmup) warm-up frames before N and the frames
+//! from N+M to N+M+[`lookahead`](crate::pipeline::Segment::lookahead), which it reads but does
+//! not emit) and the output frames it produces. The output ranges come from the
 //! interpolator's own [`Planner`], so they are exactly the output indices of one whole run and
 //! the merge is a plain concatenation in segment order. Borders are put at scene cuts where one
 //! lies near the ideal border: a cut is where carried state is reset anyway and where a border
-//! costs nothing. The cut test is the synthesis module's ([`PairContext::scene_cut`], DESIGN.md
+//! costs nothing. Timestamp jumps that `interp --gap-cut` treats as cuts count as cuts here too.
+//! The scene-cut test is the synthesis module's ([`PairContext::scene_cut`], DESIGN.md
 //! step 8: little flow support and different colour histograms), run with the `composite`
 //! method's own flow; since its histogram half does not depend on the flow, pairs whose colour
 //! histograms are close are ruled out first without computing a flow. No paper equation lives
@@ -24,14 +26,9 @@ use crate::frame::Rational;
 use crate::interp::{Keyframe, Method, Planner, Quality, Timing};
 use crate::io::{open_source, Source, SourceOptions};
 use crate::methods::{Composite, CompositeOptions, PairAnalysis};
+use crate::pipeline::{DedupOptions, Segment as Span};
 use crate::synth::{Ablate, Kernel, PairContext, SynthOptions};
 use crate::{Error, Result};
-
-/// Source frames a segment decodes and analyses before its first emitted frame, so that the
-/// state carried from pair to pair (temporal rigidity, flow initialisation, held-frame runs)
-/// is the same as in one whole run. Recorded in the plan for information (`read_start`);
-/// `brushflow interp --start` does the warm-up itself.
-pub const WARMUP_FRAMES: u64 = 2;
 
 /// Options of a plan; checked by [`PlanOptions::validate`] before any frame is read.
 #[derive(Clone, Debug, PartialEq)]
@@ -48,6 +45,12 @@ pub struct PlanOptions {
     pub quality: Quality,
     /// Output times of the run the plan is for (`--factor` / `--fps`). Default factor 2.
     pub timing: Timing,
+    /// Held-frame detection of that run (`--dedup`; sets the warm-up and look-ahead).
+    /// Default: on, with the default options.
+    pub dedup: Option<DedupOptions>,
+    /// Timestamp steps above this many nominal frame intervals are cuts (`--gap-cut`; 0 =
+    /// never). Default 3.
+    pub gap_cut: u64,
 }
 
 impl Default for PlanOptions {
@@ -58,6 +61,8 @@ impl Default for PlanOptions {
             cut_window: 0.5,
             quality: Quality::Balanced,
             timing: Timing::default(),
+            dedup: Some(DedupOptions::default()),
+            gap_cut: 3,
         }
     }
 }
@@ -77,6 +82,9 @@ impl PlanOptions {
                 self.cut_window
             )));
         }
+        if let Some(d) = &self.dedup {
+            d.validate()?;
+        }
         self.timing.validate()
     }
 }
@@ -93,9 +101,9 @@ pub struct Segment {
     pub frames: u64,
     /// The segment starts at a scene cut (between source frames `start - 1` and `start`).
     pub at_cut: bool,
-    /// First source frame read (the warm-up: `start - WARMUP_FRAMES`, at least 0).
+    /// First source frame read (the warm-up: `start - K`, at least 0).
     pub read_start: u64,
-    /// Last source frame read (`start + frames`, or the last frame of the source).
+    /// Last source frame read (`start + frames` plus the look-ahead, at most the last frame).
     pub read_end: u64,
     /// First output frame the segment produces (0-based index of the whole run's output).
     pub output_start: u64,
@@ -124,8 +132,10 @@ pub struct Plan {
     pub timing: String,
     /// The requested segment length.
     pub segment_frames: u64,
-    /// [`WARMUP_FRAMES`].
+    /// K, the warm-up frames a segment reads before its start.
     pub warmup_frames: u64,
+    /// Frames a segment reads past `start + frames`.
+    pub lookahead_frames: u64,
     /// Source frames that start a new scene (the pair `c - 1, c` is a cut), in order.
     pub cuts: Vec<u64>,
     /// The segments, in order.
@@ -225,6 +235,9 @@ pub fn scan_source(source: Box<dyn Source>, opts: &PlanOptions) -> Result<Source
     };
     let mut pts = Vec::new();
     let mut cuts = Vec::new();
+    let gap = (opts.gap_cut > 0)
+        .then(|| crate::pipeline::Plan::gap_for(info.rate, opts.gap_cut))
+        .flatten();
     let mut prev: Option<crate::frame::Frame> = None;
     for (n, frame) in source.enumerate() {
         let frame = frame?;
@@ -240,8 +253,14 @@ pub fn scan_source(source: Box<dyn Source>, opts: &PlanOptions) -> Result<Source
                 )));
             }
         }
+        let jump = match (pts.last(), gap) {
+            (Some(p), Some(g)) => frame.pts.checked_sub(*p).is_some_and(|step| step > g),
+            _ => false,
+        };
         pts.push(frame.pts);
-        if let (Some(test), Some(p)) = (&test, &prev) {
+        if jump {
+            cuts.push(n);
+        } else if let (Some(test), Some(p)) = (&test, &prev) {
             if test.is_cut(p, &frame).map_err(|e| {
                 Error::invalid(format!(
                     "{}: scene-cut test of source frames {} and {n}: {e}",
@@ -346,6 +365,7 @@ pub fn plan_scan(scan: &SourceScan, opts: &PlanOptions) -> Result<Plan> {
         )));
     }
     let (first, total) = output_offsets(&scan.pts, opts.timing)?;
+    let dedup = opts.dedup.as_ref();
     let segments = borders(n, &scan.cuts, opts)
         .into_iter()
         .enumerate()
@@ -358,8 +378,8 @@ pub fn plan_scan(scan: &SourceScan, opts: &PlanOptions) -> Result<Plan> {
                 start,
                 frames,
                 at_cut,
-                read_start: start.saturating_sub(WARMUP_FRAMES),
-                read_end: end.min(n - 1),
+                read_start: Span { start, frames }.first_read(dedup),
+                read_end: Span { start, frames }.last_read(dedup).min(n - 1),
                 output_start,
                 output_frames: output_end - output_start,
                 args: vec![
@@ -380,7 +400,8 @@ pub fn plan_scan(scan: &SourceScan, opts: &PlanOptions) -> Result<Plan> {
         output_frames: total,
         timing: timing_words(opts.timing),
         segment_frames: opts.segment_frames,
-        warmup_frames: WARMUP_FRAMES,
+        warmup_frames: Span::warmup(dedup),
+        lookahead_frames: Span::lookahead(dedup),
         cuts: scan.cuts.clone(),
         segments,
     })
@@ -437,6 +458,14 @@ pub struct PlanArgs {
     #[arg(long, value_name = "R", default_value = "25", value_parser = parse_rate)]
     pub input_fps: Rational,
 
+    /// Held frames, as for `interp` (sets the segments' warm-up and look-ahead).
+    #[arg(long, value_enum, default_value_t = crate::io::cli::DedupArg::Auto)]
+    pub dedup: crate::io::cli::DedupArg,
+
+    /// Timestamp steps above this many frame intervals are cuts (0 = never), as for `interp`.
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub gap_cut: u64,
+
     /// Quality preset of the flow of the scene-cut test (use the one `interp` runs with).
     #[arg(long, value_enum, default_value_t = Quality::Balanced)]
     pub quality: Quality,
@@ -459,6 +488,8 @@ impl PlanArgs {
             cuts: !self.no_cuts,
             quality: self.quality,
             timing,
+            dedup: self.dedup.options(),
+            gap_cut: self.gap_cut,
             ..PlanOptions::default()
         };
         opts.validate()?;

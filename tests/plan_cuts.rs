@@ -10,7 +10,8 @@ use std::process::Command;
 use brushflow::frame::Rational;
 use brushflow::interp::Timing;
 use brushflow::io::{open_source, SourceOptions};
-use brushflow::plan::{plan_source, Plan, PlanOptions, WARMUP_FRAMES};
+use brushflow::pipeline::{DedupOptions, Segment};
+use brushflow::plan::{plan_source, Plan, PlanOptions};
 
 const BIN: &str = env!("CARGO_BIN_EXE_brushflow");
 
@@ -42,8 +43,15 @@ fn check_plan(plan: &Plan, n: u64) {
         assert_eq!(s.start, src, "segments must be contiguous: {plan:?}");
         assert_eq!(s.output_start, out, "output ranges must be contiguous");
         assert!(s.frames > 0 && s.output_frames > 0);
-        assert_eq!(s.read_start, s.start.saturating_sub(WARMUP_FRAMES));
-        assert_eq!(s.read_end, (s.start + s.frames).min(n - 1));
+        let d = DedupOptions::default();
+        assert_eq!(
+            s.read_start,
+            s.start.saturating_sub(Segment::warmup(Some(&d)))
+        );
+        assert_eq!(
+            s.read_end,
+            (s.start + s.frames + Segment::lookahead(Some(&d))).min(n - 1)
+        );
         src += s.frames;
         out += s.output_frames;
     }

@@ -33,7 +33,14 @@ from . import y4m
 
 # Options of `brushflow interp` that `brushflow plan` also needs (they change the output ranges
 # or the scene-cut test), with whether they take a value.
-PLAN_OPTIONS = {"--factor": True, "--fps": True, "--input-fps": True, "--quality": True}
+PLAN_OPTIONS = {
+    "--factor": True,
+    "--fps": True,
+    "--input-fps": True,
+    "--quality": True,
+    "--dedup": True,
+    "--gap-cut": True,
+}
 # Options the runner sets itself for each segment.
 RESERVED = {"-i", "--input", "-o", "--output", "--start", "--frames", "--pair", "--t"}
 
