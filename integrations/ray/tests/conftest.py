@@ -31,6 +31,20 @@ def missing(reason: str):
     pytest.skip(reason)
 
 
+def same_folder(a: Path, b: Path) -> None:
+    names_a = sorted(p.name for p in a.iterdir())
+    names_b = sorted(p.name for p in b.iterdir())
+    assert names_a == names_b, f"{len(names_a)} files vs {len(names_b)}"
+    for n in names_a:
+        assert (a / n).read_bytes() == (b / n).read_bytes(), f"{n} differs"
+
+
+def no_leftovers(out: Path) -> None:
+    """Nothing but the output beside it: no work folder, no temporary names."""
+    left = [p.name for p in out.parent.iterdir() if p.name != out.name]
+    assert left == [], left
+
+
 @pytest.fixture(scope="session")
 def brushflow_bin() -> str:
     b = os.environ.get("BRUSHFLOW_BIN") or str(REPO / "target" / "release" / "brushflow")
@@ -96,7 +110,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def ray_local():
     import ray
 

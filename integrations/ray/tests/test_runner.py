@@ -1,37 +1,19 @@
-"""The Ray runner end to end: local Ray and a two-node loopback cluster give output
+"""The Ray runner end to end on a local Ray instance (one for the module): output
 bit-identical to one `brushflow interp` run; a segment whose first attempt kills its worker
 mid-write is retried and the output is still bit-identical; a plan of a clip with a scene cut
-has a border there; bad arguments are refused before anything is written."""
+has a border there; bad arguments are refused before anything is written; a rerun resumes.
+The two-node cluster and the command line are in test_cluster.py."""
 
 from __future__ import annotations
 
-import json
-import os
 import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-from conftest import HERE, make_clip
+from conftest import make_clip, no_leftovers, same_folder
 
 from brushflow_ray import ConvertError, convert, make_plan
 from brushflow_ray import y4m
-
-
-def same_folder(a: Path, b: Path) -> None:
-    names_a = sorted(p.name for p in a.iterdir())
-    names_b = sorted(p.name for p in b.iterdir())
-    assert names_a == names_b, f"{len(names_a)} files vs {len(names_b)}"
-    for n in names_a:
-        assert (a / n).read_bytes() == (b / n).read_bytes(), f"{n} differs"
-
-
-def no_leftovers(out: Path) -> None:
-    """Nothing but the output beside it: no work folder, no temporary names."""
-    left = [p.name for p in out.parent.iterdir() if p.name != out.name]
-    assert left == [], left
 
 
 def test_local_ray_png_and_y4m_bit_identical(brushflow_bin, clip, reference_png, reference_y4m,
@@ -98,36 +80,6 @@ def test_a_rerun_resumes_from_finished_segments(brushflow_bin, clip, reference_p
     rep = convert(str(clip), str(out), segment_frames=7, binary=brushflow_bin)
     assert not any(s["reused"] for s in rep.per_segment)
     same_folder(out, reference_png)
-
-
-def test_two_node_loopback_cluster_bit_identical(brushflow_bin, clip, reference_y4m,
-                                                 ray_cluster, tmp_path):
-    out = tmp_path / "out" / "out.y4m"
-    out.parent.mkdir()
-    rep = convert(str(clip), str(out), address=ray_cluster, segment_frames=6,
-                  binary=brushflow_bin)
-    assert out.read_bytes() == reference_y4m.read_bytes()
-    assert len(rep.nodes) == 2, f"segments ran on {rep.nodes}"
-    no_leftovers(out)
-
-
-def test_command_line_with_interp_options(brushflow_bin, clip, tmp_path):
-    # `python -m brushflow_ray` with its own local Ray, --fps passed through to plan and interp.
-    ref = tmp_path / "ref.y4m"
-    subprocess.run([brushflow_bin, "interp", "-q", "--input", str(clip), "--output", str(ref),
-                    "--fps", "60"], check=True, timeout=600)
-    out = tmp_path / "out" / "ray.y4m"
-    report = tmp_path / "report.json"
-    env = dict(os.environ, BRUSHFLOW_BIN=brushflow_bin)
-    r = subprocess.run(
-        [sys.executable, "-m", "brushflow_ray", str(clip), str(out), "--num-cpus", "2",
-         "--segment-frames", "7", "--fps", "60", "--report", str(report)],
-        cwd=HERE.parent, env=env, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    assert "segments 3/3 done" in r.stderr
-    assert out.read_bytes() == ref.read_bytes()
-    rep = json.loads(report.read_text())
-    assert rep["segments"] == 3 and rep["output_frames"] == y4m.count_frames(ref)
 
 
 def test_plan_puts_a_border_at_the_scene_cut(brushflow_bin, dev, tmp_path):
