@@ -300,6 +300,8 @@ def _encode_container(
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise ConvertError(f"encoding {out} failed: {r.stderr.strip()}")
+    # Only a container source can carry audio (folders and y4m have none).
+    audio = audio and src.is_file() and src.suffix.lower() != ".y4m"
     try:
         if audio:
             partial = out.with_name(f".{out.stem}.partial{out.suffix}")

@@ -7,10 +7,12 @@ The two-node cluster and the command line are in test_cluster.py."""
 from __future__ import annotations
 
 import shutil
+import subprocess
+from pathlib import Path
 
 import pytest
 
-from conftest import make_clip, no_leftovers, same_folder
+from conftest import make_clip, missing, no_leftovers, same_folder, single_run
 
 from brushflow_ray import ConvertError, convert, make_plan
 from brushflow_ray import y4m
@@ -93,3 +95,24 @@ def test_plan_puts_a_border_at_the_scene_cut(brushflow_bin, dev, tmp_path):
     starts = [s["start"] for s in plan["segments"]]
     assert first in starts, starts
     assert plan["segments"][starts.index(first)]["at_cut"]
+
+
+def packets(path: Path) -> list:
+    """The video packets' hashes (ffmpeg framemd5 of a stream copy): the encoded stream,
+    without the container's own random ids and dates."""
+    r = subprocess.run(["ffmpeg", "-v", "error", "-i", str(path), "-map", "0:v", "-c", "copy",
+                        "-f", "framemd5", "-"], capture_output=True, text=True, check=True)
+    return [line for line in r.stdout.splitlines() if not line.startswith("#")]
+
+
+def test_container_output_has_the_single_runs_packets(brushflow_bin, clip, ray_local, tmp_path):
+    if shutil.which("ffmpeg") is None:
+        missing("ffmpeg is not on PATH (.ci/run installs it)")
+    ref = single_run(brushflow_bin, clip, tmp_path / "single.mkv")
+    out = tmp_path / "ray" / "ray.mkv"
+    out.parent.mkdir()
+    convert(str(clip), str(out), segment_frames=7, binary=brushflow_bin)
+    got, want = packets(out), packets(ref)
+    assert len(want) == 39
+    assert got == want
+    no_leftovers(out)
