@@ -87,6 +87,13 @@ pub struct LiveArgs {
     /// Frame rate of an image-folder input.
     #[arg(long, value_name = "R", default_value = "24", value_parser = parse_rate)]
     pub input_fps: Rational,
+    /// Held frames: `auto` interpolates through repeated drawings (their outputs wait for the
+    /// next drawing, at most 3 source frames), `off` treats every frame as distinct.
+    #[arg(long, value_enum, default_value_t = crate::io::cli::DedupArg::Auto)]
+    pub dedup: crate::io::cli::DedupArg,
+    /// A timestamp step larger than this many nominal frame intervals is a cut (0 = never).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub gap_cut: u64,
     /// No summary.
     #[arg(short, long)]
     pub quiet: bool,
@@ -206,6 +213,7 @@ pub fn run_live(args: &LiveArgs) -> Result<()> {
     let opts = RunOptions {
         timing: Timing::Factor(args.factor),
         stop: stop.clone(),
+        plan: crate::io::cli::plan_of(args.dedup, args.gap_cut, None, None, info.rate)?,
         ..RunOptions::default()
     };
     let result = pipeline::run(Box::new(source), Box::new(sink), ladder.clone(), &opts);
@@ -225,7 +233,12 @@ pub fn run_live(args: &LiveArgs) -> Result<()> {
         eprint!("{}", summary.table());
     }
     match result {
-        Ok(_) => Ok(()),
+        Ok(r) => {
+            if !args.quiet && (r.held > 0 || r.cuts > 0) {
+                eprintln!("held source frames: {}, timestamp cuts: {}", r.held, r.cuts);
+            }
+            Ok(())
+        }
         // The consumer went away or Ctrl-C: a normal end of a live run.
         Err(e) if e.is_broken_pipe() => Ok(()),
         Err(Error::Interrupted { .. }) => Ok(()),
