@@ -4,7 +4,7 @@
 //! (2 threads, as `RAYON_NUM_THREADS` defaults to the 2 cores here). Skips when ../shared is
 //! absent. Run: `cargo bench --bench flow`.
 
-use brushflow::flow::{bidirectional, estimate_flow, FlowOptions};
+use brushflow::flow::{bidirectional, compute_masks, estimate_flow, FlowOptions, MaskOptions};
 use brushflow::frame::{luma, rgb8_to_f32, GrayF32};
 use criterion::{criterion_group, Criterion};
 use std::path::{Path, PathBuf};
@@ -93,7 +93,16 @@ fn cpu_times() {
             estimate_flow(&a, &b, &o, None).unwrap();
         }
         let one = (cpu_ms() - c) / n as f64;
-        println!("brushflow CPU time 640x360 {q}: bidirectional {bi:.1} ms, one direction {one:.1} ms per call");
+        let (f, bk) = (
+            estimate_flow(&a, &b, &o, None).unwrap(),
+            estimate_flow(&b, &a, &o, None).unwrap(),
+        );
+        let c = cpu_ms();
+        for _ in 0..n {
+            compute_masks(&f, &bk, &MaskOptions::default()).unwrap();
+        }
+        let m = (cpu_ms() - c) / n as f64;
+        println!("brushflow CPU time 640x360 {q}: bidirectional {bi:.1} ms, one direction {one:.1} ms, masks of one direction {m:.1} ms per call");
     }
 }
 

@@ -9,6 +9,7 @@
 
 use super::field::FlowField;
 use super::options::MaskOptions;
+use super::simd::dispatch;
 use crate::error::{Error, Result};
 use ndarray::Array2;
 
@@ -64,6 +65,173 @@ pub(crate) fn exp_fast(x: f32) -> f32 {
     f32::from_bits(((n as i32 + 127) as u32) << 23) * p
 }
 
+/// Read-only inputs of one [`mask_row`] call.
+struct MaskCtx<'a> {
+    w: usize,
+    h: usize,
+    /// The flow V (u, v) and the opposite flow W (u, v), row-major.
+    vu: &'a [f32],
+    vv: &'a [f32],
+    wu: &'a [f32],
+    wv: &'a [f32],
+    o: &'a MaskOptions,
+    /// `1 / max|V|`, or 0 for a zero field (then `M_static` = 1).
+    inv_max: f32,
+}
+
+/// The six masks of row `y` (one output row each).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn mask_row(
+    c: &MaskCtx,
+    y: usize,
+    ro: &mut [bool],
+    rc: &mut [f32],
+    rf: &mut [f32],
+    re: &mut [f32],
+    rh: &mut [f32],
+    rs: &mut [f32],
+) {
+    let (wd, h, o) = (c.w, c.h, c.o);
+    let (xm, ym) = ((wd - 1) as f32, (h - 1) as f32);
+    let r = y * wd;
+    let (cu, cv) = (&c.vu[r..r + wd], &c.vv[r..r + wd]);
+    let (ro, rc, rf) = (&mut ro[..wd], &mut rc[..wd], &mut rf[..wd]);
+    let (re, rh, rs) = (&mut re[..wd], &mut rh[..wd], &mut rs[..wd]);
+    // Forward-backward error: a gather, scalar; leaves the squared error in `rf` and the
+    // in-frame flag in `rc`.
+    for x in 0..wd {
+        let (u, vy) = (cu[x], cv[x]);
+        let (xs, ys) = (x as f32 + u, y as f32 + vy);
+        let inside = xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym;
+        // Clamped bilinear sample of the opposite flow; a NaN coordinate maps to 0.
+        let xc = if xs >= 0.0 { xs.min(xm) } else { 0.0 };
+        let yc = if ys >= 0.0 { ys.min(ym) } else { 0.0 };
+        // In [0, w - 1] and [0, h - 1]: the i32 conversion is exact truncation.
+        let (x0, y0) = (xc as i32 as usize, yc as i32 as usize);
+        let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
+        let (k00, k01, k10, k11) = (y0 * wd + x0, y0 * wd + x1, y1 * wd + x0, y1 * wd + x1);
+        let bil = |f: &[f32]| {
+            let top = f[k00] + fx * (f[k01] - f[k00]);
+            let bot = f[k10] + fx * (f[k11] - f[k10]);
+            top + fy * (bot - top)
+        };
+        let eu = u + bil(c.wu);
+        let ev = vy + bil(c.wv);
+        rf[x] = eu * eu + ev * ev;
+        rc[x] = if inside { 1.0 } else { 0.0 };
+    }
+    // Error, occlusion, confidence, motion boundary, heatmap, static: element-wise, vectorizable.
+    let inv_sig = 1.0 / o.occlusion_sigma;
+    let inv_sv = 1.0 / o.sigma_v;
+    let thr = o.occlusion_threshold;
+    for x in 0..wd {
+        let e = rf[x].sqrt();
+        rf[x] = e;
+        // A NaN error counts as occluded (`<=` is false for NaN).
+        ro[x] = !(rc[x] > 0.0 && e <= thr);
+        let q = e * inv_sig;
+        rc[x] *= exp_fast(-(q * q));
+    }
+    let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+    let sy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
+    let (ru, rd) = (yu * wd, yd * wd);
+    let (uu, uv) = (&c.vu[ru..ru + wd], &c.vv[ru..ru + wd]);
+    let (du, dv) = (&c.vu[rd..rd + wd], &c.vv[rd..rd + wd]);
+    let edge_at = |ux: f32, vx: f32, uy: f32, vy: f32| {
+        exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv)
+    };
+    // Jacobian by central differences, one-sided at the left and right borders.
+    let border = |x: usize| {
+        let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
+        let sx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
+        edge_at(
+            (cu[xr] - cu[xl]) * sx,
+            (cv[xr] - cv[xl]) * sx,
+            (du[x] - uu[x]) * sy,
+            (dv[x] - uv[x]) * sy,
+        )
+    };
+    re[0] = border(0);
+    re[wd - 1] = border(wd - 1);
+    // Interior columns: fixed offsets, vectorizable.
+    if wd > 2 {
+        let n = wd - 2;
+        let (cl, cr) = (&cu[..n], &cu[2..2 + n]);
+        let (dl, dr) = (&cv[..n], &cv[2..2 + n]);
+        let (uu, uv, du, dv) = (&uu[1..1 + n], &uv[1..1 + n], &du[1..1 + n], &dv[1..1 + n]);
+        let rei = &mut re[1..1 + n];
+        for x in 0..n {
+            rei[x] = edge_at(
+                (cr[x] - cl[x]) * 0.5,
+                (dr[x] - dl[x]) * 0.5,
+                (du[x] - uu[x]) * sy,
+                (dv[x] - uv[x]) * sy,
+            );
+        }
+    }
+    let (k, tau, inv_max) = (o.k, o.tau, c.inv_max);
+    for x in 0..wd {
+        let (u, vy) = (cu[x], cv[x]);
+        let m = (u * u + vy * vy).sqrt();
+        rh[x] = 1.0 / (1.0 + exp_fast(-k * (m - tau)));
+        rs[x] = if inv_max > 0.0 {
+            (1.0 - m * inv_max).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+    }
+}
+
+/// [`mask_row`] compiled with AVX2 enabled (same values; see [`super::simd`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn mask_row_avx2(
+    c: &MaskCtx,
+    y: usize,
+    ro: &mut [bool],
+    rc: &mut [f32],
+    rf: &mut [f32],
+    re: &mut [f32],
+    rh: &mut [f32],
+    rs: &mut [f32],
+) {
+    mask_row(c, y, ro, rc, rf, re, rh, rs)
+}
+
+/// `max |V|` over the finite magnitudes (0 if none).
+#[inline(always)]
+fn max_mag(u: &[f32], v: &[f32]) -> f32 {
+    let mut m = [0.0f32; 8];
+    let (cu, cv) = (u.chunks_exact(8), v.chunks_exact(8));
+    let (tu, tv) = (cu.remainder(), cv.remainder());
+    for (a, b) in cu.zip(cv) {
+        for j in 0..8 {
+            let q = a[j] * a[j] + b[j] * b[j];
+            // `q` is NaN or infinite for non-finite flow: skipped (`<` is false for NaN).
+            if q < f32::INFINITY && q > m[j] {
+                m[j] = q;
+            }
+        }
+    }
+    let mut best = m.iter().copied().fold(0.0f32, f32::max);
+    for (a, b) in tu.iter().zip(tv) {
+        let q = a * a + b * b;
+        if q < f32::INFINITY && q > best {
+            best = q;
+        }
+    }
+    best.sqrt()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn max_mag_avx2(u: &[f32], v: &[f32]) -> f32 {
+    max_mag(u, v)
+}
+
 pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOptions) -> FlowMasks {
     use rayon::prelude::*;
     let (h, wd) = v.u.dim();
@@ -89,105 +257,36 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
         wu.as_slice().expect("standard layout"),
         wv.as_slice().expect("standard layout"),
     );
-    let (xm, ym) = ((wd - 1) as f32, (h - 1) as f32);
+    // |V| with finite values only; a NaN/inf flow gives the largest finite magnitude.
+    let maxmag = dispatch!(max_mag, max_mag_avx2, (vu, vv));
+    let c = MaskCtx {
+        w: wd,
+        h,
+        vu,
+        vv,
+        wu,
+        wv,
+        o,
+        inv_max: if maxmag > 0.0 { 1.0 / maxmag } else { 0.0 },
+    };
     let n = wd * h;
     let mut occ = vec![false; n];
     let mut conf = vec![0.0f32; n];
     let mut fb = vec![0.0f32; n];
     let mut edge = vec![0.0f32; n];
     let mut high = vec![0.0f32; n];
-    let mut mag = vec![0.0f32; n];
-    let inv_sig = 1.0 / o.occlusion_sigma;
-    let inv_sv = 1.0 / o.sigma_v;
+    let mut stat = vec![0.0f32; n];
     occ.par_chunks_mut(wd)
         .zip(conf.par_chunks_mut(wd))
         .zip(fb.par_chunks_mut(wd))
         .zip(edge.par_chunks_mut(wd))
         .zip(high.par_chunks_mut(wd))
-        .zip(mag.par_chunks_mut(wd))
+        .zip(stat.par_chunks_mut(wd))
         .enumerate()
-        .for_each(|(y, (((((ro, rc), rf), re), rh), rm))| {
-            let r = y * wd;
-            // Forward-backward error: a gather, scalar.
-            for x in 0..wd {
-                let (u, vy) = (vu[r + x], vv[r + x]);
-                let (xs, ys) = (x as f32 + u, y as f32 + vy);
-                let inside = xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym;
-                // Clamped bilinear sample of the opposite flow (non-negative: truncation).
-                let xc = xs.clamp(0.0, xm);
-                let yc = ys.clamp(0.0, ym);
-                let (x0, y0) = (xc as usize, yc as usize);
-                let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
-                let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
-                let (k00, k01, k10, k11) = (y0 * wd + x0, y0 * wd + x1, y1 * wd + x0, y1 * wd + x1);
-                let bil = |f: &[f32]| {
-                    let top = f[k00] + fx * (f[k01] - f[k00]);
-                    let bot = f[k10] + fx * (f[k11] - f[k10]);
-                    top + fy * (bot - top)
-                };
-                let eu = u + bil(wu);
-                let ev = vy + bil(wv);
-                let e = (eu * eu + ev * ev).sqrt();
-                rf[x] = e;
-                // A NaN error counts as occluded.
-                ro[x] = !inside || e.is_nan() || e > o.occlusion_threshold;
-                rc[x] = if inside { 1.0 } else { 0.0 };
-            }
-            // Confidence, motion boundary, heatmap: element-wise, vectorizable.
-            for x in 0..wd {
-                let q = rf[x] * inv_sig;
-                rc[x] *= exp_fast(-(q * q));
-            }
-            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
-            let sy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
-            let (ru, rd) = (yu * wd, yd * wd);
-            let (cu, cv) = (&vu[r..r + wd], &vv[r..r + wd]);
-            let (uu, uv) = (&vu[ru..ru + wd], &vv[ru..ru + wd]);
-            let (du, dv) = (&vu[rd..rd + wd], &vv[rd..rd + wd]);
-            let edge_at = |ux: f32, vx: f32, uy: f32, vy: f32| {
-                exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv)
-            };
-            // Jacobian by central differences, one-sided at the left and right borders.
-            let border = |x: usize| {
-                let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
-                let sx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
-                edge_at(
-                    (cu[xr] - cu[xl]) * sx,
-                    (cv[xr] - cv[xl]) * sx,
-                    (du[x] - uu[x]) * sy,
-                    (dv[x] - uv[x]) * sy,
-                )
-            };
-            let re = &mut re[..wd];
-            re[0] = border(0);
-            re[wd - 1] = border(wd - 1);
-            // Interior columns: fixed offsets, vectorizable.
-            for x in 1..wd.saturating_sub(1) {
-                re[x] = edge_at(
-                    (cu[x + 1] - cu[x - 1]) * 0.5,
-                    (cv[x + 1] - cv[x - 1]) * 0.5,
-                    (du[x] - uu[x]) * sy,
-                    (dv[x] - uv[x]) * sy,
-                );
-            }
-            for ((rh, rm), (&u, &vy)) in rh.iter_mut().zip(rm.iter_mut()).zip(cu.iter().zip(cv)) {
-                let m = (u * u + vy * vy).sqrt();
-                *rh = 1.0 / (1.0 + exp_fast(-o.k * (m - o.tau)));
-                *rm = m;
-            }
+        .with_min_len(8)
+        .for_each(|(y, (((((ro, rc), rf), re), rh), rs))| {
+            dispatch!(mask_row, mask_row_avx2, (&c, y, ro, rc, rf, re, rh, rs));
         });
-    let maxmag = mag
-        .iter()
-        .copied()
-        .filter(|m| m.is_finite())
-        .fold(0.0f32, f32::max);
-    mag.par_iter_mut().for_each(|m| {
-        *m = if maxmag > 0.0 {
-            (1.0 - *m / maxmag).clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
-    });
     let arr = |d: Vec<f32>| Array2::from_shape_vec((h, wd), d).expect("size");
     FlowMasks {
         occlusion: Array2::from_shape_vec((h, wd), occ).expect("size"),
@@ -195,8 +294,87 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
         fb_error: arr(fb),
         edge: arr(edge),
         high_motion: arr(high),
-        static_region: arr(mag),
+        static_region: arr(stat),
     }
+}
+
+/// Plain reference of [`compute_masks_unchecked`]: the definitions above written pixel by pixel
+/// in f64 with libm `exp`.
+#[cfg(test)]
+pub(crate) fn reference_masks(v: &FlowField, w: &FlowField, o: &MaskOptions) -> FlowMasks {
+    let (h, wd) = v.u.dim();
+    let mut m = FlowMasks {
+        occlusion: Array2::from_elem((h, wd), false),
+        occlusion_confidence: Array2::zeros((h, wd)),
+        fb_error: Array2::zeros((h, wd)),
+        edge: Array2::zeros((h, wd)),
+        high_motion: Array2::zeros((h, wd)),
+        static_region: Array2::zeros((h, wd)),
+    };
+    let at = |f: &Array2<f32>, x: usize, y: usize| f[[y, x]] as f64;
+    let bil = |f: &Array2<f32>, x: f64, y: f64| {
+        let x = x.clamp(0.0, (wd - 1) as f64);
+        let y = y.clamp(0.0, (h - 1) as f64);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        (1.0 - fy) * ((1.0 - fx) * at(f, x0, y0) + fx * at(f, x1, y0))
+            + fy * ((1.0 - fx) * at(f, x0, y1) + fx * at(f, x1, y1))
+    };
+    let mut maxm = 0.0f64;
+    for y in 0..h {
+        for x in 0..wd {
+            let mg = at(&v.u, x, y).hypot(at(&v.v, x, y));
+            if mg.is_finite() {
+                maxm = maxm.max(mg);
+            }
+        }
+    }
+    for y in 0..h {
+        for x in 0..wd {
+            let (u, vy) = (at(&v.u, x, y), at(&v.v, x, y));
+            let (xs, ys) = (x as f64 + u, y as f64 + vy);
+            let inside = xs >= 0.0 && xs <= (wd - 1) as f64 && ys >= 0.0 && ys <= (h - 1) as f64;
+            let e = (u + bil(&w.u, xs, ys)).hypot(vy + bil(&w.v, xs, ys));
+            m.fb_error[[y, x]] = e as f32;
+            m.occlusion[[y, x]] = !inside || e.is_nan() || e > o.occlusion_threshold as f64;
+            m.occlusion_confidence[[y, x]] = if inside {
+                (-(e / o.occlusion_sigma as f64).powi(2)).exp() as f32
+            } else {
+                0.0
+            };
+            let d = |f: &Array2<f32>, horizontal: bool| {
+                let (lo, hi, n) = if horizontal {
+                    (x.saturating_sub(1), (x + 1).min(wd - 1), (x, y))
+                } else {
+                    (y.saturating_sub(1), (y + 1).min(h - 1), (x, y))
+                };
+                if hi == lo {
+                    return 0.0;
+                }
+                let (a, b) = if horizontal {
+                    (at(f, hi, n.1), at(f, lo, n.1))
+                } else {
+                    (at(f, n.0, hi), at(f, n.0, lo))
+                };
+                (a - b) / (hi - lo) as f64
+            };
+            let g2 = d(&v.u, true).powi(2)
+                + d(&v.v, true).powi(2)
+                + d(&v.u, false).powi(2)
+                + d(&v.v, false).powi(2);
+            m.edge[[y, x]] = (-g2.sqrt() / o.sigma_v as f64).exp() as f32;
+            let mg = u.hypot(vy);
+            m.high_motion[[y, x]] =
+                (1.0 / (1.0 + (-(o.k as f64) * (mg - o.tau as f64)).exp())) as f32;
+            m.static_region[[y, x]] = if maxm > 0.0 {
+                (1.0 - mg / maxm).clamp(0.0, 1.0) as f32
+            } else {
+                1.0
+            };
+        }
+    }
+    m
 }
 
 #[cfg(test)]
@@ -216,5 +394,52 @@ mod tests {
         assert!(worst < 5e-6, "relative error {worst}");
         assert!(exp_fast(-1000.0) < 1e-37 && exp_fast(-1000.0) >= 0.0);
         assert!(exp_fast(1000.0).is_finite());
+    }
+
+    #[test]
+    fn fast_masks_match_reference() {
+        use super::super::FlowField;
+        use super::{compute_masks_unchecked, reference_masks};
+        use ndarray::Array2;
+        for (w, h) in [(37usize, 23usize), (1, 5), (6, 1), (2, 2)] {
+            let f = |s: f32, k: f32| {
+                Array2::from_shape_fn((h, w), |(y, x)| {
+                    s * ((x as f32 * 0.3 + k).sin() + (y as f32 * 0.2 - k).cos())
+                        + if (x + 2 * y) % 11 == 0 { 9.0 } else { 0.0 }
+                })
+            };
+            let v = FlowField {
+                u: f(3.0, 0.1),
+                v: f(2.0, 0.7),
+            };
+            let b = FlowField {
+                u: f(-2.5, 0.3),
+                v: f(-1.5, 0.9),
+            };
+            let o = Default::default();
+            for simd in [true, false] {
+                super::super::simd::set_simd(simd);
+                let a = compute_masks_unchecked(&v, &b, &o);
+                super::super::simd::set_simd(true);
+                let r = reference_masks(&v, &b, &o);
+                let worst = |p: &Array2<f32>, q: &Array2<f32>| {
+                    p.iter()
+                        .zip(q)
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0f32, f32::max)
+                };
+                // f32 with exp_fast vs f64 libm: 1e-4 absolute on values in [0, 1]; fb error in
+                // px up to ~20: 1e-3.
+                assert!(worst(&a.fb_error, &r.fb_error) < 1e-3, "{w}x{h} fb");
+                assert!(worst(&a.occlusion_confidence, &r.occlusion_confidence) < 1e-4);
+                assert!(worst(&a.edge, &r.edge) < 1e-4, "{w}x{h} edge");
+                assert!(worst(&a.high_motion, &r.high_motion) < 1e-4);
+                assert!(worst(&a.static_region, &r.static_region) < 1e-4);
+                // Hard occlusion may differ only where the error sits at the threshold.
+                for ((p, q), e) in a.occlusion.iter().zip(&r.occlusion).zip(&r.fb_error) {
+                    assert!(p == q || (e - 2.0).abs() < 1e-3, "{w}x{h} occlusion");
+                }
+            }
+        }
     }
 }

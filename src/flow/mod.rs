@@ -23,6 +23,7 @@ mod masks;
 mod options;
 mod patch;
 mod plane;
+mod simd;
 mod variational;
 mod viz;
 mod warp;

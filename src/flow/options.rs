@@ -8,7 +8,7 @@ use crate::error::{Error, Result};
 pub enum Quality {
     /// Work stops at quarter resolution (upsampled from there).
     Fast,
-    /// Default: denser grid, work stops at half resolution, refinement at full resolution.
+    /// Default: work stops at half resolution (upsampled from there).
     #[default]
     Balanced,
     /// Densest grid, patch search down to full resolution.
@@ -83,44 +83,51 @@ impl Default for FlowOptions {
 impl FlowOptions {
     /// The parameters of a named preset.
     ///
-    /// | preset   | patch | stride | finest scale | GN iters | refinement (outer x SOR) | full-res |
-    /// |----------|-------|--------|--------------|----------|--------------------------|----------|
-    /// | fast     | 8     | 3      | 2            | 4        | 5 x 5                    | 0        |
-    /// | balanced | 8     | 3      | 1            | 4        | 5 x 5                    | 1        |
-    /// | best     | 8     | 2      | 0            | 25       | 5 x 5                    | 0        |
+    /// | preset   | patch | stride | finest scale | GN iters | propagation | refinement (outer x SOR) | alpha, delta, gamma | full-res |
+    /// |----------|-------|--------|--------------|----------|-------------|--------------------------|---------------------|----------|
+    /// | fast     | 8     | 3      | 2            | 4        | yes         | 5 x 5                    | 30, 5, 5            | 0        |
+    /// | balanced | 8     | 3      | 1            | 2        | yes         | 5 x 5                    | 30, 5, 5            | 0        |
+    /// | best     | 8     | 2      | 0            | 25       | yes         | 5 x 5                    | 20, 5, 10           | 0        |
     ///
-    /// Few Gauss-Newton iterations suffice where each scale is initialized from the refined
-    /// coarser one: on the dev ground truth 4 iterations gave a lower mean AEE than 16 for
-    /// `fast` and `balanced` (the variational refinement does most of the fine work), at a
-    /// quarter of the patch-search cost.
+    /// `fast` and `balanced` stop at quarter and half resolution like OpenCV's DIS FAST and
+    /// MEDIUM and upsample from there. Few Gauss-Newton iterations suffice where each scale is
+    /// initialized from the refined coarser one, and the variational refinement does most of the
+    /// fine work: on the dev ground truth (21 flows) `balanced` with 2 iterations gave a lower
+    /// mean AEE (0.107) than with 4 (0.109) at half the patch-search cost; the stronger
+    /// smoothness (alpha 30) and weaker gradient constancy (gamma 5) lowered it from 0.117
+    /// (alpha 20, gamma 10) without the full-resolution refinement pass, which cost about a
+    /// third of the time. Spatial propagation stays on: without it the AEE is about the same
+    /// but the flow at a moving layer's edge is poorer and the occlusion mask misses more of
+    /// the covered strip (tests/flow_motion.rs).
     pub fn preset(q: Quality) -> FlowOptions {
         let base = FlowOptions {
             patch_size: 8,
             patch_stride: 3,
             finest_scale: 1,
             coarsest_scale: None,
-            gd_iterations: 4,
+            gd_iterations: 2,
             spatial_propagation: true,
             var_iterations: 5,
             sor_iterations: 5,
             sor_omega: 1.6,
-            alpha: 20.0,
+            alpha: 30.0,
             delta: 5.0,
-            gamma: 10.0,
-            full_res_iterations: 1,
+            gamma: 5.0,
+            full_res_iterations: 0,
         };
         match q {
             Quality::Balanced => base,
             Quality::Fast => FlowOptions {
                 finest_scale: 2,
-                full_res_iterations: 0,
+                gd_iterations: 4,
                 ..base
             },
             Quality::Best => FlowOptions {
                 patch_stride: 2,
                 finest_scale: 0,
                 gd_iterations: 25,
-                full_res_iterations: 0,
+                alpha: 20.0,
+                gamma: 10.0,
                 ..base
             },
         }

@@ -218,11 +218,11 @@ fn eval<const P: usize>(
     (u, v, ssd_of(tp, &s))
 }
 
-/// Gauss-Newton from (u, v): returns the last iterate and its SSD. Stops early once a step is
+/// Gauss-Newton from (u, v): returns the last iterate (clamped). Stops early once a step is
 /// below 0.01 px. (Returning the lowest-SSD iterate instead biases sub-pixel flow towards whole
 /// pixels: bilinear sampling blurs the target least at integer offsets.)
 #[inline(always)]
-fn descend<const P: usize>(
+fn descend_flow<const P: usize>(
     tp: &Template<P>,
     i1: &Padded,
     x0: usize,
@@ -230,7 +230,7 @@ fn descend<const P: usize>(
     u: f32,
     v: f32,
     iters: usize,
-) -> (f32, f32, f32) {
+) -> (f32, f32) {
     let (mut u, mut v) = clamp_flow(i1, P, x0, y0, u, v);
     let n = (P * P) as f32;
     if tp.ok {
@@ -249,6 +249,21 @@ fn descend<const P: usize>(
             }
         }
     }
+    (u, v)
+}
+
+/// [`descend_flow`] and the SSD at its result.
+#[inline(always)]
+fn descend<const P: usize>(
+    tp: &Template<P>,
+    i1: &Padded,
+    x0: usize,
+    y0: usize,
+    u: f32,
+    v: f32,
+    iters: usize,
+) -> (f32, f32, f32) {
+    let (u, v) = descend_flow(tp, i1, x0, y0, u, v, iters);
     eval(tp, i1, x0, y0, u, v)
 }
 
@@ -277,6 +292,126 @@ pub(crate) fn search_level(
 /// count).
 const STRIPES: usize = 8;
 
+/// The work of one stripe of [`search_level`]: patch rows `r0..r0 + chunk.len() / nc`.
+struct Stripe<'a> {
+    lv: &'a LevelImages<'a>,
+    grid: &'a Grid,
+    init: &'a [[f32; 2]],
+    r0: usize,
+    it1: usize,
+    it2: usize,
+    propagate: bool,
+}
+
+/// Runs one stripe (both sweeps) into `chunk`; `ssd` is scratch of the same length.
+#[inline(always)]
+fn search_stripe<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut [f32]) {
+    let (lv, grid, r0) = (st.lv, st.grid, st.r0);
+    let nc = grid.xs.len();
+    let nrows = chunk.len() / nc;
+    let maxd2 = (P * P) as f32;
+    // Forward sweep.
+    for r in 0..nrows {
+        let y0 = grid.ys[r0 + r];
+        for c in 0..nc {
+            let x0 = grid.xs[c];
+            let k = r * nc + c;
+            let tp = prepare::<P>(lv, x0, y0);
+            let s0 = st.init[(r0 + r) * nc + c];
+            if !st.propagate {
+                // No candidates to compare and no backward sweep: no SSD is needed.
+                let start = clamp_flow(lv.i1, P, x0, y0, s0[0], s0[1]);
+                let res = descend_flow(&tp, lv.i1, x0, y0, start.0, start.1, st.it1);
+                let (du, dv) = (res.0 - start.0, res.1 - start.1);
+                chunk[k] = if du * du + dv * dv > maxd2 {
+                    [start.0, start.1]
+                } else {
+                    [res.0, res.1]
+                };
+                continue;
+            }
+            let mut start = eval(&tp, lv.i1, x0, y0, s0[0], s0[1]);
+            {
+                if c > 0 {
+                    let q = chunk[k - 1];
+                    if q[0] != start.0 || q[1] != start.1 {
+                        let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                        if e.2 < start.2 {
+                            start = e;
+                        }
+                    }
+                }
+                if r > 0 {
+                    let q = chunk[k - nc];
+                    if q[0] != start.0 || q[1] != start.1 {
+                        let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                        if e.2 < start.2 {
+                            start = e;
+                        }
+                    }
+                }
+            }
+            let res = descend(&tp, lv.i1, x0, y0, start.0, start.1, st.it1);
+            let (du, dv) = (res.0 - start.0, res.1 - start.1);
+            (chunk[k], ssd[k]) = if du * du + dv * dv > maxd2 {
+                ([start.0, start.1], start.2)
+            } else {
+                ([res.0, res.1], res.2)
+            };
+        }
+    }
+    if !st.propagate {
+        return;
+    }
+    // Backward sweep; the SSD of each patch's current flow is known from the forward sweep.
+    for r in (0..nrows).rev() {
+        let y0 = grid.ys[r0 + r];
+        for c in (0..nc).rev() {
+            let x0 = grid.xs[c];
+            let k = r * nc + c;
+            let tp = prepare::<P>(lv, x0, y0);
+            let cur = chunk[k];
+            let mut start = (cur[0], cur[1], ssd[k]);
+            if c + 1 < nc {
+                let q = chunk[k + 1];
+                if q[0] != start.0 || q[1] != start.1 {
+                    let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                    if e.2 < start.2 {
+                        start = e;
+                    }
+                }
+            }
+            if r + 1 < nrows {
+                let q = chunk[k + nc];
+                if q[0] != start.0 || q[1] != start.1 {
+                    let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                    if e.2 < start.2 {
+                        start = e;
+                    }
+                }
+            }
+            if st.it2 > 0 {
+                let res = descend_flow(&tp, lv.i1, x0, y0, start.0, start.1, st.it2);
+                let (du, dv) = (res.0 - start.0, res.1 - start.1);
+                chunk[k] = if du * du + dv * dv > maxd2 {
+                    [start.0, start.1]
+                } else {
+                    [res.0, res.1]
+                };
+            } else {
+                chunk[k] = [start.0, start.1];
+            }
+        }
+    }
+}
+
+/// [`search_stripe`] compiled with AVX2 enabled (same values; see [`super::simd`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn search_stripe_avx2<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut [f32]) {
+    search_stripe::<P>(st, chunk, ssd)
+}
+
 fn search_level_p<const P: usize>(
     lv: &LevelImages,
     grid: &Grid,
@@ -291,7 +426,6 @@ fn search_level_p<const P: usize>(
         return out;
     }
     let rows_per = nr.div_ceil(STRIPES.min(nr));
-    let maxd2 = (P * P) as f32;
     let (it1, it2) = if propagate {
         (iters.div_ceil(2), iters / 2)
     } else {
@@ -300,81 +434,25 @@ fn search_level_p<const P: usize>(
     out.par_chunks_mut(rows_per * nc)
         .enumerate()
         .for_each(|(si, chunk)| {
-            let r0 = si * rows_per;
-            let nrows = chunk.len() / nc;
-            // Forward sweep.
-            for r in 0..nrows {
-                let y0 = grid.ys[r0 + r];
-                for c in 0..nc {
-                    let x0 = grid.xs[c];
-                    let k = r * nc + c;
-                    let tp = prepare::<P>(lv, x0, y0);
-                    let st = init[(r0 + r) * nc + c];
-                    let mut start = eval(&tp, lv.i1, x0, y0, st[0], st[1]);
-                    if propagate {
-                        if c > 0 {
-                            let q = chunk[k - 1];
-                            let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
-                            if e.2 < start.2 {
-                                start = e;
-                            }
-                        }
-                        if r > 0 {
-                            let q = chunk[k - nc];
-                            let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
-                            if e.2 < start.2 {
-                                start = e;
-                            }
-                        }
-                    }
-                    let res = descend(&tp, lv.i1, x0, y0, start.0, start.1, it1);
-                    let (du, dv) = (res.0 - start.0, res.1 - start.1);
-                    chunk[k] = if du * du + dv * dv > maxd2 {
-                        [start.0, start.1]
-                    } else {
-                        [res.0, res.1]
-                    };
+            let st = Stripe {
+                lv,
+                grid,
+                init,
+                r0: si * rows_per,
+                it1,
+                it2,
+                propagate,
+            };
+            let mut ssd = vec![0.0f32; chunk.len()];
+            #[cfg(target_arch = "x86_64")]
+            {
+                if super::simd::use_avx2() {
+                    // SAFETY: `use_avx2` checked that the CPU supports AVX2.
+                    unsafe { search_stripe_avx2::<P>(&st, chunk, &mut ssd) };
+                    return;
                 }
             }
-            if !propagate {
-                return;
-            }
-            // Backward sweep.
-            for r in (0..nrows).rev() {
-                let y0 = grid.ys[r0 + r];
-                for c in (0..nc).rev() {
-                    let x0 = grid.xs[c];
-                    let k = r * nc + c;
-                    let tp = prepare::<P>(lv, x0, y0);
-                    let cur = chunk[k];
-                    let mut start = eval(&tp, lv.i1, x0, y0, cur[0], cur[1]);
-                    if c + 1 < nc {
-                        let q = chunk[k + 1];
-                        let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
-                        if e.2 < start.2 {
-                            start = e;
-                        }
-                    }
-                    if r + 1 < nrows {
-                        let q = chunk[k + nc];
-                        let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
-                        if e.2 < start.2 {
-                            start = e;
-                        }
-                    }
-                    if it2 > 0 {
-                        let res = descend(&tp, lv.i1, x0, y0, start.0, start.1, it2);
-                        let (du, dv) = (res.0 - start.0, res.1 - start.1);
-                        chunk[k] = if du * du + dv * dv > maxd2 {
-                            [start.0, start.1]
-                        } else {
-                            [res.0, res.1]
-                        };
-                    } else {
-                        chunk[k] = [start.0, start.1];
-                    }
-                }
-            }
+            search_stripe::<P>(&st, chunk, &mut ssd);
         });
     out
 }
@@ -503,61 +581,124 @@ pub(crate) fn densify(
     out_u: &mut Plane,
     out_v: &mut Plane,
 ) {
-    let (w, p) = (i0.w, grid.p);
+    match grid.p {
+        4 => densify_p::<4>(i0, i1, grid, flows, out_u, out_v),
+        8 => densify_p::<8>(i0, i1, grid, flows, out_u, out_v),
+        12 => densify_p::<12>(i0, i1, grid, flows, out_u, out_v),
+        16 => densify_p::<16>(i0, i1, grid, flows, out_u, out_v),
+        p => unreachable!("patch size {p} is rejected by FlowOptions::validate"),
+    }
+}
+
+/// One output row of [`densify`]. `acc` is scratch of `3 w` values.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn densify_row<const P: usize>(
+    y: usize,
+    i0r: &[f32],
+    i1: &Padded,
+    grid: &Grid,
+    flows: &[[f32; 2]],
+    ru: &mut [f32],
+    rv: &mut [f32],
+    acc: &mut [f32],
+) {
+    let w = i0r.len();
     let nc = grid.xs.len();
-    let (xl, xh, yl, _) = pos_bounds(i1, p);
+    let (xl, xh, yl, _) = pos_bounds(i1, P);
     // A single row is sampled: its bound is one row below the patch bound.
     let yh = (i1.h + i1.pad - 2) as f32;
+    acc[..3 * w].fill(0.0);
+    let (au, rest) = acc.split_at_mut(w);
+    let (av, aw) = rest.split_at_mut(w);
+    for (r, &py) in grid.ys.iter().enumerate() {
+        if y < py || y >= py + P {
+            continue;
+        }
+        for (c, &x0) in grid.xs.iter().enumerate() {
+            let [u, v] = flows[r * nc + c];
+            let xw = (x0 as f32 + u).clamp(xl, xh);
+            let yw = (y as f32 + v).clamp(yl, yh);
+            let xf = floor_fast(xw);
+            let yf = floor_fast(yw);
+            let fx = xw - xf;
+            let fy = yw - yf;
+            let base = (yf as isize + i1.pad as isize) as usize * i1.stride
+                + (xf as isize + i1.pad as isize) as usize;
+            let r0 = &i1.data[base..base + P + 1];
+            let r1 = &i1.data[base + i1.stride..base + i1.stride + P + 1];
+            let a = &i0r[x0..x0 + P];
+            let (su, sv, sw) = (
+                &mut au[x0..x0 + P],
+                &mut av[x0..x0 + P],
+                &mut aw[x0..x0 + P],
+            );
+            for j in 0..P {
+                let top = r0[j] + fx * (r0[j + 1] - r0[j]);
+                let bot = r1[j] + fx * (r1[j + 1] - r1[j]);
+                let d = (top + fy * (bot - top)) - a[j];
+                let wt = 1.0 / d.abs().max(1.0);
+                su[j] += wt * u;
+                sv[j] += wt * v;
+                sw[j] += wt;
+            }
+        }
+    }
+    for x in 0..w {
+        if aw[x] > 0.0 {
+            ru[x] = au[x] / aw[x];
+            rv[x] = av[x] / aw[x];
+        }
+    }
+}
+
+/// [`densify_row`] compiled with AVX2 enabled (same values; see [`super::simd`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn densify_row_avx2<const P: usize>(
+    y: usize,
+    i0r: &[f32],
+    i1: &Padded,
+    grid: &Grid,
+    flows: &[[f32; 2]],
+    ru: &mut [f32],
+    rv: &mut [f32],
+    acc: &mut [f32],
+) {
+    densify_row::<P>(y, i0r, i1, grid, flows, ru, rv, acc)
+}
+
+fn densify_p<const P: usize>(
+    i0: &Plane,
+    i1: &Padded,
+    grid: &Grid,
+    flows: &[[f32; 2]],
+    out_u: &mut Plane,
+    out_v: &mut Plane,
+) {
+    let w = i0.w;
     out_u
         .data
         .par_chunks_mut(w)
         .zip(out_v.data.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(y, (ru, rv))| {
-            let mut au = vec![0.0f32; w];
-            let mut av = vec![0.0f32; w];
-            let mut aw = vec![0.0f32; w];
-            let i0r = i0.row(y);
-            for (r, &py) in grid.ys.iter().enumerate() {
-                if y < py || y >= py + p {
-                    continue;
-                }
-                for (c, &x0) in grid.xs.iter().enumerate() {
-                    let [u, v] = flows[r * nc + c];
-                    let xw = (x0 as f32 + u).clamp(xl, xh);
-                    let yw = (y as f32 + v).clamp(yl, yh);
-                    let xf = floor_fast(xw);
-                    let yf = floor_fast(yw);
-                    let fx = xw - xf;
-                    let fy = yw - yf;
-                    let base = (yf as isize + i1.pad as isize) as usize * i1.stride
-                        + (xf as isize + i1.pad as isize) as usize;
-                    let r0 = &i1.data[base..base + p + 1];
-                    let r1 = &i1.data[base + i1.stride..base + i1.stride + p + 1];
-                    let a = &i0r[x0..x0 + p];
-                    let (su, sv, sw) = (
-                        &mut au[x0..x0 + p],
-                        &mut av[x0..x0 + p],
-                        &mut aw[x0..x0 + p],
-                    );
-                    for j in 0..p {
-                        let top = r0[j] + fx * (r0[j + 1] - r0[j]);
-                        let bot = r1[j] + fx * (r1[j + 1] - r1[j]);
-                        let d = (top + fy * (bot - top)) - a[j];
-                        let wt = 1.0 / d.abs().max(1.0);
-                        su[j] += wt * u;
-                        sv[j] += wt * v;
-                        sw[j] += wt;
+        .with_min_len(8)
+        .for_each_init(
+            || vec![0.0f32; 3 * w],
+            |acc, (y, (ru, rv))| {
+                let i0r = i0.row(y);
+                #[cfg(target_arch = "x86_64")]
+                {
+                    if super::simd::use_avx2() {
+                        // SAFETY: `use_avx2` checked that the CPU supports AVX2.
+                        unsafe { densify_row_avx2::<P>(y, i0r, i1, grid, flows, ru, rv, acc) };
+                        return;
                     }
                 }
-            }
-            for x in 0..w {
-                if aw[x] > 0.0 {
-                    ru[x] = au[x] / aw[x];
-                    rv[x] = av[x] / aw[x];
-                }
-            }
-        });
+                densify_row::<P>(y, i0r, i1, grid, flows, ru, rv, acc);
+            },
+        );
 }
 
 /// Plain reference of [`densify`]: scatter every patch into full-size accumulators.

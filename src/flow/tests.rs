@@ -187,10 +187,10 @@ fn avx2_refinement_equals_portable() {
             omega: 1.6,
         };
         let run = |simd: bool| {
-            super::variational::set_simd(simd);
+            super::simd::set_simd(simd);
             let (mut fu, mut fv) = (u0.clone(), v0.clone());
             refine(&a, &b, &mut fu, &mut fv, &prm);
-            super::variational::set_simd(true);
+            super::simd::set_simd(true);
             (fu, fv)
         };
         let (pu, pv) = run(false);

@@ -16,8 +16,8 @@
 //! the same algorithm written plainly in f64 for the tests.
 
 use super::plane::{pool_give, pool_take, Plane};
+use super::simd::{avx2_copy, dispatch};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// `eps` of the robust penalty.
 const EPS: f32 = 0.001;
@@ -286,55 +286,6 @@ pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Pl
 #[inline(always)]
 fn nbr(a: &[f32], off: usize, n: usize) -> &[f32] {
     &a[off..off + n]
-}
-
-/// Whether the AVX2 forms of the row kernels may run (where the CPU has AVX2). The tests switch
-/// it off to compare them with the portable forms.
-static SIMD: AtomicBool = AtomicBool::new(true);
-
-/// Enables or disables the AVX2 row kernels (process-wide; both forms give the same numbers).
-#[cfg(test)]
-pub(crate) fn set_simd(on: bool) {
-    SIMD.store(on, Ordering::Relaxed);
-}
-
-/// True where the AVX2 row kernels are used.
-#[cfg(target_arch = "x86_64")]
-fn use_avx2() -> bool {
-    SIMD.load(Ordering::Relaxed) && std::arch::is_x86_feature_detected!("avx2")
-}
-
-/// Calls `$fast(args)` (the same body compiled with AVX2 enabled) where [`use_avx2`], else the
-/// portable `$plain(args)`.
-macro_rules! dispatch {
-    ($plain:ident, $fast:ident, ($($a:expr),*)) => {{
-        #[cfg(target_arch = "x86_64")]
-        {
-            if use_avx2() {
-                // SAFETY: `use_avx2` checked that the CPU supports AVX2.
-                unsafe { $fast($($a),*) }
-            } else {
-                $plain($($a),*)
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            $plain($($a),*)
-        }
-    }};
-}
-
-/// Defines `$fast`, an AVX2-enabled copy of the `#[inline(always)]` kernel `$plain`, so the
-/// compiler vectorizes the same scalar code 8 lanes wide. No FMA is enabled and Rust never
-/// contracts or reorders float operations, so both copies compute identical values.
-macro_rules! avx2_copy {
-    ($plain:ident, $fast:ident, ($($a:ident: $t:ty),*)) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        unsafe fn $fast($($a: $t),*) {
-            $plain($($a),*)
-        }
-    };
 }
 
 /// Smoothness weights `alpha Psi'(|grad(u + du)|^2)` (forward differences) of one row of one
