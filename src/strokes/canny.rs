@@ -73,6 +73,7 @@ pub(crate) fn canny_from_gradients(
     let (mean, std) = mean_std(&mag);
     let th = CannyThresholds::from_stats(mean, std, opts);
     let mut class = non_max_suppression(&mag, gx, gy, w, h, th);
+    super::filter::recycle(mag);
     hysteresis(&mut class, w, h);
     thin(&mut class, w, h);
     (class, th)
@@ -80,7 +81,7 @@ pub(crate) fn canny_from_gradients(
 
 /// Gradient magnitude M of eq. 3.
 pub(crate) fn magnitude(gx: &[f32], gy: &[f32]) -> Vec<f32> {
-    let mut m = vec![0.0f32; gx.len()];
+    let mut m = super::filter::scratch(gx.len());
     m.par_chunks_mut(4096)
         .zip(gx.par_chunks(4096).zip(gy.par_chunks(4096)))
         .for_each(|(m, (x, y))| {

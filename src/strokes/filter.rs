@@ -13,6 +13,48 @@ use crate::frame::{GrayF32, RgbF32};
 /// Rows per rayon task: big enough to amortize scheduling, small enough to balance two cores.
 pub(crate) const ROWS_PER_TASK: usize = 8;
 
+/// A small process-wide pool of plane-sized scratch buffers. A fresh multi-megabyte
+/// allocation costs its page faults again on every call (the allocator hands freed memory back
+/// to the OS), about 2 ms per analysis at 640x360 here; the intermediate planes of the analysis
+/// (gray, smoothed, gradients, tensor products) are taken from and given back to this pool.
+static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+/// Buffers kept at most.
+const POOL_MAX: usize = 24;
+
+/// A zeroed buffer of `n` values, reusing a pooled allocation when one is large enough.
+pub(crate) fn scratch(n: usize) -> Vec<f32> {
+    let reused = POOL.lock().ok().and_then(|mut p| {
+        // Smallest buffer that fits.
+        let k = p
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.capacity() >= n)
+            .min_by_key(|(_, b)| b.capacity())
+            .map(|(k, _)| k)?;
+        Some(p.swap_remove(k))
+    });
+    match reused {
+        Some(mut b) => {
+            b.clear();
+            b.resize(n, 0.0);
+            b
+        }
+        None => vec![0.0; n],
+    }
+}
+
+/// Gives a scratch buffer back to the pool (dropped when the pool is full or it is empty).
+pub(crate) fn recycle(b: Vec<f32>) {
+    if b.capacity() == 0 {
+        return;
+    }
+    if let Ok(mut p) = POOL.lock() {
+        if p.len() < POOL_MAX {
+            p.push(b);
+        }
+    }
+}
+
 /// Normalized 1D Gaussian taps for `sigma`, radius `ceil(3 sigma)` (at least 1).
 ///
 /// The 2D kernel of eq. 1 is the outer product of these taps with themselves.
@@ -180,7 +222,7 @@ pub(crate) fn convolve_separable_with(
     }
     let r = taps.len() / 2;
     // Vertical pass: each output row is a weighted sum of whole (clamped) input rows.
-    let mut tmp = vec![0.0f32; n];
+    let mut tmp = scratch(n);
     tmp.par_chunks_mut(w * ROWS_PER_TASK)
         .enumerate()
         .for_each(|(ci, chunk)| {
@@ -189,7 +231,7 @@ pub(crate) fn convolve_separable_with(
             }
         });
     // Horizontal pass on a padded copy of each row.
-    let mut dst = vec![0.0f32; n];
+    let mut dst = scratch(n);
     dst.par_chunks_mut(w * ROWS_PER_TASK)
         .enumerate()
         .for_each(|(ci, chunk)| {
@@ -203,6 +245,7 @@ pub(crate) fn convolve_separable_with(
                 hrow(out, &pad, taps, avx2);
             }
         });
+    recycle(tmp);
     dst
 }
 
@@ -233,8 +276,8 @@ pub fn sobel(img: &GrayF32) -> (GrayF32, GrayF32) {
 /// Sobel on a contiguous plane; returns `(gx, gy)` row-major.
 pub(crate) fn sobel_slices(src: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
     let n = w * h;
-    let mut gx = vec![0.0f32; n];
-    let mut gy = vec![0.0f32; n];
+    let mut gx = scratch(n);
+    let mut gy = scratch(n);
     if n == 0 {
         return (gx, gy);
     }
@@ -271,7 +314,7 @@ pub(crate) fn sobel_slices(src: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f3
 pub(crate) fn gray_slice(img: ArrayView3<f32>) -> Vec<f32> {
     let (h, w, _) = img.dim();
     let n = w * h;
-    let mut out = vec![0.0f32; n];
+    let mut out = scratch(n);
     if n == 0 {
         return out;
     }
@@ -370,7 +413,7 @@ pub fn lab_l(img: &RgbF32) -> GrayF32 {
 pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
     let (h, w, _) = img.dim();
     let n = w * h;
-    let mut out = vec![0.0f32; n];
+    let mut out = scratch(n);
     if n == 0 {
         return out;
     }

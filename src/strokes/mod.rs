@@ -498,13 +498,16 @@ fn texture_branch(
 ) -> Texture {
     let (jxx, jxy, jyy) = tensor::tensor_slices(gx, gy, w, h, opts.tensor_sigma);
     let (direction, coherence) = tensor::direction_slices(&jxx, &jxy, &jyy);
-    drop((jxx, jxy, jyy));
+    for p in [jxx, jxy, jyy] {
+        filter::recycle(p);
+    }
     laps.lap("tensor");
     let l = filter::lab_l_slice(img.view());
     laps.lap("lab");
     let variance = texture::local_variance(&l, w, h, opts.window);
     laps.lap("variance");
     let entropy = texture::local_entropy(&l, w, h, opts.window, opts.entropy_bins);
+    filter::recycle(l);
     laps.lap("entropy");
     let (alpha, density) = texture::alpha_density(
         &variance,
@@ -535,10 +538,10 @@ fn analyze_impl(
     let g = filter::gray_slice(img.view());
     laps.lap("gray");
     let smooth = filter::convolve_separable(&g, w, h, &gaussian_kernel(opts.gaussian_sigma));
-    drop(g);
+    filter::recycle(g);
     laps.lap("gaussian");
     let (gx, gy) = filter::sobel_slices(&smooth, w, h);
-    drop(smooth);
+    filter::recycle(smooth);
     laps.lap("sobel");
     let (geo, tex) = if overlap {
         let (mut la, mut lb) = (Laps::new(), Laps::new());
@@ -554,6 +557,8 @@ fn analyze_impl(
         let tex = texture_branch(img, &gx, &gy, w, h, opts, &mut laps);
         (geo, tex)
     };
+    filter::recycle(gx);
+    filter::recycle(gy);
     let mk = |v: Vec<f32>| Array2::from_shape_vec((h, w), v).expect("shape matches");
     let fit = geo.fit;
     let segment_count = geo.contours.iter().map(|c| c.segments.len()).sum();

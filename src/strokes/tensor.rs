@@ -11,7 +11,7 @@
 use ndarray::Array2;
 use rayon::prelude::*;
 
-use super::filter::{convolve_separable, gaussian_kernel, plane_slice};
+use super::filter::{convolve_separable, gaussian_kernel, plane_slice, recycle, scratch};
 use crate::frame::GrayF32;
 
 /// Components of the smoothed structure tensor, each (height, width).
@@ -51,9 +51,9 @@ pub(crate) fn tensor_slices(
     sigma: f32,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let n = w * h;
-    let mut xx = vec![0.0f32; n];
-    let mut xy = vec![0.0f32; n];
-    let mut yy = vec![0.0f32; n];
+    let mut xx = scratch(n);
+    let mut xy = scratch(n);
+    let mut yy = scratch(n);
     const CH: usize = 4096;
     xx.par_chunks_mut(CH)
         .zip(xy.par_chunks_mut(CH))
@@ -68,9 +68,14 @@ pub(crate) fn tensor_slices(
         });
     if sigma > 0.0 && sigma.is_finite() && n > 0 {
         let taps = gaussian_kernel(sigma);
-        xx = convolve_separable(&xx, w, h, &taps);
-        xy = convolve_separable(&xy, w, h, &taps);
-        yy = convolve_separable(&yy, w, h, &taps);
+        let smooth = |p: Vec<f32>| {
+            let out = convolve_separable(&p, w, h, &taps);
+            recycle(p);
+            out
+        };
+        xx = smooth(xx);
+        xy = smooth(xy);
+        yy = smooth(yy);
     }
     (xx, xy, yy)
 }
