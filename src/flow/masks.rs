@@ -111,10 +111,23 @@ fn mask_row(
         let (x0, y0) = (xc as i32 as usize, yc as i32 as usize);
         let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
         let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
-        let (k00, k01, k10, k11) = (y0 * wd + x0, y0 * wd + x1, y1 * wd + x0, y1 * wd + x1);
+        let (r0, r1) = (y0 * wd, y1 * wd);
+        let (k00, k01, k10, k11) = (r0 + x0, r0 + x1, r1 + x0, r1 + x1);
+        // x0, x1 < w and y0, y1 < h (clamped above), so every index is below w h = the length
+        // of both opposite-flow planes (checked by the caller).
+        debug_assert!(k11 < c.wu.len() && k11 < c.wv.len());
         let bil = |f: &[f32]| {
-            let top = f[k00] + fx * (f[k01] - f[k00]);
-            let bot = f[k10] + fx * (f[k11] - f[k10]);
+            // SAFETY: see above; `f` is `c.wu` or `c.wv`, each `w h` long.
+            let (p00, p01, p10, p11) = unsafe {
+                (
+                    *f.get_unchecked(k00),
+                    *f.get_unchecked(k01),
+                    *f.get_unchecked(k10),
+                    *f.get_unchecked(k11),
+                )
+            };
+            let top = p00 + fx * (p01 - p00);
+            let bot = p10 + fx * (p11 - p10);
             top + fy * (bot - top)
         };
         let eu = u + bil(c.wu);
@@ -259,6 +272,8 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
     );
     // |V| with finite values only; a NaN/inf flow gives the largest finite magnitude.
     let maxmag = dispatch!(max_mag, max_mag_avx2, (vu, vv));
+    // The unchecked gathers of `mask_row` rely on these lengths.
+    assert!(wu.len() == wd * h && wv.len() == wd * h && vu.len() == wd * h && vv.len() == wd * h);
     let c = MaskCtx {
         w: wd,
         h,

@@ -228,56 +228,68 @@ pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Pl
     let mut out = lay.zeros(D_N);
     let n = D_N * lay.rs;
     let [o0, o1] = &mut out;
+    /// Per-task rows: derivatives of i0 and of the warped i1, and the data-term fields.
+    struct RowScratch {
+        a: [Vec<f32>; 5],
+        b: [Vec<f32>; 5],
+        f: [Vec<f32>; D_N],
+    }
     o0[n..(h + 1) * n]
         .par_chunks_mut(n)
         .zip(o1[n..(h + 1) * n].par_chunks_mut(n))
         .enumerate()
-        .for_each(|(y, (c0, c1))| {
-            let t = &ty[y];
-            fn rows<'a>(p: &'a Plane, y: usize, t: &[usize; 6]) -> [&'a [f32]; 7] {
-                [y, t[0], t[1], t[2], t[3], t[4], t[5]].map(|yy| p.row(yy))
-            }
-            let z = || vec![0.0f32; w];
-            let mut a = [z(), z(), z(), z(), z()];
-            let mut b = [z(), z(), z(), z(), z()];
-            row_derivs(rows(i0, y, t), &tx, &mut a);
-            row_derivs(rows(&i1w, y, t), &tx, &mut b);
-            let (r0, r1) = (i0.row(y), i1w.row(y));
-            let (ur, vr) = (u.row(y), v.row(y));
-            let mut f: [Vec<f32>; D_N] = std::array::from_fn(|_| z());
-            for x in 0..w {
-                let xs = x as f32 + ur[x];
-                let ys = y as f32 + vr[x];
-                let valid = (xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym) as u8 as f32;
-                let ix = 0.5 * (a[0][x] + b[0][x]);
-                let iy = 0.5 * (a[1][x] + b[1][x]);
-                let ixx = 0.5 * (a[2][x] + b[2][x]);
-                let ixy = 0.5 * (a[3][x] + b[3][x]);
-                let iyy = 0.5 * (a[4][x] + b[4][x]);
-                f[D_IX][x] = ix;
-                f[D_IY][x] = iy;
-                f[D_IZ][x] = r1[x] - r0[x];
-                f[D_IXX][x] = ixx;
-                f[D_IXY][x] = ixy;
-                f[D_IYY][x] = iyy;
-                f[D_IXZ][x] = b[0][x] - a[0][x];
-                f[D_IYZ][x] = b[1][x] - a[1][x];
-                f[D_NB][x] = valid / (ix * ix + iy * iy + z2);
-                f[D_NGX][x] = valid / (ixx * ixx + ixy * ixy + z2);
-                f[D_NGY][x] = valid / (ixy * ixy + iyy * iyy + z2);
-            }
-            for (c, dst) in [(0usize, c0), (1, c1)] {
-                let o = (y + c) & 1;
-                for (fi, src) in f.iter().enumerate() {
-                    let d = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + lay.hw];
-                    for (j, dv) in d.iter_mut().enumerate() {
-                        if 2 * j + o < w {
-                            *dv = src[2 * j + o];
+        .with_min_len(4)
+        .for_each_init(
+            || RowScratch {
+                a: std::array::from_fn(|_| vec![0.0f32; w]),
+                b: std::array::from_fn(|_| vec![0.0f32; w]),
+                f: std::array::from_fn(|_| vec![0.0f32; w]),
+            },
+            |sc, (y, (c0, c1))| {
+                let t = &ty[y];
+                fn rows<'a>(p: &'a Plane, y: usize, t: &[usize; 6]) -> [&'a [f32]; 7] {
+                    [y, t[0], t[1], t[2], t[3], t[4], t[5]].map(|yy| p.row(yy))
+                }
+                let RowScratch { a, b, f } = sc;
+                row_derivs(rows(i0, y, t), &tx, a);
+                row_derivs(rows(&i1w, y, t), &tx, b);
+                let (r0, r1) = (i0.row(y), i1w.row(y));
+                let (ur, vr) = (u.row(y), v.row(y));
+                for x in 0..w {
+                    let xs = x as f32 + ur[x];
+                    let ys = y as f32 + vr[x];
+                    let valid = (xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym) as u8 as f32;
+                    let ix = 0.5 * (a[0][x] + b[0][x]);
+                    let iy = 0.5 * (a[1][x] + b[1][x]);
+                    let ixx = 0.5 * (a[2][x] + b[2][x]);
+                    let ixy = 0.5 * (a[3][x] + b[3][x]);
+                    let iyy = 0.5 * (a[4][x] + b[4][x]);
+                    f[D_IX][x] = ix;
+                    f[D_IY][x] = iy;
+                    f[D_IZ][x] = r1[x] - r0[x];
+                    f[D_IXX][x] = ixx;
+                    f[D_IXY][x] = ixy;
+                    f[D_IYY][x] = iyy;
+                    f[D_IXZ][x] = b[0][x] - a[0][x];
+                    f[D_IYZ][x] = b[1][x] - a[1][x];
+                    f[D_NB][x] = valid / (ix * ix + iy * iy + z2);
+                    f[D_NGX][x] = valid / (ixx * ixx + ixy * ixy + z2);
+                    f[D_NGY][x] = valid / (ixy * ixy + iyy * iyy + z2);
+                }
+                for (c, dst) in [(0usize, c0), (1, c1)] {
+                    let o = (y + c) & 1;
+                    // Slots j with 2 j + o < w: all but possibly the last.
+                    let m = (w - o).div_ceil(2).min(lay.hw);
+                    for (fi, src) in f.iter().enumerate() {
+                        let d = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + m];
+                        let sv = &src[o..];
+                        for (j, dv) in d.iter_mut().enumerate() {
+                            *dv = sv[2 * j];
                         }
                     }
                 }
-            }
-        });
+            },
+        );
     pool_give(i1w.data);
     out
 }
