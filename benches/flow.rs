@@ -71,38 +71,48 @@ fn cpu_ms() -> f64 {
 /// time; printed beside OpenCV's CPU time measured the same way.
 fn cpu_times() {
     let Some(dev) = dev() else { return };
-    let d = dev.join("triplets/anim_sintel_alley1_final_f0001");
-    let (a, b) = (load(&d.join("frame1.png")), load(&d.join("frame2.png")));
     let presets = std::env::var("BRUSHFLOW_BENCH_PRESETS").unwrap_or("fast,balanced,best".into());
     let overrides = std::env::var("BRUSHFLOW_BENCH_OVERRIDE").unwrap_or_default();
-    for q in presets.split(',') {
-        let mut o = FlowOptions::from_name(q).unwrap();
-        apply_overrides(&mut o, &overrides);
-        if !overrides.is_empty() {
-            println!("({q} with overrides {overrides})");
-        }
-        let n = if q == "best" { 3 } else { 20 };
-        bidirectional(&a, &b, &o).unwrap();
-        let c = cpu_ms();
-        for _ in 0..n {
+    for (size, dir) in [
+        ("640x360", "triplets/anim_sintel_alley1_final_f0001"),
+        ("1280x720", "triplets/anim_bbb_hd_f0033"),
+    ] {
+        let d = dev.join(dir);
+        let (a, b) = (load(&d.join("frame1.png")), load(&d.join("frame2.png")));
+        for q in presets.split(',') {
+            let mut o = FlowOptions::from_name(q).unwrap();
+            apply_overrides(&mut o, &overrides);
+            if !overrides.is_empty() {
+                println!("({q} with overrides {overrides})");
+            }
+            let n = match (q, size) {
+                ("best", "1280x720") => 2,
+                ("best", _) => 3,
+                (_, "1280x720") => 6,
+                _ => 20,
+            };
             bidirectional(&a, &b, &o).unwrap();
+            let c = cpu_ms();
+            for _ in 0..n {
+                bidirectional(&a, &b, &o).unwrap();
+            }
+            let bi = (cpu_ms() - c) / n as f64;
+            let c = cpu_ms();
+            for _ in 0..n {
+                estimate_flow(&a, &b, &o, None).unwrap();
+            }
+            let one = (cpu_ms() - c) / n as f64;
+            let (f, bk) = (
+                estimate_flow(&a, &b, &o, None).unwrap(),
+                estimate_flow(&b, &a, &o, None).unwrap(),
+            );
+            let c = cpu_ms();
+            for _ in 0..n {
+                compute_masks(&f, &bk, &MaskOptions::default()).unwrap();
+            }
+            let m = (cpu_ms() - c) / n as f64;
+            println!("brushflow CPU time {size} {q}: bidirectional {bi:.1} ms, one direction {one:.1} ms, masks of one direction {m:.1} ms per call");
         }
-        let bi = (cpu_ms() - c) / n as f64;
-        let c = cpu_ms();
-        for _ in 0..n {
-            estimate_flow(&a, &b, &o, None).unwrap();
-        }
-        let one = (cpu_ms() - c) / n as f64;
-        let (f, bk) = (
-            estimate_flow(&a, &b, &o, None).unwrap(),
-            estimate_flow(&b, &a, &o, None).unwrap(),
-        );
-        let c = cpu_ms();
-        for _ in 0..n {
-            compute_masks(&f, &bk, &MaskOptions::default()).unwrap();
-        }
-        let m = (cpu_ms() - c) / n as f64;
-        println!("brushflow CPU time 640x360 {q}: bidirectional {bi:.1} ms, one direction {one:.1} ms, masks of one direction {m:.1} ms per call");
     }
 }
 

@@ -611,11 +611,20 @@ fn densify_row<const P: usize>(
     acc[..3 * w].fill(0.0);
     let (au, rest) = acc.split_at_mut(w);
     let (av, aw) = rest.split_at_mut(w);
+    // Patches `step` columns apart do not overlap: visiting the columns in that interleaved
+    // order keeps consecutive read-modify-writes of the accumulators apart (no store-forwarding
+    // stalls on partially overlapping vectors).
+    let step = match grid.xs.as_slice() {
+        [a, b, ..] => P.div_ceil(b - a).max(1),
+        _ => 1,
+    };
+    let order = (0..step).flat_map(|s0| (s0..nc).step_by(step));
     for (r, &py) in grid.ys.iter().enumerate() {
         if y < py || y >= py + P {
             continue;
         }
-        for (c, &x0) in grid.xs.iter().enumerate() {
+        for c in order.clone() {
+            let x0 = grid.xs[c];
             let [u, v] = flows[r * nc + c];
             let xw = (x0 as f32 + u).clamp(xl, xh);
             let yw = (y as f32 + v).clamp(yl, yh);
