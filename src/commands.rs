@@ -9,7 +9,7 @@ use clap::Subcommand;
 
 use crate::flow::{self, FlowOptions};
 use crate::frame::{GrayF32, RgbF32};
-use crate::interp::{interpolate_pair, method_by_name_with, Method, Quality};
+use crate::interp::{interpolate_pair, Method, Quality};
 use crate::metrics::eval::{run_eval_cli, EvalArgs, EvalHooks};
 use crate::strokes::{self, StrokeOptions};
 use crate::{Error, Result};
@@ -25,6 +25,9 @@ pub enum ToolCommand {
     /// Quality and temporal metrics of a method's (or another program's) in-betweens against
     /// ground truth: `--triplets DIR` or `--sequences DIR`.
     Eval(EvalCmd),
+    /// Training tool: the learned method's network inputs and training targets of a triplet
+    /// folder as .npy files (read by training/, see training/README.md).
+    Dataset(crate::model::dataset::DatasetArgs),
 }
 
 /// `brushflow eval`: the metrics module's arguments plus the method's ablation switches.
@@ -36,6 +39,9 @@ pub struct EvalCmd {
     /// histmatch, rigidity), for ablation studies.
     #[arg(long, value_name = "LIST", default_value = "")]
     pub ablate: String,
+    /// ONNX file of `--method learned` (default: models/brushflow-refine-v1.onnx).
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<std::path::PathBuf>,
 }
 
 /// Runs a tool subcommand.
@@ -44,6 +50,7 @@ pub fn run(cmd: ToolCommand) -> Result<()> {
         ToolCommand::Flow(a) => flow::cli::run_flow_cli(&a),
         ToolCommand::Analyze(a) => strokes::cli::run_analyze_cli(&a),
         ToolCommand::Eval(a) => run_eval(a),
+        ToolCommand::Dataset(a) => crate::model::dataset::run_dataset(&a),
     }
 }
 
@@ -64,7 +71,12 @@ fn run_eval(mut a: EvalCmd) -> Result<()> {
     }
     let quality = parse_quality(a.eval.quality.as_deref())?;
     let method: Option<Arc<dyn Method>> = match &a.eval.method {
-        Some(name) => Some(method_by_name_with(name, quality, &a.ablate)?),
+        Some(name) => Some(crate::interp::method_by_name_model(
+            name,
+            quality,
+            &a.ablate,
+            a.model.as_deref(),
+        )?),
         None => None,
     };
     let predict = |i0: &RgbF32, i1: &RgbF32, t: f64| -> Result<RgbF32> {

@@ -149,6 +149,10 @@ pub const METHODS: &[MethodInfo] = &[
         help: "the default: stroke-preserving flow compositing with post-processing",
     },
     MethodInfo {
+        name: "learned",
+        help: "composite refined by the small learned network (models/brushflow-refine-v1.onnx, --model)",
+    },
+    MethodInfo {
         name: "warp",
         help: "plain flow blending (both keyframes warped to t, averaged): a baseline",
     },
@@ -166,6 +170,21 @@ pub fn method_by_name(name: &str, quality: Quality) -> Result<Arc<dyn Method>> {
 /// [`method_by_name`] with an `--ablate` list for `composite` (comma-separated steps to switch
 /// off: `stroke-targets`, `select`, `aa`, `histmatch`, `rigidity`).
 pub fn method_by_name_with(name: &str, quality: Quality, ablate: &str) -> Result<Arc<dyn Method>> {
+    method_by_name_model(name, quality, ablate, None)
+}
+
+/// [`method_by_name_with`] with the ONNX file of `learned` (`--model`; None = the shipped one).
+pub fn method_by_name_model(
+    name: &str,
+    quality: Quality,
+    ablate: &str,
+    model: Option<&std::path::Path>,
+) -> Result<Arc<dyn Method>> {
+    if model.is_some() && name != "learned" {
+        return Err(Error::invalid(format!(
+            "--model applies to the learned method only, not `{name}`"
+        )));
+    }
     if name != "composite" && !ablate.is_empty() {
         return Err(Error::invalid(format!(
             "--ablate applies to the composite method only, not `{name}`"
@@ -173,6 +192,7 @@ pub fn method_by_name_with(name: &str, quality: Quality, ablate: &str) -> Result
     }
     match name {
         "composite" | "warp" => crate::methods::build(name, quality, ablate),
+        "learned" => crate::model::build(quality, model),
         "blend" => {
             let _ = quality; // the cross-fade has no settings
             Ok(Arc::new(Blend))

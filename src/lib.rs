@@ -15,6 +15,7 @@ pub mod io;
 pub mod live;
 pub mod methods;
 pub mod metrics;
+pub mod model;
 pub mod pipeline;
 pub mod post;
 pub mod strokes;

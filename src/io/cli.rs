@@ -16,9 +16,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use super::images::{read_image, IMAGE_EXTENSIONS};
 use super::{open_sink, open_source, Limits, SinkOptions, Source, SourceOptions};
 use crate::frame::{f32_to_rgb8, rgb8_to_f32, Chroma, Matrix, Range, Rational};
-use crate::interp::{
-    interpolate_pair, method_by_name_with, InterpOptions, Quality, Timing, METHODS,
-};
+use crate::interp::{interpolate_pair, InterpOptions, Quality, Timing, METHODS};
 use crate::pipeline::{self, RunOptions, StopFlag};
 use crate::{Error, Result};
 
@@ -141,6 +139,10 @@ pub struct InterpArgs {
     /// Interpolation method.
     #[arg(long, default_value = "composite", value_parser = method_parser())]
     pub method: String,
+
+    /// ONNX file of `--method learned` (default: models/brushflow-refine-v1.onnx).
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<PathBuf>,
 
     /// Steps of `composite` to switch off, comma-separated: stroke-targets, select, aa,
     /// histmatch, rigidity (for ablations and debugging a clip).
@@ -269,7 +271,12 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         ..SinkOptions::default()
     };
     let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;
-    let method = method_by_name_with(&opts.method, opts.quality, &opts.ablate)?;
+    let method = crate::interp::method_by_name_model(
+        &opts.method,
+        opts.quality,
+        &opts.ablate,
+        args.model.as_deref(),
+    )?;
 
     let stop = StopFlag::default();
     install_signal_handler(&stop);
@@ -385,7 +392,12 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
             db.rgb.height()
         )));
     }
-    let method = method_by_name_with(&opts.method, opts.quality, &opts.ablate)?;
+    let method = crate::interp::method_by_name_model(
+        &opts.method,
+        opts.quality,
+        &opts.ablate,
+        args.model.as_deref(),
+    )?;
     let img = interpolate_pair(
         &*method,
         &rgb8_to_f32(&da.rgb),

@@ -1,0 +1,263 @@
+//! The learned generator (paper II.D, eq. 12-22): a small stroke-aware refinement network run by
+//! tract-onnx on top of the model-free composite.
+//!
+//! Takes what the pipeline already has at time t — the pair's flows and masks, the keyframes and
+//! the composite C (stages A-E of `composite`) — and gives the refined in-between: the network
+//! ([`RefineNet`], an ONNX file of the interface in [`features`]) sees the half-resolution input
+//! tensor of [`features::assemble`] and returns per-pixel selection weights between C and the
+//! two warped keyframes plus a bounded residual; [`features::compose`] upsamples them edge-aware
+//! and mixes the full-resolution candidates. Post-processing (eq. 23-25) is `composite`'s.
+//! The losses the network was trained with (L_rec, L_geo, L_style, L_temp, L_remap, eq. 13-22)
+//! live in `training/` (Python); `brushflow dataset` ([`dataset`]) writes the tensors it reads
+//! from this same code.
+//!
+//! One tract plan is built per padded network size on first use and cached; tract runs on a
+//! multithreaded executor.
+
+pub mod dataset;
+pub mod features;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use tract_onnx::prelude::*;
+
+use crate::frame::RgbF32;
+use crate::interp::{KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState};
+use crate::methods::{Composite, CompositeOptions, PairAnalysis};
+use crate::{Error, Result};
+
+pub use features::{Inputs, IN_CHANNELS, OUT_CHANNELS};
+
+/// File name of the shipped model in the models folder.
+pub const DEFAULT_MODEL_FILE: &str = "brushflow-refine-v1.onnx";
+
+/// The shipped model: `$BRUSHFLOW_MODELS/brushflow-refine-v1.onnx`, else the models folder the
+/// metric networks are found in.
+pub fn default_model_path() -> PathBuf {
+    crate::metrics::nets::default_models_dir().join(DEFAULT_MODEL_FILE)
+}
+
+fn interface() -> String {
+    format!(
+        "expected one input `x` of shape 1x{IN_CHANNELS}xHxW (H, W multiples of {}) and one \
+         output of shape 1x{OUT_CHANNELS}xHxW (training/export.py)",
+        features::PAD_MULTIPLE
+    )
+}
+
+fn model_err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
+    Error::invalid(format!("{}: {what}: {e}; {}", path.display(), interface()))
+}
+
+type Plan = Arc<TypedRunnableModel>;
+
+/// The refinement network: a parsed ONNX model with one optimized plan per input size.
+pub struct RefineNet {
+    path: PathBuf,
+    model: InferenceModel,
+    plans: Mutex<HashMap<(usize, usize), Plan>>,
+    executor: tract_linalg::multithread::Executor,
+}
+
+fn executor() -> tract_linalg::multithread::Executor {
+    static POOL: OnceLock<tract_linalg::multithread::Executor> = OnceLock::new();
+    POOL.get_or_init(|| {
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        tract_linalg::multithread::Executor::multithread_with_name(n, "refine-tract")
+    })
+    .clone()
+}
+
+impl RefineNet {
+    /// Loads and checks a model: a missing, unparsable or incompatible file (wrong number of
+    /// inputs/outputs, wrong channel counts) is an error naming the file and the expected shapes.
+    pub fn load(path: &Path) -> Result<Self> {
+        if !path.is_file() {
+            return Err(Error::invalid(format!(
+                "{}: refinement model not found; {}",
+                path.display(),
+                interface()
+            )));
+        }
+        let model = tract_onnx::onnx()
+            .model_for_path(path)
+            .map_err(|e| model_err(path, "cannot parse the ONNX model", e))?;
+        let (ni, no) = (model.inputs.len(), model.outputs.len());
+        if ni != 1 || no != 1 {
+            return Err(Error::invalid(format!(
+                "{}: the model has {ni} inputs and {no} outputs; {}",
+                path.display(),
+                interface()
+            )));
+        }
+        let net = RefineNet {
+            path: path.to_path_buf(),
+            model,
+            plans: Mutex::new(HashMap::new()),
+            executor: executor(),
+        };
+        // A probe at the smallest size checks the channel counts now rather than per frame.
+        let probe = ndarray::Array4::<f32>::zeros((
+            1,
+            IN_CHANNELS,
+            features::PAD_MULTIPLE,
+            features::PAD_MULTIPLE,
+        ));
+        net.run(probe)?;
+        Ok(net)
+    }
+
+    /// The file this network was loaded from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn plan(&self, h: usize, w: usize) -> Result<Plan> {
+        if let Some(p) = self.plans.lock().unwrap().get(&(h, w)) {
+            return Ok(p.clone());
+        }
+        let plan = self
+            .model
+            .clone()
+            .with_input_fact(0, f32::fact([1, IN_CHANNELS, h, w]).into())
+            .and_then(|m| m.into_optimized())
+            .and_then(|m| m.into_runnable())
+            .map_err(|e| model_err(&self.path, &format!("cannot plan for {w}x{h}"), e))?;
+        self.plans.lock().unwrap().insert((h, w), plan.clone());
+        Ok(plan)
+    }
+
+    /// Runs the network on a (1, IN_CHANNELS, Hp, Wp) input; the output is checked to be
+    /// (1, OUT_CHANNELS, Hp, Wp).
+    pub fn run(&self, x: ndarray::Array4<f32>) -> Result<ndarray::ArrayD<f32>> {
+        let (_, c, h, w) = x.dim();
+        if c != IN_CHANNELS {
+            return Err(Error::invalid(format!(
+                "learned: input has {c} channels, expected {IN_CHANNELS}"
+            )));
+        }
+        let plan = self.plan(h, w)?;
+        let outs =
+            tract_linalg::multithread::multithread_tract_scope(self.executor.clone(), || {
+                plan.run(tvec!(Tensor::from(x).into()))
+            })
+            .map_err(|e| model_err(&self.path, &format!("inference failed at {w}x{h}"), e))?;
+        let y = outs[0]
+            .to_plain_array_view::<f32>()
+            .map_err(|e| model_err(&self.path, "output is not f32", e))?
+            .to_owned();
+        if y.shape() != [1, OUT_CHANNELS, h, w] {
+            return Err(Error::invalid(format!(
+                "{}: output shape {:?} for a {w}x{h} input; {}",
+                self.path.display(),
+                y.shape(),
+                interface()
+            )));
+        }
+        Ok(y)
+    }
+}
+
+/// `learned`: `composite` refined by the network, then `composite`'s post-processing.
+pub struct Learned {
+    composite: Composite,
+    net: RefineNet,
+}
+
+impl Learned {
+    /// Builds the method with a quality preset and a model file (None = [`default_model_path`]).
+    pub fn new(quality: Quality, model: Option<&Path>) -> Result<Self> {
+        let path = model.map_or_else(default_model_path, Path::to_path_buf);
+        let net = RefineNet::load(&path)?;
+        let composite = Composite::new(CompositeOptions::preset(quality))?;
+        Ok(Learned { composite, net })
+    }
+
+    /// The network in use.
+    pub fn net(&self) -> &RefineNet {
+        &self.net
+    }
+
+    /// The composite at t and the network inputs built from it (what `dataset` writes).
+    pub fn inputs(
+        &self,
+        pair: &Pair,
+        t: f64,
+        stream: &mut StreamState,
+    ) -> Result<(RgbF32, Option<Inputs>)> {
+        inputs_for(&self.composite, pair, t, stream)
+    }
+}
+
+/// The composite at `t` and, unless the composite's output is final there (identical keyframes,
+/// a scene cut, t at 0 or 1), the network inputs assembled from it.
+pub fn inputs_for(
+    composite: &Composite,
+    pair: &Pair,
+    t: f64,
+    stream: &mut StreamState,
+) -> Result<(RgbF32, Option<Inputs>)> {
+    let c = composite.synth(pair, t, stream)?;
+    let pa = pair
+        .state
+        .downcast_ref::<PairAnalysis>()
+        .ok_or_else(|| Error::invalid("learned: pair was not prepared by this method"))?;
+    let (i0, i1) = (pair.k0.image.as_ref(), pair.k1.image.as_ref());
+    if t <= 0.0 || t >= 1.0 || pa.ctx.scene_cut().is_some() || i0 == i1 {
+        return Ok((c, None));
+    }
+    let inputs = features::assemble(i0, i1, pa.ctx.flows(), pa.ctx.masks(), &c, t as f32)?;
+    Ok((c, Some(inputs)))
+}
+
+impl Method for Learned {
+    fn name(&self) -> &str {
+        "learned"
+    }
+
+    fn analyse(&self, frame: &RgbF32) -> Result<KeyState> {
+        self.composite.analyse(frame)
+    }
+
+    fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
+        self.composite.flow(k0, k1)
+    }
+
+    fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
+        let (c, inputs) = self.inputs(pair, t, stream)?;
+        let Some(inputs) = inputs else {
+            return Ok(c);
+        };
+        let y = self.net.run(inputs.x.clone())?;
+        features::compose(&inputs, &y.view())
+    }
+
+    fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
+        self.composite.post(pair, img, t)
+    }
+}
+
+/// Builds `learned` for the registry.
+pub fn build(quality: Quality, model: Option<&Path>) -> Result<Arc<dyn Method>> {
+    Ok(Arc::new(Learned::new(quality, model)?))
+}
+
+/// For a caller whose user did not choose a method: `learned` when its model loads, else
+/// `composite` with the reason, to be printed once.
+pub fn learned_or_composite(
+    quality: Quality,
+    model: Option<&Path>,
+) -> Result<(Arc<dyn Method>, Option<String>)> {
+    match build(quality, model) {
+        Ok(m) => Ok((m, None)),
+        Err(e) => {
+            let c = crate::methods::build("composite", quality, "")?;
+            Ok((
+                c,
+                Some(format!("learned model unavailable ({e}); using composite")),
+            ))
+        }
+    }
+}

@@ -1,0 +1,153 @@
+"""Trains the refinement network with the paper's losses (eq. 13-22).
+
+    python training/train.py --config training/configs/refine-v1.yaml [--smoke] [--steps N]
+
+Resumable: the checkpoint CKPT_DIR/last.pt (model, optimizer, step, RNG) is written every
+`ckpt_every` steps and loaded on start when present. The loss log is CKPT_DIR/log.jsonl (one
+JSON line per `log_every` steps: step, seconds, each loss term, total; validation lines carry
+`val_l1` of the network and `val_l1_composite` of the composite it refines).
+"""
+import argparse
+import json
+import math
+import os
+import random
+import time
+
+import numpy as np
+import torch
+import yaml
+
+import bfnet
+import data
+import losses
+
+
+def batch_losses(net, style, batch_samples, weights, device="cpu"):
+    b = data.collate(batch_samples)
+    y = net(b["x"])
+    ns = batch_samples[0]["net_size"]
+    pred = bfnet.compose(y, b["cand"], b["guide"], ns)
+    terms = {"rec": losses.l_rec(pred, b["gt"])}
+    if weights.get("geo", 0) > 0:
+        terms["geo"] = losses.l_geo(pred, b["targets"][:, 0])
+    if weights.get("style", 0) > 0:
+        keys = torch.stack([s["keys"] for s in batch_samples])
+        t = [s["t"] for s in batch_samples]
+        terms["style"] = style(pred, [s["name"] for s in batch_samples], keys, t, b["masks"][:, 3])
+    if weights.get("remap", 0) > 0:
+        tg = b["targets"]
+        d_star = losses.direction_vec_of_angle(tg[:, 1], tg[:, 2])
+        occ = torch.maximum(b["masks"][:, 0], b["masks"][:, 1])
+        terms["remap"] = losses.l_remap(pred, d_star, tg[:, 3], b["masks"][:, 2], occ)
+    with_b = [s for s in batch_samples if s["b"] is not None]
+    if weights.get("temp", 0) > 0 and with_b:
+        idx = [i for i, s in enumerate(batch_samples) if s["b"] is not None]
+        bb = data.collate(with_b, "b")
+        pred_b = bfnet.compose(net(bb["x"]), bb["cand"], bb["guide"], ns)
+        m = torch.maximum(b["masks"][idx, 3], bb["masks"][:, 3])
+        m_static = (1 - m).clamp(0, 1)  # moves less than 1 px
+        ent = torch.stack([s["keyfields"][:, 2] for s in with_b]).amin(1)
+        w_style = 1 - ent / ent.flatten(1).max(1)[0].clamp(min=1e-6).view(-1, 1, 1)
+        terms["temp"] = losses.l_temp(pred[idx], pred_b, m_static, w_style)
+    total = sum(weights.get(k, 0) * v for k, v in terms.items())
+    return total, terms, pred, b
+
+
+def evaluate(net, cache, limit=None):
+    net.eval()
+    l1, l1c, n = 0.0, 0.0, 0
+    with torch.no_grad():
+        for i in range(len(cache) if limit is None else min(limit, len(cache))):
+            s = cache.get(i)
+            b = data.collate([s])
+            pred = bfnet.compose(net(b["x"]), b["cand"], b["guide"], s["net_size"])
+            l1 += (pred - b["gt"]).abs().mean().item()
+            l1c += (b["cand"][:, 0] - b["gt"]).abs().mean().item()
+            n += 1
+    net.train()
+    return l1 / max(n, 1), l1c / max(n, 1)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--smoke", action="store_true", help="a few steps on a few samples, no resume")
+    ap.add_argument("--steps", type=int, help="override the config's step budget")
+    a = ap.parse_args()
+    with open(a.config) as f:
+        cfg = yaml.safe_load(f)
+    torch.set_num_threads(int(cfg.get("threads", 1)))
+    seed = int(cfg.get("seed", 1))
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    ckpt_dir = cfg["ckpt_dir"] + ("-smoke" if a.smoke else "")
+    os.makedirs(ckpt_dir, exist_ok=True)
+    steps = a.steps or int(cfg["steps"])
+    batch = int(cfg["batch"])
+    train_dirs = data.list_samples(cfg["train"])
+    val_dirs = data.list_samples(cfg["val"]) if os.path.isdir(cfg["val"]) else []
+    if a.smoke:
+        steps, batch = 3, 2
+        train_dirs, val_dirs = train_dirs[:4], val_dirs[:2]
+        cfg["style_side"] = 64
+    if not train_dirs:
+        raise SystemExit(f"no samples under {cfg['train']} (run brushflow dataset first)")
+    train, val = data.Cache(train_dirs), data.Cache(val_dirs)
+    net = bfnet.RefineNet(tuple(cfg.get("width", (24, 32, 48, 64))))
+    opt = torch.optim.Adam(net.parameters(), lr=float(cfg["lr"]))
+    weights = cfg["weights"]
+    style = losses.StyleLoss(int(cfg.get("style_side", 128))) if weights.get("style", 0) > 0 else None
+    step = 0
+    last = os.path.join(ckpt_dir, "last.pt")
+    if os.path.isfile(last) and not a.smoke:
+        ck = torch.load(last, weights_only=False)
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        step = ck["step"]
+        random.setstate(ck["py_rng"])
+        torch.set_rng_state(ck["torch_rng"])
+        print(f"resumed at step {step}")
+    log = open(os.path.join(ckpt_dir, "log.jsonl"), "a")
+    lr0, lr1 = float(cfg["lr"]), float(cfg.get("lr_final", cfg["lr"]))
+    t0 = time.time()
+    print(f"{len(train)} train / {len(val)} val samples, {sum(p.numel() for p in net.parameters())} params")
+
+    def save():
+        tmp = last + ".tmp"
+        torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "step": step,
+                    "py_rng": random.getstate(), "torch_rng": torch.get_rng_state(), "config": cfg}, tmp)
+        os.replace(tmp, last)
+
+    while step < steps:
+        frac = step / max(steps - 1, 1)
+        for g in opt.param_groups:
+            g["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
+        idx = random.sample(range(len(train)), min(batch, len(train)))
+        samples = [train.get(i) for i in idx]
+        total, terms, _, _ = batch_losses(net, style, samples, weights)
+        opt.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        step += 1
+        if step % int(cfg.get("log_every", 10)) == 0 or a.smoke:
+            rec = {"step": step, "sec": round(time.time() - t0, 1), "total": total.item()}
+            rec.update({k: v.item() for k, v in terms.items()})
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            print(json.dumps(rec), flush=True)
+        if step % int(cfg.get("ckpt_every", 50)) == 0 or step == steps:
+            save()
+        if val and (step % int(cfg.get("val_every", 200)) == 0 or step == steps):
+            v, vc = evaluate(net, val)
+            rec = {"step": step, "val_l1": v, "val_l1_composite": vc}
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            print(json.dumps(rec), flush=True)
+    save()
+
+
+if __name__ == "__main__":
+    main()
