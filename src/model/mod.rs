@@ -235,6 +235,10 @@ impl Method for Learned {
     }
 
     fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
+        // Identical keyframes: the in-between is the keyframe itself (no anti-aliasing).
+        if pair.k0.image == pair.k1.image {
+            return Ok(img);
+        }
         self.composite.post(pair, img, t)
     }
 }
