@@ -129,7 +129,8 @@ def style_weights(vmag):
 
 
 class StyleLoss(torch.nn.Module):
-    """Eq. 14-16 with VGG-16 (stand-in for VGG-19): sum_l (1/5) ||G_gen^l - G_target^l||_F^2,
+    """Eq. 14-16 with VGG-16 (stand-in for VGG-19): sum_l (1/5) ||G_gen^l - G_target^l||_F^2
+    (relative to ||G_target^l||_F^2, see forward),
     G_target = (1 - t) G0 + t G1 (keyframe Grams, unweighted, cached per sample), G_gen weighted
     by w_m = 1 - |V| / max|V| and normalised by C sum(w_m) so both sides have the same scale."""
 
@@ -173,7 +174,12 @@ class StyleLoss(torch.nn.Module):
     def forward(self, pred, names, keys, t, vmag):
         gp = self.grams(pred, style_weights(vmag))
         gt = self.target(names, keys, t)
-        return sum(lw * ((a - b) ** 2).sum((1, 2)).mean() for lw, a, b in zip(LAYER_WEIGHTS, gp, gt))
+        # Relative Frobenius distance per layer (||G_gen - G_target||^2 / ||G_target||^2): the
+        # raw eq. 15 value is 1e2-1e3 times L_rec on these images, which would make Table 1's
+        # weights meaningless; the relative form keeps the paper's definition up to a per-layer
+        # constant scale.
+        return sum(lw * (((a - b) ** 2).sum((1, 2)) / ((b ** 2).sum((1, 2)) + 1e-12)).mean()
+                   for lw, a, b in zip(LAYER_WEIGHTS, gp, gt))
 
 
 def l_temp(pred_a, pred_b, m_static, w_style):

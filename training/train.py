@@ -23,7 +23,7 @@ import data
 import losses
 
 
-def batch_losses(net, style, batch_samples, weights, device="cpu"):
+def batch_losses(net, style, batch_samples, weights, use_style=True):
     b = data.collate(batch_samples)
     y = net(b["x"])
     ns = batch_samples[0]["net_size"]
@@ -31,7 +31,7 @@ def batch_losses(net, style, batch_samples, weights, device="cpu"):
     terms = {"rec": losses.l_rec(pred, b["gt"])}
     if weights.get("geo", 0) > 0:
         terms["geo"] = losses.l_geo(pred, b["targets"][:, 0])
-    if weights.get("style", 0) > 0:
+    if weights.get("style", 0) > 0 and use_style:
         keys = torch.stack([s["keys"] for s in batch_samples])
         t = [s["t"] for s in batch_samples]
         terms["style"] = style(pred, [s["name"] for s in batch_samples], keys, t, b["masks"][:, 3])
@@ -126,7 +126,13 @@ def main():
             g["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
         idx = random.sample(range(len(train)), min(batch, len(train)))
         samples = [train.get(i) for i in idx]
-        total, terms, _, _ = batch_losses(net, style, samples, weights)
+        # L_style (VGG-16, ~90% of a step's CPU time) every `style_every` steps, scaled up by
+        # the same factor so its average weight stays the configured one.
+        every = int(cfg.get("style_every", 1))
+        w = dict(weights)
+        if "style" in w:
+            w["style"] = w["style"] * every
+        total, terms, _, _ = batch_losses(net, style, samples, w, use_style=(step % every == 0))
         opt.zero_grad()
         total.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
