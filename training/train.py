@@ -40,16 +40,22 @@ def batch_losses(net, style, batch_samples, weights, use_style=True):
         d_star = losses.direction_vec_of_angle(tg[:, 1], tg[:, 2])
         occ = torch.maximum(b["masks"][:, 0], b["masks"][:, 1])
         terms["remap"] = losses.l_remap(pred, d_star, tg[:, 3], b["masks"][:, 2], occ)
-    with_b = [s for s in batch_samples if s["b"] is not None]
+    # L_temp only where something is static in both outputs (moves < 1 px): on most camera
+    # samples M_static is 0 everywhere and the second forward pass would be wasted.
+    def static(s):
+        return (1 - torch.maximum(s["masks"][3], s["b"]["masks"][3])).clamp(0, 1)
+
+    idx = [i for i, s in enumerate(batch_samples)
+           if s["b"] is not None and static(s).sum().item() > 0]
+    with_b = [batch_samples[i] for i in idx]
     if weights.get("temp", 0) > 0 and with_b:
-        idx = [i for i, s in enumerate(batch_samples) if s["b"] is not None]
         bb = data.collate(with_b, "b")
         pred_b = bfnet.compose(net(bb["x"]), bb["cand"], bb["guide"], ns)
-        m = torch.maximum(b["masks"][idx, 3], bb["masks"][:, 3])
-        m_static = (1 - m).clamp(0, 1)  # moves less than 1 px
+        m_static = torch.stack([static(s) for s in with_b])
         ent = torch.stack([s["keyfields"][:, 2] for s in with_b]).amin(1)
         w_style = 1 - ent / ent.flatten(1).max(1)[0].clamp(min=1e-6).view(-1, 1, 1)
-        terms["temp"] = losses.l_temp(pred[idx], pred_b, m_static, w_style)
+        # averaged over the whole batch, as the other terms
+        terms["temp"] = losses.l_temp(pred[idx], pred_b, m_static, w_style) * len(idx) / len(batch_samples)
     total = sum(weights.get(k, 0) * v for k, v in terms.items())
     return total, terms, pred, b
 

@@ -13,5 +13,5 @@ style_side: 96
 style_every: 4
 weights: {rec: 1.0, geo: 0.5, style: 0.1, temp: 0.3, remap: 0.2}
 log_every: 10
-val_every: 200
-ckpt_every: 50
+val_every: 100
+ckpt_every: 10
