@@ -107,14 +107,18 @@ def main():
     style = losses.StyleLoss(int(cfg.get("style_side", 128))) if weights.get("style", 0) > 0 else None
     step = 0
     last = os.path.join(ckpt_dir, "last.pt")
-    if os.path.isfile(last) and not a.smoke:
-        ck = torch.load(last, weights_only=False)
+    init = cfg.get("init_from")
+    src = last if os.path.isfile(last) else (init if init and os.path.isfile(init) else None)
+    if src and not a.smoke:
+        # Resume this run, or start a second stage from another run's checkpoint (init_from):
+        # weights, optimizer state and step count carry over, the loss weights are this config's.
+        ck = torch.load(src, weights_only=False)
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         step = ck["step"]
         random.setstate(ck["py_rng"])
         torch.set_rng_state(ck["torch_rng"])
-        print(f"resumed at step {step}")
+        print(f"resumed at step {step} from {src}")
     log = open(os.path.join(ckpt_dir, "log.jsonl"), "a")
     lr0, lr1 = float(cfg["lr"]), float(cfg.get("lr_final", cfg["lr"]))
     t0 = time.time()
