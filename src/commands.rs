@@ -9,7 +9,7 @@ use clap::Subcommand;
 
 use crate::flow::{self, FlowOptions};
 use crate::frame::{GrayF32, RgbF32};
-use crate::interp::{interpolate_pair, method_by_name_with, Method, Quality};
+use crate::interp::{interpolate_pair, Method, Quality};
 use crate::metrics::eval::{run_eval_cli, EvalArgs, EvalHooks};
 use crate::strokes::{self, StrokeOptions};
 use crate::{Error, Result};
@@ -29,6 +29,9 @@ pub enum ToolCommand {
     /// (JSON: each segment's `--start/--frames` and its output frame range), borders at scene
     /// cuts where one is near.
     Plan(crate::plan::PlanArgs),
+    /// Training tool: the learned method's network inputs and training targets of a triplet
+    /// folder as .npy files (read by training/, see training/README.md).
+    Dataset(crate::model::dataset::DatasetArgs),
 }
 
 /// `brushflow eval`: the metrics module's arguments plus the method's ablation switches.
@@ -40,6 +43,9 @@ pub struct EvalCmd {
     /// histmatch, rigidity), for ablation studies.
     #[arg(long, value_name = "LIST", default_value = "")]
     pub ablate: String,
+    /// ONNX file of `--method learned` (default: models/brushflow-refine-v1.onnx).
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<std::path::PathBuf>,
 }
 
 /// Runs a tool subcommand.
@@ -49,6 +55,7 @@ pub fn run(cmd: ToolCommand) -> Result<()> {
         ToolCommand::Analyze(a) => strokes::cli::run_analyze_cli(&a),
         ToolCommand::Eval(a) => run_eval(a),
         ToolCommand::Plan(a) => crate::plan::run_plan_cli(&a),
+        ToolCommand::Dataset(a) => crate::model::dataset::run_dataset(&a),
     }
 }
 
@@ -69,7 +76,12 @@ fn run_eval(mut a: EvalCmd) -> Result<()> {
     }
     let quality = parse_quality(a.eval.quality.as_deref())?;
     let method: Option<Arc<dyn Method>> = match &a.eval.method {
-        Some(name) => Some(method_by_name_with(name, quality, &a.ablate)?),
+        Some(name) => Some(crate::interp::method_by_name_model(
+            name,
+            quality,
+            &a.ablate,
+            a.model.as_deref(),
+        )?),
         None => None,
     };
     let predict = |i0: &RgbF32, i1: &RgbF32, t: f64| -> Result<RgbF32> {
