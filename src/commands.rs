@@ -36,6 +36,9 @@ pub struct EvalCmd {
     /// histmatch, rigidity), for ablation studies.
     #[arg(long, value_name = "LIST", default_value = "")]
     pub ablate: String,
+    /// Compute backend of the method: auto, cpu or gpu (see `brushflow interp --help`).
+    #[arg(long, default_value = "auto", value_parser = crate::gpu::Backend::parse)]
+    pub backend: crate::gpu::Backend,
 }
 
 /// Runs a tool subcommand.
@@ -59,6 +62,7 @@ fn parse_quality(q: Option<&str>) -> Result<Quality> {
 }
 
 fn run_eval(mut a: EvalCmd) -> Result<()> {
+    crate::gpu::set_process_backend(a.backend);
     if a.eval.method.is_none() && a.eval.pred.is_none() {
         a.eval.method = Some("composite".into());
     }

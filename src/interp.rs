@@ -166,13 +166,24 @@ pub fn method_by_name(name: &str, quality: Quality) -> Result<Arc<dyn Method>> {
 /// [`method_by_name`] with an `--ablate` list for `composite` (comma-separated steps to switch
 /// off: `stroke-targets`, `select`, `aa`, `histmatch`, `rigidity`).
 pub fn method_by_name_with(name: &str, quality: Quality, ablate: &str) -> Result<Arc<dyn Method>> {
+    method_by_name_on(name, quality, ablate, crate::gpu::process_backend())
+}
+
+/// [`method_by_name_with`] on an explicit compute backend (`--backend`; only `composite` and
+/// `warp` have a GPU path, the other methods ignore it).
+pub fn method_by_name_on(
+    name: &str,
+    quality: Quality,
+    ablate: &str,
+    backend: crate::gpu::Backend,
+) -> Result<Arc<dyn Method>> {
     if name != "composite" && !ablate.is_empty() {
         return Err(Error::invalid(format!(
             "--ablate applies to the composite method only, not `{name}`"
         )));
     }
     match name {
-        "composite" | "warp" => crate::methods::build(name, quality, ablate),
+        "composite" | "warp" => crate::methods::build_with_backend(name, quality, ablate, backend),
         "blend" => {
             let _ = quality; // the cross-fade has no settings
             Ok(Arc::new(Blend))
@@ -414,6 +425,8 @@ pub struct InterpOptions {
     pub timing: Timing,
     /// Capacity of each channel between stages (frames in flight per stage), 1..=64. Default 4.
     pub queue: usize,
+    /// Compute backend of `composite` / `warp` (`--backend`). Default [`Backend::Cpu`](crate::gpu::Backend).
+    pub backend: crate::gpu::Backend,
 }
 
 impl Default for InterpOptions {
@@ -424,6 +437,7 @@ impl Default for InterpOptions {
             ablate: String::new(),
             timing: Timing::default(),
             queue: 4,
+            backend: crate::gpu::Backend::Cpu,
         }
     }
 }
@@ -496,7 +510,7 @@ impl Interpolator {
     /// Validates `opts`, builds the method from the registry and starts the stage threads.
     pub fn new(opts: &InterpOptions, source_rate: Rational) -> Result<Self> {
         opts.validate()?;
-        let method = method_by_name_with(&opts.method, opts.quality, &opts.ablate)?;
+        let method = method_by_name_on(&opts.method, opts.quality, &opts.ablate, opts.backend)?;
         Self::with_method(opts, method, source_rate)
     }
 

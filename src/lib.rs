@@ -10,6 +10,7 @@ pub mod commands;
 pub mod error;
 pub mod flow;
 pub mod frame;
+pub mod gpu;
 pub mod interp;
 pub mod io;
 pub mod live;

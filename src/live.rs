@@ -33,8 +33,8 @@ pub enum StreamCommand {
     Live(LiveArgs),
     /// Latency and throughput of the pipeline on this machine (per stage, end to end, levels,
     /// RSS), as a table and JSON.
-    Bench(BenchArgs),
-    /// List V4L2 capture devices.
+    Bench(BenchCmd),
+    /// List V4L2 capture devices and GPU adapters.
     Devices,
 }
 
@@ -42,7 +42,10 @@ pub enum StreamCommand {
 pub fn run(cmd: StreamCommand) -> Result<()> {
     match cmd {
         StreamCommand::Live(a) => run_live(&a),
-        StreamCommand::Bench(a) => crate::bench::run_bench(&a).map(|_| ()),
+        StreamCommand::Bench(a) => {
+            crate::gpu::set_process_backend(a.backend);
+            crate::bench::run_bench(&a.args).map(|_| ())
+        }
         StreamCommand::Devices => {
             let devs = v4l2::list_devices()?;
             if devs.is_empty() {
@@ -51,9 +54,26 @@ pub fn run(cmd: StreamCommand) -> Result<()> {
             for d in devs {
                 println!("{}\t{}", d.path.display(), d.name);
             }
+            let adapters = crate::gpu::list_adapters();
+            if adapters.is_empty() {
+                eprintln!("no GPU adapters (no Vulkan, Metal or DX12 driver found)");
+            }
+            for a in adapters {
+                println!("gpu\t{a}");
+            }
             Ok(())
         }
     }
+}
+
+/// `brushflow bench`: the bench arguments and the compute backend.
+#[derive(Debug, Args)]
+pub struct BenchCmd {
+    #[command(flatten)]
+    pub args: BenchArgs,
+    /// Compute backend of the composite levels: auto, cpu or gpu (see `brushflow interp --help`).
+    #[arg(long, default_value = "auto", value_parser = crate::gpu::Backend::parse)]
+    pub backend: crate::gpu::Backend,
 }
 
 /// `brushflow live`.
@@ -90,6 +110,9 @@ pub struct LiveArgs {
     /// No summary.
     #[arg(short, long)]
     pub quiet: bool,
+    /// Compute backend of the composite levels: auto, cpu or gpu (see `brushflow interp --help`).
+    #[arg(long, default_value = "auto", value_parser = crate::gpu::Backend::parse)]
+    pub backend: crate::gpu::Backend,
 }
 
 /// A source paced at its frame rate (frame k handed over at k / rate from the start), its
@@ -150,6 +173,7 @@ impl Source for Paced {
 
 /// Runs `brushflow live`.
 pub fn run_live(args: &LiveArgs) -> Result<()> {
+    crate::gpu::set_process_backend(args.backend);
     Timing::Factor(args.factor).validate()?;
     let lopts = ladder_options(Some(args.budget_ms), args.level.as_deref(), args.factor)?;
     let source: Box<dyn Source> = if v4l2::is_device_path(&args.input) {

@@ -111,6 +111,8 @@ fn pair_flows(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> 
 pub struct Composite {
     name: &'static str,
     opts: CompositeOptions,
+    /// The GPU in-between (`--backend`), which then also runs the post steps.
+    gpu: Option<crate::gpu::GpuBackend>,
 }
 
 impl Composite {
@@ -123,6 +125,7 @@ impl Composite {
         Ok(Composite {
             name: "composite",
             opts,
+            gpu: None,
         })
     }
 
@@ -145,6 +148,14 @@ impl Composite {
     /// The options in use.
     pub fn options(&self) -> &CompositeOptions {
         &self.opts
+    }
+
+    /// Runs the per-t work (and the post steps) on the device of `backend` when it has one
+    /// (see [`crate::gpu::Backend`]); `Cpu`, or `Auto` without a hardware adapter, keeps the
+    /// CPU path.
+    pub fn with_backend(mut self, backend: crate::gpu::Backend) -> Result<Self> {
+        self.gpu = crate::gpu::GpuBackend::open(backend)?;
+        Ok(self)
     }
 }
 
@@ -208,6 +219,9 @@ impl Method for Composite {
 
     fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
         let pa = pair_analysis(pair)?;
+        if let Some(g) = &self.gpu {
+            return g.synth(&pa.ctx, pair, t, &self.opts.synth, &self.opts.post, stream);
+        }
         let mut out = synth::synthesize(&pa.ctx, t as f32, &self.opts.synth)?;
         if !self.opts.synth.ablate.rigidity {
             let state = stream.get_or_insert_with(TemporalState::default);
@@ -217,7 +231,7 @@ impl Method for Composite {
     }
 
     fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
-        if !self.opts.post.aa && !self.opts.post.histmatch {
+        if self.gpu.is_some() || (!self.opts.post.aa && !self.opts.post.histmatch) {
             return Ok(img);
         }
         post::postprocess(
@@ -233,12 +247,23 @@ impl Method for Composite {
 /// Builds `composite` or `warp` with a quality preset and an `--ablate` list (comma-separated:
 /// `stroke-targets`, `select`, `aa`, `histmatch`, `rigidity`; empty = none).
 pub fn build(name: &str, quality: Quality, ablate: &str) -> Result<Arc<dyn Method>> {
+    build_with_backend(name, quality, ablate, crate::gpu::process_backend())
+}
+
+/// [`build`] on an explicit compute backend (`--backend`).
+pub fn build_with_backend(
+    name: &str,
+    quality: Quality,
+    ablate: &str,
+    backend: crate::gpu::Backend,
+) -> Result<Arc<dyn Method>> {
     let ablate = Ablate::parse(ablate)?;
     match name {
-        "composite" => Ok(Arc::new(Composite::new(
-            CompositeOptions::preset(quality).with_ablate(ablate),
-        )?)),
-        "warp" => Ok(Arc::new(Composite::warp(quality)?)),
+        "composite" => Ok(Arc::new(
+            Composite::new(CompositeOptions::preset(quality).with_ablate(ablate))?
+                .with_backend(backend)?,
+        )),
+        "warp" => Ok(Arc::new(Composite::warp(quality)?.with_backend(backend)?)),
         other => Err(Error::invalid(format!(
             "unknown method `{other}` (expected composite or warp)"
         ))),

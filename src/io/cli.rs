@@ -171,6 +171,11 @@ pub struct InterpArgs {
     #[arg(long, default_value_t = 4, hide = true)]
     pub queue: usize,
 
+    /// Compute backend: auto (a hardware GPU when there is one, else the CPU), cpu, or gpu
+    /// (any adapter, software ones such as lavapipe included; an error without one).
+    #[arg(long, default_value = "auto", value_parser = crate::gpu::Backend::parse)]
+    pub backend: crate::gpu::Backend,
+
     /// No progress bar and no warnings.
     #[arg(short, long)]
     pub quiet: bool,
@@ -190,6 +195,7 @@ impl InterpArgs {
             ablate: self.ablate.clone(),
             timing,
             queue: self.queue,
+            backend: self.backend,
         };
         opts.validate()?;
         Ok(opts)
@@ -215,6 +221,7 @@ impl InterpArgs {
 /// Runs `brushflow interp`.
 pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let opts = args.options()?;
+    crate::gpu::set_process_backend(opts.backend);
     if let Some(pair) = &args.pair {
         return run_pair(args, &opts, &pair[0], &pair[1]);
     }

@@ -51,6 +51,7 @@
 pub mod standin;
 
 mod composite;
+pub(crate) mod gpu_bridge;
 mod splat;
 mod targets;
 mod warp;
@@ -694,20 +695,20 @@ fn rigid_value(out: &mut [f32], p0: &[f32], p1: &[f32], r: f32, t: f32) {
     }
 }
 
-/// Synthesizes I_t from a pair's context; `t` in [0, 1].
-pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF32> {
-    opts.validate()?;
-    if !(0.0..=1.0).contains(&t) {
-        return Err(Error::invalid(format!(
-            "t = {t} out of range (expected 0 ..= 1)"
-        )));
-    }
-    if ctx.identical || t == 0.0 || (ctx.cut.is_some() && t <= 0.5) {
-        return Ok(ctx.keyframe(true));
-    }
-    if t == 1.0 || ctx.cut.is_some() {
-        return Ok(ctx.keyframe(false));
-    }
+/// The per-t inputs of the compositor: backward flows at t to each keyframe, both splats, the
+/// motion magnitude and the optional stroke-target bias (shared by [`synthesize`] and the GPU
+/// backend, which runs everything after this step on the device).
+pub(crate) struct TimeInputs {
+    pub ft0: Vec<[f32; 2]>,
+    pub ft1: Vec<[f32; 2]>,
+    pub s0: splat::Splat,
+    pub s1: splat::Splat,
+    pub vmag: Vec<f32>,
+    pub bias: Option<Vec<f32>>,
+}
+
+/// Steps 1 and 4 of the synthesis at one t (splats, flows at t, stroke-target bias).
+pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> TimeInputs {
     let (w, h) = (ctx.w, ctx.h);
     let n = w * h;
     let thr = opts.occ_threshold_px;
@@ -781,7 +782,6 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         ft0 = splat::smooth3(&ft0, &s0.cov, w, h);
         ft1 = splat::smooth3(&ft1, &s1.cov, w, h);
     }
-    let (i0, i1) = (ctx.img0(), ctx.img1());
     let bias = ctx
         .targets
         .as_ref()
@@ -809,6 +809,52 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
                 thr,
             )
         });
+    TimeInputs {
+        ft0,
+        ft1,
+        s0,
+        s1,
+        vmag,
+        bias,
+    }
+}
+
+/// Flow-failure weight of the pair: 1 = the plain keyframe blend, 0 = the composite.
+pub(crate) fn fail_weight(ctx: &PairContext, opts: &SynthOptions) -> f32 {
+    let (lo, hi) = (opts.fail_supported_lo, opts.fail_supported_hi);
+    let s = if hi > lo {
+        ((ctx.cut_stats.supported - lo) / (hi - lo)).clamp(0.0, 1.0)
+    } else {
+        (ctx.cut_stats.supported >= hi) as u8 as f32
+    };
+    1.0 - s * s * (3.0 - 2.0 * s)
+}
+
+/// Synthesizes I_t from a pair's context; `t` in [0, 1].
+pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF32> {
+    opts.validate()?;
+    if !(0.0..=1.0).contains(&t) {
+        return Err(Error::invalid(format!(
+            "t = {t} out of range (expected 0 ..= 1)"
+        )));
+    }
+    if ctx.identical || t == 0.0 || (ctx.cut.is_some() && t <= 0.5) {
+        return Ok(ctx.keyframe(true));
+    }
+    if t == 1.0 || ctx.cut.is_some() {
+        return Ok(ctx.keyframe(false));
+    }
+    let (w, h) = (ctx.w, ctx.h);
+    let n = w * h;
+    let TimeInputs {
+        ft0,
+        ft1,
+        s0,
+        s1,
+        vmag,
+        bias,
+    } = time_inputs(ctx, t, opts);
+    let (i0, i1) = (ctx.img0(), ctx.img1());
     let tf = composite::TimeFlows {
         ft0: &ft0,
         ft1: &ft1,
@@ -833,15 +879,7 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     );
     // Flow failure (too little of I0 supported by a consistent flow): degrade towards the plain
     // blend instead of compositing from wrong correspondences.
-    let fail = {
-        let (lo, hi) = (opts.fail_supported_lo, opts.fail_supported_hi);
-        let s = if hi > lo {
-            ((ctx.cut_stats.supported - lo) / (hi - lo)).clamp(0.0, 1.0)
-        } else {
-            (ctx.cut_stats.supported >= hi) as u8 as f32
-        };
-        1.0 - s * s * (3.0 - 2.0 * s)
-    };
+    let fail = fail_weight(ctx, opts);
     let rigid: &[f32] = if opts.ablate.rigidity {
         &[]
     } else {

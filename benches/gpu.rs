@@ -1,0 +1,132 @@
+//! The GPU in-between of `composite` (candidates + selection + output pass + anti-aliasing) at
+//! 640x360 and 1920x1080, beside the CPU synthesis + post of the same frame.
+//!
+//! `gpu_device` counts only the device part of each in-between (per-t uploads, every kernel,
+//! the download; host-measured), `gpu_whole` adds the CPU splats and flows at t. Input: the dev
+//! triplet anim_bbb_f0011 (640x360) and anim_bbb_hd_f0033 resized to 1920x1080, flows from the
+//! `fast` flow preset. On a software adapter (lavapipe) the figures are correctness-only.
+//! Needs an adapter (`--backend gpu` rules: software ones count); without one it prints why and
+//! measures nothing. `cargo bench --bench gpu`
+
+use brushflow::flow::{self, FlowOptions};
+use brushflow::frame::{luma, rgb8_to_f32, RgbF32};
+use brushflow::gpu::{shared, Backend, GpuComposite, GpuStream};
+use brushflow::post::{postprocess, PostOptions};
+use brushflow::synth::{synthesize, PairContext, PairMasks, SynthOptions};
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+fn load(name: &str, size: Option<(u32, u32)>) -> Option<(RgbF32, RgbF32)> {
+    let dir = PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/dev/triplets"
+    ))
+    .join(name);
+    let ld = |f: &str| -> Option<RgbF32> {
+        let img = image::open(dir.join(f)).ok()?.to_rgb8();
+        let img = match size {
+            Some((w, h)) => {
+                image::imageops::resize(&img, w, h, image::imageops::FilterType::Triangle)
+            }
+            None => img,
+        };
+        Some(rgb8_to_f32(&img))
+    };
+    Some((ld("frame1.png")?, ld("frame3.png")?))
+}
+
+fn context(i0: &RgbF32, i1: &RgbF32, opts: &SynthOptions) -> PairContext {
+    let fp = flow::bidirectional(
+        &luma(i0),
+        &luma(i1),
+        &FlowOptions::from_name("fast").unwrap(),
+    )
+    .unwrap();
+    let masks = PairMasks {
+        fb_err0: fp.forward_masks.fb_error,
+        fb_err1: fp.backward_masks.fb_error,
+        m_edge0: fp.forward_masks.edge,
+        m_edge1: fp.backward_masks.edge,
+    };
+    PairContext::from_owned(
+        Arc::new(i0.clone()),
+        Arc::new(i1.clone()),
+        fp.forward,
+        fp.backward,
+        masks,
+        None,
+        opts,
+    )
+    .unwrap()
+}
+
+fn bench(c: &mut Criterion) {
+    let gpu = match shared(Backend::Gpu) {
+        Ok(Some(g)) => g,
+        Ok(None) | Err(_) => {
+            eprintln!("gpu bench: no GPU adapter; nothing measured");
+            return;
+        }
+    };
+    let a = gpu.adapter();
+    eprintln!(
+        "gpu bench on {a}{}",
+        if a.software {
+            " -- software adapter: correctness-only figures"
+        } else {
+            ""
+        }
+    );
+    let comp = GpuComposite::new(gpu.clone()).unwrap();
+    let sopts = SynthOptions::default();
+    let popts = PostOptions::default();
+    for (label, name, size) in [
+        ("640x360", "anim_bbb_f0011", None),
+        ("1920x1080", "anim_bbb_hd_f0033", Some((1920, 1080))),
+    ] {
+        let Some((i0, i1)) = load(name, size) else {
+            eprintln!("gpu bench: dev triplet {name} missing; {label} skipped");
+            continue;
+        };
+        let ctx = context(&i0, &i1, &sopts);
+        let mut g = c.benchmark_group(format!("gpu_{label}"));
+        g.sample_size(10)
+            .measurement_time(Duration::from_secs(if label == "640x360" { 3 } else { 6 }))
+            .warm_up_time(Duration::from_millis(300));
+        let mut stream = GpuStream::default();
+        g.bench_function("gpu_device", |b| {
+            b.iter_custom(|iters| {
+                let mut total = Duration::ZERO;
+                for _ in 0..iters {
+                    black_box(
+                        comp.synthesize(&ctx, 0.5, &sopts, &popts, &mut stream)
+                            .unwrap(),
+                    );
+                    total += comp.last_timings().device;
+                }
+                total
+            })
+        });
+        g.bench_function("gpu_whole", |b| {
+            b.iter(|| {
+                black_box(
+                    comp.synthesize(&ctx, 0.5, &sopts, &popts, &mut stream)
+                        .unwrap(),
+                )
+            })
+        });
+        g.bench_function("cpu_synth_post", |b| {
+            b.iter(|| {
+                let s = synthesize(&ctx, 0.5, &sopts).unwrap();
+                black_box(postprocess(&s, &i0, &i1, 0.5, &popts).unwrap())
+            })
+        });
+        g.finish();
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

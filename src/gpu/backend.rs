@@ -1,0 +1,105 @@
+//! The `composite` method's GPU executor with its CPU fallback, and the process-wide default
+//! backend that the command line sets (`--backend`).
+
+use super::device::{shared, Backend};
+use super::synth::{GpuComposite, GpuStream};
+use crate::error::Result;
+use crate::frame::RgbF32;
+use crate::interp::{Pair, StreamState};
+use crate::post::{self, PostOptions};
+use crate::synth::{self, PairContext, SynthOptions};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+
+static PROCESS_BACKEND: AtomicU8 = AtomicU8::new(1);
+
+/// Sets the backend that methods built without an explicit one use (the command line's
+/// `--backend`; the library default is [`Backend::Cpu`]).
+pub fn set_process_backend(b: Backend) {
+    let v = match b {
+        Backend::Auto => 0,
+        Backend::Cpu => 1,
+        Backend::Gpu => 2,
+    };
+    PROCESS_BACKEND.store(v, Ordering::SeqCst);
+}
+
+/// The backend set by [`set_process_backend`] ([`Backend::Cpu`] until then).
+pub fn process_backend() -> Backend {
+    match PROCESS_BACKEND.load(Ordering::SeqCst) {
+        0 => Backend::Auto,
+        2 => Backend::Gpu,
+        _ => Backend::Cpu,
+    }
+}
+
+/// The GPU in-between of a method, falling back to the CPU path (with one line on stderr) when
+/// the device fails mid-stream: lost, out of memory, a frame too large for it.
+pub struct GpuBackend {
+    comp: GpuComposite,
+    failed: AtomicBool,
+}
+
+impl GpuBackend {
+    /// The executor on the device of `backend`: `None` for `Cpu` and for `Auto` without a
+    /// hardware adapter (or whose kernels fail to build: logged); an error for `Gpu` without
+    /// a usable adapter.
+    pub fn open(backend: Backend) -> Result<Option<Self>> {
+        let Some(gpu) = shared(backend)? else {
+            return Ok(None);
+        };
+        match GpuComposite::new(gpu) {
+            Ok(comp) => Ok(Some(GpuBackend {
+                comp,
+                failed: AtomicBool::new(false),
+            })),
+            Err(e) if backend == Backend::Auto => {
+                eprintln!("brushflow: backend auto: {e}; using the CPU path");
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// The adapter's name.
+    pub fn adapter_name(&self) -> &str {
+        &self.comp.gpu().adapter().name
+    }
+
+    /// True once the device failed and the CPU path took over.
+    pub fn fell_back(&self) -> bool {
+        self.failed.load(Ordering::SeqCst)
+    }
+
+    /// One in-between, post-processed (the method's `post` then passes it through).
+    pub fn synth(
+        &self,
+        ctx: &PairContext,
+        pair: &Pair,
+        t: f64,
+        sopts: &SynthOptions,
+        popts: &PostOptions,
+        stream: &mut StreamState,
+    ) -> Result<RgbF32> {
+        let st = stream.get_or_insert_with(GpuStream::default);
+        let t = t as f32;
+        if !self.failed.load(Ordering::SeqCst) {
+            match self.comp.synthesize(ctx, t, sopts, popts, st) {
+                Ok(f) => return Ok(f),
+                // Bad input is the caller's error, whichever backend runs.
+                Err(e) if !e.to_string().starts_with("GPU") => return Err(e),
+                Err(e) => {
+                    eprintln!("brushflow: {e}; falling back to the CPU path");
+                    self.failed.store(true, Ordering::SeqCst);
+                }
+            }
+        }
+        let mut out = synth::synthesize(ctx, t, sopts)?;
+        if !sopts.ablate.rigidity {
+            st.cpu.apply(ctx, &mut out);
+        }
+        if popts.aa || popts.histmatch {
+            out = post::postprocess(&out, &pair.k0.image, &pair.k1.image, t, popts)?;
+        }
+        Ok(out)
+    }
+}

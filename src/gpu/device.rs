@@ -1,0 +1,575 @@
+//! Device setup: adapter choice by [`Backend`], the shared [`Gpu`] (device, queue, compiled
+//! kernels), buffer helpers with out-of-memory capture, and readback through reusable staging
+//! buffers. Nothing here panics on a missing or failing device: every failure is an
+//! [`Error`] naming what went wrong, and [`Gpu::is_lost`] tells the callers to fall back.
+
+use crate::error::{Error, Result};
+use std::collections::HashMap;
+use std::future::Future;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+
+/// Which compute backend runs the compositor and post-processing.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Backend {
+    /// A hardware GPU adapter when one exists, else the CPU path (one line on stderr says so).
+    /// Software adapters (lavapipe, llvmpipe) are not picked.
+    #[default]
+    Auto,
+    /// The CPU path.
+    Cpu,
+    /// A GPU adapter, software ones included; an error when there is none.
+    Gpu,
+}
+
+impl Backend {
+    /// Parses `auto`, `cpu` or `gpu`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(Backend::Auto),
+            "cpu" => Ok(Backend::Cpu),
+            "gpu" => Ok(Backend::Gpu),
+            other => Err(Error::invalid(format!(
+                "unknown backend `{other}` (expected auto, cpu or gpu)"
+            ))),
+        }
+    }
+    /// The flag value (`auto`, `cpu`, `gpu`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Auto => "auto",
+            Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
+        }
+    }
+}
+
+impl std::str::FromStr for Backend {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Backend::parse(s)
+    }
+}
+
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// One adapter as `brushflow devices` lists it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AdapterSummary {
+    /// Adapter name (e.g. `llvmpipe (LLVM 15.0.6, 256 bits)`).
+    pub name: String,
+    /// `DiscreteGpu`, `IntegratedGpu`, `VirtualGpu`, `Cpu` or `Other`.
+    pub device_type: String,
+    /// Graphics API (`Vulkan`, `Metal`, `Dx12`).
+    pub backend: String,
+    /// Driver name and version, as reported.
+    pub driver: String,
+    /// True for software adapters (device type Cpu), used only with `--backend gpu`.
+    pub software: bool,
+}
+
+impl std::fmt::Display for AdapterSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} ({}, {}{}{})",
+            self.name,
+            self.backend,
+            self.device_type,
+            if self.driver.is_empty() { "" } else { ", " },
+            self.driver
+        )?;
+        if self.software {
+            f.write_str(" [software: only with --backend gpu]")?;
+        }
+        Ok(())
+    }
+}
+
+/// Drives a future to completion on this thread (wgpu's native futures resolve at once or after
+/// a device poll; no async runtime is needed).
+pub(crate) fn block_on<F: Future>(fut: F) -> F::Output {
+    let mut fut = std::pin::pin!(fut);
+    let waker = std::task::Waker::noop();
+    let mut cx = std::task::Context::from_waker(waker);
+    loop {
+        if let std::task::Poll::Ready(v) = fut.as_mut().poll(&mut cx) {
+            return v;
+        }
+        std::thread::yield_now();
+    }
+}
+
+fn instance() -> wgpu::Instance {
+    // wgpu's Vulkan loader prints a warning without XDG_RUNTIME_DIR; it is harmless.
+    wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env())
+}
+
+fn summary(info: &wgpu::AdapterInfo) -> AdapterSummary {
+    let driver = [info.driver.as_str(), info.driver_info.as_str()]
+        .iter()
+        .filter(|s| !s.is_empty())
+        .copied()
+        .collect::<Vec<_>>()
+        .join(" ");
+    AdapterSummary {
+        name: info.name.clone(),
+        device_type: format!("{:?}", info.device_type),
+        backend: format!("{:?}", info.backend),
+        driver,
+        software: info.device_type == wgpu::DeviceType::Cpu,
+    }
+}
+
+/// Every adapter wgpu finds (any backend compiled in), best first.
+pub fn list_adapters() -> Vec<AdapterSummary> {
+    let inst = instance();
+    let mut v: Vec<wgpu::AdapterInfo> = block_on(inst.enumerate_adapters(wgpu::Backends::all()))
+        .iter()
+        .map(|a| a.get_info())
+        .collect();
+    v.sort_by_key(|i| rank(i.device_type));
+    v.iter().map(summary).collect()
+}
+
+/// Preference order of device types (lower is better).
+fn rank(t: wgpu::DeviceType) -> u8 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    }
+}
+
+/// The device, its queue and the compiled kernels; shared by every user in the process.
+pub struct Gpu {
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
+    info: AdapterSummary,
+    lost: Arc<AtomicBool>,
+    /// The last error the device reported outside an error scope.
+    uncaptured: Arc<Mutex<Option<String>>>,
+    pipelines: Mutex<HashMap<&'static str, Arc<wgpu::ComputePipeline>>>,
+    pub(crate) limits: wgpu::Limits,
+}
+
+impl std::fmt::Debug for Gpu {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Gpu").field("adapter", &self.info).finish()
+    }
+}
+
+impl Gpu {
+    /// Opens the best adapter: hardware only when `allow_software` is false (the `auto`
+    /// choice), software adapters too when it is true (`--backend gpu`).
+    pub fn open(allow_software: bool) -> Result<Gpu> {
+        let inst = instance();
+        let mut adapters = block_on(inst.enumerate_adapters(wgpu::Backends::all()));
+        adapters.sort_by_key(|a| rank(a.get_info().device_type));
+        let found: Vec<String> = adapters
+            .iter()
+            .map(|a| summary(&a.get_info()).to_string())
+            .collect();
+        let adapter = adapters
+            .into_iter()
+            .find(|a| allow_software || a.get_info().device_type != wgpu::DeviceType::Cpu)
+            .ok_or_else(|| {
+                Error::invalid(if found.is_empty() {
+                    "GPU: no adapter found (no Vulkan, Metal or DX12 driver; on Linux install \
+                     mesa-vulkan-drivers for the software one)"
+                        .to_string()
+                } else {
+                    format!(
+                        "GPU: no hardware adapter (found only software ones: {}; use \
+                         --backend gpu to run on them)",
+                        found.join("; ")
+                    )
+                })
+            })?;
+        let info = summary(&adapter.get_info());
+        let alimits = adapter.limits();
+        // Ask for the adapter's own storage limits: frames of 4K RGB f32 exceed the 128 MiB
+        // default binding size.
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: alimits.max_storage_buffer_binding_size,
+            max_buffer_size: alimits.max_buffer_size,
+            max_storage_buffers_per_shader_stage: alimits
+                .max_storage_buffers_per_shader_stage
+                .min(16),
+            max_compute_workgroup_storage_size: alimits.max_compute_workgroup_storage_size,
+            ..wgpu::Limits::default()
+        };
+        let (device, queue) = block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("brushflow"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| Error::invalid(format!("GPU: {}: cannot open the device: {e}", info.name)))?;
+        let lost = Arc::new(AtomicBool::new(false));
+        let l2 = lost.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            l2.store(true, Ordering::SeqCst);
+            if !matches!(reason, wgpu::DeviceLostReason::Destroyed) {
+                eprintln!("brushflow: GPU device lost ({reason:?}): {msg}");
+            }
+        });
+        let uncaptured = Arc::new(Mutex::new(None));
+        let u2 = uncaptured.clone();
+        // The default handler panics; keep the message and let the next call return it.
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut g) = u2.lock() {
+                *g = Some(e.to_string());
+            }
+        }));
+        Ok(Gpu {
+            device,
+            queue,
+            info,
+            lost,
+            uncaptured,
+            pipelines: Mutex::new(HashMap::new()),
+            limits,
+        })
+    }
+
+    /// The adapter in use.
+    pub fn adapter(&self) -> &AdapterSummary {
+        &self.info
+    }
+
+    /// True once the device was lost (a driver reset, a removed card): callers fall back.
+    pub fn is_lost(&self) -> bool {
+        self.lost.load(Ordering::SeqCst)
+    }
+
+    /// Returns the error the device raised outside an error scope since the last call, or an
+    /// error when the device is lost.
+    pub(crate) fn check(&self, what: &str) -> Result<()> {
+        if self.is_lost() {
+            return Err(Error::invalid(format!(
+                "GPU: device {} lost during {what}",
+                self.info.name
+            )));
+        }
+        if let Some(msg) = self.uncaptured.lock().ok().and_then(|mut g| g.take()) {
+            return Err(Error::invalid(format!("GPU: {what}: {msg}")));
+        }
+        Ok(())
+    }
+
+    /// Waits until the queue is idle.
+    pub(crate) fn wait(&self, what: &str) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::invalid(format!("GPU: {what}: {e}")))?;
+        self.check(what)
+    }
+
+    /// A storage buffer of `bytes` bytes (at least 4), usable as a copy source and target; an
+    /// out-of-memory or over-limit size is an error.
+    pub(crate) fn storage(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
+        let bytes = bytes.max(4).next_multiple_of(4);
+        if bytes > self.limits.max_storage_buffer_binding_size as u64 {
+            return Err(Error::invalid(format!(
+                "GPU: buffer `{label}` needs {bytes} bytes, over the adapter's limit of {} \
+                 (frame too large for this device)",
+                self.limits.max_storage_buffer_binding_size
+            )));
+        }
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let b = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        if let Some(e) = block_on(scope.pop()) {
+            return Err(Error::invalid(format!(
+                "GPU: out of memory allocating `{label}` ({bytes} bytes): {e}"
+            )));
+        }
+        Ok(b)
+    }
+
+    /// A storage buffer holding `data`.
+    pub(crate) fn upload<T: bytemuck::Pod>(&self, label: &str, data: &[T]) -> Result<wgpu::Buffer> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let b = self.storage(label, bytes.len() as u64)?;
+        self.write(&b, 0, data);
+        Ok(b)
+    }
+
+    /// Writes `data` into `buf` at byte `offset` (queued; lands before the next submission).
+    pub(crate) fn write<T: bytemuck::Pod>(&self, buf: &wgpu::Buffer, offset: u64, data: &[T]) {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        if bytes.is_empty() {
+            return;
+        }
+        if bytes.len() % 4 == 0 {
+            self.queue.write_buffer(buf, offset, bytes);
+        } else {
+            let mut v = bytes.to_vec();
+            v.resize(bytes.len().next_multiple_of(4), 0);
+            self.queue.write_buffer(buf, offset, &v);
+        }
+    }
+
+    /// A small uniform buffer of 32-bit words (padded to 16 bytes).
+    pub(crate) fn uniform(&self, words: &[u32]) -> wgpu::Buffer {
+        let mut v = words.to_vec();
+        v.resize(words.len().next_multiple_of(4).max(4), 0);
+        let b = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("params"),
+            size: (v.len() * 4) as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        self.queue.write_buffer(&b, 0, bytemuck::cast_slice(&v));
+        b
+    }
+
+    /// The compute pipeline of WGSL entry point `entry` in `source` (the shared helpers of
+    /// `common.wgsl` prepended), compiled once per process and name.
+    pub(crate) fn pipeline(
+        &self,
+        name: &'static str,
+        source: &str,
+        entry: &str,
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
+        let mut map = self
+            .pipelines
+            .lock()
+            .map_err(|_| Error::invalid("GPU: pipeline cache poisoned"))?;
+        if let Some(p) = map.get(name) {
+            return Ok(p.clone());
+        }
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let code = format!("{}\n{}", super::shaders::COMMON, source);
+        let module = self
+            .device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(name),
+                source: wgpu::ShaderSource::Wgsl(code.into()),
+            });
+        let pipe = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(name),
+                layout: None,
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            });
+        if let Some(e) = block_on(scope.pop()) {
+            return Err(Error::invalid(format!(
+                "GPU: kernel `{name}` failed to build: {e}"
+            )));
+        }
+        let p = Arc::new(pipe);
+        map.insert(name, p.clone());
+        Ok(p)
+    }
+
+    /// Records one dispatch of `pipe` over `groups` workgroups with `buffers` bound to
+    /// bindings 0, 1, ... of group 0.
+    pub(crate) fn dispatch(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        pipe: &wgpu::ComputePipeline,
+        buffers: &[&wgpu::Buffer],
+        groups: (u32, u32, u32),
+    ) {
+        let at: Vec<(u32, &wgpu::Buffer)> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| (i as u32, *b))
+            .collect();
+        self.dispatch_at(enc, pipe, &at, groups)
+    }
+
+    /// [`Gpu::dispatch`] with explicit binding numbers (for entry points that use only some of
+    /// a shader's bindings).
+    pub(crate) fn dispatch_at(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        pipe: &wgpu::ComputePipeline,
+        buffers: &[(u32, &wgpu::Buffer)],
+        groups: (u32, u32, u32),
+    ) {
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: *i,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        let bg = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &pipe.get_bind_group_layout(0),
+            entries: &entries,
+        });
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+        pass.set_pipeline(pipe);
+        pass.set_bind_group(0, &bg, &[]);
+        pass.dispatch_workgroups(groups.0.max(1), groups.1.max(1), groups.2.max(1));
+    }
+
+    /// A new command encoder.
+    pub(crate) fn encoder(&self) -> wgpu::CommandEncoder {
+        self.device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor::default())
+    }
+}
+
+/// A reusable pair of MAP_READ staging buffers: downloads alternate between them, so the copy
+/// of the next frame can be recorded while the previous one is still being read back.
+pub(crate) struct Staging {
+    bufs: [Option<(wgpu::Buffer, u64)>; 2],
+    next: usize,
+}
+
+impl Staging {
+    pub(crate) fn new() -> Self {
+        Staging {
+            bufs: [None, None],
+            next: 0,
+        }
+    }
+
+    /// Copies `bytes` bytes of `src` into the next staging buffer (grown when needed) within
+    /// `enc`; returns the slot to read with [`Staging::read`] after submitting `enc`.
+    pub(crate) fn copy_from(
+        &mut self,
+        gpu: &Gpu,
+        enc: &mut wgpu::CommandEncoder,
+        src: &wgpu::Buffer,
+        bytes: u64,
+    ) -> usize {
+        let slot = self.next;
+        self.next = 1 - self.next;
+        let bytes = bytes.max(4).next_multiple_of(4);
+        let fits = matches!(&self.bufs[slot], Some((_, cap)) if *cap >= bytes);
+        if !fits {
+            let b = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("staging"),
+                size: bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            self.bufs[slot] = Some((b, bytes));
+        }
+        let (b, _) = self.bufs[slot].as_ref().expect("just set");
+        enc.copy_buffer_to_buffer(src, 0, b, 0, bytes);
+        slot
+    }
+
+    /// Maps staging `slot` (its copy submitted), waits, and copies `out.len()` elements out.
+    pub(crate) fn read<T: bytemuck::Pod>(
+        &mut self,
+        gpu: &Gpu,
+        slot: usize,
+        out: &mut [T],
+    ) -> Result<()> {
+        let (b, _) = self.bufs[slot]
+            .as_ref()
+            .ok_or_else(|| Error::invalid("GPU: staging buffer read before any copy"))?;
+        let bytes = (std::mem::size_of_val(out) as u64)
+            .max(4)
+            .next_multiple_of(4);
+        let slice = b.slice(0..bytes);
+        let done: Arc<Mutex<Option<std::result::Result<(), wgpu::BufferAsyncError>>>> =
+            Arc::new(Mutex::new(None));
+        let d2 = done.clone();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            if let Ok(mut g) = d2.lock() {
+                *g = Some(r);
+            }
+        });
+        gpu.wait("readback")?;
+        let r = done.lock().ok().and_then(|mut g| g.take());
+        match r {
+            Some(Ok(())) => {}
+            Some(Err(e)) => return Err(Error::invalid(format!("GPU: readback failed: {e}"))),
+            None => return Err(Error::invalid("GPU: readback did not complete")),
+        }
+        {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| Error::invalid(format!("GPU: readback map: {e}")))?;
+            let n = std::mem::size_of_val(out);
+            bytemuck::cast_slice_mut::<T, u8>(out).copy_from_slice(&view[..n]);
+        }
+        b.unmap();
+        Ok(())
+    }
+}
+
+/// Downloads `out.len()` elements of `src` with a one-off staging buffer (tests, rare reads).
+pub(crate) fn download<T: bytemuck::Pod>(
+    gpu: &Gpu,
+    src: &wgpu::Buffer,
+    out: &mut [T],
+) -> Result<()> {
+    let mut st = Staging::new();
+    let mut enc = gpu.encoder();
+    let slot = st.copy_from(gpu, &mut enc, src, std::mem::size_of_val(out) as u64);
+    gpu.queue.submit([enc.finish()]);
+    st.read(gpu, slot, out)
+}
+
+static SHARED_HW: OnceLock<std::result::Result<Arc<Gpu>, String>> = OnceLock::new();
+static SHARED_ANY: OnceLock<std::result::Result<Arc<Gpu>, String>> = OnceLock::new();
+static AUTO_NOTE: std::sync::Once = std::sync::Once::new();
+
+/// The process-wide device for `backend`, opened on first use: `Cpu` gives `Ok(None)`; `Auto`
+/// gives the hardware device or `Ok(None)` after one line on stderr saying the CPU path runs;
+/// `Gpu` gives a device (software allowed) or the error saying why there is none.
+pub fn shared(backend: Backend) -> Result<Option<Arc<Gpu>>> {
+    match backend {
+        Backend::Cpu => Ok(None),
+        Backend::Auto => {
+            let r =
+                SHARED_HW.get_or_init(|| Gpu::open(false).map(Arc::new).map_err(|e| e.to_string()));
+            match r {
+                Ok(g) if !g.is_lost() => Ok(Some(g.clone())),
+                Ok(g) => {
+                    AUTO_NOTE.call_once(|| {
+                        eprintln!(
+                            "brushflow: GPU {} was lost; using the CPU path",
+                            g.adapter().name
+                        )
+                    });
+                    Ok(None)
+                }
+                Err(msg) => {
+                    AUTO_NOTE.call_once(|| {
+                        eprintln!("brushflow: backend auto: {msg}; using the CPU path")
+                    });
+                    Ok(None)
+                }
+            }
+        }
+        Backend::Gpu => {
+            let r =
+                SHARED_ANY.get_or_init(|| Gpu::open(true).map(Arc::new).map_err(|e| e.to_string()));
+            match r {
+                Ok(g) if !g.is_lost() => Ok(Some(g.clone())),
+                Ok(g) => Err(Error::invalid(format!(
+                    "GPU: device {} was lost (--backend gpu)",
+                    g.adapter().name
+                ))),
+                Err(msg) => Err(Error::invalid(format!("--backend gpu: {msg}"))),
+            }
+        }
+    }
+}
