@@ -35,6 +35,10 @@ pub enum Error {
         #[source]
         source: Box<Error>,
     },
+    /// A GPU failure: no adapter, a lost device, an out-of-memory allocation, a kernel that
+    /// does not build (the `composite` method then falls back to the CPU path).
+    #[error("GPU: {0}")]
+    Gpu(String),
     /// The run was stopped by Ctrl-C / SIGTERM after the frames in flight were written.
     #[error("interrupted: stopped reading input after finishing the frames in flight; the output is complete with {written} frames")]
     Interrupted {

@@ -86,7 +86,7 @@ impl GpuBackend {
             match self.comp.synthesize(ctx, t, sopts, popts, st) {
                 Ok(f) => return Ok(f),
                 // Bad input is the caller's error, whichever backend runs.
-                Err(e) if !e.to_string().starts_with("GPU") => return Err(e),
+                Err(e) if !matches!(e, crate::Error::Gpu(_)) => return Err(e),
                 Err(e) => {
                     eprintln!("brushflow: {e}; falling back to the CPU path");
                     self.failed.store(true, Ordering::SeqCst);

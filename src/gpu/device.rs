@@ -180,13 +180,13 @@ impl Gpu {
             .into_iter()
             .find(|a| allow_software || a.get_info().device_type != wgpu::DeviceType::Cpu)
             .ok_or_else(|| {
-                Error::invalid(if found.is_empty() {
-                    "GPU: no adapter found (no Vulkan, Metal or DX12 driver; on Linux install \
+                Error::Gpu(if found.is_empty() {
+                    "no adapter found (no Vulkan, Metal or DX12 driver; on Linux install \
                      mesa-vulkan-drivers for the software one)"
                         .to_string()
                 } else {
                     format!(
-                        "GPU: no hardware adapter (found only software ones: {}; use \
+                        "no hardware adapter (found only software ones: {}; use \
                          --backend gpu to run on them)",
                         found.join("; ")
                     )
@@ -211,7 +211,7 @@ impl Gpu {
             required_limits: limits.clone(),
             ..Default::default()
         }))
-        .map_err(|e| Error::invalid(format!("GPU: {}: cannot open the device: {e}", info.name)))?;
+        .map_err(|e| Error::Gpu(format!("{}: cannot open the device: {e}", info.name)))?;
         let lost = Arc::new(AtomicBool::new(false));
         let l2 = lost.clone();
         device.set_device_lost_callback(move |reason, msg| {
@@ -253,13 +253,13 @@ impl Gpu {
     /// error when the device is lost.
     pub(crate) fn check(&self, what: &str) -> Result<()> {
         if self.is_lost() {
-            return Err(Error::invalid(format!(
-                "GPU: device {} lost during {what}",
+            return Err(Error::Gpu(format!(
+                "device {} lost during {what}",
                 self.info.name
             )));
         }
         if let Some(msg) = self.uncaptured.lock().ok().and_then(|mut g| g.take()) {
-            return Err(Error::invalid(format!("GPU: {what}: {msg}")));
+            return Err(Error::Gpu(format!("{what}: {msg}")));
         }
         Ok(())
     }
@@ -268,7 +268,7 @@ impl Gpu {
     pub(crate) fn wait(&self, what: &str) -> Result<()> {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::invalid(format!("GPU: {what}: {e}")))?;
+            .map_err(|e| Error::Gpu(format!("{what}: {e}")))?;
         self.check(what)
     }
 
@@ -277,8 +277,8 @@ impl Gpu {
     pub(crate) fn storage(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer> {
         let bytes = bytes.max(4).next_multiple_of(4);
         if bytes > self.limits.max_storage_buffer_binding_size as u64 {
-            return Err(Error::invalid(format!(
-                "GPU: buffer `{label}` needs {bytes} bytes, over the adapter's limit of {} \
+            return Err(Error::Gpu(format!(
+                "buffer `{label}` needs {bytes} bytes, over the adapter's limit of {} \
                  (frame too large for this device)",
                 self.limits.max_storage_buffer_binding_size
             )));
@@ -293,8 +293,8 @@ impl Gpu {
             mapped_at_creation: false,
         });
         if let Some(e) = block_on(scope.pop()) {
-            return Err(Error::invalid(format!(
-                "GPU: out of memory allocating `{label}` ({bytes} bytes): {e}"
+            return Err(Error::Gpu(format!(
+                "out of memory allocating `{label}` ({bytes} bytes): {e}"
             )));
         }
         Ok(b)
@@ -348,7 +348,7 @@ impl Gpu {
         let mut map = self
             .pipelines
             .lock()
-            .map_err(|_| Error::invalid("GPU: pipeline cache poisoned"))?;
+            .map_err(|_| Error::Gpu("pipeline cache poisoned".into()))?;
         if let Some(p) = map.get(name) {
             return Ok(p.clone());
         }
@@ -371,9 +371,7 @@ impl Gpu {
                 cache: None,
             });
         if let Some(e) = block_on(scope.pop()) {
-            return Err(Error::invalid(format!(
-                "GPU: kernel `{name}` failed to build: {e}"
-            )));
+            return Err(Error::Gpu(format!("kernel `{name}` failed to build: {e}")));
         }
         let p = Arc::new(pipe);
         map.insert(name, p.clone());
@@ -482,7 +480,7 @@ impl Staging {
     ) -> Result<()> {
         let (b, _) = self.bufs[slot]
             .as_ref()
-            .ok_or_else(|| Error::invalid("GPU: staging buffer read before any copy"))?;
+            .ok_or_else(|| Error::Gpu("staging buffer read before any copy".into()))?;
         let bytes = (std::mem::size_of_val(out) as u64)
             .max(4)
             .next_multiple_of(4);
@@ -499,13 +497,13 @@ impl Staging {
         let r = done.lock().ok().and_then(|mut g| g.take());
         match r {
             Some(Ok(())) => {}
-            Some(Err(e)) => return Err(Error::invalid(format!("GPU: readback failed: {e}"))),
-            None => return Err(Error::invalid("GPU: readback did not complete")),
+            Some(Err(e)) => return Err(Error::Gpu(format!("readback failed: {e}"))),
+            None => return Err(Error::Gpu("readback did not complete".into())),
         }
         {
             let view = slice
                 .get_mapped_range()
-                .map_err(|e| Error::invalid(format!("GPU: readback map: {e}")))?;
+                .map_err(|e| Error::Gpu(format!("readback map: {e}")))?;
             let n = std::mem::size_of_val(out);
             bytemuck::cast_slice_mut::<T, u8>(out).copy_from_slice(&view[..n]);
         }
@@ -527,6 +525,14 @@ pub(crate) fn download<T: bytemuck::Pod>(
     st.read(gpu, slot, out)
 }
 
+/// The text of an error without the `GPU: ` of [`Error::Gpu`].
+fn message(e: Error) -> String {
+    match e {
+        Error::Gpu(m) => m,
+        other => other.to_string(),
+    }
+}
+
 static SHARED_HW: OnceLock<std::result::Result<Arc<Gpu>, String>> = OnceLock::new();
 static SHARED_ANY: OnceLock<std::result::Result<Arc<Gpu>, String>> = OnceLock::new();
 static AUTO_NOTE: std::sync::Once = std::sync::Once::new();
@@ -538,8 +544,7 @@ pub fn shared(backend: Backend) -> Result<Option<Arc<Gpu>>> {
     match backend {
         Backend::Cpu => Ok(None),
         Backend::Auto => {
-            let r =
-                SHARED_HW.get_or_init(|| Gpu::open(false).map(Arc::new).map_err(|e| e.to_string()));
+            let r = SHARED_HW.get_or_init(|| Gpu::open(false).map(Arc::new).map_err(message));
             match r {
                 Ok(g) if !g.is_lost() => Ok(Some(g.clone())),
                 Ok(g) => {
@@ -560,15 +565,14 @@ pub fn shared(backend: Backend) -> Result<Option<Arc<Gpu>>> {
             }
         }
         Backend::Gpu => {
-            let r =
-                SHARED_ANY.get_or_init(|| Gpu::open(true).map(Arc::new).map_err(|e| e.to_string()));
+            let r = SHARED_ANY.get_or_init(|| Gpu::open(true).map(Arc::new).map_err(message));
             match r {
                 Ok(g) if !g.is_lost() => Ok(Some(g.clone())),
-                Ok(g) => Err(Error::invalid(format!(
-                    "GPU: device {} was lost (--backend gpu)",
+                Ok(g) => Err(Error::Gpu(format!(
+                    "device {} was lost (--backend gpu)",
                     g.adapter().name
                 ))),
-                Err(msg) => Err(Error::invalid(format!("--backend gpu: {msg}"))),
+                Err(msg) => Err(Error::Gpu(format!("{msg} (--backend gpu)"))),
             }
         }
     }

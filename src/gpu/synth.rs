@@ -172,7 +172,7 @@ impl GpuComposite {
         let mut st = self
             .state
             .lock()
-            .map_err(|_| Error::invalid("GPU: state poisoned by an earlier failure"))?;
+            .map_err(|_| Error::Gpu("state poisoned by an earlier failure".into()))?;
         let st = &mut *st;
         let pv = pair_view(ctx);
         let (w, h) = (pv.w, pv.h);
