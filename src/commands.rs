@@ -63,6 +63,7 @@ fn parse_quality(q: Option<&str>) -> Result<Quality> {
 
 fn run_eval(mut a: EvalCmd) -> Result<()> {
     crate::gpu::set_process_backend(a.backend);
+    crate::gpu::set_quiet(a.eval.quiet);
     if a.eval.method.is_none() && a.eval.pred.is_none() {
         a.eval.method = Some("composite".into());
     }

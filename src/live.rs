@@ -174,6 +174,7 @@ impl Source for Paced {
 /// Runs `brushflow live`.
 pub fn run_live(args: &LiveArgs) -> Result<()> {
     crate::gpu::set_process_backend(args.backend);
+    crate::gpu::set_quiet(args.quiet);
     Timing::Factor(args.factor).validate()?;
     let lopts = ladder_options(Some(args.budget_ms), args.level.as_deref(), args.factor)?;
     let source: Box<dyn Source> = if v4l2::is_device_path(&args.input) {

@@ -536,6 +536,18 @@ fn message(e: Error) -> String {
 static SHARED_HW: OnceLock<std::result::Result<Arc<Gpu>, String>> = OnceLock::new();
 static SHARED_ANY: OnceLock<std::result::Result<Arc<Gpu>, String>> = OnceLock::new();
 static AUTO_NOTE: std::sync::Once = std::sync::Once::new();
+static NOTES_OFF: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Silences the one-line note of `auto` falling back to the CPU path (`--quiet`).
+pub fn set_quiet(quiet: bool) {
+    NOTES_OFF.store(quiet, Ordering::SeqCst);
+}
+
+fn note(msg: String) {
+    if !NOTES_OFF.load(Ordering::SeqCst) {
+        eprintln!("{msg}");
+    }
+}
 
 /// The process-wide device for `backend`, opened on first use: `Cpu` gives `Ok(None)`; `Auto`
 /// gives the hardware device or `Ok(None)` after one line on stderr saying the CPU path runs;
@@ -558,7 +570,9 @@ pub fn shared(backend: Backend) -> Result<Option<Arc<Gpu>>> {
                 }
                 Err(msg) => {
                     AUTO_NOTE.call_once(|| {
-                        eprintln!("brushflow: backend auto: {msg}; using the CPU path")
+                        note(format!(
+                            "brushflow: backend auto: {msg}; using the CPU path"
+                        ))
                     });
                     Ok(None)
                 }

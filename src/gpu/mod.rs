@@ -32,7 +32,7 @@ pub mod nn;
 mod synth;
 
 pub use backend::{process_backend, set_process_backend, GpuBackend};
-pub use device::{list_adapters, shared, AdapterSummary, Backend, Gpu};
+pub use device::{list_adapters, set_quiet, shared, AdapterSummary, Backend, Gpu};
 pub use kernels::{antialias_image, box_smooth_values, histogram_match_image, warp_image};
 pub use synth::{GpuComposite, GpuStream, GpuTimings};
 

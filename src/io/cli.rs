@@ -222,6 +222,7 @@ impl InterpArgs {
 pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let opts = args.options()?;
     crate::gpu::set_process_backend(opts.backend);
+    crate::gpu::set_quiet(args.quiet);
     if let Some(pair) = &args.pair {
         return run_pair(args, &opts, &pair[0], &pair[1]);
     }
