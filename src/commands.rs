@@ -46,6 +46,9 @@ pub struct EvalCmd {
     /// ONNX file of `--method learned` (default: models/brushflow-refine-v1.onnx).
     #[arg(long, value_name = "FILE")]
     pub model: Option<std::path::PathBuf>,
+    /// Compute backend of the method: auto, cpu or gpu (see `brushflow interp --help`).
+    #[arg(long, default_value = "auto", value_parser = crate::gpu::Backend::parse)]
+    pub backend: crate::gpu::Backend,
 }
 
 /// Runs a tool subcommand.
@@ -71,6 +74,8 @@ fn parse_quality(q: Option<&str>) -> Result<Quality> {
 }
 
 fn run_eval(mut a: EvalCmd) -> Result<()> {
+    crate::gpu::set_process_backend(a.backend);
+    crate::gpu::set_quiet(a.eval.quiet);
     if a.eval.method.is_none() && a.eval.pred.is_none() {
         a.eval.method = Some("composite".into());
     }

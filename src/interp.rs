@@ -170,7 +170,7 @@ pub fn method_by_name(name: &str, quality: Quality) -> Result<Arc<dyn Method>> {
 /// [`method_by_name`] with an `--ablate` list for `composite` (comma-separated steps to switch
 /// off: `stroke-targets`, `select`, `aa`, `histmatch`, `rigidity`).
 pub fn method_by_name_with(name: &str, quality: Quality, ablate: &str) -> Result<Arc<dyn Method>> {
-    method_by_name_model(name, quality, ablate, None)
+    method_by_name_full(name, quality, ablate, None, crate::gpu::process_backend())
 }
 
 /// [`method_by_name_with`] with the ONNX file of `learned` (`--model`; None = the shipped one).
@@ -179,6 +179,28 @@ pub fn method_by_name_model(
     quality: Quality,
     ablate: &str,
     model: Option<&std::path::Path>,
+) -> Result<Arc<dyn Method>> {
+    method_by_name_full(name, quality, ablate, model, crate::gpu::process_backend())
+}
+
+/// [`method_by_name_with`] on an explicit compute backend (`--backend`; only `composite` and
+/// `warp` have a GPU path, the other methods ignore it).
+pub fn method_by_name_on(
+    name: &str,
+    quality: Quality,
+    ablate: &str,
+    backend: crate::gpu::Backend,
+) -> Result<Arc<dyn Method>> {
+    method_by_name_full(name, quality, ablate, None, backend)
+}
+
+/// Every method option at once: `--ablate`, `--model` and `--backend`.
+pub fn method_by_name_full(
+    name: &str,
+    quality: Quality,
+    ablate: &str,
+    model: Option<&std::path::Path>,
+    backend: crate::gpu::Backend,
 ) -> Result<Arc<dyn Method>> {
     if model.is_some() && name != "learned" {
         return Err(Error::invalid(format!(
@@ -191,7 +213,7 @@ pub fn method_by_name_model(
         )));
     }
     match name {
-        "composite" | "warp" => crate::methods::build(name, quality, ablate),
+        "composite" | "warp" => crate::methods::build_with_backend(name, quality, ablate, backend),
         "learned" => crate::model::build(quality, model),
         "blend" => {
             let _ = quality; // the cross-fade has no settings
@@ -449,6 +471,8 @@ pub struct InterpOptions {
     pub timing: Timing,
     /// Capacity of each channel between stages (frames in flight per stage), 1..=64. Default 4.
     pub queue: usize,
+    /// Compute backend of `composite` / `warp` (`--backend`). Default [`Backend::Cpu`](crate::gpu::Backend).
+    pub backend: crate::gpu::Backend,
 }
 
 impl Default for InterpOptions {
@@ -459,6 +483,7 @@ impl Default for InterpOptions {
             ablate: String::new(),
             timing: Timing::default(),
             queue: 4,
+            backend: crate::gpu::Backend::Cpu,
         }
     }
 }
@@ -531,7 +556,7 @@ impl Interpolator {
     /// Validates `opts`, builds the method from the registry and starts the stage threads.
     pub fn new(opts: &InterpOptions, source_rate: Rational) -> Result<Self> {
         opts.validate()?;
-        let method = method_by_name_with(&opts.method, opts.quality, &opts.ablate)?;
+        let method = method_by_name_on(&opts.method, opts.quality, &opts.ablate, opts.backend)?;
         Self::with_method(opts, method, source_rate)
     }
 
