@@ -13,6 +13,40 @@ use ndarray::{Array2, Array3};
 
 /// RGB working image, shape (height, width, 3), values in [0, 1].
 pub type RgbF32 = Array3<f32>;
+/// 16-bit RGB pixels (0..=65535), the storage of high-bit-depth frames.
+pub type Rgb16Image = image::ImageBuffer<image::Rgb<u16>, Vec<u16>>;
+
+/// Converts 16-bit RGB to the f32 working form (value / 65535).
+pub fn rgb16_to_f32(img: &Rgb16Image) -> RgbF32 {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let data: Vec<f32> = img
+        .as_raw()
+        .iter()
+        .map(|&v| v as f32 * (1.0 / 65535.0))
+        .collect();
+    Array3::from_shape_vec((h, w, 3), data).expect("buffer size matches shape")
+}
+
+/// Converts the f32 working form to 16 bits (clamped to [0, 1], rounded to nearest).
+pub fn f32_to_rgb16(a: &RgbF32) -> Rgb16Image {
+    let (h, w, c) = a.dim();
+    assert_eq!(c, 3, "RgbF32 must have 3 channels");
+    let data: Vec<u16> = a
+        .iter()
+        .map(|&v| (v * 65535.0 + 0.5).clamp(0.0, 65535.0) as u16)
+        .collect();
+    Rgb16Image::from_raw(w as u32, h as u32, data).expect("buffer size matches shape")
+}
+
+/// 16-bit RGB rounded to 8 bits.
+pub fn rgb16_to_rgb8(img: &Rgb16Image) -> image::RgbImage {
+    let data: Vec<u8> = img
+        .as_raw()
+        .iter()
+        .map(|&v| ((v as u32 * 255 + 32767) / 65535) as u8)
+        .collect();
+    image::RgbImage::from_raw(img.width(), img.height(), data).expect("size matches")
+}
 /// Single-channel working image, shape (height, width).
 pub type GrayF32 = Array2<f32>;
 
@@ -340,6 +374,18 @@ impl YuvPlanes {
     }
 }
 
+/// A frame's original YUV planes at more than 8 bits per sample (y4m `C420p10` and the like):
+/// Y, then Cb, then Cr, one `u16` per sample (values below `2^depth`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DeepPlanes {
+    /// The layout.
+    pub format: YuvFormat,
+    /// Bits per sample: 9 to 16.
+    pub depth: u8,
+    /// `format.chroma.frame_bytes(width, height)` samples.
+    pub data: Vec<u16>,
+}
+
 // ---------------------------------------------------------------------------------------------
 // Frame
 // ---------------------------------------------------------------------------------------------
@@ -362,6 +408,11 @@ pub struct Frame {
     pub yuv: Option<Arc<YuvPlanes>>,
     /// Alpha channel of a source that had one (not used by interpolation yet).
     pub alpha: Option<Arc<image::GrayImage>>,
+    /// The 16-bit pixels of a high-bit-depth frame (16-bit PNG, y4m above 8 bits, or an
+    /// in-between of such frames); `rgb` then holds them rounded to 8 bits.
+    pub rgb16: Option<Arc<Rgb16Image>>,
+    /// Original planes of a y4m source frame with more than 8 bits per sample.
+    pub yuv16: Option<Arc<DeepPlanes>>,
 }
 
 impl Frame {
@@ -373,7 +424,21 @@ impl Frame {
             rgb: Arc::new(rgb),
             yuv: None,
             alpha: None,
+            rgb16: None,
+            yuv16: None,
         }
+    }
+
+    /// A high-bit-depth frame from 16-bit RGB (`rgb` is the 8-bit rounding).
+    pub fn new16(index: u64, pts: Rational, rgb16: Rgb16Image) -> Frame {
+        let mut f = Frame::new(index, pts, rgb16_to_rgb8(&rgb16));
+        f.rgb16 = Some(Arc::new(rgb16));
+        f
+    }
+
+    /// A high-bit-depth frame from the f32 working form (quantized to 16 bits).
+    pub fn from_f32_deep(index: u64, pts: Rational, img: &RgbF32) -> Frame {
+        Frame::new16(index, pts, f32_to_rgb16(img))
     }
 
     /// A frame from the f32 working form (quantized to 8 bits).
@@ -396,9 +461,17 @@ impl Frame {
         (self.width(), self.height())
     }
 
-    /// The f32 working form.
+    /// The f32 working form (from the 16-bit pixels when the frame has them).
     pub fn to_f32(&self) -> RgbF32 {
-        rgb8_to_f32(&self.rgb)
+        match &self.rgb16 {
+            Some(d) => rgb16_to_f32(d),
+            None => rgb8_to_f32(&self.rgb),
+        }
+    }
+
+    /// True for a high-bit-depth frame.
+    pub fn is_deep(&self) -> bool {
+        self.rgb16.is_some()
     }
 }
 

@@ -282,9 +282,10 @@ fn missing_or_unsupported_fields_are_rejected() {
         ("YUV4MPEG2 W4 H4\n", "F (frame rate)"),
         ("YUV4MPEG2 W4 H4 F0:1\n", "zero"),
         ("YUV4MPEG2 W4 H4 F25:0\n", "zero"),
+        // 10-, 12- and 16-bit layouts are read (tests/users_depth.rs); 20 bits are not.
         (
-            "YUV4MPEG2 W4 H4 F25:1 C420p10\n",
-            "unsupported y4m colour format",
+            "YUV4MPEG2 W4 H4 F25:1 C420p20\n",
+            "unsupported y4m sample depth",
         ),
         ("YUV4MPEG2 W4 H4 F25:1 C444alpha\n", "unsupported"),
         ("YUV4MPEG2 W4 H4 F25:1 It\n", "interlaced"),

@@ -235,6 +235,10 @@ pub struct InterpArgs {
     #[arg(long, value_name = "M")]
     pub frames: Option<u64>,
 
+    /// y4m output bits per sample: 8, 10, 12 or 16 (default: the y4m input's, else 8).
+    #[arg(long, value_name = "BITS", value_parser = clap::value_parser!(u8).range(8..=16))]
+    pub depth: Option<u8>,
+
     /// Frames in flight between two pipeline stages.
     #[arg(long, default_value_t = 4, hide = true)]
     pub queue: usize,
@@ -335,6 +339,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         }),
         aspect: info.aspect,
         protect: inputs,
+        depth: args.depth.unwrap_or(source.depth()),
         ..SinkOptions::default()
     };
     let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;

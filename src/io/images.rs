@@ -24,6 +24,9 @@ pub struct Decoded {
     pub rgb: image::RgbImage,
     /// The alpha channel, if the file had one.
     pub alpha: Option<image::GrayImage>,
+    /// The 16-bit pixels of a file with more than 8 bits per channel (`rgb` is their
+    /// rounding).
+    pub rgb16: Option<crate::frame::Rgb16Image>,
     /// What was converted, in words (empty when the file was 8-bit RGB already).
     pub converted: Vec<&'static str>,
 }
@@ -58,9 +61,8 @@ pub fn to_rgb(img: DynamicImage) -> Decoded {
     if color.channel_count() < 3 {
         converted.push("gray converted to RGB");
     }
-    if color.bytes_per_pixel() / color.channel_count() > 1 {
-        converted.push("more than 8 bits per channel reduced to 8");
-    }
+    let deep = color.bytes_per_pixel() / color.channel_count() > 1;
+    let rgb16 = deep.then(|| img.to_rgb16());
     let alpha = if color.has_alpha() {
         let la = img.to_luma_alpha8();
         let a = image::GrayImage::from_fn(la.width(), la.height(), |x, y| {
@@ -76,19 +78,39 @@ pub fn to_rgb(img: DynamicImage) -> Decoded {
     } else {
         None
     };
-    let rgb = match img {
-        DynamicImage::ImageRgb8(rgb) => rgb,
-        other => other.to_rgb8(),
+    let rgb = match (&rgb16, img) {
+        (Some(d), _) => crate::frame::rgb16_to_rgb8(d),
+        (None, DynamicImage::ImageRgb8(rgb)) => rgb,
+        (None, other) => other.to_rgb8(),
     };
     Decoded {
         rgb,
         alpha,
+        rgb16,
         converted,
     }
 }
 
 /// Writes an RGB image as PNG under a temporary name, renamed to `path` when complete.
 pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+    super::ensure_parent(path)?;
+    let temp = TempFile::for_dest(path);
+    let file = std::fs::File::create(temp.path()).map_err(|e| Error::io(temp.path(), e))?;
+    let w = std::io::BufWriter::new(file);
+    let enc = image::codecs::png::PngEncoder::new_with_quality(
+        w,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Adaptive,
+    );
+    img.write_with_encoder(enc).map_err(|e| Error::Image {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    temp.commit()
+}
+
+/// Writes a 16-bit RGB image as PNG (temporary name, renamed when complete).
+pub fn write_png16(path: &Path, img: &crate::frame::Rgb16Image) -> Result<()> {
     super::ensure_parent(path)?;
     let temp = TempFile::for_dest(path);
     let file = std::fs::File::create(temp.path()).map_err(|e| Error::io(temp.path(), e))?;
@@ -211,7 +233,11 @@ impl ImageSequence {
         let pts = Rational::from_int(i as u64)
             .checked_div(self.info.rate)
             .ok_or_else(|| Error::invalid("presentation time overflow"))?;
-        let mut f = Frame::new(i as u64, pts, d.rgb);
+        let mut f = match d.rgb16 {
+            // 16-bit files stay 16-bit through the f32 working form.
+            Some(deep) => Frame::new16(i as u64, pts, deep),
+            None => Frame::new(i as u64, pts, d.rgb),
+        };
         f.alpha = d.alpha.map(Arc::new);
         Ok(f)
     }
@@ -283,7 +309,10 @@ impl Sink for PngSequence {
             std::fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
         }
         // Named by the output index, so the segments of one run fill one folder.
-        write_png(&self.frame_path(frame.index), &frame.rgb)?;
+        match &frame.rgb16 {
+            Some(deep) => write_png16(&self.frame_path(frame.index), deep)?,
+            None => write_png(&self.frame_path(frame.index), &frame.rgb)?,
+        }
         self.written += 1;
         Ok(())
     }

@@ -102,6 +102,11 @@ pub struct StreamInfo {
 pub trait Source: Iterator<Item = Result<Frame>> + Send {
     /// Size, rate and format of the stream.
     fn info(&self) -> &StreamInfo;
+
+    /// Bits per sample of the source's own coding (8 unless it says more: y4m `C420p10`, ...).
+    fn depth(&self) -> u8 {
+        8
+    }
 }
 
 /// A frame consumer. Frames arrive in output order; [`Sink::finish`] completes the output (and
@@ -156,6 +161,8 @@ pub struct SinkOptions {
     pub ffmpeg: PathBuf,
     /// Paths that must never be written (the inputs).
     pub protect: Vec<PathBuf>,
+    /// y4m output bits per sample (8, or 9 to 16 for `C420p10` and the like). Default 8.
+    pub depth: u8,
 }
 
 impl Default for SinkOptions {
@@ -166,6 +173,7 @@ impl Default for SinkOptions {
             aspect: None,
             ffmpeg: PathBuf::from("ffmpeg"),
             protect: Vec::new(),
+            depth: 8,
         }
     }
 }

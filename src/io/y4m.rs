@@ -24,7 +24,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use super::{Limits, Sink, SinkOptions, Source, SourceOptions, StreamInfo, TempFile};
-use crate::frame::{Chroma, Frame, Matrix, Range, Rational, YuvFormat, YuvPlanes};
+use crate::frame::{
+    Chroma, DeepPlanes, Frame, Matrix, Range, Rational, Rgb16Image, YuvFormat, YuvPlanes,
+};
 use crate::{Error, Result};
 
 /// A parsed y4m stream header.
@@ -77,6 +79,24 @@ pub fn parse_header(
     matrix: Option<Matrix>,
     range: Option<Range>,
 ) -> Result<Header> {
+    let (h, depth) = parse_header_deep(line, what, limits, matrix, range)?;
+    if depth != 8 {
+        return Err(Error::invalid(format!(
+            "{what}: {depth}-bit y4m where 8-bit was expected"
+        )));
+    }
+    Ok(h)
+}
+
+/// [`parse_header`] that also accepts more than 8 bits per sample (`C420p10`, `C422p10`,
+/// `C444p12`, `C444p16`, `Cmono16`, ...): the header and the bits per sample (8 to 16).
+pub fn parse_header_deep(
+    line: &[u8],
+    what: &str,
+    limits: &Limits,
+    matrix: Option<Matrix>,
+    range: Option<Range>,
+) -> Result<(Header, u8)> {
     let text = std::str::from_utf8(line)
         .map_err(|_| Error::invalid(format!("{what}: y4m header is not ASCII text")))?;
     let mut tokens = text.split(' ').filter(|t| !t.is_empty());
@@ -90,6 +110,7 @@ pub fn parse_header(
     let (mut w, mut h, mut rate) = (None, None, None);
     let mut aspect = None;
     let mut chroma = Chroma::C420Jpeg;
+    let mut depth = 8u8;
     let (mut tag_matrix, mut tag_range) = (None, None);
     for tok in tokens {
         let (key, val) = tok.split_at(1);
@@ -119,6 +140,25 @@ pub fn parse_header(
                 aspect = (n != 0 && d != 0).then_some((n, d));
             }
             "C" => {
+                // High bit depth: `420p10`, `444p16`, `mono12`, ...
+                let (base, bits) = match val.find('p').or_else(|| {
+                    val.strip_prefix("mono")
+                        .filter(|d| !d.is_empty())
+                        .map(|_| 4)
+                }) {
+                    Some(i) if val[i..].trim_start_matches('p').parse::<u8>().is_ok() => {
+                        let b: u8 = val[i..].trim_start_matches('p').parse().unwrap_or(8);
+                        (&val[..i], b)
+                    }
+                    _ => (val, 8),
+                };
+                if !(8..=16).contains(&bits) {
+                    return Err(Error::invalid(format!(
+                        "{what}: unsupported y4m sample depth in `{tok}` (expected 8 to 16 bits)"
+                    )));
+                }
+                depth = bits;
+                let val = base;
                 chroma = match val {
                     "444" => Chroma::C444,
                     "422" => Chroma::C422,
@@ -128,7 +168,7 @@ pub fn parse_header(
                     "mono" => Chroma::Mono,
                     _ => {
                         return Err(Error::invalid(format!(
-                            "{what}: unsupported y4m colour format `{tok}` (supported, 8-bit: C444, C422, C420jpeg, C420, C420mpeg2, C420paldv, Cmono)"
+                            "{what}: unsupported y4m colour format `{tok}` (supported: C444, C422, C420jpeg, C420, C420mpeg2, C420paldv, Cmono, and C444p10, C422p10, C420p10, C420p12, C444p16, Cmono16, ... up to 16 bits)"
                         )))
                     }
                 }
@@ -157,17 +197,41 @@ pub fn parse_header(
     let height = h.ok_or_else(|| missing("H (height)"))?;
     let rate = rate.ok_or_else(|| missing("F (frame rate)"))?;
     limits.check(what, width, height)?;
-    Ok(Header {
-        format: YuvFormat {
-            width,
-            height,
-            chroma,
-            matrix: matrix.or(tag_matrix).unwrap_or_default(),
-            range: range.or(tag_range).unwrap_or_default(),
+    Ok((
+        Header {
+            format: YuvFormat {
+                width,
+                height,
+                chroma,
+                matrix: matrix.or(tag_matrix).unwrap_or_default(),
+                range: range.or(tag_range).unwrap_or_default(),
+            },
+            rate,
+            aspect,
         },
-        rate,
-        aspect,
-    })
+        depth,
+    ))
+}
+
+/// The header line for `header` at `depth` bits per sample (8: as [`format_header`]).
+pub fn format_header_deep(header: &Header, depth: u8) -> String {
+    let line = format_header(header);
+    if depth <= 8 {
+        return line;
+    }
+    let tag = match header.format.chroma {
+        Chroma::C444 => "444",
+        Chroma::C422 => "422",
+        Chroma::Mono => "mono",
+        _ => "420",
+    };
+    let c8 = format!(" C{}", header.format.chroma.y4m_tag());
+    let deep = if header.format.chroma == Chroma::Mono {
+        format!(" Cmono{depth}")
+    } else {
+        format!(" C{tag}p{depth}")
+    };
+    line.replacen(&c8, &deep, 1)
 }
 
 /// The header line (with newline) for `header`.
@@ -197,6 +261,7 @@ pub fn format_header(header: &Header) -> String {
 pub struct Y4mReader<R: BufRead> {
     reader: R,
     header: Header,
+    depth: u8,
     what: String,
     max_header: usize,
     next_index: u64,
@@ -210,10 +275,12 @@ impl<R: BufRead> Y4mReader<R> {
             read_line(&mut reader, opts.limits.max_header_bytes, what)?.ok_or_else(|| {
                 Error::invalid(format!("{what}: empty stream (expected a y4m header)"))
             })?;
-        let header = parse_header(&line, what, &opts.limits, opts.matrix, opts.range)?;
+        let (header, depth) =
+            parse_header_deep(&line, what, &opts.limits, opts.matrix, opts.range)?;
         Ok(Y4mReader {
             reader,
             header,
+            depth,
             what: what.to_string(),
             max_header: opts.limits.max_header_bytes,
             next_index: 0,
@@ -224,6 +291,35 @@ impl<R: BufRead> Y4mReader<R> {
     /// The stream header.
     pub fn header(&self) -> &Header {
         &self.header
+    }
+
+    /// Bits per sample (8 to 16).
+    pub fn depth(&self) -> u8 {
+        self.depth
+    }
+
+    /// The next frame of a stream of more than 8 bits per sample (little-endian `u16`
+    /// samples), `Ok(None)` at the end.
+    pub fn read_deep(&mut self) -> Result<Option<DeepPlanes>> {
+        if self.done {
+            return Ok(None);
+        }
+        let n = self.next_index;
+        let r = self.read_bytes(n, 2).map(|o| {
+            o.map(|data| DeepPlanes {
+                format: self.header.format,
+                depth: self.depth,
+                data: data
+                    .chunks_exact(2)
+                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                    .collect(),
+            })
+        });
+        match &r {
+            Ok(Some(_)) => self.next_index += 1,
+            _ => self.done = true,
+        }
+        r
     }
 
     /// The next frame's planes, `Ok(None)` at the end of the stream.
@@ -241,6 +337,20 @@ impl<R: BufRead> Y4mReader<R> {
     }
 
     fn read_planes_inner(&mut self, n: u64) -> Result<Option<YuvPlanes>> {
+        if self.depth != 8 {
+            return Err(Error::invalid(format!(
+                "{}: {}-bit samples: read them with read_deep",
+                self.what, self.depth
+            )));
+        }
+        let fmt = self.header.format;
+        Ok(self
+            .read_bytes(n, 1)?
+            .map(|data| YuvPlanes { format: fmt, data }))
+    }
+
+    /// One frame's payload of `bytes` bytes per sample.
+    fn read_bytes(&mut self, n: u64, bytes: usize) -> Result<Option<Vec<u8>>> {
         let what = format!("{}: frame {n} (0-based)", self.what);
         let Some(line) = read_line(&mut self.reader, self.max_header, &what)? else {
             return Ok(None);
@@ -252,7 +362,7 @@ impl<R: BufRead> Y4mReader<R> {
             )));
         }
         let fmt = self.header.format;
-        let size = fmt.chroma.frame_bytes(fmt.width, fmt.height);
+        let size = fmt.chroma.frame_bytes(fmt.width, fmt.height) * bytes;
         // Grow with the data actually present: a lying header cannot force a huge allocation.
         let mut data = Vec::with_capacity(size.min(1 << 22));
         (&mut self.reader)
@@ -265,7 +375,7 @@ impl<R: BufRead> Y4mReader<R> {
                 data.len()
             )));
         }
-        Ok(Some(YuvPlanes { format: fmt, data }))
+        Ok(Some(data))
     }
 }
 
@@ -287,7 +397,8 @@ impl Y4mSource {
         )?;
         if let Some(len) = len {
             let f = s.reader.header.format;
-            let per = f.chroma.frame_bytes(f.width, f.height) as u64 + 6;
+            let bytes = if s.reader.depth() > 8 { 2 } else { 1 };
+            let per = (f.chroma.frame_bytes(f.width, f.height) * bytes) as u64 + 6;
             s.info.frames = Some(len / per);
         }
         Ok(s)
@@ -328,6 +439,21 @@ impl Iterator for Y4mSource {
     type Item = Result<Frame>;
     fn next(&mut self) -> Option<Result<Frame>> {
         let index = self.reader.next_index;
+        if self.reader.depth() > 8 {
+            return match self.reader.read_deep() {
+                Ok(None) => None,
+                Err(e) => Some(Err(e)),
+                Ok(Some(planes)) => {
+                    let pts = match Rational::from_int(index).checked_div(self.info.rate) {
+                        Some(p) => p,
+                        None => return Some(Err(Error::invalid("presentation time overflow"))),
+                    };
+                    let mut f = Frame::new16(index, pts, deep_to_rgb16(&planes));
+                    f.yuv16 = Some(Arc::new(planes));
+                    Some(Ok(f))
+                }
+            };
+        }
         match self.reader.read_planes() {
             Ok(None) => None,
             Err(e) => Some(Err(e)),
@@ -349,22 +475,33 @@ impl Source for Y4mSource {
     fn info(&self) -> &StreamInfo {
         &self.info
     }
+
+    fn depth(&self) -> u8 {
+        self.reader.depth()
+    }
 }
 
 /// Writes a y4m stream.
 pub struct Y4mWriter<W: Write> {
     writer: W,
     format: YuvFormat,
+    depth: u8,
     frames: u64,
 }
 
 impl<W: Write> Y4mWriter<W> {
     /// Writes the stream header.
-    pub fn new(mut writer: W, header: &Header) -> std::io::Result<Self> {
-        writer.write_all(format_header(header).as_bytes())?;
+    pub fn new(writer: W, header: &Header) -> std::io::Result<Self> {
+        Self::new_deep(writer, header, 8)
+    }
+
+    /// Writes the stream header for `depth` bits per sample (8 to 16).
+    pub fn new_deep(mut writer: W, header: &Header, depth: u8) -> std::io::Result<Self> {
+        writer.write_all(format_header_deep(header, depth).as_bytes())?;
         Ok(Y4mWriter {
             writer,
             format: header.format,
+            depth: depth.clamp(8, 16),
             frames: 0,
         })
     }
@@ -381,6 +518,39 @@ impl<W: Write> Y4mWriter<W> {
                 self.format.width,
                 self.format.height
             )));
+        }
+        if self.depth > 8 {
+            let converted;
+            let planes = match &frame.yuv16 {
+                Some(p) if p.format == self.format && p.depth == self.depth => p.as_ref(),
+                _ => {
+                    let rgb16 = match &frame.rgb16 {
+                        Some(d) => d.as_ref().clone(),
+                        None => {
+                            Rgb16Image::from_fn(frame.rgb.width(), frame.rgb.height(), |x, y| {
+                                let p = frame.rgb.get_pixel(x, y);
+                                image::Rgb([
+                                    p[0] as u16 * 257,
+                                    p[1] as u16 * 257,
+                                    p[2] as u16 * 257,
+                                ])
+                            })
+                        }
+                    };
+                    converted = rgb16_to_deep(&rgb16, self.format, self.depth);
+                    &converted
+                }
+            };
+            let mut bytes = Vec::with_capacity(planes.data.len() * 2 + 6);
+            bytes.extend_from_slice(b"FRAME\n");
+            for v in &planes.data {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+            self.writer
+                .write_all(&bytes)
+                .map_err(|e| Error::io("y4m output", e))?;
+            self.frames += 1;
+            return Ok(());
         }
         let converted;
         let planes = match &frame.yuv {
@@ -432,8 +602,8 @@ impl Y4mSink {
         let temp = TempFile::for_dest(path);
         let file = File::create(temp.path()).map_err(|e| Error::io(temp.path(), e))?;
         let w: Box<dyn Write + Send> = Box::new(BufWriter::with_capacity(1 << 20, file));
-        let writer =
-            Y4mWriter::new(w, &Self::header(format, opts)).map_err(|e| Error::io(path, e))?;
+        let writer = Y4mWriter::new_deep(w, &Self::header(format, opts), opts.depth)
+            .map_err(|e| Error::io(path, e))?;
         Ok(Y4mSink {
             writer: Some(writer),
             temp: Some(temp),
@@ -445,8 +615,8 @@ impl Y4mSink {
     pub fn stdout(format: YuvFormat, opts: &SinkOptions) -> Result<Self> {
         let w: Box<dyn Write + Send> =
             Box::new(BufWriter::with_capacity(1 << 20, std::io::stdout()));
-        let writer =
-            Y4mWriter::new(w, &Self::header(format, opts)).map_err(|e| Error::io("stdout", e))?;
+        let writer = Y4mWriter::new_deep(w, &Self::header(format, opts), opts.depth)
+            .map_err(|e| Error::io("stdout", e))?;
         Ok(Y4mSink {
             writer: Some(writer),
             temp: None,
@@ -555,6 +725,139 @@ fn upsample_plane(
         for (o, &(x0, x1, wx)) in row.iter_mut().zip(&tx) {
             let a = r0[x0] as f32 * (1.0 - wx) + r0[x1] as f32 * wx;
             let b = r1[x0] as f32 * (1.0 - wx) + r1[x1] as f32 * wx;
+            *o = a * (1.0 - wy) + b * wy;
+        }
+    }
+    out
+}
+
+/// (luma offset, luma span, chroma centre, chroma span) in codes of `depth` bits.
+fn deep_scale(range: Range, depth: u8) -> (f32, f32, f32, f32) {
+    let m = (1u32 << (depth - 8)) as f32;
+    let top = ((1u32 << depth) - 1) as f32;
+    match range {
+        Range::Limited => (16.0 * m, 219.0 * m, 128.0 * m, 224.0 * m),
+        Range::Full => (0.0, top, 128.0 * m, top),
+    }
+}
+
+/// Converts YUV planes of more than 8 bits per sample to 16-bit RGB (bilinear chroma
+/// upsampling at the layout's siting, the arithmetic of [`yuv_to_rgb_reference`]).
+pub fn deep_to_rgb16(p: &DeepPlanes) -> Rgb16Image {
+    let f = p.format;
+    let (w, h) = (f.width, f.height);
+    let (kr, kb) = f.matrix.coefficients();
+    let kg = 1.0 - kr - kb;
+    let (yo, ys, cc, cs) = deep_scale(f.range, p.depth);
+    let n = w * h;
+    let c16 = |v: f32| (v * 65535.0 + 0.5).clamp(0.0, 65535.0) as u16;
+    let mut out = vec![0u16; n * 3];
+    let yplane = &p.data[..n];
+    if f.chroma == Chroma::Mono {
+        for (o, &y) in out.chunks_exact_mut(3).zip(yplane) {
+            let v = c16((y as f32 - yo) / ys);
+            o.copy_from_slice(&[v, v, v]);
+        }
+        return Rgb16Image::from_raw(w as u32, h as u32, out).expect("size matches");
+    }
+    let (cw, ch) = f.chroma.chroma_size(w, h);
+    let (sx, sy_cb, sy_cr) = sitings(f.chroma);
+    let plane = |k: usize| -> Vec<f32> {
+        p.data[n + k * cw * ch..n + (k + 1) * cw * ch]
+            .iter()
+            .map(|&v| v as f32)
+            .collect()
+    };
+    let cb = upsample_plane_f32(&plane(0), cw, ch, w, h, sx, sy_cb);
+    let cr = upsample_plane_f32(&plane(1), cw, ch, w, h, sx, sy_cr);
+    for i in 0..n {
+        let yn = (yplane[i] as f32 - yo) / ys;
+        let cbn = (cb[i] - cc) / cs;
+        let crn = (cr[i] - cc) / cs;
+        let r = yn + 2.0 * (1.0 - kr) * crn;
+        let b = yn + 2.0 * (1.0 - kb) * cbn;
+        let g = (yn - kr * r - kb * b) / kg;
+        out[3 * i] = c16(r);
+        out[3 * i + 1] = c16(g);
+        out[3 * i + 2] = c16(b);
+    }
+    Rgb16Image::from_raw(w as u32, h as u32, out).expect("size matches")
+}
+
+/// Converts 16-bit RGB to YUV planes of `format` at `depth` bits per sample (9 to 16), the
+/// arithmetic of [`rgb_to_yuv_reference`].
+pub fn rgb16_to_deep(img: &Rgb16Image, format: YuvFormat, depth: u8) -> DeepPlanes {
+    let (w, h) = (format.width, format.height);
+    assert_eq!((img.width() as usize, img.height() as usize), (w, h));
+    let (kr, kb) = format.matrix.coefficients();
+    let kg = 1.0 - kr - kb;
+    let (yo, ys, cc, cs) = deep_scale(format.range, depth);
+    let top = ((1u32 << depth) - 1) as f32;
+    let code = |v: f32| (v + 0.5).clamp(0.0, top) as u16;
+    let n = w * h;
+    let (cw, ch) = format.chroma.chroma_size(w, h);
+    let mut data = vec![0u16; format.chroma.frame_bytes(w, h)];
+    let mono = format.chroma == Chroma::Mono;
+    let mut cbf = vec![0f32; if mono { 0 } else { n }];
+    let mut crf = cbf.clone();
+    for (i, px) in img.as_raw().chunks_exact(3).enumerate() {
+        let (r, g, b) = (
+            px[0] as f32 / 65535.0,
+            px[1] as f32 / 65535.0,
+            px[2] as f32 / 65535.0,
+        );
+        let y = kr * r + kg * g + kb * b;
+        data[i] = code(yo + ys * y);
+        if !mono {
+            cbf[i] = (b - y) / (2.0 * (1.0 - kb));
+            crf[i] = (r - y) / (2.0 * (1.0 - kr));
+        }
+    }
+    if !mono {
+        let (sx, sy_cb, sy_cr) = sitings(format.chroma);
+        let tx = downsample_taps(w, cw, sx);
+        for (plane, full, sy) in [(0usize, &cbf, sy_cb), (1, &crf, sy_cr)] {
+            let ty = downsample_taps(h, ch, sy);
+            let base = n + plane * cw * ch;
+            for (cy, ytaps) in ty.iter().enumerate() {
+                for (cx, xtaps) in tx.iter().enumerate() {
+                    let mut acc = 0.0;
+                    for &(yy, wy) in ytaps {
+                        for &(xx, wx) in xtaps {
+                            acc += wy * wx * full[yy * w + xx];
+                        }
+                    }
+                    data[base + cy * cw + cx] = code(cc + cs * acc);
+                }
+            }
+        }
+    }
+    DeepPlanes {
+        format,
+        depth,
+        data,
+    }
+}
+
+fn upsample_plane_f32(
+    plane: &[f32],
+    cw: usize,
+    ch: usize,
+    w: usize,
+    h: usize,
+    sx: Siting,
+    sy: Siting,
+) -> Vec<f32> {
+    let tx = upsample_taps(w, cw, sx);
+    let ty = upsample_taps(h, ch, sy);
+    let mut out = vec![0f32; w * h];
+    for (y, &(y0, y1, wy)) in ty.iter().enumerate() {
+        let r0 = &plane[y0 * cw..(y0 + 1) * cw];
+        let r1 = &plane[y1 * cw..(y1 + 1) * cw];
+        let row = &mut out[y * w..(y + 1) * w];
+        for (o, &(x0, x1, wx)) in row.iter_mut().zip(&tx) {
+            let a = r0[x0] * (1.0 - wx) + r0[x1] * wx;
+            let b = r1[x0] * (1.0 - wx) + r1[x1] * wx;
             *o = a * (1.0 - wy) + b * wy;
         }
     }

@@ -203,13 +203,18 @@ struct Analysed {
 enum Work {
     /// A source frame passing through as output frame `slot.index`.
     Pass(Frame),
-    /// An in-between to synthesize.
-    Synth { pair: Arc<Pair>, slot: Slot },
+    /// An in-between to synthesize (`deep`: written at 16 bits, the keyframes were).
+    Synth {
+        pair: Arc<Pair>,
+        slot: Slot,
+        deep: bool,
+    },
     /// A synthesized in-between to post-process.
     Post {
         pair: Arc<Pair>,
         slot: Slot,
         img: RgbF32,
+        deep: bool,
     },
 }
 
@@ -594,6 +599,7 @@ fn flow_span(
             Act::Synth => Work::Synth {
                 pair: pair.clone().expect("pair made when needed"),
                 slot,
+                deep: p.frame.is_deep(),
             },
         };
         if !send(Ok(w)) {
@@ -612,10 +618,15 @@ fn synth_stage(
     let mut stream = StreamState::default();
     for item in rx.iter() {
         let out = match item {
-            Ok(Work::Synth { pair, slot }) => match stats.timed(SYNTH, || {
+            Ok(Work::Synth { pair, slot, deep }) => match stats.timed(SYNTH, || {
                 guarded(|| method.synth(&pair, slot.t, &mut stream))
             }) {
-                Ok(img) => check_shape(&pair, img).map(|img| Work::Post { pair, slot, img }),
+                Ok(img) => check_shape(&pair, img).map(|img| Work::Post {
+                    pair,
+                    slot,
+                    img,
+                    deep,
+                }),
                 Err(e) => Err(e),
             }
             .map_err(|e| stage_err("synth", describe_slot(&slot), e)),
@@ -651,10 +662,21 @@ fn post_stage(
 ) {
     for item in rx.iter() {
         let out = match item {
-            Ok(Work::Post { pair, slot, img }) => stats
+            Ok(Work::Post {
+                pair,
+                slot,
+                img,
+                deep,
+            }) => stats
                 .timed(POST, || guarded(|| method.post(&pair, img, slot.t)))
                 .and_then(|img| check_shape(&pair, img))
-                .map(|img| Frame::from_f32(slot.index, slot.pts, &img))
+                .map(|img| {
+                    if deep {
+                        Frame::from_f32_deep(slot.index, slot.pts, &img)
+                    } else {
+                        Frame::from_f32(slot.index, slot.pts, &img)
+                    }
+                })
                 .map_err(|e| stage_err("post", describe(&pair, &slot), e)),
             Ok(Work::Pass(f)) => Ok(f),
             Ok(Work::Synth { slot, .. }) => Err(stage_err(

@@ -401,6 +401,10 @@ impl crate::io::Source for SegmentSource {
     fn info(&self) -> &crate::io::StreamInfo {
         &self.info
     }
+
+    fn depth(&self) -> u8 {
+        self.inner.depth()
+    }
 }
 
 #[cfg(test)]
