@@ -200,6 +200,52 @@ pub struct FfmpegSource {
     next: u64,
     done: bool,
     path: PathBuf,
+    /// Presentation times of a variable-frame-rate stream (from 0), in frame order; `None`
+    /// for a constant rate (times are index / rate).
+    times: Option<Vec<Rational>>,
+}
+
+/// The presentation times of the first video stream's packets, sorted and made relative to
+/// the first (exact: integer pts times the stream's time base); `None` when the stream is at a
+/// constant rate (`index / rate` then), when ffprobe gives nothing usable, or on overflow.
+fn probe_times(path: &Path, opts: &SourceOptions, rate: Rational) -> Option<Vec<Rational>> {
+    let program = ffprobe_for(&opts.ffmpeg);
+    let out = Command::new(&program)
+        .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+        .args(["stream=time_base:packet=pts", "-of", "csv=p=0"])
+        .arg(path)
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+    // The stream line (time base) comes first or last depending on the ffprobe version.
+    let mut tb = None;
+    let mut pts: Vec<i64> = Vec::new();
+    for l in lines.by_ref() {
+        let l = l.trim_end_matches(',');
+        if l.contains('/') {
+            tb = Rational::parse(l);
+        } else if let Ok(v) = l.parse::<i64>() {
+            pts.push(v);
+        }
+    }
+    let tb = tb?;
+    pts.sort_unstable();
+    let first = *pts.first()?;
+    let times: Option<Vec<Rational>> = pts
+        .iter()
+        .map(|&p| Rational::from_int((p - first) as u64).checked_mul(tb))
+        .collect();
+    let times = times?;
+    let step = rate.recip()?;
+    let constant = times
+        .iter()
+        .enumerate()
+        .all(|(k, &t)| Rational::from_int(k as u64).checked_mul(step) == Some(t));
+    (!constant && times.windows(2).all(|w| w[1] > w[0])).then_some(times)
 }
 
 impl FfmpegSource {
@@ -235,6 +281,7 @@ impl FfmpegSource {
             next: 0,
             done: false,
             path: path.to_path_buf(),
+            times: probe_times(path, opts, p.rate),
         })
     }
 
@@ -272,9 +319,14 @@ impl FfmpegSource {
             ));
         }
         let index = self.next;
-        let pts = Rational::from_int(index)
-            .checked_div(self.info.rate)
-            .ok_or_else(|| Error::invalid("presentation time overflow"))?;
+        // A variable-rate stream is timed by its own timestamps, a constant one by its rate
+        // (also past the probed list, should ffmpeg deliver more frames than packets).
+        let pts = match self.times.as_ref().and_then(|t| t.get(index as usize)) {
+            Some(&t) => t,
+            None => Rational::from_int(index)
+                .checked_div(self.info.rate)
+                .ok_or_else(|| Error::invalid("presentation time overflow"))?,
+        };
         let frame = if self.alpha {
             let rgba = image::RgbaImage::from_raw(w as u32, h as u32, buf).expect("size");
             let d = super::images::to_rgb(image::DynamicImage::ImageRgba8(rgba));
