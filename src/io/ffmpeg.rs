@@ -240,11 +240,13 @@ fn probe_times(path: &Path, opts: &SourceOptions, rate: Rational) -> Option<Vec<
         .map(|&p| Rational::from_int((p - first) as u64).checked_mul(tb))
         .collect();
     let times = times?;
-    let step = rate.recip()?;
+    // Constant rate: every time is k / rate up to the rounding to one time-base tick (a 12 fps
+    // clip in a 1/1000 time base says 0.083 for 1/12).
+    let (step, tick) = (rate.recip()?.to_f64(), tb.to_f64());
     let constant = times
         .iter()
         .enumerate()
-        .all(|(k, &t)| Rational::from_int(k as u64).checked_mul(step) == Some(t));
+        .all(|(k, t)| (t.to_f64() - k as f64 * step).abs() <= tick * 1.001);
     (!constant && times.windows(2).all(|w| w[1] > w[0])).then_some(times)
 }
 
