@@ -235,6 +235,10 @@ pub struct InterpArgs {
     #[arg(long, value_name = "M")]
     pub frames: Option<u64>,
 
+    /// Container in and out: drop the audio (by default the source's audio is carried over).
+    #[arg(long)]
+    pub no_audio: bool,
+
     /// y4m output bits per sample: 8, 10, 12 or 16 (default: the y4m input's, else 8).
     #[arg(long, value_name = "BITS", value_parser = clap::value_parser!(u8).range(8..=16))]
     pub depth: Option<u8>,
@@ -340,6 +344,23 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         aspect: info.aspect,
         protect: inputs,
         depth: args.depth.unwrap_or(source.depth()),
+        // Audio and colour tags go from a container input to a container output; a segment
+        // carries no audio (its video is only part of the whole).
+        audio_from: args.input.clone().filter(|i| {
+            !args.no_audio
+                && plan.segment.is_none()
+                && super::input_kind(i) == super::Kind::Ffmpeg
+                && super::output_kind(&output) == super::Kind::Ffmpeg
+        }),
+        colour: match &args.input {
+            Some(i)
+                if super::input_kind(i) == super::Kind::Ffmpeg
+                    && super::output_kind(&output) == super::Kind::Ffmpeg =>
+            {
+                super::ffmpeg::probe_colour(i, &sopts.ffmpeg)
+            }
+            _ => Vec::new(),
+        },
         ..SinkOptions::default()
     };
     let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;

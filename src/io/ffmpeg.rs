@@ -99,6 +99,46 @@ fn failed(what: &str, status: Option<std::process::ExitStatus>, tail: String) ->
     ))
 }
 
+/// The colour tags of `path`'s first video stream (`colorspace`, `color_range`,
+/// `color_primaries`, `color_trc`) as ffmpeg output options; unknown or unset tags are left
+/// out. Empty when ffprobe fails.
+pub fn probe_colour(path: &Path, ffmpeg: &Path) -> Vec<(String, String)> {
+    let program = ffprobe_for(ffmpeg);
+    let Ok(out) = Command::new(&program)
+        .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+        .args([
+            "stream=color_space,color_range,color_primaries,color_transfer",
+            "-of",
+            "default=noprint_wrappers=1",
+        ])
+        .arg(path)
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .output()
+    else {
+        return Vec::new();
+    };
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut tags = Vec::new();
+    for line in text.lines() {
+        let Some((k, v)) = line.trim().split_once('=') else {
+            continue;
+        };
+        if v.is_empty() || v == "unknown" || v == "unspecified" {
+            continue;
+        }
+        let opt = match k {
+            "color_space" => "colorspace",
+            "color_range" => "color_range",
+            "color_primaries" => "color_primaries",
+            "color_transfer" => "color_trc",
+            _ => continue,
+        };
+        tags.push((opt.to_string(), v.to_string()));
+    }
+    tags
+}
+
 /// Stream facts from ffprobe.
 struct Probe {
     width: usize,
@@ -416,6 +456,24 @@ impl FfmpegSink {
             .arg("-framerate")
             .arg(format!("{}/{}", opts.rate.num(), opts.rate.den()))
             .args(["-i", "pipe:0"]);
+        if let Some(a) = &opts.audio_from {
+            // The source's audio streams, copied in sync (encoded again where the container
+            // needs it); `?`: a source without audio is fine.
+            cmd.arg("-i").arg(a).args(["-map", "0:v:0", "-map", "1:a?"]);
+            let codec = match ext.as_str() {
+                "webm" => "libopus",
+                "gif" => "none",
+                _ => "aac",
+            };
+            if codec == "none" {
+                cmd.arg("-an");
+            } else {
+                cmd.args(["-c:a", codec]);
+            }
+        }
+        for (k, v) in &opts.colour {
+            cmd.arg(format!("-{k}")).arg(v);
+        }
         if ext != "gif" {
             // yuv420p plays everywhere; 4:2:0 encoders need even sizes.
             cmd.args(["-pix_fmt", "yuv420p"]);

@@ -163,6 +163,12 @@ pub struct SinkOptions {
     pub protect: Vec<PathBuf>,
     /// y4m output bits per sample (8, or 9 to 16 for `C420p10` and the like). Default 8.
     pub depth: u8,
+    /// Container output: carry the audio streams of this container input over (in sync: the
+    /// video keeps its duration). `None`: no audio.
+    pub audio_from: Option<PathBuf>,
+    /// Container output: colour tags as ffmpeg output options (`-colorspace bt709`, ...),
+    /// read from the source by [`ffmpeg::probe_colour`].
+    pub colour: Vec<(String, String)>,
 }
 
 impl Default for SinkOptions {
@@ -174,6 +180,8 @@ impl Default for SinkOptions {
             ffmpeg: PathBuf::from("ffmpeg"),
             protect: Vec::new(),
             depth: 8,
+            audio_from: None,
+            colour: Vec::new(),
         }
     }
 }
