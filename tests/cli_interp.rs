@@ -553,7 +553,8 @@ fn closed_output_pipe_with_idle_stdin_still_ends() {
     assert!(status.success(), "exit {status:?}");
 }
 
-/// Gray, 16-bit and alpha inputs are converted with a warning that says so (not silently).
+/// Gray and alpha inputs are converted with a warning that says so (not silently); 16-bit
+/// frames stay 16-bit (no warning, a 16-bit PNG out).
 #[test]
 fn conversions_are_announced() {
     let dir = tempfile::tempdir().unwrap();
@@ -571,14 +572,13 @@ fn conversions_are_announced() {
     let o = run_in(d, &["interp", "--input", "in", "--output", "out"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let e = stderr(&o);
-    for want in [
-        "alpha channel kept aside",
-        "gray converted to RGB",
-        "more than 8 bits",
-    ] {
+    for want in ["alpha channel kept aside", "gray converted to RGB"] {
         assert!(e.contains(want), "missing warning {want:?}: {e}");
     }
+    assert!(!e.contains("more than 8 bits"), "{e}");
     assert_eq!(all_pngs_complete(&d.join("out")), 5);
+    let last = image::open(d.join("out/000005.png")).unwrap();
+    assert_eq!(last.color(), image::ColorType::Rgb16);
     // -q silences them.
     let o = run_in(d, &["interp", "-q", "--input", "in", "--output", "out2"]);
     assert!(

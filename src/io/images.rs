@@ -1,10 +1,11 @@
 //! Image files: folder sources, PNG sequence sinks and single-image reading / writing.
 //!
 //! Takes a folder of PNG, JPEG, BMP, TIFF or WebP files (as the `image` crate decodes them),
-//! sorted in natural order (`0002 < 0010`, `2 < 10`), and gives RGB [`Frame`]s; gray, 16-bit and
-//! alpha images are converted with a warning and the alpha kept aside in [`Frame::alpha`].
-//! Every frame must have the first frame's size. The PNG sink writes `000001.png`, ... each
-//! under a temporary name renamed when complete. No paper equation lives here.
+//! sorted in natural order (`0002 < 0010`, `2 < 10`), and gives RGB [`Frame`]s; gray and alpha
+//! images are converted with a warning and the alpha kept aside in [`Frame::alpha`]; 16-bit
+//! images keep their 16-bit pixels ([`Frame::rgb16`]). Every frame must have the first frame's
+//! size. The PNG sink writes `000001.png`, ... (named by output index; 16-bit PNG for 16-bit
+//! frames), each under a temporary name renamed when complete. No paper equation lives here.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
