@@ -99,6 +99,46 @@ fn failed(what: &str, status: Option<std::process::ExitStatus>, tail: String) ->
     ))
 }
 
+/// The colour tags of `path`'s first video stream (`colorspace`, `color_range`,
+/// `color_primaries`, `color_trc`) as ffmpeg output options; unknown or unset tags are left
+/// out. Empty when ffprobe fails.
+pub fn probe_colour(path: &Path, ffmpeg: &Path) -> Vec<(String, String)> {
+    let program = ffprobe_for(ffmpeg);
+    let Ok(out) = Command::new(&program)
+        .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+        .args([
+            "stream=color_space,color_range,color_primaries,color_transfer",
+            "-of",
+            "default=noprint_wrappers=1",
+        ])
+        .arg(path)
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .output()
+    else {
+        return Vec::new();
+    };
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut tags = Vec::new();
+    for line in text.lines() {
+        let Some((k, v)) = line.trim().split_once('=') else {
+            continue;
+        };
+        if v.is_empty() || v == "unknown" || v == "unspecified" {
+            continue;
+        }
+        let opt = match k {
+            "color_space" => "colorspace",
+            "color_range" => "color_range",
+            "color_primaries" => "color_primaries",
+            "color_transfer" => "color_trc",
+            _ => continue,
+        };
+        tags.push((opt.to_string(), v.to_string()));
+    }
+    tags
+}
+
 /// Stream facts from ffprobe.
 struct Probe {
     width: usize,
@@ -200,6 +240,54 @@ pub struct FfmpegSource {
     next: u64,
     done: bool,
     path: PathBuf,
+    /// Presentation times of a variable-frame-rate stream (from 0), in frame order; `None`
+    /// for a constant rate (times are index / rate).
+    times: Option<Vec<Rational>>,
+}
+
+/// The presentation times of the first video stream's packets, sorted and made relative to
+/// the first (exact: integer pts times the stream's time base); `None` when the stream is at a
+/// constant rate (`index / rate` then), when ffprobe gives nothing usable, or on overflow.
+fn probe_times(path: &Path, opts: &SourceOptions, rate: Rational) -> Option<Vec<Rational>> {
+    let program = ffprobe_for(&opts.ffmpeg);
+    let out = Command::new(&program)
+        .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+        .args(["stream=time_base:packet=pts", "-of", "csv=p=0"])
+        .arg(path)
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+    // The stream line (time base) comes first or last depending on the ffprobe version.
+    let mut tb = None;
+    let mut pts: Vec<i64> = Vec::new();
+    for l in lines.by_ref() {
+        let l = l.trim_end_matches(',');
+        if l.contains('/') {
+            tb = Rational::parse(l);
+        } else if let Ok(v) = l.parse::<i64>() {
+            pts.push(v);
+        }
+    }
+    let tb = tb?;
+    pts.sort_unstable();
+    let first = *pts.first()?;
+    let times: Option<Vec<Rational>> = pts
+        .iter()
+        .map(|&p| Rational::from_int((p - first) as u64).checked_mul(tb))
+        .collect();
+    let times = times?;
+    // Constant rate: every time is k / rate up to the rounding to one time-base tick (a 12 fps
+    // clip in a 1/1000 time base says 0.083 for 1/12).
+    let (step, tick) = (rate.recip()?.to_f64(), tb.to_f64());
+    let constant = times
+        .iter()
+        .enumerate()
+        .all(|(k, t)| (t.to_f64() - k as f64 * step).abs() <= tick * 1.001);
+    (!constant && times.windows(2).all(|w| w[1] > w[0])).then_some(times)
 }
 
 impl FfmpegSource {
@@ -235,6 +323,7 @@ impl FfmpegSource {
             next: 0,
             done: false,
             path: path.to_path_buf(),
+            times: probe_times(path, opts, p.rate),
         })
     }
 
@@ -272,9 +361,14 @@ impl FfmpegSource {
             ));
         }
         let index = self.next;
-        let pts = Rational::from_int(index)
-            .checked_div(self.info.rate)
-            .ok_or_else(|| Error::invalid("presentation time overflow"))?;
+        // A variable-rate stream is timed by its own timestamps, a constant one by its rate
+        // (also past the probed list, should ffmpeg deliver more frames than packets).
+        let pts = match self.times.as_ref().and_then(|t| t.get(index as usize)) {
+            Some(&t) => t,
+            None => Rational::from_int(index)
+                .checked_div(self.info.rate)
+                .ok_or_else(|| Error::invalid("presentation time overflow"))?,
+        };
         let frame = if self.alpha {
             let rgba = image::RgbaImage::from_raw(w as u32, h as u32, buf).expect("size");
             let d = super::images::to_rgb(image::DynamicImage::ImageRgba8(rgba));
@@ -362,6 +456,24 @@ impl FfmpegSink {
             .arg("-framerate")
             .arg(format!("{}/{}", opts.rate.num(), opts.rate.den()))
             .args(["-i", "pipe:0"]);
+        if let Some(a) = &opts.audio_from {
+            // The source's audio streams, copied in sync (encoded again where the container
+            // needs it); `?`: a source without audio is fine.
+            cmd.arg("-i").arg(a).args(["-map", "0:v:0", "-map", "1:a?"]);
+            let codec = match ext.as_str() {
+                "webm" => "libopus",
+                "gif" => "none",
+                _ => "aac",
+            };
+            if codec == "none" {
+                cmd.arg("-an");
+            } else {
+                cmd.args(["-c:a", codec]);
+            }
+        }
+        for (k, v) in &opts.colour {
+            cmd.arg(format!("-{k}")).arg(v);
+        }
         if ext != "gif" {
             // yuv420p plays everywhere; 4:2:0 encoders need even sizes.
             cmd.args(["-pix_fmt", "yuv420p"]);

@@ -102,6 +102,11 @@ pub struct StreamInfo {
 pub trait Source: Iterator<Item = Result<Frame>> + Send {
     /// Size, rate and format of the stream.
     fn info(&self) -> &StreamInfo;
+
+    /// Bits per sample of the source's own coding (8 unless it says more: y4m `C420p10`, ...).
+    fn depth(&self) -> u8 {
+        8
+    }
 }
 
 /// A frame consumer. Frames arrive in output order; [`Sink::finish`] completes the output (and
@@ -156,6 +161,14 @@ pub struct SinkOptions {
     pub ffmpeg: PathBuf,
     /// Paths that must never be written (the inputs).
     pub protect: Vec<PathBuf>,
+    /// y4m output bits per sample (8, or 9 to 16 for `C420p10` and the like). Default 8.
+    pub depth: u8,
+    /// Container output: carry the audio streams of this container input over (in sync: the
+    /// video keeps its duration). `None`: no audio.
+    pub audio_from: Option<PathBuf>,
+    /// Container output: colour tags as ffmpeg output options (`-colorspace bt709`, ...),
+    /// read from the source by [`ffmpeg::probe_colour`].
+    pub colour: Vec<(String, String)>,
 }
 
 impl Default for SinkOptions {
@@ -166,6 +179,9 @@ impl Default for SinkOptions {
             aspect: None,
             ffmpeg: PathBuf::from("ffmpeg"),
             protect: Vec::new(),
+            depth: 8,
+            audio_from: None,
+            colour: Vec::new(),
         }
     }
 }
