@@ -82,6 +82,15 @@ impl GpuBackend {
     ) -> Result<RgbF32> {
         let st = stream.get_or_insert_with(GpuStream::default);
         let t = t as f32;
+        let key = (pair.k0.index, pair.k1.index);
+        if st.pair != Some(key) {
+            // As the CPU method: the state restarts at every pair, seeded with its first keyframe.
+            st.pair = Some(key);
+            st.seed = Some(std::sync::Arc::new((*pair.k0.image).clone()));
+            st.cpu.reset();
+            let mut seed = (*pair.k0.image).clone();
+            st.cpu.apply(ctx, &mut seed);
+        }
         if !self.failed.load(Ordering::SeqCst) {
             match self.comp.synthesize(ctx, t, sopts, popts, st) {
                 Ok(f) => return Ok(f),

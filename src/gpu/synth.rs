@@ -78,6 +78,11 @@ pub struct GpuStream {
     pub hold: f32,
     /// The CPU path's state, used after a fallback.
     pub cpu: TemporalState,
+    /// The pair the state belongs to: rigidity restarts at every pair, seeded with its first
+    /// keyframe, exactly as the CPU method does (bounded state, see `pipeline::timeline`).
+    pub(crate) pair: Option<(u64, u64)>,
+    /// A keyframe to load into the previous-frame buffer before the next in-between.
+    pub(crate) seed: Option<std::sync::Arc<crate::frame::RgbF32>>,
 }
 
 impl Default for GpuStream {
@@ -86,6 +91,8 @@ impl Default for GpuStream {
             prev: None,
             hold: TemporalState::default().hold,
             cpu: TemporalState::default(),
+            pair: None,
+            seed: None,
         }
     }
 }
@@ -279,11 +286,18 @@ impl GpuComposite {
         if !matches!(&stream.prev, Some((pw, ph, _)) if (*pw, *ph) == (w, h)) {
             stream.prev = None;
         }
-        let has_prev = stream.prev.is_some() && pb.has_rigid;
+        let mut has_prev = stream.prev.is_some() && pb.has_rigid;
         if stream.prev.is_none() {
             stream.prev = Some((w, h, gpu.storage("previous frame", (n * 12) as u64)?));
         }
         let prev = &stream.prev.as_ref().expect("set above").2;
+        if let Some(seed) = stream.seed.take() {
+            if seed.dim() == (h, w, 3) {
+                let std = seed.as_standard_layout();
+                gpu.write(prev, 0, std.as_slice().expect("standard layout"));
+                has_prev = pb.has_rigid;
+            }
+        }
         let mode = match early {
             None => 0u32,
             Some(true) => 1,
@@ -298,12 +312,18 @@ impl GpuComposite {
             f(fail),
             f(stream.hold),
             has_prev as u32,
+            f(1.0 / sopts.rigid_motion_px.max(1e-6)),
+            0,
+            0,
+            0,
         ]);
         let pipe = gpu.pipeline("compose", shaders::COMPOSE, "main")?;
         gpu.dispatch(
             &mut enc,
             &pipe,
-            &[&params, &pb.keys, &pb.paux, &sb.cand, &sb.wt, prev, &sb.out],
+            &[
+                &params, &pb.keys, &pb.paux, &sb.cand, &sb.wt, prev, &sb.out, &sb.tmisc,
+            ],
             kernels::groups2(w, h),
         );
         let mut result = &sb.out;

@@ -6,6 +6,7 @@
 struct P {
     w: u32, h: u32, mode: u32, has_rigid: u32,
     t: f32, fail: f32, hold: f32, has_prev: u32,
+    release: f32, _p0: u32, _p1: u32, _p2: u32,
 }
 @group(0) @binding(0) var<uniform> p: P;
 @group(0) @binding(1) var<storage, read> keys: array<f32>;
@@ -14,6 +15,9 @@ struct P {
 @group(0) @binding(4) var<storage, read> wt: array<f32>;
 @group(0) @binding(5) var<storage, read_write> prev: array<f32>;
 @group(0) @binding(6) var<storage, read_write> out: array<f32>;
+// Per pixel of this t: (|V| at x, stroke-target bias); rigidity is released by the motion
+// passing x at t, as in the CPU output pass.
+@group(0) @binding(7) var<storage, read> tmisc: array<vec2<f32>>;
 
 @compute @workgroup_size(16, 16)
 fn main(@builtin(global_invocation_id) g: vec3<u32>) {
@@ -40,7 +44,7 @@ fn main(@builtin(global_invocation_id) g: vec3<u32>) {
             v = (1.0 - p.fail) * v + p.fail * b;
         }
         if p.has_rigid != 0u {
-            let r = paux[i].z;
+            let r = paux[i].z * clamp(1.0 - tmisc[i].x * p.release, 0.0, 1.0);
             if r > 0.0 {
                 var near = p1;
                 if p.t < 0.5 {
