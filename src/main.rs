@@ -5,7 +5,31 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
+/// Mesa's Vulkan drivers print "XDG_RUNTIME_DIR is invalid or not set" on stderr when the
+/// `auto` backend probes GPU adapters in a session without a runtime folder (CI, cron, ssh).
+/// Before any thread exists, point them at a private 0700 folder so stderr stays ours.
+#[cfg(unix)]
+fn ensure_runtime_dir() {
+    use std::os::unix::fs::DirBuilderExt;
+    let valid = std::env::var_os("XDG_RUNTIME_DIR")
+        .map(std::path::PathBuf::from)
+        .is_some_and(|p| p.is_absolute() && p.is_dir());
+    if valid {
+        return;
+    }
+    let user = std::env::var("USER").unwrap_or_else(|_| "user".into());
+    let dir = std::env::temp_dir().join(format!("brushflow-runtime-{user}"));
+    let _ = std::fs::DirBuilder::new().mode(0o700).create(&dir);
+    if dir.is_dir() {
+        std::env::set_var("XDG_RUNTIME_DIR", &dir);
+    }
+}
+
+#[cfg(not(unix))]
+fn ensure_runtime_dir() {}
+
 fn main() -> ExitCode {
+    ensure_runtime_dir();
     let cli = brushflow::io::cli::Cli::parse();
     match brushflow::io::cli::run(cli) {
         Ok(()) => ExitCode::SUCCESS,

@@ -41,19 +41,26 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--weights", default=str(nets.WEIGHTS))
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1]))
+    ap.add_argument("--only", choices=["all", "alex", "vgg"], default="all",
+                    help="export one network (vgg16_gram.onnx is not committed: make_vgg16_gram.sh "
+                         "builds it with --only vgg)")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
-    alex = nets.LpipsAlexTaps(a.weights).eval()
-    vgg = nets.VggGram(a.weights, fp16_weights=True).eval()
     with torch.no_grad():
-        export(alex, out / "lpips_alex.onnx", "image", [f"tap{i}" for i in range(5)], fold=True)
-        # no constant folding: it would turn the fp16 weights + Cast into fp32 constants
-        export(vgg, out / "vgg16_gram.onnx", "image", [f"gram{i + 1}" for i in range(5)], fold=False)
-        x = torch.rand(1, 3, 144, 256)
-        print("alex taps", [tuple(t.shape) for t in alex(x * 2 - 1)])
-        print("vgg grams", [tuple(g.shape) for g in vgg(x)])
+        if a.only in ("all", "alex"):
+            alex = nets.LpipsAlexTaps(a.weights).eval()
+            export(alex, out / "lpips_alex.onnx", "image", [f"tap{i}" for i in range(5)], fold=True)
+            x = torch.rand(1, 3, 144, 256)
+            print("alex taps", [tuple(t.shape) for t in alex(x * 2 - 1)])
+        if a.only in ("all", "vgg"):
+            torch.manual_seed(0)
+            vgg = nets.VggGram(a.weights, fp16_weights=True).eval()
+            # no constant folding: it would turn the fp16 weights + Cast into fp32 constants
+            export(vgg, out / "vgg16_gram.onnx", "image", [f"gram{i + 1}" for i in range(5)], fold=False)
+            x = torch.rand(1, 3, 144, 256)
+            print("vgg grams", [tuple(g.shape) for g in vgg(x)])
 
 
 if __name__ == "__main__":

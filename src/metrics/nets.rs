@@ -104,7 +104,9 @@ impl SizedNet {
         if !path.is_file() {
             return Err(Error::invalid(format!(
                 "{}: metric network not found (expected the ONNX file from \
-                 models/export/export_lpips_vgg.py; set BRUSHFLOW_MODELS to its folder)",
+                 models/export/export_lpips_vgg.py; `bash models/export/make_vgg16_gram.sh` \
+                 builds vgg16_gram.onnx, `eval --no-style` skips the style distance; \
+                 set BRUSHFLOW_MODELS to another folder)",
                 path.display()
             )));
         }
