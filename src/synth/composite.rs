@@ -112,12 +112,16 @@ pub(crate) fn candidates(
                         .max((q0[1] - q1[1]).abs())
                         .max((q0[2] - q1[2]).abs());
                     let occ = 1.0 - c0.min(c1);
-                    // Disagreement is grounds to select only where one candidate is doubtful
-                    // (low coverage, fb-inconsistent or on a motion boundary): where both are
-                    // well supported the difference is unpredictable per-frame variation and the
-                    // confidence-weighted (1 - t, t) blend is the best estimate.
+                    // Disagreement is grounds to select only where one candidate is better
+                    // supported than the other (the other has low coverage, is fb-inconsistent or
+                    // on a motion boundary): the gate is the contrast of the two supports,
+                    // (c_hi - c_lo) / c_hi. Where both are equally well (or equally badly)
+                    // supported, nothing tells which is right: the difference is unpredictable
+                    // per-frame variation and the confidence-weighted (1 - t, t) blend is the best
+                    // estimate.
                     let gate = if opts.select_gated {
-                        occ.clamp(0.0, 1.0)
+                        let hi = c0.max(c1);
+                        ((hi - c0.min(c1)) / (hi + 1e-3)).clamp(0.0, 1.0)
                     } else {
                         1.0
                     };

@@ -88,7 +88,8 @@ fn main(@builtin(global_invocation_id) g: vec3<u32>) {
     let occ = 1.0 - min(c0, c1);
     var gate = 1.0;
     if p.gated != 0u {
-        gate = clamp(occ, 0.0, 1.0);
+        let hi = max(c0, c1);
+        gate = clamp((hi - min(c0, c1)) / (hi + 1e-3), 0.0, 1.0);
     }
     var s = gate * smoothstep01(d, p.agree_lo, p.agree_hi);
     if occ > 1e-3 && s < 1.0 {
