@@ -8,7 +8,11 @@
 //! current level's recent latency (an exponentially weighted mean, plus any miss) says the next
 //! frame would miss, and steps back up only after `up_after` consecutive frames with latency
 //! under `up_fraction` of the budget (hysteresis), and only when the level above was not seen to
-//! be too slow recently. Every step and every missed deadline is counted ([`ControllerCounts`]).
+//! be too slow recently, nor predicted to miss (the running latency scaled by the ratio of the two
+//! levels' measured per-pair costs; a skipped probe waits for another good streak). The last
+//! rung above `repeat` is left only for a slow running mean or a cost that does not fit, not for
+//! a single miss: one scheduling hiccup must not stop the interpolation. Every step and every
+//! missed deadline is counted ([`ControllerCounts`]).
 //! Time is read through the [`Clock`] trait so tests drive it with a [`ManualClock`]. No paper
 //! equation lives here.
 
@@ -194,6 +198,8 @@ pub struct ControllerCounts {
     pub misses: u64,
     /// Observed frames.
     pub observed: u64,
+    /// Step-ups not tried because the level above was predicted to miss.
+    pub probes_skipped: u64,
 }
 
 /// The latency controller (see the module docs).
@@ -290,6 +296,18 @@ impl Controller {
                 .mean
                 .is_some_and(|m| m > self.opts.down_fraction * budget);
         let rank = self.current.rank();
+        // The last rung above `repeat` is left only for a slow running mean or a measured cost
+        // that does not fit: a single miss there (a scheduling hiccup) is not grounds to stop
+        // interpolating, the per-frame fallback of the ladder covers the frames at risk.
+        let last_rung = rank + 2 == Level::ALL.len();
+        let slow = if last_rung {
+            let mean_slow = self
+                .mean
+                .is_some_and(|m| m > self.opts.down_fraction * budget);
+            mean_slow || (self.missed && self.known_too_slow(self.current))
+        } else {
+            slow
+        };
         if slow && rank + 1 < Level::ALL.len() {
             self.too_slow_at[rank] = Some(self.counts.observed);
             self.failures[rank] = (self.failures[rank] + 1).min(7);
@@ -306,12 +324,41 @@ impl Controller {
             let recently_slow = self.too_slow_at[up.rank()]
                 .is_some_and(|at| self.counts.observed.saturating_sub(at) < wait);
             if !recently_slow && !self.known_too_slow(up) {
-                self.set(up);
-                self.counts.steps_up += 1;
+                if self.predicts_miss(up) {
+                    // The level above would not fit at today's latency: no probe now (it would
+                    // miss); wait for another good streak, and discount its stale cost a little
+                    // so that a cost measured under a passing load does not block it for ever.
+                    if let Some((c, at)) = self.cost[up.rank()] {
+                        self.cost[up.rank()] = Some((c * 0.9, at));
+                    }
+                    self.good_streak = 0;
+                    self.counts.probes_skipped += 1;
+                } else {
+                    self.set(up);
+                    self.counts.steps_up += 1;
+                }
             }
         }
         self.missed = false;
         self.current
+    }
+
+    /// True when stepping up to `up` is predicted to miss: the current running mean latency,
+    /// scaled by the ratio of the two levels' last measured per-pair costs (a ratio holds across
+    /// machine load, a cost does not), passes `down_fraction` of the budget. Unknown costs
+    /// predict nothing.
+    fn predicts_miss(&self, up: Level) -> bool {
+        let budget = self.opts.budget.as_secs_f64();
+        match (
+            self.mean,
+            self.cost[up.rank()],
+            self.cost[self.current.rank()],
+        ) {
+            (Some(m), Some((cu, _)), Some((cc, _))) if cc > 0.0 => {
+                m * (cu / cc).max(1.0) > self.opts.down_fraction * budget
+            }
+            _ => false,
+        }
     }
 
     /// Records that one pair at `level` cost `secs` of stage time (flow + synth + post).
@@ -382,6 +429,72 @@ mod tests {
             ..ControllerOptions::default()
         };
         assert!(Controller::new(zero).is_err());
+    }
+
+    fn ms(v: u64) -> Duration {
+        Duration::from_millis(v)
+    }
+
+    #[test]
+    fn a_single_miss_on_the_last_rung_does_not_park_at_repeat() {
+        let mut c = Controller::new(ControllerOptions {
+            top: Level::CompositeHalf,
+            ..ControllerOptions::default()
+        })
+        .unwrap();
+        c.note_cost(Level::CompositeHalf, 0.020);
+        for _ in 0..20 {
+            c.observe(Level::CompositeHalf, ms(30));
+            assert_eq!(c.decide(), Level::CompositeHalf);
+        }
+        // One hiccup over the budget: counted, but the level stays.
+        assert!(c.observe(Level::CompositeHalf, ms(100)));
+        assert_eq!(c.decide(), Level::CompositeHalf);
+        assert_eq!(c.counts().misses, 1);
+        // A running mean over the budget does step down.
+        for _ in 0..4 {
+            c.observe(Level::CompositeHalf, ms(90));
+        }
+        assert_eq!(c.decide(), Level::Repeat);
+        // A level above the last rung still steps down on a single miss.
+        let mut c = Controller::new(ControllerOptions {
+            top: Level::CompositeFast,
+            ..ControllerOptions::default()
+        })
+        .unwrap();
+        c.observe(Level::CompositeFast, ms(30));
+        c.decide();
+        c.observe(Level::CompositeFast, ms(120));
+        assert_eq!(c.decide(), Level::CompositeHalf);
+    }
+
+    #[test]
+    fn a_step_up_predicted_to_miss_is_skipped_and_retried_later() {
+        let opts = ControllerOptions {
+            top: Level::CompositeFast,
+            memory: 10,
+            up_after: 3,
+            ..ControllerOptions::default()
+        };
+        let mut c = Controller::new(opts).unwrap();
+        // composite-fast was measured at 80 ms a pair (too slow for 66 ms), half at 15 ms.
+        c.note_cost(Level::CompositeFast, 0.080);
+        c.note_cost(Level::CompositeHalf, 0.015);
+        c.observe(Level::CompositeFast, ms(90));
+        assert_eq!(c.decide(), Level::CompositeHalf);
+        let mut ups = 0;
+        for _ in 0..400 {
+            c.observe(Level::CompositeHalf, ms(25));
+            if c.decide() == Level::CompositeFast {
+                ups += 1;
+                break;
+            }
+        }
+        // Skipped while 25 ms x (80 / 15) predicts a miss; tried once the stale cost has been
+        // discounted enough (25 ms x 0.080 x 0.9^k / 0.015 <= 56.1 ms).
+        assert!(c.counts().probes_skipped >= 2, "{:?}", c.counts());
+        assert_eq!(ups, 1, "{:?}", c.counts());
+        assert_eq!(c.counts().misses, 1);
     }
 
     #[test]
