@@ -24,7 +24,52 @@ use crate::interp::{
 use crate::{Error, Result};
 
 /// Halves an image with 2x2 box averaging (odd edges average what exists); 1-pixel sides stay 1.
+/// Rows in parallel over the contiguous samples; equals [`downscale2_reference`].
 pub fn downscale2(img: &RgbF32) -> RgbF32 {
+    use rayon::prelude::*;
+    let (h, w, c) = img.dim();
+    let Some(src) = img.as_slice() else {
+        return downscale2_reference(img);
+    };
+    let (sh, sw) = (h.div_ceil(2).max(1), w.div_ceil(2).max(1));
+    let mut out = RgbF32::zeros((sh, sw, c));
+    if h == 0 || w == 0 {
+        return out;
+    }
+    let dst = out.as_slice_mut().expect("fresh array is contiguous");
+    dst.par_chunks_mut(sw * c).enumerate().for_each(|(y, row)| {
+        let ya = 2 * y;
+        let yb = (2 * y + 1).min(h - 1);
+        let ny = if yb == ya { 1.0 } else { 2.0 };
+        let (ra, rb) = (
+            &src[ya * w * c..(ya + 1) * w * c],
+            &src[yb * w * c..(yb + 1) * w * c],
+        );
+        for x in 0..sw {
+            let xa = 2 * x;
+            let xb = (2 * x + 1).min(w - 1);
+            let nx = if xb == xa { 1.0 } else { 2.0 };
+            let k = 1.0 / (nx * ny);
+            for ch in 0..c {
+                let mut sum = ra[xa * c + ch];
+                if xb != xa {
+                    sum += ra[xb * c + ch];
+                }
+                if yb != ya {
+                    sum += rb[xa * c + ch];
+                    if xb != xa {
+                        sum += rb[xb * c + ch];
+                    }
+                }
+                row[x * c + ch] = sum * k;
+            }
+        }
+    });
+    out
+}
+
+/// Plain reference of [`downscale2`]: every output sample averaged through indexing.
+pub fn downscale2_reference(img: &RgbF32) -> RgbF32 {
     let (h, w, c) = img.dim();
     let (sh, sw) = (h.div_ceil(2).max(1), w.div_ceil(2).max(1));
     let mut out = RgbF32::zeros((sh, sw, c));
@@ -45,8 +90,48 @@ pub fn downscale2(img: &RgbF32) -> RgbF32 {
     out
 }
 
-/// Resizes to (h, w) by bilinear interpolation with pixel-centre alignment.
+/// Resizes to (h, w) by bilinear interpolation with pixel-centre alignment. Rows in parallel
+/// over the contiguous samples, column taps computed once; equals [`upscale_to_reference`].
 pub fn upscale_to(img: &RgbF32, h: usize, w: usize) -> RgbF32 {
+    use rayon::prelude::*;
+    let (sh, sw, c) = img.dim();
+    let Some(src) = img.as_slice() else {
+        return upscale_to_reference(img, h, w);
+    };
+    let mut out = RgbF32::zeros((h, w, c));
+    if sh == 0 || sw == 0 || h == 0 || w == 0 {
+        return out;
+    }
+    let (fy, fx) = (sh as f32 / h as f32, sw as f32 / w as f32);
+    let taps: Vec<(usize, usize, f32)> = (0..w)
+        .map(|x| {
+            let sx = ((x as f32 + 0.5) * fx - 0.5).clamp(0.0, (sw - 1) as f32);
+            let x0 = sx.floor() as usize;
+            (x0, (x0 + 1).min(sw - 1), sx - sx.floor())
+        })
+        .collect();
+    let dst = out.as_slice_mut().expect("fresh array is contiguous");
+    dst.par_chunks_mut(w * c).enumerate().for_each(|(y, row)| {
+        let sy = ((y as f32 + 0.5) * fy - 0.5).clamp(0.0, (sh - 1) as f32);
+        let (y0, ay) = (sy.floor() as usize, sy - sy.floor());
+        let y1 = (y0 + 1).min(sh - 1);
+        let (r0, r1) = (
+            &src[y0 * sw * c..(y0 + 1) * sw * c],
+            &src[y1 * sw * c..(y1 + 1) * sw * c],
+        );
+        for (x, &(x0, x1, ax)) in taps.iter().enumerate() {
+            for ch in 0..c {
+                let top = r0[x0 * c + ch] * (1.0 - ax) + r0[x1 * c + ch] * ax;
+                let bot = r1[x0 * c + ch] * (1.0 - ax) + r1[x1 * c + ch] * ax;
+                row[x * c + ch] = top * (1.0 - ay) + bot * ay;
+            }
+        }
+    });
+    out
+}
+
+/// Plain reference of [`upscale_to`]: every output sample interpolated through indexing.
+pub fn upscale_to_reference(img: &RgbF32, h: usize, w: usize) -> RgbF32 {
     let (sh, sw, c) = img.dim();
     let mut out = RgbF32::zeros((h, w, c));
     if sh == 0 || sw == 0 {
@@ -559,6 +644,29 @@ impl Method for Ladder {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_resizes_equal_their_references() {
+        for (h, w) in [(9, 13), (1, 1), (1, 7), (6, 1), (360, 640), (17, 4)] {
+            let img = RgbF32::from_shape_fn((h, w, 3), |(y, x, c)| {
+                (((y * 31 + x * 17 + c * 7) % 23) as f32 / 23.0).sin().abs()
+            });
+            let small = downscale2(&img);
+            let small_ref = downscale2_reference(&img);
+            assert_eq!(small.dim(), small_ref.dim());
+            for (a, b) in small.iter().zip(small_ref.iter()) {
+                assert!((a - b).abs() <= 1e-6, "{h}x{w} down: {a} vs {b}");
+            }
+            for (th, tw) in [(h, w), (2 * h + 1, 2 * w), (3, 5)] {
+                let up = upscale_to(&small, th, tw);
+                let up_ref = upscale_to_reference(&small, th, tw);
+                assert_eq!(up.dim(), up_ref.dim());
+                for (a, b) in up.iter().zip(up_ref.iter()) {
+                    assert!((a - b).abs() <= 1e-6, "{h}x{w} -> {th}x{tw}: {a} vs {b}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn downscale_then_upscale_keeps_smooth_content() {
