@@ -126,6 +126,7 @@ impl Iterator for ClipLoop {
         self.ladder
             .recorder()
             .stage("decode", clock.now().saturating_sub(t0));
+        self.ladder.keep_frame(&f);
         self.ladder
             .arrived(self.k, if self.realtime { due } else { t0 });
         self.k += 1;
@@ -357,6 +358,7 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
             timing: Timing::Factor(args.factor),
             stop,
             queue: args.queue.clamp(1, 64),
+            guard: guard_of(&ladder, &lopts),
             ..RunOptions::default()
         };
         pipeline::run(Box::new(source), Box::new(sink), ladder.clone(), &opts)?;
@@ -376,6 +378,16 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
         }
     }
     Ok(summary)
+}
+
+/// The ladder as the `encode` stage's deadline guard when a budget is set and the controller
+/// runs (a pinned level is measured as it is: late frames then count as misses).
+pub fn guard_of(
+    ladder: &Arc<Ladder>,
+    lopts: &crate::pipeline::ladder::LadderOptions,
+) -> Option<Arc<dyn crate::pipeline::DeadlineGuard>> {
+    (lopts.budget.is_some() && lopts.pinned.is_none())
+        .then(|| ladder.clone() as Arc<dyn crate::pipeline::DeadlineGuard>)
 }
 
 /// The same hooks as the pipeline, one after another on this thread: analyse, flow, then synth

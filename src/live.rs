@@ -165,6 +165,7 @@ impl Iterator for Paced {
                 }
                 at = due.max(t0);
             }
+            self.ladder.keep_frame(f);
             self.ladder.arrived(f.index, at);
         }
         self.k += 1;
@@ -239,6 +240,7 @@ pub fn run_live(args: &LiveArgs) -> Result<()> {
         timing: Timing::Factor(args.factor),
         stop: stop.clone(),
         plan: crate::io::cli::plan_of(args.dedup, args.gap_cut, None, None, info.rate)?,
+        guard: crate::bench::guard_of(&ladder, &lopts),
         ..RunOptions::default()
     };
     let result = pipeline::run(Box::new(source), Box::new(sink), ladder.clone(), &opts);

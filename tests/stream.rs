@@ -258,6 +258,141 @@ fn slow_sink_and_slow_stage_keep_order_completeness_and_bounded_memory() {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Deadline guard: a frame not ready by its deadline goes out as its stand-in
+// ---------------------------------------------------------------------------------------------
+
+/// Blend, but the in-between of the pair starting at source frame `stall` takes `ms` first.
+struct StallOnce {
+    stall: u64,
+    ms: u64,
+}
+
+impl Method for StallOnce {
+    fn name(&self) -> &str {
+        "stall"
+    }
+    fn synth(&self, pair: &Pair, t: f64, s: &mut StreamState) -> Result<RgbF32> {
+        if pair.k0.index == self.stall {
+            std::thread::sleep(Duration::from_millis(self.ms));
+        }
+        Blend.synth(pair, t, s)
+    }
+}
+
+/// A source that hands frames to the ladder as they arrive (arrival now, frame kept), paced
+/// `every` apart.
+struct Arriving {
+    inner: VecSource,
+    ladder: Arc<Ladder>,
+    every: Duration,
+}
+
+impl Iterator for Arriving {
+    type Item = Result<Frame>;
+    fn next(&mut self) -> Option<Result<Frame>> {
+        std::thread::sleep(self.every);
+        let f = self.inner.next()?.ok()?;
+        self.ladder.keep_frame(&f);
+        self.ladder.arrived(f.index, self.ladder.clock().now());
+        Some(Ok(f))
+    }
+}
+
+impl Source for Arriving {
+    fn info(&self) -> &StreamInfo {
+        self.inner.info()
+    }
+}
+
+struct Collect(Arc<Mutex<Vec<Frame>>>);
+
+impl Sink for Collect {
+    fn write(&mut self, f: &Frame) -> Result<()> {
+        self.0.lock().unwrap().push(f.clone());
+        Ok(())
+    }
+    fn finish(self: Box<Self>) -> Result<u64> {
+        Ok(self.0.lock().unwrap().len() as u64)
+    }
+}
+
+#[test]
+fn a_frame_late_for_its_deadline_goes_out_as_its_stand_in() {
+    let n = 8u64;
+    let stall = 3u64;
+    let m: Arc<dyn Method> = Arc::new(StallOnce { stall, ms: 400 });
+    let mut methods: Vec<Option<Arc<dyn Method>>> = (0..4).map(|_| Some(m.clone())).collect();
+    methods.push(None);
+    let recorder = Arc::new(Recorder::new());
+    let clock: Arc<dyn Clock> = Arc::new(brushflow::pipeline::controller::MonotonicClock::new());
+    let opts = LadderOptions {
+        factor: 2,
+        budget: Some(Duration::from_millis(100)),
+        ..LadderOptions::default()
+    };
+    let ladder = Arc::new(Ladder::with_methods(opts, methods, clock, recorder.clone()).unwrap());
+    let frames = Arc::new(Mutex::new(Vec::new()));
+    let src = source(n, Arc::new(AtomicI64::new(0)));
+    let originals: Vec<Frame> = src.frames.clone().collect();
+    let run_opts = RunOptions {
+        timing: Timing::Factor(2),
+        guard: Some(ladder.clone() as Arc<dyn pipeline::DeadlineGuard>),
+        ..RunOptions::default()
+    };
+    let report = pipeline::run(
+        Box::new(Arriving {
+            inner: src,
+            ladder: ladder.clone(),
+            every: Duration::from_millis(10),
+        }),
+        Box::new(Collect(frames.clone())),
+        ladder.clone(),
+        &run_opts,
+    )
+    .unwrap();
+    let out = frames.lock().unwrap().clone();
+    let want = 2 * (n - 1) + 1;
+    assert_eq!(report.written, want);
+    let idx: Vec<u64> = out.iter().map(|f| f.index).collect();
+    assert_eq!(
+        idx,
+        (0..want).collect::<Vec<_>>(),
+        "every index once, in order"
+    );
+    // The stalled in-between (output 2 * stall + 1, t = 0.5) went out as the nearer keyframe
+    // (t = 0.5 -> I1), at its own timestamp.
+    let late = &out[(2 * stall + 1) as usize];
+    assert_eq!(
+        late.rgb.as_raw(),
+        originals[(stall + 1) as usize].rgb.as_raw(),
+        "stand-in is the repeat of the nearer keyframe"
+    );
+    assert_eq!(late.pts, Rational::new(2 * stall + 1, 50).unwrap());
+    // Source frames always go out bit-exact, stand-in or not.
+    for k in 0..n {
+        assert_eq!(
+            out[(2 * k) as usize].rgb.as_raw(),
+            originals[k as usize].rgb.as_raw()
+        );
+    }
+    let s = recorder.summary(Duration::from_secs(1), 0, 0, Duration::from_millis(100));
+    assert!(s.steps.late_replaced >= 1, "{:?}", s.steps);
+    assert!(s.steps.fallbacks >= 1, "{:?}", s.steps);
+    let total: u64 = s.levels.values().sum();
+    assert_eq!(
+        total,
+        n - 1,
+        "every in-between counted once at a level: {:?}",
+        s.levels
+    );
+    assert!(
+        s.levels.get("repeat").copied().unwrap_or(0) >= 1,
+        "{:?}",
+        s.levels
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
 // Errors name the stage and the frame, through the ladder
 // ---------------------------------------------------------------------------------------------
 

@@ -409,6 +409,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         stop,
         on_frame,
         plan,
+        guard: None,
     };
     let result = pipeline::run(source, sink, method, &run_opts);
     if let Some(b) = &bar {

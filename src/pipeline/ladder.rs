@@ -17,7 +17,8 @@ use std::time::Duration;
 
 use super::controller::{Clock, Controller, ControllerOptions, Level};
 use super::stats::Recorder;
-use crate::frame::RgbF32;
+use super::DeadlineGuard;
+use crate::frame::{Frame, Rational, RgbF32};
 use crate::interp::{
     method_by_name, KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState,
 };
@@ -302,6 +303,8 @@ pub struct Ladder {
     recorder: Arc<Recorder>,
     opts: LadderOptions,
     arrivals: Mutex<BTreeMap<u64, Duration>>,
+    /// Source frames kept for stand-ins ([`Ladder::keep_frame`]), pruned like `arrivals`.
+    frames: Mutex<BTreeMap<u64, Frame>>,
     pair_levels: Mutex<BTreeMap<u64, Level>>,
     /// Recent synth + post seconds per level.
     cost: Mutex<[Option<f64>; 5]>,
@@ -370,6 +373,7 @@ impl Ladder {
             recorder,
             opts,
             arrivals: Mutex::new(BTreeMap::new()),
+            frames: Mutex::new(BTreeMap::new()),
             pair_levels: Mutex::new(BTreeMap::new()),
             cost: Mutex::new([None; 5]),
         })
@@ -406,6 +410,21 @@ impl Ladder {
         lock(&self.arrivals).insert(index, at);
     }
 
+    /// Keeps source frame `frame` (its index is the source index) for the stand-ins of
+    /// [`DeadlineGuard`]: the frame itself, and the nearer keyframe for the in-betweens next
+    /// to it.
+    pub fn keep_frame(&self, frame: &Frame) {
+        lock(&self.frames).insert(frame.index, frame.clone());
+    }
+
+    /// Source index, position in the interval and the source frame whose arrival starts the
+    /// deadline of output frame `index`.
+    fn deadline_ref(&self, index: u64) -> (u64, u64, u64) {
+        let n = self.opts.factor as u64;
+        let (k, j) = (index / n, index % n);
+        (k, j, if j == 0 { k } else { k + 1 })
+    }
+
     /// Records the emission of output frame `index` now: its latency goes into the recorder and,
     /// for an in-between, into the controller. Returns the latency.
     pub fn emitted(&self, index: u64) -> Duration {
@@ -419,6 +438,8 @@ impl Ladder {
             if j == 0 {
                 // Earlier source frames are no longer needed.
                 *a = a.split_off(&k);
+                let mut f = lock(&self.frames);
+                *f = f.split_off(&k);
             }
             at
         };
@@ -638,6 +659,59 @@ impl Method for Ladder {
                 _ => Ok(img),
             }
         })
+    }
+}
+
+/// The ladder as the deadline guard of the `encode` stage: frame `index` is due at the arrival
+/// of its reference source frame plus the budget; its stand-in is the frame `repeat` would give
+/// (a source frame: itself, bit-exact; an in-between: the nearer keyframe), at the in-between's
+/// own timestamp. A superseded in-between counts as a `repeat` fallback instead of its level,
+/// and its real latency still reaches the controller (so the level steps down).
+impl DeadlineGuard for Ladder {
+    fn time_left(&self, index: u64) -> Option<Duration> {
+        let budget = self.opts.budget?;
+        let (_, _, reference) = self.deadline_ref(index);
+        let arrival = lock(&self.arrivals).get(&reference).copied()?;
+        Some((arrival + budget).saturating_sub(self.clock.now()))
+    }
+
+    fn stand_in(&self, index: u64) -> Option<Frame> {
+        let (k, j, _) = self.deadline_ref(index);
+        let frames = lock(&self.frames);
+        let f0 = frames.get(&k)?;
+        let mut out = if j == 0 {
+            f0.clone()
+        } else {
+            let f1 = frames.get(&(k + 1))?;
+            let n = self.opts.factor as u64;
+            let near = if 2 * j < n { f0 } else { f1 };
+            let mut f = near.clone();
+            f.pts = f1
+                .pts
+                .checked_sub(f0.pts)
+                .and_then(|d| d.checked_mul(Rational::new(j, n)?))
+                .and_then(|d| f0.pts.checked_add(d))
+                .unwrap_or(f0.pts);
+            f
+        };
+        out.index = index;
+        Some(out)
+    }
+
+    fn superseded(&self, index: u64) {
+        let (k, j, reference) = self.deadline_ref(index);
+        self.recorder.superseded(j != 0);
+        if j == 0 {
+            return;
+        }
+        let level = lock(&self.pair_levels).get(&k).copied();
+        if let Some(level) = level {
+            self.recorder.relevel(level, Level::Repeat);
+            let arrival = lock(&self.arrivals).get(&reference).copied();
+            if let (Some(a), Mode::Control(c)) = (arrival, &mut *lock(&self.mode)) {
+                c.observe(level, self.clock.now().saturating_sub(a));
+            }
+        }
     }
 }
 

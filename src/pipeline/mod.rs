@@ -722,7 +722,27 @@ pub struct RunOptions {
     /// Held frames, timestamp cuts and the segment (default: none). With a segment, [`run`]
     /// reads only the frames the segment needs from the source.
     pub plan: Plan,
+    /// Emission deadlines (live streams under a latency budget): `encode` emits a stand-in for
+    /// an output frame that is not ready by its deadline and drops the real one when it comes.
+    pub guard: Option<Arc<dyn DeadlineGuard>>,
 }
+
+/// Deadlines of the output frames of a live stream, for the `encode` stage (see
+/// [`RunOptions::guard`]). Output frames are expected in index order, one index after another.
+pub trait DeadlineGuard: Send + Sync {
+    /// Time left until output frame `index` is due, or None while its deadline is not known
+    /// (the source frames it waits for have not arrived).
+    fn time_left(&self, index: u64) -> Option<Duration>;
+    /// The frame to emit in place of `index` when it is not ready in time (None: wait for it).
+    fn stand_in(&self, index: u64) -> Option<Frame>;
+    /// The real frame `index` came after its stand-in was emitted; it is dropped.
+    fn superseded(&self, index: u64);
+}
+
+/// How early before a deadline `encode` gives up waiting and emits the stand-in.
+pub const GUARD_MARGIN: Duration = Duration::from_millis(3);
+/// How often `encode` looks again while the next frame's deadline is not known.
+const GUARD_POLL: Duration = Duration::from_millis(4);
 
 impl Default for RunOptions {
     fn default() -> Self {
@@ -732,6 +752,7 @@ impl Default for RunOptions {
             stop: StopFlag::default(),
             on_frame: None,
             plan: Plan::default(),
+            guard: None,
         }
     }
 }
@@ -769,11 +790,12 @@ pub fn run(
         .spawn(move || decode_stage(source, &st, in_tx, stop))
         .map_err(|e| Error::io("thread decode", e))?;
     let on_frame = opts.on_frame.clone();
+    let guard = opts.guard.clone();
     let encode = std::thread::Builder::new()
         .name("encode".into())
         .spawn({
             let st = stats.clone();
-            move || encode_stage(sink, &st, out_rx, on_frame)
+            move || encode_stage(sink, &st, out_rx, on_frame, guard)
         })
         .map_err(|e| Error::io("thread encode", e))?;
     let written = encode
@@ -823,18 +845,60 @@ fn decode_stage(
     n
 }
 
+/// The next item for `encode`: with a guard and a known next index, waits only until that
+/// frame's deadline (minus [`GUARD_MARGIN`]) and then answers with its stand-in. None: the
+/// upstream stages are done.
+fn next_for_encode(
+    rx: &Receiver<Result<Frame>>,
+    guard: Option<&Arc<dyn DeadlineGuard>>,
+    next: Option<u64>,
+) -> Option<(Result<Frame>, bool)> {
+    let (Some(g), Some(next)) = (guard, next) else {
+        return rx.recv().ok().map(|f| (f, false));
+    };
+    loop {
+        let wait = match g.time_left(next) {
+            Some(left) if left <= GUARD_MARGIN => match g.stand_in(next) {
+                Some(f) => return Some((Ok(f), true)),
+                None => return rx.recv().ok().map(|f| (f, false)),
+            },
+            Some(left) => left - GUARD_MARGIN,
+            None => GUARD_POLL,
+        };
+        match rx.recv_timeout(wait) {
+            Ok(f) => return Some((f, false)),
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => return None,
+        }
+    }
+}
+
 fn encode_stage(
     mut sink: Box<dyn Sink>,
     stats: &StageStats,
     rx: Receiver<Result<Frame>>,
     on_frame: Option<Arc<dyn Fn(u64) + Send + Sync>>,
+    guard: Option<Arc<dyn DeadlineGuard>>,
 ) -> Result<u64> {
     let mut written = 0u64;
-    for item in rx.iter() {
+    let mut last: Option<u64> = None;
+    // Indices emitted as stand-ins whose real frames are still to come (and be dropped).
+    let mut replaced = std::collections::BTreeSet::new();
+    while let Some((item, stand_in)) = next_for_encode(&rx, guard.as_ref(), last.map(|l| l + 1)) {
         let frame = item?;
+        if !stand_in && replaced.remove(&frame.index) {
+            if let Some(g) = &guard {
+                g.superseded(frame.index);
+            }
+            continue;
+        }
+        if stand_in {
+            replaced.insert(frame.index);
+        }
         stats
             .timed(ENCODE, || guarded(|| sink.write(&frame)))
             .map_err(|e| stage_err("encode", format!("output frame {}", frame.index), e))?;
+        last = Some(frame.index);
         written += 1;
         if let Some(f) = &on_frame {
             f(written);

@@ -84,8 +84,12 @@ pub struct StepSummary {
     pub down: u64,
     /// Steps up the ladder.
     pub up: u64,
-    /// In-betweens replaced by `repeat` at the last moment because they would have missed.
+    /// In-betweens replaced by `repeat` at the last moment because they would have missed
+    /// (before synthesis, or at the deadline by the stand-in of the `encode` stage).
     pub fallbacks: u64,
+    /// Output frames (in-betweens and source frames) that were not ready by their deadline and
+    /// went out as their stand-in instead (the late frame was dropped).
+    pub late_replaced: u64,
 }
 
 /// The bench report; its JSON is the stable `brushflow bench --json` layout.
@@ -125,6 +129,7 @@ struct Inner {
     misses: u64,
     frames_out: u64,
     fallbacks: u64,
+    late_replaced: u64,
     rss: Vec<f64>,
 }
 
@@ -162,6 +167,7 @@ impl Recorder {
                 misses: 0,
                 frames_out: 0,
                 fallbacks: 0,
+                late_replaced: 0,
                 rss: Vec::new(),
             }),
         }
@@ -195,6 +201,26 @@ impl Recorder {
         let mut g = self.lock();
         *g.levels.entry(level.name()).or_insert(0) += 1;
         g.fallbacks += fallback as u64;
+    }
+
+    /// Moves one in-between's count from `from` to `to` (a late frame replaced by its
+    /// stand-in).
+    pub fn relevel(&self, from: Level, to: Level) {
+        let mut g = self.lock();
+        if let Some(n) = g.levels.get_mut(from.name()) {
+            *n = n.saturating_sub(1);
+        }
+        *g.levels.entry(to.name()).or_insert(0) += 1;
+    }
+
+    /// Records that a late output frame was replaced by its stand-in at its deadline (an
+    /// in-between: a `repeat` fallback; a source frame: the same picture, only counted).
+    pub fn superseded(&self, in_between: bool) {
+        let mut g = self.lock();
+        if in_between {
+            g.fallbacks += 1;
+        }
+        g.late_replaced += 1;
     }
 
     /// Records one RSS sample (MB).
@@ -254,6 +280,7 @@ impl Recorder {
                 down: steps_down,
                 up: steps_up,
                 fallbacks: g.fallbacks,
+                late_replaced: g.late_replaced,
             },
             budget_ms: budget.as_secs_f64() * 1000.0,
         }
@@ -319,12 +346,14 @@ impl Summary {
         ));
         if self.budget_ms > 0.0 {
             s.push_str(&format!(
-                "budget {:.1} ms: {} deadline misses; steps down {}, up {}, last-moment repeats {}\n",
+                "budget {:.1} ms: {} deadline misses; steps down {}, up {}, last-moment repeats {} \
+                 (late frames replaced at their deadline {})\n",
                 self.budget_ms,
                 self.deadline_misses,
                 self.steps.down,
                 self.steps.up,
-                self.steps.fallbacks
+                self.steps.fallbacks,
+                self.steps.late_replaced
             ));
         }
         let total: u64 = self.levels.values().sum();
