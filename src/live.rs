@@ -179,6 +179,28 @@ impl Source for Paced {
     }
 }
 
+/// A source that hands out frames already read from `inner` before the rest of it.
+struct Prepend {
+    first: std::vec::IntoIter<Frame>,
+    inner: Box<dyn Source>,
+}
+
+impl Iterator for Prepend {
+    type Item = Result<Frame>;
+    fn next(&mut self) -> Option<Result<Frame>> {
+        match self.first.next() {
+            Some(f) => Some(Ok(f)),
+            None => self.inner.next(),
+        }
+    }
+}
+
+impl Source for Prepend {
+    fn info(&self) -> &StreamInfo {
+        self.inner.info()
+    }
+}
+
 /// Runs `brushflow live`.
 pub fn run_live(args: &LiveArgs) -> Result<()> {
     crate::gpu::set_process_backend(args.backend);
@@ -233,6 +255,29 @@ pub fn run_live(args: &LiveArgs) -> Result<()> {
             stop.stop();
         });
     }
+    // Calibrate the ladder on the first two frames (as `bench` does), so a live stream starts at
+    // a level that fits the budget instead of finding it out by missing; the frames are then
+    // handed on first.
+    let mut source = source;
+    let mut first = Vec::new();
+    if lopts.pinned.is_none() {
+        for _ in 0..2 {
+            match source.next() {
+                Some(f) => first.push(f?),
+                None => break,
+            }
+        }
+        if first.len() == 2 {
+            let start = ladder.calibrate(&first[0].to_f32(), &first[1].to_f32())?;
+            if !args.quiet {
+                eprintln!("brushflow live: calibrated, starting at {}", start.name());
+            }
+        }
+    }
+    let source: Box<dyn Source> = Box::new(Prepend {
+        first: first.into_iter(),
+        inner: source,
+    });
     let t0 = clock.now();
     let source = Paced::new(source, ladder.clone(), args.realtime);
     let sink = MeasuredSink::new(Some(sink), ladder.clone());

@@ -737,6 +737,10 @@ pub trait DeadlineGuard: Send + Sync {
     fn stand_in(&self, index: u64) -> Option<Frame>;
     /// The real frame `index` came after its stand-in was emitted; it is dropped.
     fn superseded(&self, index: u64);
+    /// Index of the first output frame (guarded like the rest).
+    fn first_index(&self) -> u64 {
+        0
+    }
 }
 
 /// How early before a deadline `encode` gives up waiting and emits the stand-in.
@@ -884,7 +888,10 @@ fn encode_stage(
     let mut last: Option<u64> = None;
     // Indices emitted as stand-ins whose real frames are still to come (and be dropped).
     let mut replaced = std::collections::BTreeSet::new();
-    while let Some((item, stand_in)) = next_for_encode(&rx, guard.as_ref(), last.map(|l| l + 1)) {
+    let first = guard.as_ref().map(|g| g.first_index());
+    while let Some((item, stand_in)) =
+        next_for_encode(&rx, guard.as_ref(), last.map(|l| l + 1).or(first))
+    {
         let frame = item?;
         if !stand_in && replaced.remove(&frame.index) {
             if let Some(g) = &guard {
