@@ -15,6 +15,8 @@ use ndarray::{Array2, Array3};
 pub type RgbF32 = Array3<f32>;
 /// 16-bit RGB pixels (0..=65535), the storage of high-bit-depth frames.
 pub type Rgb16Image = image::ImageBuffer<image::Rgb<u16>, Vec<u16>>;
+/// 16-bit alpha (0..=65535), the alpha of high-bit-depth RGBA frames.
+pub type Gray16Image = image::ImageBuffer<image::Luma<u16>, Vec<u16>>;
 
 /// Converts 16-bit RGB to the f32 working form (value / 65535).
 pub fn rgb16_to_f32(img: &Rgb16Image) -> RgbF32 {
@@ -406,8 +408,13 @@ pub struct Frame {
     pub rgb: Arc<image::RgbImage>,
     /// Original YUV planes, when the frame came from y4m unchanged.
     pub yuv: Option<Arc<YuvPlanes>>,
-    /// Alpha channel of a source that had one (not used by interpolation yet).
+    /// Straight (not premultiplied) alpha of a frame that has one (RGBA sources and their
+    /// in-betweens); `rgb` is then straight colour. With [`Frame::alpha16`] this is its
+    /// rounding to 8 bits.
     pub alpha: Option<Arc<image::GrayImage>>,
+    /// The 16-bit alpha of a high-bit-depth RGBA frame (16-bit RGBA PNG, or an in-between of
+    /// such frames).
+    pub alpha16: Option<Arc<Gray16Image>>,
     /// The 16-bit pixels of a high-bit-depth frame (16-bit PNG, y4m above 8 bits, or an
     /// in-between of such frames); `rgb` then holds them rounded to 8 bits.
     pub rgb16: Option<Arc<Rgb16Image>>,
@@ -424,6 +431,7 @@ impl Frame {
             rgb: Arc::new(rgb),
             yuv: None,
             alpha: None,
+            alpha16: None,
             rgb16: None,
             yuv16: None,
         }
@@ -473,6 +481,101 @@ impl Frame {
     pub fn is_deep(&self) -> bool {
         self.rgb16.is_some()
     }
+
+    /// True when the frame has an alpha channel.
+    pub fn has_alpha(&self) -> bool {
+        self.alpha.is_some() || self.alpha16.is_some()
+    }
+
+    /// The alpha in [0, 1] (from the 16-bit alpha when there is one); `None` without alpha.
+    pub fn alpha_f32(&self) -> Option<GrayF32> {
+        let (w, h) = (self.width(), self.height());
+        let data: Vec<f32> = match (&self.alpha16, &self.alpha) {
+            (Some(a), _) => a.as_raw().iter().map(|&v| v as f32 / 65535.0).collect(),
+            (None, Some(a)) => a.as_raw().iter().map(|&v| v as f32 / 255.0).collect(),
+            (None, None) => return None,
+        };
+        Some(Array2::from_shape_vec((h, w), data).expect("alpha matches the frame size"))
+    }
+
+    /// The working form premultiplied by the alpha (colour x alpha; the frame's colour
+    /// unchanged when it has no alpha): the form in which RGBA frames are interpolated, so
+    /// that the colour under transparent pixels never bleeds into visible ones.
+    pub fn to_f32_premultiplied(&self) -> RgbF32 {
+        let mut img = self.to_f32();
+        if let Some(a) = self.alpha_f32() {
+            premultiply(&mut img, &a);
+        }
+        img
+    }
+
+    /// An RGBA frame from premultiplied colour and alpha (the output of an RGBA
+    /// interpolation): the colour is un-premultiplied ([`unpremultiply`]) and both are
+    /// quantized to 8 bits, or to 16 bits when `deep`.
+    pub fn from_f32_rgba(
+        index: u64,
+        pts: Rational,
+        premultiplied: &RgbF32,
+        alpha: &GrayF32,
+        deep: bool,
+    ) -> Frame {
+        let straight = unpremultiply(premultiplied, alpha);
+        let (h, w) = alpha.dim();
+        if deep {
+            let mut f = Frame::from_f32_deep(index, pts, &straight);
+            let a16: Vec<u16> = alpha
+                .iter()
+                .map(|&v| (v * 65535.0 + 0.5).clamp(0.0, 65535.0) as u16)
+                .collect();
+            let a16 = Gray16Image::from_raw(w as u32, h as u32, a16).expect("size");
+            f.alpha = Some(Arc::new(gray16_to_gray8(&a16)));
+            f.alpha16 = Some(Arc::new(a16));
+            f
+        } else {
+            let mut f = Frame::from_f32(index, pts, &straight);
+            let a8: Vec<u8> = alpha.iter().map(|&v| quantize(v)).collect();
+            f.alpha = Some(Arc::new(
+                image::GrayImage::from_raw(w as u32, h as u32, a8).expect("size"),
+            ));
+            f
+        }
+    }
+}
+
+/// Multiplies each pixel's colour by its alpha, in place (`alpha` of the image's size).
+pub fn premultiply(img: &mut RgbF32, alpha: &GrayF32) {
+    for ((y, x, _), v) in img.indexed_iter_mut() {
+        *v *= alpha[[y, x]];
+    }
+}
+
+/// Alpha below which a pixel counts as fully transparent when un-premultiplying (its colour
+/// becomes 0): half a 16-bit code.
+pub const ALPHA_EPS: f32 = 0.5 / 65535.0;
+
+/// Straight colour from premultiplied colour: `P / A`, clamped to [0, 1]; 0 where the alpha is
+/// below [`ALPHA_EPS`].
+pub fn unpremultiply(premultiplied: &RgbF32, alpha: &GrayF32) -> RgbF32 {
+    let mut out = premultiplied.clone();
+    for ((y, x, _), v) in out.indexed_iter_mut() {
+        let a = alpha[[y, x]];
+        *v = if a < ALPHA_EPS {
+            0.0
+        } else {
+            (*v / a).clamp(0.0, 1.0)
+        };
+    }
+    out
+}
+
+/// 16-bit alpha rounded to 8 bits.
+pub fn gray16_to_gray8(img: &Gray16Image) -> image::GrayImage {
+    let data: Vec<u8> = img
+        .as_raw()
+        .iter()
+        .map(|&v| ((v as u32 * 255 + 32767) / 65535) as u8)
+        .collect();
+    image::GrayImage::from_raw(img.width(), img.height(), data).expect("size matches")
 }
 
 #[cfg(test)]

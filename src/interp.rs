@@ -30,7 +30,7 @@ use std::sync::Arc;
 
 use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
 
-use crate::frame::{Frame, Rational, RgbF32};
+use crate::frame::{Frame, GrayF32, Rational, RgbF32};
 use crate::pipeline::{self, Core};
 use crate::{Error, Result};
 
@@ -118,6 +118,49 @@ pub trait Method: Send + Sync {
     fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
         let _ = (pair, t);
         Ok(img)
+    }
+
+    /// Whether the method interpolates an alpha channel through the `*_alpha` hooks below
+    /// (default `false`: RGBA sources then lose their alpha, with one warning). A method that
+    /// does gets, for keyframes with alpha, the colour premultiplied by the alpha.
+    fn interpolates_alpha(&self) -> bool {
+        false
+    }
+
+    /// Stage A for a keyframe with alpha: `premultiplied` is colour x alpha, `alpha` the
+    /// straight alpha in [0, 1], shape (height, width). Default: [`Method::analyse`] of the
+    /// premultiplied colour (the alpha is not kept).
+    fn analyse_alpha(&self, premultiplied: &RgbF32, alpha: Arc<GrayF32>) -> Result<KeyState> {
+        let _ = alpha;
+        self.analyse(premultiplied)
+    }
+
+    /// Stages C-E for a pair of which at least one keyframe has alpha (a keyframe without
+    /// counts as opaque): the premultiplied in-between and its alpha at `t`. Default: an
+    /// error (only called when [`Method::interpolates_alpha`] is true).
+    fn synth_alpha(
+        &self,
+        pair: &Pair,
+        t: f64,
+        stream: &mut StreamState,
+    ) -> Result<(RgbF32, GrayF32)> {
+        let _ = (pair, t, stream);
+        Err(Error::invalid(format!(
+            "method `{}` does not interpolate alpha",
+            self.name()
+        )))
+    }
+
+    /// Stage F for an RGBA in-between (premultiplied colour and alpha). Default:
+    /// [`Method::post`] on the colour, the alpha unchanged.
+    fn post_alpha(
+        &self,
+        pair: &Pair,
+        img: RgbF32,
+        alpha: GrayF32,
+        t: f64,
+    ) -> Result<(RgbF32, GrayF32)> {
+        Ok((self.post(pair, img, t)?, alpha))
     }
 }
 
@@ -252,6 +295,37 @@ impl Method for Blend {
         Ok(ndarray::Zip::from(a)
             .and(b)
             .map_collect(|&x, &y| (1.0 - t) * x + t * y))
+    }
+
+    fn interpolates_alpha(&self) -> bool {
+        true
+    }
+
+    fn analyse_alpha(&self, _premultiplied: &RgbF32, alpha: Arc<GrayF32>) -> Result<KeyState> {
+        Ok(alpha)
+    }
+
+    fn synth_alpha(
+        &self,
+        pair: &Pair,
+        t: f64,
+        stream: &mut StreamState,
+    ) -> Result<(RgbF32, GrayF32)> {
+        // The premultiplied colour and the alpha cross-faded alike; no alpha = opaque.
+        let img = self.synth(pair, t, stream)?;
+        let (h, w, _) = pair.k0.image.dim();
+        let alpha_of = |k: &Keyframe| {
+            k.state
+                .downcast_ref::<GrayF32>()
+                .cloned()
+                .unwrap_or_else(|| GrayF32::ones((h, w)))
+        };
+        let (a0, a1) = (alpha_of(&pair.k0), alpha_of(&pair.k1));
+        let t = t as f32;
+        let a = ndarray::Zip::from(&a0)
+            .and(&a1)
+            .map_collect(|&x, &y| (1.0 - t) * x + t * y);
+        Ok((img, a))
     }
 }
 

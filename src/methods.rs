@@ -22,6 +22,16 @@ pub struct KeyAnalysis {
     pub strokes: Option<StrokeFields>,
 }
 
+/// What `analyse_alpha` keeps per keyframe with alpha: the analysis of the premultiplied
+/// colour (its `gray`, the flow's input, is (luma + alpha) / 2, so a sprite whose colour
+/// matches the transparent background still shows its outline to the flow) and the alpha.
+pub struct KeyAnalysisAlpha {
+    /// The analysis of the premultiplied colour.
+    pub key: KeyAnalysis,
+    /// Straight alpha in [0, 1].
+    pub alpha: Arc<GrayF32>,
+}
+
 /// What `flow` keeps per pair: the synthesis context, which owns the pair's flows and masks
 /// ([`PairContext::flows`], [`PairContext::masks`]).
 pub struct PairAnalysis {
@@ -172,9 +182,46 @@ impl Composite {
 }
 
 fn key_analysis(k: &Keyframe) -> Result<&KeyAnalysis> {
+    if let Some(a) = k.state.downcast_ref::<KeyAnalysisAlpha>() {
+        return Ok(&a.key);
+    }
     k.state
         .downcast_ref::<KeyAnalysis>()
         .ok_or_else(|| Error::invalid("keyframe was not analysed by this method"))
+}
+
+/// A keyframe's alpha (opaque when it has none).
+fn key_alpha(k: &Keyframe) -> Arc<GrayF32> {
+    match k.state.downcast_ref::<KeyAnalysisAlpha>() {
+        Some(a) => a.alpha.clone(),
+        None => {
+            let (h, w, _) = k.image.dim();
+            Arc::new(GrayF32::ones((h, w)))
+        }
+    }
+}
+
+/// Temporal-rigidity state of an RGBA stream: the colour's and the alpha's.
+#[derive(Default)]
+struct PairRigidityAlpha {
+    pair: Option<(u64, u64)>,
+    state: TemporalState,
+    alpha: synth::alpha::AlphaHold,
+}
+
+/// Says once per process that RGBA input runs on the CPU.
+static GPU_ALPHA_NOTE: std::sync::Once = std::sync::Once::new();
+static NOTES_OFF: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Silences the methods' one-line notes on stderr (`--quiet`).
+pub fn set_quiet(quiet: bool) {
+    NOTES_OFF.store(quiet, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The alpha as a 3-channel image (for the post steps, which take RGB).
+fn gray3(a: &GrayF32) -> RgbF32 {
+    let (h, w) = a.dim();
+    RgbF32::from_shape_fn((h, w, 3), |(y, x, _)| a[[y, x]])
 }
 
 fn pair_analysis(p: &Pair) -> Result<&PairAnalysis> {
@@ -264,6 +311,105 @@ impl Method for Composite {
             t as f32,
             &self.opts.post,
         )
+    }
+
+    fn interpolates_alpha(&self) -> bool {
+        true
+    }
+
+    fn analyse_alpha(&self, premultiplied: &RgbF32, alpha: Arc<GrayF32>) -> Result<KeyState> {
+        let (h, w, _) = premultiplied.dim();
+        if alpha.dim() != (h, w) {
+            return Err(Error::invalid(format!(
+                "alpha is {}x{}, expected {w}x{h} like the colour",
+                alpha.ncols(),
+                alpha.nrows()
+            )));
+        }
+        let mut gray = luma(premultiplied);
+        gray.zip_mut_with(&*alpha, |g, &a| *g = 0.5 * (*g + a));
+        let strokes = if self.opts.use_strokes {
+            Some(strokes::analyze(premultiplied, &self.opts.strokes)?)
+        } else {
+            None
+        };
+        Ok(Arc::new(KeyAnalysisAlpha {
+            key: KeyAnalysis { gray, strokes },
+            alpha,
+        }))
+    }
+
+    fn synth_alpha(
+        &self,
+        pair: &Pair,
+        t: f64,
+        stream: &mut StreamState,
+    ) -> Result<(RgbF32, GrayF32)> {
+        if self.gpu.is_some() {
+            GPU_ALPHA_NOTE.call_once(|| {
+                if !NOTES_OFF.load(std::sync::atomic::Ordering::Relaxed) {
+                    eprintln!(
+                        "brushflow: RGBA input: the in-betweens run on the CPU path (the GPU backend has no alpha channel)"
+                    );
+                }
+            });
+        }
+        let pa = pair_analysis(pair)?;
+        let (a0, a1) = (key_alpha(&pair.k0), key_alpha(&pair.k1));
+        let (mut out, mut alpha) =
+            synth::alpha::synthesize_alpha(&pa.ctx, t as f32, &self.opts.synth, &a0, &a1)?;
+        if !self.opts.synth.ablate.rigidity {
+            // As in `synth`: restarted per pair, seeded with the pair's first keyframe.
+            let s = stream.get_or_insert_with(PairRigidityAlpha::default);
+            let key = (pair.k0.index, pair.k1.index);
+            if s.pair != Some(key) {
+                s.state.reset();
+                s.alpha.reset();
+                let mut seed = (*pair.k0.image).clone();
+                s.state.apply(&pa.ctx, &mut seed);
+                let mut seed_a = (*a0).clone();
+                s.alpha.apply(&pa.ctx, &mut seed_a);
+                s.pair = Some(key);
+            }
+            s.state.apply(&pa.ctx, &mut out);
+            s.alpha.apply(&pa.ctx, &mut alpha);
+        }
+        Ok((out, alpha))
+    }
+
+    fn post_alpha(
+        &self,
+        pair: &Pair,
+        img: RgbF32,
+        alpha: GrayF32,
+        t: f64,
+    ) -> Result<(RgbF32, GrayF32)> {
+        // The CPU post steps (also under `--backend gpu`: RGBA runs on the CPU path), on the
+        // premultiplied colour and, as its own image, on the alpha.
+        if !self.opts.post.aa && !self.opts.post.histmatch {
+            return Ok((img, alpha));
+        }
+        let t = t as f32;
+        let (a0, a1) = (key_alpha(&pair.k0), key_alpha(&pair.k1));
+        let opaque = |a: &GrayF32| a.iter().all(|&v| v == 1.0);
+        let (img, alpha) = rayon::join(
+            || post::postprocess(&img, &pair.k0.image, &pair.k1.image, t, &self.opts.post),
+            || -> Result<GrayF32> {
+                if opaque(&alpha) && opaque(&a0) && opaque(&a1) {
+                    return Ok(alpha);
+                }
+                let p = post::postprocess(
+                    &gray3(&alpha),
+                    &gray3(&a0),
+                    &gray3(&a1),
+                    t,
+                    &self.opts.post,
+                )?;
+                Ok(p.index_axis(ndarray::Axis(2), 0)
+                    .mapv(|v| v.clamp(0.0, 1.0)))
+            },
+        );
+        Ok((img?, alpha?))
     }
 }
 

@@ -241,7 +241,9 @@ pub struct InterpArgs {
     #[arg(long)]
     pub no_audio: bool,
 
-    /// y4m output bits per sample: 8, 10, 12 or 16 (default: the y4m input's, else 8).
+    /// Output bits per sample: 8, 10, 12 or 16 for y4m; above 8, mkv / mp4 / mov are encoded
+    /// at 10 bits and webm at 10 or 12 (default: the input's, e.g. 10 for a yuv420p10le mkv;
+    /// 8 for 8-bit sources).
     #[arg(long, value_name = "BITS", value_parser = clap::value_parser!(u8).range(8..=16))]
     pub depth: Option<u8>,
 
@@ -301,6 +303,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let opts = args.options()?;
     crate::gpu::set_process_backend(opts.backend);
     crate::gpu::set_quiet(args.quiet);
+    crate::methods::set_quiet(args.quiet);
     if let Some(pair) = &args.pair {
         return run_pair(args, &opts, &pair[0], &pair[1]);
     }
@@ -342,15 +345,34 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let info = source.info().clone();
     let rate = opts.timing.output_rate(info.rate)?;
     let plan = plan_of(args.dedup, args.gap_cut, args.start, args.frames, info.rate)?;
+    // Colour tags of a container input: written to a container output, and to a y4m output as
+    // its matrix and range (with the samples converted by them).
+    let container_colour = match &args.input {
+        Some(i) if super::input_kind(i) == super::Kind::Ffmpeg => {
+            super::ffmpeg::probe_colour(i, &sopts.ffmpeg)
+        }
+        _ => Vec::new(),
+    };
+    let y4m_out = matches!(
+        super::output_kind(&output),
+        super::Kind::Y4m | super::Kind::Stdio
+    );
+    let tagged = (y4m_out && !container_colour.is_empty())
+        .then(|| super::ffmpeg::y4m_colour(&container_colour));
     let sink_opts = SinkOptions {
         rate,
-        y4m_format: args.chroma.map(|c| {
-            let (matrix, range) = info
-                .yuv
-                .map(|f| (f.matrix, f.range))
-                .unwrap_or((Matrix::Bt601, Range::Limited));
-            (chroma_of(c), matrix, range)
-        }),
+        y4m_format: match (args.chroma, tagged) {
+            (Some(c), _) => {
+                let (matrix, range) = info
+                    .yuv
+                    .map(|f| (f.matrix, f.range))
+                    .or(tagged)
+                    .unwrap_or((Matrix::Bt601, Range::Limited));
+                Some((chroma_of(c), matrix, range))
+            }
+            (None, Some((matrix, range))) => Some((Chroma::C444, matrix, range)),
+            (None, None) => None,
+        },
         aspect: info.aspect,
         protect: inputs,
         depth: args.depth.unwrap_or(source.depth()),
@@ -362,14 +384,10 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
                 && super::input_kind(i) == super::Kind::Ffmpeg
                 && super::output_kind(&output) == super::Kind::Ffmpeg
         }),
-        colour: match &args.input {
-            Some(i)
-                if super::input_kind(i) == super::Kind::Ffmpeg
-                    && super::output_kind(&output) == super::Kind::Ffmpeg =>
-            {
-                super::ffmpeg::probe_colour(i, &sopts.ffmpeg)
-            }
-            _ => Vec::new(),
+        colour: if super::output_kind(&output) == super::Kind::Ffmpeg {
+            container_colour.clone()
+        } else {
+            Vec::new()
         },
         ..SinkOptions::default()
     };

@@ -1,10 +1,13 @@
 //! Containers (mp4, mkv, webm, avi, gif, mov, ...) through `ffmpeg` child processes.
 //!
-//! Takes a video path and gives RGB [`Frame`]s: `ffprobe` reads the first video stream's size
-//! and frame rate, `ffmpeg` decodes it to raw `rgb24` over a pipe (ffmpeg does the YUV -> RGB
-//! conversion with the stream's own colour tags). The sink pipes raw `rgb24` into an `ffmpeg`
-//! encoder that writes `.<name>.partial.<ext>` (the extension picks the container), renamed when
-//! ffmpeg has finished cleanly. Children run in their own process group, so a terminal's Ctrl-C
+//! Takes a video path and gives RGB [`Frame`]s: `ffprobe` reads the first video stream's size,
+//! frame rate, pixel format and colour tags, `ffmpeg` decodes it to raw `rgb24` (`rgba` with
+//! alpha; `rgb48le` / `rgba64le` for pixel formats above 8 bits, which become 16-bit frames) over
+//! a pipe (ffmpeg does the YUV -> RGB conversion with the stream's own colour tags). The sink
+//! pipes raw `rgb24` (`rgb48le` at `--depth` above 8, encoded as `yuv420p10le` for mkv / mp4 /
+//! mov, 10 or 12 bits for webm) into an `ffmpeg` encoder, converting RGB -> YUV with the matrix
+//! and range it tags the output with, and writes `.<name>.partial.<ext>` (the extension picks
+//! the container), renamed when ffmpeg has finished cleanly. Children run in their own process group, so a terminal's Ctrl-C
 //! reaches only brushflow, which then finishes the output itself. Errors carry the tail of
 //! ffmpeg's stderr. No paper equation lives here.
 
@@ -139,6 +142,67 @@ pub fn probe_colour(path: &Path, ffmpeg: &Path) -> Vec<(String, String)> {
     tags
 }
 
+/// Bits per sample of an ffmpeg pixel format, from its name (`yuv420p10le` 10, `p010le` 10,
+/// `rgb48le` 16, `gray12le` 12, `yuv420p`, `nv12`, `rgb24` 8); 8 when the name says nothing
+/// else.
+pub fn pix_fmt_depth(pix_fmt: &str) -> u8 {
+    let name = pix_fmt.trim().to_ascii_lowercase();
+    if ["rgb48", "bgr48", "rgba64", "bgra64"]
+        .iter()
+        .any(|p| name.starts_with(p))
+    {
+        return 16;
+    }
+    let base = name
+        .strip_suffix("le")
+        .or_else(|| name.strip_suffix("be"))
+        .unwrap_or(&name);
+    // Semi-planar formats: nv12 / nv16 / nv21 / nv24 are 8-bit, p010 / p016 / p210 name depth.
+    if base.starts_with("nv") {
+        return if base == "nv20" { 10 } else { 8 };
+    }
+    if let Some(d) = base.strip_prefix('p').filter(|d| d.len() == 3) {
+        return match &d[1..] {
+            "10" => 10,
+            "12" => 12,
+            "16" => 16,
+            _ => 8,
+        };
+    }
+    let digits: String = base
+        .chars()
+        .rev()
+        .take_while(|c| c.is_ascii_digit())
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect();
+    match digits.parse::<u8>() {
+        Ok(d @ (9 | 10 | 12 | 14 | 16)) => d,
+        _ => 8,
+    }
+}
+
+/// The y4m matrix and range of container colour tags ([`probe_colour`]'s options): BT.709 for
+/// `colorspace bt709`, else BT.601; full range for `color_range pc`, else limited.
+pub fn y4m_colour(tags: &[(String, String)]) -> (crate::frame::Matrix, crate::frame::Range) {
+    use crate::frame::{Matrix, Range};
+    let get = |k: &str| {
+        tags.iter()
+            .find(|(key, _)| key == k)
+            .map(|(_, v)| v.as_str())
+    };
+    let matrix = match get("colorspace") {
+        Some("bt709") => Matrix::Bt709,
+        _ => Matrix::Bt601,
+    };
+    let range = match get("color_range") {
+        Some("pc") | Some("jpeg") => Range::Full,
+        _ => Range::Limited,
+    };
+    (matrix, range)
+}
+
 /// Stream facts from ffprobe.
 struct Probe {
     width: usize,
@@ -147,6 +211,8 @@ struct Probe {
     aspect: Option<(u64, u64)>,
     frames: Option<u64>,
     alpha: bool,
+    /// Bits per sample of the stream's pixel format.
+    depth: u8,
 }
 
 fn probe(path: &Path, opts: &SourceOptions) -> Result<Probe> {
@@ -216,6 +282,7 @@ fn probe(path: &Path, opts: &SourceOptions) -> Result<Probe> {
         aspect,
         frames,
         alpha,
+        depth: pix_fmt_depth(pix),
     })
 }
 
@@ -237,6 +304,8 @@ pub struct FfmpegSource {
     info: StreamInfo,
     alpha: bool,
     warn_alpha: bool,
+    /// Bits per sample of the stream; above 8 frames are decoded as 16-bit RGB (`rgb48le`).
+    depth: u8,
     next: u64,
     done: bool,
     path: PathBuf,
@@ -298,7 +367,7 @@ impl FfmpegSource {
         cmd.args(["-nostdin", "-v", "error", "-i"])
             .arg(path)
             .args(["-map", "0:v:0", "-vsync", "passthrough", "-f", "rawvideo"])
-            .args(["-pix_fmt", if p.alpha { "rgba" } else { "rgb24" }, "-"])
+            .args(["-pix_fmt", raw_pix_fmt(p.alpha, p.depth > 8), "-"])
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
@@ -320,6 +389,7 @@ impl FfmpegSource {
             },
             alpha: p.alpha,
             warn_alpha: opts.warnings,
+            depth: p.depth,
             next: 0,
             done: false,
             path: path.to_path_buf(),
@@ -330,7 +400,8 @@ impl FfmpegSource {
     fn read_frame(&mut self) -> Result<Option<Frame>> {
         let (w, h) = (self.info.width, self.info.height);
         let ch = if self.alpha { 4 } else { 3 };
-        let size = w * h * ch;
+        let bytes = if self.depth > 8 { 2 } else { 1 };
+        let size = w * h * ch * bytes;
         let mut buf = Vec::with_capacity(size);
         (&mut self.stdout)
             .take(size as u64)
@@ -369,13 +440,34 @@ impl FfmpegSource {
                 .checked_div(self.info.rate)
                 .ok_or_else(|| Error::invalid("presentation time overflow"))?,
         };
-        let frame = if self.alpha {
+        let frame = if self.depth > 8 {
+            // 16-bit little-endian samples (rgb48le / rgba64le).
+            let v: Vec<u16> = buf
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect();
+            let img = if self.alpha {
+                let rgba = image::ImageBuffer::<image::Rgba<u16>, Vec<u16>>::from_raw(
+                    w as u32, h as u32, v,
+                )
+                .expect("size");
+                image::DynamicImage::ImageRgba16(rgba)
+            } else {
+                let rgb = crate::frame::Rgb16Image::from_raw(w as u32, h as u32, v).expect("size");
+                image::DynamicImage::ImageRgb16(rgb)
+            };
+            let d = super::images::to_rgb(img);
+            let mut f = Frame::new16(index, pts, d.rgb16.expect("16-bit decode"));
+            f.alpha = d.alpha.map(Arc::new);
+            f.alpha16 = d.alpha16.map(Arc::new);
+            f
+        } else if self.alpha {
             let rgba = image::RgbaImage::from_raw(w as u32, h as u32, buf).expect("size");
             let d = super::images::to_rgb(image::DynamicImage::ImageRgba8(rgba));
             if d.alpha.is_some() && self.warn_alpha {
                 // Said once, and only when some pixel is not opaque.
                 eprintln!(
-                    "warning: {}: alpha channel kept aside (not in the RGB output)",
+                    "warning: {}: alpha channel kept aside and interpolated with the colour (premultiplied)",
                     self.path.display()
                 );
                 self.warn_alpha = false;
@@ -419,6 +511,49 @@ impl Source for FfmpegSource {
     fn info(&self) -> &StreamInfo {
         &self.info
     }
+
+    fn depth(&self) -> u8 {
+        self.depth
+    }
+}
+
+/// The raw pixel format frames travel in between ffmpeg and brushflow.
+fn raw_pix_fmt(alpha: bool, deep: bool) -> &'static str {
+    match (alpha, deep) {
+        (false, false) => "rgb24",
+        (true, false) => "rgba",
+        (false, true) => "rgb48le",
+        (true, true) => "rgba64le",
+    }
+}
+
+/// The swscale `out_color_matrix` for an ffprobe `color_space` value (`None`: not one
+/// swscale converts with, the default conversion stays).
+fn swscale_matrix(space: &str) -> Option<&'static str> {
+    Some(match space {
+        "bt709" => "bt709",
+        "smpte170m" => "smpte170m",
+        "bt470bg" => "bt470",
+        "bt2020nc" | "bt2020c" => "bt2020",
+        "fcc" => "fcc",
+        "smpte240m" => "smpte240m",
+        _ => return None,
+    })
+}
+
+/// The encoder pixel format of a container output at `depth` bits (`None`: the container
+/// or its default encoder has no deeper format than 8 bits: gif, avi, ...).
+fn deep_pix_fmt(ext: &str, depth: u8) -> Option<&'static str> {
+    if depth <= 8 {
+        return None;
+    }
+    match ext {
+        // libx264 (mkv, mp4, mov) encodes 10 bits at most; libvpx-vp9 (webm) 10 and 12.
+        "mkv" | "mp4" | "mov" | "m4v" => Some("yuv420p10le"),
+        "webm" if depth >= 12 => Some("yuv420p12le"),
+        "webm" => Some("yuv420p10le"),
+        _ => None,
+    }
 }
 
 impl Drop for FfmpegSource {
@@ -438,6 +573,8 @@ pub struct FfmpegSink {
     temp: Option<TempFile>,
     size: (usize, usize),
     written: u64,
+    /// Frames are piped as 16-bit RGB (`rgb48le`) and encoded above 8 bits.
+    deep: bool,
 }
 
 impl FfmpegSink {
@@ -449,9 +586,11 @@ impl FfmpegSink {
             .extension()
             .map(|e| e.to_string_lossy().to_ascii_lowercase())
             .unwrap_or_default();
+        let enc_pix = deep_pix_fmt(&ext, opts.depth);
+        let deep = enc_pix.is_some();
         let mut cmd = Command::new(&opts.ffmpeg);
         cmd.args(["-nostdin", "-v", "error", "-y", "-f", "rawvideo"])
-            .args(["-pix_fmt", "rgb24", "-video_size"])
+            .args(["-pix_fmt", raw_pix_fmt(false, deep), "-video_size"])
             .arg(format!("{width}x{height}"))
             .arg("-framerate")
             .arg(format!("{}/{}", opts.rate.num(), opts.rate.den()))
@@ -475,11 +614,37 @@ impl FfmpegSink {
             cmd.arg(format!("-{k}")).arg(v);
         }
         if ext != "gif" {
-            // yuv420p plays everywhere; 4:2:0 encoders need even sizes.
-            cmd.args(["-pix_fmt", "yuv420p"]);
-            if width % 2 == 1 || height % 2 == 1 {
-                cmd.args(["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"]);
+            // yuv420p plays everywhere (yuv420p10le / 12le above 8 bits); 4:2:0 encoders need
+            // even sizes. The RGB -> YUV conversion uses the matrix and range the output is
+            // tagged with (swscale's default would be BT.601 limited whatever the tags say).
+            let pix = enc_pix.unwrap_or("yuv420p");
+            let tag = |k: &str| {
+                opts.colour
+                    .iter()
+                    .find(|(key, _)| key == k)
+                    .map(|(_, v)| v.as_str())
+            };
+            let mut scale = Vec::new();
+            if let Some(m) = tag("colorspace").and_then(swscale_matrix) {
+                scale.push(format!("out_color_matrix={m}"));
             }
+            match tag("color_range") {
+                Some("pc") | Some("jpeg") => scale.push("out_range=pc".into()),
+                Some("tv") | Some("mpeg") => scale.push("out_range=tv".into()),
+                _ => {}
+            }
+            let mut vf = Vec::new();
+            if !scale.is_empty() {
+                vf.push(format!("scale={}", scale.join(":")));
+            }
+            if width % 2 == 1 || height % 2 == 1 {
+                vf.push("pad=ceil(iw/2)*2:ceil(ih/2)*2".into());
+            }
+            if !vf.is_empty() {
+                vf.push(format!("format={pix}"));
+                cmd.arg("-vf").arg(vf.join(","));
+            }
+            cmd.args(["-pix_fmt", pix]);
         }
         cmd.arg(temp.path())
             .stdin(Stdio::piped())
@@ -495,6 +660,7 @@ impl FfmpegSink {
             temp: Some(temp),
             size: (width, height),
             written: 0,
+            deep,
         })
     }
 
@@ -519,7 +685,22 @@ impl Sink for FfmpegSink {
             )));
         }
         let stdin = self.stdin.as_mut().expect("stdin present until finish");
-        if stdin.write_all(frame.rgb.as_raw()).is_err() {
+        let bytes: std::borrow::Cow<[u8]> = if self.deep {
+            // rgb48le: the 16-bit pixels, or the 8-bit ones widened exactly (v * 257).
+            let v: Vec<u8> = match &frame.rgb16 {
+                Some(d) => d.as_raw().iter().flat_map(|v| v.to_le_bytes()).collect(),
+                None => frame
+                    .rgb
+                    .as_raw()
+                    .iter()
+                    .flat_map(|&v| (v as u16 * 257).to_le_bytes())
+                    .collect(),
+            };
+            v.into()
+        } else {
+            frame.rgb.as_raw().as_slice().into()
+        };
+        if stdin.write_all(&bytes).is_err() {
             // ffmpeg went away: that is its failure, not a closed output of ours.
             self.stdin = None;
             let status = self.child.wait().ok();

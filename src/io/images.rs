@@ -1,11 +1,13 @@
 //! Image files: folder sources, PNG sequence sinks and single-image reading / writing.
 //!
 //! Takes a folder of PNG, JPEG, BMP, TIFF or WebP files (as the `image` crate decodes them),
-//! sorted in natural order (`0002 < 0010`, `2 < 10`), and gives RGB [`Frame`]s; gray and alpha
-//! images are converted with a warning and the alpha kept aside in [`Frame::alpha`]; 16-bit
-//! images keep their 16-bit pixels ([`Frame::rgb16`]). Every frame must have the first frame's
-//! size. The PNG sink writes `000001.png`, ... (named by output index; 16-bit PNG for 16-bit
-//! frames), each under a temporary name renamed when complete. No paper equation lives here.
+//! sorted in natural order (`0002 < 0010`, `2 < 10`), and gives RGB [`Frame`]s; gray images are
+//! converted with a warning; an alpha channel is kept aside in [`Frame::alpha`] (and
+//! [`Frame::alpha16`] for 16-bit files) and interpolated with the colour; 16-bit images keep
+//! their 16-bit pixels ([`Frame::rgb16`]). Every frame must have the first frame's size. The PNG
+//! sink writes `000001.png`, ... (named by output index; 16-bit PNG for 16-bit frames, RGBA PNG
+//! for frames with alpha), each under a temporary name renamed when complete. No paper
+//! equation lives here.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -23,8 +25,11 @@ pub const IMAGE_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "bmp", "tif", "tif
 pub struct Decoded {
     /// The RGB pixels.
     pub rgb: image::RgbImage,
-    /// The alpha channel, if the file had one.
+    /// The alpha channel (straight, 8 bits; the rounding of `alpha16` for a 16-bit file), if
+    /// the file had one.
     pub alpha: Option<image::GrayImage>,
+    /// The 16-bit alpha of a 16-bit file with an alpha channel.
+    pub alpha16: Option<crate::frame::Gray16Image>,
     /// The 16-bit pixels of a file with more than 8 bits per channel (`rgb` is their
     /// rounding).
     pub rgb16: Option<crate::frame::Rgb16Image>,
@@ -64,20 +69,25 @@ pub fn to_rgb(img: DynamicImage) -> Decoded {
     }
     let deep = color.bytes_per_pixel() / color.channel_count() > 1;
     let rgb16 = deep.then(|| img.to_rgb16());
-    let alpha = if color.has_alpha() {
-        let la = img.to_luma_alpha8();
-        let a = image::GrayImage::from_fn(la.width(), la.height(), |x, y| {
-            image::Luma([la.get_pixel(x, y)[1]])
-        });
-        // A fully opaque alpha carries nothing: drop it without a word.
-        if a.as_raw().iter().any(|&v| v != 255) {
-            converted.push("alpha channel kept aside (not in the RGB output)");
-            Some(a)
+    // The alpha is kept whenever the file has an alpha channel (an opaque one too, so RGBA in
+    // gives RGBA out); 16-bit files keep it at 16 bits.
+    let (alpha, alpha16) = if color.has_alpha() {
+        converted.push("alpha channel kept aside and interpolated with the colour (premultiplied)");
+        if deep {
+            let la = img.to_luma_alpha16();
+            let a16 = crate::frame::Gray16Image::from_fn(la.width(), la.height(), |x, y| {
+                image::Luma([la.get_pixel(x, y)[1]])
+            });
+            (Some(crate::frame::gray16_to_gray8(&a16)), Some(a16))
         } else {
-            None
+            let la = img.to_luma_alpha8();
+            let a = image::GrayImage::from_fn(la.width(), la.height(), |x, y| {
+                image::Luma([la.get_pixel(x, y)[1]])
+            });
+            (Some(a), None)
         }
     } else {
-        None
+        (None, None)
     };
     let rgb = match (&rgb16, img) {
         (Some(d), _) => crate::frame::rgb16_to_rgb8(d),
@@ -87,6 +97,7 @@ pub fn to_rgb(img: DynamicImage) -> Decoded {
     Decoded {
         rgb,
         alpha,
+        alpha16,
         rgb16,
         converted,
     }
@@ -112,6 +123,49 @@ pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
 
 /// Writes a 16-bit RGB image as PNG (temporary name, renamed when complete).
 pub fn write_png16(path: &Path, img: &crate::frame::Rgb16Image) -> Result<()> {
+    super::ensure_parent(path)?;
+    let temp = TempFile::for_dest(path);
+    let file = std::fs::File::create(temp.path()).map_err(|e| Error::io(temp.path(), e))?;
+    let w = std::io::BufWriter::new(file);
+    let enc = image::codecs::png::PngEncoder::new_with_quality(
+        w,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Adaptive,
+    );
+    img.write_with_encoder(enc).map_err(|e| Error::Image {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    temp.commit()
+}
+
+/// 8-bit RGB and alpha as one RGBA image.
+pub fn rgba8_of(rgb: &image::RgbImage, alpha: &image::GrayImage) -> image::RgbaImage {
+    image::RgbaImage::from_fn(rgb.width(), rgb.height(), |x, y| {
+        let p = rgb.get_pixel(x, y).0;
+        image::Rgba([p[0], p[1], p[2], alpha.get_pixel(x, y)[0]])
+    })
+}
+
+/// 16-bit RGB and alpha as one RGBA image.
+pub fn rgba16_of(
+    rgb: &crate::frame::Rgb16Image,
+    alpha: &crate::frame::Gray16Image,
+) -> image::ImageBuffer<image::Rgba<u16>, Vec<u16>> {
+    image::ImageBuffer::from_fn(rgb.width(), rgb.height(), |x, y| {
+        let p = rgb.get_pixel(x, y).0;
+        image::Rgba([p[0], p[1], p[2], alpha.get_pixel(x, y)[0]])
+    })
+}
+
+/// Writes any encodable image (RGBA 8 or 16 bit) as PNG (temporary name, renamed when
+/// complete).
+pub fn write_png_any<P, C>(path: &Path, img: &image::ImageBuffer<P, C>) -> Result<()>
+where
+    P: image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+    C: std::ops::Deref<Target = [P::Subpixel]>,
+{
     super::ensure_parent(path)?;
     let temp = TempFile::for_dest(path);
     let file = std::fs::File::create(temp.path()).map_err(|e| Error::io(temp.path(), e))?;
@@ -240,6 +294,7 @@ impl ImageSequence {
             None => Frame::new(i as u64, pts, d.rgb),
         };
         f.alpha = d.alpha.map(Arc::new);
+        f.alpha16 = d.alpha16.map(Arc::new);
         Ok(f)
     }
 }
@@ -310,9 +365,19 @@ impl Sink for PngSequence {
             std::fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
         }
         // Named by the output index, so the segments of one run fill one folder.
-        match &frame.rgb16 {
-            Some(deep) => write_png16(&self.frame_path(frame.index), deep)?,
-            None => write_png(&self.frame_path(frame.index), &frame.rgb)?,
+        let path = self.frame_path(frame.index);
+        match (&frame.rgb16, &frame.alpha, &frame.alpha16) {
+            // RGBA frames come out as RGBA PNG (16-bit when the colour or the alpha is).
+            (Some(deep), _, Some(a16)) => write_png_any(&path, &rgba16_of(deep, a16))?,
+            (Some(deep), Some(a8), None) => {
+                let a16 = crate::frame::Gray16Image::from_fn(a8.width(), a8.height(), |x, y| {
+                    image::Luma([a8.get_pixel(x, y)[0] as u16 * 257])
+                });
+                write_png_any(&path, &rgba16_of(deep, &a16))?
+            }
+            (None, Some(a8), _) => write_png_any(&path, &rgba8_of(&frame.rgb, a8))?,
+            (Some(deep), None, None) => write_png16(&path, deep)?,
+            (None, None, _) => write_png(&path, &frame.rgb)?,
         }
         self.written += 1;
         Ok(())

@@ -30,7 +30,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
 
-use crate::frame::{Frame, Rational, RgbF32};
+use crate::frame::{Frame, GrayF32, Rational, RgbF32};
 use crate::interp::{Keyframe, Method, Pair, Planner, Slot, StreamState, Timing};
 use crate::io::{Sink, Source};
 use crate::{Error, Result};
@@ -203,17 +203,20 @@ struct Analysed {
 enum Work {
     /// A source frame passing through as output frame `slot.index`.
     Pass(Frame),
-    /// An in-between to synthesize (`deep`: written at 16 bits, the keyframes were).
+    /// An in-between to synthesize (`deep`: written at 16 bits, the keyframes were; `alpha`:
+    /// with an alpha channel, a keyframe had one).
     Synth {
         pair: Arc<Pair>,
         slot: Slot,
         deep: bool,
+        alpha: bool,
     },
-    /// A synthesized in-between to post-process.
+    /// A synthesized in-between to post-process (`img` premultiplied when `alpha` is there).
     Post {
         pair: Arc<Pair>,
         slot: Slot,
         img: RgbF32,
+        alpha: Option<GrayF32>,
         deep: bool,
     },
 }
@@ -316,9 +319,21 @@ fn analyse_stage(
 ) {
     let mut size: Option<(usize, usize)> = None;
     let mut classifier = timeline::Classifier::new(plan.dedup, plan.gap);
+    let alpha_dropped = AtomicBool::new(false);
     // Analyses the frames the classifier resolved and sends them on; false when done.
     let deliver = |resolved: Vec<(Frame, timeline::Role)>| -> bool {
-        for (frame, role) in resolved {
+        for (mut frame, role) in resolved {
+            if frame.has_alpha() && !method.interpolates_alpha() {
+                // The method cannot carry alpha: the whole stream goes out as RGB.
+                if !alpha_dropped.swap(true, Ordering::Relaxed) {
+                    eprintln!(
+                        "warning: method `{}` does not interpolate alpha: the output is RGB",
+                        method.name()
+                    );
+                }
+                frame.alpha = None;
+                frame.alpha16 = None;
+            }
             let out = match role {
                 timeline::Role::Held => Ok(Analysed {
                     frame,
@@ -327,9 +342,16 @@ fn analyse_stage(
                 }),
                 timeline::Role::Distinct { cut_before } => {
                     let at = format!("source frame {}", frame.index);
-                    let image = Arc::new(frame.to_f32());
+                    // Frames with alpha are analysed (and interpolated) premultiplied.
+                    let alpha = frame.alpha_f32().map(Arc::new);
+                    let image = Arc::new(frame.to_f32_premultiplied());
                     stats
-                        .timed(ANALYSE, || guarded(|| method.analyse(&image)))
+                        .timed(ANALYSE, || {
+                            guarded(|| match &alpha {
+                                Some(a) => method.analyse_alpha(&image, a.clone()),
+                                None => method.analyse(&image),
+                            })
+                        })
                         .map_err(|e| stage_err("analyse", at, e))
                         .map(|state| Analysed {
                             key: Some(Arc::new(Keyframe {
@@ -600,6 +622,7 @@ fn flow_span(
                 pair: pair.clone().expect("pair made when needed"),
                 slot,
                 deep: p.frame.is_deep(),
+                alpha: p.frame.has_alpha() || cur.frame.has_alpha(),
             },
         };
         if !send(Ok(w)) {
@@ -618,15 +641,30 @@ fn synth_stage(
     let mut stream = StreamState::default();
     for item in rx.iter() {
         let out = match item {
-            Ok(Work::Synth { pair, slot, deep }) => match stats.timed(SYNTH, || {
-                guarded(|| method.synth(&pair, slot.t, &mut stream))
+            Ok(Work::Synth {
+                pair,
+                slot,
+                deep,
+                alpha,
+            }) => match stats.timed(SYNTH, || {
+                guarded(|| {
+                    if alpha {
+                        let (img, a) = method.synth_alpha(&pair, slot.t, &mut stream)?;
+                        Ok((img, Some(a)))
+                    } else {
+                        Ok((method.synth(&pair, slot.t, &mut stream)?, None))
+                    }
+                })
             }) {
-                Ok(img) => check_shape(&pair, img).map(|img| Work::Post {
-                    pair,
-                    slot,
-                    img,
-                    deep,
-                }),
+                Ok((img, alpha)) => check_shape(&pair, img)
+                    .and_then(|img| Ok((img, check_alpha(&pair, alpha)?)))
+                    .map(|(img, alpha)| Work::Post {
+                        pair,
+                        slot,
+                        img,
+                        alpha,
+                        deep,
+                    }),
                 Err(e) => Err(e),
             }
             .map_err(|e| stage_err("synth", describe_slot(&slot), e)),
@@ -641,6 +679,18 @@ fn synth_stage(
 
 fn describe_slot(slot: &Slot) -> String {
     format!("output frame {} (t = {:.4})", slot.index, slot.t)
+}
+
+fn check_alpha(pair: &Pair, alpha: Option<GrayF32>) -> Result<Option<GrayF32>> {
+    let (h, w, _) = pair.k0.image.dim();
+    match alpha {
+        Some(a) if a.dim() != (h, w) => Err(Error::invalid(format!(
+            "the method returned an alpha of shape {:?}, expected {:?}",
+            a.dim(),
+            (h, w)
+        ))),
+        other => Ok(other),
+    }
 }
 
 fn check_shape(pair: &Pair, img: RgbF32) -> Result<RgbF32> {
@@ -666,6 +716,7 @@ fn post_stage(
                 pair,
                 slot,
                 img,
+                alpha: None,
                 deep,
             }) => stats
                 .timed(POST, || guarded(|| method.post(&pair, img, slot.t)))
@@ -677,6 +728,21 @@ fn post_stage(
                         Frame::from_f32(slot.index, slot.pts, &img)
                     }
                 })
+                .map_err(|e| stage_err("post", describe(&pair, &slot), e)),
+            Ok(Work::Post {
+                pair,
+                slot,
+                img,
+                alpha: Some(a),
+                deep,
+            }) => stats
+                .timed(POST, || {
+                    guarded(|| method.post_alpha(&pair, img, a, slot.t))
+                })
+                .and_then(|(img, a)| Ok((check_shape(&pair, img)?, a)))
+                .and_then(|(img, a)| Ok((img, check_alpha(&pair, Some(a))?.expect("some"))))
+                // Un-premultiplied and quantized with its alpha.
+                .map(|(img, a)| Frame::from_f32_rgba(slot.index, slot.pts, &img, &a, deep))
                 .map_err(|e| stage_err("post", describe(&pair, &slot), e)),
             Ok(Work::Pass(f)) => Ok(f),
             Ok(Work::Synth { slot, .. }) => Err(stage_err(

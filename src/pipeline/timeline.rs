@@ -108,11 +108,18 @@ impl Signature {
         let mut sum = vec![0f32; w * h];
         let mut cnt = vec![0u32; w * h];
         let raw = frame.rgb.as_raw();
+        // RGBA frames are seen as the flow sees them: (premultiplied luma + alpha) / 2, so a
+        // change of the alpha alone is a change.
+        let alpha = frame.alpha.as_ref().map(|a| a.as_raw());
         for y in 0..fh {
             let ty = y / b;
             for x in 0..fw {
                 let p = &raw[(y * fw + x) * 3..(y * fw + x) * 3 + 3];
-                let l = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
+                let mut l = 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32;
+                if let Some(a) = alpha {
+                    let a = a[y * fw + x] as f32;
+                    l = 0.5 * (l * a / 255.0 + a);
+                }
                 let t = ty * w + x / b;
                 sum[t] += l;
                 cnt[t] += 1;

@@ -53,6 +53,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod alpha;
 pub mod standin;
 
 mod composite;
