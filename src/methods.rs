@@ -218,12 +218,6 @@ pub fn set_quiet(quiet: bool) {
     NOTES_OFF.store(quiet, std::sync::atomic::Ordering::Relaxed);
 }
 
-/// The alpha as a 3-channel image (for the post steps, which take RGB).
-fn gray3(a: &GrayF32) -> RgbF32 {
-    let (h, w) = a.dim();
-    RgbF32::from_shape_fn((h, w, 3), |(y, x, _)| a[[y, x]])
-}
-
 fn pair_analysis(p: &Pair) -> Result<&PairAnalysis> {
     p.state
         .downcast_ref::<PairAnalysis>()
@@ -384,32 +378,30 @@ impl Method for Composite {
         alpha: GrayF32,
         t: f64,
     ) -> Result<(RgbF32, GrayF32)> {
-        // The CPU post steps (also under `--backend gpu`: RGBA runs on the CPU path), on the
-        // premultiplied colour and, as its own image, on the alpha.
+        // The CPU post steps (also under `--backend gpu`: RGBA runs on the CPU path).
         if !self.opts.post.aa && !self.opts.post.histmatch {
             return Ok((img, alpha));
         }
-        let t = t as f32;
-        let (a0, a1) = (key_alpha(&pair.k0), key_alpha(&pair.k1));
-        let opaque = |a: &GrayF32| a.iter().all(|&v| v == 1.0);
-        let (img, alpha) = rayon::join(
-            || post::postprocess(&img, &pair.k0.image, &pair.k1.image, t, &self.opts.post),
-            || -> Result<GrayF32> {
-                if opaque(&alpha) && opaque(&a0) && opaque(&a1) {
-                    return Ok(alpha);
-                }
-                let p = post::postprocess(
-                    &gray3(&alpha),
-                    &gray3(&a0),
-                    &gray3(&a1),
-                    t,
-                    &self.opts.post,
-                )?;
-                Ok(p.index_axis(ndarray::Axis(2), 0)
-                    .mapv(|v| v.clamp(0.0, 1.0)))
-            },
-        );
-        Ok((img?, alpha?))
+        // Anti-aliasing with the colour's weights applied to the alpha too (so P / A keeps
+        // the sprite's colour at its edges), then histogram matching of the colour (a tone
+        // correction; the alpha is coverage and keeps its values).
+        let (img, alpha) = if self.opts.post.aa {
+            synth::alpha::antialias_alpha(&img, &alpha, &self.opts.post)?
+        } else {
+            (img, alpha)
+        };
+        let img = if self.opts.post.histmatch {
+            post::histogram_match(
+                &img,
+                &pair.k0.image,
+                &pair.k1.image,
+                t as f32,
+                &self.opts.post,
+            )?
+        } else {
+            img
+        };
+        Ok((img, alpha.mapv(|v| v.clamp(0.0, 1.0))))
     }
 }
 

@@ -275,3 +275,69 @@ fn ffmpeg_source_keeps_alpha_aside() {
         assert_eq!(f.rgb.get_pixel(5, 2).0, [75, 60, (i * 80) as u8]);
     }
 }
+
+#[test]
+fn pixel_format_depths_are_read_from_their_names() {
+    use brushflow::io::ffmpeg::pix_fmt_depth;
+    for (name, depth) in [
+        ("yuv420p", 8),
+        ("yuvj420p", 8),
+        ("nv12", 8),
+        ("nv21", 8),
+        ("rgb24", 8),
+        ("rgba", 8),
+        ("yuyv422", 8),
+        ("gray", 8),
+        ("pal8", 8),
+        ("yuv420p10le", 10),
+        ("yuv422p10be", 10),
+        ("p010le", 10),
+        ("nv20le", 10),
+        ("yuv444p12le", 12),
+        ("gbrap12le", 12),
+        ("gray16le", 16),
+        ("rgb48le", 16),
+        ("rgba64be", 16),
+        ("p016le", 16),
+        ("yuv420p9le", 9),
+        ("yuva444p16le", 16),
+    ] {
+        assert_eq!(pix_fmt_depth(name), depth, "{name}");
+    }
+}
+
+/// A 16-bit PNG inside mkv is decoded at 16 bits (not rounded to 8).
+#[test]
+fn ffmpeg_source_reads_sixteen_bit_frames() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for i in 0..2u16 {
+        image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::from_fn(16, 8, |x, y| {
+            image::Rgb([x as u16 * 4001 + 3, y as u16 * 7001 + i, 12345])
+        })
+        .save(dir.path().join(format!("{i:02}.png")))
+        .unwrap();
+    }
+    let clip = dir.path().join("deep.mkv");
+    let pattern = dir.path().join("%02d.png");
+    ffmpeg(&[
+        "-i",
+        pattern.to_str().unwrap(),
+        "-c:v",
+        "png",
+        clip.to_str().unwrap(),
+    ]);
+    let src = FfmpegSource::open(&clip, &quiet()).unwrap();
+    assert_eq!(src.depth(), 16);
+    let frames = read_all(src);
+    assert_eq!(frames.len(), 2);
+    for (i, f) in frames.iter().enumerate() {
+        let d = f.rgb16.as_ref().expect("16-bit pixels");
+        assert_eq!(
+            d.get_pixel(3, 2).0,
+            [3 * 4001 + 3, 2 * 7001 + i as u16, 12345]
+        );
+    }
+}

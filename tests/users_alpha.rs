@@ -1,7 +1,9 @@
 //! Alpha: an RGBA sequence made from a dev painting (a textured sprite with soft alpha edges
 //! moving over transparency) comes out as RGBA; source frames pass bit-exact; the in-betweens'
 //! alpha matches the true alpha at t (the sprite rendered at its in-between position); the
-//! colour of partly transparent edge pixels is not darkened (premultiplied interpolation);
+//! colour of partly transparent edge pixels is not darkened (premultiplied interpolation: the
+//! luma of soft edge pixels stays within 3% of the truth, where interpolating the straight
+//! colour without its alpha loses about 5%);
 //! `--dedup` and `--start/--frames` segments stay exact with RGBA; 16-bit RGBA stays 16-bit;
 //! `--backend gpu` falls back to the CPU path with one line.
 
@@ -16,9 +18,10 @@ const W: u32 = 128;
 const H: u32 = 72;
 /// Sprite radius (opaque core) and soft edge width, px.
 const R: f32 = 14.0;
-const SOFT: f32 = 5.0;
-/// Horizontal motion per source frame, px (in-betweens of `--factor 2` sit at integer offsets).
-const STEP: u32 = 6;
+const SOFT: f32 = 2.0;
+/// Horizontal motion per source frame, px: the in-betweens of `--factor 2` sit at half-pixel
+/// offsets, where the warp kernel mixes edge pixels with their transparent neighbours.
+const STEP: f32 = 5.0;
 
 /// The sprite's texture: a 48x48 patch of a dev painting.
 fn texture(dev: &Path) -> image::RgbImage {
@@ -30,24 +33,33 @@ fn texture(dev: &Path) -> image::RgbImage {
 }
 
 /// The sprite with its centre at (`cx`, 36) over transparency: straight colour (0 where the
-/// alpha is 0) and a soft disc alpha; the texture moves with the sprite.
-fn render(tex: &image::RgbImage, cx: u32) -> image::RgbaImage {
+/// alpha is 0; the texture sampled bilinearly, so it moves with the sprite by fractions of a
+/// pixel too) and a soft disc alpha (an analytic profile: its true value at any position).
+fn render(tex: &image::RgbImage, cx: f32) -> image::RgbaImage {
     image::RgbaImage::from_fn(W, H, |x, y| {
-        let (dx, dy) = (x as f32 - cx as f32, y as f32 - 36.0);
+        let (dx, dy) = (x as f32 - cx, y as f32 - 36.0);
         let d = (dx * dx + dy * dy).sqrt();
         let a = ((R + SOFT - d) / SOFT).clamp(0.0, 1.0);
         let a8 = (a * 255.0 + 0.5) as u8;
         if a8 == 0 {
             return image::Rgba([0, 0, 0, 0]);
         }
-        let (tx, ty) = ((dx + 24.0) as u32, (dy + 24.0) as u32);
-        let p = tex.get_pixel(tx.min(47), ty.min(47)).0;
-        image::Rgba([p[0], p[1], p[2], a8])
+        let (tx, ty) = ((dx + 24.0).clamp(0.0, 46.99), (dy + 24.0).clamp(0.0, 46.99));
+        let (ix, iy) = (tx as u32, ty as u32);
+        let (fx, fy) = (tx - ix as f32, ty - iy as f32);
+        let mut c = [0u8; 3];
+        for (k, v) in c.iter_mut().enumerate() {
+            let p = |x: u32, y: u32| tex.get_pixel(x, y)[k] as f32;
+            let top = p(ix, iy) * (1.0 - fx) + p(ix + 1, iy) * fx;
+            let bot = p(ix, iy + 1) * (1.0 - fx) + p(ix + 1, iy + 1) * fx;
+            *v = (top * (1.0 - fy) + bot * fy + 0.5) as u8;
+        }
+        image::Rgba([c[0], c[1], c[2], a8])
     })
 }
 
-fn x0() -> u32 {
-    24
+fn x0() -> f32 {
+    24.0
 }
 
 /// `n` frames of the sprite moving right by `STEP` px per frame, into `dir`.
@@ -55,7 +67,7 @@ fn sequence(tex: &image::RgbImage, n: u32, dir: &Path) -> Vec<image::RgbaImage> 
     std::fs::create_dir_all(dir).unwrap();
     (0..n)
         .map(|k| {
-            let f = render(tex, x0() + STEP * k);
+            let f = render(tex, x0() + STEP * k as f32);
             f.save(dir.join(format!("{:04}.png", k + 1))).unwrap();
             f
         })
@@ -83,7 +95,7 @@ fn compare(out: &image::RgbaImage, truth: &image::RgbaImage) -> (f32, f32, f32) 
         let (ao, at) = (o[3] as f32 / 255.0, t[3] as f32 / 255.0);
         ea += (ao - at).abs();
         n += 1.0;
-        if at > 0.1 && at < 0.9 && ao > 0.1 {
+        if at > 0.05 && at < 0.95 && ao > 0.05 {
             lo += luma(o.0);
             lt += luma(t.0);
             ne += 1.0;
@@ -146,7 +158,7 @@ fn rgba_in_gives_rgba_out_with_alpha_moving_with_the_colour() {
     interp(&rgb_src, &rgb_out, &["--factor", "2", "--backend", "cpu"]);
     let rgb_outs = pngs(&rgb_out);
     for k in 0..4u32 {
-        let truth = render(&tex, x0() + STEP * k + STEP / 2);
+        let truth = render(&tex, x0() + STEP * (k as f32 + 0.5));
         let o = rgba(&outs[2 * k as usize + 1]);
         let (ea, ratio, ec) = compare(&o, &truth);
         // Cross-fading the alphas instead of moving them: the error a static alpha would have.
@@ -176,7 +188,7 @@ fn rgba_in_gives_rgba_out_with_alpha_moving_with_the_colour() {
             "alpha does not move: {ea} vs cross-fade {ea_fade}"
         );
         assert!(
-            (0.93..=1.07).contains(&ratio),
+            (0.97..=1.03).contains(&ratio),
             "edge colour darkened or brightened: luma ratio {ratio} at in-between {k}"
         );
         assert!(ec < 0.03, "core colour error {ec} at in-between {k}");
@@ -190,16 +202,20 @@ fn rgba_dedup_and_segments_stay_exact() {
     let tex = texture(&dev);
     let src = dir.join("src");
     let frames = sequence(&tex, 4, &src);
-    // Every drawing held for two frames.
+    // Every drawing but the last held for two frames (a run at the end stays as it is).
     let doubled = dir.join("doubled");
     let files = pngs(&src);
-    let twice: Vec<_> = files.iter().flat_map(|f| [f.clone(), f.clone()]).collect();
+    let mut twice: Vec<_> = files[..3]
+        .iter()
+        .flat_map(|f| [f.clone(), f.clone()])
+        .collect();
+    twice.push(files[3].clone());
     assemble(&twice, &doubled);
     let (d2, u4) = (dir.join("d2"), dir.join("u4"));
     interp(&doubled, &d2, &["--factor", "2", "--dedup", "auto"]);
     interp(&src, &u4, &["--factor", "4", "--dedup", "off"]);
     let (a, b) = (pngs(&d2), pngs(&u4));
-    assert_eq!(a.len(), 15);
+    assert_eq!(a.len(), 13);
     assert_eq!(a.len(), b.len());
     let imgs: Vec<_> = a.iter().map(|p| rgba(p)).collect();
     for (k, (x, y)) in imgs.iter().zip(b.iter().map(|p| rgba(p))).enumerate() {
@@ -231,7 +247,7 @@ fn rgba_dedup_and_segments_stay_exact() {
     interp(
         &doubled,
         &seg,
-        &["--factor", "2", "--start", "3", "--frames", "5"],
+        &["--factor", "2", "--start", "3", "--frames", "4"],
     );
     let s = pngs(&seg);
     assert_eq!(s.len(), a.len());

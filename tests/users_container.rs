@@ -12,13 +12,13 @@ use std::path::Path;
 
 use users_common::*;
 
-/// 16-bit PNGs of a smooth horizontal gradient (0.2 .. 0.8 across 256 px) moving right by
-/// 1.5 px per frame.
+/// 16-bit PNGs of a smooth horizontal gradient (0.2 .. 0.8 across 1024 px: about 525 10-bit
+/// levels) moving right by 1.5 px per frame.
 fn gradient_pngs(dir: &Path, n: u32) {
     std::fs::create_dir_all(dir).unwrap();
     for k in 0..n {
-        image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::from_fn(256, 32, |x, _| {
-            let v = 0.2 + 0.6 * ((x as f32 - 1.5 * k as f32).rem_euclid(256.0) / 256.0);
+        image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::from_fn(1024, 16, |x, _| {
+            let v = 0.2 + 0.6 * ((x as f32 - 1.5 * k as f32).rem_euclid(1024.0) / 1024.0);
             let c = (v * 65535.0) as u16;
             image::Rgb([c, c, c])
         })
@@ -188,22 +188,24 @@ fn an_eight_bit_source_stays_eight_bit() {
     assert!(probe(&out, "stream=pix_fmt").contains("pix_fmt=yuv420p\n"));
 }
 
-/// A flat colour clip converted to YUV with `matrix` / `range` and tagged so; returns the
-/// first frame's (Y, Cb, Cr) codes.
+/// A flat colour clip converted to YUV with `matrix` / `range` and tagged so (full range as
+/// `yuvj444p`, the form in which ffmpeg 5 carries it); returns the first frame's (Y, Cb, Cr)
+/// codes.
 fn flat_clip(path: &Path, matrix: &str, range: &str) -> [u8; 3] {
+    let pix = if range == "pc" { "yuvj444p" } else { "yuv444p" };
     ffmpeg(&[
         "-f",
         "lavfi",
         "-i",
         "color=c=0xC83C28:s=64x48:r=25:d=0.2",
         "-vf",
-        &format!("scale=out_color_matrix={matrix}:out_range={range},format=yuv444p"),
+        &format!("scale=out_color_matrix={matrix}:out_range={range},format={pix}"),
         "-c:v",
         "libx264",
         "-qp",
         "0",
         "-pix_fmt",
-        "yuv444p",
+        pix,
         "-colorspace",
         matrix,
         "-color_primaries",
@@ -214,22 +216,16 @@ fn flat_clip(path: &Path, matrix: &str, range: &str) -> [u8; 3] {
         range,
         path.to_str().unwrap(),
     ]);
-    yuv_codes(path)
+    yuv_codes(path, range == "pc")
 }
 
-/// The (Y, Cb, Cr) codes at the centre of the first frame, as stored (no conversion).
-fn yuv_codes(path: &Path) -> [u8; 3] {
+/// The (Y, Cb, Cr) codes at the centre of the first frame, as stored (read as 4:4:4 of the
+/// same range: no range conversion).
+fn yuv_codes(path: &Path, full: bool) -> [u8; 3] {
+    let pix = if full { "yuvj444p" } else { "yuv444p" };
     let o = std::process::Command::new("ffmpeg")
         .args(["-v", "error", "-i", path.to_str().unwrap()])
-        .args([
-            "-frames:v",
-            "1",
-            "-f",
-            "rawvideo",
-            "-pix_fmt",
-            "yuv444p",
-            "-",
-        ])
+        .args(["-frames:v", "1", "-f", "rawvideo", "-pix_fmt", pix, "-"])
         .output()
         .unwrap();
     assert!(o.status.success());
@@ -273,7 +269,7 @@ fn colour_matrix_and_range_are_used_and_written() {
         }
         // Decoded with the source's matrix and range and encoded again with them: the codes
         // come back (within rounding and the 4:2:0 output's chroma of a flat frame).
-        let got = yuv_codes(&out);
+        let got = yuv_codes(&out, range == "pc");
         println!("{matrix}/{range}: in {want:?}, out {got:?}");
         for c in 0..3 {
             assert!(

@@ -617,12 +617,19 @@ impl FfmpegSink {
             // yuv420p plays everywhere (yuv420p10le / 12le above 8 bits); 4:2:0 encoders need
             // even sizes. The RGB -> YUV conversion uses the matrix and range the output is
             // tagged with (swscale's default would be BT.601 limited whatever the tags say).
-            let pix = enc_pix.unwrap_or("yuv420p");
             let tag = |k: &str| {
                 opts.colour
                     .iter()
                     .find(|(key, _)| key == k)
                     .map(|(_, v)| v.as_str())
+            };
+            let full = matches!(tag("color_range"), Some("pc") | Some("jpeg"));
+            // ffmpeg 5's swscale carries 8-bit full range only as the `yuvj` formats (with
+            // `yuv420p` it writes limited-range codes whatever `out_range` says).
+            let pix = match enc_pix {
+                Some(p) => p,
+                None if full => "yuvj420p",
+                None => "yuv420p",
             };
             let mut scale = Vec::new();
             if let Some(m) = tag("colorspace").and_then(swscale_matrix) {

@@ -13,7 +13,8 @@
 //! it moves over, so only the alpha says it moved). Scene cuts and identical keyframes return
 //! the nearer keyframe's colour and alpha. The colour is computed by the same arithmetic as
 //! [`super::synthesize`] (the test `colour_matches_synthesize` checks it bit for bit).
-//! Un-premultiplying (P / A) is the caller's ([`crate::frame::unpremultiply`]), after
+//! [`antialias_alpha`] is the post step of eq. 23-24 with the colour's weights carried to the
+//! alpha. Un-premultiplying (P / A) is the caller's ([`crate::frame::unpremultiply`]), after
 //! post-processing. No new paper equation: the alpha is one more channel of the same warp.
 
 use super::composite::{self, TimeFlows};
@@ -226,6 +227,108 @@ impl AlphaHold {
     }
 }
 
+/// Edge-directed anti-aliasing (paper eq. 23-24, as [`crate::post::antialias`]) of an RGBA
+/// in-between: the direction, the neighbourhood length and every sample weight come from the
+/// premultiplied colour exactly as for an RGB frame, and the same weighted mean is taken of the
+/// colour and of the alpha, so P / A at an edge stays the colour of the sprite (anti-aliasing
+/// the two separately, each by its own edges, darkens partly transparent edge pixels by about 3%
+/// on the `users_alpha` sprite). The colour is bit-identical to [`crate::post::antialias`].
+pub fn antialias_alpha(
+    img: &RgbF32,
+    alpha: &GrayF32,
+    opts: &crate::post::PostOptions,
+) -> Result<(RgbF32, GrayF32)> {
+    opts.validate()?;
+    let (h, w, c) = img.dim();
+    if c != 3 || w == 0 || h == 0 {
+        return Err(Error::invalid(format!(
+            "image to anti-alias is {w}x{h}x{c}, expected a non-empty RGB image"
+        )));
+    }
+    check_alpha("to anti-alias", alpha, w, h)?;
+    let std = img.as_standard_layout();
+    let src = std.as_slice().expect("standard layout");
+    let astd = alpha.as_standard_layout();
+    let asrc = astd.as_slice().expect("standard layout");
+    let lum = |p: &[f32]| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2];
+    let y: Vec<f32> = src.par_chunks_exact(3).map(lum).collect();
+    let mut out = src.to_vec();
+    let mut aout = asrc.to_vec();
+    let inv_s = 1.0 / (2.0 * opts.sigma_s * opts.sigma_s);
+    let inv_c = 1.0 / (2.0 * opts.sigma_c * opts.sigma_c);
+    let half_len = |m: f32| -> usize {
+        if m <= opts.aa_threshold {
+            return 0;
+        }
+        let s = ((m - opts.aa_threshold) / (1.0 - opts.aa_threshold).max(1e-6)).clamp(0.0, 1.0);
+        1 + ((opts.aa_max_len - 1) as f32 * s).round() as usize
+    };
+    // Bilinear sample of the colour (3 lanes) and the alpha at (x, y), borders clamped.
+    let sample = |x: f32, yy: f32| -> ([f32; 3], f32) {
+        let x = x.clamp(0.0, (w - 1) as f32);
+        let yy = yy.clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = (x as usize, yy as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (x - x0 as f32, yy - y0 as f32);
+        let mut o = [0f32; 3];
+        for (c, oc) in o.iter_mut().enumerate() {
+            let a = src[(y0 * w + x0) * 3 + c] * (1.0 - fx) + src[(y0 * w + x1) * 3 + c] * fx;
+            let b = src[(y1 * w + x0) * 3 + c] * (1.0 - fx) + src[(y1 * w + x1) * 3 + c] * fx;
+            *oc = a * (1.0 - fy) + b * fy;
+        }
+        let a = asrc[y0 * w + x0] * (1.0 - fx) + asrc[y0 * w + x1] * fx;
+        let b = asrc[y1 * w + x0] * (1.0 - fx) + asrc[y1 * w + x1] * fx;
+        (o, a * (1.0 - fy) + b * fy)
+    };
+    out.par_chunks_mut(w * 3)
+        .zip(aout.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(r, (row, arow))| {
+            let (rm, rp) = (r.saturating_sub(1), (r + 1).min(h - 1));
+            for x in 0..w {
+                let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                let p = |yy: usize, xx: usize| y[yy * w + xx];
+                let gx = (p(rm, xp) + 2.0 * p(r, xp) + p(rp, xp))
+                    - (p(rm, xm) + 2.0 * p(r, xm) + p(rp, xm));
+                let gy = (p(rp, xm) + 2.0 * p(rp, x) + p(rp, xp))
+                    - (p(rm, xm) + 2.0 * p(rm, x) + p(rm, xp));
+                let m = 0.25 * (gx * gx + gy * gy).sqrt();
+                let l = half_len(m);
+                if l == 0 {
+                    continue;
+                }
+                let (nx, ny) = (gx / (4.0 * m), gy / (4.0 * m));
+                let c0 = &src[(r * w + x) * 3..(r * w + x) * 3 + 3];
+                let mut acc = [c0[0], c0[1], c0[2]];
+                let mut aacc = asrc[r * w + x];
+                let mut wsum = 1.0;
+                for k in 1..=l as i32 {
+                    for sgn in [-1.0f32, 1.0] {
+                        let d = sgn * k as f32;
+                        let (q, qa) = sample(x as f32 + d * nx, r as f32 + d * ny);
+                        let dc = (q[0] - c0[0]).powi(2)
+                            + (q[1] - c0[1]).powi(2)
+                            + (q[2] - c0[2]).powi(2);
+                        let wt = (-(d * d) * inv_s - dc * inv_c).exp();
+                        acc[0] += wt * q[0];
+                        acc[1] += wt * q[1];
+                        acc[2] += wt * q[2];
+                        aacc += wt * qa;
+                        wsum += wt;
+                    }
+                }
+                for c in 0..3 {
+                    row[x * 3 + c] = acc[c] / wsum;
+                }
+                arow[x] = aacc / wsum;
+            }
+        });
+    Ok((
+        Array3::from_shape_vec((h, w, 3), out).expect("shape"),
+        Array2::from_shape_vec((h, w), aout).expect("shape"),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -299,5 +402,30 @@ mod tests {
         nan[[1, 1]] = f32::NAN;
         assert!(synthesize_alpha(&ctx, 0.5, &opts, &a0, &nan).is_err());
         assert!(synthesize_alpha(&ctx, 1.5, &opts, &a0, &a0).is_err());
+    }
+
+    #[test]
+    fn antialias_alpha_matches_post_and_carries_the_weights_to_the_alpha() {
+        let (w, h) = (40, 24);
+        let (p, a) = sprite(w, h, 17.0);
+        let opts = crate::post::PostOptions::default();
+        let (c, aa) = antialias_alpha(&p, &a, &opts).unwrap();
+        assert_eq!(c, crate::post::antialias(&p, &opts).unwrap());
+        // An alpha equal to the colour's first channel gets exactly that channel's result.
+        let a0 = p.index_axis(ndarray::Axis(2), 0).to_owned();
+        let (c2, aa2) = antialias_alpha(&p, &a0, &opts).unwrap();
+        assert_eq!(aa2, c2.index_axis(ndarray::Axis(2), 0).to_owned());
+        // Straight colour = P / A is preserved where the colour is flat: a flat colour times
+        // an edge alpha stays that flat colour after un-premultiplying.
+        let flat = Array3::from_shape_fn((h, w, 3), |(y, x, c)| [0.8, 0.5, 0.3][c] * a[[y, x]]);
+        let (pf, af) = antialias_alpha(&flat, &a, &opts).unwrap();
+        for ((y, x), &av) in af.indexed_iter() {
+            if av > 0.05 {
+                let r = pf[[y, x, 0]] / av;
+                assert!((r - 0.8).abs() < 1e-4, "({x}, {y}): {r}");
+            }
+        }
+        assert!(aa.iter().all(|v| (0.0..=1.0).contains(v)));
+        assert!(antialias_alpha(&p, &GrayF32::zeros((h, w + 1)), &opts).is_err());
     }
 }
