@@ -3,7 +3,9 @@
 //! Takes decoded pixels from [`crate::io`] and gives every later stage one [`Frame`] type: 8-bit
 //! RGB storage, an index, a presentation time ([`Rational`] seconds, from the source's frame
 //! rate) and, for y4m sources, the original YUV planes ([`YuvPlanes`]) so pass-through frames are
-//! written back byte-exact. The working form is `ndarray` f32: [`RgbF32`] of shape
+//! written back byte-exact; 16-bit pixels for high-bit-depth sources; a straight alpha (8 or 16
+//! bits) for RGBA sources, which are interpolated premultiplied ([`Frame::to_f32_premultiplied`],
+//! [`Frame::from_f32_rgba`]). The working form is `ndarray` f32: [`RgbF32`] of shape
 //! (height, width, 3) with values in [0, 1], and [`GrayF32`] of shape (height, width).
 //! No paper equation lives here; [`luma`] is the BT.601 weighting used by the stroke stages.
 
