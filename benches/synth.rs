@@ -3,6 +3,10 @@
 //! matching, and the whole context + synthesis + post for one in-between (balanced and fast), as
 //! the stream runs it (the context takes the flows and masks by value).
 //!
+//! The `synth_640x360_cpu` group times the main steps again in process CPU time (user + system
+//! of all threads, getrusage), the measure `../shared/peers/run_peer.py` reports as
+//! `median_cpu_ms`, so the ratios to the peers hold on a loaded machine.
+//!
 //! Input: the dev triplet anim_bbb_f0011 with its DIS stand-in flows from tools/dev_flows.py
 //! (/tmp/devflows/dis) when both are present, else a synthetic textured pan with an exact flow.
 //! `cargo bench --bench synth`
@@ -45,6 +49,26 @@ fn inputs() -> (RgbF32, RgbF32, FlowField, FlowField, &'static str) {
     let mut v10 = FlowField::zeros(w, h);
     v10.u.fill(-3.5);
     (tex(0.0), tex(3.5), v01, v10, "synthetic pan")
+}
+
+/// CPU time (user + system, all threads) of this process so far.
+fn cpu_time() -> Duration {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    let tv = |t: libc::timeval| Duration::new(t.tv_sec as u64, t.tv_usec as u32 * 1000);
+    tv(ru.ru_utime) + tv(ru.ru_stime)
+}
+
+/// Criterion timing of `f` in process CPU time instead of wall time.
+fn cpu_iter<O>(b: &mut criterion::Bencher<'_>, mut f: impl FnMut() -> O) {
+    b.iter_custom(|n| {
+        let c0 = cpu_time();
+        for _ in 0..n {
+            black_box(f());
+        }
+        cpu_time() - c0
+    })
 }
 
 fn bench(c: &mut Criterion) {
@@ -132,6 +156,59 @@ fn bench(c: &mut Criterion) {
             .unwrap();
             let s = synthesize(&ctx, 0.5, &opts).unwrap();
             black_box(postprocess(&s, &i0, &i1, 0.5, &popt).unwrap())
+        })
+    });
+    g.finish();
+    // The same steps in CPU time (see the header).
+    let mut g = c.benchmark_group("synth_640x360_cpu");
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_millis(500));
+    g.bench_function("context", |b| {
+        cpu_iter(b, || {
+            PairContext::with_masks(&i0, &i1, &v01, &v10, masks.clone(), None, &opts).unwrap()
+        })
+    });
+    g.bench_function("synthesize", |b| {
+        cpu_iter(b, || synthesize(&ctx, 0.5, &opts).unwrap())
+    });
+    g.bench_function("post_antialias", |b| {
+        cpu_iter(b, || antialias(&out, &popt).unwrap())
+    });
+    g.bench_function("synth_post", |b| {
+        cpu_iter(b, || {
+            let s = synthesize(&ctx, 0.5, &opts).unwrap();
+            postprocess(&s, &i0, &i1, 0.5, &popt).unwrap()
+        })
+    });
+    g.bench_function("end_to_end_flow_context_synth_post", |b| {
+        cpu_iter(b, || {
+            let (l0, l1) = (luma(&a0), luma(&a1));
+            let fp = flow::bidirectional(&l0, &l1, &fopts).unwrap();
+            let m = PairMasks {
+                fb_err0: fp.forward_masks.fb_error,
+                fb_err1: fp.backward_masks.fb_error,
+                m_edge0: fp.forward_masks.edge,
+                m_edge1: fp.backward_masks.edge,
+            };
+            let ctx = PairContext::from_owned(
+                a0.clone(),
+                a1.clone(),
+                fp.forward,
+                fp.backward,
+                m,
+                None,
+                &opts,
+            )
+            .unwrap();
+            let s = synthesize(&ctx, 0.5, &opts).unwrap();
+            postprocess(&s, &i0, &i1, 0.5, &popt).unwrap()
+        })
+    });
+    g.bench_function("flow_only", |b| {
+        cpu_iter(b, || {
+            let (l0, l1) = (luma(&a0), luma(&a1));
+            flow::bidirectional(&l0, &l1, &fopts).unwrap()
         })
     });
     g.finish();

@@ -50,47 +50,82 @@ pub fn antialias(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
     let std = img.as_standard_layout();
     let src = std.as_slice().expect("standard layout");
     let y: Vec<f32> = src.par_chunks_exact(3).map(lum).collect();
-    let mut out = src.to_vec();
-    let inv_s = 1.0 / (2.0 * opts.sigma_s * opts.sigma_s);
-    let inv_c = 1.0 / (2.0 * opts.sigma_c * opts.sigma_c);
+    // Every row starts as a copy of the input (flat pixels stay bit-identical); rows in
+    // parallel, so the copy and its page faults are spread over the threads too.
+    let mut out = vec![0f32; src.len()];
+    let k = AaConsts {
+        w,
+        h,
+        inv_s: 1.0 / (2.0 * opts.sigma_s * opts.sigma_s),
+        inv_c: 1.0 / (2.0 * opts.sigma_c * opts.sigma_c),
+    };
     out.par_chunks_mut(w * 3).enumerate().for_each(|(r, row)| {
-        let (rm, rp) = (r.saturating_sub(1), (r + 1).min(h - 1));
-        for x in 0..w {
-            let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            let p = |yy: usize, xx: usize| y[yy * w + xx];
-            let gx =
-                (p(rm, xp) + 2.0 * p(r, xp) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(r, xm) + p(rp, xm));
-            let gy =
-                (p(rp, xm) + 2.0 * p(rp, x) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(rm, x) + p(rm, xp));
-            let m = 0.25 * (gx * gx + gy * gy).sqrt();
-            let l = half_len(m, opts);
-            if l == 0 {
-                continue;
-            }
-            let (nx, ny) = (gx / (4.0 * m), gy / (4.0 * m));
-            let c0 = &src[(r * w + x) * 3..(r * w + x) * 3 + 3];
-            let mut acc = [c0[0], c0[1], c0[2]];
-            let mut wsum = 1.0;
-            for k in 1..=l as i32 {
-                for sgn in [-1.0f32, 1.0] {
-                    let d = sgn * k as f32;
-                    let q = bilinear(src, w, h, x as f32 + d * nx, r as f32 + d * ny);
-                    let dc =
-                        (q[0] - c0[0]).powi(2) + (q[1] - c0[1]).powi(2) + (q[2] - c0[2]).powi(2);
-                    let wt = (-(d * d) * inv_s - dc * inv_c).exp();
-                    acc[0] += wt * q[0];
-                    acc[1] += wt * q[1];
-                    acc[2] += wt * q[2];
-                    wsum += wt;
-                }
-            }
-            for c in 0..3 {
-                row[x * 3 + c] = acc[c] / wsum;
-            }
-        }
+        row.copy_from_slice(&src[r * w * 3..(r + 1) * w * 3]);
+        crate::synth::simd::dispatch!(aa_row, aa_row_avx2, (src, &y, opts, &k, r, row))
     });
     Ok(RgbF32::from_shape_vec((h, w, 3), out).expect("shape"))
 }
+
+/// The per-call constants of [`aa_row`].
+struct AaConsts {
+    w: usize,
+    h: usize,
+    inv_s: f32,
+    inv_c: f32,
+}
+
+/// Anti-aliases output row `r` (`row` holds the input row on entry) of the interleaved RGB
+/// image `src` with luma `y`.
+#[inline(always)]
+fn aa_row(src: &[f32], y: &[f32], opts: &PostOptions, k: &AaConsts, r: usize, row: &mut [f32]) {
+    let AaConsts { w, h, inv_s, inv_c } = *k;
+    let (rm, rp) = (r.saturating_sub(1), (r + 1).min(h - 1));
+    for x in 0..w {
+        let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
+        let p = |yy: usize, xx: usize| y[yy * w + xx];
+        let gx =
+            (p(rm, xp) + 2.0 * p(r, xp) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(r, xm) + p(rp, xm));
+        let gy =
+            (p(rp, xm) + 2.0 * p(rp, x) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(rm, x) + p(rm, xp));
+        let m = 0.25 * (gx * gx + gy * gy).sqrt();
+        let l = half_len(m, opts);
+        if l == 0 {
+            continue;
+        }
+        let (nx, ny) = (gx / (4.0 * m), gy / (4.0 * m));
+        let c0 = &src[(r * w + x) * 3..(r * w + x) * 3 + 3];
+        let mut acc = [c0[0], c0[1], c0[2]];
+        let mut wsum = 1.0;
+        for k in 1..=l as i32 {
+            for sgn in [-1.0f32, 1.0] {
+                let d = sgn * k as f32;
+                let q = bilinear(src, w, h, x as f32 + d * nx, r as f32 + d * ny);
+                let dc = (q[0] - c0[0]).powi(2) + (q[1] - c0[1]).powi(2) + (q[2] - c0[2]).powi(2);
+                let wt = (-(d * d) * inv_s - dc * inv_c).exp();
+                acc[0] += wt * q[0];
+                acc[1] += wt * q[1];
+                acc[2] += wt * q[2];
+                wsum += wt;
+            }
+        }
+        for c in 0..3 {
+            row[x * 3 + c] = acc[c] / wsum;
+        }
+    }
+}
+
+crate::synth::simd::avx2_copy!(
+    aa_row,
+    aa_row_avx2,
+    (
+        src: &[f32],
+        y: &[f32],
+        opts: &PostOptions,
+        k: &AaConsts,
+        r: usize,
+        row: &mut [f32]
+    )
+);
 
 /// Plain reference of [`antialias`] (ndarray indexing, one pixel at a time, no threads).
 pub fn antialias_reference(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
@@ -150,4 +185,38 @@ pub fn antialias_reference(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 copy of the row kernel gives bit-identical rows.
+    #[test]
+    fn aa_row_avx2_matches_portable() {
+        #[cfg(target_arch = "x86_64")]
+        if crate::synth::simd::use_avx2() {
+            let (w, h) = (53, 19);
+            let src: Vec<f32> = (0..w * h * 3)
+                .map(|i| if (i / 3) % w > w / 2 { 0.8 } else { 0.1 } + ((i * 7919) % 97) as f32 / 500.0)
+                .collect();
+            let y: Vec<f32> = src.chunks_exact(3).map(lum).collect();
+            let opts = PostOptions::default();
+            let k = AaConsts {
+                w,
+                h,
+                inv_s: 1.0 / (2.0 * opts.sigma_s * opts.sigma_s),
+                inv_c: 1.0 / (2.0 * opts.sigma_c * opts.sigma_c),
+            };
+            for r in 0..h {
+                let mut a = src[r * w * 3..(r + 1) * w * 3].to_vec();
+                let mut b = a.clone();
+                aa_row(&src, &y, &opts, &k, r, &mut a);
+                // SAFETY: AVX2 checked above.
+                unsafe { aa_row_avx2(&src, &y, &opts, &k, r, &mut b) };
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a), bits(&b), "row {r}");
+            }
+        }
+    }
 }

@@ -61,7 +61,6 @@ pub(crate) fn candidates(
     opts: &SynthOptions,
     select: bool,
 ) -> Candidates {
-    use super::warp::sample_rgba;
     use rayon::prelude::*;
     let n = w * h;
     let kernel = opts.kernel;
@@ -73,74 +72,27 @@ pub(crate) fn candidates(
     let mut w0 = super::scratch::F4.take_dirty(n);
     let mut w1 = super::scratch::F4.take_dirty(n);
     let mut wt = super::scratch::F1.take_dirty(n);
+    let k = RowConsts {
+        w,
+        h,
+        t,
+        kernel,
+        a,
+        ew,
+        ow,
+        pmax,
+        select,
+    };
     w0.par_chunks_mut(w)
         .zip(w1.par_chunks_mut(w))
         .zip(wt.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, ((r0, r1), rw))| {
-            let py = y as f32;
-            for x in 0..w {
-                let i = y * w + x;
-                let px = x as f32;
-                let (f0, f1) = (tf.ft0[i], tf.ft1[i]);
-                let (sx0, sy0) = (px + f0[0], py + f0[1]);
-                let (sx1, sy1) = (px + f1[0], py + f1[1]);
-                let q0 = sample_rgba(i0, w, h, sx0, sy0, kernel, a);
-                let q1 = sample_rgba(i1, w, h, sx1, sy1, kernel, a);
-                r0[x] = q0;
-                r1[x] = q1;
-                // Confidence: coverage x fb consistency x motion-boundary confidence, 0 when
-                // the sample falls outside the frame.
-                let c0 = if inside(sx0, sy0, w, h) {
-                    let e0 = nearest(tf.medge0, w, h, sx0, sy0);
-                    tf.s0.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s0.conf(i)) * (1.0 - ew + ew * e0)
-                } else {
-                    0.0
-                };
-                let c1 = if inside(sx1, sy1, w, h) {
-                    let e1 = nearest(tf.medge1, w, h, sx1, sy1);
-                    tf.s1.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s1.conf(i)) * (1.0 - ew + ew * e1)
-                } else {
-                    0.0
-                };
-                let mut a0 = (1.0 - t) * (c0 + 1e-4);
-                let mut a1 = t * (c1 + 1e-4);
-                rw[x] = if select {
-                    // Disagreement: largest channel difference of the candidates.
-                    let d = (q0[0] - q1[0])
-                        .abs()
-                        .max((q0[1] - q1[1]).abs())
-                        .max((q0[2] - q1[2]).abs());
-                    let occ = 1.0 - c0.min(c1);
-                    // Disagreement is grounds to select only where one candidate is doubtful
-                    // (low coverage, fb-inconsistent or on a motion boundary): where both are
-                    // well supported the difference is unpredictable per-frame variation and the
-                    // confidence-weighted (1 - t, t) blend is the best estimate.
-                    let gate = if opts.select_gated {
-                        occ.clamp(0.0, 1.0)
-                    } else {
-                        1.0
-                    };
-                    let mut s = gate * smoothstep(d, opts.agree_lo, opts.agree_hi);
-                    if occ > 1e-3 && s < 1.0 {
-                        // M_high_motion (eq. 21) of the motion at x.
-                        let m =
-                            1.0 / (1.0 + (-opts.motion_k * (tf.vmag[i] - opts.motion_tau)).exp());
-                        s = s.max(m * occ);
-                    }
-                    if let Some(b) = tf.target_bias {
-                        let k = (opts.target_gain * b[i]).exp();
-                        a0 *= k;
-                        a1 /= k;
-                    }
-                    // Soft: a0 / (a0 + a1); hard: a0^p / (a0^p + a1^p); mixed by s.
-                    let r = (a0 / a1).clamp(1e-8, 1e8);
-                    let rp = r.powi(pmax);
-                    (1.0 - s) * (r / (1.0 + r)) + s * (rp / (1.0 + rp))
-                } else {
-                    a0 / (a0 + a1)
-                };
-            }
+            super::simd::dispatch!(
+                candidates_row,
+                candidates_row_avx2,
+                (i0, i1, tf, opts, &k, y, r0, r1, rw)
+            )
         });
     // The weight box-smoothed (radius `select_smooth`, separable) so that a selection switches
     // between candidates over a few pixels instead of one.
@@ -150,6 +102,144 @@ pub(crate) fn candidates(
     }
     Candidates { w0, w1, wt }
 }
+
+/// The per-call constants of [`candidates_row`].
+struct RowConsts {
+    w: usize,
+    h: usize,
+    t: f32,
+    kernel: super::Kernel,
+    a: f32,
+    ew: f32,
+    ow: f32,
+    pmax: i32,
+    select: bool,
+}
+
+/// `a^b` for b >= 0 by repeated squaring, the same sequence of products as the `powi` runtime
+/// routine (so bit-identical to `a.powi(b)`), inlined.
+#[inline(always)]
+fn powi_sq(mut a: f32, mut b: i32) -> f32 {
+    let mut r = 1.0f32;
+    loop {
+        if b & 1 != 0 {
+            r *= a;
+        }
+        b /= 2;
+        if b == 0 {
+            break;
+        }
+        a *= a;
+    }
+    r
+}
+
+/// One output row of [`candidates`]: both bicubic samples, the confidences and the selection
+/// weight (before the box smoothing).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn candidates_row(
+    i0: &[[f32; 4]],
+    i1: &[[f32; 4]],
+    tf: &TimeFlows<'_>,
+    opts: &SynthOptions,
+    k: &RowConsts,
+    y: usize,
+    r0: &mut [[f32; 4]],
+    r1: &mut [[f32; 4]],
+    rw: &mut [f32],
+) {
+    use super::warp::sample_rgba;
+    let RowConsts {
+        w,
+        h,
+        t,
+        kernel,
+        a,
+        ew,
+        ow,
+        pmax,
+        select,
+    } = *k;
+    let py = y as f32;
+    for x in 0..w {
+        let i = y * w + x;
+        let px = x as f32;
+        let (f0, f1) = (tf.ft0[i], tf.ft1[i]);
+        let (sx0, sy0) = (px + f0[0], py + f0[1]);
+        let (sx1, sy1) = (px + f1[0], py + f1[1]);
+        let q0 = sample_rgba(i0, w, h, sx0, sy0, kernel, a);
+        let q1 = sample_rgba(i1, w, h, sx1, sy1, kernel, a);
+        r0[x] = q0;
+        r1[x] = q1;
+        // Confidence: coverage x fb consistency x motion-boundary confidence, 0 when
+        // the sample falls outside the frame.
+        let c0 = if inside(sx0, sy0, w, h) {
+            let e0 = nearest(tf.medge0, w, h, sx0, sy0);
+            tf.s0.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s0.conf(i)) * (1.0 - ew + ew * e0)
+        } else {
+            0.0
+        };
+        let c1 = if inside(sx1, sy1, w, h) {
+            let e1 = nearest(tf.medge1, w, h, sx1, sy1);
+            tf.s1.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s1.conf(i)) * (1.0 - ew + ew * e1)
+        } else {
+            0.0
+        };
+        let mut a0 = (1.0 - t) * (c0 + 1e-4);
+        let mut a1 = t * (c1 + 1e-4);
+        rw[x] = if select {
+            // Disagreement: largest channel difference of the candidates.
+            let d = (q0[0] - q1[0])
+                .abs()
+                .max((q0[1] - q1[1]).abs())
+                .max((q0[2] - q1[2]).abs());
+            let occ = 1.0 - c0.min(c1);
+            // Disagreement is grounds to select only where one candidate is doubtful
+            // (low coverage, fb-inconsistent or on a motion boundary): where both are
+            // well supported the difference is unpredictable per-frame variation and the
+            // confidence-weighted (1 - t, t) blend is the best estimate.
+            let gate = if opts.select_gated {
+                occ.clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            let mut s = gate * smoothstep(d, opts.agree_lo, opts.agree_hi);
+            if occ > 1e-3 && s < 1.0 {
+                // M_high_motion (eq. 21) of the motion at x.
+                let m = 1.0 / (1.0 + (-opts.motion_k * (tf.vmag[i] - opts.motion_tau)).exp());
+                s = s.max(m * occ);
+            }
+            if let Some(b) = tf.target_bias {
+                let k = (opts.target_gain * b[i]).exp();
+                a0 *= k;
+                a1 /= k;
+            }
+            // Soft: a0 / (a0 + a1); hard: a0^p / (a0^p + a1^p); mixed by s.
+            let r = (a0 / a1).clamp(1e-8, 1e8);
+            let rp = powi_sq(r, pmax);
+            (1.0 - s) * (r / (1.0 + r)) + s * (rp / (1.0 + rp))
+        } else {
+            a0 / (a0 + a1)
+        };
+    }
+}
+
+super::simd::avx2_copy!(
+    candidates_row,
+    candidates_row_avx2,
+    (
+        i0: &[[f32; 4]],
+        i1: &[[f32; 4]],
+        tf: &TimeFlows<'_>,
+        opts: &SynthOptions,
+        k: &RowConsts,
+        y: usize,
+        r0: &mut [[f32; 4]],
+        r1: &mut [[f32; 4]],
+        rw: &mut [f32]
+    )
+);
 
 /// Separable box mean of radius `r` (windows clipped at the borders), in place.
 pub(crate) fn box_smooth(wt: &mut [f32], w: usize, h: usize, r: usize) {
@@ -224,6 +314,90 @@ mod tests {
             let slow = box_smooth_reference(&v, w, h, r);
             for (a, b) in fast.iter().zip(&slow) {
                 assert!((a - b).abs() < 1e-5, "{w}x{h} r={r}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn powi_sq_is_powi() {
+        for p in 1..=16 {
+            for k in 0..2000 {
+                let r = 1e-8f32 * 1.013f32.powi(k * 7);
+                assert_eq!(powi_sq(r, p).to_bits(), r.powi(p).to_bits(), "{r}^{p}");
+            }
+        }
+    }
+
+    /// The AVX2 copy of the row kernel gives bit-identical rows.
+    #[test]
+    fn candidates_row_avx2_matches_portable() {
+        #[cfg(target_arch = "x86_64")]
+        if crate::synth::simd::use_avx2() {
+            let (w, h) = (37, 11);
+            let n = w * h;
+            let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
+            let img0: Vec<[f32; 4]> = (0..n).map(|i| [f(i, 1), f(i, 2), f(i, 3), 0.0]).collect();
+            let img1: Vec<[f32; 4]> = (0..n).map(|i| [f(i, 4), f(i, 5), f(i, 6), 0.0]).collect();
+            let ft0: Vec<[f32; 2]> = (0..n)
+                .map(|i| [6.0 * f(i, 7) - 3.0, 4.0 * f(i, 8) - 2.0])
+                .collect();
+            let ft1: Vec<[f32; 2]> = (0..n)
+                .map(|i| [6.0 * f(i, 9) - 3.0, 4.0 * f(i, 10) - 2.0])
+                .collect();
+            let sp = |m: usize| Splat {
+                px: (0..n)
+                    .map(|i| [0.0, 0.0, f(i, m), 1.5 * f(i, m + 1)])
+                    .collect(),
+            };
+            let (s0, s1) = (sp(11), sp(13));
+            let me0: Vec<f32> = (0..n).map(|i| f(i, 15)).collect();
+            let me1: Vec<f32> = (0..n).map(|i| f(i, 16)).collect();
+            let vmag: Vec<f32> = (0..n).map(|i| 12.0 * f(i, 17)).collect();
+            let bias: Vec<f32> = (0..n).map(|i| 2.0 * f(i, 18) - 1.0).collect();
+            for (kernel, with_bias, select) in [
+                (super::super::Kernel::Bicubic, false, true),
+                (super::super::Kernel::Bicubic, true, true),
+                (super::super::Kernel::Bilinear, false, true),
+                (super::super::Kernel::Bicubic, false, false),
+            ] {
+                let tf = TimeFlows {
+                    ft0: &ft0,
+                    ft1: &ft1,
+                    s0: &s0,
+                    s1: &s1,
+                    medge0: &me0,
+                    medge1: &me1,
+                    vmag: &vmag,
+                    target_bias: with_bias.then_some(&bias[..]),
+                };
+                let opts = SynthOptions::default();
+                let k = RowConsts {
+                    w,
+                    h,
+                    t: 0.37,
+                    kernel,
+                    a: -0.5,
+                    ew: opts.edge_weight,
+                    ow: opts.occluded_weight,
+                    pmax: 4,
+                    select,
+                };
+                for y in 0..h {
+                    let (mut a0, mut a1, mut aw) =
+                        (vec![[0f32; 4]; w], vec![[0f32; 4]; w], vec![0f32; w]);
+                    let (mut b0, mut b1, mut bw) = (a0.clone(), a1.clone(), aw.clone());
+                    candidates_row(&img0, &img1, &tf, &opts, &k, y, &mut a0, &mut a1, &mut aw);
+                    // SAFETY: AVX2 checked above.
+                    unsafe {
+                        candidates_row_avx2(
+                            &img0, &img1, &tf, &opts, &k, y, &mut b0, &mut b1, &mut bw,
+                        )
+                    };
+                    assert_eq!(a0, b0);
+                    assert_eq!(a1, b1);
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&aw), bits(&bw), "row {y}");
+                }
             }
         }
     }

@@ -58,6 +58,7 @@ pub mod standin;
 mod composite;
 pub(crate) mod gpu_bridge;
 mod scratch;
+pub(crate) mod simd;
 mod splat;
 mod targets;
 mod warp;
@@ -372,6 +373,15 @@ fn check_flow(name: &str, f: &FlowField, w: usize, h: usize) -> Result<()> {
             f.width(),
             f.height()
         )));
+    }
+    let finite = |a: &Array2<f32>| match a.as_slice() {
+        Some(s) => s.par_chunks(4096).all(|c| c.iter().all(|v| v.is_finite())),
+        None => a.iter().all(|v| v.is_finite()),
+    };
+    // The common case (all finite) is checked in parallel; the position only on failure.
+    let (fu, fv) = rayon::join(|| finite(&f.u), || finite(&f.v));
+    if fu && fv {
+        return Ok(());
     }
     if let Some(i) =
         f.u.iter()
@@ -708,18 +718,21 @@ fn rigidity_weights(
 ) -> Vec<f32> {
     let (u0, w0) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
     let (u1, w1) = (v10.u.as_slice().unwrap(), v10.v.as_slice().unwrap());
-    let (mag, diff): (Vec<f32>, Vec<f32>) = (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            let m = (u0[i] * u0[i] + w0[i] * w0[i])
-                .max(u1[i] * u1[i] + w1[i] * w1[i])
-                .sqrt();
-            let d = (0..3)
-                .map(|c| (i0[i * 3 + c] - i1[i * 3 + c]).abs())
-                .fold(0f32, f32::max);
-            (m, d)
-        })
-        .unzip();
+    let (mut mag, mut diff) = (vec![0f32; w * h], vec![0f32; w * h]);
+    mag.par_chunks_mut(w)
+        .zip(diff.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (rm, rd))| {
+            for x in 0..w {
+                let i = y * w + x;
+                rm[x] = (u0[i] * u0[i] + w0[i] * w0[i])
+                    .max(u1[i] * u1[i] + w1[i] * w1[i])
+                    .sqrt();
+                rd[x] = (0..3)
+                    .map(|c| (i0[i * 3 + c] - i1[i * 3 + c]).abs())
+                    .fold(0f32, f32::max);
+            }
+        });
     let vmax = mag.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
     let diff = max_filter(&diff, w, h, RIGID_RADIUS);
     let style: Option<(Vec<f32>, Vec<f32>)> = strokes.map(|(s0, s1)| {
@@ -1041,7 +1054,11 @@ impl TemporalState {
                 }
             }
         }
-        self.prev = Some(frame.clone());
+        // Reuse the previous frame's buffer (no allocation per frame).
+        match &mut self.prev {
+            Some(p) if p.dim() == frame.dim() => p.assign(frame),
+            _ => self.prev = Some(frame.clone()),
+        }
     }
     /// Forgets the last frame (e.g. after a seek or a scene cut).
     pub fn reset(&mut self) {

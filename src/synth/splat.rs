@@ -77,6 +77,37 @@ pub(crate) fn splat(u: &[f32], v: &[f32], src: &[[f32; 4]], w: usize, h: usize, 
     // Accumulators per target pixel: z-weighted u, v, conf, the z weight; plain coverage.
     let mut acc = super::scratch::F4.take(n);
     let mut cov = super::scratch::F1.take(n);
+    super::simd::dispatch!(
+        scatter,
+        scatter_avx2,
+        (u, v, src, w, h, s, &mut acc, &mut cov)
+    );
+    for (a, &c) in acc.iter_mut().zip(&cov) {
+        *a = if a[3] > 0.0 {
+            let r = 1.0 / a[3];
+            [a[0] * r, a[1] * r, a[2] * r, c]
+        } else {
+            [0.0; 4]
+        };
+    }
+    super::scratch::F1.give(cov);
+    Splat { px: acc }
+}
+
+/// The scatter of [`splat`]: every source pixel's weights added onto the four target pixels
+/// around p + s V(p) (accumulators `acc`, coverage `cov`, both zeroed by the caller).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn scatter(
+    u: &[f32],
+    v: &[f32],
+    src: &[[f32; 4]],
+    w: usize,
+    h: usize,
+    s: f32,
+    acc: &mut [[f32; 4]],
+    cov: &mut [f32],
+) {
     let (wi, hi) = (w as isize, h as isize);
     let (wf, hf) = (w as f32, h as f32);
     for y in 0..h {
@@ -111,17 +142,22 @@ pub(crate) fn splat(u: &[f32], v: &[f32], src: &[[f32; 4]], w: usize, h: usize, 
             }
         }
     }
-    for (a, &c) in acc.iter_mut().zip(&cov) {
-        *a = if a[3] > 0.0 {
-            let r = 1.0 / a[3];
-            [a[0] * r, a[1] * r, a[2] * r, c]
-        } else {
-            [0.0; 4]
-        };
-    }
-    super::scratch::F1.give(cov);
-    Splat { px: acc }
 }
+
+super::simd::avx2_copy!(
+    scatter,
+    scatter_avx2,
+    (
+        u: &[f32],
+        v: &[f32],
+        src: &[[f32; 4]],
+        w: usize,
+        h: usize,
+        s: f32,
+        acc: &mut [[f32; 4]],
+        cov: &mut [f32]
+    )
+);
 
 /// Fills pixels with weight 0 of a field of 2-vectors by push-pull over an image pyramid
 /// (weighted means downwards, holes take their parent's value upwards).
@@ -196,4 +232,31 @@ pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &Splat, w: usize, h: usize) -> Vec<
         }
     });
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 copy of the scatter gives bit-identical accumulators.
+    #[test]
+    fn scatter_avx2_matches_portable() {
+        #[cfg(target_arch = "x86_64")]
+        if crate::synth::simd::use_avx2() {
+            let (w, h) = (41, 23);
+            let n = w * h;
+            let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
+            let u: Vec<f32> = (0..n).map(|i| 8.0 * f(i, 1) - 4.0).collect();
+            let v: Vec<f32> = (0..n).map(|i| 6.0 * f(i, 2) - 3.0).collect();
+            let e: Vec<f32> = (0..n).map(|i| 5.0 * f(i, 3)).collect();
+            let src = source_weights(&u, &v, &e, 0.5, 2.0);
+            let (mut a, mut ca) = (vec![[0f32; 4]; n], vec![0f32; n]);
+            let (mut b, mut cb) = (a.clone(), ca.clone());
+            scatter(&u, &v, &src, w, h, 0.6, &mut a, &mut ca);
+            // SAFETY: AVX2 checked above.
+            unsafe { scatter_avx2(&u, &v, &src, w, h, 0.6, &mut b, &mut cb) };
+            assert_eq!(a, b);
+            assert_eq!(ca, cb);
+        }
+    }
 }
