@@ -812,10 +812,11 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
     );
     // Backward flows at t to each keyframe: each from its own splat, else from the other's
     // (linear motion: F_t0 = t V10, F_t1 = (1 - t) V01 of the pixel passing x), else push-pull.
-    let mut ft0 = scratch::F2.take(n);
-    let mut ft1 = scratch::F2.take(n);
-    let mut wt = scratch::F1.take(n);
-    let mut vmag = scratch::F1.take(n);
+    // Every element of these four is written below (holes get zeros), so no zero fill.
+    let mut ft0 = scratch::F2.take_dirty(n);
+    let mut ft1 = scratch::F2.take_dirty(n);
+    let mut wt = scratch::F1.take_dirty(n);
+    let mut vmag = scratch::F1.take_dirty(n);
     ft0.par_chunks_mut(w)
         .zip(ft1.par_chunks_mut(w))
         .zip(wt.par_chunks_mut(w))
@@ -826,6 +827,11 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
                 let i = y * w + x;
                 let (c0, c1) = (s0.cov(i).min(1.0), s1.cov(i).min(1.0));
                 if c0 + c1 <= 0.0 {
+                    // A hole: filled by push-pull below (weight 0), no motion.
+                    r0[x] = [0.0; 2];
+                    r1[x] = [0.0; 2];
+                    rw[x] = 0.0;
+                    rm[x] = 0.0;
                     continue;
                 }
                 let (f0, f1) = (s0.flow(i), s1.flow(i));
