@@ -2,9 +2,13 @@
 //! `estimate_flow` per preset at 640x360 (Sintel alley_1) and 1280x720 (Big Buck Bunny HD), then
 //! OpenCV DIS FAST / MEDIUM timed in the same run by `benches/peers/dis_compare.py --time-only`
 //! (2 threads, as `RAYON_NUM_THREADS` defaults to the 2 cores here). Skips when ../shared is
-//! absent. Run: `cargo bench --bench flow`.
+//! absent. The CPU-time figures also time `bidirectional_into` handing one `FlowPair` back each
+//! call (no output allocation). Run: `cargo bench --bench flow`.
 
-use brushflow::flow::{bidirectional, compute_masks, estimate_flow, FlowOptions, MaskOptions};
+use brushflow::flow::{
+    bidirectional, bidirectional_into, compute_masks, estimate_flow, FlowOptions, FlowPair,
+    MaskOptions,
+};
 use brushflow::frame::{luma, rgb8_to_f32, GrayF32};
 use criterion::{criterion_group, Criterion};
 use std::path::{Path, PathBuf};
@@ -97,6 +101,15 @@ fn cpu_times() {
                 bidirectional(&a, &b, &o).unwrap();
             }
             let bi = (cpu_ms() - c) / n as f64;
+            // The same work handing one FlowPair back each call (a stream's flow stage).
+            let mo = MaskOptions::default();
+            let mut pair = FlowPair::empty();
+            bidirectional_into(&a, &b, &o, &mo, &mut pair).unwrap();
+            let c = cpu_ms();
+            for _ in 0..n {
+                bidirectional_into(&a, &b, &o, &mo, &mut pair).unwrap();
+            }
+            let bi_into = (cpu_ms() - c) / n as f64;
             let c = cpu_ms();
             for _ in 0..n {
                 estimate_flow(&a, &b, &o, None).unwrap();
@@ -111,7 +124,7 @@ fn cpu_times() {
                 compute_masks(&f, &bk, &MaskOptions::default()).unwrap();
             }
             let m = (cpu_ms() - c) / n as f64;
-            println!("brushflow CPU time {size} {q}: bidirectional {bi:.1} ms, one direction {one:.1} ms, masks of one direction {m:.1} ms per call");
+            println!("brushflow CPU time {size} {q}: bidirectional {bi:.1} ms (into a reused FlowPair {bi_into:.1} ms), one direction {one:.1} ms, masks of one direction {m:.1} ms per call");
         }
     }
 }

@@ -246,17 +246,46 @@ unsafe fn max_mag_avx2(u: &[f32], v: &[f32]) -> f32 {
 }
 
 pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOptions) -> FlowMasks {
+    let mut m = FlowMasks::empty();
+    compute_masks_into(v, w, o, &mut m);
+    m
+}
+
+/// Makes `a` a standard-layout `h x w` array, reusing its storage when it already is one.
+fn fit<T: Clone + Default>(a: &mut Array2<T>, h: usize, w: usize) {
+    if a.dim() != (h, w) || !a.is_standard_layout() {
+        *a = Array2::from_elem((h, w), T::default());
+    }
+}
+
+impl FlowMasks {
+    /// Masks of a 0 x 0 flow (a buffer for [`compute_masks_into`] to fill).
+    pub fn empty() -> FlowMasks {
+        FlowMasks {
+            occlusion: Array2::from_elem((0, 0), false),
+            occlusion_confidence: Array2::zeros((0, 0)),
+            fb_error: Array2::zeros((0, 0)),
+            edge: Array2::zeros((0, 0)),
+            high_motion: Array2::zeros((0, 0)),
+            static_region: Array2::zeros((0, 0)),
+        }
+    }
+}
+
+/// [`compute_masks_unchecked`] into `m`, reusing its arrays where they already have the size
+/// (no allocation or page faults for a stream of equally sized frames); every element is
+/// written.
+pub(crate) fn compute_masks_into(v: &FlowField, w: &FlowField, o: &MaskOptions, m: &mut FlowMasks) {
     use rayon::prelude::*;
     let (h, wd) = v.u.dim();
+    fit(&mut m.occlusion, h, wd);
+    fit(&mut m.occlusion_confidence, h, wd);
+    fit(&mut m.fb_error, h, wd);
+    fit(&mut m.edge, h, wd);
+    fit(&mut m.high_motion, h, wd);
+    fit(&mut m.static_region, h, wd);
     if h == 0 || wd == 0 {
-        return FlowMasks {
-            occlusion: Array2::from_elem((h, wd), false),
-            occlusion_confidence: Array2::zeros((h, wd)),
-            fb_error: Array2::zeros((h, wd)),
-            edge: Array2::zeros((h, wd)),
-            high_motion: Array2::zeros((h, wd)),
-            static_region: Array2::zeros((h, wd)),
-        };
+        return;
     }
     let (vu, vv, wu, wv) = (
         v.u.as_standard_layout(),
@@ -284,13 +313,27 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
         o,
         inv_max: if maxmag > 0.0 { 1.0 / maxmag } else { 0.0 },
     };
-    let n = wd * h;
-    let mut occ = vec![false; n];
-    let mut conf = vec![0.0f32; n];
-    let mut fb = vec![0.0f32; n];
-    let mut edge = vec![0.0f32; n];
-    let mut high = vec![0.0f32; n];
-    let mut stat = vec![0.0f32; n];
+    // Disjoint field borrows of `m`.
+    let FlowMasks {
+        occlusion,
+        occlusion_confidence,
+        fb_error,
+        edge,
+        high_motion,
+        static_region,
+    } = m;
+    fn sl(a: &mut Array2<f32>) -> &mut [f32] {
+        // `fit` made every array standard layout.
+        a.as_slice_mut().expect("standard layout")
+    }
+    let occ = occlusion.as_slice_mut().expect("standard layout");
+    let (conf, fb, edge, high, stat) = (
+        sl(occlusion_confidence),
+        sl(fb_error),
+        sl(edge),
+        sl(high_motion),
+        sl(static_region),
+    );
     occ.par_chunks_mut(wd)
         .zip(conf.par_chunks_mut(wd))
         .zip(fb.par_chunks_mut(wd))
@@ -298,19 +341,10 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
         .zip(high.par_chunks_mut(wd))
         .zip(stat.par_chunks_mut(wd))
         .enumerate()
-        .with_min_len(8)
+        .with_min_len(super::plane::rows_per_task(wd))
         .for_each(|(y, (((((ro, rc), rf), re), rh), rs))| {
             dispatch!(mask_row, mask_row_avx2, (&c, y, ro, rc, rf, re, rh, rs));
         });
-    let arr = |d: Vec<f32>| Array2::from_shape_vec((h, wd), d).expect("size");
-    FlowMasks {
-        occlusion: Array2::from_shape_vec((h, wd), occ).expect("size"),
-        occlusion_confidence: arr(conf),
-        fb_error: arr(fb),
-        edge: arr(edge),
-        high_motion: arr(high),
-        static_region: arr(stat),
-    }
 }
 
 /// Plain reference of [`compute_masks_unchecked`]: the definitions above written pixel by pixel

@@ -89,8 +89,13 @@ fn scales_for(w: usize, h: usize, o: &FlowOptions) -> Result<Scales> {
     Ok(Scales { finest, coarsest })
 }
 
-/// One image's pyramid with what both roles (reference and target) need.
+/// One image's pyramid with what both roles (reference and target) need. All storage is pooled
+/// ([`plane::pool_take_dirty`]) and given back by [`Prepared::recycle`].
 struct Prepared {
+    /// Width and height of every scale `0..=coarsest`.
+    dims: Vec<(usize, usize)>,
+    /// `levels[s]` for scales `1..=coarsest`; `levels[0]` (the input scaled to [0, 255]) holds
+    /// data only where it is used (patch search at scale 0 or a full-resolution refinement).
     levels: Vec<Plane>,
     /// Sobel gradients, `grads[s]` for scales `finest..=coarsest` (empty planes elsewhere).
     grads: Vec<(Plane, Plane)>,
@@ -98,8 +103,52 @@ struct Prepared {
     padded: Vec<Padded>,
 }
 
-fn prepare(img: &GrayF32, sc: Scales, p: usize) -> Prepared {
-    let levels = plane::pyramid(Plane::from_array(img, INTENSITY_SCALE), sc.coarsest);
+impl Prepared {
+    fn recycle(self) {
+        self.levels.into_iter().for_each(Plane::recycle);
+        for (gx, gy) in self.grads {
+            gx.recycle();
+            gy.recycle();
+        }
+        self.padded.into_iter().for_each(Padded::recycle);
+    }
+}
+
+/// The pyramid of `img` (checked for non-finite values on the way: `name` is its name in the
+/// message). Scale 1 is computed from the input directly; scale 0 is copied only when
+/// `keep_full`.
+fn prepare(name: &str, img: &GrayF32, sc: Scales, p: usize, keep_full: bool) -> Result<Prepared> {
+    let (h, w) = img.dim();
+    let std = img.as_standard_layout();
+    let src = std.as_slice().expect("standard layout");
+    if !plane::all_finite(src) {
+        return Err(Error::invalid(format!(
+            "flow: image {name} has non-finite values (expected luma in [0, 1])"
+        )));
+    }
+    let mut levels = Vec::with_capacity(sc.coarsest + 1);
+    if keep_full || sc.coarsest == 0 {
+        let mut l0 = Plane::pooled_dirty(w, h);
+        l0.data
+            .iter_mut()
+            .zip(src)
+            .for_each(|(d, &v)| *d = v * INTENSITY_SCALE);
+        levels.push(l0);
+    } else {
+        levels.push(Plane {
+            w,
+            h,
+            data: Vec::new(),
+        });
+    }
+    if sc.coarsest >= 1 {
+        levels.push(plane::downsample2_slice(src, w, h, INTENSITY_SCALE));
+    }
+    for s in 2..=sc.coarsest {
+        let next = plane::downsample2(&levels[s - 1]);
+        levels.push(next);
+    }
+    let dims = levels.iter().map(|l| (l.w, l.h)).collect();
     let mut grads = Vec::with_capacity(levels.len());
     let mut padded = Vec::with_capacity(levels.len());
     for (s, l) in levels.iter().enumerate() {
@@ -117,20 +166,17 @@ fn prepare(img: &GrayF32, sc: Scales, p: usize) -> Prepared {
             });
         }
     }
-    Prepared {
+    Ok(Prepared {
+        dims,
         levels,
         grads,
         padded,
-    }
+    })
 }
 
-fn check_image(name: &str, img: &GrayF32) -> Result<()> {
-    if img.iter().any(|v| !v.is_finite()) {
-        return Err(Error::invalid(format!(
-            "flow: image {name} has non-finite values (expected luma in [0, 1])"
-        )));
-    }
-    Ok(())
+/// Whether scale 0 of the pyramid is used by a run with these options.
+fn needs_full(sc: Scales, o: &FlowOptions) -> bool {
+    sc.finest == 0 || o.full_res_iterations > 0
 }
 
 fn check_pair(a: &GrayF32, b: &GrayF32) -> Result<()> {
@@ -143,8 +189,30 @@ fn check_pair(a: &GrayF32, b: &GrayF32) -> Result<()> {
             b.nrows()
         )));
     }
-    check_image("A", a)?;
-    check_image("B", b)
+    Ok(())
+}
+
+/// Both pyramids of a pair, in parallel.
+fn prepare_pair(
+    a: &GrayF32,
+    b: &GrayF32,
+    sc: Scales,
+    o: &FlowOptions,
+) -> Result<(Prepared, Prepared)> {
+    let full = needs_full(sc, o);
+    let (pa, pb) = rayon::join(
+        || prepare("A", a, sc, o.patch_size, full),
+        || prepare("B", b, sc, o.patch_size, full),
+    );
+    match (pa, pb) {
+        (Ok(pa), Ok(pb)) => Ok((pa, pb)),
+        // Give back whichever pyramid was built.
+        (Err(e), Ok(p)) | (Ok(p), Err(e)) => {
+            p.recycle();
+            Err(e)
+        }
+        (Err(e), Err(_)) => Err(e),
+    }
 }
 
 /// One direction: flow from `a` (reference) to `b` (target), at full resolution.
@@ -154,7 +222,8 @@ fn run_direction(
     sc: Scales,
     o: &FlowOptions,
     init: Option<&FlowField>,
-) -> FlowField {
+    out: &mut FlowField,
+) {
     let p = o.patch_size;
     let var = VarParams {
         alpha: o.alpha,
@@ -180,8 +249,13 @@ fn run_direction(
     for s in (sc.finest..=sc.coarsest).rev() {
         let (i0, i1) = (&a.levels[s], &b.levels[s]);
         if fu.w != i0.w || fu.h != i0.h {
-            fu = plane::upsample_flow(&fu, i0.w, i0.h, 2.0);
-            fv = plane::upsample_flow(&fv, i0.w, i0.h, 2.0);
+            let (nu, nv) = (
+                plane::upsample_flow(&fu, i0.w, i0.h, 2.0),
+                plane::upsample_flow(&fv, i0.w, i0.h, 2.0),
+            );
+            fu.recycle();
+            fv.recycle();
+            (fu, fv) = (nu, nv);
         }
         let grid = Grid::new(i0.w, i0.h, p, o.patch_stride);
         let mut start = Vec::with_capacity(grid.len());
@@ -201,21 +275,44 @@ fn run_direction(
         patch::densify(i0, &b.padded[s], &grid, &found, &mut fu, &mut fv);
         variational::refine(i0, i1, &mut fu, &mut fv, &var);
     }
-    for s in (0..sc.finest).rev() {
-        let l = &a.levels[s];
-        fu = plane::upsample_flow(&fu, l.w, l.h, 2.0);
-        fv = plane::upsample_flow(&fv, l.w, l.h, 2.0);
-    }
-    if sc.finest > 0 && o.full_res_iterations > 0 {
+    let (w0, h0) = a.dims[0];
+    fit_field(out, w0, h0);
+    let ou = out.u.as_slice_mut().expect("standard layout");
+    let ov = out.v.as_slice_mut().expect("standard layout");
+    if sc.finest == 0 {
+        ou.copy_from_slice(&fu.data);
+        ov.copy_from_slice(&fv.data);
+    } else if o.full_res_iterations == 0 {
+        // One bilinear step from the finest searched scale straight into the output (as DIS
+        // does).
+        let f = (1u32 << sc.finest) as f32;
+        plane::upsample_flow_into(&fu, w0, h0, f, ou);
+        plane::upsample_flow_into(&fv, w0, h0, f, ov);
+    } else {
+        let f = (1u32 << sc.finest) as f32;
+        let mut uf = plane::upsample_flow(&fu, w0, h0, f);
+        let mut vf = plane::upsample_flow(&fv, w0, h0, f);
         let full = VarParams {
             outer: o.full_res_iterations,
             ..var
         };
-        variational::refine(&a.levels[0], &b.levels[0], &mut fu, &mut fv, &full);
+        variational::refine(&a.levels[0], &b.levels[0], &mut uf, &mut vf, &full);
+        ou.copy_from_slice(&uf.data);
+        ov.copy_from_slice(&vf.data);
+        uf.recycle();
+        vf.recycle();
     }
-    FlowField {
-        u: fu.into_array(),
-        v: fv.into_array(),
+    fu.recycle();
+    fv.recycle();
+}
+
+/// Makes both components of `f` standard-layout `h x w` arrays, reusing their storage when
+/// they already are.
+fn fit_field(f: &mut FlowField, w: usize, h: usize) {
+    for a in [&mut f.u, &mut f.v] {
+        if a.dim() != (h, w) || !a.is_standard_layout() {
+            *a = ndarray::Array2::zeros((h, w));
+        }
     }
 }
 
@@ -253,11 +350,12 @@ pub fn estimate_flow(
     check_pair(a, b)?;
     check_init(a, init)?;
     let sc = scales_for(a.ncols(), a.nrows(), opts)?;
-    let (pa, pb) = rayon::join(
-        || prepare(a, sc, opts.patch_size),
-        || prepare(b, sc, opts.patch_size),
-    );
-    Ok(run_direction(&pa, &pb, sc, opts, init))
+    let (pa, pb) = prepare_pair(a, b, sc, opts)?;
+    let mut f = FlowField::zeros(0, 0);
+    run_direction(&pa, &pb, sc, opts, init, &mut f);
+    pa.recycle();
+    pb.recycle();
+    Ok(f)
 }
 
 /// Both flows of a pair (V01 and V10, computed in parallel on shared pyramids) and the masks of
@@ -273,28 +371,58 @@ pub fn bidirectional_with(
     opts: &FlowOptions,
     mopts: &MaskOptions,
 ) -> Result<FlowPair> {
+    let mut pair = FlowPair::empty();
+    bidirectional_into(a, b, opts, mopts, &mut pair)?;
+    Ok(pair)
+}
+
+impl FlowPair {
+    /// A pair of 0 x 0 flows and masks: a buffer for [`bidirectional_into`] to fill.
+    pub fn empty() -> FlowPair {
+        FlowPair {
+            forward: FlowField::zeros(0, 0),
+            backward: FlowField::zeros(0, 0),
+            forward_masks: FlowMasks::empty(),
+            backward_masks: FlowMasks::empty(),
+        }
+    }
+}
+
+/// [`bidirectional_with`] into `out`, reusing its 16 arrays where they already have the
+/// frames' size: a stream of equally sized pairs that hands the same `FlowPair` back each time
+/// allocates (and page-faults) no output memory. The internal pyramids and scratch buffers come
+/// from a process-wide pool in every form. Every element of `out` is written; on error `out`
+/// is left as it was or partly written.
+pub fn bidirectional_into(
+    a: &GrayF32,
+    b: &GrayF32,
+    opts: &FlowOptions,
+    mopts: &MaskOptions,
+    out: &mut FlowPair,
+) -> Result<()> {
     opts.validate()?;
     mopts.validate()?;
     check_pair(a, b)?;
     let sc = scales_for(a.ncols(), a.nrows(), opts)?;
-    let (pa, pb) = rayon::join(
-        || prepare(a, sc, opts.patch_size),
-        || prepare(b, sc, opts.patch_size),
-    );
-    let (forward, backward) = rayon::join(
-        || run_direction(&pa, &pb, sc, opts, None),
-        || run_direction(&pb, &pa, sc, opts, None),
-    );
-    let (forward_masks, backward_masks) = rayon::join(
-        || masks::compute_masks_unchecked(&forward, &backward, mopts),
-        || masks::compute_masks_unchecked(&backward, &forward, mopts),
-    );
-    Ok(FlowPair {
+    let (pa, pb) = prepare_pair(a, b, sc, opts)?;
+    let FlowPair {
         forward,
         backward,
         forward_masks,
         backward_masks,
-    })
+    } = out;
+    rayon::join(
+        || run_direction(&pa, &pb, sc, opts, None, forward),
+        || run_direction(&pb, &pa, sc, opts, None, backward),
+    );
+    pa.recycle();
+    pb.recycle();
+    let (f, bk) = (&*forward, &*backward);
+    rayon::join(
+        || masks::compute_masks_into(f, bk, mopts, forward_masks),
+        || masks::compute_masks_into(bk, f, mopts, backward_masks),
+    );
+    Ok(())
 }
 
 #[cfg(test)]

@@ -692,7 +692,7 @@ fn densify_p<const P: usize>(
         .par_chunks_mut(w)
         .zip(out_v.data.par_chunks_mut(w))
         .enumerate()
-        .with_min_len(8)
+        .with_min_len(super::plane::rows_per_task(w))
         .for_each_init(
             || vec![0.0f32; 3 * w],
             |acc, (y, (ru, rv))| {

@@ -17,14 +17,18 @@ pub(crate) fn floor_fast(x: f32) -> f32 {
 
 /// A small process-wide pool of large f32 buffers. Fresh multi-megabyte allocations are
 /// expensive here (the allocator returns freed arena memory to the OS, so every call pays the
-/// page faults again); the refinement takes its scratch buffers from this pool and gives them
-/// back when done.
+/// page faults again); the estimator takes its pyramids, gradients, padded copies, per-scale
+/// flows and refinement scratch from this pool and gives them back when a call is done, so
+/// repeated calls on frames of one size reuse the same memory.
 static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
 /// Buffers kept at most.
-const POOL_MAX: usize = 96;
+const POOL_MAX: usize = 128;
+/// Values kept at most over all pooled buffers (256 MiB of f32).
+const POOL_MAX_VALUES: usize = 64 << 20;
 
-/// A zeroed buffer of `n` values, reusing a pooled allocation when one is large enough.
-pub(crate) fn pool_take(n: usize) -> Vec<f32> {
+/// A buffer of `n` values reusing a pooled allocation when one is large enough; its contents
+/// are unspecified (stale values of an earlier use): the caller writes every element.
+pub(crate) fn pool_take_dirty(n: usize) -> Vec<f32> {
     let reused = POOL.lock().ok().and_then(|mut p| {
         // Smallest buffer that fits.
         let k = p
@@ -37,21 +41,42 @@ pub(crate) fn pool_take(n: usize) -> Vec<f32> {
     });
     match reused {
         Some(mut b) => {
-            b.clear();
-            b.resize(n, 0.0);
+            if b.len() >= n {
+                b.truncate(n);
+            } else {
+                b.resize(n, 0.0);
+            }
             b
         }
         None => vec![0.0; n],
     }
 }
 
+/// A zeroed buffer of `n` values, reusing a pooled allocation when one is large enough.
+pub(crate) fn pool_take(n: usize) -> Vec<f32> {
+    let mut b = pool_take_dirty(n);
+    b.fill(0.0);
+    b
+}
+
 /// Returns a buffer to the pool (dropped when the pool is full).
 pub(crate) fn pool_give(b: Vec<f32>) {
+    if b.capacity() == 0 {
+        return;
+    }
     if let Ok(mut p) = POOL.lock() {
-        if p.len() < POOL_MAX {
+        let held: usize = p.iter().map(|q| q.capacity()).sum();
+        if p.len() < POOL_MAX && held + b.capacity() <= POOL_MAX_VALUES {
             p.push(b);
         }
     }
+}
+
+/// Rows per parallel task for planes `w` wide: about 16k pixels, so that the small coarse
+/// scales run as one task (no scheduling cost) and full-resolution planes still split.
+#[inline]
+pub(crate) fn rows_per_task(w: usize) -> usize {
+    (16384 / w.max(1)).max(2)
 }
 
 /// A row-major single-channel image.
@@ -63,6 +88,20 @@ pub(crate) struct Plane {
 }
 
 impl Plane {
+    /// A plane with pooled storage and unspecified contents (see [`pool_take_dirty`]).
+    pub fn pooled_dirty(w: usize, h: usize) -> Plane {
+        Plane {
+            w,
+            h,
+            data: pool_take_dirty(w * h),
+        }
+    }
+
+    /// Gives the storage back to the pool.
+    pub fn recycle(self) {
+        pool_give(self.data);
+    }
+
     pub fn zeros(w: usize, h: usize) -> Plane {
         Plane {
             w,
@@ -84,6 +123,7 @@ impl Plane {
     }
 
     /// Moves the data into an `Array2` (no copy).
+    #[cfg(test)]
     pub fn into_array(self) -> Array2<f32> {
         Array2::from_shape_vec((self.h, self.w), self.data).expect("plane size")
     }
@@ -121,35 +161,63 @@ impl Plane {
 /// the output is `max(1, w / 2) x max(1, h / 2)`. Coarse pixel xc has its centre at fine
 /// coordinate `2 xc + 0.5`.
 pub(crate) fn downsample2(p: &Plane) -> Plane {
-    let (w2, h2) = ((p.w / 2).max(1), (p.h / 2).max(1));
-    let mut out = Plane::zeros(w2, h2);
+    downsample2_slice(&p.data, p.w, p.h, 1.0)
+}
+
+/// [`downsample2`] of a row-major `w x h` slice, scaled by `scale` (pooled output).
+pub(crate) fn downsample2_slice(src: &[f32], w: usize, h: usize, scale: f32) -> Plane {
+    let (w2, h2) = ((w / 2).max(1), (h / 2).max(1));
+    let mut out = Plane::pooled_dirty(w2, h2);
+    let q = 0.25 * scale;
     for y in 0..h2 {
-        let r0 = p.row((2 * y).min(p.h - 1));
-        let r1 = p.row((2 * y + 1).min(p.h - 1));
+        let (y0, y1) = ((2 * y).min(h - 1), (2 * y + 1).min(h - 1));
+        let r0 = &src[y0 * w..(y0 + 1) * w];
+        let r1 = &src[y1 * w..(y1 + 1) * w];
         let o = &mut out.data[y * w2..(y + 1) * w2];
-        for (x, ov) in o.iter_mut().enumerate() {
-            let x0 = (2 * x).min(p.w - 1);
-            let x1 = (2 * x + 1).min(p.w - 1);
-            *ov = 0.25 * (r0[x0] + r0[x1] + r1[x0] + r1[x1]);
+        if w >= 2 {
+            for ((ov, a), b) in o.iter_mut().zip(r0.chunks_exact(2)).zip(r1.chunks_exact(2)) {
+                *ov = q * (a[0] + a[1] + b[0] + b[1]);
+            }
+        } else {
+            o[0] = q * (r0[0] + r0[0] + r1[0] + r1[0]);
         }
     }
     out
 }
 
+/// True when every value is finite (a vectorizable pass, no early exit).
+pub(crate) fn all_finite(s: &[f32]) -> bool {
+    s.iter().fold(true, |ok, v| ok & v.is_finite())
+}
+
 /// Sobel derivatives divided by 8 (so they estimate d/dx and d/dy), replicate border.
 pub(crate) fn sobel(p: &Plane) -> (Plane, Plane) {
     let (w, h) = (p.w, p.h);
-    let mut gx = Plane::zeros(w, h);
-    let mut gy = Plane::zeros(w, h);
+    let mut gx = Plane::pooled_dirty(w, h);
+    let mut gy = Plane::pooled_dirty(w, h);
     for y in 0..h {
         let ru = p.row(y.saturating_sub(1));
         let rc = p.row(y);
         let rd = p.row((y + 1).min(h - 1));
         let ox = &mut gx.data[y * w..(y + 1) * w];
         let oy = &mut gy.data[y * w..(y + 1) * w];
-        for x in 0..w {
+        let at = |x: usize, ox: &mut [f32], oy: &mut [f32]| {
             let xl = x.saturating_sub(1);
             let xr = (x + 1).min(w - 1);
+            ox[x] = 0.125 * ((ru[xr] - ru[xl]) + 2.0 * (rc[xr] - rc[xl]) + (rd[xr] - rd[xl]));
+            oy[x] = 0.125 * ((rd[xl] - ru[xl]) + 2.0 * (rd[x] - ru[x]) + (rd[xr] - ru[xr]));
+        };
+        if w < 3 {
+            for x in 0..w {
+                at(x, ox, oy);
+            }
+            continue;
+        }
+        at(0, ox, oy);
+        at(w - 1, ox, oy);
+        // Interior: fixed offsets (vectorizable), the same expressions.
+        for x in 1..w - 1 {
+            let (xl, xr) = (x - 1, x + 1);
             ox[x] = 0.125 * ((ru[xr] - ru[xl]) + 2.0 * (rc[xr] - rc[xl]) + (rd[xr] - rd[xl]));
             oy[x] = 0.125 * ((rd[xl] - ru[xl]) + 2.0 * (rd[x] - ru[x]) + (rd[xr] - ru[xr]));
         }
@@ -171,7 +239,7 @@ impl Padded {
     pub fn new(p: &Plane, pad: usize) -> Padded {
         let stride = p.w + 2 * pad;
         let hp = p.h + 2 * pad;
-        let mut data = vec![0.0; stride * hp];
+        let mut data = pool_take_dirty(stride * hp);
         for yp in 0..hp {
             let src = p.row((yp as isize - pad as isize).clamp(0, p.h as isize - 1) as usize);
             let dst = &mut data[yp * stride..(yp + 1) * stride];
@@ -187,9 +255,15 @@ impl Padded {
             data,
         }
     }
+
+    /// Gives the storage back to the pool.
+    pub fn recycle(self) {
+        pool_give(self.data);
+    }
 }
 
 /// Gaussian-free image pyramid: level 0 is the input, level l+1 = `downsample2(level l)`.
+#[cfg(test)]
 pub(crate) fn pyramid(base: Plane, levels: usize) -> Vec<Plane> {
     let mut v = Vec::with_capacity(levels + 1);
     v.push(base);
@@ -200,12 +274,18 @@ pub(crate) fn pyramid(base: Plane, levels: usize) -> Vec<Plane> {
     v
 }
 
-/// Upsamples a flow component from a coarse level to the next finer one (size `wf x hf`),
-/// bilinearly with the coarse/fine pixel-centre relation of [`downsample2`], and scales it by
-/// `factor` (2 for one pyramid step).
+/// Upsamples a flow component from a coarse level to a finer size `wf x hf` (one pyramid step,
+/// or several at once), bilinearly with the coarse/fine pixel-centre relation of
+/// [`downsample2`], and scales it by `factor` (2 per pyramid step). Pooled output.
 pub(crate) fn upsample_flow(c: &Plane, wf: usize, hf: usize, factor: f32) -> Plane {
+    let mut out = Plane::pooled_dirty(wf, hf);
+    upsample_flow_into(c, wf, hf, factor, &mut out.data);
+    out
+}
+
+/// [`upsample_flow`] into `out` (`wf * hf` values, every one written).
+pub(crate) fn upsample_flow_into(c: &Plane, wf: usize, hf: usize, factor: f32, out: &mut [f32]) {
     use rayon::prelude::*;
-    let mut out = Plane::zeros(wf, hf);
     let sx = c.w as f32 / wf as f32;
     let sy = c.h as f32 / hf as f32;
     // Horizontal taps are the same for every row.
@@ -216,20 +296,23 @@ pub(crate) fn upsample_flow(c: &Plane, wf: usize, hf: usize, factor: f32) -> Pla
             (x0, (x0 + 1).min(c.w - 1), xc - x0 as f32)
         })
         .collect();
-    out.data.par_chunks_mut(wf).enumerate().for_each(|(y, o)| {
-        let yc = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (c.h - 1) as f32);
-        let y0 = yc as usize;
-        let y1 = (y0 + 1).min(c.h - 1);
-        let fy = yc - y0 as f32;
-        let r0 = c.row(y0);
-        let r1 = c.row(y1);
-        for (ov, &(x0, x1, fx)) in o.iter_mut().zip(taps.iter()) {
-            let top = r0[x0] + fx * (r0[x1] - r0[x0]);
-            let bot = r1[x0] + fx * (r1[x1] - r1[x0]);
-            *ov = factor * (top + fy * (bot - top));
-        }
-    });
-    out
+    out[..wf * hf]
+        .par_chunks_mut(wf)
+        .enumerate()
+        .with_min_len(rows_per_task(wf))
+        .for_each(|(y, o)| {
+            let yc = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (c.h - 1) as f32);
+            let y0 = yc as usize;
+            let y1 = (y0 + 1).min(c.h - 1);
+            let fy = yc - y0 as f32;
+            let r0 = c.row(y0);
+            let r1 = c.row(y1);
+            for (ov, &(x0, x1, fx)) in o.iter_mut().zip(taps.iter()) {
+                let top = r0[x0] + fx * (r0[x1] - r0[x0]);
+                let bot = r1[x0] + fx * (r1[x1] - r1[x0]);
+                *ov = factor * (top + fy * (bot - top));
+            }
+        });
 }
 
 /// Area-downsamples a flow component to `wc x hc` (mean over the covered fine pixels) and scales.

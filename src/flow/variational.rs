@@ -15,7 +15,7 @@
 //! `is_x86_feature_detected!` and tested equal to the portable ones); [`reference_refine`] is
 //! the same algorithm written plainly in f64 for the tests.
 
-use super::plane::{pool_give, pool_take, Plane};
+use super::plane::{pool_give, pool_take, pool_take_dirty, rows_per_task, Plane};
 use super::simd::{avx2_copy, dispatch};
 use rayon::prelude::*;
 
@@ -80,7 +80,7 @@ impl Layout {
         buf[n..(self.h + 1) * n]
             .par_chunks_mut(n)
             .enumerate()
-            .with_min_len(4)
+            .with_min_len(rows_per_task(self.w))
             .for_each(|(y, row)| f(y, row));
     }
     /// Natural-layout plane -> single-field split quantity.
@@ -101,12 +101,15 @@ impl Layout {
     }
     /// Adds a single-field split quantity to a natural-layout plane.
     fn add_to(&self, s: &Split, dst: &mut [f32]) {
-        dst.par_chunks_mut(self.w).enumerate().for_each(|(y, row)| {
-            for (x, d) in row.iter_mut().enumerate() {
-                let c = (x + y) & 1;
-                *d += s[c][(y + 1) * self.rs + (x >> 1) + 1];
-            }
-        });
+        dst.par_chunks_mut(self.w)
+            .enumerate()
+            .with_min_len(rows_per_task(self.w))
+            .for_each(|(y, row)| {
+                for (x, d) in row.iter_mut().enumerate() {
+                    let c = (x + y) & 1;
+                    *d += s[c][(y + 1) * self.rs + (x >> 1) + 1];
+                }
+            });
     }
     /// Neighbour masks (left, right, up, down exist: 1 or 0) of slot j of row y, colour c.
     #[inline(always)]
@@ -215,14 +218,18 @@ pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Pl
     let mut i1w = Plane {
         w,
         h,
-        data: pool_take(w * h),
+        data: pool_take_dirty(w * h),
     };
-    i1w.data.par_chunks_mut(w).enumerate().for_each(|(y, o)| {
-        for (x, ov) in o.iter_mut().enumerate() {
-            let k = y * w + x;
-            *ov = i1.bilinear(x as f32 + u.data[k], y as f32 + v.data[k]);
-        }
-    });
+    i1w.data
+        .par_chunks_mut(w)
+        .enumerate()
+        .with_min_len(rows_per_task(w))
+        .for_each(|(y, o)| {
+            for (x, ov) in o.iter_mut().enumerate() {
+                let k = y * w + x;
+                *ov = i1.bilinear(x as f32 + u.data[k], y as f32 + v.data[k]);
+            }
+        });
     let (tx, ty) = (taps(w), taps(h));
     let z2 = ZETA * ZETA;
     let mut out = lay.zeros(D_N);
@@ -238,7 +245,7 @@ pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Pl
         .par_chunks_mut(n)
         .zip(o1[n..(h + 1) * n].par_chunks_mut(n))
         .enumerate()
-        .with_min_len(4)
+        .with_min_len(rows_per_task(w))
         .for_each_init(
             || RowScratch {
                 a: std::array::from_fn(|_| vec![0.0f32; w]),
@@ -508,7 +515,7 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                 mu_i.par_chunks_mut(rs)
                     .zip(mv_i.par_chunks_mut(rs))
                     .enumerate()
-                    .with_min_len(8)
+                    .with_min_len(rows_per_task(w))
                     .for_each(|(y, (cu, cv))| {
                         let o = (y + c) & 1;
                         let r = (y + 1) * rs;
