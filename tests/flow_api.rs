@@ -280,3 +280,45 @@ fn cli_writes_flow_backward_viz_and_masks() {
     let e = run_flow_cli(&missing).unwrap_err().to_string();
     assert!(e.contains("missing.png"), "{e}");
 }
+
+/// A smooth textured luma image in [0, 1] shifted by (dx, dy).
+fn texture(w: usize, h: usize, dx: f32, dy: f32) -> Array2<f32> {
+    Array2::from_shape_fn((h, w), |(y, x)| {
+        let (x, y) = (x as f32 - dx, y as f32 - dy);
+        0.5 + 0.2 * (0.21 * x + 0.05 * y).sin()
+            + 0.15 * (0.09 * x - 0.23 * y).cos()
+            + 0.1 * (0.37 * x + 0.31 * y).sin() * (0.11 * y).cos()
+    })
+}
+
+#[test]
+fn bidirectional_into_reused_pair_equals_fresh() {
+    use brushflow::flow::{bidirectional_into, bidirectional_with, FlowPair, MaskOptions};
+    let mo = MaskOptions::default();
+    for q in ["fast", "balanced"] {
+        let o = FlowOptions::from_name(q).unwrap();
+        let (a, b) = (texture(96, 64, 0.0, 0.0), texture(96, 64, 1.7, -0.8));
+        let fresh = bidirectional_with(&a, &b, &o, &mo).unwrap();
+        // The reused pair first holds another pair's results of another size, then of the
+        // same size (stale values in every reused buffer, internal pools included).
+        let mut pair = FlowPair::empty();
+        let (c, d) = (texture(80, 72, 0.0, 0.0), texture(80, 72, -2.5, 1.0));
+        bidirectional_into(&c, &d, &o, &mo, &mut pair).unwrap();
+        assert_eq!(pair.forward.width(), 80);
+        let (e, f) = (texture(96, 64, 3.0, 2.0), texture(96, 64, 0.5, 0.0));
+        bidirectional_into(&e, &f, &o, &mo, &mut pair).unwrap();
+        bidirectional_into(&a, &b, &o, &mo, &mut pair).unwrap();
+        assert_eq!(pair.forward.u, fresh.forward.u, "{q}");
+        assert_eq!(pair.forward.v, fresh.forward.v, "{q}");
+        assert_eq!(pair.backward.u, fresh.backward.u, "{q}");
+        assert_eq!(pair.backward.v, fresh.backward.v, "{q}");
+        assert_eq!(pair.forward_masks, fresh.forward_masks, "{q}");
+        assert_eq!(pair.backward_masks, fresh.backward_masks, "{q}");
+        // And the flow is the shift (away from the borders).
+        let (u, v) = (pair.forward.u[[32, 48]], pair.forward.v[[32, 48]]);
+        assert!(
+            (u - 1.7).abs() < 0.2 && (v + 0.8).abs() < 0.2,
+            "{q}: ({u}, {v})"
+        );
+    }
+}

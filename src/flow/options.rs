@@ -85,20 +85,24 @@ impl FlowOptions {
     ///
     /// | preset   | patch | stride | finest scale | GN iters | propagation | refinement (outer x SOR) | alpha, delta, gamma | full-res |
     /// |----------|-------|--------|--------------|----------|-------------|--------------------------|---------------------|----------|
-    /// | fast     | 8     | 3      | 2            | 4        | yes         | 5 x 5                    | 30, 5, 5            | 0        |
-    /// | balanced | 8     | 3      | 1            | 2        | yes         | 5 x 5                    | 30, 5, 5            | 0        |
+    /// | fast     | 8     | 4      | 2            | 2        | yes         | 5 x 5                    | 30, 5, 5            | 0        |
+    /// | balanced | 8     | 3      | 1            | 2        | yes         | 4 x 5                    | 30, 5, 5            | 0        |
     /// | best     | 8     | 2      | 0            | 25       | yes         | 5 x 5                    | 20, 5, 10           | 0        |
     ///
     /// `fast` and `balanced` stop at quarter and half resolution like OpenCV's DIS FAST and
-    /// MEDIUM and upsample from there. Few Gauss-Newton iterations suffice where each scale is
-    /// initialized from the refined coarser one, and the variational refinement does most of the
-    /// fine work: on the dev ground truth (21 flows) `balanced` with 2 iterations gave a lower
-    /// mean AEE (0.107) than with 4 (0.109) at half the patch-search cost; the stronger
-    /// smoothness (alpha 30) and weaker gradient constancy (gamma 5) lowered it from 0.117
-    /// (alpha 20, gamma 10) without the full-resolution refinement pass, which cost about a
-    /// third of the time. Spatial propagation stays on: without it the AEE is about the same
-    /// but the flow at a moving layer's edge is poorer and the occlusion mask misses more of
-    /// the covered strip (tests/flow_motion.rs).
+    /// MEDIUM and are brought to full resolution by one bilinear step. Few Gauss-Newton
+    /// iterations suffice where each scale is initialized from the refined coarser one, and the
+    /// variational refinement does most of the fine work. Measured on the dev ground truth (21
+    /// flows, mean AEE all-pixel / in-frame, `tests/flow_eval.rs` with `BRUSHFLOW_EVAL_OVERRIDE`):
+    /// `balanced` with 5 x 5 refinement 0.1068 / 0.0994, with 4 x 5 0.1095 / 0.1010 (OpenCV DIS
+    /// MEDIUM 0.1123 / 0.1041), 4 x 4 0.1124; `fast` with stride 3 and 4 GN iterations 0.2245 /
+    /// 0.2149, stride 4 and 2 iterations 0.2403 / 0.2285 at about 3/4 of the patch-search cost
+    /// (OpenCV DIS FAST 0.2515 / 0.2434). The stronger smoothness (alpha 30) and weaker
+    /// gradient constancy (gamma 5) lowered `balanced`'s AEE from 0.117 (alpha 20, gamma 10)
+    /// without a full-resolution refinement pass, which cost about a third of the time. Spatial
+    /// propagation stays on: without it the AEE is about the same but the flow at a moving
+    /// layer's edge is poorer and the occlusion mask misses more of the covered strip
+    /// (tests/flow_motion.rs).
     pub fn preset(q: Quality) -> FlowOptions {
         let base = FlowOptions {
             patch_size: 8,
@@ -107,7 +111,7 @@ impl FlowOptions {
             coarsest_scale: None,
             gd_iterations: 2,
             spatial_propagation: true,
-            var_iterations: 5,
+            var_iterations: 4,
             sor_iterations: 5,
             sor_omega: 1.6,
             alpha: 30.0,
@@ -118,12 +122,14 @@ impl FlowOptions {
         match q {
             Quality::Balanced => base,
             Quality::Fast => FlowOptions {
+                patch_stride: 4,
                 finest_scale: 2,
-                gd_iterations: 4,
+                var_iterations: 5,
                 ..base
             },
             Quality::Best => FlowOptions {
                 patch_stride: 2,
+                var_iterations: 5,
                 finest_scale: 0,
                 gd_iterations: 25,
                 alpha: 20.0,
