@@ -55,14 +55,18 @@ pub fn compute_masks(v: &FlowField, w: &FlowField, o: &MaskOptions) -> Result<Fl
 #[inline(always)]
 pub(crate) fn exp_fast(x: f32) -> f32 {
     let t = (x * std::f32::consts::LOG2_E).clamp(-126.0, 127.0);
-    // Round to nearest with the 1.5 * 2^23 trick (no SSE4.1 rounding needed).
-    let n = (t + 12_582_912.0) - 12_582_912.0;
+    // Round to nearest with the 1.5 * 2^23 trick (no SSE4.1 rounding needed): `r` is
+    // 1.5 * 2^23 + n exactly, so its bits are those of 1.5 * 2^23 plus the integer n (no
+    // float-to-int conversion, whose saturating form does not vectorize).
+    let r = t + 12_582_912.0;
+    let n = r - 12_582_912.0;
+    let ni = r.to_bits().wrapping_sub(0x4B40_0000) as i32;
     let y = (t - n) * std::f32::consts::LN_2;
     let p = 1.0
         + y * (1.0
             + y * (0.5
                 + y * (1.0 / 6.0 + y * (1.0 / 24.0 + y * (1.0 / 120.0 + y * (1.0 / 720.0))))));
-    f32::from_bits(((n as i32 + 127) as u32) << 23) * p
+    f32::from_bits(((ni + 127) as u32) << 23) * p
 }
 
 /// Read-only inputs of one [`mask_row`] call.
@@ -107,8 +111,14 @@ fn mask_row(
         // Clamped bilinear sample of the opposite flow; a NaN coordinate maps to 0.
         let xc = if xs >= 0.0 { xs.min(xm) } else { 0.0 };
         let yc = if ys >= 0.0 { ys.min(ym) } else { 0.0 };
-        // In [0, w - 1] and [0, h - 1]: the i32 conversion is exact truncation.
-        let (x0, y0) = (xc as i32 as usize, yc as i32 as usize);
+        // SAFETY: xc and yc are finite and in [0, w - 1] and [0, h - 1] (clamped above, NaN
+        // mapped to 0), so the truncating conversion is in range (and is floor).
+        let (x0, y0) = unsafe {
+            (
+                xc.to_int_unchecked::<i32>() as usize,
+                yc.to_int_unchecked::<i32>() as usize,
+            )
+        };
         let (x1, y1) = ((x0 + 1).min(wd - 1), (y0 + 1).min(h - 1));
         let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
         let (r0, r1) = (y0 * wd, y1 * wd);
