@@ -72,11 +72,11 @@ pub(crate) fn pool_give(b: Vec<f32>) {
     }
 }
 
-/// Rows per parallel task for planes `w` wide: about 16k pixels, so that the small coarse
+/// Rows per parallel task for planes `w` wide: about 64k pixels, so that the small coarse
 /// scales run as one task (no scheduling cost) and full-resolution planes still split.
 #[inline]
 pub(crate) fn rows_per_task(w: usize) -> usize {
-    (16384 / w.max(1)).max(2)
+    (65536 / w.max(1)).max(2)
 }
 
 /// A row-major single-channel image.
