@@ -122,12 +122,6 @@ impl Plane {
         Array2::from_shape_vec((self.h, self.w), self.data.clone()).expect("plane size")
     }
 
-    /// Moves the data into an `Array2` (no copy).
-    #[cfg(test)]
-    pub fn into_array(self) -> Array2<f32> {
-        Array2::from_shape_vec((self.h, self.w), self.data).expect("plane size")
-    }
-
     #[inline]
     pub fn row(&self, y: usize) -> &[f32] {
         &self.data[y * self.w..(y + 1) * self.w]
