@@ -1,16 +1,22 @@
 //! The GPU in-between of `composite` (candidates + selection + output pass + anti-aliasing) at
-//! 640x360 and 1920x1080, beside the CPU synthesis + post of the same frame.
+//! 640x360 and 1920x1080, beside the CPU synthesis + post of the same frame; and the GPU
+//! in-between of `learned` (the composite's kernels, input assembly, refinement network,
+//! recombination, post) beside the CPU one (tract) at the same sizes.
 //!
 //! `gpu_device` counts only the device part of each in-between (per-t uploads, every kernel,
 //! the download; host-measured), `gpu_whole` adds the CPU splats and flows at t. Input: the dev
 //! triplet anim_bbb_f0011 (640x360) and anim_bbb_hd_f0033 resized to 1920x1080, flows from the
 //! `fast` flow preset. On a software adapter (lavapipe) the figures are correctness-only.
 //! Needs an adapter (`--backend gpu` rules: software ones count); without one it prints why and
-//! measures nothing. `cargo bench --bench gpu`
+//! measures nothing. On a software adapter the 1920x1080 `learned` group is skipped (the
+//! network's naive kernels take seconds per frame there) unless BRUSHFLOW_BENCH_FULL=1.
+//! `cargo bench --bench gpu`
 
 use brushflow::flow::{self, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, RgbF32};
 use brushflow::gpu::{shared, Backend, GpuComposite, GpuStream};
+use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};
+use brushflow::model::Learned;
 use brushflow::post::{postprocess, PostOptions};
 use brushflow::synth::{synthesize, PairContext, PairMasks, SynthOptions};
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -125,7 +131,64 @@ fn bench(c: &mut Criterion) {
             })
         });
         g.finish();
+        if label == "1920x1080" && a.software && std::env::var_os("BRUSHFLOW_BENCH_FULL").is_none()
+        {
+            eprintln!(
+                "gpu bench: learned at {label} skipped on a software adapter \
+                 (BRUSHFLOW_BENCH_FULL=1 runs it)"
+            );
+            continue;
+        }
+        bench_learned(c, label, &i0, &i1);
     }
+}
+
+/// `learned` on the GPU (whole in-between and its device part) beside the CPU method.
+fn bench_learned(c: &mut Criterion, label: &str, i0: &RgbF32, i1: &RgbF32) {
+    let model = PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/brushflow-refine-v1.onnx"
+    ));
+    let cpu = Learned::with_backend(Quality::Balanced, Some(&model), Backend::Cpu).unwrap();
+    let gpu = Learned::with_backend(Quality::Balanced, Some(&model), Backend::Gpu).unwrap();
+    let key = |index: u64, img: &RgbF32| {
+        Arc::new(Keyframe {
+            index,
+            pts: brushflow::frame::Rational::from_int(index),
+            image: Arc::new(img.clone()),
+            state: cpu.analyse(img).unwrap(),
+        })
+    };
+    let (k0, k1) = (key(0, i0), key(1, i1));
+    let state = cpu.flow(&k0, &k1).unwrap();
+    let pair = Pair { k0, k1, state };
+    let mut g = c.benchmark_group(format!("gpu_learned_{label}"));
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(if label == "640x360" { 4 } else { 8 }))
+        .warm_up_time(Duration::from_millis(300));
+    let mut sg = StreamState::default();
+    g.bench_function("gpu_device", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                black_box(gpu.synth(&pair, 0.5, &mut sg).unwrap());
+                let tm = gpu.gpu_timings().unwrap();
+                total += tm.gpu.unwrap_or(tm.device);
+            }
+            total
+        })
+    });
+    g.bench_function("gpu_whole", |b| {
+        b.iter(|| black_box(gpu.synth(&pair, 0.5, &mut sg).unwrap()))
+    });
+    let mut sc = StreamState::default();
+    g.bench_function("cpu_learned", |b| {
+        b.iter(|| {
+            let s = cpu.synth(&pair, 0.5, &mut sc).unwrap();
+            black_box(cpu.post(&pair, s, 0.5).unwrap())
+        })
+    });
+    g.finish();
 }
 
 criterion_group!(benches, bench);

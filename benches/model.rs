@@ -1,5 +1,6 @@
-//! The learned method at 640x360: the network alone (tract, cached plan), the input assembly,
-//! the recombination, and one in-between end to end (analyse + flow + synth + post) for
+//! The learned method at 640x360: the network alone (tract, cached plan), the input assembly
+//! (fused, with reused buffers, and the plain reference), the recombination (fused and
+//! reference), and one in-between end to end (analyse + flow + synth + post) for
 //! `learned` beside `composite` in the same run.
 //!
 //! Input: a synthetic textured pan (no data needed). `cargo bench --bench model`
@@ -65,11 +66,45 @@ fn bench(c: &mut Criterion) {
             )
         })
     });
+    let mut ws = features::Workspace::default();
+    g.bench_function("assemble_inputs_reused", |b| {
+        b.iter(|| {
+            features::assemble_into(
+                &mut ws,
+                &i0f,
+                &i1,
+                (&pair.forward, &pair.backward),
+                &masks,
+                &c0,
+                0.5,
+            )
+            .unwrap();
+            black_box(ws.inputs().is_some())
+        })
+    });
+    g.bench_function("assemble_inputs_reference", |b| {
+        b.iter(|| {
+            black_box(
+                features::assemble_reference(
+                    &i0f,
+                    &i1,
+                    (&pair.forward, &pair.backward),
+                    &masks,
+                    &c0,
+                    0.5,
+                )
+                .unwrap(),
+            )
+        })
+    });
     let inputs =
         features::assemble(&i0f, &i1, (&pair.forward, &pair.backward), &masks, &c0, 0.5).unwrap();
     let y = net.run(inputs.x.clone()).unwrap();
     g.bench_function("compose", |b| {
         b.iter(|| black_box(features::compose(&inputs, &y.view()).unwrap()))
+    });
+    g.bench_function("compose_reference", |b| {
+        b.iter(|| black_box(features::compose_reference(&inputs, &y.view()).unwrap()))
     });
     g.bench_function("end_to_end_composite", |b| {
         b.iter(|| black_box(interpolate_pair(composite.as_ref(), &i0, &i1, 0.5).unwrap()))

@@ -338,6 +338,8 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
         eprintln!("brushflow bench: calibrated, starting at {}", start.name());
     }
     let duration = Duration::from_secs_f64(args.duration);
+    // GPU in-betweens log their device time; count only this run's.
+    let _ = crate::gpu::take_device_times();
     let sampler = RssSampler::start(recorder.clone(), Duration::from_secs(10));
     let stop = StopFlag::default();
     let t0 = clock.now();
@@ -363,6 +365,26 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
     }
     let wall = clock.now().saturating_sub(t0);
     drop(sampler);
+    // The device's share of `synth`: kernel time from timestamp queries where the adapter has
+    // them, else the host-measured submit-to-download time.
+    let gpu_times = crate::gpu::take_device_times();
+    let stamped = gpu_times.iter().filter(|t| t.gpu.is_some()).count();
+    for t in &gpu_times {
+        recorder.stage("gpu", t.gpu.unwrap_or(t.device));
+    }
+    if !gpu_times.is_empty() {
+        eprintln!(
+            "brushflow bench: gpu row = {} in-betweens, {}",
+            gpu_times.len(),
+            if stamped == gpu_times.len() {
+                "kernel time from timestamp queries".to_string()
+            } else {
+                format!(
+                    "{stamped} timed by timestamp queries, the rest host-measured                      (submit to download; the adapter has no timestamp queries)"
+                )
+            }
+        );
+    }
     let (down, up) = ladder.steps();
     let summary = recorder.summary(wall, down, up, lopts.budget.unwrap_or_default());
     eprint!("{}", summary.table());

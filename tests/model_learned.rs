@@ -181,3 +181,90 @@ fn bad_model_files_are_clear_errors() {
             .is_err()
     );
 }
+
+/// Flows and masks of a real pair (the composite method's), for the assembly tests.
+fn pair_inputs(
+    w: usize,
+    h: usize,
+) -> (
+    RgbF32,
+    RgbF32,
+    brushflow::flow::FlowPair,
+    brushflow::synth::PairMasks,
+    RgbF32,
+) {
+    let (a, b) = (texture(w, h, 0.0), texture(w, h, 3.0));
+    let fp = brushflow::flow::bidirectional(
+        &brushflow::frame::luma(&a),
+        &brushflow::frame::luma(&b),
+        &brushflow::flow::FlowOptions::from_name("fast").unwrap(),
+    )
+    .unwrap();
+    let masks = brushflow::synth::PairMasks {
+        fb_err0: fp.forward_masks.fb_error.clone(),
+        fb_err1: fp.backward_masks.fb_error.clone(),
+        m_edge0: fp.forward_masks.edge.clone(),
+        m_edge1: fp.backward_masks.edge.clone(),
+    };
+    let comp = (&a * 0.5 + &b * 0.5).mapv(|v| v.clamp(0.0, 1.0));
+    (a, b, fp, masks, comp)
+}
+
+#[test]
+fn fused_assembly_and_compose_equal_the_plain_references() {
+    // Odd sizes (network size and padding), a size change in one workspace, and two times.
+    let mut ws = features::Workspace::default();
+    for (w, h, t) in [
+        (71, 45, 0.5f32),
+        (40, 24, 0.3),
+        (71, 45, 0.7),
+        (17, 13, 0.5),
+    ] {
+        let (a, b, fp, masks, comp) = pair_inputs(w, h);
+        let fl = (&fp.forward, &fp.backward);
+        let want = features::assemble_reference(&a, &b, fl, &masks, &comp, t).unwrap();
+        features::assemble_into(&mut ws, &a, &b, fl, &masks, &comp, t).unwrap();
+        let got = ws.inputs().unwrap();
+        let d = |x: ndarray::ArrayD<f32>, y: ndarray::ArrayD<f32>| max_abs(&x, &y);
+        let dx = d(got.x.clone().into_dyn(), want.x.clone().into_dyn());
+        let dc = d(got.cand.clone().into_dyn(), want.cand.clone().into_dyn());
+        let dg = d(got.guide.clone().into_dyn(), want.guide.clone().into_dyn());
+        let dm = d(got.masks.clone().into_dyn(), want.masks.clone().into_dyn());
+        eprintln!("{w}x{h} t={t}: x {dx:e}, cand {dc:e}, guide {dg:e}, masks {dm:e}");
+        // The same arithmetic in another order of passes: equal within float rounding.
+        assert!(dx < 1e-5 && dc < 1e-5 && dg < 1e-6 && dm < 1e-4);
+        assert_eq!(got.net_size, want.net_size);
+        // The fresh-buffer entry point is the same code.
+        let fresh = features::assemble(&a, &b, fl, &masks, &comp, t).unwrap();
+        assert_eq!(fresh.x, got.x);
+        // Compose on a made-up network output with weights summing to 1 and a residual.
+        let (_, _, hp, wp) = got.x.dim();
+        let y = ndarray::Array4::from_shape_fn((1, 6, hp, wp), |(_, c, yy, xx)| {
+            let v = ((yy * 7 + xx * 3 + c) % 11) as f32 / 11.0;
+            if c < 3 {
+                v
+            } else {
+                0.1 * (v - 0.5)
+            }
+        })
+        .into_dyn();
+        let fast = features::compose(got, &y.view()).unwrap();
+        let slow = features::compose_reference(got, &y.view()).unwrap();
+        let dd = max_abs(&fast.into_dyn(), &slow.into_dyn());
+        assert!(dd < 1e-6, "compose fast vs reference {dd}");
+    }
+    // Mismatched sizes are errors, not panics.
+    let (a, b, fp, masks, comp) = pair_inputs(20, 10);
+    let small = texture(19, 10, 0.0);
+    assert!(features::assemble_into(
+        &mut ws,
+        &a,
+        &small,
+        (&fp.forward, &fp.backward),
+        &masks,
+        &comp,
+        0.5
+    )
+    .is_err());
+    assert!(features::assemble(&a, &b, (&fp.forward, &fp.backward), &masks, &small, 0.5).is_err());
+}

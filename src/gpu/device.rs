@@ -205,9 +205,11 @@ impl Gpu {
             max_compute_workgroup_storage_size: alimits.max_compute_workgroup_storage_size,
             ..wgpu::Limits::default()
         };
+        // Timestamp queries time the kernels of each in-between where the adapter has them.
+        let features = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
         let (device, queue) = block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("brushflow"),
-            required_features: wgpu::Features::empty(),
+            required_features: features,
             required_limits: limits.clone(),
             ..Default::default()
         }))
@@ -244,6 +246,14 @@ impl Gpu {
         &self.info
     }
 
+    /// True when the device has timestamp queries (the GPU time of each in-between is then
+    /// measured on the device, see [`GpuTimings::gpu`](super::GpuTimings::gpu)).
+    pub fn has_timestamps(&self) -> bool {
+        self.device
+            .features()
+            .contains(wgpu::Features::TIMESTAMP_QUERY)
+    }
+
     /// True once the device was lost (a driver reset, a removed card): callers fall back.
     pub fn is_lost(&self) -> bool {
         self.lost.load(Ordering::SeqCst)
@@ -270,6 +280,24 @@ impl Gpu {
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| Error::Gpu(format!("{what}: {e}")))?;
         self.check(what)
+    }
+
+    /// Waits for a `map_async` callback that stores its result in `done`. The callback runs
+    /// on whichever thread polls the device: when another thread's poll took our submission,
+    /// our own poll returns at once while that thread may still be running the callback, so
+    /// this keeps polling (a few seconds at most) until the result is there.
+    pub(crate) fn wait_mapped<T>(&self, what: &str, done: &Mutex<Option<T>>) -> Result<Option<T>> {
+        let start = std::time::Instant::now();
+        loop {
+            self.wait(what)?;
+            if let Some(r) = done.lock().ok().and_then(|mut g| g.take()) {
+                return Ok(Some(r));
+            }
+            if start.elapsed() > std::time::Duration::from_secs(10) {
+                return Ok(None);
+            }
+            std::thread::yield_now();
+        }
     }
 
     /// A storage buffer of `bytes` bytes (at least 4), usable as a copy source and target; an
@@ -493,8 +521,7 @@ impl Staging {
                 *g = Some(r);
             }
         });
-        gpu.wait("readback")?;
-        let r = done.lock().ok().and_then(|mut g| g.take());
+        let r = gpu.wait_mapped("readback", &done)?;
         match r {
             Some(Ok(())) => {}
             Some(Err(e)) => return Err(Error::Gpu(format!("readback failed: {e}"))),
@@ -510,6 +537,123 @@ impl Staging {
         b.unmap();
         Ok(())
     }
+}
+
+/// Two timestamp queries around the kernels of one in-between: an empty compute pass writes
+/// the first before them and another the second after them (only `TIMESTAMP_QUERY` is needed,
+/// not timestamps inside encoders), resolved and read back with the frame.
+pub(crate) struct Timer {
+    set: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+    read: wgpu::Buffer,
+    period_ns: f64,
+}
+
+impl Timer {
+    /// None where the device has no timestamp queries.
+    pub(crate) fn new(gpu: &Gpu) -> Option<Timer> {
+        if !gpu.has_timestamps() {
+            return None;
+        }
+        let set = gpu.device.create_query_set(&wgpu::QuerySetDescriptor {
+            label: Some("in-between timestamps"),
+            ty: wgpu::QueryType::Timestamp,
+            count: 2,
+        });
+        let resolve = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("timestamps resolve"),
+            size: 16,
+            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let read = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("timestamps read"),
+            size: 16,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Some(Timer {
+            set,
+            resolve,
+            read,
+            period_ns: gpu.queue.get_timestamp_period() as f64,
+        })
+    }
+
+    fn pass(&self, enc: &mut wgpu::CommandEncoder, begin: Option<u32>, end: Option<u32>) {
+        let _ = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("timestamp"),
+            timestamp_writes: Some(wgpu::ComputePassTimestampWrites {
+                query_set: &self.set,
+                beginning_of_pass_write_index: begin,
+                end_of_pass_write_index: end,
+            }),
+        });
+    }
+
+    /// Records the first timestamp (before the in-between's kernels).
+    pub(crate) fn begin(&self, enc: &mut wgpu::CommandEncoder) {
+        self.pass(enc, Some(0), None);
+    }
+
+    /// Records the second timestamp and the copy of both into the readback buffer.
+    pub(crate) fn end(&self, enc: &mut wgpu::CommandEncoder) {
+        self.pass(enc, None, Some(1));
+        enc.resolve_query_set(&self.set, 0..2, &self.resolve, 0);
+        enc.copy_buffer_to_buffer(&self.resolve, 0, &self.read, 0, 16);
+    }
+
+    /// The time between the two timestamps of the last submitted in-between (None when the
+    /// counter went backwards, as some drivers report across power states).
+    pub(crate) fn read(&self, gpu: &Gpu) -> Result<Option<std::time::Duration>> {
+        let slice = self.read.slice(..);
+        let done = Arc::new(Mutex::new(None));
+        let d2 = done.clone();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            if let Ok(mut g) = d2.lock() {
+                *g = Some(r);
+            }
+        });
+        match gpu.wait_mapped("timestamp readback", &done)? {
+            Some(Ok(())) => {}
+            Some(Err(e)) => return Err(Error::Gpu(format!("timestamp readback failed: {e}"))),
+            None => return Err(Error::Gpu("timestamp readback did not complete".into())),
+        }
+        let (a, b) = {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| Error::Gpu(format!("timestamp map: {e}")))?;
+            let word = |k: usize| u64::from_le_bytes(view[k..k + 8].try_into().expect("8 bytes"));
+            (word(0), word(8))
+        };
+        self.read.unmap();
+        Ok((b >= a).then(|| {
+            std::time::Duration::from_nanos(((b - a) as f64 * self.period_ns).round() as u64)
+        }))
+    }
+}
+
+/// Timings of the in-betweens made since the last [`take_device_times`] (at most
+/// `MAX_TIMES`, the oldest dropped), for `brushflow bench`.
+static DEVICE_TIMES: Mutex<Vec<super::GpuTimings>> = Mutex::new(Vec::new());
+const MAX_TIMES: usize = 1 << 16;
+
+pub(crate) fn record_device_time(t: super::GpuTimings) {
+    if let Ok(mut v) = DEVICE_TIMES.lock() {
+        if v.len() >= MAX_TIMES {
+            v.remove(0);
+        }
+        v.push(t);
+    }
+}
+
+/// The timings of every GPU in-between of this process since the last call (and clears
+/// them): `brushflow bench` reports them as the `gpu` row.
+pub fn take_device_times() -> Vec<super::GpuTimings> {
+    DEVICE_TIMES
+        .lock()
+        .map(|mut v| std::mem::take(&mut *v))
+        .unwrap_or_default()
 }
 
 /// Downloads `out.len()` elements of `src` with a one-off staging buffer (tests, rare reads).

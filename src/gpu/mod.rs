@@ -18,7 +18,15 @@
 //! - local histogram matching (eq. 25, [`crate::post::histogram_match`]): tile histograms with
 //!   workgroup atomics, the per-tile CDF mappings, and their bilinear application;
 //! - the refinement network's layers ([`nn`]): depthwise and pointwise convolution, LeakyReLU,
-//!   nearest upsampling, ConvTranspose and concatenation, weights read from an ONNX file.
+//!   nearest upsampling, ConvTranspose, concatenation, channel slices, softmax, tanh and
+//!   scaling, weights read from the same ONNX file that tract runs;
+//! - the `learned` method's input assembly and edge-aware recombination ([`GpuLearned`], with
+//!   [`crate::model::features`] as the reference), so its whole in-between runs on the device
+//!   between the CPU splats and the one download.
+//!
+//! Where the adapter has timestamp queries, each in-between's kernel time is measured on the
+//! device ([`GpuTimings::gpu`]); `brushflow bench` shows it as the `gpu` row beside the
+//! pipeline's stages ([`take_device_times`]).
 //!
 //! The splats and flows at t stay on the CPU (scattered writes with a soft z-buffer; the same
 //! code as the CPU path via `synth::gpu_bridge`): per t the device receives them, runs every
@@ -28,12 +36,16 @@
 mod backend;
 mod device;
 mod kernels;
+mod learned;
 pub mod nn;
 mod synth;
 
 pub use backend::{process_backend, set_process_backend, GpuBackend};
-pub use device::{list_adapters, set_quiet, shared, AdapterSummary, Backend, Gpu};
+pub use device::{
+    list_adapters, set_quiet, shared, take_device_times, AdapterSummary, Backend, Gpu,
+};
 pub use kernels::{antialias_image, box_smooth_values, histogram_match_image, warp_image};
+pub use learned::GpuLearned;
 pub use synth::{GpuComposite, GpuStream, GpuTimings};
 
 #[allow(unused_imports)]
@@ -52,6 +64,7 @@ pub(crate) mod shaders {
     pub const HISTMAP: &str = include_str!("shaders/histmap.wgsl");
     pub const HISTAPPLY: &str = include_str!("shaders/histapply.wgsl");
     pub const NN: &str = include_str!("shaders/nn.wgsl");
+    pub const LEARNED: &str = include_str!("shaders/learned.wgsl");
 
     /// `kernel` with the RGB samplers (which read the kernel's `img` binding) appended.
     pub fn with_sampler(kernel: &str) -> String {

@@ -13,7 +13,7 @@ use super::shaders;
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Activation of a layer (fused into a convolution or standalone).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -26,6 +26,10 @@ pub enum Act {
     Relu,
     /// Logistic sigmoid.
     Sigmoid,
+    /// Hyperbolic tangent.
+    Tanh,
+    /// Multiplication by a constant.
+    Scale(f32),
 }
 
 impl Act {
@@ -35,6 +39,8 @@ impl Act {
             Act::Leaky(a) => (1, a),
             Act::Relu => (2, 0.0),
             Act::Sigmoid => (3, 0.0),
+            Act::Tanh => (4, 0.0),
+            Act::Scale(a) => (5, a),
         }
     }
 }
@@ -72,6 +78,10 @@ pub enum Op {
     Concat,
     /// Elementwise sum of two same-shape tensors.
     Add,
+    /// Channels `start..end` (end clamped to the channel count).
+    Slice(usize, usize),
+    /// Softmax over the channels of each pixel.
+    Softmax,
 }
 
 /// A node: its op, input and output tensor names.
@@ -278,6 +288,69 @@ impl Network {
                     Op::Concat
                 }
                 "Add" => Op::Add,
+                "Tanh" => Op::Activation(Act::Tanh),
+                "Mul" => {
+                    // Only by a constant scalar (the residual bound).
+                    let c = n
+                        .input
+                        .iter()
+                        .filter_map(|i| weights.get(i))
+                        .find(|(_, v)| v.len() == 1)
+                        .map(|(_, v)| v[0]);
+                    match c {
+                        Some(c) if n.input.len() == 2 => Op::Activation(Act::Scale(c)),
+                        _ => {
+                            return Err(bad(
+                                path,
+                                format!("node `{}`: Mul only by a constant scalar", n.name),
+                            ))
+                        }
+                    }
+                }
+                "Softmax" => {
+                    if attr_i("axis") != Some(1) {
+                        return Err(bad(
+                            path,
+                            format!("node `{}`: Softmax only on axis 1", n.name),
+                        ));
+                    }
+                    Op::Softmax
+                }
+                "Slice" => {
+                    // Constant starts, ends, axes = [1], steps = [1] (opset 10+ inputs).
+                    let cst = |k: usize| {
+                        n.input
+                            .get(k)
+                            .filter(|s| !s.is_empty())
+                            .and_then(|s| weights.get(s))
+                            .map(|(_, v)| v.clone())
+                    };
+                    let (st, en) = (cst(1), cst(2));
+                    let axes = cst(3).unwrap_or(vec![0.0]);
+                    let steps = cst(4).unwrap_or(vec![1.0]);
+                    match (st, en) {
+                        (Some(st), Some(en))
+                            if st.len() == 1
+                                && en.len() == 1
+                                && axes == [1.0]
+                                && steps == [1.0]
+                                && st[0] >= 0.0 =>
+                        {
+                            let end = if en[0] >= 1.0e9 {
+                                usize::MAX
+                            } else {
+                                en[0].max(0.0) as usize
+                            };
+                            Op::Slice(st[0] as usize, end)
+                        }
+                        _ => {
+                            return Err(bad(
+                                path,
+                                format!("node `{}`: Slice only of constant channel ranges", n.name),
+                            ))
+                        }
+                    }
+                }
                 "Resize" | "Upsample" => {
                     let mode = n
                         .attribute
@@ -331,6 +404,12 @@ impl Network {
             };
             let inputs = match &op {
                 Op::Concat | Op::Add => n.input.clone(),
+                Op::Activation(Act::Scale(_)) => n
+                    .input
+                    .iter()
+                    .filter(|i| !weights.contains_key(*i))
+                    .cloned()
+                    .collect(),
                 _ => vec![data(0)?],
             };
             nodes.push(Node {
@@ -394,11 +473,9 @@ pub struct GpuNetwork {
     net: Network,
     weights: HashMap<String, wgpu::Buffer>,
     dummy: wgpu::Buffer,
-}
-
-struct DevTensor {
-    shape: [usize; 3],
-    buf: Arc<wgpu::Buffer>,
+    /// Each node's output buffer of the last run, reused while its size stays (submissions on
+    /// one queue run in order, so the next run's writes come after this run's reads).
+    cache: Mutex<HashMap<usize, wgpu::Buffer>>,
 }
 
 fn groups_1d(n: usize) -> (u32, u32, u32) {
@@ -421,6 +498,7 @@ impl GpuNetwork {
             ("upsample", "nn_up"),
             ("act", "nn_act"),
             ("add", "nn_add"),
+            ("softmax", "nn_softmax"),
         ] {
             gpu.pipeline(name, shaders::NN, e)?;
         }
@@ -430,6 +508,7 @@ impl GpuNetwork {
             net,
             weights,
             dummy,
+            cache: Mutex::new(HashMap::new()),
         })
     }
 
@@ -448,26 +527,61 @@ impl GpuNetwork {
                 input.len()
             )));
         }
-        let mut env: HashMap<String, DevTensor> = HashMap::new();
-        env.insert(
-            self.net.input.clone(),
-            DevTensor {
-                shape,
-                buf: Arc::new(gpu.upload("nn input", input)?),
-            },
-        );
+        let ibuf = gpu.upload("nn input", input)?;
         let mut enc = gpu.encoder();
-        for node in &self.net.nodes {
+        let (oshape, obuf) = self.record(&mut enc, &ibuf, shape)?;
+        gpu.queue.submit([enc.finish()]);
+        let mut v = vec![0f32; oshape.iter().product()];
+        download(gpu, &obuf, &mut v)?;
+        Ok((oshape, v))
+    }
+
+    /// An output buffer of `bytes` for node `i`: last run's when it has that size.
+    fn out_buffer(&self, i: usize, bytes: u64) -> Result<wgpu::Buffer> {
+        let bytes = bytes.max(4).next_multiple_of(4);
+        let mut c = self
+            .cache
+            .lock()
+            .map_err(|_| Error::Gpu("network buffer cache poisoned".into()))?;
+        if let Some(b) = c.get(&i) {
+            if b.size() == bytes {
+                return Ok(b.clone());
+            }
+        }
+        let b = self.gpu.storage("nn tensor", bytes)?;
+        c.insert(i, b.clone());
+        Ok(b)
+    }
+
+    /// Records the whole network on `input` (a device buffer holding a CHW tensor of `shape`)
+    /// into `enc`; gives the output's shape and the device buffer that will hold it once `enc`
+    /// is submitted. Nothing is read back.
+    pub fn record(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        input: &wgpu::Buffer,
+        shape: [usize; 3],
+    ) -> Result<([usize; 3], wgpu::Buffer)> {
+        let gpu = &*self.gpu;
+        if shape.iter().product::<usize>() == 0
+            || input.size() < (shape.iter().product::<usize>() * 4) as u64
+        {
+            return Err(Error::invalid(format!(
+                "network input: a buffer of {} bytes for shape {shape:?}",
+                input.size()
+            )));
+        }
+        let mut env: HashMap<&str, ([usize; 3], wgpu::Buffer)> = HashMap::new();
+        env.insert(self.net.input.as_str(), (shape, input.clone()));
+        for (ni, node) in self.net.nodes.iter().enumerate() {
             let get = |name: &str,
-                       env: &HashMap<String, DevTensor>|
-             -> Result<([usize; 3], Arc<wgpu::Buffer>)> {
-                env.get(name)
-                    .map(|t| (t.shape, t.buf.clone()))
-                    .ok_or_else(|| {
-                        Error::invalid(format!(
-                            "network: tensor `{name}` is not computed before use"
-                        ))
-                    })
+                       env: &HashMap<&str, ([usize; 3], wgpu::Buffer)>|
+             -> Result<([usize; 3], wgpu::Buffer)> {
+                env.get(name).cloned().ok_or_else(|| {
+                    Error::invalid(format!(
+                        "network: tensor `{name}` is not computed before use"
+                    ))
+                })
             };
             let (oshape, obuf) = match &node.op {
                 Op::Conv(spec, act) | Op::ConvTranspose(spec, act) => {
@@ -519,7 +633,7 @@ impl GpuNetwork {
                             "network: input {ish:?} too small for a {kh}x{kw} kernel"
                         )));
                     };
-                    let out = Arc::new(gpu.storage("nn tensor", (oc * oh * ow * 4) as u64)?);
+                    let out = self.out_buffer(ni, (oc * oh * ow * 4) as u64)?;
                     let (code, alpha) = act.code();
                     let params = gpu.uniform(&[
                         ic as u32,
@@ -551,7 +665,7 @@ impl GpuNetwork {
                         gpu.pipeline("nn_conv", shaders::NN, "conv")?
                     };
                     gpu.dispatch(
-                        &mut enc,
+                        enc,
                         &pipe,
                         &[&params, &ibuf, w, b, &out],
                         (ow.div_ceil(16) as u32, oh.div_ceil(16) as u32, oc as u32),
@@ -561,7 +675,7 @@ impl GpuNetwork {
                 Op::Activation(act) => {
                     let (ish, ibuf) = get(&node.inputs[0], &env)?;
                     let n: usize = ish.iter().product();
-                    let out = Arc::new(gpu.storage("nn tensor", (n * 4) as u64)?);
+                    let out = self.out_buffer(ni, (n * 4) as u64)?;
                     let (code, alpha) = act.code();
                     let mut words = [0u32; 20];
                     words[13] = code;
@@ -570,12 +684,51 @@ impl GpuNetwork {
                     let params = gpu.uniform(&words);
                     let pipe = gpu.pipeline("nn_act", shaders::NN, "act")?;
                     gpu.dispatch_at(
-                        &mut enc,
+                        enc,
                         &pipe,
                         &[(0, &params), (1, &ibuf), (4, &out)],
                         groups_1d(n),
                     );
                     (ish, out)
+                }
+                Op::Softmax => {
+                    let (ish, ibuf) = get(&node.inputs[0], &env)?;
+                    let n: usize = ish.iter().product();
+                    let out = self.out_buffer(ni, (n * 4) as u64)?;
+                    let mut words = [0u32; 20];
+                    words[0] = ish[0] as u32;
+                    words[18] = (ish[1] * ish[2]) as u32;
+                    let params = gpu.uniform(&words);
+                    let pipe = gpu.pipeline("nn_softmax", shaders::NN, "softmax")?;
+                    gpu.dispatch_at(
+                        enc,
+                        &pipe,
+                        &[(0, &params), (1, &ibuf), (4, &out)],
+                        groups_1d(ish[1] * ish[2]),
+                    );
+                    (ish, out)
+                }
+                Op::Slice(start, end) => {
+                    // CHW: a channel range is one contiguous copy.
+                    let (ish, ibuf) = get(&node.inputs[0], &env)?;
+                    let end = (*end).min(ish[0]);
+                    if *start >= end {
+                        return Err(Error::invalid(format!(
+                            "network: Slice {start}..{end} of {} channels is empty",
+                            ish[0]
+                        )));
+                    }
+                    let plane = (ish[1] * ish[2] * 4) as u64;
+                    let c = end - start;
+                    let out = self.out_buffer(ni, c as u64 * plane)?;
+                    enc.copy_buffer_to_buffer(
+                        &ibuf,
+                        *start as u64 * plane,
+                        &out,
+                        0,
+                        c as u64 * plane,
+                    );
+                    ([c, ish[1], ish[2]], out)
                 }
                 Op::Add => {
                     let (a, ab) = get(&node.inputs[0], &env)?;
@@ -586,13 +739,13 @@ impl GpuNetwork {
                         )));
                     }
                     let n: usize = a.iter().product();
-                    let out = Arc::new(gpu.storage("nn tensor", (n * 4) as u64)?);
+                    let out = self.out_buffer(ni, (n * 4) as u64)?;
                     let mut words = [0u32; 20];
                     words[18] = n as u32;
                     let params = gpu.uniform(&words);
                     let pipe = gpu.pipeline("nn_add", shaders::NN, "add")?;
                     gpu.dispatch_at(
-                        &mut enc,
+                        enc,
                         &pipe,
                         &[(0, &params), (1, &ab), (2, &bb), (4, &out)],
                         groups_1d(n),
@@ -602,7 +755,7 @@ impl GpuNetwork {
                 Op::Upsample(fh, fw) => {
                     let (ish, ibuf) = get(&node.inputs[0], &env)?;
                     let (c, oh, ow) = (ish[0], ish[1] * fh, ish[2] * fw);
-                    let out = Arc::new(gpu.storage("nn tensor", (c * oh * ow * 4) as u64)?);
+                    let out = self.out_buffer(ni, (c * oh * ow * 4) as u64)?;
                     let mut words = [0u32; 20];
                     words[0] = c as u32;
                     words[1] = ish[1] as u32;
@@ -615,7 +768,7 @@ impl GpuNetwork {
                     let params = gpu.uniform(&words);
                     let pipe = gpu.pipeline("nn_up", shaders::NN, "upsample")?;
                     gpu.dispatch_at(
-                        &mut enc,
+                        enc,
                         &pipe,
                         &[(0, &params), (1, &ibuf), (4, &out)],
                         (ow.div_ceil(16) as u32, oh.div_ceil(16) as u32, c as u32),
@@ -624,7 +777,7 @@ impl GpuNetwork {
                 }
                 Op::Concat => {
                     // CHW tensors: a channel concatenation is consecutive copies.
-                    let parts: Vec<([usize; 3], Arc<wgpu::Buffer>)> = node
+                    let parts: Vec<([usize; 3], wgpu::Buffer)> = node
                         .inputs
                         .iter()
                         .map(|n| get(n, &env))
@@ -637,7 +790,7 @@ impl GpuNetwork {
                         )));
                     }
                     let c: usize = parts.iter().map(|(s, _)| s[0]).sum();
-                    let out = Arc::new(gpu.storage("nn tensor", (c * h * w * 4) as u64)?);
+                    let out = self.out_buffer(ni, (c * h * w * 4) as u64)?;
                     let mut off = 0u64;
                     for (s, b) in &parts {
                         let bytes = (s[0] * h * w * 4) as u64;
@@ -647,23 +800,13 @@ impl GpuNetwork {
                     ([c, h, w], out)
                 }
             };
-            env.insert(
-                node.output.clone(),
-                DevTensor {
-                    shape: oshape,
-                    buf: obuf,
-                },
-            );
+            env.insert(node.output.as_str(), (oshape, obuf));
         }
-        gpu.queue.submit([enc.finish()]);
-        let out = env.get(&self.net.output).ok_or_else(|| {
+        env.get(self.net.output.as_str()).cloned().ok_or_else(|| {
             Error::invalid(format!(
                 "network: output `{}` was never computed",
                 self.net.output
             ))
-        })?;
-        let mut v = vec![0f32; out.shape.iter().product()];
-        download(gpu, &out.buf, &mut v)?;
-        Ok((out.shape, v))
+        })
     }
 }

@@ -5,7 +5,7 @@
 //! anti-aliasing and histogram matching, and one download through the staging pair. The frame
 //! stays on the device between those kernels.
 
-use super::device::{Gpu, Staging};
+use super::device::{Gpu, Staging, Timer};
 use super::kernels::{self, HistBuffers, HistLayout};
 use super::shaders;
 use crate::error::{Error, Result};
@@ -68,6 +68,8 @@ struct State {
     size: Option<SizeBuffers>,
     pair: Option<PairBuffers>,
     staging: Staging,
+    /// Timestamp queries around the in-between (None where the adapter has none).
+    timer: Option<Timer>,
 }
 
 /// The stream state of the GPU path: the previous emitted frame (before post-processing) on
@@ -105,6 +107,27 @@ pub struct GpuTimings {
     /// From the submission (uploads of the per-t inputs, every kernel, the copy into staging)
     /// to the downloaded frame, measured on the host.
     pub device: std::time::Duration,
+    /// The kernels' own time on the device, from timestamp queries written before the first
+    /// and after the last kernel of the in-between; None where the adapter has no timestamp
+    /// queries.
+    pub gpu: Option<std::time::Duration>,
+}
+
+/// A step recorded between the composite's output pass and the post-processing (the learned
+/// method's network and recombination): it reads the composite on the device and gives the
+/// buffer holding the frame that the post steps then process.
+pub(crate) trait Refine {
+    /// Records the step into `enc`; `keys` holds I0 then I1 (interleaved RGB), `comp` the
+    /// composite C of the pair's size.
+    fn record(
+        &mut self,
+        gpu: &Gpu,
+        enc: &mut wgpu::CommandEncoder,
+        ctx: &PairContext,
+        t: f32,
+        keys: &wgpu::Buffer,
+        comp: &wgpu::Buffer,
+    ) -> Result<wgpu::Buffer>;
 }
 
 /// The GPU in-between of `composite` (synthesis + temporal hold + post-processing).
@@ -135,12 +158,14 @@ impl GpuComposite {
         gpu.pipeline("hist_map", shaders::HISTMAP, "main")?;
         gpu.pipeline("hist_apply", shaders::HISTAPPLY, "main")?;
         gpu.check("building the kernels")?;
+        let timer = Timer::new(&gpu);
         Ok(GpuComposite {
             gpu,
             state: Mutex::new(State {
                 size: None,
                 pair: None,
                 staging: Staging::new(),
+                timer,
             }),
             last: Mutex::new(GpuTimings::default()),
         })
@@ -166,6 +191,21 @@ impl GpuComposite {
         sopts: &SynthOptions,
         popts: &PostOptions,
         stream: &mut GpuStream,
+    ) -> Result<RgbF32> {
+        self.synthesize_with(ctx, t, sopts, popts, stream, None)
+    }
+
+    /// [`GpuComposite::synthesize`] with `refine` recorded between the composite and the post
+    /// steps wherever the composite is not final (not at a keyframe time, no cut, keyframes
+    /// differ).
+    pub(crate) fn synthesize_with(
+        &self,
+        ctx: &PairContext,
+        t: f32,
+        sopts: &SynthOptions,
+        popts: &PostOptions,
+        stream: &mut GpuStream,
+        refine: Option<&mut dyn Refine>,
     ) -> Result<RgbF32> {
         sopts.validate()?;
         popts.validate()?;
@@ -229,6 +269,9 @@ impl GpuComposite {
         let sb = st.size.as_mut().expect("set above");
         let pb = st.pair.as_mut().expect("set above");
         let mut enc = gpu.encoder();
+        if let Some(ts) = &st.timer {
+            ts.begin(&mut enc);
+        }
         let early = keyframe_at(ctx, t);
         let mut fail = 0.0;
         let t_prep = std::time::Instant::now();
@@ -326,10 +369,15 @@ impl GpuComposite {
             ],
             kernels::groups2(w, h),
         );
-        let mut result = &sb.out;
+        let mut result = sb.out.clone();
+        if early.is_none() {
+            if let Some(r) = refine {
+                result = r.record(gpu, &mut enc, ctx, t, &pb.keys, &sb.out)?;
+            }
+        }
         if popts.aa {
-            kernels::rec_antialias(gpu, &mut enc, &sb.out, &sb.aa, (w, h), popts)?;
-            result = &sb.aa;
+            kernels::rec_antialias(gpu, &mut enc, &result, &sb.aa, (w, h), popts)?;
+            result = sb.aa.clone();
         }
         if popts.histmatch {
             let layout = HistLayout::new(w, h, popts);
@@ -341,24 +389,37 @@ impl GpuComposite {
                 gpu,
                 &mut enc,
                 hb,
-                result,
+                &result,
                 &pb.keys,
                 &sb.hm,
                 t,
                 popts.hist_strength,
             )?;
-            result = &sb.hm;
+            result = sb.hm.clone();
         }
-        let slot = st.staging.copy_from(gpu, &mut enc, result, (n * 12) as u64);
+        if let Some(ts) = &st.timer {
+            ts.end(&mut enc);
+        }
+        let slot = st
+            .staging
+            .copy_from(gpu, &mut enc, &result, (n * 12) as u64);
         let t_dev = std::time::Instant::now();
         gpu.queue.submit([enc.finish()]);
         let mut out = vec![0f32; n * 3];
         st.staging.read(gpu, slot, &mut out)?;
+        let device = t_dev.elapsed();
+        let gpu_time = match &st.timer {
+            Some(ts) => ts.read(gpu)?,
+            None => None,
+        };
+        let timings = GpuTimings {
+            cpu_prep,
+            device,
+            gpu: gpu_time,
+        };
+        super::device::record_device_time(timings);
         if let Ok(mut g) = self.last.lock() {
-            *g = GpuTimings {
-                cpu_prep,
-                device: t_dev.elapsed(),
-            };
+            *g = timings;
         }
         Ok(RgbF32::from_shape_vec((h, w, 3), out).expect("shape"))
     }

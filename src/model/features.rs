@@ -144,8 +144,328 @@ fn channel(img: &RgbF32, c: usize) -> GrayF32 {
     img.index_axis(ndarray::Axis(2), c).to_owned()
 }
 
-/// Assembles the network inputs of one in-between.
+fn check_sizes(
+    i0: &RgbF32,
+    i1: &RgbF32,
+    flows: (&FlowField, &FlowField),
+    masks: &PairMasks,
+    composite: &RgbF32,
+) -> Result<(usize, usize)> {
+    let (h, w, c) = i0.dim();
+    if c != 3 || h == 0 || w == 0 || i1.dim() != i0.dim() || composite.dim() != i0.dim() {
+        return Err(Error::invalid(format!(
+            "learned: keyframes {}x{}, {}x{} and composite {}x{}; expected three non-empty RGB \
+             frames of one size",
+            w,
+            h,
+            i1.dim().1,
+            i1.dim().0,
+            composite.dim().1,
+            composite.dim().0
+        )));
+    }
+    let (v01, v10) = flows;
+    let same = |a: &GrayF32| a.dim() == (h, w);
+    if !(same(&v01.u)
+        && same(&v01.v)
+        && same(&v10.u)
+        && same(&v10.v)
+        && same(&masks.fb_err0)
+        && same(&masks.fb_err1)
+        && same(&masks.m_edge0)
+        && same(&masks.m_edge1))
+    {
+        return Err(Error::invalid(format!(
+            "learned: flows or masks are not {w}x{h} like the frames"
+        )));
+    }
+    Ok((h, w))
+}
+
+impl Inputs {
+    /// Zero-filled inputs for a frame of `h` x `w` (the buffers [`assemble_into`] fills).
+    pub fn zeros(h: usize, w: usize) -> Inputs {
+        let (hp, wp) = padded_net_size(h, w);
+        Inputs {
+            size: (h, w),
+            net_size: (h.div_ceil(NET_SCALE), w.div_ceil(NET_SCALE)),
+            x: Array4::zeros((1, IN_CHANNELS, hp, wp)),
+            cand: Array4::zeros((3, h, w, 3)),
+            guide: Array2::zeros((h, w)),
+            masks: Array3::zeros((4, h, w)),
+        }
+    }
+}
+
+/// Reusable buffers of [`assemble_into`]: the inputs of the last frame size and a scratch row
+/// buffer, so consecutive in-betweens of one size allocate nothing.
+#[derive(Default)]
+pub struct Workspace {
+    inputs: Option<Inputs>,
+    rows: Vec<f32>,
+}
+
+impl Workspace {
+    /// The inputs assembled last (None before the first call).
+    pub fn inputs(&self) -> Option<&Inputs> {
+        self.inputs.as_ref()
+    }
+}
+
+/// Keys bicubic sample (taps -1..2, borders replicated, clamped to [0, 1]) of an interleaved RGB
+/// image: the arithmetic of [`synth::warp`]'s bicubic kernel, tap by tap.
+#[inline(always)]
+fn sample_bicubic(img: &[f32], w: usize, h: usize, x: f32, y: f32, a: f32) -> [f32; 3] {
+    let xc = x.clamp(0.0, (w - 1) as f32);
+    let yc = y.clamp(0.0, (h - 1) as f32);
+    let (x0, y0) = ((xc as usize) as f32, (yc as usize) as f32);
+    let (fx, fy) = (xc - x0, yc - y0);
+    let (x0, y0) = (x0 as isize, y0 as isize);
+    let (wm, hm) = (w as isize - 1, h as isize - 1);
+    let near = |x: f32| ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0;
+    let far = |x: f32| ((a * x - 5.0 * a) * x + 8.0 * a) * x - 4.0 * a;
+    let wx = [far(1.0 + fx), near(fx), near(1.0 - fx), far(2.0 - fx)];
+    let wy = [far(1.0 + fy), near(fy), near(1.0 - fy), far(2.0 - fy)];
+    let xs = [
+        (x0 - 1).clamp(0, wm) as usize,
+        x0 as usize,
+        (x0 + 1).min(wm) as usize,
+        (x0 + 2).min(wm) as usize,
+    ];
+    let mut out = [0f32; 3];
+    for (j, &wyj) in wy.iter().enumerate() {
+        let yy = (y0 + j as isize - 1).clamp(0, hm) as usize;
+        let row = &img[yy * w * 3..(yy + 1) * w * 3];
+        let mut acc = [0f32; 3];
+        for (k, &xx) in xs.iter().enumerate() {
+            let p = &row[xx * 3..xx * 3 + 3];
+            acc[0] += wx[k] * p[0];
+            acc[1] += wx[k] * p[1];
+            acc[2] += wx[k] * p[2];
+        }
+        out[0] += wyj * acc[0];
+        out[1] += wyj * acc[1];
+        out[2] += wyj * acc[2];
+    }
+    out.map(|v| v.clamp(0.0, 1.0))
+}
+
+/// Bilinear taps (four indices, four weights) of a backward warp to (x, y), borders replicated:
+/// the weights of [`warp_scalar`] as products, so every scalar map sharing the flow reuses them.
+#[inline(always)]
+fn bilinear_taps(w: usize, h: usize, x: f32, y: f32) -> ([usize; 4], f32, f32) {
+    let sx = x.clamp(0.0, (w - 1) as f32);
+    let sy = y.clamp(0.0, (h - 1) as f32);
+    let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    (
+        [y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1],
+        sx - x0 as f32,
+        sy - y0 as f32,
+    )
+}
+
+#[inline(always)]
+fn bilinear_at(m: &[f32], (i, fx, fy): &([usize; 4], f32, f32), f: impl Fn(f32) -> f32) -> f32 {
+    let (fx, fy) = (*fx, *fy);
+    (1.0 - fy) * ((1.0 - fx) * f(m[i[0]]) + fx * f(m[i[1]]))
+        + fy * ((1.0 - fx) * f(m[i[2]]) + fx * f(m[i[3]]))
+}
+
+fn std_slice<'a, D: ndarray::Dimension>(
+    a: &'a ndarray::Array<f32, D>,
+) -> std::borrow::Cow<'a, [f32]> {
+    match a.as_slice() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(a.iter().copied().collect()),
+    }
+}
+
+/// Assembles the network inputs of one in-between into fresh buffers (the fused fast path of
+/// [`assemble_into`]; equal to [`assemble_reference`], see the tests).
 pub fn assemble(
+    i0: &RgbF32,
+    i1: &RgbF32,
+    flows: (&FlowField, &FlowField),
+    masks: &PairMasks,
+    composite: &RgbF32,
+    t: f32,
+) -> Result<Inputs> {
+    let mut ws = Workspace::default();
+    assemble_into(&mut ws, i0, i1, flows, masks, composite, t)?;
+    Ok(ws.inputs.take().expect("filled"))
+}
+
+/// The 16 per-pixel feature channels at full resolution (the network input before the 2x2
+/// downsampling and the constant t channel).
+const FEAT: usize = IN_CHANNELS - 1;
+
+/// Assembles the network inputs of one in-between into `ws` (buffers reused while the frame
+/// size stays): two passes over the frame, rows in parallel. Pass 1 is the guide luma; pass 2,
+/// per pair of full-resolution rows, computes every channel of each pixel once (time flows,
+/// bicubic candidates, bilinear masks with shared taps, motion heatmap, Sobel edges of the guide,
+/// candidate difference), writes the candidates and masks, and accumulates the 2x2 means of the
+/// network rows; a last pass lays those rows out as the padded CHW tensor.
+pub fn assemble_into(
+    ws: &mut Workspace,
+    i0: &RgbF32,
+    i1: &RgbF32,
+    flows: (&FlowField, &FlowField),
+    masks: &PairMasks,
+    composite: &RgbF32,
+    t: f32,
+) -> Result<()> {
+    let (h, w) = check_sizes(i0, i1, flows, masks, composite)?;
+    if !matches!(&ws.inputs, Some(inp) if inp.size == (h, w)) {
+        ws.inputs = Some(Inputs::zeros(h, w));
+    }
+    let inp = ws.inputs.as_mut().expect("set above");
+    let (hn, wn) = inp.net_size;
+    let (hp, wp) = (inp.x.dim().2, inp.x.dim().3);
+    let (v01, v10) = flows;
+    let (s0, s1, sc) = (std_slice(i0), std_slice(i1), std_slice(composite));
+    let (u01, w01, u10, w10) = (
+        std_slice(&v01.u),
+        std_slice(&v01.v),
+        std_slice(&v10.u),
+        std_slice(&v10.v),
+    );
+    let (fb0, fb1, me0, me1) = (
+        std_slice(&masks.fb_err0),
+        std_slice(&masks.fb_err1),
+        std_slice(&masks.m_edge0),
+        std_slice(&masks.m_edge1),
+    );
+    // Pass 1: the guide (luma of C, the frame module's BT.601 weights in its order).
+    let guide = inp.guide.as_slice_mut().expect("owned standard layout");
+    guide
+        .par_chunks_mut(w)
+        .zip(sc.par_chunks(w * 3))
+        .for_each(|(g, c)| {
+            for (o, p) in g.iter_mut().zip(c.chunks_exact(3)) {
+                *o = 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2];
+            }
+        });
+    let guide: &[f32] = inp.guide.as_slice().expect("owned standard layout");
+    // Pass 2: per network row, the two frame rows it averages.
+    let row_len = FEAT * wp;
+    ws.rows.clear();
+    ws.rows.resize(hn * row_len, 0.0);
+    let (tt, s) = (t, 1.0 - t);
+    let (a0, b0, a1, b1) = (-s * tt, tt * tt, s * s, -tt * s);
+    let cand = inp.cand.as_slice_mut().expect("owned standard layout");
+    let (cc, rest) = cand.split_at_mut(h * w * 3);
+    let (cw0, cw1) = rest.split_at_mut(h * w * 3);
+    let mk = inp.masks.as_slice_mut().expect("owned standard layout");
+    let (mo0, rest) = mk.split_at_mut(h * w);
+    let (mo1, rest) = rest.split_at_mut(h * w);
+    let (mhm, mvm) = rest.split_at_mut(h * w);
+    let band = 2 * w;
+    let conf = |e: f32| (-e.max(0.0) / 2.0).exp();
+    let lum = |y: isize, x: isize| {
+        guide[y.clamp(0, h as isize - 1) as usize * w + x.clamp(0, w as isize - 1) as usize]
+    };
+    ws.rows
+        .par_chunks_mut(row_len)
+        .zip(cc.par_chunks_mut(band * 3))
+        .zip(cw0.par_chunks_mut(band * 3))
+        .zip(cw1.par_chunks_mut(band * 3))
+        .zip(mo0.par_chunks_mut(band))
+        .zip(mo1.par_chunks_mut(band))
+        .zip(mhm.par_chunks_mut(band))
+        .zip(mvm.par_chunks_mut(band))
+        .enumerate()
+        .for_each(
+            |(yl, (((((((acc, oc), ow0), ow1), oo0), oo1), ohm), ovm))| {
+                for dy in 0..2 {
+                    let y = 2 * yl + dy;
+                    if y >= h {
+                        break;
+                    }
+                    for x in 0..w {
+                        let i = y * w + x;
+                        let j = dy * w + x; // index within the band
+                        let (xf, yf) = (x as f32, y as f32);
+                        let f0 = (u01[i] * a0 + u10[i] * b0, w01[i] * a0 + w10[i] * b0);
+                        let f1 = (u01[i] * a1 + u10[i] * b1, w01[i] * a1 + w10[i] * b1);
+                        let p0 = sample_bicubic(&s0, w, h, xf + f0.0, yf + f0.1, -0.5);
+                        let p1 = sample_bicubic(&s1, w, h, xf + f1.0, yf + f1.1, -0.5);
+                        let t0 = bilinear_taps(w, h, xf + f0.0, yf + f0.1);
+                        let t1 = bilinear_taps(w, h, xf + f1.0, yf + f1.1);
+                        let occ0 = bilinear_at(&fb0, &t0, conf);
+                        let occ1 = bilinear_at(&fb1, &t1, conf);
+                        let e0 = bilinear_at(&me0, &t0, |v| v);
+                        let e1 = bilinear_at(&me1, &t1, |v| v);
+                        let vm = {
+                            let m = |k: usize| (u01[k].powi(2) + w01[k].powi(2)).sqrt();
+                            let (ix, fx, fy) = t0;
+                            (1.0 - fy) * ((1.0 - fx) * m(ix[0]) + fx * m(ix[1]))
+                                + fy * ((1.0 - fx) * m(ix[2]) + fx * m(ix[3]))
+                        };
+                        let hm = 1.0 / (1.0 + (-MOTION_K * (vm - MOTION_TAU)).exp());
+                        let (yi, xi) = (y as isize, x as isize);
+                        let gx = lum(yi - 1, xi + 1) + 2.0 * lum(yi, xi + 1) + lum(yi + 1, xi + 1)
+                            - lum(yi - 1, xi - 1)
+                            - 2.0 * lum(yi, xi - 1)
+                            - lum(yi + 1, xi - 1);
+                        let gy = lum(yi + 1, xi - 1) + 2.0 * lum(yi + 1, xi) + lum(yi + 1, xi + 1)
+                            - lum(yi - 1, xi - 1)
+                            - 2.0 * lum(yi - 1, xi)
+                            - lum(yi - 1, xi + 1);
+                        let edge = ((gx * gx + gy * gy).sqrt() * 0.25).min(1.0);
+                        let c = &sc[i * 3..i * 3 + 3];
+                        let diff = (0..3).map(|k| (p0[k] - p1[k]).abs()).sum::<f32>() / 3.0;
+                        oc[j * 3..j * 3 + 3].copy_from_slice(c);
+                        ow0[j * 3..j * 3 + 3].copy_from_slice(&p0);
+                        ow1[j * 3..j * 3 + 3].copy_from_slice(&p1);
+                        oo0[j] = occ0;
+                        oo1[j] = occ1;
+                        ohm[j] = hm;
+                        ovm[j] = vm;
+                        let v: [f32; FEAT] = [
+                            c[0], c[1], c[2], p0[0], p0[1], p0[2], p1[0], p1[1], p1[2], diff, occ0,
+                            occ1, e0, e1, hm, edge,
+                        ];
+                        let xl = x / 2;
+                        for (k, &vk) in v.iter().enumerate() {
+                            acc[k * wp + xl] += vk;
+                        }
+                    }
+                }
+                // 2x2 means over the pixels present, then the padding columns replicate the last.
+                let ny = if 2 * yl + 1 < h { 2.0 } else { 1.0 };
+                for k in 0..FEAT {
+                    let r = &mut acc[k * wp..(k + 1) * wp];
+                    for (xl, v) in r[..wn].iter_mut().enumerate() {
+                        let nx = if 2 * xl + 1 < w { 2.0 } else { 1.0 };
+                        *v /= ny * nx;
+                    }
+                    let last = r[wn - 1];
+                    r[wn..].fill(last);
+                }
+            },
+        );
+    // Last pass: the padded CHW tensor (rows past the network size replicate the last one).
+    let rows = &ws.rows;
+    let xs = inp.x.as_slice_mut().expect("owned standard layout");
+    xs.par_chunks_mut(hp * wp)
+        .enumerate()
+        .for_each(|(k, plane)| {
+            if k == FEAT {
+                plane.fill(t);
+                return;
+            }
+            for (yl, dst) in plane.chunks_mut(wp).enumerate() {
+                let src = yl.min(hn - 1) * row_len + k * wp;
+                dst.copy_from_slice(&rows[src..src + wp]);
+            }
+        });
+    Ok(())
+}
+
+/// The plain reference of [`assemble`]: one whole-image pass per channel, written for clarity
+/// (tests compare the fused fast path against it).
+pub fn assemble_reference(
     i0: &RgbF32,
     i1: &RgbF32,
     flows: (&FlowField, &FlowField),
@@ -323,8 +643,83 @@ pub fn upsample_guided(
 
 /// Forms the in-between from the network output `y` (shape (1, OUT_CHANNELS, Hp, Wp)):
 /// `I_t = clamp(sum_k w_k cand_k + r, 0, 1)` with weights and residual upsampled by
-/// [`upsample_guided`].
+/// [`upsample_guided`] — fused per pixel (rows in parallel, no full-resolution map in between);
+/// equal to [`compose_reference`].
 pub fn compose(inputs: &Inputs, y: &ndarray::ArrayViewD<f32>) -> Result<RgbF32> {
+    let (hp, wp) = (inputs.x.dim().2, inputs.x.dim().3);
+    if y.shape() != [1, OUT_CHANNELS, hp, wp] {
+        return Err(Error::invalid(format!(
+            "learned: network output has shape {:?}, expected [1, {OUT_CHANNELS}, {hp}, {wp}]",
+            y.shape()
+        )));
+    }
+    let (h, w) = inputs.size;
+    let (hn, wn) = inputs.net_size;
+    if inputs.guide.dim() != (h, w) || inputs.cand.dim() != (3, h, w, 3) || hn > hp || wn > wp {
+        return Err(Error::invalid(format!(
+            "learned: inputs of {w}x{h} with guide {:?} and candidates {:?} do not fit",
+            inputs.guide.dim(),
+            inputs.cand.dim()
+        )));
+    }
+    let ys = y.as_standard_layout();
+    let ys = ys.as_slice().expect("standard layout");
+    let g = std_slice(&inputs.guide);
+    let cand = std_slice(&inputs.cand);
+    let gl = downsample2(&inputs.guide);
+    let gl = gl.as_slice().expect("owned standard layout");
+    let inv = 1.0 / (2.0 * GUIDE_SIGMA * GUIDE_SIGMA);
+    let plane = hp * wp;
+    let n3 = h * w * 3;
+    let xt: Vec<(usize, usize, f32)> = (0..w).map(|x| up_taps(x, wn)).collect();
+    let mut out = vec![0f32; n3];
+    out.par_chunks_mut(w * 3).enumerate().for_each(|(yy, row)| {
+        let (y0, y1, fy) = up_taps(yy, hn);
+        for (xx, &(x0, x1, fx)) in xt.iter().enumerate() {
+            let gv = g[yy * w + xx];
+            let taps = [
+                (y0, x0, (1.0 - fy) * (1.0 - fx)),
+                (y0, x1, (1.0 - fy) * fx),
+                (y1, x0, fy * (1.0 - fx)),
+                (y1, x1, fy * fx),
+            ];
+            let mut ws = [0f32; 4];
+            let mut sum = 0.0;
+            for (j, &(ty, tx, s)) in taps.iter().enumerate() {
+                let d = gv - gl[ty * wn + tx];
+                ws[j] = s * (-d * d * inv).exp();
+                sum += ws[j];
+            }
+            if sum < 1e-12 {
+                for (j, &(_, _, s)) in taps.iter().enumerate() {
+                    ws[j] = s;
+                }
+                sum = 1.0;
+            }
+            let mut up = [0f32; OUT_CHANNELS];
+            for (c, u) in up.iter_mut().enumerate() {
+                let mut v = 0.0;
+                for (j, &(ty, tx, _)) in taps.iter().enumerate() {
+                    v += ws[j] * ys[c * plane + ty * wp + tx];
+                }
+                *u = v / sum;
+            }
+            let i = (yy * w + xx) * 3;
+            for c in 0..3 {
+                let mut v = up[3 + c];
+                for k in 0..3 {
+                    v += up[k] * cand[k * n3 + i + c];
+                }
+                row[xx * 3 + c] = v.clamp(0.0, 1.0);
+            }
+        }
+    });
+    Ok(RgbF32::from_shape_vec((h, w, 3), out).expect("shape"))
+}
+
+/// The plain reference of [`compose`]: the whole upsampled map first ([`upsample_guided`]),
+/// then the mix.
+pub fn compose_reference(inputs: &Inputs, y: &ndarray::ArrayViewD<f32>) -> Result<RgbF32> {
     let (hp, wp) = (inputs.x.dim().2, inputs.x.dim().3);
     if y.shape() != [1, OUT_CHANNELS, hp, wp] {
         return Err(Error::invalid(format!(

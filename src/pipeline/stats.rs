@@ -299,12 +299,29 @@ impl Summary {
                 ));
             }
         }
+        // Rows outside the pipeline's stages (`gpu`: the device's share of `synth`).
+        for (name, st) in self
+            .stages
+            .iter()
+            .filter(|(n, _)| !STAGES.contains(&n.as_str()))
+        {
+            s.push_str(&format!(
+                "{:<10} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>8}\n",
+                name, st.p50, st.p95, st.p99, st.max, st.busy_s, st.items
+            ));
+        }
         let e = &self.end_to_end_ms;
         s.push_str(&format!(
             "{:<10} {:>9.2} {:>9.2} {:>9.2} {:>9.2}\n",
             "end-to-end", e.p50, e.p95, e.p99, e.max
         ));
-        let busy: f64 = self.stages.values().map(|s| s.busy_s).sum();
+        // Busy time of the pipeline's own stages (a `gpu` row is part of `synth`'s).
+        let busy: f64 = self
+            .stages
+            .iter()
+            .filter(|(n, _)| STAGES.contains(&n.as_str()))
+            .map(|(_, s)| s.busy_s)
+            .sum();
         s.push_str(&format!(
             "wall {:.2} s, stage busy total {:.2} s (overlap {:.2}x), {} frames out, {:.2} fps\n",
             self.wall_s,

@@ -1,7 +1,8 @@
 // Layers of the refinement network on CHW f32 tensors (batch 1), one thread per output value:
 // grouped convolution (depthwise: groups = channels; pointwise: 1x1), transposed convolution,
 // nearest upsampling by integer factors, and elementwise activations. `act` fuses an
-// activation into conv / convt: 0 none, 1 LeakyReLU(alpha), 2 ReLU, 3 sigmoid.
+// activation into conv / convt: 0 none, 1 LeakyReLU(alpha), 2 ReLU, 3 sigmoid, 4 tanh,
+// 5 multiplication by alpha; softmax normalizes the channels of each pixel.
 
 struct P {
     ic: u32, ih: u32, iw: u32, oc: u32,
@@ -25,6 +26,14 @@ fn activate(v: f32) -> f32 {
     }
     if p.act == 3u {
         return 1.0 / (1.0 + exp(-v));
+    }
+    if p.act == 4u {
+        // tanh without overflow: sign(v) (1 - e^{-2|v|}) / (1 + e^{-2|v|}).
+        let e = exp(-2.0 * abs(v));
+        return sign(v) * (1.0 - e) / (1.0 + e);
+    }
+    if p.act == 5u {
+        return v * p.alpha;
     }
     return v;
 }
@@ -134,4 +143,24 @@ fn add(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw:
         return;
     }
     y[i] = x[i] + wgt[i];
+}
+
+// Softmax over the ic = p.ic channels of each of the n = p.n pixels (CHW), max subtracted.
+@compute @workgroup_size(16, 16)
+fn softmax(@builtin(global_invocation_id) g: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let i = (g.y * nw.x * 16u) + g.x;
+    if i >= p.n {
+        return;
+    }
+    var m = x[i];
+    for (var c = 1u; c < p.ic; c++) {
+        m = max(m, x[c * p.n + i]);
+    }
+    var s = 0.0;
+    for (var c = 0u; c < p.ic; c++) {
+        s = s + exp(x[c * p.n + i] - m);
+    }
+    for (var c = 0u; c < p.ic; c++) {
+        y[c * p.n + i] = exp(x[c * p.n + i] - m) / s;
+    }
 }
