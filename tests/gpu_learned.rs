@@ -123,3 +123,32 @@ fn gpu_learned_gives_the_cpu_psnr_on_a_full_dev_triplet() {
     eprintln!("stylized_fox_udnie_f0004 learned PSNR: cpu {pc:.4} dB, gpu {pg:.4} dB");
     assert!((pc - pg).abs() < 0.05, "PSNR cpu {pc} vs gpu {pg}");
 }
+
+/// The in-between's kernel time comes from timestamp queries exactly where the adapter has
+/// them (printed: whether this adapter does), and every GPU in-between is logged for
+/// `brushflow bench`.
+#[test]
+fn timings_come_from_timestamp_queries_where_the_adapter_has_them() {
+    let gpu = require_gpu!();
+    eprintln!(
+        "adapter {}: timestamp queries {}",
+        gpu.adapter(),
+        if gpu.has_timestamps() {
+            "supported"
+        } else {
+            "not supported"
+        }
+    );
+    let tex = |dx: f32| {
+        RgbF32::from_shape_fn((48, 64, 3), |(y, x, c)| {
+            (0.5 + 0.4 * ((x as f32 - dx) * 0.2 + c as f32 + y as f32 * 0.1).sin()).clamp(0.0, 1.0)
+        })
+    };
+    let m = Learned::with_backend(Quality::Fast, Some(&model()), Backend::Gpu).unwrap();
+    let out = brushflow::interp::interpolate_pair(&m, &tex(0.0), &tex(2.0), 0.5).unwrap();
+    assert_eq!(out.dim(), (48, 64, 3));
+    let tm = m.gpu_timings().unwrap();
+    assert_eq!(tm.gpu.is_some(), gpu.has_timestamps());
+    assert!(tm.device > std::time::Duration::ZERO);
+    assert!(!brushflow::gpu::take_device_times().is_empty());
+}

@@ -203,6 +203,8 @@ impl Inputs {
 pub struct Workspace {
     inputs: Option<Inputs>,
     rows: Vec<f32>,
+    /// Per pixel: occlusion confidence of V01 and V10, |V01| (the maps the warps sample).
+    maps: Vec<[f32; 3]>,
 }
 
 impl Workspace {
@@ -265,11 +267,11 @@ fn bilinear_taps(w: usize, h: usize, x: f32, y: f32) -> ([usize; 4], f32, f32) {
     )
 }
 
+/// The bilinear mix of the values `m(index)` at the four taps (the order of [`warp_scalar`]).
 #[inline(always)]
-fn bilinear_at(m: &[f32], (i, fx, fy): &([usize; 4], f32, f32), f: impl Fn(f32) -> f32) -> f32 {
+fn bilinear_with((i, fx, fy): &([usize; 4], f32, f32), m: impl Fn(usize) -> f32) -> f32 {
     let (fx, fy) = (*fx, *fy);
-    (1.0 - fy) * ((1.0 - fx) * f(m[i[0]]) + fx * f(m[i[1]]))
-        + fy * ((1.0 - fx) * f(m[i[2]]) + fx * f(m[i[3]]))
+    (1.0 - fy) * ((1.0 - fx) * m(i[0]) + fx * m(i[1])) + fy * ((1.0 - fx) * m(i[2]) + fx * m(i[3]))
 }
 
 fn std_slice<'a, D: ndarray::Dimension>(
@@ -301,7 +303,8 @@ pub fn assemble(
 const FEAT: usize = IN_CHANNELS - 1;
 
 /// Assembles the network inputs of one in-between into `ws` (buffers reused while the frame
-/// size stays): two passes over the frame, rows in parallel. Pass 1 is the guide luma; pass 2,
+/// size stays), rows in parallel. Pass 1 is the guide luma and the scalar maps the warps sample
+/// (occlusion confidences, |V01|), once per pixel; pass 2,
 /// per pair of full-resolution rows, computes every channel of each pixel once (time flows,
 /// bicubic candidates, bilinear masks with shared taps, motion heatmap, Sobel edges of the guide,
 /// candidate difference), writes the candidates and masks, and accumulates the 2x2 means of the
@@ -347,6 +350,20 @@ pub fn assemble_into(
             }
         });
     let guide: &[f32] = inp.guide.as_slice().expect("owned standard layout");
+    // Pass 1b: the scalar maps the bilinear warps sample, once per pixel (not per tap).
+    let conf = |e: f32| (-e.max(0.0) / 2.0).exp();
+    ws.maps.resize(h * w, [0.0; 3]);
+    ws.maps.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, m) in row.iter_mut().enumerate() {
+            let i = y * w + x;
+            *m = [
+                conf(fb0[i]),
+                conf(fb1[i]),
+                (u01[i].powi(2) + w01[i].powi(2)).sqrt(),
+            ];
+        }
+    });
+    let maps = &ws.maps;
     // Pass 2: per network row, the two frame rows it averages.
     let row_len = FEAT * wp;
     ws.rows.clear();
@@ -361,7 +378,6 @@ pub fn assemble_into(
     let (mo1, rest) = rest.split_at_mut(h * w);
     let (mhm, mvm) = rest.split_at_mut(h * w);
     let band = 2 * w;
-    let conf = |e: f32| (-e.max(0.0) / 2.0).exp();
     let lum = |y: isize, x: isize| {
         guide[y.clamp(0, h as isize - 1) as usize * w + x.clamp(0, w as isize - 1) as usize]
     };
@@ -392,16 +408,11 @@ pub fn assemble_into(
                         let p1 = sample_bicubic(&s1, w, h, xf + f1.0, yf + f1.1, -0.5);
                         let t0 = bilinear_taps(w, h, xf + f0.0, yf + f0.1);
                         let t1 = bilinear_taps(w, h, xf + f1.0, yf + f1.1);
-                        let occ0 = bilinear_at(&fb0, &t0, conf);
-                        let occ1 = bilinear_at(&fb1, &t1, conf);
-                        let e0 = bilinear_at(&me0, &t0, |v| v);
-                        let e1 = bilinear_at(&me1, &t1, |v| v);
-                        let vm = {
-                            let m = |k: usize| (u01[k].powi(2) + w01[k].powi(2)).sqrt();
-                            let (ix, fx, fy) = t0;
-                            (1.0 - fy) * ((1.0 - fx) * m(ix[0]) + fx * m(ix[1]))
-                                + fy * ((1.0 - fx) * m(ix[2]) + fx * m(ix[3]))
-                        };
+                        let occ0 = bilinear_with(&t0, |k| maps[k][0]);
+                        let occ1 = bilinear_with(&t1, |k| maps[k][1]);
+                        let e0 = bilinear_with(&t0, |k| me0[k]);
+                        let e1 = bilinear_with(&t1, |k| me1[k]);
+                        let vm = bilinear_with(&t0, |k| maps[k][2]);
                         let hm = 1.0 / (1.0 + (-MOTION_K * (vm - MOTION_TAU)).exp());
                         let (yi, xi) = (y as isize, x as isize);
                         let gx = lum(yi - 1, xi + 1) + 2.0 * lum(yi, xi + 1) + lum(yi + 1, xi + 1)
