@@ -3,8 +3,8 @@
 //! in-between of `learned` (the composite's kernels, input assembly, refinement network,
 //! recombination, post) beside the CPU one (tract) at the same sizes.
 //!
-//! `gpu_device` counts only the device part of each in-between (per-t uploads, every kernel,
-//! the download; host-measured), `gpu_whole` adds the CPU splats and flows at t. Input: the dev
+//! `gpu_device` counts only the device part of each in-between (the kernels' time from timestamp
+//! queries where the adapter has them, else per-t uploads + kernels + download, host-measured), `gpu_whole` adds the CPU splats and flows at t. Input: the dev
 //! triplet anim_bbb_f0011 (640x360) and anim_bbb_hd_f0033 resized to 1920x1080, flows from the
 //! `fast` flow preset. On a software adapter (lavapipe) the figures are correctness-only.
 //! Needs an adapter (`--backend gpu` rules: software ones count); without one it prints why and
@@ -111,7 +111,9 @@ fn bench(c: &mut Criterion) {
                         comp.synthesize(&ctx, 0.5, &sopts, &popts, &mut stream)
                             .unwrap(),
                     );
-                    total += comp.last_timings().device;
+                    // Kernel time from timestamp queries where the adapter has them.
+                    let tm = comp.last_timings();
+                    total += tm.gpu.unwrap_or(tm.device);
                 }
                 total
             })
