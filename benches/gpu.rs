@@ -4,8 +4,8 @@
 //! recombination, post) beside the CPU one (tract) at the same sizes.
 //!
 //! `gpu_device` counts only the device part of each in-between (the kernels' time from timestamp
-//! queries where the adapter has them, else per-t uploads + kernels + download, host-measured), `gpu_whole` adds the CPU splats and flows at t. Input: the dev
-//! triplet anim_bbb_f0011 (640x360) and anim_bbb_hd_f0033 resized to 1920x1080, flows from the
+//! queries where the adapter has them, else per-t uploads + kernels + download, host-measured),
+//! `gpu_whole` adds the CPU splats and flows at t. Input: the dev triplet anim_bbb_f0011 (640x360) and anim_bbb_hd_f0033 resized to 1920x1080, flows from the
 //! `fast` flow preset. On a software adapter (lavapipe) the figures are correctness-only.
 //! Needs an adapter (`--backend gpu` rules: software ones count); without one it prints why and
 //! measures nothing. On a software adapter the 1920x1080 `learned` group is skipped (the
