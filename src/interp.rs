@@ -257,7 +257,7 @@ pub fn method_by_name_full(
     }
     match name {
         "composite" | "warp" => crate::methods::build_with_backend(name, quality, ablate, backend),
-        "learned" => crate::model::build(quality, model),
+        "learned" => crate::model::build_with_backend(quality, model, backend),
         "blend" => {
             let _ = quality; // the cross-fade has no settings
             Ok(Arc::new(Blend))
