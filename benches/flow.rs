@@ -175,6 +175,14 @@ criterion_group!(benches, bench_flow);
 
 /// `BRUSHFLOW_BENCH_QUICK=1` skips the criterion groups (CPU-time figures and OpenCV only).
 fn main() {
+    // As the `brushflow` binary runs (see `brushflow::alloc`); `BRUSHFLOW_BENCH_SYSTEM_ALLOC=1`
+    // measures with glibc's default settings instead.
+    if std::env::var_os("BRUSHFLOW_BENCH_SYSTEM_ALLOC").is_none() {
+        let kept = brushflow::alloc::retain_freed_memory();
+        println!("allocator: freed memory retained as the brushflow binary does: {kept}");
+    } else {
+        println!("allocator: glibc defaults");
+    }
     if std::env::var_os("BRUSHFLOW_BENCH_QUICK").is_none() {
         benches();
     }

@@ -72,6 +72,8 @@ fn cpu_iter<O>(b: &mut criterion::Bencher<'_>, mut f: impl FnMut() -> O) {
 }
 
 fn bench(c: &mut Criterion) {
+    // As the `brushflow` binary runs (see `brushflow::alloc`).
+    brushflow::alloc::retain_freed_memory();
     let (i0, i1, v01, v10, what) = inputs();
     eprintln!("synth bench input: {what}, {}x{}", i0.dim().1, i0.dim().0);
     let opts = SynthOptions::default();

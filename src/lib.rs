@@ -5,6 +5,7 @@
 //! [`strokes`] (stage A), [`flow`] (stage B), [`synth`] (stages C-E), [`post`] (stage F), run by
 //! the staged [`pipeline`] behind the push/pull [`Interpolator`](crate::interp::Interpolator) API.
 
+pub mod alloc;
 pub mod bench;
 pub mod commands;
 pub mod error;

@@ -30,6 +30,9 @@ fn ensure_runtime_dir() {}
 
 fn main() -> ExitCode {
     ensure_runtime_dir();
+    // Frame-sized buffers are freed and allocated again for every pair: keep them in the
+    // process instead of faulting them in anew (see `brushflow::alloc`).
+    brushflow::alloc::retain_freed_memory();
     let cli = brushflow::io::cli::Cli::parse();
     match brushflow::io::cli::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
