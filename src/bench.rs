@@ -294,6 +294,12 @@ pub fn ladder_options(
     })
 }
 
+/// The interval between source frames at `rate`, for the controller's throughput test.
+pub fn interval_of(rate: Rational) -> Option<Duration> {
+    let r = rate.to_f64();
+    (r.is_finite() && r > 0.0).then(|| Duration::from_secs_f64(1.0 / r))
+}
+
 /// Reads up to `max` frames of `input`.
 pub fn load_clip(
     input: &std::path::Path,
@@ -330,6 +336,8 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
         .clamp(1, MAX_CLIP_FRAMES);
     let (frames, src_rate) = load_clip(&args.input, &sopts, max)?;
     let rate = args.fps_in.unwrap_or(src_rate);
+    let mut lopts = lopts;
+    lopts.controller.interval = interval_of(rate);
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let recorder = Arc::new(Recorder::new());
     let ladder = Arc::new(Ladder::new(lopts, clock.clone(), recorder.clone())?);
@@ -408,7 +416,8 @@ pub fn guard_of(
     ladder: &Arc<Ladder>,
     lopts: &crate::pipeline::ladder::LadderOptions,
 ) -> Option<Arc<dyn crate::pipeline::DeadlineGuard>> {
-    (lopts.budget.is_some() && lopts.pinned.is_none())
+    let off = std::env::var_os("BRUSHFLOW_NO_GUARD").is_some();
+    (lopts.budget.is_some() && lopts.pinned.is_none() && !off)
         .then(|| ladder.clone() as Arc<dyn crate::pipeline::DeadlineGuard>)
 }
 

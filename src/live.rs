@@ -242,6 +242,8 @@ pub fn run_live(args: &LiveArgs) -> Result<()> {
             ..SinkOptions::default()
         },
     )?;
+    let mut lopts = lopts;
+    lopts.controller.interval = crate::bench::interval_of(info.rate);
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let recorder = Arc::new(Recorder::new());
     let ladder = Arc::new(Ladder::new(lopts, clock.clone(), recorder.clone())?);

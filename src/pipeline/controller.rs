@@ -142,6 +142,10 @@ pub struct ControllerOptions {
     pub smoothing: f64,
     /// Observations after which a level's "too slow" verdict is forgotten. Default 120.
     pub memory: u64,
+    /// Interval between source frames, when known: a level whose per-pair stage cost exceeds
+    /// it cannot keep up with the source (its stages share the cores, so their times add up),
+    /// however short each frame's own latency looks. Default None.
+    pub interval: Option<Duration>,
     /// Highest (best) level the controller may use. Default `composite-best`.
     pub top: Level,
 }
@@ -155,6 +159,7 @@ impl Default for ControllerOptions {
             up_after: 12,
             smoothing: 0.3,
             memory: 120,
+            interval: None,
             top: Level::CompositeBest,
         }
     }
@@ -366,13 +371,17 @@ impl Controller {
         self.cost[level.rank()] = Some((secs, self.counts.observed));
     }
 
-    /// True when `level`'s last measured cost exceeds `down_fraction` of the budget and was
+    /// True when `level`'s last measured cost exceeds `down_fraction` of the budget (or the
+    /// source interval, when known: the level could not keep up) and was
     /// measured recently: within the level's backoff wait (`memory` doubled per failure), or,
     /// for a hopeless cost over 4 x the budget, within 64 x `memory` observations. After that
     /// it may be tried again.
     pub fn known_too_slow(&self, level: Level) -> bool {
         let budget = self.opts.budget.as_secs_f64();
-        let limit = self.opts.down_fraction * budget;
+        let mut limit = self.opts.down_fraction * budget;
+        if let Some(iv) = self.opts.interval {
+            limit = limit.min(iv.as_secs_f64());
+        }
         let backoff = self.opts.memory << self.failures[level.rank()].saturating_sub(1).min(6);
         self.cost[level.rank()].is_some_and(|(c, at)| {
             let wait = if c > 4.0 * budget {
