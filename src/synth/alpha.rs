@@ -17,8 +17,7 @@
 //! alpha. Un-premultiplying (P / A) is the caller's ([`crate::frame::unpremultiply`]), after
 //! post-processing. No new paper equation: the alpha is one more channel of the same warp.
 
-use super::composite::{self, TimeFlows};
-use super::{fail_weight, max_filter, rigid_value, time_inputs, PairContext, SynthOptions};
+use super::{max_filter, rigid_value, time_candidates, PairContext, SynthOptions, TimeCandidates};
 use super::{warp::sample_rgba, TimeInputs, RIGID_RADIUS};
 use crate::error::{Error, Result};
 use crate::frame::{GrayF32, RgbF32};
@@ -73,42 +72,14 @@ pub fn synthesize_alpha(
         return Ok((ctx.keyframe(false), a1.into_owned()));
     }
     let n = w * h;
-    let TimeInputs {
-        ft0,
-        ft1,
-        s0,
-        s1,
-        vmag,
-        bias,
-    } = time_inputs(ctx, t, opts);
+    let TimeCandidates {
+        inputs: TimeInputs { ft0, ft1, vmag, .. },
+        cand,
+        fail,
+        rigid,
+        release,
+    } = time_candidates(ctx, t, opts);
     let (i0, i1) = (ctx.img0(), ctx.img1());
-    let tf = TimeFlows {
-        ft0: &ft0,
-        ft1: &ft1,
-        s0: &s0,
-        s1: &s1,
-        medge0: ctx.masks.m_edge0.as_slice().unwrap(),
-        medge1: ctx.masks.m_edge1.as_slice().unwrap(),
-        vmag: &vmag,
-        target_bias: bias.as_deref(),
-    };
-    let cand = composite::candidates(
-        &ctx.rgba0,
-        &ctx.rgba1,
-        w,
-        h,
-        t,
-        &tf,
-        opts,
-        !opts.ablate.select,
-    );
-    let fail = fail_weight(ctx, opts);
-    let rigid: &[f32] = if opts.ablate.rigidity {
-        &[]
-    } else {
-        &ctx.rigid
-    };
-    let release = 1.0 / opts.rigid_motion_px.max(1e-6);
     // The alpha in the sampler's 4-lane layout (lane 0), and where the keyframes' alphas agree.
     let lanes = |a: &[f32]| {
         a.par_iter()

@@ -786,6 +786,68 @@ pub(crate) struct TimeInputs {
     pub bias: Option<Vec<f32>>,
 }
 
+/// Everything the output pass of one t needs, shared by [`synthesize`] and
+/// [`alpha::synthesize_alpha`] so the colour and the alpha are composed from the same flows,
+/// candidates and weights.
+pub(crate) struct TimeCandidates<'a> {
+    /// Flows at t, splats, motion magnitude, stroke-target bias.
+    pub inputs: TimeInputs,
+    /// The two warped candidates and the weight of W0.
+    pub cand: composite::Candidates,
+    /// Flow-failure weight of the pair (towards the plain blend).
+    pub fail: f32,
+    /// Temporal-rigidity weights (empty when rigidity is ablated).
+    pub rigid: &'a [f32],
+    /// 1 / `rigid_motion_px`: the motion at which rigidity is fully released.
+    pub release: f32,
+}
+
+/// Steps 1-5 at one t up to the output pass: [`time_inputs`], both candidates with their
+/// selection weight, the flow-failure weight and the rigidity weights.
+pub(crate) fn time_candidates<'a>(
+    ctx: &'a PairContext,
+    t: f32,
+    opts: &SynthOptions,
+) -> TimeCandidates<'a> {
+    let (w, h) = (ctx.w, ctx.h);
+    let inputs = time_inputs(ctx, t, opts);
+    let tf = composite::TimeFlows {
+        ft0: &inputs.ft0,
+        ft1: &inputs.ft1,
+        s0: &inputs.s0,
+        s1: &inputs.s1,
+        medge0: ctx.masks.m_edge0.as_slice().unwrap(),
+        medge1: ctx.masks.m_edge1.as_slice().unwrap(),
+        vmag: &inputs.vmag,
+        target_bias: inputs.bias.as_deref(),
+    };
+    let cand = composite::candidates(
+        &ctx.rgba0,
+        &ctx.rgba1,
+        w,
+        h,
+        t,
+        &tf,
+        opts,
+        !opts.ablate.select,
+    );
+    // Flow failure (too little of I0 supported by a consistent flow): degrade towards the plain
+    // blend instead of compositing from wrong correspondences.
+    let fail = fail_weight(ctx, opts);
+    let rigid: &[f32] = if opts.ablate.rigidity {
+        &[]
+    } else {
+        &ctx.rigid
+    };
+    TimeCandidates {
+        inputs,
+        cand,
+        fail,
+        rigid,
+        release: 1.0 / opts.rigid_motion_px.max(1e-6),
+    }
+}
+
 /// Steps 1 and 4 of the synthesis at one t (splats, flows at t, stroke-target bias).
 pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> TimeInputs {
     let (w, h) = (ctx.w, ctx.h);
@@ -926,44 +988,22 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     }
     let (w, h) = (ctx.w, ctx.h);
     let n = w * h;
-    let TimeInputs {
-        ft0,
-        ft1,
-        s0,
-        s1,
-        vmag,
-        bias,
-    } = time_inputs(ctx, t, opts);
+    let TimeCandidates {
+        inputs:
+            TimeInputs {
+                ft0,
+                ft1,
+                s0,
+                s1,
+                vmag,
+                ..
+            },
+        cand,
+        fail,
+        rigid,
+        release,
+    } = time_candidates(ctx, t, opts);
     let (i0, i1) = (ctx.img0(), ctx.img1());
-    let tf = composite::TimeFlows {
-        ft0: &ft0,
-        ft1: &ft1,
-        s0: &s0,
-        s1: &s1,
-        medge0: ctx.masks.m_edge0.as_slice().unwrap(),
-        medge1: ctx.masks.m_edge1.as_slice().unwrap(),
-        vmag: &vmag,
-        target_bias: bias.as_deref(),
-    };
-    let cand = composite::candidates(
-        &ctx.rgba0,
-        &ctx.rgba1,
-        w,
-        h,
-        t,
-        &tf,
-        opts,
-        !opts.ablate.select,
-    );
-    // Flow failure (too little of I0 supported by a consistent flow): degrade towards the plain
-    // blend instead of compositing from wrong correspondences.
-    let fail = fail_weight(ctx, opts);
-    let rigid: &[f32] = if opts.ablate.rigidity {
-        &[]
-    } else {
-        &ctx.rigid
-    };
-    let release = 1.0 / opts.rigid_motion_px.max(1e-6);
     // Output: the weighted candidates, then the flow-failure blend, then temporal rigidity
     // (released by the motion passing x at t; one fused pass).
     let mut out = vec![0f32; n * 3];
