@@ -247,6 +247,10 @@ pub struct BenchArgs {
     /// Run the stages one after another on one thread (the overlap baseline).
     #[arg(long)]
     pub serial: bool,
+    /// Under a budget, do not replace frames that are late for their deadline by their
+    /// stand-ins (for comparisons: late frames then go out late and count as misses).
+    #[arg(long)]
+    pub no_stand_ins: bool,
     /// Use only the first N source frames.
     #[arg(long, value_name = "N")]
     pub max_frames: Option<usize>,
@@ -368,7 +372,7 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
             timing: Timing::Factor(args.factor),
             stop,
             queue: args.queue.clamp(1, 64),
-            guard: guard_of(&ladder, &lopts),
+            guard: guard_of(&ladder, &lopts).filter(|_| !args.no_stand_ins),
             ..RunOptions::default()
         };
         pipeline::run(Box::new(source), Box::new(sink), ladder.clone(), &opts)?;
@@ -416,8 +420,7 @@ pub fn guard_of(
     ladder: &Arc<Ladder>,
     lopts: &crate::pipeline::ladder::LadderOptions,
 ) -> Option<Arc<dyn crate::pipeline::DeadlineGuard>> {
-    let off = std::env::var_os("BRUSHFLOW_NO_GUARD").is_some();
-    (lopts.budget.is_some() && lopts.pinned.is_none() && !off)
+    (lopts.budget.is_some() && lopts.pinned.is_none())
         .then(|| ladder.clone() as Arc<dyn crate::pipeline::DeadlineGuard>)
 }
 

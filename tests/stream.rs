@@ -721,6 +721,7 @@ fn bench_reports_the_stable_json_layout() {
         duration: 0.3,
         level: Some("repeat".into()),
         serial: false,
+        no_stand_ins: false,
         max_frames: None,
         queue: 1,
         input_fps: Rational::from_int(24),
