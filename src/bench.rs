@@ -368,14 +368,26 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
         run_serial(source, &ladder, args.factor)?;
     } else {
         let sink = MeasuredSink::new(None, ladder.clone());
+        let guard = guard_of(&ladder, &lopts).filter(|_| !args.no_stand_ins);
+        // Paced frames under deadlines arrive whether or not the pipeline is ready for them.
+        let source: Box<dyn Source> = if args.realtime && guard.is_some() {
+            let cap = pipeline::capture::capture_capacity(source.info());
+            Box::new(pipeline::capture::Capture::spawn(
+                Box::new(source),
+                cap,
+                stop.clone(),
+            )?)
+        } else {
+            Box::new(source)
+        };
         let opts = RunOptions {
             timing: Timing::Factor(args.factor),
             stop,
             queue: args.queue.clamp(1, 64),
-            guard: guard_of(&ladder, &lopts).filter(|_| !args.no_stand_ins),
+            guard,
             ..RunOptions::default()
         };
-        pipeline::run(Box::new(source), Box::new(sink), ladder.clone(), &opts)?;
+        pipeline::run(source, Box::new(sink), ladder.clone(), &opts)?;
     }
     let wall = clock.now().saturating_sub(t0);
     drop(sampler);

@@ -281,16 +281,30 @@ pub fn run_live(args: &LiveArgs) -> Result<()> {
         inner: source,
     });
     let t0 = clock.now();
-    let source = Paced::new(source, ladder.clone(), args.realtime);
+    let device = v4l2::is_device_path(&args.input);
+    let source: Box<dyn Source> = Box::new(Paced::new(source, ladder.clone(), args.realtime));
     let sink = MeasuredSink::new(Some(sink), ladder.clone());
+    let guard = crate::bench::guard_of(&ladder, &lopts);
+    // A camera (or a file standing in for one) delivers frames whether or not the pipeline is
+    // ready for them: read it on its own thread, so that deadlines are known on time.
+    let source: Box<dyn Source> = if (args.realtime || device) && guard.is_some() {
+        let cap = pipeline::capture::capture_capacity(source.info());
+        Box::new(pipeline::capture::Capture::spawn(
+            source,
+            cap,
+            stop.clone(),
+        )?)
+    } else {
+        source
+    };
     let opts = RunOptions {
         timing: Timing::Factor(args.factor),
         stop: stop.clone(),
         plan: crate::io::cli::plan_of(args.dedup, args.gap_cut, None, None, info.rate)?,
-        guard: crate::bench::guard_of(&ladder, &lopts),
+        guard,
         ..RunOptions::default()
     };
-    let result = pipeline::run(Box::new(source), Box::new(sink), ladder.clone(), &opts);
+    let result = pipeline::run(source, Box::new(sink), ladder.clone(), &opts);
     let (down, up) = ladder.steps();
     let summary = recorder.summary(
         clock.now().saturating_sub(t0),

@@ -207,6 +207,13 @@ pub struct ControllerCounts {
     pub probes_skipped: u64,
 }
 
+/// Whether `BRUSHFLOW_TRACE_CONTROLLER` is set: each step is then printed to stderr with its
+/// reason (for users finding out why a stream degrades).
+fn trace() -> bool {
+    static TRACE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *TRACE.get_or_init(|| std::env::var_os("BRUSHFLOW_TRACE_CONTROLLER").is_some())
+}
+
 /// The latency controller (see the module docs).
 #[derive(Clone, Debug)]
 pub struct Controller {
@@ -321,6 +328,17 @@ impl Controller {
             while to + 1 < Level::ALL.len() && self.known_too_slow(Level::ALL[to]) {
                 to += 1;
             }
+            if trace() {
+                eprintln!(
+                    "controller: {} -> {} at observation {} (mean {:.1} ms, missed {}, cost {:.1} ms)",
+                    self.current.name(),
+                    Level::ALL[to].name(),
+                    self.counts.observed,
+                    self.mean.unwrap_or(0.0) * 1e3,
+                    self.missed,
+                    self.last_cost(self.current).unwrap_or(0.0) * 1e3
+                );
+            }
             self.set(Level::ALL[to]);
             self.counts.steps_down += (to - rank) as u64;
         } else if !slow && self.good_streak >= self.opts.up_after && rank > self.opts.top.rank() {
@@ -339,6 +357,15 @@ impl Controller {
                     self.good_streak = 0;
                     self.counts.probes_skipped += 1;
                 } else {
+                    if trace() {
+                        eprintln!(
+                            "controller: {} -> {} at observation {} (mean {:.1} ms)",
+                            self.current.name(),
+                            up.name(),
+                            self.counts.observed,
+                            self.mean.unwrap_or(0.0) * 1e3
+                        );
+                    }
                     self.set(up);
                     self.counts.steps_up += 1;
                 }
@@ -364,6 +391,11 @@ impl Controller {
             }
             _ => false,
         }
+    }
+
+    /// The last measured per-pair cost of `level` (seconds), if any.
+    pub fn last_cost(&self, level: Level) -> Option<f64> {
+        self.cost[level.rank()].map(|(c, _)| c)
     }
 
     /// Records that one pair at `level` cost `secs` of stage time (flow + synth + post).

@@ -12,8 +12,11 @@
 //! equation lives here.
 
 use std::collections::{BTreeMap, HashSet};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
+
+use crossbeam_channel::{unbounded, Receiver, Sender};
 
 use super::controller::{Clock, Controller, ControllerOptions, Level};
 use super::stats::Recorder;
@@ -23,6 +26,47 @@ use crate::interp::{
     method_by_name, KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState,
 };
 use crate::{Error, Result};
+
+/// Values by source index in a fixed ring of atomics, without a lock: one writer per index at
+/// a time, readers anywhere (the `encode` stage reads arrivals under deadlines, and must not
+/// wait for a compute thread preempted while holding a lock). Index `k` lives in slot
+/// `k % RING_SLOTS` until `k + RING_SLOTS` is written.
+struct Ring {
+    tags: Box<[AtomicU64]>,
+    values: Box<[AtomicU64]>,
+}
+
+/// Slots of a [`Ring`]: 2 minutes of source frames at 30 fps.
+const RING_SLOTS: usize = 4096;
+
+impl Ring {
+    fn new() -> Ring {
+        let slots = || (0..RING_SLOTS).map(|_| AtomicU64::new(0)).collect();
+        Ring {
+            tags: slots(),
+            values: slots(),
+        }
+    }
+
+    fn set(&self, k: u64, v: u64) {
+        let i = (k % RING_SLOTS as u64) as usize;
+        // The tag is cleared while the value changes, so a reader never pairs a new tag with
+        // an old value.
+        self.tags[i].store(0, Ordering::Release);
+        self.values[i].store(v, Ordering::Release);
+        self.tags[i].store(k.wrapping_add(1), Ordering::Release);
+    }
+
+    fn get(&self, k: u64) -> Option<u64> {
+        let i = (k % RING_SLOTS as u64) as usize;
+        let tag = k.wrapping_add(1);
+        if self.tags[i].load(Ordering::Acquire) != tag {
+            return None;
+        }
+        let v = self.values[i].load(Ordering::Acquire);
+        (self.tags[i].load(Ordering::Acquire) == tag).then_some(v)
+    }
+}
 
 /// Halves an image with 2x2 box averaging (odd edges average what exists); 1-pixel sides stay 1.
 /// Rows in parallel over the contiguous samples; equals [`downscale2_reference`].
@@ -263,6 +307,9 @@ struct LadderPair {
     /// Seconds the pair's flow took.
     flow_s: f64,
     inner: Option<Pair>,
+    /// The pair came too late for its level (a backlog): its in-betweens are `repeat`
+    /// fallbacks, counted as last-moment repeats.
+    late: bool,
     fallback: Mutex<HashSet<u64>>,
 }
 
@@ -302,10 +349,16 @@ pub struct Ladder {
     clock: Arc<dyn Clock>,
     recorder: Arc<Recorder>,
     opts: LadderOptions,
-    arrivals: Mutex<BTreeMap<u64, Duration>>,
-    /// Source frames kept for stand-ins ([`Ladder::keep_frame`]), pruned like `arrivals`.
+    /// Arrival time (ns) per source frame.
+    arrivals: Ring,
+    /// Source frames kept for stand-ins ([`Ladder::keep_frame`]), pruned as frames go out.
     frames: Mutex<BTreeMap<u64, Frame>>,
-    pair_levels: Mutex<BTreeMap<u64, Level>>,
+    /// Level (rank) per pair, by the index of its earlier keyframe.
+    pair_levels: Ring,
+    /// Latencies for the controller from the `encode` side, taken in whenever the controller
+    /// is locked ([`Ladder::control`]).
+    observed_tx: Sender<(Level, Duration)>,
+    observed_rx: Receiver<(Level, Duration)>,
     /// Recent synth + post seconds per level.
     cost: Mutex<[Option<f64>; 5]>,
 }
@@ -366,15 +419,18 @@ impl Ladder {
                 return Err(Error::invalid(format!("level {} has no method", l.name())));
             }
         }
+        let (observed_tx, observed_rx) = unbounded();
         Ok(Ladder {
             methods,
             mode: Mutex::new(mode),
             clock,
             recorder,
             opts,
-            arrivals: Mutex::new(BTreeMap::new()),
+            arrivals: Ring::new(),
             frames: Mutex::new(BTreeMap::new()),
-            pair_levels: Mutex::new(BTreeMap::new()),
+            pair_levels: Ring::new(),
+            observed_tx,
+            observed_rx,
             cost: Mutex::new([None; 5]),
         })
     }
@@ -391,7 +447,7 @@ impl Ladder {
 
     /// (steps down, steps up) of the controller so far (0, 0 when pinned).
     pub fn steps(&self) -> (u64, u64) {
-        match &*lock(&self.mode) {
+        match &*self.control() {
             Mode::Control(c) => (c.counts().steps_down, c.counts().steps_up),
             Mode::Pinned(_) => (0, 0),
         }
@@ -399,7 +455,7 @@ impl Ladder {
 
     /// The level the next pair would get.
     pub fn current(&self) -> Level {
-        match &*lock(&self.mode) {
+        match &*self.control() {
             Mode::Control(c) => c.level(),
             Mode::Pinned(l) => *l,
         }
@@ -407,7 +463,53 @@ impl Ladder {
 
     /// Records that source frame `index` arrived at `at` (clock time).
     pub fn arrived(&self, index: u64, at: Duration) {
-        lock(&self.arrivals).insert(index, at);
+        self.arrivals
+            .set(index, at.as_nanos().min(u64::MAX as u128) as u64);
+    }
+
+    /// Whether a controller runs (fixed at construction: no budget or a pinned level, none).
+    fn controlled(&self) -> bool {
+        self.opts.budget.is_some() && self.opts.pinned.is_none()
+    }
+
+    fn arrival(&self, index: u64) -> Option<Duration> {
+        self.arrivals.get(index).map(Duration::from_nanos)
+    }
+
+    fn pair_level(&self, k0: u64) -> Option<Level> {
+        self.pair_levels
+            .get(k0)
+            .and_then(|r| Level::ALL.get(r as usize).copied())
+    }
+
+    /// The controller (or the pinned level), with the latencies queued by the `encode` side
+    /// taken in first.
+    fn control(&self) -> std::sync::MutexGuard<'_, Mode> {
+        let mut g = lock(&self.mode);
+        if let Mode::Control(c) = &mut *g {
+            while let Ok((level, latency)) = self.observed_rx.try_recv() {
+                c.observe(level, latency);
+            }
+        }
+        g
+    }
+
+    /// Queues one latency for the controller and takes the queue in if the controller is
+    /// free; never waits for it (the caller is the `encode` stage, under deadlines).
+    fn observe_later(&self, level: Level, latency: Duration) {
+        let _ = self.observed_tx.send((level, latency));
+        let g = match self.mode.try_lock() {
+            Ok(g) => Some(g),
+            Err(std::sync::TryLockError::Poisoned(p)) => Some(p.into_inner()),
+            Err(std::sync::TryLockError::WouldBlock) => None,
+        };
+        if let Some(mut g) = g {
+            if let Mode::Control(c) = &mut *g {
+                while let Ok((level, latency)) = self.observed_rx.try_recv() {
+                    c.observe(level, latency);
+                }
+            }
+        }
     }
 
     /// Keeps source frame `frame` (its index is the source index) for the stand-ins of
@@ -432,29 +534,17 @@ impl Ladder {
         let n = self.opts.factor as u64;
         let (k, j) = (index / n, index % n);
         let reference = if j == 0 { k } else { k + 1 };
-        let arrival = {
-            let mut a = lock(&self.arrivals);
-            let at = a.get(&reference).copied();
-            if j == 0 {
-                // Earlier source frames are no longer needed.
-                *a = a.split_off(&k);
-                let mut f = lock(&self.frames);
-                *f = f.split_off(&k);
-            }
-            at
-        };
+        let arrival = self.arrival(reference);
         let latency = arrival.map(|a| now.saturating_sub(a)).unwrap_or_default();
         let missed = self.opts.budget.is_some_and(|b| latency > b);
         self.recorder.emitted(latency, missed);
-        if j != 0 {
-            let level = {
-                let mut p = lock(&self.pair_levels);
-                let l = p.get(&k).copied();
-                *p = p.split_off(&k);
-                l
-            };
-            if let (Some(level), Mode::Control(c)) = (level, &mut *lock(&self.mode)) {
-                c.observe(level, latency);
+        if j == 0 {
+            // Earlier source frames are no longer needed for stand-ins.
+            let mut f = lock(&self.frames);
+            *f = f.split_off(&k);
+        } else if let Some(level) = self.pair_level(k) {
+            if self.controlled() {
+                self.observe_later(level, latency);
             }
         }
         latency
@@ -464,7 +554,7 @@ impl Ladder {
     /// and starts the controller there (the rungs skipped count as steps down). Does nothing
     /// when pinned. Returns the starting level.
     pub fn calibrate(&self, a: &RgbF32, b: &RgbF32) -> Result<Level> {
-        if let Mode::Pinned(l) = &*lock(&self.mode) {
+        if let Mode::Pinned(l) = &*self.control() {
             return Ok(*l);
         }
         for level in Level::ALL {
@@ -493,7 +583,7 @@ impl Ladder {
             m.post(&pair, img, 0.5)?;
             // One keyframe analysis per pair, plus the pair's own work.
             let cost = (t1 - t0) + self.clock.now().saturating_sub(t2);
-            let fits = match &mut *lock(&self.mode) {
+            let fits = match &mut *self.control() {
                 Mode::Control(c) => {
                     c.note_cost(level, cost.as_secs_f64());
                     !c.known_too_slow(level)
@@ -504,7 +594,7 @@ impl Ladder {
                 break;
             }
         }
-        Ok(match &mut *lock(&self.mode) {
+        Ok(match &mut *self.control() {
             Mode::Control(c) => c.start_at_fitting(),
             Mode::Pinned(l) => *l,
         })
@@ -528,6 +618,27 @@ impl Ladder {
         let s = self.method(level)?.analyse(&k.image)?;
         let _ = cell.set(s.clone());
         Ok(s)
+    }
+
+    /// True when a pair whose later keyframe is `k1` and whose work starts at `now` would,
+    /// at `level`'s last measured per-pair cost, end after its in-betweens' deadline (the
+    /// arrival of `k1` plus the budget, less the guard's margin). False without a budget, a
+    /// controller, the arrival or a measured cost.
+    fn behind(&self, k1: u64, level: Level, now: Duration) -> bool {
+        let Some(budget) = self.opts.budget else {
+            return false;
+        };
+        let cost = match &*self.control() {
+            Mode::Control(c) => c.last_cost(level),
+            Mode::Pinned(_) => None,
+        };
+        let arrival = self.arrival(k1);
+        match (cost, arrival) {
+            (Some(c), Some(a)) => {
+                now + Duration::from_secs_f64(c) + super::GUARD_MARGIN > a + budget
+            }
+            _ => false,
+        }
     }
 
     fn timed<T>(&self, stage: &'static str, f: impl FnOnce() -> T) -> T {
@@ -569,12 +680,17 @@ impl Method for Ladder {
     fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
         let t0 = self.clock.now();
         self.timed("flow", || {
-            let level = match &mut *lock(&self.mode) {
+            let level = match &mut *self.control() {
                 Mode::Control(c) => c.decide(),
                 Mode::Pinned(l) => *l,
             };
-            lock(&self.pair_levels).insert(k0.index, level);
-            let inner = if level == Level::Repeat {
+            self.pair_levels.set(k0.index, level.rank() as u64);
+            // Behind the stream (a backlog after a stall): when this pair's work at its level
+            // would end after its in-betweens' deadline, skip it; the deadline guard has their
+            // stand-ins out already, or will, and the pipeline catches up instead of computing
+            // frames nobody will see.
+            let late = level != Level::Repeat && self.behind(k1.index, level, t0);
+            let inner = if level == Level::Repeat || late {
                 None
             } else {
                 let key = |k: &Keyframe| -> Result<Arc<Keyframe>> {
@@ -597,6 +713,7 @@ impl Method for Ladder {
                 level,
                 flow_s: self.clock.now().saturating_sub(t0).as_secs_f64(),
                 inner,
+                late,
                 fallback: Mutex::new(HashSet::new()),
             }) as PairState)
         })
@@ -605,10 +722,10 @@ impl Method for Ladder {
     fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
         let t0 = self.clock.now();
         let lp = ladder_pair(pair)?;
-        let would_miss = match (&lp.inner, self.opts.budget, &*lock(&self.mode)) {
+        let would_miss = match (&lp.inner, self.opts.budget, &*self.control()) {
             (Some(_), Some(budget), Mode::Control(_)) => {
                 let cost = lock(&self.cost)[lp.level.rank()];
-                let arrival = lock(&self.arrivals).get(&pair.k1.index).copied();
+                let arrival = self.arrival(pair.k1.index);
                 match (cost, arrival) {
                     (Some(c), Some(a)) => t0 + Duration::from_secs_f64(c) > a + budget,
                     _ => false,
@@ -629,14 +746,14 @@ impl Method for Ladder {
                 if would_miss {
                     lock(&lp.fallback).insert(t.to_bits());
                 }
-                self.recorder.level(Level::Repeat, would_miss);
+                self.recorder.level(Level::Repeat, would_miss || lp.late);
                 repeat(pair, t)
             }
         };
         let d = self.clock.now().saturating_sub(t0);
         self.recorder.stage("synth", d);
         if lp.inner.is_some() && !would_miss {
-            if let Mode::Control(c) = &mut *lock(&self.mode) {
+            if let Mode::Control(c) = &mut *self.control() {
                 c.note_cost(lp.level, lp.flow_s + d.as_secs_f64());
             }
             let mut c = lock(&self.cost);
@@ -671,7 +788,7 @@ impl DeadlineGuard for Ladder {
     fn time_left(&self, index: u64) -> Option<Duration> {
         let budget = self.opts.budget?;
         let (_, _, reference) = self.deadline_ref(index);
-        let arrival = lock(&self.arrivals).get(&reference).copied()?;
+        let arrival = self.arrival(reference)?;
         Some((arrival + budget).saturating_sub(self.clock.now()))
     }
 
@@ -704,12 +821,10 @@ impl DeadlineGuard for Ladder {
         if j == 0 {
             return;
         }
-        let level = lock(&self.pair_levels).get(&k).copied();
-        if let Some(level) = level {
+        if let Some(level) = self.pair_level(k) {
             self.recorder.relevel(level, Level::Repeat);
-            let arrival = lock(&self.arrivals).get(&reference).copied();
-            if let (Some(a), Mode::Control(c)) = (arrival, &mut *lock(&self.mode)) {
-                c.observe(level, self.clock.now().saturating_sub(a));
+            if let (Some(a), true) = (self.arrival(reference), self.controlled()) {
+                self.observe_later(level, self.clock.now().saturating_sub(a));
             }
         }
     }

@@ -35,6 +35,7 @@ use crate::interp::{Keyframe, Method, Pair, Planner, Slot, StreamState, Timing};
 use crate::io::{Sink, Source};
 use crate::{Error, Result};
 
+pub mod capture;
 pub mod controller;
 pub mod ladder;
 pub mod stats;
@@ -809,7 +810,8 @@ pub trait DeadlineGuard: Send + Sync {
     }
 }
 
-/// How early before a deadline `encode` gives up waiting and emits the stand-in.
+/// How early before a deadline `encode` gives up waiting and emits the stand-in, on top of the
+/// longest recent sink write (which the stand-in's emission also takes).
 pub const GUARD_MARGIN: Duration = Duration::from_millis(3);
 /// How often `encode` looks again while the next frame's deadline is not known.
 const GUARD_POLL: Duration = Duration::from_millis(4);
@@ -922,17 +924,18 @@ fn next_for_encode(
     rx: &Receiver<Result<Frame>>,
     guard: Option<&Arc<dyn DeadlineGuard>>,
     next: Option<u64>,
+    margin: Duration,
 ) -> Option<(Result<Frame>, bool)> {
     let (Some(g), Some(next)) = (guard, next) else {
         return rx.recv().ok().map(|f| (f, false));
     };
     loop {
         let wait = match g.time_left(next) {
-            Some(left) if left <= GUARD_MARGIN => match g.stand_in(next) {
+            Some(left) if left <= margin => match g.stand_in(next) {
                 Some(f) => return Some((Ok(f), true)),
                 None => return rx.recv().ok().map(|f| (f, false)),
             },
-            Some(left) => left - GUARD_MARGIN,
+            Some(left) => left - margin,
             None => GUARD_POLL,
         };
         match rx.recv_timeout(wait) {
@@ -955,9 +958,18 @@ fn encode_stage(
     // Indices emitted as stand-ins whose real frames are still to come (and be dropped).
     let mut replaced = std::collections::BTreeSet::new();
     let first = guard.as_ref().map(|g| g.first_index());
-    while let Some((item, stand_in)) =
-        next_for_encode(&rx, guard.as_ref(), last.map(|l| l + 1).or(first))
-    {
+    if guard.is_some() {
+        // Deadlines: this thread must wake on time however busy the compute threads are.
+        capture::raise_thread_priority();
+    }
+    // The longest recent sink write, decaying (a stand-in takes one too before its deadline).
+    let mut write_max = Duration::ZERO;
+    while let Some((item, stand_in)) = next_for_encode(
+        &rx,
+        guard.as_ref(),
+        last.map(|l| l + 1).or(first),
+        GUARD_MARGIN + write_max,
+    ) {
         let frame = item?;
         if !stand_in && replaced.remove(&frame.index) {
             if let Some(g) = &guard {
@@ -968,9 +980,14 @@ fn encode_stage(
         if stand_in {
             replaced.insert(frame.index);
         }
+        let w0 = Instant::now();
         stats
             .timed(ENCODE, || guarded(|| sink.write(&frame)))
             .map_err(|e| stage_err("encode", format!("output frame {}", frame.index), e))?;
+        write_max = w0
+            .elapsed()
+            .max(write_max.mul_f64(0.95))
+            .min(Duration::from_millis(20));
         last = Some(frame.index);
         written += 1;
         if let Some(f) = &on_frame {

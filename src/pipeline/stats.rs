@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 use std::sync::Mutex;
 use std::time::Duration;
 
+use crossbeam_channel::{unbounded, Receiver, Sender};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
@@ -133,9 +134,62 @@ struct Inner {
     rss: Vec<f64>,
 }
 
-/// Thread-safe collector of run statistics.
+/// One recorded fact, queued until the recorder's tables are free.
+enum Event {
+    Stage(&'static str, Duration),
+    Emitted(Duration, bool),
+    Level(Level, bool),
+    Relevel(Level, Level),
+    Superseded(bool),
+    Rss(f64),
+}
+
+impl Inner {
+    fn apply(&mut self, e: Event) {
+        match e {
+            Event::Stage(stage, d) => {
+                let rec = self.stages.entry(stage).or_insert_with(|| StageRec {
+                    hist: histogram(),
+                    busy: Duration::ZERO,
+                });
+                rec.hist.saturating_record((d.as_micros() as u64).max(1));
+                rec.busy += d;
+            }
+            Event::Emitted(latency, missed) => {
+                self.e2e
+                    .saturating_record((latency.as_micros() as u64).max(1));
+                self.frames_out += 1;
+                self.misses += missed as u64;
+            }
+            Event::Level(level, fallback) => {
+                *self.levels.entry(level.name()).or_insert(0) += 1;
+                self.fallbacks += fallback as u64;
+            }
+            Event::Relevel(from, to) => {
+                if let Some(n) = self.levels.get_mut(from.name()) {
+                    *n = n.saturating_sub(1);
+                }
+                *self.levels.entry(to.name()).or_insert(0) += 1;
+            }
+            Event::Superseded(in_between) => {
+                if in_between {
+                    self.fallbacks += 1;
+                }
+                self.late_replaced += 1;
+            }
+            Event::Rss(mb) => self.rss.push(mb),
+        }
+    }
+}
+
+/// Thread-safe collector of run statistics. Recording never waits: a fact goes into a queue
+/// and into the tables when they are free (the `encode` stage records under deadlines, and a
+/// compute thread preempted while holding the tables must not hold it up); every reading
+/// method takes the queue in first.
 pub struct Recorder {
     inner: Mutex<Inner>,
+    queue_tx: Sender<Event>,
+    queue_rx: Receiver<Event>,
 }
 
 impl Default for Recorder {
@@ -159,7 +213,10 @@ impl Recorder {
                 )
             })
             .collect();
+        let (queue_tx, queue_rx) = unbounded();
         Recorder {
+            queue_tx,
+            queue_rx,
             inner: Mutex::new(Inner {
                 stages,
                 e2e: histogram(),
@@ -173,59 +230,60 @@ impl Recorder {
         }
     }
 
+    /// The tables, with everything queued applied.
     fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
-        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+        let mut g = self.inner.lock().unwrap_or_else(|p| p.into_inner());
+        while let Ok(e) = self.queue_rx.try_recv() {
+            g.apply(e);
+        }
+        g
+    }
+
+    /// Queues `e` and applies the queue if the tables are free; never waits for them.
+    fn post(&self, e: Event) {
+        let _ = self.queue_tx.send(e);
+        let g = match self.inner.try_lock() {
+            Ok(g) => Some(g),
+            Err(std::sync::TryLockError::Poisoned(p)) => Some(p.into_inner()),
+            Err(std::sync::TryLockError::WouldBlock) => None,
+        };
+        if let Some(mut g) = g {
+            while let Ok(e) = self.queue_rx.try_recv() {
+                g.apply(e);
+            }
+        }
     }
 
     /// Records one item of work of `stage` that took `d`.
     pub fn stage(&self, stage: &'static str, d: Duration) {
-        let mut g = self.lock();
-        let rec = g.stages.entry(stage).or_insert_with(|| StageRec {
-            hist: histogram(),
-            busy: Duration::ZERO,
-        });
-        rec.hist.saturating_record((d.as_micros() as u64).max(1));
-        rec.busy += d;
+        self.post(Event::Stage(stage, d));
     }
 
     /// Records one emitted output frame with its end-to-end latency.
     pub fn emitted(&self, latency: Duration, missed: bool) {
-        let mut g = self.lock();
-        g.e2e.saturating_record((latency.as_micros() as u64).max(1));
-        g.frames_out += 1;
-        g.misses += missed as u64;
+        self.post(Event::Emitted(latency, missed));
     }
 
     /// Records one in-between made at `level`; `fallback` when it was a last-moment repeat.
     pub fn level(&self, level: Level, fallback: bool) {
-        let mut g = self.lock();
-        *g.levels.entry(level.name()).or_insert(0) += 1;
-        g.fallbacks += fallback as u64;
+        self.post(Event::Level(level, fallback));
     }
 
     /// Moves one in-between's count from `from` to `to` (a late frame replaced by its
     /// stand-in).
     pub fn relevel(&self, from: Level, to: Level) {
-        let mut g = self.lock();
-        if let Some(n) = g.levels.get_mut(from.name()) {
-            *n = n.saturating_sub(1);
-        }
-        *g.levels.entry(to.name()).or_insert(0) += 1;
+        self.post(Event::Relevel(from, to));
     }
 
     /// Records that a late output frame was replaced by its stand-in at its deadline (an
     /// in-between: a `repeat` fallback; a source frame: the same picture, only counted).
     pub fn superseded(&self, in_between: bool) {
-        let mut g = self.lock();
-        if in_between {
-            g.fallbacks += 1;
-        }
-        g.late_replaced += 1;
+        self.post(Event::Superseded(in_between));
     }
 
     /// Records one RSS sample (MB).
     pub fn rss_sample(&self, mb: f64) {
-        self.lock().rss.push(mb);
+        self.post(Event::Rss(mb));
     }
 
     /// Output frames so far.
