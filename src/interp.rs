@@ -454,6 +454,14 @@ impl Planner {
 
     /// Output slots with times in `[p0, p1)`, for consecutive source frames at `p0 < p1`.
     pub fn interval(&mut self, p0: Rational, p1: Rational) -> Result<Vec<Slot>> {
+        self.interval_from(p0, p1, false)
+    }
+
+    /// [`Planner::interval`], where `passed` says that the slot at `p0` itself (if it is an
+    /// output time) was already taken by [`Planner::last`] (a stream that emits each source
+    /// frame as it arrives): the slots are then those in `(p0, p1)`. (`Fps` numbering has
+    /// already moved past the slot at `p0` then; `Factor` skips its first slot.)
+    pub fn interval_from(&mut self, p0: Rational, p1: Rational, passed: bool) -> Result<Vec<Slot>> {
         if p1 <= p0 {
             return Err(Error::invalid(format!(
                 "source timestamps must increase (got {p1} s after {p0} s)"
@@ -465,7 +473,7 @@ impl Planner {
         let mut slots = Vec::new();
         match self.timing {
             Timing::Factor(n) => {
-                for k in 0..n as u64 {
+                for k in (passed as u64)..n as u64 {
                     let frac = Rational::new(k, n as u64).expect("n > 0");
                     let pts = p0
                         .checked_add(span.checked_mul(frac).ok_or_else(overflow)?)
@@ -490,6 +498,7 @@ impl Planner {
                 if pts >= p1 {
                     break;
                 }
+
                 // Times before p0 cannot happen: intervals are contiguous from `first`.
                 let off = pts.checked_sub(p0).ok_or_else(overflow)?;
                 let t = off.checked_div(span).ok_or_else(overflow)?;
@@ -505,7 +514,8 @@ impl Planner {
         Ok(slots)
     }
 
-    /// The slot of the last source frame (at `p_last`), when it is an output time.
+    /// The slot of the source frame at `p_last` itself, when it is an output time: the last
+    /// source frame of a stream, or (with [`Planner::interval_from`]) each one as it arrives.
     pub fn last(&mut self, p_last: Rational) -> Option<Slot> {
         let first = *self.first.get_or_insert(p_last);
         let hit = match self.timing {

@@ -470,14 +470,7 @@ fn flow_stage(
         let cur = match item {
             Ok(a) => a,
             Err(e) => {
-                // Deliver everything before the error: the last good frame ends its stream.
-                if held.is_empty() {
-                    if let Some(w) = prev.take().and_then(|p| last(&mut planner, &p)) {
-                        if !send(Ok(w)) {
-                            return;
-                        }
-                    }
-                }
+                // Everything before the error is out (each drawing went out as it came).
                 send(Err(e));
                 return;
             }
@@ -501,10 +494,14 @@ fn flow_stage(
             }
             held.clear();
         }
+        // The drawing's own output goes out now, right after the in-betweens before it: its
+        // latency does not wait for the next source frame.
+        if let Some(w) = last(&mut planner, &cur) {
+            if !send(Ok(w)) {
+                return;
+            }
+        }
         prev = Some(cur);
-    }
-    if let Some(w) = prev.and_then(|p| last(&mut planner, &p)) {
-        send(Ok(w));
     }
 }
 
@@ -545,7 +542,9 @@ fn flow_span(
     let mut acts: Vec<(Slot, Act)> = Vec::new();
     for (j, q0) in starts.iter().enumerate() {
         let q1 = starts.get(j + 1).map_or(pb, |f| f.pts);
-        let slots = match planner.interval(q0.pts, q1) {
+        // The drawing's own slot went out when it arrived (`flow_stage`); its repeats' slots
+        // are in-betweens.
+        let slots = match planner.interval_from(q0.pts, q1, j == 0) {
             Ok(s) => s,
             Err(e) => return send(Err(stage_err("flow", at(), e))),
         };

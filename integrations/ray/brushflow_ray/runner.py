@@ -463,8 +463,14 @@ def convert(
                 try:
                     r = ray.get(ref)
                 except Exception as e:  # retries exhausted
+                    # A plain cancel: a running segment's brushflow child is stopped with
+                    # it (subprocess.run kills it on the interrupt), and no worker process is
+                    # force-killed (which has been seen to take a raylet down with it).
                     for other in pending:
-                        ray.cancel(other, force=True)
+                        ray.cancel(other)
+                    # Let them end before the clean-up below, so that no attempt of theirs
+                    # starts writing after it.
+                    ray.wait(list(pending), num_returns=len(pending), timeout=120.0)
                     raise ConvertError(
                         f"segment {seg['index']} failed: {e}\n(finished segments are kept in "
                         f"{work}: the same command again resumes)"

@@ -23,6 +23,8 @@ sys.path.insert(0, str(HERE.parent))  # the package, without installing it
 
 REPO = HERE.parents[2]
 CI = os.environ.get("CI") == "true"
+# Object store of each Ray node the tests start (bytes).
+OBJECT_STORE_BYTES = 200 * 1024 * 1024
 
 
 def missing(reason: str):
@@ -116,7 +118,10 @@ def ray_local():
 
     if ray.is_initialized():
         ray.shutdown()
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # A small object store (the tasks return small dicts): Ray's default is 30% of the
+    # machine's memory in /dev/shm, which a memory-capped CI container may not have.
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+             object_store_memory=OBJECT_STORE_BYTES)
     try:
         yield ray
     finally:
@@ -141,7 +146,7 @@ def ray_cluster(tmp_path):
     exe = _ray_cli()
     port = free_port()
     common = ["--block", "--num-cpus", "1", "--node-ip-address", "127.0.0.1",
-              "--disable-usage-stats"]
+              "--disable-usage-stats", "--object-store-memory", str(OBJECT_STORE_BYTES)]
     procs = []
     logs = []
 
