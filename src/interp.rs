@@ -703,10 +703,13 @@ impl Interpolator {
             return Err(Error::invalid("push after finish"));
         };
         let mut planner = self.planner.clone();
-        let new_owed = match self.last_pts {
-            Some(p0) => planner.interval(p0, frame.pts)?.len() as u64,
+        // The in-betweens after the previous frame, and this frame's own output: the pipeline
+        // emits each source frame as soon as it arrives.
+        let mut new_owed = match self.last_pts {
+            Some(p0) => planner.interval_from(p0, frame.pts, true)?.len() as u64,
             None => 0,
         };
+        new_owed += planner.last(frame.pts).is_some() as u64;
         let pts = frame.pts;
         let sent = if self.owed == 0 {
             // Nothing owed: every frame in flight drains without the caller, so blocking is safe.
@@ -731,13 +734,9 @@ impl Interpolator {
         Ok(Push::Accepted)
     }
 
-    /// Ends the input: the last source frame's output (if any) becomes owed.
+    /// Ends the input (every output is owed already: the last source frame's went with it).
     pub fn finish(&mut self) {
-        if self.input.take().is_some() {
-            if let Some(p) = self.last_pts {
-                self.owed += self.planner.last(p).is_some() as u64;
-            }
-        }
+        self.input.take();
     }
 
     /// The next output frame: blocks while one is owed (or, after [`Interpolator::finish`],

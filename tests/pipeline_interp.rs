@@ -273,11 +273,48 @@ fn pull_without_input_returns_none() {
         interp.push(frame(0, Rational::from_int(25), 4, 4)).unwrap(),
         Push::Accepted
     ));
-    // One frame: nothing owed until the stream ends.
-    assert!(interp.pull().unwrap().is_none());
-    interp.finish();
+    // A source frame goes out as soon as it arrives (not when the next one does): owed now.
+    assert_eq!(interp.owed(), 1);
     assert_eq!(interp.pull().unwrap().unwrap().index, 0);
     assert!(interp.pull().unwrap().is_none());
+    interp.finish();
+    assert!(interp.pull().unwrap().is_none());
+}
+
+#[test]
+fn each_source_frame_goes_out_without_waiting_for_the_next() {
+    // Live latency: source frame k's output must not wait for frame k+1 (its in-betweens
+    // before it are all it waits for), at factor 3 and at a target rate.
+    let rate = Rational::from_int(25);
+    for (timing, per_pair) in [
+        (Timing::Factor(3), 3u64),
+        (Timing::Fps(Rational::from_int(50)), 2),
+    ] {
+        let mut interp = Interpolator::new(&opts(timing), rate).unwrap();
+        let mut got = Vec::new();
+        for i in 0..4 {
+            assert!(matches!(
+                interp.push(frame(i, rate, 12, 8)).unwrap(),
+                Push::Accepted
+            ));
+            assert_eq!(interp.owed(), 1 + if i == 0 { 0 } else { per_pair - 1 });
+            while let Some(f) = interp.pull().unwrap() {
+                got.push(f);
+            }
+            // Everything up to and including source frame i is out.
+            let last = got.last().expect("outputs");
+            assert_eq!(last.index, i * per_pair, "{timing:?} after frame {i}");
+            assert_eq!(last.pts, frame(i, rate, 12, 8).pts);
+            assert_eq!(
+                last.rgb,
+                frame(i, rate, 12, 8).rgb,
+                "the source frame, bit-exact"
+            );
+        }
+        interp.finish();
+        assert!(interp.pull().unwrap().is_none());
+        assert_eq!(got.len() as u64, 3 * per_pair + 1);
+    }
 }
 
 /// Fails (or panics) in one hook at one frame.
