@@ -207,6 +207,10 @@ pub struct ControllerCounts {
     pub probes_skipped: u64,
 }
 
+/// Good streaks (of `up_after` frames each) `repeat` waits before trying the last rung again
+/// after it was found too slow.
+pub const REPEAT_PROBE_STREAKS: u64 = 4;
+
 /// Whether `BRUSHFLOW_TRACE_CONTROLLER` is set: each step is then printed to stderr with its
 /// reason (for users finding out why a stream degrades).
 fn trace() -> bool {
@@ -224,6 +228,8 @@ pub struct Controller {
     /// A miss was observed since the last decision.
     missed: bool,
     good_streak: u32,
+    /// Frames of the current level observed since it was set.
+    at_level: u32,
     /// Per level: the observation count at which it was last found too slow.
     too_slow_at: [Option<u64>; 5],
     /// Per level: how many times in a row it was found too slow after a step up to it (each
@@ -244,6 +250,7 @@ impl Controller {
             mean: None,
             missed: false,
             good_streak: 0,
+            at_level: 0,
             too_slow_at: [None; 5],
             failures: [0; 5],
             cost: [None; 5],
@@ -284,6 +291,7 @@ impl Controller {
             return miss;
         }
         let a = self.opts.smoothing;
+        self.at_level = self.at_level.saturating_add(1);
         self.mean = Some(match self.mean {
             Some(m) => (1.0 - a) * m + a * l,
             None => l,
@@ -300,6 +308,24 @@ impl Controller {
         miss
     }
 
+    /// Records that a frame of `level` was made by `repeat` at the last moment because the
+    /// level would have missed its deadline: as slow as a miss for the decisions (the frame's
+    /// own latency, that of the quick repeat, says nothing about the level), though not
+    /// counted as one.
+    pub fn fell_back(&mut self, level: Level) {
+        // The verdict rests on a cost the skipped work cannot renew: discount it (see
+        // `decide`'s probe discount), so a stale cost does not block the level for ever.
+        if let Some((c, at)) = self.cost[level.rank()] {
+            self.cost[level.rank()] = Some((c * 0.8, at));
+        }
+        if level == self.current {
+            self.missed = true;
+            self.good_streak = 0;
+        } else {
+            self.too_slow_at[level.rank()] = Some(self.counts.observed);
+        }
+    }
+
     /// Decides the level for the next pair (stepping at most one rung) and returns it.
     pub fn decide(&mut self) -> Level {
         let budget = self.opts.budget.as_secs_f64();
@@ -313,9 +339,13 @@ impl Controller {
         // interpolating, the per-frame fallback of the ladder covers the frames at risk.
         let last_rung = rank + 2 == Level::ALL.len();
         let slow = if last_rung {
-            let mean_slow = self
-                .mean
-                .is_some_and(|m| m > self.opts.down_fraction * budget);
+            // Its first frames after a step down wait behind the level above's backlog: their
+            // latency says nothing about this level yet (and the frames at risk meanwhile go
+            // out as stand-ins, i.e. as `repeat` would give them).
+            let mean_slow = self.at_level >= self.opts.up_after
+                && self
+                    .mean
+                    .is_some_and(|m| m > self.opts.down_fraction * budget);
             mean_slow || (self.missed && self.known_too_slow(self.current))
         } else {
             slow
@@ -343,10 +373,17 @@ impl Controller {
             self.counts.steps_down += (to - rank) as u64;
         } else if !slow && self.good_streak >= self.opts.up_after && rank > self.opts.top.rank() {
             let up = Level::ALL[rank - 1];
-            let wait = self.opts.memory << self.failures[up.rank()].saturating_sub(1).min(6);
+            // Leaving `repeat` risks nothing: a frame the last rung makes late goes out as its
+            // stand-in, which is the frame `repeat` gives. So that probe waits only
+            // `REPEAT_PROBE_STREAKS` good streaks, not the level's backoff.
+            let wait = if self.current == Level::Repeat {
+                REPEAT_PROBE_STREAKS * self.opts.up_after as u64
+            } else {
+                self.opts.memory << self.failures[up.rank()].saturating_sub(1).min(6)
+            };
             let recently_slow = self.too_slow_at[up.rank()]
                 .is_some_and(|at| self.counts.observed.saturating_sub(at) < wait);
-            if !recently_slow && !self.known_too_slow(up) {
+            if !recently_slow && !self.known_too_slow_within(up, Some(wait)) {
                 if self.predicts_miss(up) {
                     // The level above would not fit at today's latency: no probe now (it would
                     // miss); wait for another good streak, and discount its stale cost a little
@@ -409,12 +446,19 @@ impl Controller {
     /// for a hopeless cost over 4 x the budget, within 64 x `memory` observations. After that
     /// it may be tried again.
     pub fn known_too_slow(&self, level: Level) -> bool {
+        self.known_too_slow_within(level, None)
+    }
+
+    /// [`Controller::known_too_slow`] with the backoff wait replaced by `wait` observations
+    /// when given (a hopeless cost keeps its long wait).
+    fn known_too_slow_within(&self, level: Level, wait: Option<u64>) -> bool {
         let budget = self.opts.budget.as_secs_f64();
         let mut limit = self.opts.down_fraction * budget;
         if let Some(iv) = self.opts.interval {
             limit = limit.min(iv.as_secs_f64());
         }
-        let backoff = self.opts.memory << self.failures[level.rank()].saturating_sub(1).min(6);
+        let backoff = wait
+            .unwrap_or(self.opts.memory << self.failures[level.rank()].saturating_sub(1).min(6));
         self.cost[level.rank()].is_some_and(|(c, at)| {
             let wait = if c > 4.0 * budget {
                 64 * self.opts.memory
@@ -441,6 +485,7 @@ impl Controller {
         self.current = level;
         self.mean = None;
         self.good_streak = 0;
+        self.at_level = 0;
     }
 }
 
@@ -536,6 +581,65 @@ mod tests {
         assert!(c.counts().probes_skipped >= 2, "{:?}", c.counts());
         assert_eq!(ups, 1, "{:?}", c.counts());
         assert_eq!(c.counts().misses, 1);
+    }
+
+    #[test]
+    fn last_moment_repeats_step_down_although_their_latency_is_low() {
+        let mut c = Controller::new(ControllerOptions {
+            top: Level::CompositeBalanced,
+            ..ControllerOptions::default()
+        })
+        .unwrap();
+        for _ in 0..20 {
+            c.observe(Level::CompositeBalanced, ms(20));
+            assert_eq!(c.decide(), Level::CompositeBalanced);
+        }
+        // The level's frames come out as quick repeats: low latency, but it could not make them.
+        c.fell_back(Level::CompositeBalanced);
+        c.observe(Level::CompositeBalanced, ms(3));
+        assert_eq!(c.decide(), Level::CompositeFast);
+        assert_eq!(c.counts().misses, 0);
+    }
+
+    #[test]
+    fn repeat_tries_the_last_rung_again_soon() {
+        let opts = ControllerOptions {
+            top: Level::CompositeHalf,
+            interval: Some(ms(33)),
+            ..ControllerOptions::default()
+        };
+        let mut c = Controller::new(opts).unwrap();
+        // A stall: half's cost and latency blow up, down to repeat.
+        c.note_cost(Level::CompositeHalf, 0.050);
+        for _ in 0..4 {
+            c.observe(Level::CompositeHalf, ms(90));
+        }
+        assert_eq!(c.decide(), Level::Repeat);
+        let mut back = None;
+        for i in 0..1000u64 {
+            c.observe(Level::Repeat, ms(2));
+            if c.decide() == Level::CompositeHalf {
+                back = Some(i + 1);
+                break;
+            }
+        }
+        let back = back.expect("repeat never tried composite-half again");
+        let wait = REPEAT_PROBE_STREAKS * opts.up_after as u64;
+        // Not before the probe wait, and long before the level's backoff (memory = 120).
+        assert!(back >= wait, "{back}");
+        assert!(back <= wait + opts.up_after as u64, "{back}");
+        assert!(back < opts.memory);
+        // A hopeless cost (over 4 x the budget) still keeps repeat for long.
+        let mut c = Controller::new(opts).unwrap();
+        c.note_cost(Level::CompositeHalf, 0.400);
+        for _ in 0..4 {
+            c.observe(Level::CompositeHalf, ms(400));
+        }
+        assert_eq!(c.decide(), Level::Repeat);
+        for _ in 0..1000 {
+            c.observe(Level::Repeat, ms(2));
+            assert_eq!(c.decide(), Level::Repeat);
+        }
     }
 
     #[test]

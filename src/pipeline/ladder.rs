@@ -27,6 +27,9 @@ use crate::interp::{
 };
 use crate::{Error, Result};
 
+/// Factor on a level's cost estimate each time it turns a frame into a last-moment repeat.
+const FALLBACK_DISCOUNT: f64 = 0.8;
+
 /// Values by source index in a fixed ring of atomics, without a lock: one writer per index at
 /// a time, readers anywhere (the `encode` stage reads arrivals under deadlines, and must not
 /// wait for a compute thread preempted while holding a lock). Index `k` lives in slot
@@ -747,6 +750,19 @@ impl Method for Ladder {
                     lock(&lp.fallback).insert(t.to_bits());
                 }
                 self.recorder.level(Level::Repeat, would_miss || lp.late);
+                if would_miss || lp.late {
+                    // The level could not make this frame in time: the controller must hear
+                    // it, or the quick repeat's latency would make the level look fine.
+                    if let Mode::Control(c) = &mut *self.control() {
+                        c.fell_back(lp.level);
+                    }
+                    // The verdict came from a cost estimate that the skipped work cannot
+                    // renew: discount it, so a cost measured in a passing stall does not keep
+                    // the level from running for ever (a real run measures it again).
+                    if let Some(c) = &mut lock(&self.cost)[lp.level.rank()] {
+                        *c *= FALLBACK_DISCOUNT;
+                    }
+                }
                 repeat(pair, t)
             }
         };
