@@ -88,11 +88,13 @@ pub(crate) fn candidates(
         .zip(wt.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, ((r0, r1), rw))| {
-            super::simd::dispatch!(
-                candidates_row,
-                candidates_row_avx2,
-                (i0, i1, tf, opts, &k, y, r0, r1, rw)
-            )
+            #[cfg(target_arch = "x86_64")]
+            if super::simd::use_fma() {
+                // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+                unsafe { candidates_row_fma(i0, i1, tf, opts, &k, y, r0, r1, rw) };
+                return;
+            }
+            candidates_row(i0, i1, tf, opts, &k, y, r0, r1, rw)
         });
     // The weight box-smoothed (radius `select_smooth`, separable) so that a selection switches
     // between candidates over a few pixels instead of one.
@@ -134,28 +136,24 @@ fn powi_sq(mut a: f32, mut b: i32) -> f32 {
     r
 }
 
-/// One output row of [`candidates`]: both bicubic samples, the confidences and the selection
-/// weight (before the box smoothing).
-#[allow(clippy::too_many_arguments)]
+/// One output row of [`candidates`]: both samples (by `sample(image, x, y)`), the confidences
+/// and the selection weight (before the box smoothing).
 #[inline(always)]
-fn candidates_row(
-    i0: &[[f32; 4]],
-    i1: &[[f32; 4]],
+fn candidates_row_with(
+    sample: impl Fn(&[[f32; 4]], f32, f32) -> [f32; 4],
     tf: &TimeFlows<'_>,
+    (i0, i1): (&[[f32; 4]], &[[f32; 4]]),
     opts: &SynthOptions,
     k: &RowConsts,
     y: usize,
-    r0: &mut [[f32; 4]],
-    r1: &mut [[f32; 4]],
-    rw: &mut [f32],
+    (r0, r1, rw): (&mut [[f32; 4]], &mut [[f32; 4]], &mut [f32]),
 ) {
-    use super::warp::sample_rgba;
     let RowConsts {
         w,
         h,
         t,
-        kernel,
-        a,
+        kernel: _,
+        a: _,
         ew,
         ow,
         pmax,
@@ -168,8 +166,8 @@ fn candidates_row(
         let (f0, f1) = (tf.ft0[i], tf.ft1[i]);
         let (sx0, sy0) = (px + f0[0], py + f0[1]);
         let (sx1, sy1) = (px + f1[0], py + f1[1]);
-        let q0 = sample_rgba(i0, w, h, sx0, sy0, kernel, a);
-        let q1 = sample_rgba(i1, w, h, sx1, sy1, kernel, a);
+        let q0 = sample(i0, sx0, sy0);
+        let q1 = sample(i1, sx1, sy1);
         r0[x] = q0;
         r1[x] = q1;
         // Confidence: coverage x fb consistency x motion-boundary confidence, 0 when
@@ -229,21 +227,273 @@ fn candidates_row(
     }
 }
 
-super::simd::avx2_copy!(
-    candidates_row,
-    candidates_row_avx2,
-    (
-        i0: &[[f32; 4]],
-        i1: &[[f32; 4]],
-        tf: &TimeFlows<'_>,
+/// The portable form of one output row: [`candidates_row_with`] and `warp::sample_rgba`.
+#[allow(clippy::too_many_arguments)]
+fn candidates_row(
+    i0: &[[f32; 4]],
+    i1: &[[f32; 4]],
+    tf: &TimeFlows<'_>,
+    opts: &SynthOptions,
+    k: &RowConsts,
+    y: usize,
+    r0: &mut [[f32; 4]],
+    r1: &mut [[f32; 4]],
+    rw: &mut [f32],
+) {
+    let (w, h, kernel, a) = (k.w, k.h, k.kernel, k.a);
+    candidates_row_with(
+        |img: &[[f32; 4]], x: f32, y: f32| super::warp::sample_rgba(img, w, h, x, y, kernel, a),
+        tf,
+        (i0, i1),
+        opts,
+        k,
+        y,
+        (r0, r1, rw),
+    )
+}
+
+/// [`candidates_row`] with AVX2 and FMA, in chunks of 64 pixels: first per pixel both samples
+/// (bicubic by `warp::fma::sample_bicubic`), the confidences and the disagreement (the same
+/// scalar code as the portable row), then the selection weights eight pixels per register
+/// (the same operations in the same order; only `exp` is a polynomial, `fma::exp`). Differs
+/// from the portable row by rounding only: see the unit test.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn candidates_row_fma(
+    i0: &[[f32; 4]],
+    i1: &[[f32; 4]],
+    tf: &TimeFlows<'_>,
+    opts: &SynthOptions,
+    k: &RowConsts,
+    y: usize,
+    r0: &mut [[f32; 4]],
+    r1: &mut [[f32; 4]],
+    rw: &mut [f32],
+) {
+    use super::warp::{fma::sample_bicubic, sample_rgba};
+    const CH: usize = 64;
+    let RowConsts {
+        w,
+        h,
+        kernel,
+        a,
+        ew,
+        ow,
+        ..
+    } = *k;
+    let kc = super::warp::fma::Cubic::new(a);
+    let bicubic = kernel == super::Kernel::Bicubic;
+    let py = y as f32;
+    let mut x0 = 0;
+    while x0 < w {
+        let n = CH.min(w - x0);
+        // Per-pixel inputs of the selection; the padding lanes hold harmless values.
+        let mut cc = [[1f32; CH]; 2];
+        let mut dd = [0f32; CH];
+        let mut vm = [0f32; CH];
+        let mut bb = [0f32; CH];
+        for j in 0..n {
+            let x = x0 + j;
+            let i = y * w + x;
+            let px = x as f32;
+            let (f0, f1) = (tf.ft0[i], tf.ft1[i]);
+            let (sx0, sy0) = (px + f0[0], py + f0[1]);
+            let (sx1, sy1) = (px + f1[0], py + f1[1]);
+            let (q0, q1) = if bicubic {
+                (
+                    sample_bicubic(i0, w, h, sx0, sy0, &kc),
+                    sample_bicubic(i1, w, h, sx1, sy1, &kc),
+                )
+            } else {
+                (
+                    sample_rgba(i0, w, h, sx0, sy0, kernel, a),
+                    sample_rgba(i1, w, h, sx1, sy1, kernel, a),
+                )
+            };
+            r0[x] = q0;
+            r1[x] = q1;
+            cc[0][j] = if inside(sx0, sy0, w, h) {
+                let e0 = nearest(tf.medge0, w, h, sx0, sy0);
+                tf.s0.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s0.conf(i)) * (1.0 - ew + ew * e0)
+            } else {
+                0.0
+            };
+            cc[1][j] = if inside(sx1, sy1, w, h) {
+                let e1 = nearest(tf.medge1, w, h, sx1, sy1);
+                tf.s1.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s1.conf(i)) * (1.0 - ew + ew * e1)
+            } else {
+                0.0
+            };
+            dd[j] = (q0[0] - q1[0])
+                .abs()
+                .max((q0[1] - q1[1]).abs())
+                .max((q0[2] - q1[2]).abs());
+            vm[j] = tf.vmag[i];
+            if let Some(b) = tf.target_bias {
+                bb[j] = b[i];
+            }
+        }
+        let mut out = [0f32; CH];
+        for v in 0..n.div_ceil(8) {
+            let o = v * 8;
+            // SAFETY: every array has CH = 64 elements and o + 8 <= 64.
+            unsafe {
+                let ld = |p: &[f32; CH]| std::arch::x86_64::_mm256_loadu_ps(p.as_ptr().add(o));
+                let r = fma::weights(
+                    ld(&cc[0]),
+                    ld(&cc[1]),
+                    ld(&dd),
+                    ld(&vm),
+                    tf.target_bias.is_some().then(|| ld(&bb)),
+                    opts,
+                    k,
+                );
+                std::arch::x86_64::_mm256_storeu_ps(out.as_mut_ptr().add(o), r);
+            }
+        }
+        rw[x0..x0 + n].copy_from_slice(&out[..n]);
+        x0 += n;
+    }
+}
+
+/// The selection weights of [`candidates_row_fma`], eight pixels per register.
+#[cfg(target_arch = "x86_64")]
+mod fma {
+    use super::{RowConsts, SynthOptions};
+    use std::arch::x86_64::*;
+
+    /// e^x for |x| <= 88 (Cephes-style: x = n ln 2 + r, |r| <= ln 2 / 2, a degree-5 polynomial
+    /// for (e^r - 1 - r) / r^2, 2^n through the exponent bits): relative error about 2e-7.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(super) fn exp(x: __m256) -> __m256 {
+        let x = _mm256_min_ps(
+            _mm256_max_ps(x, _mm256_set1_ps(-87.0)),
+            _mm256_set1_ps(88.0),
+        );
+        let n = _mm256_round_ps(
+            _mm256_mul_ps(x, _mm256_set1_ps(std::f32::consts::LOG2_E)),
+            _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC,
+        );
+        // ln 2 split in two parts so that n * hi is exact.
+        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693_359_4), x);
+        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.121_944_4e-4), r);
+        let mut p = _mm256_set1_ps(1.987_569_1e-4);
+        for c in [1.398_2e-3, 8.333_452e-3, 4.166_579_6e-2, 0.166_666_65, 0.5] {
+            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+        }
+        let e = _mm256_fmadd_ps(
+            p,
+            _mm256_mul_ps(r, r),
+            _mm256_add_ps(r, _mm256_set1_ps(1.0)),
+        );
+        let pow2 = _mm256_castsi256_ps(_mm256_slli_epi32(
+            _mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)),
+            23,
+        ));
+        _mm256_mul_ps(e, pow2)
+    }
+
+    /// f32::clamp(v, lo, hi) on each lane (finite inputs).
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    fn clamp(v: __m256, lo: f32, hi: f32) -> __m256 {
+        _mm256_min_ps(_mm256_max_ps(v, _mm256_set1_ps(lo)), _mm256_set1_ps(hi))
+    }
+
+    /// The weight of W0 for eight pixels from their confidences c0, c1, disagreement d,
+    /// motion magnitude and optional stroke-target bias: the selection of
+    /// `candidates_row_with`, operation by operation.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(super) fn weights(
+        c0: __m256,
+        c1: __m256,
+        d: __m256,
+        vmag: __m256,
+        bias: Option<__m256>,
         opts: &SynthOptions,
         k: &RowConsts,
-        y: usize,
-        r0: &mut [[f32; 4]],
-        r1: &mut [[f32; 4]],
-        rw: &mut [f32]
-    )
-);
+    ) -> __m256 {
+        let one = _mm256_set1_ps(1.0);
+        let t = k.t;
+        let mut a0 = _mm256_mul_ps(
+            _mm256_set1_ps(1.0 - t),
+            _mm256_add_ps(c0, _mm256_set1_ps(1e-4)),
+        );
+        let mut a1 = _mm256_mul_ps(_mm256_set1_ps(t), _mm256_add_ps(c1, _mm256_set1_ps(1e-4)));
+        if !k.select {
+            return _mm256_div_ps(a0, _mm256_add_ps(a0, a1));
+        }
+        let lo = _mm256_min_ps(c0, c1);
+        let occ = _mm256_sub_ps(one, lo);
+        let gate = if opts.select_gated {
+            let hi = _mm256_max_ps(c0, c1);
+            clamp(
+                _mm256_div_ps(
+                    _mm256_sub_ps(hi, lo),
+                    _mm256_add_ps(hi, _mm256_set1_ps(1e-3)),
+                ),
+                0.0,
+                1.0,
+            )
+        } else {
+            one
+        };
+        // smoothstep(d, agree_lo, agree_hi)
+        let ss = clamp(
+            _mm256_div_ps(
+                _mm256_sub_ps(d, _mm256_set1_ps(opts.agree_lo)),
+                _mm256_set1_ps(opts.agree_hi - opts.agree_lo),
+            ),
+            0.0,
+            1.0,
+        );
+        let ss = _mm256_mul_ps(
+            _mm256_mul_ps(ss, ss),
+            _mm256_sub_ps(_mm256_set1_ps(3.0), _mm256_mul_ps(_mm256_set1_ps(2.0), ss)),
+        );
+        let mut s = _mm256_mul_ps(gate, ss);
+        // M_high_motion (eq. 21) where occ > 1e-3 and s < 1.
+        let cond = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GT_OQ>(occ, _mm256_set1_ps(1e-3)),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(s, one),
+        );
+        if _mm256_movemask_ps(cond) != 0 {
+            let z = _mm256_mul_ps(
+                _mm256_set1_ps(-opts.motion_k),
+                _mm256_sub_ps(vmag, _mm256_set1_ps(opts.motion_tau)),
+            );
+            let m = _mm256_div_ps(one, _mm256_add_ps(one, exp(z)));
+            s = _mm256_blendv_ps(s, _mm256_max_ps(s, _mm256_mul_ps(m, occ)), cond);
+        }
+        if let Some(b) = bias {
+            let kk = exp(_mm256_mul_ps(_mm256_set1_ps(opts.target_gain), b));
+            a0 = _mm256_mul_ps(a0, kk);
+            a1 = _mm256_div_ps(a1, kk);
+        }
+        let r = clamp(_mm256_div_ps(a0, a1), 1e-8, 1e8);
+        // r^p by repeated squaring (the sequence of `powi_sq`).
+        let (mut rp, mut base, mut b) = (one, r, k.pmax);
+        loop {
+            if b & 1 != 0 {
+                rp = _mm256_mul_ps(rp, base);
+            }
+            b /= 2;
+            if b == 0 {
+                break;
+            }
+            base = _mm256_mul_ps(base, base);
+        }
+        let soft = _mm256_div_ps(r, _mm256_add_ps(one, r));
+        let hard = _mm256_div_ps(rp, _mm256_add_ps(one, rp));
+        _mm256_add_ps(
+            _mm256_mul_ps(_mm256_sub_ps(one, s), soft),
+            _mm256_mul_ps(s, hard),
+        )
+    }
+}
 
 /// Separable box mean of radius `r` (windows clipped at the borders), in place.
 pub(crate) fn box_smooth(wt: &mut [f32], w: usize, h: usize, r: usize) {
@@ -322,6 +572,24 @@ mod tests {
         }
     }
 
+    /// The vector exp against f32::exp: relative error below 1e-6 over the range the
+    /// selection uses (and beyond).
+    #[test]
+    fn vector_exp_matches_exp() {
+        #[cfg(target_arch = "x86_64")]
+        if crate::synth::simd::use_fma() {
+            use std::arch::x86_64::*;
+            for k in 0..4000 {
+                let x = -80.0 + k as f32 * 0.04;
+                let mut o = [0f32; 8];
+                // SAFETY: AVX2 and FMA checked above.
+                unsafe { _mm256_storeu_ps(o.as_mut_ptr(), fma::exp(_mm256_set1_ps(x))) };
+                let e = x.exp();
+                assert!(((o[0] - e) / e).abs() < 1e-6, "exp({x}) = {} vs {e}", o[0]);
+            }
+        }
+    }
+
     #[test]
     fn powi_sq_is_powi() {
         for p in 1..=16 {
@@ -332,11 +600,13 @@ mod tests {
         }
     }
 
-    /// The AVX2 copy of the row kernel gives bit-identical rows.
+    /// The AVX2 / FMA row kernel against the portable one: candidates within 1e-6, selection
+    /// weights within 1e-4 (the samples differ by rounding; the disagreement's smoothstep and
+    /// the a^p selection amplify that by at most ~50 here).
     #[test]
-    fn candidates_row_avx2_matches_portable() {
+    fn candidates_row_fma_matches_portable() {
         #[cfg(target_arch = "x86_64")]
-        if crate::synth::simd::use_avx2() {
+        if crate::synth::simd::use_fma() {
             let (w, h) = (37, 11);
             let n = w * h;
             let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
@@ -391,16 +661,23 @@ mod tests {
                         (vec![[0f32; 4]; w], vec![[0f32; 4]; w], vec![0f32; w]);
                     let (mut b0, mut b1, mut bw) = (a0.clone(), a1.clone(), aw.clone());
                     candidates_row(&img0, &img1, &tf, &opts, &k, y, &mut a0, &mut a1, &mut aw);
-                    // SAFETY: AVX2 checked above.
+                    // SAFETY: AVX2 and FMA checked above.
                     unsafe {
-                        candidates_row_avx2(
+                        candidates_row_fma(
                             &img0, &img1, &tf, &opts, &k, y, &mut b0, &mut b1, &mut bw,
                         )
                     };
-                    assert_eq!(a0, b0);
-                    assert_eq!(a1, b1);
-                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                    assert_eq!(bits(&aw), bits(&bw), "row {y}");
+                    let close = |p: &[[f32; 4]], q: &[[f32; 4]]| {
+                        p.iter()
+                            .flatten()
+                            .zip(q.iter().flatten())
+                            .all(|(a, b)| (a - b).abs() <= 1e-6)
+                    };
+                    assert!(close(&a0, &b0), "W0 row {y}");
+                    assert!(close(&a1, &b1), "W1 row {y}");
+                    for (x, (p, q)) in aw.iter().zip(&bw).enumerate() {
+                        assert!((p - q).abs() <= 1e-4, "weight ({x}, {y}): {p} vs {q}");
+                    }
                 }
             }
         }

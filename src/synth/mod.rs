@@ -852,9 +852,9 @@ pub(crate) fn time_candidates<'a>(
 pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> TimeInputs {
     let (w, h) = (ctx.w, ctx.h);
     let n = w * h;
-    let (s0, s1) = rayon::join(
+    let (raw0, raw1) = rayon::join(
         || {
-            splat::splat(
+            splat::splat_raw(
                 ctx.v01.u.as_slice().unwrap(),
                 ctx.v01.v.as_slice().unwrap(),
                 &ctx.src0,
@@ -864,7 +864,7 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
             )
         },
         || {
-            splat::splat(
+            splat::splat_raw(
                 ctx.v10.u.as_slice().unwrap(),
                 ctx.v10.v.as_slice().unwrap(),
                 &ctx.src1,
@@ -876,20 +876,25 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
     );
     // Backward flows at t to each keyframe: each from its own splat, else from the other's
     // (linear motion: F_t0 = t V10, F_t1 = (1 - t) V01 of the pixel passing x), else push-pull.
-    // Every element of these four is written below (holes get zeros), so no zero fill.
+    // Every element of these four is written below (holes get zeros), so no zero fill. The
+    // splats are normalized in the same pass (in place of their sums).
     let mut ft0 = scratch::F2.take_dirty(n);
     let mut ft1 = scratch::F2.take_dirty(n);
     let mut wt = scratch::F1.take_dirty(n);
     let mut vmag = scratch::F1.take_dirty(n);
+    let (mut sp0, mut sp1) = (scratch::F4.take_dirty(n), scratch::F4.take_dirty(n));
     ft0.par_chunks_mut(w)
         .zip(ft1.par_chunks_mut(w))
         .zip(wt.par_chunks_mut(w))
         .zip(vmag.par_chunks_mut(w))
+        .zip(sp0.par_chunks_mut(w).zip(sp1.par_chunks_mut(w)))
         .enumerate()
-        .for_each(|(y, (((r0, r1), rw), rm))| {
+        .for_each(|(y, ((((r0, r1), rw), rm), (q0, q1)))| {
             for x in 0..w {
                 let i = y * w + x;
-                let (c0, c1) = (s0.cov(i).min(1.0), s1.cov(i).min(1.0));
+                let (p0, p1) = (raw0.normalized(i), raw1.normalized(i));
+                (q0[x], q1[x]) = (p0, p1);
+                let (c0, c1) = (p0[3].min(1.0), p1[3].min(1.0));
                 if c0 + c1 <= 0.0 {
                     // A hole: filled by push-pull below (weight 0), no motion.
                     r0[x] = [0.0; 2];
@@ -898,7 +903,7 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
                     rm[x] = 0.0;
                     continue;
                 }
-                let (f0, f1) = (s0.flow(i), s1.flow(i));
+                let (f0, f1) = ([p0[0], p0[1]], [p1[0], p1[1]]);
                 // Own splat first; the other's counts only where the own one is (nearly) empty.
                 let (a, b) = (c0, 0.01 * c1);
                 let k = 1.0 / (a + b);
@@ -917,6 +922,11 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
                 rm[x] = (f[0] * f[0] + f[1] * f[1]).sqrt();
             }
         });
+    for r in [raw0, raw1] {
+        scratch::F4.give(r.acc);
+        scratch::F1.give(r.cov);
+    }
+    let (s0, s1) = (splat::Splat { px: sp0 }, splat::Splat { px: sp1 });
     splat::push_pull_fill(&mut ft0, &wt, w, h);
     splat::push_pull_fill(&mut ft1, &wt, w, h);
     if opts.flow_smooth {

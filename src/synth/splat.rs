@@ -19,11 +19,6 @@ pub(crate) struct Splat {
 
 impl Splat {
     #[inline]
-    pub fn flow(&self, i: usize) -> [f32; 2] {
-        let p = self.px[i];
-        [p[0], p[1]]
-    }
-    #[inline]
     pub fn conf(&self, i: usize) -> f32 {
         self.px[i][2]
     }
@@ -70,32 +65,55 @@ pub(crate) fn source_weights(
     out
 }
 
+/// The raw sums of a splat before normalization: per target pixel `[sum z u, sum z v,
+/// sum z g, sum z]` and the plain coverage sum (see [`splat`]).
+pub(crate) struct RawSplat {
+    pub acc: Vec<[f32; 4]>,
+    pub cov: Vec<f32>,
+}
+
+impl RawSplat {
+    /// The normalized splat pixel `[u, v, conf, cov]` of target `i` (zeros where nothing
+    /// landed).
+    #[inline(always)]
+    pub fn normalized(&self, i: usize) -> [f32; 4] {
+        let a = self.acc[i];
+        if a[3] > 0.0 {
+            let r = 1.0 / a[3];
+            [a[0] * r, a[1] * r, a[2] * r, self.cov[i]]
+        } else {
+            [0.0; 4]
+        }
+    }
+}
+
 /// Forward-splats keyframe a's flow (u, v slices, size w x h) scaled by `s`, with the source
-/// weights of [`source_weights`] (any consistent `depth_px`, `thr_px`).
-pub(crate) fn splat(u: &[f32], v: &[f32], src: &[[f32; 4]], w: usize, h: usize, s: f32) -> Splat {
+/// weights of [`source_weights`] (any consistent `depth_px`, `thr_px`): the sums, normalized
+/// by the caller ([`RawSplat::normalized`], fused into its own pass over the pixels).
+pub(crate) fn splat_raw(
+    u: &[f32],
+    v: &[f32],
+    src: &[[f32; 4]],
+    w: usize,
+    h: usize,
+    s: f32,
+) -> RawSplat {
     let n = w * h;
     // Accumulators per target pixel: z-weighted u, v, conf, the z weight; plain coverage.
     let mut acc = super::scratch::F4.take(n);
     let mut cov = super::scratch::F1.take(n);
     super::simd::dispatch!(
-        scatter,
-        scatter_avx2,
+        scatter_carry,
+        scatter_carry_avx2,
         (u, v, src, w, h, s, &mut acc, &mut cov)
     );
-    for (a, &c) in acc.iter_mut().zip(&cov) {
-        *a = if a[3] > 0.0 {
-            let r = 1.0 / a[3];
-            [a[0] * r, a[1] * r, a[2] * r, c]
-        } else {
-            [0.0; 4]
-        };
-    }
-    super::scratch::F1.give(cov);
-    Splat { px: acc }
+    RawSplat { acc, cov }
 }
 
-/// The scatter of [`splat`]: every source pixel's weights added onto the four target pixels
-/// around p + s V(p) (accumulators `acc`, coverage `cov`, both zeroed by the caller).
+/// The plain scatter (reference of [`scatter_carry`]): every source pixel's weights added onto
+/// the four target pixels around p + s V(p) (accumulators `acc`, coverage `cov`, both zeroed
+/// by the caller).
+#[cfg(test)]
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn scatter(
@@ -144,6 +162,139 @@ fn scatter(
     }
 }
 
+/// Contributions of a source pixel's right column, held back for the next pixel of the row.
+struct Pending {
+    /// Target index of the top-right cell (the bottom one is `k + w`).
+    k: usize,
+    top: [f32; 4],
+    bot: [f32; 4],
+    ctop: f32,
+    cbot: f32,
+}
+
+#[inline(always)]
+fn add4(a: &mut [f32; 4], p: &[f32; 4]) {
+    for c in 0..4 {
+        a[c] += p[c];
+    }
+}
+
+#[inline(always)]
+fn flush(p: Option<Pending>, w: usize, acc: &mut [[f32; 4]], cov: &mut [f32]) {
+    if let Some(p) = p {
+        add4(&mut acc[p.k], &p.top);
+        cov[p.k] += p.ctop;
+        add4(&mut acc[p.k + w], &p.bot);
+        cov[p.k + w] += p.cbot;
+    }
+}
+
+/// [`scatter`] with each source pixel's right column carried to the next pixel: where that
+/// pixel's left column is the same two cells (smooth flow), both contributions are added in
+/// one read-modify-write, so consecutive pixels do not wait on each other's stores. Every
+/// cell still receives the same products in the same order, so the sums are bit-identical to
+/// [`scatter`] (unit test).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn scatter_carry(
+    u: &[f32],
+    v: &[f32],
+    src: &[[f32; 4]],
+    w: usize,
+    h: usize,
+    s: f32,
+    acc: &mut [[f32; 4]],
+    cov: &mut [f32],
+) {
+    let (wi, hi) = (w as isize, h as isize);
+    let (wf, hf) = (w as f32, h as f32);
+    for y in 0..h {
+        let yf = y as f32;
+        let mut pend: Option<Pending> = None;
+        for x in 0..w {
+            let i = y * w + x;
+            let tx = x as f32 + s * u[i];
+            let ty = yf + s * v[i];
+            if !(tx > -1.0 && ty > -1.0 && tx < wf && ty < hf) {
+                continue;
+            }
+            let x0 = (tx + 1.0) as isize - 1;
+            let y0 = (ty + 1.0) as isize - 1;
+            let (fx, fy) = (tx - x0 as f32, ty - y0 as f32);
+            let sw = src[i];
+            let cws = [
+                (1.0 - fx) * (1.0 - fy),
+                fx * (1.0 - fy),
+                (1.0 - fx) * fy,
+                fx * fy,
+            ];
+            let prod = |cw: f32| [cw * sw[0], cw * sw[1], cw * sw[2], cw * sw[3]];
+            if !(x0 >= 0 && y0 >= 0 && x0 + 1 < wi && y0 + 1 < hi) {
+                // At the border: the plain per-corner form, after what is held back.
+                flush(pend.take(), w, acc, cov);
+                for (cx, cy, cw) in [
+                    (x0, y0, cws[0]),
+                    (x0 + 1, y0, cws[1]),
+                    (x0, y0 + 1, cws[2]),
+                    (x0 + 1, y0 + 1, cws[3]),
+                ] {
+                    if cx >= 0 && cy >= 0 && cx < wi && cy < hi {
+                        let k = cy as usize * w + cx as usize;
+                        add4(&mut acc[k], &prod(cw));
+                        cov[k] += cw;
+                    }
+                }
+                continue;
+            }
+            let k = y0 as usize * w + x0 as usize;
+            let (pl0, pl1) = (prod(cws[0]), prod(cws[2]));
+            match pend.take() {
+                Some(p) if p.k == k => {
+                    let a = &mut acc[k];
+                    add4(a, &p.top);
+                    add4(a, &pl0);
+                    cov[k] = cov[k] + p.ctop + cws[0];
+                    let b = &mut acc[k + w];
+                    add4(b, &p.bot);
+                    add4(b, &pl1);
+                    cov[k + w] = cov[k + w] + p.cbot + cws[2];
+                }
+                other => {
+                    flush(other, w, acc, cov);
+                    add4(&mut acc[k], &pl0);
+                    cov[k] += cws[0];
+                    add4(&mut acc[k + w], &pl1);
+                    cov[k + w] += cws[2];
+                }
+            }
+            pend = Some(Pending {
+                k: k + 1,
+                top: prod(cws[1]),
+                bot: prod(cws[3]),
+                ctop: cws[1],
+                cbot: cws[3],
+            });
+        }
+        flush(pend, w, acc, cov);
+    }
+}
+
+super::simd::avx2_copy!(
+    scatter_carry,
+    scatter_carry_avx2,
+    (
+        u: &[f32],
+        v: &[f32],
+        src: &[[f32; 4]],
+        w: usize,
+        h: usize,
+        s: f32,
+        acc: &mut [[f32; 4]],
+        cov: &mut [f32]
+    )
+);
+
+#[cfg(test)]
 super::simd::avx2_copy!(
     scatter,
     scatter_avx2,
@@ -257,6 +408,48 @@ mod tests {
             unsafe { scatter_avx2(&u, &v, &src, w, h, 0.6, &mut b, &mut cb) };
             assert_eq!(a, b);
             assert_eq!(ca, cb);
+        }
+    }
+
+    /// The carrying scatter gives bit-identical sums to the plain one: smooth flows (carried
+    /// almost everywhere), rough flows (rarely), borders, and a 2-pixel-wide frame.
+    #[test]
+    fn scatter_carry_matches_plain_bit_for_bit() {
+        let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
+        for (w, h, rough) in [(41, 23, true), (64, 31, false), (2, 5, true), (1, 3, false)] {
+            let n = w * h;
+            let (u, v): (Vec<f32>, Vec<f32>) = if rough {
+                (
+                    (0..n).map(|i| 8.0 * f(i, 1) - 4.0).collect(),
+                    (0..n).map(|i| 6.0 * f(i, 2) - 3.0).collect(),
+                )
+            } else {
+                (
+                    (0..n).map(|i| 2.3 + 0.02 * (i % w) as f32).collect(),
+                    (0..n).map(|i| -1.7 + 0.01 * (i / w) as f32).collect(),
+                )
+            };
+            let e: Vec<f32> = (0..n).map(|i| 5.0 * f(i, 3)).collect();
+            let src = source_weights(&u, &v, &e, 0.5, 2.0);
+            for s in [0.6, 0.25, 1.0] {
+                let (mut a, mut ca) = (vec![[0f32; 4]; n], vec![0f32; n]);
+                let (mut b, mut cb) = (a.clone(), ca.clone());
+                scatter(&u, &v, &src, w, h, s, &mut a, &mut ca);
+                scatter_carry(&u, &v, &src, w, h, s, &mut b, &mut cb);
+                let bits =
+                    |p: &[[f32; 4]]| p.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a), bits(&b), "{w}x{h} rough={rough} s={s}");
+                let bits1 = |p: &[f32]| p.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits1(&ca), bits1(&cb), "{w}x{h} rough={rough} s={s}");
+                #[cfg(target_arch = "x86_64")]
+                if crate::synth::simd::use_avx2() {
+                    let (mut c, mut cc) = (vec![[0f32; 4]; n], vec![0f32; n]);
+                    // SAFETY: AVX2 checked.
+                    unsafe { scatter_carry_avx2(&u, &v, &src, w, h, s, &mut c, &mut cc) };
+                    assert_eq!(bits(&a), bits(&c));
+                    assert_eq!(bits1(&ca), bits1(&cc));
+                }
+            }
         }
     }
 }

@@ -170,6 +170,102 @@ pub(crate) fn sample_rgba(
     }
 }
 
+/// The bicubic sampler of [`sample_rgba`] with AVX2 and FMA: the interior 4x4 window as eight
+/// 256-bit multiply-adds (two pixels of a row per register), the Keys weights of the four taps
+/// evaluated as one vector; windows that touch the border take the portable path. Differs from
+/// [`sample_rgba`] only by rounding (fused multiply-adds, another summation order): below 4e-6
+/// for values in [0, 1] (unit test).
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod fma {
+    use std::arch::x86_64::*;
+
+    /// Per-call constants: the Horner coefficients of the Keys kernel for the four taps (far,
+    /// near, near, far) and the tap offsets, as vectors.
+    #[derive(Clone, Copy)]
+    pub(crate) struct Cubic {
+        c3: __m128,
+        c2: __m128,
+        c1: __m128,
+        c0: __m128,
+        a: f32,
+    }
+
+    impl Cubic {
+        /// The constants for Keys parameter `a`.
+        #[target_feature(enable = "avx2,fma")]
+        pub(crate) fn new(a: f32) -> Self {
+            // near(x) = ((a + 2) x - (a + 3)) x^2 + 1, far(x) = ((a x - 5 a) x + 8 a) x - 4 a.
+            Cubic {
+                c3: _mm_setr_ps(a, a + 2.0, a + 2.0, a),
+                c2: _mm_setr_ps(-5.0 * a, -(a + 3.0), -(a + 3.0), -5.0 * a),
+                c1: _mm_setr_ps(8.0 * a, 0.0, 0.0, 8.0 * a),
+                c0: _mm_setr_ps(-4.0 * a, 1.0, 1.0, -4.0 * a),
+                a,
+            }
+        }
+        /// Weights of the taps -1, 0, 1, 2 for the fraction `f` (distances 1 + f, f, 1 - f,
+        /// 2 - f).
+        #[target_feature(enable = "avx2,fma")]
+        #[inline]
+        fn weights(&self, f: f32) -> __m128 {
+            let d = _mm_fmadd_ps(
+                _mm_set1_ps(f),
+                _mm_setr_ps(1.0, 1.0, -1.0, -1.0),
+                _mm_setr_ps(1.0, 0.0, 1.0, 2.0),
+            );
+            let p = _mm_fmadd_ps(self.c3, d, self.c2);
+            let p = _mm_fmadd_ps(p, d, self.c1);
+            _mm_fmadd_ps(p, d, self.c0)
+        }
+    }
+
+    /// Bicubic sample of the padded image at (x, y), borders replicated, clamped to [0, 1].
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(crate) fn sample_bicubic(
+        img: &[[f32; 4]],
+        w: usize,
+        h: usize,
+        x: f32,
+        y: f32,
+        k: &Cubic,
+    ) -> [f32; 4] {
+        let xc = x.clamp(0.0, (w - 1) as f32);
+        let yc = y.clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = (xc as usize, yc as usize);
+        if !(x0 >= 1 && y0 >= 1 && x0 + 2 < w && y0 + 2 < h) {
+            return super::sample_rgba(img, w, h, x, y, crate::synth::Kernel::Bicubic, k.a);
+        }
+        let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
+        let wx = _mm256_castps128_ps256(k.weights(fx));
+        let wy = _mm256_castps128_ps256(k.weights(fy));
+        // [wx0 x4, wx1 x4] and [wx2 x4, wx3 x4]: two adjacent pixels per register.
+        let wx01 = _mm256_permutevar8x32_ps(wx, _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1));
+        let wx23 = _mm256_permutevar8x32_ps(wx, _mm256_setr_epi32(2, 2, 2, 2, 3, 3, 3, 3));
+        let o = (y0 - 1) * w + x0 - 1;
+        // The last row's four pixels end at o + 3 w + 4 <= w h (interior window).
+        let win = &img[o..o + 3 * w + 4];
+        let p = win.as_ptr() as *const f32;
+        let mut acc = _mm256_setzero_ps();
+        for j in 0..4 {
+            // SAFETY: row j of the window is win[j w .. j w + 4], inside `win`.
+            let (a, b) = unsafe {
+                let r = p.add(j * w * 4);
+                (_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8)))
+            };
+            let s = _mm256_fmadd_ps(b, wx23, _mm256_mul_ps(a, wx01));
+            let wyj = _mm256_permutevar8x32_ps(wy, _mm256_set1_epi32(j as i32));
+            acc = _mm256_fmadd_ps(s, wyj, acc);
+        }
+        let v = _mm_add_ps(_mm256_castps256_ps128(acc), _mm256_extractf128_ps(acc, 1));
+        let v = _mm_min_ps(_mm_max_ps(v, _mm_setzero_ps()), _mm_set1_ps(1.0));
+        let mut out = [0f32; 4];
+        // SAFETY: `out` holds four floats.
+        unsafe { _mm_storeu_ps(out.as_mut_ptr(), v) };
+        out
+    }
+}
+
 /// Plain reference backward warp: out(y, x) = img(y + fv(y, x), x + fu(y, x)), written with
 /// ndarray indexing and the kernel formulas spelled out (for tests of the fast paths).
 pub fn warp_reference(
@@ -257,6 +353,37 @@ pub fn warp(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX2 / FMA bicubic sampler against the portable one: the same values up to
+    /// rounding (4e-6, 1e-3 grey levels), borders included.
+    #[test]
+    fn fma_sampler_matches_portable() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            for (w, h) in [(23, 17), (4, 4), (1, 1), (5, 2)] {
+                let img: Vec<f32> = (0..w * h * 3)
+                    .map(|k| ((k * 7919) % 251) as f32 / 250.0)
+                    .collect();
+                let rgba = to_rgba(&img);
+                for a in [-0.5, -0.75, -1.0, 0.0] {
+                    // SAFETY: AVX2 and FMA checked above.
+                    let kc = unsafe { fma::Cubic::new(a) };
+                    for k in 0..3000 {
+                        let x = (k as f32 * 0.377) % (w as f32 + 4.0) - 2.0;
+                        let y = (k as f32 * 0.611) % (h as f32 + 4.0) - 2.0;
+                        let p = sample_rgba(&rgba, w, h, x, y, Kernel::Bicubic, a);
+                        // SAFETY: as above.
+                        let q = unsafe { fma::sample_bicubic(&rgba, w, h, x, y, &kc) };
+                        for c in 0..4 {
+                            assert!((p[c] - q[c]).abs() < 4e-6, "a={a} ({x}, {y}): {p:?} {q:?}");
+                        }
+                        assert_eq!(q[3], 0.0);
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn rgba_sampler_matches_rgb_sampler() {
