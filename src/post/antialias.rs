@@ -61,7 +61,13 @@ pub fn antialias(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
     };
     out.par_chunks_mut(w * 3).enumerate().for_each(|(r, row)| {
         row.copy_from_slice(&src[r * w * 3..(r + 1) * w * 3]);
-        crate::synth::simd::dispatch!(aa_row, aa_row_avx2, (src, &y, opts, &k, r, row))
+        #[cfg(target_arch = "x86_64")]
+        if crate::synth::simd::use_fma() {
+            // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+            unsafe { aa_row_skip(src, &y, opts, &k, r, row) };
+            return;
+        }
+        aa_row(src, &y, opts, &k, r, row)
     });
     Ok(RgbF32::from_shape_vec((h, w, 3), out).expect("shape"))
 }
@@ -78,54 +84,125 @@ struct AaConsts {
 /// image `src` with luma `y`.
 #[inline(always)]
 fn aa_row(src: &[f32], y: &[f32], opts: &PostOptions, k: &AaConsts, r: usize, row: &mut [f32]) {
-    let AaConsts { w, h, inv_s, inv_c } = *k;
-    let (rm, rp) = (r.saturating_sub(1), (r + 1).min(h - 1));
-    for x in 0..w {
-        let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
-        let p = |yy: usize, xx: usize| y[yy * w + xx];
-        let gx =
-            (p(rm, xp) + 2.0 * p(r, xp) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(r, xm) + p(rp, xm));
-        let gy =
-            (p(rp, xm) + 2.0 * p(rp, x) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(rm, x) + p(rm, xp));
-        let m = 0.25 * (gx * gx + gy * gy).sqrt();
-        let l = half_len(m, opts);
-        if l == 0 {
-            continue;
-        }
-        let (nx, ny) = (gx / (4.0 * m), gy / (4.0 * m));
-        let c0 = &src[(r * w + x) * 3..(r * w + x) * 3 + 3];
-        let mut acc = [c0[0], c0[1], c0[2]];
-        let mut wsum = 1.0;
-        for k in 1..=l as i32 {
-            for sgn in [-1.0f32, 1.0] {
-                let d = sgn * k as f32;
-                let q = bilinear(src, w, h, x as f32 + d * nx, r as f32 + d * ny);
-                let dc = (q[0] - c0[0]).powi(2) + (q[1] - c0[1]).powi(2) + (q[2] - c0[2]).powi(2);
-                let wt = (-(d * d) * inv_s - dc * inv_c).exp();
-                acc[0] += wt * q[0];
-                acc[1] += wt * q[1];
-                acc[2] += wt * q[2];
-                wsum += wt;
-            }
-        }
-        for c in 0..3 {
-            row[x * 3 + c] = acc[c] / wsum;
-        }
+    for x in 0..k.w {
+        aa_pixel(src, y, opts, k, r, x, row);
     }
 }
 
-crate::synth::simd::avx2_copy!(
-    aa_row,
-    aa_row_avx2,
-    (
-        src: &[f32],
-        y: &[f32],
-        opts: &PostOptions,
-        k: &AaConsts,
-        r: usize,
-        row: &mut [f32]
-    )
-);
+/// Sobel gradient (gx, gy) of luma `y` at (x, r), borders replicated.
+#[inline(always)]
+fn sobel(y: &[f32], w: usize, h: usize, r: usize, x: usize) -> (f32, f32) {
+    let (rm, rp) = (r.saturating_sub(1), (r + 1).min(h - 1));
+    let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
+    let p = |yy: usize, xx: usize| y[yy * w + xx];
+    let gx = (p(rm, xp) + 2.0 * p(r, xp) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(r, xm) + p(rp, xm));
+    let gy = (p(rp, xm) + 2.0 * p(rp, x) + p(rp, xp)) - (p(rm, xm) + 2.0 * p(rm, x) + p(rm, xp));
+    (gx, gy)
+}
+
+/// Pixel x of [`aa_row`].
+#[inline(always)]
+fn aa_pixel(
+    src: &[f32],
+    y: &[f32],
+    opts: &PostOptions,
+    k: &AaConsts,
+    r: usize,
+    x: usize,
+    row: &mut [f32],
+) {
+    let AaConsts { w, h, inv_s, inv_c } = *k;
+    let (gx, gy) = sobel(y, w, h, r, x);
+    let m = 0.25 * (gx * gx + gy * gy).sqrt();
+    let l = half_len(m, opts);
+    if l == 0 {
+        return;
+    }
+    let (nx, ny) = (gx / (4.0 * m), gy / (4.0 * m));
+    let c0 = &src[(r * w + x) * 3..(r * w + x) * 3 + 3];
+    let mut acc = [c0[0], c0[1], c0[2]];
+    let mut wsum = 1.0;
+    for k in 1..=l as i32 {
+        for sgn in [-1.0f32, 1.0] {
+            let d = sgn * k as f32;
+            let q = bilinear(src, w, h, x as f32 + d * nx, r as f32 + d * ny);
+            let dc = (q[0] - c0[0]).powi(2) + (q[1] - c0[1]).powi(2) + (q[2] - c0[2]).powi(2);
+            let wt = (-(d * d) * inv_s - dc * inv_c).exp();
+            acc[0] += wt * q[0];
+            acc[1] += wt * q[1];
+            acc[2] += wt * q[2];
+            wsum += wt;
+        }
+    }
+    for c in 0..3 {
+        row[x * 3 + c] = acc[c] / wsum;
+    }
+}
+
+/// [`aa_row`] with AVX2: the Sobel magnitude of eight interior pixels at once (the same
+/// operations in the same order, so the same values), and a group of eight whose magnitudes
+/// are all at or below the threshold (flat: left unchanged) skipped; the other pixels go
+/// through [`aa_pixel`]. Bit-identical to [`aa_row`] (unit test).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn aa_row_skip(
+    src: &[f32],
+    y: &[f32],
+    opts: &PostOptions,
+    k: &AaConsts,
+    r: usize,
+    row: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (w, h) = (k.w, k.h);
+    let (rm, rp) = (r.saturating_sub(1), (r + 1).min(h - 1));
+    let (ym, y0, yp) = (
+        &y[rm * w..rm * w + w],
+        &y[r * w..r * w + w],
+        &y[rp * w..rp * w + w],
+    );
+    let thr = _mm256_set1_ps(opts.aa_threshold);
+    let two = _mm256_set1_ps(2.0);
+    let mut x = 0;
+    // Pixel 0 (left border) alone, then groups of eight with x - 1 and x + 8 inside the row.
+    if w > 0 {
+        aa_pixel(src, y, opts, k, r, 0, row);
+        x = 1;
+    }
+    while x + 9 <= w {
+        // SAFETY: x - 1 >= 0 and x + 8 < w: every load reads 8 floats inside a row slice.
+        let busy = unsafe {
+            let ld = |s: &[f32], o: usize| _mm256_loadu_ps(s.as_ptr().add(o));
+            let (a, b, c) = (ld(ym, x - 1), ld(ym, x), ld(ym, x + 1));
+            let (d, e) = (ld(y0, x - 1), ld(y0, x + 1));
+            let (f, g, i) = (ld(yp, x - 1), ld(yp, x), ld(yp, x + 1));
+            let add = |p, q| _mm256_add_ps(p, q);
+            let mul2 = |p| _mm256_mul_ps(two, p);
+            // gx = (ym[x+1] + 2 y0[x+1] + yp[x+1]) - (ym[x-1] + 2 y0[x-1] + yp[x-1])
+            let gx = _mm256_sub_ps(add(add(c, mul2(e)), i), add(add(a, mul2(d)), f));
+            // gy = (yp[x-1] + 2 yp[x] + yp[x+1]) - (ym[x-1] + 2 ym[x] + ym[x+1])
+            let gy = _mm256_sub_ps(add(add(f, mul2(g)), i), add(add(a, mul2(b)), c));
+            let m = _mm256_mul_ps(
+                _mm256_set1_ps(0.25),
+                _mm256_sqrt_ps(add(_mm256_mul_ps(gx, gx), _mm256_mul_ps(gy, gy))),
+            );
+            // Not (m <= thr), NaN included: what `half_len` filters.
+            _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NLE_UQ>(m, thr))
+        };
+        if busy != 0 {
+            for j in 0..8 {
+                if busy & (1 << j) != 0 {
+                    aa_pixel(src, y, opts, k, r, x + j, row);
+                }
+            }
+        }
+        x += 8;
+    }
+    while x < w {
+        aa_pixel(src, y, opts, k, r, x, row);
+        x += 1;
+    }
+}
 
 /// Plain reference of [`antialias`] (ndarray indexing, one pixel at a time, no threads).
 pub fn antialias_reference(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
@@ -191,31 +268,41 @@ pub fn antialias_reference(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
 mod tests {
     use super::*;
 
-    /// The AVX2 copy of the row kernel gives bit-identical rows.
+    /// The skipping AVX2 row kernel gives bit-identical rows.
     #[test]
-    fn aa_row_avx2_matches_portable() {
+    fn aa_row_skip_matches_portable() {
         #[cfg(target_arch = "x86_64")]
-        if crate::synth::simd::use_avx2() {
-            let (w, h) = (53, 19);
-            let src: Vec<f32> = (0..w * h * 3)
-                .map(|i| if (i / 3) % w > w / 2 { 0.8 } else { 0.1 } + ((i * 7919) % 97) as f32 / 500.0)
+        if crate::synth::simd::use_fma() {
+            // Noisy (most pixels filtered) and nearly flat with one step (most groups skipped),
+            // widths around the group size.
+            for (w, h, noise) in [
+                (53, 19, 500.0),
+                (61, 7, 50000.0),
+                (9, 3, 500.0),
+                (10, 4, 1e5),
+                (1, 2, 500.0),
+                (2, 1, 500.0),
+            ] {
+                let src: Vec<f32> = (0..w * h * 3)
+                .map(|i| if (i / 3) % w > w / 2 { 0.8 } else { 0.1 } + ((i * 7919) % 97) as f32 / noise)
                 .collect();
-            let y: Vec<f32> = src.chunks_exact(3).map(lum).collect();
-            let opts = PostOptions::default();
-            let k = AaConsts {
-                w,
-                h,
-                inv_s: 1.0 / (2.0 * opts.sigma_s * opts.sigma_s),
-                inv_c: 1.0 / (2.0 * opts.sigma_c * opts.sigma_c),
-            };
-            for r in 0..h {
-                let mut a = src[r * w * 3..(r + 1) * w * 3].to_vec();
-                let mut b = a.clone();
-                aa_row(&src, &y, &opts, &k, r, &mut a);
-                // SAFETY: AVX2 checked above.
-                unsafe { aa_row_avx2(&src, &y, &opts, &k, r, &mut b) };
-                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&a), bits(&b), "row {r}");
+                let y: Vec<f32> = src.chunks_exact(3).map(lum).collect();
+                let opts = PostOptions::default();
+                let k = AaConsts {
+                    w,
+                    h,
+                    inv_s: 1.0 / (2.0 * opts.sigma_s * opts.sigma_s),
+                    inv_c: 1.0 / (2.0 * opts.sigma_c * opts.sigma_c),
+                };
+                for r in 0..h {
+                    let mut a = src[r * w * 3..(r + 1) * w * 3].to_vec();
+                    let mut b = a.clone();
+                    aa_row(&src, &y, &opts, &k, r, &mut a);
+                    // SAFETY: AVX2 checked above.
+                    unsafe { aa_row_skip(&src, &y, &opts, &k, r, &mut b) };
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&a), bits(&b), "{w}x{h} row {r}");
+                }
             }
         }
     }

@@ -271,7 +271,7 @@ fn candidates_row_fma(
     r1: &mut [[f32; 4]],
     rw: &mut [f32],
 ) {
-    use super::warp::{fma::sample_bicubic, sample_rgba};
+    use super::warp::sample_rgba;
     const CH: usize = 64;
     let RowConsts {
         w,
@@ -282,7 +282,7 @@ fn candidates_row_fma(
         ow,
         ..
     } = *k;
-    let kc = super::warp::fma::Cubic::new(a);
+    let kc = super::warp::fma::Cubic::new(a, w, h);
     let bicubic = kernel == super::Kernel::Bicubic;
     let py = y as f32;
     let mut x0 = 0;
@@ -301,9 +301,11 @@ fn candidates_row_fma(
             let (sx0, sy0) = (px + f0[0], py + f0[1]);
             let (sx1, sy1) = (px + f1[0], py + f1[1]);
             let (q0, q1) = if bicubic {
+                use super::warp::fma::{bicubic_inline, Cubic};
+                use std::arch::x86_64::*;
                 (
-                    sample_bicubic(i0, w, h, sx0, sy0, &kc),
-                    sample_bicubic(i1, w, h, sx1, sy1, &kc),
+                    bicubic_inline!(i0, w, h, sx0, sy0, &kc),
+                    bicubic_inline!(i1, w, h, sx1, sy1, &kc),
                 )
             } else {
                 (

@@ -64,6 +64,7 @@ mod splat;
 mod targets;
 mod warp;
 
+pub use simd::force_portable;
 pub use warp::{warp, warp_reference};
 
 use crate::error::{Error, Result};

@@ -1,55 +1,25 @@
-//! Run-time choice between the portable form of a hot synthesis / post kernel and an
-//! AVX2-enabled copy of the same scalar code (the compiler then uses VEX three-operand and wider
-//! vector forms). No FMA is enabled and Rust never contracts or reorders float operations, so
-//! both copies compute bit-identical values; the unit tests run both and compare them. Kernels
-//! written with AVX2 / FMA intrinsics ([`use_fma`]) differ by rounding only, within the
-//! tolerance their unit tests state, and keep the portable form as the reference.
+//! Run-time choice of the hot synthesis / post kernels written with AVX2 and FMA intrinsics
+//! ([`use_fma`]). Each keeps its portable form as the reference (and the fallback elsewhere);
+//! those that only reorder or fuse float operations differ by rounding, within the tolerance
+//! their unit tests state, and those that only skip provably unchanged work or restructure
+//! memory traffic are bit-identical to it (their unit tests compare bits).
 
-/// True where the AVX2 copies run (x86-64 with AVX2).
-#[cfg(target_arch = "x86_64")]
-#[inline]
-pub(crate) fn use_avx2() -> bool {
-    std::arch::is_x86_feature_detected!("avx2")
-}
+use std::sync::atomic::{AtomicBool, Ordering};
 
-/// True where the AVX2 + FMA kernels run (x86-64 with both); those differ from the portable
-/// ones by rounding only, each within the tolerance its unit test states.
+/// Set by [`force_portable`]: every kernel takes its portable form.
+static PORTABLE: AtomicBool = AtomicBool::new(false);
+
+/// True where the AVX2 + FMA kernels run (x86-64 with both, unless [`force_portable`]).
 #[cfg(target_arch = "x86_64")]
 #[inline]
 pub(crate) fn use_fma() -> bool {
-    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    !PORTABLE.load(Ordering::Relaxed)
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
 }
 
-/// Calls `$fast(args)` (the same body compiled with AVX2 enabled) where [`use_avx2`], else the
-/// portable `$plain(args)`.
-macro_rules! dispatch {
-    ($plain:ident, $fast:ident, ($($a:expr),*)) => {{
-        #[cfg(target_arch = "x86_64")]
-        {
-            if $crate::synth::simd::use_avx2() {
-                // SAFETY: `use_avx2` checked that the CPU supports AVX2.
-                unsafe { $fast($($a),*) }
-            } else {
-                $plain($($a),*)
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            $plain($($a),*)
-        }
-    }};
+/// Makes the synthesis and post kernels take their portable (reference) forms from now on,
+/// process-wide (`true`), or the fast ones again (`false`): for comparing the two paths.
+pub fn force_portable(on: bool) {
+    PORTABLE.store(on, Ordering::Relaxed);
 }
-
-/// Defines `$fast`, an AVX2-enabled copy of the `#[inline(always)]` kernel `$plain`.
-macro_rules! avx2_copy {
-    ($plain:ident, $fast:ident, ($($a:ident: $t:ty),*) $(-> $r:ty)?) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        #[allow(clippy::too_many_arguments)]
-        unsafe fn $fast($($a: $t),*) $(-> $r)? {
-            $plain($($a),*)
-        }
-    };
-}
-
-pub(crate) use {avx2_copy, dispatch};

@@ -102,11 +102,13 @@ pub(crate) fn splat_raw(
     // Accumulators per target pixel: z-weighted u, v, conf, the z weight; plain coverage.
     let mut acc = super::scratch::F4.take(n);
     let mut cov = super::scratch::F1.take(n);
-    super::simd::dispatch!(
-        scatter_carry,
-        scatter_carry_avx2,
-        (u, v, src, w, h, s, &mut acc, &mut cov)
-    );
+    #[cfg(target_arch = "x86_64")]
+    if super::simd::use_fma() {
+        // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+        unsafe { scatter_carry_fma(u, v, src, w, h, s, &mut acc, &mut cov) };
+        return RawSplat { acc, cov };
+    }
+    scatter_carry(u, v, src, w, h, s, &mut acc, &mut cov);
     RawSplat { acc, cov }
 }
 
@@ -206,7 +208,6 @@ fn scatter_carry(
     acc: &mut [[f32; 4]],
     cov: &mut [f32],
 ) {
-    let (wi, hi) = (w as isize, h as isize);
     let (wf, hf) = (w as f32, h as f32);
     for y in 0..h {
         let yf = y as f32;
@@ -221,94 +222,179 @@ fn scatter_carry(
             let x0 = (tx + 1.0) as isize - 1;
             let y0 = (ty + 1.0) as isize - 1;
             let (fx, fy) = (tx - x0 as f32, ty - y0 as f32);
-            let sw = src[i];
             let cws = [
                 (1.0 - fx) * (1.0 - fy),
                 fx * (1.0 - fy),
                 (1.0 - fx) * fy,
                 fx * fy,
             ];
-            let prod = |cw: f32| [cw * sw[0], cw * sw[1], cw * sw[2], cw * sw[3]];
-            if !(x0 >= 0 && y0 >= 0 && x0 + 1 < wi && y0 + 1 < hi) {
-                // At the border: the plain per-corner form, after what is held back.
-                flush(pend.take(), w, acc, cov);
-                for (cx, cy, cw) in [
-                    (x0, y0, cws[0]),
-                    (x0 + 1, y0, cws[1]),
-                    (x0, y0 + 1, cws[2]),
-                    (x0 + 1, y0 + 1, cws[3]),
-                ] {
-                    if cx >= 0 && cy >= 0 && cx < wi && cy < hi {
-                        let k = cy as usize * w + cx as usize;
-                        add4(&mut acc[k], &prod(cw));
-                        cov[k] += cw;
-                    }
-                }
-                continue;
-            }
-            let k = y0 as usize * w + x0 as usize;
-            let (pl0, pl1) = (prod(cws[0]), prod(cws[2]));
-            match pend.take() {
-                Some(p) if p.k == k => {
-                    let a = &mut acc[k];
-                    add4(a, &p.top);
-                    add4(a, &pl0);
-                    cov[k] = cov[k] + p.ctop + cws[0];
-                    let b = &mut acc[k + w];
-                    add4(b, &p.bot);
-                    add4(b, &pl1);
-                    cov[k + w] = cov[k + w] + p.cbot + cws[2];
-                }
-                other => {
-                    flush(other, w, acc, cov);
-                    add4(&mut acc[k], &pl0);
-                    cov[k] += cws[0];
-                    add4(&mut acc[k + w], &pl1);
-                    cov[k + w] += cws[2];
-                }
-            }
-            pend = Some(Pending {
-                k: k + 1,
-                top: prod(cws[1]),
-                bot: prod(cws[3]),
-                ctop: cws[1],
-                cbot: cws[3],
-            });
+            carry_one(&mut pend, x0, y0, cws, &src[i], w, h, acc, cov);
         }
         flush(pend, w, acc, cov);
     }
 }
 
-super::simd::avx2_copy!(
-    scatter_carry,
-    scatter_carry_avx2,
-    (
-        u: &[f32],
-        v: &[f32],
-        src: &[[f32; 4]],
-        w: usize,
-        h: usize,
-        s: f32,
-        acc: &mut [[f32; 4]],
-        cov: &mut [f32]
-    )
-);
+/// One source pixel of [`scatter_carry`]: its bilinear weights `cws` (cells (x0, y0),
+/// (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)) times its source weights `sw` added, the
+/// right column held back in `pend`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn carry_one(
+    pend: &mut Option<Pending>,
+    x0: isize,
+    y0: isize,
+    cws: [f32; 4],
+    sw: &[f32; 4],
+    w: usize,
+    h: usize,
+    acc: &mut [[f32; 4]],
+    cov: &mut [f32],
+) {
+    let (wi, hi) = (w as isize, h as isize);
+    let prod = |cw: f32| [cw * sw[0], cw * sw[1], cw * sw[2], cw * sw[3]];
+    if !(x0 >= 0 && y0 >= 0 && x0 + 1 < wi && y0 + 1 < hi) {
+        // At the border: the plain per-corner form, after what is held back.
+        flush(pend.take(), w, acc, cov);
+        for (cx, cy, cw) in [
+            (x0, y0, cws[0]),
+            (x0 + 1, y0, cws[1]),
+            (x0, y0 + 1, cws[2]),
+            (x0 + 1, y0 + 1, cws[3]),
+        ] {
+            if cx >= 0 && cy >= 0 && cx < wi && cy < hi {
+                let k = cy as usize * w + cx as usize;
+                add4(&mut acc[k], &prod(cw));
+                cov[k] += cw;
+            }
+        }
+        return;
+    }
+    let k = y0 as usize * w + x0 as usize;
+    let (pl0, pl1) = (prod(cws[0]), prod(cws[2]));
+    match pend.take() {
+        Some(p) if p.k == k => {
+            let a = &mut acc[k];
+            add4(a, &p.top);
+            add4(a, &pl0);
+            cov[k] = cov[k] + p.ctop + cws[0];
+            let b = &mut acc[k + w];
+            add4(b, &p.bot);
+            add4(b, &pl1);
+            cov[k + w] = cov[k + w] + p.cbot + cws[2];
+        }
+        other => {
+            flush(other, w, acc, cov);
+            add4(&mut acc[k], &pl0);
+            cov[k] += cws[0];
+            add4(&mut acc[k + w], &pl1);
+            cov[k + w] += cws[2];
+        }
+    }
+    *pend = Some(Pending {
+        k: k + 1,
+        top: prod(cws[1]),
+        bot: prod(cws[3]),
+        ctop: cws[1],
+        cbot: cws[3],
+    });
+}
 
-#[cfg(test)]
-super::simd::avx2_copy!(
-    scatter,
-    scatter_avx2,
-    (
-        u: &[f32],
-        v: &[f32],
-        src: &[[f32; 4]],
-        w: usize,
-        h: usize,
-        s: f32,
-        acc: &mut [[f32; 4]],
-        cov: &mut [f32]
-    )
-);
+/// [`scatter_carry`] with AVX2: the target positions, cells and bilinear weights of eight
+/// source pixels at once (the same operations, so the same values), then [`carry_one`] per
+/// pixel; bit-identical to [`scatter_carry`] (unit test).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn scatter_carry_fma(
+    u: &[f32],
+    v: &[f32],
+    src: &[[f32; 4]],
+    w: usize,
+    h: usize,
+    s: f32,
+    acc: &mut [[f32; 4]],
+    cov: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (wf, hf) = (w as f32, h as f32);
+    let one = _mm256_set1_ps(1.0);
+    let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let sv = _mm256_set1_ps(s);
+    for y in 0..h {
+        let yf = y as f32;
+        let row = y * w;
+        let mut pend: Option<Pending> = None;
+        let mut x = 0;
+        while x + 8 <= w {
+            let (ur, vr) = (&u[row + x..row + x + 8], &v[row + x..row + x + 8]);
+            // SAFETY: `ur`, `vr` hold eight floats.
+            let (uu, vv) = unsafe { (_mm256_loadu_ps(ur.as_ptr()), _mm256_loadu_ps(vr.as_ptr())) };
+            // x as f32 is exact below 2^24.
+            let xs = _mm256_add_ps(_mm256_set1_ps(x as f32), lanes);
+            let tx = _mm256_add_ps(xs, _mm256_mul_ps(sv, uu));
+            let ty = _mm256_add_ps(_mm256_set1_ps(yf), _mm256_mul_ps(sv, vv));
+            let valid = _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(tx, _mm256_set1_ps(-1.0)),
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(ty, _mm256_set1_ps(-1.0)),
+                ),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(tx, _mm256_set1_ps(wf)),
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(ty, _mm256_set1_ps(hf)),
+                ),
+            );
+            let m = _mm256_movemask_ps(valid);
+            if m != 0 {
+                // floor by truncation of t + 1 > 0, as the scalar form.
+                let ione = _mm256_set1_epi32(1);
+                let x0 = _mm256_sub_epi32(_mm256_cvttps_epi32(_mm256_add_ps(tx, one)), ione);
+                let y0 = _mm256_sub_epi32(_mm256_cvttps_epi32(_mm256_add_ps(ty, one)), ione);
+                let fx = _mm256_sub_ps(tx, _mm256_cvtepi32_ps(x0));
+                let fy = _mm256_sub_ps(ty, _mm256_cvtepi32_ps(y0));
+                let (gx, gy) = (_mm256_sub_ps(one, fx), _mm256_sub_ps(one, fy));
+                let mut xi = [0i32; 8];
+                let mut yi = [0i32; 8];
+                let mut c = [[0f32; 8]; 4];
+                // SAFETY: every store writes eight lanes into an eight-element array.
+                unsafe {
+                    _mm256_storeu_si256(xi.as_mut_ptr() as *mut __m256i, x0);
+                    _mm256_storeu_si256(yi.as_mut_ptr() as *mut __m256i, y0);
+                    _mm256_storeu_ps(c[0].as_mut_ptr(), _mm256_mul_ps(gx, gy));
+                    _mm256_storeu_ps(c[1].as_mut_ptr(), _mm256_mul_ps(fx, gy));
+                    _mm256_storeu_ps(c[2].as_mut_ptr(), _mm256_mul_ps(gx, fy));
+                    _mm256_storeu_ps(c[3].as_mut_ptr(), _mm256_mul_ps(fx, fy));
+                }
+                for j in 0..8 {
+                    if m & (1 << j) != 0 {
+                        let cws = [c[0][j], c[1][j], c[2][j], c[3][j]];
+                        let (x0, y0) = (xi[j] as isize, yi[j] as isize);
+                        carry_one(&mut pend, x0, y0, cws, &src[row + x + j], w, h, acc, cov);
+                    }
+                }
+            }
+            x += 8;
+        }
+        for x in x..w {
+            let i = row + x;
+            let tx = x as f32 + s * u[i];
+            let ty = yf + s * v[i];
+            if !(tx > -1.0 && ty > -1.0 && tx < wf && ty < hf) {
+                continue;
+            }
+            let x0 = (tx + 1.0) as isize - 1;
+            let y0 = (ty + 1.0) as isize - 1;
+            let (fx, fy) = (tx - x0 as f32, ty - y0 as f32);
+            let cws = [
+                (1.0 - fx) * (1.0 - fy),
+                fx * (1.0 - fy),
+                (1.0 - fx) * fy,
+                fx * fy,
+            ];
+            carry_one(&mut pend, x0, y0, cws, &src[i], w, h, acc, cov);
+        }
+        flush(pend, w, acc, cov);
+    }
+}
 
 /// Fills pixels with weight 0 of a field of 2-vectors by push-pull over an image pyramid
 /// (weighted means downwards, holes take their parent's value upwards).
@@ -389,34 +475,18 @@ pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &Splat, w: usize, h: usize) -> Vec<
 mod tests {
     use super::*;
 
-    /// The AVX2 copy of the scatter gives bit-identical accumulators.
-    #[test]
-    fn scatter_avx2_matches_portable() {
-        #[cfg(target_arch = "x86_64")]
-        if crate::synth::simd::use_avx2() {
-            let (w, h) = (41, 23);
-            let n = w * h;
-            let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
-            let u: Vec<f32> = (0..n).map(|i| 8.0 * f(i, 1) - 4.0).collect();
-            let v: Vec<f32> = (0..n).map(|i| 6.0 * f(i, 2) - 3.0).collect();
-            let e: Vec<f32> = (0..n).map(|i| 5.0 * f(i, 3)).collect();
-            let src = source_weights(&u, &v, &e, 0.5, 2.0);
-            let (mut a, mut ca) = (vec![[0f32; 4]; n], vec![0f32; n]);
-            let (mut b, mut cb) = (a.clone(), ca.clone());
-            scatter(&u, &v, &src, w, h, 0.6, &mut a, &mut ca);
-            // SAFETY: AVX2 checked above.
-            unsafe { scatter_avx2(&u, &v, &src, w, h, 0.6, &mut b, &mut cb) };
-            assert_eq!(a, b);
-            assert_eq!(ca, cb);
-        }
-    }
-
     /// The carrying scatter gives bit-identical sums to the plain one: smooth flows (carried
     /// almost everywhere), rough flows (rarely), borders, and a 2-pixel-wide frame.
     #[test]
     fn scatter_carry_matches_plain_bit_for_bit() {
         let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
-        for (w, h, rough) in [(41, 23, true), (64, 31, false), (2, 5, true), (1, 3, false)] {
+        for (w, h, rough) in [
+            (41, 23, true),
+            (64, 31, false),
+            (2, 5, true),
+            (1, 3, false),
+            (19, 9, false),
+        ] {
             let n = w * h;
             let (u, v): (Vec<f32>, Vec<f32>) = if rough {
                 (
@@ -442,10 +512,10 @@ mod tests {
                 let bits1 = |p: &[f32]| p.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits1(&ca), bits1(&cb), "{w}x{h} rough={rough} s={s}");
                 #[cfg(target_arch = "x86_64")]
-                if crate::synth::simd::use_avx2() {
+                if crate::synth::simd::use_fma() {
                     let (mut c, mut cc) = (vec![[0f32; 4]; n], vec![0f32; n]);
-                    // SAFETY: AVX2 checked.
-                    unsafe { scatter_carry_avx2(&u, &v, &src, w, h, s, &mut c, &mut cc) };
+                    // SAFETY: AVX2 and FMA checked.
+                    unsafe { scatter_carry_fma(&u, &v, &src, w, h, s, &mut c, &mut cc) };
                     assert_eq!(bits(&a), bits(&c));
                     assert_eq!(bits1(&ca), bits1(&cc));
                 }

@@ -188,12 +188,15 @@ pub(crate) mod fma {
         c1: __m128,
         c0: __m128,
         a: f32,
+        /// (w - 1, h - 1) as floats.
+        pub(crate) wm: f32,
+        pub(crate) hm: f32,
     }
 
     impl Cubic {
-        /// The constants for Keys parameter `a`.
+        /// The constants for Keys parameter `a` and a w x h image (both sides below 2^24).
         #[target_feature(enable = "avx2,fma")]
-        pub(crate) fn new(a: f32) -> Self {
+        pub(crate) fn new(a: f32, w: usize, h: usize) -> Self {
             // near(x) = ((a + 2) x - (a + 3)) x^2 + 1, far(x) = ((a x - 5 a) x + 8 a) x - 4 a.
             Cubic {
                 c3: _mm_setr_ps(a, a + 2.0, a + 2.0, a),
@@ -201,13 +204,19 @@ pub(crate) mod fma {
                 c1: _mm_setr_ps(8.0 * a, 0.0, 0.0, 8.0 * a),
                 c0: _mm_setr_ps(-4.0 * a, 1.0, 1.0, -4.0 * a),
                 a,
+                wm: (w.max(1) - 1) as f32,
+                hm: (h.max(1) - 1) as f32,
             }
+        }
+        /// The Keys parameter.
+        pub(crate) fn a(&self) -> f32 {
+            self.a
         }
         /// Weights of the taps -1, 0, 1, 2 for the fraction `f` (distances 1 + f, f, 1 - f,
         /// 2 - f).
         #[target_feature(enable = "avx2,fma")]
         #[inline]
-        fn weights(&self, f: f32) -> __m128 {
+        pub(crate) fn weights(&self, f: f32) -> __m128 {
             let d = _mm_fmadd_ps(
                 _mm_set1_ps(f),
                 _mm_setr_ps(1.0, 1.0, -1.0, -1.0),
@@ -219,7 +228,9 @@ pub(crate) mod fma {
         }
     }
 
-    /// Bicubic sample of the padded image at (x, y), borders replicated, clamped to [0, 1].
+    /// Bicubic sample of the padded image at (x, y), borders replicated, clamped to [0, 1]
+    /// (`k` made for this image's size): [`bicubic_inline!`] as a function.
+    #[cfg(test)]
     #[target_feature(enable = "avx2,fma")]
     #[inline]
     pub(crate) fn sample_bicubic(
@@ -230,40 +241,68 @@ pub(crate) mod fma {
         y: f32,
         k: &Cubic,
     ) -> [f32; 4] {
-        let xc = x.clamp(0.0, (w - 1) as f32);
-        let yc = y.clamp(0.0, (h - 1) as f32);
-        let (x0, y0) = (xc as usize, yc as usize);
-        if !(x0 >= 1 && y0 >= 1 && x0 + 2 < w && y0 + 2 < h) {
-            return super::sample_rgba(img, w, h, x, y, crate::synth::Kernel::Bicubic, k.a);
-        }
-        let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
-        let wx = _mm256_castps128_ps256(k.weights(fx));
-        let wy = _mm256_castps128_ps256(k.weights(fy));
-        // [wx0 x4, wx1 x4] and [wx2 x4, wx3 x4]: two adjacent pixels per register.
-        let wx01 = _mm256_permutevar8x32_ps(wx, _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1));
-        let wx23 = _mm256_permutevar8x32_ps(wx, _mm256_setr_epi32(2, 2, 2, 2, 3, 3, 3, 3));
-        let o = (y0 - 1) * w + x0 - 1;
-        // The last row's four pixels end at o + 3 w + 4 <= w h (interior window).
-        let win = &img[o..o + 3 * w + 4];
-        let p = win.as_ptr() as *const f32;
-        let mut acc = _mm256_setzero_ps();
-        for j in 0..4 {
-            // SAFETY: row j of the window is win[j w .. j w + 4], inside `win`.
-            let (a, b) = unsafe {
-                let r = p.add(j * w * 4);
-                (_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8)))
-            };
-            let s = _mm256_fmadd_ps(b, wx23, _mm256_mul_ps(a, wx01));
-            let wyj = _mm256_permutevar8x32_ps(wy, _mm256_set1_epi32(j as i32));
-            acc = _mm256_fmadd_ps(s, wyj, acc);
-        }
-        let v = _mm_add_ps(_mm256_castps256_ps128(acc), _mm256_extractf128_ps(acc, 1));
-        let v = _mm_min_ps(_mm_max_ps(v, _mm_setzero_ps()), _mm_set1_ps(1.0));
-        let mut out = [0f32; 4];
-        // SAFETY: `out` holds four floats.
-        unsafe { _mm_storeu_ps(out.as_mut_ptr(), v) };
-        out
+        bicubic_inline!(img, w, h, x, y, k)
     }
+
+    /// The body of [`sample_bicubic`], expanded in place (a `#[target_feature]` function
+    /// cannot be forced inline, and the hot row loop must not pay a call per sample); only
+    /// inside functions with AVX2 and FMA enabled, with `std::arch::x86_64::*` in scope.
+    macro_rules! bicubic_inline {
+        ($img:expr, $w:expr, $h:expr, $x:expr, $y:expr, $k:expr) => {{
+            let (img, w, h, x, y, k): (&[[f32; 4]], usize, usize, f32, f32, &Cubic) =
+                ($img, $w, $h, $x, $y, $k);
+            let xc = x.clamp(0.0, k.wm);
+            let yc = y.clamp(0.0, k.hm);
+            // 0 <= xc, yc < 2^24: the 32-bit conversions are exact and cheaper than usize's.
+            let (x0, y0) = (xc as i32, yc as i32);
+            let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
+            let (x0, y0) = (x0 as usize, y0 as usize);
+            if !(x0 >= 1 && y0 >= 1 && x0 + 2 < w && y0 + 2 < h) {
+                $crate::synth::warp::sample_rgba(
+                    img,
+                    w,
+                    h,
+                    x,
+                    y,
+                    $crate::synth::Kernel::Bicubic,
+                    k.a(),
+                )
+            } else {
+                let wx = _mm256_castps128_ps256(k.weights(fx));
+                let wy = _mm256_castps128_ps256(k.weights(fy));
+                // [wx0 x4, wx1 x4] and [wx2 x4, wx3 x4]: two adjacent pixels per register.
+                let wx01 = _mm256_permutevar8x32_ps(wx, _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1));
+                let wx23 = _mm256_permutevar8x32_ps(wx, _mm256_setr_epi32(2, 2, 2, 2, 3, 3, 3, 3));
+                let o = (y0 - 1) * w + x0 - 1;
+                // The last row's four pixels end at o + 3 w + 4 <= w h (interior window).
+                let win = &img[o..o + 3 * w + 4];
+                let p = win.as_ptr() as *const f32;
+                // SAFETY: row j of the window is win[j w .. j w + 4], inside `win`.
+                let ld = |j: usize| unsafe {
+                    let r = p.add(j * w * 4);
+                    (_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8)))
+                };
+                let ((a0, b0), (a1, b1)) = (ld(0), ld(1));
+                let ((a2, b2), (a3, b3)) = (ld(2), ld(3));
+                let s0 = _mm256_fmadd_ps(b0, wx23, _mm256_mul_ps(a0, wx01));
+                let s1 = _mm256_fmadd_ps(b1, wx23, _mm256_mul_ps(a1, wx01));
+                let s2 = _mm256_fmadd_ps(b2, wx23, _mm256_mul_ps(a2, wx01));
+                let s3 = _mm256_fmadd_ps(b3, wx23, _mm256_mul_ps(a3, wx01));
+                let wyj = |j: i32| _mm256_permutevar8x32_ps(wy, _mm256_set1_epi32(j));
+                // Two independent chains (rows 0, 1 and rows 2, 3).
+                let top = _mm256_fmadd_ps(s1, wyj(1), _mm256_mul_ps(s0, wyj(0)));
+                let bot = _mm256_fmadd_ps(s3, wyj(3), _mm256_mul_ps(s2, wyj(2)));
+                let acc = _mm256_add_ps(top, bot);
+                let v = _mm_add_ps(_mm256_castps256_ps128(acc), _mm256_extractf128_ps(acc, 1));
+                let v = _mm_min_ps(_mm_max_ps(v, _mm_setzero_ps()), _mm_set1_ps(1.0));
+                let mut out = [0f32; 4];
+                // SAFETY: `out` holds four floats.
+                unsafe { _mm_storeu_ps(out.as_mut_ptr(), v) };
+                out
+            }
+        }};
+    }
+    pub(crate) use bicubic_inline;
 }
 
 /// Plain reference backward warp: out(y, x) = img(y + fv(y, x), x + fu(y, x)), written with
@@ -368,7 +407,7 @@ mod tests {
                 let rgba = to_rgba(&img);
                 for a in [-0.5, -0.75, -1.0, 0.0] {
                     // SAFETY: AVX2 and FMA checked above.
-                    let kc = unsafe { fma::Cubic::new(a) };
+                    let kc = unsafe { fma::Cubic::new(a, w, h) };
                     for k in 0..3000 {
                         let x = (k as f32 * 0.377) % (w as f32 + 4.0) - 2.0;
                         let y = (k as f32 * 0.611) % (h as f32 + 4.0) - 2.0;
