@@ -17,7 +17,7 @@ fn lum(p: &[f32]) -> f32 {
     0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]
 }
 
-#[inline]
+#[inline(always)]
 fn bilinear(img: &[f32], w: usize, h: usize, x: f32, y: f32) -> [f32; 3] {
     let x = x.clamp(0.0, (w - 1) as f32);
     let y = y.clamp(0.0, (h - 1) as f32);
@@ -142,7 +142,8 @@ fn aa_pixel(
 /// [`aa_row`] with AVX2: the Sobel magnitude of eight interior pixels at once (the same
 /// operations in the same order, so the same values), and a group of eight whose magnitudes
 /// are all at or below the threshold (flat: left unchanged) skipped; the other pixels go
-/// through [`aa_pixel`]. Bit-identical to [`aa_row`] (unit test).
+/// through [`aa_pixel`]. Bit-identical to [`aa_row`] (unit test), so also to the colour of
+/// `synth::alpha::antialias_alpha`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn aa_row_skip(
@@ -268,7 +269,8 @@ pub fn antialias_reference(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
 mod tests {
     use super::*;
 
-    /// The skipping AVX2 row kernel gives bit-identical rows.
+    /// The skipping AVX2 row kernel gives bit-identical rows, at the default and the longest
+    /// neighbourhood.
     #[test]
     fn aa_row_skip_matches_portable() {
         #[cfg(target_arch = "x86_64")]
@@ -287,21 +289,27 @@ mod tests {
                 .map(|i| if (i / 3) % w > w / 2 { 0.8 } else { 0.1 } + ((i * 7919) % 97) as f32 / noise)
                 .collect();
                 let y: Vec<f32> = src.chunks_exact(3).map(lum).collect();
-                let opts = PostOptions::default();
-                let k = AaConsts {
-                    w,
-                    h,
-                    inv_s: 1.0 / (2.0 * opts.sigma_s * opts.sigma_s),
-                    inv_c: 1.0 / (2.0 * opts.sigma_c * opts.sigma_c),
-                };
-                for r in 0..h {
-                    let mut a = src[r * w * 3..(r + 1) * w * 3].to_vec();
-                    let mut b = a.clone();
-                    aa_row(&src, &y, &opts, &k, r, &mut a);
-                    // SAFETY: AVX2 checked above.
-                    unsafe { aa_row_skip(&src, &y, &opts, &k, r, &mut b) };
-                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                    assert_eq!(bits(&a), bits(&b), "{w}x{h} row {r}");
+                for max_len in [3, 16] {
+                    let opts = PostOptions {
+                        aa_max_len: max_len,
+                        aa_threshold: 0.05,
+                        ..PostOptions::default()
+                    };
+                    let k = AaConsts {
+                        w,
+                        h,
+                        inv_s: 1.0 / (2.0 * opts.sigma_s * opts.sigma_s),
+                        inv_c: 1.0 / (2.0 * opts.sigma_c * opts.sigma_c),
+                    };
+                    for r in 0..h {
+                        let mut a = src[r * w * 3..(r + 1) * w * 3].to_vec();
+                        let mut b = a.clone();
+                        aa_row(&src, &y, &opts, &k, r, &mut a);
+                        // SAFETY: AVX2 checked above.
+                        unsafe { aa_row_skip(&src, &y, &opts, &k, r, &mut b) };
+                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(&a), bits(&b), "{w}x{h} L{max_len} row {r}");
+                    }
                 }
             }
         }

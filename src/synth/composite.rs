@@ -293,6 +293,19 @@ fn candidates_row_fma(
         let mut dd = [0f32; CH];
         let mut vm = [0f32; CH];
         let mut bb = [0f32; CH];
+        // The confidences of full groups of eight at once (the same values).
+        let full = n / 8 * 8;
+        for g in (0..full).step_by(8) {
+            let (lo, hi) = cc.split_at_mut(1);
+            fma::confidences(
+                tf,
+                y * w + x0 + g,
+                x0 + g,
+                py,
+                (w, h, ow, ew),
+                (&mut lo[0][g..g + 8], &mut hi[0][g..g + 8]),
+            );
+        }
         for j in 0..n {
             let x = x0 + j;
             let i = y * w + x;
@@ -315,18 +328,22 @@ fn candidates_row_fma(
             };
             r0[x] = q0;
             r1[x] = q1;
-            cc[0][j] = if inside(sx0, sy0, w, h) {
-                let e0 = nearest(tf.medge0, w, h, sx0, sy0);
-                tf.s0.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s0.conf(i)) * (1.0 - ew + ew * e0)
+            if j < full {
+                // computed above
             } else {
-                0.0
-            };
-            cc[1][j] = if inside(sx1, sy1, w, h) {
-                let e1 = nearest(tf.medge1, w, h, sx1, sy1);
-                tf.s1.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s1.conf(i)) * (1.0 - ew + ew * e1)
-            } else {
-                0.0
-            };
+                cc[0][j] = if inside(sx0, sy0, w, h) {
+                    let e0 = nearest(tf.medge0, w, h, sx0, sy0);
+                    tf.s0.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s0.conf(i)) * (1.0 - ew + ew * e0)
+                } else {
+                    0.0
+                };
+                cc[1][j] = if inside(sx1, sy1, w, h) {
+                    let e1 = nearest(tf.medge1, w, h, sx1, sy1);
+                    tf.s1.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s1.conf(i)) * (1.0 - ew + ew * e1)
+                } else {
+                    0.0
+                };
+            }
             dd[j] = (q0[0] - q1[0])
                 .abs()
                 .max((q0[1] - q1[1]).abs())
@@ -365,36 +382,86 @@ mod fma {
     use super::{RowConsts, SynthOptions};
     use std::arch::x86_64::*;
 
-    /// e^x for |x| <= 88 (Cephes-style: x = n ln 2 + r, |r| <= ln 2 / 2, a degree-5 polynomial
-    /// for (e^r - 1 - r) / r^2, 2^n through the exponent bits): relative error about 2e-7.
+    /// The confidences c0, c1 of the eight pixels i .. i + 8 (pixel x .. x + 8 of row y at
+    /// `py`): the expressions of `candidates_row_with`, operation by operation (so the same
+    /// values), with the M_edge and splat lookups as gathers.
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    pub(super) fn exp(x: __m256) -> __m256 {
-        let x = _mm256_min_ps(
-            _mm256_max_ps(x, _mm256_set1_ps(-87.0)),
-            _mm256_set1_ps(88.0),
+    pub(super) fn confidences(
+        tf: &super::TimeFlows<'_>,
+        i: usize,
+        x: usize,
+        py: f32,
+        (w, h, ow, ew): (usize, usize, f32, f32),
+        (out0, out1): (&mut [f32], &mut [f32]),
+    ) {
+        let xs = _mm256_add_ps(
+            _mm256_set1_ps(x as f32),
+            _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),
         );
-        let n = _mm256_round_ps(
-            _mm256_mul_ps(x, _mm256_set1_ps(std::f32::consts::LOG2_E)),
-            _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC,
-        );
-        // ln 2 split in two parts so that n * hi is exact.
-        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693_359_4), x);
-        let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.121_944_4e-4), r);
-        let mut p = _mm256_set1_ps(1.987_569_1e-4);
-        for c in [1.398_2e-3, 8.333_452e-3, 4.166_579_6e-2, 0.166_666_65, 0.5] {
-            p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+        let (wm, hm) = ((w - 1) as f32, (h - 1) as f32);
+        let (wl, hl) = (w as f32 - 0.5, h as f32 - 0.5);
+        let one = _mm256_set1_ps(1.0);
+        let half = _mm256_set1_ps(0.5);
+        for (ft, sp, me, out) in [
+            (tf.ft0, tf.s0, tf.medge0, out0),
+            (tf.ft1, tf.s1, tf.medge1, out1),
+        ] {
+            let f = &ft[i..i + 8];
+            let px = &sp.px[i..i + 8];
+            let p = f.as_ptr() as *const f32;
+            // SAFETY: `f` holds 16 floats, `px` 32, `out` 8; gather indices stay inside `px`
+            // and (clamped) inside `me` (w h values).
+            unsafe {
+                let (a, b) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
+                let order = |v: __m256| {
+                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(v)))
+                };
+                let fx = order(_mm256_shuffle_ps::<0x88>(a, b));
+                let fy = order(_mm256_shuffle_ps::<0xDD>(a, b));
+                let sx = _mm256_add_ps(xs, fx);
+                let sy = _mm256_add_ps(_mm256_set1_ps(py), fy);
+                let inside = _mm256_and_ps(
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GE_OQ>(sx, _mm256_set1_ps(-0.5)),
+                        _mm256_cmp_ps::<_CMP_GE_OQ>(sy, _mm256_set1_ps(-0.5)),
+                    ),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_LE_OQ>(sx, _mm256_set1_ps(wl)),
+                        _mm256_cmp_ps::<_CMP_LE_OQ>(sy, _mm256_set1_ps(hl)),
+                    ),
+                );
+                let near = |v: __m256, m: f32| {
+                    _mm256_cvttps_epi32(_mm256_min_ps(
+                        _mm256_max_ps(_mm256_add_ps(v, half), _mm256_setzero_ps()),
+                        _mm256_set1_ps(m),
+                    ))
+                };
+                let idx = _mm256_add_epi32(
+                    _mm256_mullo_epi32(near(sy, hm), _mm256_set1_epi32(w as i32)),
+                    near(sx, wm),
+                );
+                let e = _mm256_i32gather_ps::<4>(me.as_ptr(), idx);
+                let base = px.as_ptr() as *const f32;
+                let lanes4 = _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28);
+                let conf = _mm256_i32gather_ps::<4>(base.add(2), lanes4);
+                let cov = _mm256_i32gather_ps::<4>(base.add(3), lanes4);
+                let c = _mm256_mul_ps(
+                    _mm256_mul_ps(
+                        _mm256_min_ps(cov, one),
+                        _mm256_add_ps(
+                            _mm256_set1_ps(ow),
+                            _mm256_mul_ps(_mm256_set1_ps(1.0 - ow), conf),
+                        ),
+                    ),
+                    _mm256_add_ps(
+                        _mm256_set1_ps(1.0 - ew),
+                        _mm256_mul_ps(_mm256_set1_ps(ew), e),
+                    ),
+                );
+                _mm256_storeu_ps(out.as_mut_ptr(), _mm256_and_ps(c, inside));
+            }
         }
-        let e = _mm256_fmadd_ps(
-            p,
-            _mm256_mul_ps(r, r),
-            _mm256_add_ps(r, _mm256_set1_ps(1.0)),
-        );
-        let pow2 = _mm256_castsi256_ps(_mm256_slli_epi32(
-            _mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)),
-            23,
-        ));
-        _mm256_mul_ps(e, pow2)
     }
 
     /// f32::clamp(v, lo, hi) on each lane (finite inputs).
@@ -467,11 +534,11 @@ mod fma {
                 _mm256_set1_ps(-opts.motion_k),
                 _mm256_sub_ps(vmag, _mm256_set1_ps(opts.motion_tau)),
             );
-            let m = _mm256_div_ps(one, _mm256_add_ps(one, exp(z)));
+            let m = _mm256_div_ps(one, _mm256_add_ps(one, super::super::simd::exp256(z)));
             s = _mm256_blendv_ps(s, _mm256_max_ps(s, _mm256_mul_ps(m, occ)), cond);
         }
         if let Some(b) = bias {
-            let kk = exp(_mm256_mul_ps(_mm256_set1_ps(opts.target_gain), b));
+            let kk = super::super::simd::exp256(_mm256_mul_ps(_mm256_set1_ps(opts.target_gain), b));
             a0 = _mm256_mul_ps(a0, kk);
             a1 = _mm256_div_ps(a1, kk);
         }
@@ -585,7 +652,12 @@ mod tests {
                 let x = -80.0 + k as f32 * 0.04;
                 let mut o = [0f32; 8];
                 // SAFETY: AVX2 and FMA checked above.
-                unsafe { _mm256_storeu_ps(o.as_mut_ptr(), fma::exp(_mm256_set1_ps(x))) };
+                unsafe {
+                    _mm256_storeu_ps(
+                        o.as_mut_ptr(),
+                        crate::synth::simd::exp256(_mm256_set1_ps(x)),
+                    )
+                };
                 let e = x.exp();
                 assert!(((o[0] - e) / e).abs() < 1e-6, "exp({x}) = {} vs {e}", o[0]);
             }
