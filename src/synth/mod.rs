@@ -1017,35 +1017,48 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let (i0, i1) = (ctx.img0(), ctx.img1());
     // Output: the weighted candidates, then the flow-failure blend, then temporal rigidity
     // (released by the motion passing x at t; one fused pass).
-    let mut out = vec![0f32; n * 3];
-    out.par_chunks_mut(w * 3).enumerate().for_each(|(y, ro)| {
-        for x in 0..w {
-            let i = y * w + x;
-            let k = i * 3;
-            let wt0 = cand.wt[i];
-            let (q0, q1) = (&cand.w0[i], &cand.w1[i]);
-            for c in 0..3 {
-                let mut v = wt0 * q0[c] + (1.0 - wt0) * q1[c];
+    // Every element is written below, so the buffer is not zero-filled first.
+    let mut out: Vec<f32> = Vec::with_capacity(n * 3);
+    out.spare_capacity_mut()[..n * 3]
+        .par_chunks_mut(w * 3)
+        .enumerate()
+        .for_each(|(y, ro)| {
+            let row = y * w..y * w + w;
+            let (rw, r0, r1) = (
+                &cand.wt[row.clone()],
+                &cand.w0[row.clone()],
+                &cand.w1[row.clone()],
+            );
+            let rig = rigid.get(row);
+            for x in 0..w {
+                let i = y * w + x;
+                let k = i * 3;
+                let wt0 = rw[x];
+                let (q0, q1) = (&r0[x], &r1[x]);
+                let mut v = [0f32; 3];
+                for c in 0..3 {
+                    v[c] = wt0 * q0[c] + (1.0 - wt0) * q1[c];
+                }
                 if fail > 0.0 {
-                    let b = (1.0 - t) * i0[k + c] + t * i1[k + c];
-                    v = (1.0 - fail) * v + fail * b;
+                    for c in 0..3 {
+                        let b = (1.0 - t) * i0[k + c] + t * i1[k + c];
+                        v[c] = (1.0 - fail) * v[c] + fail * b;
+                    }
                 }
-                ro[x * 3 + c] = v;
-            }
-            if let Some(&r) = rigid.get(i) {
-                let r = r * (1.0 - vmag[i] * release).clamp(0.0, 1.0);
-                if r > 0.0 {
-                    rigid_value(
-                        &mut ro[x * 3..x * 3 + 3],
-                        &i0[k..k + 3],
-                        &i1[k..k + 3],
-                        r,
-                        t,
-                    );
+                // (r > 0 first: r = 0 stays 0 below, so the test only saves the product.)
+                if let Some(&r) = rig.map(|g| &g[x]).filter(|&&r| r > 0.0) {
+                    let r = r * (1.0 - vmag[i] * release).clamp(0.0, 1.0);
+                    if r > 0.0 {
+                        rigid_value(&mut v, &i0[k..k + 3], &i1[k..k + 3], r, t);
+                    }
+                }
+                for c in 0..3 {
+                    ro[x * 3 + c].write(v[c]);
                 }
             }
-        }
-    });
+        });
+    // SAFETY: the rows above wrote all n * 3 elements.
+    unsafe { out.set_len(n * 3) };
     for b in [s0.px, s1.px, cand.w0, cand.w1] {
         scratch::F4.give(b);
     }
