@@ -33,7 +33,14 @@
 //!
 //! Speed: the pair context keeps the keyframes in a padded 4-lane layout for the samplers and
 //! the t-independent splat weights; the per-call temporaries come from a recycled pool
-//! (`scratch`), so a `synthesize` call allocates only its output.
+//! (`scratch`), so a `synthesize` call allocates only its output. On x86-64 with AVX2 and FMA
+//! the hot kernels (`simd`) take hand-vectorized forms: the candidates row (bicubic windows two
+//! pixels per 256-bit register, confidences and selection weights eight pixels at once), the
+//! splat scatter (target geometry eight pixels at once, each source pixel's right column carried
+//! to the next so neighbours do not wait on each other's stores) and the anti-aliasing's flat
+//! test; the splat's normalization is fused into the flows-at-t pass. [`force_portable`]
+//! switches to the portable forms, the references of those kernels (`tests/synth_fastpath.rs`:
+//! at most 1/255 apart per in-between on dev triplets).
 //! Post-processing (eq. 23-25) is [`crate::post`].
 //!
 //! Use, per pair and per t:
@@ -64,6 +71,7 @@ mod splat;
 mod targets;
 mod warp;
 
+pub use simd::force_portable;
 pub use warp::{warp, warp_reference};
 
 use crate::error::{Error, Result};
@@ -852,9 +860,9 @@ pub(crate) fn time_candidates<'a>(
 pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> TimeInputs {
     let (w, h) = (ctx.w, ctx.h);
     let n = w * h;
-    let (s0, s1) = rayon::join(
+    let (raw0, raw1) = rayon::join(
         || {
-            splat::splat(
+            splat::splat_raw(
                 ctx.v01.u.as_slice().unwrap(),
                 ctx.v01.v.as_slice().unwrap(),
                 &ctx.src0,
@@ -864,7 +872,7 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
             )
         },
         || {
-            splat::splat(
+            splat::splat_raw(
                 ctx.v10.u.as_slice().unwrap(),
                 ctx.v10.v.as_slice().unwrap(),
                 &ctx.src1,
@@ -876,20 +884,25 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
     );
     // Backward flows at t to each keyframe: each from its own splat, else from the other's
     // (linear motion: F_t0 = t V10, F_t1 = (1 - t) V01 of the pixel passing x), else push-pull.
-    // Every element of these four is written below (holes get zeros), so no zero fill.
+    // Every element of these four is written below (holes get zeros), so no zero fill. The
+    // splats are normalized in the same pass (in place of their sums).
     let mut ft0 = scratch::F2.take_dirty(n);
     let mut ft1 = scratch::F2.take_dirty(n);
     let mut wt = scratch::F1.take_dirty(n);
     let mut vmag = scratch::F1.take_dirty(n);
+    let (mut sp0, mut sp1) = (scratch::F4.take_dirty(n), scratch::F4.take_dirty(n));
     ft0.par_chunks_mut(w)
         .zip(ft1.par_chunks_mut(w))
         .zip(wt.par_chunks_mut(w))
         .zip(vmag.par_chunks_mut(w))
+        .zip(sp0.par_chunks_mut(w).zip(sp1.par_chunks_mut(w)))
         .enumerate()
-        .for_each(|(y, (((r0, r1), rw), rm))| {
+        .for_each(|(y, ((((r0, r1), rw), rm), (q0, q1)))| {
             for x in 0..w {
                 let i = y * w + x;
-                let (c0, c1) = (s0.cov(i).min(1.0), s1.cov(i).min(1.0));
+                let (p0, p1) = (raw0.normalized(i), raw1.normalized(i));
+                (q0[x], q1[x]) = (p0, p1);
+                let (c0, c1) = (p0[3].min(1.0), p1[3].min(1.0));
                 if c0 + c1 <= 0.0 {
                     // A hole: filled by push-pull below (weight 0), no motion.
                     r0[x] = [0.0; 2];
@@ -898,7 +911,7 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
                     rm[x] = 0.0;
                     continue;
                 }
-                let (f0, f1) = (s0.flow(i), s1.flow(i));
+                let (f0, f1) = ([p0[0], p0[1]], [p1[0], p1[1]]);
                 // Own splat first; the other's counts only where the own one is (nearly) empty.
                 let (a, b) = (c0, 0.01 * c1);
                 let k = 1.0 / (a + b);
@@ -917,6 +930,11 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
                 rm[x] = (f[0] * f[0] + f[1] * f[1]).sqrt();
             }
         });
+    for r in [raw0, raw1] {
+        scratch::F4.give(r.acc);
+        scratch::F1.give(r.cov);
+    }
+    let (s0, s1) = (splat::Splat { px: sp0 }, splat::Splat { px: sp1 });
     splat::push_pull_fill(&mut ft0, &wt, w, h);
     splat::push_pull_fill(&mut ft1, &wt, w, h);
     if opts.flow_smooth {
@@ -1006,35 +1024,48 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
     let (i0, i1) = (ctx.img0(), ctx.img1());
     // Output: the weighted candidates, then the flow-failure blend, then temporal rigidity
     // (released by the motion passing x at t; one fused pass).
-    let mut out = vec![0f32; n * 3];
-    out.par_chunks_mut(w * 3).enumerate().for_each(|(y, ro)| {
-        for x in 0..w {
-            let i = y * w + x;
-            let k = i * 3;
-            let wt0 = cand.wt[i];
-            let (q0, q1) = (&cand.w0[i], &cand.w1[i]);
-            for c in 0..3 {
-                let mut v = wt0 * q0[c] + (1.0 - wt0) * q1[c];
+    // Every element is written below, so the buffer is not zero-filled first.
+    let mut out: Vec<f32> = Vec::with_capacity(n * 3);
+    out.spare_capacity_mut()[..n * 3]
+        .par_chunks_mut(w * 3)
+        .enumerate()
+        .for_each(|(y, ro)| {
+            let row = y * w..y * w + w;
+            let (rw, r0, r1) = (
+                &cand.wt[row.clone()],
+                &cand.w0[row.clone()],
+                &cand.w1[row.clone()],
+            );
+            let rig = rigid.get(row);
+            for x in 0..w {
+                let i = y * w + x;
+                let k = i * 3;
+                let wt0 = rw[x];
+                let (q0, q1) = (&r0[x], &r1[x]);
+                let mut v = [0f32; 3];
+                for c in 0..3 {
+                    v[c] = wt0 * q0[c] + (1.0 - wt0) * q1[c];
+                }
                 if fail > 0.0 {
-                    let b = (1.0 - t) * i0[k + c] + t * i1[k + c];
-                    v = (1.0 - fail) * v + fail * b;
+                    for c in 0..3 {
+                        let b = (1.0 - t) * i0[k + c] + t * i1[k + c];
+                        v[c] = (1.0 - fail) * v[c] + fail * b;
+                    }
                 }
-                ro[x * 3 + c] = v;
-            }
-            if let Some(&r) = rigid.get(i) {
-                let r = r * (1.0 - vmag[i] * release).clamp(0.0, 1.0);
-                if r > 0.0 {
-                    rigid_value(
-                        &mut ro[x * 3..x * 3 + 3],
-                        &i0[k..k + 3],
-                        &i1[k..k + 3],
-                        r,
-                        t,
-                    );
+                // (r > 0 first: r = 0 stays 0 below, so the test only saves the product.)
+                if let Some(&r) = rig.map(|g| &g[x]).filter(|&&r| r > 0.0) {
+                    let r = r * (1.0 - vmag[i] * release).clamp(0.0, 1.0);
+                    if r > 0.0 {
+                        rigid_value(&mut v, &i0[k..k + 3], &i1[k..k + 3], r, t);
+                    }
+                }
+                for c in 0..3 {
+                    ro[x * 3 + c].write(v[c]);
                 }
             }
-        }
-    });
+        });
+    // SAFETY: the rows above wrote all n * 3 elements.
+    unsafe { out.set_len(n * 3) };
     for b in [s0.px, s1.px, cand.w0, cand.w1] {
         scratch::F4.give(b);
     }
