@@ -262,7 +262,7 @@ pub(crate) fn compute_masks_unchecked(v: &FlowField, w: &FlowField, o: &MaskOpti
 }
 
 /// Makes `a` a standard-layout `h x w` array, reusing its storage when it already is one.
-fn fit<T: Clone + Default>(a: &mut Array2<T>, h: usize, w: usize) {
+pub(crate) fn fit<T: Clone + Default>(a: &mut Array2<T>, h: usize, w: usize) {
     if a.dim() != (h, w) || !a.is_standard_layout() {
         *a = Array2::from_elem((h, w), T::default());
     }

@@ -19,6 +19,7 @@
 
 pub mod cli;
 mod field;
+mod finish;
 mod masks;
 mod options;
 mod patch;
@@ -215,24 +216,17 @@ fn prepare_pair(
     }
 }
 
-/// One direction: flow from `a` (reference) to `b` (target), at full resolution.
-fn run_direction(
+/// One direction from `a` (reference) to `b` (target) down to the finest searched scale: the
+/// flow there, in that scale's pixels.
+fn coarse_direction(
     a: &Prepared,
     b: &Prepared,
     sc: Scales,
     o: &FlowOptions,
     init: Option<&FlowField>,
-    out: &mut FlowField,
-) {
+) -> (Plane, Plane) {
     let p = o.patch_size;
-    let var = VarParams {
-        alpha: o.alpha,
-        delta: o.delta,
-        gamma: o.gamma,
-        outer: o.var_iterations,
-        inner: o.sor_iterations,
-        omega: o.sor_omega,
-    };
+    let var = var_params(o);
     let top = &a.levels[sc.coarsest];
     let (mut fu, mut fv) = match init {
         Some(fl) => {
@@ -275,6 +269,45 @@ fn run_direction(
         patch::densify(i0, &b.padded[s], &grid, &found, &mut fu, &mut fv);
         variational::refine(i0, i1, &mut fu, &mut fv, &var);
     }
+    (fu, fv)
+}
+
+fn var_params(o: &FlowOptions) -> VarParams {
+    VarParams {
+        alpha: o.alpha,
+        delta: o.delta,
+        gamma: o.gamma,
+        outer: o.var_iterations,
+        inner: o.sor_iterations,
+        omega: o.sor_omega,
+    }
+}
+
+/// One direction: flow from `a` (reference) to `b` (target), at full resolution.
+fn run_direction(
+    a: &Prepared,
+    b: &Prepared,
+    sc: Scales,
+    o: &FlowOptions,
+    init: Option<&FlowField>,
+    out: &mut FlowField,
+) {
+    let (fu, fv) = coarse_direction(a, b, sc, o, init);
+    to_full(a, b, sc, o, (&fu, &fv), out);
+    fu.recycle();
+    fv.recycle();
+}
+
+/// The flow `(fu, fv)` of the finest searched scale brought to full resolution into `out`
+/// (with the extra full-resolution refinement where the options ask for it).
+fn to_full(
+    a: &Prepared,
+    b: &Prepared,
+    sc: Scales,
+    o: &FlowOptions,
+    (fu, fv): (&Plane, &Plane),
+    out: &mut FlowField,
+) {
     let (w0, h0) = a.dims[0];
     fit_field(out, w0, h0);
     let ou = out.u.as_slice_mut().expect("standard layout");
@@ -286,15 +319,15 @@ fn run_direction(
         // One bilinear step from the finest searched scale straight into the output (as DIS
         // does).
         let f = (1u32 << sc.finest) as f32;
-        plane::upsample_flow_into(&fu, w0, h0, f, ou);
-        plane::upsample_flow_into(&fv, w0, h0, f, ov);
+        plane::upsample_flow_into(fu, w0, h0, f, ou);
+        plane::upsample_flow_into(fv, w0, h0, f, ov);
     } else {
         let f = (1u32 << sc.finest) as f32;
-        let mut uf = plane::upsample_flow(&fu, w0, h0, f);
-        let mut vf = plane::upsample_flow(&fv, w0, h0, f);
+        let mut uf = plane::upsample_flow(fu, w0, h0, f);
+        let mut vf = plane::upsample_flow(fv, w0, h0, f);
         let full = VarParams {
             outer: o.full_res_iterations,
-            ..var
+            ..var_params(o)
         };
         variational::refine(&a.levels[0], &b.levels[0], &mut uf, &mut vf, &full);
         ou.copy_from_slice(&uf.data);
@@ -302,8 +335,6 @@ fn run_direction(
         uf.recycle();
         vf.recycle();
     }
-    fu.recycle();
-    fv.recycle();
 }
 
 /// Makes both components of `f` standard-layout `h x w` arrays, reusing their storage when
@@ -411,17 +442,38 @@ pub fn bidirectional_into(
         forward_masks,
         backward_masks,
     } = out;
-    rayon::join(
-        || run_direction(&pa, &pb, sc, opts, None, forward),
-        || run_direction(&pb, &pa, sc, opts, None, backward),
+    let ((fu, fv), (bu, bv)) = rayon::join(
+        || coarse_direction(&pa, &pb, sc, opts, None),
+        || coarse_direction(&pb, &pa, sc, opts, None),
     );
+    if opts.full_res_iterations == 0 {
+        // The masks in the same pass as the upsampling (`finish`).
+        let (fc, bc) = (
+            finish::CoarseFlow { u: &fu, v: &fv },
+            finish::CoarseFlow { u: &bu, v: &bv },
+        );
+        let (w0, h0) = pa.dims[0];
+        let f = (1u32 << sc.finest) as f32;
+        rayon::join(
+            || finish::finish_direction(&fc, &bc, w0, h0, f, mopts, forward, forward_masks),
+            || finish::finish_direction(&bc, &fc, w0, h0, f, mopts, backward, backward_masks),
+        );
+    } else {
+        rayon::join(
+            || to_full(&pa, &pb, sc, opts, (&fu, &fv), forward),
+            || to_full(&pb, &pa, sc, opts, (&bu, &bv), backward),
+        );
+        let (f, bk) = (&*forward, &*backward);
+        rayon::join(
+            || masks::compute_masks_into(f, bk, mopts, forward_masks),
+            || masks::compute_masks_into(bk, f, mopts, backward_masks),
+        );
+    }
     pa.recycle();
     pb.recycle();
-    let (f, bk) = (&*forward, &*backward);
-    rayon::join(
-        || masks::compute_masks_into(f, bk, mopts, forward_masks),
-        || masks::compute_masks_into(bk, f, mopts, backward_masks),
-    );
+    for p in [fu, fv, bu, bv] {
+        p.recycle();
+    }
     Ok(())
 }
 

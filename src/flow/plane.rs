@@ -280,33 +280,129 @@ pub(crate) fn upsample_flow(c: &Plane, wf: usize, hf: usize, factor: f32) -> Pla
 /// [`upsample_flow`] into `out` (`wf * hf` values, every one written).
 pub(crate) fn upsample_flow_into(c: &Plane, wf: usize, hf: usize, factor: f32, out: &mut [f32]) {
     use rayon::prelude::*;
-    let sx = c.w as f32 / wf as f32;
-    let sy = c.h as f32 / hf as f32;
-    // Horizontal taps are the same for every row.
-    let taps: Vec<(usize, usize, f32)> = (0..wf)
-        .map(|x| {
-            let xc = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (c.w - 1) as f32);
-            let x0 = xc as usize;
-            (x0, (x0 + 1).min(c.w - 1), xc - x0 as f32)
-        })
-        .collect();
+    let up = Upsampler::new(c.w, c.h, wf, hf, factor);
     out[..wf * hf]
         .par_chunks_mut(wf)
         .enumerate()
         .with_min_len(rows_per_task(wf))
-        .for_each(|(y, o)| {
-            let yc = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (c.h - 1) as f32);
-            let y0 = yc as usize;
-            let y1 = (y0 + 1).min(c.h - 1);
-            let fy = yc - y0 as f32;
-            let r0 = c.row(y0);
-            let r1 = c.row(y1);
-            for (ov, &(x0, x1, fx)) in o.iter_mut().zip(taps.iter()) {
-                let top = r0[x0] + fx * (r0[x1] - r0[x0]);
-                let bot = r1[x0] + fx * (r1[x1] - r1[x0]);
-                *ov = factor * (top + fy * (bot - top));
+        .for_each_init(|| vec![0.0f32; c.w], |tmp, (y, o)| up.row(c, y, tmp, o));
+}
+
+/// Bilinear upsampling of a flow component from `cw x ch` to `wf x hf`, row by row: output
+/// pixel (x, y) samples the coarse plane at `((x + 0.5) cw / wf - 0.5, (y + 0.5) ch / hf - 0.5)`
+/// (clamped to the plane; the pixel-centre relation of [`downsample2`]) and is scaled by
+/// `factor`. Each row interpolates the two coarse rows vertically first, then horizontally.
+pub(crate) struct Upsampler {
+    cw: usize,
+    ch: usize,
+    wf: usize,
+    sy: f32,
+    factor: f32,
+    /// `(x0, x1, fx)` of every output column.
+    taps: Vec<(usize, usize, f32)>,
+    /// `wf / cw` where it is exactly 2 or 4 and the plane at least 3 wide: the interior
+    /// columns then repeat `ratio` fixed phases (same values as the taps, vectorizable).
+    ratio: usize,
+}
+
+impl Upsampler {
+    /// An upsampler from `cw x ch` (both >= 1) to `wf x hf`.
+    pub fn new(cw: usize, ch: usize, wf: usize, hf: usize, factor: f32) -> Upsampler {
+        let sx = cw as f32 / wf as f32;
+        let taps = (0..wf)
+            .map(|x| {
+                let xc = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (cw - 1) as f32);
+                let x0 = xc as usize;
+                (x0, (x0 + 1).min(cw - 1), xc - x0 as f32)
+            })
+            .collect();
+        let ratio = match wf.checked_div(cw) {
+            Some(r @ (2 | 4)) if r * cw == wf && cw >= 3 => r,
+            _ => 0,
+        };
+        Upsampler {
+            cw,
+            ch,
+            wf,
+            sy: ch as f32 / hf as f32,
+            factor,
+            taps,
+            ratio,
+        }
+    }
+
+    /// Output row `y` of the upsampled, scaled `c` (a `cw x ch` plane) into `out[..wf]`;
+    /// `tmp` is scratch of at least `cw` values.
+    #[inline(always)]
+    pub fn row(&self, c: &Plane, y: usize, tmp: &mut [f32], out: &mut [f32]) {
+        let (cw, wf) = (self.cw, self.wf);
+        let yc = ((y as f32 + 0.5) * self.sy - 0.5).clamp(0.0, (self.ch - 1) as f32);
+        let y0 = yc as usize;
+        let y1 = (y0 + 1).min(self.ch - 1);
+        let fy = yc - y0 as f32;
+        let (r0, r1) = (&c.row(y0)[..cw], &c.row(y1)[..cw]);
+        let (t, f) = (&mut tmp[..cw], self.factor);
+        for k in 0..cw {
+            t[k] = f * (r0[k] + fy * (r1[k] - r0[k]));
+        }
+        let out = &mut out[..wf];
+        let edge = |out: &mut [f32], x: usize| {
+            let (x0, x1, fx) = self.taps[x];
+            out[x] = t[x0] + fx * (t[x1] - t[x0]);
+        };
+        match self.ratio {
+            4 => {
+                for x in (0..4).chain(wf - 4..wf) {
+                    edge(out, x);
+                }
+                // Column 4k + j samples between coarse k - 1 and k (j < 2) or k and k + 1.
+                for (o, w) in out[4..wf - 4].chunks_exact_mut(4).zip(t.windows(3)) {
+                    let (a, b, c) = (w[0], w[1], w[2]);
+                    o[0] = a + 0.625 * (b - a);
+                    o[1] = a + 0.875 * (b - a);
+                    o[2] = b + 0.125 * (c - b);
+                    o[3] = b + 0.375 * (c - b);
+                }
             }
-        });
+            2 => {
+                for x in [0, 1, wf - 2, wf - 1] {
+                    edge(out, x);
+                }
+                for (o, w) in out[2..wf - 2].chunks_exact_mut(2).zip(t.windows(3)) {
+                    let (a, b, c) = (w[0], w[1], w[2]);
+                    o[0] = a + 0.75 * (b - a);
+                    o[1] = b + 0.25 * (c - b);
+                }
+            }
+            _ => {
+                for x in 0..wf {
+                    edge(out, x);
+                }
+            }
+        }
+    }
+}
+
+/// Plain reference of [`upsample_flow`]: the clamped bilinear sample of every output pixel in
+/// f64.
+#[cfg(test)]
+pub(crate) fn reference_upsample(c: &Plane, wf: usize, hf: usize, factor: f32) -> Plane {
+    let mut out = Plane::zeros(wf, hf);
+    let (sx, sy) = (c.w as f64 / wf as f64, c.h as f64 / hf as f64);
+    for y in 0..hf {
+        for x in 0..wf {
+            let xc = ((x as f64 + 0.5) * sx - 0.5).clamp(0.0, (c.w - 1) as f64);
+            let yc = ((y as f64 + 0.5) * sy - 0.5).clamp(0.0, (c.h - 1) as f64);
+            let (x0, y0) = (xc.floor() as usize, yc.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(c.w - 1), (y0 + 1).min(c.h - 1));
+            let (fx, fy) = (xc - x0 as f64, yc - y0 as f64);
+            let at = |x: usize, y: usize| c.data[y * c.w + x] as f64;
+            let v = (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x1, y0))
+                + fy * ((1.0 - fx) * at(x0, y1) + fx * at(x1, y1));
+            out.data[y * wf + x] = (factor as f64 * v) as f32;
+        }
+    }
+    out
 }
 
 /// Area-downsamples a flow component to `wc x hc` (mean over the covered fine pixels) and scales.

@@ -43,9 +43,12 @@ macro_rules! dispatch {
 /// Defines `$fast`, an AVX2-enabled copy of the `#[inline(always)]` kernel `$plain`.
 macro_rules! avx2_copy {
     ($plain:ident, $fast:ident, ($($a:ident: $t:ty),*)) => {
+        $crate::flow::simd::avx2_copy!($plain, $fast, ($($a: $t),*) -> ());
+    };
+    ($plain:ident, $fast:ident, ($($a:ident: $t:ty),*) -> $r:ty) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
-        unsafe fn $fast($($a: $t),*) {
+        unsafe fn $fast($($a: $t),*) -> $r {
             $plain($($a),*)
         }
     };

@@ -377,3 +377,149 @@ fn bidir_wall_vs_cpu() {
         );
     }
 }
+
+/// A smooth coarse flow component `cw x ch` with a step (a moving layer's edge) at column
+/// `cw / 2` when `step` is non-zero.
+fn coarse_flow(cw: usize, ch: usize, a: f32, k: f32, step: f32) -> Plane {
+    Plane {
+        w: cw,
+        h: ch,
+        data: (0..cw * ch)
+            .map(|i| {
+                let (x, y) = ((i % cw) as f32, (i / cw) as f32);
+                a * (0.3 * x + k).sin() * (0.2 * y - k).cos()
+                    + if 2 * (i % cw) >= cw { step } else { 0.0 }
+            })
+            .collect(),
+    }
+}
+
+/// The flow upsampling (rows, fixed phases at ratios 2 and 4) equals the plain f64 bilinear
+/// reference within f32 rounding: 1e-5 relative to the flow's size.
+#[test]
+fn upsampling_matches_reference() {
+    for (cw, ch, wf, hf) in [
+        (9usize, 5usize, 36usize, 20usize),
+        (9, 5, 37, 23),
+        (10, 6, 20, 12),
+        (4, 3, 17, 9),
+        (1, 1, 5, 3),
+        (2, 7, 8, 28),
+        (13, 11, 13, 11),
+    ] {
+        let c = coarse_flow(cw, ch, 3.0, 0.4, 2.0);
+        let f = 4.0;
+        let fast = super::plane::upsample_flow(&c, wf, hf, f);
+        let slow = super::plane::reference_upsample(&c, wf, hf, f);
+        let worst = fast
+            .data
+            .iter()
+            .zip(&slow.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 2e-4, "{cw}x{ch} -> {wf}x{hf}: {worst}");
+    }
+}
+
+/// The fused last pass (`finish`) equals upsampling followed by `compute_masks` against the
+/// upsampled opposite flow: the flow, motion boundary, heatmap and static masks within f32
+/// rounding; the forward-backward error (the opposite flow sampled at the coarse scale, see
+/// `finish`'s module note) within 0.05 px on smooth flow at factors 2 and 4 and within f32
+/// rounding at factor 1; hard occlusion equal wherever the error is not within 0.05 px of the
+/// threshold. With a moving layer's edge, the error differs only near the edge. The AVX2 form
+/// equals the portable one exactly.
+#[test]
+fn finish_matches_upsample_then_masks() {
+    use super::field::FlowField;
+    use super::finish::{finish_direction, CoarseFlow};
+    use super::masks::{compute_masks, FlowMasks};
+    use super::options::MaskOptions;
+    let mo = MaskOptions::default();
+    for (cw, ch, w, h, f, step) in [
+        (40usize, 23usize, 160usize, 92usize, 4.0f32, 0.0f32),
+        (40, 23, 160, 92, 4.0, 6.0),
+        (21, 13, 42, 26, 2.0, 0.0),
+        (9, 5, 37, 23, 4.0, 0.0),
+        (30, 17, 30, 17, 1.0, 3.0),
+        (1, 1, 4, 4, 4.0, 0.0),
+    ] {
+        // Flows (in coarse pixels) of about +-1.5 px, opposite flow about minus them.
+        let (vu, vv) = (
+            coarse_flow(cw, ch, 0.4, 0.3, step / f),
+            coarse_flow(cw, ch, 0.3, 1.1, 0.0),
+        );
+        let (wu, wv) = (
+            coarse_flow(cw, ch, -0.35, 0.35, -step / f),
+            coarse_flow(cw, ch, -0.3, 1.0, 0.0),
+        );
+        let run = |simd: bool| {
+            super::simd::set_simd(simd);
+            let (mut fl, mut m) = (FlowField::zeros(0, 0), FlowMasks::empty());
+            finish_direction(
+                &CoarseFlow { u: &vu, v: &vv },
+                &CoarseFlow { u: &wu, v: &wv },
+                w,
+                h,
+                f,
+                &mo,
+                &mut fl,
+                &mut m,
+            );
+            super::simd::set_simd(true);
+            (fl, m)
+        };
+        let (fl, m) = run(true);
+        let (fl0, m0) = run(false);
+        assert_eq!(fl.u, fl0.u);
+        assert_eq!(fl.v, fl0.v);
+        assert_eq!(m, m0, "{cw}x{ch} -> {w}x{h}: AVX2 and portable differ");
+        let full = |p: &Plane| super::plane::reference_upsample(p, w, h, f).to_array();
+        let (ru, rv) = (full(&vu), full(&vv));
+        let worst = |a: &ndarray::Array2<f32>, b: &ndarray::Array2<f32>| {
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0f32, f32::max)
+        };
+        assert!(
+            worst(&fl.u, &ru) < 1e-4 && worst(&fl.v, &rv) < 1e-4,
+            "{w}x{h} flow"
+        );
+        let opp = FlowField {
+            u: full(&wu),
+            v: full(&wv),
+        };
+        let r = compute_masks(&fl, &opp, &mo).unwrap();
+        assert!(worst(&m.edge, &r.edge) < 1e-4, "{w}x{h} edge");
+        assert!(
+            worst(&m.high_motion, &r.high_motion) < 1e-4,
+            "{w}x{h} heatmap"
+        );
+        assert!(
+            worst(&m.static_region, &r.static_region) < 1e-4,
+            "{w}x{h} static"
+        );
+        // Forward-backward error away from the layer's edge (4 coarse pixels either side).
+        let near_edge =
+            |x: usize| step != 0.0 && ((x as f32 + 0.5) / f - cw as f32 / 2.0).abs() < 4.0;
+        let tol = if f == 1.0 { 1e-4 } else { 0.05 };
+        for ((y, x), &e) in m.fb_error.indexed_iter() {
+            if near_edge(x) {
+                continue;
+            }
+            let er = r.fb_error[[y, x]];
+            assert!(
+                (e - er).abs() < tol,
+                "{w}x{h} f {f}: fb error at ({x}, {y}) {e} vs {er}"
+            );
+            if (er - mo.occlusion_threshold).abs() > tol {
+                assert_eq!(
+                    m.occlusion[[y, x]],
+                    r.occlusion[[y, x]],
+                    "{w}x{h} occlusion at ({x}, {y})"
+                );
+            }
+            assert!((m.occlusion_confidence[[y, x]] - r.occlusion_confidence[[y, x]]).abs() < 0.05);
+        }
+    }
+}

@@ -1,0 +1,467 @@
+//! The last, full-resolution pass of [`super::bidirectional`]: each direction's flow is brought
+//! from the finest searched scale to full size ([`Upsampler`]) and its masks (section II.C,
+//! eq. 21; definitions in [`super::masks`]) are computed in the same pass over the rows, so the
+//! full-size planes are only written, never read back.
+//!
+//! Every mask is computed from the full-size output flow V exactly as
+//! [`super::compute_masks`] does, except the opposite flow's sample `W(x + V(x))` of the
+//! forward-backward error: it is taken from the opposite direction's flow at the finest
+//! searched scale (scaled by `factor`), bilinearly at the position that `x + V(x)` has there,
+//! which is the same bilinear interpolant as the full-size W wherever a full-size pixel cell
+//! lies inside one coarse cell, and differs by a fraction of the coarse flow's change across a
+//! cell elsewhere (`tests.rs`: `finish_matches_upsample_then_masks`). At `factor` 1 both are the
+//! same sample. The small plane stays in cache; the full-size W is never gathered.
+
+use super::field::FlowField;
+use super::masks::{exp_fast, fit, FlowMasks};
+use super::options::MaskOptions;
+use super::plane::{rows_per_task, Plane, Upsampler};
+use super::simd::{avx2_copy, dispatch};
+use rayon::prelude::*;
+
+/// One direction's flow at the finest searched scale (in that scale's pixels).
+pub(crate) struct CoarseFlow<'a> {
+    pub u: &'a Plane,
+    pub v: &'a Plane,
+}
+
+/// Read-only inputs of one [`finish_row`] call.
+struct Ctx<'a> {
+    w: usize,
+    h: usize,
+    /// The opposite flow at the coarse scale.
+    ou: &'a [f32],
+    ov: &'a [f32],
+    cw: usize,
+    ch: usize,
+    /// Full-size -> coarse coordinate scales (`cw / w`, `ch / h`) and the flow factor.
+    sx: f32,
+    sy: f32,
+    factor: f32,
+    o: &'a MaskOptions,
+}
+
+/// Output rows of one [`finish_row`] call.
+struct Rows<'a> {
+    u: &'a mut [f32],
+    v: &'a mut [f32],
+    occ: &'a mut [bool],
+    conf: &'a mut [f32],
+    fb: &'a mut [f32],
+    edge: &'a mut [f32],
+    high: &'a mut [f32],
+    /// `|V|` here; [`finish_direction`] turns it into `M_static` once `max |V|` is known.
+    mag: &'a mut [f32],
+}
+
+/// Row `y` of the flow and of every mask but `M_static` (its `|V|` instead); `up`, `cu`, `dn`:
+/// the full-size flow rows `max(y - 1, 0)`, `y`, `min(y + 1, h - 1)` as `(u, v)`. Returns the
+/// row's largest finite `|V|` (0 if none).
+#[inline(always)]
+fn finish_row(
+    c: &Ctx,
+    y: usize,
+    up: (&[f32], &[f32]),
+    cu: (&[f32], &[f32]),
+    dn: (&[f32], &[f32]),
+    r: Rows,
+) -> f32 {
+    let (wd, h, o) = (c.w, c.h, c.o);
+    let (ru, rv) = (&cu.0[..wd], &cu.1[..wd]);
+    r.u[..wd].copy_from_slice(ru);
+    r.v[..wd].copy_from_slice(rv);
+    let (ro, rc, rf) = (&mut r.occ[..wd], &mut r.conf[..wd], &mut r.fb[..wd]);
+    let (re, rh, rm) = (&mut r.edge[..wd], &mut r.high[..wd], &mut r.mag[..wd]);
+    // Forward-backward error: the opposite flow sampled at the coarse scale; leaves the
+    // squared error in `rf` and the in-frame flag in `rc`.
+    #[cfg(target_arch = "x86_64")]
+    {
+        if super::simd::use_avx2() {
+            // SAFETY: `use_avx2` checked that the CPU supports AVX2.
+            unsafe { fb_row_avx2(c, y, ru, rv, rf, rc) };
+        } else {
+            fb_row(c, y, 0, ru, rv, rf, rc);
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    fb_row(c, y, 0, ru, rv, rf, rc);
+    let inv_sig = 1.0 / o.occlusion_sigma;
+    let inv_sv = 1.0 / o.sigma_v;
+    let thr = o.occlusion_threshold;
+    for x in 0..wd {
+        let e = rf[x].sqrt();
+        rf[x] = e;
+        // A NaN error counts as occluded (`<=` is false for NaN).
+        ro[x] = !(rc[x] > 0.0 && e <= thr);
+        let q = e * inv_sig;
+        rc[x] *= exp_fast(-(q * q));
+    }
+    // Motion boundary: central differences, one-sided at the borders (as `compute_masks`).
+    let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+    let sdy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
+    let (uu, uv, du, dv) = (&up.0[..wd], &up.1[..wd], &dn.0[..wd], &dn.1[..wd]);
+    let edge_at = |ux: f32, vx: f32, uy: f32, vy: f32| {
+        exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv)
+    };
+    let border = |x: usize| {
+        let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
+        let sdx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
+        edge_at(
+            (ru[xr] - ru[xl]) * sdx,
+            (rv[xr] - rv[xl]) * sdx,
+            (du[x] - uu[x]) * sdy,
+            (dv[x] - uv[x]) * sdy,
+        )
+    };
+    re[0] = border(0);
+    re[wd - 1] = border(wd - 1);
+    if wd > 2 {
+        let n = wd - 2;
+        let (cl, cr) = (&ru[..n], &ru[2..2 + n]);
+        let (dl, dr) = (&rv[..n], &rv[2..2 + n]);
+        let (uu, uv, du, dv) = (&uu[1..1 + n], &uv[1..1 + n], &du[1..1 + n], &dv[1..1 + n]);
+        let rei = &mut re[1..1 + n];
+        for x in 0..n {
+            rei[x] = edge_at(
+                (cr[x] - cl[x]) * 0.5,
+                (dr[x] - dl[x]) * 0.5,
+                (du[x] - uu[x]) * sdy,
+                (dv[x] - uv[x]) * sdy,
+            );
+        }
+    }
+    let (k, tau) = (o.k, o.tau);
+    for x in 0..wd {
+        let m = (ru[x] * ru[x] + rv[x] * rv[x]).sqrt();
+        rh[x] = 1.0 / (1.0 + exp_fast(-k * (m - tau)));
+        rm[x] = m;
+    }
+    max_finite(rm)
+}
+
+/// The largest finite value of `s` (0 if none), over 8 lanes so that it vectorizes.
+#[inline(always)]
+fn max_finite(s: &[f32]) -> f32 {
+    let mut m = [0.0f32; 8];
+    let c = s.chunks_exact(8);
+    let tail = c.remainder();
+    for a in c {
+        for j in 0..8 {
+            // Non-finite values are skipped (`<` is false for NaN).
+            if a[j] < f32::INFINITY && a[j] > m[j] {
+                m[j] = a[j];
+            }
+        }
+    }
+    let mut best = m.iter().copied().fold(0.0f32, f32::max);
+    for &v in tail {
+        if v < f32::INFINITY && v > best {
+            best = v;
+        }
+    }
+    best
+}
+
+/// Squared forward-backward error `rf` and in-frame flag `rc` (1 or 0) of row `y` with flow
+/// row `(ru, rv)` from column `from` on: the opposite flow sampled bilinearly at the coarse
+/// scale. Plain form.
+#[inline(always)]
+fn fb_row(c: &Ctx, y: usize, from: usize, ru: &[f32], rv: &[f32], rf: &mut [f32], rc: &mut [f32]) {
+    let (wd, h) = (c.w, c.h);
+    let (xm, ym) = ((wd - 1) as f32, (h - 1) as f32);
+    let (cxm, cym) = ((c.cw - 1) as f32, (c.ch - 1) as f32);
+    let (sx, sy, f) = (c.sx, c.sy, c.factor);
+    for x in from..wd {
+        let (u, vy) = (ru[x], rv[x]);
+        let (xs, ys) = (x as f32 + u, y as f32 + vy);
+        let inside = xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym;
+        // Clamped to the frame (a NaN coordinate maps to 0), then to the coarse plane.
+        let xc = if xs >= 0.0 { xs.min(xm) } else { 0.0 };
+        let yc = if ys >= 0.0 { ys.min(ym) } else { 0.0 };
+        let mx = ((xc + 0.5) * sx - 0.5).clamp(0.0, cxm);
+        let my = ((yc + 0.5) * sy - 0.5).clamp(0.0, cym);
+        // SAFETY: mx, my are finite and in [0, cw - 1], [0, ch - 1] (clamped above), so the
+        // truncating conversion is in range (and is floor).
+        let (x0, y0) = unsafe {
+            (
+                mx.to_int_unchecked::<i32>() as usize,
+                my.to_int_unchecked::<i32>() as usize,
+            )
+        };
+        let (x1, y1) = ((x0 + 1).min(c.cw - 1), (y0 + 1).min(c.ch - 1));
+        let (fx, fy) = (mx - x0 as f32, my - y0 as f32);
+        let (k00, k01, k10, k11) = (
+            y0 * c.cw + x0,
+            y0 * c.cw + x1,
+            y1 * c.cw + x0,
+            y1 * c.cw + x1,
+        );
+        // x0, x1 < cw and y0, y1 < ch, so every index is below cw ch = the length of both
+        // coarse planes (checked by `finish_direction`).
+        debug_assert!(k11 < c.ou.len() && k11 < c.ov.len());
+        let bil = |p: &[f32]| {
+            // SAFETY: see above; `p` is `c.ou` or `c.ov`, each `cw ch` long.
+            let (p00, p01, p10, p11) = unsafe {
+                (
+                    *p.get_unchecked(k00),
+                    *p.get_unchecked(k01),
+                    *p.get_unchecked(k10),
+                    *p.get_unchecked(k11),
+                )
+            };
+            let top = p00 + fx * (p01 - p00);
+            let bot = p10 + fx * (p11 - p10);
+            top + fy * (bot - top)
+        };
+        let eu = u + f * bil(c.ou);
+        let ev = vy + f * bil(c.ov);
+        rf[x] = eu * eu + ev * ev;
+        rc[x] = if inside { 1.0 } else { 0.0 };
+    }
+}
+
+/// [`fb_row`] with AVX2 gathers, 8 pixels at a time (the same operations in the same order, so
+/// the same values; the tail goes through [`fb_row`]'s loop).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32], rc: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let (wd, h) = (c.w, c.h);
+    let n8 = wd / 8 * 8;
+    let (ru, rv) = (&ru[..wd], &rv[..wd]);
+    let (rf, rc) = (&mut rf[..wd], &mut rc[..wd]);
+    let zero = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let half = _mm256_set1_ps(0.5);
+    let (xm, ym) = (
+        _mm256_set1_ps((wd - 1) as f32),
+        _mm256_set1_ps((h - 1) as f32),
+    );
+    let (cxm, cym) = (
+        _mm256_set1_ps((c.cw - 1) as f32),
+        _mm256_set1_ps((c.ch - 1) as f32),
+    );
+    let (cw1, ch1) = (
+        _mm256_set1_epi32(c.cw as i32 - 1),
+        _mm256_set1_epi32(c.ch as i32 - 1),
+    );
+    let cwv = _mm256_set1_epi32(c.cw as i32);
+    let (sx, sy, f) = (
+        _mm256_set1_ps(c.sx),
+        _mm256_set1_ps(c.sy),
+        _mm256_set1_ps(c.factor),
+    );
+    let yv = _mm256_set1_ps(y as f32);
+    let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let ione = _mm256_set1_epi32(1);
+    let (pu, pv) = (c.ou.as_ptr(), c.ov.as_ptr());
+    let mut x = 0;
+    while x < n8 {
+        // SAFETY: x + 8 <= wd, the length of every row slice.
+        let u = _mm256_loadu_ps(ru.as_ptr().add(x));
+        let v = _mm256_loadu_ps(rv.as_ptr().add(x));
+        let xs = _mm256_add_ps(_mm256_add_ps(_mm256_set1_ps(x as f32), lane), u);
+        let ys = _mm256_add_ps(yv, v);
+        let inside = _mm256_and_ps(
+            _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(xs, zero),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(xs, xm),
+            ),
+            _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(ys, ym),
+            ),
+        );
+        // `if s >= 0 { s.min(m) } else { 0 }` (NaN -> 0).
+        let xc = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(xs, zero), _mm256_min_ps(xs, xm));
+        let yc = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero), _mm256_min_ps(ys, ym));
+        // `clamp(0, m)` of finite values.
+        let mx = _mm256_min_ps(
+            _mm256_max_ps(
+                _mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(xc, half), sx), half),
+                zero,
+            ),
+            cxm,
+        );
+        let my = _mm256_min_ps(
+            _mm256_max_ps(
+                _mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(yc, half), sy), half),
+                zero,
+            ),
+            cym,
+        );
+        let (x0, y0) = (_mm256_cvttps_epi32(mx), _mm256_cvttps_epi32(my));
+        let x1 = _mm256_min_epi32(_mm256_add_epi32(x0, ione), cw1);
+        let y1 = _mm256_min_epi32(_mm256_add_epi32(y0, ione), ch1);
+        let fx = _mm256_sub_ps(mx, _mm256_cvtepi32_ps(x0));
+        let fy = _mm256_sub_ps(my, _mm256_cvtepi32_ps(y0));
+        let (r0, r1) = (_mm256_mullo_epi32(y0, cwv), _mm256_mullo_epi32(y1, cwv));
+        let (k00, k01) = (_mm256_add_epi32(r0, x0), _mm256_add_epi32(r0, x1));
+        let (k10, k11) = (_mm256_add_epi32(r1, x0), _mm256_add_epi32(r1, x1));
+        // SAFETY: every index is below cw ch, the length of both coarse planes (as in
+        // `fb_row`).
+        let bil = |p: *const f32| {
+            let p00 = _mm256_i32gather_ps::<4>(p, k00);
+            let p01 = _mm256_i32gather_ps::<4>(p, k01);
+            let p10 = _mm256_i32gather_ps::<4>(p, k10);
+            let p11 = _mm256_i32gather_ps::<4>(p, k11);
+            let top = _mm256_add_ps(p00, _mm256_mul_ps(fx, _mm256_sub_ps(p01, p00)));
+            let bot = _mm256_add_ps(p10, _mm256_mul_ps(fx, _mm256_sub_ps(p11, p10)));
+            _mm256_add_ps(top, _mm256_mul_ps(fy, _mm256_sub_ps(bot, top)))
+        };
+        let eu = _mm256_add_ps(u, _mm256_mul_ps(f, bil(pu)));
+        let ev = _mm256_add_ps(v, _mm256_mul_ps(f, bil(pv)));
+        let e2 = _mm256_add_ps(_mm256_mul_ps(eu, eu), _mm256_mul_ps(ev, ev));
+        _mm256_storeu_ps(rf.as_mut_ptr().add(x), e2);
+        _mm256_storeu_ps(rc.as_mut_ptr().add(x), _mm256_and_ps(inside, one));
+        x += 8;
+    }
+    if n8 < wd {
+        fb_row(c, y, n8, ru, rv, rf, rc);
+    }
+}
+
+avx2_copy!(finish_row, finish_row_avx2, (c: &Ctx, y: usize, up: (&[f32], &[f32]), cu: (&[f32], &[f32]), dn: (&[f32], &[f32]), r: Rows) -> f32);
+
+/// `M_static = clamp(1 - |V| / max, 0, 1)` in place over `|V|` (1 everywhere when `max` is 0).
+#[inline(always)]
+fn static_from_mag(s: &mut [f32], max: f32) {
+    if max > 0.0 {
+        let inv = 1.0 / max;
+        for v in s.iter_mut() {
+            *v = (1.0 - *v * inv).clamp(0.0, 1.0);
+        }
+    } else {
+        s.fill(1.0);
+    }
+}
+
+avx2_copy!(static_from_mag, static_from_mag_avx2, (s: &mut [f32], max: f32));
+
+/// One direction at full size `w x h`: the flow `v` (coarse, upsampled by `factor`) into
+/// `flow` and its masks against the opposite flow `opp` (coarse, same size as `v`) into `m`.
+/// Every element of `flow` and `m` is written; their storage is reused where the size fits.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn finish_direction(
+    v: &CoarseFlow,
+    opp: &CoarseFlow,
+    w: usize,
+    h: usize,
+    factor: f32,
+    o: &MaskOptions,
+    flow: &mut FlowField,
+    m: &mut FlowMasks,
+) {
+    for a in [&mut flow.u, &mut flow.v] {
+        fit(a, h, w);
+    }
+    fit(&mut m.occlusion, h, w);
+    for a in [
+        &mut m.occlusion_confidence,
+        &mut m.fb_error,
+        &mut m.edge,
+        &mut m.high_motion,
+        &mut m.static_region,
+    ] {
+        fit(a, h, w);
+    }
+    if w == 0 || h == 0 {
+        return;
+    }
+    let (cw, ch) = (v.u.w, v.u.h);
+    let n = cw * ch;
+    // The unchecked gathers of `finish_row` rely on these lengths.
+    assert!(
+        v.v.data.len() == n && opp.u.data.len() == n && opp.v.data.len() == n,
+        "coarse flows of one size"
+    );
+    let up = Upsampler::new(cw, ch, w, h, factor);
+    let c = Ctx {
+        w,
+        h,
+        ou: &opp.u.data,
+        ov: &opp.v.data,
+        cw,
+        ch,
+        sx: cw as f32 / w as f32,
+        sy: ch as f32 / h as f32,
+        factor,
+        o,
+    };
+    fn sl(a: &mut ndarray::Array2<f32>) -> &mut [f32] {
+        // `fit` made every array standard layout.
+        a.as_slice_mut().expect("standard layout")
+    }
+    let FlowMasks {
+        occlusion,
+        occlusion_confidence,
+        fb_error,
+        edge,
+        high_motion,
+        static_region,
+    } = m;
+    let bh = rows_per_task(w);
+    let n = bh * w;
+    let (fu, fv) = (sl(&mut flow.u), sl(&mut flow.v));
+    let occ = occlusion.as_slice_mut().expect("standard layout");
+    let (conf, fb, ed, high) = (
+        sl(occlusion_confidence),
+        sl(fb_error),
+        sl(edge),
+        sl(high_motion),
+    );
+    let stat = sl(static_region);
+    let max = fu
+        .par_chunks_mut(n)
+        .zip(fv.par_chunks_mut(n))
+        .zip(occ.par_chunks_mut(n))
+        .zip(conf.par_chunks_mut(n))
+        .zip(fb.par_chunks_mut(n))
+        .zip(ed.par_chunks_mut(n))
+        .zip(high.par_chunks_mut(n))
+        .zip(stat.par_chunks_mut(n))
+        .enumerate()
+        .map(|(bi, (((((((bu, bv), bo), bc), bf), be), bhm), bs))| {
+            // Full-size flow rows y - 1, y, y + 1 in a ring of three (row r in slot r % 3).
+            let mut ring: [(Vec<f32>, Vec<f32>); 3] =
+                std::array::from_fn(|_| (vec![0.0f32; w], vec![0.0f32; w]));
+            let mut have = [usize::MAX; 3];
+            let mut tmp = vec![0.0f32; cw];
+            let mut fill = |ring: &mut [(Vec<f32>, Vec<f32>); 3], r: usize| {
+                if have[r % 3] != r {
+                    let (a, b) = &mut ring[r % 3];
+                    up.row(v.u, r, &mut tmp, a);
+                    up.row(v.v, r, &mut tmp, b);
+                    have[r % 3] = r;
+                }
+            };
+            let mut best = 0.0f32;
+            let rows = bu.len() / w;
+            for i in 0..rows {
+                let y = bi * bh + i;
+                let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                fill(&mut ring, yu);
+                fill(&mut ring, y);
+                fill(&mut ring, yd);
+                let pick = |r: usize| (&ring[r % 3].0[..], &ring[r % 3].1[..]);
+                let s = i * w..(i + 1) * w;
+                let rows = Rows {
+                    u: &mut bu[s.clone()],
+                    v: &mut bv[s.clone()],
+                    occ: &mut bo[s.clone()],
+                    conf: &mut bc[s.clone()],
+                    fb: &mut bf[s.clone()],
+                    edge: &mut be[s.clone()],
+                    high: &mut bhm[s.clone()],
+                    mag: &mut bs[s],
+                };
+                let (pu, pc, pd) = (pick(yu), pick(y), pick(yd));
+                let m = dispatch!(finish_row, finish_row_avx2, (&c, y, pu, pc, pd, rows));
+                best = best.max(m);
+            }
+            best
+        })
+        .reduce(|| 0.0f32, f32::max);
+    stat.par_chunks_mut(n)
+        .for_each(|s| dispatch!(static_from_mag, static_from_mag_avx2, (s, max)));
+}
