@@ -32,6 +32,9 @@ struct Ctx<'a> {
     /// The opposite flow at the coarse scale.
     ou: &'a [f32],
     ov: &'a [f32],
+    /// The same as `(u, v)` pairs, `(cw + 1) x (ch + 1)` with the last column and row
+    /// repeated, so that both bilinear taps of a row are one 16-byte load.
+    pairs: &'a [f32],
     cw: usize,
     ch: usize,
     /// Full-size -> coarse coordinate scales (`cw / w`, `ch / h`) and the flow factor.
@@ -220,7 +223,7 @@ fn fb_row(c: &Ctx, y: usize, from: usize, ru: &[f32], rv: &[f32], rf: &mut [f32]
     }
 }
 
-/// [`fb_row`] with AVX2 gathers, 8 pixels at a time (the same operations in the same order, so
+/// [`fb_row`] with AVX2, 8 pixels at a time (taps from `pairs`) (the same operations in the same order, so
 /// the same values; the tail goes through [`fb_row`]'s loop).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -241,11 +244,6 @@ unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32],
         _mm256_set1_ps((c.cw - 1) as f32),
         _mm256_set1_ps((c.ch - 1) as f32),
     );
-    let (cw1, ch1) = (
-        _mm256_set1_epi32(c.cw as i32 - 1),
-        _mm256_set1_epi32(c.ch as i32 - 1),
-    );
-    let cwv = _mm256_set1_epi32(c.cw as i32);
     let (sx, sy, f) = (
         _mm256_set1_ps(c.sx),
         _mm256_set1_ps(c.sy),
@@ -253,8 +251,10 @@ unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32],
     );
     let yv = _mm256_set1_ps(y as f32);
     let lane = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-    let ione = _mm256_set1_epi32(1);
-    let (pu, pv) = (c.ou.as_ptr(), c.ov.as_ptr());
+    // Float offset of pair (x, y) in `pairs`: 2 (y (cw + 1) + x).
+    let prow = _mm256_set1_epi32(2 * (c.cw as i32 + 1));
+    let two = _mm256_set1_epi32(2);
+    let pp = c.pairs.as_ptr();
     let mut x = 0;
     while x < n8 {
         // SAFETY: x + 8 <= wd, the length of every row slice.
@@ -277,40 +277,49 @@ unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32],
         let yc = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero), _mm256_min_ps(ys, ym));
         // `clamp(0, m)` of finite values.
         let mx = _mm256_min_ps(
-            _mm256_max_ps(
-                _mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(xc, half), sx), half),
-                zero,
-            ),
+            _mm256_max_ps(_mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(xc, half), sx), half), zero),
             cxm,
         );
         let my = _mm256_min_ps(
-            _mm256_max_ps(
-                _mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(yc, half), sy), half),
-                zero,
-            ),
+            _mm256_max_ps(_mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(yc, half), sy), half), zero),
             cym,
         );
         let (x0, y0) = (_mm256_cvttps_epi32(mx), _mm256_cvttps_epi32(my));
-        let x1 = _mm256_min_epi32(_mm256_add_epi32(x0, ione), cw1);
-        let y1 = _mm256_min_epi32(_mm256_add_epi32(y0, ione), ch1);
         let fx = _mm256_sub_ps(mx, _mm256_cvtepi32_ps(x0));
         let fy = _mm256_sub_ps(my, _mm256_cvtepi32_ps(y0));
-        let (r0, r1) = (_mm256_mullo_epi32(y0, cwv), _mm256_mullo_epi32(y1, cwv));
-        let (k00, k01) = (_mm256_add_epi32(r0, x0), _mm256_add_epi32(r0, x1));
-        let (k10, k11) = (_mm256_add_epi32(r1, x0), _mm256_add_epi32(r1, x1));
-        // SAFETY: every index is below cw ch, the length of both coarse planes (as in
-        // `fb_row`).
-        let bil = |p: *const f32| {
-            let p00 = _mm256_i32gather_ps::<4>(p, k00);
-            let p01 = _mm256_i32gather_ps::<4>(p, k01);
-            let p10 = _mm256_i32gather_ps::<4>(p, k10);
-            let p11 = _mm256_i32gather_ps::<4>(p, k11);
+        let k = _mm256_add_epi32(_mm256_mullo_epi32(y0, prow), _mm256_mullo_epi32(x0, two));
+        let mut ks = [0i32; 8];
+        _mm256_storeu_si256(ks.as_mut_ptr() as *mut __m256i, k);
+        // Pixel i's taps (u0, v0, u1, v1) of one coarse row: a 16-byte load at ks[i] (+ one
+        // padded row), lanes i and i + 4 in one register, then a 4 x 4 transpose per half.
+        // SAFETY: x0 <= cw - 1 and y0 <= ch - 1, so the four floats from ks[i] (+ 2 (cw + 1))
+        // lie inside `pairs` ((cw + 1) (ch + 1) pairs, checked by `finish_direction`).
+        let taps = |off: usize| {
+            let ld = |i: usize, j: usize| {
+                _mm256_loadu2_m128(
+                    pp.add(ks[j] as usize + off),
+                    pp.add(ks[i] as usize + off),
+                )
+            };
+            let (m0, m1, m2, m3) = (ld(0, 4), ld(1, 5), ld(2, 6), ld(3, 7));
+            let (t0, t1) = (_mm256_unpacklo_ps(m0, m1), _mm256_unpacklo_ps(m2, m3));
+            let (t2, t3) = (_mm256_unpackhi_ps(m0, m1), _mm256_unpackhi_ps(m2, m3));
+            (
+                _mm256_shuffle_ps::<0b01_00_01_00>(t0, t1),
+                _mm256_shuffle_ps::<0b11_10_11_10>(t0, t1),
+                _mm256_shuffle_ps::<0b01_00_01_00>(t2, t3),
+                _mm256_shuffle_ps::<0b11_10_11_10>(t2, t3),
+            )
+        };
+        let (u00, v00, u01, v01) = taps(0);
+        let (u10, v10, u11, v11) = taps(2 * (c.cw + 1));
+        let bil = |p00: __m256, p01: __m256, p10: __m256, p11: __m256| {
             let top = _mm256_add_ps(p00, _mm256_mul_ps(fx, _mm256_sub_ps(p01, p00)));
             let bot = _mm256_add_ps(p10, _mm256_mul_ps(fx, _mm256_sub_ps(p11, p10)));
             _mm256_add_ps(top, _mm256_mul_ps(fy, _mm256_sub_ps(bot, top)))
         };
-        let eu = _mm256_add_ps(u, _mm256_mul_ps(f, bil(pu)));
-        let ev = _mm256_add_ps(v, _mm256_mul_ps(f, bil(pv)));
+        let eu = _mm256_add_ps(u, _mm256_mul_ps(f, bil(u00, u01, u10, u11)));
+        let ev = _mm256_add_ps(v, _mm256_mul_ps(f, bil(v00, v01, v10, v11)));
         let e2 = _mm256_add_ps(_mm256_mul_ps(eu, eu), _mm256_mul_ps(ev, ev));
         _mm256_storeu_ps(rf.as_mut_ptr().add(x), e2);
         _mm256_storeu_ps(rc.as_mut_ptr().add(x), _mm256_and_ps(inside, one));
@@ -376,11 +385,21 @@ pub(crate) fn finish_direction(
         "coarse flows of one size"
     );
     let up = Upsampler::new(cw, ch, w, h, factor);
+    let mut pairs = vec![0.0f32; 2 * (cw + 1) * (ch + 1)];
+    for (yp, row) in pairs.chunks_exact_mut(2 * (cw + 1)).enumerate() {
+        let yc = yp.min(ch - 1);
+        for (xp, q) in row.chunks_exact_mut(2).enumerate() {
+            let k = yc * cw + xp.min(cw - 1);
+            q[0] = opp.u.data[k];
+            q[1] = opp.v.data[k];
+        }
+    }
     let c = Ctx {
         w,
         h,
         ou: &opp.u.data,
         ov: &opp.v.data,
+        pairs: &pairs,
         cw,
         ch,
         sx: cw as f32 / w as f32,

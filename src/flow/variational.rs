@@ -111,6 +111,17 @@ impl Layout {
                 }
             });
     }
+    /// The slots `lo..hi` of row `y` (either colour) whose four neighbours all exist (every
+    /// mask of [`Layout::masks`] is 1 there): slots `1..hw - 1` of the rows `1..h - 1`, empty
+    /// elsewhere. (Slot j holds x = 2 j + o >= 2 and x + 1 <= 2 hw - 2 < w.)
+    #[inline(always)]
+    fn interior(&self, y: usize) -> (usize, usize) {
+        if y > 0 && y + 1 < self.h && self.hw >= 3 {
+            (1, self.hw - 1)
+        } else {
+            (0, 0)
+        }
+    }
     /// Neighbour masks (left, right, up, down exist: 1 or 0) of slot j of row y, colour c.
     #[inline(always)]
     fn masks(&self, y: usize, o: usize, j: usize) -> (f32, f32, f32, f32) {
@@ -314,14 +325,27 @@ fn weights_row(lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s:
     let n = lay.hw;
     let [uc, vc, dc, ec, ur, vr, dr, er, ud, vd, dd, ed] = s.map(|a| &a[..n]);
     let out = &mut out[..n];
-    for j in 0..n {
+    // A macro rather than a closure, so the body is inlined into the AVX2 copy and vectorized.
+    macro_rules! at {
+        ($j:expr, $mr:expr, $md:expr) => {{
+            let j: usize = $j;
+            let (mr, md): (f32, f32) = ($mr, $md);
+            let (pu, pv) = (uc[j] + dc[j], vc[j] + ec[j]);
+            let ux = (ur[j] + dr[j] - pu) * mr;
+            let vx = (vr[j] + er[j] - pv) * mr;
+            let uy = (ud[j] + dd[j] - pu) * md;
+            let vy = (vd[j] + ed[j] - pv) * md;
+            out[j] = alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
+        }};
+    }
+    // Interior slots with the masks (all 1) left out: the same values.
+    let (lo, hi) = lay.interior(y);
+    for j in (0..lo).chain(hi.max(lo)..n) {
         let (_, mr, _, md) = lay.masks(y, o, j);
-        let (pu, pv) = (uc[j] + dc[j], vc[j] + ec[j]);
-        let ux = (ur[j] + dr[j] - pu) * mr;
-        let vx = (vr[j] + er[j] - pv) * mr;
-        let uy = (ud[j] + dd[j] - pu) * md;
-        let vy = (vd[j] + ed[j] - pv) * md;
-        out[j] = alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
+        at!(j, mr, md);
+    }
+    for j in lo..hi {
+        at!(j, 1.0, 1.0);
     }
 }
 avx2_copy!(weights_row, weights_row_avx2, (lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s: [&[f32]; 12]));
@@ -352,40 +376,52 @@ fn consts_row(lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: 
         &mut o_r2[1..1 + n],
     );
     let (o_i1, o_i2) = (&mut o_i1[1..1 + n], &mut o_i2[1..1 + n]);
-    for j in 0..n {
-        let (ml, mr, mu, md) = lay.masks(y, o, j);
-        let (dk, ek) = (dc[j], ec[j]);
-        let rb = iz[j] + ix[j] * dk + iy[j] * ek;
-        let wb = delta * nb[j] * psi_d(nb[j] * rb * rb);
-        let rx = ixz[j] + ixx[j] * dk + ixy[j] * ek;
-        let ry = iyz[j] + ixy[j] * dk + iyy[j] * ek;
-        let pg = gamma * psi_d(ngx[j] * rx * rx + ngy[j] * ry * ry);
-        let (wx, wy) = (ngx[j] * pg, ngy[j] * pg);
-        let a11 = wb * ix[j] * ix[j] + wx * ixx[j] * ixx[j] + wy * ixy[j] * ixy[j];
-        let a12 = wb * ix[j] * iy[j] + wx * ixx[j] * ixy[j] + wy * ixy[j] * iyy[j];
-        let a22 = wb * iy[j] * iy[j] + wx * ixy[j] * ixy[j] + wy * iyy[j] * iyy[j];
-        let b1 = -(wb * ix[j] * iz[j] + wx * ixx[j] * ixz[j] + wy * ixy[j] * iyz[j]);
-        let b2 = -(wb * iy[j] * iz[j] + wx * ixy[j] * ixz[j] + wy * iyy[j] * iyz[j]);
-        let wl = wsl[j] * ml;
-        let wr = wsc[j] * mr;
-        let wu = wsu[j] * mu;
-        let wd = wsc[j] * md;
-        let r1 = b1
-            + wl * (ul[j] - uc[j])
-            + wr * (ur[j] - uc[j])
-            + wu * (uu[j] - uc[j])
-            + wd * (ud[j] - uc[j]);
-        let r2 = b2
-            + wl * (vl[j] - vc[j])
-            + wr * (vr[j] - vc[j])
-            + wu * (vu[j] - vc[j])
-            + wd * (vd[j] - vc[j]);
-        let sw = wl + wr + wu + wd;
-        o_a12[j] = a12;
-        o_r1[j] = r1;
-        o_r2[j] = r2;
-        o_i1[j] = om / (a11 + sw).max(1e-12);
-        o_i2[j] = om / (a22 + sw).max(1e-12);
+    // A macro rather than a closure, so the body is inlined into the AVX2 copy and vectorized.
+    macro_rules! at {
+        ($j:expr, $m:expr) => {{
+            let j: usize = $j;
+            let (ml, mr, mu, md): (f32, f32, f32, f32) = $m;
+            let (dk, ek) = (dc[j], ec[j]);
+            let rb = iz[j] + ix[j] * dk + iy[j] * ek;
+            let wb = delta * nb[j] * psi_d(nb[j] * rb * rb);
+            let rx = ixz[j] + ixx[j] * dk + ixy[j] * ek;
+            let ry = iyz[j] + ixy[j] * dk + iyy[j] * ek;
+            let pg = gamma * psi_d(ngx[j] * rx * rx + ngy[j] * ry * ry);
+            let (wx, wy) = (ngx[j] * pg, ngy[j] * pg);
+            let a11 = wb * ix[j] * ix[j] + wx * ixx[j] * ixx[j] + wy * ixy[j] * ixy[j];
+            let a12 = wb * ix[j] * iy[j] + wx * ixx[j] * ixy[j] + wy * ixy[j] * iyy[j];
+            let a22 = wb * iy[j] * iy[j] + wx * ixy[j] * ixy[j] + wy * iyy[j] * iyy[j];
+            let b1 = -(wb * ix[j] * iz[j] + wx * ixx[j] * ixz[j] + wy * ixy[j] * iyz[j]);
+            let b2 = -(wb * iy[j] * iz[j] + wx * ixy[j] * ixz[j] + wy * iyy[j] * iyz[j]);
+            let wl = wsl[j] * ml;
+            let wr = wsc[j] * mr;
+            let wu = wsu[j] * mu;
+            let wd = wsc[j] * md;
+            let r1 = b1
+                + wl * (ul[j] - uc[j])
+                + wr * (ur[j] - uc[j])
+                + wu * (uu[j] - uc[j])
+                + wd * (ud[j] - uc[j]);
+            let r2 = b2
+                + wl * (vl[j] - vc[j])
+                + wr * (vr[j] - vc[j])
+                + wu * (vu[j] - vc[j])
+                + wd * (vd[j] - vc[j]);
+            let sw = wl + wr + wu + wd;
+            o_a12[j] = a12;
+            o_r1[j] = r1;
+            o_r2[j] = r2;
+            o_i1[j] = om / (a11 + sw).max(1e-12);
+            o_i2[j] = om / (a22 + sw).max(1e-12);
+        }};
+    }
+    // Interior slots with the masks (all 1) left out: the same values.
+    let (lo, hi) = lay.interior(y);
+    for j in (0..lo).chain(hi.max(lo)..n) {
+        at!(j, lay.masks(y, o, j));
+    }
+    for j in lo..hi {
+        at!(j, (1.0, 1.0, 1.0, 1.0));
     }
 }
 avx2_copy!(consts_row, consts_row_avx2, (lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: [&[f32]; 26]));
@@ -406,15 +442,27 @@ fn sweep_row(
     let n = lay.hw;
     let [a12, r1, r2, i1, i2, lu, lv, ru, rv, au, av, bu, bv, wsl, wsc, wsu] = s.map(|a| &a[..n]);
     let (cu, cv) = (&mut cu[..n], &mut cv[..n]);
-    for j in 0..n {
-        let (ml, mr, mu, md) = lay.masks(y, o, j);
-        let (wl, wr, wu, wd) = (wsl[j] * ml, wsc[j] * mr, wsu[j] * mu, wsc[j] * md);
-        let su = wl * lu[j] + wr * ru[j] + wu * au[j] + wd * bu[j];
-        let sv = wl * lv[j] + wr * rv[j] + wu * av[j] + wd * bv[j];
-        let nu = keep * cu[j] + i1[j] * (r1[j] - a12[j] * cv[j] + su);
-        let nv = keep * cv[j] + i2[j] * (r2[j] - a12[j] * nu + sv);
-        cu[j] = nu;
-        cv[j] = nv;
+    // A macro rather than a closure, so the body is inlined into the AVX2 copy and vectorized.
+    macro_rules! at {
+        ($j:expr, $m:expr) => {{
+            let j: usize = $j;
+            let (ml, mr, mu, md): (f32, f32, f32, f32) = $m;
+            let (wl, wr, wu, wd) = (wsl[j] * ml, wsc[j] * mr, wsu[j] * mu, wsc[j] * md);
+            let su = wl * lu[j] + wr * ru[j] + wu * au[j] + wd * bu[j];
+            let sv = wl * lv[j] + wr * rv[j] + wu * av[j] + wd * bv[j];
+            let nu = keep * cu[j] + i1[j] * (r1[j] - a12[j] * cv[j] + su);
+            let nv = keep * cv[j] + i2[j] * (r2[j] - a12[j] * nu + sv);
+            cu[j] = nu;
+            cv[j] = nv;
+        }};
+    }
+    // Interior slots with the masks (all 1) left out: the same values.
+    let (lo, hi) = lay.interior(y);
+    for j in (0..lo).chain(hi.max(lo)..n) {
+        at!(j, lay.masks(y, o, j));
+    }
+    for j in lo..hi {
+        at!(j, (1.0, 1.0, 1.0, 1.0));
     }
 }
 avx2_copy!(sweep_row, sweep_row_avx2, (lay: &Layout, y: usize, o: usize, keep: f32, cu: &mut [f32], cv: &mut [f32], s: [&[f32]; 16]));
