@@ -3,7 +3,10 @@
 //! OpenCV DIS FAST / MEDIUM timed in the same run by `benches/peers/dis_compare.py --time-only`
 //! (2 threads, as `RAYON_NUM_THREADS` defaults to the 2 cores here). Skips when ../shared is
 //! absent. The CPU-time figures also time `bidirectional_into` handing one `FlowPair` back each
-//! call (no output allocation). Run: `cargo bench --bench flow`.
+//! call (no output allocation). "masks of one direction" times the standalone `compute_masks`
+//! on two full-size flows; `bidirectional` computes its masks inside its upsampling pass
+//! instead (src/flow/finish.rs), so its time is not one-direction time plus that figure.
+//! Run: `cargo bench --bench flow`.
 
 use brushflow::flow::{
     bidirectional, bidirectional_into, compute_masks, estimate_flow, FlowOptions, FlowPair,

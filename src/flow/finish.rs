@@ -277,11 +277,17 @@ unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32],
         let yc = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero), _mm256_min_ps(ys, ym));
         // `clamp(0, m)` of finite values.
         let mx = _mm256_min_ps(
-            _mm256_max_ps(_mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(xc, half), sx), half), zero),
+            _mm256_max_ps(
+                _mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(xc, half), sx), half),
+                zero,
+            ),
             cxm,
         );
         let my = _mm256_min_ps(
-            _mm256_max_ps(_mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(yc, half), sy), half), zero),
+            _mm256_max_ps(
+                _mm256_sub_ps(_mm256_mul_ps(_mm256_add_ps(yc, half), sy), half),
+                zero,
+            ),
             cym,
         );
         let (x0, y0) = (_mm256_cvttps_epi32(mx), _mm256_cvttps_epi32(my));
@@ -296,10 +302,7 @@ unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32],
         // lie inside `pairs` ((cw + 1) (ch + 1) pairs, checked by `finish_direction`).
         let taps = |off: usize| {
             let ld = |i: usize, j: usize| {
-                _mm256_loadu2_m128(
-                    pp.add(ks[j] as usize + off),
-                    pp.add(ks[i] as usize + off),
-                )
+                _mm256_loadu2_m128(pp.add(ks[j] as usize + off), pp.add(ks[i] as usize + off))
             };
             let (m0, m1, m2, m3) = (ld(0, 4), ld(1, 5), ld(2, 6), ld(3, 7));
             let (t0, t1) = (_mm256_unpacklo_ps(m0, m1), _mm256_unpacklo_ps(m2, m3));

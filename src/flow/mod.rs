@@ -13,6 +13,10 @@
 //! with spatial propagation between neighbours), densification by weighted patch averaging, and
 //! variational refinement (brightness and gradient constancy, robust smoothness; SOR). Work stops
 //! at `finest_scale` and the flow is upsampled (optionally refined once more at full size).
+//! [`bidirectional`] upsamples each direction and computes its masks in one pass over the
+//! full-size rows (`finish.rs`; the opposite flow of the forward-backward check is sampled at
+//! the finest searched scale), so the full-size planes are written once and never read back;
+//! [`compute_masks`] gives the same masks from two full-size flows.
 //! Options and presets: [`FlowOptions`]. Also: Middlebury `.flo` I/O ([`FlowField`]), colour-wheel
 //! visualization ([`flow_to_color`]), backward warping ([`backward_warp_bilinear`]) and the CLI
 //! entry ([`cli::run_flow_cli`]).

@@ -85,7 +85,7 @@ impl FlowOptions {
     ///
     /// | preset   | patch | stride | finest scale | GN iters | propagation | refinement (outer x SOR) | alpha, delta, gamma | full-res |
     /// |----------|-------|--------|--------------|----------|-------------|--------------------------|---------------------|----------|
-    /// | fast     | 8     | 4      | 2            | 2        | yes         | 5 x 5                    | 30, 5, 5            | 0        |
+    /// | fast     | 8     | 4      | 2            | 2        | yes         | 5 x 4                    | 30, 5, 5            | 0        |
     /// | balanced | 8     | 3      | 1            | 2        | yes         | 4 x 5                    | 30, 5, 5            | 0        |
     /// | best     | 8     | 2      | 0            | 25       | yes         | 5 x 5                    | 20, 5, 10           | 0        |
     ///
@@ -97,7 +97,10 @@ impl FlowOptions {
     /// `balanced` with 5 x 5 refinement 0.1068 / 0.0994, with 4 x 5 0.1095 / 0.1010 (OpenCV DIS
     /// MEDIUM 0.1123 / 0.1041), 4 x 4 0.1124; `fast` with stride 3 and 4 GN iterations 0.2245 /
     /// 0.2149, stride 4 and 2 iterations 0.2403 / 0.2285 at about 3/4 of the patch-search cost
-    /// (OpenCV DIS FAST 0.2515 / 0.2434). The stronger smoothness (alpha 30) and weaker
+    /// (OpenCV DIS FAST 0.2515 / 0.2434); with stride 4 and 2 iterations the refinement's
+    /// 5 x 5 gave 0.2371 / 0.2270, 5 x 4 (the preset: about 6% less time for both directions
+    /// with masks) 0.2433 / 0.2328, 5 x 3 0.2509 / 0.2398, 4 x 5 0.2459 / 0.2351, and turning
+    /// spatial propagation off 0.2521 / 0.2408. The stronger smoothness (alpha 30) and weaker
     /// gradient constancy (gamma 5) lowered `balanced`'s AEE from 0.117 (alpha 20, gamma 10)
     /// without a full-resolution refinement pass, which cost about a third of the time. Spatial
     /// propagation stays on: without it the AEE is about the same but the flow at a moving
@@ -125,6 +128,7 @@ impl FlowOptions {
                 patch_stride: 4,
                 finest_scale: 2,
                 var_iterations: 5,
+                sor_iterations: 4,
                 ..base
             },
             Quality::Best => FlowOptions {
