@@ -810,8 +810,9 @@ pub trait DeadlineGuard: Send + Sync {
 }
 
 /// How early before a deadline `encode` gives up waiting and emits the stand-in, on top of the
-/// longest recent sink write (which the stand-in's emission also takes).
-pub const GUARD_MARGIN: Duration = Duration::from_millis(3);
+/// longest recent sink write (which the stand-in's emission also takes): room for the thread's
+/// wake-up on a busy or virtualized machine (a 300 s run with 3 ms had one frame 0.6 ms late).
+pub const GUARD_MARGIN: Duration = Duration::from_millis(6);
 /// How often `encode` looks again while the next frame's deadline is not known.
 const GUARD_POLL: Duration = Duration::from_millis(4);
 

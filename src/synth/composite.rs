@@ -5,7 +5,9 @@
 //! the sample falls outside the frame). With a_0 = (1 - t) c_0 and a_1 = t c_1 the weight of W0 is
 //! a_0^p / (a_0^p + a_1^p): p = 1 where the candidates agree (a (1 - t, t) blend by confidence) and
 //! grows to `select_power` where they disagree, or where the motion is strong (eq. 21) and one
-//! side is occluded, so disagreeing texture is chosen, not averaged. The weight map is then
+//! side is occluded, so disagreeing texture is chosen, not averaged; both selections are gated by
+//! the support contrast c_hi - c_lo (a selection needs one candidate to be better supported). The
+//! weight map is then
 //! box-smoothed so a selection is spatially coherent.
 
 use super::splat::Splat;
@@ -196,21 +198,24 @@ fn candidates_row_with(
             // Disagreement is grounds to select only where one candidate is better
             // supported than the other (the other has low coverage, is fb-inconsistent or on
             // a motion boundary): the gate is the contrast of the two supports,
-            // (c_hi - c_lo) / c_hi. Where both are equally well (or equally badly)
+            // c_hi - c_lo. Where both are equally well (or equally badly)
             // supported, nothing tells which is right: the difference is unpredictable
             // per-frame variation and the confidence-weighted (1 - t, t) blend is the best
             // estimate.
+            // (Since the absolute form: two barely supported candidates, 0.05 against 0.01,
+            // are not told apart by noise in their supports.)
             let gate = if opts.select_gated {
-                let hi = c0.max(c1);
-                ((hi - c0.min(c1)) / (hi + 1e-3)).clamp(0.0, 1.0)
+                (c0.max(c1) - c0.min(c1)).clamp(0.0, 1.0)
             } else {
                 1.0
             };
             let mut s = gate * smoothstep(d, opts.agree_lo, opts.agree_hi);
             if occ > 1e-3 && s < 1.0 {
-                // M_high_motion (eq. 21) of the motion at x.
+                // M_high_motion (eq. 21) of the motion at x: strong motion with occlusion
+                // uses the visible source alone, as far as the supports say which one is
+                // visible (the same gate).
                 let m = 1.0 / (1.0 + (-opts.motion_k * (tf.vmag[i] - opts.motion_tau)).exp());
-                s = s.max(m * occ);
+                s = s.max(gate * m * occ);
             }
             if let Some(b) = tf.target_bias {
                 let k = (opts.target_gain * b[i]).exp();
@@ -498,15 +503,7 @@ mod fma {
         let lo = _mm256_min_ps(c0, c1);
         let occ = _mm256_sub_ps(one, lo);
         let gate = if opts.select_gated {
-            let hi = _mm256_max_ps(c0, c1);
-            clamp(
-                _mm256_div_ps(
-                    _mm256_sub_ps(hi, lo),
-                    _mm256_add_ps(hi, _mm256_set1_ps(1e-3)),
-                ),
-                0.0,
-                1.0,
-            )
+            clamp(_mm256_sub_ps(_mm256_max_ps(c0, c1), lo), 0.0, 1.0)
         } else {
             one
         };
@@ -535,7 +532,11 @@ mod fma {
                 _mm256_sub_ps(vmag, _mm256_set1_ps(opts.motion_tau)),
             );
             let m = _mm256_div_ps(one, _mm256_add_ps(one, super::super::simd::exp256(z)));
-            s = _mm256_blendv_ps(s, _mm256_max_ps(s, _mm256_mul_ps(m, occ)), cond);
+            s = _mm256_blendv_ps(
+                s,
+                _mm256_max_ps(s, _mm256_mul_ps(_mm256_mul_ps(gate, m), occ)),
+                cond,
+            );
         }
         if let Some(b) = bias {
             let kk = super::super::simd::exp256(_mm256_mul_ps(_mm256_set1_ps(opts.target_gain), b));

@@ -154,9 +154,9 @@ pub struct SynthOptions {
     pub agree_hi: f32,
     /// Exponent p of the hard selection a_i^p / sum a_j^p (rounded to an integer, 1 ..= 16).
     pub select_power: f32,
-    /// Gate the disagreement-driven selection by the contrast of the candidates' supports
-    /// (c_hi - c_lo) / c_hi: two equally supported candidates that disagree are blended, not
-    /// selected (default on).
+    /// Gate the selection by the contrast of the candidates' supports c_hi - c_lo, both the
+    /// disagreement-driven one and the strong-motion one of eq. 21: two equally supported
+    /// candidates that disagree are blended, not selected (default on).
     pub select_gated: bool,
     /// Smooth the flows at t with a 3x3 coverage-weighted mean (closes splat cracks).
     pub flow_smooth: bool,

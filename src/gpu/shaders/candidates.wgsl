@@ -86,15 +86,15 @@ fn main(@builtin(global_invocation_id) g: vec3<u32>) {
     let dq = abs(q0 - q1);
     let d = max(max(dq.x, dq.y), dq.z);
     let occ = 1.0 - min(c0, c1);
+    // Support contrast c_hi - c_lo gates both selection terms (mirrors candidates_row).
     var gate = 1.0;
     if p.gated != 0u {
-        let hi = max(c0, c1);
-        gate = clamp((hi - min(c0, c1)) / (hi + 1e-3), 0.0, 1.0);
+        gate = clamp(max(c0, c1) - min(c0, c1), 0.0, 1.0);
     }
     var s = gate * smoothstep01(d, p.agree_lo, p.agree_hi);
     if occ > 1e-3 && s < 1.0 {
         let m = 1.0 / (1.0 + exp(-p.motion_k * (tmisc[i].x - p.motion_tau)));
-        s = max(s, m * occ);
+        s = max(s, gate * m * occ);
     }
     if p.has_bias != 0u {
         let k = exp(p.target_gain * tmisc[i].y);
