@@ -213,7 +213,7 @@ pub const REPEAT_PROBE_STREAKS: u64 = 4;
 
 /// Whether `BRUSHFLOW_TRACE_CONTROLLER` is set: each step is then printed to stderr with its
 /// reason (for users finding out why a stream degrades).
-fn trace() -> bool {
+pub(crate) fn trace() -> bool {
     static TRACE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *TRACE.get_or_init(|| std::env::var_os("BRUSHFLOW_TRACE_CONTROLLER").is_some())
 }
@@ -299,7 +299,10 @@ impl Controller {
         self.missed |= miss;
         if l < self.opts.up_fraction * budget {
             self.good_streak += 1;
-            if self.good_streak >= self.opts.up_after {
+            // A level whose per-pair cost exceeds the source interval has good streaks only
+            // while its backlog builds up: they do not clear its failures (its backoff keeps
+            // doubling, so it is probed ever more rarely).
+            if self.good_streak >= self.opts.up_after && !self.over_interval(level) {
                 self.failures[level.rank()] = 0;
             }
         } else {
@@ -426,6 +429,14 @@ impl Controller {
             (Some(m), Some((cu, _)), Some((cc, _))) if cc > 0.0 => {
                 m * (cu / cc).max(1.0) > self.opts.down_fraction * budget
             }
+            _ => false,
+        }
+    }
+
+    /// Whether `level`'s last measured per-pair cost exceeds the source interval (when known).
+    fn over_interval(&self, level: Level) -> bool {
+        match (self.opts.interval, self.cost[level.rank()]) {
+            (Some(iv), Some((c, _))) => c > iv.as_secs_f64(),
             _ => false,
         }
     }

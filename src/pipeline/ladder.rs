@@ -540,6 +540,13 @@ impl Ladder {
         let arrival = self.arrival(reference);
         let latency = arrival.map(|a| now.saturating_sub(a)).unwrap_or_default();
         let missed = self.opts.budget.is_some_and(|b| latency > b);
+        if missed && super::controller::trace() {
+            eprintln!(
+                "miss: output {index} latency {:.1} ms at {:.3} s",
+                latency.as_secs_f64() * 1e3,
+                now.as_secs_f64()
+            );
+        }
         self.recorder.emitted(latency, missed);
         if j == 0 {
             // Earlier source frames are no longer needed for stand-ins.
