@@ -253,9 +253,29 @@ mod tests {
     }
 
     #[test]
-    fn priority_request_does_not_fail_the_thread() {
-        // Granted or not (root or not), the thread goes on.
-        let h = std::thread::spawn(raise_thread_priority);
-        let _ = h.join().unwrap();
+    #[cfg(target_os = "linux")]
+    fn priority_reported_is_the_priority_the_thread_has() {
+        // Granted or not (root or not), the answer must match what the kernel says of the thread.
+        let h = std::thread::spawn(|| {
+            let got = raise_thread_priority();
+            // SAFETY: plain queries on the calling thread's own id.
+            let (policy, nice) = unsafe {
+                let tid = libc::syscall(libc::SYS_gettid) as libc::pid_t;
+                (
+                    libc::sched_getscheduler(tid),
+                    libc::getpriority(libc::PRIO_PROCESS, tid as libc::id_t),
+                )
+            };
+            (got, policy, nice)
+        });
+        let (got, policy, nice) = h.join().unwrap();
+        match got {
+            Priority::RealTime => assert_eq!(policy, libc::SCHED_RR),
+            Priority::Nice => {
+                assert_eq!(policy, libc::SCHED_OTHER);
+                assert_eq!(nice, PRIORITY_NICE);
+            }
+            Priority::Unchanged => assert_eq!(policy, libc::SCHED_OTHER),
+        }
     }
 }
