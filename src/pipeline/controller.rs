@@ -9,10 +9,11 @@
 //! frame would miss, and steps back up only after `up_after` consecutive frames with latency
 //! under `up_fraction` of the budget (hysteresis), and only when the level above was not seen to
 //! be too slow recently, nor predicted to miss (the running latency scaled by the ratio of the two
-//! levels' measured per-pair costs; a skipped probe waits for another good streak). The last
-//! rung above `repeat` is left only for a slow running mean or a cost that does not fit, not for
-//! a single miss: one scheduling hiccup must not stop the interpolation. Every step and every
-//! missed deadline is counted ([`ControllerCounts`]).
+//! levels' measured per-pair costs), nor predicted not to keep up with the source (the running
+//! level's live cost times that ratio over [`INTERVAL_FIT`] of the source interval); a skipped
+//! probe waits for another good streak. The last rung above `repeat` is left only when its cost
+//! does not fit, not for misses or a slow mean alone: a stall must not stop the interpolation.
+//! Every step and every missed deadline is counted ([`ControllerCounts`]).
 //! Time is read through the [`Clock`] trait so tests drive it with a [`ManualClock`]. No paper
 //! equation lives here.
 
@@ -211,6 +212,12 @@ pub struct ControllerCounts {
 /// after it was found too slow.
 pub const REPEAT_PROBE_STREAKS: u64 = 4;
 
+/// A level keeps up with the source only when its per-pair cost stays under this fraction of
+/// the source interval: the stages of a pair share the cores with decoding, encoding and the
+/// next pair's analysis, and a level at the interval itself builds a backlog at every noise
+/// peak (its frames then go out as last-moment repeats, or late).
+pub const INTERVAL_FIT: f64 = 0.85;
+
 /// Whether `BRUSHFLOW_TRACE_CONTROLLER` is set: each step is then printed to stderr with its
 /// reason (for users finding out why a stream degrades).
 pub(crate) fn trace() -> bool {
@@ -237,6 +244,11 @@ pub struct Controller {
     failures: [u32; 5],
     /// Per level: its last measured per-pair cost (seconds) and the observation count then.
     cost: [Option<(f64, u64)>; 5],
+    /// `ratio[r]`: the cost of level `r` over that of level `r + 1`, from two costs measured
+    /// close together (in calibration, or a probe right after the level below ran). A ratio
+    /// holds across machine load where a cost does not: it predicts a level's cost from the
+    /// running level's live one.
+    ratio: [Option<f64>; 4],
     counts: ControllerCounts,
 }
 
@@ -254,6 +266,7 @@ impl Controller {
             too_slow_at: [None; 5],
             failures: [0; 5],
             cost: [None; 5],
+            ratio: [None; 4],
             counts: ControllerCounts::default(),
         })
     }
@@ -337,19 +350,20 @@ impl Controller {
                 .mean
                 .is_some_and(|m| m > self.opts.down_fraction * budget);
         let rank = self.current.rank();
-        // The last rung above `repeat` is left only for a slow running mean or a measured cost
-        // that does not fit: a single miss there (a scheduling hiccup) is not grounds to stop
-        // interpolating, the per-frame fallback of the ladder covers the frames at risk.
+        // The last rung above `repeat` is left only when its measured cost does not fit (it
+        // cannot keep up): a miss or a slow running mean with a cost that fits comes from a
+        // stall or a backlog, which `repeat` would not escape (its frames wait the same) and
+        // the ladder's per-frame fallback already covers; leaving would only stop the
+        // interpolation for the length of the probe wait.
         let last_rung = rank + 2 == Level::ALL.len();
         let slow = if last_rung {
             // Its first frames after a step down wait behind the level above's backlog: their
-            // latency says nothing about this level yet (and the frames at risk meanwhile go
-            // out as stand-ins, i.e. as `repeat` would give them).
+            // latency says nothing about this level yet.
             let mean_slow = self.at_level >= self.opts.up_after
                 && self
                     .mean
                     .is_some_and(|m| m > self.opts.down_fraction * budget);
-            mean_slow || (self.missed && self.known_too_slow(self.current))
+            (mean_slow || self.missed) && self.known_too_slow(self.current)
         } else {
             slow
         };
@@ -387,7 +401,13 @@ impl Controller {
             let recently_slow = self.too_slow_at[up.rank()]
                 .is_some_and(|at| self.counts.observed.saturating_sub(at) < wait);
             if !recently_slow && !self.known_too_slow_within(up, Some(wait)) {
-                if self.predicts_miss(up) {
+                if self.predicts_overrun(up) {
+                    // The level above would not keep up with the source at today's speed (its
+                    // cost, predicted from the running level's by their measured ratio): no
+                    // probe, which would only turn frames into last-moment repeats.
+                    self.good_streak = 0;
+                    self.counts.probes_skipped += 1;
+                } else if self.predicts_miss(up) {
                     // The level above would not fit at today's latency: no probe now (it would
                     // miss); wait for another good streak, and discount its stale cost a little
                     // so that a cost measured under a passing load does not block it for ever.
@@ -433,10 +453,37 @@ impl Controller {
         }
     }
 
-    /// Whether `level`'s last measured per-pair cost exceeds the source interval (when known).
+    /// True when the source interval is known and `up`'s per-pair cost, predicted as the
+    /// running level's latest cost times the measured ratio of the two levels' costs, passes
+    /// [`INTERVAL_FIT`] of it. Without a ratio, a cost of the running level or an interval it
+    /// predicts nothing; after 64 x `memory` observations without a try of `up` it predicts
+    /// nothing either (a ratio measured in a stall must not block a level for ever).
+    fn predicts_overrun(&self, up: Level) -> bool {
+        let (Some(iv), Some(ratio)) = (self.opts.interval, self.ratio_over(up, self.current))
+        else {
+            return false;
+        };
+        let Some((live, _)) = self.cost[self.current.rank()] else {
+            return false;
+        };
+        let stale = self.cost[up.rank()]
+            .is_none_or(|(_, at)| self.counts.observed.saturating_sub(at) >= 64 * self.opts.memory);
+        !stale && live * ratio > INTERVAL_FIT * iv.as_secs_f64()
+    }
+
+    /// The measured cost ratio of level `hi` over the lower level `lo` (the product of the
+    /// rung ratios between them), if each is known.
+    fn ratio_over(&self, hi: Level, lo: Level) -> Option<f64> {
+        (hi.rank()..lo.rank().min(self.ratio.len()))
+            .try_fold(1.0, |acc, r| self.ratio[r].map(|q| acc * q))
+            .filter(|_| hi.rank() < lo.rank())
+    }
+
+    /// Whether `level`'s last measured per-pair cost exceeds [`INTERVAL_FIT`] of the source
+    /// interval (when known).
     fn over_interval(&self, level: Level) -> bool {
         match (self.opts.interval, self.cost[level.rank()]) {
-            (Some(iv), Some((c, _))) => c > iv.as_secs_f64(),
+            (Some(iv), Some((c, _))) => c > INTERVAL_FIT * iv.as_secs_f64(),
             _ => false,
         }
     }
@@ -447,8 +494,30 @@ impl Controller {
     }
 
     /// Records that one pair at `level` cost `secs` of stage time (flow + synth + post).
+    /// A neighbouring rung's cost measured within `up_after` observations before makes the
+    /// two rungs' cost ratio (calibration measures the rungs one after another; a probe runs
+    /// right after the level below, a step down right after the level above).
     pub fn note_cost(&mut self, level: Level, secs: f64) {
-        self.cost[level.rank()] = Some((secs, self.counts.observed));
+        let r = level.rank();
+        let now = self.counts.observed;
+        let window = self.opts.up_after as u64;
+        let fresh = |c: Option<(f64, u64)>| {
+            c.filter(|&(v, at)| v > 0.0 && now.saturating_sub(at) <= window)
+                .map(|(v, _)| v)
+        };
+        if secs > 0.0 {
+            if r < self.ratio.len() {
+                if let Some(below) = fresh(self.cost[r + 1]) {
+                    self.ratio[r] = Some(secs / below);
+                }
+            }
+            if r > 0 {
+                if let Some(above) = fresh(self.cost[r - 1]) {
+                    self.ratio[r - 1] = Some(above / secs);
+                }
+            }
+        }
+        self.cost[r] = Some((secs, now));
     }
 
     /// True when `level`'s last measured cost exceeds `down_fraction` of the budget (or the
@@ -466,7 +535,7 @@ impl Controller {
         let budget = self.opts.budget.as_secs_f64();
         let mut limit = self.opts.down_fraction * budget;
         if let Some(iv) = self.opts.interval {
-            limit = limit.min(iv.as_secs_f64());
+            limit = limit.min(INTERVAL_FIT * iv.as_secs_f64());
         }
         let backoff = wait
             .unwrap_or(self.opts.memory << self.failures[level.rank()].saturating_sub(1).min(6));
@@ -548,10 +617,14 @@ mod tests {
         assert!(c.observe(Level::CompositeHalf, ms(100)));
         assert_eq!(c.decide(), Level::CompositeHalf);
         assert_eq!(c.counts().misses, 1);
-        // A running mean over the budget does step down.
-        for _ in 0..4 {
+        // A stall: a running mean over the budget while the level's cost fits keeps it.
+        for _ in 0..20 {
             c.observe(Level::CompositeHalf, ms(90));
+            assert_eq!(c.decide(), Level::CompositeHalf);
         }
+        // A cost that no longer fits (over 0.85 x 66 ms) does step down.
+        c.note_cost(Level::CompositeHalf, 0.070);
+        c.observe(Level::CompositeHalf, ms(90));
         assert_eq!(c.decide(), Level::Repeat);
         // A level above the last rung still steps down on a single miss.
         let mut c = Controller::new(ControllerOptions {
@@ -651,6 +724,63 @@ mod tests {
             c.observe(Level::Repeat, ms(2));
             assert_eq!(c.decide(), Level::Repeat);
         }
+    }
+
+    #[test]
+    fn a_level_predicted_not_to_keep_up_is_not_probed() {
+        let opts = ControllerOptions {
+            top: Level::CompositeFast,
+            interval: Some(ms(33)),
+            memory: 10,
+            up_after: 3,
+            ..ControllerOptions::default()
+        };
+        // Calibration (no frames observed yet): fast 40 ms, half 10 ms a pair: ratio 4.
+        let mut c = Controller::new(opts).unwrap();
+        c.note_cost(Level::CompositeFast, 0.040);
+        c.note_cost(Level::CompositeHalf, 0.010);
+        assert_eq!(c.start_at_fitting(), Level::CompositeHalf);
+        // Half runs at 9 ms a pair with low latency: fast would cost ~36 ms > 0.85 x 33 ms.
+        for _ in 0..(10 * 64 - 1) {
+            c.note_cost(Level::CompositeHalf, 0.009);
+            c.observe(Level::CompositeHalf, ms(12));
+            assert_eq!(c.decide(), Level::CompositeHalf);
+        }
+        assert!(c.counts().probes_skipped > 100, "{:?}", c.counts());
+        // The machine gets faster: half at 6 ms predicts fast at ~24 ms, which fits: probed.
+        let mut up = false;
+        for _ in 0..10 {
+            c.note_cost(Level::CompositeHalf, 0.006);
+            c.observe(Level::CompositeHalf, ms(8));
+            if c.decide() == Level::CompositeFast {
+                up = true;
+                break;
+            }
+        }
+        assert!(up, "{:?}", c.counts());
+        // The probe measures fast at 50 ms a pair right after half's 6 ms: the ratio becomes
+        // ~8.3 and fast is too slow; back at half, it is not probed again at half's 6 ms.
+        c.note_cost(Level::CompositeFast, 0.050);
+        c.observe(Level::CompositeFast, ms(60));
+        assert_eq!(c.decide(), Level::CompositeHalf);
+        for _ in 0..500 {
+            c.note_cost(Level::CompositeHalf, 0.006);
+            c.observe(Level::CompositeHalf, ms(8));
+            assert_eq!(c.decide(), Level::CompositeHalf);
+        }
+        // Without a known interval nothing is predicted this way.
+        let mut c = Controller::new(ControllerOptions {
+            interval: None,
+            ..opts
+        })
+        .unwrap();
+        c.note_cost(Level::CompositeFast, 0.040);
+        c.note_cost(Level::CompositeHalf, 0.010);
+        c.observe(Level::CompositeFast, ms(90));
+        assert_eq!(c.decide(), Level::CompositeHalf);
+        assert!(c
+            .ratio_over(Level::CompositeFast, Level::CompositeHalf)
+            .is_some());
     }
 
     #[test]

@@ -302,6 +302,9 @@ enum Mode {
 #[derive(Default)]
 struct LadderKey {
     per: [OnceLock<KeyState>; 4],
+    /// Seconds (f64 bits) the `analyse` stage spent on each level's analysis; 0 where the
+    /// analysis was made later, inside a pair's `flow` (whose time then includes it).
+    secs: [AtomicU64; 4],
 }
 
 /// Per-pair state: the level, the inner pair, the times that fell back to `repeat`.
@@ -309,6 +312,9 @@ struct LadderPair {
     level: Level,
     /// Seconds the pair's flow took.
     flow_s: f64,
+    /// Seconds the `analyse` stage spent on the later keyframe at this level (one keyframe
+    /// analysis per pair in a stream), part of the pair's cost.
+    analyse_s: f64,
     inner: Option<Pair>,
     /// The pair came too late for its level (a backlog): its in-betweens are `repeat`
     /// fallbacks, counted as last-moment repeats.
@@ -574,25 +580,41 @@ impl Ladder {
             let Some(m) = &self.methods[level.rank()] else {
                 continue;
             };
-            let t0 = self.clock.now();
-            let key = |index: u64, img: &RgbF32| -> Result<Arc<Keyframe>> {
-                Ok(Arc::new(Keyframe {
-                    index,
-                    pts: crate::frame::Rational::from_int(index),
-                    image: Arc::new(img.clone()),
-                    state: m.analyse(img)?,
-                }))
+            let measure = || -> Result<Duration> {
+                let t0 = self.clock.now();
+                let key = |index: u64, img: &RgbF32| -> Result<Arc<Keyframe>> {
+                    Ok(Arc::new(Keyframe {
+                        index,
+                        pts: crate::frame::Rational::from_int(index),
+                        image: Arc::new(img.clone()),
+                        state: m.analyse(img)?,
+                    }))
+                };
+                let k0 = key(0, a)?;
+                let t1 = self.clock.now();
+                let k1 = key(1, b)?;
+                let t2 = self.clock.now();
+                let state = m.flow(&k0, &k1)?;
+                let pair = Pair { k0, k1, state };
+                let img = m.synth(&pair, 0.5, &mut StreamState::default())?;
+                m.post(&pair, img, 0.5)?;
+                // One keyframe analysis per pair, plus the pair's own work.
+                Ok((t1 - t0) + self.clock.now().saturating_sub(t2))
             };
-            let k0 = key(0, a)?;
-            let t1 = self.clock.now();
-            let k1 = key(1, b)?;
-            let t2 = self.clock.now();
-            let state = m.flow(&k0, &k1)?;
-            let pair = Pair { k0, k1, state };
-            let img = m.synth(&pair, 0.5, &mut StreamState::default())?;
-            m.post(&pair, img, 0.5)?;
-            // One keyframe analysis per pair, plus the pair's own work.
-            let cost = (t1 - t0) + self.clock.now().saturating_sub(t2);
+            let mut cost = measure()?;
+            // A first run pays for buffers of sizes not seen before; a level that may fit is
+            // measured again warm (the cost ratios of the rungs, which predict a level's cost
+            // from the running one's, must not carry the cold start).
+            if self.opts.budget.is_some_and(|b| cost < b) {
+                cost = cost.min(measure()?);
+            }
+            if super::controller::trace() {
+                eprintln!(
+                    "controller: calibration {} {:.1} ms a pair",
+                    level.name(),
+                    cost.as_secs_f64() * 1e3
+                );
+            }
             let fits = match &mut *self.control() {
                 Mode::Control(c) => {
                     c.note_cost(level, cost.as_secs_f64());
@@ -680,8 +702,11 @@ impl Method for Ladder {
             let key = LadderKey::default();
             let level = self.current();
             if level != Level::Repeat {
+                let t0 = self.clock.now();
                 let s = self.method(level)?.analyse(frame)?;
                 let _ = key.per[level.rank()].set(s);
+                let d = self.clock.now().saturating_sub(t0).as_secs_f64();
+                key.secs[level.rank()].store(d.to_bits(), Ordering::Relaxed);
             }
             Ok(Arc::new(key) as KeyState)
         })
@@ -719,9 +744,16 @@ impl Method for Ladder {
                     state,
                 })
             };
+            let analyse_s = match k1.state.downcast_ref::<LadderKey>() {
+                Some(lk) if level != Level::Repeat => {
+                    f64::from_bits(lk.secs[level.rank()].load(Ordering::Relaxed))
+                }
+                _ => 0.0,
+            };
             Ok(Arc::new(LadderPair {
                 level,
                 flow_s: self.clock.now().saturating_sub(t0).as_secs_f64(),
+                analyse_s,
                 inner,
                 late,
                 fallback: Mutex::new(HashSet::new()),
@@ -777,7 +809,7 @@ impl Method for Ladder {
         self.recorder.stage("synth", d);
         if lp.inner.is_some() && !would_miss {
             if let Mode::Control(c) = &mut *self.control() {
-                c.note_cost(lp.level, lp.flow_s + d.as_secs_f64());
+                c.note_cost(lp.level, lp.analyse_s + lp.flow_s + d.as_secs_f64());
             }
             let mut c = lock(&self.cost);
             let slot = &mut c[lp.level.rank()];
