@@ -210,13 +210,19 @@ pub struct ControllerCounts {
 
 /// Good streaks (of `up_after` frames each) `repeat` waits before trying the last rung again
 /// after it was found too slow.
-pub const REPEAT_PROBE_STREAKS: u64 = 4;
+pub const REPEAT_PROBE_STREAKS: u64 = 2;
 
 /// A level keeps up with the source only when its per-pair cost stays under this fraction of
 /// the source interval: the stages of a pair share the cores with decoding, encoding and the
 /// next pair's analysis, and a level at the interval itself builds a backlog at every noise
 /// peak (its frames then go out as last-moment repeats, or late).
 pub const INTERVAL_FIT: f64 = 0.85;
+
+/// Factor on a level's calibrated (isolated) cost before it may start a stream: calibration
+/// runs one pair alone on all cores, while in the stream the stages of consecutive pairs
+/// overlap on the same cores, and a level measured there costs more (composite-fast on the
+/// 2-core development machine: 26.5 ms a pair alone, 44 ms in the stream).
+pub const START_HEADROOM: f64 = 2.0;
 
 /// Whether `BRUSHFLOW_TRACE_CONTROLLER` is set: each step is then printed to stderr with its
 /// reason (for users finding out why a stream degrades).
@@ -249,6 +255,8 @@ pub struct Controller {
     /// holds across machine load where a cost does not: it predicts a level's cost from the
     /// running level's live one.
     ratio: [Option<f64>; 4],
+    /// Per level: the lowest recent per-pair cost (seconds), creeping up 2% a noted pair.
+    floor: [Option<f64>; 5],
     counts: ControllerCounts,
 }
 
@@ -267,6 +275,7 @@ impl Controller {
             failures: [0; 5],
             cost: [None; 5],
             ratio: [None; 4],
+            floor: [None; 5],
             counts: ControllerCounts::default(),
         })
     }
@@ -494,9 +503,12 @@ impl Controller {
     }
 
     /// Records that one pair at `level` cost `secs` of stage time (flow + synth + post).
-    /// A neighbouring rung's cost measured within `up_after` observations before makes the
-    /// two rungs' cost ratio (calibration measures the rungs one after another; a probe runs
-    /// right after the level below, a step down right after the level above).
+    /// Costs noted within `up_after` observations of the level's previous one are smoothed
+    /// (0.6 old + 0.4 new: one slow pair is not a verdict). A neighbouring rung's cost noted
+    /// within `up_after` observations makes the two rungs' cost ratio (calibration measures the
+    /// rungs one after another; a probe runs right after the level below, a step down right
+    /// after the level above), the lower rung counted at its recent floor: the first pairs after
+    /// a step down still wait behind the level above and cost more than the level does.
     pub fn note_cost(&mut self, level: Level, secs: f64) {
         let r = level.rank();
         let now = self.counts.observed;
@@ -505,19 +517,25 @@ impl Controller {
             c.filter(|&(v, at)| v > 0.0 && now.saturating_sub(at) <= window)
                 .map(|(v, _)| v)
         };
+        let cost = match fresh(self.cost[r]) {
+            Some(old) if now > 0 => 0.6 * old + 0.4 * secs,
+            _ => secs,
+        };
+        // The floor creeps up 2% a pair, so it follows a machine that got slower.
+        self.floor[r] = Some(self.floor[r].map_or(secs, |f| (f * 1.02).min(secs)));
         if secs > 0.0 {
             if r < self.ratio.len() {
-                if let Some(below) = fresh(self.cost[r + 1]) {
-                    self.ratio[r] = Some(secs / below);
+                if let (Some(_), Some(below)) = (fresh(self.cost[r + 1]), self.floor[r + 1]) {
+                    self.ratio[r] = Some(secs / below.max(1e-9));
                 }
             }
             if r > 0 {
-                if let Some(above) = fresh(self.cost[r - 1]) {
-                    self.ratio[r - 1] = Some(above / secs);
+                if let (Some(above), Some(f)) = (fresh(self.cost[r - 1]), self.floor[r]) {
+                    self.ratio[r - 1] = Some(above / f.max(1e-9));
                 }
             }
         }
-        self.cost[r] = Some((secs, now));
+        self.cost[r] = Some((cost, now));
     }
 
     /// True when `level`'s last measured cost exceeds `down_fraction` of the budget (or the
@@ -549,16 +567,32 @@ impl Controller {
         })
     }
 
-    /// Moves from the top to the best level whose measured cost fits (after calibration with
-    /// [`Controller::note_cost`]); the rungs skipped count as steps down. Returns the level.
+    /// Moves from the top to the best level whose measured cost fits with [`START_HEADROOM`]
+    /// (after calibration with [`Controller::note_cost`]); the rungs skipped count as steps
+    /// down. Returns the level. A level that fits without the headroom is reached by a probe.
     pub fn start_at_fitting(&mut self) -> Level {
         let mut to = self.current.rank();
-        while to + 1 < Level::ALL.len() && self.known_too_slow(Level::ALL[to]) {
+        // The headroom applies above the last rung; `repeat` starts only if the last rung's
+        // cost does not fit at all.
+        let last_rung = Level::ALL.len() - 2;
+        while (to < last_rung && !self.fits_start(Level::ALL[to]))
+            || (to == last_rung && self.known_too_slow(Level::ALL[to]))
+        {
             to += 1;
         }
         self.counts.steps_down += (to - self.current.rank()) as u64;
         self.set(Level::ALL[to]);
         self.current
+    }
+
+    /// Whether `level` may start a stream: not known too slow, and its isolated cost times
+    /// [`START_HEADROOM`] within [`INTERVAL_FIT`] of the source interval (when known).
+    fn fits_start(&self, level: Level) -> bool {
+        let headroom = match (self.opts.interval, self.cost[level.rank()]) {
+            (Some(iv), Some((c, _))) => START_HEADROOM * c <= INTERVAL_FIT * iv.as_secs_f64(),
+            _ => true,
+        };
+        headroom && !self.known_too_slow(level)
     }
 
     fn set(&mut self, level: Level) {
@@ -740,6 +774,14 @@ mod tests {
         c.note_cost(Level::CompositeFast, 0.040);
         c.note_cost(Level::CompositeHalf, 0.010);
         assert_eq!(c.start_at_fitting(), Level::CompositeHalf);
+        // A last rung that fits without the headroom still starts; one that does not fit at
+        // all starts at repeat.
+        for (half, start) in [(0.020, Level::CompositeHalf), (0.030, Level::Repeat)] {
+            let mut d = Controller::new(opts).unwrap();
+            d.note_cost(Level::CompositeFast, 0.040);
+            d.note_cost(Level::CompositeHalf, half);
+            assert_eq!(d.start_at_fitting(), start);
+        }
         // Half runs at 9 ms a pair with low latency: fast would cost ~36 ms > 0.85 x 33 ms.
         for _ in 0..(10 * 64 - 1) {
             c.note_cost(Level::CompositeHalf, 0.009);
