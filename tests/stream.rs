@@ -136,6 +136,74 @@ fn controller_steps_down_under_a_slowed_stage_and_back_up_after() {
     assert!(s.deadline_misses < 20, "misses {}", s.deadline_misses);
 }
 
+/// Calibration on a manual clock: the levels are timed bottom-up up to the first that cannot
+/// keep up with the source, and the stream starts at the best one with 2x headroom.
+#[test]
+fn calibration_starts_at_the_best_level_with_headroom() {
+    for (fast_ms, start, measured) in [
+        (12u64, Level::CompositeFast, 3usize),
+        (20, Level::CompositeHalf, 3),
+        (40, Level::CompositeHalf, 2),
+    ] {
+        let clock = Arc::new(ManualClock::new());
+        let slow = Arc::new(AtomicBool::new(false));
+        let calls = Arc::new(AtomicU64::new(0));
+        let costs = [300u64, 60, fast_ms, 5];
+        let mut methods: Vec<Option<Arc<dyn Method>>> = costs
+            .iter()
+            .map(|&ms| {
+                Some(Arc::new(Counted {
+                    inner: Costly {
+                        cost: Duration::from_millis(ms),
+                        clock: clock.clone(),
+                        slow: slow.clone(),
+                    },
+                    calls: calls.clone(),
+                }) as Arc<dyn Method>)
+            })
+            .collect();
+        methods.push(None);
+        let mut opts = LadderOptions {
+            factor: 2,
+            budget: Some(Duration::from_millis(66)),
+            ..LadderOptions::default()
+        };
+        opts.controller.interval = Some(Duration::from_millis(33));
+        let dyn_clock: Arc<dyn Clock> = clock.clone();
+        let ladder =
+            Ladder::with_methods(opts, methods, dyn_clock, Arc::new(Recorder::new())).unwrap();
+        let img = RgbF32::from_elem((4, 4, 3), 0.5);
+        assert_eq!(
+            ladder.calibrate(&img, &img).unwrap(),
+            start,
+            "fast at {fast_ms} ms"
+        );
+        // Each measured level runs twice when its first run fits the budget (warm), once
+        // otherwise: composite-best (300 ms) is never run.
+        let runs: u64 = costs[4 - measured..]
+            .iter()
+            .map(|&c| if c < 66 { 2 } else { 1 })
+            .sum();
+        assert_eq!(calls.load(Ordering::SeqCst), runs, "fast at {fast_ms} ms");
+    }
+}
+
+/// Counts synth calls of the wrapped method.
+struct Counted {
+    inner: Costly,
+    calls: Arc<AtomicU64>,
+}
+
+impl Method for Counted {
+    fn name(&self) -> &str {
+        "counted"
+    }
+    fn synth(&self, pair: &Pair, t: f64, s: &mut StreamState) -> Result<RgbF32> {
+        self.calls.fetch_add(1, Ordering::SeqCst);
+        self.inner.synth(pair, t, s)
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Ordering, completeness, back pressure under a slow sink and a slow stage
 // ---------------------------------------------------------------------------------------------

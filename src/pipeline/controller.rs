@@ -585,13 +585,17 @@ impl Controller {
         self.current
     }
 
-    /// Whether `level` may start a stream: not known too slow, and its isolated cost times
-    /// [`START_HEADROOM`] within [`INTERVAL_FIT`] of the source interval (when known).
+    /// Whether `level` may start a stream: its cost measured (an unmeasured level is reached by
+    /// probes), not known too slow, and that cost times [`START_HEADROOM`] within
+    /// [`INTERVAL_FIT`] of the source interval (when known).
     fn fits_start(&self, level: Level) -> bool {
-        let headroom = match (self.opts.interval, self.cost[level.rank()]) {
-            (Some(iv), Some((c, _))) => START_HEADROOM * c <= INTERVAL_FIT * iv.as_secs_f64(),
-            _ => true,
+        let Some((c, _)) = self.cost[level.rank()] else {
+            return false;
         };
+        let headroom = self
+            .opts
+            .interval
+            .is_none_or(|iv| START_HEADROOM * c <= INTERVAL_FIT * iv.as_secs_f64());
         headroom && !self.known_too_slow(level)
     }
 

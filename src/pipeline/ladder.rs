@@ -566,16 +566,18 @@ impl Ladder {
         latency
     }
 
-    /// Measures each composite level top-down on one pair (`a`, `b`) until one fits the budget
-    /// and starts the controller there (the rungs skipped count as steps down). Does nothing
-    /// when pinned. Returns the starting level.
+    /// Measures the composite levels bottom-up on one pair (`a`, `b`), up to the first that
+    /// does not fit (those above cost more), so the controller knows their costs and the cost
+    /// ratios of neighbouring rungs, and starts the controller at the best level that fits with
+    /// headroom ([`Controller::start_at_fitting`]; the rungs skipped count as steps down). Does
+    /// nothing when pinned. Returns the starting level.
     pub fn calibrate(&self, a: &RgbF32, b: &RgbF32) -> Result<Level> {
         if let Mode::Pinned(l) = &*self.control() {
             return Ok(*l);
         }
-        for level in Level::ALL {
+        for level in Level::ALL.into_iter().rev() {
             if level == Level::Repeat {
-                break;
+                continue;
             }
             let Some(m) = &self.methods[level.rank()] else {
                 continue;
@@ -622,7 +624,7 @@ impl Ladder {
                 }
                 Mode::Pinned(_) => true,
             };
-            if fits {
+            if !fits {
                 break;
             }
         }
