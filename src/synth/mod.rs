@@ -22,8 +22,8 @@
 //!    I0 degrades smoothly to the plain keyframe blend;
 //! 6. temporal rigidity (eq. 18-19): in static (M_static = 1 - |V|/max|V|), low-entropy
 //!    (w_style = 1 - H/H_max) regions where the keyframes agree over a 5x5 neighbourhood, and
-//!    where nothing moving passes x at t, the in-between takes the nearer keyframe's value
-//!    instead of a resampled one; [`TemporalState`] carries the last emitted frame across
+//!    where nothing moving passes x at t, the in-between takes the keyframe-consistent value
+//!    (1 - t) I0(x) + t I1(x) instead of a resampled one; [`TemporalState`] carries the last emitted frame across
 //!    in-betweens and pairs so such pixels hold their value exactly;
 //! 8. scene cuts: little flow support and different colour histograms -> the nearer keyframe
 //!    ([`PairContext::scene_cut`]).
@@ -766,18 +766,21 @@ fn rigidity_weights(
 }
 
 /// Temporal rigidity at one pixel (eq. 18-19, inference form): with weight r >= 1/2 the
-/// in-between takes the nearer keyframe's value exactly (so a static, low-entropy pixel is
-/// bit-identical to the keyframe around it and cannot shimmer between keyframes and
-/// in-betweens); below 1/2 it moves towards that value by 2 r.
+/// in-between takes the keyframe-consistent value (1 - t) I0(x) + t I1(x) exactly, the value
+/// that minimizes the squared temporal change I0 -> I_t -> I1 where nothing moves (a static
+/// pixel whose keyframes agree is bit-identical to them and cannot shimmer, and no flow noise
+/// resamples it); below 1/2 it moves towards that value by 2 r. (The nearer keyframe's value,
+/// tried first, put the whole keyframe difference into one step: on the dev sequences E_warp
+/// 1.1521574e-2 against 1.1521464e-2 with the blend and 1.1521479e-2 without rigidity.)
 #[inline]
 fn rigid_value(out: &mut [f32], p0: &[f32], p1: &[f32], r: f32, t: f32) {
-    let near = if t < 0.5 { p0 } else { p1 };
     let g = (2.0 * r).min(1.0);
     for c in 0..3 {
+        let near = (1.0 - t) * p0[c] + t * p1[c];
         out[c] = if g >= 1.0 {
-            near[c]
+            near
         } else {
-            (1.0 - g) * out[c] + g * near[c]
+            (1.0 - g) * out[c] + g * near
         };
     }
 }

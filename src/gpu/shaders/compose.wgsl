@@ -46,10 +46,7 @@ fn main(@builtin(global_invocation_id) g: vec3<u32>) {
         if p.has_rigid != 0u {
             let r = paux[i].z * clamp(1.0 - tmisc[i].x * p.release, 0.0, 1.0);
             if r > 0.0 {
-                var near = p1;
-                if p.t < 0.5 {
-                    near = p0;
-                }
+                let near = (1.0 - p.t) * p0 + p.t * p1;
                 let gg = min(2.0 * r, 1.0);
                 if gg >= 1.0 {
                     v = near;
