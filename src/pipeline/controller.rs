@@ -504,7 +504,7 @@ impl Controller {
 
     /// Records that one pair at `level` cost `secs` of stage time (flow + synth + post).
     /// Costs noted within `up_after` observations of the level's previous one are smoothed
-    /// (0.6 old + 0.4 new: one slow pair is not a verdict). A neighbouring rung's cost noted
+    /// (0.6 old + 0.4 new: one slow pair is not a verdict), except into calibration's. A neighbouring rung's cost noted
     /// within `up_after` observations makes the two rungs' cost ratio (calibration measures the
     /// rungs one after another; a probe runs right after the level below, a step down right
     /// after the level above), the lower rung counted at its recent floor: the first pairs after
@@ -517,8 +517,10 @@ impl Controller {
             c.filter(|&(v, at)| v > 0.0 && now.saturating_sub(at) <= window)
                 .map(|(v, _)| v)
         };
-        let cost = match fresh(self.cost[r]) {
-            Some(old) if now > 0 => 0.6 * old + 0.4 * secs,
+        // Calibration's isolated costs (noted before any frame, at observation 0) are of
+        // another kind than the stream's: they are not smoothed into.
+        let cost = match self.cost[r] {
+            Some((old, at)) if at > 0 && fresh(self.cost[r]).is_some() => 0.6 * old + 0.4 * secs,
             _ => secs,
         };
         // The floor creeps up 2% a pair, so it follows a machine that got slower.
@@ -568,16 +570,16 @@ impl Controller {
     }
 
     /// Moves from the top to the best level whose measured cost fits with [`START_HEADROOM`]
-    /// (after calibration with [`Controller::note_cost`]); the rungs skipped count as steps
-    /// down. Returns the level. A level that fits without the headroom is reached by a probe.
+    /// (after calibration with [`Controller::note_cost`]), at worst the last rung above
+    /// `repeat`; the rungs skipped count as steps down. Returns the level. A level that fits
+    /// without the headroom is reached by a probe.
     pub fn start_at_fitting(&mut self) -> Level {
         let mut to = self.current.rank();
-        // The headroom applies above the last rung; `repeat` starts only if the last rung's
-        // cost does not fit at all.
+        // Never below the last rung: one pair timed at the start (cold caches, a passing
+        // load) is no grounds to stop interpolating; if the rung cannot keep up, its frames
+        // go out as stand-ins and the running controller steps down to `repeat`.
         let last_rung = Level::ALL.len() - 2;
-        while (to < last_rung && !self.fits_start(Level::ALL[to]))
-            || (to == last_rung && self.known_too_slow(Level::ALL[to]))
-        {
+        while to < last_rung && !self.fits_start(Level::ALL[to]) {
             to += 1;
         }
         self.counts.steps_down += (to - self.current.rank()) as u64;
@@ -778,9 +780,8 @@ mod tests {
         c.note_cost(Level::CompositeFast, 0.040);
         c.note_cost(Level::CompositeHalf, 0.010);
         assert_eq!(c.start_at_fitting(), Level::CompositeHalf);
-        // A last rung that fits without the headroom still starts; one that does not fit at
-        // all starts at repeat.
-        for (half, start) in [(0.020, Level::CompositeHalf), (0.030, Level::Repeat)] {
+        // The last rung starts whether it fits without the headroom or not at all.
+        for (half, start) in [(0.020, Level::CompositeHalf), (0.030, Level::CompositeHalf)] {
             let mut d = Controller::new(opts).unwrap();
             d.note_cost(Level::CompositeFast, 0.040);
             d.note_cost(Level::CompositeHalf, half);
