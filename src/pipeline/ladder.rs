@@ -656,7 +656,9 @@ impl Ladder {
 
     /// True when a pair whose later keyframe is `k1` and whose work starts at `now` would,
     /// at `level`'s last measured per-pair cost, end after its in-betweens' deadline (the
-    /// arrival of `k1` plus the budget, less the guard's margin). False without a budget, a
+    /// arrival of `k1` plus the budget, less the smallest guard margin [`super::GUARD_MARGIN`]:
+    /// a pair that ends between the stand-in's emission and the deadline is dropped anyway,
+    /// but one skipped on a stale cost never renews it). False without a budget, a
     /// controller, the arrival or a measured cost.
     fn behind(&self, k1: u64, level: Level, now: Duration) -> bool {
         let Some(budget) = self.opts.budget else {
@@ -847,6 +849,12 @@ impl DeadlineGuard for Ladder {
         let (_, _, reference) = self.deadline_ref(index);
         let arrival = self.arrival(reference)?;
         Some((arrival + budget).saturating_sub(self.clock.now()))
+    }
+
+    fn margin(&self) -> Duration {
+        self.opts
+            .budget
+            .map_or(super::GUARD_MARGIN, super::guard_margin)
     }
 
     fn stand_in(&self, index: u64) -> Option<Frame> {

@@ -807,7 +807,25 @@ pub trait DeadlineGuard: Send + Sync {
     fn first_index(&self) -> u64 {
         0
     }
+    /// How early before a deadline `encode` gives up waiting and emits the stand-in (on top of
+    /// the longest recent sink write). Default [`GUARD_MARGIN`].
+    fn margin(&self) -> Duration {
+        GUARD_MARGIN
+    }
 }
+
+/// The guard margin for a latency budget: a quarter of it, between [`GUARD_MARGIN`] and
+/// [`GUARD_MARGIN_MAX`]. Room for the `encode` thread's wake-up when the machine itself stalls:
+/// on the shared 2-core development machine a thread sleeping 1 ms at nice -20 now and then
+/// woke 20-40 ms late (once 169 ms), and a 300 s run with the fixed 6 ms margin had 4 frames
+/// 1.5-16 ms late after one such stall; frames later than a quarter of the budget are rare at
+/// a level that keeps up (p99 end-to-end about 28 ms of 66 there).
+pub fn guard_margin(budget: Duration) -> Duration {
+    (budget / 4).clamp(GUARD_MARGIN, GUARD_MARGIN_MAX)
+}
+
+/// Upper bound of [`guard_margin`].
+pub const GUARD_MARGIN_MAX: Duration = Duration::from_millis(16);
 
 /// How early before a deadline `encode` gives up waiting and emits the stand-in, on top of the
 /// longest recent sink write (which the stand-in's emission also takes): room for the thread's
@@ -968,7 +986,7 @@ fn encode_stage(
         &rx,
         guard.as_ref(),
         last.map(|l| l + 1).or(first),
-        GUARD_MARGIN + write_max,
+        guard.as_ref().map_or(GUARD_MARGIN, |g| g.margin()) + write_max,
     ) {
         let frame = item?;
         if !stand_in && replaced.remove(&frame.index) {
