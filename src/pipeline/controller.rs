@@ -224,6 +224,13 @@ pub const INTERVAL_FIT: f64 = 0.85;
 /// 2-core development machine: 26.5 ms a pair alone, 44 ms in the stream).
 pub const START_HEADROOM: f64 = 2.0;
 
+/// Observations, in units of `memory`, after which a level's cost ratio no longer blocks its
+/// probe (a ratio measured in a stall must not block a level for ever). The ratio follows the
+/// machine's speed through the running level's live cost, so the re-try is rare: each probe of
+/// a level that does not keep up turns a few frames into stand-ins and grows the buffer pools
+/// by that level's working set.
+pub const RATIO_STALE: u64 = 256;
+
 /// Whether `BRUSHFLOW_TRACE_CONTROLLER` is set: each step is then printed to stderr with its
 /// reason (for users finding out why a stream degrades).
 pub(crate) fn trace() -> bool {
@@ -465,7 +472,8 @@ impl Controller {
     /// True when the source interval is known and `up`'s per-pair cost, predicted as the
     /// running level's latest cost times the measured ratio of the two levels' costs, passes
     /// [`INTERVAL_FIT`] of it. Without a ratio, a cost of the running level or an interval it
-    /// predicts nothing; after 64 x `memory` observations without a try of `up` it predicts
+    /// predicts nothing; after [`RATIO_STALE`] x `memory` observations without a try of `up`
+    /// (17 minutes of in-betweens at 30 a second with the default `memory`) it predicts
     /// nothing either (a ratio measured in a stall must not block a level for ever).
     fn predicts_overrun(&self, up: Level) -> bool {
         let (Some(iv), Some(ratio)) = (self.opts.interval, self.ratio_over(up, self.current))
@@ -475,8 +483,9 @@ impl Controller {
         let Some((live, _)) = self.cost[self.current.rank()] else {
             return false;
         };
-        let stale = self.cost[up.rank()]
-            .is_none_or(|(_, at)| self.counts.observed.saturating_sub(at) >= 64 * self.opts.memory);
+        let stale = self.cost[up.rank()].is_none_or(|(_, at)| {
+            self.counts.observed.saturating_sub(at) >= RATIO_STALE * self.opts.memory
+        });
         !stale && live * ratio > INTERVAL_FIT * iv.as_secs_f64()
     }
 
@@ -788,7 +797,7 @@ mod tests {
             assert_eq!(d.start_at_fitting(), start);
         }
         // Half runs at 9 ms a pair with low latency: fast would cost ~36 ms > 0.85 x 33 ms.
-        for _ in 0..(10 * 64 - 1) {
+        for _ in 0..(10 * RATIO_STALE - 1) {
             c.note_cost(Level::CompositeHalf, 0.009);
             c.observe(Level::CompositeHalf, ms(12));
             assert_eq!(c.decide(), Level::CompositeHalf);
