@@ -13,11 +13,13 @@
 //! same sample. The small plane stays in cache; the full-size W is never gathered.
 
 use super::field::FlowField;
-use super::masks::{exp_fast, fit, FlowMasks};
+use super::masks::{exp_fast, FlowMasks};
 use super::options::MaskOptions;
 use super::plane::{rows_per_task, Plane, Upsampler};
 use super::simd::{avx2_copy, dispatch};
+use ndarray::Array2;
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// One direction's flow at the finest searched scale (in that scale's pixels).
 pub(crate) struct CoarseFlow<'a> {
@@ -46,8 +48,6 @@ struct Ctx<'a> {
 
 /// Output rows of one [`finish_row`] call.
 struct Rows<'a> {
-    u: &'a mut [f32],
-    v: &'a mut [f32],
     occ: &'a mut [bool],
     conf: &'a mut [f32],
     fb: &'a mut [f32],
@@ -71,8 +71,6 @@ fn finish_row(
 ) -> f32 {
     let (wd, h, o) = (c.w, c.h, c.o);
     let (ru, rv) = (&cu.0[..wd], &cu.1[..wd]);
-    r.u[..wd].copy_from_slice(ru);
-    r.v[..wd].copy_from_slice(rv);
     let (ro, rc, rf) = (&mut r.occ[..wd], &mut r.conf[..wd], &mut r.fb[..wd]);
     let (re, rh, rm) = (&mut r.edge[..wd], &mut r.high[..wd], &mut r.mag[..wd]);
     // Forward-backward error: the opposite flow sampled at the coarse scale; leaves the
@@ -350,9 +348,61 @@ fn static_from_mag(s: &mut [f32], max: f32) {
 
 avx2_copy!(static_from_mag, static_from_mag_avx2, (s: &mut [f32], max: f32));
 
+/// An output array being filled: its own storage where it already has the size, else a new
+/// uninitialized array that replaces it once every element is written (so fresh outputs are
+/// not zeroed first: the pass writes each element once).
+enum Dest<'a, T> {
+    Reuse(&'a mut Array2<T>),
+    Fresh(&'a mut Array2<T>, Array2<MaybeUninit<T>>),
+}
+
+impl<'a, T: Copy> Dest<'a, T> {
+    fn new(a: &'a mut Array2<T>, h: usize, w: usize) -> Dest<'a, T> {
+        if a.dim() == (h, w) && a.is_standard_layout() {
+            Dest::Reuse(a)
+        } else {
+            Dest::Fresh(a, Array2::uninit((h, w)))
+        }
+    }
+
+    /// The storage, row-major, to be written (never read).
+    fn slice(&mut self) -> &mut [MaybeUninit<T>] {
+        match self {
+            Dest::Reuse(a) => {
+                let s = a.as_slice_mut().expect("standard layout");
+                // SAFETY: `MaybeUninit<T>` has `T`'s layout; only initialized values are
+                // written through the view, so `a` stays valid.
+                unsafe { &mut *(s as *mut [T] as *mut [MaybeUninit<T>]) }
+            }
+            Dest::Fresh(_, u) => u.as_slice_mut().expect("standard layout"),
+        }
+    }
+
+    /// Puts a fresh array in place.
+    ///
+    /// # Safety
+    /// Every element of [`Dest::slice`] has been written.
+    unsafe fn done(self) {
+        if let Dest::Fresh(a, u) = self {
+            // SAFETY: the caller wrote every element.
+            *a = unsafe { u.assume_init() };
+        }
+    }
+}
+
+/// Copies `src` into `dst` (same length; `T` plain data).
+#[inline(always)]
+fn put<T: Copy>(dst: &mut [MaybeUninit<T>], src: &[T]) {
+    assert_eq!(dst.len(), src.len());
+    // SAFETY: both ranges are `src.len()` values long and distinct (`dst` is an output
+    // array, `src` scratch); writing initialized values into `MaybeUninit` storage is sound.
+    unsafe { std::ptr::copy_nonoverlapping(src.as_ptr(), dst.as_mut_ptr() as *mut T, src.len()) };
+}
+
 /// One direction at full size `w x h`: the flow `v` (coarse, upsampled by `factor`) into
 /// `flow` and its masks against the opposite flow `opp` (coarse, same size as `v`) into `m`.
-/// Every element of `flow` and `m` is written; their storage is reused where the size fits.
+/// Every element of `flow` and `m` is written; their storage is reused where the size fits
+/// (new arrays are not zeroed first).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn finish_direction(
     v: &CoarseFlow,
@@ -364,22 +414,68 @@ pub(crate) fn finish_direction(
     flow: &mut FlowField,
     m: &mut FlowMasks,
 ) {
-    for a in [&mut flow.u, &mut flow.v] {
-        fit(a, h, w);
+    let FlowMasks {
+        occlusion,
+        occlusion_confidence,
+        fb_error,
+        edge,
+        high_motion,
+        static_region,
+    } = m;
+    let mut d_u = Dest::new(&mut flow.u, h, w);
+    let mut d_v = Dest::new(&mut flow.v, h, w);
+    let mut d_occ = Dest::new(occlusion, h, w);
+    let mut d_conf = Dest::new(occlusion_confidence, h, w);
+    let mut d_fb = Dest::new(fb_error, h, w);
+    let mut d_edge = Dest::new(edge, h, w);
+    let mut d_high = Dest::new(high_motion, h, w);
+    let mut d_stat = Dest::new(static_region, h, w);
+    if w > 0 && h > 0 {
+        fill(
+            v,
+            opp,
+            w,
+            h,
+            factor,
+            o,
+            [
+                d_u.slice(),
+                d_v.slice(),
+                d_conf.slice(),
+                d_fb.slice(),
+                d_edge.slice(),
+                d_high.slice(),
+                d_stat.slice(),
+            ],
+            d_occ.slice(),
+        );
     }
-    fit(&mut m.occlusion, h, w);
-    for a in [
-        &mut m.occlusion_confidence,
-        &mut m.fb_error,
-        &mut m.edge,
-        &mut m.high_motion,
-        &mut m.static_region,
-    ] {
-        fit(a, h, w);
+    // SAFETY: `fill` wrote every element (or there are none).
+    unsafe {
+        d_u.done();
+        d_v.done();
+        d_occ.done();
+        d_conf.done();
+        d_fb.done();
+        d_edge.done();
+        d_high.done();
+        d_stat.done();
     }
-    if w == 0 || h == 0 {
-        return;
-    }
+}
+
+/// The pass of [`finish_direction`] into the outputs `[u, v, conf, fb, edge, high,
+/// static]` and `occ` (each `w h` long, `w, h >= 1`); writes every element.
+#[allow(clippy::too_many_arguments)]
+fn fill(
+    v: &CoarseFlow,
+    opp: &CoarseFlow,
+    w: usize,
+    h: usize,
+    factor: f32,
+    o: &MaskOptions,
+    outs: [&mut [MaybeUninit<f32>]; 7],
+    occ: &mut [MaybeUninit<bool>],
+) {
     let (cw, ch) = (v.u.w, v.u.h);
     let n = cw * ch;
     // The unchecked gathers of `finish_row` rely on these lengths.
@@ -410,38 +506,20 @@ pub(crate) fn finish_direction(
         factor,
         o,
     };
-    fn sl(a: &mut ndarray::Array2<f32>) -> &mut [f32] {
-        // `fit` made every array standard layout.
-        a.as_slice_mut().expect("standard layout")
-    }
-    let FlowMasks {
-        occlusion,
-        occlusion_confidence,
-        fb_error,
-        edge,
-        high_motion,
-        static_region,
-    } = m;
     let bh = rows_per_task(w);
-    let n = bh * w;
-    let (fu, fv) = (sl(&mut flow.u), sl(&mut flow.v));
-    let occ = occlusion.as_slice_mut().expect("standard layout");
-    let (conf, fb, ed, high) = (
-        sl(occlusion_confidence),
-        sl(fb_error),
-        sl(edge),
-        sl(high_motion),
-    );
-    let stat = sl(static_region);
-    let max = fu
-        .par_chunks_mut(n)
-        .zip(fv.par_chunks_mut(n))
-        .zip(occ.par_chunks_mut(n))
-        .zip(conf.par_chunks_mut(n))
-        .zip(fb.par_chunks_mut(n))
-        .zip(ed.par_chunks_mut(n))
-        .zip(high.par_chunks_mut(n))
-        .zip(stat.par_chunks_mut(n))
+    // Every output row, computed in scratch rows and stored once (`|V|` in place of
+    // `M_static`), and the largest |V|.
+    let nb = bh * w;
+    let [o_u, o_v, o_conf, o_fb, o_edge, o_high, o_stat] = outs;
+    let max = o_u
+        .par_chunks_mut(nb)
+        .zip(o_v.par_chunks_mut(nb))
+        .zip(occ.par_chunks_mut(nb))
+        .zip(o_conf.par_chunks_mut(nb))
+        .zip(o_fb.par_chunks_mut(nb))
+        .zip(o_edge.par_chunks_mut(nb))
+        .zip(o_high.par_chunks_mut(nb))
+        .zip(o_stat.par_chunks_mut(nb))
         .enumerate()
         .map(|(bi, (((((((bu, bv), bo), bc), bf), be), bhm), bs))| {
             // Full-size flow rows y - 1, y, y + 1 in a ring of three (row r in slot r % 3).
@@ -457,8 +535,12 @@ pub(crate) fn finish_direction(
                     have[r % 3] = r;
                 }
             };
-            let mut best = 0.0f32;
+            // Scratch rows: conf, fb, edge, high, |V| -> M_static, and the occlusion flags (the
+            // flow rows are stored from the ring).
+            let mut sc: [Vec<f32>; 5] = std::array::from_fn(|_| vec![0.0f32; w]);
+            let mut so = vec![false; w];
             let rows = bu.len() / w;
+            let mut best = 0.0f32;
             for i in 0..rows {
                 let y = bi * bh + i;
                 let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
@@ -466,24 +548,33 @@ pub(crate) fn finish_direction(
                 fill(&mut ring, y);
                 fill(&mut ring, yd);
                 let pick = |r: usize| (&ring[r % 3].0[..], &ring[r % 3].1[..]);
-                let s = i * w..(i + 1) * w;
-                let rows = Rows {
-                    u: &mut bu[s.clone()],
-                    v: &mut bv[s.clone()],
-                    occ: &mut bo[s.clone()],
-                    conf: &mut bc[s.clone()],
-                    fb: &mut bf[s.clone()],
-                    edge: &mut be[s.clone()],
-                    high: &mut bhm[s.clone()],
-                    mag: &mut bs[s],
+                let [s_conf, s_fb, s_edge, s_high, s_stat] = &mut sc;
+                let rr = Rows {
+                    occ: &mut so,
+                    conf: s_conf,
+                    fb: s_fb,
+                    edge: s_edge,
+                    high: s_high,
+                    mag: s_stat,
                 };
                 let (pu, pc, pd) = (pick(yu), pick(y), pick(yd));
-                let m = dispatch!(finish_row, finish_row_avx2, (&c, y, pu, pc, pd, rows));
+                let m = dispatch!(finish_row, finish_row_avx2, (&c, y, pu, pc, pd, rr));
                 best = best.max(m);
+                let s = i * w..(i + 1) * w;
+                put(&mut bu[s.clone()], pc.0);
+                put(&mut bv[s.clone()], pc.1);
+                put(&mut bo[s.clone()], &so);
+                put(&mut bc[s.clone()], s_conf);
+                put(&mut bf[s.clone()], s_fb);
+                put(&mut be[s.clone()], s_edge);
+                put(&mut bhm[s.clone()], s_high);
+                put(&mut bs[s], s_stat);
             }
             best
         })
         .reduce(|| 0.0f32, f32::max);
-    stat.par_chunks_mut(n)
+    // SAFETY: the pass above wrote every element of `o_stat`.
+    let stat = unsafe { &mut *(o_stat as *mut [MaybeUninit<f32>] as *mut [f32]) };
+    stat.par_chunks_mut(nb)
         .for_each(|s| dispatch!(static_from_mag, static_from_mag_avx2, (s, max)));
 }

@@ -128,7 +128,7 @@ impl Plane {
     }
 
     /// Value with coordinates clamped to the image (replicate border).
-    #[inline]
+    #[inline(always)]
     pub fn at_clamped(&self, x: isize, y: isize) -> f32 {
         let x = x.clamp(0, self.w as isize - 1) as usize;
         let y = y.clamp(0, self.h as isize - 1) as usize;
@@ -136,7 +136,7 @@ impl Plane {
     }
 
     /// Bilinear sample at (x, y) with replicate border.
-    #[inline]
+    #[inline(always)]
     pub fn bilinear(&self, x: f32, y: f32) -> f32 {
         let xf = floor_fast(x);
         let yf = floor_fast(y);

@@ -36,9 +36,9 @@ pub(crate) struct VarParams {
 }
 
 /// Red-black ("checkerboard") split layout. Colour `c` holds the pixels with `(x + y) % 2 == c`;
-/// its row `y` holds `x = 2 j + o`, `o = (y + c) % 2`, at slot `j + 1` of a row of `rs = hw + 2`
-/// slots (`hw = ceil(w / 2)`), with a zero row above and below and zero slots where no pixel
-/// is. A quantity with `nf` fields stores, per colour and row, `nf` consecutive slot rows. All
+/// its row `y` holds `x = 2 j + o`, `o = (y + c) % 2`, at slot `j + 1` of a row of `rs = n8 + 2`
+/// slots (`hw = ceil(w / 2)` rounded up to `n8`, a multiple of 8), with a zero row above and
+/// below and zero slots where no pixel is. A quantity with `nf` fields stores, per colour and row, `nf` consecutive slot rows. All
 /// four neighbours of a pixel lie in the other colour, at slot `j + o` (left), `j + 1 + o`
 /// (right) and `j + 1` of the rows above and below: contiguous, so every pass over a colour
 /// vectorizes and its rows run in parallel.
@@ -46,7 +46,13 @@ pub(crate) struct Layout {
     w: usize,
     h: usize,
     hw: usize,
+    /// `hw` rounded up to a multiple of 8: the kernels run over slots `1..=n8` in whole
+    /// vectors (the slots past the last pixel hold zeros and stay zero, see [`Layout::cols`]).
+    n8: usize,
     rs: usize,
+    /// Per column parity `o`: the masks (1 or 0) `left exists`, `right exists`, `pixel
+    /// exists` of slots `0..n8`.
+    cols: [[Vec<f32>; 3]; 2],
 }
 
 /// One quantity in split layout: `[colour 0, colour 1]`.
@@ -62,11 +68,20 @@ fn give(s: Split) {
 impl Layout {
     pub(crate) fn new(w: usize, h: usize) -> Layout {
         let hw = w.div_ceil(2);
+        let n8 = hw.next_multiple_of(8);
+        let cols = std::array::from_fn(|o| {
+            let m = |f: &dyn Fn(usize) -> bool| -> Vec<f32> {
+                (0..n8).map(|j| f(2 * j + o) as u8 as f32).collect()
+            };
+            [m(&|x| x < w && x > 0), m(&|x| x + 1 < w), m(&|x| x < w)]
+        });
         Layout {
             w,
             h,
             hw,
-            rs: hw + 2,
+            n8,
+            rs: n8 + 2,
+            cols,
         }
     }
     /// A zeroed quantity with `nf` fields (buffers from the pool; see [`give`]).
@@ -111,27 +126,19 @@ impl Layout {
                 }
             });
     }
-    /// The slots `lo..hi` of row `y` (either colour) whose four neighbours all exist (every
-    /// mask of [`Layout::masks`] is 1 there): slots `1..hw - 1` of the rows `1..h - 1`, empty
-    /// elsewhere. (Slot j holds x = 2 j + o >= 2 and x + 1 <= 2 hw - 2 < w.)
+    /// The masks (left, right, pixel) of the slots of rows of parity `o` (see [`Layout::cols`])
+    /// and the row flags (up exists, down exists) of row `y`. A slot's four neighbour masks
+    /// are `(left, right, pixel * up, pixel * down)`; past the last pixel all are 0, so the
+    /// zero slots there stay zero through every kernel (their weights multiply zeros).
     #[inline(always)]
-    fn interior(&self, y: usize) -> (usize, usize) {
-        if y > 0 && y + 1 < self.h && self.hw >= 3 {
-            (1, self.hw - 1)
-        } else {
-            (0, 0)
-        }
-    }
-    /// Neighbour masks (left, right, up, down exist: 1 or 0) of slot j of row y, colour c.
-    #[inline(always)]
-    fn masks(&self, y: usize, o: usize, j: usize) -> (f32, f32, f32, f32) {
-        let x = 2 * j + o;
-        let e = (x < self.w) as u8 as f32;
+    fn masks(&self, y: usize, o: usize) -> (&[f32], &[f32], &[f32], f32, f32) {
+        let [l, r, e] = &self.cols[o];
         (
-            e * (x > 0) as u8 as f32,
-            e * (x + 1 < self.w) as u8 as f32,
-            e * (y > 0) as u8 as f32,
-            e * (y + 1 < self.h) as u8 as f32,
+            &l[..self.n8],
+            &r[..self.n8],
+            &e[..self.n8],
+            (y > 0) as u8 as f32,
+            (y + 1 < self.h) as u8 as f32,
         )
     }
 }
@@ -190,6 +197,7 @@ fn taps(n: usize) -> Vec<[usize; 6]> {
 /// differences) from the rows `r = [y, y-1, y+1, (y-1)-1, (y-1)+1, (y+1)-1, (y+1)+1]` (clamped
 /// as [`taps`] does). Interior columns use fixed offsets (vectorizable), the two columns at
 /// each border the clamped tables.
+#[inline(always)]
 fn row_derivs(r: [&[f32]; 7], tx: &[[usize; 6]], out: &mut [Vec<f32>; 5]) {
     let w = r[0].len();
     let [c, m, p, mm, mp, pm, pp] = r;
@@ -221,11 +229,96 @@ fn row_derivs(r: [&[f32]; 7], tx: &[[usize; 6]], out: &mut [Vec<f32>; 5]) {
     }
 }
 
+/// Row `y` of `i1` warped by the flow rows `ur`, `vr`: `out[x] = i1.bilinear(x + u, y + v)`
+/// (the same expression, inlined so that the AVX2 copy vectorizes what it can).
+#[inline(always)]
+fn warp_row(i1: &Plane, y: usize, ur: &[f32], vr: &[f32], out: &mut [f32]) {
+    let n = out.len();
+    let (ur, vr) = (&ur[..n], &vr[..n]);
+    for x in 0..n {
+        out[x] = i1.bilinear(x as f32 + ur[x], y as f32 + vr[x]);
+    }
+}
+avx2_copy!(warp_row, warp_row_avx2, (i1: &Plane, y: usize, ur: &[f32], vr: &[f32], out: &mut [f32]));
+
+/// Per-task rows of [`data_terms`]: derivatives of i0 and of the warped i1, and the data-term
+/// fields.
+struct RowScratch {
+    a: [Vec<f32>; 5],
+    b: [Vec<f32>; 5],
+    f: [Vec<f32>; D_N],
+}
+
+/// Read-only inputs of [`data_row`].
+struct DataCtx<'a> {
+    lay: &'a Layout,
+    i0: &'a Plane,
+    i1w: &'a Plane,
+    u: &'a Plane,
+    v: &'a Plane,
+    tx: &'a [[usize; 6]],
+    ty: &'a [[usize; 6]],
+}
+
+/// Row `y` of the data terms into the colour rows `c0`, `c1` (`D_N` fields each).
+#[inline(always)]
+fn data_row(d: &DataCtx, sc: &mut RowScratch, y: usize, c0: &mut [f32], c1: &mut [f32]) {
+    let (lay, i0, i1w) = (d.lay, d.i0, d.i1w);
+    let w = i0.w;
+    let (xm, ym) = ((w - 1) as f32, (i0.h - 1) as f32);
+    let z2 = ZETA * ZETA;
+    let t = &d.ty[y];
+    fn rows<'a>(p: &'a Plane, y: usize, t: &[usize; 6]) -> [&'a [f32]; 7] {
+        [y, t[0], t[1], t[2], t[3], t[4], t[5]].map(|yy| p.row(yy))
+    }
+    let RowScratch { a, b, f } = sc;
+    row_derivs(rows(i0, y, t), d.tx, a);
+    row_derivs(rows(i1w, y, t), d.tx, b);
+    let (r0, r1) = (i0.row(y), i1w.row(y));
+    let (ur, vr) = (d.u.row(y), d.v.row(y));
+    for x in 0..w {
+        let xs = x as f32 + ur[x];
+        let ys = y as f32 + vr[x];
+        let valid = (xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym) as u8 as f32;
+        let ix = 0.5 * (a[0][x] + b[0][x]);
+        let iy = 0.5 * (a[1][x] + b[1][x]);
+        let ixx = 0.5 * (a[2][x] + b[2][x]);
+        let ixy = 0.5 * (a[3][x] + b[3][x]);
+        let iyy = 0.5 * (a[4][x] + b[4][x]);
+        f[D_IX][x] = ix;
+        f[D_IY][x] = iy;
+        f[D_IZ][x] = r1[x] - r0[x];
+        f[D_IXX][x] = ixx;
+        f[D_IXY][x] = ixy;
+        f[D_IYY][x] = iyy;
+        f[D_IXZ][x] = b[0][x] - a[0][x];
+        f[D_IYZ][x] = b[1][x] - a[1][x];
+        f[D_NB][x] = valid / (ix * ix + iy * iy + z2);
+        f[D_NGX][x] = valid / (ixx * ixx + ixy * ixy + z2);
+        f[D_NGY][x] = valid / (ixy * ixy + iyy * iyy + z2);
+    }
+    for (c, dst) in [(0usize, c0), (1, c1)] {
+        let o = (y + c) & 1;
+        // Slots j with 2 j + o < w: all but possibly the last.
+        let m = (w - o).div_ceil(2).min(lay.hw);
+        if m == 0 {
+            continue;
+        }
+        for (fi, src) in f.iter().enumerate() {
+            let d = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + m];
+            let sv = &src[o..o + 2 * m - 1];
+            for (j, dv) in d.iter_mut().enumerate() {
+                *dv = sv[2 * j];
+            }
+        }
+    }
+}
+avx2_copy!(data_row, data_row_avx2, (d: &DataCtx, sc: &mut RowScratch, y: usize, c0: &mut [f32], c1: &mut [f32]));
+
 /// The linearized data terms of one scale, computed row by row (in parallel) and scattered into
 /// the split layout.
 pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Plane) -> Split {
     let (w, h) = (i0.w, i0.h);
-    let (xm, ym) = ((w - 1) as f32, (h - 1) as f32);
     let mut i1w = Plane {
         w,
         h,
@@ -235,23 +328,20 @@ pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Pl
         .par_chunks_mut(w)
         .enumerate()
         .with_min_len(rows_per_task(w))
-        .for_each(|(y, o)| {
-            for (x, ov) in o.iter_mut().enumerate() {
-                let k = y * w + x;
-                *ov = i1.bilinear(x as f32 + u.data[k], y as f32 + v.data[k]);
-            }
-        });
+        .for_each(|(y, o)| dispatch!(warp_row, warp_row_avx2, (i1, y, u.row(y), v.row(y), o)));
     let (tx, ty) = (taps(w), taps(h));
-    let z2 = ZETA * ZETA;
     let mut out = lay.zeros(D_N);
     let n = D_N * lay.rs;
     let [o0, o1] = &mut out;
-    /// Per-task rows: derivatives of i0 and of the warped i1, and the data-term fields.
-    struct RowScratch {
-        a: [Vec<f32>; 5],
-        b: [Vec<f32>; 5],
-        f: [Vec<f32>; D_N],
-    }
+    let d = DataCtx {
+        lay,
+        i0,
+        i1w: &i1w,
+        u,
+        v,
+        tx: &tx,
+        ty: &ty,
+    };
     o0[n..(h + 1) * n]
         .par_chunks_mut(n)
         .zip(o1[n..(h + 1) * n].par_chunks_mut(n))
@@ -263,50 +353,7 @@ pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Pl
                 b: std::array::from_fn(|_| vec![0.0f32; w]),
                 f: std::array::from_fn(|_| vec![0.0f32; w]),
             },
-            |sc, (y, (c0, c1))| {
-                let t = &ty[y];
-                fn rows<'a>(p: &'a Plane, y: usize, t: &[usize; 6]) -> [&'a [f32]; 7] {
-                    [y, t[0], t[1], t[2], t[3], t[4], t[5]].map(|yy| p.row(yy))
-                }
-                let RowScratch { a, b, f } = sc;
-                row_derivs(rows(i0, y, t), &tx, a);
-                row_derivs(rows(&i1w, y, t), &tx, b);
-                let (r0, r1) = (i0.row(y), i1w.row(y));
-                let (ur, vr) = (u.row(y), v.row(y));
-                for x in 0..w {
-                    let xs = x as f32 + ur[x];
-                    let ys = y as f32 + vr[x];
-                    let valid = (xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym) as u8 as f32;
-                    let ix = 0.5 * (a[0][x] + b[0][x]);
-                    let iy = 0.5 * (a[1][x] + b[1][x]);
-                    let ixx = 0.5 * (a[2][x] + b[2][x]);
-                    let ixy = 0.5 * (a[3][x] + b[3][x]);
-                    let iyy = 0.5 * (a[4][x] + b[4][x]);
-                    f[D_IX][x] = ix;
-                    f[D_IY][x] = iy;
-                    f[D_IZ][x] = r1[x] - r0[x];
-                    f[D_IXX][x] = ixx;
-                    f[D_IXY][x] = ixy;
-                    f[D_IYY][x] = iyy;
-                    f[D_IXZ][x] = b[0][x] - a[0][x];
-                    f[D_IYZ][x] = b[1][x] - a[1][x];
-                    f[D_NB][x] = valid / (ix * ix + iy * iy + z2);
-                    f[D_NGX][x] = valid / (ixx * ixx + ixy * ixy + z2);
-                    f[D_NGY][x] = valid / (ixy * ixy + iyy * iyy + z2);
-                }
-                for (c, dst) in [(0usize, c0), (1, c1)] {
-                    let o = (y + c) & 1;
-                    // Slots j with 2 j + o < w: all but possibly the last.
-                    let m = (w - o).div_ceil(2).min(lay.hw);
-                    for (fi, src) in f.iter().enumerate() {
-                        let d = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + m];
-                        let sv = &src[o..];
-                        for (j, dv) in d.iter_mut().enumerate() {
-                            *dv = sv[2 * j];
-                        }
-                    }
-                }
-            },
+            |sc, (y, (c0, c1))| dispatch!(data_row, data_row_avx2, (&d, sc, y, c0, c1)),
         );
     pool_give(i1w.data);
     out
@@ -322,7 +369,7 @@ fn nbr(a: &[f32], off: usize, n: usize) -> &[f32] {
 /// colour. `s`: u, v, du, dv at the pixel, at its right neighbour, at its lower neighbour.
 #[inline(always)]
 fn weights_row(lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s: [&[f32]; 12]) {
-    let n = lay.hw;
+    let n = lay.n8;
     let [uc, vc, dc, ec, ur, vr, dr, er, ud, vd, dd, ed] = s.map(|a| &a[..n]);
     let out = &mut out[..n];
     // A macro rather than a closure, so the body is inlined into the AVX2 copy and vectorized.
@@ -338,14 +385,9 @@ fn weights_row(lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s:
             out[j] = alpha * psi_d(ux * ux + uy * uy + vx * vx + vy * vy);
         }};
     }
-    // Interior slots with the masks (all 1) left out: the same values.
-    let (lo, hi) = lay.interior(y);
-    for j in (0..lo).chain(hi.max(lo)..n) {
-        let (_, mr, _, md) = lay.masks(y, o, j);
-        at!(j, mr, md);
-    }
-    for j in lo..hi {
-        at!(j, 1.0, 1.0);
+    let (_, mr, me, _, fd) = lay.masks(y, o);
+    for j in 0..n {
+        at!(j, mr[j], me[j] * fd);
     }
 }
 avx2_copy!(weights_row, weights_row_avx2, (lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s: [&[f32]; 12]));
@@ -363,8 +405,8 @@ struct ConstK {
 #[inline(always)]
 fn consts_row(lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: [&[f32]; 26]) {
     let [ix, iy, iz, ixx, ixy, iyy, ixz, iyz, nb, ngx, ngy, dc, ec, uc, vc, ul, vl, ur, vr, uu, vu, ud, vd, wsl, wsc, wsu] =
-        s.map(|a| &a[..lay.hw]);
-    let (rs, n) = (lay.rs, lay.hw);
+        s.map(|a| &a[..lay.n8]);
+    let (rs, n) = (lay.rs, lay.n8);
     let (delta, gamma, om) = (k.delta, k.gamma, k.om);
     let (o_a12, rest) = out.split_at_mut(rs);
     let (o_r1, rest) = rest.split_at_mut(rs);
@@ -415,13 +457,9 @@ fn consts_row(lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: 
             o_i2[j] = om / (a22 + sw).max(1e-12);
         }};
     }
-    // Interior slots with the masks (all 1) left out: the same values.
-    let (lo, hi) = lay.interior(y);
-    for j in (0..lo).chain(hi.max(lo)..n) {
-        at!(j, lay.masks(y, o, j));
-    }
-    for j in lo..hi {
-        at!(j, (1.0, 1.0, 1.0, 1.0));
+    let (ml, mr, me, fu, fd) = lay.masks(y, o);
+    for j in 0..n {
+        at!(j, (ml[j], mr[j], me[j] * fu, me[j] * fd));
     }
 }
 avx2_copy!(consts_row, consts_row_avx2, (lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: [&[f32]; 26]));
@@ -439,7 +477,7 @@ fn sweep_row(
     cv: &mut [f32],
     s: [&[f32]; 16],
 ) {
-    let n = lay.hw;
+    let n = lay.n8;
     let [a12, r1, r2, i1, i2, lu, lv, ru, rv, au, av, bu, bv, wsl, wsc, wsu] = s.map(|a| &a[..n]);
     let (cu, cv) = (&mut cu[..n], &mut cv[..n]);
     // A macro rather than a closure, so the body is inlined into the AVX2 copy and vectorized.
@@ -456,13 +494,9 @@ fn sweep_row(
             cv[j] = nv;
         }};
     }
-    // Interior slots with the masks (all 1) left out: the same values.
-    let (lo, hi) = lay.interior(y);
-    for j in (0..lo).chain(hi.max(lo)..n) {
-        at!(j, lay.masks(y, o, j));
-    }
-    for j in lo..hi {
-        at!(j, (1.0, 1.0, 1.0, 1.0));
+    let (ml, mr, me, fu, fd) = lay.masks(y, o);
+    for j in 0..n {
+        at!(j, (ml[j], mr[j], me[j] * fu, me[j] * fd));
     }
 }
 avx2_copy!(sweep_row, sweep_row_avx2, (lay: &Layout, y: usize, o: usize, keep: f32, cu: &mut [f32], cv: &mut [f32], s: [&[f32]; 16]));
@@ -475,7 +509,8 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
         return;
     }
     let lay = Layout::new(w, h);
-    let (rs, hw) = (lay.rs, lay.hw);
+    // Every kernel runs over the `n8` slots of a row (see `Layout::masks`).
+    let (rs, hw) = (lay.rs, lay.n8);
     let dt = data_terms(&lay, i0, i1, u, v);
     let us = lay.scatter(&u.data);
     let vs = lay.scatter(&v.data);
