@@ -75,7 +75,8 @@ fn cpu_ms() -> f64 {
 }
 
 /// CPU time per call (all threads), which a busy shared machine disturbs far less than wall
-/// time; printed beside OpenCV's CPU time measured the same way.
+/// time, and the median wall time of the `bidirectional` calls; printed beside OpenCV's
+/// figures measured the same way (median wall, mean CPU).
 fn cpu_times() {
     let Some(dev) = dev() else { return };
     let presets = std::env::var("BRUSHFLOW_BENCH_PRESETS").unwrap_or("fast,balanced,best".into());
@@ -95,15 +96,20 @@ fn cpu_times() {
             let n = match (q, size) {
                 ("best", "1280x720") => 2,
                 ("best", _) => 3,
-                (_, "1280x720") => 6,
-                _ => 20,
+                (_, "1280x720") => 12,
+                _ => 40,
             };
             bidirectional(&a, &b, &o).unwrap();
             let c = cpu_ms();
+            let mut walls = Vec::with_capacity(n);
             for _ in 0..n {
+                let t = std::time::Instant::now();
                 bidirectional(&a, &b, &o).unwrap();
+                walls.push(t.elapsed().as_secs_f64() * 1000.0);
             }
             let bi = (cpu_ms() - c) / n as f64;
+            walls.sort_by(f64::total_cmp);
+            let wall = walls[n / 2];
             // The same work handing one FlowPair back each call (a stream's flow stage).
             let mo = MaskOptions::default();
             let mut pair = FlowPair::empty();
@@ -127,7 +133,7 @@ fn cpu_times() {
                 compute_masks(&f, &bk, &MaskOptions::default()).unwrap();
             }
             let m = (cpu_ms() - c) / n as f64;
-            println!("brushflow CPU time {size} {q}: bidirectional {bi:.1} ms (into a reused FlowPair {bi_into:.1} ms), one direction {one:.1} ms, masks of one direction {m:.1} ms per call");
+            println!("brushflow {size} {q}: bidirectional median wall {wall:.2} ms; CPU time: bidirectional {bi:.1} ms (into a reused FlowPair {bi_into:.1} ms), one direction {one:.1} ms, masks of one direction {m:.1} ms per call");
         }
     }
 }

@@ -333,6 +333,158 @@ unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32],
 
 avx2_copy!(finish_row, finish_row_avx2, (c: &Ctx, y: usize, up: (&[f32], &[f32]), cu: (&[f32], &[f32]), dn: (&[f32], &[f32]), r: Rows) -> f32);
 
+/// Pixels `lo..hi` of row `y` of every mask after the forward-backward step (which left the
+/// squared error in `r.fb` and the in-frame flag in `r.conf`), one at a time: the formulas of
+/// [`finish_row`], for the columns [`finish_row_fma`] leaves to scalar code.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn masks_scalar(
+    c: &Ctx,
+    y: usize,
+    up: (&[f32], &[f32]),
+    cu: (&[f32], &[f32]),
+    dn: (&[f32], &[f32]),
+    r: &mut Rows,
+    lo: usize,
+    hi: usize,
+) {
+    let (wd, h, o) = (c.w, c.h, c.o);
+    let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+    let sdy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
+    let (inv_sig, inv_sv) = (1.0 / o.occlusion_sigma, 1.0 / o.sigma_v);
+    for x in lo..hi {
+        let e = r.fb[x].sqrt();
+        r.fb[x] = e;
+        r.occ[x] = !(r.conf[x] > 0.0 && e <= o.occlusion_threshold);
+        let q = e * inv_sig;
+        r.conf[x] *= exp_fast(-(q * q));
+        let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
+        let sdx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
+        let (ux, vx) = ((cu.0[xr] - cu.0[xl]) * sdx, (cu.1[xr] - cu.1[xl]) * sdx);
+        let (uy, vy) = ((dn.0[x] - up.0[x]) * sdy, (dn.1[x] - up.1[x]) * sdy);
+        r.edge[x] = exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv);
+        let m = (cu.0[x] * cu.0[x] + cu.1[x] * cu.1[x]).sqrt();
+        r.high[x] = 1.0 / (1.0 + exp_fast(-o.k * (m - o.tau)));
+        r.mag[x] = m;
+    }
+}
+
+/// [`exp_fast`] of 8 lanes with FMA (the same steps; the polynomial's rounding differs).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn exp8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let t = _mm256_min_ps(
+        _mm256_max_ps(
+            _mm256_mul_ps(x, _mm256_set1_ps(std::f32::consts::LOG2_E)),
+            _mm256_set1_ps(-126.0),
+        ),
+        _mm256_set1_ps(127.0),
+    );
+    let magic = _mm256_set1_ps(12_582_912.0);
+    let r = _mm256_add_ps(t, magic);
+    let n = _mm256_sub_ps(r, magic);
+    let ni = _mm256_sub_epi32(_mm256_castps_si256(r), _mm256_set1_epi32(0x4B40_0000));
+    let y = _mm256_mul_ps(_mm256_sub_ps(t, n), _mm256_set1_ps(std::f32::consts::LN_2));
+    let mut p = _mm256_set1_ps(1.0 / 720.0);
+    for k in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = _mm256_fmadd_ps(p, y, _mm256_set1_ps(k));
+    }
+    let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+        ni,
+        _mm256_set1_epi32(127),
+    )));
+    _mm256_mul_ps(scale, p)
+}
+
+/// [`finish_row`] with AVX2 and FMA: the forward-backward step of [`fb_row_avx2`], then every
+/// mask of 8 interior pixels at a time in one loop (the borders and the tail through
+/// [`masks_scalar`]). The same formulas; [`exp8`]'s FMA rounding makes the values differ from
+/// the portable form's by a few ulp (`tests.rs`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn finish_row_fma(
+    c: &Ctx,
+    y: usize,
+    up: (&[f32], &[f32]),
+    cu: (&[f32], &[f32]),
+    dn: (&[f32], &[f32]),
+    mut r: Rows,
+) -> f32 {
+    use std::arch::x86_64::*;
+    let (wd, h, o) = (c.w, c.h, c.o);
+    let (ru, rv) = (&cu.0[..wd], &cu.1[..wd]);
+    let (uu, uv, du, dv) = (&up.0[..wd], &up.1[..wd], &dn.0[..wd], &dn.1[..wd]);
+    // SAFETY: the caller checked AVX2 (and FMA).
+    unsafe { fb_row_avx2(c, y, ru, rv, &mut r.fb[..wd], &mut r.conf[..wd]) };
+    // Interior columns 1..1 + n8 (both x - 1 and x + 1 exist).
+    let n8 = if wd >= 2 { (wd - 2) / 8 * 8 } else { 0 };
+    let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+    let sdy = _mm256_set1_ps(if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 });
+    let (isig, isv) = (
+        _mm256_set1_ps(1.0 / o.occlusion_sigma),
+        _mm256_set1_ps(1.0 / o.sigma_v),
+    );
+    let thr = _mm256_set1_ps(o.occlusion_threshold);
+    let (kk, tau) = (_mm256_set1_ps(o.k), _mm256_set1_ps(o.tau));
+    let (zero, one, half) = (
+        _mm256_setzero_ps(),
+        _mm256_set1_ps(1.0),
+        _mm256_set1_ps(0.5),
+    );
+    let neg = _mm256_set1_ps(-0.0);
+    macro_rules! ld {
+        ($s:expr, $i:expr) => {{
+            let (s, i): (&[f32], usize) = (&$s[..wd], $i);
+            debug_assert!(i + 8 <= s.len());
+            // SAFETY: every index used is at most n8 + 1 and reads 8 values: below wd.
+            unsafe { _mm256_loadu_ps(s.as_ptr().add(i)) }
+        }};
+    }
+    let mut x = 1;
+    while x < 1 + n8 {
+        let e = _mm256_sqrt_ps(ld!(r.fb, x));
+        let inside = ld!(r.conf, x);
+        // Occluded unless in frame and e <= threshold (NaN: occluded).
+        let vis = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GT_OQ>(inside, zero),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(e, thr),
+        );
+        let bits = _mm256_movemask_ps(vis) as u32;
+        for k in 0..8 {
+            r.occ[x + k] = (bits >> k) & 1 == 0;
+        }
+        let q = _mm256_mul_ps(e, isig);
+        let conf = _mm256_mul_ps(inside, exp8(_mm256_xor_ps(_mm256_mul_ps(q, q), neg)));
+        let ux = _mm256_mul_ps(_mm256_sub_ps(ld!(ru, x + 1), ld!(ru, x - 1)), half);
+        let vx = _mm256_mul_ps(_mm256_sub_ps(ld!(rv, x + 1), ld!(rv, x - 1)), half);
+        let uy = _mm256_mul_ps(_mm256_sub_ps(ld!(du, x), ld!(uu, x)), sdy);
+        let vy = _mm256_mul_ps(_mm256_sub_ps(ld!(dv, x), ld!(uv, x)), sdy);
+        let g2 = _mm256_fmadd_ps(
+            vy,
+            vy,
+            _mm256_fmadd_ps(uy, uy, _mm256_fmadd_ps(vx, vx, _mm256_mul_ps(ux, ux))),
+        );
+        let edge = exp8(_mm256_xor_ps(_mm256_mul_ps(_mm256_sqrt_ps(g2), isv), neg));
+        let (u, v) = (ld!(ru, x), ld!(rv, x));
+        let m = _mm256_sqrt_ps(_mm256_fmadd_ps(v, v, _mm256_mul_ps(u, u)));
+        let ex = exp8(_mm256_xor_ps(_mm256_mul_ps(kk, _mm256_sub_ps(m, tau)), neg));
+        let high = _mm256_div_ps(one, _mm256_add_ps(one, ex));
+        // SAFETY: x + 8 <= 1 + n8 <= wd - 1, inside every row slice.
+        unsafe {
+            _mm256_storeu_ps(r.fb.as_mut_ptr().add(x), e);
+            _mm256_storeu_ps(r.conf.as_mut_ptr().add(x), conf);
+            _mm256_storeu_ps(r.edge.as_mut_ptr().add(x), edge);
+            _mm256_storeu_ps(r.high.as_mut_ptr().add(x), high);
+            _mm256_storeu_ps(r.mag.as_mut_ptr().add(x), m);
+        }
+        x += 8;
+    }
+    masks_scalar(c, y, up, cu, dn, &mut r, 0, 1.min(wd));
+    masks_scalar(c, y, up, cu, dn, &mut r, (1 + n8).min(wd), wd);
+    max_finite(&r.mag[..wd])
+}
+
 /// `M_static = clamp(1 - |V| / max, 0, 1)` in place over `|V|` (1 everywhere when `max` is 0).
 #[inline(always)]
 fn static_from_mag(s: &mut [f32], max: f32) {
@@ -463,6 +615,27 @@ pub(crate) fn finish_direction(
     }
 }
 
+/// Row `y` of every output: [`finish_row_fma`] where the CPU has AVX2 and FMA, else
+/// [`finish_row`] (its AVX2 copy where there is AVX2).
+#[inline(always)]
+fn row(
+    c: &Ctx,
+    y: usize,
+    up: (&[f32], &[f32]),
+    cu: (&[f32], &[f32]),
+    dn: (&[f32], &[f32]),
+    r: Rows,
+) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if super::simd::use_avx2_fma() {
+            // SAFETY: `use_avx2_fma` checked that the CPU supports AVX2 and FMA.
+            return unsafe { finish_row_fma(c, y, up, cu, dn, r) };
+        }
+    }
+    dispatch!(finish_row, finish_row_avx2, (c, y, up, cu, dn, r))
+}
+
 /// The pass of [`finish_direction`] into the outputs `[u, v, conf, fb, edge, high,
 /// static]` and `occ` (each `w h` long, `w, h >= 1`); writes every element.
 #[allow(clippy::too_many_arguments)]
@@ -558,7 +731,7 @@ fn fill(
                     mag: s_stat,
                 };
                 let (pu, pc, pd) = (pick(yu), pick(y), pick(yd));
-                let m = dispatch!(finish_row, finish_row_avx2, (&c, y, pu, pc, pd, rr));
+                let m = row(&c, y, pu, pc, pd, rr);
                 best = best.max(m);
                 let s = i * w..(i + 1) * w;
                 put(&mut bu[s.clone()], pc.0);

@@ -1,7 +1,8 @@
 //! Run-time choice between the portable form of a hot kernel and an AVX2-enabled copy of the
 //! same scalar code (the compiler then vectorizes it 8 lanes wide). No FMA is enabled and Rust
 //! never contracts or reorders float operations, so both copies compute identical values; the
-//! tests switch the AVX2 copies off ([`set_simd`]) to check that.
+//! tests switch the AVX2 copies off ([`set_simd`]) to check that. The few hand-written AVX2 +
+//! FMA kernels ([`use_avx2_fma`]) round differently and are tested within a tolerance.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -18,6 +19,13 @@ pub(crate) fn set_simd(on: bool) {
 #[cfg(target_arch = "x86_64")]
 pub(crate) fn use_avx2() -> bool {
     SIMD.load(Ordering::Relaxed) && std::arch::is_x86_feature_detected!("avx2")
+}
+
+/// True where the AVX2 + FMA kernels (hand-written, tested against the portable forms within
+/// a stated tolerance) are used.
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn use_avx2_fma() -> bool {
+    use_avx2() && std::arch::is_x86_feature_detected!("fma")
 }
 
 /// Calls `$fast(args)` (the same body compiled with AVX2 enabled) where [`use_avx2`], else the

@@ -426,8 +426,8 @@ fn upsampling_matches_reference() {
 /// rounding; the forward-backward error (the opposite flow sampled at the coarse scale, see
 /// `finish`'s module note) within 0.05 px on smooth flow at factors 2 and 4 and within f32
 /// rounding at factor 1; hard occlusion equal wherever the error is not within 0.05 px of the
-/// threshold. With a moving layer's edge, the error differs only near the edge. The AVX2 form
-/// equals the portable one exactly.
+/// threshold. With a moving layer's edge, the error differs only near the edge. The AVX2 + FMA
+/// form equals the portable one within 1e-5 (the flow exactly).
 #[test]
 fn finish_matches_upsample_then_masks() {
     use super::field::FlowField;
@@ -472,7 +472,31 @@ fn finish_matches_upsample_then_masks() {
         let (fl0, m0) = run(false);
         assert_eq!(fl.u, fl0.u);
         assert_eq!(fl.v, fl0.v);
-        assert_eq!(m, m0, "{cw}x{ch} -> {w}x{h}: AVX2 and portable differ");
+        // The AVX2 + FMA kernel rounds differently: every mask within 1e-5 of the portable
+        // form's (they lie in [0, 1]; the fb error is a few px), the hard occlusion equal
+        // wherever the error is not within 1e-4 px of the threshold.
+        let close = |a: &ndarray::Array2<f32>, b: &ndarray::Array2<f32>, what: &str| {
+            for (p, q) in a.iter().zip(b) {
+                assert!(
+                    (p - q).abs() <= 1e-5,
+                    "{cw}x{ch} -> {w}x{h} {what}: {p} vs {q}"
+                );
+            }
+        };
+        close(
+            &m.occlusion_confidence,
+            &m0.occlusion_confidence,
+            "confidence",
+        );
+        close(&m.fb_error, &m0.fb_error, "fb error");
+        close(&m.edge, &m0.edge, "edge");
+        close(&m.high_motion, &m0.high_motion, "heatmap");
+        close(&m.static_region, &m0.static_region, "static");
+        for ((o, o0), e) in m.occlusion.iter().zip(&m0.occlusion).zip(&m0.fb_error) {
+            if (e - mo.occlusion_threshold).abs() > 1e-4 {
+                assert_eq!(o, o0, "{cw}x{ch} -> {w}x{h} occlusion");
+            }
+        }
         let full = |p: &Plane| super::plane::reference_upsample(p, w, h, f).to_array();
         let (ru, rv) = (full(&vu), full(&vv));
         let worst = |a: &ndarray::Array2<f32>, b: &ndarray::Array2<f32>| {
