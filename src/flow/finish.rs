@@ -13,11 +13,13 @@
 //! same sample. The small plane stays in cache; the full-size W is never gathered.
 
 use super::field::FlowField;
-use super::masks::{exp_fast, fit, FlowMasks};
+use super::masks::{exp_fast, FlowMasks};
 use super::options::MaskOptions;
 use super::plane::{rows_per_task, Plane, Upsampler};
 use super::simd::{avx2_copy, dispatch};
+use ndarray::Array2;
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// One direction's flow at the finest searched scale (in that scale's pixels).
 pub(crate) struct CoarseFlow<'a> {
@@ -46,8 +48,6 @@ struct Ctx<'a> {
 
 /// Output rows of one [`finish_row`] call.
 struct Rows<'a> {
-    u: &'a mut [f32],
-    v: &'a mut [f32],
     occ: &'a mut [bool],
     conf: &'a mut [f32],
     fb: &'a mut [f32],
@@ -71,8 +71,6 @@ fn finish_row(
 ) -> f32 {
     let (wd, h, o) = (c.w, c.h, c.o);
     let (ru, rv) = (&cu.0[..wd], &cu.1[..wd]);
-    r.u[..wd].copy_from_slice(ru);
-    r.v[..wd].copy_from_slice(rv);
     let (ro, rc, rf) = (&mut r.occ[..wd], &mut r.conf[..wd], &mut r.fb[..wd]);
     let (re, rh, rm) = (&mut r.edge[..wd], &mut r.high[..wd], &mut r.mag[..wd]);
     // Forward-backward error: the opposite flow sampled at the coarse scale; leaves the
@@ -335,6 +333,158 @@ unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32],
 
 avx2_copy!(finish_row, finish_row_avx2, (c: &Ctx, y: usize, up: (&[f32], &[f32]), cu: (&[f32], &[f32]), dn: (&[f32], &[f32]), r: Rows) -> f32);
 
+/// Pixels `lo..hi` of row `y` of every mask after the forward-backward step (which left the
+/// squared error in `r.fb` and the in-frame flag in `r.conf`), one at a time: the formulas of
+/// [`finish_row`], for the columns [`finish_row_fma`] leaves to scalar code.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn masks_scalar(
+    c: &Ctx,
+    y: usize,
+    up: (&[f32], &[f32]),
+    cu: (&[f32], &[f32]),
+    dn: (&[f32], &[f32]),
+    r: &mut Rows,
+    lo: usize,
+    hi: usize,
+) {
+    let (wd, h, o) = (c.w, c.h, c.o);
+    let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+    let sdy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
+    let (inv_sig, inv_sv) = (1.0 / o.occlusion_sigma, 1.0 / o.sigma_v);
+    for x in lo..hi {
+        let e = r.fb[x].sqrt();
+        r.fb[x] = e;
+        r.occ[x] = !(r.conf[x] > 0.0 && e <= o.occlusion_threshold);
+        let q = e * inv_sig;
+        r.conf[x] *= exp_fast(-(q * q));
+        let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
+        let sdx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
+        let (ux, vx) = ((cu.0[xr] - cu.0[xl]) * sdx, (cu.1[xr] - cu.1[xl]) * sdx);
+        let (uy, vy) = ((dn.0[x] - up.0[x]) * sdy, (dn.1[x] - up.1[x]) * sdy);
+        r.edge[x] = exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv);
+        let m = (cu.0[x] * cu.0[x] + cu.1[x] * cu.1[x]).sqrt();
+        r.high[x] = 1.0 / (1.0 + exp_fast(-o.k * (m - o.tau)));
+        r.mag[x] = m;
+    }
+}
+
+/// [`exp_fast`] of 8 lanes with FMA (the same steps; the polynomial's rounding differs).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn exp8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let t = _mm256_min_ps(
+        _mm256_max_ps(
+            _mm256_mul_ps(x, _mm256_set1_ps(std::f32::consts::LOG2_E)),
+            _mm256_set1_ps(-126.0),
+        ),
+        _mm256_set1_ps(127.0),
+    );
+    let magic = _mm256_set1_ps(12_582_912.0);
+    let r = _mm256_add_ps(t, magic);
+    let n = _mm256_sub_ps(r, magic);
+    let ni = _mm256_sub_epi32(_mm256_castps_si256(r), _mm256_set1_epi32(0x4B40_0000));
+    let y = _mm256_mul_ps(_mm256_sub_ps(t, n), _mm256_set1_ps(std::f32::consts::LN_2));
+    let mut p = _mm256_set1_ps(1.0 / 720.0);
+    for k in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = _mm256_fmadd_ps(p, y, _mm256_set1_ps(k));
+    }
+    let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+        ni,
+        _mm256_set1_epi32(127),
+    )));
+    _mm256_mul_ps(scale, p)
+}
+
+/// [`finish_row`] with AVX2 and FMA: the forward-backward step of [`fb_row_avx2`], then every
+/// mask of 8 interior pixels at a time in one loop (the borders and the tail through
+/// [`masks_scalar`]). The same formulas; [`exp8`]'s FMA rounding makes the values differ from
+/// the portable form's by a few ulp (`tests.rs`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn finish_row_fma(
+    c: &Ctx,
+    y: usize,
+    up: (&[f32], &[f32]),
+    cu: (&[f32], &[f32]),
+    dn: (&[f32], &[f32]),
+    mut r: Rows,
+) -> f32 {
+    use std::arch::x86_64::*;
+    let (wd, h, o) = (c.w, c.h, c.o);
+    let (ru, rv) = (&cu.0[..wd], &cu.1[..wd]);
+    let (uu, uv, du, dv) = (&up.0[..wd], &up.1[..wd], &dn.0[..wd], &dn.1[..wd]);
+    // SAFETY: the caller checked AVX2 (and FMA).
+    unsafe { fb_row_avx2(c, y, ru, rv, &mut r.fb[..wd], &mut r.conf[..wd]) };
+    // Interior columns 1..1 + n8 (both x - 1 and x + 1 exist).
+    let n8 = if wd >= 2 { (wd - 2) / 8 * 8 } else { 0 };
+    let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+    let sdy = _mm256_set1_ps(if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 });
+    let (isig, isv) = (
+        _mm256_set1_ps(1.0 / o.occlusion_sigma),
+        _mm256_set1_ps(1.0 / o.sigma_v),
+    );
+    let thr = _mm256_set1_ps(o.occlusion_threshold);
+    let (kk, tau) = (_mm256_set1_ps(o.k), _mm256_set1_ps(o.tau));
+    let (zero, one, half) = (
+        _mm256_setzero_ps(),
+        _mm256_set1_ps(1.0),
+        _mm256_set1_ps(0.5),
+    );
+    let neg = _mm256_set1_ps(-0.0);
+    macro_rules! ld {
+        ($s:expr, $i:expr) => {{
+            let (s, i): (&[f32], usize) = (&$s[..wd], $i);
+            debug_assert!(i + 8 <= s.len());
+            // SAFETY: every index used is at most n8 + 1 and reads 8 values: below wd.
+            unsafe { _mm256_loadu_ps(s.as_ptr().add(i)) }
+        }};
+    }
+    let mut x = 1;
+    while x < 1 + n8 {
+        let e = _mm256_sqrt_ps(ld!(r.fb, x));
+        let inside = ld!(r.conf, x);
+        // Occluded unless in frame and e <= threshold (NaN: occluded).
+        let vis = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GT_OQ>(inside, zero),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(e, thr),
+        );
+        let bits = _mm256_movemask_ps(vis) as u32;
+        for k in 0..8 {
+            r.occ[x + k] = (bits >> k) & 1 == 0;
+        }
+        let q = _mm256_mul_ps(e, isig);
+        let conf = _mm256_mul_ps(inside, exp8(_mm256_xor_ps(_mm256_mul_ps(q, q), neg)));
+        let ux = _mm256_mul_ps(_mm256_sub_ps(ld!(ru, x + 1), ld!(ru, x - 1)), half);
+        let vx = _mm256_mul_ps(_mm256_sub_ps(ld!(rv, x + 1), ld!(rv, x - 1)), half);
+        let uy = _mm256_mul_ps(_mm256_sub_ps(ld!(du, x), ld!(uu, x)), sdy);
+        let vy = _mm256_mul_ps(_mm256_sub_ps(ld!(dv, x), ld!(uv, x)), sdy);
+        let g2 = _mm256_fmadd_ps(
+            vy,
+            vy,
+            _mm256_fmadd_ps(uy, uy, _mm256_fmadd_ps(vx, vx, _mm256_mul_ps(ux, ux))),
+        );
+        let edge = exp8(_mm256_xor_ps(_mm256_mul_ps(_mm256_sqrt_ps(g2), isv), neg));
+        let (u, v) = (ld!(ru, x), ld!(rv, x));
+        let m = _mm256_sqrt_ps(_mm256_fmadd_ps(v, v, _mm256_mul_ps(u, u)));
+        let ex = exp8(_mm256_xor_ps(_mm256_mul_ps(kk, _mm256_sub_ps(m, tau)), neg));
+        let high = _mm256_div_ps(one, _mm256_add_ps(one, ex));
+        // SAFETY: x + 8 <= 1 + n8 <= wd - 1, inside every row slice.
+        unsafe {
+            _mm256_storeu_ps(r.fb.as_mut_ptr().add(x), e);
+            _mm256_storeu_ps(r.conf.as_mut_ptr().add(x), conf);
+            _mm256_storeu_ps(r.edge.as_mut_ptr().add(x), edge);
+            _mm256_storeu_ps(r.high.as_mut_ptr().add(x), high);
+            _mm256_storeu_ps(r.mag.as_mut_ptr().add(x), m);
+        }
+        x += 8;
+    }
+    masks_scalar(c, y, up, cu, dn, &mut r, 0, 1.min(wd));
+    masks_scalar(c, y, up, cu, dn, &mut r, (1 + n8).min(wd), wd);
+    max_finite(&r.mag[..wd])
+}
+
 /// `M_static = clamp(1 - |V| / max, 0, 1)` in place over `|V|` (1 everywhere when `max` is 0).
 #[inline(always)]
 fn static_from_mag(s: &mut [f32], max: f32) {
@@ -350,9 +500,61 @@ fn static_from_mag(s: &mut [f32], max: f32) {
 
 avx2_copy!(static_from_mag, static_from_mag_avx2, (s: &mut [f32], max: f32));
 
+/// An output array being filled: its own storage where it already has the size, else a new
+/// uninitialized array that replaces it once every element is written (so fresh outputs are
+/// not zeroed first: the pass writes each element once).
+enum Dest<'a, T> {
+    Reuse(&'a mut Array2<T>),
+    Fresh(&'a mut Array2<T>, Array2<MaybeUninit<T>>),
+}
+
+impl<'a, T: Copy> Dest<'a, T> {
+    fn new(a: &'a mut Array2<T>, h: usize, w: usize) -> Dest<'a, T> {
+        if a.dim() == (h, w) && a.is_standard_layout() {
+            Dest::Reuse(a)
+        } else {
+            Dest::Fresh(a, Array2::uninit((h, w)))
+        }
+    }
+
+    /// The storage, row-major, to be written (never read).
+    fn slice(&mut self) -> &mut [MaybeUninit<T>] {
+        match self {
+            Dest::Reuse(a) => {
+                let s = a.as_slice_mut().expect("standard layout");
+                // SAFETY: `MaybeUninit<T>` has `T`'s layout; only initialized values are
+                // written through the view, so `a` stays valid.
+                unsafe { &mut *(s as *mut [T] as *mut [MaybeUninit<T>]) }
+            }
+            Dest::Fresh(_, u) => u.as_slice_mut().expect("standard layout"),
+        }
+    }
+
+    /// Puts a fresh array in place.
+    ///
+    /// # Safety
+    /// Every element of [`Dest::slice`] has been written.
+    unsafe fn done(self) {
+        if let Dest::Fresh(a, u) = self {
+            // SAFETY: the caller wrote every element.
+            *a = unsafe { u.assume_init() };
+        }
+    }
+}
+
+/// Copies `src` into `dst` (same length; `T` plain data).
+#[inline(always)]
+fn put<T: Copy>(dst: &mut [MaybeUninit<T>], src: &[T]) {
+    assert_eq!(dst.len(), src.len());
+    // SAFETY: both ranges are `src.len()` values long and distinct (`dst` is an output
+    // array, `src` scratch); writing initialized values into `MaybeUninit` storage is sound.
+    unsafe { std::ptr::copy_nonoverlapping(src.as_ptr(), dst.as_mut_ptr() as *mut T, src.len()) };
+}
+
 /// One direction at full size `w x h`: the flow `v` (coarse, upsampled by `factor`) into
 /// `flow` and its masks against the opposite flow `opp` (coarse, same size as `v`) into `m`.
-/// Every element of `flow` and `m` is written; their storage is reused where the size fits.
+/// Every element of `flow` and `m` is written; their storage is reused where the size fits
+/// (new arrays are not zeroed first).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn finish_direction(
     v: &CoarseFlow,
@@ -364,22 +566,89 @@ pub(crate) fn finish_direction(
     flow: &mut FlowField,
     m: &mut FlowMasks,
 ) {
-    for a in [&mut flow.u, &mut flow.v] {
-        fit(a, h, w);
+    let FlowMasks {
+        occlusion,
+        occlusion_confidence,
+        fb_error,
+        edge,
+        high_motion,
+        static_region,
+    } = m;
+    let mut d_u = Dest::new(&mut flow.u, h, w);
+    let mut d_v = Dest::new(&mut flow.v, h, w);
+    let mut d_occ = Dest::new(occlusion, h, w);
+    let mut d_conf = Dest::new(occlusion_confidence, h, w);
+    let mut d_fb = Dest::new(fb_error, h, w);
+    let mut d_edge = Dest::new(edge, h, w);
+    let mut d_high = Dest::new(high_motion, h, w);
+    let mut d_stat = Dest::new(static_region, h, w);
+    if w > 0 && h > 0 {
+        fill(
+            v,
+            opp,
+            w,
+            h,
+            factor,
+            o,
+            [
+                d_u.slice(),
+                d_v.slice(),
+                d_conf.slice(),
+                d_fb.slice(),
+                d_edge.slice(),
+                d_high.slice(),
+                d_stat.slice(),
+            ],
+            d_occ.slice(),
+        );
     }
-    fit(&mut m.occlusion, h, w);
-    for a in [
-        &mut m.occlusion_confidence,
-        &mut m.fb_error,
-        &mut m.edge,
-        &mut m.high_motion,
-        &mut m.static_region,
-    ] {
-        fit(a, h, w);
+    // SAFETY: `fill` wrote every element (or there are none).
+    unsafe {
+        d_u.done();
+        d_v.done();
+        d_occ.done();
+        d_conf.done();
+        d_fb.done();
+        d_edge.done();
+        d_high.done();
+        d_stat.done();
     }
-    if w == 0 || h == 0 {
-        return;
+}
+
+/// Row `y` of every output: [`finish_row_fma`] where the CPU has AVX2 and FMA, else
+/// [`finish_row`] (its AVX2 copy where there is AVX2).
+#[inline(always)]
+fn row(
+    c: &Ctx,
+    y: usize,
+    up: (&[f32], &[f32]),
+    cu: (&[f32], &[f32]),
+    dn: (&[f32], &[f32]),
+    r: Rows,
+) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if super::simd::use_avx2_fma() {
+            // SAFETY: `use_avx2_fma` checked that the CPU supports AVX2 and FMA.
+            return unsafe { finish_row_fma(c, y, up, cu, dn, r) };
+        }
     }
+    dispatch!(finish_row, finish_row_avx2, (c, y, up, cu, dn, r))
+}
+
+/// The pass of [`finish_direction`] into the outputs `[u, v, conf, fb, edge, high,
+/// static]` and `occ` (each `w h` long, `w, h >= 1`); writes every element.
+#[allow(clippy::too_many_arguments)]
+fn fill(
+    v: &CoarseFlow,
+    opp: &CoarseFlow,
+    w: usize,
+    h: usize,
+    factor: f32,
+    o: &MaskOptions,
+    outs: [&mut [MaybeUninit<f32>]; 7],
+    occ: &mut [MaybeUninit<bool>],
+) {
     let (cw, ch) = (v.u.w, v.u.h);
     let n = cw * ch;
     // The unchecked gathers of `finish_row` rely on these lengths.
@@ -410,38 +679,20 @@ pub(crate) fn finish_direction(
         factor,
         o,
     };
-    fn sl(a: &mut ndarray::Array2<f32>) -> &mut [f32] {
-        // `fit` made every array standard layout.
-        a.as_slice_mut().expect("standard layout")
-    }
-    let FlowMasks {
-        occlusion,
-        occlusion_confidence,
-        fb_error,
-        edge,
-        high_motion,
-        static_region,
-    } = m;
     let bh = rows_per_task(w);
-    let n = bh * w;
-    let (fu, fv) = (sl(&mut flow.u), sl(&mut flow.v));
-    let occ = occlusion.as_slice_mut().expect("standard layout");
-    let (conf, fb, ed, high) = (
-        sl(occlusion_confidence),
-        sl(fb_error),
-        sl(edge),
-        sl(high_motion),
-    );
-    let stat = sl(static_region);
-    let max = fu
-        .par_chunks_mut(n)
-        .zip(fv.par_chunks_mut(n))
-        .zip(occ.par_chunks_mut(n))
-        .zip(conf.par_chunks_mut(n))
-        .zip(fb.par_chunks_mut(n))
-        .zip(ed.par_chunks_mut(n))
-        .zip(high.par_chunks_mut(n))
-        .zip(stat.par_chunks_mut(n))
+    // Every output row, computed in scratch rows and stored once (`|V|` in place of
+    // `M_static`), and the largest |V|.
+    let nb = bh * w;
+    let [o_u, o_v, o_conf, o_fb, o_edge, o_high, o_stat] = outs;
+    let max = o_u
+        .par_chunks_mut(nb)
+        .zip(o_v.par_chunks_mut(nb))
+        .zip(occ.par_chunks_mut(nb))
+        .zip(o_conf.par_chunks_mut(nb))
+        .zip(o_fb.par_chunks_mut(nb))
+        .zip(o_edge.par_chunks_mut(nb))
+        .zip(o_high.par_chunks_mut(nb))
+        .zip(o_stat.par_chunks_mut(nb))
         .enumerate()
         .map(|(bi, (((((((bu, bv), bo), bc), bf), be), bhm), bs))| {
             // Full-size flow rows y - 1, y, y + 1 in a ring of three (row r in slot r % 3).
@@ -457,8 +708,12 @@ pub(crate) fn finish_direction(
                     have[r % 3] = r;
                 }
             };
-            let mut best = 0.0f32;
+            // Scratch rows: conf, fb, edge, high, |V| -> M_static, and the occlusion flags (the
+            // flow rows are stored from the ring).
+            let mut sc: [Vec<f32>; 5] = std::array::from_fn(|_| vec![0.0f32; w]);
+            let mut so = vec![false; w];
             let rows = bu.len() / w;
+            let mut best = 0.0f32;
             for i in 0..rows {
                 let y = bi * bh + i;
                 let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
@@ -466,24 +721,33 @@ pub(crate) fn finish_direction(
                 fill(&mut ring, y);
                 fill(&mut ring, yd);
                 let pick = |r: usize| (&ring[r % 3].0[..], &ring[r % 3].1[..]);
-                let s = i * w..(i + 1) * w;
-                let rows = Rows {
-                    u: &mut bu[s.clone()],
-                    v: &mut bv[s.clone()],
-                    occ: &mut bo[s.clone()],
-                    conf: &mut bc[s.clone()],
-                    fb: &mut bf[s.clone()],
-                    edge: &mut be[s.clone()],
-                    high: &mut bhm[s.clone()],
-                    mag: &mut bs[s],
+                let [s_conf, s_fb, s_edge, s_high, s_stat] = &mut sc;
+                let rr = Rows {
+                    occ: &mut so,
+                    conf: s_conf,
+                    fb: s_fb,
+                    edge: s_edge,
+                    high: s_high,
+                    mag: s_stat,
                 };
                 let (pu, pc, pd) = (pick(yu), pick(y), pick(yd));
-                let m = dispatch!(finish_row, finish_row_avx2, (&c, y, pu, pc, pd, rows));
+                let m = row(&c, y, pu, pc, pd, rr);
                 best = best.max(m);
+                let s = i * w..(i + 1) * w;
+                put(&mut bu[s.clone()], pc.0);
+                put(&mut bv[s.clone()], pc.1);
+                put(&mut bo[s.clone()], &so);
+                put(&mut bc[s.clone()], s_conf);
+                put(&mut bf[s.clone()], s_fb);
+                put(&mut be[s.clone()], s_edge);
+                put(&mut bhm[s.clone()], s_high);
+                put(&mut bs[s], s_stat);
             }
             best
         })
         .reduce(|| 0.0f32, f32::max);
-    stat.par_chunks_mut(n)
+    // SAFETY: the pass above wrote every element of `o_stat`.
+    let stat = unsafe { &mut *(o_stat as *mut [MaybeUninit<f32>] as *mut [f32]) };
+    stat.par_chunks_mut(nb)
         .for_each(|s| dispatch!(static_from_mag, static_from_mag_avx2, (s, max)));
 }
