@@ -258,7 +258,7 @@ fn candidates_row(
 }
 
 /// [`candidates_row`] with AVX2 and FMA, in chunks of 64 pixels: first per pixel both samples
-/// (bicubic by `warp::fma::sample_bicubic`), the confidences and the disagreement (the same
+/// (bicubic by `warp::fma::bicubic_run`), the confidences and the disagreement (the same
 /// scalar code as the portable row), then the selection weights eight pixels per register
 /// (the same operations in the same order; only `exp` is a polynomial, `fma::exp`). Differs
 /// from the portable row by rounding only: see the unit test.
@@ -311,7 +311,43 @@ fn candidates_row_fma(
                 (&mut lo[0][g..g + 8], &mut hi[0][g..g + 8]),
             );
         }
-        for j in 0..n {
+        if bicubic {
+            for (img, ft, ro) in [(i0, tf.ft0, &mut *r0), (i1, tf.ft1, &mut *r1)] {
+                let row = y * w + x0..y * w + x0 + n;
+                super::warp::fma::bicubic_run(
+                    img,
+                    w,
+                    h,
+                    &kc,
+                    x0,
+                    py,
+                    &ft[row],
+                    &mut ro[x0..x0 + n],
+                );
+            }
+        }
+        // With the bicubic runs, the disagreement of full groups of eight at once (the same
+        // values: maxima of absolute differences); the rest per pixel.
+        let scalar_from = if bicubic { full } else { 0 };
+        for g in (0..scalar_from).step_by(8) {
+            let x = x0 + g;
+            let i = y * w + x;
+            // SAFETY: pixels x .. x + 8 of both rows exist (g + 8 <= full <= n).
+            unsafe {
+                use std::arch::x86_64::*;
+                let p = super::simd::load_aos4(r0[x..x + 8].as_ptr());
+                let q = super::simd::load_aos4(r1[x..x + 8].as_ptr());
+                let ad =
+                    |c: usize| _mm256_andnot_ps(_mm256_set1_ps(-0.0), _mm256_sub_ps(p[c], q[c]));
+                let d = _mm256_max_ps(_mm256_max_ps(ad(0), ad(1)), ad(2));
+                _mm256_storeu_ps(dd.as_mut_ptr().add(g), d);
+            }
+            vm[g..g + 8].copy_from_slice(&tf.vmag[i..i + 8]);
+            if let Some(b) = tf.target_bias {
+                bb[g..g + 8].copy_from_slice(&b[i..i + 8]);
+            }
+        }
+        for j in scalar_from..n {
             let x = x0 + j;
             let i = y * w + x;
             let px = x as f32;
@@ -319,20 +355,15 @@ fn candidates_row_fma(
             let (sx0, sy0) = (px + f0[0], py + f0[1]);
             let (sx1, sy1) = (px + f1[0], py + f1[1]);
             let (q0, q1) = if bicubic {
-                use super::warp::fma::{bicubic_inline, Cubic};
-                use std::arch::x86_64::*;
-                (
-                    bicubic_inline!(i0, w, h, sx0, sy0, &kc),
-                    bicubic_inline!(i1, w, h, sx1, sy1, &kc),
-                )
+                (r0[x], r1[x])
             } else {
-                (
+                let q = (
                     sample_rgba(i0, w, h, sx0, sy0, kernel, a),
                     sample_rgba(i1, w, h, sx1, sy1, kernel, a),
-                )
+                );
+                (r0[x], r1[x]) = q;
+                q
             };
-            r0[x] = q0;
-            r1[x] = q1;
             if j < full {
                 // computed above
             } else {

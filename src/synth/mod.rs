@@ -897,38 +897,16 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
         .zip(vmag.par_chunks_mut(w))
         .zip(sp0.par_chunks_mut(w).zip(sp1.par_chunks_mut(w)))
         .enumerate()
-        .for_each(|(y, ((((r0, r1), rw), rm), (q0, q1)))| {
-            for x in 0..w {
-                let i = y * w + x;
-                let (p0, p1) = (raw0.normalized(i), raw1.normalized(i));
-                (q0[x], q1[x]) = (p0, p1);
-                let (c0, c1) = (p0[3].min(1.0), p1[3].min(1.0));
-                if c0 + c1 <= 0.0 {
-                    // A hole: filled by push-pull below (weight 0), no motion.
-                    r0[x] = [0.0; 2];
-                    r1[x] = [0.0; 2];
-                    rw[x] = 0.0;
-                    rm[x] = 0.0;
-                    continue;
-                }
-                let (f0, f1) = ([p0[0], p0[1]], [p1[0], p1[1]]);
-                // Own splat first; the other's counts only where the own one is (nearly) empty.
-                let (a, b) = (c0, 0.01 * c1);
-                let k = 1.0 / (a + b);
-                r0[x] = [
-                    (a * -t * f0[0] + b * t * f1[0]) * k,
-                    (a * -t * f0[1] + b * t * f1[1]) * k,
-                ];
-                let (a1, b1) = (c1, 0.01 * c0);
-                let k1 = 1.0 / (a1 + b1);
-                r1[x] = [
-                    (a1 * -(1.0 - t) * f1[0] + b1 * (1.0 - t) * f0[0]) * k1,
-                    (a1 * -(1.0 - t) * f1[1] + b1 * (1.0 - t) * f0[1]) * k1,
-                ];
-                rw[x] = 1.0;
-                let f = if c0 >= c1 { f0 } else { f1 };
-                rm[x] = (f[0] * f[0] + f[1] * f[1]).sqrt();
-            }
+        .for_each(|(y, ((((ft0, ft1), wt), vmag), (sp0, sp1)))| {
+            let out = splat::FlowsRow {
+                ft0,
+                ft1,
+                wt,
+                vmag,
+                sp0,
+                sp1,
+            };
+            splat::flows_at_t_row((&raw0, &raw1), t, y, out);
         });
     for r in [raw0, raw1] {
         scratch::F4.give(r.acc);

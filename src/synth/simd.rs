@@ -24,6 +24,93 @@ pub fn force_portable(on: bool) {
     PORTABLE.store(on, Ordering::Relaxed);
 }
 
+/// Eight four-lane pixels from `p` as one register per lane (pixel order kept).
+///
+/// # Safety
+/// `p` must point to eight readable pixels; AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+pub(crate) unsafe fn load_aos4(p: *const [f32; 4]) -> [std::arch::x86_64::__m256; 4] {
+    use std::arch::x86_64::*;
+    let f = p as *const f32;
+    // SAFETY: the caller guarantees 32 readable floats at `f`.
+    let (a, b, c, d) = unsafe {
+        (
+            _mm256_loadu_ps(f),
+            _mm256_loadu_ps(f.add(8)),
+            _mm256_loadu_ps(f.add(16)),
+            _mm256_loadu_ps(f.add(24)),
+        )
+    };
+    // (p0 | p4), (p1 | p5), (p2 | p6), (p3 | p7), then a 4x4 transpose in each half.
+    let q0 = _mm256_permute2f128_ps::<0x20>(a, c);
+    let q1 = _mm256_permute2f128_ps::<0x31>(a, c);
+    let q2 = _mm256_permute2f128_ps::<0x20>(b, d);
+    let q3 = _mm256_permute2f128_ps::<0x31>(b, d);
+    let t0 = _mm256_unpacklo_ps(q0, q1);
+    let t1 = _mm256_unpackhi_ps(q0, q1);
+    let t2 = _mm256_unpacklo_ps(q2, q3);
+    let t3 = _mm256_unpackhi_ps(q2, q3);
+    [
+        _mm256_shuffle_ps::<0x44>(t0, t2),
+        _mm256_shuffle_ps::<0xEE>(t0, t2),
+        _mm256_shuffle_ps::<0x44>(t1, t3),
+        _mm256_shuffle_ps::<0xEE>(t1, t3),
+    ]
+}
+
+/// The inverse of [`load_aos4`]: one register per lane stored as eight four-lane pixels.
+///
+/// # Safety
+/// `p` must point to eight writable pixels; AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+pub(crate) unsafe fn store_aos4(p: *mut [f32; 4], [x, y, z, w]: [std::arch::x86_64::__m256; 4]) {
+    use std::arch::x86_64::*;
+    let t0 = _mm256_unpacklo_ps(x, y);
+    let t1 = _mm256_unpackhi_ps(x, y);
+    let t2 = _mm256_unpacklo_ps(z, w);
+    let t3 = _mm256_unpackhi_ps(z, w);
+    // (p0 | p4), (p1 | p5), (p2 | p6), (p3 | p7)
+    let q0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+    let q1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+    let q2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+    let q3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+    let f = p as *mut f32;
+    // SAFETY: the caller guarantees 32 writable floats at `f`.
+    unsafe {
+        _mm256_storeu_ps(f, _mm256_permute2f128_ps::<0x20>(q0, q1));
+        _mm256_storeu_ps(f.add(8), _mm256_permute2f128_ps::<0x20>(q2, q3));
+        _mm256_storeu_ps(f.add(16), _mm256_permute2f128_ps::<0x31>(q0, q1));
+        _mm256_storeu_ps(f.add(24), _mm256_permute2f128_ps::<0x31>(q2, q3));
+    }
+}
+
+/// Two registers (x and y of eight pixels) stored as eight two-lane pixels.
+///
+/// # Safety
+/// `p` must point to eight writable pixels; AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+pub(crate) unsafe fn store_aos2(
+    p: *mut [f32; 2],
+    x: std::arch::x86_64::__m256,
+    y: std::arch::x86_64::__m256,
+) {
+    use std::arch::x86_64::*;
+    let lo = _mm256_unpacklo_ps(x, y); // p0 p1 | p4 p5
+    let hi = _mm256_unpackhi_ps(x, y); // p2 p3 | p6 p7
+    let f = p as *mut f32;
+    // SAFETY: the caller guarantees 16 writable floats at `f`.
+    unsafe {
+        _mm256_storeu_ps(f, _mm256_permute2f128_ps::<0x20>(lo, hi));
+        _mm256_storeu_ps(f.add(8), _mm256_permute2f128_ps::<0x31>(lo, hi));
+    }
+}
+
 /// Lane-wise e^x (AVX2 / FMA); see the body for the method.
 #[cfg(target_arch = "x86_64")]
 pub(crate) use fma_exp::exp256;

@@ -87,6 +87,161 @@ impl RawSplat {
     }
 }
 
+/// One row of the flows-at-t pass: both splats normalized (written to `sp0`, `sp1`), the
+/// backward flows at t to each keyframe (`ft0`, `ft1`; own splat first, the other's only where
+/// the own one is nearly empty), the hole weight `wt` (0 = nothing landed: push-pull fills it)
+/// and the motion magnitude at x (`vmag`). All slices hold the row's `w` pixels.
+pub(crate) struct FlowsRow<'a> {
+    pub ft0: &'a mut [[f32; 2]],
+    pub ft1: &'a mut [[f32; 2]],
+    pub wt: &'a mut [f32],
+    pub vmag: &'a mut [f32],
+    pub sp0: &'a mut [[f32; 4]],
+    pub sp1: &'a mut [[f32; 4]],
+}
+
+/// Row `y` of the flows at `t` from the raw splats of I0 (scaled by t) and I1 (by 1 - t):
+/// [`flows_at_t_pixels`] for the whole row, or its AVX2 form (eight pixels at once, the same
+/// operations in the same order, so bit-identical: unit test).
+pub(crate) fn flows_at_t_row(raw: (&RawSplat, &RawSplat), t: f32, y: usize, out: FlowsRow<'_>) {
+    let w = out.wt.len();
+    let mut out = out;
+    #[cfg(target_arch = "x86_64")]
+    if super::simd::use_fma() {
+        // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+        unsafe { flows_at_t_row_fma(raw, t, y, &mut out) };
+        return;
+    }
+    flows_at_t_pixels(raw, t, y * w, 0..w, &mut out);
+}
+
+/// Pixels `xs` of a row starting at pixel index `base` (the portable form of
+/// [`flows_at_t_row`]).
+#[inline(always)]
+fn flows_at_t_pixels(
+    (raw0, raw1): (&RawSplat, &RawSplat),
+    t: f32,
+    base: usize,
+    xs: std::ops::Range<usize>,
+    o: &mut FlowsRow<'_>,
+) {
+    for x in xs {
+        let i = base + x;
+        let (p0, p1) = (raw0.normalized(i), raw1.normalized(i));
+        (o.sp0[x], o.sp1[x]) = (p0, p1);
+        let (c0, c1) = (p0[3].min(1.0), p1[3].min(1.0));
+        if c0 + c1 <= 0.0 {
+            // A hole: filled by push-pull (weight 0), no motion.
+            o.ft0[x] = [0.0; 2];
+            o.ft1[x] = [0.0; 2];
+            o.wt[x] = 0.0;
+            o.vmag[x] = 0.0;
+            continue;
+        }
+        let (f0, f1) = ([p0[0], p0[1]], [p1[0], p1[1]]);
+        // Own splat first; the other's counts only where the own one is (nearly) empty.
+        let (a, b) = (c0, 0.01 * c1);
+        let k = 1.0 / (a + b);
+        o.ft0[x] = [
+            (a * -t * f0[0] + b * t * f1[0]) * k,
+            (a * -t * f0[1] + b * t * f1[1]) * k,
+        ];
+        let (a1, b1) = (c1, 0.01 * c0);
+        let k1 = 1.0 / (a1 + b1);
+        o.ft1[x] = [
+            (a1 * -(1.0 - t) * f1[0] + b1 * (1.0 - t) * f0[0]) * k1,
+            (a1 * -(1.0 - t) * f1[1] + b1 * (1.0 - t) * f0[1]) * k1,
+        ];
+        o.wt[x] = 1.0;
+        let f = if c0 >= c1 { f0 } else { f1 };
+        o.vmag[x] = (f[0] * f[0] + f[1] * f[1]).sqrt();
+    }
+}
+
+/// [`flows_at_t_pixels`] with AVX2, eight pixels per register: the four-lane pixels are
+/// transposed to one register per lane, every expression evaluated in the scalar order
+/// (multiplies and adds, no fused forms; divisions and square roots are exact in both), holes
+/// masked, and transposed back; the row's last `w % 8` pixels take the scalar form.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn flows_at_t_row_fma(
+    (raw0, raw1): (&RawSplat, &RawSplat),
+    t: f32,
+    y: usize,
+    o: &mut FlowsRow<'_>,
+) {
+    use std::arch::x86_64::*;
+    let w = o.wt.len();
+    let base = y * w;
+    let full = w / 8 * 8;
+    let (one, zero) = (_mm256_set1_ps(1.0), _mm256_setzero_ps());
+    let c01 = _mm256_set1_ps(0.01);
+    let (mt, tt) = (_mm256_set1_ps(-t), _mm256_set1_ps(t));
+    let (mu, uu) = (_mm256_set1_ps(-(1.0 - t)), _mm256_set1_ps(1.0 - t));
+    let mut x = 0;
+    while x < full {
+        let i = base + x;
+        // SAFETY: pixels i .. i + 8 of the raw splats and x .. x + 8 of the row slices exist
+        // (x + 8 <= full <= w; the splats hold the whole frame).
+        unsafe {
+            let norm = |raw: &RawSplat| {
+                let [ax, ay, az, aw] = super::simd::load_aos4(raw.acc.as_ptr().add(i));
+                let cov = _mm256_loadu_ps(raw.cov.as_ptr().add(i));
+                let valid = _mm256_cmp_ps::<_CMP_GT_OQ>(aw, zero);
+                let r = _mm256_div_ps(one, aw);
+                let m = |v: __m256| _mm256_and_ps(v, valid);
+                [
+                    m(_mm256_mul_ps(ax, r)),
+                    m(_mm256_mul_ps(ay, r)),
+                    m(_mm256_mul_ps(az, r)),
+                    m(cov),
+                ]
+            };
+            let p0 = norm(raw0);
+            let p1 = norm(raw1);
+            super::simd::store_aos4(o.sp0.as_mut_ptr().add(x), p0);
+            super::simd::store_aos4(o.sp1.as_mut_ptr().add(x), p1);
+            let (c0, c1) = (_mm256_min_ps(p0[3], one), _mm256_min_ps(p1[3], one));
+            let filled = _mm256_cmp_ps::<_CMP_NLE_UQ>(_mm256_add_ps(c0, c1), zero);
+            let keep = |v: __m256| _mm256_and_ps(v, filled);
+            let (a, b) = (c0, _mm256_mul_ps(c01, c1));
+            let k = _mm256_div_ps(one, _mm256_add_ps(a, b));
+            let am = _mm256_mul_ps(a, mt);
+            let bt = _mm256_mul_ps(b, tt);
+            let f0x = keep(_mm256_mul_ps(
+                _mm256_add_ps(_mm256_mul_ps(am, p0[0]), _mm256_mul_ps(bt, p1[0])),
+                k,
+            ));
+            let f0y = keep(_mm256_mul_ps(
+                _mm256_add_ps(_mm256_mul_ps(am, p0[1]), _mm256_mul_ps(bt, p1[1])),
+                k,
+            ));
+            super::simd::store_aos2(o.ft0.as_mut_ptr().add(x), f0x, f0y);
+            let (a1, b1) = (c1, _mm256_mul_ps(c01, c0));
+            let k1 = _mm256_div_ps(one, _mm256_add_ps(a1, b1));
+            let am1 = _mm256_mul_ps(a1, mu);
+            let bu1 = _mm256_mul_ps(b1, uu);
+            let f1x = keep(_mm256_mul_ps(
+                _mm256_add_ps(_mm256_mul_ps(am1, p1[0]), _mm256_mul_ps(bu1, p0[0])),
+                k1,
+            ));
+            let f1y = keep(_mm256_mul_ps(
+                _mm256_add_ps(_mm256_mul_ps(am1, p1[1]), _mm256_mul_ps(bu1, p0[1])),
+                k1,
+            ));
+            super::simd::store_aos2(o.ft1.as_mut_ptr().add(x), f1x, f1y);
+            _mm256_storeu_ps(o.wt.as_mut_ptr().add(x), keep(one));
+            let first = _mm256_cmp_ps::<_CMP_GE_OQ>(c0, c1);
+            let fx = _mm256_blendv_ps(p1[0], p0[0], first);
+            let fy = _mm256_blendv_ps(p1[1], p0[1], first);
+            let mag = _mm256_sqrt_ps(_mm256_add_ps(_mm256_mul_ps(fx, fx), _mm256_mul_ps(fy, fy)));
+            _mm256_storeu_ps(o.vmag.as_mut_ptr().add(x), keep(mag));
+        }
+        x += 8;
+    }
+    flows_at_t_pixels((raw0, raw1), t, base, full..w, o);
+}
+
 /// Forward-splats keyframe a's flow (u, v slices, size w x h) scaled by `s`, with the source
 /// weights of [`source_weights`] (any consistent `depth_px`, `thr_px`): the sums, normalized
 /// by the caller ([`RawSplat::normalized`], fused into its own pass over the pixels).
@@ -474,6 +629,85 @@ pub(crate) fn smooth3(val: &[[f32; 2]], wgt: &Splat, w: usize, h: usize) -> Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX2 flows-at-t row is bit-identical to the portable pixels: rows with holes
+    /// (nothing landed), splats with coverage but no z weight, one side only, widths around the
+    /// group of eight.
+    #[test]
+    fn flows_at_t_row_fma_matches_portable_bit_for_bit() {
+        let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
+        for w in [1usize, 7, 8, 13, 64, 70] {
+            let h = 3;
+            let n = w * h;
+            let raw = |m: usize| RawSplat {
+                acc: (0..n)
+                    .map(|i| match (i % 7, (i + m) % 5) {
+                        (0, _) => [0.0; 4],
+                        (_, 1) => [0.3, -0.2, 0.1, 0.0],
+                        _ => [
+                            8.0 * f(i, m) - 4.0,
+                            6.0 * f(i, m + 1) - 3.0,
+                            f(i, m + 2),
+                            0.05 + 2.0 * f(i, m + 3),
+                        ],
+                    })
+                    .collect(),
+                cov: (0..n)
+                    .map(|i| if i % 7 == 0 { 0.0 } else { 1.8 * f(i, m + 4) })
+                    .collect(),
+            };
+            let (r0, r1) = (raw(1), raw(3));
+            for t in [0.5f32, 0.25, 0.9] {
+                for y in 0..h {
+                    let bufs = |()| {
+                        (
+                            vec![[9f32; 2]; w],
+                            vec![[9f32; 2]; w],
+                            vec![9f32; w],
+                            vec![9f32; w],
+                            vec![[9f32; 4]; w],
+                            vec![[9f32; 4]; w],
+                        )
+                    };
+                    let (mut a0, mut a1, mut aw, mut am, mut as0, mut as1) = bufs(());
+                    let (mut b0, mut b1, mut bw, mut bm, mut bs0, mut bs1) = bufs(());
+                    let mut oa = FlowsRow {
+                        ft0: &mut a0,
+                        ft1: &mut a1,
+                        wt: &mut aw,
+                        vmag: &mut am,
+                        sp0: &mut as0,
+                        sp1: &mut as1,
+                    };
+                    flows_at_t_pixels((&r0, &r1), t, y * w, 0..w, &mut oa);
+                    let ob = FlowsRow {
+                        ft0: &mut b0,
+                        ft1: &mut b1,
+                        wt: &mut bw,
+                        vmag: &mut bm,
+                        sp0: &mut bs0,
+                        sp1: &mut bs1,
+                    };
+                    flows_at_t_row((&r0, &r1), t, y, ob);
+                    let b2 = |v: &[[f32; 2]]| {
+                        v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>()
+                    };
+                    let b4 = |v: &[[f32; 4]]| {
+                        v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>()
+                    };
+                    let bb = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    let what = format!("w={w} t={t} y={y}");
+                    assert_eq!(b2(&a0), b2(&b0), "ft0 {what}");
+                    assert_eq!(b2(&a1), b2(&b1), "ft1 {what}");
+                    assert_eq!(bb(&aw), bb(&bw), "wt {what}");
+                    assert_eq!(bb(&am), bb(&bm), "vmag {what}");
+                    assert_eq!(b4(&as0), b4(&bs0), "sp0 {what}");
+                    assert_eq!(b4(&as1), b4(&bs1), "sp1 {what}");
+                    assert!(aw.iter().any(|&v| v == 0.0) || w < 7, "a hole in {what}");
+                }
+            }
+        }
+    }
 
     /// The carrying scatter gives bit-identical sums to the plain one: smooth flows (carried
     /// almost everywhere), rough flows (rarely), borders, and a 2-pixel-wide frame.

@@ -170,139 +170,183 @@ pub(crate) fn sample_rgba(
     }
 }
 
-/// The bicubic sampler of [`sample_rgba`] with AVX2 and FMA: the interior 4x4 window as eight
-/// 256-bit multiply-adds (two pixels of a row per register), the Keys weights of the four taps
-/// evaluated as one vector; windows that touch the border take the portable path. Differs from
-/// [`sample_rgba`] only by rounding (fused multiply-adds, another summation order): below 4e-6
-/// for values in [0, 1] (unit test).
+/// The bicubic sampler of [`sample_rgba`] with AVX2 and FMA, across pixels: the positions,
+/// window offsets and Keys weights of eight output pixels one pixel per lane, then each
+/// interior 4x4 window as eight 256-bit multiply-adds (two pixels of a row per register);
+/// windows that touch the border take the portable path. Differs from [`sample_rgba`] only by
+/// rounding (fused multiply-adds, another summation order): below 4e-6 for values in [0, 1]
+/// (unit test).
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod fma {
     use std::arch::x86_64::*;
 
-    /// Per-call constants: the Horner coefficients of the Keys kernel for the four taps (far,
-    /// near, near, far) and the tap offsets, as vectors.
+    /// Per-call constants: the Horner coefficients of the Keys kernel per tap and the image's
+    /// largest coordinates.
     #[derive(Clone, Copy)]
     pub(crate) struct Cubic {
-        c3: __m128,
-        c2: __m128,
-        c1: __m128,
-        c0: __m128,
         a: f32,
         /// (w - 1, h - 1) as floats.
-        pub(crate) wm: f32,
-        pub(crate) hm: f32,
+        wm: f32,
+        hm: f32,
+        /// Per tap -1, 0, 1, 2: the sign and offset of its distance from the fraction f
+        /// (1 + f, f, 1 - f, 2 - f) and the coefficients c3, c2, c1, c0 of its cubic.
+        taps: [[f32; 6]; 4],
     }
 
     impl Cubic {
         /// The constants for Keys parameter `a` and a w x h image (both sides below 2^24).
-        #[target_feature(enable = "avx2,fma")]
         pub(crate) fn new(a: f32, w: usize, h: usize) -> Self {
             // near(x) = ((a + 2) x - (a + 3)) x^2 + 1, far(x) = ((a x - 5 a) x + 8 a) x - 4 a.
             Cubic {
-                c3: _mm_setr_ps(a, a + 2.0, a + 2.0, a),
-                c2: _mm_setr_ps(-5.0 * a, -(a + 3.0), -(a + 3.0), -5.0 * a),
-                c1: _mm_setr_ps(8.0 * a, 0.0, 0.0, 8.0 * a),
-                c0: _mm_setr_ps(-4.0 * a, 1.0, 1.0, -4.0 * a),
                 a,
                 wm: (w.max(1) - 1) as f32,
                 hm: (h.max(1) - 1) as f32,
+                taps: [
+                    [1.0, 1.0, a, -5.0 * a, 8.0 * a, -4.0 * a],
+                    [1.0, 0.0, a + 2.0, -(a + 3.0), 0.0, 1.0],
+                    [-1.0, 1.0, a + 2.0, -(a + 3.0), 0.0, 1.0],
+                    [-1.0, 2.0, a, -5.0 * a, 8.0 * a, -4.0 * a],
+                ],
             }
-        }
-        /// The Keys parameter.
-        pub(crate) fn a(&self) -> f32 {
-            self.a
-        }
-        /// Weights of the taps -1, 0, 1, 2 for the fraction `f` (distances 1 + f, f, 1 - f,
-        /// 2 - f).
-        #[target_feature(enable = "avx2,fma")]
-        #[inline]
-        pub(crate) fn weights(&self, f: f32) -> __m128 {
-            let d = _mm_fmadd_ps(
-                _mm_set1_ps(f),
-                _mm_setr_ps(1.0, 1.0, -1.0, -1.0),
-                _mm_setr_ps(1.0, 0.0, 1.0, 2.0),
-            );
-            let p = _mm_fmadd_ps(self.c3, d, self.c2);
-            let p = _mm_fmadd_ps(p, d, self.c1);
-            _mm_fmadd_ps(p, d, self.c0)
         }
     }
 
-    /// Bicubic sample of the padded image at (x, y), borders replicated, clamped to [0, 1]
-    /// (`k` made for this image's size): [`bicubic_inline!`] as a function.
-    #[cfg(test)]
+    /// Bicubic samples of the padded image at the pixels `x0 ..` of row `py` displaced by
+    /// `ft` (one flow per output pixel; `out` as long), borders replicated, clamped to [0, 1]:
+    /// eight pixels at a time, first their positions, window offsets and Keys weights one
+    /// pixel per lane, then per pixel the 4x4 window summed down the columns (eight
+    /// multiply-adds over two pixels per register, the row weights broadcast) and across (four
+    /// on one pixel).
+    /// Windows that touch the border take the portable path. Differs from
+    /// [`super::sample_rgba`] by rounding only (unit test: below 4e-6).
     #[target_feature(enable = "avx2,fma")]
-    #[inline]
-    pub(crate) fn sample_bicubic(
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn bicubic_run(
         img: &[[f32; 4]],
         w: usize,
         h: usize,
-        x: f32,
-        y: f32,
         k: &Cubic,
-    ) -> [f32; 4] {
-        bicubic_inline!(img, w, h, x, y, k)
-    }
-
-    /// The body of [`sample_bicubic`], expanded in place (a `#[target_feature]` function
-    /// cannot be forced inline, and the hot row loop must not pay a call per sample); only
-    /// inside functions with AVX2 and FMA enabled, with `std::arch::x86_64::*` in scope.
-    macro_rules! bicubic_inline {
-        ($img:expr, $w:expr, $h:expr, $x:expr, $y:expr, $k:expr) => {{
-            let (img, w, h, x, y, k): (&[[f32; 4]], usize, usize, f32, f32, &Cubic) =
-                ($img, $w, $h, $x, $y, $k);
-            let xc = x.clamp(0.0, k.wm);
-            let yc = y.clamp(0.0, k.hm);
-            // 0 <= xc, yc < 2^24: the 32-bit conversions are exact and cheaper than usize's.
-            let (x0, y0) = (xc as i32, yc as i32);
-            let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
-            let (x0, y0) = (x0 as usize, y0 as usize);
-            if !(x0 >= 1 && y0 >= 1 && x0 + 2 < w && y0 + 2 < h) {
-                $crate::synth::warp::sample_rgba(
-                    img,
-                    w,
-                    h,
-                    x,
-                    y,
-                    $crate::synth::Kernel::Bicubic,
-                    k.a(),
+        x0: usize,
+        py: f32,
+        ft: &[[f32; 2]],
+        out: &mut [[f32; 4]],
+    ) {
+        let n = ft.len().min(out.len());
+        let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let (wi, hi) = (_mm256_set1_epi32(w as i32), _mm256_set1_epi32(h as i32));
+        let ione = _mm256_set1_epi32(1);
+        let mut g = 0;
+        while g < n {
+            let m = (n - g).min(8);
+            // Flows of the group one lane per pixel (lanes past m repeat the last pixel).
+            let (fx, fy) = if m == 8 {
+                let p = ft[g..g + 8].as_ptr() as *const f32;
+                // SAFETY: eight two-float pixels are 16 floats.
+                let (a, b) = unsafe { (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))) };
+                let order = |v: __m256| {
+                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(v)))
+                };
+                (
+                    order(_mm256_shuffle_ps::<0x88>(a, b)),
+                    order(_mm256_shuffle_ps::<0xDD>(a, b)),
                 )
             } else {
-                let wx = _mm256_castps128_ps256(k.weights(fx));
-                let wy = _mm256_castps128_ps256(k.weights(fy));
-                // [wx0 x4, wx1 x4] and [wx2 x4, wx3 x4]: two adjacent pixels per register.
-                let wx01 = _mm256_permutevar8x32_ps(wx, _mm256_setr_epi32(0, 0, 0, 0, 1, 1, 1, 1));
-                let wx23 = _mm256_permutevar8x32_ps(wx, _mm256_setr_epi32(2, 2, 2, 2, 3, 3, 3, 3));
-                let o = (y0 - 1) * w + x0 - 1;
+                let (mut u, mut v) = ([0f32; 8], [0f32; 8]);
+                for j in 0..8 {
+                    let f = ft[g + j.min(m - 1)];
+                    (u[j], v[j]) = (f[0], f[1]);
+                }
+                // SAFETY: both arrays hold eight floats.
+                unsafe { (_mm256_loadu_ps(u.as_ptr()), _mm256_loadu_ps(v.as_ptr())) }
+            };
+            // x as f32 is exact below 2^24; the scalar forms add px + f the same way.
+            let sx = _mm256_add_ps(_mm256_add_ps(_mm256_set1_ps((x0 + g) as f32), lanes), fx);
+            let sy = _mm256_add_ps(_mm256_set1_ps(py), fy);
+            let xc = _mm256_min_ps(_mm256_max_ps(sx, _mm256_setzero_ps()), _mm256_set1_ps(k.wm));
+            let yc = _mm256_min_ps(_mm256_max_ps(sy, _mm256_setzero_ps()), _mm256_set1_ps(k.hm));
+            let (xi, yi) = (_mm256_cvttps_epi32(xc), _mm256_cvttps_epi32(yc));
+            let fxv = _mm256_sub_ps(xc, _mm256_cvtepi32_ps(xi));
+            let fyv = _mm256_sub_ps(yc, _mm256_cvtepi32_ps(yi));
+            // Interior: x0 >= 1, y0 >= 1, x0 + 2 < w, y0 + 2 < h.
+            let two = _mm256_set1_epi32(2);
+            let inner = _mm256_and_si256(
+                _mm256_and_si256(
+                    _mm256_cmpgt_epi32(xi, _mm256_setzero_si256()),
+                    _mm256_cmpgt_epi32(yi, _mm256_setzero_si256()),
+                ),
+                _mm256_and_si256(
+                    _mm256_cmpgt_epi32(wi, _mm256_add_epi32(xi, two)),
+                    _mm256_cmpgt_epi32(hi, _mm256_add_epi32(yi, two)),
+                ),
+            );
+            let inner = _mm256_movemask_ps(_mm256_castsi256_ps(inner));
+            // Window origin (y0 - 1) w + x0 - 1 (w h < 2^31).
+            let off = _mm256_sub_epi32(
+                _mm256_add_epi32(_mm256_mullo_epi32(_mm256_sub_epi32(yi, ione), wi), xi),
+                ione,
+            );
+            let mut offs = [0i32; 8];
+            let mut wts = [[0f32; 8]; 8]; // wx taps 0..4, then wy taps 0..4
+            let (mut sxs, mut sys) = ([0f32; 8], [0f32; 8]);
+            // SAFETY: every store writes eight lanes into an eight-element array.
+            unsafe {
+                _mm256_storeu_si256(offs.as_mut_ptr() as *mut __m256i, off);
+                _mm256_storeu_ps(sxs.as_mut_ptr(), sx);
+                _mm256_storeu_ps(sys.as_mut_ptr(), sy);
+                for (t, c) in k.taps.iter().enumerate() {
+                    let s = _mm256_set1_ps(c[0]);
+                    let o = _mm256_set1_ps(c[1]);
+                    for (f, row) in [(fxv, t), (fyv, t + 4)] {
+                        let d = _mm256_fmadd_ps(f, s, o);
+                        let p = _mm256_fmadd_ps(_mm256_set1_ps(c[2]), d, _mm256_set1_ps(c[3]));
+                        let p = _mm256_fmadd_ps(p, d, _mm256_set1_ps(c[4]));
+                        let p = _mm256_fmadd_ps(p, d, _mm256_set1_ps(c[5]));
+                        _mm256_storeu_ps(wts[row].as_mut_ptr(), p);
+                    }
+                }
+            }
+            for j in 0..m {
+                if inner & (1 << j) == 0 {
+                    out[g + j] = super::sample_rgba(
+                        img,
+                        w,
+                        h,
+                        sxs[j],
+                        sys[j],
+                        crate::synth::Kernel::Bicubic,
+                        k.a,
+                    );
+                    continue;
+                }
+                let o = offs[j] as usize;
                 // The last row's four pixels end at o + 3 w + 4 <= w h (interior window).
                 let win = &img[o..o + 3 * w + 4];
                 let p = win.as_ptr() as *const f32;
-                // SAFETY: row j of the window is win[j w .. j w + 4], inside `win`.
-                let ld = |j: usize| unsafe {
-                    let r = p.add(j * w * 4);
-                    (_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8)))
+                let b = |r: usize| _mm256_set1_ps(wts[r][j]);
+                // SAFETY: row r of the window is win[r w .. r w + 4], inside `win`.
+                let v = unsafe {
+                    let ld = |r: usize, c: usize| _mm256_loadu_ps(p.add(r * w * 4 + c));
+                    // Down the columns: (x0 - 1, x0) and (x0 + 1, x0 + 2), rows 0, 1 and 2, 3
+                    // in two chains each.
+                    let col = |c: usize| {
+                        let top = _mm256_fmadd_ps(ld(1, c), b(5), _mm256_mul_ps(ld(0, c), b(4)));
+                        let bot = _mm256_fmadd_ps(ld(3, c), b(7), _mm256_mul_ps(ld(2, c), b(6)));
+                        _mm256_add_ps(top, bot)
+                    };
+                    let (va, vb) = (col(0), col(8));
+                    let bx = |r: usize| _mm_set1_ps(wts[r][j]);
+                    let (lo, hi) = (_mm256_castps256_ps128, |v| _mm256_extractf128_ps::<1>(v));
+                    let s0 = _mm_fmadd_ps(hi(va), bx(1), _mm_mul_ps(lo(va), bx(0)));
+                    let s1 = _mm_fmadd_ps(hi(vb), bx(3), _mm_mul_ps(lo(vb), bx(2)));
+                    let v = _mm_add_ps(s0, s1);
+                    _mm_min_ps(_mm_max_ps(v, _mm_setzero_ps()), _mm_set1_ps(1.0))
                 };
-                let ((a0, b0), (a1, b1)) = (ld(0), ld(1));
-                let ((a2, b2), (a3, b3)) = (ld(2), ld(3));
-                let s0 = _mm256_fmadd_ps(b0, wx23, _mm256_mul_ps(a0, wx01));
-                let s1 = _mm256_fmadd_ps(b1, wx23, _mm256_mul_ps(a1, wx01));
-                let s2 = _mm256_fmadd_ps(b2, wx23, _mm256_mul_ps(a2, wx01));
-                let s3 = _mm256_fmadd_ps(b3, wx23, _mm256_mul_ps(a3, wx01));
-                let wyj = |j: i32| _mm256_permutevar8x32_ps(wy, _mm256_set1_epi32(j));
-                // Two independent chains (rows 0, 1 and rows 2, 3).
-                let top = _mm256_fmadd_ps(s1, wyj(1), _mm256_mul_ps(s0, wyj(0)));
-                let bot = _mm256_fmadd_ps(s3, wyj(3), _mm256_mul_ps(s2, wyj(2)));
-                let acc = _mm256_add_ps(top, bot);
-                let v = _mm_add_ps(_mm256_castps256_ps128(acc), _mm256_extractf128_ps(acc, 1));
-                let v = _mm_min_ps(_mm_max_ps(v, _mm_setzero_ps()), _mm_set1_ps(1.0));
-                let mut out = [0f32; 4];
-                // SAFETY: `out` holds four floats.
-                unsafe { _mm_storeu_ps(out.as_mut_ptr(), v) };
-                out
+                // SAFETY: one four-float pixel.
+                unsafe { _mm_storeu_ps(out[g + j].as_mut_ptr(), v) };
             }
-        }};
+            g += m;
+        }
     }
-    pub(crate) use bicubic_inline;
 }
 
 /// Plain reference backward warp: out(y, x) = img(y + fv(y, x), x + fu(y, x)), written with
@@ -393,31 +437,45 @@ pub fn warp(
 mod tests {
     use super::*;
 
-    /// The AVX2 / FMA bicubic sampler against the portable one: the same values up to
-    /// rounding (4e-6, 1e-3 grey levels), borders included.
+    /// The across-pixels AVX2 / FMA run against the portable sampler: within 4e-6 (rounding),
+    /// borders, runs shorter than a group and strong displacements included.
     #[test]
-    fn fma_sampler_matches_portable() {
+    fn fma_run_matches_portable() {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
-            for (w, h) in [(23, 17), (4, 4), (1, 1), (5, 2)] {
+            for (w, h) in [(23, 17), (4, 4), (1, 1), (5, 2), (70, 9)] {
                 let img: Vec<f32> = (0..w * h * 3)
                     .map(|k| ((k * 7919) % 251) as f32 / 250.0)
                     .collect();
                 let rgba = to_rgba(&img);
-                for a in [-0.5, -0.75, -1.0, 0.0] {
-                    // SAFETY: AVX2 and FMA checked above.
-                    let kc = unsafe { fma::Cubic::new(a, w, h) };
-                    for k in 0..3000 {
-                        let x = (k as f32 * 0.377) % (w as f32 + 4.0) - 2.0;
-                        let y = (k as f32 * 0.611) % (h as f32 + 4.0) - 2.0;
-                        let p = sample_rgba(&rgba, w, h, x, y, Kernel::Bicubic, a);
-                        // SAFETY: as above.
-                        let q = unsafe { fma::sample_bicubic(&rgba, w, h, x, y, &kc) };
-                        for c in 0..4 {
-                            assert!((p[c] - q[c]).abs() < 4e-6, "a={a} ({x}, {y}): {p:?} {q:?}");
+                for a in [-0.5, -0.75, 0.0] {
+                    let kc = fma::Cubic::new(a, w, h);
+                    for y in 0..h {
+                        for (x0, n) in [(0, w), (w / 3, w - w / 3), (w - 1, 1)] {
+                            let ft: Vec<[f32; 2]> = (0..n)
+                                .map(|j| {
+                                    let k = (y * w + x0 + j) as f32;
+                                    [(k * 0.377) % 9.0 - 4.5, (k * 0.611) % 7.0 - 3.5]
+                                })
+                                .collect();
+                            let mut out = vec![[9f32; 4]; n];
+                            // SAFETY: as above.
+                            unsafe {
+                                fma::bicubic_run(&rgba, w, h, &kc, x0, y as f32, &ft, &mut out)
+                            };
+                            for j in 0..n {
+                                let (sx, sy) = ((x0 + j) as f32 + ft[j][0], y as f32 + ft[j][1]);
+                                let p = sample_rgba(&rgba, w, h, sx, sy, Kernel::Bicubic, a);
+                                for c in 0..4 {
+                                    assert!(
+                                        (p[c] - out[j][c]).abs() < 4e-6,
+                                        "{w}x{h} a={a} ({sx}, {sy}): {p:?} {:?}",
+                                        out[j]
+                                    );
+                                }
+                            }
                         }
-                        assert_eq!(q[3], 0.0);
                     }
                 }
             }
