@@ -51,24 +51,36 @@ pub fn antialias(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
     let src = std.as_slice().expect("standard layout");
     let y: Vec<f32> = src.par_chunks_exact(3).map(lum).collect();
     // Every row starts as a copy of the input (flat pixels stay bit-identical); rows in
-    // parallel, so the copy and its page faults are spread over the threads too.
-    let mut out = vec![0f32; src.len()];
+    // parallel, so the copy and its page faults are spread over the threads too (no zero fill
+    // first: each row is written whole by its copy).
+    let mut out: Vec<f32> = Vec::with_capacity(src.len());
     let k = AaConsts {
         w,
         h,
         inv_s: 1.0 / (2.0 * opts.sigma_s * opts.sigma_s),
         inv_c: 1.0 / (2.0 * opts.sigma_c * opts.sigma_c),
     };
-    out.par_chunks_mut(w * 3).enumerate().for_each(|(r, row)| {
-        row.copy_from_slice(&src[r * w * 3..(r + 1) * w * 3]);
-        #[cfg(target_arch = "x86_64")]
-        if crate::synth::simd::use_fma() {
-            // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
-            unsafe { aa_row_skip(src, &y, opts, &k, r, row) };
-            return;
-        }
-        aa_row(src, &y, opts, &k, r, row)
-    });
+    out.spare_capacity_mut()[..src.len()]
+        .par_chunks_mut(w * 3)
+        .enumerate()
+        .for_each(|(r, row)| {
+            let inp = &src[r * w * 3..(r + 1) * w * 3];
+            for (o, &v) in row.iter_mut().zip(inp) {
+                o.write(v);
+            }
+            // SAFETY: every element of `row` was just written.
+            let row =
+                unsafe { std::slice::from_raw_parts_mut(row.as_mut_ptr() as *mut f32, row.len()) };
+            #[cfg(target_arch = "x86_64")]
+            if crate::synth::simd::use_fma() {
+                // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+                unsafe { aa_row_fma(src, &y, opts, &k, r, row) };
+                return;
+            }
+            aa_row(src, &y, opts, &k, r, row)
+        });
+    // SAFETY: the rows above wrote all src.len() elements.
+    unsafe { out.set_len(src.len()) };
     Ok(RgbF32::from_shape_vec((h, w, 3), out).expect("shape"))
 }
 
@@ -139,21 +151,37 @@ fn aa_pixel(
     }
 }
 
-/// [`aa_row`] with AVX2: the Sobel magnitude of eight interior pixels at once (the same
-/// operations in the same order, so the same values), and a group of eight whose magnitudes
-/// are all at or below the threshold (flat: left unchanged) skipped; the other pixels go
-/// through [`aa_pixel`]. Bit-identical to [`aa_row`] (unit test), so also to the colour of
-/// `synth::alpha::antialias_alpha`.
+/// Up to eight pixels of one row that [`aa_row_fma`] filters together: x, the Sobel gradient,
+/// its magnitude and the half-length of the neighbourhood.
+#[derive(Default)]
+struct Batch {
+    n: usize,
+    x: [i32; 8],
+    gx: [f32; 8],
+    gy: [f32; 8],
+    m: [f32; 8],
+    l: [i32; 8],
+}
+
+impl Batch {
+    /// Adds pixel x (with `l` = `half_len(m)` > 0); true when the batch is full.
+    #[inline(always)]
+    fn push(&mut self, x: usize, gx: f32, gy: f32, m: f32, l: usize) -> bool {
+        let j = self.n;
+        (self.x[j], self.gx[j], self.gy[j], self.m[j], self.l[j]) = (x as i32, gx, gy, m, l as i32);
+        self.n += 1;
+        self.n == 8
+    }
+}
+
+/// [`aa_row`] with AVX2 and FMA: the Sobel magnitude of eight interior pixels at once (the
+/// same operations in the same order, so the same values), the pixels above the threshold
+/// collected into batches of eight and each batch filtered one pixel per lane
+/// ([`aa_batch_fma`]); flat pixels are left unchanged. Differs from [`aa_row`] only through
+/// the polynomial `exp` of the weights (relative error about 2e-7; unit test: within 2e-6).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn aa_row_skip(
-    src: &[f32],
-    y: &[f32],
-    opts: &PostOptions,
-    k: &AaConsts,
-    r: usize,
-    row: &mut [f32],
-) {
+fn aa_row_fma(src: &[f32], y: &[f32], opts: &PostOptions, k: &AaConsts, r: usize, row: &mut [f32]) {
     use std::arch::x86_64::*;
     let (w, h) = (k.w, k.h);
     let (rm, rp) = (r.saturating_sub(1), (r + 1).min(h - 1));
@@ -164,14 +192,23 @@ fn aa_row_skip(
     );
     let thr = _mm256_set1_ps(opts.aa_threshold);
     let two = _mm256_set1_ps(2.0);
-    let mut x = 0;
+    let mut batch = Batch::default();
+    // One pixel by the scalar Sobel (the borders).
+    let one = |x: usize, batch: &mut Batch, row: &mut [f32]| {
+        let (gx, gy) = sobel(y, w, h, r, x);
+        let m = 0.25 * (gx * gx + gy * gy).sqrt();
+        let l = half_len(m, opts);
+        if l > 0 && batch.push(x, gx, gy, m, l) {
+            aa_batch_fma(src, k, r, batch, row);
+        }
+    };
     // Pixel 0 (left border) alone, then groups of eight with x - 1 and x + 8 inside the row.
-    if w > 0 {
-        aa_pixel(src, y, opts, k, r, 0, row);
-        x = 1;
-    }
+    one(0, &mut batch, row);
+    let mut x = 1;
     while x + 9 <= w {
-        // SAFETY: x - 1 >= 0 and x + 8 < w: every load reads 8 floats inside a row slice.
+        let (mut gxa, mut gya, mut ma) = ([0f32; 8], [0f32; 8], [0f32; 8]);
+        // SAFETY: x - 1 >= 0 and x + 8 < w: every load reads 8 floats inside a row slice;
+        // the stores write eight floats into eight-float arrays.
         let busy = unsafe {
             let ld = |s: &[f32], o: usize| _mm256_loadu_ps(s.as_ptr().add(o));
             let (a, b, c) = (ld(ym, x - 1), ld(ym, x), ld(ym, x + 1));
@@ -187,21 +224,139 @@ fn aa_row_skip(
                 _mm256_set1_ps(0.25),
                 _mm256_sqrt_ps(add(_mm256_mul_ps(gx, gx), _mm256_mul_ps(gy, gy))),
             );
+            _mm256_storeu_ps(gxa.as_mut_ptr(), gx);
+            _mm256_storeu_ps(gya.as_mut_ptr(), gy);
+            _mm256_storeu_ps(ma.as_mut_ptr(), m);
             // Not (m <= thr), NaN included: what `half_len` filters.
             _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NLE_UQ>(m, thr))
         };
         if busy != 0 {
             for j in 0..8 {
                 if busy & (1 << j) != 0 {
-                    aa_pixel(src, y, opts, k, r, x + j, row);
+                    let l = half_len(ma[j], opts);
+                    if l > 0 && batch.push(x + j, gxa[j], gya[j], ma[j], l) {
+                        aa_batch_fma(src, k, r, &mut batch, row);
+                    }
                 }
             }
         }
         x += 8;
     }
     while x < w {
-        aa_pixel(src, y, opts, k, r, x, row);
+        one(x, &mut batch, row);
         x += 1;
+    }
+    if batch.n > 0 {
+        aa_batch_fma(src, k, r, &mut batch, row);
+    }
+}
+
+/// The filter of [`aa_pixel`] for the pixels of a batch, one per lane (lanes past `n` repeat
+/// the last pixel and are not stored): direction, the bilinear samples at offsets -1, 1, -2,
+/// 2, ... (gathers), their eq. 24 weights (`exp` polynomial) and the weighted mean, each sum in
+/// the scalar order. Empties the batch.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn aa_batch_fma(src: &[f32], k: &AaConsts, r: usize, b: &mut Batch, row: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = b.n;
+    for j in n..8 {
+        (b.x[j], b.gx[j], b.gy[j], b.m[j], b.l[j]) =
+            (b.x[n - 1], b.gx[n - 1], b.gy[n - 1], b.m[n - 1], 0);
+    }
+    b.n = 0;
+    let (w, h) = (k.w, k.h);
+    // SAFETY: every load reads eight lanes of an eight-element array; the gathers read
+    // (y w + x) 3 + c for x < w, y < h, c < 3 (positions clamped to the image), inside `src`
+    // (w h 3 floats, checked by the caller's shapes).
+    unsafe {
+        let ldf = |a: &[f32; 8]| _mm256_loadu_ps(a.as_ptr());
+        let ldi = |a: &[i32; 8]| _mm256_loadu_si256(a.as_ptr() as *const __m256i);
+        let (gx, gy, m) = (ldf(&b.gx), ldf(&b.gy), ldf(&b.m));
+        let xi = ldi(&b.x);
+        let li = ldi(&b.l);
+        let lmax = b.l.iter().copied().max().unwrap_or(0);
+        let four_m = _mm256_mul_ps(_mm256_set1_ps(4.0), m);
+        let (nx, ny) = (_mm256_div_ps(gx, four_m), _mm256_div_ps(gy, four_m));
+        let xf = _mm256_cvtepi32_ps(xi);
+        let rf = _mm256_set1_ps(r as f32);
+        let three = _mm256_set1_epi32(3);
+        let wi = _mm256_set1_epi32(w as i32);
+        let base = src.as_ptr();
+        let g = |idx: __m256i, c: i32| _mm256_i32gather_ps::<4>(base.add(c as usize), idx);
+        let centre = _mm256_mullo_epi32(
+            _mm256_add_epi32(_mm256_mullo_epi32(_mm256_set1_epi32(r as i32), wi), xi),
+            three,
+        );
+        let c0 = [g(centre, 0), g(centre, 1), g(centre, 2)];
+        let mut acc = c0;
+        let mut wsum = _mm256_set1_ps(1.0);
+        let (wm, hm) = (
+            _mm256_set1_ps((w - 1) as f32),
+            _mm256_set1_ps((h - 1) as f32),
+        );
+        let (wmi, hmi) = (
+            _mm256_set1_epi32(w as i32 - 1),
+            _mm256_set1_epi32(h as i32 - 1),
+        );
+        let one = _mm256_set1_ps(1.0);
+        let ione = _mm256_set1_epi32(1);
+        let zero = _mm256_setzero_ps();
+        for kk in 1..=lmax {
+            // Lanes whose neighbourhood reaches offset kk.
+            let active = _mm256_castsi256_ps(_mm256_cmpgt_epi32(li, _mm256_set1_epi32(kk - 1)));
+            for sgn in [-1.0f32, 1.0] {
+                let d = sgn * kk as f32;
+                let dv = _mm256_set1_ps(d);
+                let sx = _mm256_add_ps(xf, _mm256_mul_ps(dv, nx));
+                let sy = _mm256_add_ps(rf, _mm256_mul_ps(dv, ny));
+                let xc = _mm256_min_ps(_mm256_max_ps(sx, zero), wm);
+                let yc = _mm256_min_ps(_mm256_max_ps(sy, zero), hm);
+                let (x0, y0) = (_mm256_cvttps_epi32(xc), _mm256_cvttps_epi32(yc));
+                let x1 = _mm256_min_epi32(_mm256_add_epi32(x0, ione), wmi);
+                let y1 = _mm256_min_epi32(_mm256_add_epi32(y0, ione), hmi);
+                let fx = _mm256_sub_ps(xc, _mm256_cvtepi32_ps(x0));
+                let fy = _mm256_sub_ps(yc, _mm256_cvtepi32_ps(y0));
+                let (gxw, gyw) = (_mm256_sub_ps(one, fx), _mm256_sub_ps(one, fy));
+                let at = |yy: __m256i, xx: __m256i| {
+                    _mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(yy, wi), xx), three)
+                };
+                let (i00, i01, i10, i11) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
+                let mut q = [zero; 3];
+                for (c, qc) in q.iter_mut().enumerate() {
+                    let c = c as i32;
+                    let a =
+                        _mm256_add_ps(_mm256_mul_ps(g(i00, c), gxw), _mm256_mul_ps(g(i01, c), fx));
+                    let bb =
+                        _mm256_add_ps(_mm256_mul_ps(g(i10, c), gxw), _mm256_mul_ps(g(i11, c), fx));
+                    *qc = _mm256_add_ps(_mm256_mul_ps(a, gyw), _mm256_mul_ps(bb, fy));
+                }
+                let sq = |c: usize| {
+                    let e = _mm256_sub_ps(q[c], c0[c]);
+                    _mm256_mul_ps(e, e)
+                };
+                let dc = _mm256_add_ps(_mm256_add_ps(sq(0), sq(1)), sq(2));
+                let e = _mm256_sub_ps(
+                    _mm256_set1_ps(-(d * d) * k.inv_s),
+                    _mm256_mul_ps(dc, _mm256_set1_ps(k.inv_c)),
+                );
+                let wt = _mm256_and_ps(crate::synth::simd::exp256(e), active);
+                for c in 0..3 {
+                    acc[c] = _mm256_add_ps(acc[c], _mm256_mul_ps(wt, q[c]));
+                }
+                wsum = _mm256_add_ps(wsum, wt);
+            }
+        }
+        let mut o = [[0f32; 8]; 3];
+        for c in 0..3 {
+            _mm256_storeu_ps(o[c].as_mut_ptr(), _mm256_div_ps(acc[c], wsum));
+        }
+        for j in 0..n {
+            let x = b.x[j] as usize;
+            for c in 0..3 {
+                row[x * 3 + c] = o[c][j];
+            }
+        }
     }
 }
 
@@ -269,10 +424,11 @@ pub fn antialias_reference(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
 mod tests {
     use super::*;
 
-    /// The skipping AVX2 row kernel gives bit-identical rows, at the default and the longest
-    /// neighbourhood.
+    /// The batched AVX2 row kernel against the portable row: within 2e-6 (the polynomial
+    /// `exp` of the weights), at the default and the longest neighbourhood; flat pixels
+    /// untouched in both.
     #[test]
-    fn aa_row_skip_matches_portable() {
+    fn aa_row_fma_matches_portable() {
         #[cfg(target_arch = "x86_64")]
         if crate::synth::simd::use_fma() {
             // Noisy (most pixels filtered) and nearly flat with one step (most groups skipped),
@@ -284,6 +440,7 @@ mod tests {
                 (10, 4, 1e5),
                 (1, 2, 500.0),
                 (2, 1, 500.0),
+                (130, 5, 20.0),
             ] {
                 let src: Vec<f32> = (0..w * h * 3)
                 .map(|i| if (i / 3) % w > w / 2 { 0.8 } else { 0.1 } + ((i * 7919) % 97) as f32 / noise)
@@ -301,15 +458,31 @@ mod tests {
                         inv_s: 1.0 / (2.0 * opts.sigma_s * opts.sigma_s),
                         inv_c: 1.0 / (2.0 * opts.sigma_c * opts.sigma_c),
                     };
+                    let mut changed = 0;
                     for r in 0..h {
-                        let mut a = src[r * w * 3..(r + 1) * w * 3].to_vec();
+                        let inp = &src[r * w * 3..(r + 1) * w * 3];
+                        let mut a = inp.to_vec();
                         let mut b = a.clone();
                         aa_row(&src, &y, &opts, &k, r, &mut a);
-                        // SAFETY: AVX2 checked above.
-                        unsafe { aa_row_skip(&src, &y, &opts, &k, r, &mut b) };
-                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                        assert_eq!(bits(&a), bits(&b), "{w}x{h} L{max_len} row {r}");
+                        // SAFETY: AVX2 and FMA checked above.
+                        unsafe { aa_row_fma(&src, &y, &opts, &k, r, &mut b) };
+                        for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                            assert!(
+                                (p - q).abs() <= 2e-6,
+                                "{w}x{h} L{max_len} ({}, {r}): {p} vs {q}",
+                                i / 3
+                            );
+                            // Untouched in one means untouched in the other.
+                            assert_eq!(
+                                *p == inp[i],
+                                *q == inp[i],
+                                "{w}x{h} L{max_len} ({}, {r})",
+                                i / 3
+                            );
+                            changed += (*p != inp[i]) as usize;
+                        }
                     }
+                    assert!(changed > 0 || w < 3, "{w}x{h}: nothing filtered");
                 }
             }
         }

@@ -203,7 +203,9 @@ impl AlphaHold {
 /// premultiplied colour exactly as for an RGB frame, and the same weighted mean is taken of the
 /// colour and of the alpha, so P / A at an edge stays the colour of the sprite (anti-aliasing
 /// the two separately, each by its own edges, darkens partly transparent edge pixels by about 3%
-/// on the `users_alpha` sprite). The colour is bit-identical to [`crate::post::antialias`].
+/// on the `users_alpha` sprite). The colour is [`crate::post::antialias`]'s (bit-identical to
+/// its portable form; its AVX2 form differs by the polynomial `exp` of the weights, below
+/// 2e-6).
 pub fn antialias_alpha(
     img: &RgbF32,
     alpha: &GrayF32,
@@ -381,7 +383,13 @@ mod tests {
         let (p, a) = sprite(w, h, 17.0);
         let opts = crate::post::PostOptions::default();
         let (c, aa) = antialias_alpha(&p, &a, &opts).unwrap();
-        assert_eq!(c, crate::post::antialias(&p, &opts).unwrap());
+        // The colour: the same filter (the RGB one's AVX2 form differs by its polynomial exp
+        // only, within 2e-6; flat pixels untouched in both).
+        let rgb = crate::post::antialias(&p, &opts).unwrap();
+        for ((q, r), s) in c.iter().zip(rgb.iter()).zip(p.iter()) {
+            assert!((q - r).abs() <= 2e-6, "{q} vs {r}");
+            assert_eq!(q == s, r == s);
+        }
         // An alpha equal to the colour's first channel gets exactly that channel's result.
         let a0 = p.index_axis(ndarray::Axis(2), 0).to_owned();
         let (c2, aa2) = antialias_alpha(&p, &a0, &opts).unwrap();
