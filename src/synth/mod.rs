@@ -1000,6 +1000,21 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         release,
     } = time_candidates(ctx, t, opts);
     let (i0, i1) = (ctx.img0(), ctx.img1());
+    let inp = OutInputs {
+        w,
+        t,
+        fail,
+        release,
+        wt: &cand.wt,
+        w0: &cand.w0,
+        w1: &cand.w1,
+        i0,
+        i1,
+        rgba0: &ctx.rgba0,
+        rgba1: &ctx.rgba1,
+        rigid,
+        vmag: &vmag,
+    };
     // Output: the weighted candidates, then the flow-failure blend, then temporal rigidity
     // (released by the motion passing x at t; one fused pass).
     // Every element is written below, so the buffer is not zero-filled first.
@@ -1008,39 +1023,13 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         .par_chunks_mut(w * 3)
         .enumerate()
         .for_each(|(y, ro)| {
-            let row = y * w..y * w + w;
-            let (rw, r0, r1) = (
-                &cand.wt[row.clone()],
-                &cand.w0[row.clone()],
-                &cand.w1[row.clone()],
-            );
-            let rig = rigid.get(row);
-            for x in 0..w {
-                let i = y * w + x;
-                let k = i * 3;
-                let wt0 = rw[x];
-                let (q0, q1) = (&r0[x], &r1[x]);
-                let mut v = [0f32; 3];
-                for c in 0..3 {
-                    v[c] = wt0 * q0[c] + (1.0 - wt0) * q1[c];
-                }
-                if fail > 0.0 {
-                    for c in 0..3 {
-                        let b = (1.0 - t) * i0[k + c] + t * i1[k + c];
-                        v[c] = (1.0 - fail) * v[c] + fail * b;
-                    }
-                }
-                // (r > 0 first: r = 0 stays 0 below, so the test only saves the product.)
-                if let Some(&r) = rig.map(|g| &g[x]).filter(|&&r| r > 0.0) {
-                    let r = r * (1.0 - vmag[i] * release).clamp(0.0, 1.0);
-                    if r > 0.0 {
-                        rigid_value(&mut v, &i0[k..k + 3], &i1[k..k + 3], r, t);
-                    }
-                }
-                for c in 0..3 {
-                    ro[x * 3 + c].write(v[c]);
-                }
+            #[cfg(target_arch = "x86_64")]
+            if simd::use_fma() {
+                // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+                unsafe { output_row_fma(&inp, y, ro) };
+                return;
             }
+            output_pixels(&inp, y, 0..w, ro)
         });
     // SAFETY: the rows above wrote all n * 3 elements.
     unsafe { out.set_len(n * 3) };
@@ -1054,6 +1043,145 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         scratch::F1.give(b);
     }
     Ok(Array3::from_shape_vec((h, w, 3), out).expect("shape"))
+}
+
+/// The per-pixel inputs of the output pass of [`synthesize`] (frame-sized slices; `rigid`
+/// empty when rigidity is ablated).
+struct OutInputs<'a> {
+    w: usize,
+    t: f32,
+    fail: f32,
+    release: f32,
+    wt: &'a [f32],
+    w0: &'a [[f32; 4]],
+    w1: &'a [[f32; 4]],
+    i0: &'a [f32],
+    i1: &'a [f32],
+    /// The keyframes in the sampling layout (the same values as `i0`, `i1`).
+    rgba0: &'a [[f32; 4]],
+    rgba1: &'a [[f32; 4]],
+    rigid: &'a [f32],
+    vmag: &'a [f32],
+}
+
+/// Pixels `xs` of output row `y` (`ro`: the row's w * 3 values): the weighted candidates, the
+/// flow-failure blend, temporal rigidity.
+#[inline(always)]
+fn output_pixels(
+    o: &OutInputs<'_>,
+    y: usize,
+    xs: std::ops::Range<usize>,
+    ro: &mut [std::mem::MaybeUninit<f32>],
+) {
+    let (w, t, fail) = (o.w, o.t, o.fail);
+    let (i0, i1) = (o.i0, o.i1);
+    for x in xs {
+        let i = y * w + x;
+        let k = i * 3;
+        let wt0 = o.wt[i];
+        let (q0, q1) = (&o.w0[i], &o.w1[i]);
+        let mut v = [0f32; 3];
+        for c in 0..3 {
+            v[c] = wt0 * q0[c] + (1.0 - wt0) * q1[c];
+        }
+        if fail > 0.0 {
+            for c in 0..3 {
+                let b = (1.0 - t) * i0[k + c] + t * i1[k + c];
+                v[c] = (1.0 - fail) * v[c] + fail * b;
+            }
+        }
+        // (r > 0 first: r = 0 stays 0 below, so the test only saves the product.)
+        if let Some(&r) = o.rigid.get(i).filter(|&&r| r > 0.0) {
+            let r = r * (1.0 - o.vmag[i] * o.release).clamp(0.0, 1.0);
+            if r > 0.0 {
+                rigid_value(&mut v, &i0[k..k + 3], &i1[k..k + 3], r, t);
+            }
+        }
+        for c in 0..3 {
+            ro[x * 3 + c].write(v[c]);
+        }
+    }
+}
+
+/// [`output_pixels`] for a whole row with AVX2, eight pixels per register (the same
+/// operations in the same order, masks for the branches, so bit-identical: unit test); the
+/// last `w % 8` pixels take the scalar form.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn output_row_fma(o: &OutInputs<'_>, y: usize, ro: &mut [std::mem::MaybeUninit<f32>]) {
+    use std::arch::x86_64::*;
+    let (w, t, fail) = (o.w, o.t, o.fail);
+    let full = w / 8 * 8;
+    let one = _mm256_set1_ps(1.0);
+    let zero = _mm256_setzero_ps();
+    let (tv, ut) = (_mm256_set1_ps(t), _mm256_set1_ps(1.0 - t));
+    let (fv, uf) = (_mm256_set1_ps(fail), _mm256_set1_ps(1.0 - fail));
+    let rel = _mm256_set1_ps(o.release);
+    let near = if t < 0.5 { o.rgba0 } else { o.rgba1 };
+    let mut x = 0;
+    while x < full {
+        let i = y * w + x;
+        // SAFETY: pixels i .. i + 8 of every frame-sized slice exist (x + 8 <= w); the stores
+        // write floats x 3 .. x 3 + 24 of the row (the last pixel's three lanes alone).
+        unsafe {
+            let wt0 = _mm256_loadu_ps(o.wt[i..i + 8].as_ptr());
+            let q0 = simd::load_aos4(o.w0[i..i + 8].as_ptr());
+            let q1 = simd::load_aos4(o.w1[i..i + 8].as_ptr());
+            let uw = _mm256_sub_ps(one, wt0);
+            let mut v = [zero; 3];
+            for c in 0..3 {
+                v[c] = _mm256_add_ps(_mm256_mul_ps(wt0, q0[c]), _mm256_mul_ps(uw, q1[c]));
+            }
+            if fail > 0.0 {
+                let p0 = simd::load_aos4(o.rgba0[i..i + 8].as_ptr());
+                let p1 = simd::load_aos4(o.rgba1[i..i + 8].as_ptr());
+                for c in 0..3 {
+                    let b = _mm256_add_ps(_mm256_mul_ps(ut, p0[c]), _mm256_mul_ps(tv, p1[c]));
+                    v[c] = _mm256_add_ps(_mm256_mul_ps(uf, v[c]), _mm256_mul_ps(fv, b));
+                }
+            }
+            if !o.rigid.is_empty() {
+                let r = _mm256_loadu_ps(o.rigid[i..i + 8].as_ptr());
+                if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(r, zero)) != 0 {
+                    let vm = _mm256_loadu_ps(o.vmag[i..i + 8].as_ptr());
+                    let rl = _mm256_min_ps(
+                        _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(vm, rel)), zero),
+                        one,
+                    );
+                    let r2 = _mm256_mul_ps(r, rl);
+                    let apply = _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GT_OQ>(r, zero),
+                        _mm256_cmp_ps::<_CMP_GT_OQ>(r2, zero),
+                    );
+                    if _mm256_movemask_ps(apply) != 0 {
+                        let g = _mm256_min_ps(_mm256_mul_ps(_mm256_set1_ps(2.0), r2), one);
+                        let hard = _mm256_cmp_ps::<_CMP_GE_OQ>(g, one);
+                        let nr = simd::load_aos4(near[i..i + 8].as_ptr());
+                        let ug = _mm256_sub_ps(one, g);
+                        for c in 0..3 {
+                            let soft =
+                                _mm256_add_ps(_mm256_mul_ps(ug, v[c]), _mm256_mul_ps(g, nr[c]));
+                            let rv = _mm256_blendv_ps(soft, nr[c], hard);
+                            v[c] = _mm256_blendv_ps(v[c], rv, apply);
+                        }
+                    }
+                }
+            }
+            let px = simd::soa3_to_pixels(v);
+            let dst = ro[x * 3..x * 3 + 24].as_mut_ptr() as *mut f32;
+            for (j, p) in px.iter().enumerate().take(7) {
+                // Four lanes: the fourth is overwritten by the next pixel's first.
+                _mm_storeu_ps(dst.add(j * 3), *p);
+            }
+            let mut last = [0f32; 4];
+            _mm_storeu_ps(last.as_mut_ptr(), px[7]);
+            for c in 0..3 {
+                *dst.add(21 + c) = last[c];
+            }
+        }
+        x += 8;
+    }
+    output_pixels(o, y, full..w, ro);
 }
 
 /// Stream state for temporal rigidity across in-betweens and consecutive pairs (eq. 18-19).
@@ -1126,6 +1254,68 @@ impl TemporalState {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX2 output row is bit-identical to the portable pixels: with and without the
+    /// flow-failure blend and rigidity, both halves of t, widths around the group of eight.
+    #[test]
+    fn output_row_fma_matches_portable_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        if simd::use_fma() {
+            let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
+            for w in [3usize, 8, 13, 37] {
+                let h = 2;
+                let n = w * h;
+                let px = |m: usize| -> Vec<[f32; 4]> {
+                    (0..n)
+                        .map(|i| [f(i, m), f(i, m + 1), f(i, m + 2), 0.0])
+                        .collect()
+                };
+                let (w0, w1, rgba0, rgba1) = (px(1), px(4), px(7), px(10));
+                let flat = |p: &[[f32; 4]]| {
+                    p.iter()
+                        .flat_map(|q| [q[0], q[1], q[2]])
+                        .collect::<Vec<_>>()
+                };
+                let (i0, i1) = (flat(&rgba0), flat(&rgba1));
+                let wt: Vec<f32> = (0..n).map(|i| f(i, 13)).collect();
+                // Zero, small and large rigidity weights; motion from none to past the release.
+                let rig: Vec<f32> = (0..n).map(|i| [0.0, 0.2, 0.9, f(i, 14)][i % 4]).collect();
+                let vmag: Vec<f32> = (0..n).map(|i| 6.0 * f(i, 15)).collect();
+                for (t, fail, with_rigid) in [(0.3, 0.0, true), (0.7, 0.4, true), (0.5, 0.0, false)]
+                {
+                    let inp = OutInputs {
+                        w,
+                        t,
+                        fail,
+                        release: 0.25,
+                        wt: &wt,
+                        w0: &w0,
+                        w1: &w1,
+                        i0: &i0,
+                        i1: &i1,
+                        rgba0: &rgba0,
+                        rgba1: &rgba1,
+                        rigid: if with_rigid { &rig } else { &[] },
+                        vmag: &vmag,
+                    };
+                    for y in 0..h {
+                        let mut a = vec![std::mem::MaybeUninit::new(9f32); w * 3];
+                        let mut b = a.clone();
+                        output_pixels(&inp, y, 0..w, &mut a);
+                        // SAFETY: AVX2 and FMA checked above.
+                        unsafe { output_row_fma(&inp, y, &mut b) };
+                        // SAFETY: both rows were initialized with 9.0 and then overwritten.
+                        let bits = |v: &[std::mem::MaybeUninit<f32>]| {
+                            v.iter()
+                                .map(|x| unsafe { x.assume_init() }.to_bits())
+                                .collect::<Vec<_>>()
+                        };
+                        assert_eq!(bits(&a), bits(&b), "w={w} t={t} fail={fail} y={y}");
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn max_filter_matches_brute_force() {

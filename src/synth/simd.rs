@@ -88,6 +88,40 @@ pub(crate) unsafe fn store_aos4(p: *mut [f32; 4], [x, y, z, w]: [std::arch::x86_
     }
 }
 
+/// Three registers (r, g, b of eight pixels) as eight four-lane pixels `[r, g, b, 0]`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+pub(crate) fn soa3_to_pixels(
+    [x, y, z]: [std::arch::x86_64::__m256; 3],
+) -> [std::arch::x86_64::__m128; 8] {
+    use std::arch::x86_64::*;
+    let w = _mm256_setzero_ps();
+    let t0 = _mm256_unpacklo_ps(x, y);
+    let t1 = _mm256_unpackhi_ps(x, y);
+    let t2 = _mm256_unpacklo_ps(z, w);
+    let t3 = _mm256_unpackhi_ps(z, w);
+    // (p0 | p4), (p1 | p5), (p2 | p6), (p3 | p7)
+    let q = [
+        _mm256_shuffle_ps::<0x44>(t0, t2),
+        _mm256_shuffle_ps::<0xEE>(t0, t2),
+        _mm256_shuffle_ps::<0x44>(t1, t3),
+        _mm256_shuffle_ps::<0xEE>(t1, t3),
+    ];
+    let lo = |v: __m256| _mm256_castps256_ps128(v);
+    let hi = |v: __m256| _mm256_extractf128_ps::<1>(v);
+    [
+        lo(q[0]),
+        lo(q[1]),
+        lo(q[2]),
+        lo(q[3]),
+        hi(q[0]),
+        hi(q[1]),
+        hi(q[2]),
+        hi(q[3]),
+    ]
+}
+
 /// Two registers (x and y of eight pixels) stored as eight two-lane pixels.
 ///
 /// # Safety
