@@ -34,11 +34,15 @@
 //! Speed: the pair context keeps the keyframes in a padded 4-lane layout for the samplers and
 //! the t-independent splat weights; the per-call temporaries come from a recycled pool
 //! (`scratch`), so a `synthesize` call allocates only its output. On x86-64 with AVX2 and FMA
-//! the hot kernels (`simd`) take hand-vectorized forms: the candidates row (bicubic windows two
-//! pixels per 256-bit register, confidences and selection weights eight pixels at once), the
-//! splat scatter (target geometry eight pixels at once, each source pixel's right column carried
-//! to the next so neighbours do not wait on each other's stores) and the anti-aliasing's flat
-//! test; the splat's normalization is fused into the flows-at-t pass. [`force_portable`]
+//! the hot kernels (`simd`) take hand-vectorized forms: the flows-at-t pass (the splat's
+//! normalization fused in, eight pixels per register, bit-identical), the candidates row
+//! (bicubic positions and Keys weights eight pixels at once, then each window two pixels per
+//! 256-bit register, summed down the columns first; confidences, disagreement and selection
+//! weights eight pixels at once), the output pass (eight pixels at once, bit-identical), the
+//! splat scatter (target geometry eight pixels at once, each source pixel's right column
+//! carried to the next so neighbours do not wait on each other's stores) and the
+//! anti-aliasing (flat test eight pixels at once, the filtered pixels in batches of eight, one
+//! per lane). [`force_portable`]
 //! switches to the portable forms, the references of those kernels (`tests/synth_fastpath.rs`:
 //! at most 1/255 apart per in-between on dev triplets).
 //! Post-processing (eq. 23-25) is [`crate::post`].
