@@ -351,8 +351,8 @@ fn aa_batch_fma(src: &[f32], k: &AaConsts, r: usize, b: &mut Batch, row: &mut [f
         for c in 0..3 {
             _mm256_storeu_ps(o[c].as_mut_ptr(), _mm256_div_ps(acc[c], wsum));
         }
-        for j in 0..n {
-            let x = b.x[j] as usize;
+        for (j, &xj) in b.x[..n].iter().enumerate() {
+            let x = xj as usize;
             for c in 0..3 {
                 row[x * 3 + c] = o[c][j];
             }

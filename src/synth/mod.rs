@@ -1179,8 +1179,8 @@ fn output_row_fma(o: &OutInputs<'_>, y: usize, ro: &mut [std::mem::MaybeUninit<f
             }
             let mut last = [0f32; 4];
             _mm_storeu_ps(last.as_mut_ptr(), px[7]);
-            for c in 0..3 {
-                *dst.add(21 + c) = last[c];
+            for (c, &v) in last[..3].iter().enumerate() {
+                *dst.add(21 + c) = v;
             }
         }
         x += 8;
