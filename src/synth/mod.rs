@@ -1124,7 +1124,6 @@ fn output_row_fma(o: &OutInputs<'_>, y: usize, ro: &mut [std::mem::MaybeUninit<f
     let (tv, ut) = (_mm256_set1_ps(t), _mm256_set1_ps(1.0 - t));
     let (fv, uf) = (_mm256_set1_ps(fail), _mm256_set1_ps(1.0 - fail));
     let rel = _mm256_set1_ps(o.release);
-    let near = if t < 0.5 { o.rgba0 } else { o.rgba1 };
     let mut x = 0;
     while x < full {
         let i = y * w + x;
@@ -1163,7 +1162,14 @@ fn output_row_fma(o: &OutInputs<'_>, y: usize, ro: &mut [std::mem::MaybeUninit<f
                     if _mm256_movemask_ps(apply) != 0 {
                         let g = _mm256_min_ps(_mm256_mul_ps(_mm256_set1_ps(2.0), r2), one);
                         let hard = _mm256_cmp_ps::<_CMP_GE_OQ>(g, one);
-                        let nr = simd::load_aos4(near[i..i + 8].as_ptr());
+                        // The keyframe-consistent value (1 - t) I0 + t I1 of `rigid_value`.
+                        let p0 = simd::load_aos4(o.rgba0[i..i + 8].as_ptr());
+                        let p1 = simd::load_aos4(o.rgba1[i..i + 8].as_ptr());
+                        let mut nr = [zero; 3];
+                        for c in 0..3 {
+                            nr[c] =
+                                _mm256_add_ps(_mm256_mul_ps(ut, p0[c]), _mm256_mul_ps(tv, p1[c]));
+                        }
                         let ug = _mm256_sub_ps(one, g);
                         for c in 0..3 {
                             let soft =
