@@ -345,6 +345,12 @@ pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let recorder = Arc::new(Recorder::new());
     let ladder = Arc::new(Ladder::new(lopts, clock.clone(), recorder.clone())?);
+    if lopts.budget.is_some() && !crate::pipeline::capture::lock_memory() {
+        eprintln!(
+            "brushflow bench: memory not locked (mlockall refused, RLIMIT_MEMLOCK): pages the \
+             kernel reclaims would be read back in under deadlines"
+        );
+    }
     if lopts.pinned.is_none() && lopts.budget.is_some() {
         let b = &frames[1.min(frames.len() - 1)];
         let start = ladder.calibrate(&frames[0].to_f32(), &b.to_f32())?;

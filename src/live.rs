@@ -262,6 +262,12 @@ pub fn run_live(args: &LiveArgs) -> Result<()> {
     // handed on first.
     let mut source = source;
     let mut first = Vec::new();
+    if !crate::pipeline::capture::lock_memory() && !args.quiet {
+        eprintln!(
+            "brushflow live: memory not locked (mlockall refused, RLIMIT_MEMLOCK): pages the \
+             kernel reclaims would be read back in under deadlines"
+        );
+    }
     if lopts.pinned.is_none() {
         for _ in 0..2 {
             match source.next() {
