@@ -116,15 +116,16 @@ pub fn raise_thread_priority() -> Priority {
     imp::raise(PRIORITY_NICE)
 }
 
-/// Keeps the process's pages resident from now on: everything mapped now (the program's code
-/// and data) is read in and locked (`mlockall(MCL_CURRENT)`), and pages mapped later are locked
-/// as they are first touched (`MCL_FUTURE | MCL_ONFAULT`: a heap growth is not read in ahead).
-/// For streams under deadlines: a kernel that pages out cold pages (proactive reclaim, e.g.
-/// DAMON's `pageout` scheme, which this development machine runs) makes the next use of a
-/// rarely run code path wait for the disk. A 60 s bench here took 2 major page faults of its
-/// own code after a minute of running, and one 300 s bench had every stage stall ~80 ms at
-/// once while a separate sleeper process saw nothing. Returns false when refused (an
-/// `RLIMIT_MEMLOCK` too small for a non-root user) or unsupported; nothing else changes then.
+/// Keeps every page the process touches resident from now on (`mlockall` with `MCL_CURRENT |
+/// MCL_FUTURE | MCL_ONFAULT`: pages are locked as they are touched, nothing is read in ahead;
+/// reading in every current mapping instead locked about 960 MB here, mostly libraries and
+/// reserved heaps never used). For streams under deadlines: a kernel that pages out cold pages
+/// (proactive reclaim, e.g. DAMON's `pageout` scheme, which this development machine runs)
+/// makes the next use of a rarely run code path wait for the disk. A 60 s bench here took 2
+/// major page faults of its own code after a minute of running, and one 300 s bench had every
+/// stage stall ~80 ms at once while a separate sleeper process saw nothing. Returns false when
+/// refused (an `RLIMIT_MEMLOCK` too small for a non-root user) or unsupported; nothing else
+/// changes then.
 pub fn lock_memory() -> bool {
     imp::lock_memory()
 }
@@ -136,13 +137,8 @@ mod imp {
     pub fn lock_memory() -> bool {
         // MCL_ONFAULT (Linux 4.4+); the libc crate names it only for some targets.
         const MCL_ONFAULT: libc::c_int = 4;
-        // SAFETY: mlockall takes flags only and reports failure by its return value. The
-        // second call keeps the pages the first one read in and locked, and sets the lock
-        // on fault for later mappings.
-        unsafe {
-            libc::mlockall(libc::MCL_CURRENT) == 0
-                && libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | MCL_ONFAULT) == 0
-        }
+        // SAFETY: mlockall takes flags only and reports failure by its return value.
+        unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | MCL_ONFAULT) == 0 }
     }
 
     pub fn raise(nice: i32) -> Priority {
