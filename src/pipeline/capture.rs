@@ -121,9 +121,9 @@ pub fn raise_thread_priority() -> Priority {
 /// reading in every current mapping instead locked about 960 MB here, mostly libraries and
 /// reserved heaps never used). For streams under deadlines: a kernel that pages out cold pages
 /// (proactive reclaim, e.g. DAMON's `pageout` scheme, which this development machine runs)
-/// makes the next use of a rarely run code path wait for the disk. A 60 s bench here took 2
-/// major page faults of its own code after a minute of running, and one 300 s bench had every
-/// stage stall ~80 ms at once while a separate sleeper process saw nothing. Returns false when
+/// makes the next use of a rarely run code path wait for the disk (a 60 s bench here took 2
+/// major page faults of its own code at its end, and one 300 s bench had every stage stall
+/// ~80 ms at once while a separate sleeper process saw nothing). Returns false when
 /// refused (an `RLIMIT_MEMLOCK` too small for a non-root user) or unsupported; nothing else
 /// changes then.
 pub fn lock_memory() -> bool {
