@@ -17,8 +17,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use clap::Args;
-
 use crate::frame::{Frame, Rational};
 use crate::interp::{Keyframe, Method, Pair, StreamState, Timing};
 use crate::io::{open_source, Sink, Source, SourceOptions, StreamInfo};
@@ -219,59 +217,59 @@ impl Drop for RssSampler {
     }
 }
 
-/// `brushflow bench`: latency and throughput of the pipeline (see the module docs).
-#[derive(Debug, Args)]
-pub struct BenchArgs {
+/// What `brushflow bench` measures (see the module docs); `Default` as the command line.
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
     /// Source: an image folder, a .y4m file or a video (loaded once, then looped back and forth).
-    #[arg(short, long, value_name = "PATH")]
     pub input: PathBuf,
     /// Pace the source: frames arrive at --fps-in.
-    #[arg(long)]
     pub realtime: bool,
     /// Input frame rate (default: the source's).
-    #[arg(long, value_name = "R", value_parser = parse_rate)]
     pub fps_in: Option<Rational>,
     /// End-to-end latency budget in milliseconds (enables the controller unless --level).
-    #[arg(long, value_name = "MS")]
     pub budget_ms: Option<f64>,
     /// Output frames per source interval.
-    #[arg(long, default_value_t = 2)]
     pub factor: u32,
     /// Seconds to run.
-    #[arg(long, default_value_t = 30.0)]
     pub duration: f64,
     /// Pin one quality level (composite-best, composite-balanced, composite-fast,
     /// composite-half, repeat): no controller.
-    #[arg(long, value_name = "NAME")]
     pub level: Option<String>,
     /// Run the stages one after another on one thread (the overlap baseline).
-    #[arg(long)]
     pub serial: bool,
     /// Under a budget, do not replace frames that are late for their deadline by their
     /// stand-ins (for comparisons: late frames then go out late and count as misses).
-    #[arg(long)]
     pub no_stand_ins: bool,
     /// Use only the first N source frames.
-    #[arg(long, value_name = "N")]
     pub max_frames: Option<usize>,
     /// Frame rate of an image-folder input.
-    #[arg(long, value_name = "R", default_value = "24", value_parser = parse_rate)]
     pub input_fps: Rational,
     /// Frames in flight between two stages (smaller: lower latency).
-    #[arg(long, default_value_t = 1)]
     pub queue: usize,
     /// Write the JSON report here (`-`: stdout).
-    #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
+    /// Compute backend of the composite levels. Default [`Backend::Cpu`](crate::gpu::Backend).
+    pub backend: crate::gpu::Backend,
 }
 
-/// Parses a frame rate argument.
-pub fn parse_rate(s: &str) -> std::result::Result<Rational, String> {
-    match Rational::parse(s) {
-        Some(r) if !r.is_zero() => Ok(r),
-        _ => Err(format!(
-            "`{s}` is not a frame rate (expected N, N/D or a decimal, > 0)"
-        )),
+impl Default for BenchOptions {
+    fn default() -> Self {
+        BenchOptions {
+            input: PathBuf::new(),
+            realtime: false,
+            fps_in: None,
+            budget_ms: None,
+            factor: 2,
+            duration: 30.0,
+            level: None,
+            serial: false,
+            no_stand_ins: false,
+            max_frames: None,
+            input_fps: Rational::from_int(24),
+            queue: 1,
+            json: None,
+            backend: crate::gpu::Backend::Cpu,
+        }
     }
 }
 
@@ -320,7 +318,8 @@ pub fn load_clip(
 }
 
 /// Runs `brushflow bench` and returns its summary (also printed / written as asked).
-pub fn run_bench(args: &BenchArgs) -> Result<Summary> {
+pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
+    crate::gpu::set_process_backend(args.backend);
     if !(args.duration.is_finite() && args.duration > 0.0) {
         return Err(Error::invalid(format!(
             "--duration {} is invalid (expected seconds > 0)",

@@ -7,6 +7,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 /// Errors of the brushflow library.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// An I/O error on a named path.
     #[error("{path}: {source}")]
@@ -18,6 +19,38 @@ pub enum Error {
     /// Invalid input data or parameters (the message says what was expected).
     #[error("{0}")]
     Invalid(String),
+    /// A name (of a method, a quality preset, a level...) that is not one of the known ones.
+    #[error("unknown {what} `{name}` (expected one of: {expected})")]
+    UnknownName {
+        /// What was named (`method`, `quality`, ...).
+        what: &'static str,
+        /// The name given.
+        name: String,
+        /// The known names, comma-separated.
+        expected: String,
+    },
+    /// An option given to a method it does not apply to.
+    #[error("{option} applies to the {applies_to} method only, not `{method}`")]
+    NotApplicable {
+        /// The option (`--model`, `--ablate`).
+        option: &'static str,
+        /// The method it applies to.
+        applies_to: &'static str,
+        /// The method it was given to.
+        method: &'static str,
+    },
+    /// A number outside its range.
+    #[error("{what} {value} is out of range (expected {min} to {max})")]
+    OutOfRange {
+        /// The setting, as the user names it.
+        what: &'static str,
+        /// The value given.
+        value: String,
+        /// Smallest allowed value.
+        min: String,
+        /// Largest allowed value.
+        max: String,
+    },
     /// An image file that could not be decoded or encoded.
     #[error("{path}: {source}")]
     Image {

@@ -165,7 +165,7 @@ pub trait Method: Send + Sync {
 }
 
 /// Quality preset passed to the method.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum Quality {
     /// Fastest settings.
     Fast,

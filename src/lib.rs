@@ -7,7 +7,6 @@
 
 pub mod alloc;
 pub mod bench;
-pub mod commands;
 pub mod error;
 pub mod flow;
 pub mod frame;

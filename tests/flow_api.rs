@@ -4,7 +4,7 @@
 
 mod common;
 
-use brushflow::flow::cli::{run_flow_cli, FlowArgs};
+use brushflow::flow::tool::{run_flow_tool, FlowToolOptions};
 use brushflow::flow::{
     backward_warp_bilinear, backward_warp_bilinear_rgb, bidirectional, compute_masks,
     estimate_flow, flow_to_color, reference_backward_warp, FlowField, FlowOptions, MaskOptions,
@@ -229,7 +229,7 @@ fn cli_writes_flow_backward_viz_and_masks() {
     let dev = require_dev!();
     let t = dev.join("triplets/anim_sintel_alley1_final_f0001");
     let out = scratch("cli");
-    let args = FlowArgs {
+    let args = FlowToolOptions {
         a: t.join("frame2.png"),
         b: t.join("frame3.png"),
         output: out.join("ab.flo"),
@@ -238,7 +238,7 @@ fn cli_writes_flow_backward_viz_and_masks() {
         backward: Some(out.join("ba.flo")),
         masks: Some(out.join("masks")),
     };
-    run_flow_cli(&args).unwrap();
+    run_flow_tool(&args).unwrap();
     let f = FlowField::read_flo(&out.join("ab.flo")).unwrap();
     assert_eq!((f.width(), f.height()), (640, 360));
     // The estimate is close to the Sintel ground truth on average.
@@ -268,16 +268,16 @@ fn cli_writes_flow_backward_viz_and_masks() {
         }
     }
     // Errors name the problem.
-    let bad = FlowArgs {
+    let bad = FlowToolOptions {
         quality: "ultra".into(),
         ..args.clone()
     };
-    assert!(run_flow_cli(&bad).is_err());
-    let missing = FlowArgs {
+    assert!(run_flow_tool(&bad).is_err());
+    let missing = FlowToolOptions {
         a: out.join("missing.png"),
         ..args
     };
-    let e = run_flow_cli(&missing).unwrap_err().to_string();
+    let e = run_flow_tool(&missing).unwrap_err().to_string();
     assert!(e.contains("missing.png"), "{e}");
 }
 

@@ -4,7 +4,7 @@ mod common;
 
 use brushflow::flow::FlowField;
 use brushflow::metrics::eval::read_rgb8;
-use brushflow::metrics::{run_eval_cli, EvalArgs, EvalHooks, FlowFn, Scorer, ScorerOptions};
+use brushflow::metrics::{run_eval, EvalOptions, EvalHooks, FlowFn, Scorer, ScorerOptions};
 use ndarray::Array2;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -86,7 +86,7 @@ fn triplets_with_pred_match_direct_scores_and_report_errors() {
         pred.join("paint_scream_pan/pred.png"),
     )
     .unwrap();
-    let args = EvalArgs {
+    let args = EvalOptions {
         triplets: Some(tdir.clone()),
         pred: Some(pred.clone()),
         json: Some(root.join("out/eval.json")),
@@ -95,7 +95,7 @@ fn triplets_with_pred_match_direct_scores_and_report_errors() {
         quiet: true,
         ..Default::default()
     };
-    let rep = run_eval_cli(&args, &EvalHooks::default()).unwrap();
+    let rep = run_eval(&args, &EvalHooks::default()).unwrap();
     let items = rep.json["items"].as_array().unwrap();
     assert_eq!(items.len(), 2);
     let bad = items
@@ -167,7 +167,7 @@ fn method_blend_with_flows_on_a_synthetic_pan() {
         Ok(shift(w as usize, h as usize, -3.0))
     };
     let flow: &FlowFn = &est;
-    let args = EvalArgs {
+    let args = EvalOptions {
         triplets: Some(root.join("triplets")),
         method: Some("blend".into()),
         quiet: true,
@@ -177,7 +177,7 @@ fn method_blend_with_flows_on_a_synthetic_pan() {
         flow: Some(flow),
         ..Default::default()
     };
-    let rep = run_eval_cli(&args, &hooks).unwrap();
+    let rep = run_eval(&args, &hooks).unwrap();
     let r = &rep.json["items"][0];
     assert!(r.get("error").is_none(), "{r}");
     assert_eq!(r["t"], 0.5);
@@ -190,11 +190,11 @@ fn method_blend_with_flows_on_a_synthetic_pan() {
     assert!(r["angular_error"].as_f64().unwrap() < 1e-2);
     assert_eq!(r["aee_indicative"], 0.0);
     // an unknown method without a predictor is refused before any work
-    let bad = EvalArgs {
+    let bad = EvalOptions {
         method: Some("nope".into()),
         ..args.clone()
     };
-    assert!(run_eval_cli(&bad, &EvalHooks::default()).is_err());
+    assert!(run_eval(&bad, &EvalHooks::default()).is_err());
     let _ = std::fs::remove_dir_all(&root);
 }
 
@@ -219,7 +219,7 @@ fn sequences_follow_the_seq_flicker_protocol() {
             .write_flo(&flows.join(format!("{:04}.flo", i + 1)))
             .unwrap();
     }
-    let args = EvalArgs {
+    let args = EvalOptions {
         sequences: Some(root.join("seqs")),
         pred: Some(root.join("pred")),
         flows: Some(root.join("flows")),
@@ -227,7 +227,7 @@ fn sequences_follow_the_seq_flicker_protocol() {
         quiet: true,
         ..Default::default()
     };
-    let rep = run_eval_cli(&args, &EvalHooks::default()).unwrap();
+    let rep = run_eval(&args, &EvalHooks::default()).unwrap();
     let r = &rep.json["items"][0];
     assert!(r.get("error").is_none(), "{r}");
     assert_eq!(r["frames_used"], 5);
@@ -237,12 +237,12 @@ fn sequences_follow_the_seq_flicker_protocol() {
     assert_eq!(r["e_warp"], 0.0);
     assert_eq!(r["tcm"], 1.0);
     // the built-in cross-fade flickers against the truth
-    let blend = EvalArgs {
+    let blend = EvalOptions {
         pred: None,
         method: Some("blend".into()),
         ..args.clone()
     };
-    let b = run_eval_cli(&blend, &EvalHooks::default()).unwrap();
+    let b = run_eval(&blend, &EvalHooks::default()).unwrap();
     let r = &b.json["items"][0];
     assert!(r["psnr"].as_f64().unwrap() < 100.0);
     assert!(r["tlp"].as_f64().unwrap() > 0.0);
@@ -256,11 +256,11 @@ fn sequences_follow_the_seq_flicker_protocol() {
         flow: Some(flow),
         ..Default::default()
     };
-    let no_files = EvalArgs {
+    let no_files = EvalOptions {
         flows: None,
         ..args.clone()
     };
-    let e = run_eval_cli(&no_files, &hooks).unwrap();
+    let e = run_eval(&no_files, &hooks).unwrap();
     let r = &e.json["items"][0];
     assert_eq!(r["e_warp"], 0.0, "{r}");
     assert_eq!(r["e_warp_gt"], 0.0);

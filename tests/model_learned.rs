@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use brushflow::frame::{Rational, RgbF32};
 use brushflow::interp::{interpolate_pair, Keyframe, Method, Pair, Quality, StreamState};
-use brushflow::model::dataset::{read_npy, run_dataset, DatasetArgs};
+use brushflow::model::dataset::{read_npy, run_dataset, DatasetOptions};
 use brushflow::model::{features, Learned, RefineNet};
 use ndarray::{Array3, Array4, Ix3, Ix4};
 
@@ -91,7 +91,7 @@ fn dataset_tensors_equal_the_pipeline_inputs() {
         save_png(im, &trip.join(format!("frame{}.png", i + 1)));
     }
     let out = dir.path().join("ds");
-    run_dataset(&DatasetArgs {
+    run_dataset(&DatasetOptions {
         triplets: dir.path().join("triplets"),
         output: out.clone(),
         quality: Quality::Balanced,

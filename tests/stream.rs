@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use brushflow::bench::{run_bench, BenchArgs};
+use brushflow::bench::{run_bench, BenchOptions};
 use brushflow::frame::{Frame, Rational, RgbF32};
 use brushflow::interp::{Blend, KeyState, Keyframe, Method, Pair, PairState, StreamState, Timing};
 use brushflow::io::v4l2::{self, PixelFormat};
@@ -780,7 +780,7 @@ fn bench_reports_the_stable_json_layout() {
         img.save(dir.path().join(format!("{i:04}.png"))).unwrap();
     }
     let json = dir.path().join("bench.json");
-    let args = BenchArgs {
+    let args = BenchOptions {
         input: dir.path().to_path_buf(),
         realtime: false,
         fps_in: Some(Rational::from_int(30)),
@@ -794,6 +794,7 @@ fn bench_reports_the_stable_json_layout() {
         queue: 1,
         input_fps: Rational::from_int(24),
         json: Some(json.clone()),
+        ..BenchOptions::default()
     };
     let s = run_bench(&args).unwrap();
     assert!(s.frames_out > 4);
@@ -817,7 +818,7 @@ fn bench_reports_the_stable_json_layout() {
     );
     assert!(v["rss_mb"]["peak"].as_f64().unwrap() > 0.0);
     // The serial baseline runs the same hooks.
-    let serial = run_bench(&BenchArgs {
+    let serial = run_bench(&BenchOptions {
         serial: true,
         json: None,
         ..args

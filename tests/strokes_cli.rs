@@ -5,7 +5,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use brushflow::strokes::cli::{run_analyze_cli, AnalyzeArgs, AnalyzePreset};
+use brushflow::strokes::tool::{run_analyze, AnalyzeOptions, AnalyzePreset};
 use brushflow::strokes::CubicBezier;
 
 fn out_dir(name: &str) -> PathBuf {
@@ -16,8 +16,8 @@ fn out_dir(name: &str) -> PathBuf {
     d
 }
 
-fn args(image: &Path, output: &Path) -> AnalyzeArgs {
-    AnalyzeArgs {
+fn args(image: &Path, output: &Path) -> AnalyzeOptions {
+    AnalyzeOptions {
         image: image.to_path_buf(),
         output: output.to_path_buf(),
         preset: AnalyzePreset::Default,
@@ -103,7 +103,7 @@ fn analyze_cli_writes_all_outputs_and_svg_lies_on_edges() {
     for name in names {
         let image = dev.join("triplets").join(name).join("frame1.png");
         let out = out_dir(name);
-        run_analyze_cli(&args(&image, &out)).unwrap();
+        run_analyze(&args(&image, &out)).unwrap();
         for f in [
             "edges.png",
             "direction.png",
@@ -165,19 +165,19 @@ fn analyze_cli_writes_all_outputs_and_svg_lies_on_edges() {
 fn analyze_cli_reports_missing_and_corrupt_inputs() {
     let out = out_dir("bad");
     let missing = PathBuf::from("/nonexistent/brushflow/none.png");
-    let err = run_analyze_cli(&args(&missing, &out))
+    let err = run_analyze(&args(&missing, &out))
         .unwrap_err()
         .to_string();
     assert!(err.contains("none.png"), "{err}");
     let corrupt = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("strokes_cli_corrupt.png");
     std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\nthis is not a png").unwrap();
-    let err = run_analyze_cli(&args(&corrupt, &out))
+    let err = run_analyze(&args(&corrupt, &out))
         .unwrap_err()
         .to_string();
     assert!(err.contains("strokes_cli_corrupt.png"), "{err}");
     let mut bad = args(&corrupt, &out);
     bad.window = Some(4);
-    let err = run_analyze_cli(&bad).unwrap_err().to_string();
+    let err = run_analyze(&bad).unwrap_err().to_string();
     assert!(err.contains("window"), "{err}");
     assert!(!out.exists(), "no output folder for failed runs");
 }

@@ -19,9 +19,9 @@
 //! [`compute_masks`] gives the same masks from two full-size flows.
 //! Options and presets: [`FlowOptions`]. Also: Middlebury `.flo` I/O ([`FlowField`]), colour-wheel
 //! visualization ([`flow_to_color`]), backward warping ([`backward_warp_bilinear`]) and the CLI
-//! entry ([`cli::run_flow_cli`]).
+//! entry ([`tool::run_flow_tool`]).
 
-pub mod cli;
+pub mod tool;
 mod field;
 mod finish;
 mod masks;

@@ -14,7 +14,6 @@
 //! interrupted or failed run leaves no half-written frame or video, and an output never replaces
 //! an input. No paper equation lives here.
 
-pub mod cli;
 pub mod demo;
 pub mod ffmpeg;
 pub mod images;
@@ -450,8 +449,16 @@ impl Drop for TempFile {
     }
 }
 
+/// Writes `bytes` to `path` under a temporary name, renamed when complete.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    ensure_parent(path)?;
+    let temp = TempFile::for_dest(path);
+    std::fs::write(temp.path(), bytes).map_err(|e| Error::io(path, e))?;
+    temp.commit()
+}
+
 /// Creates the parent folder of `path` when missing.
-pub(crate) fn ensure_parent(path: &Path) -> Result<()> {
+pub fn ensure_parent(path: &Path) -> Result<()> {
     if let Some(parent) = path.parent() {
         if !parent.as_os_str().is_empty() && !parent.is_dir() {
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;

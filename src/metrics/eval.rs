@@ -46,57 +46,40 @@ pub type FlowFn<'a> = dyn Fn(&GrayF32, &GrayF32) -> Result<FlowField> + Sync + '
 /// Stroke mask of a truth frame (true = stroke pixel), for TCM and SSIM-temporal.
 pub type MaskFn<'a> = dyn Fn(&RgbF32) -> Result<Array2<bool>> + Sync + 'a;
 
-/// Arguments of `brushflow eval`.
-#[derive(clap::Args, Clone, Debug, Default)]
-#[command(group(clap::ArgGroup::new("set").required(true).args(["triplets", "sequences"])))]
-#[command(group(clap::ArgGroup::new("source").args(["method", "pred"])))]
-pub struct EvalArgs {
+/// What `brushflow eval` scores and writes.
+#[derive(Clone, Debug, Default)]
+pub struct EvalOptions {
     /// Triplet folder: DIR/<name>/{frame1,frame2,frame3}.png [+ meta.json].
-    #[arg(long, value_name = "DIR")]
     pub triplets: Option<PathBuf>,
     /// Sequence folder: DIR/<seq>/0001.png, 0002.png, ... [+ meta.json].
-    #[arg(long, value_name = "DIR")]
     pub sequences: Option<PathBuf>,
     /// Method that makes the predictions (default `blend`, the (1-t) I0 + t I1 cross-fade).
-    #[arg(long, value_name = "M")]
     pub method: Option<String>,
     /// Score an external program's predictions: P/<name>/pred.png (triplets) or
     /// P/<seq>/NNNN.png (sequences).
-    #[arg(long, value_name = "P")]
     pub pred: Option<PathBuf>,
     /// Manifest with the categories (default DIR/../manifest.json).
-    #[arg(long, value_name = "F")]
     pub manifest: Option<PathBuf>,
     /// Ground-truth flows: DIR2/<name>/flow12.flo (triplets), DIR2/<seq>/flow/NNNN.flo (sequences).
-    #[arg(long, value_name = "DIR2")]
     pub flows: Option<PathBuf>,
     /// Write per-item rows and means as JSON.
-    #[arg(long, value_name = "OUT")]
     pub json: Option<PathBuf>,
     /// Write the tables as Markdown.
-    #[arg(long, value_name = "OUT")]
     pub markdown: Option<PathBuf>,
     /// Also write the method's predictions: DIR/<name>/pred.png (triplets) or
     /// DIR/<seq>/NNNN.png (sequences), the layouts `--pred` reads.
-    #[arg(long, value_name = "DIR")]
     pub save_pred: Option<PathBuf>,
     /// Quality preset handed to the method (the caller's predictor reads it).
-    #[arg(long, value_name = "Q")]
     pub quality: Option<String>,
     /// Skip the learned metrics (LPIPS, style): no network is loaded.
-    #[arg(long)]
     pub no_learned: bool,
     /// Skip only the style distance.
-    #[arg(long)]
     pub no_style: bool,
     /// Folder of the metric networks (default: models/ of the crate, or $BRUSHFLOW_MODELS).
-    #[arg(long, value_name = "DIR")]
     pub models: Option<PathBuf>,
     /// Threads for the metric networks (0 = all cores).
-    #[arg(long, default_value_t = 0)]
     pub threads: usize,
     /// Do not print the table.
-    #[arg(long)]
     pub quiet: bool,
 }
 
@@ -137,12 +120,12 @@ pub fn blend(i0: &RgbF32, i1: &RgbF32, t: f64) -> Result<RgbF32> {
         .map_collect(|&a, &b| (1.0 - t) * a + t * b))
 }
 
-/// Names of the methods [`run_eval_cli`] knows without a caller-supplied predictor.
+/// Names of the methods [`run_eval`] knows without a caller-supplied predictor.
 pub const BUILTIN_METHODS: &[&str] = &["blend"];
 
 /// Runs `brushflow eval`: scores, prints the table (unless `--quiet`), writes `--json` /
 /// `--markdown`, and returns the report.
-pub fn run_eval_cli(args: &EvalArgs, hooks: &EvalHooks) -> Result<EvalReport> {
+pub fn run_eval(args: &EvalOptions, hooks: &EvalHooks) -> Result<EvalReport> {
     let opts = ScorerOptions {
         lpips: !args.no_learned,
         style: !args.no_learned && !args.no_style,
@@ -273,7 +256,7 @@ impl Ctx<'_> {
 
 static BLEND: &PredictFn<'static> = &blend;
 
-fn source_of<'a>(args: &EvalArgs, hooks: &EvalHooks<'a>) -> Result<Source<'a>> {
+fn source_of<'a>(args: &EvalOptions, hooks: &EvalHooks<'a>) -> Result<Source<'a>> {
     if let Some(p) = &args.pred {
         if !p.is_dir() {
             return Err(Error::invalid(format!(
@@ -827,28 +810,6 @@ fn markdown_table(doc: &Value, metrics: &[&str], label: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[derive(clap::Parser, Debug)]
-    struct Cli {
-        #[command(flatten)]
-        eval: EvalArgs,
-    }
-
-    #[test]
-    fn arguments_parse_and_conflict() {
-        use clap::{CommandFactory, Parser};
-        Cli::command().debug_assert();
-        let ok =
-            Cli::try_parse_from(["eval", "--triplets", "d", "--pred", "p", "--json", "o"]).unwrap();
-        assert_eq!(ok.eval.triplets, Some(PathBuf::from("d")));
-        assert_eq!(ok.eval.pred, Some(PathBuf::from("p")));
-        assert!(Cli::try_parse_from(["eval", "--triplets", "a", "--sequences", "b"]).is_err());
-        assert!(
-            Cli::try_parse_from(["eval", "--triplets", "a", "--method", "m", "--pred", "p"])
-                .is_err()
-        );
-        assert!(Cli::try_parse_from(["eval", "--method", "blend"]).is_err());
-    }
 
     #[test]
     fn t_from_frame_times() {

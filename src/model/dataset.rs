@@ -23,20 +23,16 @@ use crate::methods::{Composite, CompositeOptions};
 use crate::strokes::{self, StrokeOptions};
 use crate::{Error, Result};
 
-/// `brushflow dataset` arguments.
-#[derive(Debug, clap::Args)]
-pub struct DatasetArgs {
+/// What `brushflow dataset` reads and writes.
+#[derive(Debug)]
+pub struct DatasetOptions {
     /// Triplet folder: <name>/{frame1,frame2,frame3}.png (+ meta.json, optional frame2b.png).
-    #[arg(long, value_name = "DIR")]
     pub triplets: PathBuf,
     /// Output folder (one sub-folder of .npy files per triplet).
-    #[arg(short, long, value_name = "DIR")]
     pub output: PathBuf,
     /// Quality preset of the composite the network refines.
-    #[arg(long, value_enum, default_value_t = Quality::Balanced)]
     pub quality: Quality,
     /// Skip triplets whose output folder already has meta.json.
-    #[arg(long)]
     pub resume: bool,
 }
 
@@ -166,7 +162,7 @@ fn write_time(
 }
 
 /// Runs `brushflow dataset`.
-pub fn run_dataset(args: &DatasetArgs) -> Result<()> {
+pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
     let m = Composite::new(CompositeOptions::preset(args.quality))?;
     let sopts = StrokeOptions::default();
     let mut names: Vec<String> = std::fs::read_dir(&args.triplets)

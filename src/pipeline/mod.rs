@@ -60,6 +60,23 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// The validated plan of a held-frame test, a cut at timestamp steps over `gap_cut` nominal
+    /// frame intervals of `rate` (0 = no cut) and an optional segment.
+    pub fn of(
+        dedup: Option<DedupOptions>,
+        gap_cut: u64,
+        segment: Option<Segment>,
+        rate: Rational,
+    ) -> Result<Plan> {
+        let plan = Plan {
+            dedup,
+            gap: (gap_cut > 0).then(|| Plan::gap_for(rate, gap_cut)).flatten(),
+            segment,
+        };
+        plan.validate()?;
+        Ok(plan)
+    }
+
     /// The gap limit for a stream of nominal rate `rate`: `intervals` frame intervals.
     pub fn gap_for(rate: Rational, intervals: u64) -> Option<Rational> {
         rate.recip()

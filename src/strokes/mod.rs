@@ -25,7 +25,7 @@ use crate::{Error, Result};
 
 mod bezier;
 mod canny;
-pub mod cli;
+pub mod tool;
 mod contour;
 mod edt;
 mod filter;

@@ -16,7 +16,7 @@ use super::{analyze_with_report, AnalysisReport, StrokeFields, StrokeOptions};
 use crate::{Error, Result};
 
 /// Options preset of `brushflow analyze`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum AnalyzePreset {
     /// [`StrokeOptions::default`].
     #[default]
@@ -27,33 +27,27 @@ pub enum AnalyzePreset {
     Coarse,
 }
 
-/// Arguments of `brushflow analyze`.
-#[derive(clap::Args, Clone, Debug)]
-pub struct AnalyzeArgs {
+/// What `brushflow analyze` does: the image, the output folder and the stroke options.
+#[derive(Clone, Debug)]
+pub struct AnalyzeOptions {
     /// Input image (PNG, JPEG, BMP, TIFF or WebP).
     pub image: PathBuf,
     /// Output folder (created when missing; existing files of the same names are replaced).
-    #[arg(short, long)]
     pub output: PathBuf,
     /// Parameter preset.
-    #[arg(long, value_enum, default_value_t = AnalyzePreset::Default)]
     pub preset: AnalyzePreset,
     /// Gaussian sigma of eq. 1 (pixels), overrides the preset.
-    #[arg(long)]
     pub sigma: Option<f32>,
     /// k of T_high = mu + k sigma, overrides the preset.
-    #[arg(long)]
     pub k: Option<f32>,
     /// Bezier fit tolerance (pixels), overrides the preset.
-    #[arg(long)]
     pub bezier_tol: Option<f32>,
     /// Variance / entropy window side (odd, pixels), overrides the preset.
-    #[arg(long)]
     pub window: Option<usize>,
 }
 
-impl AnalyzeArgs {
-    /// The stroke options these arguments select (not yet validated).
+impl AnalyzeOptions {
+    /// The stroke options these settings select (not yet validated).
     pub fn options(&self) -> StrokeOptions {
         let mut o = match self.preset {
             AnalyzePreset::Default => StrokeOptions::default(),
@@ -78,7 +72,7 @@ impl AnalyzeArgs {
 
 /// Runs `brushflow analyze`: reads the image, analyses it and writes the files listed in the
 /// module docs into `args.output`.
-pub fn run_analyze_cli(args: &AnalyzeArgs) -> Result<()> {
+pub fn run_analyze(args: &AnalyzeOptions) -> Result<()> {
     let opts = args.options();
     opts.validate()?;
     let img = read_rgb(&args.image)?;

@@ -1,6 +1,6 @@
 //! `brushflow flow A.png B.png --output AB.flo [--quality balanced] [--viz AB.png]
-//! [--backward BA.flo] [--masks DIR]`: the flow stage as a command. [`FlowArgs`] is the clap
-//! argument struct; [`run_flow_cli`] does the work (the binary only parses and calls it).
+//! [--backward BA.flo] [--masks DIR]`: the flow stage as a command. [`FlowToolOptions`] says what
+//! to read and write; [`run_flow_tool`] does the work (the binary only parses and calls it).
 
 use super::{bidirectional, estimate_flow, flow_to_color, FlowField, FlowMasks, FlowOptions};
 use crate::error::{Error, Result};
@@ -8,28 +8,23 @@ use crate::frame::{luma, rgb8_to_f32, GrayF32};
 use ndarray::Array2;
 use std::path::{Path, PathBuf};
 
-/// Arguments of `brushflow flow`.
-#[derive(clap::Args, Clone, Debug)]
-pub struct FlowArgs {
+/// What `brushflow flow` reads and writes.
+#[derive(Clone, Debug)]
+pub struct FlowToolOptions {
     /// First frame (any format the `image` crate reads).
     pub a: PathBuf,
     /// Second frame, same size.
     pub b: PathBuf,
     /// Output `.flo` of the flow A -> B.
-    #[arg(long, short)]
     pub output: PathBuf,
     /// Quality preset: fast, balanced or best.
-    #[arg(long, default_value = "balanced")]
     pub quality: String,
     /// Also write a colour-wheel PNG of the flow A -> B.
-    #[arg(long)]
     pub viz: Option<PathBuf>,
     /// Also write the backward flow B -> A as `.flo`.
-    #[arg(long)]
     pub backward: Option<PathBuf>,
     /// Write the masks of both directions as 8-bit PNGs into this folder (created if needed):
     /// `{fwd,bwd}_{occlusion,occlusion_confidence,edge,high_motion,static}.png`.
-    #[arg(long)]
     pub masks: Option<PathBuf>,
 }
 
@@ -67,7 +62,7 @@ fn write_masks(dir: &Path, tag: &str, m: &FlowMasks) -> Result<()> {
 
 /// Runs `brushflow flow`: reads A and B, estimates the flow with the chosen preset and writes
 /// the requested outputs. Errors name the offending file or option.
-pub fn run_flow_cli(args: &FlowArgs) -> Result<()> {
+pub fn run_flow_tool(args: &FlowToolOptions) -> Result<()> {
     let opts = FlowOptions::from_name(&args.quality)?;
     let a = load_luma(&args.a)?;
     let b = load_luma(&args.b)?;

@@ -1,5 +1,12 @@
-//! The `brushflow` binary: parses the command line and runs the library (see
-//! `brushflow::io::cli`). Errors print their cause chain; a closed output pipe ends quietly.
+//! The `brushflow` binary: parses the command line ([`args`]) and runs the library. Errors
+//! print their cause chain; a closed output pipe ends quietly. clap, indicatif and ctrlc are
+//! used here only (the `cli` feature).
+
+mod args;
+mod interp;
+mod stream;
+mod term;
+mod tools;
 
 use std::process::ExitCode;
 
@@ -33,8 +40,8 @@ fn main() -> ExitCode {
     // Frame-sized buffers are freed and allocated again for every pair: keep them in the
     // process instead of faulting them in anew (see `brushflow::alloc`).
     brushflow::alloc::retain_freed_memory();
-    let cli = brushflow::io::cli::Cli::parse();
-    match brushflow::io::cli::run(cli) {
+    let cli = args::Cli::parse();
+    match args::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         // `| head`, a closed player: the reader is gone, which is a normal end.
         Err(e) if e.is_broken_pipe() => ExitCode::SUCCESS,

@@ -1,53 +1,20 @@
-//! The command line: argument structs (clap derive) and their dispatch.
-//!
-//! Takes parsed arguments and gives a finished run: [`Command`] is the one subcommand enum
-//! (`brushflow interp`, ...), [`run`] the one `match` that dispatches it. `src/main.rs` only
-//! parses, calls [`run`], prints the error's cause chain and picks the exit code. A new
-//! subcommand is one variant of [`Command`] holding its `#[derive(clap::Args)]` struct and one
-//! arm in [`run`]. No paper equation lives here.
+//! `brushflow interp`: its arguments, their translation into the library's options, and the
+//! file-to-file run with its progress bar.
 
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use brushflow::frame::{f32_to_rgb8, rgb8_to_f32, Chroma, Matrix, Range, Rational};
+use brushflow::interp::{interpolate_pair, InterpOptions, Timing, METHODS};
+use brushflow::io::images::{read_image, IMAGE_EXTENSIONS};
+use brushflow::io::{self, open_sink, open_source, Limits, SinkOptions, Source, SourceOptions};
+use brushflow::pipeline::{self, RunOptions, StopFlag};
+use brushflow::{Error, Result};
 use clap::builder::PossibleValue;
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, ValueEnum};
 
-use super::images::{read_image, IMAGE_EXTENSIONS};
-use super::{open_sink, open_source, Limits, SinkOptions, Source, SourceOptions};
-use crate::frame::{f32_to_rgb8, rgb8_to_f32, Chroma, Matrix, Range, Rational};
-use crate::interp::{interpolate_pair, InterpOptions, Quality, Timing, METHODS};
-use crate::pipeline::{self, RunOptions, StopFlag};
-use crate::{Error, Result};
-
-/// brushflow: frame interpolation for stylized video that keeps brushstrokes sharp.
-#[derive(Debug, Parser)]
-#[command(name = "brushflow", version, about, long_about = None)]
-pub struct Cli {
-    /// What to do.
-    #[command(subcommand)]
-    pub command: Command,
-}
-
-/// The subcommands.
-#[derive(Debug, Subcommand)]
-pub enum Command {
-    /// Interpolate a video or image sequence (or one pair of images) to a higher frame rate.
-    Interp(InterpArgs),
-    #[command(flatten)]
-    Tools(crate::commands::ToolCommand),
-    #[command(flatten)]
-    Stream(crate::live::StreamCommand),
-}
-
-/// Runs a parsed command line.
-pub fn run(cli: Cli) -> Result<()> {
-    match cli.command {
-        Command::Interp(args) => run_interp(&args),
-        Command::Tools(cmd) => crate::commands::run(cmd),
-        Command::Stream(cmd) => crate::live::run(cmd),
-    }
-}
+use crate::args::{parse_backend, parse_rate, DedupArg, QualityArg};
+use crate::term;
 
 /// y4m colour matrix names.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -65,52 +32,6 @@ pub enum RangeArg {
     Limited,
     /// Full (PC) range, 0-255.
     Full,
-}
-
-/// `--dedup` values.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum DedupArg {
-    /// Detect held frames and interpolate through them (default).
-    Auto,
-    /// Every source frame is distinct.
-    Off,
-}
-
-impl DedupArg {
-    /// The dedup options this value stands for.
-    pub fn options(self) -> Option<crate::pipeline::DedupOptions> {
-        match self {
-            DedupArg::Auto => Some(crate::pipeline::DedupOptions::default()),
-            DedupArg::Off => None,
-        }
-    }
-}
-
-/// The timeline plan of the command-line flags (see [`crate::pipeline::Plan`]).
-pub fn plan_of(
-    dedup: DedupArg,
-    gap_cut: u64,
-    start: Option<u64>,
-    frames: Option<u64>,
-    rate: Rational,
-) -> Result<crate::pipeline::Plan> {
-    let segment = match (start, frames) {
-        (None, None) => None,
-        (s, Some(m)) => Some(crate::pipeline::Segment {
-            start: s.unwrap_or(0),
-            frames: m,
-        }),
-        (Some(_), None) => return Err(Error::invalid("--start needs --frames M")),
-    };
-    let plan = crate::pipeline::Plan {
-        dedup: dedup.options(),
-        gap: (gap_cut > 0)
-            .then(|| crate::pipeline::Plan::gap_for(rate, gap_cut))
-            .flatten(),
-        segment,
-    };
-    plan.validate()?;
-    Ok(plan)
 }
 
 /// y4m output chroma layouts.
@@ -141,15 +62,6 @@ fn method_parser() -> clap::builder::PossibleValuesParser {
         .map(|m| PossibleValue::new(m.name).help(m.help))
         .collect::<Vec<_>>()
         .into()
-}
-
-fn parse_rate(s: &str) -> std::result::Result<Rational, String> {
-    match Rational::parse(s) {
-        Some(r) if !r.is_zero() => Ok(r),
-        _ => Err(format!(
-            "`{s}` is not a frame rate (expected N, N/D or a decimal, > 0, e.g. 60 or 24000/1001)"
-        )),
-    }
 }
 
 /// `brushflow interp`: file to file (or pipe to pipe) interpolation.
@@ -196,8 +108,8 @@ pub struct InterpArgs {
     pub ablate: String,
 
     /// Quality preset passed to the method.
-    #[arg(long, value_enum, default_value_t = Quality::Balanced)]
-    pub quality: Quality,
+    #[arg(long, value_enum, default_value_t = QualityArg::Balanced)]
+    pub quality: QualityArg,
 
     /// Frame rate of an image-folder input (folders carry none).
     #[arg(long, value_name = "R", default_value = "25", value_parser = parse_rate)]
@@ -253,8 +165,8 @@ pub struct InterpArgs {
 
     /// Compute backend: auto (a hardware GPU when there is one, else the CPU), cpu, or gpu
     /// (any adapter, software ones such as lavapipe included; an error without one).
-    #[arg(long, default_value = "auto", value_parser = crate::gpu::Backend::parse)]
-    pub backend: crate::gpu::Backend,
+    #[arg(long, default_value = "auto", value_parser = parse_backend)]
+    pub backend: brushflow::gpu::Backend,
 
     /// No progress bar and no warnings.
     #[arg(short, long)]
@@ -271,7 +183,7 @@ impl InterpArgs {
         };
         let opts = InterpOptions {
             method: self.method.clone(),
-            quality: self.quality,
+            quality: self.quality.into(),
             ablate: self.ablate.clone(),
             timing,
             queue: self.queue,
@@ -301,20 +213,19 @@ impl InterpArgs {
 /// Runs `brushflow interp`.
 pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let opts = args.options()?;
-    crate::gpu::set_process_backend(opts.backend);
-    crate::gpu::set_quiet(args.quiet);
-    crate::methods::set_quiet(args.quiet);
+    brushflow::gpu::set_process_backend(opts.backend);
+    brushflow::gpu::set_quiet(args.quiet);
+    brushflow::methods::set_quiet(args.quiet);
     if let Some(pair) = &args.pair {
         return run_pair(args, &opts, &pair[0], &pair[1]);
     }
     let sopts = args.source_options();
     let (source, output, inputs): (Box<dyn Source>, PathBuf, Vec<PathBuf>) = match &args.input {
         Some(input) => {
-            if input.as_os_str() == "-" && std::io::stdin().is_terminal() {
-                return Err(Error::invalid(
-                    "--input - reads y4m from stdin, but stdin is a terminal: pipe a stream in (e.g. `ffmpeg -i clip.mp4 -f yuv4mpegpipe - | brushflow interp -i - ...`)",
-                ));
-            }
+            term::refuse_terminal_stdin(
+                input,
+                " (e.g. `ffmpeg -i clip.mp4 -f yuv4mpegpipe - | brushflow interp -i - ...`)",
+            )?;
             let source = open_source(input, &sopts)?;
             let output = match &args.output {
                 Some(o) => o.clone(),
@@ -330,35 +241,31 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
             (source, output, vec![input.clone()])
         }
         None => (
-            Box::new(super::demo::demo_source()?),
+            Box::new(io::demo::demo_source()?),
             args.output
                 .clone()
                 .unwrap_or_else(|| PathBuf::from("out/demo")),
             Vec::new(),
         ),
     };
-    if output.as_os_str() == "-" && std::io::stdout().is_terminal() {
-        return Err(Error::invalid(
-            "refusing to write y4m video to a terminal: pipe it (e.g. `| mpv -`) or give --output PATH",
-        ));
-    }
+    term::refuse_terminal_stdout(&output)?;
     let info = source.info().clone();
     let rate = opts.timing.output_rate(info.rate)?;
-    let plan = plan_of(args.dedup, args.gap_cut, args.start, args.frames, info.rate)?;
+    let plan = crate::args::timeline_plan(args.dedup, args.gap_cut, args.start, args.frames, info.rate)?;
     // Colour tags of a container input: written to a container output, and to a y4m output as
     // its matrix and range (with the samples converted by them).
     let container_colour = match &args.input {
-        Some(i) if super::input_kind(i) == super::Kind::Ffmpeg => {
-            super::ffmpeg::probe_colour(i, &sopts.ffmpeg)
+        Some(i) if io::input_kind(i) == io::Kind::Ffmpeg => {
+            io::ffmpeg::probe_colour(i, &sopts.ffmpeg)
         }
         _ => Vec::new(),
     };
     let y4m_out = matches!(
-        super::output_kind(&output),
-        super::Kind::Y4m | super::Kind::Stdio
+        io::output_kind(&output),
+        io::Kind::Y4m | io::Kind::Stdio
     );
     let tagged = (y4m_out && !container_colour.is_empty())
-        .then(|| super::ffmpeg::y4m_colour(&container_colour));
+        .then(|| io::ffmpeg::y4m_colour(&container_colour));
     let sink_opts = SinkOptions {
         rate,
         y4m_format: match (args.chroma, tagged) {
@@ -381,10 +288,10 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         audio_from: args.input.clone().filter(|i| {
             !args.no_audio
                 && plan.segment.is_none()
-                && super::input_kind(i) == super::Kind::Ffmpeg
-                && super::output_kind(&output) == super::Kind::Ffmpeg
+                && io::input_kind(i) == io::Kind::Ffmpeg
+                && io::output_kind(&output) == io::Kind::Ffmpeg
         }),
-        colour: if super::output_kind(&output) == super::Kind::Ffmpeg {
+        colour: if io::output_kind(&output) == io::Kind::Ffmpeg {
             container_colour.clone()
         } else {
             Vec::new()
@@ -392,7 +299,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         ..SinkOptions::default()
     };
     let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;
-    let method = crate::interp::method_by_name_model(
+    let method = brushflow::interp::method_by_name_model(
         &opts.method,
         opts.quality,
         &opts.ablate,
@@ -400,8 +307,11 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     )?;
 
     let stop = StopFlag::default();
-    install_signal_handler(&stop);
-    let show_progress = !args.quiet && std::io::stderr().is_terminal();
+    term::stop_on_ctrl_c(
+        &stop,
+        Some("brushflow: stopping: finishing the frames in flight (Ctrl-C again to quit now)"),
+    );
+    let show_progress = !args.quiet && term::stderr_is_terminal();
     let bar = show_progress.then(|| {
         let expected = info
             .frames
@@ -473,20 +383,6 @@ fn chroma_of(c: ChromaArg) -> Chroma {
     }
 }
 
-/// First Ctrl-C / SIGTERM: stop intake and finish the frames in flight. Second: exit now
-/// (outputs are still only ever complete files: partial ones carry temporary names).
-fn install_signal_handler(stop: &StopFlag) {
-    let stop = stop.clone();
-    // Installing twice in one process (tests calling run_interp) fails harmlessly.
-    let _ = ctrlc::set_handler(move || {
-        if stop.is_stopped() {
-            std::process::exit(130);
-        }
-        eprintln!("brushflow: stopping: finishing the frames in flight (Ctrl-C again to quit now)");
-        stop.stop();
-    });
-}
-
 fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Result<()> {
     let out = args
         .output
@@ -503,7 +399,7 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
             IMAGE_EXTENSIONS.join(", ")
         )));
     }
-    super::check_not_input(out, &[a.to_path_buf(), b.to_path_buf()])?;
+    io::check_not_input(out, &[a.to_path_buf(), b.to_path_buf()])?;
     let limits = Limits::default();
     let (da, db) = (read_image(a, &limits)?, read_image(b, &limits)?);
     if da.rgb.dimensions() != db.rgb.dimensions() {
@@ -517,7 +413,7 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
             db.rgb.height()
         )));
     }
-    let method = crate::interp::method_by_name_model(
+    let method = brushflow::interp::method_by_name_model(
         &opts.method,
         opts.quality,
         &opts.ablate,
@@ -530,8 +426,8 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
         args.t,
     )?;
     let rgb = f32_to_rgb8(&img);
-    super::ensure_parent(out)?;
-    let temp = super::TempFile::for_dest(out);
+    io::ensure_parent(out)?;
+    let temp = io::TempFile::for_dest(out);
     rgb.save(temp.path()).map_err(|e| Error::Image {
         path: out.clone(),
         source: e,
