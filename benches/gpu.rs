@@ -16,7 +16,7 @@ use brushflow::flow::{self, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, RgbF32};
 use brushflow::gpu::{shared, Backend, GpuComposite, GpuStream};
 use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};
-use brushflow::model::Learned;
+use brushflow::methods::Learned;
 use brushflow::post::{postprocess, PostOptions};
 use brushflow::synth::{synthesize, PairContext, PairMasks, SynthOptions};
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -70,7 +70,7 @@ fn context(i0: &RgbF32, i1: &RgbF32, opts: &SynthOptions) -> PairContext {
 }
 
 fn bench(c: &mut Criterion) {
-    let gpu = match shared(Backend::Gpu) {
+    let gpu = match shared(Backend::Gpu, false) {
         Ok(Some(g)) => g,
         Ok(None) | Err(_) => {
             eprintln!("gpu bench: no GPU adapter; nothing measured");

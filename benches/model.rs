@@ -7,8 +7,9 @@
 //! (BRUSHFLOW_BENCH_QUICK=1 for shorter measurements).
 
 use brushflow::frame::RgbF32;
-use brushflow::interp::{interpolate_pair, method_by_name, Quality};
-use brushflow::model::{features, Learned, RefineNet};
+use brushflow::interp::{interpolate_pair, MethodKind, MethodSpec, Quality};
+use brushflow::methods::Learned;
+use brushflow::model::{features, RefineNet};
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -36,7 +37,9 @@ fn bench(c: &mut Criterion) {
     let x = ndarray::Array4::<f32>::from_elem((1, features::IN_CHANNELS, hp, wp), 0.5);
     net.run(x.clone()).unwrap(); // plan built outside the measurement
     let learned = Learned::new(Quality::Balanced, Some(&model)).unwrap();
-    let composite = method_by_name("composite", Quality::Balanced).unwrap();
+    let composite = MethodSpec::new(MethodKind::Composite, Quality::Balanced)
+        .build()
+        .unwrap();
     let mut g = c.benchmark_group("model_640x360");
     g.sample_size(10)
         .measurement_time(Duration::from_secs(if quick { 2 } else { 6 }))

@@ -18,11 +18,12 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::frame::{Frame, Rational};
-use crate::interp::{Keyframe, Method, Pair, StreamState, Timing};
 use crate::io::{open_source, Sink, Source, SourceOptions, StreamInfo};
+use crate::method::{Keyframe, Method, Pair, StreamState};
 use crate::pipeline::controller::{Clock, Level, MonotonicClock};
 use crate::pipeline::ladder::{Ladder, LadderOptions};
 use crate::pipeline::stats::{rss_mb, Recorder, Summary};
+use crate::pipeline::timing::Timing;
 use crate::pipeline::{self, RunOptions, StopFlag};
 use crate::{Error, Result};
 
@@ -250,6 +251,8 @@ pub struct BenchOptions {
     pub json: Option<PathBuf>,
     /// Compute backend of the composite levels. Default [`Backend::Cpu`](crate::gpu::Backend).
     pub backend: crate::gpu::Backend,
+    /// Print the controller's steps with their reasons to stderr.
+    pub trace: bool,
 }
 
 impl Default for BenchOptions {
@@ -269,6 +272,7 @@ impl Default for BenchOptions {
             queue: 1,
             json: None,
             backend: crate::gpu::Backend::Cpu,
+            trace: false,
         }
     }
 }
@@ -278,6 +282,7 @@ pub fn ladder_options(
     budget_ms: Option<f64>,
     level: Option<&str>,
     factor: u32,
+    backend: crate::gpu::Backend,
 ) -> Result<LadderOptions> {
     let budget = match budget_ms {
         Some(b) if !(b.is_finite() && b > 0.0) => {
@@ -292,6 +297,7 @@ pub fn ladder_options(
         factor,
         budget,
         pinned: level.map(Level::from_name).transpose()?,
+        backend,
         ..LadderOptions::default()
     })
 }
@@ -319,7 +325,6 @@ pub fn load_clip(
 
 /// Runs `brushflow bench` and returns its summary (also printed / written as asked).
 pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
-    crate::gpu::set_process_backend(args.backend);
     if !(args.duration.is_finite() && args.duration > 0.0) {
         return Err(Error::invalid(format!(
             "--duration {} is invalid (expected seconds > 0)",
@@ -327,7 +332,12 @@ pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
         )));
     }
     Timing::Factor(args.factor).validate()?;
-    let lopts = ladder_options(args.budget_ms, args.level.as_deref(), args.factor)?;
+    let lopts = ladder_options(
+        args.budget_ms,
+        args.level.as_deref(),
+        args.factor,
+        args.backend,
+    )?;
     let sopts = SourceOptions {
         sequence_rate: args.input_fps,
         warnings: false,
@@ -341,6 +351,7 @@ pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
     let rate = args.fps_in.unwrap_or(src_rate);
     let mut lopts = lopts;
     lopts.controller.interval = interval_of(rate);
+    lopts.controller.trace = args.trace;
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let recorder = Arc::new(Recorder::new());
     let ladder = Arc::new(Ladder::new(lopts, clock.clone(), recorder.clone())?);

@@ -19,14 +19,14 @@ pub enum Error {
     /// Invalid input data or parameters (the message says what was expected).
     #[error("{0}")]
     Invalid(String),
-    /// A name (of a method, a quality preset, a level...) that is not one of the known ones.
-    #[error("unknown {what} `{name}` (expected one of: {expected})")]
+    /// A name (of a method, a backend, a quality level...) that is not one of the known ones.
+    #[error("unknown {what} `{name}` (expected {expected})")]
     UnknownName {
-        /// What was named (`method`, `quality`, ...).
+        /// What was named (`method`, `backend`, ...).
         what: &'static str,
         /// The name given.
         name: String,
-        /// The known names, comma-separated.
+        /// The known names, in words (`one of: a, b, c`, `a, b or c`).
         expected: String,
     },
     /// An option given to a method it does not apply to.
@@ -50,6 +50,18 @@ pub enum Error {
         min: String,
         /// Largest allowed value.
         max: String,
+    },
+    /// A frame size that is empty or over a [`Limits`](crate::io::Limits) bound.
+    #[error("{what}: frame size {width}x{height} {problem}")]
+    FrameSize {
+        /// Where the size was read (a file name or a stream description).
+        what: String,
+        /// Width read.
+        width: usize,
+        /// Height read.
+        height: usize,
+        /// What is wrong and what was expected.
+        problem: String,
     },
     /// An image file that could not be decoded or encoded.
     #[error("{path}: {source}")]

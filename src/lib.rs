@@ -7,6 +7,8 @@
 
 pub mod alloc;
 pub mod bench;
+pub mod cpu;
+pub mod dataset;
 pub mod error;
 pub mod flow;
 pub mod frame;
@@ -14,13 +16,19 @@ pub mod gpu;
 pub mod interp;
 pub mod io;
 pub mod live;
+pub mod method;
 pub mod methods;
 pub mod metrics;
 pub mod model;
 pub mod pipeline;
-pub mod plan;
 pub mod post;
+pub mod segments;
+mod simd;
 pub mod strokes;
 pub mod synth;
 
 pub use error::{Error, Result};
+pub use frame::Frame;
+pub use interp::{InterpOptions, Interpolator};
+pub use method::Quality;
+pub use methods::{MethodKind, MethodSpec};

@@ -13,12 +13,12 @@ use std::time::Duration;
 
 use crate::bench::{ladder_options, MeasuredSink};
 use crate::frame::{Frame, Rational};
-use crate::interp::Timing;
 use crate::io::v4l2;
 use crate::io::{open_sink, open_source, SinkOptions, Source, SourceOptions, StreamInfo};
 use crate::pipeline::controller::{Clock, MonotonicClock};
 use crate::pipeline::ladder::Ladder;
 use crate::pipeline::stats::Recorder;
+use crate::pipeline::timing::Timing;
 use crate::pipeline::{self, RunOptions, StopFlag};
 use crate::{Error, Result};
 
@@ -53,6 +53,8 @@ pub struct LiveOptions {
     pub quiet: bool,
     /// Compute backend of the composite levels: auto, cpu or gpu (see `brushflow interp --help`).
     pub backend: crate::gpu::Backend,
+    /// Print the controller's steps with their reasons to stderr.
+    pub trace: bool,
     /// Stops intake when set (the binary sets it on Ctrl-C); the frames in flight are finished.
     pub stop: StopFlag,
 }
@@ -135,10 +137,15 @@ impl Source for Prepend {
 
 /// Runs `brushflow live`.
 pub fn run_live(args: &LiveOptions) -> Result<()> {
-    crate::gpu::set_process_backend(args.backend);
-    crate::gpu::set_quiet(args.quiet);
     Timing::Factor(args.factor).validate()?;
-    let lopts = ladder_options(Some(args.budget_ms), args.level.as_deref(), args.factor)?;
+    let mut lopts = ladder_options(
+        Some(args.budget_ms),
+        args.level.as_deref(),
+        args.factor,
+        args.backend,
+    )?;
+    lopts.quiet = args.quiet;
+    lopts.controller.trace = args.trace;
     let source: Box<dyn Source> = if v4l2::is_device_path(&args.input) {
         let copts = v4l2::CaptureOptions::parse(args.size.as_deref(), args.format.as_deref())?;
         v4l2::open_capture(&args.input, &copts)?
@@ -164,7 +171,6 @@ pub fn run_live(args: &LiveOptions) -> Result<()> {
             ..SinkOptions::default()
         },
     )?;
-    let mut lopts = lopts;
     lopts.controller.interval = crate::bench::interval_of(info.rate);
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let recorder = Arc::new(Recorder::new());
@@ -219,7 +225,7 @@ pub fn run_live(args: &LiveOptions) -> Result<()> {
     let opts = RunOptions {
         timing: Timing::Factor(args.factor),
         stop: stop.clone(),
-        plan: crate::pipeline::Plan::of(args.dedup, args.gap_cut, None, info.rate)?,
+        timeline: crate::pipeline::Timeline::of(args.dedup, args.gap_cut, None, info.rate)?,
         guard,
         ..RunOptions::default()
     };

@@ -9,7 +9,7 @@ mod gpu_support;
 use brushflow::frame::{f32_to_rgb8, Rational, RgbF32};
 use brushflow::gpu::Backend;
 use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};
-use brushflow::methods::build_with_backend;
+use brushflow::methods::{MethodKind, MethodSpec};
 use brushflow::metrics::pixel::psnr_rgb8;
 use gpu_support::{assert_close_in_between, crop, load};
 use std::sync::Arc;
@@ -31,8 +31,12 @@ fn compare_stream(
     pairs: &[(RgbF32, RgbF32)],
     times: &[f64],
 ) -> Vec<(RgbF32, RgbF32)> {
-    let cpu = build_with_backend("composite", quality, ablate, Backend::Cpu).unwrap();
-    let gpu = build_with_backend("composite", quality, ablate, Backend::Gpu).unwrap();
+    let spec = MethodSpec {
+        ablate: brushflow::synth::Ablate::parse(ablate).unwrap(),
+        ..MethodSpec::new(MethodKind::Composite, quality)
+    };
+    let cpu = spec.clone().on(Backend::Cpu).build().unwrap();
+    let gpu = spec.on(Backend::Gpu).build().unwrap();
     let (mut sc, mut sg) = (StreamState::default(), StreamState::default());
     let mut outs = Vec::new();
     for (k, (a, b)) in pairs.iter().enumerate() {

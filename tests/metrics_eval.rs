@@ -4,7 +4,7 @@ mod common;
 
 use brushflow::flow::FlowField;
 use brushflow::metrics::eval::read_rgb8;
-use brushflow::metrics::{run_eval, EvalOptions, EvalHooks, FlowFn, Scorer, ScorerOptions};
+use brushflow::metrics::{run_eval, EvalHooks, EvalOptions, FlowFn, Scorer, ScorerOptions};
 use ndarray::Array2;
 use serde_json::Value;
 use std::path::{Path, PathBuf};

@@ -5,10 +5,11 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use brushflow::dataset::{read_npy, run_dataset, DatasetOptions};
 use brushflow::frame::{Rational, RgbF32};
 use brushflow::interp::{interpolate_pair, Keyframe, Method, Pair, Quality, StreamState};
-use brushflow::model::dataset::{read_npy, run_dataset, DatasetOptions};
-use brushflow::model::{features, Learned, RefineNet};
+use brushflow::methods::Learned;
+use brushflow::model::{features, RefineNet};
 use ndarray::{Array3, Array4, Ix3, Ix4};
 
 fn root() -> PathBuf {
@@ -176,10 +177,12 @@ fn bad_model_files_are_clear_errors() {
         assert!(e.contains("1x17xHxW") && e.contains("1x6xHxW"), "{e}");
     }
     // --model with another method is refused.
-    assert!(
-        brushflow::interp::method_by_name_model("composite", Quality::Fast, "", Some(&wrong))
-            .is_err()
-    );
+    assert!(brushflow::MethodSpec {
+        model: Some(wrong.clone()),
+        ..brushflow::MethodSpec::new(brushflow::MethodKind::Composite, Quality::Fast)
+    }
+    .build()
+    .is_err());
 }
 
 /// Flows and masks of a real pair (the composite method's), for the assembly tests.

@@ -7,8 +7,8 @@ use std::sync::{Arc, Mutex};
 
 use brushflow::frame::{Chroma, Frame, Matrix, Range, Rational, RgbF32, YuvFormat};
 use brushflow::interp::{
-    method_by_name, InterpOptions, Interpolator, KeyState, Keyframe, Method, Pair, PairState, Push,
-    Quality, StreamState, Timing,
+    InterpOptions, Interpolator, KeyState, Keyframe, Method, MethodKind, MethodSpec, Pair,
+    PairState, Push, Quality, StreamState, Timing,
 };
 use brushflow::io::y4m::{rgb_to_yuv, Header, Y4mReader, Y4mSink, Y4mSource, Y4mWriter};
 use brushflow::io::{Sink, Source, SourceOptions};
@@ -92,7 +92,7 @@ impl Method for Recorder {
             pair.state.downcast_ref::<(u64, u64)>(),
             Some(&(pair.k0.index, pair.k1.index))
         );
-        brushflow::interp::Blend.synth(pair, t, stream)
+        brushflow::methods::Blend.synth(pair, t, stream)
     }
     fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
         self.log(format!("post {} {t:.6}", pair.k0.index));
@@ -104,7 +104,9 @@ impl Method for Recorder {
 fn factor_gives_n_minus_1_in_betweens_in_order_with_bit_exact_sources() {
     let rate = Rational::from_int(25);
     let src = clip(10, rate);
-    let method = method_by_name("blend", Quality::Balanced).unwrap();
+    let method = MethodSpec::new(MethodKind::Blend, Quality::Balanced)
+        .build()
+        .unwrap();
     let (out, err) = run_iter(&opts(Timing::Factor(3)), method, src, rate);
     assert!(err.is_none(), "{err:?}");
     assert_eq!(out.len(), 9 * 3 + 1);
@@ -352,7 +354,7 @@ impl Method for Failing {
     }
     fn synth(&self, pair: &Pair, t: f64, s: &mut StreamState) -> Result<RgbF32> {
         self.trip("synth", pair.k0.index)?;
-        brushflow::interp::Blend.synth(pair, t, s)
+        brushflow::methods::Blend.synth(pair, t, s)
     }
     fn post(&self, pair: &Pair, img: RgbF32, _t: f64) -> Result<RgbF32> {
         self.trip("post", pair.k0.index)?;
@@ -416,7 +418,9 @@ fn size_change_and_time_going_backwards_are_errors() {
         Ok(frame(1, rate, 12, 8)),
         Ok(frame(2, rate, 10, 8)),
     ];
-    let m = method_by_name("blend", Quality::Fast).unwrap();
+    let m = MethodSpec::new(MethodKind::Blend, Quality::Fast)
+        .build()
+        .unwrap();
     let (_, err) = run_iter(&opts(Timing::Factor(2)), m.clone(), src, rate);
     let e = err.unwrap().to_string();
     assert!(e.contains("analyse") && e.contains("source frame 2"), "{e}");
@@ -439,7 +443,9 @@ fn source_error_comes_after_the_outputs_before_it() {
     let rate = Rational::from_int(25);
     let mut src = clip(4, rate);
     src.push(Err(Error::invalid("frame 4: truncated")));
-    let m = method_by_name("blend", Quality::Fast).unwrap();
+    let m = MethodSpec::new(MethodKind::Blend, Quality::Fast)
+        .build()
+        .unwrap();
     let (out, err) = run_iter(&opts(Timing::Factor(2)), m, src, rate);
     assert_eq!(out.len(), 7, "all outputs of the 4 good frames");
     assert!(err.unwrap().to_string().contains("truncated"));
@@ -465,7 +471,10 @@ fn options_are_validated() {
             ..InterpOptions::default()
         },
         InterpOptions {
-            method: "nope".into(),
+            method: MethodSpec {
+                ablate: brushflow::synth::Ablate::parse("aa").unwrap(),
+                ..MethodSpec::new(MethodKind::Blend, Quality::Balanced)
+            },
             ..InterpOptions::default()
         },
     ];
@@ -475,10 +484,7 @@ fn options_are_validated() {
     }
     InterpOptions::fast().validate().unwrap();
     InterpOptions::best().validate().unwrap();
-    let e = method_by_name("nope", Quality::Best)
-        .err()
-        .unwrap()
-        .to_string();
+    let e = MethodKind::parse("nope").err().unwrap().to_string();
     assert!(e.contains("blend"), "{e}");
 }
 
@@ -525,7 +531,9 @@ fn y4m_to_y4m_passes_source_planes_through_byte_exact() {
     };
     let sink: Box<dyn Sink> =
         Box::new(Y4mSink::create(&out_path, src.info().yuv.unwrap(), &sink_opts).unwrap());
-    let m = method_by_name("blend", Quality::Balanced).unwrap();
+    let m = MethodSpec::new(MethodKind::Blend, Quality::Balanced)
+        .build()
+        .unwrap();
     let report = pipeline::run(Box::new(src), sink, m, &RunOptions::default()).unwrap();
     assert_eq!(report.written, 11);
     let calls: Vec<(&str, u64)> = report.stages.iter().map(|s| (s.stage, s.calls)).collect();
@@ -610,7 +618,9 @@ fn stop_flag_finishes_frames_in_flight_and_completes_the_sink() {
             stop.stop();
         }
     }));
-    let m = method_by_name("blend", Quality::Balanced).unwrap();
+    let m = MethodSpec::new(MethodKind::Blend, Quality::Balanced)
+        .build()
+        .unwrap();
     let r = pipeline::run(
         Box::new(VecSource(frames.into_iter(), info)),
         sink,

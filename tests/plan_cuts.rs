@@ -10,8 +10,8 @@ use std::process::Command;
 use brushflow::frame::Rational;
 use brushflow::interp::Timing;
 use brushflow::io::{open_source, SourceOptions};
-use brushflow::pipeline::{DedupOptions, Segment};
-use brushflow::plan::{plan_source, Plan, PlanOptions};
+use brushflow::pipeline::{DedupOptions, Span};
+use brushflow::segments::{plan_source, PlanOptions, SegmentPlan};
 
 const BIN: &str = env!("CARGO_BIN_EXE_brushflow");
 
@@ -36,7 +36,7 @@ fn concat_sequences(dir: &Path, seqs: &[PathBuf]) -> Vec<usize> {
     counts
 }
 
-fn check_plan(plan: &Plan, n: u64) {
+fn check_plan(plan: &SegmentPlan, n: u64) {
     assert_eq!(plan.source_frames, n);
     let (mut src, mut out) = (0, 0);
     for s in &plan.segments {
@@ -44,13 +44,10 @@ fn check_plan(plan: &Plan, n: u64) {
         assert_eq!(s.output_start, out, "output ranges must be contiguous");
         assert!(s.frames > 0 && s.output_frames > 0);
         let d = DedupOptions::default();
-        assert_eq!(
-            s.read_start,
-            s.start.saturating_sub(Segment::warmup(Some(&d)))
-        );
+        assert_eq!(s.read_start, s.start.saturating_sub(Span::warmup(Some(&d))));
         assert_eq!(
             s.read_end,
-            (s.start + s.frames + Segment::lookahead(Some(&d))).min(n - 1)
+            (s.start + s.frames + Span::lookahead(Some(&d))).min(n - 1)
         );
         src += s.frames;
         out += s.output_frames;

@@ -12,9 +12,10 @@ use std::time::Duration;
 
 use brushflow::bench::{run_bench, BenchOptions};
 use brushflow::frame::{Frame, Rational, RgbF32};
-use brushflow::interp::{Blend, KeyState, Keyframe, Method, Pair, PairState, StreamState, Timing};
+use brushflow::interp::{KeyState, Keyframe, Method, Pair, PairState, StreamState, Timing};
 use brushflow::io::v4l2::{self, PixelFormat};
 use brushflow::io::{Sink, Source, StreamInfo};
+use brushflow::methods::Blend;
 use brushflow::pipeline::controller::{Clock, Level, ManualClock};
 use brushflow::pipeline::ladder::{Ladder, LadderOptions};
 use brushflow::pipeline::stats::Recorder;

@@ -165,15 +165,11 @@ fn analyze_cli_writes_all_outputs_and_svg_lies_on_edges() {
 fn analyze_cli_reports_missing_and_corrupt_inputs() {
     let out = out_dir("bad");
     let missing = PathBuf::from("/nonexistent/brushflow/none.png");
-    let err = run_analyze(&args(&missing, &out))
-        .unwrap_err()
-        .to_string();
+    let err = run_analyze(&args(&missing, &out)).unwrap_err().to_string();
     assert!(err.contains("none.png"), "{err}");
     let corrupt = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("strokes_cli_corrupt.png");
     std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\nthis is not a png").unwrap();
-    let err = run_analyze(&args(&corrupt, &out))
-        .unwrap_err()
-        .to_string();
+    let err = run_analyze(&args(&corrupt, &out)).unwrap_err().to_string();
     assert!(err.contains("strokes_cli_corrupt.png"), "{err}");
     let mut bad = args(&corrupt, &out);
     bad.window = Some(4);

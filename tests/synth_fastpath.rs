@@ -1,15 +1,16 @@
-//! The AVX2 / FMA kernels of the synthesis and post stages against their portable reference
-//! forms (`brushflow::synth::force_portable`), end to end on real dev triplets: each in-between
+//! The AVX2 / FMA kernels of the synthesis and post stages against their reference forms
+//! (`SynthOptions::cpu` / `PostOptions::cpu` = `CpuLevel::Reference`), end to end on real dev triplets: each in-between
 //! (synthesis + post at the default quality, flows from the crate's balanced preset) differs by
 //! at most 2 grey levels (2/255) per channel (a pixel at a selection switch moves by about one) and by less than 0.1 grey level on average.
-//! Alone in its test binary: the switch is process-wide.
+//! The level is an option of each call, so the two runs cannot see each other's setting.
 
 mod common;
 
+use brushflow::cpu::CpuLevel;
 use brushflow::flow::{self, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, RgbF32};
 use brushflow::post::{postprocess, PostOptions};
-use brushflow::synth::{force_portable, synthesize, PairContext, PairMasks, SynthOptions};
+use brushflow::synth::{synthesize, PairContext, PairMasks, SynthOptions};
 use std::sync::Arc;
 
 fn load(p: &std::path::Path) -> RgbF32 {
@@ -54,14 +55,19 @@ fn fast_kernels_match_the_portable_path_on_dev_triplets() {
         )
         .unwrap();
         for t in [0.5f32, 0.25] {
-            let run = |portable: bool| {
-                force_portable(portable);
+            let run = |cpu: CpuLevel| {
+                let opts = SynthOptions {
+                    cpu,
+                    ..opts.clone()
+                };
+                let popt = PostOptions {
+                    cpu,
+                    ..popt.clone()
+                };
                 let s = synthesize(&ctx, t, &opts).unwrap();
-                let o = postprocess(&s, &i0, &i1, t, &popt).unwrap();
-                force_portable(false);
-                o
+                postprocess(&s, &i0, &i1, t, &popt).unwrap()
             };
-            let (fast, plain) = (run(false), run(true));
+            let (fast, plain) = (run(CpuLevel::detect()), run(CpuLevel::Reference));
             let (mut max, mut sum) = (0f32, 0f64);
             for (a, b) in fast.iter().zip(plain.iter()) {
                 let d = (a - b).abs();

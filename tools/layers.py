@@ -70,13 +70,12 @@ def resolve(mod, is_dir_mod, path, mods):
     if path[0] == "crate":
         base, rest = (), path[1:]
     elif path[0] == "super":
-        base = mod if is_dir_mod else mod[:-1]
-        rest = path
+        base, rest = mod, path
         while rest and rest[0] == "super":
             base = base[:-1]
             rest = rest[1:]
     elif path[0] == "self":
-        base, rest = (mod if is_dir_mod else mod), path[1:]
+        base, rest = mod, path[1:]
     else:
         return None
     full = base + tuple(rest)

@@ -77,8 +77,8 @@ fn finish_row(
     // squared error in `rf` and the in-frame flag in `rc`.
     #[cfg(target_arch = "x86_64")]
     {
-        if super::simd::use_avx2() {
-            // SAFETY: `use_avx2` checked that the CPU supports AVX2.
+        if o.cpu.avx2() {
+            // SAFETY: `avx2()` checked that the CPU supports AVX2.
             unsafe { fb_row_avx2(c, y, ru, rv, rf, rc) };
         } else {
             fb_row(c, y, 0, ru, rv, rf, rc);
@@ -628,12 +628,12 @@ fn row(
 ) -> f32 {
     #[cfg(target_arch = "x86_64")]
     {
-        if super::simd::use_avx2_fma() {
-            // SAFETY: `use_avx2_fma` checked that the CPU supports AVX2 and FMA.
+        if c.o.cpu.fma() {
+            // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
             return unsafe { finish_row_fma(c, y, up, cu, dn, r) };
         }
     }
-    dispatch!(finish_row, finish_row_avx2, (c, y, up, cu, dn, r))
+    dispatch!(c.o.cpu, finish_row, finish_row_avx2, (c, y, up, cu, dn, r))
 }
 
 /// The pass of [`finish_direction`] into the outputs `[u, v, conf, fb, edge, high,
@@ -749,5 +749,5 @@ fn fill(
     // SAFETY: the pass above wrote every element of `o_stat`.
     let stat = unsafe { &mut *(o_stat as *mut [MaybeUninit<f32>] as *mut [f32]) };
     stat.par_chunks_mut(nb)
-        .for_each(|s| dispatch!(static_from_mag, static_from_mag_avx2, (s, max)));
+        .for_each(|s| dispatch!(o.cpu, static_from_mag, static_from_mag_avx2, (s, max)));
 }

@@ -310,7 +310,7 @@ pub(crate) fn compute_masks_into(v: &FlowField, w: &FlowField, o: &MaskOptions, 
         wv.as_slice().expect("standard layout"),
     );
     // |V| with finite values only; a NaN/inf flow gives the largest finite magnitude.
-    let maxmag = dispatch!(max_mag, max_mag_avx2, (vu, vv));
+    let maxmag = dispatch!(o.cpu, max_mag, max_mag_avx2, (vu, vv));
     // The unchecked gathers of `mask_row` rely on these lengths.
     assert!(wu.len() == wd * h && wv.len() == wd * h && vu.len() == wd * h && vv.len() == wd * h);
     let c = MaskCtx {
@@ -353,7 +353,12 @@ pub(crate) fn compute_masks_into(v: &FlowField, w: &FlowField, o: &MaskOptions, 
         .enumerate()
         .with_min_len(super::plane::rows_per_task(wd))
         .for_each(|(y, (((((ro, rc), rf), re), rh), rs))| {
-            dispatch!(mask_row, mask_row_avx2, (&c, y, ro, rc, rf, re, rh, rs));
+            dispatch!(
+                o.cpu,
+                mask_row,
+                mask_row_avx2,
+                (&c, y, ro, rc, rf, re, rh, rs)
+            );
         });
 }
 
@@ -475,11 +480,15 @@ mod tests {
                 u: f(-2.5, 0.3),
                 v: f(-1.5, 0.9),
             };
-            let o = Default::default();
-            for simd in [true, false] {
-                super::super::simd::set_simd(simd);
+            for cpu in [
+                crate::cpu::CpuLevel::detect(),
+                crate::cpu::CpuLevel::Reference,
+            ] {
+                let o = crate::flow::MaskOptions {
+                    cpu,
+                    ..Default::default()
+                };
                 let a = compute_masks_unchecked(&v, &b, &o);
-                super::super::simd::set_simd(true);
                 let r = reference_masks(&v, &b, &o);
                 let worst = |p: &Array2<f32>, q: &Array2<f32>| {
                     p.iter()

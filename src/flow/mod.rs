@@ -21,7 +21,6 @@
 //! visualization ([`flow_to_color`]), backward warping ([`backward_warp_bilinear`]) and the CLI
 //! entry ([`tool::run_flow_tool`]).
 
-pub mod tool;
 mod field;
 mod finish;
 mod masks;
@@ -29,6 +28,7 @@ mod options;
 mod patch;
 mod plane;
 mod simd;
+pub mod tool;
 mod variational;
 mod viz;
 mod warp;
@@ -269,8 +269,15 @@ fn coarse_direction(
             gy: &a.grads[s].1,
             i1: &b.padded[s],
         };
-        let found = patch::search_level(&lv, &grid, &start, o.gd_iterations, o.spatial_propagation);
-        patch::densify(i0, &b.padded[s], &grid, &found, &mut fu, &mut fv);
+        let found = patch::search_level(
+            &lv,
+            &grid,
+            &start,
+            o.gd_iterations,
+            o.spatial_propagation,
+            o.cpu,
+        );
+        patch::densify(i0, &b.padded[s], &grid, &found, &mut fu, &mut fv, o.cpu);
         variational::refine(i0, i1, &mut fu, &mut fv, &var);
     }
     (fu, fv)
@@ -284,6 +291,7 @@ fn var_params(o: &FlowOptions) -> VarParams {
         outer: o.var_iterations,
         inner: o.sor_iterations,
         omega: o.sor_omega,
+        cpu: o.cpu,
     }
 }
 
@@ -396,7 +404,11 @@ pub fn estimate_flow(
 /// Both flows of a pair (V01 and V10, computed in parallel on shared pyramids) and the masks of
 /// each direction with default [`MaskOptions`].
 pub fn bidirectional(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> {
-    bidirectional_with(a, b, opts, &MaskOptions::default())
+    let mopts = MaskOptions {
+        cpu: opts.cpu,
+        ..MaskOptions::default()
+    };
+    bidirectional_with(a, b, opts, &mopts)
 }
 
 /// [`bidirectional`] with explicit mask options.

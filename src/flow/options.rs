@@ -72,6 +72,8 @@ pub struct FlowOptions {
     /// Fixed-point iterations of an extra refinement at full resolution after upsampling
     /// from `finest_scale > 0` (0 = none).
     pub full_res_iterations: usize,
+    /// Which kernel forms run (default: the best this CPU has).
+    pub cpu: crate::cpu::CpuLevel,
 }
 
 impl Default for FlowOptions {
@@ -92,20 +94,9 @@ impl FlowOptions {
     /// `fast` and `balanced` stop at quarter and half resolution like OpenCV's DIS FAST and
     /// MEDIUM and are brought to full resolution by one bilinear step. Few Gauss-Newton
     /// iterations suffice where each scale is initialized from the refined coarser one, and the
-    /// variational refinement does most of the fine work. Measured on the dev ground truth (21
-    /// flows, mean AEE all-pixel / in-frame, `tests/flow_eval.rs` with `BRUSHFLOW_EVAL_OVERRIDE`):
-    /// `balanced` with 5 x 5 refinement 0.1068 / 0.0994, with 4 x 5 0.1095 / 0.1010 (OpenCV DIS
-    /// MEDIUM 0.1123 / 0.1041), 4 x 4 0.1124; `fast` with stride 3 and 4 GN iterations 0.2245 /
-    /// 0.2149, stride 4 and 2 iterations 0.2403 / 0.2285 at about 3/4 of the patch-search cost
-    /// (OpenCV DIS FAST 0.2515 / 0.2434); with stride 4 and 2 iterations the refinement's
-    /// 5 x 5 gave 0.2371 / 0.2270, 5 x 4 (the preset: about 6% less time for both directions
-    /// with masks) 0.2433 / 0.2328, 5 x 3 0.2509 / 0.2398, 4 x 5 0.2459 / 0.2351, and turning
-    /// spatial propagation off 0.2521 / 0.2408. The stronger smoothness (alpha 30) and weaker
-    /// gradient constancy (gamma 5) lowered `balanced`'s AEE from 0.117 (alpha 20, gamma 10)
-    /// without a full-resolution refinement pass, which cost about a third of the time. Spatial
-    /// propagation stays on: without it the AEE is about the same but the flow at a moving
-    /// layer's edge is poorer and the occlusion mask misses more of the covered strip
-    /// (tests/flow_motion.rs).
+    /// variational refinement does most of the fine work; spatial propagation stays on for the
+    /// flow at a moving layer's edge and the occlusion mask (`tests/flow_motion.rs`). The
+    /// measurements behind the choice are in `docs/TUNING.md`.
     pub fn preset(q: Quality) -> FlowOptions {
         let base = FlowOptions {
             patch_size: 8,
@@ -121,6 +112,7 @@ impl FlowOptions {
             delta: 5.0,
             gamma: 5.0,
             full_res_iterations: 0,
+            cpu: crate::cpu::CpuLevel::detect(),
         };
         match q {
             Quality::Balanced => base,
@@ -221,6 +213,8 @@ pub struct MaskOptions {
     pub tau: f32,
     /// `k` of eq. 21.
     pub k: f32,
+    /// Which kernel forms run (default: the best this CPU has).
+    pub cpu: crate::cpu::CpuLevel,
 }
 
 impl Default for MaskOptions {
@@ -231,6 +225,7 @@ impl Default for MaskOptions {
             sigma_v: 1.0,
             tau: 5.0,
             k: 2.0,
+            cpu: crate::cpu::CpuLevel::detect(),
         }
     }
 }

@@ -11,6 +11,8 @@
 //!
 //! Every fast kernel here has a plain reference (`reference_*`) used by the tests.
 
+use crate::cpu::CpuLevel;
+
 use super::plane::{floor_fast, Padded, Plane};
 use rayon::prelude::*;
 
@@ -278,12 +280,13 @@ pub(crate) fn search_level(
     init: &[[f32; 2]],
     iters: usize,
     propagate: bool,
+    cpu: CpuLevel,
 ) -> Vec<[f32; 2]> {
     match grid.p {
-        4 => search_level_p::<4>(lv, grid, init, iters, propagate),
-        8 => search_level_p::<8>(lv, grid, init, iters, propagate),
-        12 => search_level_p::<12>(lv, grid, init, iters, propagate),
-        16 => search_level_p::<16>(lv, grid, init, iters, propagate),
+        4 => search_level_p::<4>(lv, grid, init, iters, propagate, cpu),
+        8 => search_level_p::<8>(lv, grid, init, iters, propagate, cpu),
+        12 => search_level_p::<12>(lv, grid, init, iters, propagate, cpu),
+        16 => search_level_p::<16>(lv, grid, init, iters, propagate, cpu),
         p => unreachable!("patch size {p} is rejected by FlowOptions::validate"),
     }
 }
@@ -418,6 +421,7 @@ fn search_level_p<const P: usize>(
     init: &[[f32; 2]],
     iters: usize,
     propagate: bool,
+    cpu: CpuLevel,
 ) -> Vec<[f32; 2]> {
     let nc = grid.xs.len();
     let nr = grid.ys.len();
@@ -446,8 +450,8 @@ fn search_level_p<const P: usize>(
             let mut ssd = vec![0.0f32; chunk.len()];
             #[cfg(target_arch = "x86_64")]
             {
-                if super::simd::use_avx2() {
-                    // SAFETY: `use_avx2` checked that the CPU supports AVX2.
+                if cpu.avx2() {
+                    // SAFETY: `avx2()` checked that the CPU supports AVX2.
                     unsafe { search_stripe_avx2::<P>(&st, chunk, &mut ssd) };
                     return;
                 }
@@ -580,12 +584,13 @@ pub(crate) fn densify(
     flows: &[[f32; 2]],
     out_u: &mut Plane,
     out_v: &mut Plane,
+    cpu: CpuLevel,
 ) {
     match grid.p {
-        4 => densify_p::<4>(i0, i1, grid, flows, out_u, out_v),
-        8 => densify_p::<8>(i0, i1, grid, flows, out_u, out_v),
-        12 => densify_p::<12>(i0, i1, grid, flows, out_u, out_v),
-        16 => densify_p::<16>(i0, i1, grid, flows, out_u, out_v),
+        4 => densify_p::<4>(i0, i1, grid, flows, out_u, out_v, cpu),
+        8 => densify_p::<8>(i0, i1, grid, flows, out_u, out_v, cpu),
+        12 => densify_p::<12>(i0, i1, grid, flows, out_u, out_v, cpu),
+        16 => densify_p::<16>(i0, i1, grid, flows, out_u, out_v, cpu),
         p => unreachable!("patch size {p} is rejected by FlowOptions::validate"),
     }
 }
@@ -685,6 +690,7 @@ fn densify_p<const P: usize>(
     flows: &[[f32; 2]],
     out_u: &mut Plane,
     out_v: &mut Plane,
+    cpu: CpuLevel,
 ) {
     let w = i0.w;
     out_u
@@ -699,8 +705,8 @@ fn densify_p<const P: usize>(
                 let i0r = i0.row(y);
                 #[cfg(target_arch = "x86_64")]
                 {
-                    if super::simd::use_avx2() {
-                        // SAFETY: `use_avx2` checked that the CPU supports AVX2.
+                    if cpu.avx2() {
+                        // SAFETY: `avx2()` checked that the CPU supports AVX2.
                         unsafe { densify_row_avx2::<P>(y, i0r, i1, grid, flows, ru, rv, acc) };
                         return;
                     }

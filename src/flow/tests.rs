@@ -7,6 +7,7 @@ use super::patch::{
 };
 use super::plane::{sobel, Padded, Plane};
 use super::variational::{reference_refine, refine, VarParams};
+use crate::cpu::CpuLevel;
 
 /// A smooth, richly textured image in [0, 255] (sum of a few sinusoids and a hashed noise
 /// blurred by averaging), and the same texture displaced by (du, dv).
@@ -106,7 +107,7 @@ fn fast_densify_matches_reference() {
     let bp = Padded::new(&b, 10);
     let mut u = Plane::zeros(w, h);
     let mut v = Plane::zeros(w, h);
-    densify(&a, &bp, &grid, &flows, &mut u, &mut v);
+    densify(&a, &bp, &grid, &flows, &mut u, &mut v, CpuLevel::detect());
     let (ru, rv) = reference_densify(&a, &b, &grid, &flows);
     let worst = u
         .data
@@ -138,6 +139,7 @@ fn fast_refinement_matches_reference() {
             outer: 3,
             inner: 4,
             omega: 1.6,
+            cpu: CpuLevel::detect(),
         };
         let (mut fu, mut fv) = (u0.clone(), v0.clone());
         refine(&a, &b, &mut fu, &mut fv, &prm);
@@ -185,16 +187,15 @@ fn avx2_refinement_equals_portable() {
             outer: 3,
             inner: 4,
             omega: 1.6,
+            cpu: CpuLevel::detect(),
         };
-        let run = |simd: bool| {
-            super::simd::set_simd(simd);
+        let run = |cpu: CpuLevel| {
             let (mut fu, mut fv) = (u0.clone(), v0.clone());
-            refine(&a, &b, &mut fu, &mut fv, &prm);
-            super::simd::set_simd(true);
+            refine(&a, &b, &mut fu, &mut fv, &VarParams { cpu, ..prm });
             (fu, fv)
         };
-        let (pu, pv) = run(false);
-        let (su, sv) = run(true);
+        let (pu, pv) = run(CpuLevel::Reference);
+        let (su, sv) = run(CpuLevel::detect());
         assert_eq!(
             pu.data, su.data,
             "{w}x{h}: u differs between AVX2 and portable"
@@ -222,6 +223,7 @@ fn refinement_moves_towards_the_true_flow() {
         outer: 5,
         inner: 5,
         omega: 1.6,
+        cpu: CpuLevel::detect(),
     };
     // Three linearizations (as three pyramid levels would do).
     for _ in 0..3 {
@@ -291,12 +293,12 @@ fn stage_cpu() {
     };
     let mut found = Vec::new();
     time("scale 1 search", &mut || {
-        found = super::patch::search_level(&lv, &grid, &init, 16, true)
+        found = super::patch::search_level(&lv, &grid, &init, 16, true, CpuLevel::detect())
     });
     let mut u = Plane::zeros(i0.w, i0.h);
     let mut v = Plane::zeros(i0.w, i0.h);
     time("scale 1 densify", &mut || {
-        densify(i0, &pad, &grid, &found, &mut u, &mut v)
+        densify(i0, &pad, &grid, &found, &mut u, &mut v, CpuLevel::detect())
     });
     let prm = VarParams {
         alpha: 20.0,
@@ -305,6 +307,7 @@ fn stage_cpu() {
         outer: 5,
         inner: 5,
         omega: 1.6,
+        cpu: CpuLevel::detect(),
     };
     time("scale 1 refine 5x5", &mut || {
         let (mut uu, mut vv) = (u.clone(), v.clone());
@@ -321,7 +324,7 @@ fn stage_cpu() {
     }
     let lay = super::variational::Layout::new(a.w, a.h);
     time("full data terms", &mut || {
-        let _ = super::variational::data_terms(&lay, &a, &b, &uf, &vf);
+        let _ = super::variational::data_terms(&lay, &a, &b, &uf, &vf, CpuLevel::detect());
     });
     time("zeros 20 planes", &mut || {
         let v: Vec<Vec<f32>> = (0..20).map(|_| vec![0.0f32; a.w * a.h]).collect();
@@ -453,7 +456,12 @@ fn finish_matches_upsample_then_masks() {
             coarse_flow(cw, ch, -0.3, 1.0, 0.0),
         );
         let run = |simd: bool| {
-            super::simd::set_simd(simd);
+            let cpu = if simd {
+                CpuLevel::detect()
+            } else {
+                CpuLevel::Reference
+            };
+            let mo = MaskOptions { cpu, ..mo.clone() };
             let (mut fl, mut m) = (FlowField::zeros(0, 0), FlowMasks::empty());
             finish_direction(
                 &CoarseFlow { u: &vu, v: &vv },
@@ -465,7 +473,6 @@ fn finish_matches_upsample_then_masks() {
                 &mut fl,
                 &mut m,
             );
-            super::simd::set_simd(true);
             (fl, m)
         };
         let (fl, m) = run(true);

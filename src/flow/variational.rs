@@ -33,6 +33,7 @@ pub(crate) struct VarParams {
     pub outer: usize,
     pub inner: usize,
     pub omega: f32,
+    pub cpu: crate::cpu::CpuLevel,
 }
 
 /// Red-black ("checkerboard") split layout. Colour `c` holds the pixels with `(x + y) % 2 == c`;
@@ -317,7 +318,14 @@ avx2_copy!(data_row, data_row_avx2, (d: &DataCtx, sc: &mut RowScratch, y: usize,
 
 /// The linearized data terms of one scale, computed row by row (in parallel) and scattered into
 /// the split layout.
-pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Plane) -> Split {
+pub(crate) fn data_terms(
+    lay: &Layout,
+    i0: &Plane,
+    i1: &Plane,
+    u: &Plane,
+    v: &Plane,
+    cpu: crate::cpu::CpuLevel,
+) -> Split {
     let (w, h) = (i0.w, i0.h);
     let mut i1w = Plane {
         w,
@@ -328,7 +336,7 @@ pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Pl
         .par_chunks_mut(w)
         .enumerate()
         .with_min_len(rows_per_task(w))
-        .for_each(|(y, o)| dispatch!(warp_row, warp_row_avx2, (i1, y, u.row(y), v.row(y), o)));
+        .for_each(|(y, o)| dispatch!(cpu, warp_row, warp_row_avx2, (i1, y, u.row(y), v.row(y), o)));
     let (tx, ty) = (taps(w), taps(h));
     let mut out = lay.zeros(D_N);
     let n = D_N * lay.rs;
@@ -353,7 +361,7 @@ pub(crate) fn data_terms(lay: &Layout, i0: &Plane, i1: &Plane, u: &Plane, v: &Pl
                 b: std::array::from_fn(|_| vec![0.0f32; w]),
                 f: std::array::from_fn(|_| vec![0.0f32; w]),
             },
-            |sc, (y, (c0, c1))| dispatch!(data_row, data_row_avx2, (&d, sc, y, c0, c1)),
+            |sc, (y, (c0, c1))| dispatch!(cpu, data_row, data_row_avx2, (&d, sc, y, c0, c1)),
         );
     pool_give(i1w.data);
     out
@@ -511,7 +519,7 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
     let lay = Layout::new(w, h);
     // Every kernel runs over the `n8` slots of a row (see `Layout::masks`).
     let (rs, hw) = (lay.rs, lay.n8);
-    let dt = data_terms(&lay, i0, i1, u, v);
+    let dt = data_terms(&lay, i0, i1, u, v, prm.cpu);
     let us = lay.scatter(&u.data);
     let vs = lay.scatter(&v.data);
     let mut du = lay.zeros(1);
@@ -544,7 +552,12 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                     &du[oc][r + rs + 1..],
                     &dv[oc][r + rs + 1..],
                 ];
-                dispatch!(weights_row, weights_row_avx2, (lay, y, o, alpha, out, s));
+                dispatch!(
+                    prm.cpu,
+                    weights_row,
+                    weights_row_avx2,
+                    (lay, y, o, alpha, out, s)
+                );
             });
         }
         // Sweep constants at the current increment.
@@ -585,7 +598,12 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                     nbr(&ws[oc], r - rs + 1, hw),
                 ];
                 let k = ConstK { delta, gamma, om };
-                dispatch!(consts_row, consts_row_avx2, (lay, y, o, &k, out, s));
+                dispatch!(
+                    prm.cpu,
+                    consts_row,
+                    consts_row_avx2,
+                    (lay, y, o, &k, out, s)
+                );
             });
         }
         for _ in 0..prm.inner {
@@ -624,7 +642,12 @@ pub(crate) fn refine(i0: &Plane, i1: &Plane, u: &mut Plane, v: &mut Plane, prm: 
                         ];
                         let cu = &mut cu[1..1 + hw];
                         let cv = &mut cv[1..1 + hw];
-                        dispatch!(sweep_row, sweep_row_avx2, (lay, y, o, keep, cu, cv, s));
+                        dispatch!(
+                            prm.cpu,
+                            sweep_row,
+                            sweep_row_avx2,
+                            (lay, y, o, keep, cu, cv, s)
+                        );
                     });
             }
         }

@@ -1,36 +1,13 @@
-//! The `composite` method's GPU executor with its CPU fallback, and the process-wide default
-//! backend that the command line sets (`--backend`).
+//! The `composite` method's GPU executor with its CPU fallback.
 
 use super::device::{shared, Backend};
 use super::synth::{GpuComposite, GpuStream};
 use crate::error::Result;
 use crate::frame::RgbF32;
-use crate::interp::{Pair, StreamState};
+use crate::method::{Pair, StreamState};
 use crate::post::{self, PostOptions};
 use crate::synth::{self, PairContext, SynthOptions};
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
-
-static PROCESS_BACKEND: AtomicU8 = AtomicU8::new(1);
-
-/// Sets the backend that methods built without an explicit one use (the command line's
-/// `--backend`; the library default is [`Backend::Cpu`]).
-pub fn set_process_backend(b: Backend) {
-    let v = match b {
-        Backend::Auto => 0,
-        Backend::Cpu => 1,
-        Backend::Gpu => 2,
-    };
-    PROCESS_BACKEND.store(v, Ordering::SeqCst);
-}
-
-/// The backend set by [`set_process_backend`] ([`Backend::Cpu`] until then).
-pub fn process_backend() -> Backend {
-    match PROCESS_BACKEND.load(Ordering::SeqCst) {
-        0 => Backend::Auto,
-        2 => Backend::Gpu,
-        _ => Backend::Cpu,
-    }
-}
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The GPU in-between of a method, falling back to the CPU path (with one line on stderr) when
 /// the device fails mid-stream: lost, out of memory, a frame too large for it.
@@ -42,9 +19,9 @@ pub struct GpuBackend {
 impl GpuBackend {
     /// The executor on the device of `backend`: `None` for `Cpu` and for `Auto` without a
     /// hardware adapter (or whose kernels fail to build: logged); an error for `Gpu` without
-    /// a usable adapter.
-    pub fn open(backend: Backend) -> Result<Option<Self>> {
-        let Some(gpu) = shared(backend)? else {
+    /// a usable adapter. `quiet`: no note on stderr when `Auto` finds none.
+    pub fn open(backend: Backend, quiet: bool) -> Result<Option<Self>> {
+        let Some(gpu) = shared(backend, quiet)? else {
             return Ok(None);
         };
         match GpuComposite::new(gpu) {

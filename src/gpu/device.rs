@@ -29,9 +29,11 @@ impl Backend {
             "auto" => Ok(Backend::Auto),
             "cpu" => Ok(Backend::Cpu),
             "gpu" => Ok(Backend::Gpu),
-            other => Err(Error::invalid(format!(
-                "unknown backend `{other}` (expected auto, cpu or gpu)"
-            ))),
+            other => Err(Error::UnknownName {
+                what: "backend",
+                name: other.to_string(),
+                expected: "auto, cpu or gpu".into(),
+            }),
         }
     }
     /// The flag value (`auto`, `cpu`, `gpu`).
@@ -680,23 +682,11 @@ fn message(e: Error) -> String {
 static SHARED_HW: OnceLock<std::result::Result<Arc<Gpu>, String>> = OnceLock::new();
 static SHARED_ANY: OnceLock<std::result::Result<Arc<Gpu>, String>> = OnceLock::new();
 static AUTO_NOTE: std::sync::Once = std::sync::Once::new();
-static NOTES_OFF: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Silences the one-line note of `auto` falling back to the CPU path (`--quiet`).
-pub fn set_quiet(quiet: bool) {
-    NOTES_OFF.store(quiet, Ordering::SeqCst);
-}
-
-fn note(msg: String) {
-    if !NOTES_OFF.load(Ordering::SeqCst) {
-        eprintln!("{msg}");
-    }
-}
-
 /// The process-wide device for `backend`, opened on first use: `Cpu` gives `Ok(None)`; `Auto`
-/// gives the hardware device or `Ok(None)` after one line on stderr saying the CPU path runs;
-/// `Gpu` gives a device (software allowed) or the error saying why there is none.
-pub fn shared(backend: Backend) -> Result<Option<Arc<Gpu>>> {
+/// gives the hardware device or `Ok(None)` after one line on stderr saying the CPU path runs
+/// (unless `quiet`); `Gpu` gives a device (software allowed) or the error saying why there is
+/// none.
+pub fn shared(backend: Backend, quiet: bool) -> Result<Option<Arc<Gpu>>> {
     match backend {
         Backend::Cpu => Ok(None),
         Backend::Auto => {
@@ -714,9 +704,9 @@ pub fn shared(backend: Backend) -> Result<Option<Arc<Gpu>>> {
                 }
                 Err(msg) => {
                     AUTO_NOTE.call_once(|| {
-                        note(format!(
-                            "brushflow: backend auto: {msg}; using the CPU path"
-                        ))
+                        if !quiet {
+                            eprintln!("brushflow: backend auto: {msg}; using the CPU path");
+                        }
                     });
                     Ok(None)
                 }

@@ -5,7 +5,7 @@
 //! device, with one download per in-between.
 //!
 //! Takes a pair's [`PairContext`] (keyframes, flows, masks), t and the method's options; gives
-//! the frame the CPU `learned` method gives ([`crate::model::Learned`]: `composite`, then
+//! the frame the CPU `learned` method gives ([`crate::methods::Learned`]: `composite`, then
 //! [`crate::model::features::assemble`], tract, [`crate::model::features::compose`], then
 //! `composite`'s post steps) within float rounding. The kernels are in `shaders/learned.wgsl`
 //! with `src/model/features.rs` as their reference.
@@ -17,7 +17,7 @@ use super::shaders;
 use super::synth::{GpuComposite, GpuStream, GpuTimings, Refine};
 use crate::error::{Error, Result};
 use crate::frame::RgbF32;
-use crate::interp::{Pair, StreamState};
+use crate::method::{Pair, StreamState};
 use crate::model::features::{
     padded_net_size, GUIDE_SIGMA, IN_CHANNELS, MOTION_K, MOTION_TAU, NET_SCALE, OUT_CHANNELS,
 };
@@ -213,8 +213,8 @@ impl GpuLearned {
     /// `None` for `Cpu` and for `Auto` without a hardware adapter (or whose kernels or model
     /// fail to build there: logged); an error for `Gpu` without a usable adapter, and for a
     /// model whose layers the GPU path does not have.
-    pub fn open(backend: Backend, model: &Path) -> Result<Option<Self>> {
-        let Some(gpu) = shared(backend)? else {
+    pub fn open(backend: Backend, model: &Path, quiet: bool) -> Result<Option<Self>> {
+        let Some(gpu) = shared(backend, quiet)? else {
             return Ok(None);
         };
         let built = Network::from_onnx(model).and_then(|net| {
@@ -290,7 +290,7 @@ impl GpuLearned {
             st.pair = Some(key);
             st.seed = Some(Arc::new((*pair.k0.image).clone()));
         }
-        let refine = crate::model::refined_context(pair, t)?.is_some();
+        let refine = crate::model::refines(ctx, &pair.k0.image, &pair.k1.image, t);
         let identical = pair.k0.image == pair.k1.image;
         let popts = if identical {
             PostOptions {

@@ -1,4 +1,4 @@
-//! The GPU backend (issue 9): wgpu compute kernels for the `composite` method's per-t work and
+//! The GPU backend: wgpu compute kernels for the `composite` method's per-t work and
 //! the post-processing, with the CPU implementations as their references.
 //!
 //! Takes what the CPU stages give (keyframes, flows, masks, a [`PairContext`]), gives the same
@@ -40,10 +40,8 @@ mod learned;
 pub mod nn;
 mod synth;
 
-pub use backend::{process_backend, set_process_backend, GpuBackend};
-pub use device::{
-    list_adapters, set_quiet, shared, take_device_times, AdapterSummary, Backend, Gpu,
-};
+pub use backend::GpuBackend;
+pub use device::{list_adapters, shared, take_device_times, AdapterSummary, Backend, Gpu};
 pub use kernels::{antialias_image, box_smooth_values, histogram_match_image, warp_image};
 pub use learned::GpuLearned;
 pub use synth::{GpuComposite, GpuStream, GpuTimings};

@@ -1,4 +1,4 @@
-//! The refinement network's layers on the GPU (issue 9 item 2), with the weights read from the
+//! The refinement network's layers on the GPU, with the weights read from the
 //! same ONNX file that tract runs, so one model file serves both backends.
 //!
 //! Takes an ONNX model (parsed with tract-onnx's protobuf reader) whose graph uses Conv (any

@@ -56,20 +56,24 @@ impl Default for Limits {
 impl Limits {
     /// Checks a frame size read from `what` (a file name or stream description).
     pub fn check(&self, what: &str, width: usize, height: usize) -> Result<()> {
+        let bad = |problem: String| Error::FrameSize {
+            what: what.to_string(),
+            width,
+            height,
+            problem,
+        };
         if width == 0 || height == 0 {
-            return Err(Error::invalid(format!(
-                "{what}: frame size {width}x{height} is empty (expected width and height >= 1)"
-            )));
+            return Err(bad("is empty (expected width and height >= 1)".into()));
         }
         if width > self.max_width || height > self.max_height {
-            return Err(Error::invalid(format!(
-                "{what}: frame size {width}x{height} is over the limit (expected width <= {}, height <= {})",
+            return Err(bad(format!(
+                "is over the limit (expected width <= {}, height <= {})",
                 self.max_width, self.max_height
             )));
         }
         if width.saturating_mul(height) > self.max_pixels {
-            return Err(Error::invalid(format!(
-                "{what}: frame size {width}x{height} is over the limit of {} pixels",
+            return Err(bad(format!(
+                "is over the limit of {} pixels",
                 self.max_pixels
             )));
         }

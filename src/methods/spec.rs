@@ -69,11 +69,14 @@ impl MethodKind {
             .ok_or_else(|| Error::UnknownName {
                 what: "method",
                 name: name.to_string(),
-                expected: METHODS
-                    .iter()
-                    .map(|m| m.name)
-                    .collect::<Vec<_>>()
-                    .join(", "),
+                expected: format!(
+                    "one of: {}",
+                    METHODS
+                        .iter()
+                        .map(|m| m.name)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
             })
     }
 
@@ -157,10 +160,11 @@ impl MethodSpec {
                     .quiet(self.quiet)
                     .with_backend(self.backend)?,
             ),
-            MethodKind::Learned => Arc::new(super::Learned::with_backend(
+            MethodKind::Learned => Arc::new(super::Learned::open(
                 self.quality,
-                &self.model_path(),
+                Some(&self.model_path()),
                 self.backend,
+                self.quiet,
             )?),
             MethodKind::Blend => Arc::new(super::Blend),
         })
@@ -173,7 +177,7 @@ impl MethodSpec {
             None => self
                 .models_dir
                 .clone()
-                .unwrap_or_else(crate::model::crate_models_dir)
+                .unwrap_or_else(crate::model::default_models_dir)
                 .join(crate::model::DEFAULT_MODEL_FILE),
         }
     }

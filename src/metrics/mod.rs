@@ -24,7 +24,7 @@ pub mod pixel;
 pub mod ssim;
 pub mod temporal;
 
-pub use eval::{run_eval, EvalOptions, EvalHooks, EvalReport, FlowFn, MaskFn, PredictFn};
+pub use eval::{run_eval, EvalHooks, EvalOptions, EvalReport, FlowFn, MaskFn, PredictFn};
 pub use nets::{LpipsAlex, NetOptions, VggStyle};
 pub use pixel::{psnr_rgb8, sharpness_ratio, Psnr, PSNR_CAP};
 pub use ssim::{ssim_rgb8, ssim_y8};

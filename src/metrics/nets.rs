@@ -27,8 +27,7 @@ use tract_onnx::prelude::*;
 
 /// Longer side, in pixels, of the images the style distance compares.
 pub const STYLE_SIDE: usize = 256;
-/// File name of the LPIPS-alex network in the models folder.
-pub const LPIPS_ALEX_FILE: &str = "lpips_alex.onnx";
+pub use crate::model::LPIPS_ALEX_FILE;
 /// File name of the VGG-16 Gram network in the models folder.
 pub const VGG_GRAM_FILE: &str = "vgg16_gram.onnx";
 
@@ -50,35 +49,19 @@ impl Default for NetOptions {
     }
 }
 
-/// `$BRUSHFLOW_MODELS` when set, else `models/` beside the executable's crate root when it
-/// exists, else the crate's own `models/` at build time.
-pub fn default_models_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("BRUSHFLOW_MODELS") {
-        return PathBuf::from(d);
-    }
-    if let Ok(exe) = std::env::current_exe() {
-        // target/<profile>/brushflow -> <crate>/models
-        for anc in exe.ancestors().skip(1).take(4) {
-            let m = anc.join("models");
-            if m.join(LPIPS_ALEX_FILE).is_file() {
-                return m;
-            }
-        }
-    }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models"))
-}
+pub use crate::model::default_models_dir;
 
 fn tract_err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
     Error::invalid(format!("{}: {what}: {e}", path.display()))
 }
 
-type Plan = Arc<TypedRunnableModel>;
+type Runnable = Arc<TypedRunnableModel>;
 
 /// An ONNX network with one cached tract plan per input size.
 struct SizedNet {
     path: PathBuf,
     model: InferenceModel,
-    plans: Mutex<HashMap<(usize, usize), Plan>>,
+    plans: Mutex<HashMap<(usize, usize), Runnable>>,
     executor: tract_linalg::multithread::Executor,
 }
 
@@ -121,7 +104,7 @@ impl SizedNet {
         })
     }
 
-    fn plan(&self, h: usize, w: usize) -> Result<Plan> {
+    fn plan(&self, h: usize, w: usize) -> Result<Runnable> {
         if let Some(p) = self.plans.lock().unwrap().get(&(h, w)) {
             return Ok(p.clone());
         }

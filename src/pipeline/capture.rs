@@ -117,15 +117,11 @@ pub fn raise_thread_priority() -> Priority {
 }
 
 /// Keeps every page the process touches resident from now on (`mlockall` with `MCL_CURRENT |
-/// MCL_FUTURE | MCL_ONFAULT`: pages are locked as they are touched, nothing is read in ahead;
-/// reading in every current mapping instead locked about 960 MB here, mostly libraries and
-/// reserved heaps never used). For streams under deadlines: a kernel that pages out cold pages
-/// (proactive reclaim, e.g. DAMON's `pageout` scheme, which this development machine runs)
-/// makes the next use of a rarely run code path wait for the disk (a 60 s bench here took 2
-/// major page faults of its own code at its end, and one 300 s bench had every stage stall
-/// ~80 ms at once while a separate sleeper process saw nothing). Returns false when
-/// refused (an `RLIMIT_MEMLOCK` too small for a non-root user) or unsupported; nothing else
-/// changes then.
+/// MCL_FUTURE | MCL_ONFAULT`: pages are locked as they are touched, nothing is read in ahead,
+/// so libraries and reserved heaps that are never used stay out). For streams under deadlines:
+/// a kernel that pages out cold pages (proactive reclaim) makes the next use of a rarely run
+/// code path wait for the disk. Returns false when refused (an `RLIMIT_MEMLOCK` too small for
+/// a non-root user) or unsupported; nothing else changes then.
 pub fn lock_memory() -> bool {
     imp::lock_memory()
 }

@@ -114,11 +114,10 @@ impl Level {
         Level::ALL
             .into_iter()
             .find(|l| l.name() == name)
-            .ok_or_else(|| {
-                Error::invalid(format!(
-                    "unknown quality level `{name}` (expected one of: {})",
-                    Level::ALL.map(|l| l.name()).join(", ")
-                ))
+            .ok_or_else(|| Error::UnknownName {
+                what: "quality level",
+                name: name.to_string(),
+                expected: format!("one of: {}", Level::ALL.map(|l| l.name()).join(", ")),
             })
     }
 
@@ -149,6 +148,9 @@ pub struct ControllerOptions {
     pub interval: Option<Duration>,
     /// Highest (best) level the controller may use. Default `composite-best`.
     pub top: Level,
+    /// Print each step, miss and calibration to stderr with its reason (`--trace`, for users
+    /// finding out why a stream degrades). Default off.
+    pub trace: bool,
 }
 
 impl Default for ControllerOptions {
@@ -162,6 +164,7 @@ impl Default for ControllerOptions {
             memory: 120,
             interval: None,
             top: Level::CompositeBest,
+            trace: false,
         }
     }
 }
@@ -220,8 +223,7 @@ pub const INTERVAL_FIT: f64 = 0.85;
 
 /// Factor on a level's calibrated (isolated) cost before it may start a stream: calibration
 /// runs one pair alone on all cores, while in the stream the stages of consecutive pairs
-/// overlap on the same cores, and a level measured there costs more (composite-fast on the
-/// 2-core development machine: 26.5 ms a pair alone, 44 ms in the stream).
+/// overlap on the same cores, and a level measured there costs more.
 pub const START_HEADROOM: f64 = 2.0;
 
 /// Observations, in units of `memory`, after which a level's cost ratio no longer blocks its
@@ -230,13 +232,6 @@ pub const START_HEADROOM: f64 = 2.0;
 /// a level that does not keep up turns a few frames into stand-ins and grows the buffer pools
 /// by that level's working set.
 pub const RATIO_STALE: u64 = 256;
-
-/// Whether `BRUSHFLOW_TRACE_CONTROLLER` is set: each step is then printed to stderr with its
-/// reason (for users finding out why a stream degrades).
-pub(crate) fn trace() -> bool {
-    static TRACE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *TRACE.get_or_init(|| std::env::var_os("BRUSHFLOW_TRACE_CONTROLLER").is_some())
-}
 
 /// The latency controller (see the module docs).
 #[derive(Clone, Debug)]
@@ -391,7 +386,7 @@ impl Controller {
             while to + 1 < Level::ALL.len() && self.known_too_slow(Level::ALL[to]) {
                 to += 1;
             }
-            if trace() {
+            if self.opts.trace {
                 eprintln!(
                     "controller: {} -> {} at observation {} (mean {:.1} ms, missed {}, cost {:.1} ms)",
                     self.current.name(),
@@ -433,7 +428,7 @@ impl Controller {
                     self.good_streak = 0;
                     self.counts.probes_skipped += 1;
                 } else {
-                    if trace() {
+                    if self.opts.trace {
                         eprintln!(
                             "controller: {} -> {} at observation {} (mean {:.1} ms)",
                             self.current.name(),

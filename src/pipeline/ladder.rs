@@ -22,9 +22,9 @@ use super::controller::{Clock, Controller, ControllerOptions, Level};
 use super::stats::Recorder;
 use super::DeadlineGuard;
 use crate::frame::{Frame, Rational, RgbF32};
-use crate::interp::{
-    method_by_name, KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState,
-};
+use crate::gpu::Backend;
+use crate::method::{KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState};
+use crate::methods::{MethodKind, MethodSpec};
 use crate::{Error, Result};
 
 /// Factor on a level's cost estimate each time it turns a frame into a last-moment repeat.
@@ -279,16 +279,25 @@ pub fn repeat(pair: &Pair, t: f64) -> RgbF32 {
     }
 }
 
-/// Builds the method of one level (`None` for `repeat`, which needs none).
-pub fn level_method(level: Level) -> Result<Option<Arc<dyn Method>>> {
+/// Builds the method of one level on `backend` (`None` for `repeat`, which needs none);
+/// `quiet`: no notes on stderr.
+pub fn level_method(
+    level: Level,
+    backend: Backend,
+    quiet: bool,
+) -> Result<Option<Arc<dyn Method>>> {
+    let composite = |quality| {
+        MethodSpec {
+            quiet,
+            ..MethodSpec::new(MethodKind::Composite, quality).on(backend)
+        }
+        .build()
+    };
     Ok(match level {
-        Level::CompositeBest => Some(method_by_name("composite", Quality::Best)?),
-        Level::CompositeBalanced => Some(method_by_name("composite", Quality::Balanced)?),
-        Level::CompositeFast => Some(method_by_name("composite", Quality::Fast)?),
-        Level::CompositeHalf => Some(Arc::new(HalfRes::new(method_by_name(
-            "composite",
-            Quality::Fast,
-        )?))),
+        Level::CompositeBest => Some(composite(Quality::Best)?),
+        Level::CompositeBalanced => Some(composite(Quality::Balanced)?),
+        Level::CompositeFast => Some(composite(Quality::Fast)?),
+        Level::CompositeHalf => Some(Arc::new(HalfRes::new(composite(Quality::Fast)?))),
         Level::Repeat => None,
     })
 }
@@ -338,6 +347,10 @@ pub struct LadderOptions {
     pub pinned: Option<Level>,
     /// Controller settings (its budget is replaced by `budget`).
     pub controller: ControllerOptions,
+    /// Compute backend of the composite levels. Default [`Backend::Cpu`].
+    pub backend: Backend,
+    /// No notes on stderr from the levels' methods.
+    pub quiet: bool,
 }
 
 impl Default for LadderOptions {
@@ -347,6 +360,8 @@ impl Default for LadderOptions {
             budget: Some(Duration::from_millis(66)),
             pinned: None,
             controller: ControllerOptions::default(),
+            backend: Backend::Cpu,
+            quiet: false,
         }
     }
 }
@@ -384,7 +399,7 @@ impl Ladder {
             .map(|l| {
                 let needed = opts.pinned.is_none_or(|p| p == l);
                 if needed {
-                    level_method(l)
+                    level_method(l, opts.backend, opts.quiet)
                 } else {
                     Ok(None)
                 }
@@ -546,7 +561,7 @@ impl Ladder {
         let arrival = self.arrival(reference);
         let latency = arrival.map(|a| now.saturating_sub(a)).unwrap_or_default();
         let missed = self.opts.budget.is_some_and(|b| latency > b);
-        if missed && super::controller::trace() {
+        if missed && self.opts.controller.trace {
             eprintln!(
                 "miss: output {index} latency {:.1} ms at {:.3} s",
                 latency.as_secs_f64() * 1e3,
@@ -610,7 +625,7 @@ impl Ladder {
             if self.opts.budget.is_some_and(|b| cost < b) {
                 cost = cost.min(measure()?);
             }
-            if super::controller::trace() {
+            if self.opts.controller.trace {
                 eprintln!(
                     "controller: calibration {} {:.1} ms a pair",
                     level.name(),

@@ -31,23 +31,25 @@ use std::time::{Duration, Instant};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
 
 use crate::frame::{Frame, GrayF32, Rational, RgbF32};
-use crate::interp::{Keyframe, Method, Pair, Planner, Slot, StreamState, Timing};
 use crate::io::{Sink, Source};
+use crate::method::{Keyframe, Method, Pair, StreamState};
 use crate::{Error, Result};
+use timing::{Planner, Slot, Timing};
 
 pub mod capture;
 pub mod controller;
 pub mod ladder;
 pub mod stats;
 pub mod timeline;
+pub mod timing;
 
-pub use timeline::{DedupOptions, Segment};
+pub use timeline::{DedupOptions, Span};
 
 /// How source frames map to output times beyond the [`Timing`]: held frames, timestamp cuts
 /// and segments (see [`timeline`]). `Default`: none of them (every frame distinct, no cut, the
 /// whole stream).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Plan {
+pub struct Timeline {
     /// Held-frame detection (`--dedup auto`); `None` treats every source frame as distinct.
     pub dedup: Option<DedupOptions>,
     /// The largest step between consecutive source timestamps that is not a cut (seconds);
@@ -55,22 +57,24 @@ pub struct Plan {
     /// frame). `None`: no timestamp cuts.
     pub gap: Option<Rational>,
     /// Emit only this part of the source (the caller, or [`run`], feeds it the frames
-    /// [`Segment::first_read`] ..= [`Segment::last_read`]).
-    pub segment: Option<Segment>,
+    /// [`Span::first_read`] ..= [`Span::last_read`]).
+    pub segment: Option<Span>,
 }
 
-impl Plan {
+impl Timeline {
     /// The validated plan of a held-frame test, a cut at timestamp steps over `gap_cut` nominal
     /// frame intervals of `rate` (0 = no cut) and an optional segment.
     pub fn of(
         dedup: Option<DedupOptions>,
         gap_cut: u64,
-        segment: Option<Segment>,
+        segment: Option<Span>,
         rate: Rational,
-    ) -> Result<Plan> {
-        let plan = Plan {
+    ) -> Result<Timeline> {
+        let plan = Timeline {
             dedup,
-            gap: (gap_cut > 0).then(|| Plan::gap_for(rate, gap_cut)).flatten(),
+            gap: (gap_cut > 0)
+                .then(|| Timeline::gap_for(rate, gap_cut))
+                .flatten(),
             segment,
         };
         plan.validate()?;
@@ -263,16 +267,16 @@ impl Core {
         queue: usize,
         stop: StopFlag,
     ) -> Result<(Core, Sender<Result<Frame>>, Receiver<Result<Frame>>)> {
-        Self::spawn_plan(method, timing, Plan::default(), queue, stop)
+        Self::spawn_plan(method, timing, Timeline::default(), queue, stop)
     }
 
-    /// [`Core::spawn`] with a [`Plan`] (held frames, timestamp cuts, a segment). With dedup
+    /// [`Core::spawn`] with a [`Timeline`] (held frames, timestamp cuts, a segment). With dedup
     /// on, outputs can wait for up to `max_hold` later source frames.
     #[allow(clippy::type_complexity)]
     pub fn spawn_plan(
         method: Arc<dyn Method>,
         timing: Timing,
-        plan: Plan,
+        plan: Timeline,
         queue: usize,
         stop: StopFlag,
     ) -> Result<(Core, Sender<Result<Frame>>, Receiver<Result<Frame>>)> {
@@ -330,7 +334,7 @@ impl Core {
 fn analyse_stage(
     method: &dyn Method,
     stats: &StageStats,
-    plan: Plan,
+    plan: Timeline,
     rx: Receiver<Result<Frame>>,
     tx: Sender<Result<Analysed>>,
     stop: StopFlag,
@@ -446,7 +450,7 @@ fn as_output(frame: &Frame, slot: &Slot) -> Frame {
 }
 
 /// The planner of a stream whose first frame (after any segment warm-up) is `first`.
-fn start_planner(timing: Timing, plan: &Plan, first: &Frame) -> Planner {
+fn start_planner(timing: Timing, plan: &Timeline, first: &Frame) -> Planner {
     match plan.segment {
         None => Planner::new(timing),
         // A segment continues the whole run's numbering (source times start at 0).
@@ -466,7 +470,7 @@ fn flow_stage(
     method: &dyn Method,
     stats: &StageStats,
     timing: Timing,
-    plan: Plan,
+    plan: Timeline,
     rx: Receiver<Result<Analysed>>,
     tx: Sender<Result<Work>>,
 ) {
@@ -529,7 +533,7 @@ fn flow_span(
     method: &dyn Method,
     stats: &StageStats,
     planner: &mut Planner,
-    plan: &Plan,
+    plan: &Timeline,
     p: &Analysed,
     held: &[Frame],
     cur: &Analysed,
@@ -804,7 +808,7 @@ pub struct RunOptions {
     pub on_frame: Option<Arc<dyn Fn(u64) + Send + Sync>>,
     /// Held frames, timestamp cuts and the segment (default: none). With a segment, [`run`]
     /// reads only the frames the segment needs from the source.
-    pub plan: Plan,
+    pub timeline: Timeline,
     /// Emission deadlines (live streams under a latency budget): `encode` emits a stand-in for
     /// an output frame that is not ready by its deadline and drops the real one when it comes.
     pub guard: Option<Arc<dyn DeadlineGuard>>,
@@ -832,11 +836,8 @@ pub trait DeadlineGuard: Send + Sync {
 }
 
 /// The guard margin for a latency budget: a quarter of it, between [`GUARD_MARGIN`] and
-/// [`GUARD_MARGIN_MAX`]. Room for the `encode` thread's wake-up when the machine itself stalls:
-/// on the shared 2-core development machine a thread sleeping 1 ms at nice -20 now and then
-/// woke 20-40 ms late (once 169 ms), and a 300 s run with the fixed 6 ms margin had 4 frames
-/// 1.5-16 ms late after one such stall; frames later than a quarter of the budget are rare at
-/// a level that keeps up (p99 end-to-end about 28 ms of 66 there).
+/// [`GUARD_MARGIN_MAX`]: room for the `encode` thread's wake-up when the machine itself stalls
+/// (see `docs/TUNING.md`).
 pub fn guard_margin(budget: Duration) -> Duration {
     (budget / 4).clamp(GUARD_MARGIN, GUARD_MARGIN_MAX)
 }
@@ -858,7 +859,7 @@ impl Default for RunOptions {
             queue: 4,
             stop: StopFlag::default(),
             on_frame: None,
-            plan: Plan::default(),
+            timeline: Timeline::default(),
             guard: None,
         }
     }
@@ -877,15 +878,15 @@ pub fn run(
     let (core, in_tx, out_rx) = Core::spawn_plan(
         method,
         opts.timing,
-        opts.plan,
+        opts.timeline,
         opts.queue.clamp(1, 64),
         opts.stop.clone(),
     )?;
-    let source: Box<dyn Source> = match &opts.plan.segment {
+    let source: Box<dyn Source> = match &opts.timeline.segment {
         Some(seg) => Box::new(timeline::SegmentSource::new(
             source,
             seg,
-            opts.plan.dedup.as_ref(),
+            opts.timeline.dedup.as_ref(),
         )),
         None => source,
     };

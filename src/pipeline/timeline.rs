@@ -5,7 +5,7 @@
 //! before it. The `flow` stage then plans output times over every source interval as before, but
 //! synthesizes them between the distinct drawings around them, at their true times, so
 //! animation drawn on twos or threes moves on every output frame instead of stuttering.
-//! [`Segment`] describes a frame-exact part of a long source whose outputs, concatenated with
+//! [`Span`] describes a frame-exact part of a long source whose outputs, concatenated with
 //! its neighbours', equal one whole run bit for bit. No paper equation lives here.
 //!
 //! The held-frame test ([`DedupOptions`]): both frames' BT.601 luma is averaged over
@@ -22,11 +22,11 @@
 //! source frames and a different drawing follows it (not the end of the stream, not a timestamp
 //! jump): longer runs are genuine still shots and stay as they are.
 //!
-//! Horizons (what makes [`Segment`]s exact): a frame's role depends on at most `max_hold` frames
+//! Horizons (what makes [`Span`]s exact): a frame's role depends on at most `max_hold` frames
 //! before and after it; a timestamp cut on the two frames around it; the in-betweens of a pair
 //! only on that pair (the `composite` method's temporal rigidity restarts at every pair, seeded
 //! with the pair's first keyframe, and the flow has no warm start). So a segment starting at
-//! source frame N warms up on the [`Segment::warmup`] = K frames before N (K = 2 `max_hold` + 1
+//! source frame N warms up on the [`Span::warmup`] = K frames before N (K = 2 `max_hold` + 1
 //! = 9 with the defaults when dedup is on, 0 when it is off) and reads `max_hold` + 1 frames
 //! past its end.
 
@@ -68,10 +68,12 @@ impl DedupOptions {
     /// Checks the values.
     pub fn validate(&self) -> Result<()> {
         if self.block == 0 || self.block > 64 {
-            return Err(Error::invalid(format!(
-                "dedup block {} is out of range (expected 1 to 64)",
-                self.block
-            )));
+            return Err(Error::OutOfRange {
+                what: "dedup block",
+                value: self.block.to_string(),
+                min: "1".into(),
+                max: "64".into(),
+            });
         }
         if !(self.tile_tol.is_finite() && self.tile_tol >= 0.0 && self.tile_tol <= 1.0)
             || !(self.mean_tol.is_finite() && self.mean_tol >= 0.0 && self.mean_tol <= 1.0)
@@ -82,10 +84,12 @@ impl DedupOptions {
             ));
         }
         if !(2..=16).contains(&self.max_hold) {
-            return Err(Error::invalid(format!(
-                "dedup max_hold {} is out of range (expected 2 to 16)",
-                self.max_hold
-            )));
+            return Err(Error::OutOfRange {
+                what: "dedup max_hold",
+                value: self.max_hold.to_string(),
+                min: "2".into(),
+                max: "16".into(),
+            });
         }
         Ok(())
     }
@@ -307,14 +311,14 @@ impl Classifier {
 /// in-between up to source frame `start + frames` (read, not emitted), so consecutive
 /// segments' outputs concatenate to one whole run bit for bit.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Segment {
+pub struct Span {
     /// First source frame emitted (0-based).
     pub start: u64,
     /// Number of source frames (and their intervals) emitted, >= 1.
     pub frames: u64,
 }
 
-impl Segment {
+impl Span {
     /// Checks the values.
     pub fn validate(&self) -> Result<()> {
         if self.frames == 0 {
@@ -355,7 +359,7 @@ impl Segment {
     }
 }
 
-/// A source limited to the frames a [`Segment`] reads (frames before are decoded and dropped;
+/// A source limited to the frames a [`Span`] reads (frames before are decoded and dropped;
 /// reading stops after the last).
 pub struct SegmentSource {
     inner: Box<dyn crate::io::Source>,
@@ -369,7 +373,7 @@ impl SegmentSource {
     /// Wraps `inner` for `seg`.
     pub fn new(
         inner: Box<dyn crate::io::Source>,
-        seg: &Segment,
+        seg: &Span,
         dedup: Option<&DedupOptions>,
     ) -> SegmentSource {
         let (first, last) = (seg.first_read(dedup), seg.last_read(dedup));
@@ -474,7 +478,7 @@ mod tests {
 
     #[test]
     fn segment_ranges() {
-        let s = Segment {
+        let s = Span {
             start: 20,
             frames: 10,
         };
@@ -483,7 +487,7 @@ mod tests {
         assert_eq!(s.last_read(Some(&d)), 35);
         assert_eq!(s.first_read(None), 20);
         assert!(s.emits(20) && s.emits(29) && !s.emits(30) && !s.emits(19));
-        assert!(Segment {
+        assert!(Span {
             start: 0,
             frames: 0
         }

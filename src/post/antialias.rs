@@ -72,8 +72,8 @@ pub fn antialias(img: &RgbF32, opts: &PostOptions) -> Result<RgbF32> {
             let row =
                 unsafe { std::slice::from_raw_parts_mut(row.as_mut_ptr() as *mut f32, row.len()) };
             #[cfg(target_arch = "x86_64")]
-            if crate::synth::simd::use_fma() {
-                // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+            if opts.cpu.fma() {
+                // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
                 unsafe { aa_row_fma(src, &y, opts, &k, r, row) };
                 return;
             }
@@ -340,7 +340,7 @@ fn aa_batch_fma(src: &[f32], k: &AaConsts, r: usize, b: &mut Batch, row: &mut [f
                     _mm256_set1_ps(-(d * d) * k.inv_s),
                     _mm256_mul_ps(dc, _mm256_set1_ps(k.inv_c)),
                 );
-                let wt = _mm256_and_ps(crate::synth::simd::exp256(e), active);
+                let wt = _mm256_and_ps(crate::simd::exp256(e), active);
                 for c in 0..3 {
                     acc[c] = _mm256_add_ps(acc[c], _mm256_mul_ps(wt, q[c]));
                 }
@@ -430,7 +430,7 @@ mod tests {
     #[test]
     fn aa_row_fma_matches_portable() {
         #[cfg(target_arch = "x86_64")]
-        if crate::synth::simd::use_fma() {
+        if crate::cpu::CpuLevel::detect().fma() {
             // Noisy (most pixels filtered) and nearly flat with one step (most groups skipped),
             // widths around the group size.
             for (w, h, noise) in [

@@ -41,6 +41,8 @@ pub struct PostOptions {
     pub bins: usize,
     /// Blend of the matched value with the input, in [0, 1] (1 = full eq. 25 mapping).
     pub hist_strength: f32,
+    /// Which kernel forms run (default: the best this CPU has).
+    pub cpu: crate::cpu::CpuLevel,
 }
 
 impl Default for PostOptions {
@@ -56,6 +58,7 @@ impl Default for PostOptions {
             overlap: 0.25,
             bins: 64,
             hist_strength: 1.0,
+            cpu: crate::cpu::CpuLevel::detect(),
         }
     }
 }
@@ -67,11 +70,6 @@ impl PostOptions {
             histmatch: true,
             ..PostOptions::default()
         }
-    }
-    /// Switches off the post steps named in an ablation set (`aa`, `histmatch`).
-    pub fn apply_ablate(&mut self, a: &crate::synth::Ablate) {
-        self.aa &= !a.aa;
-        self.histmatch &= !a.histmatch;
     }
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {

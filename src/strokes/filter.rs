@@ -13,10 +13,10 @@ use crate::frame::{GrayF32, RgbF32};
 /// Rows per rayon task: big enough to amortize scheduling, small enough to balance two cores.
 pub(crate) const ROWS_PER_TASK: usize = 8;
 
-/// A small process-wide pool of plane-sized scratch buffers. A fresh multi-megabyte
-/// allocation costs its page faults again on every call (the allocator hands freed memory back
-/// to the OS), about 2 ms per analysis at 640x360 here; the intermediate planes of the analysis
-/// (gray, smoothed, gradients, tensor products) are taken from and given back to this pool.
+/// A small process-wide pool of plane-sized scratch buffers: a fresh multi-megabyte allocation
+/// costs its page faults again on every call (the allocator hands freed memory back to the OS);
+/// the intermediate planes of the analysis (gray, smoothed, gradients, tensor products) are
+/// taken from and given back to this pool.
 static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
 /// Buffers kept at most.
 const POOL_MAX: usize = 24;
@@ -81,23 +81,13 @@ pub(crate) fn plane_slice(a: &Array2<f32>) -> std::borrow::Cow<'_, [f32]> {
     }
 }
 
-/// True when the CPU runs the AVX2 variants of the row kernels (detected once at run time; the
+/// True when the CPU runs the AVX2 variants of the row kernels ([`CpuLevel::detect`]; the
 /// portable variant is the same code compiled for the baseline target).
+///
+/// [`CpuLevel::detect`]: crate::cpu::CpuLevel::detect
 #[inline]
 pub(crate) fn use_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVX2.get_or_init(|| {
-            std::env::var_os("BRUSHFLOW_NO_SIMD").is_none()
-                && is_x86_feature_detected!("avx2")
-                && is_x86_feature_detected!("fma")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    crate::cpu::CpuLevel::detect().fma()
 }
 
 /// Lanes of the register-blocked row kernels: one AVX2 register (two SSE registers).

@@ -25,13 +25,13 @@ use crate::{Error, Result};
 
 mod bezier;
 mod canny;
-pub mod tool;
 mod contour;
 mod edt;
 mod filter;
 pub mod reference;
 mod tensor;
 mod texture;
+pub mod tool;
 
 pub use bezier::{fit_bezier, fit_bezier_stats, rasterize_contours, FitStats};
 pub use canny::{canny, CannyThresholds};

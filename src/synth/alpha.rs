@@ -1,4 +1,4 @@
-//! Alpha through the synthesis: RGBA in-betweens from premultiplied keyframes (issue 10 item 4).
+//! Alpha through the synthesis: RGBA in-betweens from premultiplied keyframes.
 //!
 //! Takes a pair's [`PairContext`] built from *premultiplied* keyframes (colour x alpha, so the
 //! colour under transparent pixels is 0 and cannot bleed into visible ones) and the keyframes'

@@ -1,4 +1,4 @@
-//! Warping both keyframes to t and compositing them (issue items 2, 3, 5).
+//! Warping both keyframes to t and compositing them.
 //!
 //! Each output pixel x gets two candidates, W0 = I0(x + F_t0(x)) and W1 = I1(x + F_t1(x)), each
 //! with a confidence c_i = splat coverage x fb consistency x motion-boundary confidence (0 when
@@ -91,8 +91,8 @@ pub(crate) fn candidates(
         .enumerate()
         .for_each(|(y, ((r0, r1), rw))| {
             #[cfg(target_arch = "x86_64")]
-            if super::simd::use_fma() {
-                // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+            if opts.cpu.fma() {
+                // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
                 unsafe { candidates_row_fma(i0, i1, tf, opts, &k, y, r0, r1, rw) };
                 return;
             }
@@ -335,8 +335,8 @@ fn candidates_row_fma(
             // SAFETY: pixels x .. x + 8 of both rows exist (g + 8 <= full <= n).
             unsafe {
                 use std::arch::x86_64::*;
-                let p = super::simd::load_aos4(r0[x..x + 8].as_ptr());
-                let q = super::simd::load_aos4(r1[x..x + 8].as_ptr());
+                let p = crate::simd::load_aos4(r0[x..x + 8].as_ptr());
+                let q = crate::simd::load_aos4(r1[x..x + 8].as_ptr());
                 let ad =
                     |c: usize| _mm256_andnot_ps(_mm256_set1_ps(-0.0), _mm256_sub_ps(p[c], q[c]));
                 let d = _mm256_max_ps(_mm256_max_ps(ad(0), ad(1)), ad(2));
@@ -562,7 +562,7 @@ mod fma {
                 _mm256_set1_ps(-opts.motion_k),
                 _mm256_sub_ps(vmag, _mm256_set1_ps(opts.motion_tau)),
             );
-            let m = _mm256_div_ps(one, _mm256_add_ps(one, super::super::simd::exp256(z)));
+            let m = _mm256_div_ps(one, _mm256_add_ps(one, crate::simd::exp256(z)));
             s = _mm256_blendv_ps(
                 s,
                 _mm256_max_ps(s, _mm256_mul_ps(_mm256_mul_ps(gate, m), occ)),
@@ -570,7 +570,7 @@ mod fma {
             );
         }
         if let Some(b) = bias {
-            let kk = super::super::simd::exp256(_mm256_mul_ps(_mm256_set1_ps(opts.target_gain), b));
+            let kk = crate::simd::exp256(_mm256_mul_ps(_mm256_set1_ps(opts.target_gain), b));
             a0 = _mm256_mul_ps(a0, kk);
             a1 = _mm256_div_ps(a1, kk);
         }
@@ -678,18 +678,13 @@ mod tests {
     #[test]
     fn vector_exp_matches_exp() {
         #[cfg(target_arch = "x86_64")]
-        if crate::synth::simd::use_fma() {
+        if crate::cpu::CpuLevel::detect().fma() {
             use std::arch::x86_64::*;
             for k in 0..4000 {
                 let x = -80.0 + k as f32 * 0.04;
                 let mut o = [0f32; 8];
                 // SAFETY: AVX2 and FMA checked above.
-                unsafe {
-                    _mm256_storeu_ps(
-                        o.as_mut_ptr(),
-                        crate::synth::simd::exp256(_mm256_set1_ps(x)),
-                    )
-                };
+                unsafe { _mm256_storeu_ps(o.as_mut_ptr(), crate::simd::exp256(_mm256_set1_ps(x))) };
                 let e = x.exp();
                 assert!(((o[0] - e) / e).abs() < 1e-6, "exp({x}) = {} vs {e}", o[0]);
             }
@@ -712,7 +707,7 @@ mod tests {
     #[test]
     fn candidates_row_fma_matches_portable() {
         #[cfg(target_arch = "x86_64")]
-        if crate::synth::simd::use_fma() {
+        if crate::cpu::CpuLevel::detect().fma() {
             let (w, h) = (37, 11);
             let n = w * h;
             let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;

@@ -7,11 +7,10 @@
 //! in a [`PairContext`], built once per pair; [`synthesize`] then costs two splats, two warps and
 //! one composite per t.
 //!
-//! Steps (issue 6 items; paper equations as inference-time counterparts):
+//! Steps (paper equations as inference-time counterparts):
 //! 1. flow to t by forward splatting with a soft fb-error z-buffer, holes filled from the other
 //!    direction, then push-pull;
-//! 2. bicubic (Keys, a = -0.5) backward warp of both keyframes (bilinear in `fast`: on dev it
-//!    loses 0.35 dB and 0.010 LPIPS);
+//! 2. bicubic (Keys, a = -0.5) backward warp of both keyframes (bilinear in `fast`);
 //! 3. compositing that blends agreeing candidates by (1 - t, t) and confidence and selects where
 //!    they disagree (soft a^p selection, weight map box-smoothed);
 //! 4. stroke targets (opt-in, `best`): keyframe edges / Bezier contour points carried to t
@@ -32,19 +31,11 @@
 //! of regions visible in neither keyframe (such pixels take the push-pull filled flow).
 //!
 //! Speed: the pair context keeps the keyframes in a padded 4-lane layout for the samplers and
-//! the t-independent splat weights; the per-call temporaries come from a recycled pool
-//! (`scratch`), so a `synthesize` call allocates only its output. On x86-64 with AVX2 and FMA
-//! the hot kernels (`simd`) take hand-vectorized forms: the flows-at-t pass (the splat's
-//! normalization fused in, eight pixels per register, bit-identical), the candidates row
-//! (bicubic positions and Keys weights eight pixels at once, then each window two pixels per
-//! 256-bit register, summed down the columns first; confidences, disagreement and selection
-//! weights eight pixels at once), the output pass (eight pixels at once, bit-identical), the
-//! splat scatter (target geometry eight pixels at once, each source pixel's right column
-//! carried to the next so neighbours do not wait on each other's stores) and the
-//! anti-aliasing (flat test eight pixels at once, the filtered pixels in batches of eight, one
-//! per lane). [`force_portable`]
-//! switches to the portable forms, the references of those kernels (`tests/synth_fastpath.rs`:
-//! at most 1/255 apart per in-between on dev triplets).
+//! the t-independent splat weights; per-call temporaries come from a recycled pool (`scratch`),
+//! so a `synthesize` call allocates only its output. The hot kernels (flows at t, candidates,
+//! output pass, splat scatter, anti-aliasing) have AVX2 + FMA forms, chosen by
+//! [`SynthOptions::cpu`] and [`PostOptions::cpu`](crate::post::PostOptions::cpu); the plain forms
+//! are their references (`tests/synth_fastpath.rs` compares both on dev triplets).
 //! Post-processing (eq. 23-25) is [`crate::post`].
 //!
 //! Use, per pair and per t:
@@ -53,7 +44,7 @@
 //! # fn f(i0: RgbF32, i1: RgbF32, v01: FlowField, v10: FlowField) -> brushflow::Result<()> {
 //! let opts = SynthOptions::balanced();
 //! let mut popts = PostOptions::default();
-//! popts.apply_ablate(&opts.ablate);
+//! opts.ablate.apply_to_post(&mut popts);
 //! let ctx = PairContext::new(&i0, &i1, &v01, &v10, None, &opts)?;
 //! let mut state = TemporalState::default(); // one per output stream
 //! for t in [0.25, 0.5, 0.75] {
@@ -70,12 +61,10 @@ pub mod standin;
 mod composite;
 pub(crate) mod gpu_bridge;
 mod scratch;
-pub(crate) mod simd;
 mod splat;
 mod targets;
 mod warp;
 
-pub use simd::force_portable;
 pub use warp::{warp, warp_reference};
 
 use crate::error::{Error, Result};
@@ -131,6 +120,12 @@ impl Ablate {
             }
         }
         Ok(a)
+    }
+
+    /// Switches off the post steps named here (`aa`, `histmatch`) in `post`.
+    pub fn apply_to_post(&self, post: &mut crate::post::PostOptions) {
+        post.aa &= !self.aa;
+        post.histmatch &= !self.histmatch;
     }
 }
 
@@ -193,6 +188,8 @@ pub struct SynthOptions {
     pub stroke_targets: bool,
     /// Switched-off steps (override the fields above).
     pub ablate: Ablate,
+    /// Which kernel forms run (default: the best this CPU has).
+    pub cpu: crate::cpu::CpuLevel,
 }
 
 impl Default for SynthOptions {
@@ -228,6 +225,7 @@ impl SynthOptions {
             cut_hist_min: 0.5,
             stroke_targets: false,
             ablate: Ablate::default(),
+            cpu: crate::cpu::CpuLevel::detect(),
         }
     }
     /// Cheapest preset: bilinear warp, no selection smoothing.
@@ -876,6 +874,7 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
                 w,
                 h,
                 t,
+                opts.cpu,
             )
         },
         || {
@@ -886,6 +885,7 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
                 w,
                 h,
                 1.0 - t,
+                opts.cpu,
             )
         },
     );
@@ -913,7 +913,7 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
                 sp0,
                 sp1,
             };
-            splat::flows_at_t_row((&raw0, &raw1), t, y, out);
+            splat::flows_at_t_row((&raw0, &raw1), t, y, out, opts.cpu);
         });
     for r in [raw0, raw1] {
         scratch::F4.give(r.acc);
@@ -1031,8 +1031,8 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         .enumerate()
         .for_each(|(y, ro)| {
             #[cfg(target_arch = "x86_64")]
-            if simd::use_fma() {
-                // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+            if opts.cpu.fma() {
+                // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
                 unsafe { output_row_fma(&inp, y, ro) };
                 return;
             }
@@ -1131,16 +1131,16 @@ fn output_row_fma(o: &OutInputs<'_>, y: usize, ro: &mut [std::mem::MaybeUninit<f
         // write floats x 3 .. x 3 + 24 of the row (the last pixel's three lanes alone).
         unsafe {
             let wt0 = _mm256_loadu_ps(o.wt[i..i + 8].as_ptr());
-            let q0 = simd::load_aos4(o.w0[i..i + 8].as_ptr());
-            let q1 = simd::load_aos4(o.w1[i..i + 8].as_ptr());
+            let q0 = crate::simd::load_aos4(o.w0[i..i + 8].as_ptr());
+            let q1 = crate::simd::load_aos4(o.w1[i..i + 8].as_ptr());
             let uw = _mm256_sub_ps(one, wt0);
             let mut v = [zero; 3];
             for c in 0..3 {
                 v[c] = _mm256_add_ps(_mm256_mul_ps(wt0, q0[c]), _mm256_mul_ps(uw, q1[c]));
             }
             if fail > 0.0 {
-                let p0 = simd::load_aos4(o.rgba0[i..i + 8].as_ptr());
-                let p1 = simd::load_aos4(o.rgba1[i..i + 8].as_ptr());
+                let p0 = crate::simd::load_aos4(o.rgba0[i..i + 8].as_ptr());
+                let p1 = crate::simd::load_aos4(o.rgba1[i..i + 8].as_ptr());
                 for c in 0..3 {
                     let b = _mm256_add_ps(_mm256_mul_ps(ut, p0[c]), _mm256_mul_ps(tv, p1[c]));
                     v[c] = _mm256_add_ps(_mm256_mul_ps(uf, v[c]), _mm256_mul_ps(fv, b));
@@ -1163,8 +1163,8 @@ fn output_row_fma(o: &OutInputs<'_>, y: usize, ro: &mut [std::mem::MaybeUninit<f
                         let g = _mm256_min_ps(_mm256_mul_ps(_mm256_set1_ps(2.0), r2), one);
                         let hard = _mm256_cmp_ps::<_CMP_GE_OQ>(g, one);
                         // The keyframe-consistent value (1 - t) I0 + t I1 of `rigid_value`.
-                        let p0 = simd::load_aos4(o.rgba0[i..i + 8].as_ptr());
-                        let p1 = simd::load_aos4(o.rgba1[i..i + 8].as_ptr());
+                        let p0 = crate::simd::load_aos4(o.rgba0[i..i + 8].as_ptr());
+                        let p1 = crate::simd::load_aos4(o.rgba1[i..i + 8].as_ptr());
                         let mut nr = [zero; 3];
                         for c in 0..3 {
                             nr[c] =
@@ -1180,7 +1180,7 @@ fn output_row_fma(o: &OutInputs<'_>, y: usize, ro: &mut [std::mem::MaybeUninit<f
                     }
                 }
             }
-            let px = simd::soa3_to_pixels(v);
+            let px = crate::simd::soa3_to_pixels(v);
             let dst = ro[x * 3..x * 3 + 24].as_mut_ptr() as *mut f32;
             for (j, p) in px.iter().enumerate().take(7) {
                 // Four lanes: the fourth is overwritten by the next pixel's first.
@@ -1273,7 +1273,7 @@ mod tests {
     #[test]
     fn output_row_fma_matches_portable_bit_for_bit() {
         #[cfg(target_arch = "x86_64")]
-        if simd::use_fma() {
+        if crate::cpu::CpuLevel::detect().fma() {
             let f = |i: usize, m: usize| ((i * 7919 + m * 104729) % 1000) as f32 / 1000.0;
             for w in [3usize, 8, 13, 37] {
                 let h = 2;

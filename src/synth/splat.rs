@@ -1,4 +1,4 @@
-//! Flow to time t by forward splatting with occlusion ordering (issue item 1).
+//! Flow to time t by forward splatting with occlusion ordering.
 //!
 //! Every pixel p of keyframe a moves to p + s V_ab(p) at time t (s = t for I0, 1 - t for I1).
 //! Its flow is splatted onto the four pixels around that point with bilinear weights, each
@@ -8,6 +8,8 @@
 //! z-buffer in a single pass. The result per target pixel x is the z-weighted mean source flow,
 //! the plain splat coverage (0 = visible from a at t nowhere near x) and the z-weighted mean
 //! consistency of what landed there.
+
+use crate::cpu::CpuLevel;
 
 /// Accumulated splat of one keyframe's flow to time t: per target pixel
 /// `[u, v, conf, cov]`, the z-weighted mean flow V_ab of the source pixels landing there, the
@@ -103,12 +105,18 @@ pub(crate) struct FlowsRow<'a> {
 /// Row `y` of the flows at `t` from the raw splats of I0 (scaled by t) and I1 (by 1 - t):
 /// [`flows_at_t_pixels`] for the whole row, or its AVX2 form (eight pixels at once, the same
 /// operations in the same order, so bit-identical: unit test).
-pub(crate) fn flows_at_t_row(raw: (&RawSplat, &RawSplat), t: f32, y: usize, out: FlowsRow<'_>) {
+pub(crate) fn flows_at_t_row(
+    raw: (&RawSplat, &RawSplat),
+    t: f32,
+    y: usize,
+    out: FlowsRow<'_>,
+    cpu: CpuLevel,
+) {
     let w = out.wt.len();
     let mut out = out;
     #[cfg(target_arch = "x86_64")]
-    if super::simd::use_fma() {
-        // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+    if cpu.fma() {
+        // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
         unsafe { flows_at_t_row_fma(raw, t, y, &mut out) };
         return;
     }
@@ -185,7 +193,7 @@ fn flows_at_t_row_fma(
         // (x + 8 <= full <= w; the splats hold the whole frame).
         unsafe {
             let norm = |raw: &RawSplat| {
-                let [ax, ay, az, aw] = super::simd::load_aos4(raw.acc.as_ptr().add(i));
+                let [ax, ay, az, aw] = crate::simd::load_aos4(raw.acc.as_ptr().add(i));
                 let cov = _mm256_loadu_ps(raw.cov.as_ptr().add(i));
                 let valid = _mm256_cmp_ps::<_CMP_GT_OQ>(aw, zero);
                 let r = _mm256_div_ps(one, aw);
@@ -199,8 +207,8 @@ fn flows_at_t_row_fma(
             };
             let p0 = norm(raw0);
             let p1 = norm(raw1);
-            super::simd::store_aos4(o.sp0.as_mut_ptr().add(x), p0);
-            super::simd::store_aos4(o.sp1.as_mut_ptr().add(x), p1);
+            crate::simd::store_aos4(o.sp0.as_mut_ptr().add(x), p0);
+            crate::simd::store_aos4(o.sp1.as_mut_ptr().add(x), p1);
             let (c0, c1) = (_mm256_min_ps(p0[3], one), _mm256_min_ps(p1[3], one));
             let filled = _mm256_cmp_ps::<_CMP_NLE_UQ>(_mm256_add_ps(c0, c1), zero);
             let keep = |v: __m256| _mm256_and_ps(v, filled);
@@ -216,7 +224,7 @@ fn flows_at_t_row_fma(
                 _mm256_add_ps(_mm256_mul_ps(am, p0[1]), _mm256_mul_ps(bt, p1[1])),
                 k,
             ));
-            super::simd::store_aos2(o.ft0.as_mut_ptr().add(x), f0x, f0y);
+            crate::simd::store_aos2(o.ft0.as_mut_ptr().add(x), f0x, f0y);
             let (a1, b1) = (c1, _mm256_mul_ps(c01, c0));
             let k1 = _mm256_div_ps(one, _mm256_add_ps(a1, b1));
             let am1 = _mm256_mul_ps(a1, mu);
@@ -229,7 +237,7 @@ fn flows_at_t_row_fma(
                 _mm256_add_ps(_mm256_mul_ps(am1, p1[1]), _mm256_mul_ps(bu1, p0[1])),
                 k1,
             ));
-            super::simd::store_aos2(o.ft1.as_mut_ptr().add(x), f1x, f1y);
+            crate::simd::store_aos2(o.ft1.as_mut_ptr().add(x), f1x, f1y);
             _mm256_storeu_ps(o.wt.as_mut_ptr().add(x), keep(one));
             let first = _mm256_cmp_ps::<_CMP_GE_OQ>(c0, c1);
             let fx = _mm256_blendv_ps(p1[0], p0[0], first);
@@ -252,14 +260,15 @@ pub(crate) fn splat_raw(
     w: usize,
     h: usize,
     s: f32,
+    cpu: CpuLevel,
 ) -> RawSplat {
     let n = w * h;
     // Accumulators per target pixel: z-weighted u, v, conf, the z weight; plain coverage.
     let mut acc = super::scratch::F4.take(n);
     let mut cov = super::scratch::F1.take(n);
     #[cfg(target_arch = "x86_64")]
-    if super::simd::use_fma() {
-        // SAFETY: `use_fma` checked that the CPU supports AVX2 and FMA.
+    if cpu.fma() {
+        // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
         unsafe { scatter_carry_fma(u, v, src, w, h, s, &mut acc, &mut cov) };
         return RawSplat { acc, cov };
     }
@@ -688,7 +697,7 @@ mod tests {
                         sp0: &mut bs0,
                         sp1: &mut bs1,
                     };
-                    flows_at_t_row((&r0, &r1), t, y, ob);
+                    flows_at_t_row((&r0, &r1), t, y, ob, CpuLevel::detect());
                     let b2 = |v: &[[f32; 2]]| {
                         v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>()
                     };
@@ -746,7 +755,7 @@ mod tests {
                 let bits1 = |p: &[f32]| p.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits1(&ca), bits1(&cb), "{w}x{h} rough={rough} s={s}");
                 #[cfg(target_arch = "x86_64")]
-                if crate::synth::simd::use_fma() {
+                if crate::cpu::CpuLevel::detect().fma() {
                     let (mut c, mut cc) = (vec![[0f32; 4]; n], vec![0f32; n]);
                     // SAFETY: AVX2 and FMA checked.
                     unsafe { scatter_carry_fma(&u, &v, &src, w, h, s, &mut c, &mut cc) };

@@ -1,4 +1,4 @@
-//! Stroke targets at t (issue item 4, paper eq. 12 and the E_target of eq. 13).
+//! Stroke targets at t (paper eq. 12 and the E_target of eq. 13).
 //!
 //! Every edge point P0 of I0 (the control points and samples of its Bezier contours when stroke
 //! fields are given, else its stand-in Sobel edge pixels) is matched to P1 = P0 + V01(P0) in I1

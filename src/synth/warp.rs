@@ -1,4 +1,4 @@
-//! Backward warping kernels (issue item 2): bilinear and bicubic (Keys, parameter `a`) samplers
+//! Backward warping kernels: bilinear and bicubic (Keys, parameter `a`) samplers
 //! of an interleaved RGB f32 image, borders replicated, plus a plain whole-image reference.
 
 use crate::frame::RgbF32;

@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 /// The shared device, or None after printing why the test is skipped.
 pub fn gpu() -> Option<Arc<Gpu>> {
-    match shared(Backend::Gpu) {
+    match shared(Backend::Gpu, false) {
         Ok(Some(g)) => Some(g),
         Ok(None) => unreachable!("Backend::Gpu gives a device or an error"),
         Err(e) => {

@@ -118,23 +118,23 @@ impl DedupArg {
     }
 }
 
-/// The timeline plan of the command-line flags (see [`brushflow::pipeline::Plan`]).
+/// The timeline plan of the command-line flags (see [`brushflow::pipeline::Timeline`]).
 pub fn timeline_plan(
     dedup: DedupArg,
     gap_cut: u64,
     start: Option<u64>,
     frames: Option<u64>,
     rate: Rational,
-) -> Result<brushflow::pipeline::Plan> {
+) -> Result<brushflow::pipeline::Timeline> {
     let segment = match (start, frames) {
         (None, None) => None,
-        (s, Some(m)) => Some(brushflow::pipeline::Segment {
+        (s, Some(m)) => Some(brushflow::pipeline::Span {
             start: s.unwrap_or(0),
             frames: m,
         }),
         (Some(_), None) => return Err(brushflow::Error::invalid("--start needs --frames M")),
     };
-    brushflow::pipeline::Plan::of(dedup.options(), gap_cut, segment, rate)
+    brushflow::pipeline::Timeline::of(dedup.options(), gap_cut, segment, rate)
 }
 
 #[cfg(test)]
@@ -160,4 +160,41 @@ mod tests {
         assert!(eval(&["--triplets", "a", "--method", "m", "--pred", "p"]).is_err());
         assert!(eval(&["--method", "blend"]).is_err());
     }
+}
+
+/// The folder of the shipped networks when `$BRUSHFLOW_MODELS` names one (see models/README.md);
+/// `None`: the library's default.
+pub fn models_env() -> Option<std::path::PathBuf> {
+    std::env::var_os("BRUSHFLOW_MODELS").map(std::path::PathBuf::from)
+}
+
+/// The method the `--method`, `--quality`, `--ablate`, `--model` and `--backend` flags ask for.
+pub fn method_spec(
+    method: &str,
+    quality: Quality,
+    ablate: &str,
+    model: Option<&std::path::Path>,
+    backend: Backend,
+    quiet: bool,
+) -> Result<brushflow::MethodSpec> {
+    let kind = brushflow::MethodKind::parse(method)?;
+    let spec = brushflow::MethodSpec {
+        kind,
+        quality,
+        ablate: brushflow::synth::Ablate::parse(ablate)?,
+        model: model.map(std::path::Path::to_path_buf),
+        models_dir: models_env(),
+        backend,
+        quiet,
+    };
+    // An empty list ("," included) switches nothing off, but is still only for `composite`.
+    if !ablate.is_empty() && kind != brushflow::MethodKind::Composite {
+        return Err(brushflow::Error::NotApplicable {
+            option: "--ablate",
+            applies_to: "composite",
+            method: kind.name(),
+        });
+    }
+    spec.validate()?;
+    Ok(spec)
 }

@@ -182,12 +182,16 @@ impl InterpArgs {
             (None, None) => Timing::Factor(2),
         };
         let opts = InterpOptions {
-            method: self.method.clone(),
-            quality: self.quality.into(),
-            ablate: self.ablate.clone(),
+            method: crate::args::method_spec(
+                &self.method,
+                self.quality.into(),
+                &self.ablate,
+                self.model.as_deref(),
+                self.backend,
+                self.quiet,
+            )?,
             timing,
             queue: self.queue,
-            backend: self.backend,
         };
         opts.validate()?;
         Ok(opts)
@@ -213,9 +217,6 @@ impl InterpArgs {
 /// Runs `brushflow interp`.
 pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let opts = args.options()?;
-    brushflow::gpu::set_process_backend(opts.backend);
-    brushflow::gpu::set_quiet(args.quiet);
-    brushflow::methods::set_quiet(args.quiet);
     if let Some(pair) = &args.pair {
         return run_pair(args, &opts, &pair[0], &pair[1]);
     }
@@ -251,7 +252,8 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     term::refuse_terminal_stdout(&output)?;
     let info = source.info().clone();
     let rate = opts.timing.output_rate(info.rate)?;
-    let plan = crate::args::timeline_plan(args.dedup, args.gap_cut, args.start, args.frames, info.rate)?;
+    let plan =
+        crate::args::timeline_plan(args.dedup, args.gap_cut, args.start, args.frames, info.rate)?;
     // Colour tags of a container input: written to a container output, and to a y4m output as
     // its matrix and range (with the samples converted by them).
     let container_colour = match &args.input {
@@ -260,10 +262,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         }
         _ => Vec::new(),
     };
-    let y4m_out = matches!(
-        io::output_kind(&output),
-        io::Kind::Y4m | io::Kind::Stdio
-    );
+    let y4m_out = matches!(io::output_kind(&output), io::Kind::Y4m | io::Kind::Stdio);
     let tagged = (y4m_out && !container_colour.is_empty())
         .then(|| io::ffmpeg::y4m_colour(&container_colour));
     let sink_opts = SinkOptions {
@@ -299,12 +298,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         ..SinkOptions::default()
     };
     let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;
-    let method = brushflow::interp::method_by_name_model(
-        &opts.method,
-        opts.quality,
-        &opts.ablate,
-        args.model.as_deref(),
-    )?;
+    let method = opts.method.build()?;
 
     let stop = StopFlag::default();
     term::stop_on_ctrl_c(
@@ -336,7 +330,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         queue: opts.queue,
         stop,
         on_frame,
-        plan,
+        timeline: plan,
         guard: None,
     };
     let result = pipeline::run(source, sink, method, &run_opts);
@@ -413,12 +407,7 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
             db.rgb.height()
         )));
     }
-    let method = brushflow::interp::method_by_name_model(
-        &opts.method,
-        opts.quality,
-        &opts.ablate,
-        args.model.as_deref(),
-    )?;
+    let method = opts.method.build()?;
     let img = interpolate_pair(
         &*method,
         &rgb8_to_f32(&da.rgb),

@@ -57,6 +57,10 @@ pub struct LiveArgs {
     /// Compute backend of the composite levels: auto, cpu or gpu (see `brushflow interp --help`).
     #[arg(long, default_value = "auto", value_parser = parse_backend)]
     pub backend: brushflow::gpu::Backend,
+    /// Print every step of the latency controller with its reason to stderr (also on with
+    /// BRUSHFLOW_TRACE_CONTROLLER set).
+    #[arg(long)]
+    pub trace: bool,
 }
 
 /// Runs `brushflow live`.
@@ -81,6 +85,7 @@ pub fn run_live(a: LiveArgs) -> Result<()> {
         gap_cut: a.gap_cut,
         quiet: a.quiet,
         backend: a.backend,
+        trace: trace(a.trace),
         stop,
     })
 }
@@ -132,6 +137,10 @@ pub struct BenchArgs {
     /// Compute backend of the composite levels: auto, cpu or gpu (see `brushflow interp --help`).
     #[arg(long, default_value = "auto", value_parser = parse_backend)]
     pub backend: brushflow::gpu::Backend,
+    /// Print every step of the latency controller with its reason to stderr (also on with
+    /// BRUSHFLOW_TRACE_CONTROLLER set).
+    #[arg(long)]
+    pub trace: bool,
 }
 
 /// Runs `brushflow bench`.
@@ -151,6 +160,7 @@ pub fn run_bench(a: BenchArgs) -> Result<()> {
         queue: a.queue,
         json: a.json,
         backend: a.backend,
+        trace: trace(a.trace),
     })
     .map(|_| ())
 }
@@ -172,4 +182,9 @@ pub fn run_devices() -> Result<()> {
         println!("gpu\t{a}");
     }
     Ok(())
+}
+
+/// `--trace`, or `BRUSHFLOW_TRACE_CONTROLLER` set (its earlier spelling).
+fn trace(flag: bool) -> bool {
+    flag || std::env::var_os("BRUSHFLOW_TRACE_CONTROLLER").is_some()
 }

@@ -5,14 +5,14 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use brushflow::dataset::DatasetOptions;
 use brushflow::flow::tool::FlowToolOptions;
 use brushflow::flow::{self, FlowOptions};
 use brushflow::frame::{GrayF32, Rational, RgbF32};
 use brushflow::interp::{interpolate_pair, Method, Quality, Timing};
 use brushflow::io::{self, open_source, SourceOptions};
 use brushflow::metrics::{self, eval::EvalHooks};
-use brushflow::model::dataset::DatasetOptions;
-use brushflow::plan::{plan_source, PlanOptions};
+use brushflow::segments::{plan_source, PlanOptions};
 use brushflow::strokes::tool::{AnalyzeOptions, AnalyzePreset};
 use brushflow::strokes::{self, StrokeOptions};
 use brushflow::{Error, Result};
@@ -61,12 +61,12 @@ pub fn run_flow(a: FlowArgs) -> Result<()> {
 /// Options preset of `brushflow analyze`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
 pub enum PresetArg {
-    /// `StrokeOptions::default`.
+    /// [`StrokeOptions::default`].
     #[default]
     Default,
-    /// `StrokeOptions::fine`.
+    /// [`StrokeOptions::fine`].
     Fine,
-    /// `StrokeOptions::coarse`.
+    /// [`StrokeOptions::coarse`].
     Coarse,
 }
 
@@ -131,7 +131,7 @@ pub struct DatasetArgs {
 
 /// Runs `brushflow dataset`.
 pub fn run_dataset(a: DatasetArgs) -> Result<()> {
-    brushflow::model::dataset::run_dataset(&DatasetOptions {
+    brushflow::dataset::run_dataset(&DatasetOptions {
         triplets: a.triplets,
         output: a.output,
         quality: a.quality.into(),
@@ -208,7 +208,7 @@ impl MetricArgs {
             quality: self.quality.clone(),
             no_learned: self.no_learned,
             no_style: self.no_style,
-            models: self.models.clone(),
+            models: self.models.clone().or_else(crate::args::models_env),
             threads: self.threads,
             quiet: self.quiet,
         }
@@ -237,26 +237,31 @@ fn parse_quality(q: Option<&str>) -> Result<Quality> {
         "fast" => Ok(Quality::Fast),
         "balanced" => Ok(Quality::Balanced),
         "best" => Ok(Quality::Best),
-        other => Err(Error::invalid(format!(
-            "unknown quality `{other}` (expected fast, balanced or best)"
-        ))),
+        other => Err(Error::UnknownName {
+            what: "quality",
+            name: other.to_string(),
+            expected: "fast, balanced or best".into(),
+        }),
     }
 }
 
 pub fn run_eval(mut a: EvalArgs) -> Result<()> {
-    brushflow::gpu::set_process_backend(a.backend);
-    brushflow::gpu::set_quiet(a.eval.quiet);
     if a.eval.method.is_none() && a.eval.pred.is_none() {
         a.eval.method = Some("composite".into());
     }
     let quality = parse_quality(a.eval.quality.as_deref())?;
     let method: Option<Arc<dyn Method>> = match &a.eval.method {
-        Some(name) => Some(brushflow::interp::method_by_name_model(
-            name,
-            quality,
-            &a.ablate,
-            a.model.as_deref(),
-        )?),
+        Some(name) => Some(
+            crate::args::method_spec(
+                name,
+                quality,
+                &a.ablate,
+                a.model.as_deref(),
+                a.backend,
+                a.eval.quiet,
+            )?
+            .build()?,
+        ),
         None => None,
     };
     let predict = |i0: &RgbF32, i1: &RgbF32, t: f64| -> Result<RgbF32> {
@@ -392,4 +397,3 @@ pub fn run_plan(args: PlanArgs) -> Result<()> {
     }
     Ok(())
 }
-

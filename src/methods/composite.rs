@@ -1,14 +1,14 @@
 //! The product's interpolation methods, assembled from the stages: `composite` (the default:
 //! stroke analysis [A], bidirectional flow and masks [B], stroke-aware compositing [C]-[E],
 //! post-processing [F]) and `warp` (plain flow blending, a named baseline). They implement
-//! [`Method`](crate::interp::Method), so the pipeline, `interp --pair` and `eval` all run the same
+//! [`Method`](crate::method::Method), so the pipeline, `interp --pair` and `eval` all run the same
 //! code.
 
 use std::sync::Arc;
 
 use crate::flow::{self, FlowOptions, FlowPair};
 use crate::frame::{luma, GrayF32, RgbF32};
-use crate::interp::{KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState};
+use crate::method::{KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState};
 use crate::post::{self, PostOptions};
 use crate::strokes::{self, StrokeFields, StrokeOptions};
 use crate::synth::{self, Ablate, PairContext, PairMasks, SynthOptions, TemporalState};
@@ -86,8 +86,7 @@ impl CompositeOptions {
     /// Applies an ablation set (`--ablate`).
     pub fn with_ablate(mut self, ablate: Ablate) -> Self {
         self.synth.ablate = ablate;
-        self.post.aa &= !ablate.aa;
-        self.post.histmatch &= !ablate.histmatch;
+        ablate.apply_to_post(&mut self.post);
         self.use_strokes = self.synth.uses_stroke_targets();
         self
     }
@@ -135,6 +134,8 @@ pub struct Composite {
     opts: CompositeOptions,
     /// The GPU in-between (`--backend`), which then also runs the post steps.
     gpu: Option<crate::gpu::GpuBackend>,
+    /// No one-line notes on stderr.
+    quiet: bool,
 }
 
 impl Composite {
@@ -148,6 +149,7 @@ impl Composite {
             name: "composite",
             opts,
             gpu: None,
+            quiet: false,
         })
     }
 
@@ -176,8 +178,15 @@ impl Composite {
     /// (see [`crate::gpu::Backend`]); `Cpu`, or `Auto` without a hardware adapter, keeps the
     /// CPU path.
     pub fn with_backend(mut self, backend: crate::gpu::Backend) -> Result<Self> {
-        self.gpu = crate::gpu::GpuBackend::open(backend)?;
+        self.gpu = crate::gpu::GpuBackend::open(backend, self.quiet)?;
         Ok(self)
+    }
+
+    /// Without (`true`) the one-line notes on stderr: a GPU that is not used, RGBA input on
+    /// the CPU path.
+    pub fn quiet(mut self, quiet: bool) -> Self {
+        self.quiet = quiet;
+        self
     }
 }
 
@@ -211,12 +220,6 @@ struct PairRigidityAlpha {
 
 /// Says once per process that RGBA input runs on the CPU.
 static GPU_ALPHA_NOTE: std::sync::Once = std::sync::Once::new();
-static NOTES_OFF: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Silences the methods' one-line notes on stderr (`--quiet`).
-pub fn set_quiet(quiet: bool) {
-    NOTES_OFF.store(quiet, std::sync::atomic::Ordering::Relaxed);
-}
 
 fn pair_analysis(p: &Pair) -> Result<&PairAnalysis> {
     p.state
@@ -341,7 +344,7 @@ impl Method for Composite {
     ) -> Result<(RgbF32, GrayF32)> {
         if self.gpu.is_some() {
             GPU_ALPHA_NOTE.call_once(|| {
-                if !NOTES_OFF.load(std::sync::atomic::Ordering::Relaxed) {
+                if !self.quiet {
                     eprintln!(
                         "brushflow: RGBA input: the in-betweens run on the CPU path (the GPU backend has no alpha channel)"
                     );
@@ -402,31 +405,5 @@ impl Method for Composite {
             img
         };
         Ok((img, alpha.mapv(|v| v.clamp(0.0, 1.0))))
-    }
-}
-
-/// Builds `composite` or `warp` with a quality preset and an `--ablate` list (comma-separated:
-/// `stroke-targets`, `select`, `aa`, `histmatch`, `rigidity`; empty = none).
-pub fn build(name: &str, quality: Quality, ablate: &str) -> Result<Arc<dyn Method>> {
-    build_with_backend(name, quality, ablate, crate::gpu::process_backend())
-}
-
-/// [`build`] on an explicit compute backend (`--backend`).
-pub fn build_with_backend(
-    name: &str,
-    quality: Quality,
-    ablate: &str,
-    backend: crate::gpu::Backend,
-) -> Result<Arc<dyn Method>> {
-    let ablate = Ablate::parse(ablate)?;
-    match name {
-        "composite" => Ok(Arc::new(
-            Composite::new(CompositeOptions::preset(quality).with_ablate(ablate))?
-                .with_backend(backend)?,
-        )),
-        "warp" => Ok(Arc::new(Composite::warp(quality)?.with_backend(backend)?)),
-        other => Err(Error::invalid(format!(
-            "unknown method `{other}` (expected composite or warp)"
-        ))),
     }
 }

@@ -4,7 +4,7 @@
 //! Takes a triplet folder (`DIR/<name>/{frame1,frame2,frame3}.png`, t of frame2 from
 //! `meta.json` `frame_times` [T1, T2, T3], else 0.5; optionally a second in-between
 //! `frame2b.png` at `meta.json` `frame_time_b` for the temporal loss) and gives, per triplet,
-//! `OUT/<name>/`: `x.npy` (1, 17, Hp, Wp) network input (eq. 12-22 inputs, [`super::features`]),
+//! `OUT/<name>/`: `x.npy` (1, 17, Hp, Wp) network input (eq. 12-22 inputs, [`crate::model::features`]),
 //! `cand.npy` (3, h, w, 3) candidates C, W0, W1, `guide.npy` (h, w), `masks.npy` (4, h, w),
 //! `gt.npy` (h, w, 3), `keys.npy` (2, h, w, 3) I0 and I1, `targets.npy` (7, h, w) stroke fields
 //! of the ground truth (E_target = its Canny edges, D* direction, coherence, T* thickness, alpha,
@@ -18,7 +18,7 @@ use std::sync::Arc;
 use ndarray::{ArrayD, IxDyn};
 
 use crate::frame::{rgb8_to_f32, RgbF32};
-use crate::interp::{Keyframe, Method, Pair, Quality, StreamState};
+use crate::method::{Keyframe, Method, Pair, Quality, StreamState};
 use crate::methods::{Composite, CompositeOptions};
 use crate::strokes::{self, StrokeOptions};
 use crate::{Error, Result};
@@ -147,7 +147,7 @@ fn write_time(
     sfx: &str,
     sopts: &StrokeOptions,
 ) -> Result<bool> {
-    let (_, inputs) = super::inputs_for(m, pair, t, &mut StreamState::default())?;
+    let (_, inputs) = crate::methods::inputs_for(m, pair, t, &mut StreamState::default())?;
     let Some(inp) = inputs else {
         return Ok(false);
     };

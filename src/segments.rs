@@ -1,11 +1,11 @@
 //! Segment plans: splitting one long conversion into frame-exact pieces for many processes or
 //! machines (`brushflow plan`, used by the Ray runner in `integrations/ray/`).
 //!
-//! Takes a source (any [`Source`]) and a target segment length; gives a [`Plan`]: consecutive
+//! Takes a source (any [`Source`]) and a target segment length; gives a [`SegmentPlan`]: consecutive
 //! segments that together cover every source frame once, each listing the `--start N --frames M`
 //! that `brushflow interp` runs it with, the source frames it reads (its K =
-//! [`Segment::warmup`](crate::pipeline::Segment::warmup) warm-up frames before N and the frames
-//! from N+M to N+M+[`lookahead`](crate::pipeline::Segment::lookahead), which it reads but does
+//! [`Span::warmup`](crate::pipeline::Span::warmup) warm-up frames before N and the frames
+//! from N+M to N+M+[`lookahead`](crate::pipeline::Span::lookahead), which it reads but does
 //! not emit) and the output frames it produces. The output ranges come from the
 //! interpolator's own [`Planner`], so they are exactly the output indices of one whole run and
 //! the merge is a plain concatenation in segment order. Borders are put at scene cuts where one
@@ -17,16 +17,15 @@
 //! histograms are close are ruled out first without computing a flow. No paper equation lives
 //! here.
 
-use std::path::{Path, PathBuf};
-
 use serde::Serialize;
 
 use crate::flow::FlowField;
 use crate::frame::Rational;
-use crate::interp::{Keyframe, Method, Planner, Quality, Timing};
-use crate::io::{open_source, Source, SourceOptions};
+use crate::io::Source;
+use crate::method::{Keyframe, Method, Quality};
 use crate::methods::{Composite, CompositeOptions, PairAnalysis};
-use crate::pipeline::{DedupOptions, Segment as Span};
+use crate::pipeline::timing::{Planner, Timing};
+use crate::pipeline::{DedupOptions, Span};
 use crate::synth::{Ablate, Kernel, PairContext, SynthOptions};
 use crate::{Error, Result};
 
@@ -115,7 +114,7 @@ pub struct Segment {
 
 /// A whole plan (written as JSON by `brushflow plan --json`).
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Plan {
+pub struct SegmentPlan {
     /// Format version of the JSON (1).
     pub version: u32,
     /// The source, in words.
@@ -142,7 +141,7 @@ pub struct Plan {
     pub segments: Vec<Segment>,
 }
 
-impl Plan {
+impl SegmentPlan {
     /// The plan as pretty-printed JSON.
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).expect("plans serialize")
@@ -236,7 +235,7 @@ pub fn scan_source(source: Box<dyn Source>, opts: &PlanOptions) -> Result<Source
     let mut pts = Vec::new();
     let mut cuts = Vec::new();
     let gap = (opts.gap_cut > 0)
-        .then(|| crate::pipeline::Plan::gap_for(info.rate, opts.gap_cut))
+        .then(|| crate::pipeline::Timeline::gap_for(info.rate, opts.gap_cut))
         .flatten();
     let mut prev: Option<crate::frame::Frame> = None;
     for (n, frame) in source.enumerate() {
@@ -355,7 +354,7 @@ fn rate_words(r: Rational) -> String {
 }
 
 /// The plan of a scanned source.
-pub fn plan_scan(scan: &SourceScan, opts: &PlanOptions) -> Result<Plan> {
+pub fn plan_scan(scan: &SourceScan, opts: &PlanOptions) -> Result<SegmentPlan> {
     opts.validate()?;
     let n = scan.pts.len() as u64;
     if n == 0 {
@@ -391,7 +390,7 @@ pub fn plan_scan(scan: &SourceScan, opts: &PlanOptions) -> Result<Plan> {
             }
         })
         .collect();
-    Ok(Plan {
+    Ok(SegmentPlan {
         version: 1,
         source: scan.name.clone(),
         source_frames: n,
@@ -408,7 +407,7 @@ pub fn plan_scan(scan: &SourceScan, opts: &PlanOptions) -> Result<Plan> {
 }
 
 /// Reads `source` once and plans it.
-pub fn plan_source(source: Box<dyn Source>, opts: &PlanOptions) -> Result<Plan> {
+pub fn plan_source(source: Box<dyn Source>, opts: &PlanOptions) -> Result<SegmentPlan> {
     let scan = scan_source(source, opts)?;
     plan_scan(&scan, opts)
 }

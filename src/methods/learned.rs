@@ -1,0 +1,196 @@
+//! `learned`: `composite` refined by the network of [`crate::model`] (paper II.D, eq. 12-22),
+//! then `composite`'s post-processing; on the CPU (tract) or, with a device, on the GPU
+//! ([`crate::gpu::GpuLearned`]).
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use super::{Composite, CompositeOptions, PairAnalysis};
+use crate::frame::RgbF32;
+use crate::method::{KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState};
+use crate::model::{self, features, Inputs, RefineNet};
+use crate::{Error, Result};
+
+/// `learned`: `composite` refined by the network, then `composite`'s post-processing.
+pub struct Learned {
+    composite: Composite,
+    net: RefineNet,
+    /// Input buffers reused across in-betweens (one per concurrent caller).
+    pool: Mutex<Vec<features::Workspace>>,
+    /// The GPU in-between (`--backend`), which then also runs the post steps.
+    gpu: Option<crate::gpu::GpuLearned>,
+}
+
+impl Learned {
+    /// Builds the method with a quality preset and a model file (None =
+    /// [`model::default_model_path`]),
+    /// on the CPU.
+    pub fn new(quality: Quality, model: Option<&Path>) -> Result<Self> {
+        Self::with_backend(quality, model, crate::gpu::Backend::Cpu)
+    }
+
+    /// [`Learned::with_backend`] with the notes on stderr of a GPU left unused silenced
+    /// (`quiet`).
+    pub fn open(
+        quality: Quality,
+        model: Option<&Path>,
+        backend: crate::gpu::Backend,
+        quiet: bool,
+    ) -> Result<Self> {
+        let path = model.map_or_else(model::default_model_path, Path::to_path_buf);
+        let net = RefineNet::load(&path)?;
+        let composite = Composite::new(CompositeOptions::preset(quality))?;
+        let gpu = crate::gpu::GpuLearned::open(backend, &path, quiet)?;
+        Ok(Learned {
+            composite,
+            net,
+            pool: Mutex::new(Vec::new()),
+            gpu,
+        })
+    }
+
+    /// [`Learned::new`] on a compute backend (`--backend`): with a device, every per-t step
+    /// after the composite's splats (the composite's kernels, the input assembly, the network
+    /// from the same ONNX file, the recombination and the post steps) runs there
+    /// ([`crate::gpu::GpuLearned`]); `Cpu`, or `Auto` without a hardware adapter, keeps tract.
+    pub fn with_backend(
+        quality: Quality,
+        model: Option<&Path>,
+        backend: crate::gpu::Backend,
+    ) -> Result<Self> {
+        Self::open(quality, model, backend, false)
+    }
+
+    /// Where the time of the last GPU in-between went (None on the CPU path).
+    pub fn gpu_timings(&self) -> Option<crate::gpu::GpuTimings> {
+        self.gpu.as_ref().map(|g| g.last_timings())
+    }
+
+    /// The adapter the GPU path runs on (None on the CPU path).
+    pub fn gpu_adapter(&self) -> Option<&str> {
+        self.gpu.as_ref().map(|g| g.adapter_name())
+    }
+
+    /// The CPU in-between before post-processing: composite, inputs, tract, recombination.
+    fn cpu_synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
+        let c = self.composite.synth(pair, t, stream)?;
+        let Some(ctx) = refined_context(pair, t)? else {
+            return Ok(c);
+        };
+        // The same assembly as `inputs_for` (and `brushflow dataset`), into reused buffers.
+        let mut ws = self
+            .pool
+            .lock()
+            .ok()
+            .and_then(|mut p| p.pop())
+            .unwrap_or_default();
+        let (i0, i1) = (pair.k0.image.as_ref(), pair.k1.image.as_ref());
+        let r = features::assemble_into(&mut ws, i0, i1, ctx.flows(), ctx.masks(), &c, t as f32)
+            .and_then(|()| {
+                let inputs = ws.inputs().expect("assembled");
+                let y = self.net.run(inputs.x.clone())?;
+                features::compose(inputs, &y.view())
+            });
+        if let Ok(mut p) = self.pool.lock() {
+            p.push(ws);
+        }
+        r
+    }
+
+    /// The CPU post steps (none for identical keyframes: the in-between is the keyframe).
+    fn cpu_post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
+        if pair.k0.image == pair.k1.image {
+            return Ok(img);
+        }
+        self.composite.post(pair, img, t)
+    }
+
+    /// The network in use.
+    pub fn net(&self) -> &RefineNet {
+        &self.net
+    }
+
+    /// The composite at t and the network inputs built from it (what `dataset` writes).
+    pub fn inputs(
+        &self,
+        pair: &Pair,
+        t: f64,
+        stream: &mut StreamState,
+    ) -> Result<(RgbF32, Option<Inputs>)> {
+        inputs_for(&self.composite, pair, t, stream)
+    }
+}
+
+/// The composite at `t` and, unless the composite's output is final there (identical keyframes,
+/// a scene cut, t at 0 or 1), the network inputs assembled from it.
+pub fn inputs_for(
+    composite: &Composite,
+    pair: &Pair,
+    t: f64,
+    stream: &mut StreamState,
+) -> Result<(RgbF32, Option<Inputs>)> {
+    let c = composite.synth(pair, t, stream)?;
+    let Some(ctx) = refined_context(pair, t)? else {
+        return Ok((c, None));
+    };
+    let (i0, i1) = (pair.k0.image.as_ref(), pair.k1.image.as_ref());
+    let inputs = features::assemble(i0, i1, ctx.flows(), ctx.masks(), &c, t as f32)?;
+    Ok((c, Some(inputs)))
+}
+
+/// The pair's synthesis context when the network refines the composite at `t`; None where the
+/// composite is final (identical keyframes, a scene cut, t at 0 or 1).
+pub fn refined_context(pair: &Pair, t: f64) -> Result<Option<&crate::synth::PairContext>> {
+    let pa = pair
+        .state
+        .downcast_ref::<PairAnalysis>()
+        .ok_or_else(|| Error::invalid("learned: pair was not prepared by this method"))?;
+    let (i0, i1) = (pair.k0.image.as_ref(), pair.k1.image.as_ref());
+    Ok(model::refines(&pa.ctx, i0, i1, t).then_some(&pa.ctx))
+}
+
+impl Method for Learned {
+    fn name(&self) -> &str {
+        "learned"
+    }
+
+    fn analyse(&self, frame: &RgbF32) -> Result<KeyState> {
+        self.composite.analyse(frame)
+    }
+
+    fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
+        self.composite.flow(k0, k1)
+    }
+
+    fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
+        let Some(g) = &self.gpu else {
+            return self.cpu_synth(pair, t, stream);
+        };
+        if !g.fell_back() {
+            let pa = pair
+                .state
+                .downcast_ref::<PairAnalysis>()
+                .ok_or_else(|| Error::invalid("learned: pair was not prepared by this method"))?;
+            let o = self.composite.options();
+            match g.synth(&pa.ctx, pair, t, &o.synth, &o.post, stream) {
+                Ok(f) => return Ok(f),
+                // Bad input is the caller's error, whichever backend runs.
+                Err(e) if !matches!(e, Error::Gpu(_)) => return Err(e),
+                Err(e) => {
+                    eprintln!("brushflow: {e}; learned falls back to the CPU path");
+                    g.mark_failed();
+                }
+            }
+        }
+        // The GPU path post-processes inside synth; so does its fallback.
+        let img = self.cpu_synth(pair, t, stream)?;
+        self.cpu_post(pair, img, t)
+    }
+
+    fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
+        if self.gpu.is_some() {
+            return Ok(img);
+        }
+        self.cpu_post(pair, img, t)
+    }
+}
