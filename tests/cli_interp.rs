@@ -41,7 +41,10 @@ fn have_ffmpeg() -> bool {
     if std::env::var("CI").is_ok_and(|v| v == "true") {
         panic!("CI=true but ffmpeg/ffprobe is not on PATH (.ci/run installs it)");
     }
-    eprintln!("SKIP: ffmpeg/ffprobe not on PATH; test skipped");
+    let _ = std::io::Write::write_all(
+        &mut std::io::stderr(),
+        b"SKIP: ffmpeg/ffprobe not on PATH (apt-get install ffmpeg); test skipped\n",
+    );
     false
 }
 

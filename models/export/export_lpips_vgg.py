@@ -43,7 +43,8 @@ def main():
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1]))
     ap.add_argument("--only", choices=["all", "alex", "vgg"], default="all",
                     help="export one network (vgg16_gram.onnx is not committed: make_vgg16_gram.sh "
-                         "builds it with --only vgg)")
+                         "builds it without torch, with vgg16_gram_onnx.py; --only vgg is the "
+                         "PyTorch export of the same network)")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,8 @@ pub fn shared_dir() -> Option<PathBuf> {
     use std::io::Write;
     let _ = writeln!(
         std::io::stderr(),
-        "SKIP: ../shared/data/dev not found beside the repository; test skipped"
+        "SKIP: ../shared/data/dev not found beside the repository (the project's shared \
+         folder: put it beside the checkout); test skipped"
     );
     None
 }

@@ -19,7 +19,8 @@ pub fn gpu() -> Option<Arc<Gpu>> {
             use std::io::Write;
             let _ = writeln!(
                 std::io::stderr(),
-                "SKIP: no GPU adapter ({e}); test skipped"
+                "SKIP: no GPU adapter ({e}; apt-get install mesa-vulkan-drivers libvulkan1 gives \
+                 a CPU one); test skipped"
             );
             None
         }

@@ -29,7 +29,10 @@ pub fn have_ffmpeg() -> bool {
     if std::env::var("CI").is_ok_and(|v| v == "true") {
         panic!("CI=true but ffmpeg/ffprobe is not on PATH");
     }
-    eprintln!("SKIP: ffmpeg/ffprobe not on PATH; test skipped");
+    let _ = std::io::Write::write_all(
+        &mut std::io::stderr(),
+        b"SKIP: ffmpeg/ffprobe not on PATH (apt-get install ffmpeg); test skipped\n",
+    );
     false
 }
 
