@@ -13,7 +13,7 @@ convolutions up to conv5_1 (3x3, padding 1, ReLU; a 2x2 max-pool before conv2_1,
 conv5_1), and outputs `gram1`..`gram5`: the Gram matrices of the ReLU outputs of conv1_1 ..
 conv5_1, each 1 x C x C and divided by C*H_l*W_l (paper eq. 9 / 16 with w_m = 1). Weights and
 biases are stored in fp16 (about 20 MB instead of 40) and cast to fp32 inside the graph, so all
-arithmetic is fp32. tests/metrics_reference.rs checks what tract computes with this file against
+arithmetic is fp32. tests/api/metrics_reference.rs checks what tract computes with this file against
 reference distances made with the PyTorch module.
 """
 import argparse

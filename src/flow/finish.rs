@@ -13,7 +13,7 @@
 //! same sample. The small plane stays in cache; the full-size W is never gathered.
 
 use super::field::FlowField;
-use super::masks::{exp_fast, FlowMasks};
+use super::masks::{edge_row, exp_fast, FlowMasks};
 use super::options::MaskOptions;
 use super::plane::{rows_per_task, Plane, Upsampler};
 use super::simd::{avx2_copy, dispatch};
@@ -101,36 +101,7 @@ fn finish_row(
     let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
     let sdy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
     let (uu, uv, du, dv) = (&up.0[..wd], &up.1[..wd], &dn.0[..wd], &dn.1[..wd]);
-    let edge_at = |ux: f32, vx: f32, uy: f32, vy: f32| {
-        exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv)
-    };
-    let border = |x: usize| {
-        let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
-        let sdx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
-        edge_at(
-            (ru[xr] - ru[xl]) * sdx,
-            (rv[xr] - rv[xl]) * sdx,
-            (du[x] - uu[x]) * sdy,
-            (dv[x] - uv[x]) * sdy,
-        )
-    };
-    re[0] = border(0);
-    re[wd - 1] = border(wd - 1);
-    if wd > 2 {
-        let n = wd - 2;
-        let (cl, cr) = (&ru[..n], &ru[2..2 + n]);
-        let (dl, dr) = (&rv[..n], &rv[2..2 + n]);
-        let (uu, uv, du, dv) = (&uu[1..1 + n], &uv[1..1 + n], &du[1..1 + n], &dv[1..1 + n]);
-        let rei = &mut re[1..1 + n];
-        for x in 0..n {
-            rei[x] = edge_at(
-                (cr[x] - cl[x]) * 0.5,
-                (dr[x] - dl[x]) * 0.5,
-                (du[x] - uu[x]) * sdy,
-                (dv[x] - uv[x]) * sdy,
-            );
-        }
-    }
+    edge_row(re, (ru, rv), (uu, uv), (du, dv), sdy, inv_sv);
     let (k, tau) = (o.k, o.tau);
     for x in 0..wd {
         let m = (ru[x] * ru[x] + rv[x] * rv[x]).sqrt();

@@ -83,6 +83,56 @@ struct MaskCtx<'a> {
     inv_max: f32,
 }
 
+/// One row of the motion-boundary confidence M_edge = exp(-|J_V| / sigma_v) into `re` (its
+/// length is the row width): the flow's Jacobian by central differences, one-sided at the left
+/// and right borders; `cur`, `up`, `dn` are the flow rows y, max(y - 1, 0) and min(y + 1, h - 1)
+/// as (u, v), `sdy` the vertical difference scale, `inv_sv` 1 / sigma_v. Shared by
+/// [`compute_masks`] and the fused pass of `finish`; inlined into each kernel's AVX2 copy.
+#[inline(always)]
+pub(super) fn edge_row(
+    re: &mut [f32],
+    cur: (&[f32], &[f32]),
+    up: (&[f32], &[f32]),
+    dn: (&[f32], &[f32]),
+    sdy: f32,
+    inv_sv: f32,
+) {
+    let wd = re.len();
+    let (cu, cv) = cur;
+    let ((uu, uv), (du, dv)) = (up, dn);
+    let edge_at = |ux: f32, vx: f32, uy: f32, vy: f32| {
+        exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv)
+    };
+    let border = |x: usize| {
+        let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
+        let sx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
+        edge_at(
+            (cu[xr] - cu[xl]) * sx,
+            (cv[xr] - cv[xl]) * sx,
+            (du[x] - uu[x]) * sdy,
+            (dv[x] - uv[x]) * sdy,
+        )
+    };
+    re[0] = border(0);
+    re[wd - 1] = border(wd - 1);
+    // Interior columns: fixed offsets, vectorizable.
+    if wd > 2 {
+        let n = wd - 2;
+        let (cl, cr) = (&cu[..n], &cu[2..2 + n]);
+        let (dl, dr) = (&cv[..n], &cv[2..2 + n]);
+        let (uu, uv, du, dv) = (&uu[1..1 + n], &uv[1..1 + n], &du[1..1 + n], &dv[1..1 + n]);
+        let rei = &mut re[1..1 + n];
+        for x in 0..n {
+            rei[x] = edge_at(
+                (cr[x] - cl[x]) * 0.5,
+                (dr[x] - dl[x]) * 0.5,
+                (du[x] - uu[x]) * sdy,
+                (dv[x] - uv[x]) * sdy,
+            );
+        }
+    }
+}
+
 /// The six masks of row `y` (one output row each).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
@@ -162,38 +212,7 @@ fn mask_row(
     let (ru, rd) = (yu * wd, yd * wd);
     let (uu, uv) = (&c.vu[ru..ru + wd], &c.vv[ru..ru + wd]);
     let (du, dv) = (&c.vu[rd..rd + wd], &c.vv[rd..rd + wd]);
-    let edge_at = |ux: f32, vx: f32, uy: f32, vy: f32| {
-        exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv)
-    };
-    // Jacobian by central differences, one-sided at the left and right borders.
-    let border = |x: usize| {
-        let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
-        let sx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
-        edge_at(
-            (cu[xr] - cu[xl]) * sx,
-            (cv[xr] - cv[xl]) * sx,
-            (du[x] - uu[x]) * sy,
-            (dv[x] - uv[x]) * sy,
-        )
-    };
-    re[0] = border(0);
-    re[wd - 1] = border(wd - 1);
-    // Interior columns: fixed offsets, vectorizable.
-    if wd > 2 {
-        let n = wd - 2;
-        let (cl, cr) = (&cu[..n], &cu[2..2 + n]);
-        let (dl, dr) = (&cv[..n], &cv[2..2 + n]);
-        let (uu, uv, du, dv) = (&uu[1..1 + n], &uv[1..1 + n], &du[1..1 + n], &dv[1..1 + n]);
-        let rei = &mut re[1..1 + n];
-        for x in 0..n {
-            rei[x] = edge_at(
-                (cr[x] - cl[x]) * 0.5,
-                (dr[x] - dl[x]) * 0.5,
-                (du[x] - uu[x]) * sy,
-                (dv[x] - uv[x]) * sy,
-            );
-        }
-    }
+    edge_row(re, (cu, cv), (uu, uv), (du, dv), sy, inv_sv);
     let (k, tau, inv_max) = (o.k, o.tau, c.inv_max);
     for x in 0..wd {
         let (u, vy) = (cu[x], cv[x]);

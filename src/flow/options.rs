@@ -95,7 +95,7 @@ impl FlowOptions {
     /// MEDIUM and are brought to full resolution by one bilinear step. Few Gauss-Newton
     /// iterations suffice where each scale is initialized from the refined coarser one, and the
     /// variational refinement does most of the fine work; spatial propagation stays on for the
-    /// flow at a moving layer's edge and the occlusion mask (`tests/flow_motion.rs`). The
+    /// flow at a moving layer's edge and the occlusion mask (`tests/api/flow_motion.rs`). The
     /// measurements behind the choice are in `docs/TUNING.md`.
     pub fn preset(q: Quality) -> FlowOptions {
         let base = FlowOptions {

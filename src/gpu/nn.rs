@@ -6,7 +6,7 @@
 //! LeakyRelu, Relu, Sigmoid, Resize / Upsample (nearest, integer factors), Concat (channels)
 //! and Add, on one batch-1 NCHW input; gives its first output. Activations that directly follow
 //! a convolution (and are its only reader) are fused into it. Tensors stay on the device
-//! between layers; the test `tests/gpu_nn.rs` checks the result against tract.
+//! between layers; the test `tests/api/gpu_nn.rs` checks the result against tract.
 
 use super::device::{download, Gpu};
 use super::shaders;

@@ -215,41 +215,10 @@ impl Workspace {
 }
 
 /// Keys bicubic sample (taps -1..2, borders replicated, clamped to [0, 1]) of an interleaved RGB
-/// image: the arithmetic of [`synth::warp`]'s bicubic kernel, tap by tap.
+/// image: [`synth::warp`]'s bicubic kernel.
 #[inline(always)]
 fn sample_bicubic(img: &[f32], w: usize, h: usize, x: f32, y: f32, a: f32) -> [f32; 3] {
-    let xc = x.clamp(0.0, (w - 1) as f32);
-    let yc = y.clamp(0.0, (h - 1) as f32);
-    let (x0, y0) = ((xc as usize) as f32, (yc as usize) as f32);
-    let (fx, fy) = (xc - x0, yc - y0);
-    let (x0, y0) = (x0 as isize, y0 as isize);
-    let (wm, hm) = (w as isize - 1, h as isize - 1);
-    let near = |x: f32| ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0;
-    let far = |x: f32| ((a * x - 5.0 * a) * x + 8.0 * a) * x - 4.0 * a;
-    let wx = [far(1.0 + fx), near(fx), near(1.0 - fx), far(2.0 - fx)];
-    let wy = [far(1.0 + fy), near(fy), near(1.0 - fy), far(2.0 - fy)];
-    let xs = [
-        (x0 - 1).clamp(0, wm) as usize,
-        x0 as usize,
-        (x0 + 1).min(wm) as usize,
-        (x0 + 2).min(wm) as usize,
-    ];
-    let mut out = [0f32; 3];
-    for (j, &wyj) in wy.iter().enumerate() {
-        let yy = (y0 + j as isize - 1).clamp(0, hm) as usize;
-        let row = &img[yy * w * 3..(yy + 1) * w * 3];
-        let mut acc = [0f32; 3];
-        for (k, &xx) in xs.iter().enumerate() {
-            let p = &row[xx * 3..xx * 3 + 3];
-            acc[0] += wx[k] * p[0];
-            acc[1] += wx[k] * p[1];
-            acc[2] += wx[k] * p[2];
-        }
-        out[0] += wyj * acc[0];
-        out[1] += wyj * acc[1];
-        out[2] += wyj * acc[2];
-    }
-    out.map(|v| v.clamp(0.0, 1.0))
+    crate::synth::sample_rgb(img, w, h, x, y, crate::synth::Kernel::Bicubic, a)
 }
 
 /// Bilinear taps (four indices, four weights) of a backward warp to (x, y), borders replicated:

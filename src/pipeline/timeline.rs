@@ -17,7 +17,7 @@
 //! less than `motion_max` of its energy. Test (3) is what keeps slow pans out: measured on the
 //! dev paintings, a pan of 0.05 to 0.5 pixel per frame is explained at 0.57 to 0.61, while the
 //! difference between two x264 (crf 28) encodings of the same frame is explained at < 0.01 and
-//! has tiles up to 8.7/255 apart, mean < 0.14/255 (`tests/users_dedup.rs` checks both). A
+//! has tiles up to 8.7/255 apart, mean < 0.14/255 (`tests/cli/users_dedup.rs` checks both). A
 //! run (a drawing and its repeats) is deduplicated only when it spans at most `max_hold`
 //! source frames and a different drawing follows it (not the end of the stream, not a timestamp
 //! jump): longer runs are genuine still shots and stay as they are.

@@ -35,7 +35,7 @@
 //! so a `synthesize` call allocates only its output. The hot kernels (flows at t, candidates,
 //! output pass, splat scatter, anti-aliasing) have AVX2 + FMA forms, chosen by
 //! [`SynthOptions::cpu`] and [`PostOptions::cpu`](crate::post::PostOptions::cpu); the plain forms
-//! are their references (`tests/synth_fastpath.rs` compares both on dev triplets).
+//! are their references (`tests/api/synth_fastpath.rs` compares both on dev triplets).
 //! Post-processing (eq. 23-25) is [`crate::post`].
 //!
 //! Use, per pair and per t:
@@ -66,6 +66,7 @@ mod targets;
 mod warp;
 
 pub use warp::{warp, warp_reference};
+pub(crate) use warp::sample_rgb;
 
 use crate::error::{Error, Result};
 use crate::flow::FlowField;

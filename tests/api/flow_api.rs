@@ -2,7 +2,7 @@
 //! constant and 1-pixel images, non-finite values), warping against its reference, the masks'
 //! formulas, the colour wheel, and the CLI entry.
 
-mod common;
+use crate::common;
 
 use brushflow::flow::tool::{run_flow_tool, FlowToolOptions};
 use brushflow::flow::{

@@ -2,10 +2,9 @@
 //! BT.709 keeps its audio (duration within one frame of the input's) and its colour tags
 //! through `interp` to a container; `--no-audio` drops the audio.
 
-mod common;
-mod users_common;
+use crate::common;
 
-use users_common::*;
+use crate::users_common::*;
 
 fn duration(path: &std::path::Path, stream: &str) -> f64 {
     ffprobe(&[

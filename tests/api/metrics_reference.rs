@@ -2,7 +2,7 @@
 //! tests/reference/make_metric_refs.py (score.py, scikit-image, the PyTorch export), on real dev
 //! images read from ../shared at test time.
 
-mod common;
+use crate::common;
 
 use brushflow::metrics::nets::{
     resize_longer, LpipsAlex, NetOptions, VggStyle, STYLE_SIDE, VGG_GRAM_FILE,

@@ -3,11 +3,11 @@
 //! Concat, LeakyReLU, Sigmoid, Add) exported by tests/data/make_gpu_unet.py, run on real dev
 //! crops (two frames stacked as 6 channels) at even and odd-multiple sizes.
 
-mod common;
-mod gpu_support;
+use crate::common;
+use crate::gpu_support;
 
 use brushflow::gpu::nn::{GpuNetwork, Network, Op};
-use gpu_support::{crop, load};
+use crate::gpu_support::{crop, load};
 use std::path::PathBuf;
 use tract_onnx::prelude::*;
 

@@ -1,7 +1,7 @@
 //! Image-folder sources and PNG sinks: natural order, conversions, every dev sequence, and the
 //! bad inputs (missing, empty, mixed sizes, corrupt and truncated files).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

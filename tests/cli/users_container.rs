@@ -5,12 +5,11 @@
 //! on the way in and on the way out (the output's YUV codes are the input's, not BT.601's), its
 //! tags survive into the container output (ffprobe) and into a y4m output's header.
 
-mod users_common;
 
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use users_common::*;
+use crate::users_common::*;
 
 /// 16-bit PNGs of a smooth horizontal gradient (0.2 .. 0.8 across 1024 px: about 525 10-bit
 /// levels) moving right by 1.5 px per frame.

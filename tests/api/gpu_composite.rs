@@ -3,15 +3,15 @@
 //! method on real dev triplets: max 2 grey levels (a pixel at a selection switch), mean below 0.1; a stream whose frame size
 //! changes mid-way rebuilds its buffers; the method-level `--backend gpu` gives the same PSNR.
 
-mod common;
-mod gpu_support;
+use crate::common;
+use crate::gpu_support;
 
 use brushflow::frame::{f32_to_rgb8, Rational, RgbF32};
 use brushflow::gpu::Backend;
 use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};
 use brushflow::methods::{MethodKind, MethodSpec};
 use brushflow::metrics::pixel::psnr_rgb8;
-use gpu_support::{assert_close_in_between, crop, load};
+use crate::gpu_support::{assert_close_in_between, crop, load};
 use std::sync::Arc;
 
 fn keyframe(m: &dyn Method, index: u64, img: &RgbF32) -> Arc<Keyframe> {

@@ -3,12 +3,11 @@
 //! through x264 is still found held; slow pans (1/8 to 1/2 pixel per frame lossless, 1/4 and
 //! 1/2 through x264) are never held.
 
-mod common;
-mod users_common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use users_common::*;
+use crate::users_common::*;
 
 fn held_count(stderr: &[u8]) -> u64 {
     let s = String::from_utf8_lossy(stderr);

@@ -4,15 +4,15 @@
 //! tiny sizes; a stream whose frame size changes mid-way; keyframe times and identical
 //! keyframes; the same PSNR on a full dev triplet.
 
-mod common;
-mod gpu_support;
+use crate::common;
+use crate::gpu_support;
 
 use brushflow::frame::{f32_to_rgb8, Rational, RgbF32};
 use brushflow::gpu::Backend;
 use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};
 use brushflow::methods::Learned;
 use brushflow::metrics::pixel::psnr_rgb8;
-use gpu_support::{assert_close_in_between, crop, load};
+use crate::gpu_support::{assert_close_in_between, crop, load};
 use std::path::PathBuf;
 use std::sync::Arc;
 

@@ -7,12 +7,11 @@
 //! `--dedup` and `--start/--frames` segments stay exact with RGBA; 16-bit RGBA stays 16-bit;
 //! `--backend gpu` falls back to the CPU path with one line.
 
-mod common;
-mod users_common;
+use crate::common;
 
 use std::path::Path;
 
-use users_common::*;
+use crate::users_common::*;
 
 const W: u32 = 128;
 const H: u32 = 72;

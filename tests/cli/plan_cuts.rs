@@ -2,7 +2,7 @@
 //! border at the scene cut between them, its segments cover every source frame once, and their
 //! output ranges concatenate to the whole run's output count (the library and the binary agree).
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,7 +3,7 @@
 //! Tests that need ffmpeg skip with a printed reason when it is not on PATH, and fail under
 //! `CI=true` (CI installs it).
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -2,7 +2,7 @@
 //! pair mode, y4m pipes, a closed output pipe, Ctrl-C, and bad inputs (non-zero exit, a message
 //! naming the problem, no partial output).
 
-mod common;
+use crate::common;
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};

@@ -8,7 +8,7 @@
 //! With `BRUSHFLOW_EVAL_JSON=out.json` the table is also written as JSON (read by
 //! `benches/peers/dis_compare.py --rust-json`).
 
-mod common;
+use crate::common;
 
 use brushflow::flow::{estimate_flow, FlowField, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, GrayF32};

@@ -1,6 +1,6 @@
 //! `brushflow eval` as a library call: triplets with --pred and --method, flows, sequences.
 
-mod common;
+use crate::common;
 
 use brushflow::flow::FlowField;
 use brushflow::metrics::eval::read_rgb8;

@@ -3,8 +3,8 @@
 //! the installed driver `--backend gpu` writes the same in-between as `--backend cpu`; and
 //! `brushflow devices` lists the adapters.
 
-mod common;
-mod gpu_support;
+use crate::common;
+use crate::gpu_support;
 
 use std::process::Command;
 

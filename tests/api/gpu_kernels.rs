@@ -2,13 +2,13 @@
 //! on the lavapipe software driver) and at odd sizes (1x1, 641x359, widths that are not a
 //! multiple of the 16-wide workgroup). Tolerance: max 1 grey level, mean below 0.1.
 
-mod common;
-mod gpu_support;
+use crate::common;
+use crate::gpu_support;
 
 use brushflow::gpu::{antialias_image, box_smooth_values, histogram_match_image, warp_image};
 use brushflow::post::{antialias, histogram_match, PostOptions};
 use brushflow::synth::{warp, Kernel};
-use gpu_support::{assert_close, crop, load};
+use crate::gpu_support::{assert_close, crop, load};
 use ndarray::Array2;
 
 /// A smooth, non-trivial flow field (rotation + ripple, up to ~6 px), pointing partly outside.

@@ -2,8 +2,7 @@
 //! source frames and comes out as 10-bit y4m ffmpeg reads; a smooth moving 10-bit gradient (y4m)
 //! and a 16-bit PNG gradient keep far more than 256 levels in their in-betweens.
 
-mod common;
-mod users_common;
+use crate::common;
 
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -11,7 +10,7 @@ use std::path::Path;
 use brushflow::frame::{Chroma, DeepPlanes, Frame, Matrix, Range, Rational, YuvFormat};
 use brushflow::io::y4m::{Header, Y4mWriter};
 use brushflow::io::{open_source, SourceOptions};
-use users_common::*;
+use crate::users_common::*;
 
 fn frames(path: &Path) -> Vec<Frame> {
     open_source(path, &SourceOptions::default())

@@ -2,7 +2,7 @@
 //! sub-pixel shifts, and a small rotation, to < 0.1 px mean endpoint error away from the borders;
 //! and the occlusion mask marks the region uncovered by a layer moving over a background.
 
-mod common;
+use crate::common;
 
 use brushflow::flow::{bidirectional, estimate_flow, FlowField, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, GrayF32};

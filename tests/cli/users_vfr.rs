@@ -3,10 +3,9 @@
 //! places every output at the right time: the source frames land on their own times and the
 //! in-betweens of the long step are synthesized between its two frames.
 
-mod common;
-mod users_common;
+use crate::common;
 
-use users_common::*;
+use crate::users_common::*;
 
 #[test]
 fn vfr_in_betweens_land_at_the_right_times() {

@@ -1,7 +1,7 @@
 //! `brushflow analyze` as a library call: every output file is written, the SVG parses, and its
 //! paths lie on the edge map (sampled points within 1.5 px of an edge pixel) on dev images.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
