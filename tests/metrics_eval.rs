@@ -145,6 +145,7 @@ fn triplets_with_pred_match_direct_scores_and_report_errors() {
 
 #[test]
 fn method_blend_with_flows_on_a_synthetic_pan() {
+    let style = common::style_net_built();
     let root = scratch("blend");
     let item = root.join("triplets/pan");
     std::fs::create_dir_all(&item).unwrap();
@@ -171,6 +172,7 @@ fn method_blend_with_flows_on_a_synthetic_pan() {
         triplets: Some(root.join("triplets")),
         method: Some("blend".into()),
         quiet: true,
+        no_style: !style,
         ..Default::default()
     };
     let hooks = EvalHooks {
@@ -184,7 +186,9 @@ fn method_blend_with_flows_on_a_synthetic_pan() {
     assert_eq!(r["category"], "?");
     assert!(r["psnr"].as_f64().unwrap() < 40.0); // a cross-fade of a pan is not the truth
     assert!(r["sharpness"].as_f64().unwrap() < 1.0);
-    assert!(r["style"].as_f64().unwrap() > 0.0);
+    if style {
+        assert!(r["style"].as_f64().unwrap() > 0.0);
+    }
     assert_eq!(r["aee"], 0.0);
     // eq. 27's eps leaves arccos(9 / (9 + 1e-9)) ~ 1e-3 degrees for equal vectors
     assert!(r["angular_error"].as_f64().unwrap() < 1e-2);

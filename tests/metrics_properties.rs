@@ -21,14 +21,19 @@ fn dev_frame(dev: &std::path::Path, item: &str) -> image::RgbImage {
 fn identical_images_score_perfectly() {
     let dev = require_dev!();
     let img = dev_frame(&dev, "paint_scream_pan");
-    let scorer = Scorer::new(&ScorerOptions::default()).unwrap();
+    let style = common::style_net_built();
+    let scorer = Scorer::new(&ScorerOptions {
+        style,
+        ..Default::default()
+    })
+    .unwrap();
     let s = scorer.score_pair(&img, &img).unwrap();
     assert_eq!(s.psnr, 100.0);
     assert!(s.identical);
     assert_eq!(s.ssim, 1.0);
     assert_eq!(s.ssim_y, 1.0);
     assert_eq!(s.lpips, Some(0.0));
-    assert_eq!(s.style, Some(0.0));
+    assert_eq!(s.style, style.then_some(0.0));
     assert_eq!(s.sharpness, Some(1.0));
 }
 
@@ -150,7 +155,11 @@ fn tiny_and_mismatched_images_are_errors_not_panics() {
     let lp = LpipsAlex::load(&NetOptions::default()).unwrap();
     assert!(lp.distance(&b, &b).is_err());
     assert!(lp.distance(&a, &b).is_err());
-    let scorer = Scorer::new(&ScorerOptions::default()).unwrap();
+    let scorer = Scorer::new(&ScorerOptions {
+        style: common::style_net_built(),
+        ..Default::default()
+    })
+    .unwrap();
     assert!(scorer.score_pair(&a, &a).is_err());
     let thin = image::RgbImage::new(400, 12);
     assert!(scorer.truth(thin).is_err());

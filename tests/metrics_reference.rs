@@ -4,9 +4,7 @@
 
 mod common;
 
-use brushflow::metrics::nets::{
-    resize_longer, LpipsAlex, NetOptions, VggStyle, STYLE_SIDE, VGG_GRAM_FILE,
-};
+use brushflow::metrics::nets::{resize_longer, LpipsAlex, NetOptions, VggStyle, STYLE_SIDE};
 use brushflow::metrics::{psnr_rgb8, sharpness_ratio, ssim_rgb8, ssim_y8};
 use serde_json::Value;
 use std::path::Path;
@@ -108,21 +106,10 @@ fn lpips_equals_score_py_and_the_pytorch_export() {
 #[test]
 fn style_equals_the_pytorch_export_and_the_fp32_style_loss() {
     let dev = require_dev!();
-    let opts = NetOptions::default();
-    if !opts.models_dir.join(VGG_GRAM_FILE).is_file() {
-        // Built, not committed: skipped where it has not been built, a failure in CI.
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("CI=true but models/vgg16_gram.onnx is missing (.ci/run builds it)");
-        }
-        let _ = std::io::Write::write_all(
-            &mut std::io::stderr(),
-            b"SKIP: models/vgg16_gram.onnx not built (pip install -r \
-              models/export/requirements.txt && bash models/export/make_vgg16_gram.sh); \
-              test skipped\n",
-        );
+    if !common::style_net_built() {
         return;
     }
-    let vgg = VggStyle::load(&opts).unwrap();
+    let vgg = VggStyle::load(&NetOptions::default()).unwrap();
     let (mut re, mut rf): (Vec<f64>, Vec<f64>) = (vec![], vec![]);
     for (r, gt, pr) in pairs(&dev) {
         let hw = &r["truth_resized_hw"];

@@ -44,3 +44,30 @@ macro_rules! require_dev {
         }
     };
 }
+
+/// True when `models/vgg16_gram.onnx` (the style network: built, not committed) exists. When it
+/// does not, prints one SKIP line for the style parts of the calling test; under `CI=true` its
+/// absence is a failure (CI builds it).
+pub fn style_net_built() -> bool {
+    let opts = brushflow::metrics::nets::NetOptions::default();
+    let path = opts
+        .models_dir
+        .join(brushflow::metrics::nets::VGG_GRAM_FILE);
+    if path.is_file() {
+        return true;
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!(
+            "CI=true but {} is missing (.ci/run builds it)",
+            path.display()
+        );
+    }
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIP: {} not built (pip install -r models/export/requirements.txt && bash \
+         models/export/make_vgg16_gram.sh); style checks skipped",
+        path.display()
+    );
+    false
+}
