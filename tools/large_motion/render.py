@@ -342,6 +342,17 @@ def render_frame(layers, t, blur, shutter, nsub):
     return (acc / nsub).astype(np.float32)
 
 
+def fg_overlap(layers, t):
+    """pixels where two or more foreground layers have alpha >= 0.5 (one occludes another)."""
+    cnt = np.zeros((H, W), np.int8)
+    for L in layers[1:]:
+        x0, y0, s = L.sample(t, slice(3, 4))
+        if s is not None:
+            h, w = s.shape[:2]
+            cnt[y0:y0 + h, x0:x0 + w] += s[..., 0] >= 0.5
+    return int((cnt >= 2).sum())
+
+
 def top_map(layers, t):
     """index of the front-most layer with alpha >= 0.5 at each pixel (0 = background)."""
     idx = np.zeros((H, W), np.int8)
@@ -536,6 +547,7 @@ def make_triplet(seed, band_i, item, stills, sprites, blur):
         "max_disp12_px": round(float(np.sqrt((fl12 ** 2).sum(axis=2)).max()), 3),
         "fg_fraction": round(float(fg_vis.mean()), 4), "occ12_fraction": round(float(occ12.mean()), 4),
         "occ13_fraction": round(float(occ13.mean()), 4),
+        "fg_overlap_px": [fg_overlap(layers, t) for t in (0.0, 0.5, 1.0)],
         "n_layers": n, "blur": blur, "blur_subframes": nsub, "shutter_t": SHUTTER_TRIPLET if blur else 0.0,
         "attempts": attempt + 1,
     }
@@ -640,6 +652,7 @@ def main(argv=None):
                                  "stills": st, "sprites": sp, "n_layers": info["n_layers"],
                                  "median_fg_disp_px": info["median_fg_disp_px"],
                                  "occ12_fraction": info["occ12_fraction"],
+                                 "fg_overlap_px": info["fg_overlap_px"],
                                  "flows": ["flow12.flo", "flow13.flo"], "set": "large-motion"})
                 done += 1
                 print(f"[{done}/{total}] {name}: max |flow13| {info['max_disp_px']:.1f} px, {info['n_layers']} "
