@@ -155,6 +155,23 @@ def still_image(still):
     return _still_cache[k]
 
 
+PREBLUR_SIGMA = 0.6  # px; every texture is band-limited by this Gaussian before it is resampled
+
+
+def preblur(a, sigma=None):
+    """separable Gaussian (radius 2 px, edges replicated) on a float32 (h, w, c) array."""
+    sigma = PREBLUR_SIGMA if sigma is None else sigma
+    if sigma <= 0:
+        return a
+    x = np.arange(-2, 3, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    k = (k / k.sum()).astype(np.float32)
+    p = np.pad(a, ((2, 2), (0, 0), (0, 0)), mode="edge")
+    a = sum(k[i] * p[i:i + a.shape[0]] for i in range(5))
+    p = np.pad(a, ((0, 0), (2, 2), (0, 0)), mode="edge")
+    return sum(k[i] * p[:, i:i + a.shape[1]] for i in range(5)).astype(np.float32)
+
+
 def premult(img_rgba):
     a = np.asarray(img_rgba, dtype=np.float32)
     alpha = a[..., 3:4] / 255.0
@@ -171,7 +188,7 @@ def background_texture(rng, still, tw, th):
     x0 = rng.uniform(0, iw - cw)
     y0 = rng.uniform(0, ih - ch)
     crop = img.resize((tw, th), Image.LANCZOS, box=(x0, y0, x0 + cw, y0 + ch))
-    rgb = np.asarray(crop, dtype=np.float32)
+    rgb = preblur(np.asarray(crop, dtype=np.float32))
     return np.concatenate([rgb, np.ones(rgb.shape[:2] + (1,), np.float32)], axis=2), [
         round(x0, 1), round(y0, 1), round(cw, 1), round(ch, 1)]
 
@@ -215,6 +232,7 @@ def cut_texture(rng, still, size):
     rgb = np.asarray(crop, dtype=np.float32)
     alpha, kind = blob_mask(rng, size)
     tex = np.concatenate([rgb * alpha[..., None], alpha[..., None]], axis=2)
+    tex = preblur(np.pad(tex, ((2, 2), (2, 2), (0, 0))))  # premultiplied, with room for the soft edge
     return tex, kind, [round(x0, 1), round(y0, 1), round(src, 1)]
 
 
@@ -234,7 +252,8 @@ def sprite_texture(sprite, longest):
     im = im.convert("RGBa").resize(size, Image.LANCZOS)  # resample premultiplied
     a = np.asarray(im, dtype=np.float32)
     alpha = a[..., 3:4] / 255.0
-    return np.concatenate([a[..., :3], alpha], axis=2)
+    tex = np.concatenate([a[..., :3], alpha], axis=2)
+    return preblur(np.pad(tex, ((2, 2), (2, 2), (0, 0))))
 
 
 # ----------------------------------------------------------------------------------------------------------
