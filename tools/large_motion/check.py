@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Checks a rendered large-motion set: do the exact flows explain the frames?
 
-    python3 tools/large_motion/check.py DEST [--threshold 0.95] [--levels 8] [--json OUT]
+    python3 tools/large_motion/check.py DEST [--threshold 0.95] [--levels 8] [--json OUT] [--maps DIR]
 
 For every triplet DEST/triplets/<name>: frame2 is warped back to frame1 with flow12 (bilinear:
 warped(x) = frame2(x + flow12(x))), and the pixels of frame1 that are visible in frame2 (occ12.png == 0
@@ -55,7 +55,7 @@ def warp_back(img, flow):
     return out, inside
 
 
-def match(a_path, b_path, flo_path, occ_path, levels):
+def match(a_path, b_path, flo_path, occ_path, levels, map_path=None):
     a, b = grey(a_path), grey(b_path)
     fl = read_flo(flo_path)
     if fl.shape[:2] != a.shape:
@@ -65,6 +65,11 @@ def match(a_path, b_path, flo_path, occ_path, levels):
     if occ_path is not None:
         valid = valid & (np.asarray(Image.open(occ_path).convert("L")) == 0)
     ok = (np.abs(a - wb) <= levels) & valid
+    if map_path is not None:
+        vis = np.asarray(Image.open(a_path).convert("RGB")).astype(np.int32)
+        vis[valid & ~ok] = [255, 0, 0]
+        vis[~valid] = vis[~valid] // 2 + [0, 0, 120]
+        Image.fromarray(vis.astype(np.uint8)).save(map_path)
     return int(ok.sum()), int(valid.sum())
 
 
@@ -74,6 +79,7 @@ def main(argv=None):
     ap.add_argument("--threshold", type=float, default=0.95)
     ap.add_argument("--levels", type=float, default=8.0)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--maps", type=Path, help="write DIR/<name>.png: frame1, misses of 1->2 red, occluded blue")
     a = ap.parse_args(argv)
     mpath = a.dest / "manifest.json"
     try:
@@ -87,7 +93,11 @@ def main(argv=None):
         for it in manifest:
             if it["kind"] == "triplet":
                 d = a.dest / "triplets" / it["name"]
-                ok12, n12 = match(d / "frame1.png", d / "frame2.png", d / "flow12.flo", d / "occ12.png", a.levels)
+                mp = None
+                if a.maps:
+                    a.maps.mkdir(parents=True, exist_ok=True)
+                    mp = a.maps / f"{it['name']}.png"
+                ok12, n12 = match(d / "frame1.png", d / "frame2.png", d / "flow12.flo", d / "occ12.png", a.levels, mp)
                 ok13, n13 = match(d / "frame1.png", d / "frame3.png", d / "flow13.flo", d / "occ13.png", a.levels)
                 r = {"name": it["name"], "band": it["band"], "blur": it["blur"], "max_disp_px": it["max_disp_px"],
                      "match12": ok12 / max(n12, 1), "valid12": n12 / (640 * 360), "match13": ok13 / max(n13, 1)}
