@@ -8,9 +8,12 @@ shuffle) and Expand (the timestep), at concrete sizes (tract wants them). The gl
 For a frame of H x W (multiples of 64 at scale 1.0; see ifnet.size_multiple) at scale 1.0:
   encoder.onnx   img (1,3,H,W) -> feat (1,4,H,W)
   block0.onnx    at H/16 x W/16: img0, img1 (3), feat0, feat1 (4), timestep (1,1,1,1)
-                 -> flow (4), mask (1), feat (8)
+                 -> out_flow (4), out_mask (1), out_feat (8)
   block{i}.onnx  i = 1..4 at H/s x W/s, s = 8, 4, 2, 1: warped0, warped1 (3), wfeat0, wfeat1 (4),
-                 timestep (1,1,1,1), mask (1), feat (8), flow (4) -> flow, mask, feat
+                 timestep (1,1,1,1), in_mask (1), in_feat (8), in_flow (4)
+                 -> out_flow, out_mask, out_feat
+  (out_flow is in pixels of the block's grid: times s after upsampling, then ADDED to the flow;
+  out_mask is a logit and out_feat 8 features, both REPLACING the previous ones after upsampling.)
 Scale 0.5 at H x W uses encoder.onnx of H x W and block{i}.onnx of (H/2) x (W/2): block i then
 runs at H/(2 s_i), which is what the scale-1.0 pieces of the half-size frame are.
 
@@ -43,32 +46,34 @@ class EncoderPiece(nn.Module):
 
 
 class Block0Piece(nn.Module):
-    def __init__(self, net):
+    """block0 at its own size hw (Python ints, so the timestep Expand has a constant shape)."""
+
+    def __init__(self, net, hw=None):
         super().__init__()
-        self.net = net
+        self.net, self.hw = net, hw
 
     def forward(self, img0, img1, feat0, feat1, timestep):
-        n, _, h, w = img0.shape
-        y = self.net.block_first(img0, img1, feat0, feat1, timestep.expand(n, 1, h, w))
+        h, w = self.hw or img0.shape[2:]
+        y = self.net.block_first(img0, img1, feat0, feat1, timestep.expand(1, 1, h, w))
         return y[:, :4], y[:, 4:5], y[:, 5:]
 
 
 class BlockNPiece(nn.Module):
-    def __init__(self, net, i):
+    def __init__(self, net, i, hw=None):
         super().__init__()
-        self.net, self.i = net, i
+        self.net, self.i, self.hw = net, i, hw
 
-    def forward(self, warped0, warped1, wfeat0, wfeat1, timestep, mask, feat, flow):
-        n, _, h, w = warped0.shape
+    def forward(self, warped0, warped1, wfeat0, wfeat1, timestep, in_mask, in_feat, in_flow):
+        h, w = self.hw or warped0.shape[2:]
         y = self.net.block_next(self.i, warped0, warped1, wfeat0, wfeat1,
-                                timestep.expand(n, 1, h, w), mask, feat, flow)
+                                timestep.expand(1, 1, h, w), in_mask, in_feat, in_flow)
         return y[:, :4], y[:, 4:5], y[:, 5:]
 
 
 INPUT_CH = {"img": 3, "img0": 3, "img1": 3, "feat0": FEAT_CH, "feat1": FEAT_CH, "timestep": 1,
-            "warped0": 3, "warped1": 3, "wfeat0": FEAT_CH, "wfeat1": FEAT_CH, "mask": 1,
-            "feat": STATE_CH, "flow": 4}
-OUTPUT_CH = {"flow": 4, "mask": 1, "feat": STATE_CH}
+            "warped0": 3, "warped1": 3, "wfeat0": FEAT_CH, "wfeat1": FEAT_CH, "in_mask": 1,
+            "in_feat": STATE_CH, "in_flow": 4}
+OUTPUT_CH = {"out_flow": 4, "out_mask": 1, "out_feat": STATE_CH}
 
 
 def piece_specs(h, w):
@@ -78,10 +83,11 @@ def piece_specs(h, w):
     for i, s in enumerate(BASE_SCALES):
         hh, ww = int(h / s), int(w / s)
         if i == 0:
-            specs.append(("block0", Block0Piece, BLOCK0_INPUTS, BLOCK_OUTPUTS, (hh, ww)))
-        else:
-            specs.append((f"block{i}", lambda net, i=i: BlockNPiece(net, i), BLOCKN_INPUTS,
+            specs.append(("block0", lambda net, hw=(hh, ww): Block0Piece(net, hw), BLOCK0_INPUTS,
                           BLOCK_OUTPUTS, (hh, ww)))
+        else:
+            specs.append((f"block{i}", lambda net, i=i, hw=(hh, ww): BlockNPiece(net, i, hw),
+                          BLOCKN_INPUTS, BLOCK_OUTPUTS, (hh, ww)))
     return specs
 
 

@@ -3,9 +3,9 @@
 Tensors are float32 numpy arrays (N, C, H, W). The pieces (export.py) are
   encoder  img (1,3,H,W) -> feat (1,4,H,W)                         run on I0 and on I1
   block0   img0, img1, feat0, feat1 (at H/s0 x W/s0), timestep (1,1,1,1)
-           -> flow, mask, feat (1,4|1|8, H/s0, W/s0)
-  block{i} warped0, warped1, wfeat0, wfeat1, timestep, mask, feat, flow (at H/s_i x W/s_i)
-           -> flow, mask, feat
+           -> out_flow, out_mask, out_feat (1,4|1|8, H/s0, W/s0)
+  block{i} warped0, warped1, wfeat0, wfeat1, timestep, in_mask, in_feat, in_flow (at H/s_i x W/s_i)
+           -> out_flow, out_mask, out_feat
 and the glue, per block i with s = s_i ((16, 8, 4, 2, 1) / scale):
   in : every full-resolution input downsampled by `resize(x, 1/s)`; the current flow also divided
        by s; block i > 0 inputs are the frames and encoder features backward-warped by the current
@@ -81,8 +81,8 @@ def sigmoid(x):
 
 
 BLOCK0_INPUTS = ("img0", "img1", "feat0", "feat1", "timestep")
-BLOCKN_INPUTS = ("warped0", "warped1", "wfeat0", "wfeat1", "timestep", "mask", "feat", "flow")
-BLOCK_OUTPUTS = ("flow", "mask", "feat")
+BLOCKN_INPUTS = ("warped0", "warped1", "wfeat0", "wfeat1", "timestep", "in_mask", "in_feat", "in_flow")
+BLOCK_OUTPUTS = ("out_flow", "out_mask", "out_feat")
 
 
 def run_pipeline(pieces, img0, img1, t, scale=1.0, record=None):
@@ -114,15 +114,15 @@ def run_pipeline(pieces, img0, img1, t, scale=1.0, record=None):
         else:
             a, b = flow[:, 0:2], flow[:, 2:4]
             full = {"warped0": warp(img0, a), "warped1": warp(img1, b),
-                    "wfeat0": warp(f0, a), "wfeat1": warp(f1, b), "mask": mask, "feat": feat}
+                    "wfeat0": warp(f0, a), "wfeat1": warp(f1, b), "in_mask": mask, "in_feat": feat}
         ins = {k: resize(v, 1.0 / s) for k, v in full.items()}
         ins["timestep"] = ts
         if flow is not None:
-            ins["flow"] = (resize(flow, 1.0 / s) * np.float32(1.0 / s)).astype(np.float32)
+            ins["in_flow"] = (resize(flow, 1.0 / s) * np.float32(1.0 / s)).astype(np.float32)
         outs = call(f"block{i}", ins)
-        d = resize(outs["flow"], s) * np.float32(s)
-        mask = resize(outs["mask"], s)
-        feat = resize(outs["feat"], s)
+        d = resize(outs["out_flow"], s) * np.float32(s)
+        mask = resize(outs["out_mask"], s)
+        feat = resize(outs["out_feat"], s)
         flow = d if flow is None else flow + d
     m = sigmoid(mask)
     image = m * warp(img0, flow[:, 0:2]) + (1 - m) * warp(img1, flow[:, 2:4])

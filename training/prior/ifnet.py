@@ -34,6 +34,8 @@ The graph can be cut at every warp: `encode`, `block_first`, `block_next` are th
 any resize or warp (they run at the block's own resolution, see export.py); `block_inputs`,
 `block_outputs` and `backward_warp` are the glue between them (numpy mirror in glue.py).
 """
+import math
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -155,12 +157,36 @@ def backward_warp(x, flow, mode=None):
     return top * (1 - ay) + bot * ay
 
 
-def resize(x, factor):
-    """Bilinear resize by `factor` (align_corners=False, the factor itself sets the sampling
-    positions: src = (dst + 0.5) / factor - 0.5, clamped at 0). factor 1 is the identity."""
+def _axis_taps(n_in, factor, device):
+    n_out = int(math.floor(n_in * factor))
+    src = [max((d + 0.5) / factor - 0.5, 0.0) for d in range(n_out)]
+    i0 = [min(int(math.floor(v)), n_in - 1) for v in src]
+    i1 = [min(i + 1, n_in - 1) for i in i0]
+    lam = [v - i for v, i in zip(src, i0)]
+    as_long = lambda v: torch.tensor(v, dtype=torch.long, device=device)
+    return as_long(i0), as_long(i1), torch.tensor(lam, dtype=torch.float32, device=device)
+
+
+RESIZE_MODE = "taps"   # "taps" (the definition glue.py and Rust implement) or "interpolate"
+
+
+def resize(x, factor, mode=None):
+    """Bilinear resize by `factor`, torch F.interpolate(scale_factor=factor, align_corners=False)
+    semantics as the reference uses: output size floor(n * factor), source coordinate
+    (d + 0.5) / factor - 0.5 clamped below at 0, upper neighbour clamped to n - 1. factor 1 is
+    the identity. mode "taps" (default) computes it as explicit two-tap lerps, horizontal then
+    vertical, in the order glue.resize (and the Rust glue) use: identical to them; F.interpolate
+    ("interpolate") differs from it by an ulp."""
     if factor == 1.0:
         return x
-    return F.interpolate(x, scale_factor=factor, mode="bilinear", align_corners=False)
+    if (mode or RESIZE_MODE) == "interpolate":
+        return F.interpolate(x, scale_factor=factor, mode="bilinear", align_corners=False)
+    h, w = x.shape[-2:]
+    y0, y1, ly = _axis_taps(h, factor, x.device)
+    x0, x1, lx = _axis_taps(w, factor, x.device)
+    lx, ly = lx.to(x.dtype), ly.to(x.dtype).view(-1, 1)
+    cols = x.index_select(3, x0) * (1 - lx) + x.index_select(3, x1) * lx
+    return cols.index_select(2, y0) * (1 - ly) + cols.index_select(2, y1) * ly
 
 
 def block_inputs(full, flow, s):
