@@ -2,15 +2,15 @@
 
 Every GridSample and every bilinear Resize of the IFNet lies between the pieces; the pieces hold
 only Conv, ConvTranspose, LeakyReLU, Mul/Add (residual gains), Concat, DepthToSpace (pixel
-shuffle) and Expand (the timestep), at concrete sizes (tract wants them). The glue is glue.py
+shuffle) and one Concat of the named inputs, at concrete sizes (tract wants them). The glue is glue.py
 (numpy reference) and, later, Rust.
 
 For a frame of H x W (multiples of 64 at scale 1.0; see ifnet.size_multiple) at scale 1.0:
   encoder.onnx   img (1,3,H,W) -> feat (1,4,H,W)
-  block0.onnx    at H/16 x W/16: img0, img1 (3), feat0, feat1 (4), timestep (1,1,1,1)
+  block0.onnx    at H/16 x W/16: img0, img1 (3), feat0, feat1 (4), timestep (1: filled with t)
                  -> out_flow (4), out_mask (1), out_feat (8)
   block{i}.onnx  i = 1..4 at H/s x W/s, s = 8, 4, 2, 1: warped0, warped1 (3), wfeat0, wfeat1 (4),
-                 timestep (1,1,1,1), in_mask (1), in_feat (8), in_flow (4)
+                 timestep (1: filled with t), in_mask (1), in_feat (8), in_flow (4)
                  -> out_flow, out_mask, out_feat
   (out_flow is in pixels of the block's grid: times s after upsampling, then ADDED to the flow;
   out_mask is a logit and out_feat 8 features, both REPLACING the previous ones after upsampling.)
@@ -46,15 +46,14 @@ class EncoderPiece(nn.Module):
 
 
 class Block0Piece(nn.Module):
-    """block0 at its own size hw (Python ints, so the timestep Expand has a constant shape)."""
+    """block0 at its own size hw; timestep is the (1, 1, h, w) map filled with t."""
 
     def __init__(self, net, hw=None):
         super().__init__()
         self.net, self.hw = net, hw
 
     def forward(self, img0, img1, feat0, feat1, timestep):
-        h, w = self.hw or img0.shape[2:]
-        y = self.net.block_first(img0, img1, feat0, feat1, timestep.expand(1, 1, h, w))
+        y = self.net.block_first(img0, img1, feat0, feat1, timestep)
         return y[:, :4], y[:, 4:5], y[:, 5:]
 
 
@@ -64,9 +63,8 @@ class BlockNPiece(nn.Module):
         self.net, self.i, self.hw = net, i, hw
 
     def forward(self, warped0, warped1, wfeat0, wfeat1, timestep, in_mask, in_feat, in_flow):
-        h, w = self.hw or warped0.shape[2:]
         y = self.net.block_next(self.i, warped0, warped1, wfeat0, wfeat1,
-                                timestep.expand(1, 1, h, w), in_mask, in_feat, in_flow)
+                                timestep, in_mask, in_feat, in_flow)
         return y[:, :4], y[:, 4:5], y[:, 5:]
 
 
@@ -92,7 +90,7 @@ def piece_specs(h, w):
 
 
 def input_shape(name, hw):
-    return (1, 1, 1, 1) if name == "timestep" else (1, INPUT_CH[name], hw[0], hw[1])
+    return (1, INPUT_CH[name], hw[0], hw[1])
 
 
 class TorchPieces:

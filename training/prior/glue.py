@@ -2,7 +2,7 @@
 
 Tensors are float32 numpy arrays (N, C, H, W). The pieces (export.py) are
   encoder  img (1,3,H,W) -> feat (1,4,H,W)                         run on I0 and on I1
-  block0   img0, img1, feat0, feat1 (at H/s0 x W/s0), timestep (1,1,1,1)
+  block0   img0, img1, feat0, feat1 (at H/s0 x W/s0), timestep (filled with t)
            -> out_flow, out_mask, out_feat (1,4|1|8, H/s0, W/s0)
   block{i} warped0, warped1, wfeat0, wfeat1, timestep, in_mask, in_feat, in_flow (at H/s_i x W/s_i)
            -> out_flow, out_mask, out_feat
@@ -95,7 +95,6 @@ def run_pipeline(pieces, img0, img1, t, scale=1.0, record=None):
     Returns dict image, flow, mask (sigmoid), mask_logit."""
     img0 = np.asarray(img0, np.float32)
     img1 = np.asarray(img1, np.float32)
-    ts = np.full((1, 1, 1, 1), t, np.float32)
 
     def call(name, ins):
         outs = pieces(name, ins)
@@ -116,7 +115,7 @@ def run_pipeline(pieces, img0, img1, t, scale=1.0, record=None):
             full = {"warped0": warp(img0, a), "warped1": warp(img1, b),
                     "wfeat0": warp(f0, a), "wfeat1": warp(f1, b), "in_mask": mask, "in_feat": feat}
         ins = {k: resize(v, 1.0 / s) for k, v in full.items()}
-        ins["timestep"] = ts
+        ins["timestep"] = np.full((1, 1) + ins["warped0" if i else "img0"].shape[2:], t, np.float32)
         if flow is not None:
             ins["in_flow"] = (resize(flow, 1.0 / s) * np.float32(1.0 / s)).astype(np.float32)
         outs = call(f"block{i}", ins)

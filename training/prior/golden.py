@@ -9,7 +9,8 @@ input is stored as float16 and the piece's outputs were computed in float32 from
 float16 values (so a piece test has no input rounding), then stored as float16; the whole
 pipeline's outputs come from the float32 chain (torch pieces + numpy glue, equal to the port)
 and are stored as float32 (image) / float16 (flow, mask). block4's out_feat (unused by the
-model) is not stored, nor the encoder's output for frame1 (the same graph as for frame0). glue/ holds small float32 cases of warp and resize.
+model) is not stored; the timestep input (the map (1,1,h,w) filled with t) is stored as its
+(1,1,1,1) value; nor the encoder's output for frame1 (the same graph as for frame0). glue/ holds small float32 cases of warp and resize.
 """
 import argparse
 import json
@@ -68,7 +69,8 @@ def main():
         ins = {k: f16(v) for k, v in record[name]["in"].items()}
         outs = pieces(name, {k: v.astype(np.float32) for k, v in ins.items()})
         for k, v in ins.items():
-            np.save(out / f"{name}.{k}.npy", v)
+            # the timestep map is t everywhere: stored as its (1,1,1,1) value, t exact in f16
+            np.save(out / f"{name}.{k}.npy", v[:, :, :1, :1] if k == "timestep" else v)
         for k, v in outs.items():
             if name == "block4" and k == "out_feat":
                 continue
@@ -94,6 +96,7 @@ def main():
     meta = {"pair": PAIR, "t": T, "scale": SCALE, "frame": [192, 320],
             "model_input": "frame{0,1}.npy uint8 HxWx3 RGB -> float32 (1,3,H,W) = u8 / 255",
             "encoder": "encoder.out0.npy = encoder(frame0), float16",
+            "timestep": "blockN.timestep.npy holds t as (1,1,1,1); the piece input is that value broadcast to (1,1,h,w)",
             "piece_inputs": "float16; piece outputs computed in float32 from exactly these values, stored float16",
             "whole": "float32 chain (torch pieces + numpy glue, == the port within "
                      f"{chain_vs_port:.1e}); image float32, flow (t->0 xy, t->1 xy, px) and sigmoid mask float16",
@@ -105,7 +108,8 @@ def main():
         rel = {}
         for i in range(5):
             name = f"block{i}"
-            feeds = {k: np.load(out / f"{name}.{k}.npy").astype(np.float32) for k in files[name]["inputs"]}
+            feeds = {k: np.broadcast_to(np.load(out / f"{name}.{k}.npy").astype(np.float32),
+                                        files[name]["inputs"][k]).copy() for k in files[name]["inputs"]}
             got = ort(name, feeds)
             rel[name] = {k: float(np.abs(got[k] - np.load(out / f"{name}.{k}.npy").astype(np.float32)).max())
                          for k in files[name]["outputs"]}
