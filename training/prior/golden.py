@@ -56,7 +56,7 @@ def main():
     # the float32 chain (== the port), recording each piece's inputs
     record = {}
     whole = glue.run_pipeline(pieces, x0, x1, T, SCALE, record=record)
-    port = net(torch.from_numpy(x0), torch.from_numpy(x1), T, SCALE)
+    port = net(torch.from_numpy(x0), torch.from_numpy(x1), T, SCALE, glue="exact")
     chain_vs_port = max(float(np.abs(whole[k] - port[k].numpy()).max()) for k in ("image", "flow", "mask"))
     np.save(out / "whole.image.npy", whole["image"].astype(np.float32))
     np.save(out / "whole.flow.npy", f16(whole["flow"]))
@@ -89,7 +89,8 @@ def main():
     np.save(gdir / "src.npy", src)
     np.save(gdir / "flow.npy", flow)
     np.save(gdir / "warp.npy", glue.warp(src, flow))
-    np.save(gdir / "warp_torch.npy", __import__("ifnet").backward_warp(torch.from_numpy(src), torch.from_numpy(flow)).numpy())
+    np.save(gdir / "warp_grid_sample.npy", __import__("ifnet").backward_warp(
+        torch.from_numpy(src), torch.from_numpy(flow), "grid_sample").numpy())
     for f in (0.5, 0.25, 2.0, 4.0):
         np.save(gdir / f"resize_{f}.npy", glue.resize(src, f))
 
@@ -101,7 +102,8 @@ def main():
             "whole": "float32 chain (torch pieces + numpy glue, == the port within "
                      f"{chain_vs_port:.1e}); image float32, flow (t->0 xy, t->1 xy, px) and sigmoid mask float16",
             "glue": "glue/: src (1,3,24,40), flow (1,2,24,40) float32; warp.npy = glue.warp(src, flow); "
-                    "warp_torch.npy = ifnet.backward_warp (same); resize_F.npy = glue.resize(src, F)",
+                    "warp_grid_sample.npy = torch grid_sample (the reference's op; differs from warp.npy by float32 "
+                    "rounding of the sample position, up to ~1e-5 here); resize_F.npy = glue.resize(src, F)",
             "pieces": files}
     if a.onnx:
         ort = OrtPieces(Path(a.onnx) / "320x192", threads=2)

@@ -118,19 +118,25 @@ class FlowBlock(nn.Module):
 
 
 # ----------------------------------------------------------------------------- glue (torch)
-WARP_MODE = "gather"   # "gather" (the definition glue.py and Rust implement) or "grid_sample"
+# Two implementations of the same glue (warp, resize):
+#   "fast"  grid_sample + F.interpolate, the reference's operations: training and timing use it;
+#   "exact" explicit pixel-coordinate taps in the float32 operation order of glue.py (and of the
+#           Rust glue): torch pieces + glue.py reproduce it to 1e-7; several times slower on CPU.
+# They differ only by float32 rounding of sample positions (grid_sample normalizes and
+# unnormalizes coordinates; at x ~ 600 px one ulp is 6e-5 px): warped values by up to ~3e-5.
+GLUE_MODES = {"fast": ("grid_sample", "interpolate"), "exact": ("gather", "taps")}
 
 
-def backward_warp(x, flow, mode=None):
+def backward_warp(x, flow, mode="grid_sample"):
     """x sampled at p + flow(p) (flow in pixels, channel 0 = x, 1 = y), bilinear, the sample
     coordinate clamped to [0, W-1] x [0, H-1] first (= grid_sample align_corners=True, padding
     'border', as the reference uses).
 
-    mode "gather" (default) computes it directly in pixel coordinates, in the same float32
-    operation order as glue.warp (and the Rust glue): identical up to an ulp. "grid_sample" goes
-    through normalized coordinates like the reference; its normalize / unnormalize rounding moves
-    sample points by ~W * 6e-8 px, which changes warped values by up to ~3e-5."""
-    mode = mode or WARP_MODE
+    mode "gather" computes it directly in pixel coordinates, in the same float32 operation order
+    as glue.warp (and the Rust glue): bit-identical to glue.warp here. "grid_sample" (default,
+    faster) goes through normalized coordinates like the reference; its normalize / unnormalize
+    rounding moves sample points by up to an ulp of the coordinate, which changes warped values
+    by up to ~3e-5."""
     n, c, h, w = x.shape
     ys = torch.arange(h, dtype=flow.dtype, device=flow.device).view(1, h, 1)
     xs = torch.arange(w, dtype=flow.dtype, device=flow.device).view(1, 1, w)
@@ -167,19 +173,16 @@ def _axis_taps(n_in, factor, device):
     return as_long(i0), as_long(i1), torch.tensor(lam, dtype=torch.float32, device=device)
 
 
-RESIZE_MODE = "taps"   # "taps" (the definition glue.py and Rust implement) or "interpolate"
-
-
-def resize(x, factor, mode=None):
+def resize(x, factor, mode="interpolate"):
     """Bilinear resize by `factor`, torch F.interpolate(scale_factor=factor, align_corners=False)
     semantics as the reference uses: output size floor(n * factor), source coordinate
     (d + 0.5) / factor - 0.5 clamped below at 0, upper neighbour clamped to n - 1. factor 1 is
-    the identity. mode "taps" (default) computes it as explicit two-tap lerps, horizontal then
-    vertical, in the order glue.resize (and the Rust glue) use: identical to them; F.interpolate
-    ("interpolate") differs from it by an ulp."""
+    the identity. mode "taps" computes it as explicit two-tap lerps, horizontal then vertical, in
+    the order glue.resize (and the Rust glue) use; "interpolate" (default, faster) is
+    F.interpolate, within an ulp of it."""
     if factor == 1.0:
         return x
-    if (mode or RESIZE_MODE) == "interpolate":
+    if mode == "interpolate":
         return F.interpolate(x, scale_factor=factor, mode="bilinear", align_corners=False)
     h, w = x.shape[-2:]
     y0, y1, ly = _axis_taps(h, factor, x.device)
@@ -189,26 +192,28 @@ def resize(x, factor, mode=None):
     return cols.index_select(2, y0) * (1 - ly) + cols.index_select(2, y1) * ly
 
 
-def block_inputs(full, flow, s):
+def block_inputs(full, flow, s, glue="fast"):
     """Glue before a block: its full-resolution inputs (list of tensors) downsampled by s;
     flow (full resolution, pixels) downsampled and divided by s. Returns the list in the order
     the block's first conv expects (flow last)."""
-    outs = [resize(t, 1.0 / s) for t in full]
+    rmode = GLUE_MODES[glue][1]
+    outs = [resize(t, 1.0 / s, rmode) for t in full]
     if flow is not None:
-        outs.append(resize(flow, 1.0 / s) * (1.0 / s))
+        outs.append(resize(flow, 1.0 / s, rmode) * (1.0 / s))
     return outs
 
 
-def block_outputs(y, s):
+def block_outputs(y, s, glue="fast"):
     """Glue after a block: (N, 13, h, w) -> full-resolution (flow delta in pixels, mask logit, feat)."""
-    y = resize(y, s)
+    y = resize(y, s, GLUE_MODES[glue][1])
     return y[:, :4] * s, y[:, 4:5], y[:, 5:]
 
 
-def fuse(img0, img1, flow, mask_logit):
+def fuse(img0, img1, flow, mask_logit, glue="fast"):
     """Final in-between: both frames warped to t, blended by sigmoid(mask logit)."""
-    w0 = backward_warp(img0, flow[:, :2])
-    w1 = backward_warp(img1, flow[:, 2:4])
+    wmode = GLUE_MODES[glue][0]
+    w0 = backward_warp(img0, flow[:, :2], wmode)
+    w1 = backward_warp(img1, flow[:, 2:4], wmode)
     m = torch.sigmoid(mask_logit)
     return w0 * m + w1 * (1 - m), m, w0, w1
 
@@ -236,12 +241,13 @@ class IFNetPort(nn.Module):
         logit and features, current flow (already divided by s_i), all at the block's size."""
         return self.blocks[i](torch.cat((wimg0, wimg1, wf0, wf1, t, mask, feat, flow), 1))
 
-    def forward(self, img0, img1, t=0.5, scale=1.0, keep_steps=False):
+    def forward(self, img0, img1, t=0.5, scale=1.0, keep_steps=False, glue="fast"):
         """img0, img1: (N, 3, H, W) in [0, 1], H and W multiples of size_multiple(scale).
         t: float or tensor broadcastable to (N, 1, 1, 1). Returns a dict with
         image (the in-between), flow (N, 4, H, W: t->0 xy, t->1 xy, pixels), mask (sigmoid,
         weight of warped I0), mask_logit, warped0, warped1, and with keep_steps the per-block
-        flows / mask logits."""
+        flows / mask logits. glue: "fast" or "exact" (GLUE_MODES)."""
+        wmode = GLUE_MODES[glue][0]
         n, _, h, w = img0.shape
         tmap = torch.ones(n, 1, h, w, dtype=img0.dtype, device=img0.device) * torch.as_tensor(
             t, dtype=img0.dtype, device=img0.device).reshape(-1, 1, 1, 1)
@@ -250,19 +256,19 @@ class IFNetPort(nn.Module):
         steps = []
         for i, s in enumerate(scales_for(scale)):
             if i == 0:
-                ins = block_inputs([img0, img1, f0, f1, tmap], None, s)
+                ins = block_inputs([img0, img1, f0, f1, tmap], None, s, glue)
                 y = self.block_first(*ins)
-                flow, mask, feat = block_outputs(y, s)
+                flow, mask, feat = block_outputs(y, s, glue)
             else:
                 a, b = flow[:, :2], flow[:, 2:4]
-                full = [backward_warp(img0, a), backward_warp(img1, b),
-                        backward_warp(f0, a), backward_warp(f1, b), tmap, mask, feat]
-                y = self.block_next(i, *block_inputs(full, flow, s))
-                d, mask, feat = block_outputs(y, s)
+                full = [backward_warp(img0, a, wmode), backward_warp(img1, b, wmode),
+                        backward_warp(f0, a, wmode), backward_warp(f1, b, wmode), tmap, mask, feat]
+                y = self.block_next(i, *block_inputs(full, flow, s, glue))
+                d, mask, feat = block_outputs(y, s, glue)
                 flow = flow + d
             if keep_steps:
                 steps.append({"flow": flow, "mask_logit": mask})
-        image, m, w0, w1 = fuse(img0, img1, flow, mask)
+        image, m, w0, w1 = fuse(img0, img1, flow, mask, glue)
         out = {"image": image, "flow": flow, "mask": m, "mask_logit": mask,
                "warped0": w0, "warped1": w1}
         if keep_steps:
