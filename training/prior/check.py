@@ -14,8 +14,8 @@ against the port.
    (all outputs for the torch pieces; the image and each piece alone for onnxruntime, whose
    float32 convolutions differ by ~1e-6 per piece and ~1e-4 on flows / mask logits after the
    five-block chain, as torch with 1 vs 2 threads does).
-3. --time N: PyTorch CPU time per call at 640x384 (port fast, port exact and reference
-   alternated, N calls each after a warm-up, median), with the load average.
+3. --time N: PyTorch CPU time per call at 640x384 (port, with --time-exact also the port with
+   its exact glue, and the reference alternated, N calls each after a warm-up, median), with the load average.
 """
 import argparse
 import importlib.util
@@ -82,6 +82,7 @@ def main():
     ap.add_argument("--json", default=None)
     ap.add_argument("--skip-ref", action="store_true")
     ap.add_argument("--only-time", action="store_true", help="skip the comparisons (with --time)")
+    ap.add_argument("--time-exact", action="store_true", help="also time the port with its exact glue")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.set_grad_enabled(False)
@@ -153,17 +154,19 @@ def main():
     report["worst_onnx_piece_alone"] = worst_piece_alone
     report["worst_onnx_chain_image"] = worst_chain_image
     ok = a.only_time or worst_ref <= 1e-3 and worst_pieces <= 1e-4 and worst_piece_alone <= 1e-4 and worst_chain_image <= 1e-4
-    print(f"worst: image port vs reference {worst_ref:.2e} (target 1e-3); torch pieces + numpy glue vs "
-          f"port, all outputs {worst_pieces:.2e} (1e-4); each onnx piece alone {worst_piece_alone:.2e} "
-          f"(1e-4); image of onnx pieces + glue vs port {worst_chain_image:.2e} (1e-4): "
-          f"{'OK' if ok else 'FAIL'}")
+    if not a.only_time:
+        print(f"worst: image port vs reference {worst_ref:.2e} (target 1e-3); torch pieces + numpy glue vs "
+              f"port, all outputs {worst_pieces:.2e} (1e-4); each onnx piece alone {worst_piece_alone:.2e} "
+              f"(1e-4); image of onnx pieces + glue vs port {worst_chain_image:.2e} (1e-4): "
+              f"{'OK' if ok else 'FAIL'}")
 
     if a.time:
         x0, x1 = (torch.from_numpy(v) for v in pairs["greatwave_640x384"])
         timing = {"size": "640x384", "threads": torch.get_num_threads(), "calls": a.time}
         for scale in (1.0, 0.5):
-            nets = [("port", lambda: port(x0, x1, 0.5, scale)),
-                    ("port_exact", lambda: port(x0, x1, 0.5, scale, glue="exact"))]
+            nets = [("port", lambda: port(x0, x1, 0.5, scale))]
+            if a.time_exact:
+                nets.append(("port_exact", lambda: port(x0, x1, 0.5, scale, glue="exact")))
             if ref is not None:
                 nets.append(("reference", lambda: reference_forward(ref, x0, x1, 0.5, scale)))
             times = {k: [] for k, _ in nets}

@@ -108,18 +108,24 @@ def main():
     if a.onnx:
         ort = OrtPieces(Path(a.onnx) / "320x192", threads=2)
         rel = {}
+        worst_scaled = 0.0
         for i in range(5):
             name = f"block{i}"
             feeds = {k: np.broadcast_to(np.load(out / f"{name}.{k}.npy").astype(np.float32),
                                         files[name]["inputs"][k]).copy() for k in files[name]["inputs"]}
             got = ort(name, feeds)
-            rel[name] = {k: float(np.abs(got[k] - np.load(out / f"{name}.{k}.npy").astype(np.float32)).max())
-                         for k in files[name]["outputs"]}
+            rel[name] = {}
+            for k in files[name]["outputs"]:
+                want = np.load(out / f"{name}.{k}.npy").astype(np.float32)
+                rel[name][k] = float(np.abs(got[k] - want).max())
+                # the suggested Rust tolerance: |got - want| <= 1e-3 * max(1, |want|)
+                worst_scaled = max(worst_scaled, float((np.abs(got[k] - want) / np.maximum(1.0, np.abs(want))).max()))
         got = ort("encoder", {"img": x0})["feat"]
         rel["encoder"] = float(np.abs(got - np.load(out / "encoder.out0.npy").astype(np.float32)).max())
         res = glue.run_pipeline(ort, x0, x1, T, SCALE)
         rel["whole"] = {k: float(np.abs(res[k] - (np.load(out / f"whole.{k}.npy").astype(np.float32))).max())
                         for k in ("image", "flow", "mask")}
+        rel["pieces_worst_abs_over_max1_abs"] = worst_scaled
         meta["onnxruntime_vs_golden_max_abs"] = rel
         print(json.dumps(rel, indent=1))
     (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
