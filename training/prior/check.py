@@ -81,6 +81,9 @@ def main():
     ap.add_argument("--time", type=int, default=0, help="timed calls per network at 640x384")
     ap.add_argument("--json", default=None)
     ap.add_argument("--skip-ref", action="store_true")
+    ap.add_argument("--compare-onnx", default=None,
+                    help="a second pieces folder (e.g. export.py's torch exports when --onnx holds "
+                         "onnx_numpy.py's): both chains under onnxruntime, max |diff|")
     ap.add_argument("--only-time", action="store_true", help="skip the comparisons (with --time)")
     ap.add_argument("--time-exact", action="store_true", help="also time the port with its exact glue")
     a = ap.parse_args()
@@ -139,6 +142,11 @@ def main():
                 worst_chain_image = max(worst_chain_image, d["image"])
             report["pieces_vs_port"].append({"case": tag, "runner": rname, **d})
             print(f"{rname:12s} + glue vs port (exact) {tag:38s} {fmt(d)}", flush=True)
+            if rname == "onnx pieces" and a.compare_onnx:
+                other = OrtPieces(Path(a.compare_onnx) / f"{w}x{h}", a.threads)
+                d2 = compare(run_pipeline(other, x0, x1, t, 1.0), res)
+                report.setdefault("onnx_vs_compare_onnx", []).append({"case": tag, **d2})
+                print(f"  onnx pieces ({a.onnx}) vs ({a.compare_onnx}): {fmt(d2)}", flush=True)
             if rname == "onnx pieces":
                 # each ONNX piece alone on the torch pieces' exact inputs
                 per = {}
