@@ -81,6 +81,9 @@ def main():
     ap.add_argument("--time", type=int, default=0, help="timed calls per network at 640x384")
     ap.add_argument("--json", default=None)
     ap.add_argument("--skip-ref", action="store_true")
+    ap.add_argument("--peer-cli", action="store_true",
+                    help="also run run_peer.py rife4_torch itself on the pairs (PNG in, 8-bit PNG out, "
+                         "its padding) and compare with the port's 8-bit output")
     ap.add_argument("--compare-onnx", default=None,
                     help="a second pieces folder (e.g. export.py's torch exports when --onnx holds "
                          "onnx_numpy.py's): both chains under onnxruntime, max |diff|")
@@ -167,6 +170,33 @@ def main():
               f"port, all outputs {worst_pieces:.2e} (1e-4); each onnx piece alone {worst_piece_alone:.2e} "
               f"(1e-4); image of onnx pieces + glue vs port {worst_chain_image:.2e} (1e-4): "
               f"{'OK' if ok else 'FAIL'}")
+
+    if a.peer_cli:
+        import subprocess
+        import tempfile
+        from PIL import Image
+        from ifnet import pad_to_multiple
+        tmp = Path(tempfile.mkdtemp(prefix="prior_peer_"))
+        for name in pairs:
+            i0, i1 = make_pair(name)
+            Image.fromarray(i0).save(tmp / f"{name}_0.png")
+            Image.fromarray(i1).save(tmp / f"{name}_1.png")
+            subprocess.run([sys.executable, str(PEER_SCRIPT), "rife4_torch", "--in0", str(tmp / f"{name}_0.png"),
+                            "--in1", str(tmp / f"{name}_1.png"), "--out", str(tmp / f"{name}_peer.png"),
+                            "--t", "0.5", "--threads", str(a.threads)], check=True, capture_output=True)
+            peer = np.asarray(Image.open(tmp / f"{name}_peer.png").convert("RGB")).astype(int)
+            x0, x1 = (torch.from_numpy(v) for v in pairs[name])
+            h, w = x0.shape[2:]
+            p0, _ = pad_to_multiple(x0, 128)      # the peer pads to max(128, 128 / scale)
+            p1, _ = pad_to_multiple(x1, 128)
+            out = port(p0, p1, 0.5)["image"][0, :, :h, :w]
+            ours = (out * 255).clamp(0, 255).round().byte().permute(1, 2, 0).numpy().astype(int)
+            d = np.abs(ours - peer)
+            rec = {"pair": name, "max_levels": int(d.max()), "pixels_differing": int((d > 0).any(2).sum()),
+                   "pixels": h * w}
+            report.setdefault("peer_cli_8bit", []).append(rec)
+            print(f"run_peer.py rife4_torch vs port, 8-bit, t=0.5, {name}: max {rec['max_levels']} level(s), "
+                  f"{rec['pixels_differing']} of {rec['pixels']} pixels differ", flush=True)
 
     if a.time:
         x0, x1 = (torch.from_numpy(v) for v in pairs["greatwave_640x384"])
