@@ -208,19 +208,22 @@ def main():
             if ref is not None:
                 nets.append(("reference", lambda: reference_forward(ref, x0, x1, 0.5, scale)))
             times = {k: [] for k, _ in nets}
+            cpu = {k: [] for k, _ in nets}
             for _, f in nets:
                 f()   # warm-up
             load0 = os.getloadavg()
             for _ in range(a.time):
                 for k, f in nets:
-                    t0 = time.perf_counter()
+                    c0, t0 = time.process_time(), time.perf_counter()
                     f()
                     times[k].append((time.perf_counter() - t0) * 1000)
+                    cpu[k].append((time.process_time() - c0) * 1000)
             load1 = os.getloadavg()
             for k, v in times.items():
-                timing[f"{k}_scale{scale}_ms"] = {"median": statistics.median(v), "all": [round(x, 1) for x in v]}
+                timing[f"{k}_scale{scale}_ms"] = {"median": statistics.median(v), "all": [round(x, 1) for x in v],
+                                                  "cpu_median": statistics.median(cpu[k])}
                 print(f"time {k:10s} scale {scale}: median {statistics.median(v):.0f} ms "
-                      f"({', '.join(f'{x:.0f}' for x in v)})")
+                      f"({', '.join(f'{x:.0f}' for x in v)}), CPU time median {statistics.median(cpu[k]):.0f} ms")
             timing[f"loadavg_scale{scale}"] = [load0, load1]
             print(f"load average before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
                   f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
