@@ -9,8 +9,9 @@ against the port.
    640x384 pair), the port with both its glue modes (ifnet.GLUE_MODES): max |diff| of the in-between (in [0, 1], before 8-bit rounding), of the flows at t
    (pixels), of the mask logit and of the sigmoid mask. Target <= 1e-3 on the image.
 2. pieces + glue vs port (exact glue): the same pairs through glue.run_pipeline with the torch
-   pieces, and with the exported ONNX pieces under onnxruntime when --onnx points at
-   export.py's output (also each ONNX piece alone on the torch pieces' inputs). Target <= 1e-4
+   pieces, and with the ONNX pieces under onnxruntime when --onnx points at the pieces folder
+   (also each ONNX piece alone on the torch pieces' inputs); scale 0.5 at 640x384 runs the
+   640x384 encoder with the 320x192 blocks. Target <= 1e-4
    (all outputs for the torch pieces; the image and each piece alone for onnxruntime, whose
    float32 convolutions differ by ~1e-6 per piece and ~1e-4 on flows / mask logits after the
    five-block chain, as torch with 1 vs 2 threads does).
@@ -129,15 +130,17 @@ def main():
         d = compare(fast, ours)
         report["port_fast_vs_exact"] = report.get("port_fast_vs_exact", []) + [{"case": tag, **d}]
         print(f"port fast vs exact glue       {tag:38s} {fmt(d)}", flush=True)
-        if scale != 1.0:
-            continue   # pieces exported at scale 1.0 (scale 0.5 = the half-size frame's blocks)
         runners = [("torch pieces", TorchPieces(port))]
         h, w = x0.shape[2:]
-        if a.onnx and (Path(a.onnx) / f"{w}x{h}" / "encoder.onnx").is_file():
-            runners.append(("onnx pieces", OrtPieces(Path(a.onnx) / f"{w}x{h}", a.threads)))
+        # scale 1.0: the pieces of this size; scale 0.5: this size's encoder + the half size's blocks
+        bdir = f"{w}x{h}" if scale == 1.0 else f"{w // 2}x{h // 2}"
+        if a.onnx and all((Path(a.onnx) / d / "encoder.onnx").is_file() for d in (f"{w}x{h}", bdir)):
+            enc = OrtPieces(Path(a.onnx) / f"{w}x{h}", a.threads)
+            blk = enc if bdir == f"{w}x{h}" else OrtPieces(Path(a.onnx) / bdir, a.threads)
+            runners.append(("onnx pieces", lambda n, f, enc=enc, blk=blk: (enc if n == "encoder" else blk)(n, f)))
         record = {}
         for rname, runner in runners:
-            res = run_pipeline(runner, x0, x1, t, 1.0, record=record if rname == "torch pieces" else None)
+            res = run_pipeline(runner, x0, x1, t, scale, record=record if rname == "torch pieces" else None)
             d = compare(res, ours)
             if rname == "torch pieces":
                 worst_pieces = max(worst_pieces, max(d.values()))
@@ -146,15 +149,17 @@ def main():
             report["pieces_vs_port"].append({"case": tag, "runner": rname, **d})
             print(f"{rname:12s} + glue vs port (exact) {tag:38s} {fmt(d)}", flush=True)
             if rname == "onnx pieces" and a.compare_onnx:
-                other = OrtPieces(Path(a.compare_onnx) / f"{w}x{h}", a.threads)
-                d2 = compare(run_pipeline(other, x0, x1, t, 1.0), res)
+                o_enc = OrtPieces(Path(a.compare_onnx) / f"{w}x{h}", a.threads)
+                o_blk = OrtPieces(Path(a.compare_onnx) / bdir, a.threads)
+                other = lambda n, f: (o_enc if n == "encoder" else o_blk)(n, f)
+                d2 = compare(run_pipeline(other, x0, x1, t, scale), res)
                 report.setdefault("onnx_vs_compare_onnx", []).append({"case": tag, **d2})
                 print(f"  onnx pieces ({a.onnx}) vs ({a.compare_onnx}): {fmt(d2)}", flush=True)
             if rname == "onnx pieces":
                 # each ONNX piece alone on the torch pieces' exact inputs
                 per = {}
                 for pname, io in record.items():
-                    got = runner(pname.split("_")[0], io["in"])
+                    got = runner(pname.split("_")[0], io["in"])   # encoder_1 = encoder on frame 1
                     per[pname] = max(maxdiff(got[k], v) for k, v in io["out"].items())
                 worst_piece_alone = max(worst_piece_alone, max(per.values()))
                 report["onnx_piece_alone_vs_torch_piece"].append({"case": tag, **per})
