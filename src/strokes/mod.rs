@@ -13,8 +13,7 @@
 //! Coordinates: x = column, y = row (down), pixel centres at integer positions; angles in
 //! radians in that frame. Data parallel work runs on the current rayon pool (call inside
 //! `pool.install(..)` to use a pool of your own). Hot loops pick an AVX2 variant at run time
-//! when the CPU has it (set `BRUSHFLOW_NO_SIMD` to force the portable one). The `cli` module
-//! implements `brushflow analyze`.
+//! when the CPU has it (`CpuLevel::detect`). The `tool` module implements `brushflow analyze`.
 
 use std::time::Instant;
 

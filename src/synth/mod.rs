@@ -65,8 +65,8 @@ mod splat;
 mod targets;
 mod warp;
 
-pub use warp::{warp, warp_reference};
 pub(crate) use warp::sample_rgb;
+pub use warp::{warp, warp_reference};
 
 use crate::error::{Error, Result};
 use crate::flow::FlowField;

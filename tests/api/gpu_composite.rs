@@ -6,12 +6,12 @@
 use crate::common;
 use crate::gpu_support;
 
+use crate::gpu_support::{assert_close_in_between, crop, load};
 use brushflow::frame::{f32_to_rgb8, Rational, RgbF32};
 use brushflow::gpu::Backend;
 use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};
 use brushflow::methods::{MethodKind, MethodSpec};
 use brushflow::metrics::pixel::psnr_rgb8;
-use crate::gpu_support::{assert_close_in_between, crop, load};
 use std::sync::Arc;
 
 fn keyframe(m: &dyn Method, index: u64, img: &RgbF32) -> Arc<Keyframe> {

@@ -5,10 +5,10 @@
 use crate::common;
 use crate::gpu_support;
 
+use crate::gpu_support::{assert_close, crop, load};
 use brushflow::gpu::{antialias_image, box_smooth_values, histogram_match_image, warp_image};
 use brushflow::post::{antialias, histogram_match, PostOptions};
 use brushflow::synth::{warp, Kernel};
-use crate::gpu_support::{assert_close, crop, load};
 use ndarray::Array2;
 
 /// A smooth, non-trivial flow field (rotation + ripple, up to ~6 px), pointing partly outside.

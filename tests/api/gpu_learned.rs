@@ -7,12 +7,12 @@
 use crate::common;
 use crate::gpu_support;
 
+use crate::gpu_support::{assert_close_in_between, crop, load};
 use brushflow::frame::{f32_to_rgb8, Rational, RgbF32};
 use brushflow::gpu::Backend;
 use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};
 use brushflow::methods::Learned;
 use brushflow::metrics::pixel::psnr_rgb8;
-use crate::gpu_support::{assert_close_in_between, crop, load};
 use std::path::PathBuf;
 use std::sync::Arc;
 

@@ -6,8 +6,8 @@
 use crate::common;
 use crate::gpu_support;
 
-use brushflow::gpu::nn::{GpuNetwork, Network, Op};
 use crate::gpu_support::{crop, load};
+use brushflow::gpu::nn::{GpuNetwork, Network, Op};
 use std::path::PathBuf;
 use tract_onnx::prelude::*;
 

@@ -5,7 +5,6 @@
 //! on the way in and on the way out (the output's YUV codes are the input's, not BT.601's), its
 //! tags survive into the container output (ffprobe) and into a y4m output's header.
 
-
 use std::collections::BTreeSet;
 use std::path::Path;
 

@@ -7,10 +7,10 @@ use crate::common;
 use std::collections::BTreeSet;
 use std::path::Path;
 
+use crate::users_common::*;
 use brushflow::frame::{Chroma, DeepPlanes, Frame, Matrix, Range, Rational, YuvFormat};
 use brushflow::io::y4m::{Header, Y4mWriter};
 use brushflow::io::{open_source, SourceOptions};
-use crate::users_common::*;
 
 fn frames(path: &Path) -> Vec<Frame> {
     open_source(path, &SourceOptions::default())
