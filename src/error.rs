@@ -16,7 +16,56 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
-    /// Invalid input data or parameters (the message says what was expected).
+    /// Input data that does not parse: a y4m header, a `.flo` file, an image, a JSON file, a
+    /// data set's layout.
+    #[error("{what}: {problem}")]
+    Format {
+        /// The file or stream, as the user names it (a path, `stdin`, `frame 4 of a.y4m`).
+        what: String,
+        /// What is wrong and what was expected.
+        problem: String,
+    },
+    /// Two things that must agree do not: frame sizes, channel counts, tensor shapes.
+    #[error("{what}: {problem}")]
+    Mismatch {
+        /// The operation or input that found the difference (`flow`, `backward warp`).
+        what: String,
+        /// The sizes found and what was expected.
+        problem: String,
+    },
+    /// An option value or a combination of options that is not allowed.
+    #[error("{option}: {problem}")]
+    BadOption {
+        /// The option, as the user names it (`--size`, `flow options`, `budget`).
+        option: String,
+        /// What is wrong and what was expected.
+        problem: String,
+    },
+    /// A network file (the refinement model, a metric network, the motion prior) that is
+    /// missing or does not have the expected interface.
+    #[error("{path}: {problem}")]
+    Model {
+        /// The model file.
+        path: PathBuf,
+        /// What is wrong and what was expected (and how to make the file).
+        problem: String,
+    },
+    /// A capture device that cannot be used (V4L2).
+    #[error("{device}: {problem}")]
+    Device {
+        /// The device path.
+        device: String,
+        /// What is wrong and what was expected.
+        problem: String,
+    },
+    /// A call the API does not allow in the current state (`push` after `finish`).
+    #[error("{0}")]
+    Usage(&'static str),
+    /// A number that does not fit its type (a presentation time, a frame count).
+    #[error("{0} overflow")]
+    Overflow(&'static str),
+    /// Invalid input data or parameters (the message says what was expected). Being replaced
+    /// by the typed variants above.
     #[error("{0}")]
     Invalid(String),
     /// A name (of a method, a backend, a quality level...) that is not one of the known ones.
@@ -96,6 +145,38 @@ impl Error {
     /// Shorthand for [`Error::Invalid`].
     pub fn invalid(msg: impl Into<String>) -> Self {
         Error::Invalid(msg.into())
+    }
+
+    /// Shorthand for [`Error::Format`].
+    pub fn format(what: impl Into<String>, problem: impl Into<String>) -> Self {
+        Error::Format {
+            what: what.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Mismatch`].
+    pub fn mismatch(what: impl Into<String>, problem: impl Into<String>) -> Self {
+        Error::Mismatch {
+            what: what.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::BadOption`].
+    pub fn bad_option(option: impl Into<String>, problem: impl Into<String>) -> Self {
+        Error::BadOption {
+            option: option.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Model`].
+    pub fn model(path: impl Into<PathBuf>, problem: impl Into<String>) -> Self {
+        Error::Model {
+            path: path.into(),
+            problem: problem.into(),
+        }
     }
 
     /// Shorthand for [`Error::Io`].
