@@ -10,10 +10,10 @@ use std::time::Duration;
 use brushflow::frame::{Frame, Rational};
 use brushflow::interp::Timing;
 use brushflow::io::{Sink, Source, StreamInfo};
-use brushflow::pipeline::controller::{Clock, Level, MonotonicClock};
-use brushflow::pipeline::ladder::{Ladder, LadderOptions};
-use brushflow::pipeline::stats::Recorder;
 use brushflow::pipeline::{self, RunOptions};
+use brushflow::realtime::controller::{Clock, Level, MonotonicClock};
+use brushflow::realtime::ladder::{Ladder, LadderOptions};
+use brushflow::realtime::stats::Recorder;
 use brushflow::Result;
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 

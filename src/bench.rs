@@ -9,214 +9,30 @@
 //! time per stage against wall time (the overlap), output fps, deadline misses, in-betweens per
 //! level, RSS every 10 s; as a table on stderr and as JSON (`--json`). `--serial` runs the same
 //! hooks one after another on one thread instead, the baseline of the overlap gain. The pieces
-//! ([`ClipLoop`], [`MeasuredSink`]) are shared with `brushflow live`. No paper equation lives
+//! shared with `brushflow live` are in [`crate::realtime::pacing`]. No paper equation lives
 //! here.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
 use crate::frame::{Frame, Rational};
-use crate::io::{open_source, Sink, Source, SourceOptions, StreamInfo};
+use crate::io::{open_source, Source, SourceOptions};
 use crate::method::{Keyframe, Method, Pair, StreamState};
-use crate::pipeline::controller::{Clock, Level, MonotonicClock};
-use crate::pipeline::ladder::{Ladder, LadderOptions};
-use crate::pipeline::stats::{rss_mb, Recorder, Summary};
+use crate::os::lock_memory;
 use crate::pipeline::timing::Timing;
 use crate::pipeline::{self, RunOptions, StopFlag};
+use crate::realtime::capture::{capture_capacity, Capture};
+use crate::realtime::controller::{Clock, MonotonicClock};
+use crate::realtime::ladder::Ladder;
+use crate::realtime::pacing::{
+    guard_of, interval_of, ladder_options, LoopedClip, MeasuredSink, Paced, RssSampler,
+};
+use crate::realtime::stats::{Recorder, Summary};
 use crate::{Error, Result};
 
 /// Source frames one bench keeps in memory at most.
 pub const MAX_CLIP_FRAMES: usize = 600;
-
-/// A preloaded clip played back and forth, optionally paced, for a fixed duration.
-pub struct ClipLoop {
-    frames: Vec<Frame>,
-    info: StreamInfo,
-    rate: Rational,
-    realtime: bool,
-    duration: Duration,
-    ladder: Arc<Ladder>,
-    stop: StopFlag,
-    k: u64,
-    start: Option<Duration>,
-}
-
-impl ClipLoop {
-    /// Plays `frames` at `rate` (frame k stamped k / rate) for `duration`, recording arrivals in
-    /// `ladder`; `realtime` sleeps until each frame's arrival time.
-    pub fn new(
-        frames: Vec<Frame>,
-        rate: Rational,
-        realtime: bool,
-        duration: Duration,
-        ladder: Arc<Ladder>,
-        stop: StopFlag,
-    ) -> Result<ClipLoop> {
-        let first = frames
-            .first()
-            .ok_or_else(|| Error::invalid("the bench source has no frames"))?;
-        if rate.is_zero() {
-            return Err(Error::invalid(
-                "input frame rate 0 is invalid (expected > 0)",
-            ));
-        }
-        let info = StreamInfo {
-            width: first.width(),
-            height: first.height(),
-            rate,
-            aspect: None,
-            yuv: None,
-            frames: None,
-            name: "bench loop".into(),
-        };
-        Ok(ClipLoop {
-            frames,
-            info,
-            rate,
-            realtime,
-            duration,
-            ladder,
-            stop,
-            k: 0,
-            start: None,
-        })
-    }
-
-    /// Clip index of loop position `k` (back and forth).
-    pub fn position(n: usize, k: u64) -> usize {
-        if n <= 1 {
-            return 0;
-        }
-        let period = 2 * (n as u64 - 1);
-        let p = k % period;
-        if p < n as u64 {
-            p as usize
-        } else {
-            (period - p) as usize
-        }
-    }
-}
-
-impl Iterator for ClipLoop {
-    type Item = Result<Frame>;
-
-    fn next(&mut self) -> Option<Result<Frame>> {
-        let clock = self.ladder.clock().clone();
-        let start = *self.start.get_or_insert_with(|| clock.now());
-        let due = start + Duration::from_secs_f64(self.k as f64 / self.rate.to_f64());
-        if self.stop.is_stopped() || due.saturating_sub(start) >= self.duration {
-            return None;
-        }
-        if self.realtime {
-            let now = clock.now();
-            if due > now {
-                std::thread::sleep(due - now);
-            }
-        }
-        let t0 = clock.now();
-        let src = &self.frames[Self::position(self.frames.len(), self.k)];
-        let pts = Rational::from_int(self.k).checked_div(self.rate)?;
-        let mut f = src.clone();
-        f.index = self.k;
-        f.pts = pts;
-        // The source's own work (a decode would happen here); not the pacing sleep.
-        self.ladder
-            .recorder()
-            .stage("decode", clock.now().saturating_sub(t0));
-        self.ladder.keep_frame(&f);
-        self.ladder
-            .arrived(self.k, if self.realtime { due } else { t0 });
-        self.k += 1;
-        Some(Ok(f))
-    }
-}
-
-impl Source for ClipLoop {
-    fn info(&self) -> &StreamInfo {
-        &self.info
-    }
-}
-
-/// A sink that times the inner sink's writes as the `encode` stage and reports each emission to
-/// the ladder (latency, deadline, controller feedback). Without an inner sink frames are
-/// dropped after accounting.
-pub struct MeasuredSink {
-    inner: Option<Box<dyn Sink>>,
-    ladder: Arc<Ladder>,
-}
-
-impl MeasuredSink {
-    /// Wraps `inner` (None: discard).
-    pub fn new(inner: Option<Box<dyn Sink>>, ladder: Arc<Ladder>) -> MeasuredSink {
-        MeasuredSink { inner, ladder }
-    }
-}
-
-impl Sink for MeasuredSink {
-    fn write(&mut self, frame: &Frame) -> Result<()> {
-        let clock = self.ladder.clock().clone();
-        let t0 = clock.now();
-        if let Some(s) = &mut self.inner {
-            s.write(frame)?;
-        }
-        self.ladder
-            .recorder()
-            .stage("encode", clock.now().saturating_sub(t0));
-        self.ladder.emitted(frame.index);
-        Ok(())
-    }
-
-    fn finish(self: Box<Self>) -> Result<u64> {
-        let n = self.ladder.recorder().frames_out();
-        match self.inner {
-            Some(s) => s.finish(),
-            None => Ok(n),
-        }
-    }
-}
-
-/// Samples RSS every `every` into the recorder until dropped.
-pub struct RssSampler {
-    done: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl RssSampler {
-    /// Starts sampling.
-    pub fn start(recorder: Arc<Recorder>, every: Duration) -> RssSampler {
-        let done = Arc::new(AtomicBool::new(false));
-        let d = done.clone();
-        let thread = std::thread::Builder::new()
-            .name("rss".into())
-            .spawn(move || {
-                let tick = Duration::from_millis(50);
-                let mut waited = Duration::ZERO;
-                while !d.load(Ordering::SeqCst) {
-                    std::thread::sleep(tick);
-                    waited += tick;
-                    if waited >= every {
-                        waited = Duration::ZERO;
-                        if let Some(mb) = rss_mb() {
-                            recorder.rss_sample(mb);
-                        }
-                    }
-                }
-            })
-            .ok();
-        RssSampler { done, thread }
-    }
-}
-
-impl Drop for RssSampler {
-    fn drop(&mut self) {
-        self.done.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
 
 /// What `brushflow bench` measures (see the module docs); `Default` as the command line.
 #[derive(Clone, Debug)]
@@ -277,37 +93,6 @@ impl Default for BenchOptions {
     }
 }
 
-/// The ladder options of a budget / level / factor triple.
-pub fn ladder_options(
-    budget_ms: Option<f64>,
-    level: Option<&str>,
-    factor: u32,
-    backend: crate::gpu::Backend,
-) -> Result<LadderOptions> {
-    let budget = match budget_ms {
-        Some(b) if !(b.is_finite() && b > 0.0) => {
-            return Err(Error::invalid(format!(
-                "--budget-ms {b} is invalid (expected a positive number of milliseconds)"
-            )))
-        }
-        Some(b) => Some(Duration::from_secs_f64(b / 1000.0)),
-        None => None,
-    };
-    Ok(LadderOptions {
-        factor,
-        budget,
-        pinned: level.map(Level::from_name).transpose()?,
-        backend,
-        ..LadderOptions::default()
-    })
-}
-
-/// The interval between source frames at `rate`, for the controller's throughput test.
-pub fn interval_of(rate: Rational) -> Option<Duration> {
-    let r = rate.to_f64();
-    (r.is_finite() && r > 0.0).then(|| Duration::from_secs_f64(1.0 / r))
-}
-
 /// Reads up to `max` frames of `input`.
 pub fn load_clip(
     input: &std::path::Path,
@@ -355,7 +140,7 @@ pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let recorder = Arc::new(Recorder::new());
     let ladder = Arc::new(Ladder::new(lopts, clock.clone(), recorder.clone())?);
-    if lopts.budget.is_some() && !crate::pipeline::capture::lock_memory() {
+    if lopts.budget.is_some() && !lock_memory() {
         eprintln!(
             "brushflow bench: memory not locked (mlockall refused, RLIMIT_MEMLOCK): pages the \
              kernel reclaims would be read back in under deadlines"
@@ -372,14 +157,11 @@ pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
     let sampler = RssSampler::start(recorder.clone(), Duration::from_secs(10));
     let stop = StopFlag::default();
     let t0 = clock.now();
-    let source = ClipLoop::new(
-        frames,
-        rate,
-        args.realtime,
-        duration,
+    let source = Paced::new(
+        Box::new(LoopedClip::new(frames, rate, duration, stop.clone())?),
         ladder.clone(),
-        stop.clone(),
-    )?;
+        args.realtime,
+    );
     if args.serial {
         run_serial(source, &ladder, args.factor)?;
     } else {
@@ -387,12 +169,8 @@ pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
         let guard = guard_of(&ladder, &lopts).filter(|_| !args.no_stand_ins);
         // Paced frames under deadlines arrive whether or not the pipeline is ready for them.
         let source: Box<dyn Source> = if args.realtime && guard.is_some() {
-            let cap = pipeline::capture::capture_capacity(source.info());
-            Box::new(pipeline::capture::Capture::spawn(
-                Box::new(source),
-                cap,
-                stop.clone(),
-            )?)
+            let cap = capture_capacity(source.info());
+            Box::new(Capture::spawn(Box::new(source), cap, stop.clone())?)
         } else {
             Box::new(source)
         };
@@ -442,19 +220,9 @@ pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
     Ok(summary)
 }
 
-/// The ladder as the `encode` stage's deadline guard when a budget is set and the controller
-/// runs (a pinned level is measured as it is: late frames then count as misses).
-pub fn guard_of(
-    ladder: &Arc<Ladder>,
-    lopts: &crate::pipeline::ladder::LadderOptions,
-) -> Option<Arc<dyn crate::pipeline::DeadlineGuard>> {
-    (lopts.budget.is_some() && lopts.pinned.is_none())
-        .then(|| ladder.clone() as Arc<dyn crate::pipeline::DeadlineGuard>)
-}
-
 /// The same hooks as the pipeline, one after another on this thread: analyse, flow, then synth
 /// and post of each in-between, then "encode" (accounting) of every output in order.
-pub fn run_serial(source: ClipLoop, ladder: &Arc<Ladder>, factor: u32) -> Result<()> {
+pub fn run_serial(source: Paced, ladder: &Arc<Ladder>, factor: u32) -> Result<()> {
     let mut prev: Option<Arc<Keyframe>> = None;
     let mut stream = StreamState::default();
     let mut out = 0u64;
@@ -493,20 +261,4 @@ pub fn run_serial(source: ClipLoop, ladder: &Arc<Ladder>, factor: u32) -> Result
         emit(out);
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn loop_goes_back_and_forth_without_a_cut() {
-        let seq: Vec<usize> = (0..10).map(|k| ClipLoop::position(4, k)).collect();
-        assert_eq!(seq, vec![0, 1, 2, 3, 2, 1, 0, 1, 2, 3]);
-        assert_eq!(ClipLoop::position(1, 7), 0);
-        for k in 0..50u64 {
-            let (a, b) = (ClipLoop::position(5, k), ClipLoop::position(5, k + 1));
-            assert_eq!((a as i64 - b as i64).abs(), 1);
-        }
-    }
 }

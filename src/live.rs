@@ -9,17 +9,20 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
 
-use crate::bench::{ladder_options, MeasuredSink};
-use crate::frame::{Frame, Rational};
+use crate::frame::Rational;
 use crate::io::v4l2;
-use crate::io::{open_sink, open_source, SinkOptions, Source, SourceOptions, StreamInfo};
-use crate::pipeline::controller::{Clock, MonotonicClock};
-use crate::pipeline::ladder::Ladder;
-use crate::pipeline::stats::Recorder;
+use crate::io::{open_sink, open_source, SinkOptions, Source, SourceOptions};
+use crate::os::lock_memory;
 use crate::pipeline::timing::Timing;
 use crate::pipeline::{self, RunOptions, StopFlag};
+use crate::realtime::capture::{capture_capacity, Capture};
+use crate::realtime::controller::{Clock, MonotonicClock};
+use crate::realtime::ladder::Ladder;
+use crate::realtime::pacing::{
+    guard_of, interval_of, ladder_options, MeasuredSink, Paced, Prepend,
+};
+use crate::realtime::stats::Recorder;
 use crate::{Error, Result};
 
 /// What `brushflow live` runs.
@@ -59,82 +62,6 @@ pub struct LiveOptions {
     pub stop: StopFlag,
 }
 
-/// A source paced at its frame rate (frame k handed over at k / rate from the start), its
-/// arrivals recorded in the ladder and its `next` timed as the `decode` stage.
-pub struct Paced {
-    inner: Box<dyn Source>,
-    ladder: Arc<Ladder>,
-    realtime: bool,
-    start: Option<Duration>,
-}
-
-impl Paced {
-    /// Wraps `inner`.
-    pub fn new(inner: Box<dyn Source>, ladder: Arc<Ladder>, realtime: bool) -> Paced {
-        Paced {
-            inner,
-            ladder,
-            realtime,
-            start: None,
-        }
-    }
-}
-
-impl Iterator for Paced {
-    type Item = Result<Frame>;
-
-    fn next(&mut self) -> Option<Result<Frame>> {
-        let clock = self.ladder.clock().clone();
-        let t0 = clock.now();
-        let item = self.inner.next()?;
-        self.ladder
-            .recorder()
-            .stage("decode", clock.now().saturating_sub(t0));
-        let start = *self.start.get_or_insert(t0);
-        let mut at = clock.now();
-        if let Ok(f) = &item {
-            if self.realtime {
-                let due = start + Duration::from_secs_f64(f.pts.to_f64());
-                if due > at {
-                    std::thread::sleep(due - at);
-                }
-                at = due.max(t0);
-            }
-            self.ladder.keep_frame(f);
-            self.ladder.arrived(f.index, at);
-        }
-        Some(item)
-    }
-}
-
-impl Source for Paced {
-    fn info(&self) -> &StreamInfo {
-        self.inner.info()
-    }
-}
-
-/// A source that hands out frames already read from `inner` before the rest of it.
-struct Prepend {
-    first: std::vec::IntoIter<Frame>,
-    inner: Box<dyn Source>,
-}
-
-impl Iterator for Prepend {
-    type Item = Result<Frame>;
-    fn next(&mut self) -> Option<Result<Frame>> {
-        match self.first.next() {
-            Some(f) => Some(Ok(f)),
-            None => self.inner.next(),
-        }
-    }
-}
-
-impl Source for Prepend {
-    fn info(&self) -> &StreamInfo {
-        self.inner.info()
-    }
-}
-
 /// Runs `brushflow live`.
 pub fn run_live(args: &LiveOptions) -> Result<()> {
     Timing::Factor(args.factor).validate()?;
@@ -171,7 +98,7 @@ pub fn run_live(args: &LiveOptions) -> Result<()> {
             ..SinkOptions::default()
         },
     )?;
-    lopts.controller.interval = crate::bench::interval_of(info.rate);
+    lopts.controller.interval = interval_of(info.rate);
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let recorder = Arc::new(Recorder::new());
     let ladder = Arc::new(Ladder::new(lopts, clock.clone(), recorder.clone())?);
@@ -181,7 +108,7 @@ pub fn run_live(args: &LiveOptions) -> Result<()> {
     // handed on first.
     let mut source = source;
     let mut first = Vec::new();
-    if !crate::pipeline::capture::lock_memory() && !args.quiet {
+    if !lock_memory() && !args.quiet {
         eprintln!(
             "brushflow live: memory not locked (mlockall refused, RLIMIT_MEMLOCK): pages the \
              kernel reclaims would be read back in under deadlines"
@@ -201,24 +128,17 @@ pub fn run_live(args: &LiveOptions) -> Result<()> {
             }
         }
     }
-    let source: Box<dyn Source> = Box::new(Prepend {
-        first: first.into_iter(),
-        inner: source,
-    });
+    let source: Box<dyn Source> = Box::new(Prepend::new(first, source));
     let t0 = clock.now();
     let device = v4l2::is_device_path(&args.input);
     let source: Box<dyn Source> = Box::new(Paced::new(source, ladder.clone(), args.realtime));
     let sink = MeasuredSink::new(Some(sink), ladder.clone());
-    let guard = crate::bench::guard_of(&ladder, &lopts);
+    let guard = guard_of(&ladder, &lopts);
     // A camera (or a file standing in for one) delivers frames whether or not the pipeline is
     // ready for them: read it on its own thread, so that deadlines are known on time.
     let source: Box<dyn Source> = if (args.realtime || device) && guard.is_some() {
-        let cap = pipeline::capture::capture_capacity(source.info());
-        Box::new(pipeline::capture::Capture::spawn(
-            source,
-            cap,
-            stop.clone(),
-        )?)
+        let cap = capture_capacity(source.info());
+        Box::new(Capture::spawn(source, cap, stop.clone())?)
     } else {
         source
     };

@@ -3,7 +3,8 @@
 //! stage and frame through the quality ladder, V4L2 pixel-format decoding on real image content,
 //! the missing-device error, and the bench report layout.
 
-mod common;
+#[macro_use]
+mod support;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
@@ -16,10 +17,10 @@ use brushflow::interp::{KeyState, Keyframe, Method, Pair, PairState, StreamState
 use brushflow::io::v4l2::{self, PixelFormat};
 use brushflow::io::{Sink, Source, StreamInfo};
 use brushflow::methods::Blend;
-use brushflow::pipeline::controller::{Clock, Level, ManualClock};
-use brushflow::pipeline::ladder::{Ladder, LadderOptions};
-use brushflow::pipeline::stats::Recorder;
 use brushflow::pipeline::{self, RunOptions};
+use brushflow::realtime::controller::{Clock, Level, ManualClock};
+use brushflow::realtime::ladder::{Ladder, LadderOptions};
+use brushflow::realtime::stats::Recorder;
 use brushflow::{Error, Result};
 
 // ---------------------------------------------------------------------------------------------
@@ -393,7 +394,7 @@ fn a_frame_late_for_its_deadline_goes_out_as_its_stand_in() {
     let mut methods: Vec<Option<Arc<dyn Method>>> = (0..4).map(|_| Some(m.clone())).collect();
     methods.push(None);
     let recorder = Arc::new(Recorder::new());
-    let clock: Arc<dyn Clock> = Arc::new(brushflow::pipeline::controller::MonotonicClock::new());
+    let clock: Arc<dyn Clock> = Arc::new(brushflow::realtime::controller::MonotonicClock::new());
     let opts = LadderOptions {
         factor: 2,
         budget: Some(Duration::from_millis(100)),

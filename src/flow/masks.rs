@@ -384,7 +384,7 @@ pub(crate) fn compute_masks_into(v: &FlowField, w: &FlowField, o: &MaskOptions, 
 /// Plain reference of [`compute_masks_unchecked`]: the definitions above written pixel by pixel
 /// in f64 with libm `exp`.
 #[cfg(test)]
-pub(crate) fn reference_masks(v: &FlowField, w: &FlowField, o: &MaskOptions) -> FlowMasks {
+pub(crate) fn masks_reference(v: &FlowField, w: &FlowField, o: &MaskOptions) -> FlowMasks {
     let (h, wd) = v.u.dim();
     let mut m = FlowMasks {
         occlusion: Array2::from_elem((h, wd), false),
@@ -482,7 +482,7 @@ mod tests {
     #[test]
     fn fast_masks_match_reference() {
         use super::super::FlowField;
-        use super::{compute_masks_unchecked, reference_masks};
+        use super::{compute_masks_unchecked, masks_reference};
         use ndarray::Array2;
         for (w, h) in [(37usize, 23usize), (1, 5), (6, 1), (2, 2)] {
             let f = |s: f32, k: f32| {
@@ -508,7 +508,7 @@ mod tests {
                     ..Default::default()
                 };
                 let a = compute_masks_unchecked(&v, &b, &o);
-                let r = reference_masks(&v, &b, &o);
+                let r = masks_reference(&v, &b, &o);
                 let worst = |p: &Array2<f32>, q: &Array2<f32>| {
                     p.iter()
                         .zip(q)

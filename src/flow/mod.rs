@@ -37,7 +37,7 @@ pub use field::FlowField;
 pub use masks::{compute_masks, FlowMasks};
 pub use options::{FlowOptions, MaskOptions, Quality};
 pub use viz::flow_to_color;
-pub use warp::{backward_warp_bilinear, backward_warp_bilinear_rgb, reference_backward_warp};
+pub use warp::{backward_warp_bilinear, backward_warp_bilinear_rgb, backward_warp_reference};
 
 use crate::error::{Error, Result};
 use crate::frame::GrayF32;
@@ -95,7 +95,7 @@ fn scales_for(w: usize, h: usize, o: &FlowOptions) -> Result<Scales> {
 }
 
 /// One image's pyramid with what both roles (reference and target) need. All storage is pooled
-/// ([`plane::pool_take_dirty`]) and given back by [`Prepared::recycle`].
+/// ([`crate::scratch`]) and given back by [`Prepared::recycle`].
 struct Prepared {
     /// Width and height of every scale `0..=coarsest`.
     dims: Vec<(usize, usize)>,

@@ -466,7 +466,7 @@ fn search_level_p<const P: usize>(
 /// target). Same algorithm and stopping rules as the fast path.
 #[cfg(test)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn reference_search_patch(
+pub(crate) fn search_patch_reference(
     i0: &Plane,
     i1: &Plane,
     pad: usize,
@@ -718,7 +718,7 @@ fn densify_p<const P: usize>(
 
 /// Plain reference of [`densify`]: scatter every patch into full-size accumulators.
 #[cfg(test)]
-pub(crate) fn reference_densify(
+pub(crate) fn densify_reference(
     i0: &Plane,
     i1: &Plane,
     grid: &Grid,

@@ -4,6 +4,8 @@
 
 use ndarray::Array2;
 
+use crate::scratch::F1;
+
 /// `x.floor()` for finite |x| < 2^31 without a libm call (baseline x86-64 has no SSE4.1 round).
 #[inline(always)]
 pub(crate) fn floor_fast(x: f32) -> f32 {
@@ -12,63 +14,6 @@ pub(crate) fn floor_fast(x: f32) -> f32 {
         t - 1.0
     } else {
         t
-    }
-}
-
-/// A small process-wide pool of large f32 buffers. Fresh multi-megabyte allocations are
-/// expensive here (the allocator returns freed arena memory to the OS, so every call pays the
-/// page faults again); the estimator takes its pyramids, gradients, padded copies, per-scale
-/// flows and refinement scratch from this pool and gives them back when a call is done, so
-/// repeated calls on frames of one size reuse the same memory.
-static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
-/// Buffers kept at most.
-const POOL_MAX: usize = 128;
-/// Values kept at most over all pooled buffers (256 MiB of f32).
-const POOL_MAX_VALUES: usize = 64 << 20;
-
-/// A buffer of `n` values reusing a pooled allocation when one is large enough; its contents
-/// are unspecified (stale values of an earlier use): the caller writes every element.
-pub(crate) fn pool_take_dirty(n: usize) -> Vec<f32> {
-    let reused = POOL.lock().ok().and_then(|mut p| {
-        // Smallest buffer that fits.
-        let k = p
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| b.capacity() >= n)
-            .min_by_key(|(_, b)| b.capacity())
-            .map(|(k, _)| k)?;
-        Some(p.swap_remove(k))
-    });
-    match reused {
-        Some(mut b) => {
-            if b.len() >= n {
-                b.truncate(n);
-            } else {
-                b.resize(n, 0.0);
-            }
-            b
-        }
-        None => vec![0.0; n],
-    }
-}
-
-/// A zeroed buffer of `n` values, reusing a pooled allocation when one is large enough.
-pub(crate) fn pool_take(n: usize) -> Vec<f32> {
-    let mut b = pool_take_dirty(n);
-    b.fill(0.0);
-    b
-}
-
-/// Returns a buffer to the pool (dropped when the pool is full).
-pub(crate) fn pool_give(b: Vec<f32>) {
-    if b.capacity() == 0 {
-        return;
-    }
-    if let Ok(mut p) = POOL.lock() {
-        let held: usize = p.iter().map(|q| q.capacity()).sum();
-        if p.len() < POOL_MAX && held + b.capacity() <= POOL_MAX_VALUES {
-            p.push(b);
-        }
     }
 }
 
@@ -93,13 +38,13 @@ impl Plane {
         Plane {
             w,
             h,
-            data: pool_take_dirty(w * h),
+            data: F1.take_dirty(w * h),
         }
     }
 
     /// Gives the storage back to the pool.
     pub fn recycle(self) {
-        pool_give(self.data);
+        F1.give(self.data);
     }
 
     pub fn zeros(w: usize, h: usize) -> Plane {
@@ -233,7 +178,7 @@ impl Padded {
     pub fn new(p: &Plane, pad: usize) -> Padded {
         let stride = p.w + 2 * pad;
         let hp = p.h + 2 * pad;
-        let mut data = pool_take_dirty(stride * hp);
+        let mut data = F1.take_dirty(stride * hp);
         for yp in 0..hp {
             let src = p.row((yp as isize - pad as isize).clamp(0, p.h as isize - 1) as usize);
             let dst = &mut data[yp * stride..(yp + 1) * stride];
@@ -252,7 +197,7 @@ impl Padded {
 
     /// Gives the storage back to the pool.
     pub fn recycle(self) {
-        pool_give(self.data);
+        F1.give(self.data);
     }
 }
 
@@ -386,7 +331,7 @@ impl Upsampler {
 /// Plain reference of [`upsample_flow`]: the clamped bilinear sample of every output pixel in
 /// f64.
 #[cfg(test)]
-pub(crate) fn reference_upsample(c: &Plane, wf: usize, hf: usize, factor: f32) -> Plane {
+pub(crate) fn upsample_reference(c: &Plane, wf: usize, hf: usize, factor: f32) -> Plane {
     let mut out = Plane::zeros(wf, hf);
     let (sx, sy) = (c.w as f64 / wf as f64, c.h as f64 / hf as f64);
     for y in 0..hf {

@@ -2,11 +2,11 @@
 //! image (no data files needed).
 
 use super::patch::{
-    densify, fast_search_patch, positions, reference_densify, reference_search_patch, Grid,
+    densify, densify_reference, fast_search_patch, positions, search_patch_reference, Grid,
     LevelImages,
 };
 use super::plane::{sobel, Padded, Plane};
-use super::variational::{reference_refine, refine, VarParams};
+use super::variational::{refine, refine_reference, VarParams};
 use crate::cpu::CpuLevel;
 
 /// A smooth, richly textured image in [0, 255] (sum of a few sinusoids and a hashed noise
@@ -68,7 +68,7 @@ fn fast_patch_search_matches_reference() {
         ] {
             for init in [[0.0f32, 0.0], [3.0, -1.0], [-200.0, 300.0]] {
                 let f = fast_search_patch(&lv, p, x0, y0, init, 20);
-                let r = reference_search_patch(&a, &b, pad, p, x0, y0, init, 20);
+                let r = search_patch_reference(&a, &b, pad, p, x0, y0, init, 20);
                 let d = ((f[0] - r[0]).powi(2) + (f[1] - r[1]).powi(2)).sqrt();
                 worst = worst.max(d);
             }
@@ -108,7 +108,7 @@ fn fast_densify_matches_reference() {
     let mut u = Plane::zeros(w, h);
     let mut v = Plane::zeros(w, h);
     densify(&a, &bp, &grid, &flows, &mut u, &mut v, CpuLevel::detect());
-    let (ru, rv) = reference_densify(&a, &b, &grid, &flows);
+    let (ru, rv) = densify_reference(&a, &b, &grid, &flows);
     let worst = u
         .data
         .iter()
@@ -144,7 +144,7 @@ fn fast_refinement_matches_reference() {
         let (mut fu, mut fv) = (u0.clone(), v0.clone());
         refine(&a, &b, &mut fu, &mut fv, &prm);
         let (mut ru, mut rv) = (u0.clone(), v0.clone());
-        reference_refine(&a, &b, &mut ru, &mut rv, &prm);
+        refine_reference(&a, &b, &mut ru, &mut rv, &prm);
         let worst = fu
             .data
             .iter()
@@ -413,7 +413,7 @@ fn upsampling_matches_reference() {
         let c = coarse_flow(cw, ch, 3.0, 0.4, 2.0);
         let f = 4.0;
         let fast = super::plane::upsample_flow(&c, wf, hf, f);
-        let slow = super::plane::reference_upsample(&c, wf, hf, f);
+        let slow = super::plane::upsample_reference(&c, wf, hf, f);
         let worst = fast
             .data
             .iter()
@@ -504,7 +504,7 @@ fn finish_matches_upsample_then_masks() {
                 assert_eq!(o, o0, "{cw}x{ch} -> {w}x{h} occlusion");
             }
         }
-        let full = |p: &Plane| super::plane::reference_upsample(p, w, h, f).to_array();
+        let full = |p: &Plane| super::plane::upsample_reference(p, w, h, f).to_array();
         let (ru, rv) = (full(&vu), full(&vv));
         let worst = |a: &ndarray::Array2<f32>, b: &ndarray::Array2<f32>| {
             a.iter()

@@ -12,11 +12,12 @@
 //!
 //! [`refine`] is the optimized form (slices, precomputed coefficients; its three row kernels
 //! also exist as AVX2-enabled copies of the same scalar code, picked at run time with
-//! `is_x86_feature_detected!` and tested equal to the portable ones); [`reference_refine`] is
+//! `is_x86_feature_detected!` and tested equal to the portable ones); [`refine_reference`] is
 //! the same algorithm written plainly in f64 for the tests.
 
-use super::plane::{pool_give, pool_take, pool_take_dirty, rows_per_task, Plane};
+use super::plane::{rows_per_task, Plane};
 use super::simd::{avx2_copy, dispatch};
+use crate::scratch::F1;
 use rayon::prelude::*;
 
 /// `eps` of the robust penalty.
@@ -62,8 +63,8 @@ type Split = [Vec<f32>; 2];
 /// Returns a quantity's buffers to the pool.
 fn give(s: Split) {
     let [a, b] = s;
-    pool_give(a);
-    pool_give(b);
+    F1.give(a);
+    F1.give(b);
 }
 
 impl Layout {
@@ -88,7 +89,7 @@ impl Layout {
     /// A zeroed quantity with `nf` fields (buffers from the pool; see [`give`]).
     fn zeros(&self, nf: usize) -> Split {
         let n = (self.h + 2) * nf * self.rs;
-        [pool_take(n), pool_take(n)]
+        [F1.take(n), F1.take(n)]
     }
     /// Runs `f(y, row)` over the interior rows of colour `c` of `buf` (nf fields) in parallel.
     fn for_rows(&self, buf: &mut [f32], nf: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
@@ -330,7 +331,7 @@ pub(crate) fn data_terms(
     let mut i1w = Plane {
         w,
         h,
-        data: pool_take_dirty(w * h),
+        data: F1.take_dirty(w * h),
     };
     i1w.data
         .par_chunks_mut(w)
@@ -363,7 +364,7 @@ pub(crate) fn data_terms(
             },
             |sc, (y, (c0, c1))| dispatch!(cpu, data_row, data_row_avx2, (&d, sc, y, c0, c1)),
         );
-    pool_give(i1w.data);
+    F1.give(i1w.data);
     out
 }
 
@@ -672,7 +673,7 @@ fn split_pair(v: &mut Split, c: usize) -> (&mut [f32], &[f32]) {
 /// Plain f64 reference of [`refine`]: same discretization, written pixel by pixel with 2-D
 /// indexing and explicit neighbour checks.
 #[cfg(test)]
-pub(crate) fn reference_refine(
+pub(crate) fn refine_reference(
     i0: &Plane,
     i1: &Plane,
     u: &mut Plane,

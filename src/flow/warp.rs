@@ -109,7 +109,7 @@ pub fn backward_warp_bilinear_rgb(img: &RgbF32, flow: &FlowField) -> Result<RgbF
 }
 
 /// Plain reference of [`backward_warp_bilinear`] (2-D indexing, f64 weights).
-pub fn reference_backward_warp(img: &GrayF32, flow: &FlowField) -> Result<GrayF32> {
+pub fn backward_warp_reference(img: &GrayF32, flow: &FlowField) -> Result<GrayF32> {
     let (h, w) = img.dim();
     check("image", w, h, flow)?;
     let mut out = Array2::zeros((h, w));

@@ -321,7 +321,7 @@ pub(crate) fn rec_hist_count(
 
 /// Records the keyframes' tile histograms mixed by (1 - t, t) (f32, in the CPU's summation
 /// order) into `dst`; `keys` holds I0 then I1.
-pub(crate) fn rec_hist_ref(
+pub(crate) fn rec_hist_reference(
     gpu: &Gpu,
     enc: &mut wgpu::CommandEncoder,
     hb: &HistBuffers,
@@ -355,7 +355,7 @@ pub(crate) fn rec_hist_match(
     strength: f32,
 ) -> Result<()> {
     rec_hist_count(gpu, enc, hb, src, 0, &hb.cgen)?;
-    rec_hist_ref(gpu, enc, hb, keys, &hb.cref, t)?;
+    rec_hist_reference(gpu, enc, hb, keys, &hb.cref, t)?;
     let pmap = gpu.pipeline("hist_map", shaders::HISTMAP, "main")?;
     let papply = gpu.pipeline("hist_apply", shaders::HISTAPPLY, "main")?;
     let params = gpu.uniform(&hb.layout.params(0, t, strength));

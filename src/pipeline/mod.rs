@@ -36,10 +36,6 @@ use crate::method::{Keyframe, Method, Pair, StreamState};
 use crate::{Error, Result};
 use timing::{Planner, Slot, Timing};
 
-pub mod capture;
-pub mod controller;
-pub mod ladder;
-pub mod stats;
 pub mod timeline;
 pub mod timing;
 
@@ -996,7 +992,7 @@ fn encode_stage(
     let first = guard.as_ref().map(|g| g.first_index());
     if guard.is_some() {
         // Deadlines: this thread must wake on time however busy the compute threads are.
-        capture::raise_thread_priority();
+        crate::os::raise_thread_priority();
     }
     // The longest recent sink write, decaying (a stand-in takes one too before its deadline).
     let mut write_max = Duration::ZERO;

@@ -17,6 +17,7 @@ use super::filter::{
 };
 use super::StrokeOptions;
 use crate::frame::GrayF32;
+use crate::scratch::F1;
 use crate::Result;
 
 /// The gradient-magnitude statistics and the double threshold a Canny run used.
@@ -52,7 +53,7 @@ pub fn canny(gray: &GrayF32, opts: &StrokeOptions) -> Result<(Array2<u8>, CannyT
     opts.validate()?;
     let (h, w) = gray.dim();
     let src = plane_slice(gray);
-    let smooth = convolve_separable(&src, w, h, &gaussian_kernel(opts.gaussian_sigma));
+    let smooth = convolve_separable(&src, w, h, &gaussian_kernel(opts.gaussian_sigma), opts.cpu);
     let (gx, gy) = sobel_slices(&smooth, w, h);
     let (edges, th) = canny_from_gradients(&gx, &gy, w, h, opts);
     Ok((
@@ -72,8 +73,8 @@ pub(crate) fn canny_from_gradients(
     let mag = magnitude(gx, gy);
     let (mean, std) = mean_std(&mag);
     let th = CannyThresholds::from_stats(mean, std, opts);
-    let mut class = non_max_suppression(&mag, gx, gy, w, h, th);
-    super::filter::recycle(mag);
+    let mut class = non_max_suppression(&mag, gx, gy, w, h, th, opts.cpu.fma());
+    F1.give(mag);
     hysteresis(&mut class, w, h);
     thin(&mut class, w, h);
     (class, th)
@@ -81,7 +82,7 @@ pub(crate) fn canny_from_gradients(
 
 /// Gradient magnitude M of eq. 3.
 pub(crate) fn magnitude(gx: &[f32], gy: &[f32]) -> Vec<f32> {
-    let mut m = super::filter::scratch(gx.len());
+    let mut m = F1.take(gx.len());
     m.par_chunks_mut(4096)
         .zip(gx.par_chunks(4096).zip(gy.par_chunks(4096)))
         .for_each(|(m, (x, y))| {
@@ -132,12 +133,12 @@ fn non_max_suppression(
     w: usize,
     h: usize,
     th: CannyThresholds,
+    avx2: bool,
 ) -> Vec<u8> {
     let mut out = vec![0u8; w * h];
     if w * h == 0 {
         return out;
     }
-    let avx2 = super::filter::use_avx2();
     out.par_chunks_mut(w * ROWS_PER_TASK)
         .enumerate()
         .for_each(|(ci, chunk)| {

@@ -14,6 +14,8 @@
 use ndarray::Array2;
 use rayon::prelude::*;
 
+use crate::cpu::CpuLevel;
+
 /// Euclidean distance from every pixel to the nearest 0 pixel of `mask` (see the module docs).
 pub fn edt(mask: &Array2<u8>) -> Array2<f32> {
     let (h, w) = mask.dim();
@@ -21,7 +23,7 @@ pub fn edt(mask: &Array2<u8>) -> Array2<f32> {
         Some(s) => s.to_vec(),
         None => mask.iter().copied().collect(),
     };
-    Array2::from_shape_vec((h, w), edt_slice(&m, w, h)).expect("shape matches")
+    Array2::from_shape_vec((h, w), edt_slice(&m, w, h, CpuLevel::detect())).expect("shape matches")
 }
 
 /// Column distance of a column without any 0 pixel.
@@ -31,7 +33,7 @@ const BIG: u32 = 1 << 30;
 /// distance (images are at most 2^31 pixels a side), small enough that sums never overflow.
 const FAR: i64 = 1 << 62;
 
-pub(crate) fn edt_slice(mask: &[u8], w: usize, h: usize) -> Vec<f32> {
+pub(crate) fn edt_slice(mask: &[u8], w: usize, h: usize, cpu: CpuLevel) -> Vec<f32> {
     let n = w * h;
     if n == 0 {
         return Vec::new();
@@ -63,7 +65,7 @@ pub(crate) fn edt_slice(mask: &[u8], w: usize, h: usize) -> Vec<f32> {
     // Pass 2: squared 1D transform along every row, rows in parallel. Blocks of a row whose
     // pixels all have a near zero take an exact windowed minimum (vectorized); the lower
     // envelope of parabolas serves the rest of the row when any block needs it.
-    let avx2 = super::filter::use_avx2();
+    let avx2 = cpu.fma();
     let mut out = vec![0.0f32; n];
     out.par_chunks_mut(w).zip(d.par_chunks(w)).for_each_init(
         || Scratch {

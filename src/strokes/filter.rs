@@ -8,52 +8,12 @@
 use ndarray::{Array2, ArrayView3};
 use rayon::prelude::*;
 
+use crate::cpu::CpuLevel;
 use crate::frame::{GrayF32, RgbF32};
+use crate::scratch::F1;
 
 /// Rows per rayon task: big enough to amortize scheduling, small enough to balance two cores.
 pub(crate) const ROWS_PER_TASK: usize = 8;
-
-/// A small process-wide pool of plane-sized scratch buffers: a fresh multi-megabyte allocation
-/// costs its page faults again on every call (the allocator hands freed memory back to the OS);
-/// the intermediate planes of the analysis (gray, smoothed, gradients, tensor products) are
-/// taken from and given back to this pool.
-static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
-/// Buffers kept at most.
-const POOL_MAX: usize = 24;
-
-/// A zeroed buffer of `n` values, reusing a pooled allocation when one is large enough.
-pub(crate) fn scratch(n: usize) -> Vec<f32> {
-    let reused = POOL.lock().ok().and_then(|mut p| {
-        // Smallest buffer that fits.
-        let k = p
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| b.capacity() >= n)
-            .min_by_key(|(_, b)| b.capacity())
-            .map(|(k, _)| k)?;
-        Some(p.swap_remove(k))
-    });
-    match reused {
-        Some(mut b) => {
-            b.clear();
-            b.resize(n, 0.0);
-            b
-        }
-        None => vec![0.0; n],
-    }
-}
-
-/// Gives a scratch buffer back to the pool (dropped when the pool is full or it is empty).
-pub(crate) fn recycle(b: Vec<f32>) {
-    if b.capacity() == 0 {
-        return;
-    }
-    if let Ok(mut p) = POOL.lock() {
-        if p.len() < POOL_MAX {
-            p.push(b);
-        }
-    }
-}
 
 /// Normalized 1D Gaussian taps for `sigma`, radius `ceil(3 sigma)` (at least 1).
 ///
@@ -84,11 +44,6 @@ pub(crate) fn plane_slice(a: &Array2<f32>) -> std::borrow::Cow<'_, [f32]> {
 /// True when the CPU runs the AVX2 variants of the row kernels ([`CpuLevel::detect`]; the
 /// portable variant is the same code compiled for the baseline target).
 ///
-/// [`CpuLevel::detect`]: crate::cpu::CpuLevel::detect
-#[inline]
-pub(crate) fn use_avx2() -> bool {
-    crate::cpu::CpuLevel::detect().fma()
-}
 
 /// Lanes of the register-blocked row kernels: one AVX2 register (two SSE registers).
 const LANES: usize = 8;
@@ -176,7 +131,7 @@ unsafe fn hrow_avx2(out: &mut [f32], pad: &[f32], taps: &[f32]) {
 fn vrow(out: &mut [f32], src: &[f32], w: usize, h: usize, y: usize, taps: &[f32], avx2: bool) {
     #[cfg(target_arch = "x86_64")]
     if avx2 {
-        // SAFETY: `avx2` is only true when `use_avx2` detected AVX2 and FMA on this CPU.
+        // SAFETY: `avx2` is only true when the CPU level the CPU level allows AVX2 and FMA on this CPU.
         return unsafe { vrow_avx2(out, src, w, h, y, taps) };
     }
     let _ = avx2;
@@ -194,8 +149,14 @@ fn hrow(out: &mut [f32], pad: &[f32], taps: &[f32], avx2: bool) {
 }
 
 /// Separable convolution with a symmetric kernel, border replicated.
-pub(crate) fn convolve_separable(src: &[f32], w: usize, h: usize, taps: &[f32]) -> Vec<f32> {
-    convolve_separable_with(src, w, h, taps, use_avx2())
+pub(crate) fn convolve_separable(
+    src: &[f32],
+    w: usize,
+    h: usize,
+    taps: &[f32],
+    cpu: CpuLevel,
+) -> Vec<f32> {
+    convolve_separable_with(src, w, h, taps, cpu.fma())
 }
 
 /// [`convolve_separable`] with the kernel variant chosen by the caller (tests compare both).
@@ -212,7 +173,7 @@ pub(crate) fn convolve_separable_with(
     }
     let r = taps.len() / 2;
     // Vertical pass: each output row is a weighted sum of whole (clamped) input rows.
-    let mut tmp = scratch(n);
+    let mut tmp = F1.take(n);
     tmp.par_chunks_mut(w * ROWS_PER_TASK)
         .enumerate()
         .for_each(|(ci, chunk)| {
@@ -221,7 +182,7 @@ pub(crate) fn convolve_separable_with(
             }
         });
     // Horizontal pass on a padded copy of each row.
-    let mut dst = scratch(n);
+    let mut dst = F1.take(n);
     dst.par_chunks_mut(w * ROWS_PER_TASK)
         .enumerate()
         .for_each(|(ci, chunk)| {
@@ -235,7 +196,7 @@ pub(crate) fn convolve_separable_with(
                 hrow(out, &pad, taps, avx2);
             }
         });
-    recycle(tmp);
+    F1.give(tmp);
     dst
 }
 
@@ -243,12 +204,17 @@ pub(crate) fn convolve_separable_with(
 ///
 /// `sigma <= 0` (or not finite) returns a copy of the input.
 pub fn gaussian_blur(img: &GrayF32, sigma: f32) -> GrayF32 {
+    gaussian_blur_at(img, sigma, CpuLevel::detect())
+}
+
+/// [`gaussian_blur`] with the kernels of `cpu` (`CpuLevel::Reference`: the plain-Rust rows).
+pub fn gaussian_blur_at(img: &GrayF32, sigma: f32, cpu: CpuLevel) -> GrayF32 {
     let (h, w) = img.dim();
     if sigma.is_nan() || sigma <= 0.0 || !sigma.is_finite() || w * h == 0 {
         return img.clone();
     }
     let taps = gaussian_kernel(sigma);
-    let out = convolve_separable(&plane_slice(img), w, h, &taps);
+    let out = convolve_separable(&plane_slice(img), w, h, &taps, cpu);
     Array2::from_shape_vec((h, w), out).expect("shape matches")
 }
 
@@ -266,8 +232,8 @@ pub fn sobel(img: &GrayF32) -> (GrayF32, GrayF32) {
 /// Sobel on a contiguous plane; returns `(gx, gy)` row-major.
 pub(crate) fn sobel_slices(src: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
     let n = w * h;
-    let mut gx = scratch(n);
-    let mut gy = scratch(n);
+    let mut gx = F1.take(n);
+    let mut gy = F1.take(n);
     if n == 0 {
         return (gx, gy);
     }
@@ -304,7 +270,7 @@ pub(crate) fn sobel_slices(src: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f3
 pub(crate) fn gray_slice(img: ArrayView3<f32>) -> Vec<f32> {
     let (h, w, _) = img.dim();
     let n = w * h;
-    let mut out = scratch(n);
+    let mut out = F1.take(n);
     if n == 0 {
         return out;
     }
@@ -390,7 +356,7 @@ fn lut_lookup(lut: &[f32], v: f32) -> f32 {
 /// formula (see `reference::lab_l`).
 pub fn lab_l(img: &RgbF32) -> GrayF32 {
     let (h, w, _) = img.dim();
-    let mut out = lab_l_slice(img.view());
+    let mut out = lab_l_slice(img.view(), CpuLevel::detect());
     out.iter_mut().for_each(|v| *v *= 100.0);
     Array2::from_shape_vec((h, w), out).expect("shape matches")
 }
@@ -400,10 +366,10 @@ pub fn lab_l(img: &RgbF32) -> GrayF32 {
 /// Two passes per row block: the relative luminance Y from table-decoded sRGB (8-bit codes hit
 /// an exact 256-entry table, other values a 65536-entry one), then L* from Y by a cube root
 /// (bit-level first guess and three Newton steps, branch-free so it vectorizes).
-pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
+pub(crate) fn lab_l_slice(img: ArrayView3<f32>, cpu: CpuLevel) -> Vec<f32> {
     let (h, w, _) = img.dim();
     let n = w * h;
-    let mut out = scratch(n);
+    let mut out = F1.take(n);
     if n == 0 {
         return out;
     }
@@ -420,7 +386,7 @@ pub(crate) fn lab_l_slice(img: ArrayView3<f32>) -> Vec<f32> {
     let lum = |r: f32, g: f32, b: f32| -> f32 {
         0.212_672_9 * decode(r) + 0.715_152_2 * decode(g) + 0.072_175 * decode(b)
     };
-    let avx2 = use_avx2();
+    let avx2 = cpu.fma();
     match img.as_slice() {
         Some(src) => out
             .par_chunks_mut(w * ROWS_PER_TASK)

@@ -19,7 +19,9 @@ use std::time::Instant;
 
 use ndarray::Array2;
 
+use crate::cpu::CpuLevel;
 use crate::frame::RgbF32;
+use crate::scratch::F1;
 use crate::{Error, Result};
 
 mod bezier;
@@ -36,7 +38,7 @@ pub use bezier::{fit_bezier, fit_bezier_stats, rasterize_contours, FitStats};
 pub use canny::{canny, CannyThresholds};
 pub use contour::trace_contours;
 pub use edt::edt;
-pub use filter::{gaussian_blur, gaussian_kernel, gray, lab_l, sobel};
+pub use filter::{gaussian_blur, gaussian_blur_at, gaussian_kernel, gray, lab_l, sobel};
 pub use tensor::{direction_coherence, fast_atan2, structure_tensor, StructureTensor};
 pub use texture::fast_exp;
 
@@ -129,6 +131,9 @@ pub struct StrokeOptions {
     pub entropy_bins: usize,
     /// Largest accepted frame (width * height). Default 2^25 (about 8K UHD).
     pub max_pixels: usize,
+    /// Which kernel forms run. Default [`CpuLevel::detect`]; `CpuLevel::Reference` runs the
+    /// plain-Rust twins (what the tests compare the fast forms with).
+    pub cpu: CpuLevel,
 }
 
 impl Default for StrokeOptions {
@@ -146,6 +151,7 @@ impl Default for StrokeOptions {
             tau1: 0.04,
             entropy_bins: 16,
             max_pixels: 1 << 25,
+            cpu: CpuLevel::detect(),
         }
     }
 }
@@ -382,7 +388,8 @@ fn vectorize(chains: &[Vec<[f32; 2]>], opts: &StrokeOptions) -> (Vec<Contour>, F
 pub fn edges_and_contours(img: &RgbF32, opts: &StrokeOptions) -> Result<EdgeContours> {
     let (h, w) = check_image(img, opts)?;
     let g = filter::gray_slice(img.view());
-    let smooth = filter::convolve_separable(&g, w, h, &gaussian_kernel(opts.gaussian_sigma));
+    let smooth =
+        filter::convolve_separable(&g, w, h, &gaussian_kernel(opts.gaussian_sigma), opts.cpu);
     let (gx, gy) = filter::sobel_slices(&smooth, w, h);
     let (edges, thresholds) = canny::canny_from_gradients(&gx, &gy, w, h, opts);
     let chains = contour::trace_slice(&edges, w, h);
@@ -474,7 +481,7 @@ fn geometry_branch(
     laps.lap("bezier");
     let stroke_mask: Vec<u8> = edges.iter().map(|&e| (e == 0) as u8).collect();
     let diag = ((w * w + h * h) as f32).sqrt();
-    let mut thickness = edt::edt_slice(&stroke_mask, w, h);
+    let mut thickness = edt::edt_slice(&stroke_mask, w, h, opts.cpu);
     thickness.iter_mut().for_each(|t| *t = t.min(diag));
     laps.lap("edt");
     Geometry {
@@ -495,18 +502,18 @@ fn texture_branch(
     opts: &StrokeOptions,
     laps: &mut Laps,
 ) -> Texture {
-    let (jxx, jxy, jyy) = tensor::tensor_slices(gx, gy, w, h, opts.tensor_sigma);
-    let (direction, coherence) = tensor::direction_slices(&jxx, &jxy, &jyy);
+    let (jxx, jxy, jyy) = tensor::tensor_slices(gx, gy, w, h, opts.tensor_sigma, opts.cpu);
+    let (direction, coherence) = tensor::direction_slices(&jxx, &jxy, &jyy, opts.cpu);
     for p in [jxx, jxy, jyy] {
-        filter::recycle(p);
+        F1.give(p);
     }
     laps.lap("tensor");
-    let l = filter::lab_l_slice(img.view());
+    let l = filter::lab_l_slice(img.view(), opts.cpu);
     laps.lap("lab");
     let variance = texture::local_variance(&l, w, h, opts.window);
     laps.lap("variance");
     let entropy = texture::local_entropy(&l, w, h, opts.window, opts.entropy_bins);
-    filter::recycle(l);
+    F1.give(l);
     laps.lap("entropy");
     let (alpha, density) = texture::alpha_density(
         &variance,
@@ -514,6 +521,7 @@ fn texture_branch(
         opts.kappa1,
         opts.tau1,
         opts.entropy_bins,
+        opts.cpu,
     );
     laps.lap("alpha_density");
     Texture {
@@ -536,11 +544,12 @@ fn analyze_impl(
     let mut laps = Laps::new();
     let g = filter::gray_slice(img.view());
     laps.lap("gray");
-    let smooth = filter::convolve_separable(&g, w, h, &gaussian_kernel(opts.gaussian_sigma));
-    filter::recycle(g);
+    let smooth =
+        filter::convolve_separable(&g, w, h, &gaussian_kernel(opts.gaussian_sigma), opts.cpu);
+    F1.give(g);
     laps.lap("gaussian");
     let (gx, gy) = filter::sobel_slices(&smooth, w, h);
-    filter::recycle(smooth);
+    F1.give(smooth);
     laps.lap("sobel");
     let (geo, tex) = if overlap {
         let (mut la, mut lb) = (Laps::new(), Laps::new());
@@ -556,8 +565,8 @@ fn analyze_impl(
         let tex = texture_branch(img, &gx, &gy, w, h, opts, &mut laps);
         (geo, tex)
     };
-    filter::recycle(gx);
-    filter::recycle(gy);
+    F1.give(gx);
+    F1.give(gy);
     let mk = |v: Vec<f32>| Array2::from_shape_vec((h, w), v).expect("shape matches");
     let fit = geo.fit;
     let segment_count = geo.contours.iter().map(|c| c.segments.len()).sum();

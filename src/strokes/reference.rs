@@ -34,18 +34,6 @@ pub fn gaussian_blur(img: &GrayF32, sigma: f32) -> GrayF32 {
     })
 }
 
-/// The portable (non-AVX2) variant of the separable Gaussian [`super::gaussian_blur`] runs, for
-/// comparing the run-time selected SIMD variant with it.
-pub fn gaussian_blur_portable(img: &GrayF32, sigma: f32) -> GrayF32 {
-    let (h, w) = img.dim();
-    if sigma.is_nan() || sigma <= 0.0 || w * h == 0 {
-        return img.clone();
-    }
-    let src: Vec<f32> = img.iter().copied().collect();
-    let v = super::filter::convolve_separable_with(&src, w, h, &gaussian_kernel(sigma), false);
-    Array2::from_shape_vec((h, w), v).expect("shape matches")
-}
-
 /// Sobel by the 3x3 masks of eq. 2 (border replicated).
 pub fn sobel(img: &GrayF32) -> (GrayF32, GrayF32) {
     let (h, w) = img.dim();

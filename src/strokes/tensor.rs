@@ -11,8 +11,10 @@
 use ndarray::Array2;
 use rayon::prelude::*;
 
-use super::filter::{convolve_separable, gaussian_kernel, plane_slice, recycle, scratch};
+use super::filter::{convolve_separable, gaussian_kernel, plane_slice};
+use crate::cpu::CpuLevel;
 use crate::frame::GrayF32;
+use crate::scratch::F1;
 
 /// Components of the smoothed structure tensor, each (height, width).
 #[derive(Clone, Debug)]
@@ -34,7 +36,14 @@ pub fn structure_tensor(gx: &GrayF32, gy: &GrayF32, sigma: f32) -> crate::Result
         )));
     }
     let (h, w) = gx.dim();
-    let (jxx, jxy, jyy) = tensor_slices(&plane_slice(gx), &plane_slice(gy), w, h, sigma);
+    let (jxx, jxy, jyy) = tensor_slices(
+        &plane_slice(gx),
+        &plane_slice(gy),
+        w,
+        h,
+        sigma,
+        CpuLevel::detect(),
+    );
     let mk = |v| Array2::from_shape_vec((h, w), v).expect("shape matches");
     Ok(StructureTensor {
         jxx: mk(jxx),
@@ -49,11 +58,12 @@ pub(crate) fn tensor_slices(
     w: usize,
     h: usize,
     sigma: f32,
+    cpu: CpuLevel,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let n = w * h;
-    let mut xx = scratch(n);
-    let mut xy = scratch(n);
-    let mut yy = scratch(n);
+    let mut xx = F1.take(n);
+    let mut xy = F1.take(n);
+    let mut yy = F1.take(n);
     const CH: usize = 4096;
     xx.par_chunks_mut(CH)
         .zip(xy.par_chunks_mut(CH))
@@ -69,8 +79,8 @@ pub(crate) fn tensor_slices(
     if sigma > 0.0 && sigma.is_finite() && n > 0 {
         let taps = gaussian_kernel(sigma);
         let smooth = |p: Vec<f32>| {
-            let out = convolve_separable(&p, w, h, &taps);
-            recycle(p);
+            let out = convolve_separable(&p, w, h, &taps, cpu);
+            F1.give(p);
             out
         };
         xx = smooth(xx);
@@ -87,6 +97,7 @@ pub fn direction_coherence(t: &StructureTensor) -> (GrayF32, GrayF32) {
         &plane_slice(&t.jxx),
         &plane_slice(&t.jxy),
         &plane_slice(&t.jyy),
+        CpuLevel::detect(),
     );
     (
         Array2::from_shape_vec((h, w), d).expect("shape matches"),
@@ -97,12 +108,17 @@ pub fn direction_coherence(t: &StructureTensor) -> (GrayF32, GrayF32) {
 /// Below this trace the tensor counts as zero (flat): no direction, coherence 0.
 pub(crate) const FLAT_TRACE: f32 = 1e-10;
 
-pub(crate) fn direction_slices(xx: &[f32], xy: &[f32], yy: &[f32]) -> (Vec<f32>, Vec<f32>) {
+pub(crate) fn direction_slices(
+    xx: &[f32],
+    xy: &[f32],
+    yy: &[f32],
+    cpu: CpuLevel,
+) -> (Vec<f32>, Vec<f32>) {
     let n = xx.len();
     let mut dir = vec![0.0f32; n];
     let mut coh = vec![0.0f32; n];
     const CH: usize = 4096;
-    let avx2 = super::filter::use_avx2();
+    let avx2 = cpu.fma();
     dir.par_chunks_mut(CH)
         .zip(coh.par_chunks_mut(CH))
         .zip(

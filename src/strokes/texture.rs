@@ -233,13 +233,14 @@ pub(crate) fn alpha_density(
     kappa1: f32,
     tau1: f32,
     bins: usize,
+    cpu: crate::cpu::CpuLevel,
 ) -> (Vec<f32>, Vec<f32>) {
     let n = variance.len();
     let mut alpha = vec![0.0f32; n];
     let mut dens = vec![0.0f32; n];
     let inv_hmax = 1.0 / (bins as f32).log2().max(1e-6);
     const CH: usize = 4096;
-    let avx2 = super::filter::use_avx2();
+    let avx2 = cpu.fma();
     alpha
         .par_chunks_mut(CH)
         .zip(dens.par_chunks_mut(CH))

@@ -71,9 +71,9 @@ pub(crate) fn candidates(
     let ow = opts.occluded_weight;
     let pmax = opts.select_power.round().clamp(1.0, 16.0) as i32;
     // Every element of these three is written below.
-    let mut w0 = super::scratch::F4.take_dirty(n);
-    let mut w1 = super::scratch::F4.take_dirty(n);
-    let mut wt = super::scratch::F1.take_dirty(n);
+    let mut w0 = crate::scratch::F4.take_dirty(n);
+    let mut w1 = crate::scratch::F4.take_dirty(n);
+    let mut wt = crate::scratch::F1.take_dirty(n);
     let k = RowConsts {
         w,
         h,
@@ -600,7 +600,7 @@ mod fma {
 pub(crate) fn box_smooth(wt: &mut [f32], w: usize, h: usize, r: usize) {
     use rayon::prelude::*;
     let n = w * h;
-    let mut tmp = super::scratch::F1.take_dirty(n); // every element is written
+    let mut tmp = crate::scratch::F1.take_dirty(n); // every element is written
     tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let src = &wt[y * w..y * w + w];
         // Running sum along the row.
@@ -627,7 +627,7 @@ pub(crate) fn box_smooth(wt: &mut [f32], w: usize, h: usize, r: usize) {
         }
         row.iter_mut().for_each(|o| *o *= k);
     });
-    super::scratch::F1.give(tmp);
+    crate::scratch::F1.give(tmp);
 }
 
 /// Plain reference of [`box_smooth`]: every window summed directly.

@@ -60,7 +60,6 @@ pub mod standin;
 
 mod composite;
 pub(crate) mod gpu_bridge;
-mod scratch;
 mod splat;
 mod targets;
 mod warp;
@@ -71,6 +70,7 @@ pub use warp::{warp, warp_reference};
 use crate::error::{Error, Result};
 use crate::flow::FlowField;
 use crate::frame::RgbF32;
+use crate::scratch;
 use crate::strokes::StrokeFields;
 use ndarray::{Array2, Array3};
 use rayon::prelude::*;

@@ -53,7 +53,7 @@ pub(crate) fn source_weights(
     thr_px: f32,
 ) -> Vec<[f32; 4]> {
     use rayon::prelude::*;
-    let mut out = super::scratch::F4.take_dirty(u.len()); // every element is written
+    let mut out = crate::scratch::F4.take_dirty(u.len()); // every element is written
     out.par_iter_mut()
         .zip(u.par_iter())
         .zip(v.par_iter())
@@ -264,8 +264,8 @@ pub(crate) fn splat_raw(
 ) -> RawSplat {
     let n = w * h;
     // Accumulators per target pixel: z-weighted u, v, conf, the z weight; plain coverage.
-    let mut acc = super::scratch::F4.take(n);
-    let mut cov = super::scratch::F1.take(n);
+    let mut acc = crate::scratch::F4.take(n);
+    let mut cov = crate::scratch::F1.take(n);
     #[cfg(target_arch = "x86_64")]
     if cpu.fma() {
         // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.

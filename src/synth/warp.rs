@@ -99,7 +99,7 @@ pub(crate) fn sample_rgb(
 /// pixel is one 4-lane vector).
 pub(crate) fn to_rgba(img: &[f32]) -> Vec<[f32; 4]> {
     use rayon::prelude::*;
-    let mut out = super::scratch::F4.take_dirty(img.len() / 3); // every element is written
+    let mut out = crate::scratch::F4.take_dirty(img.len() / 3); // every element is written
     out.par_iter_mut()
         .zip(img.par_chunks_exact(3))
         .for_each(|(o, p)| *o = [p[0], p[1], p[2], 0.0]);

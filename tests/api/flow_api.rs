@@ -2,13 +2,10 @@
 //! constant and 1-pixel images, non-finite values), warping against its reference, the masks'
 //! formulas, the colour wheel, and the CLI entry.
 
-use crate::common;
-
 use brushflow::flow::tool::{run_flow_tool, FlowToolOptions};
 use brushflow::flow::{
-    backward_warp_bilinear, backward_warp_bilinear_rgb, bidirectional, compute_masks,
-    estimate_flow, flow_to_color, reference_backward_warp, FlowField, FlowOptions, MaskOptions,
-    Quality,
+    backward_warp_bilinear, backward_warp_bilinear_rgb, backward_warp_reference, bidirectional,
+    compute_masks, estimate_flow, flow_to_color, FlowField, FlowOptions, MaskOptions, Quality,
 };
 use ndarray::{Array2, Array3};
 
@@ -160,7 +157,7 @@ fn warp_matches_reference_and_moves_content() {
         )
     });
     let fast = backward_warp_bilinear(&img, &flow).unwrap();
-    let reference = reference_backward_warp(&img, &flow).unwrap();
+    let reference = backward_warp_reference(&img, &flow).unwrap();
     let worst = fast
         .iter()
         .zip(reference.iter())

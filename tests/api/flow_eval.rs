@@ -8,8 +8,6 @@
 //! With `BRUSHFLOW_EVAL_JSON=out.json` the table is also written as JSON (read by
 //! `benches/peers/dis_compare.py --rust-json`).
 
-use crate::common;
-
 use brushflow::flow::{estimate_flow, FlowField, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, GrayF32};
 use std::path::{Path, PathBuf};

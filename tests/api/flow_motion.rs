@@ -2,8 +2,6 @@
 //! sub-pixel shifts, and a small rotation, to < 0.1 px mean endpoint error away from the borders;
 //! and the occlusion mask marks the region uncovered by a layer moving over a background.
 
-use crate::common;
-
 use brushflow::flow::{bidirectional, estimate_flow, FlowField, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, GrayF32};
 use ndarray::Array2;

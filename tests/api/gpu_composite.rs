@@ -3,10 +3,7 @@
 //! method on real dev triplets: max 2 grey levels (a pixel at a selection switch), mean below 0.1; a stream whose frame size
 //! changes mid-way rebuilds its buffers; the method-level `--backend gpu` gives the same PSNR.
 
-use crate::common;
-use crate::gpu_support;
-
-use crate::gpu_support::{assert_close_in_between, crop, load};
+use crate::support::gpu::{assert_close_in_between, crop, load};
 use brushflow::frame::{f32_to_rgb8, Rational, RgbF32};
 use brushflow::gpu::Backend;
 use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};

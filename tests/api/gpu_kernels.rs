@@ -2,10 +2,7 @@
 //! on the lavapipe software driver) and at odd sizes (1x1, 641x359, widths that are not a
 //! multiple of the 16-wide workgroup). Tolerance: max 1 grey level, mean below 0.1.
 
-use crate::common;
-use crate::gpu_support;
-
-use crate::gpu_support::{assert_close, crop, load};
+use crate::support::gpu::{assert_close, crop, load};
 use brushflow::gpu::{antialias_image, box_smooth_values, histogram_match_image, warp_image};
 use brushflow::post::{antialias, histogram_match, PostOptions};
 use brushflow::synth::{warp, Kernel};

@@ -4,10 +4,7 @@
 //! tiny sizes; a stream whose frame size changes mid-way; keyframe times and identical
 //! keyframes; the same PSNR on a full dev triplet.
 
-use crate::common;
-use crate::gpu_support;
-
-use crate::gpu_support::{assert_close_in_between, crop, load};
+use crate::support::gpu::{assert_close_in_between, crop, load};
 use brushflow::frame::{f32_to_rgb8, Rational, RgbF32};
 use brushflow::gpu::Backend;
 use brushflow::interp::{Keyframe, Method, Pair, Quality, StreamState};

@@ -3,10 +3,7 @@
 //! Concat, LeakyReLU, Sigmoid, Add) exported by tests/data/make_gpu_unet.py, run on real dev
 //! crops (two frames stacked as 6 channels) at even and odd-multiple sizes.
 
-use crate::common;
-use crate::gpu_support;
-
-use crate::gpu_support::{crop, load};
+use crate::support::gpu::{crop, load};
 use brushflow::gpu::nn::{GpuNetwork, Network, Op};
 use std::path::PathBuf;
 use tract_onnx::prelude::*;

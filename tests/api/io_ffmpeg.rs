@@ -3,7 +3,7 @@
 //! Tests that need ffmpeg skip with a printed reason when it is not on PATH, and fail under
 //! `CI=true` (CI installs it).
 
-use crate::common;
+use crate::support::have_ffmpeg;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -11,26 +11,6 @@ use std::process::Command;
 use brushflow::frame::{Frame, Rational};
 use brushflow::io::ffmpeg::{FfmpegSink, FfmpegSource};
 use brushflow::io::{open_sink, SinkOptions, Source, SourceOptions};
-
-fn have_ffmpeg() -> bool {
-    let ok = |p: &str| {
-        Command::new(p)
-            .arg("-version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if ok("ffmpeg") && ok("ffprobe") {
-        return true;
-    }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("CI=true but ffmpeg/ffprobe is not on PATH (.ci/run installs it)");
-    }
-    let _ = std::io::Write::write_all(
-        &mut std::io::stderr(),
-        b"SKIP: ffmpeg/ffprobe not on PATH (apt-get install ffmpeg); test skipped\n",
-    );
-    false
-}
 
 fn demo_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/demo")

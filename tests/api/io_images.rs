@@ -1,8 +1,6 @@
 //! Image-folder sources and PNG sinks: natural order, conversions, every dev sequence, and the
 //! bad inputs (missing, empty, mixed sizes, corrupt and truncated files).
 
-use crate::common;
-
 use std::path::Path;
 
 use brushflow::frame::{Frame, Rational};

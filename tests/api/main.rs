@@ -3,11 +3,8 @@
 //! the library (with wgpu and tract) is linked once.
 
 #[macro_use]
-#[path = "../common/mod.rs"]
-mod common;
-#[macro_use]
-#[path = "../gpu_support/mod.rs"]
-mod gpu_support;
+#[path = "../support/mod.rs"]
+mod support;
 
 mod flow_api;
 mod flow_eval;

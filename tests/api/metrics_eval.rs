@@ -1,6 +1,6 @@
 //! `brushflow eval` as a library call: triplets with --pred and --method, flows, sequences.
 
-use crate::common;
+use crate::support as common;
 
 use brushflow::flow::FlowField;
 use brushflow::metrics::eval::read_rgb8;

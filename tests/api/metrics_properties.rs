@@ -1,7 +1,7 @@
 //! Properties of the metrics that must hold whatever the reference tools say: identical images,
 //! blurred copies, a synthetic integer-shift pan with its true flow, bad inputs.
 
-use crate::common;
+use crate::support as common;
 
 use brushflow::flow::FlowField;
 use brushflow::metrics::nets::{LpipsAlex, NetOptions};

@@ -2,7 +2,7 @@
 //! tests/reference/make_metric_refs.py (score.py, scikit-image, the PyTorch export), on real dev
 //! images read from ../shared at test time.
 
-use crate::common;
+use crate::support as common;
 
 use brushflow::metrics::nets::{resize_longer, LpipsAlex, NetOptions, VggStyle, STYLE_SIDE};
 use brushflow::metrics::{psnr_rgb8, sharpness_ratio, ssim_rgb8, ssim_y8};

@@ -1,8 +1,6 @@
 //! `brushflow analyze` as a library call: every output file is written, the SVG parses, and its
 //! paths lie on the edge map (sampled points within 1.5 px of an edge pixel) on dev images.
 
-use crate::common;
-
 use std::path::{Path, PathBuf};
 
 use brushflow::strokes::tool::{run_analyze, AnalyzeOptions, AnalyzePreset};

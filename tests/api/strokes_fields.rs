@@ -126,9 +126,12 @@ fn fast_filters_match_their_references() {
         assert!(d < 1e-5, "gaussian sigma {sigma}: {d}");
         let d = max_abs_diff(
             &gaussian_blur(&img, sigma),
-            &reference::gaussian_blur_portable(&img, sigma),
+            &brushflow::strokes::gaussian_blur_at(&img, sigma, brushflow::cpu::CpuLevel::Reference),
         );
-        assert!(d < 1e-6, "gaussian SIMD vs portable, sigma {sigma}: {d}");
+        assert!(
+            d < 1e-6,
+            "gaussian fast vs reference kernels, sigma {sigma}: {d}"
+        );
     }
     let (gx, gy) = sobel(&img);
     let (rx, ry) = reference::sobel(&img);
@@ -385,4 +388,39 @@ fn analyze_overlapped_equals_sequential_and_fields_are_in_range() {
     let ec = strokes::edges_and_contours(&img, &opts).unwrap();
     assert_eq!(ec.edges, a.edges);
     assert_eq!(ec.contours, a.contours);
+}
+
+#[test]
+fn analysis_with_the_fast_kernels_matches_the_reference_kernels() {
+    // The same call at the detected CPU level and at `CpuLevel::Reference` (options, not a
+    // process-wide switch): the AVX2 + FMA forms agree with the plain-Rust twins.
+    let img = strokes_frame(157, 103);
+    let fast = analyze(&img, &StrokeOptions::default()).unwrap();
+    let reference_opts = StrokeOptions {
+        cpu: brushflow::cpu::CpuLevel::Reference,
+        ..StrokeOptions::default()
+    };
+    let slow = analyze(&img, &reference_opts).unwrap();
+    let differing = fast
+        .edges
+        .iter()
+        .zip(slow.edges.iter())
+        .filter(|(a, b)| a != b)
+        .count();
+    // Non-maximum suppression compares FMA-rounded magnitudes: a tie may fall the other way.
+    assert!(differing <= 2, "{differing} edge pixels differ");
+    for (name, a, b, tol) in [
+        ("direction", &fast.direction, &slow.direction, 1e-4),
+        ("coherence", &fast.coherence, &slow.coherence, 1e-4),
+        ("variance", &fast.variance, &slow.variance, 1e-5),
+        ("entropy", &fast.entropy, &slow.entropy, 1e-5),
+        ("alpha", &fast.alpha, &slow.alpha, 1e-4),
+        ("density", &fast.density, &slow.density, 1e-4),
+    ] {
+        let d = max_abs_diff(a, b);
+        assert!(d <= tol, "{name}: fast vs reference kernels differ by {d}");
+    }
+    if differing == 0 {
+        assert!(max_abs_diff(&fast.thickness, &slow.thickness) <= 1e-4);
+    }
 }

@@ -2,7 +2,7 @@
 //! known shapes, Bezier fitting of known cubics, rasterization, and the direction field on an
 //! oriented sinusoidal grating.
 
-use crate::common;
+use crate::support as common;
 
 use brushflow::frame::GrayF32;
 use brushflow::strokes::{

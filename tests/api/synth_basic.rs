@@ -2,8 +2,6 @@
 //! of a real painting, a textured layer over a textured background, identical keyframes, scene
 //! cuts, fast paths against their references, bad input.
 
-use crate::common;
-
 use brushflow::flow::FlowField;
 use brushflow::frame::{rgb8_to_f32, RgbF32};
 use brushflow::synth::{

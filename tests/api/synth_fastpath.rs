@@ -4,8 +4,6 @@
 //! at most 2 grey levels (2/255) per channel (a pixel at a selection switch moves by about one) and by less than 0.1 grey level on average.
 //! The level is an option of each call, so the two runs cannot see each other's setting.
 
-use crate::common;
-
 use brushflow::cpu::CpuLevel;
 use brushflow::flow::{self, FlowOptions};
 use brushflow::frame::{luma, rgb8_to_f32, RgbF32};

@@ -2,7 +2,7 @@
 //! pair mode, y4m pipes, a closed output pipe, Ctrl-C, and bad inputs (non-zero exit, a message
 //! naming the problem, no partial output).
 
-use crate::common;
+use crate::support::have_ffmpeg;
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -26,26 +26,6 @@ fn run_in(dir: &Path, args: &[&str]) -> Output {
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn have_ffmpeg() -> bool {
-    let ok = |p: &str| {
-        Command::new(p)
-            .arg("-version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if ok("ffmpeg") && ok("ffprobe") {
-        return true;
-    }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("CI=true but ffmpeg/ffprobe is not on PATH (.ci/run installs it)");
-    }
-    let _ = std::io::Write::write_all(
-        &mut std::io::stderr(),
-        b"SKIP: ffmpeg/ffprobe not on PATH (apt-get install ffmpeg); test skipped\n",
-    );
-    false
 }
 
 /// Names in `dir`, sorted; asserts no temporary (`.partial`) file is among them.

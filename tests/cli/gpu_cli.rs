@@ -3,8 +3,7 @@
 //! the installed driver `--backend gpu` writes the same in-between as `--backend cpu`; and
 //! `brushflow devices` lists the adapters.
 
-use crate::common;
-use crate::gpu_support;
+use crate::support::gpu as gpu_support;
 
 use std::process::Command;
 

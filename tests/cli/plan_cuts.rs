@@ -2,8 +2,6 @@
 //! border at the scene cut between them, its segments cover every source frame once, and their
 //! output ranges concatenate to the whole run's output count (the library and the binary agree).
 
-use crate::common;
-
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -7,11 +7,9 @@
 //! `--dedup` and `--start/--frames` segments stay exact with RGBA; 16-bit RGBA stays 16-bit;
 //! `--backend gpu` falls back to the CPU path with one line.
 
-use crate::common;
-
 use std::path::Path;
 
-use crate::users_common::*;
+use crate::support::cli::*;
 
 const W: u32 = 128;
 const H: u32 = 72;

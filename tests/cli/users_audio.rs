@@ -2,9 +2,8 @@
 //! BT.709 keeps its audio (duration within one frame of the input's) and its colour tags
 //! through `interp` to a container; `--no-audio` drops the audio.
 
-use crate::common;
-
-use crate::users_common::*;
+use crate::support::cli::*;
+use crate::support::have_ffmpeg;
 
 fn duration(path: &std::path::Path, stream: &str) -> f64 {
     ffprobe(&[

@@ -8,7 +8,8 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use crate::users_common::*;
+use crate::support::cli::*;
+use crate::support::have_ffmpeg;
 
 /// 16-bit PNGs of a smooth horizontal gradient (0.2 .. 0.8 across 1024 px: about 525 10-bit
 /// levels) moving right by 1.5 px per frame.

@@ -3,11 +3,10 @@
 //! through x264 is still found held; slow pans (1/8 to 1/2 pixel per frame lossless, 1/4 and
 //! 1/2 through x264) are never held.
 
-use crate::common;
-
 use std::path::{Path, PathBuf};
 
-use crate::users_common::*;
+use crate::support::cli::*;
+use crate::support::have_ffmpeg;
 
 fn held_count(stderr: &[u8]) -> u64 {
     let s = String::from_utf8_lossy(stderr);

@@ -2,12 +2,11 @@
 //! source frames and comes out as 10-bit y4m ffmpeg reads; a smooth moving 10-bit gradient (y4m)
 //! and a 16-bit PNG gradient keep far more than 256 levels in their in-betweens.
 
-use crate::common;
-
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use crate::users_common::*;
+use crate::support::cli::*;
+use crate::support::have_ffmpeg;
 use brushflow::frame::{Chroma, DeepPlanes, Frame, Matrix, Range, Rational, YuvFormat};
 use brushflow::io::y4m::{Header, Y4mWriter};
 use brushflow::io::{open_source, SourceOptions};

@@ -2,12 +2,11 @@
 //! scene cut and a segment border inside the warm-up horizon concatenate bit-exactly to the
 //! whole run, at a factor and at a target rate; a run on 1 thread equals a run on 2.
 
-use crate::common;
-
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use crate::users_common::*;
+use crate::support::cli::*;
+use crate::support::have_ffmpeg;
 
 /// A 160x90 clip of 21 frames: the synfig eye (real 2-D animation) with a held frame across the
 /// first border (frames 6 and 7), then a scene cut (10 -> 11) to the stylized fox, with a held

@@ -3,9 +3,8 @@
 //! places every output at the right time: the source frames land on their own times and the
 //! in-betweens of the long step are synthesized between its two frames.
 
-use crate::common;
-
-use crate::users_common::*;
+use crate::support::cli::*;
+use crate::support::have_ffmpeg;
 
 #[test]
 fn vfr_in_betweens_land_at_the_right_times() {

@@ -17,7 +17,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 use super::controller::Level;
-use super::STAGES;
+use crate::pipeline::STAGES;
 
 fn histogram() -> Histogram<u64> {
     // 1 us .. 1 h, 3 significant digits; `saturating_record` keeps anything larger at the top.

@@ -31,7 +31,7 @@ pub fn gpu() -> Option<Arc<Gpu>> {
 #[macro_export]
 macro_rules! require_gpu {
     () => {
-        match gpu_support::gpu() {
+        match crate::support::gpu::gpu() {
             Some(g) => g,
             None => return,
         }

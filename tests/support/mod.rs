@@ -2,6 +2,11 @@
 #![allow(dead_code)]
 
 use std::path::PathBuf;
+use std::process::Command;
+
+#[macro_use]
+pub mod gpu;
+pub mod cli;
 
 /// The `../shared` folder beside the repository, if present.
 ///
@@ -38,7 +43,7 @@ pub fn dev_dir() -> Option<PathBuf> {
 #[macro_export]
 macro_rules! require_dev {
     () => {
-        match common::dev_dir() {
+        match crate::support::dev_dir() {
             Some(d) => d,
             None => return,
         }
@@ -68,6 +73,27 @@ pub fn style_net_built() -> bool {
         "SKIP: {} not built (pip install -r models/export/requirements.txt && bash \
          models/export/make_vgg16_gram.sh); style checks skipped",
         path.display()
+    );
+    false
+}
+
+/// True when ffmpeg and ffprobe run; under CI=true their absence is a failure.
+pub fn have_ffmpeg() -> bool {
+    let ok = |p: &str| {
+        Command::new(p)
+            .arg("-version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if ok("ffmpeg") && ok("ffprobe") {
+        return true;
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("CI=true but ffmpeg/ffprobe is not on PATH (.ci/run installs it)");
+    }
+    let _ = std::io::Write::write_all(
+        &mut std::io::stderr(),
+        b"SKIP: ffmpeg/ffprobe not on PATH (apt-get install ffmpeg); test skipped\n",
     );
     false
 }

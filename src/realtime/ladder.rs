@@ -20,11 +20,11 @@ use crossbeam_channel::{unbounded, Receiver, Sender};
 
 use super::controller::{Clock, Controller, ControllerOptions, Level};
 use super::stats::Recorder;
-use super::DeadlineGuard;
 use crate::frame::{Frame, Rational, RgbF32};
 use crate::gpu::Backend;
 use crate::method::{KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState};
 use crate::methods::{MethodKind, MethodSpec};
+use crate::pipeline::{guard_margin, DeadlineGuard, GUARD_MARGIN};
 use crate::{Error, Result};
 
 /// Factor on a level's cost estimate each time it turns a frame into a last-moment repeat.
@@ -671,7 +671,7 @@ impl Ladder {
 
     /// True when a pair whose later keyframe is `k1` and whose work starts at `now` would,
     /// at `level`'s last measured per-pair cost, end after its in-betweens' deadline (the
-    /// arrival of `k1` plus the budget, less the smallest guard margin [`super::GUARD_MARGIN`]:
+    /// arrival of `k1` plus the budget, less the smallest guard margin [`GUARD_MARGIN`]:
     /// a pair that ends between the stand-in's emission and the deadline is dropped anyway,
     /// but one skipped on a stale cost never renews it). False without a budget, a
     /// controller, the arrival or a measured cost.
@@ -685,9 +685,7 @@ impl Ladder {
         };
         let arrival = self.arrival(k1);
         match (cost, arrival) {
-            (Some(c), Some(a)) => {
-                now + Duration::from_secs_f64(c) + super::GUARD_MARGIN > a + budget
-            }
+            (Some(c), Some(a)) => now + Duration::from_secs_f64(c) + GUARD_MARGIN > a + budget,
             _ => false,
         }
     }
@@ -867,9 +865,7 @@ impl DeadlineGuard for Ladder {
     }
 
     fn margin(&self) -> Duration {
-        self.opts
-            .budget
-            .map_or(super::GUARD_MARGIN, super::guard_margin)
+        self.opts.budget.map_or(GUARD_MARGIN, guard_margin)
     }
 
     fn stand_in(&self, index: u64) -> Option<Frame> {

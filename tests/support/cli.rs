@@ -15,27 +15,6 @@ pub fn scratch(name: &str) -> PathBuf {
     d
 }
 
-/// True when ffmpeg and ffprobe run; under CI=true their absence is a failure.
-pub fn have_ffmpeg() -> bool {
-    let ok = |p: &str| {
-        Command::new(p)
-            .arg("-version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if ok("ffmpeg") && ok("ffprobe") {
-        return true;
-    }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("CI=true but ffmpeg/ffprobe is not on PATH");
-    }
-    let _ = std::io::Write::write_all(
-        &mut std::io::stderr(),
-        b"SKIP: ffmpeg/ffprobe not on PATH (apt-get install ffmpeg); test skipped\n",
-    );
-    false
-}
-
 /// Runs ffmpeg quietly with `args`; panics with its stderr on failure.
 pub fn ffmpeg(args: &[&str]) {
     let o = Command::new("ffmpeg")
