@@ -56,9 +56,10 @@ impl ClipLoop {
     ) -> Result<ClipLoop> {
         let first = frames
             .first()
-            .ok_or_else(|| Error::invalid("the bench source has no frames"))?;
+            .ok_or_else(|| Error::format("bench source", "no frames"))?;
         if rate.is_zero() {
-            return Err(Error::invalid(
+            return Err(Error::format(
+                "bench source",
                 "input frame rate 0 is invalid (expected > 0)",
             ));
         }
@@ -286,9 +287,10 @@ pub fn ladder_options(
 ) -> Result<LadderOptions> {
     let budget = match budget_ms {
         Some(b) if !(b.is_finite() && b > 0.0) => {
-            return Err(Error::invalid(format!(
-                "--budget-ms {b} is invalid (expected a positive number of milliseconds)"
-            )))
+            return Err(Error::bad_option(
+                "--budget-ms",
+                format!("{b} is invalid (expected a positive number of milliseconds)"),
+            ))
         }
         Some(b) => Some(Duration::from_secs_f64(b / 1000.0)),
         None => None,
@@ -318,7 +320,7 @@ pub fn load_clip(
     let rate = source.info().rate;
     let frames = source.take(max).collect::<Result<Vec<_>>>()?;
     if frames.is_empty() {
-        return Err(Error::invalid(format!("{}: no frames", input.display())));
+        return Err(Error::format(input.display().to_string(), "no frames"));
     }
     Ok((frames, rate))
 }
@@ -326,10 +328,10 @@ pub fn load_clip(
 /// Runs `brushflow bench` and returns its summary (also printed / written as asked).
 pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
     if !(args.duration.is_finite() && args.duration > 0.0) {
-        return Err(Error::invalid(format!(
-            "--duration {} is invalid (expected seconds > 0)",
-            args.duration
-        )));
+        return Err(Error::bad_option(
+            "--duration",
+            format!("{} is invalid (expected seconds > 0)", args.duration),
+        ));
     }
     Timing::Factor(args.factor).validate()?;
     let lopts = ladder_options(
@@ -432,7 +434,7 @@ pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
     eprint!("{}", summary.table());
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&summary)
-            .map_err(|e| Error::invalid(format!("JSON: {e}")))?;
+            .map_err(|e| Error::format("JSON", e.to_string()))?;
         if path.as_os_str() == "-" {
             println!("{text}");
         } else {

@@ -62,7 +62,7 @@ pub fn write_npy(path: &Path, a: &ArrayD<f32>) -> Result<()> {
 /// Reads a `.npy` file written by [`write_npy`] (f32, C order).
 pub fn read_npy(path: &Path) -> Result<ArrayD<f32>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let bad = || Error::invalid(format!("{}: not an f32 .npy file", path.display()));
+    let bad = || Error::format(path.display().to_string(), "not an f32 .npy file");
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err(bad());
     }
@@ -96,7 +96,7 @@ fn meta(dir: &Path) -> Result<serde_json::Value> {
         return Ok(serde_json::Value::Null);
     }
     let s = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
-    serde_json::from_str(&s).map_err(|e| Error::invalid(format!("{}: {e}", p.display())))
+    serde_json::from_str(&s).map_err(|e| Error::format(p.display().to_string(), e.to_string()))
 }
 
 /// t of frame2 (and of frame2b) from meta.json.
@@ -173,10 +173,10 @@ pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
         .collect();
     names.sort();
     if names.is_empty() {
-        return Err(Error::invalid(format!(
-            "{}: no <name>/frame2.png triplets found",
-            args.triplets.display()
-        )));
+        return Err(Error::format(
+            args.triplets.display().to_string(),
+            "no <name>/frame2.png triplets found",
+        ));
     }
     let (mut written, mut skipped) = (0usize, 0usize);
     for name in &names {
@@ -194,10 +194,10 @@ pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
             read_rgb(&dir.join("frame3.png"))?,
         );
         if i0.dim() != i1.dim() || gt.dim() != i0.dim() {
-            return Err(Error::invalid(format!(
-                "{}: frames differ in size",
-                dir.display()
-            )));
+            return Err(Error::mismatch(
+                dir.display().to_string(),
+                "frames differ in size",
+            ));
         }
         let keys: Vec<_> = [&i0, &i1].iter().map(|k| k.view()).collect();
         let kf: Vec<ArrayD<f32>> = [&i0, &i1]

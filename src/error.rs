@@ -64,10 +64,26 @@ pub enum Error {
     /// A number that does not fit its type (a presentation time, a frame count).
     #[error("{0} overflow")]
     Overflow(&'static str),
-    /// Invalid input data or parameters (the message says what was expected). Being replaced
-    /// by the typed variants above.
-    #[error("{0}")]
-    Invalid(String),
+    /// An external program brushflow runs (ffmpeg, ffprobe) that is not installed or that
+    /// failed.
+    #[error("{what}: {problem}")]
+    Tool {
+        /// The file the program was working on.
+        what: String,
+        /// Which program, what it was doing and what it reported (or how to install it).
+        problem: String,
+    },
+    /// A panic caught in a stage or a method hook, turned into an error.
+    #[error("{what} panicked: {message}")]
+    Panicked {
+        /// What panicked (`the method`, `the encode stage`).
+        what: &'static str,
+        /// The panic's message.
+        message: String,
+    },
+    /// A state that cannot happen: a bug in brushflow (please report it with the message).
+    #[error("internal: {0}")]
+    Internal(&'static str),
     /// A name (of a method, a backend, a quality level...) that is not one of the known ones.
     #[error("unknown {what} `{name}` (expected {expected})")]
     UnknownName {
@@ -142,11 +158,6 @@ pub enum Error {
 }
 
 impl Error {
-    /// Shorthand for [`Error::Invalid`].
-    pub fn invalid(msg: impl Into<String>) -> Self {
-        Error::Invalid(msg.into())
-    }
-
     /// Shorthand for [`Error::Format`].
     pub fn format(what: impl Into<String>, problem: impl Into<String>) -> Self {
         Error::Format {
@@ -175,6 +186,52 @@ impl Error {
     pub fn model(path: impl Into<PathBuf>, problem: impl Into<String>) -> Self {
         Error::Model {
             path: path.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Device`].
+    pub fn device(device: impl Into<String>, problem: impl Into<String>) -> Self {
+        Error::Device {
+            device: device.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Tool`].
+    pub fn tool(what: impl Into<String>, problem: impl Into<String>) -> Self {
+        Error::Tool {
+            what: what.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::OutOfRange`].
+    pub fn out_of_range(
+        what: &'static str,
+        value: impl ToString,
+        min: impl ToString,
+        max: impl ToString,
+    ) -> Self {
+        Error::OutOfRange {
+            what,
+            value: value.to_string(),
+            min: min.to_string(),
+            max: max.to_string(),
+        }
+    }
+
+    /// Shorthand for [`Error::FrameSize`].
+    pub fn frame_size(
+        what: impl Into<String>,
+        width: usize,
+        height: usize,
+        problem: impl Into<String>,
+    ) -> Self {
+        Error::FrameSize {
+            what: what.into(),
+            width,
+            height,
             problem: problem.into(),
         }
     }

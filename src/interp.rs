@@ -139,7 +139,7 @@ impl Interpolator {
     ) -> Result<Self> {
         opts.timing.validate()?;
         if source_rate.is_zero() {
-            return Err(Error::invalid("source frame rate 0 is invalid"));
+            return Err(Error::bad_option("source frame rate", "0 is invalid"));
         }
         let output_rate = opts.timing.output_rate(source_rate)?;
         let (core, input, output) = pipeline::Core::spawn(
@@ -186,7 +186,7 @@ impl Interpolator {
             if self.input_failed {
                 return Ok(Push::Accepted);
             }
-            return Err(Error::invalid("push after finish"));
+            return Err(Error::Usage("push after finish"));
         };
         let mut planner = self.planner.clone();
         // The in-betweens after the previous frame, and this frame's own output: the pipeline

@@ -121,10 +121,10 @@ pub trait Method: Send + Sync {
         stream: &mut StreamState,
     ) -> Result<(RgbF32, GrayF32)> {
         let _ = (pair, t, stream);
-        Err(Error::invalid(format!(
-            "method `{}` does not interpolate alpha",
-            self.name()
-        )))
+        Err(Error::bad_option(
+            "alpha",
+            format!("method `{}` does not interpolate alpha", self.name()),
+        ))
     }
 
     /// Stage F for an RGBA in-between (premultiplied colour and alpha). Default:
@@ -155,16 +155,19 @@ pub enum Quality {
 /// Runs one pair through a method directly (no threads): analyse both, flow, synth, post.
 pub fn interpolate_pair(method: &dyn Method, a: &RgbF32, b: &RgbF32, t: f64) -> Result<RgbF32> {
     if a.dim() != b.dim() {
-        return Err(Error::invalid(format!(
-            "the two frames differ in size: {}x{} and {}x{}",
-            a.dim().1,
-            a.dim().0,
-            b.dim().1,
-            b.dim().0
-        )));
+        return Err(Error::mismatch(
+            "interpolate_pair",
+            format!(
+                "the two frames differ in size: {}x{} and {}x{}",
+                a.dim().1,
+                a.dim().0,
+                b.dim().1,
+                b.dim().0
+            ),
+        ));
     }
     if !(0.0..=1.0).contains(&t) || !t.is_finite() {
-        return Err(Error::invalid(format!("t = {t} is outside [0, 1]")));
+        return Err(Error::bad_option("t", format!("{t} is outside [0, 1]")));
     }
     let key = |index: u64, img: &RgbF32| -> Result<Arc<Keyframe>> {
         Ok(Arc::new(Keyframe {

@@ -70,16 +70,22 @@ impl PlanOptions {
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
         if self.segment_frames < 2 {
-            return Err(Error::invalid(format!(
-                "segment length {} source frames is too short (expected >= 2)",
-                self.segment_frames
-            )));
+            return Err(Error::bad_option(
+                "segment length",
+                format!(
+                    "{} source frames is too short (expected >= 2)",
+                    self.segment_frames
+                ),
+            ));
         }
         if !(0.0..=0.5).contains(&self.cut_window) {
-            return Err(Error::invalid(format!(
-                "cut window {} is out of range (expected 0 ..= 0.5 of the segment length)",
-                self.cut_window
-            )));
+            return Err(Error::bad_option(
+                "cut window",
+                format!(
+                    "{} is out of range (expected 0 ..= 0.5 of the segment length)",
+                    self.cut_window
+                ),
+            ));
         }
         if let Some(d) = &self.dedup {
             d.validate()?;
@@ -217,7 +223,7 @@ impl CutTest {
         let (k0, k1) = (key(a, i0)?, key(b, i1)?);
         let state = self.method.flow(&k0, &k1)?;
         let pa = state.downcast_ref::<PairAnalysis>().ok_or_else(|| {
-            Error::invalid("composite's flow stage returned an unexpected pair state")
+            Error::Internal("composite's flow stage returned an unexpected pair state")
         })?;
         Ok(pa.ctx.scene_cut().is_some())
     }
@@ -243,13 +249,15 @@ pub fn scan_source(source: Box<dyn Source>, opts: &PlanOptions) -> Result<Source
         let n = n as u64;
         if let Some(p) = pts.last() {
             if frame.pts <= *p {
-                return Err(Error::invalid(format!(
-                    "{}: source frame {n} is at {} s, not after frame {} at {} s",
-                    info.name,
-                    frame.pts,
-                    n - 1,
-                    p
-                )));
+                return Err(Error::format(
+                    &info.name,
+                    format!(
+                        "source frame {n} is at {} s, not after frame {} at {} s",
+                        frame.pts,
+                        n - 1,
+                        p
+                    ),
+                ));
             }
         }
         let jump = match (pts.last(), gap) {
@@ -260,12 +268,10 @@ pub fn scan_source(source: Box<dyn Source>, opts: &PlanOptions) -> Result<Source
         if jump {
             cuts.push(n);
         } else if let (Some(test), Some(p)) = (&test, &prev) {
-            if test.is_cut(p, &frame).map_err(|e| {
-                Error::invalid(format!(
-                    "{}: scene-cut test of source frames {} and {n}: {e}",
-                    info.name,
-                    n - 1
-                ))
+            if test.is_cut(p, &frame).map_err(|e| Error::Stage {
+                stage: "scene-cut test",
+                at: format!("{}: source frames {} and {n}", info.name, n - 1),
+                source: Box::new(e),
             })? {
                 cuts.push(n);
             }
@@ -275,10 +281,10 @@ pub fn scan_source(source: Box<dyn Source>, opts: &PlanOptions) -> Result<Source
         }
     }
     if pts.is_empty() {
-        return Err(Error::invalid(format!(
-            "{}: the source has no frames (expected at least 1)",
-            info.name
-        )));
+        return Err(Error::format(
+            &info.name,
+            "the source has no frames (expected at least 1)",
+        ));
     }
     Ok(SourceScan {
         name: info.name,
@@ -358,10 +364,10 @@ pub fn plan_scan(scan: &SourceScan, opts: &PlanOptions) -> Result<SegmentPlan> {
     opts.validate()?;
     let n = scan.pts.len() as u64;
     if n == 0 {
-        return Err(Error::invalid(format!(
-            "{}: the source has no frames (expected at least 1)",
-            scan.name
-        )));
+        return Err(Error::format(
+            &scan.name,
+            "the source has no frames (expected at least 1)",
+        ));
     }
     let (first, total) = output_offsets(&scan.pts, opts.timing)?;
     let dedup = opts.dedup.as_ref();

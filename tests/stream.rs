@@ -477,19 +477,19 @@ impl Method for FailAt {
     fn analyse(&self, f: &RgbF32) -> Result<KeyState> {
         // Source frames carry their index in the blue channel of pixel (0, 0).
         if self.stage == "analyse" && (f[[0, 0, 2]] * 255.0).round() as u64 == self.at {
-            return Err(Error::invalid("analysis exploded"));
+            return Err(Error::format("test method", "analysis exploded"));
         }
         Ok(Arc::new(()))
     }
     fn flow(&self, k0: &Keyframe, _k1: &Keyframe) -> Result<PairState> {
         if self.stage == "flow" && k0.index == self.at {
-            return Err(Error::invalid("flow exploded"));
+            return Err(Error::format("test method", "flow exploded"));
         }
         Ok(Arc::new(()))
     }
     fn synth(&self, pair: &Pair, t: f64, s: &mut StreamState) -> Result<RgbF32> {
         if self.stage == "synth" && pair.k0.index == self.at {
-            return Err(Error::invalid("synth exploded"));
+            return Err(Error::format("test method", "synth exploded"));
         }
         Blend.synth(pair, t, s)
     }

@@ -40,36 +40,47 @@ impl FlowField {
             path: path.into(),
             source: e,
         })?;
-        Self::from_flo_bytes(&bytes).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
+        Self::parse_flo(&bytes, &path.display().to_string())
     }
 
     /// Parses the bytes of a Middlebury `.flo` file.
     pub fn from_flo_bytes(bytes: &[u8]) -> Result<Self> {
+        Self::parse_flo(bytes, ".flo data")
+    }
+
+    /// Parses a `.flo` file's bytes; `what` names them in errors.
+    fn parse_flo(bytes: &[u8], what: &str) -> Result<Self> {
         if bytes.len() < 12 {
-            return Err(Error::invalid(
+            return Err(Error::format(
+                what,
                 "not a .flo file (shorter than its 12-byte header)",
             ));
         }
         let f = |i: usize| [bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]];
         if f32::from_le_bytes(f(0)) != FLO_MAGIC {
-            return Err(Error::invalid(
+            return Err(Error::format(
+                what,
                 "not a .flo file (bad magic, expected 202021.25)",
             ));
         }
         let w = i32::from_le_bytes(f(4));
         let h = i32::from_le_bytes(f(8));
         if w <= 0 || h <= 0 || w as usize > MAX_FLO_DIM || h as usize > MAX_FLO_DIM {
-            return Err(Error::invalid(format!(
-                ".flo size {w}x{h} out of range (expected 1..={MAX_FLO_DIM})"
-            )));
+            return Err(Error::format(
+                what,
+                format!(".flo size {w}x{h} out of range (expected 1..={MAX_FLO_DIM})"),
+            ));
         }
         let (w, h) = (w as usize, h as usize);
         let need = 12 + w * h * 8;
         if bytes.len() < need {
-            return Err(Error::invalid(format!(
-                "truncated .flo: {} bytes, {w}x{h} needs {need}",
-                bytes.len()
-            )));
+            return Err(Error::format(
+                what,
+                format!(
+                    "truncated .flo: {} bytes, {w}x{h} needs {need}",
+                    bytes.len()
+                ),
+            ));
         }
         let mut out = FlowField::zeros(w, h);
         for y in 0..h {

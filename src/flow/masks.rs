@@ -37,13 +37,16 @@ pub struct FlowMasks {
 pub fn compute_masks(v: &FlowField, w: &FlowField, o: &MaskOptions) -> Result<FlowMasks> {
     o.validate()?;
     if v.u.dim() != w.u.dim() || v.v.dim() != v.u.dim() || w.v.dim() != w.u.dim() {
-        return Err(Error::invalid(format!(
-            "flow masks: flow is {}x{} but the opposite flow is {}x{}",
-            v.width(),
-            v.height(),
-            w.width(),
-            w.height()
-        )));
+        return Err(Error::mismatch(
+            "flow masks",
+            format!(
+                "flow is {}x{} but the opposite flow is {}x{}",
+                v.width(),
+                v.height(),
+                w.width(),
+                w.height()
+            ),
+        ));
     }
     Ok(compute_masks_unchecked(v, w, o))
 }

@@ -71,9 +71,12 @@ struct Scales {
 fn scales_for(w: usize, h: usize, o: &FlowOptions) -> Result<Scales> {
     let p = o.patch_size;
     if w < p || h < p {
-        return Err(Error::invalid(format!(
-            "flow: image {w}x{h} is smaller than the patch size {p} (expected at least {p}x{p})"
-        )));
+        return Err(Error::frame_size(
+            "flow",
+            w,
+            h,
+            format!("is smaller than the patch size {p} (expected at least {p}x{p})"),
+        ));
     }
     // Largest scale whose image still holds a patch in both directions.
     let mut smax = 0;
@@ -127,9 +130,10 @@ fn prepare(name: &str, img: &GrayF32, sc: Scales, p: usize, keep_full: bool) -> 
     let std = img.as_standard_layout();
     let src = std.as_slice().expect("standard layout");
     if !plane::all_finite(src) {
-        return Err(Error::invalid(format!(
-            "flow: image {name} has non-finite values (expected luma in [0, 1])"
-        )));
+        return Err(Error::format(
+            "flow",
+            format!("image {name} has non-finite values (expected luma in [0, 1])"),
+        ));
     }
     let mut levels = Vec::with_capacity(sc.coarsest + 1);
     if keep_full || sc.coarsest == 0 {
@@ -186,13 +190,16 @@ fn needs_full(sc: Scales, o: &FlowOptions) -> bool {
 
 fn check_pair(a: &GrayF32, b: &GrayF32) -> Result<()> {
     if a.dim() != b.dim() {
-        return Err(Error::invalid(format!(
-            "flow: frames differ in size ({}x{} vs {}x{})",
-            a.ncols(),
-            a.nrows(),
-            b.ncols(),
-            b.nrows()
-        )));
+        return Err(Error::mismatch(
+            "flow",
+            format!(
+                "frames differ in size ({}x{} vs {}x{})",
+                a.ncols(),
+                a.nrows(),
+                b.ncols(),
+                b.nrows()
+            ),
+        ));
     }
     Ok(())
 }
@@ -362,16 +369,19 @@ fn fit_field(f: &mut FlowField, w: usize, h: usize) {
 fn check_init(a: &GrayF32, init: Option<&FlowField>) -> Result<()> {
     if let Some(f) = init {
         if f.u.dim() != a.dim() || f.v.dim() != a.dim() {
-            return Err(Error::invalid(format!(
-                "flow: initial flow is {}x{} but the frames are {}x{}",
-                f.width(),
-                f.height(),
-                a.ncols(),
-                a.nrows()
-            )));
+            return Err(Error::mismatch(
+                "flow",
+                format!(
+                    "initial flow is {}x{} but the frames are {}x{}",
+                    f.width(),
+                    f.height(),
+                    a.ncols(),
+                    a.nrows()
+                ),
+            ));
         }
         if f.u.iter().chain(f.v.iter()).any(|v| !v.is_finite()) {
-            return Err(Error::invalid("flow: initial flow has non-finite values"));
+            return Err(Error::format("flow", "initial flow has non-finite values"));
         }
     }
     Ok(())

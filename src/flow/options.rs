@@ -22,9 +22,11 @@ impl Quality {
             "fast" => Ok(Quality::Fast),
             "balanced" => Ok(Quality::Balanced),
             "best" => Ok(Quality::Best),
-            other => Err(Error::invalid(format!(
-                "unknown flow quality '{other}' (expected fast, balanced or best)"
-            ))),
+            other => Err(Error::UnknownName {
+                what: "flow quality",
+                name: other.to_string(),
+                expected: "fast, balanced or best".into(),
+            }),
         }
     }
     /// The preset's name.
@@ -142,7 +144,7 @@ impl FlowOptions {
 
     /// Checks every field; the message names the field and its allowed range.
     pub fn validate(&self) -> Result<()> {
-        let bad = |m: String| Err(Error::invalid(format!("flow options: {m}")));
+        let bad = |m: String| Err(Error::bad_option("flow options", m));
         if ![4, 8, 12, 16].contains(&self.patch_size) {
             return bad(format!(
                 "patch_size {} (expected 4, 8, 12 or 16)",
@@ -240,13 +242,14 @@ impl MaskOptions {
             ("k", self.k),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(Error::invalid(format!(
-                    "mask options: {name} {v} (expected finite, > 0)"
-                )));
+                return Err(Error::bad_option(
+                    "mask options",
+                    format!("{name} {v} (expected finite, > 0)"),
+                ));
             }
         }
         if !self.tau.is_finite() {
-            return Err(Error::invalid("mask options: tau must be finite"));
+            return Err(Error::bad_option("mask options", "tau must be finite"));
         }
         Ok(())
     }

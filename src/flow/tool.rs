@@ -29,14 +29,18 @@ pub struct FlowToolOptions {
 }
 
 fn load_luma(path: &Path) -> Result<GrayF32> {
-    let img = image::open(path)
-        .map_err(|e| Error::invalid(format!("{}: cannot read image: {e}", path.display())))?;
+    let img = image::open(path).map_err(|e| Error::Image {
+        path: path.into(),
+        source: e,
+    })?;
     Ok(luma(&rgb8_to_f32(&img.to_rgb8())))
 }
 
 fn save_png(img: &image::GrayImage, path: &Path) -> Result<()> {
-    img.save(path)
-        .map_err(|e| Error::invalid(format!("{}: cannot write PNG: {e}", path.display())))
+    img.save(path).map_err(|e| Error::Image {
+        path: path.into(),
+        source: e,
+    })
 }
 
 fn to_gray(a: &Array2<f32>) -> image::GrayImage {
@@ -67,15 +71,18 @@ pub fn run_flow_tool(args: &FlowToolOptions) -> Result<()> {
     let a = load_luma(&args.a)?;
     let b = load_luma(&args.b)?;
     if a.dim() != b.dim() {
-        return Err(Error::invalid(format!(
-            "{} is {}x{} but {} is {}x{} (expected the same size)",
-            args.a.display(),
-            a.ncols(),
-            a.nrows(),
-            args.b.display(),
-            b.ncols(),
-            b.nrows()
-        )));
+        return Err(Error::mismatch(
+            "flow",
+            format!(
+                "{} is {}x{} but {} is {}x{} (expected the same size)",
+                args.a.display(),
+                a.ncols(),
+                a.nrows(),
+                args.b.display(),
+                b.ncols(),
+                b.nrows()
+            ),
+        ));
     }
     let forward: FlowField = if args.backward.is_some() || args.masks.is_some() {
         let pair = bidirectional(&a, &b, &opts)?;
@@ -96,9 +103,10 @@ pub fn run_flow_tool(args: &FlowToolOptions) -> Result<()> {
     };
     forward.write_flo(&args.output)?;
     if let Some(p) = &args.viz {
-        flow_to_color(&forward)
-            .save(p)
-            .map_err(|e| Error::invalid(format!("{}: cannot write PNG: {e}", p.display())))?;
+        flow_to_color(&forward).save(p).map_err(|e| Error::Image {
+            path: p.clone(),
+            source: e,
+        })?;
     }
     Ok(())
 }

@@ -10,18 +10,24 @@ use rayon::prelude::*;
 
 fn check(what: &str, w: usize, h: usize, flow: &FlowField) -> Result<()> {
     if flow.u.dim() != flow.v.dim() {
-        return Err(Error::invalid(format!(
-            "backward warp: flow components differ in size ({:?} vs {:?})",
-            flow.u.dim(),
-            flow.v.dim()
-        )));
+        return Err(Error::mismatch(
+            "backward warp",
+            format!(
+                "flow components differ in size ({:?} vs {:?})",
+                flow.u.dim(),
+                flow.v.dim()
+            ),
+        ));
     }
     if flow.width() != w || flow.height() != h {
-        return Err(Error::invalid(format!(
-            "backward warp: {what} is {w}x{h} but the flow is {}x{}",
-            flow.width(),
-            flow.height()
-        )));
+        return Err(Error::mismatch(
+            "backward warp",
+            format!(
+                "{what} is {w}x{h} but the flow is {}x{}",
+                flow.width(),
+                flow.height()
+            ),
+        ));
     }
     Ok(())
 }
@@ -78,9 +84,10 @@ pub fn backward_warp_bilinear(img: &GrayF32, flow: &FlowField) -> Result<GrayF32
 pub fn backward_warp_bilinear_rgb(img: &RgbF32, flow: &FlowField) -> Result<RgbF32> {
     let (h, w, c) = img.dim();
     if c != 3 {
-        return Err(Error::invalid(format!(
-            "backward warp: RGB image has {c} channels (expected 3)"
-        )));
+        return Err(Error::mismatch(
+            "backward warp",
+            format!("RGB image has {c} channels (expected 3)"),
+        ));
     }
     check("image", w, h, flow)?;
     if w == 0 || h == 0 {

@@ -34,9 +34,10 @@ pub(crate) fn rgb_slice<'a>(
 ) -> Result<(usize, usize, std::borrow::Cow<'a, [f32]>)> {
     let (h, w, c) = img.dim();
     if c != 3 || w == 0 || h == 0 {
-        return Err(Error::invalid(format!(
-            "{name} is {w}x{h}x{c}, expected a non-empty RGB image"
-        )));
+        return Err(Error::mismatch(
+            "GPU",
+            format!("{name} is {w}x{h}x{c}, expected a non-empty RGB image"),
+        ));
     }
     let s = match img.as_slice() {
         Some(s) => std::borrow::Cow::Borrowed(s),
@@ -78,11 +79,14 @@ pub fn warp_image(
 ) -> Result<RgbF32> {
     let (w, h, src) = rgb_slice("image to warp", img)?;
     if fu.dim() != (h, w) || fv.dim() != (h, w) {
-        return Err(Error::invalid(format!(
-            "GPU warp: image is {w}x{h}, flow {}x{}; expected the same size",
-            fu.ncols(),
-            fu.nrows()
-        )));
+        return Err(Error::mismatch(
+            "GPU warp",
+            format!(
+                "image is {w}x{h}, flow {}x{}; expected the same size",
+                fu.ncols(),
+                fu.nrows()
+            ),
+        ));
     }
     let flow: Vec<[f32; 2]> = fu.iter().zip(fv.iter()).map(|(&u, &v)| [u, v]).collect();
     let bimg = gpu.upload("warp src", &src)?;
@@ -116,10 +120,10 @@ pub(crate) fn rec_box(
 /// GPU box mean (the device counterpart of the compositor's weight smoothing).
 pub fn box_smooth_values(gpu: &Gpu, val: &[f32], w: usize, h: usize, r: usize) -> Result<Vec<f32>> {
     if w == 0 || h == 0 || val.len() != w * h {
-        return Err(Error::invalid(format!(
-            "GPU box mean: {} values for {w}x{h}",
-            val.len()
-        )));
+        return Err(Error::mismatch(
+            "GPU box mean",
+            format!("{} values for {w}x{h}", val.len()),
+        ));
     }
     let b = gpu.upload("box values", val)?;
     let t = gpu.storage("box tmp", (w * h * 4) as u64)?;
@@ -274,7 +278,10 @@ pub(crate) struct HistBuffers {
 impl HistBuffers {
     pub(crate) fn new(gpu: &Gpu, layout: HistLayout) -> Result<Self> {
         if layout.bins > 1024 {
-            return Err(Error::invalid("GPU histogram matching: bins above 1024"));
+            return Err(Error::bad_option(
+                "GPU histogram matching",
+                "bins above 1024",
+            ));
         }
         let org: Vec<u32> = layout
             .ox
@@ -389,14 +396,15 @@ pub fn histogram_match_image(
     let (w0, h0, k0) = rgb_slice("keyframe I0", i0)?;
     let (w1, h1, k1) = rgb_slice("keyframe I1", i1)?;
     if (w0, h0) != (w, h) || (w1, h1) != (w, h) {
-        return Err(Error::invalid(format!(
-            "keyframes are {w0}x{h0} and {w1}x{h1}, expected {w}x{h} like the frame to correct"
-        )));
+        return Err(Error::mismatch(
+            "GPU histogram matching",
+            format!(
+                "keyframes are {w0}x{h0} and {w1}x{h1}, expected {w}x{h} like the frame to correct"
+            ),
+        ));
     }
     if !(0.0..=1.0).contains(&t) {
-        return Err(Error::invalid(format!(
-            "t = {t} out of range (expected 0 ..= 1)"
-        )));
+        return Err(Error::out_of_range("t", t, 0, 1));
     }
     let hb = HistBuffers::new(gpu, HistLayout::new(w, h, opts))?;
     let mut keys = Vec::with_capacity(w * h * 6);

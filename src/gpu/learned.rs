@@ -115,9 +115,10 @@ impl Refine for Stage {
                 .map(|((&a, &b), (&c, &d))| [a, b, c, d])
                 .collect();
             if flow.len() != n || mask.len() != n {
-                return Err(Error::invalid(format!(
-                    "learned (GPU): flows or masks are not {w}x{h} like the frames"
-                )));
+                return Err(Error::mismatch(
+                    "learned (GPU)",
+                    format!("flows or masks are not {w}x{h} like the frames"),
+                ));
             }
             self.pair = Some(PairBuffers {
                 key,
@@ -178,10 +179,13 @@ impl Refine for Stage {
         );
         let (oshape, y) = self.net.record(enc, &sb.xin, [IN_CHANNELS, hp, wp])?;
         if oshape != [OUT_CHANNELS, hp, wp] {
-            return Err(Error::invalid(format!(
-                "learned (GPU): network output {oshape:?} for a {wp}x{hp} input, expected \
+            return Err(Error::mismatch(
+                "learned (GPU)",
+                format!(
+                    "network output {oshape:?} for a {wp}x{hp} input, expected \
                  [{OUT_CHANNELS}, {hp}, {wp}]"
-            )));
+                ),
+            ));
         }
         let pc = gpu.pipeline("learned_compose", &src, "compose")?;
         gpu.dispatch_at(

@@ -109,7 +109,7 @@ pub struct Network {
 }
 
 fn bad(path: &Path, msg: impl std::fmt::Display) -> Error {
-    Error::invalid(format!("{}: {msg}", path.display()))
+    Error::model(path, msg.to_string())
 }
 
 fn tensor_values(path: &Path, t: &tract_onnx::pb::TensorProto) -> Result<(Vec<usize>, Vec<f32>)> {
@@ -522,10 +522,10 @@ impl GpuNetwork {
     pub fn run(&self, input: &[f32], shape: [usize; 3]) -> Result<([usize; 3], Vec<f32>)> {
         let gpu = &*self.gpu;
         if input.len() != shape.iter().product::<usize>() || input.is_empty() {
-            return Err(Error::invalid(format!(
-                "network input: {} values for shape {shape:?}",
-                input.len()
-            )));
+            return Err(Error::mismatch(
+                "network input",
+                format!("{} values for shape {shape:?}", input.len()),
+            ));
         }
         let ibuf = gpu.upload("nn input", input)?;
         let mut enc = gpu.encoder();
@@ -566,10 +566,10 @@ impl GpuNetwork {
         if shape.iter().product::<usize>() == 0
             || input.size() < (shape.iter().product::<usize>() * 4) as u64
         {
-            return Err(Error::invalid(format!(
-                "network input: a buffer of {} bytes for shape {shape:?}",
-                input.size()
-            )));
+            return Err(Error::mismatch(
+                "network input",
+                format!("a buffer of {} bytes for shape {shape:?}", input.size()),
+            ));
         }
         let mut env: HashMap<&str, ([usize; 3], wgpu::Buffer)> = HashMap::new();
         env.insert(self.net.input.as_str(), (shape, input.clone()));
@@ -578,9 +578,10 @@ impl GpuNetwork {
                        env: &HashMap<&str, ([usize; 3], wgpu::Buffer)>|
              -> Result<([usize; 3], wgpu::Buffer)> {
                 env.get(name).cloned().ok_or_else(|| {
-                    Error::invalid(format!(
-                        "network: tensor `{name}` is not computed before use"
-                    ))
+                    Error::format(
+                        "network",
+                        format!("tensor `{name}` is not computed before use"),
+                    )
                 })
             };
             let (oshape, obuf) = match &node.op {
@@ -596,9 +597,10 @@ impl GpuNetwork {
                     let [pt, pl, pb, pr] = spec.pads;
                     let (oc, oh, ow) = if transposed {
                         if wshape[0] != ic || ic % g != 0 {
-                            return Err(Error::invalid(format!(
-                                "network: ConvTranspose weight {wshape:?} vs {ic} input channels"
-                            )));
+                            return Err(Error::mismatch(
+                                "network",
+                                format!("ConvTranspose weight {wshape:?} vs {ic} input channels"),
+                            ));
                         }
                         let oc = wshape[1] * g;
                         let o = |i: usize,
@@ -617,7 +619,12 @@ impl GpuNetwork {
                         )
                     } else {
                         if wshape[1] * g != ic || wshape[0] % g != 0 {
-                            return Err(Error::invalid(format!("network: Conv weight {wshape:?} (groups {g}) vs {ic} input channels")));
+                            return Err(Error::mismatch(
+                                "network",
+                                format!(
+                                    "Conv weight {wshape:?} (groups {g}) vs {ic} input channels"
+                                ),
+                            ));
                         }
                         let o = |i: usize, s: usize, d: usize, k: usize, a: usize, b: usize| {
                             (i + a + b).checked_sub(d * (k - 1) + 1).map(|v| v / s + 1)
@@ -629,9 +636,10 @@ impl GpuNetwork {
                         )
                     };
                     let (Some(oh), Some(ow)) = (oh, ow) else {
-                        return Err(Error::invalid(format!(
-                            "network: input {ish:?} too small for a {kh}x{kw} kernel"
-                        )));
+                        return Err(Error::mismatch(
+                            "network",
+                            format!("input {ish:?} too small for a {kh}x{kw} kernel"),
+                        ));
                     };
                     let out = self.out_buffer(ni, (oc * oh * ow * 4) as u64)?;
                     let (code, alpha) = act.code();
@@ -713,10 +721,10 @@ impl GpuNetwork {
                     let (ish, ibuf) = get(&node.inputs[0], &env)?;
                     let end = (*end).min(ish[0]);
                     if *start >= end {
-                        return Err(Error::invalid(format!(
-                            "network: Slice {start}..{end} of {} channels is empty",
-                            ish[0]
-                        )));
+                        return Err(Error::mismatch(
+                            "network",
+                            format!("Slice {start}..{end} of {} channels is empty", ish[0]),
+                        ));
                     }
                     let plane = (ish[1] * ish[2] * 4) as u64;
                     let c = end - start;
@@ -734,9 +742,10 @@ impl GpuNetwork {
                     let (a, ab) = get(&node.inputs[0], &env)?;
                     let (b, bb) = get(node.inputs.get(1).map(|s| s.as_str()).unwrap_or(""), &env)?;
                     if a != b {
-                        return Err(Error::invalid(format!(
-                            "network: Add of shapes {a:?} and {b:?}"
-                        )));
+                        return Err(Error::mismatch(
+                            "network",
+                            format!("Add of shapes {a:?} and {b:?}"),
+                        ));
                     }
                     let n: usize = a.iter().product();
                     let out = self.out_buffer(ni, (n * 4) as u64)?;
@@ -784,10 +793,13 @@ impl GpuNetwork {
                         .collect::<Result<_>>()?;
                     let (h, w) = (parts[0].0[1], parts[0].0[2]);
                     if parts.iter().any(|(s, _)| (s[1], s[2]) != (h, w)) {
-                        return Err(Error::invalid(format!(
-                            "network: Concat of different sizes {:?}",
-                            parts.iter().map(|p| p.0).collect::<Vec<_>>()
-                        )));
+                        return Err(Error::mismatch(
+                            "network",
+                            format!(
+                                "Concat of different sizes {:?}",
+                                parts.iter().map(|p| p.0).collect::<Vec<_>>()
+                            ),
+                        ));
                     }
                     let c: usize = parts.iter().map(|(s, _)| s[0]).sum();
                     let out = self.out_buffer(ni, (c * h * w * 4) as u64)?;
@@ -803,10 +815,10 @@ impl GpuNetwork {
             env.insert(node.output.as_str(), (oshape, obuf));
         }
         env.get(self.net.output.as_str()).cloned().ok_or_else(|| {
-            Error::invalid(format!(
-                "network: output `{}` was never computed",
-                self.net.output
-            ))
+            Error::format(
+                "network",
+                format!("output `{}` was never computed", self.net.output),
+            )
         })
     }
 }

@@ -210,9 +210,7 @@ impl GpuComposite {
         sopts.validate()?;
         popts.validate()?;
         if !(0.0..=1.0).contains(&t) {
-            return Err(Error::invalid(format!(
-                "t = {t} out of range (expected 0 ..= 1)"
-            )));
+            return Err(Error::out_of_range("t", t, 0, 1));
         }
         let gpu = &*self.gpu;
         gpu.check("the previous in-between")?;

@@ -54,7 +54,7 @@ pub fn demo_source() -> Result<DemoSource> {
 fn decode(i: usize) -> Result<image::RgbImage> {
     image::load_from_memory_with_format(DEMO_PNGS[i], image::ImageFormat::Png)
         .map(|img| img.to_rgb8())
-        .map_err(|e| Error::invalid(format!("demo frame {i}: {e}")))
+        .map_err(|e| Error::format(format!("demo frame {i}"), e.to_string()))
 }
 
 impl Iterator for DemoSource {

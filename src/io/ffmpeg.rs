@@ -26,9 +26,8 @@ use crate::{Error, Result};
 const STDERR_TAIL: usize = 2000;
 
 fn not_found(program: &Path, path: &Path) -> Error {
-    Error::invalid(format!(
-        "{}: reading or writing this format needs ffmpeg, but `{}` was not found on PATH; install ffmpeg (Debian/Ubuntu: apt-get install ffmpeg) or use a y4m file or an image folder",
-        path.display(),
+    Error::tool(path.display().to_string(), format!(
+        "reading or writing this format needs ffmpeg, but `{}` was not found on PATH; install ffmpeg (Debian/Ubuntu: apt-get install ffmpeg) or use a y4m file or an image folder",
         program.display()
     ))
 }
@@ -94,12 +93,21 @@ impl StderrTail {
     }
 }
 
-fn failed(what: &str, status: Option<std::process::ExitStatus>, tail: String) -> Error {
+/// ffmpeg or ffprobe `doing` something to `what` (a file) ended with `status`.
+fn failed(
+    what: impl Into<String>,
+    doing: &str,
+    status: Option<std::process::ExitStatus>,
+    tail: String,
+) -> Error {
     let status = status.map(|s| s.to_string()).unwrap_or_default();
-    Error::invalid(format!(
-        "{what} failed ({status}); ffmpeg said: {}",
-        if tail.is_empty() { "(nothing)" } else { &tail }
-    ))
+    Error::tool(
+        what,
+        format!(
+            "{doing} failed ({status}); ffmpeg said: {}",
+            if tail.is_empty() { "(nothing)" } else { &tail }
+        ),
+    )
 }
 
 /// The colour tags of `path`'s first video stream (`colorspace`, `color_range`,
@@ -231,10 +239,10 @@ fn probe(path: &Path, opts: &SourceOptions) -> Result<Probe> {
     let out = child
         .wait_with_output()
         .map_err(|e| Error::io(&program, e))?;
-    let what = format!("{}: probing with ffprobe", path.display());
     if !out.status.success() {
         return Err(failed(
-            &what,
+            path.display().to_string(),
+            "probing with ffprobe",
             Some(out.status),
             tail_of(&String::from_utf8_lossy(&out.stderr)),
         ));
@@ -249,11 +257,13 @@ fn probe(path: &Path, opts: &SourceOptions) -> Result<Probe> {
         get("width").and_then(|v| v.parse::<usize>().ok()),
         get("height").and_then(|v| v.parse::<usize>().ok()),
     ) else {
-        return Err(Error::invalid(format!(
-            "{}: no video stream found (ffprobe said: {})",
-            path.display(),
-            tail_of(&String::from_utf8_lossy(&out.stderr))
-        )));
+        return Err(Error::format(
+            path.display().to_string(),
+            format!(
+                "no video stream found (ffprobe said: {})",
+                tail_of(&String::from_utf8_lossy(&out.stderr))
+            ),
+        ));
     };
     opts.limits.check(&path.display().to_string(), w, h)?;
     let rate = ["r_frame_rate", "avg_frame_rate"]
@@ -413,7 +423,8 @@ impl FfmpegSource {
                 return Ok(None);
             }
             return Err(failed(
-                &format!("{}: decoding with ffmpeg", self.path.display()),
+                self.path.display().to_string(),
+                "decoding with ffmpeg",
                 status,
                 self.stderr.text(),
             ));
@@ -421,9 +432,9 @@ impl FfmpegSource {
         if buf.len() < size {
             let status = self.child.wait().ok();
             return Err(failed(
+                self.path.display().to_string(),
                 &format!(
-                    "{}: decoding frame {} with ffmpeg (got {} of {size} bytes)",
-                    self.path.display(),
+                    "decoding frame {} with ffmpeg (got {} of {size} bytes)",
                     self.next,
                     buf.len()
                 ),
@@ -438,7 +449,7 @@ impl FfmpegSource {
             Some(&t) => t,
             None => Rational::from_int(index)
                 .checked_div(self.info.rate)
-                .ok_or_else(|| Error::invalid("presentation time overflow"))?,
+                .ok_or_else(|| Error::Overflow("presentation time"))?,
         };
         let frame = if self.depth > 8 {
             // 16-bit little-endian samples (rgb48le / rgba64le).
@@ -682,14 +693,17 @@ impl FfmpegSink {
 impl Sink for FfmpegSink {
     fn write(&mut self, frame: &Frame) -> Result<()> {
         if frame.size() != self.size {
-            return Err(Error::invalid(format!(
-                "frame {} is {}x{} but the output is {}x{}",
-                frame.index,
-                frame.width(),
-                frame.height(),
-                self.size.0,
-                self.size.1
-            )));
+            return Err(Error::mismatch(
+                "ffmpeg output",
+                format!(
+                    "frame {} is {}x{} but the output is {}x{}",
+                    frame.index,
+                    frame.width(),
+                    frame.height(),
+                    self.size.0,
+                    self.size.1
+                ),
+            ));
         }
         let stdin = self.stdin.as_mut().expect("stdin present until finish");
         let bytes: std::borrow::Cow<[u8]> = if self.deep {
@@ -711,8 +725,13 @@ impl Sink for FfmpegSink {
             // ffmpeg went away: that is its failure, not a closed output of ours.
             self.stdin = None;
             let status = self.child.wait().ok();
-            let what = format!("{}: encoding with ffmpeg", self.dest());
-            return Err(failed(&what, status, self.stderr.text()));
+            let what = self.dest();
+            return Err(failed(
+                what,
+                "encoding with ffmpeg",
+                status,
+                self.stderr.text(),
+            ));
         }
         self.written += 1;
         Ok(())
@@ -722,8 +741,13 @@ impl Sink for FfmpegSink {
         drop(self.stdin.take());
         let status = self.child.wait().map_err(|e| Error::io("ffmpeg", e))?;
         if !status.success() {
-            let what = format!("{}: encoding with ffmpeg", self.dest());
-            return Err(failed(&what, Some(status), self.stderr.text()));
+            let what = self.dest();
+            return Err(failed(
+                what,
+                "encoding with ffmpeg",
+                Some(status),
+                self.stderr.text(),
+            ));
         }
         self.temp.take().expect("temp present").commit()?;
         Ok(self.written)

@@ -226,11 +226,13 @@ impl ImageSequence {
         }
         let files = list_images(dir)?;
         if files.is_empty() {
-            return Err(Error::invalid(format!(
-                "{}: no image files in the folder (expected {})",
-                dir.display(),
-                IMAGE_EXTENSIONS.join(", ")
-            )));
+            return Err(Error::format(
+                dir.display().to_string(),
+                format!(
+                    "no image files in the folder (expected {})",
+                    IMAGE_EXTENSIONS.join(", ")
+                ),
+            ));
         }
         let (w, h) = image::image_dimensions(&files[0]).map_err(|e| Error::Image {
             path: files[0].clone(),
@@ -271,8 +273,8 @@ impl ImageSequence {
         match &self.first {
             None => self.first = Some((path.clone(), w, h)),
             Some((p0, w0, h0)) if (*w0, *h0) != (w, h) => {
-                return Err(Error::invalid(format!(
-                    "frame size mismatch: {} is {w0}x{h0} but {} is {w}x{h} (every frame must have the first frame's size)",
+                return Err(Error::mismatch("frame size mismatch", format!(
+                    "{} is {w0}x{h0} but {} is {w}x{h} (every frame must have the first frame's size)",
                     p0.display(),
                     path.display()
                 )));
@@ -287,7 +289,7 @@ impl ImageSequence {
         }
         let pts = Rational::from_int(i as u64)
             .checked_div(self.info.rate)
-            .ok_or_else(|| Error::invalid("presentation time overflow"))?;
+            .ok_or_else(|| Error::Overflow("presentation time"))?;
         let mut f = match d.rgb16 {
             // 16-bit files stay 16-bit through the f32 working form.
             Some(deep) => Frame::new16(i as u64, pts, deep),
@@ -331,10 +333,10 @@ impl PngSequence {
     /// any output leaves nothing behind).
     pub fn create(dir: &Path, width: usize, height: usize) -> Result<Self> {
         if dir.exists() && !dir.is_dir() {
-            return Err(Error::invalid(format!(
-                "{}: exists and is not a folder (PNG output needs a folder)",
-                dir.display()
-            )));
+            return Err(Error::bad_option(
+                dir.display().to_string(),
+                "exists and is not a folder (PNG output needs a folder)",
+            ));
         }
         Ok(PngSequence {
             dir: dir.to_path_buf(),
@@ -352,14 +354,17 @@ impl PngSequence {
 impl Sink for PngSequence {
     fn write(&mut self, frame: &Frame) -> Result<()> {
         if frame.size() != self.size {
-            return Err(Error::invalid(format!(
-                "frame {} is {}x{} but the output is {}x{}",
-                frame.index,
-                frame.width(),
-                frame.height(),
-                self.size.0,
-                self.size.1
-            )));
+            return Err(Error::mismatch(
+                "PNG output",
+                format!(
+                    "frame {} is {}x{} but the output is {}x{}",
+                    frame.index,
+                    frame.width(),
+                    frame.height(),
+                    self.size.0,
+                    self.size.1
+                ),
+            ));
         }
         if self.written == 0 {
             std::fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;

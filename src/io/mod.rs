@@ -272,10 +272,7 @@ pub fn open_sink(
             .map(|e| e.to_string_lossy().to_ascii_lowercase())
             .unwrap_or_default();
         if images::IMAGE_EXTENSIONS.contains(&ext.as_str()) {
-            return Err(Error::invalid(format!(
-                "{}: is one image file name, but a stream of frames is written to a folder of PNG files: give a folder path (e.g. out/frames)",
-                path.display()
-            )));
+            return Err(Error::bad_option(path.display().to_string(), "is one image file name, but a stream of frames is written to a folder of PNG files: give a folder path (e.g. out/frames)"));
         }
     }
     let yuv = match opts.y4m_format {
@@ -320,11 +317,14 @@ pub fn check_not_input(out: &Path, inputs: &[PathBuf]) -> Result<()> {
             out_abs == in_abs
         };
         if clash {
-            return Err(Error::invalid(format!(
-                "output {} would overwrite the input {}: choose another output path",
-                out.display(),
-                input.display()
-            )));
+            return Err(Error::bad_option(
+                "output",
+                format!(
+                    "{} would overwrite the input {}: choose another output path",
+                    out.display(),
+                    input.display()
+                ),
+            ));
         }
     }
     Ok(())

@@ -86,9 +86,11 @@ impl PixelFormat {
             "NV12" => Ok(PixelFormat::Nv12),
             "RGB3" | "RGB24" => Ok(PixelFormat::Rgb24),
             "MJPG" | "MJPEG" => Ok(PixelFormat::Mjpeg),
-            other => Err(Error::invalid(format!(
-                "unsupported V4L2 pixel format `{other}` (expected YUYV, NV12, RGB3 or MJPG)"
-            ))),
+            other => Err(Error::UnknownName {
+                what: "V4L2 pixel format",
+                name: other.to_string(),
+                expected: "YUYV, NV12, RGB3 or MJPG".into(),
+            }),
         }
     }
 
@@ -125,14 +127,13 @@ pub fn ycbcr_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
 
 fn check_len(what: &str, got: usize, want: usize, w: usize, h: usize) -> Result<()> {
     if w == 0 || h == 0 {
-        return Err(Error::invalid(format!(
-            "{what}: frame size {w}x{h} is empty"
-        )));
+        return Err(Error::frame_size(what, w, h, "is empty"));
     }
     if got < want {
-        return Err(Error::invalid(format!(
-            "{what} frame of {w}x{h} needs {want} bytes, the buffer has {got}"
-        )));
+        return Err(Error::format(
+            what,
+            format!("frame of {w}x{h} needs {want} bytes, the buffer has {got}"),
+        ));
     }
     Ok(())
 }
@@ -179,21 +180,20 @@ pub fn rgb24_to_rgb(data: &[u8], width: usize, height: usize) -> Result<RgbImage
     let want = width * height * 3;
     check_len("RGB24", data.len(), want, width, height)?;
     RgbImage::from_raw(width as u32, height as u32, data[..want].to_vec())
-        .ok_or_else(|| Error::invalid("RGB24: buffer does not match the frame size"))
+        .ok_or_else(|| Error::format("RGB24", "buffer does not match the frame size"))
 }
 
 /// Decodes one MJPEG buffer (a JPEG image); its size must be `width` x `height` when given.
 pub fn mjpeg_to_rgb(data: &[u8], size: Option<(usize, usize)>) -> Result<RgbImage> {
     let img = image::load_from_memory_with_format(data, image::ImageFormat::Jpeg)
-        .map_err(|e| Error::invalid(format!("MJPEG frame: not a decodable JPEG ({e})")))?
+        .map_err(|e| Error::format("MJPEG frame", format!("not a decodable JPEG ({e})")))?
         .to_rgb8();
     if let Some((w, h)) = size {
         if (img.width() as usize, img.height() as usize) != (w, h) {
-            return Err(Error::invalid(format!(
-                "MJPEG frame is {}x{}, the stream is {w}x{h}",
-                img.width(),
-                img.height()
-            )));
+            return Err(Error::mismatch(
+                "MJPEG frame",
+                format!("{}x{}, the stream is {w}x{h}", img.width(), img.height()),
+            ));
         }
     }
     Ok(img)
@@ -224,7 +224,7 @@ impl CaptureOptions {
         let size = size
             .map(|s| {
                 let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| {
-                    Error::invalid(format!("--size `{s}`: expected WxH, e.g. 640x480"))
+                    Error::bad_option(format!("--size `{s}`"), "expected WxH, e.g. 640x480")
                 })?;
                 let p = |v: &str| -> Result<usize> {
                     v.trim()
@@ -232,9 +232,10 @@ impl CaptureOptions {
                         .ok()
                         .filter(|&n| n > 0 && n <= 16384)
                         .ok_or_else(|| {
-                            Error::invalid(format!(
-                                "--size `{s}`: expected WxH with sides 1..16384"
-                            ))
+                            Error::bad_option(
+                                format!("--size `{s}`"),
+                                "expected WxH with sides 1..16384",
+                            )
                         })
                 };
                 Ok((p(w)?, p(h)?))
@@ -279,10 +280,13 @@ pub fn unstride(
     };
     let need = stride * (rows - 1) + row;
     if rows == 0 || data.len() < need {
-        return Err(Error::invalid(format!(
-            "V4L2 frame of {width}x{height} with stride {stride} needs {need} bytes, the buffer has {}",
-            data.len()
-        )));
+        return Err(Error::format(
+            "V4L2 frame",
+            format!(
+                "{width}x{height} with stride {stride} needs {need} bytes, the buffer has {}",
+                data.len()
+            ),
+        ));
     }
     let mut out = Vec::with_capacity(row * rows);
     for r in 0..rows {
@@ -358,7 +362,7 @@ impl Drop for V4l2Source {
 /// an [`Error::Io`] naming the path (with the devices that do exist); a device that is present
 /// but cannot be opened (busy, no permission) is the open error naming it; a device that is not
 /// a capture device, or whose format is none of YUYV, NV12, RGB3, MJPG (after asking for the
-/// requested one), is an [`Error::Invalid`] naming the device and what it offers.
+/// requested one), is an [`Error::Device`] naming the device and what it offers.
 pub fn open_capture(path: &Path, opts: &CaptureOptions) -> Result<Box<dyn Source>> {
     let _ = opts;
     if let Err(e) = std::fs::OpenOptions::new()
@@ -401,12 +405,13 @@ fn start_capture(path: &Path, opts: &CaptureOptions) -> Result<Box<dyn Source>> 
         .capabilities
         .contains(v4l::capability::Flags::VIDEO_CAPTURE)
     {
-        return Err(Error::invalid(format!(
-            "{}: `{}` ({}) is not a single-planar video capture device",
-            path.display(),
-            caps.card,
-            caps.driver
-        )));
+        return Err(Error::device(
+            path.display().to_string(),
+            format!(
+                "`{}` ({}) is not a single-planar video capture device",
+                caps.card, caps.driver
+            ),
+        ));
     }
     let mut fmt = dev.format().map_err(|e| v4l_err(path, "get format", e))?;
     if opts.size.is_some() || opts.format.is_some() {
@@ -432,26 +437,28 @@ fn start_capture(path: &Path, opts: &CaptureOptions) -> Result<Box<dyn Source>> 
                     .join(", ")
             })
             .unwrap_or_default();
-        Error::invalid(format!(
-            "{}: the device delivers `{fourcc}`, brushflow decodes YUYV, NV12, RGB3 and MJPG \
-             (the device offers: {offered}); pick one with --format",
-            path.display()
-        ))
+        Error::device(
+            path.display().to_string(),
+            format!(
+                "the device delivers `{fourcc}`, brushflow decodes YUYV, NV12, RGB3 and MJPG \
+             (the device offers: {offered}); pick one with --format"
+            ),
+        )
     })?;
     if let Some(f) = opts.format {
         if f != format {
-            return Err(Error::invalid(format!(
-                "{}: asked for {f:?}, the device gave `{fourcc}`",
-                path.display()
-            )));
+            return Err(Error::device(
+                path.display().to_string(),
+                format!("asked for {f:?}, the device gave `{fourcc}`"),
+            ));
         }
     }
     let (width, height) = (fmt.width as usize, fmt.height as usize);
     if width == 0 || height == 0 {
-        return Err(Error::invalid(format!(
-            "{}: the device reports an empty frame size {width}x{height}",
-            path.display()
-        )));
+        return Err(Error::device(
+            path.display().to_string(),
+            format!("the device reports an empty frame size {width}x{height}"),
+        ));
     }
     let stride = fmt.stride as usize;
     let rate = dev
@@ -543,10 +550,10 @@ fn start_capture(path: &Path, opts: &CaptureOptions) -> Result<Box<dyn Source>> 
         }
         Err(_) => {
             let _ = thread.join();
-            return Err(Error::invalid(format!(
-                "{}: the capture thread ended during setup",
-                path.display()
-            )));
+            return Err(Error::device(
+                path.display().to_string(),
+                "the capture thread ended during setup",
+            ));
         }
     }
     eprintln!(

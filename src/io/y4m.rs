@@ -53,14 +53,18 @@ fn read_line(r: &mut impl BufRead, max: usize, what: &str) -> Result<Option<Vec<
     }
     if line.last() != Some(&b'\n') {
         if line.len() > max {
-            return Err(Error::invalid(format!(
-                "{what}: y4m header line longer than {max} bytes (no newline found)"
-            )));
+            return Err(Error::format(
+                what,
+                format!("y4m header line longer than {max} bytes (no newline found)"),
+            ));
         }
-        return Err(Error::invalid(format!(
-            "{what}: y4m stream ends inside a header line ({} bytes, no newline)",
-            line.len()
-        )));
+        return Err(Error::format(
+            what,
+            format!(
+                "y4m stream ends inside a header line ({} bytes, no newline)",
+                line.len()
+            ),
+        ));
     }
     line.pop();
     Ok(Some(line))
@@ -81,9 +85,10 @@ pub fn parse_header(
 ) -> Result<Header> {
     let (h, depth) = parse_header_deep(line, what, limits, matrix, range)?;
     if depth != 8 {
-        return Err(Error::invalid(format!(
-            "{what}: {depth}-bit y4m where 8-bit was expected"
-        )));
+        return Err(Error::format(
+            what,
+            format!("{depth}-bit y4m where 8-bit was expected"),
+        ));
     }
     Ok(h)
 }
@@ -98,15 +103,16 @@ pub fn parse_header_deep(
     range: Option<Range>,
 ) -> Result<(Header, u8)> {
     let text = std::str::from_utf8(line)
-        .map_err(|_| Error::invalid(format!("{what}: y4m header is not ASCII text")))?;
+        .map_err(|_| Error::format(what, "y4m header is not ASCII text"))?;
     let mut tokens = text.split(' ').filter(|t| !t.is_empty());
     if tokens.next() != Some("YUV4MPEG2") {
         let shown: String = text.chars().take(16).collect();
-        return Err(Error::invalid(format!(
-            "{what}: not a y4m stream (expected the signature `YUV4MPEG2`, found {shown:?})"
-        )));
+        return Err(Error::format(
+            what,
+            format!("not a y4m stream (expected the signature `YUV4MPEG2`, found {shown:?})"),
+        ));
     }
-    let bad = |tag: &str| Error::invalid(format!("{what}: bad y4m header field `{tag}`"));
+    let bad = |tag: &str| Error::format(what, format!("bad y4m header field `{tag}`"));
     let (mut w, mut h, mut rate) = (None, None, None);
     let mut aspect = None;
     let mut chroma = Chroma::C420Jpeg;
@@ -120,8 +126,8 @@ pub fn parse_header_deep(
             "F" => {
                 let (n, d) = parse_ratio(val).ok_or_else(|| bad(tok))?;
                 if n == 0 || d == 0 {
-                    return Err(Error::invalid(format!(
-                        "{what}: y4m frame rate `{tok}` is zero or undefined (expected F<num>:<den> with both > 0)"
+                    return Err(Error::format(what, format!(
+                        "y4m frame rate `{tok}` is zero or undefined (expected F<num>:<den> with both > 0)"
                     )));
                 }
                 rate = Some(Rational::new(n, d).ok_or_else(|| bad(tok))?);
@@ -129,8 +135,8 @@ pub fn parse_header_deep(
             "I" => match val {
                 "p" | "?" => {}
                 "t" | "b" | "m" => {
-                    return Err(Error::invalid(format!(
-                        "{what}: interlaced y4m (`{tok}`) is not supported; deinterlace first (e.g. ffmpeg -vf yadif)"
+                    return Err(Error::format(what, format!(
+                        "interlaced y4m (`{tok}`) is not supported; deinterlace first (e.g. ffmpeg -vf yadif)"
                     )))
                 }
                 _ => return Err(bad(tok)),
@@ -153,8 +159,8 @@ pub fn parse_header_deep(
                     _ => (val, 8),
                 };
                 if !(8..=16).contains(&bits) {
-                    return Err(Error::invalid(format!(
-                        "{what}: unsupported y4m sample depth in `{tok}` (expected 8 to 16 bits)"
+                    return Err(Error::format(what, format!(
+                        "unsupported y4m sample depth in `{tok}` (expected 8 to 16 bits)"
                     )));
                 }
                 depth = bits;
@@ -167,8 +173,8 @@ pub fn parse_header_deep(
                     "420paldv" => Chroma::C420PalDv,
                     "mono" => Chroma::Mono,
                     _ => {
-                        return Err(Error::invalid(format!(
-                            "{what}: unsupported y4m colour format `{tok}` (supported: C444, C422, C420jpeg, C420, C420mpeg2, C420paldv, Cmono, and C444p10, C422p10, C420p10, C420p12, C444p16, Cmono16, ... up to 16 bits)"
+                        return Err(Error::format(what, format!(
+                            "unsupported y4m colour format `{tok}` (supported: C444, C422, C420jpeg, C420, C420mpeg2, C420paldv, Cmono, and C444p10, C422p10, C420p10, C420p12, C444p16, Cmono16, ... up to 16 bits)"
                         )))
                     }
                 }
@@ -189,8 +195,8 @@ pub fn parse_header_deep(
         }
     }
     let missing = |f: &str| {
-        Error::invalid(format!(
-            "{what}: y4m header lacks the required field {f} (expected `YUV4MPEG2 W<width> H<height> F<num>:<den> ...`)"
+        Error::format(what, format!(
+            "y4m header lacks the required field {f} (expected `YUV4MPEG2 W<width> H<height> F<num>:<den> ...`)"
         ))
     };
     let width = w.ok_or_else(|| missing("W (width)"))?;
@@ -271,10 +277,8 @@ pub struct Y4mReader<R: BufRead> {
 impl<R: BufRead> Y4mReader<R> {
     /// Reads and checks the stream header; `what` names the stream in errors.
     pub fn new(mut reader: R, what: &str, opts: &SourceOptions) -> Result<Self> {
-        let line =
-            read_line(&mut reader, opts.limits.max_header_bytes, what)?.ok_or_else(|| {
-                Error::invalid(format!("{what}: empty stream (expected a y4m header)"))
-            })?;
+        let line = read_line(&mut reader, opts.limits.max_header_bytes, what)?
+            .ok_or_else(|| Error::format(what, "empty stream (expected a y4m header)"))?;
         let (header, depth) =
             parse_header_deep(&line, what, &opts.limits, opts.matrix, opts.range)?;
         Ok(Y4mReader {
@@ -338,10 +342,10 @@ impl<R: BufRead> Y4mReader<R> {
 
     fn read_planes_inner(&mut self, n: u64) -> Result<Option<YuvPlanes>> {
         if self.depth != 8 {
-            return Err(Error::invalid(format!(
-                "{}: {}-bit samples: read them with read_deep",
-                self.what, self.depth
-            )));
+            return Err(Error::mismatch(
+                &self.what,
+                format!("{}-bit samples: read them with read_deep", self.depth),
+            ));
         }
         let fmt = self.header.format;
         Ok(self
@@ -357,9 +361,10 @@ impl<R: BufRead> Y4mReader<R> {
         };
         if !line.starts_with(b"FRAME") || line.get(5).is_some_and(|&c| c != b' ') {
             let shown: String = String::from_utf8_lossy(&line).chars().take(16).collect();
-            return Err(Error::invalid(format!(
-                "{what}: expected a `FRAME` marker, found {shown:?}"
-            )));
+            return Err(Error::format(
+                &what,
+                format!("expected a `FRAME` marker, found {shown:?}"),
+            ));
         }
         let fmt = self.header.format;
         let size = fmt.chroma.frame_bytes(fmt.width, fmt.height) * bytes;
@@ -370,10 +375,13 @@ impl<R: BufRead> Y4mReader<R> {
             .read_to_end(&mut data)
             .map_err(|e| Error::io(&self.what, e))?;
         if data.len() < size {
-            return Err(Error::invalid(format!(
-                "{what}: truncated y4m frame ({} of {size} bytes); frames before it were delivered",
-                data.len()
-            )));
+            return Err(Error::format(
+                &what,
+                format!(
+                    "truncated y4m frame ({} of {size} bytes); frames before it were delivered",
+                    data.len()
+                ),
+            ));
         }
         Ok(Some(data))
     }
@@ -446,7 +454,7 @@ impl Iterator for Y4mSource {
                 Ok(Some(planes)) => {
                     let pts = match Rational::from_int(index).checked_div(self.info.rate) {
                         Some(p) => p,
-                        None => return Some(Err(Error::invalid("presentation time overflow"))),
+                        None => return Some(Err(Error::Overflow("presentation time"))),
                     };
                     let mut f = Frame::new16(index, pts, deep_to_rgb16(&planes));
                     f.yuv16 = Some(Arc::new(planes));
@@ -461,7 +469,7 @@ impl Iterator for Y4mSource {
                 let rgb = yuv_to_rgb(&planes);
                 let pts = match Rational::from_int(index).checked_div(self.info.rate) {
                     Some(p) => p,
-                    None => return Some(Err(Error::invalid("presentation time overflow"))),
+                    None => return Some(Err(Error::Overflow("presentation time"))),
                 };
                 let mut f = Frame::new(index, pts, rgb);
                 f.yuv = Some(Arc::new(planes));
@@ -510,14 +518,17 @@ impl<W: Write> Y4mWriter<W> {
     /// conversion of its RGB pixels.
     pub fn write_frame(&mut self, frame: &Frame) -> Result<()> {
         if frame.size() != (self.format.width, self.format.height) {
-            return Err(Error::invalid(format!(
-                "frame {} is {}x{} but the y4m stream is {}x{}",
-                frame.index,
-                frame.width(),
-                frame.height(),
-                self.format.width,
-                self.format.height
-            )));
+            return Err(Error::mismatch(
+                "y4m output",
+                format!(
+                    "frame {} is {}x{} but the y4m stream is {}x{}",
+                    frame.index,
+                    frame.width(),
+                    frame.height(),
+                    self.format.width,
+                    self.format.height
+                ),
+            ));
         }
         if self.depth > 8 {
             let converted;

@@ -20,11 +20,10 @@ impl Method for Blend {
         let t = t as f32;
         let (a, b) = (pair.k0.image.as_ref(), pair.k1.image.as_ref());
         if a.dim() != b.dim() {
-            return Err(Error::invalid(format!(
-                "blend: keyframes differ in shape ({:?} vs {:?})",
-                a.dim(),
-                b.dim()
-            )));
+            return Err(Error::mismatch(
+                "blend",
+                format!("keyframes differ in shape ({:?} vs {:?})", a.dim(), b.dim()),
+            ));
         }
         Ok(ndarray::Zip::from(a)
             .and(b)

@@ -101,13 +101,16 @@ fn pair_flows(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> 
         return flow::bidirectional(a, b, opts);
     }
     if b.dim() != a.dim() {
-        return Err(Error::invalid(format!(
-            "flow: frames differ in size ({}x{} vs {}x{})",
-            w,
-            h,
-            b.ncols(),
-            b.nrows()
-        )));
+        return Err(Error::mismatch(
+            "flow",
+            format!(
+                "frames differ in size ({}x{} vs {}x{})",
+                w,
+                h,
+                b.ncols(),
+                b.nrows()
+            ),
+        ));
     }
     let zero = flow::FlowField::zeros(w, h);
     let mopts = flow::MaskOptions::default();
@@ -196,7 +199,7 @@ fn key_analysis(k: &Keyframe) -> Result<&KeyAnalysis> {
     }
     k.state
         .downcast_ref::<KeyAnalysis>()
-        .ok_or_else(|| Error::invalid("keyframe was not analysed by this method"))
+        .ok_or_else(|| Error::Usage("keyframe was not analysed by this method"))
 }
 
 /// A keyframe's alpha (opaque when it has none).
@@ -224,7 +227,7 @@ static GPU_ALPHA_NOTE: std::sync::Once = std::sync::Once::new();
 fn pair_analysis(p: &Pair) -> Result<&PairAnalysis> {
     p.state
         .downcast_ref::<PairAnalysis>()
-        .ok_or_else(|| Error::invalid("pair was not prepared by this method"))
+        .ok_or_else(|| Error::Usage("pair was not prepared by this method"))
 }
 
 impl Method for Composite {
@@ -317,11 +320,14 @@ impl Method for Composite {
     fn analyse_alpha(&self, premultiplied: &RgbF32, alpha: Arc<GrayF32>) -> Result<KeyState> {
         let (h, w, _) = premultiplied.dim();
         if alpha.dim() != (h, w) {
-            return Err(Error::invalid(format!(
-                "alpha is {}x{}, expected {w}x{h} like the colour",
-                alpha.ncols(),
-                alpha.nrows()
-            )));
+            return Err(Error::mismatch(
+                "composite",
+                format!(
+                    "alpha is {}x{}, expected {w}x{h} like the colour",
+                    alpha.ncols(),
+                    alpha.nrows()
+                ),
+            ));
         }
         let mut gray = luma(premultiplied);
         gray.zip_mut_with(&*alpha, |g, &a| *g = 0.5 * (*g + a));

@@ -144,7 +144,7 @@ pub fn refined_context(pair: &Pair, t: f64) -> Result<Option<&crate::synth::Pair
     let pa = pair
         .state
         .downcast_ref::<PairAnalysis>()
-        .ok_or_else(|| Error::invalid("learned: pair was not prepared by this method"))?;
+        .ok_or_else(|| Error::Usage("learned: pair was not prepared by this method"))?;
     let (i0, i1) = (pair.k0.image.as_ref(), pair.k1.image.as_ref());
     Ok(model::refines(&pa.ctx, i0, i1, t).then_some(&pa.ctx))
 }
@@ -170,7 +170,7 @@ impl Method for Learned {
             let pa = pair
                 .state
                 .downcast_ref::<PairAnalysis>()
-                .ok_or_else(|| Error::invalid("learned: pair was not prepared by this method"))?;
+                .ok_or_else(|| Error::Usage("learned: pair was not prepared by this method"))?;
             let o = self.composite.options();
             match g.synth(&pa.ctx, pair, t, &o.synth, &o.post, stream) {
                 Ok(f) => return Ok(f),

@@ -108,11 +108,10 @@ pub struct EvalReport {
 /// The built-in `blend` method: (1 - t) I0 + t I1.
 pub fn blend(i0: &RgbF32, i1: &RgbF32, t: f64) -> Result<RgbF32> {
     if i0.dim() != i1.dim() {
-        return Err(Error::invalid(format!(
-            "blend: frame sizes differ ({:?} vs {:?})",
-            i0.dim(),
-            i1.dim()
-        )));
+        return Err(Error::mismatch(
+            "blend",
+            format!("frame sizes differ ({:?} vs {:?})", i0.dim(), i1.dim()),
+        ));
     }
     let t = t as f32;
     Ok(ndarray::Zip::from(i0)
@@ -142,13 +141,14 @@ pub fn run_eval(args: &EvalOptions, hooks: &EvalHooks) -> Result<EvalReport> {
         (Some(d), None) => (d.clone(), Mode::Triplets),
         (None, Some(d)) => (d.clone(), Mode::Sequences),
         _ => {
-            return Err(Error::invalid(
-                "eval: give exactly one of --triplets or --sequences",
+            return Err(Error::bad_option(
+                "eval",
+                "give exactly one of --triplets or --sequences",
             ))
         }
     };
     if !dir.is_dir() {
-        return Err(Error::invalid(format!("{}: not a folder", dir.display())));
+        return Err(Error::format(dir.display().to_string(), "not a folder"));
     }
     let source = source_of(args, hooks)?;
     let manifest = args
@@ -249,7 +249,10 @@ impl Ctx<'_> {
         let path = dir.join(file);
         let tmp = dir.join(format!(".{file}.partial"));
         img.save_with_format(&tmp, image::ImageFormat::Png)
-            .map_err(|e| Error::invalid(format!("{}: cannot write PNG: {e}", tmp.display())))?;
+            .map_err(|e| Error::Image {
+                path: tmp.clone(),
+                source: e,
+            })?;
         std::fs::rename(&tmp, &path).map_err(|e| Error::Io { path, source: e })
     }
 }
@@ -259,10 +262,10 @@ static BLEND: &PredictFn<'static> = &blend;
 fn source_of<'a>(args: &EvalOptions, hooks: &EvalHooks<'a>) -> Result<Source<'a>> {
     if let Some(p) = &args.pred {
         if !p.is_dir() {
-            return Err(Error::invalid(format!(
-                "--pred {}: not a folder",
-                p.display()
-            )));
+            return Err(Error::bad_option(
+                format!("--pred {}", p.display()),
+                "not a folder",
+            ));
         }
         return Ok(Source::Pred(p.clone()));
     }
@@ -272,10 +275,11 @@ fn source_of<'a>(args: &EvalOptions, hooks: &EvalHooks<'a>) -> Result<Source<'a>
     }
     match m.as_str() {
         "blend" => Ok(Source::Method(m, BLEND)),
-        _ => Err(Error::invalid(format!(
-            "eval: unknown method '{m}' (built in: {})",
-            BUILTIN_METHODS.join(", ")
-        ))),
+        _ => Err(Error::UnknownName {
+            what: "eval method",
+            name: m,
+            expected: format!("a built-in one: {}", BUILTIN_METHODS.join(", ")),
+        }),
     }
 }
 
@@ -290,9 +294,9 @@ pub fn load_categories(path: &Path) -> Result<BTreeMap<String, String>> {
         source: e,
     })?;
     let v: Value = serde_json::from_str(&text)
-        .map_err(|e| Error::invalid(format!("{}: not JSON: {e}", path.display())))?;
+        .map_err(|e| Error::format(path.display().to_string(), format!("not JSON: {e}")))?;
     let list = v.as_array().ok_or_else(|| {
-        Error::invalid(format!("{}: expected a JSON list of items", path.display()))
+        Error::format(path.display().to_string(), "expected a JSON list of items")
     })?;
     for it in list {
         if let (Some(n), Some(c)) = (it["name"].as_str(), it["category"].as_str()) {
@@ -304,8 +308,10 @@ pub fn load_categories(path: &Path) -> Result<BTreeMap<String, String>> {
 
 /// Reads an 8-bit RGB image (any format `image` decodes; alpha dropped).
 pub fn read_rgb8(path: &Path) -> Result<image::RgbImage> {
-    let img = image::open(path)
-        .map_err(|e| Error::invalid(format!("{}: cannot decode image: {e}", path.display())))?;
+    let img = image::open(path).map_err(|e| Error::Image {
+        path: path.into(),
+        source: e,
+    })?;
     Ok(img.to_rgb8())
 }
 
@@ -336,7 +342,7 @@ fn frame_times(dir: &Path) -> Result<Option<Vec<f64>>> {
         source: e,
     })?;
     let v: Value = serde_json::from_str(&text)
-        .map_err(|e| Error::invalid(format!("{}: not JSON: {e}", p.display())))?;
+        .map_err(|e| Error::format(p.display().to_string(), format!("not JSON: {e}")))?;
     Ok(v["frame_times"]
         .as_array()
         .map(|a| a.iter().filter_map(|x| x.as_f64()).collect()))
@@ -366,13 +372,16 @@ fn predict(
     let out = f(&fa, &fb, t)?;
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     if out.dim() != fa.dim() {
-        return Err(Error::invalid(format!(
-            "the method returned a {}x{} frame for {}x{} inputs",
-            out.dim().1,
-            out.dim().0,
-            fa.dim().1,
-            fa.dim().0
-        )));
+        return Err(Error::mismatch(
+            "eval",
+            format!(
+                "the method returned a {}x{} frame for {}x{} inputs",
+                out.dim().1,
+                out.dim().0,
+                fa.dim().1,
+                fa.dim().0
+            ),
+        ));
     }
     Ok((f32_to_rgb8(&out), ms))
 }
@@ -433,10 +442,10 @@ fn triplet_items(dir: &Path, ctx: &Ctx, cats: &BTreeMap<String, String>) -> Resu
         .collect();
     names.sort();
     if names.is_empty() {
-        return Err(Error::invalid(format!(
-            "{}: no <name>/frame2.png triplets found",
-            dir.display()
-        )));
+        return Err(Error::format(
+            dir.display().to_string(),
+            "no <name>/frame2.png triplets found",
+        ));
     }
     Ok(names
         .iter()
@@ -471,13 +480,16 @@ fn score_triplet(item: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
         }
     };
     if pred.dimensions() != gt.dimensions() {
-        return Err(Error::invalid(format!(
-            "{name}: prediction is {}x{}, truth {}x{}",
-            pred.width(),
-            pred.height(),
-            gt.width(),
-            gt.height()
-        )));
+        return Err(Error::mismatch(
+            name,
+            format!(
+                "prediction is {}x{}, truth {}x{}",
+                pred.width(),
+                pred.height(),
+                gt.width(),
+                gt.height()
+            ),
+        ));
     }
     let truth = ctx.scorer.truth(gt)?;
     put_scores(row, &ctx.scorer.score(&truth, &pred)?);
@@ -538,10 +550,10 @@ fn sequence_items(dir: &Path, ctx: &Ctx, cats: &BTreeMap<String, String>) -> Res
         .collect();
     seqs.sort();
     if seqs.is_empty() {
-        return Err(Error::invalid(format!(
-            "{}: no sequence folders",
-            dir.display()
-        )));
+        return Err(Error::format(
+            dir.display().to_string(),
+            "no sequence folders",
+        ));
     }
     Ok(seqs
         .iter()
@@ -566,10 +578,10 @@ fn sequence_items(dir: &Path, ctx: &Ctx, cats: &BTreeMap<String, String>) -> Res
 fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value>) -> Result<()> {
     let files = numbered_frames(seq)?;
     if files.len() < 3 {
-        return Err(Error::invalid(format!(
-            "{}: fewer than 3 numbered frames (0001.png ...)",
-            seq.display()
-        )));
+        return Err(Error::format(
+            seq.display().to_string(),
+            "fewer than 3 numbered frames (0001.png ...)",
+        ));
     }
     let l = if files.len() % 2 == 1 {
         files.len()
@@ -602,9 +614,10 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
             }
         };
         if out[k].dimensions() != truth[k].dimensions() {
-            return Err(Error::invalid(format!(
-                "{name}/{fname}: prediction size differs from the truth"
-            )));
+            return Err(Error::mismatch(
+                format!("{name}/{fname}"),
+                "prediction size differs from the truth",
+            ));
         }
         let s = ctx
             .scorer

@@ -25,13 +25,16 @@ pub const ANGLE_EPS: f64 = 1e-9;
 
 fn same_dims(a: &FlowField, b: &FlowField) -> Result<()> {
     if a.u.dim() != b.u.dim() || a.v.dim() != a.u.dim() || b.v.dim() != b.u.dim() {
-        return Err(Error::invalid(format!(
-            "flow sizes differ ({}x{} vs {}x{})",
-            a.width(),
-            a.height(),
-            b.width(),
-            b.height()
-        )));
+        return Err(Error::mismatch(
+            "flow metric",
+            format!(
+                "flow sizes differ ({}x{} vs {}x{})",
+                a.width(),
+                a.height(),
+                b.width(),
+                b.height()
+            ),
+        ));
     }
     Ok(())
 }
@@ -50,8 +53,9 @@ fn mean_over<F: Fn(f64, f64, f64, f64) -> f64>(
     same_dims(pred, gt)?;
     if let Some(m) = mask {
         if m.dim() != pred.u.dim() {
-            return Err(Error::invalid(
-                "flow metric: mask size differs from the flow",
+            return Err(Error::mismatch(
+                "flow metric",
+                "mask size differs from the flow",
             ));
         }
     }
@@ -111,13 +115,16 @@ fn inside(x: f32, y: f32, w: usize, h: usize) -> bool {
 pub fn warp_back(img: &RgbF32, flow: &FlowField, fill: &RgbF32) -> Result<(RgbF32, Array2<bool>)> {
     let (h, w, c) = img.dim();
     if flow.u.dim() != (h, w) || flow.v.dim() != (h, w) || fill.dim() != (h, w, c) {
-        return Err(Error::invalid(format!(
-            "warp: image {w}x{h}, flow {}x{} and fill {}x{} must have one size",
-            flow.width(),
-            flow.height(),
-            fill.dim().1,
-            fill.dim().0
-        )));
+        return Err(Error::mismatch(
+            "warp",
+            format!(
+                "image {w}x{h}, flow {}x{} and fill {}x{} must have one size",
+                flow.width(),
+                flow.height(),
+                fill.dim().1,
+                fill.dim().0
+            ),
+        ));
     }
     let mut out = fill.clone();
     let mut valid = Array2::from_elem((h, w), false);

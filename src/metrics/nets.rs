@@ -52,7 +52,7 @@ impl Default for NetOptions {
 pub use crate::model::default_models_dir;
 
 fn tract_err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
-    Error::invalid(format!("{}: {what}: {e}", path.display()))
+    Error::model(path, format!("{what}: {e}"))
 }
 
 type Runnable = Arc<TypedRunnableModel>;
@@ -85,13 +85,15 @@ fn executor(threads: usize) -> tract_linalg::multithread::Executor {
 impl SizedNet {
     fn load(path: PathBuf, threads: usize) -> Result<Self> {
         if !path.is_file() {
-            return Err(Error::invalid(format!(
-                "{}: metric network not found (expected the ONNX file from \
+            return Err(Error::model(
+                &path,
+                format!(
+                    "metric network not found (expected the ONNX file from \
                  models/export/export_lpips_vgg.py; `bash models/export/make_vgg16_gram.sh` \
                  builds vgg16_gram.onnx, `eval --no-style` skips the style distance; \
-                 set BRUSHFLOW_MODELS to another folder)",
-                path.display()
-            )));
+                 set BRUSHFLOW_MODELS to another folder)"
+                ),
+            ));
         }
         let model = tract_onnx::onnx()
             .model_for_path(&path)
@@ -185,26 +187,28 @@ impl LpipsAlex {
         let (w, h) = (img.width() as usize, img.height() as usize);
         let min = lpips_min_side();
         if w < min || h < min {
-            return Err(Error::invalid(format!(
-                "LPIPS needs images of at least {min}x{min} pixels, got {w}x{h}"
-            )));
+            return Err(Error::frame_size(
+                "LPIPS",
+                w,
+                h,
+                format!("is too small (expected at least {min}x{min} pixels)"),
+            ));
         }
         // the same f32 arithmetic as torch's `t / 127.5 - 1.0`
         let x = to_nchw(img, |v| v as f32 / 127.5 - 1.0);
         let outs = self.net.run(x)?;
         if outs.len() != 5 {
-            return Err(Error::invalid(format!(
-                "{}: expected 5 outputs, got {}",
-                self.net.path.display(),
-                outs.len()
-            )));
+            return Err(Error::model(
+                &self.net.path,
+                format!("expected 5 outputs, got {}", outs.len()),
+            ));
         }
         let taps = outs
             .into_iter()
             .map(|o| {
                 let s = o.shape().to_vec();
                 o.into_shape_with_order((s[1], s[2], s[3]))
-                    .map_err(|e| Error::invalid(format!("LPIPS tap shape {s:?}: {e}")))
+                    .map_err(|e| Error::mismatch(format!("LPIPS tap shape {s:?}"), e.to_string()))
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(LpipsTaps {
@@ -216,13 +220,16 @@ impl LpipsAlex {
     /// LPIPS distance of two 8-bit RGB images of the same size.
     pub fn distance(&self, a: &image::RgbImage, b: &image::RgbImage) -> Result<f64> {
         if a.dimensions() != b.dimensions() {
-            return Err(Error::invalid(format!(
-                "LPIPS: image sizes differ ({}x{} vs {}x{})",
-                a.width(),
-                a.height(),
-                b.width(),
-                b.height()
-            )));
+            return Err(Error::mismatch(
+                "LPIPS",
+                format!(
+                    "image sizes differ ({}x{} vs {}x{})",
+                    a.width(),
+                    a.height(),
+                    b.width(),
+                    b.height()
+                ),
+            ));
         }
         lpips_from_taps(&self.taps(a)?, &self.taps(b)?)
     }
@@ -230,10 +237,13 @@ impl LpipsAlex {
 
 fn check_taps(a: &LpipsTaps, b: &LpipsTaps) -> Result<()> {
     if a.image_hw != b.image_hw || a.taps.len() != b.taps.len() {
-        return Err(Error::invalid(format!(
-            "LPIPS: taps of different images ({:?} vs {:?})",
-            a.image_hw, b.image_hw
-        )));
+        return Err(Error::mismatch(
+            "LPIPS",
+            format!(
+                "taps of different images ({:?} vs {:?})",
+                a.image_hw, b.image_hw
+            ),
+        ));
     }
     Ok(())
 }
@@ -405,14 +415,19 @@ impl VggStyle {
     pub fn grams(&self, img: &image::RgbImage) -> Result<StyleGrams> {
         let (w, h) = (img.width() as usize, img.height() as usize);
         if w == 0 || h == 0 {
-            return Err(Error::invalid("style: empty image (0 pixels)"));
+            return Err(Error::frame_size("style", w, h, "is empty"));
         }
         let (oh, ow) = style_size(h, w, STYLE_SIDE);
         if oh.min(ow) < 16 {
-            return Err(Error::invalid(format!(
-                "style distance needs an aspect ratio of at most 16:1 (the image resized to \
-                 {ow}x{oh} is too thin for VGG's four poolings); got {w}x{h}"
-            )));
+            return Err(Error::frame_size(
+                "style distance",
+                w,
+                h,
+                format!(
+                    "is too thin: resized to {ow}x{oh} it is too small for VGG's four poolings \
+                     (expected an aspect ratio of at most 16:1)"
+                ),
+            ));
         }
         self.grams_of_resized(&resize_longer(img, STYLE_SIDE))
     }
@@ -427,15 +442,14 @@ impl VggStyle {
             .map(|o| {
                 let s = o.shape().to_vec();
                 o.into_shape_with_order((s[1], s[2]))
-                    .map_err(|e| Error::invalid(format!("Gram shape {s:?}: {e}")))
+                    .map_err(|e| Error::mismatch(format!("Gram shape {s:?}"), e.to_string()))
             })
             .collect::<Result<Vec<_>>>()?;
         if grams.len() != 5 {
-            return Err(Error::invalid(format!(
-                "{}: expected 5 Gram outputs, got {}",
-                self.net.path.display(),
-                grams.len()
-            )));
+            return Err(Error::model(
+                &self.net.path,
+                format!("expected 5 Gram outputs, got {}", grams.len()),
+            ));
         }
         Ok(StyleGrams(grams))
     }

@@ -27,16 +27,24 @@ pub struct Psnr {
 
 fn same_size(what: &str, a: &image::RgbImage, b: &image::RgbImage) -> Result<()> {
     if a.dimensions() != b.dimensions() {
-        return Err(Error::invalid(format!(
-            "{what}: image sizes differ ({}x{} vs {}x{})",
-            a.width(),
-            a.height(),
-            b.width(),
-            b.height()
-        )));
+        return Err(Error::mismatch(
+            what,
+            format!(
+                "image sizes differ ({}x{} vs {}x{})",
+                a.width(),
+                a.height(),
+                b.width(),
+                b.height()
+            ),
+        ));
     }
     if a.width() == 0 || a.height() == 0 {
-        return Err(Error::invalid(format!("{what}: empty image (0 pixels)")));
+        return Err(Error::frame_size(
+            what,
+            a.width() as usize,
+            a.height() as usize,
+            "is empty",
+        ));
     }
     Ok(())
 }

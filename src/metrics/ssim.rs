@@ -89,25 +89,30 @@ fn gaussian_filter(img: &Array2<f64>) -> Array2<f64> {
 
 fn check(a: ArrayView2<f64>, b: ArrayView2<f64>, range: f64) -> Result<()> {
     if a.dim() != b.dim() {
-        return Err(Error::invalid(format!(
-            "SSIM: image sizes differ ({}x{} vs {}x{})",
-            a.ncols(),
-            a.nrows(),
-            b.ncols(),
-            b.nrows()
-        )));
+        return Err(Error::mismatch(
+            "SSIM",
+            format!(
+                "image sizes differ ({}x{} vs {}x{})",
+                a.ncols(),
+                a.nrows(),
+                b.ncols(),
+                b.nrows()
+            ),
+        ));
     }
     if a.nrows() < WIN || a.ncols() < WIN {
-        return Err(Error::invalid(format!(
-            "SSIM needs images of at least {WIN}x{WIN} pixels, got {}x{}",
+        return Err(Error::frame_size(
+            "SSIM",
             a.ncols(),
-            a.nrows()
-        )));
+            a.nrows(),
+            format!("is too small (expected at least {WIN}x{WIN} pixels)"),
+        ));
     }
     if !(range.is_finite() && range > 0.0) {
-        return Err(Error::invalid(format!(
-            "SSIM data range must be > 0, got {range}"
-        )));
+        return Err(Error::bad_option(
+            "SSIM data range",
+            format!("must be > 0, got {range}"),
+        ));
     }
     Ok(())
 }
@@ -176,13 +181,16 @@ pub fn luma601_f64(img: &image::RgbImage) -> Array2<f64> {
 
 fn check_rgb(a: &image::RgbImage, b: &image::RgbImage) -> Result<()> {
     if a.dimensions() != b.dimensions() {
-        return Err(Error::invalid(format!(
-            "SSIM: image sizes differ ({}x{} vs {}x{})",
-            a.width(),
-            a.height(),
-            b.width(),
-            b.height()
-        )));
+        return Err(Error::mismatch(
+            "SSIM",
+            format!(
+                "image sizes differ ({}x{} vs {}x{})",
+                a.width(),
+                a.height(),
+                b.width(),
+                b.height()
+            ),
+        ));
     }
     Ok(())
 }

@@ -147,49 +147,53 @@ fn check_inputs(
     masks: Option<&[Array2<bool>]>,
 ) -> Result<()> {
     if out.len() != truth.len() || out.len() < 2 {
-        return Err(Error::invalid(format!(
-            "temporal metrics need two sequences of one length >= 2 (got {} output and {} true frames)",
-            out.len(),
-            truth.len()
-        )));
+        return Err(Error::mismatch(
+            "temporal metrics",
+            format!(
+                "need two sequences of one length >= 2 (got {} output and {} true frames)",
+                out.len(),
+                truth.len()
+            ),
+        ));
     }
     let dim = truth[0].dimensions();
     for (i, f) in out.iter().chain(truth).enumerate() {
         if f.dimensions() != dim {
-            return Err(Error::invalid(format!(
-                "temporal metrics: frame {} is {}x{}, expected {}x{}",
-                i % out.len() + 1,
-                f.width(),
-                f.height(),
-                dim.0,
-                dim.1
-            )));
+            return Err(Error::mismatch(
+                "temporal metrics",
+                format!(
+                    "frame {} is {}x{}, expected {}x{}",
+                    i % out.len() + 1,
+                    f.width(),
+                    f.height(),
+                    dim.0,
+                    dim.1
+                ),
+            ));
         }
     }
     let hw = (dim.1 as usize, dim.0 as usize);
     if let Some(fl) = flows {
         if fl.len() != out.len() - 1 {
-            return Err(Error::invalid(format!(
-                "temporal metrics: {} flows for {} pairs",
-                fl.len(),
-                out.len() - 1
-            )));
+            return Err(Error::mismatch(
+                "temporal metrics",
+                format!("{} flows for {} pairs", fl.len(), out.len() - 1),
+            ));
         }
         for (i, p) in fl.iter().enumerate() {
             if p.fwd.u.dim() != hw || p.bwd.as_ref().is_some_and(|b| b.u.dim() != hw) {
-                return Err(Error::invalid(format!(
-                    "temporal metrics: flow of pair {} is not {}x{}",
-                    i + 1,
-                    dim.0,
-                    dim.1
-                )));
+                return Err(Error::mismatch(
+                    "temporal metrics",
+                    format!("flow of pair {} is not {}x{}", i + 1, dim.0, dim.1),
+                ));
             }
         }
     }
     if let Some(ms) = masks {
         if ms.len() < out.len() - 1 || ms.iter().any(|m| m.dim() != hw) {
-            return Err(Error::invalid(
-                "temporal metrics: one stroke mask of the frame size is needed per pair",
+            return Err(Error::mismatch(
+                "temporal metrics",
+                "one stroke mask of the frame size is needed per pair",
             ));
         }
     }

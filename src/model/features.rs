@@ -153,16 +153,19 @@ fn check_sizes(
 ) -> Result<(usize, usize)> {
     let (h, w, c) = i0.dim();
     if c != 3 || h == 0 || w == 0 || i1.dim() != i0.dim() || composite.dim() != i0.dim() {
-        return Err(Error::invalid(format!(
-            "learned: keyframes {}x{}, {}x{} and composite {}x{}; expected three non-empty RGB \
+        return Err(Error::mismatch(
+            "learned",
+            format!(
+                "keyframes {}x{}, {}x{} and composite {}x{}; expected three non-empty RGB \
              frames of one size",
-            w,
-            h,
-            i1.dim().1,
-            i1.dim().0,
-            composite.dim().1,
-            composite.dim().0
-        )));
+                w,
+                h,
+                i1.dim().1,
+                i1.dim().0,
+                composite.dim().1,
+                composite.dim().0
+            ),
+        ));
     }
     let (v01, v10) = flows;
     let same = |a: &GrayF32| a.dim() == (h, w);
@@ -175,9 +178,10 @@ fn check_sizes(
         && same(&masks.m_edge0)
         && same(&masks.m_edge1))
     {
-        return Err(Error::invalid(format!(
-            "learned: flows or masks are not {w}x{h} like the frames"
-        )));
+        return Err(Error::mismatch(
+            "learned",
+            format!("flows or masks are not {w}x{h} like the frames"),
+        ));
     }
     Ok((h, w))
 }
@@ -455,22 +459,26 @@ pub fn assemble_reference(
 ) -> Result<Inputs> {
     let (h, w, c) = i0.dim();
     if c != 3 || h == 0 || w == 0 || i1.dim() != i0.dim() || composite.dim() != i0.dim() {
-        return Err(Error::invalid(format!(
-            "learned: keyframes {}x{}, {}x{} and composite {}x{}; expected three non-empty RGB \
+        return Err(Error::mismatch(
+            "learned",
+            format!(
+                "keyframes {}x{}, {}x{} and composite {}x{}; expected three non-empty RGB \
              frames of one size",
-            w,
-            h,
-            i1.dim().1,
-            i1.dim().0,
-            composite.dim().1,
-            composite.dim().0
-        )));
+                w,
+                h,
+                i1.dim().1,
+                i1.dim().0,
+                composite.dim().1,
+                composite.dim().0
+            ),
+        ));
     }
     let (v01, v10) = flows;
     if v01.u.dim() != (h, w) || v10.u.dim() != (h, w) || masks.fb_err0.dim() != (h, w) {
-        return Err(Error::invalid(format!(
-            "learned: flows or masks are not {w}x{h} like the frames"
-        )));
+        return Err(Error::mismatch(
+            "learned",
+            format!("flows or masks are not {w}x{h} like the frames"),
+        ));
     }
     let [(u0, w0), (u1, w1)] = time_flows(v01, v10, t);
     let (c0, c1) = rayon::join(
@@ -628,19 +636,25 @@ pub fn upsample_guided(
 pub fn compose(inputs: &Inputs, y: &ndarray::ArrayViewD<f32>) -> Result<RgbF32> {
     let (hp, wp) = (inputs.x.dim().2, inputs.x.dim().3);
     if y.shape() != [1, OUT_CHANNELS, hp, wp] {
-        return Err(Error::invalid(format!(
-            "learned: network output has shape {:?}, expected [1, {OUT_CHANNELS}, {hp}, {wp}]",
-            y.shape()
-        )));
+        return Err(Error::mismatch(
+            "learned",
+            format!(
+                "network output has shape {:?}, expected [1, {OUT_CHANNELS}, {hp}, {wp}]",
+                y.shape()
+            ),
+        ));
     }
     let (h, w) = inputs.size;
     let (hn, wn) = inputs.net_size;
     if inputs.guide.dim() != (h, w) || inputs.cand.dim() != (3, h, w, 3) || hn > hp || wn > wp {
-        return Err(Error::invalid(format!(
-            "learned: inputs of {w}x{h} with guide {:?} and candidates {:?} do not fit",
-            inputs.guide.dim(),
-            inputs.cand.dim()
-        )));
+        return Err(Error::mismatch(
+            "learned",
+            format!(
+                "inputs of {w}x{h} with guide {:?} and candidates {:?} do not fit",
+                inputs.guide.dim(),
+                inputs.cand.dim()
+            ),
+        ));
     }
     let ys = y.as_standard_layout();
     let ys = ys.as_slice().expect("standard layout");
@@ -702,15 +716,18 @@ pub fn compose(inputs: &Inputs, y: &ndarray::ArrayViewD<f32>) -> Result<RgbF32> 
 pub fn compose_reference(inputs: &Inputs, y: &ndarray::ArrayViewD<f32>) -> Result<RgbF32> {
     let (hp, wp) = (inputs.x.dim().2, inputs.x.dim().3);
     if y.shape() != [1, OUT_CHANNELS, hp, wp] {
-        return Err(Error::invalid(format!(
-            "learned: network output has shape {:?}, expected [1, {OUT_CHANNELS}, {hp}, {wp}]",
-            y.shape()
-        )));
+        return Err(Error::mismatch(
+            "learned",
+            format!(
+                "network output has shape {:?}, expected [1, {OUT_CHANNELS}, {hp}, {wp}]",
+                y.shape()
+            ),
+        ));
     }
     let maps = y
         .to_owned()
         .into_shape_with_order((OUT_CHANNELS, hp, wp))
-        .map_err(|e| Error::invalid(format!("learned: output reshape: {e}")))?;
+        .map_err(|e| Error::mismatch("learned", format!("output reshape: {e}")))?;
     let up = upsample_guided(&maps, inputs.net_size, &inputs.guide, GUIDE_SIGMA);
     let (h, w) = inputs.size;
     let cand = &inputs.cand;

@@ -68,7 +68,7 @@ fn interface() -> String {
 }
 
 fn model_err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
-    Error::invalid(format!("{}: {what}: {e}; {}", path.display(), interface()))
+    Error::model(path, format!("{what}: {e}; {}", interface()))
 }
 
 type Runnable = Arc<TypedRunnableModel>;
@@ -95,22 +95,23 @@ impl RefineNet {
     /// inputs/outputs, wrong channel counts) is an error naming the file and the expected shapes.
     pub fn load(path: &Path) -> Result<Self> {
         if !path.is_file() {
-            return Err(Error::invalid(format!(
-                "{}: refinement model not found; {}",
-                path.display(),
-                interface()
-            )));
+            return Err(Error::model(
+                path,
+                format!("refinement model not found; {}", interface()),
+            ));
         }
         let model = tract_onnx::onnx()
             .model_for_path(path)
             .map_err(|e| model_err(path, "cannot parse the ONNX model", e))?;
         let (ni, no) = (model.inputs.len(), model.outputs.len());
         if ni != 1 || no != 1 {
-            return Err(Error::invalid(format!(
-                "{}: the model has {ni} inputs and {no} outputs; {}",
-                path.display(),
-                interface()
-            )));
+            return Err(Error::model(
+                path,
+                format!(
+                    "the model has {ni} inputs and {no} outputs; {}",
+                    interface()
+                ),
+            ));
         }
         let net = RefineNet {
             path: path.to_path_buf(),
@@ -154,9 +155,10 @@ impl RefineNet {
     pub fn run(&self, x: ndarray::Array4<f32>) -> Result<ndarray::ArrayD<f32>> {
         let (_, c, h, w) = x.dim();
         if c != IN_CHANNELS {
-            return Err(Error::invalid(format!(
-                "learned: input has {c} channels, expected {IN_CHANNELS}"
-            )));
+            return Err(Error::mismatch(
+                "learned",
+                format!("input has {c} channels, expected {IN_CHANNELS}"),
+            ));
         }
         let plan = self.plan(h, w)?;
         let outs =
@@ -169,12 +171,14 @@ impl RefineNet {
             .map_err(|e| model_err(&self.path, "output is not f32", e))?
             .to_owned();
         if y.shape() != [1, OUT_CHANNELS, h, w] {
-            return Err(Error::invalid(format!(
-                "{}: output shape {:?} for a {w}x{h} input; {}",
-                self.path.display(),
-                y.shape(),
-                interface()
-            )));
+            return Err(Error::model(
+                &self.path,
+                format!(
+                    "output shape {:?} for a {w}x{h} input; {}",
+                    y.shape(),
+                    interface()
+                ),
+            ));
         }
         Ok(y)
     }

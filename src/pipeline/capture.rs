@@ -189,7 +189,7 @@ mod tests {
             }
             if Some(self.k) == self.fail_at {
                 self.k += 1;
-                return Some(Err(Error::invalid("broken frame")));
+                return Some(Err(Error::format("test source", "broken frame")));
             }
             std::thread::sleep(Duration::from_millis(2));
             let img = image::RgbImage::from_pixel(3, 2, image::Rgb([self.k as u8; 3]));

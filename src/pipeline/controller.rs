@@ -173,24 +173,29 @@ impl ControllerOptions {
     /// Checks the values.
     pub fn validate(&self) -> Result<()> {
         if self.budget.is_zero() {
-            return Err(Error::invalid(
-                "latency budget 0 ms is invalid (expected > 0)",
+            return Err(Error::bad_option(
+                "latency budget",
+                "0 ms is invalid (expected > 0)",
             ));
         }
         let frac = |v: f64| v.is_finite() && v > 0.0 && v <= 1.0;
         if !frac(self.down_fraction) || !frac(self.up_fraction) || !frac(self.smoothing) {
-            return Err(Error::invalid(
-                "controller fractions must be in (0, 1] (down_fraction, up_fraction, smoothing)",
+            return Err(Error::bad_option(
+                "controller fractions",
+                "must be in (0, 1] (down_fraction, up_fraction, smoothing)",
             ));
         }
         if self.up_fraction >= self.down_fraction {
-            return Err(Error::invalid(format!(
-                "up_fraction {} must be below down_fraction {} (hysteresis)",
-                self.up_fraction, self.down_fraction
-            )));
+            return Err(Error::bad_option(
+                "controller",
+                format!(
+                    "up_fraction {} must be below down_fraction {} (hysteresis)",
+                    self.up_fraction, self.down_fraction
+                ),
+            ));
         }
         if self.up_after == 0 {
-            return Err(Error::invalid("up_after must be at least 1"));
+            return Err(Error::bad_option("up_after", "must be at least 1"));
         }
         Ok(())
     }

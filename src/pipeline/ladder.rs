@@ -228,7 +228,7 @@ fn small_key(k: &Keyframe) -> Result<Arc<Keyframe>> {
     let hk = k
         .state
         .downcast_ref::<HalfKey>()
-        .ok_or_else(|| Error::invalid("keyframe was not analysed at half resolution"))?;
+        .ok_or_else(|| Error::Usage("keyframe was not analysed at half resolution"))?;
     Ok(Arc::new(Keyframe {
         index: k.index,
         pts: k.pts,
@@ -262,7 +262,7 @@ impl Method for HalfRes {
         let small = pair
             .state
             .downcast_ref::<Pair>()
-            .ok_or_else(|| Error::invalid("pair was not prepared at half resolution"))?;
+            .ok_or_else(|| Error::Usage("pair was not prepared at half resolution"))?;
         let img = self.inner.synth(small, t, stream)?;
         let img = self.inner.post(small, img, t)?;
         let (h, w, _) = pair.k0.image.dim();
@@ -417,14 +417,20 @@ impl Ladder {
         recorder: Arc<Recorder>,
     ) -> Result<Ladder> {
         if opts.factor == 0 {
-            return Err(Error::invalid("factor 0 is invalid (expected >= 1)"));
+            return Err(Error::bad_option(
+                "ladder",
+                "factor 0 is invalid (expected >= 1)",
+            ));
         }
         if methods.len() != Level::ALL.len() {
-            return Err(Error::invalid(format!(
-                "a ladder needs {} level methods, got {}",
-                Level::ALL.len(),
-                methods.len()
-            )));
+            return Err(Error::bad_option(
+                "ladder",
+                format!(
+                    "needs {} level methods, got {}",
+                    Level::ALL.len(),
+                    methods.len()
+                ),
+            ));
         }
         let mode = match (opts.pinned, opts.budget) {
             (Some(l), _) => Mode::Pinned(l),
@@ -440,7 +446,10 @@ impl Ladder {
                 Mode::Control(_) => true,
             };
             if usable && l != Level::Repeat && methods[l.rank()].is_none() {
-                return Err(Error::invalid(format!("level {} has no method", l.name())));
+                return Err(Error::bad_option(
+                    "ladder",
+                    format!("level {} has no method", l.name()),
+                ));
             }
         }
         let (observed_tx, observed_rx) = unbounded();
@@ -650,16 +659,16 @@ impl Ladder {
     }
 
     fn method(&self, level: Level) -> Result<&Arc<dyn Method>> {
-        self.methods[level.rank()]
-            .as_ref()
-            .ok_or_else(|| Error::invalid(format!("level {} has no method", level.name())))
+        self.methods[level.rank()].as_ref().ok_or_else(|| {
+            Error::bad_option("ladder", format!("level {} has no method", level.name()))
+        })
     }
 
     fn key_state(&self, k: &Keyframe, level: Level) -> Result<KeyState> {
         let lk = k
             .state
             .downcast_ref::<LadderKey>()
-            .ok_or_else(|| Error::invalid("keyframe was not analysed by the ladder"))?;
+            .ok_or_else(|| Error::Usage("keyframe was not analysed by the ladder"))?;
         let cell = &lk.per[level.rank()];
         if let Some(s) = cell.get() {
             return Ok(s.clone());
@@ -708,7 +717,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 fn ladder_pair(p: &Pair) -> Result<&LadderPair> {
     p.state
         .downcast_ref::<LadderPair>()
-        .ok_or_else(|| Error::invalid("pair was not prepared by the ladder"))
+        .ok_or_else(|| Error::Usage("pair was not prepared by the ladder"))
 }
 
 impl Method for Ladder {

@@ -96,7 +96,7 @@ impl Timeline {
             s.validate()?;
         }
         if self.gap.is_some_and(|g| g.is_zero()) {
-            return Err(Error::invalid("a timestamp gap limit of 0 s is invalid"));
+            return Err(Error::bad_option("timestamp gap limit", "0 s is invalid"));
         }
         Ok(())
     }
@@ -190,15 +190,19 @@ const ENCODE: usize = 5;
 fn guarded<T>(f: impl FnOnce() -> Result<T>) -> Result<T> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(r) => r,
-        Err(p) => {
-            let msg = p
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| p.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown panic".into());
-            Err(Error::invalid(format!("the method panicked: {msg}")))
-        }
+        Err(p) => Err(Error::Panicked {
+            what: "the method",
+            message: panic_message(p.as_ref()),
+        }),
     }
+}
+
+/// The message of a caught panic (its `&str` or `String` payload).
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into())
 }
 
 fn stage_err(stage: &'static str, at: String, e: Error) -> Error {
@@ -415,7 +419,7 @@ fn analyse_stage(
                     return Err(stage_err(
                         "analyse",
                         format!("source frame {}", frame.index),
-                        Error::invalid(format!(
+                        Error::mismatch("source", format!(
                             "frame is {w}x{h} but the stream is {w0}x{h0} (every frame must have the first frame's size)"
                         )),
                     ));
@@ -502,7 +506,7 @@ fn flow_stage(
                 send(Err(stage_err(
                     "flow",
                     format!("source frame {}", cur.frame.index),
-                    Error::invalid("internal: a held frame before any drawing"),
+                    Error::Internal("a held frame before any drawing"),
                 )));
                 return;
             }
@@ -551,9 +555,10 @@ fn flow_span(
             return send(Err(stage_err(
                 "flow",
                 at(),
-                Error::invalid(format!(
-                    "source timestamps must increase (got {pb} s after {pa} s)"
-                )),
+                Error::format(
+                    "source",
+                    format!("timestamps must increase (got {pb} s after {pa} s)"),
+                ),
             )))
         }
     };
@@ -589,7 +594,7 @@ fn flow_span(
                 return send(Err(stage_err(
                     "flow",
                     at(),
-                    Error::invalid("timestamp arithmetic overflows"),
+                    Error::Overflow("timestamp arithmetic"),
                 )));
             };
             slot.t = t;
@@ -705,22 +710,28 @@ fn describe_slot(slot: &Slot) -> String {
 fn check_alpha(pair: &Pair, alpha: Option<GrayF32>) -> Result<Option<GrayF32>> {
     let (h, w, _) = pair.k0.image.dim();
     match alpha {
-        Some(a) if a.dim() != (h, w) => Err(Error::invalid(format!(
-            "the method returned an alpha of shape {:?}, expected {:?}",
-            a.dim(),
-            (h, w)
-        ))),
+        Some(a) if a.dim() != (h, w) => Err(Error::mismatch(
+            "synth",
+            format!(
+                "the method returned an alpha of shape {:?}, expected {:?}",
+                a.dim(),
+                (h, w)
+            ),
+        )),
         other => Ok(other),
     }
 }
 
 fn check_shape(pair: &Pair, img: RgbF32) -> Result<RgbF32> {
     if img.dim() != pair.k0.image.dim() {
-        return Err(Error::invalid(format!(
-            "the method returned an image of shape {:?}, expected {:?}",
-            img.dim(),
-            pair.k0.image.dim()
-        )));
+        return Err(Error::mismatch(
+            "synth",
+            format!(
+                "the method returned an image of shape {:?}, expected {:?}",
+                img.dim(),
+                pair.k0.image.dim()
+            ),
+        ));
     }
     Ok(img)
 }
@@ -769,7 +780,7 @@ fn post_stage(
             Ok(Work::Synth { slot, .. }) => Err(stage_err(
                 "post",
                 describe_slot(&slot),
-                Error::invalid("internal: unsynthesized work reached post"),
+                Error::Internal("unsynthesized work reached post"),
             )),
             Err(e) => Err(e),
         };
@@ -906,9 +917,12 @@ pub fn run(
             move || encode_stage(sink, &st, out_rx, on_frame, guard)
         })
         .map_err(|e| Error::io("thread encode", e))?;
-    let written = encode
-        .join()
-        .unwrap_or_else(|_| Err(Error::invalid("the encode stage panicked")));
+    let written = encode.join().unwrap_or_else(|p| {
+        Err(Error::Panicked {
+            what: "the encode stage",
+            message: panic_message(p.as_ref()),
+        })
+    });
     // On an error, upstream stages may be waiting on a source that blocks (an idle pipe);
     // they end on their next channel operation. Do not wait for them.
     let written = written?;

@@ -79,8 +79,9 @@ impl DedupOptions {
             || !(self.mean_tol.is_finite() && self.mean_tol >= 0.0 && self.mean_tol <= 1.0)
             || !(self.motion_max.is_finite() && (0.0..=1.0).contains(&self.motion_max))
         {
-            return Err(Error::invalid(
-                "dedup tolerances and motion_max must be in 0 ..= 1",
+            return Err(Error::bad_option(
+                "dedup",
+                "tolerances and motion_max must be in 0 ..= 1",
             ));
         }
         if !(2..=16).contains(&self.max_hold) {
@@ -322,12 +323,12 @@ impl Span {
     /// Checks the values.
     pub fn validate(&self) -> Result<()> {
         if self.frames == 0 {
-            return Err(Error::invalid("--frames 0 is empty (expected >= 1)"));
+            return Err(Error::bad_option("--frames", "0 is empty (expected >= 1)"));
         }
         self.start
             .checked_add(self.frames)
             .and_then(|e| e.checked_add(64))
-            .ok_or_else(|| Error::invalid("--start + --frames overflows"))?;
+            .ok_or_else(|| Error::Overflow("--start + --frames"))?;
         Ok(())
     }
 

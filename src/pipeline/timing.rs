@@ -34,8 +34,9 @@ impl Timing {
                 min: "1".into(),
                 max: MAX_FACTOR.to_string(),
             }),
-            Timing::Fps(r) if r.is_zero() => Err(Error::invalid(
-                "target frame rate 0 is invalid (expected > 0)",
+            Timing::Fps(r) if r.is_zero() => Err(Error::bad_option(
+                "target frame rate",
+                "0 is invalid (expected > 0)",
             )),
             _ => Ok(()),
         }
@@ -46,7 +47,7 @@ impl Timing {
         match *self {
             Timing::Factor(n) => source_rate
                 .checked_mul(Rational::from_int(n as u64))
-                .ok_or_else(|| Error::invalid("output frame rate overflows")),
+                .ok_or_else(|| Error::Overflow("output frame rate")),
             Timing::Fps(r) => Ok(r),
         }
     }
@@ -109,13 +110,14 @@ impl Planner {
     /// already moved past the slot at `p0` then; `Factor` skips its first slot.)
     pub fn interval_from(&mut self, p0: Rational, p1: Rational, passed: bool) -> Result<Vec<Slot>> {
         if p1 <= p0 {
-            return Err(Error::invalid(format!(
-                "source timestamps must increase (got {p1} s after {p0} s)"
-            )));
+            return Err(Error::format(
+                "source",
+                format!("timestamps must increase (got {p1} s after {p0} s)"),
+            ));
         }
         let first = *self.first.get_or_insert(p0);
         let span = p1.checked_sub(p0).expect("p1 > p0");
-        let overflow = || Error::invalid("timestamp arithmetic overflows");
+        let overflow = || Error::Overflow("timestamp arithmetic");
         let mut slots = Vec::new();
         match self.timing {
             Timing::Factor(n) => {

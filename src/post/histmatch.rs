@@ -115,17 +115,18 @@ pub fn histogram_match(
     let (w, h) = check_rgb("image to colour-correct", img)?;
     for (name, k) in [("keyframe I0", i0), ("keyframe I1", i1)] {
         if check_rgb(name, k)? != (w, h) {
-            return Err(Error::invalid(format!(
-                "{name} is {}x{}, expected {w}x{h} like the frame to correct",
-                k.dim().1,
-                k.dim().0
-            )));
+            return Err(Error::mismatch(
+                "histogram matching",
+                format!(
+                    "{name} is {}x{}, expected {w}x{h} like the frame to correct",
+                    k.dim().1,
+                    k.dim().0
+                ),
+            ));
         }
     }
     if !(0.0..=1.0).contains(&t) {
-        return Err(Error::invalid(format!(
-            "t = {t} out of range (expected 0 ..= 1)"
-        )));
+        return Err(Error::out_of_range("t", t, 0, 1));
     }
     let bins = opts.bins;
     let (g, r0, r1) = (to_ycbcr(img), to_ycbcr(i0), to_ycbcr(i1));

@@ -73,7 +73,7 @@ impl PostOptions {
     }
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
-        let bad = |what: &str| Err(Error::invalid(format!("invalid post option: {what}")));
+        let bad = |what: &str| Err(Error::bad_option("post option", what));
         if !(self.sigma_s > 0.0 && self.sigma_s.is_finite()) {
             return bad("sigma_s (expected > 0)");
         }
@@ -105,9 +105,10 @@ impl PostOptions {
 pub(crate) fn check_rgb(name: &str, a: &RgbF32) -> Result<(usize, usize)> {
     let (h, w, c) = a.dim();
     if c != 3 || w == 0 || h == 0 {
-        return Err(Error::invalid(format!(
-            "{name} is {w}x{h}x{c}, expected a non-empty RGB image"
-        )));
+        return Err(Error::mismatch(
+            "post",
+            format!("{name} is {w}x{h}x{c}, expected a non-empty RGB image"),
+        ));
     }
     Ok((w, h))
 }

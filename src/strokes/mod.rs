@@ -178,9 +178,10 @@ impl StrokeOptions {
             if ok {
                 Ok(())
             } else {
-                Err(Error::invalid(format!(
-                    "stroke options: invalid {name} {value} (expected {range})"
-                )))
+                Err(Error::bad_option(
+                    "stroke options",
+                    format!("invalid {name} {value} (expected {range})"),
+                ))
             }
         }
         let f = |v: f32| v.is_finite();
@@ -316,9 +317,10 @@ pub fn local_entropy(
 ) -> Result<crate::frame::GrayF32> {
     check_window(window)?;
     if !(2..=256).contains(&bins) {
-        return Err(Error::invalid(format!(
-            "local_entropy: invalid bins {bins} (expected >= 2, <= 256)"
-        )));
+        return Err(Error::bad_option(
+            "local_entropy",
+            format!("invalid bins {bins} (expected >= 2, <= 256)"),
+        ));
     }
     let (h, w) = l.dim();
     let v = texture::local_entropy(&filter::plane_slice(l), w, h, window, bins);
@@ -329,9 +331,10 @@ fn check_window(window: usize) -> Result<()> {
     if window % 2 == 1 && window <= 63 {
         Ok(())
     } else {
-        Err(Error::invalid(format!(
-            "invalid window {window} (expected odd, >= 1, <= 63)"
-        )))
+        Err(Error::bad_option(
+            "window",
+            format!("{window} (expected odd, >= 1, <= 63)"),
+        ))
     }
 }
 
@@ -340,15 +343,18 @@ fn check_image(img: &RgbF32, opts: &StrokeOptions) -> Result<(usize, usize)> {
     opts.validate()?;
     let (h, w, c) = img.dim();
     if c != 3 {
-        return Err(Error::invalid(format!(
-            "stroke analysis: image has {c} channels (expected 3, RGB)"
-        )));
+        return Err(Error::mismatch(
+            "stroke analysis",
+            format!("image has {c} channels (expected 3, RGB)"),
+        ));
     }
     if w.checked_mul(h).is_none_or(|n| n > opts.max_pixels) {
-        return Err(Error::invalid(format!(
-            "stroke analysis: image {w}x{h} is over the limit of {} pixels",
-            opts.max_pixels
-        )));
+        return Err(Error::frame_size(
+            "stroke analysis",
+            w,
+            h,
+            format!("is over the limit of {} pixels", opts.max_pixels),
+        ));
     }
     Ok((h, w))
 }

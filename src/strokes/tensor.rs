@@ -27,11 +27,10 @@ pub struct StructureTensor {
 /// tensor.
 pub fn structure_tensor(gx: &GrayF32, gy: &GrayF32, sigma: f32) -> crate::Result<StructureTensor> {
     if gx.dim() != gy.dim() {
-        return Err(crate::Error::invalid(format!(
-            "structure_tensor: gradient shapes differ ({:?} vs {:?})",
-            gx.dim(),
-            gy.dim()
-        )));
+        return Err(crate::Error::mismatch(
+            "structure_tensor",
+            format!("gradient shapes differ ({:?} vs {:?})", gx.dim(), gy.dim()),
+        ));
     }
     let (h, w) = gx.dim();
     let (jxx, jxy, jyy) = tensor_slices(&plane_slice(gx), &plane_slice(gy), w, h, sigma);

@@ -97,7 +97,10 @@ fn read_rgb(path: &Path) -> Result<crate::frame::RgbF32> {
             source: e,
         })?
         .decode()
-        .map_err(|e| Error::invalid(format!("{}: cannot decode image: {e}", path.display())))?;
+        .map_err(|e| Error::Image {
+            path: path.into(),
+            source: e,
+        })?;
     Ok(crate::frame::rgb8_to_f32(&dynimg.to_rgb8()))
 }
 
@@ -321,6 +324,9 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 fn save_png(path: &Path, img: image::DynamicImage) -> Result<()> {
     let mut buf = std::io::Cursor::new(Vec::new());
     img.write_to(&mut buf, image::ImageFormat::Png)
-        .map_err(|e| Error::invalid(format!("{}: PNG encoding failed: {e}", path.display())))?;
+        .map_err(|e| Error::Image {
+            path: path.into(),
+            source: e,
+        })?;
     write_atomic(path, &buf.into_inner())
 }

@@ -26,18 +26,24 @@ use rayon::prelude::*;
 
 fn check_alpha(name: &str, a: &GrayF32, w: usize, h: usize) -> Result<()> {
     if a.dim() != (h, w) {
-        return Err(Error::invalid(format!(
-            "alpha {name} is {}x{}, expected {w}x{h} like the keyframes",
-            a.ncols(),
-            a.nrows()
-        )));
+        return Err(Error::mismatch(
+            "synthesis",
+            format!(
+                "alpha {name} is {}x{}, expected {w}x{h} like the keyframes",
+                a.ncols(),
+                a.nrows()
+            ),
+        ));
     }
     if let Some(i) = a.iter().position(|v| !v.is_finite()) {
-        return Err(Error::invalid(format!(
-            "alpha {name} has a non-finite value at x={}, y={}",
-            i % w,
-            i / w
-        )));
+        return Err(Error::format(
+            "synthesis",
+            format!(
+                "alpha {name} has a non-finite value at x={}, y={}",
+                i % w,
+                i / w
+            ),
+        ));
     }
     Ok(())
 }
@@ -53,9 +59,7 @@ pub fn synthesize_alpha(
 ) -> Result<(RgbF32, GrayF32)> {
     opts.validate()?;
     if !(0.0..=1.0).contains(&t) {
-        return Err(Error::invalid(format!(
-            "t = {t} out of range (expected 0 ..= 1)"
-        )));
+        return Err(Error::out_of_range("t", t, 0, 1));
     }
     let (w, h) = (ctx.w, ctx.h);
     check_alpha("A0", a0, w, h)?;
@@ -214,9 +218,10 @@ pub fn antialias_alpha(
     opts.validate()?;
     let (h, w, c) = img.dim();
     if c != 3 || w == 0 || h == 0 {
-        return Err(Error::invalid(format!(
-            "image to anti-alias is {w}x{h}x{c}, expected a non-empty RGB image"
-        )));
+        return Err(Error::mismatch(
+            "anti-aliasing",
+            format!("image is {w}x{h}x{c}, expected a non-empty RGB image"),
+        ));
     }
     check_alpha("to anti-alias", alpha, w, h)?;
     let std = img.as_standard_layout();

@@ -113,10 +113,11 @@ impl Ablate {
                 "histmatch" => a.histmatch = true,
                 "rigidity" => a.rigidity = true,
                 other => {
-                    return Err(Error::invalid(format!(
-                        "unknown ablation '{other}' (expected stroke-targets, select, aa, \
-                         histmatch or rigidity)"
-                    )))
+                    return Err(Error::UnknownName {
+                        what: "ablation",
+                        name: other.to_string(),
+                        expected: "stroke-targets, select, aa, histmatch or rigidity".into(),
+                    })
                 }
             }
         }
@@ -256,7 +257,7 @@ impl SynthOptions {
             if ok {
                 Ok(())
             } else {
-                Err(Error::invalid(format!("invalid synthesis option: {what}")))
+                Err(Error::bad_option("synthesis option", what))
             }
         };
         chk(
@@ -381,11 +382,14 @@ fn standard3(a: Arc<RgbF32>) -> Arc<RgbF32> {
 
 fn check_flow(name: &str, f: &FlowField, w: usize, h: usize) -> Result<()> {
     if f.width() != w || f.height() != h {
-        return Err(Error::invalid(format!(
-            "flow {name} is {}x{}, expected {w}x{h} like the keyframes",
-            f.width(),
-            f.height()
-        )));
+        return Err(Error::mismatch(
+            "synthesis",
+            format!(
+                "flow {name} is {}x{}, expected {w}x{h} like the keyframes",
+                f.width(),
+                f.height()
+            ),
+        ));
     }
     let finite = |a: &Array2<f32>| match a.as_slice() {
         Some(s) => s.par_chunks(4096).all(|c| c.iter().all(|v| v.is_finite())),
@@ -401,11 +405,14 @@ fn check_flow(name: &str, f: &FlowField, w: usize, h: usize) -> Result<()> {
             .zip(f.v.iter())
             .position(|(a, b)| !a.is_finite() || !b.is_finite())
     {
-        return Err(Error::invalid(format!(
-            "flow {name} has a non-finite value at x={}, y={}",
-            i % w,
-            i / w
-        )));
+        return Err(Error::format(
+            "synthesis",
+            format!(
+                "flow {name} has a non-finite value at x={}, y={}",
+                i % w,
+                i / w
+            ),
+        ));
     }
     Ok(())
 }
@@ -422,9 +429,10 @@ impl PairContext {
     ) -> Result<Self> {
         let (h, w, c) = i0.dim();
         if c != 3 || w == 0 || h == 0 {
-            return Err(Error::invalid(format!(
-                "keyframe I0 is {w}x{h}x{c}, expected a non-empty RGB image"
-            )));
+            return Err(Error::mismatch(
+                "synthesis",
+                format!("keyframe I0 is {w}x{h}x{c}, expected a non-empty RGB image"),
+            ));
         }
         check_flow("V01", v01, w, h)?;
         check_flow("V10", v10, w, h)?;
@@ -468,15 +476,17 @@ impl PairContext {
         opts.validate()?;
         let (h, w, c) = i0.dim();
         if c != 3 || w == 0 || h == 0 {
-            return Err(Error::invalid(format!(
-                "keyframe I0 is {w}x{h}x{c}, expected a non-empty RGB image"
-            )));
+            return Err(Error::mismatch(
+                "synthesis",
+                format!("keyframe I0 is {w}x{h}x{c}, expected a non-empty RGB image"),
+            ));
         }
         if i1.dim() != (h, w, 3) {
             let (h1, w1, c1) = i1.dim();
-            return Err(Error::invalid(format!(
-                "keyframe I1 is {w1}x{h1}x{c1}, expected {w}x{h}x3 like I0"
-            )));
+            return Err(Error::mismatch(
+                "synthesis",
+                format!("keyframe I1 is {w1}x{h1}x{c1}, expected {w}x{h}x3 like I0"),
+            ));
         }
         check_flow("V01", &v01, w, h)?;
         check_flow("V10", &v10, w, h)?;
@@ -487,20 +497,26 @@ impl PairContext {
             ("m_edge1", &masks.m_edge1),
         ] {
             if m.dim() != (h, w) {
-                return Err(Error::invalid(format!(
-                    "mask {name} is {}x{}, expected {w}x{h}",
-                    m.ncols(),
-                    m.nrows()
-                )));
+                return Err(Error::mismatch(
+                    "synthesis",
+                    format!(
+                        "mask {name} is {}x{}, expected {w}x{h}",
+                        m.ncols(),
+                        m.nrows()
+                    ),
+                ));
             }
         }
         if let Some((s0, s1)) = strokes {
             for (name, s) in [("I0", s0), ("I1", s1)] {
                 if (s.width, s.height) != (w, h) || s.edges.dim() != (h, w) {
-                    return Err(Error::invalid(format!(
-                        "stroke fields of {name} are {}x{}, expected {w}x{h}",
-                        s.width, s.height
-                    )));
+                    return Err(Error::mismatch(
+                        "synthesis",
+                        format!(
+                            "stroke fields of {name} are {}x{}, expected {w}x{h}",
+                            s.width, s.height
+                        ),
+                    ));
                 }
             }
         }
@@ -980,9 +996,7 @@ pub(crate) fn fail_weight(ctx: &PairContext, opts: &SynthOptions) -> f32 {
 pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF32> {
     opts.validate()?;
     if !(0.0..=1.0).contains(&t) {
-        return Err(Error::invalid(format!(
-            "t = {t} out of range (expected 0 ..= 1)"
-        )));
+        return Err(Error::out_of_range("t", t, 0, 1));
     }
     if ctx.identical || t == 0.0 || (ctx.cut.is_some() && t <= 0.5) {
         return Ok(ctx.keyframe(true));

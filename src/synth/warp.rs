@@ -412,12 +412,15 @@ pub fn warp(
     use rayon::prelude::*;
     let (h, w, c) = img.dim();
     if c != 3 || w == 0 || h == 0 || fu.dim() != (h, w) || fv.dim() != (h, w) {
-        return Err(crate::Error::invalid(format!(
-            "warp: image is {w}x{h}x{c}, flow {}x{}; expected a non-empty RGB image and a flow \
+        return Err(crate::Error::mismatch(
+            "warp",
+            format!(
+                "image is {w}x{h}x{c}, flow {}x{}; expected a non-empty RGB image and a flow \
              of the same size",
-            fu.ncols(),
-            fu.nrows()
-        )));
+                fu.ncols(),
+                fu.nrows()
+            ),
+        ));
     }
     let src: Vec<f32> = img.as_standard_layout().iter().copied().collect();
     let (fu, fv) = (fu.as_standard_layout(), fv.as_standard_layout());

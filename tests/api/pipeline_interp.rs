@@ -332,7 +332,10 @@ impl Failing {
             if self.panic {
                 panic!("boom in {stage}");
             }
-            return Err(Error::invalid(format!("deliberate failure in {stage}")));
+            return Err(Error::format(
+                format!("frame {index}"),
+                format!("deliberate failure in {stage}"),
+            ));
         }
         Ok(())
     }
@@ -442,7 +445,7 @@ fn size_change_and_time_going_backwards_are_errors() {
 fn source_error_comes_after_the_outputs_before_it() {
     let rate = Rational::from_int(25);
     let mut src = clip(4, rate);
-    src.push(Err(Error::invalid("frame 4: truncated")));
+    src.push(Err(Error::format("frame 4", "truncated")));
     let m = MethodSpec::new(MethodKind::Blend, Quality::Fast)
         .build()
         .unwrap();

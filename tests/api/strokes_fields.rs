@@ -298,7 +298,7 @@ fn bad_input_and_options_are_typed_errors() {
     ];
     for o in &bad {
         let e = analyze(&img, o).unwrap_err();
-        assert!(matches!(e, brushflow::Error::Invalid(_)), "{e}");
+        assert!(matches!(e, brushflow::Error::BadOption { .. }), "{e}");
         assert!(e.to_string().contains("expected"), "{e}");
     }
     for o in [

@@ -132,7 +132,7 @@ pub fn timeline_plan(
             start: s.unwrap_or(0),
             frames: m,
         }),
-        (Some(_), None) => return Err(brushflow::Error::invalid("--start needs --frames M")),
+        (Some(_), None) => return Err(brushflow::Error::bad_option("--start", "needs --frames M")),
     };
     brushflow::pipeline::Timeline::of(dedup.options(), gap_cut, segment, rate)
 }

@@ -381,31 +381,36 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
     let out = args
         .output
         .as_ref()
-        .ok_or_else(|| Error::invalid("--pair needs --output C.png"))?;
+        .ok_or_else(|| Error::bad_option("--pair", "needs --output C.png"))?;
     let ext_ok = out
         .extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)));
     if !ext_ok {
-        return Err(Error::invalid(format!(
-            "{}: --pair writes one image; give a file name ending in one of {}",
-            out.display(),
-            IMAGE_EXTENSIONS.join(", ")
-        )));
+        return Err(Error::bad_option(
+            out.display().to_string(),
+            format!(
+                "--pair writes one image; give a file name ending in one of {}",
+                IMAGE_EXTENSIONS.join(", ")
+            ),
+        ));
     }
     io::check_not_input(out, &[a.to_path_buf(), b.to_path_buf()])?;
     let limits = Limits::default();
     let (da, db) = (read_image(a, &limits)?, read_image(b, &limits)?);
     if da.rgb.dimensions() != db.rgb.dimensions() {
-        return Err(Error::invalid(format!(
-            "frame size mismatch: {} is {}x{} but {} is {}x{}",
-            a.display(),
-            da.rgb.width(),
-            da.rgb.height(),
-            b.display(),
-            db.rgb.width(),
-            db.rgb.height()
-        )));
+        return Err(Error::mismatch(
+            "frame size mismatch",
+            format!(
+                "{} is {}x{} but {} is {}x{}",
+                a.display(),
+                da.rgb.width(),
+                da.rgb.height(),
+                b.display(),
+                db.rgb.width(),
+                db.rgb.height()
+            ),
+        ));
     }
     let method = opts.method.build()?;
     let img = interpolate_pair(

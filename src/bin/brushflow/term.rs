@@ -28,9 +28,10 @@ pub fn stop_on_ctrl_c(stop: &StopFlag, note: Option<&'static str>) {
 /// follows the message).
 pub fn refuse_terminal_stdin(input: &Path, example: &str) -> Result<()> {
     if input.as_os_str() == "-" && std::io::stdin().is_terminal() {
-        return Err(Error::invalid(format!(
-            "--input - reads y4m from stdin, but stdin is a terminal: pipe a stream in{example}"
-        )));
+        return Err(Error::bad_option(
+            "--input -",
+            format!("reads y4m from stdin, but stdin is a terminal: pipe a stream in{example}"),
+        ));
     }
     Ok(())
 }
@@ -38,7 +39,7 @@ pub fn refuse_terminal_stdin(input: &Path, example: &str) -> Result<()> {
 /// y4m on stdout (`--output -`) to a terminal is refused.
 pub fn refuse_terminal_stdout(output: &Path) -> Result<()> {
     if output.as_os_str() == "-" && std::io::stdout().is_terminal() {
-        return Err(Error::invalid(
+        return Err(Error::bad_option("--output", 
             "refusing to write y4m video to a terminal: pipe it (e.g. `| mpv -`) or give --output PATH",
         ));
     }

@@ -363,8 +363,9 @@ pub fn run_plan(args: PlanArgs) -> Result<()> {
     let opts = args.options()?;
     let args = &args;
     if args.input.as_os_str() == "-" {
-        return Err(Error::invalid(
-            "plan needs a file or folder input (every segment reads the source again), not stdin",
+        return Err(Error::bad_option(
+            "plan",
+            "needs a file or folder input (every segment reads the source again), not stdin",
         ));
     }
     let sopts = SourceOptions {
