@@ -103,7 +103,7 @@ pub fn load_clip(
     let rate = source.info().rate;
     let frames = source.take(max).collect::<Result<Vec<_>>>()?;
     if frames.is_empty() {
-        return Err(Error::invalid(format!("{}: no frames", input.display())));
+        return Err(Error::format(input.display().to_string(), "no frames"));
     }
     Ok((frames, rate))
 }
@@ -111,10 +111,10 @@ pub fn load_clip(
 /// Runs `brushflow bench` and returns its summary (also printed / written as asked).
 pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
     if !(args.duration.is_finite() && args.duration > 0.0) {
-        return Err(Error::invalid(format!(
-            "--duration {} is invalid (expected seconds > 0)",
-            args.duration
-        )));
+        return Err(Error::bad_option(
+            "--duration",
+            format!("{} is invalid (expected seconds > 0)", args.duration),
+        ));
     }
     Timing::Factor(args.factor).validate()?;
     let lopts = ladder_options(
@@ -210,7 +210,7 @@ pub fn run_bench(args: &BenchOptions) -> Result<Summary> {
     eprint!("{}", summary.table());
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&summary)
-            .map_err(|e| Error::invalid(format!("JSON: {e}")))?;
+            .map_err(|e| Error::format("JSON", e.to_string()))?;
         if path.as_os_str() == "-" {
             println!("{text}");
         } else {

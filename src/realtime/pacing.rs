@@ -37,9 +37,10 @@ impl LoopedClip {
     ) -> Result<LoopedClip> {
         let first = frames
             .first()
-            .ok_or_else(|| Error::invalid("the bench source has no frames"))?;
+            .ok_or_else(|| Error::format("bench source", "no frames"))?;
         if rate.is_zero() {
-            return Err(Error::invalid(
+            return Err(Error::format(
+                "bench source",
                 "input frame rate 0 is invalid (expected > 0)",
             ));
         }
@@ -275,9 +276,10 @@ pub fn ladder_options(
 ) -> Result<LadderOptions> {
     let budget = match budget_ms {
         Some(b) if !(b.is_finite() && b > 0.0) => {
-            return Err(Error::invalid(format!(
-                "--budget-ms {b} is invalid (expected a positive number of milliseconds)"
-            )))
+            return Err(Error::bad_option(
+                "--budget-ms",
+                format!("{b} is invalid (expected a positive number of milliseconds)"),
+            ))
         }
         Some(b) => Some(Duration::from_secs_f64(b / 1000.0)),
         None => None,
