@@ -81,7 +81,10 @@ for stage in "$@"; do
     for p in rife4_torch opencv_dis; do
       "${N[@]}" "$BF" eval --triplets "$DEST/triplets" --pred "$PRED/$p" --no-style --threads 2 \
         --json "$RES/eval-pred-$p.json" --quiet
-    done ;;
+    done
+    # sequences: brushflow's scorer on rife4_torch's re-made frames from seq_flicker.py (run the seq stage first)
+    "${N[@]}" "$BF" eval --sequences "$DEST/sequences" --flows "$DEST/sequences" --pred "$PRED/seq/lm/rife4_torch" \
+      --no-style --threads 2 --json "$RES/eval-seq-pred-rife4_torch.json" --quiet ;;
   seq)
     "${N[@]}" "$PY" "$PEERS_DIR/seq_flicker.py" --set "lm=$DEST/sequences" --peers opencv_dis,ffmpeg_mci,rife4_torch \
       --threads 2 --pred-dir "$PRED/seq" --json "$RES/seq-peers.json" --md "$RES/seq-peers.md"
@@ -100,6 +103,7 @@ for stage in "$@"; do
     cc=()
     for q in "${QS[@]}"; do cc+=(--bf-eval "bf_$q=$RES/eval-bf_$q.json"); done
     for p in rife4_torch opencv_dis; do cc+=(--bf-eval "$p=$RES/eval-pred-$p.json"); done
+    cc+=(--seq-crosscheck "rife4_torch=$RES/eval-seq-pred-rife4_torch.json")
     aee=()
     [ -f "$OUT/aee.json" ] && aee=(--aee "$OUT/aee.json")
     "$PY" "$HERE/peers_table.py" --score "$RES/score-peers.json" --score "$RES/score-bf.json" \
@@ -109,7 +113,19 @@ for stage in "$@"; do
       --panel "brushflow balanced=$PRED/bf_balanced" --panel-key bf_balanced \
       --panel "rife4_torch=$PRED/rife4_torch" --panel-key rife4_torch \
       --panel "opencv_dis=$PRED/opencv_dis" --panel-key opencv_dis \
-      --scores "$RES/score-peers.json" --scores "$RES/score-bf.json" --out "$RES/sheets" ;;
+      --scores "$RES/score-peers.json" --scores "$RES/score-bf.json" --out "$RES/sheets"
+    for b in disp-20-60 disp-60-120; do  # the worst ten are all disp-gt120: the worst three of two lower bands too
+      "$PY" "$HERE/sheet.py" "$DEST/triplets" --rank "$RES/score-bf.json" --rank-label bf_balanced --band "$b" --worst 3 \
+        --panel "brushflow balanced=$PRED/bf_balanced" --panel-key bf_balanced \
+        --panel "rife4_torch=$PRED/rife4_torch" --panel-key rife4_torch \
+        --panel "opencv_dis=$PRED/opencv_dis" --panel-key opencv_dis \
+        --scores "$RES/score-peers.json" --scores "$RES/score-bf.json" --out "$RES/sheets-$b"
+    done
+    # the three presets side by side on the worst four (no inputs row)
+    "$PY" "$HERE/sheet.py" "$DEST/triplets" --rank "$RES/score-bf.json" --rank-label bf_balanced --worst 4 --no-inputs \
+      --panel "brushflow fast=$PRED/bf_fast" --panel-key bf_fast --panel "brushflow balanced=$PRED/bf_balanced" \
+      --panel-key bf_balanced --panel "brushflow best=$PRED/bf_best" --panel-key bf_best \
+      --scores "$RES/score-bf.json" --out "$RES/sheets-presets" ;;
   *) echo "unknown stage $stage"; exit 2 ;;
   esac
 done

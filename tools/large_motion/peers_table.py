@@ -62,6 +62,29 @@ def table_triplets(score):
     return labels, per_band, timing
 
 
+def band_times(score, labels, bf_evals):
+    """Median wall ms per frame per band: peers from PRED_DIR/timing.json (run_peer.py), brushflow runs
+    from their eval JSON's predict_ms."""
+    ms = {}
+    for l in labels:
+        tj = Path(score["runs"][l]["pred_dir"]) / "timing.json"
+        if tj.is_file():
+            ms[l] = {n: r["median_ms"] for n, r in json.loads(tj.read_text()).get("frames", {}).items()}
+    for spec in bf_evals:
+        lab, f = spec.split("=", 1)
+        if lab in ms:
+            continue
+        ev = eval_items(load(f))
+        if any(it.get("predict_ms") is not None for it in ev.values()):
+            ms[lab] = {n: it["predict_ms"] for n, it in ev.items() if it.get("predict_ms") is not None}
+    out = {}
+    for l, per in ms.items():
+        cats = {n: it.get("category") for n, it in score["runs"][l]["items"].items()} if l in score["runs"] else {}
+        out[l] = {b: rnd(np.median([v for n, v in per.items() if b == "overall" or cats.get(n) == b]), 1)
+                  if any(b == "overall" or cats.get(n) == b for n in per) else None for b in BANDS + ["overall"]}
+    return out
+
+
 def targets(per_band, seq):
     out = {}
     for b in BANDS + ["overall"]:
@@ -145,6 +168,25 @@ def crosscheck(score, bf_evals):
     return out
 
 
+def seq_crosscheck(seq, specs):
+    out = {}
+    for spec in specs:
+        lab, f = spec.split("=", 1)
+        ev = eval_items(load(f))
+        rows = seq.get(lab, {})
+        d = {"psnr": [], "lpips": [], "tlp": []}
+        for n, it in ev.items():
+            r = rows.get(n)
+            if not r or "error" in r:
+                continue
+            d["psnr"].append(abs(it["psnr"] - r["psnr"]))
+            d["lpips"].append(abs(it["lpips"] - r["lpips_alex"]))
+            d["tlp"].append(abs(it["tlp"] - r["tlp"]))
+        out[lab] = {"eval_json": f, "n_sequences": len(d["psnr"]),
+                    **{f"max_abs_diff_{k}": rnd(max(v), 6) if v else None for k, v in d.items()}}
+    return out
+
+
 def bf_seq(specs):
     out = {}
     for spec in specs:
@@ -174,11 +216,12 @@ def markdown(res):
         for l in labels:
             L.append(f"| {l} | " + " | ".join(f2(pb[b].get(l, {}).get(m), nd) for b in BANDS + ["overall"]) + " |")
         L.append("")
-    L += ["## Time per frame (median wall ms: peers from run_peer.py's timing.json, brushflow from eval's predict_ms; "
-          "same machine, different moments and loads, so only rough ratios)", "",
-          "| method | ms |", "|---|---|"]
+    L += ["## Time per frame, median wall ms per band (peers: run_peer.py's timing.json; brushflow: eval's "
+          "predict_ms; same shared 2-core machine at different moments and loads: rough ratios only)", "",
+          "| method | " + " | ".join(BANDS) + " | overall |", "|---|" + "---|" * (len(BANDS) + 1)]
     for l in labels:
-        L.append(f"| {l} | {f2(res['timing'].get(l), 0)} |")
+        tb = res["time_ms_per_band"].get(l, {})
+        L.append(f"| {l} | " + " | ".join(f2(tb.get(b), 0) for b in BANDS + ["overall"]) + " |")
     L.append("")
     t = res["targets"]
     L += ["## Gaps to issue 19's targets (large-motion set)", "",
@@ -238,6 +281,14 @@ def markdown(res):
             L.append(f"| {lab} | {c['n_compared']} | {f2(c['max_abs_diff_psnr'], 4)} | {f2(c['max_abs_diff_ssim'], 5)} | "
                      f"{f2(c['max_abs_diff_lpips'], 5)} | {f2(c['mean_abs_diff_lpips'], 6)} |")
         L.append("")
+    if res.get("seq_crosscheck"):
+        L += ["Sequences: `brushflow eval --sequences --pred` on the frames seq_flicker.py re-made, against "
+              "seq_flicker.py's own numbers:", "", "| run | sequences | max abs diff PSNR | max abs diff LPIPS | "
+              "max abs diff tLP |", "|---|---|---|---|---|"]
+        for lab, c in res["seq_crosscheck"].items():
+            L.append(f"| {lab} | {c['n_sequences']} | {f2(c['max_abs_diff_psnr'], 5)} | {f2(c['max_abs_diff_lpips'], 6)} | "
+                     f"{f2(c['max_abs_diff_tlp'], 6)} |")
+        L.append("")
     return "\n".join(L)
 
 
@@ -248,6 +299,8 @@ def main():
     ap.add_argument("--seq-as", action="append", default=[])
     ap.add_argument("--bf-eval", action="append", default=[])
     ap.add_argument("--bf-seq", action="append", default=[])
+    ap.add_argument("--seq-crosscheck", action="append", default=[], help="LABEL=FILE: `brushflow eval --sequences "
+                    "--pred` on the frames seq_flicker.py re-made for row LABEL, compared with seq_flicker's numbers")
     ap.add_argument("--aee")
     ap.add_argument("--brushflow-bin", help="the binary that made the bf_* runs (its sha256 is recorded)")
     ap.add_argument("--out-dir", required=True, type=Path)
@@ -267,6 +320,8 @@ def main():
            "triplets": score.get("triplets"), "n_items": score.get("n_items"), "labels": labels,
            "per_band": per_band, "timing": timing, "sequences": seq, "targets": targets(per_band, seq),
            "crosscheck": crosscheck(score, a.bf_eval), "bf_sequences": bf_seq(a.bf_seq),
+           "time_ms_per_band": band_times(score, labels, a.bf_eval),
+           "seq_crosscheck": seq_crosscheck(seq, a.seq_crosscheck),
            "brushflow": {"bin": a.brushflow_bin, "sha256": sha256(a.brushflow_bin) if a.brushflow_bin else None},
            "per_item": {l: {n: {k: it.get(k) for k in ["category", "psnr", "ssim", "lpips_alex"]}
                             for n, it in score["runs"][l]["items"].items()} for l in labels}}

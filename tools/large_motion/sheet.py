@@ -3,7 +3,7 @@
 
     python3 tools/large_motion/sheet.py TRIPLETS --rank SCORES.json --rank-label bf_balanced \
         --panel "brushflow balanced=PRED_DIR" --panel "rife4_torch=PRED_DIR" --panel "opencv_dis=PRED_DIR" \
-        --scores SCORES.json --out DIR [--worst 10] [--no-inputs]
+        --scores SCORES.json --out DIR [--worst 10] [--no-inputs] [--band disp-60-120]
 
 Ranks the items by LPIPS-alex of one run (highest first) and writes, for each of the --worst items,
 DIR/NN_<name>.png: a grid of 640x360 panels, each with a label bar,
@@ -69,6 +69,7 @@ def main():
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--worst", type=int, default=10)
     ap.add_argument("--no-inputs", action="store_true")
+    ap.add_argument("--band", help="only items of this manifest category (e.g. disp-60-120)")
     a = ap.parse_args()
 
     panels = []
@@ -83,6 +84,8 @@ def main():
     for f in a.scores:
         scores.update(json.loads(Path(f).read_text())["runs"])
     rank = lpips_ranking(a.rank, a.rank_label)
+    if a.band:
+        rank = {n: v for n, v in rank.items() if band.get(n) == a.band}
     worst = sorted(rank, key=lambda n: -rank[n])[: a.worst]
     fnt = font()
     a.out.mkdir(parents=True, exist_ok=True)
