@@ -276,7 +276,7 @@ fn coarse_direction(
             gy: &a.grads[s].1,
             i1: &b.padded[s],
         };
-        let found = patch::search_level(
+        let mut found = patch::search_level(
             &lv,
             &grid,
             &start,
@@ -284,10 +284,37 @@ fn coarse_direction(
             o.spatial_propagation,
             o.cpu,
         );
+        if o.wide_search > 0 && s == wide_scale(a.dims[0], sc) {
+            let radius = o.wide_search >> s;
+            let changed =
+                patch::wide_search(&lv, &grid, &mut found, radius, o.gd_iterations, o.cpu);
+            if changed > 0 {
+                // Spread what was found to the neighbours.
+                found = patch::search_level(
+                    &lv,
+                    &grid,
+                    &found,
+                    o.gd_iterations,
+                    o.spatial_propagation,
+                    o.cpu,
+                );
+            }
+        }
         patch::densify(i0, &b.padded[s], &grid, &found, &mut fu, &mut fv, o.cpu);
         variational::refine(i0, i1, &mut fu, &mut fv, &var);
     }
     (fu, fv)
+}
+
+/// The scale of the exhaustive search for badly fitting patches: the finest one whose longer
+/// side is at most 96 pixels (there an 8-pixel patch covers an object of about 1/12 of the
+/// frame), within the searched scales.
+fn wide_scale((w, h): (usize, usize), sc: Scales) -> usize {
+    let mut s = 0;
+    while (w.max(h) >> s) > 96 {
+        s += 1;
+    }
+    s.clamp(sc.finest, sc.coarsest)
 }
 
 fn var_params(o: &FlowOptions) -> VarParams {

@@ -74,6 +74,10 @@ pub struct FlowOptions {
     /// Fixed-point iterations of an extra refinement at full resolution after upsampling
     /// from `finest_scale > 0` (0 = none).
     pub full_res_iterations: usize,
+    /// Largest displacement (full-resolution pixels) the exhaustive search for badly fitting
+    /// patches covers at its scale (`patch::wide_search`); 0 turns it off. Default 240: an
+    /// object crossing a 640-pixel frame in three keyframes.
+    pub wide_search: usize,
     /// Which kernel forms run (default: the best this CPU has).
     pub cpu: crate::cpu::CpuLevel,
 }
@@ -114,6 +118,7 @@ impl FlowOptions {
             delta: 5.0,
             gamma: 5.0,
             full_res_iterations: 0,
+            wide_search: 240,
             cpu: crate::cpu::CpuLevel::detect(),
         };
         match q {
@@ -170,6 +175,12 @@ impl FlowOptions {
                     self.finest_scale
                 ));
             }
+        }
+        if self.wide_search > 4096 {
+            return bad(format!(
+                "wide_search {} (expected 0..=4096 pixels)",
+                self.wide_search
+            ));
         }
         if self.gd_iterations > 1000 {
             return bad(format!(

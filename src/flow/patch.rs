@@ -269,6 +269,154 @@ fn descend<const P: usize>(
     eval(tp, i1, x0, y0, u, v)
 }
 
+/// A patch whose SSD at its flow is above this fraction of its own energy (`sum T^2` of the
+/// mean-normalized template) is not explained by that flow: [`wide_search`] looks further.
+const POOR_FIT: f32 = 0.5;
+/// A wide-search result replaces the flow only if its SSD is below this fraction of the old.
+const WIDE_GAIN: f32 = 0.5;
+/// Templates with less energy than this per pixel (intensity levels squared) are too flat to
+/// be matched reliably far away.
+const WIDE_MIN_ENERGY: f32 = 16.0;
+
+/// Exhaustive search for the patches the coarse-to-fine flow does not explain: every patch of
+/// the grid whose SSD at `found[k]` is above [`POOR_FIT`] of its energy is matched at every
+/// displacement within `radius` pixels of zero (on a 2-pixel lattice, then the best point's
+/// 3x3 neighbourhood), refined by Gauss-Newton, and takes the result where it at least halves
+/// the SSD. Returns how many patches changed. This finds motions far beyond the pyramid's reach
+/// (an object crossing the frame) at the cost of the poorly fitting patches only.
+pub(crate) fn wide_search(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &mut [[f32; 2]],
+    radius: usize,
+    iters: usize,
+    cpu: CpuLevel,
+) -> usize {
+    match grid.p {
+        4 => wide_search_p::<4>(lv, grid, found, radius, iters, cpu),
+        8 => wide_search_p::<8>(lv, grid, found, radius, iters, cpu),
+        12 => wide_search_p::<12>(lv, grid, found, radius, iters, cpu),
+        16 => wide_search_p::<16>(lv, grid, found, radius, iters, cpu),
+        p => unreachable!("patch size {p} is rejected by FlowOptions::validate"),
+    }
+}
+
+/// One patch of [`wide_search`]: the new flow where it is found.
+#[inline(always)]
+fn wide_patch<const P: usize>(
+    lv: &LevelImages,
+    x0: usize,
+    y0: usize,
+    cur: [f32; 2],
+    radius: isize,
+    iters: usize,
+) -> Option<[f32; 2]> {
+    let tp = prepare::<P>(lv, x0, y0);
+    if tp.stt < WIDE_MIN_ENERGY * (P * P) as f32 {
+        return None;
+    }
+    let now = eval(&tp, lv.i1, x0, y0, cur[0], cur[1]);
+    if now.2 <= POOR_FIT * tp.stt {
+        return None;
+    }
+    let mut best = (f32::MAX, 0isize, 0isize);
+    let probe = |du: isize, dv: isize, best: &mut (f32, isize, isize)| {
+        let e = eval(&tp, lv.i1, x0, y0, du as f32, dv as f32);
+        // `eval` clamps to the sampleable area: only unclamped positions count.
+        if e.0 == du as f32 && e.1 == dv as f32 && e.2 < best.0 {
+            *best = (e.2, du, dv);
+        }
+    };
+    for dv in (-radius..=radius).step_by(2) {
+        for du in (-radius..=radius).step_by(2) {
+            probe(du, dv, &mut best);
+        }
+    }
+    if best.0 == f32::MAX {
+        return None;
+    }
+    let (cu, cv) = (best.1, best.2);
+    for dv in cv - 1..=cv + 1 {
+        for du in cu - 1..=cu + 1 {
+            probe(du, dv, &mut best);
+        }
+    }
+    let res = descend(&tp, lv.i1, x0, y0, best.1 as f32, best.2 as f32, iters);
+    let cand = if res.2 <= best.0 {
+        res
+    } else {
+        (best.1 as f32, best.2 as f32, best.0)
+    };
+    (cand.2 < WIDE_GAIN * now.2).then_some([cand.0, cand.1])
+}
+
+#[inline(always)]
+fn wide_rows<const P: usize>(
+    lv: &LevelImages,
+    grid: &Grid,
+    r0: usize,
+    rows: &mut [[f32; 2]],
+    radius: isize,
+    iters: usize,
+) -> usize {
+    let nc = grid.xs.len();
+    let mut changed = 0;
+    for (r, row) in rows.chunks_mut(nc).enumerate() {
+        let y0 = grid.ys[r0 + r];
+        for (c, f) in row.iter_mut().enumerate() {
+            if let Some(n) = wide_patch::<P>(lv, grid.xs[c], y0, *f, radius, iters) {
+                *f = n;
+                changed += 1;
+            }
+        }
+    }
+    changed
+}
+
+/// [`wide_rows`] compiled with AVX2 enabled (same values; see [`super::simd`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn wide_rows_avx2<const P: usize>(
+    lv: &LevelImages,
+    grid: &Grid,
+    r0: usize,
+    rows: &mut [[f32; 2]],
+    radius: isize,
+    iters: usize,
+) -> usize {
+    wide_rows::<P>(lv, grid, r0, rows, radius, iters)
+}
+
+fn wide_search_p<const P: usize>(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &mut [[f32; 2]],
+    radius: usize,
+    iters: usize,
+    cpu: CpuLevel,
+) -> usize {
+    let nc = grid.xs.len();
+    if nc == 0 || grid.ys.is_empty() {
+        return 0;
+    }
+    let radius = radius as isize;
+    found
+        .par_chunks_mut(nc)
+        .enumerate()
+        .map(|(r, rows)| {
+            #[cfg(target_arch = "x86_64")]
+            {
+                if cpu.avx2() {
+                    // SAFETY: `avx2()` checked that the CPU supports AVX2.
+                    return unsafe { wide_rows_avx2::<P>(lv, grid, r, rows, radius, iters) };
+                }
+            }
+            let _ = cpu;
+            wide_rows::<P>(lv, grid, r, rows, radius, iters)
+        })
+        .sum()
+}
+
 /// Searches every patch of one scale. `init[k]` is the start flow of patch k (row-major over
 /// the grid). With `propagate`, patch rows are processed in fixed stripes: a forward sweep
 /// (candidates: start, left, upper neighbour) and a backward sweep (current, right, lower),

@@ -692,19 +692,7 @@ impl FfmpegSink {
 
 impl Sink for FfmpegSink {
     fn write(&mut self, frame: &Frame) -> Result<()> {
-        if frame.size() != self.size {
-            return Err(Error::mismatch(
-                "ffmpeg output",
-                format!(
-                    "frame {} is {}x{} but the output is {}x{}",
-                    frame.index,
-                    frame.width(),
-                    frame.height(),
-                    self.size.0,
-                    self.size.1
-                ),
-            ));
-        }
+        super::check_output_size("ffmpeg output", frame, self.size)?;
         let stdin = self.stdin.as_mut().expect("stdin present until finish");
         let bytes: std::borrow::Cow<[u8]> = if self.deep {
             // rgb48le: the 16-bit pixels, or the 8-bit ones widened exactly (v * 257).

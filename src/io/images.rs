@@ -353,19 +353,7 @@ impl PngSequence {
 
 impl Sink for PngSequence {
     fn write(&mut self, frame: &Frame) -> Result<()> {
-        if frame.size() != self.size {
-            return Err(Error::mismatch(
-                "PNG output",
-                format!(
-                    "frame {} is {}x{} but the output is {}x{}",
-                    frame.index,
-                    frame.width(),
-                    frame.height(),
-                    self.size.0,
-                    self.size.1
-                ),
-            ));
-        }
+        super::check_output_size("PNG output", frame, self.size)?;
         if self.written == 0 {
             std::fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
         }

@@ -495,3 +495,21 @@ mod tests {
         assert!(l.check("x", 1, 1).is_ok());
     }
 }
+
+/// A sink's check that `frame` has the output's `size` (width, height); `sink` names the sink.
+pub(crate) fn check_output_size(sink: &str, frame: &Frame, size: (usize, usize)) -> Result<()> {
+    if frame.size() == size {
+        return Ok(());
+    }
+    Err(Error::mismatch(
+        sink,
+        format!(
+            "frame {} is {}x{} but the output is {}x{}",
+            frame.index,
+            frame.width(),
+            frame.height(),
+            size.0,
+            size.1
+        ),
+    ))
+}
