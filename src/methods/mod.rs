@@ -2,16 +2,19 @@
 //!
 //! [`MethodSpec`] says what to build (kind, quality, ablations, model file, backend) and
 //! [`MethodSpec::build`] makes the [`Method`](crate::method::Method): `composite` (the product,
-//! [`Composite`]), `learned` (`composite` refined by the network, [`Learned`]), and the
-//! baselines `warp` and `blend` ([`Blend`]). A new method is a file here, a [`MethodKind`]
+//! [`Composite`]), `learned` (`composite` refined by the network, [`Learned`]), `prior` (the
+//! motion prior's own in-between, [`PriorMethod`]), and the baselines `warp` and `blend`
+//! ([`Blend`]). A new method is a file here, a [`MethodKind`]
 //! variant, a [`METHODS`] entry and one arm of [`MethodSpec::build`].
 
 mod blend;
 mod composite;
 mod learned;
+mod prior;
 mod spec;
 
 pub use blend::Blend;
 pub use composite::{Composite, CompositeOptions, KeyAnalysis, KeyAnalysisAlpha, PairAnalysis};
 pub use learned::{inputs_for, refined_context, Learned};
+pub use prior::PriorMethod;
 pub use spec::{MethodInfo, MethodKind, MethodSpec, METHODS};

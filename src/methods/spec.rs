@@ -18,6 +18,8 @@ pub enum MethodKind {
     Composite,
     /// `composite` refined by the small learned network.
     Learned,
+    /// The motion prior's own in-between (RIFE 4.2x IFNet pieces in tract).
+    Prior,
     /// Plain flow blending: a baseline.
     Warp,
     /// Plain cross-fade: a baseline.
@@ -46,6 +48,11 @@ pub const METHODS: &[MethodInfo] = &[
         name: "learned",
         help: "composite refined by the small learned network (models/brushflow-refine-v1.onnx, --model)",
         kind: MethodKind::Learned,
+    },
+    MethodInfo {
+        name: "prior",
+        help: "the motion prior alone: RIFE 4.2x IFNet in tract (models/prior, built by training/prior/make_prior_onnx.sh)",
+        kind: MethodKind::Prior,
     },
     MethodInfo {
         name: "warp",
@@ -166,8 +173,20 @@ impl MethodSpec {
                 self.backend,
                 self.quiet,
             )?),
+            MethodKind::Prior => Arc::new(super::PriorMethod::open(
+                &self.prior_dir(),
+                self.quality,
+            )?),
             MethodKind::Blend => Arc::new(super::Blend),
         })
+    }
+
+    /// The folder of the motion prior's pieces `prior` loads (`<models>/prior`).
+    pub fn prior_dir(&self) -> PathBuf {
+        self.models_dir
+            .clone()
+            .unwrap_or_else(crate::model::default_models_dir)
+            .join(crate::model::prior::PRIOR_DIR)
     }
 
     /// The ONNX file `learned` loads.

@@ -13,8 +13,13 @@
 //!
 //! One tract plan is built per padded network size on first use and cached; tract runs on a
 //! multithreaded executor.
+//!
+//! [`prior`] is the motion prior (RIFE 4.2x IFNet as six tract pieces, the glue between them in
+//! Rust): flows at t, a fusion mask and its in-between, for the `prior` method and as the
+//! generator's input.
 
 pub mod features;
+pub mod prior;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -23,6 +23,7 @@ mod metrics_eval;
 mod metrics_properties;
 mod metrics_reference;
 mod model_learned;
+mod model_prior;
 mod pipeline_interp;
 mod post_basic;
 mod strokes_cli;

@@ -71,3 +71,30 @@ pub fn style_net_built() -> bool {
     );
     false
 }
+
+/// The built set of the motion prior's pieces at `size` (`320x192`: `models/prior/320x192`),
+/// or None. When it is not built, prints one SKIP line for the calling test; under `CI=true`
+/// its absence is a failure (CI builds it).
+pub fn prior_set(size: &str) -> Option<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(brushflow::model::prior::PRIOR_DIR)
+        .join(size);
+    if dir.join("pieces.json").is_file() && dir.join("block4.onnx").is_file() {
+        return Some(dir);
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!(
+            "CI=true but the motion prior's pieces are missing at {} (.ci/run builds them)",
+            dir.display()
+        );
+    }
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIP: {} not built (pip install -r models/export/requirements.txt && bash \
+         training/prior/make_prior_onnx.sh); motion prior checks skipped",
+        dir.display()
+    );
+    None
+}
