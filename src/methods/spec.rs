@@ -173,10 +173,9 @@ impl MethodSpec {
                 self.backend,
                 self.quiet,
             )?),
-            MethodKind::Prior => Arc::new(super::PriorMethod::open(
-                &self.prior_dir(),
-                self.quality,
-            )?),
+            MethodKind::Prior => {
+                Arc::new(super::PriorMethod::open(&self.prior_dir(), self.quality)?)
+            }
             MethodKind::Blend => Arc::new(super::Blend),
         })
     }

@@ -367,12 +367,13 @@ impl Prior {
         }
         let ordered: TVec<TValue> = ordered.into_iter().map(|t| t.unwrap()).collect();
         let path = self.path(piece);
-        let outs = tract_linalg::multithread::multithread_tract_scope(self.executor.clone(), || {
-            match times {
+        let outs = tract_linalg::multithread::multithread_tract_scope(
+            self.executor.clone(),
+            || match times {
                 None => plan.run(ordered),
                 Some(times) => run_timed(&plan, ordered, &piece.name(), times),
-            }
-        })
+            },
+        )
         .map_err(|e| Error::model(&path, format!("inference failed at {w}x{h}: {e}")))?;
         let mut result = vec![];
         for (&(name, c), &ix) in piece.outputs().iter().zip(&loaded.output_ix) {

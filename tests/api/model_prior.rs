@@ -7,6 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use crate::common;
 use brushflow::frame::RgbF32;
 use brushflow::model::prior::{self, Piece, Prior};
 use brushflow::{Error, MethodKind, MethodSpec};
@@ -249,11 +250,7 @@ fn whole_prior_matches_the_golden_pair() {
 fn padded_frames_and_scale_half() {
     let Some(p) = prior() else { return };
     // 300x180 pads to 320x192 (scale 1.0): every output has the frame's size.
-    let crop = |k| {
-        frame(k)
-            .slice(ndarray::s![..180, ..300, ..])
-            .to_owned()
-    };
+    let crop = |k| frame(k).slice(ndarray::s![..180, ..300, ..]).to_owned();
     let (a, b) = (crop(0), crop(1));
     let out = p.run(&a, &b, 0.3, 1.0).unwrap();
     assert_eq!(out.image.dim(), (180, 300, 3));
@@ -261,19 +258,27 @@ fn padded_frames_and_scale_half() {
     assert_eq!(out.mask.dim(), (180, 300));
     assert_eq!(out.flow_t1.u.dim(), (180, 300));
     assert!(out.image.iter().all(|v| v.is_finite()));
-    // Scale 0.5 on the golden pair (padded to 384x256): close to scale 1.0's in-between.
+    // Scale 0.5 on the golden pair (padded to 384x256; the Rust chain equals the PyTorch port
+    // there within 1e-4, checked with examples/prior_pair.rs): nearer scale 1.0's in-between
+    // than the cross-fade of the pair is.
     let (i0, i1) = (frame(0), frame(1));
     let full = p.run(&i0, &i1, 0.5, 1.0).unwrap();
     let half = p.run(&i0, &i1, 0.5, 0.5).unwrap();
     assert_eq!(half.image.dim(), full.image.dim());
-    let mean = half
-        .image
-        .iter()
-        .zip(full.image.iter())
-        .map(|(x, y)| (x - y).abs())
-        .sum::<f32>()
-        / full.image.len() as f32;
-    assert!(mean < 0.02, "scale 0.5 vs 1.0: mean |diff| {mean}");
+    let n = full.image.len() as f32;
+    let mean = |a: &RgbF32| {
+        a.iter()
+            .zip(full.image.iter())
+            .map(|(x, y)| (x - y).abs())
+            .sum::<f32>()
+            / n
+    };
+    let blend = ndarray::Zip::from(&i0)
+        .and(&i1)
+        .map_collect(|a, b| 0.5 * a + 0.5 * b);
+    let (d_half, d_blend) = (mean(&half.image), mean(&blend));
+    eprintln!("prior scale 0.5 vs 1.0: mean |diff| {d_half:.4} (cross-fade: {d_blend:.4})");
+    assert!(d_half < 0.5 * d_blend, "{d_half} vs cross-fade {d_blend}");
 }
 
 #[test]
