@@ -137,6 +137,95 @@ fn glue_warp_matches_glue_py_and_grid_sample() {
     assert!(gs <= 1.5e-5, "warp vs torch grid_sample: max |diff| {gs}");
 }
 
+/// A reproducible pseudo-random tensor with values in [lo, hi).
+fn noise(shape: (usize, usize, usize), seed: u64, lo: f32, hi: f32) -> Array3<f32> {
+    let mut st = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    Array3::from_shape_fn(shape, |_| {
+        st = st
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        lo + (hi - lo) * ((st >> 40) as f32 / (1u64 << 24) as f32)
+    })
+}
+
+fn bits_equal(a: &Array3<f32>, b: &Array3<f32>) -> bool {
+    a.dim() == b.dim()
+        && a.iter()
+            .zip(b.iter())
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
+#[test]
+fn fast_glue_equals_the_reference_loops() {
+    for (k, &(c, h, w)) in [(3, 24, 40), (4, 37, 53), (8, 64, 96), (1, 1, 5), (2, 5, 1)]
+        .iter()
+        .enumerate()
+    {
+        let x = noise((c, h, w), k as u64, -2.0, 2.0);
+        // Flows up to 40 px: many samples clamp at the border.
+        let flow = noise((2, h, w), 100 + k as u64, -40.0, 40.0);
+        let want = prior::warp(x.view(), flow.view());
+        let got = prior::warp_fast(&[x.view(), x.view()], flow.view());
+        assert!(
+            bits_equal(&got[0], &want) && bits_equal(&got[1], &want),
+            "warp {c}x{h}x{w}"
+        );
+        for f in [
+            2.0, 4.0, 8.0, 16.0, 32.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 1.0,
+        ] {
+            if ((h.min(w)) as f64 * f).floor() < 1.0 {
+                continue;
+            }
+            let r = prior::resize(x.view(), f);
+            assert!(
+                bits_equal(&prior::resize_fast(x.view(), f), &r),
+                "resize {f} {c}x{h}x{w}"
+            );
+            if f <= 1.0 {
+                let wr = prior::resize(want.view(), f);
+                let got = prior::warp_resize_fast(&[x.view()], flow.view(), f);
+                assert!(bits_equal(&got[0], &wr), "warp+resize {f} {c}x{h}x{w}");
+            }
+        }
+        let logit = noise((1, h, w), 200 + k as u64, -20.0, 20.0);
+        let (w0, w1) = (
+            noise((3, h, w), 300, 0.0, 1.0),
+            noise((3, h, w), 301, 0.0, 1.0),
+        );
+        let (m, im) = prior::fuse(logit.view(), w0.view(), w1.view());
+        let (m2, im2) = prior::fuse_fast(logit.view(), w0.view(), w1.view());
+        assert_eq!(m, m2);
+        assert!(bits_equal(&im, &im2), "fuse {h}x{w}");
+    }
+}
+
+#[test]
+fn fast_chain_equals_the_reference_chain() {
+    let Some(dir) = common::prior_set("320x192") else {
+        return;
+    };
+    let p = prior().unwrap();
+    let r = Prior::load(&dir).unwrap().with_reference_glue(true);
+    let (i0, i1) = (frame(0), frame(1));
+    for (t, scale) in [(0.5, 1.0), (0.3, 0.5)] {
+        let (a, b) = (
+            p.run(&i0, &i1, t, scale).unwrap(),
+            r.run(&i0, &i1, t, scale).unwrap(),
+        );
+        assert!(
+            bits_equal(&a.image, &b.image),
+            "image at t {t} scale {scale}"
+        );
+        assert!(bits_equal(&a.warped0, &b.warped0) && bits_equal(&a.warped1, &b.warped1));
+        assert_eq!(a.flow_t0, b.flow_t0);
+        assert_eq!(a.flow_t1, b.flow_t1);
+        assert_eq!(a.mask, b.mask);
+        assert_eq!(a.mask_logit, b.mask_logit);
+    }
+}
+
 #[test]
 fn glue_sizes_and_padding() {
     assert_eq!(prior::padded_size(360, 640, 1.0), (384, 640));

@@ -6,7 +6,7 @@
 //! five flow blocks `block0..4`, split at every warp and every resize, so the pieces are pure
 //! convolution graphs and the warping and resizing run here. The glue mirrors
 //! `training/prior/glue.py` operation for operation, in float32 (see [`resize`], [`warp`],
-//! [`Prior::run`]):
+//! [`fuse`], [`Prior::run`]; the chain runs their fast twins, equal bit for bit):
 //! - block i works at 1/s_i of the padded frame, s = (16, 8, 4, 2, 1) / scale; its inputs are the
 //!   frames and encoder features (block 0) or the frames and features backward-warped by the
 //!   current flow plus the mask logit, the features and the flow (blocks 1-4), all downsampled
@@ -25,12 +25,16 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use ndarray::{s, Array3, Array4, ArrayView2, ArrayView3, Axis};
+use ndarray::{s, Array3, ArrayView3, Axis};
 use tract_onnx::prelude::*;
 
 use crate::flow::FlowField;
 use crate::frame::{GrayF32, RgbF32};
 use crate::{Error, Result};
+
+mod glue;
+
+pub use glue::{fuse, fuse_fast, resize, resize_fast, sigmoid, warp, warp_fast, warp_resize_fast};
 
 /// Folder of the prior's piece sets inside the models folder (`models/prior/<W>x<H>/`).
 pub const PRIOR_DIR: &str = "prior";
@@ -143,6 +147,23 @@ pub struct OpTime {
     pub op: String,
     /// Wall time.
     pub time: Duration,
+    /// CPU time of the calling thread (all of the op's work when the prior runs on one thread,
+    /// [`Prior::with_threads`]`(1)`; unlike wall time, not inflated by other processes).
+    pub cpu: Duration,
+}
+
+/// CPU time of the calling thread so far.
+fn thread_cpu() -> Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return Duration::ZERO;
+    }
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
 }
 
 type Runnable = Arc<TypedRunnableModel>;
@@ -161,6 +182,7 @@ pub struct Prior {
     pieces: Vec<Loaded>,
     plans: Mutex<HashMap<(usize, usize, usize), Runnable>>,
     executor: tract_linalg::multithread::Executor,
+    reference_glue: bool,
 }
 
 /// The set folder [`Prior::open`] picks inside `prior_dir` (`models/prior`): `640x384` when
@@ -236,6 +258,7 @@ impl Prior {
             pieces,
             plans: Mutex::new(HashMap::new()),
             executor: super::executor(),
+            reference_glue: false,
         })
     }
 
@@ -292,6 +315,24 @@ impl Prior {
             input_ix,
             output_ix,
         })
+    }
+
+    /// The same prior on `threads` tract threads (1: on the calling thread; 0: one per core, the
+    /// default). The glue runs on the calling thread either way.
+    pub fn with_threads(mut self, threads: usize) -> Prior {
+        self.executor = match threads {
+            0 => super::executor(),
+            1 => tract_linalg::multithread::Executor::SingleThread,
+            n => tract_linalg::multithread::Executor::multithread_with_name(n, "prior-tract"),
+        };
+        self
+    }
+
+    /// The same prior with its glue run by the plain reference loops ([`resize`], [`warp`],
+    /// [`fuse`]) instead of their fast twins (the default; equal outputs bit for bit).
+    pub fn with_reference_glue(mut self, reference: bool) -> Prior {
+        self.reference_glue = reference;
+        self
     }
 
     /// The set folder the pieces were loaded from.
@@ -464,7 +505,7 @@ impl Prior {
         // One glue step, timed when profiling.
         macro_rules! glue {
             ($name:expr, $e:expr) => {{
-                let t0 = Instant::now();
+                let (t0, c0) = (Instant::now(), times.is_some().then(thread_cpu));
                 let r = $e;
                 if let Some(times) = times.as_deref_mut() {
                     times.push(OpTime {
@@ -472,6 +513,7 @@ impl Prior {
                         node: $name.into(),
                         op: format!("glue {}", $name),
                         time: t0.elapsed(),
+                        cpu: thread_cpu().saturating_sub(c0.unwrap_or_default()),
                     });
                 }
                 r
@@ -482,6 +524,23 @@ impl Prior {
                 self.run_piece_timed($p, $ins, times.as_deref_mut())
             };
         }
+
+        // The glue: the fast twins, or the reference loops they equal.
+        let rg = self.reference_glue;
+        let rs = |x: ArrayView3<f32>, f: f64| {
+            if rg {
+                resize(x, f)
+            } else {
+                resize_fast(x, f)
+            }
+        };
+        let warp_down = |xs: &[ArrayView3<f32>], fl: ArrayView3<f32>, f: f64| {
+            if rg {
+                xs.iter().map(|x| resize(warp(*x, fl).view(), f)).collect()
+            } else {
+                warp_resize_fast(xs, fl, f)
+            }
+        };
 
         let img0 = glue!("pad", pad_chw(i0, hp, wp));
         let img1 = glue!("pad", pad_chw(i1, hp, wp));
@@ -497,51 +556,43 @@ impl Prior {
                 None => glue!(
                     "resize",
                     vec![
-                        resize(img0.view(), down),
-                        resize(img1.view(), down),
-                        resize(f0.view(), down),
-                        resize(f1.view(), down),
+                        rs(img0.view(), down),
+                        rs(img1.view(), down),
+                        rs(f0.view(), down),
+                        rs(f1.view(), down),
                     ]
                 ),
                 Some(fl) => {
                     let (a, b) = (fl.slice(s![0..2, .., ..]), fl.slice(s![2..4, .., ..]));
-                    let full = glue!(
-                        "warp",
-                        [
-                            warp(img0.view(), a),
-                            warp(img1.view(), b),
-                            warp(f0.view(), a),
-                            warp(f1.view(), b),
-                        ]
+                    // W(I0, a), W(F0, a) and W(I1, b), W(F1, b), downsampled by s.
+                    let (mut w0, mut w1) = glue!(
+                        "warp+resize",
+                        (
+                            warp_down(&[img0.view(), f0.view()], a, down),
+                            warp_down(&[img1.view(), f1.view()], b, down)
+                        )
                     );
-                    glue!(
-                        "resize",
-                        vec![
-                            resize(full[0].view(), down),
-                            resize(full[1].view(), down),
-                            resize(full[2].view(), down),
-                            resize(full[3].view(), down),
-                        ]
-                    )
+                    let (wf0, wf1) = (w0.pop().unwrap(), w1.pop().unwrap());
+                    vec![w0.pop().unwrap(), w1.pop().unwrap(), wf0, wf1]
                 }
             };
             let (_, bh, bw) = ins[0].dim();
             ins.push(Array3::from_elem((1, bh, bw), t as f32));
             if let Some(fl) = &flow {
                 glue!("resize", {
-                    ins.push(resize(mask.view(), down));
-                    ins.push(resize(feat.view(), down));
+                    ins.push(rs(mask.view(), down));
+                    ins.push(rs(feat.view(), down));
                     let inv = down as f32;
-                    ins.push(resize(fl.view(), down).mapv_into(|v| v * inv));
+                    ins.push(rs(fl.view(), down).mapv_into(|v| v * inv));
                 });
             }
             let views: Vec<ArrayView3<f32>> = ins.iter().map(|x| x.view()).collect();
             let mut outs = piece!(Piece::Block(i), &views)?;
             glue!("resize", {
                 let up = s as f32;
-                let d = resize(outs[0].view(), s).mapv_into(|v| v * up);
-                mask = resize(outs[1].view(), s);
-                feat = resize(outs[2].view(), s);
+                let d = rs(outs[0].view(), s).mapv_into(|v| v * up);
+                mask = rs(outs[1].view(), s);
+                feat = rs(outs[2].view(), s);
                 flow = Some(match flow.take() {
                     None => d,
                     Some(fl) => fl + &d,
@@ -550,14 +601,26 @@ impl Prior {
             outs.clear();
         }
         let flow = flow.expect("five blocks ran");
+        let (a, b) = (flow.slice(s![0..2, .., ..]), flow.slice(s![2..4, .., ..]));
         let (w0, w1) = glue!(
             "warp",
-            (
-                warp(img0.view(), flow.slice(s![0..2, .., ..])),
-                warp(img1.view(), flow.slice(s![2..4, .., ..]))
-            )
+            if rg {
+                (warp(img0.view(), a), warp(img1.view(), b))
+            } else {
+                (
+                    warp_fast(&[img0.view()], a).remove(0),
+                    warp_fast(&[img1.view()], b).remove(0),
+                )
+            }
         );
-        let (m, image) = glue!("fuse", fuse(mask.view(), w0.view(), w1.view()));
+        let (m, image) = glue!(
+            "fuse",
+            if rg {
+                fuse(mask.view(), w0.view(), w1.view())
+            } else {
+                fuse_fast(mask.view(), w0.view(), w1.view())
+            }
+        );
         Ok(glue!(
             "crop",
             PriorOutput {
@@ -588,13 +651,14 @@ fn run_timed(
 ) -> TractResult<TVec<TValue>> {
     let mut state = TypedSimpleState::new(plan)?;
     state.run_plan_with_eval(inputs, |ctx, op_state, node, input| {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), thread_cpu());
         let r = tract_onnx::tract_core::plan::eval(ctx, op_state, node, input);
         times.push(OpTime {
             piece: piece.to_string(),
             node: node.name.clone(),
             op: node.op().name().to_string(),
             time: t0.elapsed(),
+            cpu: thread_cpu().saturating_sub(c0),
         });
         r
     })
@@ -618,111 +682,4 @@ fn pad_chw(img: &RgbF32, hp: usize, wp: usize) -> Array3<f32> {
 fn crop_hwc(x: &Array3<f32>, h: usize, w: usize) -> RgbF32 {
     let c = x.dim().0;
     RgbF32::from_shape_fn((h, w, c), |(y, xx, ch)| x[[ch, y, xx]])
-}
-
-/// The taps of one axis of a torch bilinear resize (align_corners=False) from `n_in` samples by
-/// `factor`: for each output index, the two source indices and the weight of the second.
-fn axis_taps(n_in: usize, factor: f64) -> Vec<(usize, usize, f32)> {
-    let n_out = (n_in as f64 * factor).floor() as usize;
-    (0..n_out)
-        .map(|d| {
-            let src = ((d as f64 + 0.5) / factor - 0.5).max(0.0);
-            let i0 = (src.floor() as usize).min(n_in - 1);
-            let i1 = (i0 + 1).min(n_in - 1);
-            (i0, i1, (src - i0 as f64) as f32)
-        })
-        .collect()
-}
-
-/// Bilinear resize of a C x H x W tensor by `factor` with torch's `F.interpolate(...,
-/// scale_factor=factor, mode="bilinear", align_corners=False)` semantics: output size
-/// floor(n * factor), source coordinate (d + 0.5) / factor - 0.5 clamped at 0, the upper
-/// neighbour clamped to the edge. Horizontal pass first, then vertical, each `a (1 - l) + b l`
-/// in float32 (training/prior/glue.py's `resize`). `factor` 1.0 returns a copy.
-pub fn resize(x: ArrayView3<f32>, factor: f64) -> Array3<f32> {
-    if factor == 1.0 {
-        return x.to_owned();
-    }
-    let (c, h, w) = x.dim();
-    let tx = axis_taps(w, factor);
-    let ty = axis_taps(h, factor);
-    let (ho, wo) = (ty.len(), tx.len());
-    let mut cols = Array3::<f32>::zeros((c, h, wo));
-    for ch in 0..c {
-        for y in 0..h {
-            for (dx, &(x0, x1, l)) in tx.iter().enumerate() {
-                cols[[ch, y, dx]] = x[[ch, y, x0]] * (1.0 - l) + x[[ch, y, x1]] * l;
-            }
-        }
-    }
-    let mut out = Array3::<f32>::zeros((c, ho, wo));
-    for ch in 0..c {
-        for (dy, &(y0, y1, l)) in ty.iter().enumerate() {
-            for dx in 0..wo {
-                out[[ch, dy, dx]] = cols[[ch, y0, dx]] * (1.0 - l) + cols[[ch, y1, dx]] * l;
-            }
-        }
-    }
-    out
-}
-
-/// Backward warp of a C x H x W tensor by a 2 x H x W flow (pixels: x, y): the value at
-/// p + flow(p), bilinear, the coordinate clamped to [0, W-1] x [0, H-1] first (torch
-/// `grid_sample(align_corners=True, padding_mode="border")`; training/prior/glue.py's `warp`,
-/// in its float32 operation order).
-pub fn warp(x: ArrayView3<f32>, flow: ndarray::ArrayView3<f32>) -> Array3<f32> {
-    let (c, h, w) = x.dim();
-    assert_eq!(flow.dim(), (2, h, w), "warp: flow shape");
-    let (fx, fy): (ArrayView2<f32>, ArrayView2<f32>) =
-        (flow.index_axis(Axis(0), 0), flow.index_axis(Axis(0), 1));
-    let mut out = Array3::<f32>::zeros((c, h, w));
-    let (wm, hm) = ((w - 1) as f32, (h - 1) as f32);
-    for y in 0..h {
-        for xx in 0..w {
-            let px = (xx as f32 + fx[[y, xx]]).max(0.0).min(wm);
-            let py = (y as f32 + fy[[y, xx]]).max(0.0).min(hm);
-            let (x0f, y0f) = (px.floor(), py.floor());
-            let (x0, y0) = (x0f as usize, y0f as usize);
-            let (ax, ay) = (px - x0f, py - y0f);
-            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-            for ch in 0..c {
-                let top = x[[ch, y0, x0]] * (1.0 - ax) + x[[ch, y0, x1]] * ax;
-                let bot = x[[ch, y1, x0]] * (1.0 - ax) + x[[ch, y1, x1]] * ax;
-                out[[ch, y, xx]] = top * (1.0 - ay) + bot * ay;
-            }
-        }
-    }
-    out
-}
-
-/// The logistic function, computed in f64 as glue.py does.
-pub fn sigmoid(x: f32) -> f32 {
-    (1.0 / (1.0 + (-(x as f64)).exp())) as f32
-}
-
-/// The final fuse: m = sigmoid(logit) (1 x H x W), image = m w0 + (1 - m) w1 (3 x H x W).
-fn fuse(
-    logit: ArrayView3<f32>,
-    w0: ArrayView3<f32>,
-    w1: ArrayView3<f32>,
-) -> (ndarray::Array2<f32>, Array3<f32>) {
-    let m = logit.index_axis(Axis(0), 0).mapv(sigmoid);
-    let (c, h, w) = w0.dim();
-    let image = Array3::from_shape_fn((c, h, w), |(ch, y, x)| {
-        let k = m[[y, x]];
-        k * w0[[ch, y, x]] + (1.0 - k) * w1[[ch, y, x]]
-    });
-    (m, image)
-}
-
-/// A (1, C, H, W) array as C x H x W (for callers holding NCHW tensors).
-pub fn squeeze_batch(x: Array4<f32>) -> Result<Array3<f32>> {
-    let (n, c, h, w) = x.dim();
-    if n != 1 {
-        return Err(Error::mismatch(
-            "prior tensor",
-            format!("batch of {n}, expected 1"),
-        ));
-    }
-    Ok(x.into_shape_with_order((c, h, w)).unwrap())
 }
