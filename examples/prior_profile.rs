@@ -7,9 +7,10 @@
 //! cargo run --release --example prior_profile -- [--scale 1.0] [--calls 5] [--threads N]
 //!     [--cpu] [--models models] [--json OUT.json] FRAME0.png FRAME1.png
 //!
-//! `--threads 1 --cpu` times each node by the calling thread's CPU time with tract on that one
-//! thread: the op-by-op figures least disturbed by other processes on a shared machine (compare
-//! with `training/prior/profile_torch.py --threads 1 --cpu`).
+//! `--threads 1 --cpu` (with `RAYON_NUM_THREADS=1` for the glue) times each node by the process's
+//! CPU time with everything on one thread: the op-by-op figures least disturbed by other
+//! processes on a shared machine (compare with `training/prior/profile_torch.py --threads 1
+//! --cpu`).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -19,6 +20,8 @@ use brushflow::frame::rgb8_to_f32;
 use brushflow::model::prior::{OpTime, Prior, PRIOR_DIR};
 
 fn main() {
+    // As the binary does: freed buffers stay in the process (no page faults per new buffer).
+    brushflow::alloc::retain_freed_memory();
     let mut args = std::env::args().skip(1);
     let (mut scale, mut calls, mut models, mut json) = (1.0f64, 5usize, None, None);
     let (mut threads, mut cpu) = (0usize, false);
@@ -98,6 +101,17 @@ fn main() {
             .entry((o.piece.clone(), o.op.clone()))
             .or_default() += m;
     }
+    let mut nodes: Vec<(String, String, String, f64)> = (0..n_nodes)
+        .map(|k| {
+            let o = &calls_t[0][k];
+            let m = calls_t
+                .iter()
+                .map(|c| ms(&c[k]))
+                .fold(f64::INFINITY, f64::min);
+            (o.piece.clone(), o.node.clone(), o.op.clone(), m)
+        })
+        .collect();
+    nodes.sort_by(|a, b| b.3.total_cmp(&a.3));
     let mut med: BTreeMap<String, f64> = BTreeMap::new();
     for op in by_op.keys() {
         let mut sums: Vec<f64> = calls_t
@@ -115,7 +129,7 @@ fn main() {
         "prior {w}x{h} scale {scale}, threads {threads} (0: all cores), per-node {}: plans {plan_s:.2} s; run min {plain_min:.1} median {:.1} \
          ms, profiled run min {profiled_min:.1} median {:.1} ms, sum of per-node minima \
          {total:.1} ms, {calls} calls",
-        if cpu { "thread CPU time" } else { "wall time" },
+        if cpu { "process CPU time" } else { "wall time" },
         median(&mut plain),
         median(&mut profiled)
     );
@@ -148,13 +162,14 @@ fn main() {
             "scale": scale,
             "calls": calls,
             "threads": threads,
-            "clock": if cpu { "thread cpu" } else { "wall" },
+            "clock": if cpu { "process cpu" } else { "wall" },
             "run_ms": plain,
             "profiled_ms": profiled,
             "by_op_min_sum_ms": by_op.iter().map(|(k, v)| (k.clone(), v.0)).collect::<BTreeMap<_, _>>(),
             "by_op_median_ms": med,
             "nodes": by_op.iter().map(|(k, v)| (k.clone(), v.1)).collect::<BTreeMap<_, _>>(),
             "by_piece_min_sum_ms": by_piece,
+            "top_nodes_min_ms": nodes.iter().take(60).collect::<Vec<_>>(),
             "by_piece_op_min_sum_ms": by_piece_op.iter().map(|((p, o), v)| (format!("{p}/{o}"), *v)).collect::<BTreeMap<_, _>>(),
         });
         std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();

@@ -117,56 +117,50 @@ struct Tap {
     ay: f32,
 }
 
-/// The warp's taps at the grid `rows` x `cols` of an `h` x `w` flow (x plane `fx`, y plane `fy`,
-/// row-major): exactly [`warp`]'s coordinate arithmetic.
-fn warp_taps(
+/// The warp's taps of one grid row: at source row `y` and columns `cols` of an `h` x `w` flow
+/// (x plane `fx`, y plane `fy`, row-major), exactly [`warp`]'s coordinate arithmetic (the
+/// clamped coordinate is >= 0, so its floor is the truncating cast).
+fn warp_taps_row(
     fx: &[f32],
     fy: &[f32],
-    w: usize,
-    h: usize,
-    rows: &[usize],
+    (h, w): (usize, usize),
+    y: usize,
     cols: &[usize],
-) -> Vec<Tap> {
+    taps: &mut Vec<Tap>,
+) {
     let (wm, hm) = ((w - 1) as f32, (h - 1) as f32);
-    let mut taps = vec![Tap::default(); rows.len() * cols.len()];
-    taps.par_chunks_mut(cols.len().max(1))
-        .zip(rows.par_iter())
-        .for_each(|(out, &y)| {
-            for (t, &xx) in out.iter_mut().zip(cols) {
-                let i = y * w + xx;
-                let px = (xx as f32 + fx[i]).max(0.0).min(wm);
-                let py = (y as f32 + fy[i]).max(0.0).min(hm);
-                let (x0f, y0f) = (px.floor(), py.floor());
-                let (x0, y0) = (x0f as usize, y0f as usize);
-                *t = Tap {
-                    base: (y0 * w + x0) as u32,
-                    sx: ((x0 + 1).min(w - 1) - x0) as u32,
-                    sy: (((y0 + 1).min(h - 1) - y0) * w) as u32,
-                    ax: px - x0f,
-                    ay: py - y0f,
-                };
-            }
-        });
-    taps
+    taps.clear();
+    taps.extend(cols.iter().map(|&xx| {
+        let i = y * w + xx;
+        let px = (xx as f32 + fx[i]).max(0.0).min(wm);
+        let py = (y as f32 + fy[i]).max(0.0).min(hm);
+        let (x0, y0) = (px as usize, py as usize);
+        let (x0f, y0f) = (x0 as f32, y0 as f32);
+        Tap {
+            base: (y0 * w + x0) as u32,
+            sx: ((x0 + 1).min(w - 1) - x0) as u32,
+            sy: (((y0 + 1).min(h - 1) - y0) * w) as u32,
+            ax: px - x0f,
+            ay: py - y0f,
+        }
+    }));
 }
 
-/// One channel plane gathered through `taps` into `out` (rows of `ncols`).
-fn gather(plane: &[f32], taps: &[Tap], out: &mut [f32], ncols: usize) {
-    out.par_chunks_mut(ncols.max(1))
-        .zip(taps.par_chunks(ncols.max(1)))
-        .for_each(|(o, t)| {
-            for (v, t) in o.iter_mut().zip(t) {
-                let b = t.base as usize;
-                let (sx, sy) = (t.sx as usize, t.sy as usize);
-                let (ax, ay) = (t.ax, t.ay);
-                let top = plane[b] * (1.0 - ax) + plane[b + sx] * ax;
-                let bot = plane[b + sy] * (1.0 - ax) + plane[b + sy + sx] * ax;
-                *v = top * (1.0 - ay) + bot * ay;
-            }
-        });
+/// One row of one channel plane gathered through `taps`.
+fn gather_row(plane: &[f32], taps: &[Tap], out: &mut [f32]) {
+    for (v, t) in out.iter_mut().zip(taps) {
+        let b = t.base as usize;
+        let (sx, sy) = (t.sx as usize, t.sy as usize);
+        let (ax, ay) = (t.ax, t.ay);
+        let top = plane[b] * (1.0 - ax) + plane[b + sx] * ax;
+        let bot = plane[b + sy] * (1.0 - ax) + plane[b + sy + sx] * ax;
+        *v = top * (1.0 - ay) + bot * ay;
+    }
 }
 
 /// Every tensor of `xs` (C_k x H x W) warped by `flow` (2 x H x W) at the grid rows x cols.
+/// Row-parallel: each grid row's taps are computed once and gathered from every channel while
+/// they are in cache.
 fn warp_grid(
     xs: &[ArrayView3<f32>],
     flow: ArrayView3<f32>,
@@ -182,32 +176,46 @@ fn warp_grid(
         .index_axis(Axis(0), 1)
         .as_standard_layout()
         .into_owned();
-    let taps = warp_taps(
-        fx.as_slice().unwrap(),
-        fy.as_slice().unwrap(),
-        w,
-        h,
-        rows,
-        cols,
-    );
-    xs.iter()
+    let (fx, fy) = (fx.as_slice().unwrap(), fy.as_slice().unwrap());
+    let srcs: Vec<_> = xs
+        .iter()
         .map(|x| {
-            let c = x.dim().0;
-            assert_eq!(x.dim(), (c, h, w), "warp: tensor and flow sizes");
-            let x = x.as_standard_layout();
-            let src = x.as_slice().unwrap();
-            let n = rows.len() * cols.len();
-            let mut out = vec![0.0f32; c * n];
-            for ch in 0..c {
-                gather(
-                    &src[ch * h * w..(ch + 1) * h * w],
-                    &taps,
-                    &mut out[ch * n..(ch + 1) * n],
-                    cols.len(),
-                );
-            }
-            Array3::from_shape_vec((c, rows.len(), cols.len()), out).unwrap()
+            assert_eq!(&x.shape()[1..], &[h, w], "warp: tensor and flow sizes");
+            x.as_standard_layout()
         })
+        .collect();
+    // Every source channel plane, in output order.
+    let planes: Vec<&[f32]> = srcs
+        .iter()
+        .flat_map(|x| x.as_slice().unwrap().chunks(h * w))
+        .collect();
+    let n = rows.len() * cols.len();
+    let mut outs: Vec<Vec<f32>> = xs.iter().map(|x| vec![0.0f32; x.dim().0 * n]).collect();
+    if n > 0 {
+        // Per grid row, its slice of every output channel plane.
+        let mut per_row: Vec<Vec<&mut [f32]>> = (0..rows.len())
+            .map(|_| Vec::with_capacity(planes.len()))
+            .collect();
+        for out in outs.iter_mut() {
+            for plane in out.chunks_mut(n) {
+                for (r, row) in plane.chunks_mut(cols.len()).enumerate() {
+                    per_row[r].push(row);
+                }
+            }
+        }
+        per_row.into_par_iter().zip(rows.par_iter()).for_each_init(
+            Vec::new,
+            |taps, (mut row_outs, &y)| {
+                warp_taps_row(fx, fy, (h, w), y, cols, taps);
+                for (o, plane) in row_outs.iter_mut().zip(&planes) {
+                    gather_row(plane, taps, o);
+                }
+            },
+        );
+    }
+    outs.into_iter()
+        .zip(xs)
+        .map(|(o, x)| Array3::from_shape_vec((x.dim().0, rows.len(), cols.len()), o).unwrap())
         .collect()
 }
 

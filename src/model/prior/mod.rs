@@ -147,19 +147,20 @@ pub struct OpTime {
     pub op: String,
     /// Wall time.
     pub time: Duration,
-    /// CPU time of the calling thread (all of the op's work when the prior runs on one thread,
-    /// [`Prior::with_threads`]`(1)`; unlike wall time, not inflated by other processes).
+    /// CPU time of the process (all threads) during the op: the op's own work when the prior
+    /// runs on one thread ([`Prior::with_threads`]`(1)`, and `RAYON_NUM_THREADS=1` for the
+    /// glue); unlike wall time, not inflated by other processes.
     pub cpu: Duration,
 }
 
-/// CPU time of the calling thread so far.
-fn thread_cpu() -> Duration {
+/// CPU time of the process so far.
+fn process_cpu() -> Duration {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: clock_gettime writes one timespec through a valid pointer.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
     if rc != 0 {
         return Duration::ZERO;
     }
@@ -505,7 +506,7 @@ impl Prior {
         // One glue step, timed when profiling.
         macro_rules! glue {
             ($name:expr, $e:expr) => {{
-                let (t0, c0) = (Instant::now(), times.is_some().then(thread_cpu));
+                let (t0, c0) = (Instant::now(), times.is_some().then(process_cpu));
                 let r = $e;
                 if let Some(times) = times.as_deref_mut() {
                     times.push(OpTime {
@@ -513,7 +514,7 @@ impl Prior {
                         node: $name.into(),
                         op: format!("glue {}", $name),
                         time: t0.elapsed(),
-                        cpu: thread_cpu().saturating_sub(c0.unwrap_or_default()),
+                        cpu: process_cpu().saturating_sub(c0.unwrap_or_default()),
                     });
                 }
                 r
@@ -651,14 +652,14 @@ fn run_timed(
 ) -> TractResult<TVec<TValue>> {
     let mut state = TypedSimpleState::new(plan)?;
     state.run_plan_with_eval(inputs, |ctx, op_state, node, input| {
-        let (t0, c0) = (Instant::now(), thread_cpu());
+        let (t0, c0) = (Instant::now(), process_cpu());
         let r = tract_onnx::tract_core::plan::eval(ctx, op_state, node, input);
         times.push(OpTime {
             piece: piece.to_string(),
             node: node.name.clone(),
             op: node.op().name().to_string(),
             time: t0.elapsed(),
-            cpu: thread_cpu().saturating_sub(c0),
+            cpu: process_cpu().saturating_sub(c0),
         });
         r
     })
