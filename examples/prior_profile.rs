@@ -169,7 +169,7 @@ fn main() {
             "by_op_median_ms": med,
             "nodes": by_op.iter().map(|(k, v)| (k.clone(), v.1)).collect::<BTreeMap<_, _>>(),
             "by_piece_min_sum_ms": by_piece,
-            "top_nodes_min_ms": nodes.iter().take(60).collect::<Vec<_>>(),
+            "nodes_min_ms": nodes,
             "by_piece_op_min_sum_ms": by_piece_op.iter().map(|((p, o), v)| (format!("{p}/{o}"), *v)).collect::<BTreeMap<_, _>>(),
         });
         std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
