@@ -272,8 +272,14 @@ fn descend<const P: usize>(
 /// A patch whose SSD at its flow is above this fraction of its own energy (`sum T^2` of the
 /// mean-normalized template) is not explained by that flow: [`wide_search`] looks further.
 const POOR_FIT: f32 = 0.5;
-/// A wide-search result replaces the flow only if its SSD is below this fraction of the old.
+/// A wide-search result replaces the flow only if its SSD is below this fraction of the old,
+/// below [`WIDE_FIT`] of the template's energy (it explains the patch well, not just better),
+/// and below [`WIDE_UNIQUE`] of the best SSD found farther than 4 pixels from it (no look-alike
+/// elsewhere: repeated texture and occluded patches, which have no true match, stay as they
+/// were).
 const WIDE_GAIN: f32 = 0.5;
+const WIDE_FIT: f32 = 0.2;
+const WIDE_UNIQUE: f32 = 0.5;
 /// Templates with less energy than this per pixel (intensity levels squared) are too flat to
 /// be matched reliably far away.
 const WIDE_MIN_ENERGY: f32 = 16.0;
@@ -327,12 +333,28 @@ fn wide_patch<const P: usize>(
             *best = (e.2, du, dv);
         }
     };
+    // The lattice scan keeps the SSDs to find the best one away from the winner afterwards.
+    let mut lattice = Vec::with_capacity((radius as usize + 1).pow(2));
     for dv in (-radius..=radius).step_by(2) {
         for du in (-radius..=radius).step_by(2) {
-            probe(du, dv, &mut best);
+            let e = eval(&tp, lv.i1, x0, y0, du as f32, dv as f32);
+            if e.0 == du as f32 && e.1 == dv as f32 {
+                lattice.push((e.2, du, dv));
+                if e.2 < best.0 {
+                    best = (e.2, du, dv);
+                }
+            }
         }
     }
     if best.0 == f32::MAX {
+        return None;
+    }
+    let rival = lattice
+        .iter()
+        .filter(|&&(_, du, dv)| (du - best.1).abs() > 4 || (dv - best.2).abs() > 4)
+        .map(|&(e, _, _)| e)
+        .fold(f32::MAX, f32::min);
+    if best.0 > WIDE_UNIQUE * rival {
         return None;
     }
     let (cu, cv) = (best.1, best.2);
@@ -347,7 +369,7 @@ fn wide_patch<const P: usize>(
     } else {
         (best.1 as f32, best.2 as f32, best.0)
     };
-    (cand.2 < WIDE_GAIN * now.2).then_some([cand.0, cand.1])
+    (cand.2 < WIDE_GAIN * now.2 && cand.2 < WIDE_FIT * tp.stt).then_some([cand.0, cand.1])
 }
 
 #[inline(always)]

@@ -353,10 +353,12 @@ fn bidir_wall_vs_cpu() {
         crate::frame::luma(&crate::frame::rgb8_to_f32(&img))
     };
     let (a, b) = (ld("frame2.png"), ld("frame3.png"));
-    let q = std::env::var("BF_Q").unwrap_or("fast".into());
-    let o = super::FlowOptions::from_name(&q).unwrap();
     let n = 20;
-    for name in ["bidirectional", "two estimates", "masks only"] {
+    for (q, name) in ["fast", "balanced", "best"]
+        .into_iter()
+        .flat_map(|q| ["bidirectional", "two estimates", "masks only"].map(|n| (q, n)))
+    {
+        let o = super::FlowOptions::from_name(q).unwrap();
         let f = super::estimate_flow(&a, &b, &o, None).unwrap();
         let (c, t) = (cpu_ms(), std::time::Instant::now());
         for _ in 0..n {
