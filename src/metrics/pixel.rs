@@ -111,7 +111,9 @@ pub fn sobel_energy(y: &[f32], w: usize, h: usize) -> f64 {
     if w == 0 || h == 0 || y.len() != w * h {
         return 0.0;
     }
-    let total: f64 = (0..h)
+    // Row sums in parallel, added in row order: a parallel `sum` would group them by how the
+    // work was split, and the last bit of the result would change from run to run.
+    let rows: Vec<f64> = (0..h)
         .into_par_iter()
         .map(|r| {
             let up = &y[reflect101(r as isize - 1, h) * w..][..w];
@@ -127,8 +129,8 @@ pub fn sobel_energy(y: &[f32], w: usize, h: usize) -> f64 {
             }
             acc
         })
-        .sum();
-    total / (w * h) as f64
+        .collect();
+    rows.iter().sum::<f64>() / (w * h) as f64
 }
 
 /// Plain reference for [`sobel_energy`]: the two 3x3 kernels applied tap by tap.

@@ -98,7 +98,9 @@ pub(crate) fn mean_std(v: &[f32]) -> (f32, f32) {
     if v.is_empty() {
         return (0.0, 0.0);
     }
-    let (s, s2) = v
+    // Chunk sums in parallel, added in chunk order (a parallel reduce would group them by how
+    // the work was split: the result would not be the same from run to run).
+    let parts: Vec<(f64, f64)> = v
         .par_chunks(4096)
         .map(|c| {
             let (mut a, mut b) = (0.0f64, 0.0f64);
@@ -108,7 +110,8 @@ pub(crate) fn mean_std(v: &[f32]) -> (f32, f32) {
             }
             (a, b)
         })
-        .reduce(|| (0.0, 0.0), |p, q| (p.0 + q.0, p.1 + q.1));
+        .collect();
+    let (s, s2) = parts.iter().fold((0.0, 0.0), |p, q| (p.0 + q.0, p.1 + q.1));
     let n = v.len() as f64;
     let mean = s / n;
     let var = (s2 / n - mean * mean).max(0.0);
