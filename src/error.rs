@@ -155,6 +155,13 @@ pub enum Error {
         /// Output frames written before stopping.
         written: u64,
     },
+    /// The run was stopped by Ctrl-C / SIGTERM and its unfinished output removed (an
+    /// all-or-nothing output: nothing appears under the output name).
+    #[error("interrupted: stopped before the end of the input; the unfinished output ({written} frames) was removed and nothing was written")]
+    Cancelled {
+        /// Output frames that had been written to the temporary output.
+        written: u64,
+    },
 }
 
 impl Error {

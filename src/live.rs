@@ -58,6 +58,8 @@ pub struct LiveOptions {
     pub backend: crate::gpu::Backend,
     /// Print the controller's steps with their reasons to stderr.
     pub trace: bool,
+    /// Folder output: replace an existing non-empty folder at the end (else it is refused).
+    pub overwrite: bool,
     /// Stops intake when set (the binary sets it on Ctrl-C); the frames in flight are finished.
     pub stop: StopFlag,
 }
@@ -95,6 +97,11 @@ pub fn run_live(args: &LiveOptions) -> Result<()> {
             rate,
             aspect: info.aspect,
             protect: vec![args.input.clone()],
+            folder: if args.overwrite {
+                crate::io::FolderMode::Overwrite
+            } else {
+                crate::io::FolderMode::New
+            },
             ..SinkOptions::default()
         },
     )?;

@@ -420,6 +420,12 @@ impl FfmpegSource {
         if buf.is_empty() {
             let status = self.child.wait().ok();
             if status.is_some_and(|s| s.success()) {
+                if self.next == 0 {
+                    return Err(Error::format(
+                        self.path.display().to_string(),
+                        "holds no video frames (ffmpeg decoded none)",
+                    ));
+                }
                 return Ok(None);
             }
             return Err(failed(

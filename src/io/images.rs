@@ -6,15 +6,15 @@
 //! [`Frame::alpha16`] for 16-bit files) and interpolated with the colour; 16-bit images keep
 //! their 16-bit pixels ([`Frame::rgb16`]). Every frame must have the first frame's size. The PNG
 //! sink writes `000001.png`, ... (named by output index; 16-bit PNG for 16-bit frames, RGBA PNG
-//! for frames with alpha), each under a temporary name renamed when complete. No paper
-//! equation lives here.
+//! for frames with alpha) into a temporary sibling folder that is renamed into place when the
+//! run is complete. No paper equation lives here.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use image::{DynamicImage, ImageReader};
 
-use super::{Limits, Sink, Source, SourceOptions, StreamInfo, TempFile};
+use super::{FolderMode, Limits, Sink, Source, SourceOptions, StreamInfo, TempDir, TempFile};
 use crate::frame::{Frame, Rational};
 use crate::{Error, Result};
 
@@ -48,16 +48,50 @@ pub fn read_image(path: &Path, limits: &Limits) -> Result<Decoded> {
     il.max_image_height = Some(limits.max_height.min(u32::MAX as usize) as u32);
     il.max_alloc = Some((limits.max_pixels as u64).saturating_mul(16));
     reader.limits(il);
+    let format = reader.format();
     let img = reader.decode().map_err(|e| Error::Image {
         path: path.to_path_buf(),
         source: e,
     })?;
+    check_complete(path, format)?;
     limits.check(
         &path.display().to_string(),
         img.width() as usize,
         img.height() as usize,
     )?;
     Ok(to_rgb(img))
+}
+
+/// Bytes at the end of a file searched for its format's end marker (trailing padding after the
+/// marker is accepted).
+const TAIL_BYTES: u64 = 64;
+
+/// Errors when a JPEG or PNG file stops before its end marker (JPEG `FF D9`, PNG `IEND`): the
+/// `image` crate's JPEG decoder fills a truncated scan with grey instead of failing.
+fn check_complete(path: &Path, format: Option<image::ImageFormat>) -> Result<()> {
+    use std::io::{Read, Seek, SeekFrom};
+    let (marker, what): (&[u8], &str) = match format {
+        Some(image::ImageFormat::Jpeg) => (
+            &[0xFF, 0xD9],
+            "JPEG data ends before its end-of-image marker (FF D9)",
+        ),
+        Some(image::ImageFormat::Png) => (b"IEND", "PNG data ends before its IEND chunk"),
+        _ => return Ok(()),
+    };
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = f.metadata().map_err(|e| Error::io(path, e))?.len();
+    f.seek(SeekFrom::Start(len.saturating_sub(TAIL_BYTES)))
+        .map_err(|e| Error::io(path, e))?;
+    let mut tail = Vec::with_capacity(TAIL_BYTES as usize);
+    f.read_to_end(&mut tail).map_err(|e| Error::io(path, e))?;
+    if tail.windows(marker.len()).any(|w| w == marker) {
+        Ok(())
+    } else {
+        Err(Error::format(
+            path.display().to_string(),
+            format!("{what}: the file is truncated or damaged"),
+        ))
+    }
 }
 
 /// Converts any decoded image to 8-bit RGB, keeping its alpha aside.
@@ -321,34 +355,51 @@ impl Source for ImageSequence {
     }
 }
 
-/// A folder of PNG files `000001.png`, `000002.png`, ... as a [`Sink`].
+/// A folder of PNG files `000001.png`, `000002.png`, ... as a [`Sink`], written into a
+/// temporary sibling folder and moved into place by [`Sink::finish`] (see [`FolderMode`]).
 pub struct PngSequence {
-    dir: PathBuf,
+    temp: TempDir,
+    mode: FolderMode,
     size: (usize, usize),
     written: u64,
 }
 
 impl PngSequence {
-    /// A sink writing into `dir` (created with the first frame, so a run that fails before
-    /// any output leaves nothing behind).
+    /// A sink writing a new folder `dir` ([`FolderMode::New`]: refused when `dir` holds
+    /// files).
     pub fn create(dir: &Path, width: usize, height: usize) -> Result<Self> {
+        Self::create_with(dir, width, height, FolderMode::New)
+    }
+
+    /// A sink writing `dir` in `mode`. Nothing appears under `dir` before
+    /// [`Sink::finish`]; the temporary folder is made with the first frame.
+    pub fn create_with(dir: &Path, width: usize, height: usize, mode: FolderMode) -> Result<Self> {
         if dir.exists() && !dir.is_dir() {
             return Err(Error::bad_option(
                 dir.display().to_string(),
                 "exists and is not a folder (PNG output needs a folder)",
             ));
         }
+        if mode == FolderMode::New && dir.is_dir() && !super::dir_is_empty(dir)? {
+            return Err(super::not_empty(dir));
+        }
         Ok(PngSequence {
-            dir: dir.to_path_buf(),
+            temp: TempDir::for_dest(dir)?,
+            mode,
             size: (width, height),
             written: 0,
         })
     }
 
-    /// The path of output frame `n` (0-based output index; a whole run writes 0, 1, 2, ...).
+    /// The final path of output frame `n` (0-based output index; a whole run writes 0, 1,
+    /// 2, ...).
     pub fn frame_path(&self, n: u64) -> PathBuf {
-        self.dir.join(format!("{:06}.png", n + 1))
+        self.temp.dest().join(frame_name(n))
     }
+}
+
+fn frame_name(n: u64) -> String {
+    format!("{:06}.png", n + 1)
 }
 
 impl Sink for PngSequence {
@@ -366,11 +417,9 @@ impl Sink for PngSequence {
                 ),
             ));
         }
-        if self.written == 0 {
-            std::fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
-        }
+        self.temp.create()?;
         // Named by the output index, so the segments of one run fill one folder.
-        let path = self.frame_path(frame.index);
+        let path = self.temp.path().join(frame_name(frame.index));
         match (&frame.rgb16, &frame.alpha, &frame.alpha16) {
             // RGBA frames come out as RGBA PNG (16-bit when the colour or the alpha is).
             (Some(deep), _, Some(a16)) => write_png_any(&path, &rgba16_of(deep, a16))?,
@@ -389,6 +438,12 @@ impl Sink for PngSequence {
     }
 
     fn finish(self: Box<Self>) -> Result<u64> {
-        Ok(self.written)
+        let written = self.written;
+        match self.mode {
+            FolderMode::Merge => self.temp.commit_merge()?,
+            FolderMode::New => self.temp.commit_new(false)?,
+            FolderMode::Overwrite => self.temp.commit_new(true)?,
+        }
+        Ok(written)
     }
 }

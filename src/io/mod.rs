@@ -9,10 +9,12 @@
 //!   limited/full range, source planes kept for byte-exact pass-through;
 //! - any other container through an `ffmpeg` child process ([`ffmpeg`]).
 //!
-//! Untrusted header values are checked against [`Limits`] before anything is allocated. Files
-//! are written under a temporary name in the destination folder and renamed when complete, so an
-//! interrupted or failed run leaves no half-written frame or video, and an output never replaces
-//! an input. No paper equation lives here.
+//! Untrusted header values are checked against [`Limits`] before anything is allocated. Outputs
+//! are all or nothing: files are written under a temporary name in the destination folder
+//! ([`TempFile`]) and image folders into a temporary sibling folder ([`TempDir`]), renamed into
+//! place when complete, so a failed or interrupted run leaves nothing under the output name; a
+//! non-empty output folder is refused unless replaced ([`FolderMode`]), and an output never
+//! replaces an input. No paper equation lives here.
 
 pub mod demo;
 pub mod ffmpeg;
@@ -172,6 +174,24 @@ pub struct SinkOptions {
     /// Container output: colour tags as ffmpeg output options (`-colorspace bt709`, ...),
     /// read from the source by [`ffmpeg::probe_colour`].
     pub colour: Vec<(String, String)>,
+    /// Image-folder output: what happens to an existing folder (default [`FolderMode::New`]:
+    /// a non-empty one is refused).
+    pub folder: FolderMode,
+}
+
+/// How an image-folder output treats the folder it is given. In every mode the frames are
+/// written into a temporary sibling folder (`.<name>.partial-<pid>`) and appear under the
+/// output name only when the run succeeds; a failed or interrupted run removes them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FolderMode {
+    /// The folder must be missing or empty; the finished folder is renamed into place.
+    #[default]
+    New,
+    /// An existing folder is replaced, by rename, by the finished one at the end of the run.
+    Overwrite,
+    /// The frames are moved into the folder beside the ones already there, replacing those of
+    /// the same name (segments of one run, named by their whole-run output index).
+    Merge,
 }
 
 impl Default for SinkOptions {
@@ -185,6 +205,7 @@ impl Default for SinkOptions {
             depth: 8,
             audio_from: None,
             colour: Vec::new(),
+            folder: FolderMode::New,
         }
     }
 }
@@ -296,7 +317,12 @@ pub fn open_sink(
     match kind {
         Kind::Stdio => Ok(Box::new(y4m::Y4mSink::stdout(yuv, opts)?)),
         Kind::Y4m => Ok(Box::new(y4m::Y4mSink::create(path, yuv, opts)?)),
-        Kind::Images => Ok(Box::new(images::PngSequence::create(path, width, height)?)),
+        Kind::Images => Ok(Box::new(images::PngSequence::create_with(
+            path,
+            width,
+            height,
+            opts.folder,
+        )?)),
         Kind::Ffmpeg => Ok(Box::new(ffmpeg::FfmpegSink::create(
             path, width, height, opts,
         )?)),
@@ -420,8 +446,10 @@ impl TempFile {
             Some(ext) => format!(".{name}.partial.{}", ext.to_string_lossy()),
             None => format!(".{name}.partial"),
         };
+        let tmp = dest.with_file_name(tmp_name);
+        register_partial(&tmp);
         TempFile {
-            tmp: dest.with_file_name(tmp_name),
+            tmp,
             dest: dest.to_path_buf(),
             done: false,
         }
@@ -441,6 +469,7 @@ impl TempFile {
     pub fn commit(mut self) -> Result<()> {
         std::fs::rename(&self.tmp, &self.dest).map_err(|e| Error::io(&self.dest, e))?;
         self.done = true;
+        unregister_partial(&self.tmp);
         Ok(())
     }
 }
@@ -449,6 +478,223 @@ impl Drop for TempFile {
     fn drop(&mut self) {
         if !self.done {
             let _ = std::fs::remove_file(&self.tmp);
+            unregister_partial(&self.tmp);
+        }
+    }
+}
+
+/// Temporary outputs of this process still being written (files and folders).
+static PARTIALS: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+fn register_partial(path: &Path) {
+    if let Ok(mut p) = PARTIALS.lock() {
+        p.push(path.to_path_buf());
+    }
+}
+
+fn unregister_partial(path: &Path) {
+    if let Ok(mut p) = PARTIALS.lock() {
+        if let Some(i) = p.iter().rposition(|q| q == path) {
+            p.swap_remove(i);
+        }
+    }
+}
+
+/// Removes every temporary output of this process still being written. For an exit that skips
+/// destructors (the binary's second Ctrl-C): the outputs' own drops do this otherwise.
+pub fn remove_partial_outputs() {
+    let paths = match PARTIALS.lock() {
+        Ok(mut p) => std::mem::take(&mut *p),
+        Err(_) => return,
+    };
+    for p in paths {
+        if p.is_dir() {
+            let _ = std::fs::remove_dir_all(&p);
+        } else {
+            let _ = std::fs::remove_file(&p);
+        }
+    }
+}
+
+/// A folder being filled under a temporary sibling name, `.<name>.partial-<pid>`; one of the
+/// `commit_*` methods moves it into place, dropping it uncommitted removes it. Temporary
+/// folders left by a process that no longer runs (killed) are removed when the next one for
+/// the same destination is made.
+pub struct TempDir {
+    tmp: PathBuf,
+    dest: PathBuf,
+    created: bool,
+    done: bool,
+}
+
+impl TempDir {
+    /// The temporary folder for `dest` (created by [`TempDir::create`]).
+    pub fn for_dest(dest: &Path) -> Result<TempDir> {
+        let name = dest.file_name().ok_or_else(|| {
+            Error::bad_option(
+                "output",
+                format!(
+                    "{} names no folder (give a folder name, e.g. out/frames)",
+                    dest.display()
+                ),
+            )
+        })?;
+        let name = name.to_string_lossy().into_owned();
+        let tmp = dest.with_file_name(format!(".{name}.partial-{}", std::process::id()));
+        remove_stale(dest, &name);
+        Ok(TempDir {
+            tmp,
+            dest: dest.to_path_buf(),
+            created: false,
+            done: false,
+        })
+    }
+
+    /// The temporary folder (write here).
+    pub fn path(&self) -> &Path {
+        &self.tmp
+    }
+
+    /// The final folder.
+    pub fn dest(&self) -> &Path {
+        &self.dest
+    }
+
+    /// Creates the temporary folder (and the destination's parent) if not done yet.
+    pub fn create(&mut self) -> Result<()> {
+        if !self.created {
+            ensure_parent(&self.dest)?;
+            if self.tmp.exists() {
+                // Ours from an earlier sink of this process that was not cleaned: start over.
+                let _ = std::fs::remove_dir_all(&self.tmp);
+            }
+            std::fs::create_dir(&self.tmp).map_err(|e| Error::io(&self.tmp, e))?;
+            register_partial(&self.tmp);
+            self.created = true;
+        }
+        Ok(())
+    }
+
+    /// Renames the folder to its destination, which must be missing or empty unless
+    /// `overwrite`: then an existing destination is moved aside, the finished folder renamed
+    /// in, and the old one removed.
+    pub fn commit_new(mut self, overwrite: bool) -> Result<()> {
+        self.create()?;
+        if self.dest.is_dir() && dir_is_empty(&self.dest)? {
+            std::fs::remove_dir(&self.dest).map_err(|e| Error::io(&self.dest, e))?;
+        }
+        if self.dest.exists() {
+            if !overwrite {
+                return Err(not_empty(&self.dest));
+            }
+            let name = self.dest.file_name().unwrap_or_default().to_string_lossy();
+            let old = self
+                .dest
+                .with_file_name(format!(".{name}.old-{}", std::process::id()));
+            std::fs::rename(&self.dest, &old).map_err(|e| Error::io(&self.dest, e))?;
+            if let Err(e) = std::fs::rename(&self.tmp, &self.dest) {
+                // Put the old folder back: the run fails, nothing changed.
+                let _ = std::fs::rename(&old, &self.dest);
+                return Err(Error::io(&self.dest, e));
+            }
+            self.done = true;
+            unregister_partial(&self.tmp);
+            remove_path(&old);
+            return Ok(());
+        }
+        std::fs::rename(&self.tmp, &self.dest).map_err(|e| Error::io(&self.dest, e))?;
+        self.done = true;
+        unregister_partial(&self.tmp);
+        Ok(())
+    }
+
+    /// Moves the files of the folder into the destination (created when missing), replacing
+    /// files of the same name, then removes the temporary folder.
+    pub fn commit_merge(mut self) -> Result<()> {
+        self.create()?;
+        if !self.dest.is_dir() {
+            std::fs::create_dir_all(&self.dest).map_err(|e| Error::io(&self.dest, e))?;
+        }
+        let entries = std::fs::read_dir(&self.tmp).map_err(|e| Error::io(&self.tmp, e))?;
+        let mut names = Vec::new();
+        for entry in entries {
+            names.push(entry.map_err(|e| Error::io(&self.tmp, e))?.file_name());
+        }
+        names.sort();
+        for n in names {
+            let to = self.dest.join(&n);
+            std::fs::rename(self.tmp.join(&n), &to).map_err(|e| Error::io(&to, e))?;
+        }
+        std::fs::remove_dir(&self.tmp).map_err(|e| Error::io(&self.tmp, e))?;
+        self.done = true;
+        unregister_partial(&self.tmp);
+        Ok(())
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if self.created && !self.done {
+            let _ = std::fs::remove_dir_all(&self.tmp);
+            unregister_partial(&self.tmp);
+        }
+    }
+}
+
+/// The refusal of a non-empty output folder.
+pub fn not_empty(dir: &Path) -> Error {
+    Error::bad_option(
+        "output",
+        format!(
+            "{} exists and is not empty: give another folder, remove it, or pass --overwrite to \
+             replace it when the run succeeds",
+            dir.display()
+        ),
+    )
+}
+
+/// True when the folder `dir` holds no entry.
+pub fn dir_is_empty(dir: &Path) -> Result<bool> {
+    let mut rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    Ok(rd.next().is_none())
+}
+
+fn remove_path(p: &Path) {
+    if p.is_dir() {
+        let _ = std::fs::remove_dir_all(p);
+    } else {
+        let _ = std::fs::remove_file(p);
+    }
+}
+
+/// Removes `.<name>.partial-<pid>` and `.<name>.old-<pid>` siblings of `dest` whose process is
+/// gone (Linux: no `/proc/<pid>`), left by a killed run.
+fn remove_stale(dest: &Path, name: &str) {
+    if !cfg!(target_os = "linux") {
+        return;
+    }
+    let parent = match dest.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let Ok(rd) = std::fs::read_dir(&parent) else {
+        return;
+    };
+    let prefixes = [format!(".{name}.partial-"), format!(".{name}.old-")];
+    for entry in rd.flatten() {
+        let n = entry.file_name().to_string_lossy().into_owned();
+        for pre in &prefixes {
+            let Some(pid) = n.strip_prefix(pre.as_str()) else {
+                continue;
+            };
+            let Ok(pid) = pid.parse::<u32>() else {
+                continue;
+            };
+            let alive =
+                pid == std::process::id() || Path::new("/proc").join(pid.to_string()).exists();
+            if !alive {
+                remove_path(&entry.path());
+            }
         }
     }
 }

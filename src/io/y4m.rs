@@ -443,13 +443,26 @@ impl Y4mSource {
     }
 }
 
+impl Y4mSource {
+    /// The end of the stream after `read` frames: an error when there were none (a stream
+    /// header and no frame is a damaged or empty input, not an empty video).
+    fn no_frames(&self, read: u64) -> Option<Result<Frame>> {
+        (read == 0).then(|| {
+            Err(Error::format(
+                self.info.name.clone(),
+                "has a stream header but no frames (expected at least one FRAME)",
+            ))
+        })
+    }
+}
+
 impl Iterator for Y4mSource {
     type Item = Result<Frame>;
     fn next(&mut self) -> Option<Result<Frame>> {
         let index = self.reader.next_index;
         if self.reader.depth() > 8 {
             return match self.reader.read_deep() {
-                Ok(None) => None,
+                Ok(None) => self.no_frames(index),
                 Err(e) => Some(Err(e)),
                 Ok(Some(planes)) => {
                     let pts = match Rational::from_int(index).checked_div(self.info.rate) {
@@ -463,7 +476,7 @@ impl Iterator for Y4mSource {
             };
         }
         match self.reader.read_planes() {
-            Ok(None) => None,
+            Ok(None) => self.no_frames(index),
             Err(e) => Some(Err(e)),
             Ok(Some(planes)) => {
                 let rgb = yuv_to_rgb(&planes);

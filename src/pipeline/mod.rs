@@ -819,6 +819,11 @@ pub struct RunOptions {
     /// Emission deadlines (live streams under a latency budget): `encode` emits a stand-in for
     /// an output frame that is not ready by its deadline and drops the real one when it comes.
     pub guard: Option<Arc<dyn DeadlineGuard>>,
+    /// On a stop by [`RunOptions::stop`], discard the output (the sink is dropped, not
+    /// finished, so its temporary file or folder is removed) and return [`Error::Cancelled`]
+    /// instead of completing it: the all-or-nothing outputs of `interp`. Default false (a live
+    /// run's recording is complete up to the stop).
+    pub discard_on_stop: bool,
 }
 
 /// Deadlines of the output frames of a live stream, for the `encode` stage (see
@@ -868,6 +873,7 @@ impl Default for RunOptions {
             on_frame: None,
             timeline: Timeline::default(),
             guard: None,
+            discard_on_stop: false,
         }
     }
 }
@@ -875,7 +881,8 @@ impl Default for RunOptions {
 /// Runs the whole pipeline from `source` to `sink` on six named threads. Returns when the sink
 /// is complete; the first error (by stream order) comes back as [`Error::Stage`]; a stop by
 /// [`RunOptions::stop`] completes the sink with the frames in flight and returns
-/// [`Error::Interrupted`].
+/// [`Error::Interrupted`] (with [`RunOptions::discard_on_stop`]: drops the sink and returns
+/// [`Error::Cancelled`]).
 pub fn run(
     source: Box<dyn Source>,
     sink: Box<dyn Sink>,
@@ -906,11 +913,12 @@ pub fn run(
         .map_err(|e| Error::io("thread decode", e))?;
     let on_frame = opts.on_frame.clone();
     let guard = opts.guard.clone();
+    let discard = opts.discard_on_stop.then(|| opts.stop.clone());
     let encode = std::thread::Builder::new()
         .name("encode".into())
         .spawn({
             let st = stats.clone();
-            move || encode_stage(sink, &st, out_rx, on_frame, guard)
+            move || encode_stage(sink, &st, out_rx, on_frame, guard, discard)
         })
         .map_err(|e| Error::io("thread encode", e))?;
     let written = encode.join().unwrap_or_else(|p| {
@@ -930,6 +938,9 @@ pub fn run(
         decode.join().ok()
     };
     if opts.stop.is_stopped() {
+        if opts.discard_on_stop {
+            return Err(Error::Cancelled { written });
+        }
         return Err(Error::Interrupted { written });
     }
     Ok(RunReport {
@@ -998,6 +1009,7 @@ fn encode_stage(
     rx: Receiver<Result<Frame>>,
     on_frame: Option<Arc<dyn Fn(u64) + Send + Sync>>,
     guard: Option<Arc<dyn DeadlineGuard>>,
+    discard: Option<StopFlag>,
 ) -> Result<u64> {
     let mut written = 0u64;
     let mut last: Option<u64> = None;
@@ -1039,6 +1051,11 @@ fn encode_stage(
         if let Some(f) = &on_frame {
             f(written);
         }
+    }
+    if discard.is_some_and(|s| s.is_stopped()) {
+        // Stopped: the output is incomplete; dropping the sink removes it.
+        drop(sink);
+        return Ok(written);
     }
     sink.finish()
         .map_err(|e| stage_err("encode", "finishing the output".into(), e))

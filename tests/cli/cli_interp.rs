@@ -47,8 +47,21 @@ fn listing(dir: &Path) -> Vec<String> {
     names
 }
 
-/// Final (non-temporary) names in `dir` while a run may still be writing.
-fn finished_names(dir: &Path) -> usize {
+/// Final (non-temporary) names in the temporary folder (`.<name>.partial-<pid>`) of the output
+/// folder `out` while a run is still writing it.
+fn finished_names(out: &Path) -> usize {
+    let name = out.file_name().unwrap().to_string_lossy().into_owned();
+    let parent = out.parent().unwrap();
+    let Some(dir) = std::fs::read_dir(parent).ok().and_then(|rd| {
+        rd.flatten().map(|e| e.path()).find(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with(&format!(".{name}.partial-"))
+        })
+    }) else {
+        return 0;
+    };
     match std::fs::read_dir(dir) {
         Ok(rd) => rd
             .filter(|e| {
@@ -341,11 +354,21 @@ fn pair_mode_writes_the_one_in_between() {
     assert!(!dir.path().join("d.png").exists() && !dir.path().join("e.png").exists());
 }
 
+/// Names in `parent` that belong to the output `out`: itself or a temporary sibling.
+fn output_leftovers(out: &Path) -> Vec<String> {
+    let name = out.file_name().unwrap().to_string_lossy().into_owned();
+    std::fs::read_dir(out.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| *n == name || n.starts_with(&format!(".{name}.")))
+        .collect()
+}
+
 #[test]
-fn ctrl_c_leaves_only_complete_frames_and_exits_non_zero() {
+fn ctrl_c_removes_the_unfinished_output_and_exits_non_zero() {
     // Deterministic: 6 frames arrive on stdin, which then stays open; once their outputs are
-    // written, SIGINT (or SIGTERM) must end the run with the frames in flight (the last
-    // source frame too), complete, and a non-zero exit.
+    // written (into the temporary folder), SIGINT (or SIGTERM) must end the run with status
+    // 130 and remove the unfinished output: nothing under the output name, no temporary left.
     let dir = tempfile::tempdir().unwrap();
     for signal in ["-INT", "-TERM"] {
         let out = dir.path().join(format!("out{signal}"));
@@ -383,10 +406,15 @@ fn ctrl_c_leaves_only_complete_frames_and_exits_non_zero() {
         drop(stdin);
         assert_eq!(o.status.code(), Some(130), "{signal}: {}", stderr(&o));
         assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
-        assert_eq!(all_pngs_complete(&out), 11, "{signal}");
+        assert!(stderr(&o).contains("removed"), "{}", stderr(&o));
+        assert!(
+            output_leftovers(&out).is_empty(),
+            "{signal}: {:?}",
+            output_leftovers(&out)
+        );
     }
 
-    // Under load: frames stream in while SIGINT arrives mid-run; whatever was written is whole.
+    // Under load: frames stream in while SIGINT arrives mid-run; nothing is left.
     let out2 = dir.path().join("out2");
     let mut child = Command::new(BIN)
         .args([
@@ -424,8 +452,11 @@ fn ctrl_c_leaves_only_complete_frames_and_exits_non_zero() {
     let o = child.wait_with_output().unwrap();
     writer.join().unwrap();
     assert_ne!(o.status.code(), Some(0), "{}", stderr(&o));
-    let n = all_pngs_complete(&out2);
-    assert!((1..59 * 6 + 1).contains(&n), "{n} frames");
+    assert!(
+        output_leftovers(&out2).is_empty(),
+        "{:?}",
+        output_leftovers(&out2)
+    );
 }
 
 #[test]
@@ -472,10 +503,8 @@ fn bad_inputs_exit_non_zero_with_a_message_and_no_output() {
         assert!(e.starts_with("error: ") && e.contains(want), "{input}: {e}");
         assert!(!e.contains("panicked"), "{input}: {e}");
         if !output.starts_with("mixed") {
-            // A PNG folder may hold the complete frames before the error; a file never exists.
-            if output.ends_with(".y4m") {
-                assert!(!d.join(output).exists(), "{input}: {output} left behind");
-            }
+            // Outputs are all or nothing: no file, no folder, no temporary.
+            assert!(!d.join(output).exists(), "{input}: {output} left behind");
         }
         listing(d);
     }
@@ -490,17 +519,15 @@ fn bad_inputs_exit_non_zero_with_a_message_and_no_output() {
         assert!(!o.status.success(), "{args:?}");
         assert!(!d.join("o9").exists());
     }
-    // The truncated y4m to PNG: the complete frames before the bad one are delivered.
+    // The truncated y4m to PNG: the frames before the bad one are not delivered either (the
+    // folder would look like a finished, shorter conversion).
     let o = run_in(
         d,
         &["interp", "-q", "--input", "trunc.y4m", "--output", "o10"],
     );
     assert_eq!(o.status.code(), Some(1));
-    assert_eq!(
-        all_pngs_complete(&d.join("o10")),
-        3,
-        "frames 0 and 1 and the blend between"
-    );
+    assert!(!d.join("o10").exists());
+    listing(d);
 }
 
 /// Regression: with an idle stdin (the writer keeps it open and sends nothing more), a closed

@@ -1,4 +1,5 @@
-//! Tests that run the `brushflow` binary: `interp` file to file and pipes, the GPU backend flag,
+//! Tests that run the `brushflow` binary: `interp` file to file and pipes, damaged inputs and
+//! all-or-nothing outputs, the GPU backend flag,
 //! `plan`, and the user scenarios (alpha, audio, containers, held frames, bit depth, segments,
 //! variable frame rate). One test binary, one module per area; the helpers are in tests/support.
 
@@ -6,6 +7,7 @@
 #[path = "../support/mod.rs"]
 mod support;
 
+mod bad_inputs;
 mod cli_interp;
 mod gpu_cli;
 mod plan_cuts;

@@ -171,6 +171,12 @@ pub struct InterpArgs {
     /// No progress bar and no warnings.
     #[arg(short, long)]
     pub quiet: bool,
+
+    /// Folder output: replace an existing non-empty folder (the finished folder is swapped in
+    /// by rename at the end; a failed run leaves the old one as it was). Segments
+    /// (--start/--frames) add their frames to the folder without it.
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 impl InterpArgs {
@@ -295,6 +301,12 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         } else {
             Vec::new()
         },
+        // Segments fill one folder; a whole run makes (or replaces) it.
+        folder: match (plan.segment.is_some(), args.overwrite) {
+            (true, _) => io::FolderMode::Merge,
+            (false, true) => io::FolderMode::Overwrite,
+            (false, false) => io::FolderMode::New,
+        },
         ..SinkOptions::default()
     };
     let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;
@@ -303,7 +315,9 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let stop = StopFlag::default();
     term::stop_on_ctrl_c(
         &stop,
-        Some("brushflow: stopping: finishing the frames in flight (Ctrl-C again to quit now)"),
+        Some(
+            "brushflow: stopping: the unfinished output will be removed (Ctrl-C again to quit now)",
+        ),
     );
     let show_progress = !args.quiet && term::stderr_is_terminal();
     let bar = show_progress.then(|| {
@@ -332,6 +346,8 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         on_frame,
         timeline: plan,
         guard: None,
+        // All or nothing: Ctrl-C removes the unfinished output.
+        discard_on_stop: true,
     };
     let result = pipeline::run(source, sink, method, &run_opts);
     if let Some(b) = &bar {

@@ -58,7 +58,9 @@ fn main() -> ExitCode {
                 cause = c.source();
             }
             match e {
-                brushflow::Error::Interrupted { .. } => ExitCode::from(130),
+                brushflow::Error::Interrupted { .. } | brushflow::Error::Cancelled { .. } => {
+                    ExitCode::from(130)
+                }
                 _ => ExitCode::FAILURE,
             }
         }

@@ -61,6 +61,9 @@ pub struct LiveArgs {
     /// BRUSHFLOW_TRACE_CONTROLLER set).
     #[arg(long)]
     pub trace: bool,
+    /// Folder output: replace an existing non-empty folder (swapped in by rename at the end).
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 /// Runs `brushflow live`.
@@ -86,6 +89,7 @@ pub fn run_live(a: LiveArgs) -> Result<()> {
         quiet: a.quiet,
         backend: a.backend,
         trace: trace(a.trace),
+        overwrite: a.overwrite,
         stop,
     })
 }

@@ -8,13 +8,15 @@ use brushflow::pipeline::StopFlag;
 use brushflow::{Error, Result};
 
 /// First Ctrl-C / SIGTERM: stop intake and finish the frames in flight (saying so with `note`
-/// when given). Second: exit now (outputs are still only ever complete files: partial ones carry
-/// temporary names).
+/// when given). Second: exit now, removing the temporary outputs first (outputs are only ever
+/// complete files and folders).
 pub fn stop_on_ctrl_c(stop: &StopFlag, note: Option<&'static str>) {
     let stop = stop.clone();
     // A second installation in one process fails harmlessly.
     let _ = ctrlc::set_handler(move || {
         if stop.is_stopped() {
+            // Exit skips the outputs' destructors: remove their temporary files and folders.
+            brushflow::io::remove_partial_outputs();
             std::process::exit(130);
         }
         if let Some(n) = note {
