@@ -313,11 +313,14 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let method = opts.method.build()?;
 
     let stop = StopFlag::default();
+    let to_stdout = output.as_os_str() == "-";
     term::stop_on_ctrl_c(
         &stop,
-        Some(
-            "brushflow: stopping: the unfinished output will be removed (Ctrl-C again to quit now)",
-        ),
+        Some(if to_stdout {
+            "brushflow: stopping: finishing the frames in flight (Ctrl-C again to quit now)"
+        } else {
+            "brushflow: stopping: the unfinished output will be removed (Ctrl-C again to quit now)"
+        }),
     );
     let show_progress = !args.quiet && term::stderr_is_terminal();
     let bar = show_progress.then(|| {
@@ -346,8 +349,9 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         on_frame,
         timeline: plan,
         guard: None,
-        // All or nothing: Ctrl-C removes the unfinished output.
-        discard_on_stop: true,
+        // All or nothing: Ctrl-C removes an unfinished file or folder (a stream on stdout has
+        // gone down the pipe already and ends complete up to the stop).
+        discard_on_stop: !to_stdout,
     };
     let result = pipeline::run(source, sink, method, &run_opts);
     if let Some(b) = &bar {
