@@ -509,7 +509,20 @@ pub fn remove_partial_outputs() {
     };
     for p in paths {
         if p.is_dir() {
-            let _ = std::fs::remove_dir_all(&p);
+            // Other threads may still be writing frames into it: move it away first, so their
+            // next file cannot be created in it while it is being removed.
+            let name = p.file_name().unwrap_or_default().to_string_lossy();
+            let gone = p.with_file_name(format!("{name}.removing"));
+            let target = if std::fs::rename(&p, &gone).is_ok() {
+                gone
+            } else {
+                p
+            };
+            for _ in 0..3 {
+                if std::fs::remove_dir_all(&target).is_ok() || !target.exists() {
+                    break;
+                }
+            }
         } else {
             let _ = std::fs::remove_file(&p);
         }
@@ -684,9 +697,11 @@ fn remove_stale(dest: &Path, name: &str) {
     for entry in rd.flatten() {
         let n = entry.file_name().to_string_lossy().into_owned();
         for pre in &prefixes {
-            let Some(pid) = n.strip_prefix(pre.as_str()) else {
+            let Some(rest) = n.strip_prefix(pre.as_str()) else {
                 continue;
             };
+            // `<pid>`, or `<pid>.removing` (an exit that did not get to remove it).
+            let pid = rest.split('.').next().unwrap_or_default();
             let Ok(pid) = pid.parse::<u32>() else {
                 continue;
             };

@@ -414,6 +414,54 @@ fn ctrl_c_removes_the_unfinished_output_and_exits_non_zero() {
         );
     }
 
+    // A second SIGINT right after the first quits at once: the temporary folder is removed
+    // before the exit.
+    let out3 = dir.path().join("out3");
+    let mut child = Command::new(BIN)
+        .args([
+            "interp",
+            "--input",
+            "-",
+            "--output",
+            out3.to_str().unwrap(),
+            "--factor",
+            "6",
+            "-q",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let data = demo_y4m(60);
+    let writer = std::thread::spawn(move || {
+        let _ = stdin.write_all(&data);
+    });
+    let start = Instant::now();
+    while finished_names(&out3) == 0 {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "outputs never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    for _ in 0..2 {
+        Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    let o = child.wait_with_output().unwrap();
+    writer.join().unwrap();
+    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
+    assert!(
+        output_leftovers(&out3).is_empty(),
+        "{:?}",
+        output_leftovers(&out3)
+    );
+
     // Under load: frames stream in while SIGINT arrives mid-run; nothing is left.
     let out2 = dir.path().join("out2");
     let mut child = Command::new(BIN)
