@@ -4,7 +4,8 @@
 //! output name (no folder, no temporary sibling); an accepted one gives the complete output.
 //! Also the all-or-nothing output folder: a non-empty folder is refused without `--overwrite`,
 //! a failed `--overwrite` run keeps the old folder, a successful one replaces it, segments add
-//! their frames to one folder, and a stale temporary folder of a killed run is removed.
+//! their frames to one folder, and after a SIGKILL only the temporary is left, which the next
+//! run to the same output removes or reuses.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -146,12 +147,18 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// Entries of `root` that belong to the output `name`: itself or a temporary sibling.
+/// Entries of `root` that belong to the output `name`: itself or a temporary sibling
+/// (`.<name>.partial-<pid>` of a folder, `.<stem>.partial.<ext>` of a file).
 fn leftovers(root: &Path, name: &str) -> Vec<String> {
+    let stem = Path::new(name).file_stem().unwrap().to_string_lossy();
     let mut v: Vec<String> = std::fs::read_dir(root)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n == name || n.starts_with(&format!(".{name}.")))
+        .filter(|n| {
+            n == name
+                || n.starts_with(&format!(".{name}."))
+                || n.starts_with(&format!(".{stem}.partial"))
+        })
         .collect();
     v.sort();
     v
@@ -570,5 +577,80 @@ fn output_folders_are_all_or_nothing() {
     let o = interp(&good, &root.join("fresh"), &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(leftovers(&root, "fresh"), ["fresh"]);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// Files in the temporary sibling folder of the output folder `out` (0 while there is none).
+fn partial_files(out: &Path) -> usize {
+    let name = out.file_name().unwrap().to_string_lossy().into_owned();
+    let parent = out.parent().unwrap();
+    std::fs::read_dir(parent)
+        .unwrap()
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with(&format!(".{name}.partial-"))
+        })
+        .map(|e| {
+            std::fs::read_dir(e.path())
+                .map(|rd| rd.count())
+                .unwrap_or(0)
+        })
+        .sum()
+}
+
+#[test]
+fn sigkill_leaves_only_a_temporary_that_the_next_run_removes() {
+    let root = scratch("sigkill");
+    let input = root.join("in.y4m");
+    std::fs::write(&input, y4m(32, 24, 4)).unwrap();
+    for out_name in ["frames", "video.y4m"] {
+        let out = root.join(out_name);
+        // Frames on stdin, which then stays open: the run waits, mid-way, when it is killed.
+        let mut child = Command::new(BIN)
+            .args(["interp", "-q", "--method", "blend", "-i", "-", "-o"])
+            .arg(&out)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        stdin.write_all(&y4m(32, 24, 4)).unwrap();
+        stdin.flush().unwrap();
+        let start = std::time::Instant::now();
+        let temp_y4m = root.join(".video.partial.y4m");
+        loop {
+            let written = if out_name == "frames" {
+                partial_files(&out) >= 3
+            } else {
+                // (buffered: the file exists from the start, its bytes come in 1 MiB blocks)
+                temp_y4m.exists()
+            };
+            if written {
+                break;
+            }
+            assert!(
+                start.elapsed().as_secs() < 60,
+                "{out_name}: nothing written"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        child.kill().unwrap(); // SIGKILL: no handler, no destructor runs
+        child.wait().unwrap();
+        drop(stdin);
+        assert!(!out.exists(), "{out_name}: visible under the output name");
+        assert_eq!(
+            leftovers(&root, out_name).len(),
+            1,
+            "{out_name}: one temporary"
+        );
+        // The next run to the same output removes (folder) or reuses (file) the temporary.
+        let o = interp(&input, &out, &[]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(leftovers(&root, out_name), [out_name], "{out_name}");
+    }
+    assert_eq!(complete_pngs(&root.join("frames"), 32, 24), 7);
     let _ = std::fs::remove_dir_all(&root);
 }
