@@ -287,6 +287,9 @@ pub fn open_sink(
     if kind != Kind::Stdio {
         check_not_input(path, &opts.protect)?;
     }
+    if kind == Kind::Images && opts.folder == FolderMode::Overwrite {
+        check_not_containing_input(path, &opts.protect)?;
+    }
     if kind == Kind::Ffmpeg && !path.is_dir() {
         let ext = path
             .extension()
@@ -347,6 +350,24 @@ pub fn check_not_input(out: &Path, inputs: &[PathBuf]) -> Result<()> {
                 "output",
                 format!(
                     "{} would overwrite the input {}: choose another output path",
+                    out.display(),
+                    input.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Errors when the folder `out`, which is to be replaced, holds one of `inputs`.
+pub fn check_not_containing_input(out: &Path, inputs: &[PathBuf]) -> Result<()> {
+    let out_abs = absolute(out);
+    for input in inputs.iter().filter(|i| i.as_os_str() != "-") {
+        if absolute(input).starts_with(&out_abs) {
+            return Err(Error::bad_option(
+                "--overwrite",
+                format!(
+                    "{} holds the input {}: replacing it would delete the input",
                     out.display(),
                     input.display()
                 ),

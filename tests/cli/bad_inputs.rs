@@ -538,6 +538,12 @@ fn output_folders_are_all_or_nothing() {
     assert_eq!(complete_pngs(&out, 8, 6), 5);
     assert_eq!(leftovers(&root, "out"), ["out"]);
 
+    // A folder that holds the input is never replaced.
+    let o = interp(&good, &root, &["--overwrite"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("delete the input"), "{}", stderr(&o));
+    assert!(good.join("1.png").exists());
+
     // An empty existing folder is fine without --overwrite.
     let empty = root.join("empty_out");
     std::fs::create_dir(&empty).unwrap();
