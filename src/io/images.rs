@@ -404,19 +404,7 @@ fn frame_name(n: u64) -> String {
 
 impl Sink for PngSequence {
     fn write(&mut self, frame: &Frame) -> Result<()> {
-        if frame.size() != self.size {
-            return Err(Error::mismatch(
-                "PNG output",
-                format!(
-                    "frame {} is {}x{} but the output is {}x{}",
-                    frame.index,
-                    frame.width(),
-                    frame.height(),
-                    self.size.0,
-                    self.size.1
-                ),
-            ));
-        }
+        super::check_output_size("PNG output", frame, self.size)?;
         self.temp.create()?;
         // Named by the output index, so the segments of one run fill one folder.
         let path = self.temp.path().join(frame_name(frame.index));
