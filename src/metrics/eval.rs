@@ -22,7 +22,7 @@
 //! Categories come from the manifest (`--manifest`, default `DIR/../manifest.json`, a list of
 //! `{"name", "category"}`), '?' when absent. The JSON (`--json`) is
 //! `{"mode", "items": [{"name", "category", "psnr", "ssim", "ssim_y", "lpips", "sharpness",
-//! "style", "aee", ...}], "per_category": {CAT: {"n", means...}}, "overall": {"n", means...}}`;
+//! "style", "stroke_f", "stroke_p", "stroke_r" (stroke fidelity, [`super::strokes`]), "aee", ...}], "per_category": {CAT: {"n", means...}}, "overall": {"n", means...}}`;
 //! "overall" is the mean over all scored items (not of the category means), items that failed
 //! carry "error" and are left out of the means. A table of the means is printed and, with
 //! `--markdown`, written.
@@ -401,6 +401,9 @@ fn put_scores(row: &mut Map<String, Value>, s: &FrameScores) {
     put(row, "lpips", s.lpips);
     put(row, "sharpness", s.sharpness);
     put(row, "style", s.style);
+    put(row, "stroke_f", Some(s.strokes.f));
+    put(row, "stroke_p", Some(s.strokes.precision));
+    put(row, "stroke_r", Some(s.strokes.recall));
 }
 
 const TRIPLET_METRICS: &[&str] = &[
@@ -410,6 +413,9 @@ const TRIPLET_METRICS: &[&str] = &[
     "lpips",
     "sharpness",
     "style",
+    "stroke_f",
+    "stroke_p",
+    "stroke_r",
     "aee",
     "angular_error",
     "aee_indicative",
@@ -422,6 +428,7 @@ const SEQUENCE_METRICS: &[&str] = &[
     "lpips",
     "sharpness",
     "style",
+    "stroke_f",
     "tlp",
     "tlp_gt",
     "e_warp",
@@ -630,6 +637,7 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
             ("lpips", s.lpips),
             ("sharpness", s.sharpness),
             ("style", s.style),
+            ("stroke_f", Some(s.strokes.f)),
         ] {
             if let Some(v) = v {
                 acc.entry(key).or_default().push(v);
@@ -641,7 +649,15 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
     row.insert("size".into(), Value::from(format!("{w}x{h}")));
     row.insert("frames_used".into(), Value::from(l));
     row.insert("interpolated".into(), Value::from(frames.len()));
-    for key in ["psnr", "ssim", "ssim_y", "lpips", "sharpness", "style"] {
+    for key in [
+        "psnr",
+        "ssim",
+        "ssim_y",
+        "lpips",
+        "sharpness",
+        "style",
+        "stroke_f",
+    ] {
         let v = acc.get(key).filter(|v| !v.is_empty());
         put(row, key, v.map(|v| v.iter().sum::<f64>() / v.len() as f64));
     }

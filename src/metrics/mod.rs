@@ -22,12 +22,14 @@ pub mod motion;
 pub mod nets;
 pub mod pixel;
 pub mod ssim;
+pub mod strokes;
 pub mod temporal;
 
 pub use eval::{run_eval, EvalHooks, EvalOptions, EvalReport, FlowFn, MaskFn, PredictFn};
 pub use nets::{LpipsAlex, NetOptions, VggStyle};
 pub use pixel::{psnr_rgb8, sharpness_ratio, Psnr, PSNR_CAP};
 pub use ssim::{ssim_rgb8, ssim_y8};
+pub use strokes::{stroke_fidelity, StrokeFidelity};
 pub use temporal::{temporal_scores, PairFlow, TemporalScores};
 
 use crate::error::Result;
@@ -82,6 +84,9 @@ pub struct FrameScores {
     pub sharpness: Option<f64>,
     /// VGG-16 Gram style distance at longer side 256 px; `None` when not computed.
     pub style: Option<f64>,
+    /// Stroke fidelity: boundary precision, recall and F against the truth
+    /// ([`strokes::stroke_fidelity`]).
+    pub strokes: StrokeFidelity,
 }
 
 /// A truth frame with what every prediction against it reuses (gradient energy, LPIPS taps,
@@ -144,6 +149,7 @@ impl Scorer {
             (Some(s), Some(g)) => Some(nets::style_distance(g, &s.grams(pred)?)),
             _ => None,
         };
+        let strokes = stroke_fidelity(&truth.image, pred)?;
         Ok(FrameScores {
             psnr: p.db,
             identical: p.identical,
@@ -152,6 +158,7 @@ impl Scorer {
             lpips,
             sharpness,
             style,
+            strokes,
         })
     }
 

@@ -25,7 +25,7 @@ pub struct Psnr {
     pub identical: bool,
 }
 
-fn same_size(what: &str, a: &image::RgbImage, b: &image::RgbImage) -> Result<()> {
+pub(crate) fn same_size(what: &str, a: &image::RgbImage, b: &image::RgbImage) -> Result<()> {
     if a.dimensions() != b.dimensions() {
         return Err(Error::mismatch(
             what,

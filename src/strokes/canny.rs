@@ -62,6 +62,38 @@ pub fn canny(gray: &GrayF32, opts: &StrokeOptions) -> Result<(Array2<u8>, CannyT
     ))
 }
 
+/// Canny on a grayscale plane with thresholds given instead of derived from the plane (for
+/// comparing two images at the same thresholds): the edge map (1 = edge) and the gradient
+/// statistics `(mean, std)` of this plane's magnitude.
+pub fn canny_at(
+    gray: &GrayF32,
+    high: f32,
+    low: f32,
+    opts: &StrokeOptions,
+) -> Result<(Array2<u8>, (f32, f32))> {
+    opts.validate()?;
+    let (h, w) = gray.dim();
+    let src = plane_slice(gray);
+    let smooth = convolve_separable(&src, w, h, &gaussian_kernel(opts.gaussian_sigma), opts.cpu);
+    let (gx, gy) = sobel_slices(&smooth, w, h);
+    let mag = magnitude(&gx, &gy);
+    let stats = mean_std(&mag);
+    let th = CannyThresholds {
+        mean: stats.0,
+        std: stats.1,
+        high,
+        low,
+    };
+    let mut class = non_max_suppression(&mag, &gx, &gy, w, h, th, opts.cpu.fma());
+    F1.give(mag);
+    hysteresis(&mut class, w, h);
+    thin(&mut class, w, h);
+    Ok((
+        Array2::from_shape_vec((h, w), class).expect("shape matches"),
+        stats,
+    ))
+}
+
 /// Canny from precomputed Sobel gradients (row-major planes of `w * h`).
 pub(crate) fn canny_from_gradients(
     gx: &[f32],

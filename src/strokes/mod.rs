@@ -35,7 +35,7 @@ mod texture;
 pub mod tool;
 
 pub use bezier::{fit_bezier, fit_bezier_stats, rasterize_contours, FitStats};
-pub use canny::{canny, CannyThresholds};
+pub use canny::{canny, canny_at, CannyThresholds};
 pub use contour::trace_contours;
 pub use edt::edt;
 pub use filter::{gaussian_blur, gaussian_blur_at, gaussian_kernel, gray, lab_l, sobel};
