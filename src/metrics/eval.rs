@@ -421,6 +421,17 @@ const TRIPLET_METRICS: &[&str] = &[
     "aee_indicative",
 ];
 
+/// The per-frame scores a sequence item averages over its re-made frames.
+const SEQUENCE_FRAME_METRICS: [&str; 7] = [
+    "psnr",
+    "ssim",
+    "ssim_y",
+    "lpips",
+    "sharpness",
+    "style",
+    "stroke_f",
+];
+
 const SEQUENCE_METRICS: &[&str] = &[
     "psnr",
     "ssim",
@@ -649,15 +660,7 @@ fn score_sequence(seq: &Path, name: &str, ctx: &Ctx, row: &mut Map<String, Value
     row.insert("size".into(), Value::from(format!("{w}x{h}")));
     row.insert("frames_used".into(), Value::from(l));
     row.insert("interpolated".into(), Value::from(frames.len()));
-    for key in [
-        "psnr",
-        "ssim",
-        "ssim_y",
-        "lpips",
-        "sharpness",
-        "style",
-        "stroke_f",
-    ] {
+    for key in SEQUENCE_FRAME_METRICS {
         let v = acc.get(key).filter(|v| !v.is_empty());
         put(row, key, v.map(|v| v.iter().sum::<f64>() / v.len() as f64));
     }

@@ -219,18 +219,7 @@ impl LpipsAlex {
 
     /// LPIPS distance of two 8-bit RGB images of the same size.
     pub fn distance(&self, a: &image::RgbImage, b: &image::RgbImage) -> Result<f64> {
-        if a.dimensions() != b.dimensions() {
-            return Err(Error::mismatch(
-                "LPIPS",
-                format!(
-                    "image sizes differ ({}x{} vs {}x{})",
-                    a.width(),
-                    a.height(),
-                    b.width(),
-                    b.height()
-                ),
-            ));
-        }
+        super::pixel::same_dimensions("LPIPS", a, b)?;
         lpips_from_taps(&self.taps(a)?, &self.taps(b)?)
     }
 }

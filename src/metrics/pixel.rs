@@ -25,19 +25,26 @@ pub struct Psnr {
     pub identical: bool,
 }
 
-pub(crate) fn same_size(what: &str, a: &image::RgbImage, b: &image::RgbImage) -> Result<()> {
-    if a.dimensions() != b.dimensions() {
-        return Err(Error::mismatch(
-            what,
-            format!(
-                "image sizes differ ({}x{} vs {}x{})",
-                a.width(),
-                a.height(),
-                b.width(),
-                b.height()
-            ),
-        ));
+/// The error of two images that must have one size and do not (`what`: the metric).
+pub(crate) fn same_dimensions(what: &str, a: &image::RgbImage, b: &image::RgbImage) -> Result<()> {
+    if a.dimensions() == b.dimensions() {
+        return Ok(());
     }
+    Err(Error::mismatch(
+        what,
+        format!(
+            "image sizes differ ({}x{} vs {}x{})",
+            a.width(),
+            a.height(),
+            b.width(),
+            b.height()
+        ),
+    ))
+}
+
+/// [`same_dimensions`], and not empty.
+pub(crate) fn same_size(what: &str, a: &image::RgbImage, b: &image::RgbImage) -> Result<()> {
+    same_dimensions(what, a, b)?;
     if a.width() == 0 || a.height() == 0 {
         return Err(Error::frame_size(
             what,

@@ -180,18 +180,7 @@ pub fn luma601_f64(img: &image::RgbImage) -> Array2<f64> {
 }
 
 fn check_rgb(a: &image::RgbImage, b: &image::RgbImage) -> Result<()> {
-    if a.dimensions() != b.dimensions() {
-        return Err(Error::mismatch(
-            "SSIM",
-            format!(
-                "image sizes differ ({}x{} vs {}x{})",
-                a.width(),
-                a.height(),
-                b.width(),
-                b.height()
-            ),
-        ));
-    }
+    super::pixel::same_dimensions("SSIM", a, b)?;
     Ok(())
 }
 

@@ -11,7 +11,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-use crate::support::cli::{scratch, BIN};
+use crate::support::cli::{leftovers, scratch, BIN};
 
 /// A small deterministic generator (64-bit LCG, high bits), so every case is the same bytes on
 /// every run.
@@ -145,23 +145,6 @@ fn interp(input: &Path, output: &Path, extra: &[&str]) -> Output {
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// Entries of `root` that belong to the output `name`: itself or a temporary sibling
-/// (`.<name>.partial-<pid>` of a folder, `.<stem>.partial.<ext>` of a file).
-fn leftovers(root: &Path, name: &str) -> Vec<String> {
-    let stem = Path::new(name).file_stem().unwrap().to_string_lossy();
-    let mut v: Vec<String> = std::fs::read_dir(root)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| {
-            n == name
-                || n.starts_with(&format!(".{name}."))
-                || n.starts_with(&format!(".{stem}.partial"))
-        })
-        .collect();
-    v.sort();
-    v
 }
 
 fn png_names(dir: &Path) -> Vec<String> {

@@ -364,6 +364,26 @@ fn output_leftovers(out: &Path) -> Vec<String> {
         .collect()
 }
 
+/// `brushflow interp` reading y4m from a piped stdin into `out`, stderr captured; `extra` are
+/// more arguments.
+fn interp_from_stdin(out: &Path, extra: &[&str]) -> std::process::Child {
+    Command::new(BIN)
+        .args([
+            "interp",
+            "--input",
+            "-",
+            "--output",
+            out.to_str().unwrap(),
+            "-q",
+        ])
+        .args(extra)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 #[test]
 fn ctrl_c_removes_the_unfinished_output_and_exits_non_zero() {
     // Deterministic: 6 frames arrive on stdin, which then stays open; once their outputs are
@@ -372,20 +392,7 @@ fn ctrl_c_removes_the_unfinished_output_and_exits_non_zero() {
     let dir = tempfile::tempdir().unwrap();
     for signal in ["-INT", "-TERM"] {
         let out = dir.path().join(format!("out{signal}"));
-        let mut child = Command::new(BIN)
-            .args([
-                "interp",
-                "--input",
-                "-",
-                "--output",
-                out.to_str().unwrap(),
-                "-q",
-            ])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = interp_from_stdin(&out, &[]);
         let mut stdin = child.stdin.take().unwrap();
         stdin.write_all(&demo_y4m(6)).unwrap();
         stdin.flush().unwrap();
@@ -417,22 +424,7 @@ fn ctrl_c_removes_the_unfinished_output_and_exits_non_zero() {
     // A second SIGINT right after the first quits at once: the temporary folder is removed
     // before the exit.
     let out3 = dir.path().join("out3");
-    let mut child = Command::new(BIN)
-        .args([
-            "interp",
-            "--input",
-            "-",
-            "--output",
-            out3.to_str().unwrap(),
-            "--factor",
-            "6",
-            "-q",
-        ])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = interp_from_stdin(&out3, &["--factor", "6"]);
     let mut stdin = child.stdin.take().unwrap();
     let data = demo_y4m(60);
     let writer = std::thread::spawn(move || {
@@ -464,22 +456,7 @@ fn ctrl_c_removes_the_unfinished_output_and_exits_non_zero() {
 
     // Under load: frames stream in while SIGINT arrives mid-run; nothing is left.
     let out2 = dir.path().join("out2");
-    let mut child = Command::new(BIN)
-        .args([
-            "interp",
-            "--input",
-            "-",
-            "--output",
-            out2.to_str().unwrap(),
-            "--factor",
-            "6",
-            "-q",
-        ])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = interp_from_stdin(&out2, &["--factor", "6"]);
     let mut stdin = child.stdin.take().unwrap();
     let data = demo_y4m(60);
     let writer = std::thread::spawn(move || {

@@ -8,7 +8,7 @@ use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 
-use crate::support::cli::{scratch, BIN};
+use crate::support::cli::{leftovers, scratch, BIN};
 
 /// A y4m stream of `frames` 4:2:0 frames of `w` x `h` with some texture (so PNGs do not
 /// compress to nothing).
@@ -22,22 +22,6 @@ fn y4m(w: usize, h: usize, frames: usize) -> Vec<u8> {
             v.push((s >> 24) as u8);
         }
     }
-    v
-}
-
-/// Names in `root` that belong to the output `name` (itself or a temporary sibling).
-fn leftovers(root: &Path, name: &str) -> Vec<String> {
-    let stem = Path::new(name).file_stem().unwrap().to_string_lossy();
-    let mut v: Vec<String> = std::fs::read_dir(root)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| {
-            n == name
-                || n.starts_with(&format!(".{name}."))
-                || n.starts_with(&format!(".{stem}.partial"))
-        })
-        .collect();
-    v.sort();
     v
 }
 

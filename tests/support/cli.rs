@@ -98,3 +98,20 @@ pub fn assemble(files: &[PathBuf], dir: &Path) {
 pub fn rgb(path: &Path) -> image::RgbImage {
     image::open(path).unwrap().to_rgb8()
 }
+
+/// Names in `root` that belong to the output `name`: itself or a temporary sibling
+/// (`.<name>.partial-<pid>` of a folder, `.<stem>.partial.<ext>` of a file).
+pub fn leftovers(root: &Path, name: &str) -> Vec<String> {
+    let stem = Path::new(name).file_stem().unwrap().to_string_lossy();
+    let mut v: Vec<String> = std::fs::read_dir(root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| {
+            n == name
+                || n.starts_with(&format!(".{name}."))
+                || n.starts_with(&format!(".{stem}.partial"))
+        })
+        .collect();
+    v.sort();
+    v
+}
