@@ -34,6 +34,12 @@ pub struct DatasetOptions {
     pub quality: Quality,
     /// Skip triplets whose output folder already has meta.json.
     pub resume: bool,
+    /// The motion prior's folder (`models/prior`): write the U-Net's inputs
+    /// ([`crate::model::unet`], `unet_x.npy`) instead of the refinement network's (`x.npy`).
+    pub prior: Option<PathBuf>,
+    /// With `prior`: crop every written tensor to this (width, height) window (its position a
+    /// hash of the sample's name), after computing everything on the whole frame.
+    pub crop: Option<(usize, usize)>,
 }
 
 /// Writes a little-endian f32 array as a NumPy `.npy` file (format 1.0, C order).
@@ -161,8 +167,72 @@ fn write_time(
     Ok(true)
 }
 
+/// The crop window (y0, x0, h, w) of a sample: `crop` (w, h) clipped to the frame, placed at a
+/// position derived from the sample's name (FNV-1a), so reruns crop the same window.
+pub fn crop_window(name: &str, h: usize, w: usize, crop: Option<(usize, usize)>) -> [usize; 4] {
+    let Some((cw, ch)) = crop else {
+        return [0, 0, h, w];
+    };
+    let (cw, ch) = (cw.min(w), ch.min(h));
+    let mut hsh: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in name.bytes() {
+        hsh ^= b as u64;
+        hsh = hsh.wrapping_mul(0x0100_0000_01b3);
+    }
+    let y0 = (hsh % (h - ch + 1) as u64) as usize;
+    let x0 = ((hsh >> 32) % (w - cw + 1) as u64) as usize;
+    [y0, x0, ch, cw]
+}
+
+/// `a`'s window `win` over its last two axes (CHW) or, with `hwc`, over its first two (HWC).
+fn crop_arr(a: &ArrayD<f32>, win: [usize; 4], hwc: bool) -> ArrayD<f32> {
+    let [y0, x0, ch, cw] = win;
+    let nd = a.ndim();
+    let (ay, ax) = if hwc {
+        (nd - 3, nd - 2)
+    } else {
+        (nd - 2, nd - 1)
+    };
+    let mut v = a.view();
+    v.slice_axis_inplace(ndarray::Axis(ay), (y0..y0 + ch).into());
+    v.slice_axis_inplace(ndarray::Axis(ax), (x0..x0 + cw).into());
+    v.to_owned()
+}
+
+/// One sample's U-Net inputs at `t` (suffix `sfx`); false when the composite is final at t.
+#[allow(clippy::too_many_arguments)]
+fn write_time_unet(
+    out: &Path,
+    m: &Composite,
+    prior: &crate::model::prior::Prior,
+    pair: &Pair,
+    t: f64,
+    gt: &RgbF32,
+    sfx: &str,
+    sopts: &StrokeOptions,
+    win: [usize; 4],
+) -> Result<bool> {
+    let scale = crate::methods::PriorMethod::scale_for(Quality::Balanced);
+    let Some(x) =
+        crate::methods::unet_inputs_for(m, prior, scale, pair, t, &mut StreamState::default())?
+    else {
+        return Ok(false);
+    };
+    let w = |name: &str, a: ArrayD<f32>| write_npy(&out.join(format!("{name}{sfx}.npy")), &a);
+    w("unet_x", crop_arr(&x.into_dyn(), win, false))?;
+    w("gt", crop_arr(&gt.clone().into_dyn(), win, true))?;
+    w(
+        "targets",
+        crop_arr(&stroke_stack(gt, sopts, true)?, win, false),
+    )?;
+    Ok(true)
+}
+
 /// Runs `brushflow dataset`.
 pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
+    if let Some(pd) = &args.prior {
+        return run_dataset_unet(args, pd);
+    }
     let m = Composite::new(CompositeOptions::preset(args.quality))?;
     let sopts = StrokeOptions::default();
     let mut names: Vec<String> = std::fs::read_dir(&args.triplets)
@@ -245,6 +315,115 @@ pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
     eprintln!(
         "brushflow dataset: wrote {written} samples to {} ({skipped} skipped: the composite is \
          final there)",
+        args.output.display()
+    );
+    Ok(())
+}
+
+/// `brushflow dataset --prior`: the U-Net's samples (`unet_x.npy` (24, h, w), `gt.npy`,
+/// `targets.npy`, `keys.npy`, `keyfields.npy`, the `_b` files of a second in-between, and
+/// `meta.json` with the inputs hash and the crop window).
+fn run_dataset_unet(args: &DatasetOptions, prior_dir: &Path) -> Result<()> {
+    let m = Composite::new(CompositeOptions::preset(args.quality))?;
+    let prior = crate::model::prior::Prior::open(prior_dir)?;
+    let sopts = StrokeOptions::default();
+    let hash = crate::model::unet::inputs_hash();
+    let mut names: Vec<String> = std::fs::read_dir(&args.triplets)
+        .map_err(|e| Error::io(&args.triplets, e))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("frame2.png").is_file())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    if names.is_empty() {
+        return Err(Error::format(
+            args.triplets.display().to_string(),
+            "no <name>/frame2.png triplets found",
+        ));
+    }
+    let (mut written, mut skipped, mut kept) = (0usize, 0usize, 0usize);
+    let t_start = std::time::Instant::now();
+    for (k, name) in names.iter().enumerate() {
+        let dir = args.triplets.join(name);
+        let out = args.output.join(name);
+        if args.resume && out.join("meta.json").is_file() {
+            let same = meta(&out)
+                .ok()
+                .is_some_and(|v| v["inputs_hash"].as_str() == Some(hash.as_str()));
+            if same {
+                kept += 1;
+                continue;
+            }
+        }
+        std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+        let md = meta(&dir)?;
+        let (t, tb) = times(&md);
+        let (i0, gt, i1) = (
+            read_rgb(&dir.join("frame1.png"))?,
+            read_rgb(&dir.join("frame2.png"))?,
+            read_rgb(&dir.join("frame3.png"))?,
+        );
+        if i0.dim() != i1.dim() || gt.dim() != i0.dim() {
+            return Err(Error::mismatch(
+                dir.display().to_string(),
+                "frames differ in size",
+            ));
+        }
+        let (h, w, _) = i0.dim();
+        let win = crop_window(name, h, w, args.crop);
+        let (k0, k1) = (key(0, i0.clone(), &m)?, key(1, i1.clone(), &m)?);
+        let state = m.flow(&k0, &k1)?;
+        let pair = Pair { k0, k1, state };
+        if !write_time_unet(&out, &m, &prior, &pair, t, &gt, "", &sopts, win)? {
+            skipped += 1;
+            let _ = std::fs::remove_dir_all(&out);
+            continue;
+        }
+        let keys: Vec<_> = [&i0, &i1].iter().map(|k| k.view()).collect();
+        let keys = ndarray::stack(ndarray::Axis(0), &keys).expect("same sizes");
+        write_npy(
+            &out.join("keys.npy"),
+            &crop_arr(&keys.into_dyn(), win, true),
+        )?;
+        let kf: Vec<ArrayD<f32>> = [&i0, &i1]
+            .iter()
+            .map(|k| stroke_stack(k, &sopts, false))
+            .collect::<Result<_>>()?;
+        let kv: Vec<_> = kf.iter().map(|k| k.view()).collect();
+        let kf = ndarray::stack(ndarray::Axis(0), &kv).expect("same sizes");
+        write_npy(
+            &out.join("keyfields.npy"),
+            &crop_arr(&kf.into_dyn(), win, false),
+        )?;
+        let mut has_b = false;
+        if let Some(tb) = tb {
+            let pb = dir.join("frame2b.png");
+            if pb.is_file() {
+                let gtb = read_rgb(&pb)?;
+                has_b = write_time_unet(&out, &m, &prior, &pair, tb, &gtb, "_b", &sopts, win)?;
+            }
+        }
+        let mj = serde_json::json!({
+            "layout": "unet-v2", "inputs_hash": hash, "channels": crate::model::unet::UNET_IN,
+            "t": t, "t_b": if has_b { tb } else { None }, "height": win[2], "width": win[3],
+            "frame_height": h, "frame_width": w, "crop_y0": win[0], "crop_x0": win[1],
+            "quality": format!("{:?}", args.quality).to_lowercase(),
+        });
+        let p = out.join("meta.json");
+        std::fs::write(&p, mj.to_string()).map_err(|e| Error::io(&p, e))?;
+        written += 1;
+        eprintln!(
+            "[{}/{}] {name}: {}x{} from {w}x{h} ({:.0} s)",
+            k + 1,
+            names.len(),
+            win[3],
+            win[2],
+            t_start.elapsed().as_secs_f64()
+        );
+    }
+    eprintln!(
+        "brushflow dataset: wrote {written} U-Net samples to {} (inputs hash {hash}; {kept} kept \
+         from an earlier run; {skipped} skipped: the composite is final there)",
         args.output.display()
     );
     Ok(())

@@ -169,8 +169,19 @@ def main():
     ap.add_argument("--per-image", type=int, default=7)
     ap.add_argument("--size", type=int, default=192)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--reserved", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tools",
+                                                         "large_motion", "stills.txt"),
+                    help="list of stills reserved for testing (never rendered here); default: the large-motion "
+                         "test set's tools/large_motion/stills.txt")
     a = ap.parse_args()
-    names = sorted(os.listdir(os.path.join(a.pool, "images")))
+    reserved = set()
+    with open(a.reserved) as f:
+        for line in f:
+            line = line.strip()
+            if line and not line.startswith("#"):
+                reserved.add(line.split()[1])
+    names = sorted(n for n in os.listdir(os.path.join(a.pool, "images")) if n not in reserved)
+    print(f"{len(names)} stills ({len(reserved)} reserved for testing left out)", flush=True)
     rng = np.random.default_rng(a.seed)
     for i, n in enumerate(names):
         split = "val" if i % 10 == 0 else "train"

@@ -138,6 +138,31 @@ pub fn inputs_for(
     Ok((c, Some(inputs)))
 }
 
+/// The U-Net's input (UNET_IN, h, w) at `t` ([`model::unet::assemble`]): the composite at t and
+/// its masks (as [`inputs_for`] makes them) beside the motion prior's output at `scale`. None
+/// where the composite is final (identical keyframes, a scene cut, t at 0 or 1). The one
+/// assembly that `brushflow dataset --prior` and the U-Net's inference both run.
+pub fn unet_inputs_for(
+    composite: &Composite,
+    prior: &model::prior::Prior,
+    scale: f64,
+    pair: &Pair,
+    t: f64,
+    stream: &mut StreamState,
+) -> Result<Option<ndarray::Array3<f32>>> {
+    let (c, inputs) = inputs_for(composite, pair, t, stream)?;
+    let Some(inp) = inputs else {
+        return Ok(None);
+    };
+    let (i0, i1) = (pair.k0.image.as_ref(), pair.k1.image.as_ref());
+    let po = prior.run(i0, i1, t, scale)?;
+    let maps = model::unet::CompositeMaps {
+        image: &c,
+        masks: inp.masks.view(),
+    };
+    model::unet::assemble(i0, i1, &po, &maps, t as f32).map(Some)
+}
+
 /// The pair's synthesis context when the network refines the composite at `t`; None where the
 /// composite is final (identical keyframes, a scene cut, t at 0 or 1).
 pub fn refined_context(pair: &Pair, t: f64) -> Result<Option<&crate::synth::PairContext>> {

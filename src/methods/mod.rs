@@ -15,6 +15,6 @@ mod spec;
 
 pub use blend::Blend;
 pub use composite::{Composite, CompositeOptions, KeyAnalysis, KeyAnalysisAlpha, PairAnalysis};
-pub use learned::{inputs_for, refined_context, Learned};
+pub use learned::{inputs_for, refined_context, unet_inputs_for, Learned};
 pub use prior::PriorMethod;
 pub use spec::{MethodInfo, MethodKind, MethodSpec, METHODS};

@@ -20,6 +20,7 @@
 
 pub mod features;
 pub mod prior;
+pub mod unet;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -97,6 +97,8 @@ fn dataset_tensors_equal_the_pipeline_inputs() {
         output: out.clone(),
         quality: Quality::Balanced,
         resume: false,
+        prior: None,
+        crop: None,
     })
     .unwrap();
     let x = read_npy(&out.join("a/x.npy")).unwrap();

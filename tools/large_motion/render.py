@@ -98,6 +98,26 @@ def load_stills(pool):
     return out
 
 
+def load_train_stills(pool):
+    """the pool's stills that are NOT reserved (training material for issue 20): every image of
+    POOL/images whose name is not in stills.txt, with its category from the pool's manifest.json."""
+    img_dir = Path(pool) / "images"
+    if not img_dir.is_dir():
+        raise Fail(f"train pool not found: {img_dir} is not a folder (give --pool, the folder with images/)")
+    reserved = {name for _, name, _ in read_list(HERE / "stills.txt")}
+    cats = {}
+    mf = Path(pool) / "manifest.json"
+    if mf.is_file():
+        for row in json.loads(mf.read_text()).get("images", []):
+            n = row.get("file") or row.get("name") or ""
+            cats[Path(n).name] = row.get("category", "unknown")
+    out = [{"name": p.name, "category": cats.get(p.name, "unknown"), "path": p}
+           for p in sorted(img_dir.iterdir()) if p.is_file() and p.name not in reserved]
+    if not out:
+        raise Fail(f"no unreserved stills in {img_dir}")
+    return out
+
+
 def fetch_sprites(cache):
     """apt-get download + dpkg -x each package of sprites.txt into cache (idempotent); check sha256."""
     cache = Path(cache)
@@ -450,7 +470,7 @@ def save_png(path, img):
 
 def pick_layer_texture(rng, stills, sprites, avoid):
     """a foreground texture: a cut region of a still or a sprite. Returns tex, info."""
-    if rng.uniform() < 0.5:
+    if rng.uniform() < 0.5 or not sprites:
         cands = [s for s in stills if s["name"] not in avoid] or stills
         st = cands[int(rng.integers(len(cands)))]
         size = int(rng.integers(90, 231))
@@ -626,6 +646,9 @@ def main(argv=None):
                     default=Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "brushflow" / "large_motion")
     ap.add_argument("--pool", type=Path, default=None,
                     help="train pool folder (default: ../shared/data/train-pool beside the repo)")
+    ap.add_argument("--train", action="store_true",
+                    help="training material for issue 20 instead of the test set: the pool's 67 UNRESERVED stills "
+                         "only and no sprites (the sprites are test material); use a training seed of seeds.txt")
     a = ap.parse_args(argv)
     t_start = time.time()
     pool = a.pool
@@ -635,12 +658,17 @@ def main(argv=None):
                  Path("/work/shared/data/train-pool")]
         pool = next((c for c in cands if (c / "images").is_dir()), cands[0])
     try:
-        stills = load_stills(pool)
-        sprites = fetch_sprites(a.sprites_cache)
+        if a.train:
+            if a.seed in (1901, 1977):
+                raise Fail(f"seed {a.seed} is a test seed (seeds.txt); --train needs a training seed")
+            stills, sprites = load_train_stills(pool), []
+        else:
+            stills = load_stills(pool)
+            sprites = fetch_sprites(a.sprites_cache)
     except Fail as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(f"{len(stills)} reserved stills from {pool}, {len(sprites)} sprites from {a.sprites_cache}", flush=True)
+    print(f"{len(stills)} {'unreserved (training)' if a.train else 'reserved'} stills from {pool}, {len(sprites)} sprites from {a.sprites_cache}", flush=True)
     dest = a.dest
     (dest / "triplets").mkdir(parents=True, exist_ok=True)
     (dest / "sequences").mkdir(parents=True, exist_ok=True)

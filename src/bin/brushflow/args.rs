@@ -72,6 +72,20 @@ pub fn parse_rate(s: &str) -> std::result::Result<Rational, String> {
     }
 }
 
+/// Parses a size argument `WxH` (both > 0, at most 16384) as (width, height).
+pub fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
+    let bad = || format!("`{s}` is not a size (expected WxH, e.g. 320x192, each 1..=16384)");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (w, h): (usize, usize) = (
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    );
+    if !(1..=16384).contains(&w) || !(1..=16384).contains(&h) {
+        return Err(bad());
+    }
+    Ok((w, h))
+}
+
 /// Parses `--backend`.
 pub fn parse_backend(s: &str) -> Result<Backend> {
     Backend::parse(s)

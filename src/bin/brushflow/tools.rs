@@ -124,9 +124,18 @@ pub struct DatasetArgs {
     /// Quality preset of the composite the network refines.
     #[arg(long, value_enum, default_value_t = QualityArg::Balanced)]
     pub quality: QualityArg,
-    /// Skip triplets whose output folder already has meta.json.
+    /// Skip triplets whose output folder already has meta.json (with --prior: made by code
+    /// with the same inputs hash).
     #[arg(long)]
     pub resume: bool,
+    /// Write the U-Net's inputs (generator v2) with the motion prior of this folder
+    /// (`models/prior`) instead of the refinement network's.
+    #[arg(long, value_name = "DIR")]
+    pub prior: Option<PathBuf>,
+    /// With --prior: crop each sample to a WxH window (position from the sample's name) after
+    /// computing everything on the whole frame.
+    #[arg(long, value_name = "WxH", value_parser = crate::args::parse_size)]
+    pub crop: Option<(usize, usize)>,
 }
 
 /// Runs `brushflow dataset`.
@@ -136,6 +145,8 @@ pub fn run_dataset(a: DatasetArgs) -> Result<()> {
         output: a.output,
         quality: a.quality.into(),
         resume: a.resume,
+        prior: a.prior,
+        crop: a.crop,
     })
 }
 
