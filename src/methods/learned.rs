@@ -11,10 +11,14 @@ use crate::method::{KeyState, Keyframe, Method, Pair, PairState, Quality, Stream
 use crate::model::{self, features, Inputs, RefineNet};
 use crate::{Error, Result};
 
-/// `learned`: `composite` refined by the network, then `composite`'s post-processing.
+/// `learned`: `composite` refined by the network, then `composite`'s post-processing; or, with
+/// a U-Net model ([`model::UNET_V2`]), the motion prior refined by the U-Net from the prior's
+/// candidates and the composite ([`model::unet`]).
 pub struct Learned {
     composite: Composite,
     net: RefineNet,
+    /// The motion prior and its scale, with a U-Net model.
+    prior: Option<(model::prior::Prior, f64)>,
     /// Input buffers reused across in-betweens (one per concurrent caller).
     pool: Mutex<Vec<features::Workspace>>,
     /// The GPU in-between (`--backend`), which then also runs the post steps.
@@ -38,12 +42,36 @@ impl Learned {
         quiet: bool,
     ) -> Result<Self> {
         let path = model.map_or_else(model::default_model_path, Path::to_path_buf);
-        let net = RefineNet::load(&path)?;
+        let net = RefineNet::load_any(&path)?;
         let composite = Composite::new(CompositeOptions::preset(quality))?;
+        if net.interface() == model::UNET_V2 {
+            // The prior beside the model file, else in the default models folder.
+            let beside = path.parent().map(|p| p.join(model::prior::PRIOR_DIR));
+            let dir = beside
+                .filter(|d| d.is_dir())
+                .unwrap_or_else(|| model::default_models_dir().join(model::prior::PRIOR_DIR));
+            let prior = model::prior::Prior::open(&dir)?;
+            if !quiet
+                && !matches!(
+                    backend,
+                    crate::gpu::Backend::Cpu | crate::gpu::Backend::Auto
+                )
+            {
+                eprintln!("brushflow: the U-Net generator runs on the CPU (tract) only for now");
+            }
+            return Ok(Learned {
+                composite,
+                net,
+                prior: Some((prior, super::PriorMethod::scale_for(quality))),
+                pool: Mutex::new(Vec::new()),
+                gpu: None,
+            });
+        }
         let gpu = crate::gpu::GpuLearned::open(backend, &path, quiet)?;
         Ok(Learned {
             composite,
             net,
+            prior: None,
             pool: Mutex::new(Vec::new()),
             gpu,
         })
@@ -69,6 +97,28 @@ impl Learned {
     /// The adapter the GPU path runs on (None on the CPU path).
     pub fn gpu_adapter(&self) -> Option<&str> {
         self.gpu.as_ref().map(|g| g.adapter_name())
+    }
+
+    /// The U-Net's in-between: prior + composite inputs, tract, recombination (no post steps:
+    /// the network was trained to give the truth itself). The composite where it is final.
+    fn unet_synth(
+        &self,
+        prior: &model::prior::Prior,
+        scale: f64,
+        pair: &Pair,
+        t: f64,
+        stream: &mut StreamState,
+    ) -> Result<RgbF32> {
+        let Some(x) = unet_inputs_for(&self.composite, prior, scale, pair, t, stream)? else {
+            let c = self.composite.synth(pair, t, stream)?;
+            return self.composite.post(pair, c, t);
+        };
+        let y = self.net.run(model::unet::pad_input(&x))?;
+        let y = y
+            .index_axis_move(ndarray::Axis(0), 0)
+            .into_dimensionality::<ndarray::Ix3>()
+            .map_err(|e| Error::model(self.net.path(), e.to_string()))?;
+        model::unet::compose(&x, y.view())
     }
 
     /// The CPU in-between before post-processing: composite, inputs, tract, recombination.
@@ -188,6 +238,9 @@ impl Method for Learned {
     }
 
     fn synth(&self, pair: &Pair, t: f64, stream: &mut StreamState) -> Result<RgbF32> {
+        if let Some((prior, scale)) = &self.prior {
+            return self.unet_synth(prior, *scale, pair, t, stream);
+        }
         let Some(g) = &self.gpu else {
             return self.cpu_synth(pair, t, stream);
         };
@@ -213,7 +266,7 @@ impl Method for Learned {
     }
 
     fn post(&self, pair: &Pair, img: RgbF32, t: f64) -> Result<RgbF32> {
-        if self.gpu.is_some() {
+        if self.gpu.is_some() || self.prior.is_some() {
             return Ok(img);
         }
         self.cpu_post(pair, img, t)

@@ -65,23 +65,57 @@ pub fn refines(ctx: &crate::synth::PairContext, i0: &RgbF32, i1: &RgbF32, t: f64
     !(t <= 0.0 || t >= 1.0 || ctx.scene_cut().is_some() || i0 == i1)
 }
 
-fn interface() -> String {
-    format!(
-        "expected one input `x` of shape 1x{IN_CHANNELS}xHxW (H, W multiples of {}) and one \
-         output of shape 1x{OUT_CHANNELS}xHxW (training/export.py)",
-        features::PAD_MULTIPLE
-    )
+/// The shapes a network file must have: one input `x` of (1, `inputs`, H, W), H and W multiples
+/// of `pad`, and one output of (1, `outputs`, H, W).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NetInterface {
+    /// Input channels.
+    pub inputs: usize,
+    /// Output channels.
+    pub outputs: usize,
+    /// H and W of the input are multiples of this.
+    pub pad: usize,
+    /// The script that writes such files (for error messages).
+    pub made_by: &'static str,
 }
 
-fn model_err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
-    Error::model(path, format!("{what}: {e}; {}", interface()))
+/// The refinement network v1 ([`features`]).
+pub const REFINE_V1: NetInterface = NetInterface {
+    inputs: IN_CHANNELS,
+    outputs: OUT_CHANNELS,
+    pad: features::PAD_MULTIPLE,
+    made_by: "training/export.py",
+};
+
+/// The generator v2, the U-Net on the motion prior ([`unet`]).
+pub const UNET_V2: NetInterface = NetInterface {
+    inputs: unet::UNET_IN,
+    outputs: unet::UNET_OUT,
+    pad: unet::UNET_PAD,
+    made_by: "training/export_unet.py",
+};
+
+impl NetInterface {
+    fn describe(&self) -> String {
+        format!(
+            "expected one input `x` of shape 1x{}xHxW (H, W multiples of {}) and one output of \
+             shape 1x{}xHxW ({})",
+            self.inputs, self.pad, self.outputs, self.made_by
+        )
+    }
+}
+
+fn model_err(path: &Path, iface: &NetInterface, what: &str, e: impl std::fmt::Display) -> Error {
+    Error::model(path, format!("{what}: {e}; {}", iface.describe()))
 }
 
 type Runnable = Arc<TypedRunnableModel>;
 
-/// The refinement network: a parsed ONNX model with one optimized plan per input size.
+/// A per-pixel network (the refinement network v1 or the U-Net v2): a parsed ONNX model of a
+/// known [`NetInterface`] with one optimized plan per input size.
 pub struct RefineNet {
     path: PathBuf,
+    iface: NetInterface,
     model: InferenceModel,
     plans: Mutex<HashMap<(usize, usize), Runnable>>,
     executor: tract_linalg::multithread::Executor,
@@ -100,40 +134,66 @@ impl RefineNet {
     /// Loads and checks a model: a missing, unparsable or incompatible file (wrong number of
     /// inputs/outputs, wrong channel counts) is an error naming the file and the expected shapes.
     pub fn load(path: &Path) -> Result<Self> {
+        Self::load_as(path, REFINE_V1)
+    }
+
+    /// Loads a network of either interface, told apart by the input's channel count in the
+    /// file ([`REFINE_V1`]: 17, [`UNET_V2`]: 24).
+    pub fn load_any(path: &Path) -> Result<Self> {
+        let channels = path
+            .is_file()
+            .then(|| tract_onnx::onnx().model_for_path(path).ok())
+            .flatten()
+            .and_then(|m| {
+                let f = m.input_fact(0).ok()?;
+                let c = tract_onnx::tract_hir::infer::Factoid::concretize(f.shape.dims().nth(1)?)?
+                    .to_i64()
+                    .ok()?;
+                Some(c as usize)
+            });
+        match channels {
+            Some(c) if c == UNET_V2.inputs => Self::load_as(path, UNET_V2),
+            _ => Self::load_as(path, REFINE_V1),
+        }
+    }
+
+    /// [`RefineNet::load`] for a network of another interface (e.g. [`UNET_V2`]).
+    pub fn load_as(path: &Path, iface: NetInterface) -> Result<Self> {
         if !path.is_file() {
             return Err(Error::model(
                 path,
-                format!("refinement model not found; {}", interface()),
+                format!("model not found; {}", iface.describe()),
             ));
         }
         let model = tract_onnx::onnx()
             .model_for_path(path)
-            .map_err(|e| model_err(path, "cannot parse the ONNX model", e))?;
+            .map_err(|e| model_err(path, &iface, "cannot parse the ONNX model", e))?;
         let (ni, no) = (model.inputs.len(), model.outputs.len());
         if ni != 1 || no != 1 {
             return Err(Error::model(
                 path,
                 format!(
                     "the model has {ni} inputs and {no} outputs; {}",
-                    interface()
+                    iface.describe()
                 ),
             ));
         }
         let net = RefineNet {
             path: path.to_path_buf(),
+            iface,
             model,
             plans: Mutex::new(HashMap::new()),
             executor: executor(),
         };
         // A probe at the smallest size checks the channel counts now rather than per frame.
-        let probe = ndarray::Array4::<f32>::zeros((
-            1,
-            IN_CHANNELS,
-            features::PAD_MULTIPLE,
-            features::PAD_MULTIPLE,
-        ));
+        let probe = ndarray::Array4::<f32>::zeros((1, iface.inputs, iface.pad, iface.pad));
         net.run(probe)?;
         Ok(net)
+    }
+
+    /// The interface the network was loaded as.
+    pub fn interface(&self) -> NetInterface {
+        self.iface
     }
 
     /// The file this network was loaded from.
@@ -148,22 +208,30 @@ impl RefineNet {
         let plan = self
             .model
             .clone()
-            .with_input_fact(0, f32::fact([1, IN_CHANNELS, h, w]).into())
+            .with_input_fact(0, f32::fact([1, self.iface.inputs, h, w]).into())
             .and_then(|m| m.into_optimized())
             .and_then(|m| m.into_runnable())
-            .map_err(|e| model_err(&self.path, &format!("cannot plan for {w}x{h}"), e))?;
+            .map_err(|e| {
+                model_err(
+                    &self.path,
+                    &self.iface,
+                    &format!("cannot plan for {w}x{h}"),
+                    e,
+                )
+            })?;
         self.plans.lock().unwrap().insert((h, w), plan.clone());
         Ok(plan)
     }
 
-    /// Runs the network on a (1, IN_CHANNELS, Hp, Wp) input; the output is checked to be
-    /// (1, OUT_CHANNELS, Hp, Wp).
+    /// Runs the network on a (1, inputs, Hp, Wp) input; the output is checked to be
+    /// (1, outputs, Hp, Wp).
     pub fn run(&self, x: ndarray::Array4<f32>) -> Result<ndarray::ArrayD<f32>> {
         let (_, c, h, w) = x.dim();
-        if c != IN_CHANNELS {
+        let iface = self.iface;
+        if c != iface.inputs {
             return Err(Error::mismatch(
                 "learned",
-                format!("input has {c} channels, expected {IN_CHANNELS}"),
+                format!("input has {c} channels, expected {}", iface.inputs),
             ));
         }
         let plan = self.plan(h, w)?;
@@ -171,18 +239,25 @@ impl RefineNet {
             tract_linalg::multithread::multithread_tract_scope(self.executor.clone(), || {
                 plan.run(tvec!(Tensor::from(x).into()))
             })
-            .map_err(|e| model_err(&self.path, &format!("inference failed at {w}x{h}"), e))?;
+            .map_err(|e| {
+                model_err(
+                    &self.path,
+                    &iface,
+                    &format!("inference failed at {w}x{h}"),
+                    e,
+                )
+            })?;
         let y = outs[0]
             .to_plain_array_view::<f32>()
-            .map_err(|e| model_err(&self.path, "output is not f32", e))?
+            .map_err(|e| model_err(&self.path, &iface, "output is not f32", e))?
             .to_owned();
-        if y.shape() != [1, OUT_CHANNELS, h, w] {
+        if y.shape() != [1, iface.outputs, h, w] {
             return Err(Error::model(
                 &self.path,
                 format!(
                     "output shape {:?} for a {w}x{h} input; {}",
                     y.shape(),
-                    interface()
+                    iface.describe()
                 ),
             ));
         }

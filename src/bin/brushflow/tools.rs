@@ -116,11 +116,24 @@ pub fn run_analyze(a: AnalyzeArgs) -> Result<()> {
 #[derive(Debug, Args)]
 pub struct DatasetArgs {
     /// Triplet folder: <name>/{frame1,frame2,frame3}.png (+ meta.json, optional frame2b.png).
-    #[arg(long, value_name = "DIR")]
-    pub triplets: PathBuf,
+    #[arg(
+        long,
+        value_name = "DIR",
+        required_unless_present = "print_inputs_hash"
+    )]
+    pub triplets: Option<PathBuf>,
     /// Output folder (one sub-folder of .npy files per triplet).
-    #[arg(short, long, value_name = "DIR")]
-    pub output: PathBuf,
+    #[arg(
+        short,
+        long,
+        value_name = "DIR",
+        required_unless_present = "print_inputs_hash"
+    )]
+    pub output: Option<PathBuf>,
+    /// Print the hash of the code that makes the U-Net's inputs (what --prior records in each
+    /// sample's meta.json; training checks its cache against it) and exit.
+    #[arg(long)]
+    pub print_inputs_hash: bool,
     /// Quality preset of the composite the network refines.
     #[arg(long, value_enum, default_value_t = QualityArg::Balanced)]
     pub quality: QualityArg,
@@ -140,9 +153,16 @@ pub struct DatasetArgs {
 
 /// Runs `brushflow dataset`.
 pub fn run_dataset(a: DatasetArgs) -> Result<()> {
+    if a.print_inputs_hash {
+        println!("{}", brushflow::model::unet::inputs_hash());
+        return Ok(());
+    }
+    let (Some(triplets), Some(output)) = (a.triplets, a.output) else {
+        unreachable!("clap requires --triplets and --output without --print-inputs-hash")
+    };
     brushflow::dataset::run_dataset(&DatasetOptions {
-        triplets: a.triplets,
-        output: a.output,
+        triplets,
+        output,
         quality: a.quality.into(),
         resume: a.resume,
         prior: a.prior,

@@ -1,0 +1,211 @@
+"""Trains the generator v2 (training/unet.py) on the samples of `brushflow dataset --prior`.
+
+    python training/train_unet.py --config training/configs/unet-v2.yaml [--smoke] [--steps N]
+
+Resumable: CKPT_DIR/last.pt (model, optimizer, step, RNG) every `ckpt_every` steps, loaded on
+start when present (else `init_from`, a committed checkpoint: weights only). Loss log
+CKPT_DIR/log.jsonl (one JSON line per `log_every` steps; validation lines carry `val_l1`,
+`val_psnr` of the network and `val_l1_prior` / `val_psnr_prior`, `val_psnr_composite` of its two
+inputs, on the validation split, which is what checkpoints are chosen on: `best.pt` is the step
+with the highest val_psnr).
+
+Losses (paper eq. 13-20; Table 1 weights in the config): rec = mean |I_t - I_gt|; style = the
+VGG-16 Gram loss of losses.StyleLoss against (1 - t) G(I0) + t G(I1) of the same crop; temp =
+eq. 19 on samples with a second in-between; geo = eq. 13 against the stroke targets' E_target
+when the samples carry them (targets channel 0 otherwise, the truth's own edges: only for
+ablation, see the config). LPIPS is how the product is judged, so it is not a loss.
+"""
+import argparse
+import json
+import math
+import os
+import random
+import subprocess
+import time
+
+import numpy as np
+import torch
+import yaml
+
+import data_unet as data
+import losses
+import unet
+
+
+def psnr(a, b):
+    mse = ((a - b) ** 2).mean().item()
+    return 10 * math.log10(1.0 / max(mse, 1e-12))
+
+
+def batch_losses(net, style, b, weights, use_style):
+    x = b["x"]
+    y = net(x)
+    pred = unet.compose(x, y)
+    terms = {"rec": losses.l_rec(pred, b["gt"])}
+    if weights.get("geo", 0) > 0:
+        terms["geo"] = losses.l_geo(pred, b["targets"][:, 0])
+    if weights.get("style", 0) > 0 and use_style:
+        style.cache = {}
+        vmag = x[:, 19] * 32.0
+        terms["style"] = style(pred, [f"{n}#{i}" for i, n in enumerate(b["names"])], b["keys"], b["t"], vmag)
+    idx = [i for i, bx in enumerate(b["bx"]) if bx is not None]
+    if weights.get("temp", 0) > 0 and idx:
+        xb = torch.stack([b["bx"][i] for i in idx])
+        pred_b = unet.compose(xb, net(xb))
+        # M_static: where the carried flow moves < 1 px at both times
+        m_static = (1 - torch.maximum(x[idx, 19], xb[:, 19]) * 32.0).clamp(0, 1)
+        # w_style = 1 - H / max H (eq. 19: intentional texture flicker is penalised less)
+        ent = b["ent"][idx]
+        w_style = 1 - ent / ent.flatten(1).max(1)[0].clamp(min=1e-6).view(-1, 1, 1)
+        terms["temp"] = losses.l_temp(pred[idx], pred_b, m_static, w_style) * len(idx) / x.shape[0]
+    total = sum(weights.get(k, 0) * v for k, v in terms.items())
+    return total, terms
+
+
+def evaluate(net, cache, limit=None):
+    net.eval()
+    acc = {"l1": 0.0, "psnr": 0.0, "l1_prior": 0.0, "psnr_prior": 0.0, "psnr_composite": 0.0}
+    n = len(cache) if limit is None else min(limit, len(cache))
+    with torch.no_grad():
+        for i in range(n):
+            s = cache.get(i)
+            x = s["x"].float()[None]
+            gt = s["gt"].float()[None]
+            h, w = x.shape[-2:]
+            y = net(unet.pad_input(x))[..., :h, :w]
+            pred = unet.compose(x, y)
+            b = unet.prior_image(x).clamp(0, 1)
+            acc["l1"] += (pred - gt).abs().mean().item()
+            acc["psnr"] += psnr(pred, gt)
+            acc["l1_prior"] += (b - gt).abs().mean().item()
+            acc["psnr_prior"] += psnr(b, gt)
+            acc["psnr_composite"] += psnr(x[:, 13:16].clamp(0, 1), gt)
+    net.train()
+    return {k: v / max(n, 1) for k, v in acc.items()}
+
+
+def binary_hash(bin_path):
+    """The inputs hash of the brushflow binary (`brushflow dataset --print-inputs-hash`)."""
+    try:
+        out = subprocess.run([bin_path, "dataset", "--print-inputs-hash"], capture_output=True, text=True, check=True)
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--smoke", action="store_true", help="a few steps on a few samples, no resume")
+    ap.add_argument("--steps", type=int, help="override the config's step budget")
+    ap.add_argument("--brushflow", default=os.environ.get("BRUSHFLOW_BIN", ""),
+                    help="the binary whose inputs hash the cache must carry (default: no check)")
+    a = ap.parse_args()
+    with open(a.config) as f:
+        cfg = yaml.safe_load(f)
+    torch.set_num_threads(int(cfg.get("threads", 2)))
+    seed = int(cfg.get("seed", 1))
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    ckpt_dir = cfg["ckpt_dir"] + ("-smoke" if a.smoke else "")
+    os.makedirs(ckpt_dir, exist_ok=True)
+    steps = a.steps or int(cfg["steps"])
+    batch, patch = int(cfg["batch"]), int(cfg.get("patch", 192))
+    want = binary_hash(a.brushflow) if a.brushflow else None
+    train_dirs = data.list_samples(cfg["train"], want)
+    val_dirs = data.list_samples(cfg["val"], want)
+    if a.smoke:
+        steps, batch = 3, 2
+        train_dirs, val_dirs = train_dirs[:4], val_dirs[:2]
+        cfg["style_side"] = 64
+    if not train_dirs:
+        raise SystemExit(f"no samples under {cfg['train']} (run brushflow dataset --prior first)")
+    train, val = data.Cache(train_dirs), data.Cache(val_dirs)
+    net = unet.UNet(tuple(cfg.get("widths", unet.WIDTHS)))
+    opt = torch.optim.Adam(net.parameters(), lr=float(cfg["lr"]))
+    weights = cfg["weights"]
+    style = losses.StyleLoss(int(cfg.get("style_side", 128))) if weights.get("style", 0) > 0 else None
+    step, best = 0, -1e9
+    last = os.path.join(ckpt_dir, "last.pt")
+    init = cfg.get("init_from")
+    if os.path.isfile(last) and not a.smoke:
+        ck = torch.load(last, weights_only=False)
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        step, best = ck["step"], ck.get("best", -1e9)
+        random.setstate(ck["py_rng"])
+        torch.set_rng_state(ck["torch_rng"])
+        print(f"resumed at step {step} from {last}")
+    elif init and os.path.isfile(init) and not a.smoke:
+        ck = torch.load(init, weights_only=False)
+        net.load_state_dict(ck["model"] if "model" in ck else ck)
+        step = int(ck.get("step", 0)) if cfg.get("keep_step", True) else 0
+        print(f"initialised from {init} (step {step})")
+    log = open(os.path.join(ckpt_dir, "log.jsonl"), "a")
+    lr0, lr1 = float(cfg["lr"]), float(cfg.get("lr_final", cfg["lr"]))
+    warm = int(cfg.get("warmup", 0))
+    t0 = time.time()
+    rng = random.Random(seed + step)
+    print(f"{len(train)} train / {len(val)} val samples, {unet.count_params(net)} params, patch {patch}, "
+          f"batch {batch}", flush=True)
+
+    def save(path=last):
+        tmp = path + ".tmp"
+        torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "step": step, "best": best,
+                    "py_rng": random.getstate(), "torch_rng": torch.get_rng_state(), "config": cfg}, tmp)
+        os.replace(tmp, path)
+
+    every = int(cfg.get("style_every", 1))
+    while step < steps:
+        frac = step / max(steps - 1, 1)
+        lr = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
+        if step < warm:
+            lr *= (step + 1) / warm
+        for g in opt.param_groups:
+            g["lr"] = lr
+        idx = random.sample(range(len(train)), min(batch, len(train)))
+        b = data.crop_batch([train.get(i) for i in idx], patch, rng)
+        w = dict(weights)
+        if "style" in w:
+            w["style"] = w["style"] * every
+        total, terms = batch_losses(net, style, b, w, use_style=(step % every == 0))
+        opt.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        step += 1
+        if step % int(cfg.get("log_every", 10)) == 0 or a.smoke:
+            rec = {"step": step, "sec": round(time.time() - t0, 1), "lr": lr, "total": total.item()}
+            rec.update({k: v.item() for k, v in terms.items()})
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            print(json.dumps(rec), flush=True)
+        if step % int(cfg.get("ckpt_every", 50)) == 0 or step == steps:
+            save()
+        if step % int(cfg.get("relist_every", 250)) == 0 and not a.smoke:
+            # samples that `brushflow dataset` finished since the start join the training set
+            new = [d for d in data.list_samples(cfg["train"], want) if d not in set(train.dirs)]
+            if new:
+                train.dirs.extend(new)
+                print(f"{len(new)} new training samples ({len(train)} in all)", flush=True)
+            newv = [d for d in data.list_samples(cfg["val"], want) if d not in set(val.dirs)]
+            if newv:
+                val.dirs.extend(newv)
+                best = -1e9  # a larger validation set: best is re-established on it
+        if val and (step % int(cfg.get("val_every", 200)) == 0 or step == steps):
+            v = evaluate(net, val)
+            rec = {"step": step, **{f"val_{k}": round(x, 5) for k, x in v.items()}}
+            if v["psnr"] > best:
+                best = v["psnr"]
+                save(os.path.join(ckpt_dir, "best.pt"))
+                rec["best"] = True
+            save()
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            print(json.dumps(rec), flush=True)
+    save()
+
+
+if __name__ == "__main__":
+    main()
