@@ -21,6 +21,7 @@ mod metrics_properties;
 mod metrics_reference;
 mod model_learned;
 mod model_prior;
+mod model_unet;
 mod pipeline_interp;
 mod post_basic;
 mod strokes_cli;

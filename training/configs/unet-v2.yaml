@@ -1,7 +1,7 @@
 # Generator v2, stage 1 (issue 20): the U-Net on the motion prior, L_rec + L_style + L_temp
 # (L_geo and L_remap join in stage 2, when the samples carry the interpolated stroke targets).
 # Data: `brushflow dataset --prior` over the training renders (training/README.md, "v2 recipe").
-train: [/work/data/bf2/ds/cam-train, /work/data/bf2/ds/sprites-train]
+train: [/work/data/bf2/ds/cam-train, /work/data/bf2/ds/sprites-train, /work/data/bf2/ds/cam-styl-train]
 val: [/work/data/bf2/ds/cam-val, /work/data/bf2/ds/sprites-val]
 ckpt_dir: /work/data/bf2/ckpt/unet-v2
 steps: 6000
