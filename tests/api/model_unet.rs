@@ -32,7 +32,10 @@ fn shipped() -> Option<PathBuf> {
         model_file().display(),
         golden().join("y.npy").display()
     );
-    eprintln!("SKIP: {} not shipped yet; golden checks skipped", model_file().display());
+    eprintln!(
+        "SKIP: {} not shipped yet; golden checks skipped",
+        model_file().display()
+    );
     None
 }
 
