@@ -61,9 +61,14 @@ pub mod standin;
 mod composite;
 pub(crate) mod gpu_bridge;
 mod splat;
+pub mod stroke_targets;
 mod targets;
 mod warp;
 
+pub use stroke_targets::{
+    stroke_targets, stroke_targets_reference, Guide, InterpStroke, StrokeTargetOptions,
+    StrokeTargets,
+};
 pub(crate) use warp::sample_rgb;
 pub use warp::{warp, warp_reference};
 

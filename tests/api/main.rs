@@ -29,3 +29,4 @@ mod strokes_geometry;
 mod synth_basic;
 mod synth_fastpath;
 mod synth_rigidity;
+mod synth_stroke_targets;
