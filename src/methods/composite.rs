@@ -95,7 +95,7 @@ impl CompositeOptions {
 /// Bidirectional flow of a pair; frames smaller than one flow patch (tiny sprites, 1-pixel
 /// strips) have no measurable motion and get zero flow, so the compositor degrades to the
 /// keyframe blend instead of failing.
-fn pair_flows(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> {
+pub(crate) fn pair_flows(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> {
     let (h, w) = a.dim();
     if w >= opts.patch_size && h >= opts.patch_size {
         return flow::bidirectional(a, b, opts);

@@ -4,7 +4,8 @@
 //! [`MethodSpec::build`] makes the [`Method`](crate::method::Method): `composite` (the product,
 //! [`Composite`]), `learned` (`composite` refined by the network, [`Learned`]), `prior` (the
 //! motion prior's own in-between, [`PriorMethod`]), and the baselines `warp` and `blend`
-//! ([`Blend`]). A new method is a file here, a [`MethodKind`]
+//! ([`Blend`]). [`StrokeRecorder`] wraps any of them to record the stroke targets of each
+//! in-between (`interp --strokes DIR`). A new method is a file here, a [`MethodKind`]
 //! variant, a [`METHODS`] entry and one arm of [`MethodSpec::build`].
 
 mod blend;
@@ -12,9 +13,11 @@ mod composite;
 mod learned;
 mod prior;
 mod spec;
+mod strokes_svg;
 
 pub use blend::Blend;
 pub use composite::{Composite, CompositeOptions, KeyAnalysis, KeyAnalysisAlpha, PairAnalysis};
 pub use learned::{inputs_for, refined_context, Learned};
 pub use prior::PriorMethod;
 pub use spec::{MethodInfo, MethodKind, MethodSpec, METHODS};
+pub use strokes_svg::{interpolate_pair_with_strokes, strokes_svg, StrokeRecord, StrokeRecorder};

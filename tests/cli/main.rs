@@ -9,6 +9,7 @@ mod support;
 
 mod bad_inputs;
 mod cli_interp;
+mod cli_strokes;
 mod faults;
 mod gpu_cli;
 mod plan_cuts;

@@ -4,11 +4,14 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use brushflow::frame::Frame;
 use brushflow::frame::{f32_to_rgb8, rgb8_to_f32, Chroma, Matrix, Range, Rational};
 use brushflow::interp::{interpolate_pair, InterpOptions, Timing, METHODS};
 use brushflow::io::images::{read_image, IMAGE_EXTENSIONS};
 use brushflow::io::{self, open_sink, open_source, Limits, SinkOptions, Source, SourceOptions};
+use brushflow::methods::{interpolate_pair_with_strokes, StrokeRecorder};
 use brushflow::pipeline::{self, RunOptions, StopFlag};
+use brushflow::synth::StrokeTargetOptions;
 use brushflow::{Error, Result};
 use clap::builder::PossibleValue;
 use clap::{Args, ValueEnum};
@@ -158,6 +161,12 @@ pub struct InterpArgs {
     /// 8 for 8-bit sources).
     #[arg(long, value_name = "BITS", value_parser = clap::value_parser!(u8).range(8..=16))]
     pub depth: Option<u8>,
+
+    /// Also write each in-between's interpolated strokes (the Bezier curves behind E_target,
+    /// eq. 12) as DIR/<frame name>.svg: one `path` per stroke, `stroke-width` = thickness (px),
+    /// `data-direction` (radians), `data-from0` / `data-from1` (matched contour ids).
+    #[arg(long, value_name = "DIR")]
+    pub strokes: Option<PathBuf>,
 
     /// Frames in flight between two pipeline stages.
     #[arg(long, default_value_t = 4, hide = true)]
@@ -310,7 +319,24 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         ..SinkOptions::default()
     };
     let sink = open_sink(&output, info.width, info.height, info.yuv, &sink_opts)?;
-    let method = opts.method.build()?;
+    let mut method = opts.method.build()?;
+    let sink: Box<dyn io::Sink> = match &args.strokes {
+        Some(dir) => {
+            create_strokes_dir(dir)?;
+            let rec = Arc::new(StrokeRecorder::new(
+                method,
+                opts.method.quality,
+                StrokeTargetOptions::default(),
+            ));
+            method = rec.clone();
+            Box::new(SvgSink {
+                inner: sink,
+                recorder: rec,
+                dir: dir.clone(),
+            })
+        }
+        None => sink,
+    };
 
     let stop = StopFlag::default();
     let to_stdout = output.as_os_str() == "-";
@@ -433,12 +459,27 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
         ));
     }
     let method = opts.method.build()?;
-    let img = interpolate_pair(
-        &*method,
-        &rgb8_to_f32(&da.rgb),
-        &rgb8_to_f32(&db.rgb),
-        args.t,
-    )?;
+    let (fa, fb) = (rgb8_to_f32(&da.rgb), rgb8_to_f32(&db.rgb));
+    let img = match &args.strokes {
+        Some(dir) => {
+            create_strokes_dir(dir)?;
+            let (img, record) = interpolate_pair_with_strokes(
+                method,
+                opts.method.quality,
+                &fa,
+                &fb,
+                args.t,
+                &StrokeTargetOptions::default(),
+            )?;
+            let stem = out
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "pair".into());
+            write_svg(&dir.join(format!("{stem}.svg")), &record.svg())?;
+            img
+        }
+        None => interpolate_pair(&*method, &fa, &fb, args.t)?,
+    };
     let rgb = f32_to_rgb8(&img);
     io::ensure_parent(out)?;
     let temp = io::TempFile::for_dest(out);
@@ -451,4 +492,42 @@ fn run_pair(args: &InterpArgs, opts: &InterpOptions, a: &Path, b: &Path) -> Resu
         eprintln!("brushflow: wrote {} (t = {})", out.display(), args.t);
     }
     Ok(())
+}
+
+/// Makes the `--strokes` folder (and its parents).
+fn create_strokes_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::Io {
+        path: dir.to_path_buf(),
+        source: e,
+    })
+}
+
+fn write_svg(path: &Path, svg: &str) -> Result<()> {
+    std::fs::write(path, svg).map_err(|e| Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })
+}
+
+/// The output sink plus `--strokes`: each in-between's recorded strokes go to
+/// DIR/<output frame name>.svg (the PNG name's number, `000002.svg` for output frame 1) as the
+/// frame is written; source frames pass through without one.
+struct SvgSink {
+    inner: Box<dyn io::Sink>,
+    recorder: Arc<StrokeRecorder>,
+    dir: PathBuf,
+}
+
+impl io::Sink for SvgSink {
+    fn write(&mut self, frame: &Frame) -> Result<()> {
+        if let Some(rec) = self.recorder.take(frame.pts) {
+            let path = self.dir.join(format!("{:06}.svg", frame.index + 1));
+            write_svg(&path, &rec.svg())?;
+        }
+        self.inner.write(frame)
+    }
+
+    fn finish(self: Box<Self>) -> Result<u64> {
+        self.inner.finish()
+    }
 }
