@@ -15,7 +15,9 @@
 //!    they disagree (soft a^p selection, weight map box-smoothed);
 //! 4. stroke targets (opt-in, `best`): keyframe edges / Bezier contour points carried to t
 //!    (eq. 12) and rasterized into E_target, biasing the selection towards the candidate whose
-//!    edges land on it;
+//!    edges land on it (the compositor's own simpler form, without C0 <-> C1 correspondence;
+//!    the paper's targets, matched contours interpolated to t with the affine / TPS guide for D*
+//!    and T*, are [`stroke_targets`], used by `interp --strokes` and meant for the network);
 //! 5. motion heatmap M_high_motion (eq. 21, tau = 5 px, k = 2): strong motion with occlusion makes
 //!    the selection hard (the visible source alone); a pair whose flow supports too little of
 //!    I0 degrades smoothly to the plain keyframe blend;
@@ -27,7 +29,8 @@
 //! 8. scene cuts: little flow support and different colour histograms -> the nearer keyframe
 //!    ([`PairContext::scene_cut`]).
 //!
-//! Not done: the thin-plate-spline flow regularization along strokes and the patch-based fill
+//! Not done: a thin-plate-spline regularization of the compositor's flow along strokes (the
+//! TPS of [`stroke_targets`] guides D* and T* only) and the patch-based fill
 //! of regions visible in neither keyframe (such pixels take the push-pull filled flow).
 //!
 //! Speed: the pair context keeps the keyframes in a padded 4-lane layout for the samplers and

@@ -458,7 +458,6 @@ impl<'a> Flow<'a> {
 struct Side<'a> {
     direction: Plane<'a>,
     coherence: Plane<'a>,
-    thickness: Plane<'a>,
     chains: Vec<Chain>,
 }
 
@@ -509,7 +508,7 @@ fn unit_or(a: P, fallback: P) -> P {
 fn resample(c: &Contour, spacing: f32) -> Vec<P> {
     let mut dense: Vec<P> = Vec::new();
     for seg in &c.segments {
-        let m = ((seg.control_length() * 4.0).ceil() as usize).clamp(1, 1 << 14);
+        let m = ((seg.control_length() * 2.0).ceil() as usize).clamp(1, 1 << 14);
         let start = if dense.is_empty() { 0 } else { 1 };
         for j in start..=m {
             dense.push(seg.eval(j as f32 / m as f32));
@@ -602,7 +601,6 @@ fn side<'a>(s: &'a StrokeFields, opts: &StrokeTargetOptions, par: bool) -> Side<
     Side {
         direction: Plane::new(&s.direction),
         coherence: Plane::new(&s.coherence),
-        thickness,
         chains,
     }
 }
@@ -683,6 +681,8 @@ struct Match {
     hi: usize,
     /// P1 of each sample of lo..=hi.
     dst: Vec<P>,
+    /// The C1 sample index standing for each sample of lo..=hi (its hit or the last before).
+    dst_index: Vec<usize>,
     /// Range of C1 samples the match covers.
     b_lo: usize,
     b_hi: usize,
@@ -754,19 +754,23 @@ fn match_range(
     let r = opts.match_radius;
     // Votes: the chain of each carried sample's nearest C1 sample.
     let mut votes: std::collections::BTreeMap<u32, usize> = Default::default();
-    for q in &carried[lo..=hi] {
-        if let Some((ci, _)) = grid.nearest(c1, *q, r, None) {
-            *votes.entry(ci).or_default() += 1;
-        }
+    let nearest: Vec<Option<(u32, u32)>> = carried[lo..=hi]
+        .iter()
+        .map(|q| grid.nearest(c1, *q, r, None))
+        .collect();
+    for (ci, _) in nearest.iter().flatten() {
+        *votes.entry(*ci).or_default() += 1;
     }
     let (&b, _) = votes
         .iter()
         .max_by(|x, y| x.1.cmp(y.1).then(y.0.cmp(x.0)))?;
     let bc = &c1[b as usize];
     let hits: Vec<Option<usize>> = (lo..=hi)
-        .map(|i| {
-            grid.nearest(c1, carried[i], r, Some(b))
-                .map(|(_, j)| j as usize)
+        .map(|i| match nearest[i - lo] {
+            Some((ci, j)) if ci == b => Some(j as usize),
+            _ => grid
+                .nearest(c1, carried[i], r, Some(b))
+                .map(|(_, j)| j as usize),
         })
         .collect();
     let first = hits.iter().position(|h| h.is_some())?;
@@ -812,11 +816,23 @@ fn match_range(
             None => carried[i],
         })
         .collect();
+    // The C1 sample of each overlap sample: its hit, else the last hit before it.
+    let mut last_j = hits[first].expect("first hit");
+    let dst_index = hits[first..=last]
+        .iter()
+        .map(|h| {
+            if let Some(j) = *h {
+                last_j = j;
+            }
+            last_j
+        })
+        .collect();
     Some(Match {
         b: b as usize,
         lo: m_lo,
         hi: m_hi,
         dst,
+        dst_index,
         b_lo,
         b_hi,
         score,
@@ -937,7 +953,8 @@ fn mul(m: M2, n: M2) -> M2 {
 }
 fn inv(m: M2) -> Option<M2> {
     let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
-    if !(det.abs() > 1e-6) {
+    // Also refuses a NaN determinant.
+    if det.is_nan() || det.abs() <= 1e-6 {
         return None;
     }
     Some([
@@ -1179,6 +1196,11 @@ fn rms(res: impl Iterator<Item = f32>) -> f32 {
 struct Raw {
     src: Vec<P>,
     dst: Vec<P>,
+    /// Width (px) measured at each source sample, and for matched strokes at its C1 partner.
+    src_width: Vec<f32>,
+    dst_width: Vec<f32>,
+    /// Tangent at each C1 partner (matched strokes).
+    dst_tan: Vec<P>,
     source: u8,
     from0: Option<usize>,
     from1: Option<usize>,
@@ -1314,13 +1336,13 @@ fn build(
     } else {
         Guide::Affine
     };
-    let dst_tan = tangents(&raw.dst);
     let matched = raw.from0.is_some() && raw.from1.is_some();
     let tau_dst = if matched { tau } else { 0.0 };
     let mut dir = Vec::with_capacity(n);
     let mut acc = [0.0f32; 2];
     // Widths measured on each keyframe, carried to t.
     let (mut ws, mut wd) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    #[allow(clippy::needless_range_loop)] // indexes five per-sample arrays in step
     for i in 0..n {
         let j = match &tps {
             Some(sp) => sp.eval(raw.src[i]).1,
@@ -1331,12 +1353,7 @@ fn build(
             [tau * j[1][0], 1.0 - tau + tau * j[1][1]],
         ];
         let n0 = measured_normal(s_src, raw.src[i], tan[i]);
-        let w0 = probe_width(
-            &s_src.thickness,
-            raw.src[i],
-            [-tan[i][1], tan[i][0]],
-            opts.max_probe_px,
-        );
+        let w0 = raw.src_width[i];
         let k0 = inv_t_apply(m_tau, n0);
         let l0 = norm(k0).max(1e-6);
         let mut a2 = [0.0f32; 2];
@@ -1345,13 +1362,8 @@ fn build(
         if matched {
             // The other keyframe's own measurement, carried from there to t: M_tau J^-1.
             let back = inv(j).map(|ji| mul(m_tau, ji)).unwrap_or(m_tau);
-            let n1 = measured_normal(s_dst, raw.dst[i], dst_tan[i]);
-            let w1 = probe_width(
-                &s_dst.thickness,
-                raw.dst[i],
-                [-dst_tan[i][1], dst_tan[i][0]],
-                opts.max_probe_px,
-            );
+            let n1 = measured_normal(s_dst, raw.dst[i], raw.dst_tan[i]);
+            let w1 = raw.dst_width[i];
             let k1 = inv_t_apply(back, n1);
             let l1 = norm(k1).max(1e-6);
             acc2(&mut a2, scl(k1, 1.0 / l1), tau);
@@ -1511,9 +1523,13 @@ fn run(
     let mut covered: Vec<Vec<bool>> = s1.chains.iter().map(|c| vec![false; c.pts.len()]).collect();
     for (a, ms) in matches.iter().enumerate() {
         for m in ms {
+            let bc = &s1.chains[m.b];
             raws.push(Raw {
                 src: s0.chains[a].pts[m.lo..=m.hi].to_vec(),
                 dst: m.dst.clone(),
+                src_width: s0.chains[a].width[m.lo..=m.hi].to_vec(),
+                dst_width: m.dst_index.iter().map(|&j| bc.width[j]).collect(),
+                dst_tan: m.dst_index.iter().map(|&j| bc.tan[j]).collect(),
                 source: 0,
                 from0: Some(a),
                 from1: Some(m.b),
@@ -1550,6 +1566,9 @@ fn run(
                 raws.push(Raw {
                     src: chain.pts[lo..=hi].to_vec(),
                     dst: carried[lo..=hi].iter().map(|q| q.expect("kept")).collect(),
+                    src_width: chain.width[lo..=hi].to_vec(),
+                    dst_width: Vec::new(),
+                    dst_tan: Vec::new(),
                     source,
                     from0: (source == 0).then_some(ci),
                     from1: (source == 1).then_some(ci),
@@ -1587,10 +1606,10 @@ fn seg_dist(p: P, a: P, b: P) -> f32 {
 }
 
 fn rasterize(built: &[Built], w: usize, h: usize, radius: f32, out: &mut StrokeTargets) {
-    let reach = radius.ceil() as i64 + 1;
+    let reach = radius;
     for b in built {
         for (seg, &(g0, g1)) in b.stroke.curve.iter().zip(&b.groups) {
-            let m = ((seg.control_length() * 2.0).ceil() as usize).clamp(1, 1 << 14);
+            let m = (seg.control_length().ceil() as usize).clamp(1, 1 << 14);
             let mut prev = seg.eval(0.0);
             for k in 1..=m {
                 let u = k as f32 / m as f32;
@@ -1599,10 +1618,10 @@ fn rasterize(built: &[Built], w: usize, h: usize, radius: f32, out: &mut StrokeT
                 let idx = idx.min(g1);
                 let (x0, x1) = (prev[0].min(cur[0]), prev[0].max(cur[0]));
                 let (y0, y1) = (prev[1].min(cur[1]), prev[1].max(cur[1]));
-                let xs = (x0.floor() as i64 - reach).max(0);
-                let xe = (x1.ceil() as i64 + reach).min(w as i64 - 1);
-                let ys = (y0.floor() as i64 - reach).max(0);
-                let ye = (y1.ceil() as i64 + reach).min(h as i64 - 1);
+                let xs = ((x0 - reach).ceil() as i64).max(0);
+                let xe = ((x1 + reach).floor() as i64).min(w as i64 - 1);
+                let ys = ((y0 - reach).ceil() as i64).max(0);
+                let ye = ((y1 + reach).floor() as i64).min(h as i64 - 1);
                 for y in ys..=ye {
                     for x in xs..=xe {
                         let d = seg_dist([x as f32, y as f32], prev, cur);
