@@ -974,31 +974,139 @@ fn decode_stage(
     n
 }
 
-/// The next item for `encode`: with a guard and a known next index, waits only until that
-/// frame's deadline (minus [`GUARD_MARGIN`]) and then answers with its stand-in. None: the
-/// upstream stages are done.
-fn next_for_encode(
-    rx: &Receiver<Result<Frame>>,
-    guard: Option<&Arc<dyn DeadlineGuard>>,
-    next: Option<u64>,
-    margin: Duration,
-) -> Option<(Result<Frame>, bool)> {
-    let (Some(g), Some(next)) = (guard, next) else {
-        return rx.recv().ok().map(|f| (f, false));
-    };
-    loop {
-        let wait = match g.time_left(next) {
-            Some(left) if left <= margin => match g.stand_in(next) {
-                Some(f) => return Some((Ok(f), true)),
-                None => return rx.recv().ok().map(|f| (f, false)),
-            },
-            Some(left) => left - margin,
-            None => GUARD_POLL,
+/// The deadline-guarded receiving end of the pipeline's output, shared by the `encode` stage of
+/// [`run`] and [`Interpolator::pull`](crate::interp::Interpolator::pull): with a
+/// [`DeadlineGuard`], waiting for output frame `next` ends at its deadline less the guard's
+/// margin (and the longest recent write, [`GuardedOutput::wrote`]) with its stand-in, and the
+/// real frame, when it comes, is dropped ([`DeadlineGuard::superseded`]). Without a guard it
+/// is a plain receive.
+pub struct GuardedOutput {
+    guard: Option<Arc<dyn DeadlineGuard>>,
+    /// Indices emitted as stand-ins whose real frames are still to come (and be dropped).
+    replaced: std::collections::BTreeSet<u64>,
+    /// The longest recent write of an emitted frame, decaying (a stand-in takes one too
+    /// before its deadline).
+    write_max: Duration,
+}
+
+/// What [`GuardedOutput::try_next`] found.
+pub enum Ready {
+    /// An output frame (or the stream's error); `true` when it is a stand-in.
+    Item(Result<Frame>, bool),
+    /// Nothing yet.
+    Empty,
+    /// The upstream stages are done.
+    Done,
+}
+
+impl GuardedOutput {
+    /// The output side under `guard` (None: no deadlines).
+    pub fn new(guard: Option<Arc<dyn DeadlineGuard>>) -> GuardedOutput {
+        GuardedOutput {
+            guard,
+            replaced: Default::default(),
+            write_max: Duration::ZERO,
+        }
+    }
+
+    /// Whether a guard is set.
+    pub fn is_guarded(&self) -> bool {
+        self.guard.is_some()
+    }
+
+    fn margin(&self) -> Duration {
+        self.guard.as_ref().map_or(GUARD_MARGIN, |g| g.margin()) + self.write_max
+    }
+
+    /// Records that emitting a frame took `took` (it widens the margin for a while).
+    pub fn wrote(&mut self, took: Duration) {
+        self.write_max = took
+            .max(self.write_max.mul_f64(0.95))
+            .min(Duration::from_millis(20));
+    }
+
+    /// True (and the real frame then dropped) for a real frame whose stand-in went out.
+    fn superseded(&mut self, item: &Result<Frame>, stand_in: bool) -> bool {
+        match item {
+            Ok(f) if !stand_in && self.replaced.remove(&f.index) => {
+                if let Some(g) = &self.guard {
+                    g.superseded(f.index);
+                }
+                true
+            }
+            Ok(f) if stand_in => {
+                self.replaced.insert(f.index);
+                false
+            }
+            _ => false,
+        }
+    }
+
+    /// The next output item, waiting: with a guard and a known `next` index, only until that
+    /// frame's deadline (minus the margin), then its stand-in. None: the upstream stages are
+    /// done.
+    pub fn next(
+        &mut self,
+        rx: &Receiver<Result<Frame>>,
+        next: Option<u64>,
+    ) -> Option<(Result<Frame>, bool)> {
+        loop {
+            let (item, stand_in) = self.wait(rx, next)?;
+            if !self.superseded(&item, stand_in) {
+                return Some((item, stand_in));
+            }
+        }
+    }
+
+    /// The next output item if one is ready now (or frame `next`'s deadline has come: its
+    /// stand-in), without waiting.
+    pub fn try_next(&mut self, rx: &Receiver<Result<Frame>>, next: Option<u64>) -> Ready {
+        loop {
+            let (item, stand_in) = match rx.try_recv() {
+                Ok(item) => (item, false),
+                Err(crossbeam_channel::TryRecvError::Disconnected) => return Ready::Done,
+                Err(crossbeam_channel::TryRecvError::Empty) => {
+                    match (&self.guard, next) {
+                        (Some(g), Some(n)) => match g.time_left(n) {
+                            Some(left) if left <= self.margin() => match g.stand_in(n) {
+                                Some(f) => (Ok(f), true),
+                                None => return Ready::Empty,
+                            },
+                            _ => return Ready::Empty,
+                        },
+                        _ => return Ready::Empty,
+                    }
+                }
+            };
+            if !self.superseded(&item, stand_in) {
+                return Ready::Item(item, stand_in);
+            }
+        }
+    }
+
+    fn wait(
+        &self,
+        rx: &Receiver<Result<Frame>>,
+        next: Option<u64>,
+    ) -> Option<(Result<Frame>, bool)> {
+        let (Some(g), Some(next)) = (&self.guard, next) else {
+            return rx.recv().ok().map(|f| (f, false));
         };
-        match rx.recv_timeout(wait) {
-            Ok(f) => return Some((f, false)),
-            Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => return None,
+        let margin = self.margin();
+        loop {
+            let wait = match g.time_left(next) {
+                Some(left) if left <= margin => match g.stand_in(next) {
+                    Some(f) => return Some((Ok(f), true)),
+                    None => return rx.recv().ok().map(|f| (f, false)),
+                },
+                Some(left) => left - margin,
+                None => GUARD_POLL,
+            };
+            match rx.recv_timeout(wait) {
+                Ok(f) => return Some((f, false)),
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => return None,
+            }
         }
     }
 }
@@ -1013,39 +1121,19 @@ fn encode_stage(
 ) -> Result<u64> {
     let mut written = 0u64;
     let mut last: Option<u64> = None;
-    // Indices emitted as stand-ins whose real frames are still to come (and be dropped).
-    let mut replaced = std::collections::BTreeSet::new();
     let first = guard.as_ref().map(|g| g.first_index());
     if guard.is_some() {
         // Deadlines: this thread must wake on time however busy the compute threads are.
         crate::os::raise_thread_priority();
     }
-    // The longest recent sink write, decaying (a stand-in takes one too before its deadline).
-    let mut write_max = Duration::ZERO;
-    while let Some((item, stand_in)) = next_for_encode(
-        &rx,
-        guard.as_ref(),
-        last.map(|l| l + 1).or(first),
-        guard.as_ref().map_or(GUARD_MARGIN, |g| g.margin()) + write_max,
-    ) {
+    let mut out = GuardedOutput::new(guard);
+    while let Some((item, _)) = out.next(&rx, last.map(|l| l + 1).or(first)) {
         let frame = item?;
-        if !stand_in && replaced.remove(&frame.index) {
-            if let Some(g) = &guard {
-                g.superseded(frame.index);
-            }
-            continue;
-        }
-        if stand_in {
-            replaced.insert(frame.index);
-        }
         let w0 = Instant::now();
         stats
             .timed(ENCODE, || guarded(|| sink.write(&frame)))
             .map_err(|e| stage_err("encode", format!("output frame {}", frame.index), e))?;
-        write_max = w0
-            .elapsed()
-            .max(write_max.mul_f64(0.95))
-            .min(Duration::from_millis(20));
+        out.wrote(w0.elapsed());
         last = Some(frame.index);
         written += 1;
         if let Some(f) = &on_frame {

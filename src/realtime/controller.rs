@@ -214,6 +214,8 @@ pub struct ControllerCounts {
     pub observed: u64,
     /// Step-ups not tried because the level above was predicted to miss.
     pub probes_skipped: u64,
+    /// Downstream-late hints received ([`Controller::downstream_late`]).
+    pub late_hints: u64,
 }
 
 /// Good streaks (of `up_after` frames each) `repeat` waits before trying the last rung again
@@ -355,6 +357,27 @@ impl Controller {
             self.good_streak = 0;
         } else {
             self.too_slow_at[level.rank()] = Some(self.counts.observed);
+        }
+    }
+
+    /// Records that downstream reports its frames `late` after their due time (a GStreamer QoS
+    /// event, a player's dropped frames): the next decision treats the running level as after
+    /// a miss (a step down, the level marked too slow for its backoff wait), without counting
+    /// one. A zero `late` is ignored. Counted in [`ControllerCounts::late_hints`].
+    pub fn downstream_late(&mut self, late: Duration) {
+        if late.is_zero() {
+            return;
+        }
+        self.counts.late_hints += 1;
+        self.missed = true;
+        self.good_streak = 0;
+        if self.opts.trace {
+            eprintln!(
+                "controller: downstream late by {:.1} ms at {} (observation {})",
+                late.as_secs_f64() * 1e3,
+                self.current.name(),
+                self.counts.observed
+            );
         }
     }
 

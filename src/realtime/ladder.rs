@@ -494,6 +494,46 @@ impl Ladder {
         }
     }
 
+    /// Downstream reports its frames arrive `late` after their due time (a QoS event): passed
+    /// to the controller ([`Controller::downstream_late`]), so the next pair steps down. Does
+    /// nothing when pinned.
+    pub fn downstream_late(&self, late: Duration) {
+        if let Mode::Control(c) = &mut *self.control() {
+            c.downstream_late(late);
+        }
+    }
+
+    /// Downstream-late hints the controller has received (0 when pinned).
+    pub fn late_hints(&self) -> u64 {
+        match &*self.control() {
+            Mode::Control(c) => c.counts().late_hints,
+            Mode::Pinned(_) => 0,
+        }
+    }
+
+    /// Forgets the source frames kept for stand-ins: the stream restarts (a discontinuity)
+    /// and its frames are numbered from 0 again. The controller, its costs and the statistics
+    /// stay.
+    pub fn restart_stream(&self) {
+        lock(&self.frames).clear();
+    }
+
+    /// The level of the pair that output frame `index` (an in-between) belongs to, once that
+    /// pair's level is decided; None for a source frame's own output.
+    pub fn level_of(&self, index: u64) -> Option<Level> {
+        let (k, j, _) = self.deadline_ref(index);
+        if j == 0 {
+            return None;
+        }
+        self.pair_level(k)
+    }
+
+    /// Whether the controller runs (a budget and no pinned level): then the ladder is the
+    /// deadline guard of the output ([`DeadlineGuard`]).
+    pub fn is_controlled(&self) -> bool {
+        self.controlled()
+    }
+
     /// Records that source frame `index` arrived at `at` (clock time).
     pub fn arrived(&self, index: u64, at: Duration) {
         self.arrivals
