@@ -287,6 +287,8 @@ pub struct Interpolator {
     last_frame: Option<FrameStats>,
     budget: Option<Duration>,
     quiet: bool,
+    /// Outputs owed by each of the last pushes, newest last.
+    recent: VecDeque<u64>,
 }
 
 impl Interpolator {
@@ -404,6 +406,7 @@ impl Interpolator {
             last_frame: None,
             budget: None,
             quiet: opts.method.quiet,
+            recent: VecDeque::new(),
         })
     }
 
@@ -504,6 +507,7 @@ impl Interpolator {
                 .map(|l| l as Arc<dyn pipeline::DeadlineGuard>),
         );
         self.arrivals.clear();
+        self.recent.clear();
         if let Some(l) = &self.ladder {
             l.restart_stream();
         }
@@ -605,6 +609,10 @@ impl Interpolator {
         while self.arrivals.len() > KEPT {
             self.arrivals.pop_front();
         }
+        self.recent.push_back(new_owed);
+        while self.recent.len() > 64 {
+            self.recent.pop_front();
+        }
         self.next_source += 1;
         self.frames_in += 1;
         self.planner = planner;
@@ -629,14 +637,30 @@ impl Interpolator {
     /// The next output frame: blocks while one is owed (or, after [`Interpolator::finish`],
     /// until the pipeline has drained); `Ok(None)` when more input is needed or all is done.
     /// Under live control an owed frame is waited for until its deadline, then its stand-in
-    /// is returned.
+    /// is returned. With held-frame detection ([`InterpOptions::timeline`]), outputs owed by
+    /// the last `max_hold + 1` pushes may wait for later frames: pull does not block for those.
     pub fn pull(&mut self) -> Result<Option<Frame>> {
+        self.pull_behind(0)
+    }
+
+    /// [`Interpolator::pull`] that blocks only for outputs owed by pushes before the last
+    /// `recent` ones (those of the last `recent` pushes are returned when ready, without
+    /// waiting): a live caller keeps the newest pairs in flight while it waits for the older
+    /// ones (`pull_behind(1)` after each push: one pair computing while the next frame comes).
+    pub fn pull_behind(&mut self, recent: usize) -> Result<Option<Frame>> {
+        let window = recent
+            + self
+                .timeline
+                .dedup
+                .map_or(0, |d| d.max_hold.saturating_add(1));
         loop {
             if self.failed {
                 return Ok(None);
             }
+            let young: u64 = self.recent.iter().rev().take(window).sum();
+            let firm = self.owed > young;
             let next = self.last_out.map_or(0, |l| l + 1);
-            let item = if self.owed > 0 || self.input.is_none() {
+            let item = if firm || self.input.is_none() {
                 match self
                     .guarded
                     .next(&self.output, (self.owed > 0).then_some(next))
@@ -645,7 +669,8 @@ impl Interpolator {
                     None => Ready::Done,
                 }
             } else {
-                self.guarded.try_next(&self.output, None)
+                self.guarded
+                    .try_next(&self.output, (self.owed > 0).then_some(next))
             };
             match self.take(item)? {
                 Taken::Frame(f) => return Ok(Some(f)),
