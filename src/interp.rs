@@ -327,8 +327,9 @@ impl Interpolator {
                     recorder,
                 )?;
                 if ladder.is_controlled() {
-                    me.guarded =
-                        GuardedOutput::new(Some(ladder.clone() as Arc<dyn pipeline::DeadlineGuard>));
+                    me.guarded = GuardedOutput::new(Some(
+                        ladder.clone() as Arc<dyn pipeline::DeadlineGuard>
+                    ));
                     if live.calibrate {
                         me.calibrate_with = Some(Vec::new());
                     }
@@ -535,7 +536,10 @@ impl Interpolator {
                 if frame.pts <= f0.pts {
                     return Err(Error::format(
                         "source",
-                        format!("timestamps must increase (got {} s after {} s)", frame.pts, f0.pts),
+                        format!(
+                            "timestamps must increase (got {} s after {} s)",
+                            frame.pts, f0.pts
+                        ),
                     ));
                 }
             }

@@ -1065,18 +1065,16 @@ impl GuardedOutput {
             let (item, stand_in) = match rx.try_recv() {
                 Ok(item) => (item, false),
                 Err(crossbeam_channel::TryRecvError::Disconnected) => return Ready::Done,
-                Err(crossbeam_channel::TryRecvError::Empty) => {
-                    match (&self.guard, next) {
-                        (Some(g), Some(n)) => match g.time_left(n) {
-                            Some(left) if left <= self.margin() => match g.stand_in(n) {
-                                Some(f) => (Ok(f), true),
-                                None => return Ready::Empty,
-                            },
-                            _ => return Ready::Empty,
+                Err(crossbeam_channel::TryRecvError::Empty) => match (&self.guard, next) {
+                    (Some(g), Some(n)) => match g.time_left(n) {
+                        Some(left) if left <= self.margin() => match g.stand_in(n) {
+                            Some(f) => (Ok(f), true),
+                            None => return Ready::Empty,
                         },
                         _ => return Ready::Empty,
-                    }
-                }
+                    },
+                    _ => return Ready::Empty,
+                },
             };
             if !self.superseded(&item, stand_in) {
                 return Ready::Item(item, stand_in);

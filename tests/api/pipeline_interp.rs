@@ -685,3 +685,126 @@ fn interpolator_counts_stage_work() {
         ]
     );
 }
+
+fn blend_opts() -> InterpOptions {
+    InterpOptions {
+        method: MethodSpec::new(MethodKind::Blend, Quality::Fast),
+        timing: Timing::Factor(2),
+        ..InterpOptions::default()
+    }
+}
+
+fn drain(interp: &mut Interpolator) -> Vec<(Frame, brushflow::interp::FrameStats)> {
+    let mut out = Vec::new();
+    while let Some(f) = interp.pull().unwrap() {
+        out.push((f, interp.last_frame().unwrap()));
+    }
+    out
+}
+
+#[test]
+fn reset_restarts_the_stream_without_an_inbetween_across_it() {
+    let rate = Rational::from_int(25);
+    let mut interp = Interpolator::new(&blend_opts(), rate).unwrap();
+    let mut out = Vec::new();
+    for i in 0..3 {
+        assert!(matches!(
+            interp.push(frame(i, rate, 12, 8)).unwrap(),
+            Push::Accepted
+        ));
+        out.extend(drain(&mut interp));
+    }
+    interp.finish();
+    out.extend(drain(&mut interp));
+    interp.reset().unwrap();
+    // The new stream's timestamps start anywhere (here at 10 s) and its frames are new.
+    for i in 0..3 {
+        let mut f = frame(100 + i, rate, 12, 8);
+        f.pts = Rational::from_int(10)
+            .checked_add(Rational::new(i, 25).unwrap())
+            .unwrap();
+        assert!(matches!(interp.push(f).unwrap(), Push::Accepted));
+        out.extend(drain(&mut interp));
+    }
+    interp.finish();
+    out.extend(drain(&mut interp));
+    assert_eq!(out.len(), 10, "5 + 5: nothing between the two streams");
+    let idx: Vec<u64> = out.iter().map(|(f, _)| f.index).collect();
+    assert_eq!(
+        idx,
+        (0..10).collect::<Vec<_>>(),
+        "output numbering continues"
+    );
+    let sources: Vec<Option<u64>> = out.iter().map(|(_, s)| s.source).collect();
+    assert_eq!(
+        sources,
+        vec![
+            Some(0),
+            None,
+            Some(1),
+            None,
+            Some(2),
+            Some(3),
+            None,
+            Some(4),
+            None,
+            Some(5)
+        ]
+    );
+    // Frame 3 (the new stream's first) is the source itself, not a blend with frame 2.
+    assert_eq!(out[5].0.rgb.as_raw(), frame(100, rate, 12, 8).rgb.as_raw());
+    let st = interp.stats();
+    assert_eq!((st.frames_in, st.frames_out, st.resets), (6, 10, 1));
+}
+
+#[test]
+fn live_control_steps_down_on_a_downstream_late_hint() {
+    let rate = Rational::from_int(25);
+    let opts = InterpOptions {
+        method: MethodSpec {
+            quiet: true,
+            ..MethodSpec::new(MethodKind::Composite, Quality::Balanced)
+                .on(brushflow::gpu::Backend::Cpu)
+        },
+        timing: Timing::Factor(2),
+        // A budget nothing misses: only the hint can make the controller step.
+        live: Some(brushflow::interp::LiveControl {
+            budget: std::time::Duration::from_secs(30),
+            calibrate: false,
+            ..Default::default()
+        }),
+        ..InterpOptions::default()
+    };
+    let mut interp = Interpolator::new(&opts, rate).unwrap();
+    let level = |i: &Interpolator| i.level().unwrap().name();
+    assert_eq!(level(&interp), "composite-balanced");
+    let mut out = Vec::new();
+    for i in 0..6 {
+        if i == 3 {
+            assert_eq!(interp.stats().steps_down, 0);
+            interp.downstream_late(std::time::Duration::from_millis(40));
+        }
+        assert!(matches!(
+            interp.push(frame(i, rate, 48, 32)).unwrap(),
+            Push::Accepted
+        ));
+        out.extend(drain(&mut interp));
+    }
+    interp.finish();
+    out.extend(drain(&mut interp));
+    assert_eq!(out.len(), 11);
+    let st = interp.stats();
+    assert_eq!(st.late_hints, 1);
+    assert!(st.steps_down >= 1, "{st:?}");
+    assert!(
+        st.levels.get("composite-fast").copied().unwrap_or(0) >= 1,
+        "{st:?}"
+    );
+    assert_eq!(st.deadline_misses, 0);
+    // Source frames pass through bit-exact under live control too.
+    for (f, s) in &out {
+        if let Some(k) = s.source {
+            assert_eq!(f.rgb.as_raw(), frame(k, rate, 48, 32).rgb.as_raw());
+        }
+    }
+}

@@ -11,7 +11,9 @@ use std::process::Command;
 use std::sync::Once;
 
 use brushflow::frame::{Chroma, Frame, Matrix, Range, Rational, YuvFormat, YuvPlanes};
-use brushflow::interp::{InterpOptions, Interpolator, MethodKind, MethodSpec, Push, Quality, Timing};
+use brushflow::interp::{
+    InterpOptions, Interpolator, MethodKind, MethodSpec, Push, Quality, Timing,
+};
 use brushflow::io::demo::demo_source;
 use brushflow::io::y4m::{rgb_to_yuv, yuv_to_rgb};
 use brushflow::pipeline::{DedupOptions, Timeline};
@@ -207,14 +209,20 @@ fn gst_inspect_lists_the_element_and_its_properties() {
     {
         Ok(o) => o,
         Err(e) => {
-            let msg = format!("skipped: gst-inspect-1.0 not runnable ({e}): apt-get install gstreamer1.0-tools");
+            let msg = format!(
+                "skipped: gst-inspect-1.0 not runnable ({e}): apt-get install gstreamer1.0-tools"
+            );
             assert!(std::env::var("CI").as_deref() != Ok("true"), "{msg}");
             eprintln!("{msg}");
             return;
         }
     };
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "gst-inspect-1.0 failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "gst-inspect-1.0 failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for want in [
         "brushflowinterp",
         "method",
@@ -230,7 +238,10 @@ fn gst_inspect_lists_the_element_and_its_properties() {
         "NV12",
         "RGBA",
     ] {
-        assert!(text.contains(want), "gst-inspect output lacks {want:?}:\n{text}");
+        assert!(
+            text.contains(want),
+            "gst-inspect output lacks {want:?}:\n{text}"
+        );
     }
 }
 
@@ -251,33 +262,60 @@ fn demo_12_frames_at_factor_2_give_23_with_sources_bit_exact_and_interp_inbetwee
     assert_eq!(out.len(), 23, "12 frames at factor 2");
     let caps = h.sinkpad().unwrap().current_caps().unwrap();
     let s = caps.structure(0).unwrap();
-    assert_eq!(s.get::<gst::Fraction>("framerate").unwrap(), gst::Fraction::new(50, 1));
+    assert_eq!(
+        s.get::<gst::Fraction>("framerate").unwrap(),
+        gst::Fraction::new(50, 1)
+    );
     assert_eq!(pts_ms(&out), (0..23).map(|k| k * 20).collect::<Vec<_>>());
     for (k, b) in out.iter().enumerate() {
         let want = if k == 22 { 40 } else { 20 };
-        assert_eq!(b.duration().unwrap().mseconds(), want, "duration of output {k}");
+        assert_eq!(
+            b.duration().unwrap().mseconds(),
+            want,
+            "duration of output {k}"
+        );
         if k % 2 == 0 {
-            assert_eq!(bytes(b), rgb_bytes(&frames[k / 2]), "output {k} is source {}", k / 2);
+            assert_eq!(
+                bytes(b),
+                rgb_bytes(&frames[k / 2]),
+                "output {k} is source {}",
+                k / 2
+            );
         } else {
             assert_eq!(bytes(b), rgb_bytes(&expected[k]), "in-between {k}");
         }
     }
     // The stream is as long as the input: 12 x 40 ms.
     let last = out.last().unwrap();
-    assert_eq!((last.pts().unwrap() + last.duration().unwrap()).mseconds(), 480);
+    assert_eq!(
+        (last.pts().unwrap() + last.duration().unwrap()).mseconds(),
+        480
+    );
     let st = stats(&h);
     assert_eq!(st.get::<u64>("frames-in").unwrap(), 12);
     assert_eq!(st.get::<u64>("frames-out").unwrap(), 23);
 
     // And the command line's own in-betweens, when its binary is built beside this test.
-    let bin = plugin_dir().map(|d| d.join("brushflow")).filter(|b| b.exists());
+    let bin = plugin_dir()
+        .map(|d| d.join("brushflow"))
+        .filter(|b| b.exists());
     match bin {
-        None => eprintln!("note: target/release/brushflow not built: compared with the library only"),
+        None => {
+            eprintln!("note: target/release/brushflow not built: compared with the library only")
+        }
         Some(bin) => {
             let dir = tempfile::tempdir().unwrap();
             let dest = dir.path().join("out");
             let st = Command::new(&bin)
-                .args(["interp", "--factor", "2", "--backend", "cpu", "-q", "--output"])
+                .args([
+                    "interp",
+                    "--factor",
+                    "2",
+                    "--backend",
+                    "cpu",
+                    "-q",
+                    "--output",
+                ])
                 .arg(&dest)
                 .status()
                 .unwrap();
@@ -290,7 +328,11 @@ fn demo_12_frames_at_factor_2_give_23_with_sources_bit_exact_and_interp_inbetwee
             assert_eq!(names.len(), 23);
             for k in (1..23).step_by(2) {
                 let img = image::open(&names[k]).unwrap().to_rgb8();
-                assert_eq!(bytes(&out[k]), img.into_raw(), "in-between {k} vs brushflow interp");
+                assert_eq!(
+                    bytes(&out[k]),
+                    img.into_raw(),
+                    "in-between {k} vs brushflow interp"
+                );
             }
         }
     }
@@ -302,12 +344,21 @@ fn i420_sources_pass_bit_exact_and_inbetweens_are_the_library_s() {
         return;
     }
     let fmt = i420_format();
-    let planes: Vec<YuvPlanes> = demo_frames()[..4].iter().map(|f| rgb_to_yuv(&f.rgb, fmt)).collect();
+    let planes: Vec<YuvPlanes> = demo_frames()[..4]
+        .iter()
+        .map(|f| rgb_to_yuv(&f.rgb, fmt))
+        .collect();
     // What the element sees: the YUV decoded with the caps' matrix and range.
     let frames: Vec<Frame> = planes
         .iter()
         .enumerate()
-        .map(|(i, p)| Frame::new(i as u64, Rational::new(i as u64, 25).unwrap(), yuv_to_rgb(p)))
+        .map(|(i, p)| {
+            Frame::new(
+                i as u64,
+                Rational::new(i as u64, 25).unwrap(),
+                yuv_to_rgb(p),
+            )
+        })
         .collect();
     let expected = reference(&frames);
     let mut h = harness(
@@ -322,7 +373,12 @@ fn i420_sources_pass_bit_exact_and_inbetweens_are_the_library_s() {
     assert_eq!(out.len(), 7);
     for (k, b) in out.iter().enumerate() {
         if k % 2 == 0 {
-            assert_eq!(bytes(b), planes[k / 2].data, "I420 source {} bit-exact", k / 2);
+            assert_eq!(
+                bytes(b),
+                planes[k / 2].data,
+                "I420 source {} bit-exact",
+                k / 2
+            );
         } else {
             let want = rgb_to_yuv(&expected[k].rgb, fmt);
             assert_eq!(bytes(b), want.data, "I420 in-between {k}");
@@ -357,7 +413,8 @@ fn rgba_keeps_alpha_and_strided_input_is_read_through_its_video_meta() {
         let tight = rgba_bytes(f);
         let mut padded = vec![7u8; stride * H];
         for y in 0..H {
-            padded[y * stride..y * stride + W * 4].copy_from_slice(&tight[y * W * 4..(y + 1) * W * 4]);
+            padded[y * stride..y * stride + W * 4]
+                .copy_from_slice(&tight[y * W * 4..(y + 1) * W * 4]);
         }
         let mut b = buffer(padded.clone(), i as u64);
         gst_video::VideoMeta::add_full(
@@ -378,7 +435,12 @@ fn rgba_keeps_alpha_and_strided_input_is_read_through_its_video_meta() {
     assert_eq!(out.len(), 5);
     for (k, b) in out.iter().enumerate() {
         if k % 2 == 0 {
-            assert_eq!(bytes(b), inputs[k / 2], "RGBA source {} bit-exact (padding too)", k / 2);
+            assert_eq!(
+                bytes(b),
+                inputs[k / 2],
+                "RGBA source {} bit-exact (padding too)",
+                k / 2
+            );
         } else {
             let got = bytes(b);
             assert_eq!(got, rgba_bytes(&expected[k]), "RGBA in-between {k}");
@@ -417,7 +479,11 @@ fn a_discont_restarts_without_blending_across_it() {
     assert_eq!(bytes(&out[7]), rgb_bytes(&frames[4]));
     assert!(out[7].flags().contains(gst::BufferFlags::DISCONT));
     assert!(!out[5].flags().contains(gst::BufferFlags::DISCONT));
-    assert_eq!(stats(&h).get::<u64>("restarts").unwrap(), 2, "the DISCONT and the EOS");
+    assert_eq!(
+        stats(&h).get::<u64>("restarts").unwrap(),
+        2,
+        "the DISCONT and the EOS"
+    );
 }
 
 #[test]
@@ -464,12 +530,19 @@ fn a_qos_event_steps_the_ladder_down() {
     }
     let frames = demo_frames();
     // A budget no pair can miss: only the QoS event can make the controller step.
-    let mut h = harness(&rgb_caps("RGB"), &[("budget-ms", "20000"), ("quality", "balanced")]);
+    let mut h = harness(
+        &rgb_caps("RGB"),
+        &[("budget-ms", "20000"), ("quality", "balanced")],
+    );
     for (i, f) in frames[..4].iter().enumerate() {
         h.push(buffer(rgb_bytes(f), i as u64)).unwrap();
     }
     let s0 = stats(&h);
-    assert_eq!(s0.get::<&str>("level").unwrap(), "composite-balanced", "{s0}");
+    assert_eq!(
+        s0.get::<&str>("level").unwrap(),
+        "composite-balanced",
+        "{s0}"
+    );
     let down0 = s0.get::<u64>("steps-down").unwrap();
     assert!(h.push_upstream_event(gst::event::Qos::new(
         gst::QOSType::Underflow,
@@ -495,9 +568,11 @@ fn an_unknown_enum_value_is_an_error_not_a_crash() {
     if !ready(&["videotestsrc", "fakesink"]) {
         return;
     }
-    let err = gst::parse::launch("videotestsrc num-buffers=2 ! brushflowinterp method=frobnicate ! fakesink")
-        .err()
-        .expect("an unknown method is refused");
+    let err = gst::parse::launch(
+        "videotestsrc num-buffers=2 ! brushflowinterp method=frobnicate ! fakesink",
+    )
+    .err()
+    .expect("an unknown method is refused");
     assert!(err.to_string().contains("method"), "{err}");
 }
 
@@ -507,10 +582,12 @@ fn settings_the_library_refuses_fail_the_state_change_with_a_bus_error() {
         return;
     }
     // The quality ladder has composite levels only: a budget with `warp` is refused.
-    let p = gst::parse::launch("videotestsrc num-buffers=2 ! brushflowinterp method=warp budget-ms=66 ! fakesink")
-        .unwrap()
-        .downcast::<gst::Pipeline>()
-        .unwrap();
+    let p = gst::parse::launch(
+        "videotestsrc num-buffers=2 ! brushflowinterp method=warp budget-ms=66 ! fakesink",
+    )
+    .unwrap()
+    .downcast::<gst::Pipeline>()
+    .unwrap();
     assert!(p.set_state(gst::State::Playing).is_err());
     let bus = p.bus().unwrap();
     let msg = bus

@@ -530,7 +530,10 @@ impl BrushflowInterp {
     ) -> Result<(), gst::FlowError> {
         loop {
             let interp = st.interp.as_mut().ok_or(gst::FlowError::Error)?;
-            match interp.push(frame).map_err(|e| self.fail(&error_chain(&e)))? {
+            match interp
+                .push(frame)
+                .map_err(|e| self.fail(&error_chain(&e)))?
+            {
                 Push::Accepted => return Ok(()),
                 Push::Full(f) => {
                     frame = f;
@@ -576,7 +579,11 @@ impl BrushflowInterp {
                         gst::element_imp_error!(
                             self,
                             gst::CoreError::Negotiation,
-                            ["brushflow: output rate {} x {} overflows", r, settings.factor]
+                            [
+                                "brushflow: output rate {} x {} overflows",
+                                r,
+                                settings.factor
+                            ]
                         );
                         return false;
                     }
@@ -626,14 +633,7 @@ impl BrushflowInterp {
             _ => Timing::Factor(settings.factor),
         };
         let out_duration = out_rate.and_then(|r| rational_to_clock(r.recip()?));
-        gst::info!(
-            CAT,
-            imp = self,
-            "{} -> {} ({:?})",
-            caps,
-            out_caps,
-            timing
-        );
+        gst::info!(CAT, imp = self, "{} -> {} ({:?})", caps, out_caps, timing);
         {
             let mut st = lock(&self.state);
             if st.interp.is_some() {
@@ -683,7 +683,10 @@ impl BrushflowInterp {
                 let mut out = Vec::new();
                 {
                     let mut st = lock(&self.state);
-                    if st.interp.is_some() && st.last_in.is_some() && self.drain(&mut st, &mut out).is_err() {
+                    if st.interp.is_some()
+                        && st.last_in.is_some()
+                        && self.drain(&mut st, &mut out).is_err()
+                    {
                         return false;
                     }
                     st.segment = s.segment().clone().downcast::<gst::ClockTime>().ok();
@@ -856,7 +859,11 @@ impl ObjectSubclass for BrushflowInterp {
                 )
             })
             .query_function(|pad, parent, query| {
-                BrushflowInterp::catch_panic_pad_function(parent, || false, |imp| imp.query(pad, query))
+                BrushflowInterp::catch_panic_pad_function(
+                    parent,
+                    || false,
+                    |imp| imp.query(pad, query),
+                )
             })
             .build();
         let srcpad = gst::Pad::builder_from_template(&klass.pad_template("src").unwrap())
@@ -868,7 +875,11 @@ impl ObjectSubclass for BrushflowInterp {
                 )
             })
             .query_function(|pad, parent, query| {
-                BrushflowInterp::catch_panic_pad_function(parent, || false, |imp| imp.query(pad, query))
+                BrushflowInterp::catch_panic_pad_function(
+                    parent,
+                    || false,
+                    |imp| imp.query(pad, query),
+                )
             })
             .build();
         BrushflowInterp {
@@ -1003,10 +1014,20 @@ impl ElementImpl for BrushflowInterp {
                 .framerate_range(gst::Fraction::new(0, 1)..=gst::Fraction::new(i32::MAX, 1))
                 .build();
             vec![
-                gst::PadTemplate::new("sink", gst::PadDirection::Sink, gst::PadPresence::Always, &caps)
-                    .unwrap(),
-                gst::PadTemplate::new("src", gst::PadDirection::Src, gst::PadPresence::Always, &caps)
-                    .unwrap(),
+                gst::PadTemplate::new(
+                    "sink",
+                    gst::PadDirection::Sink,
+                    gst::PadPresence::Always,
+                    &caps,
+                )
+                .unwrap(),
+                gst::PadTemplate::new(
+                    "src",
+                    gst::PadDirection::Src,
+                    gst::PadPresence::Always,
+                    &caps,
+                )
+                .unwrap(),
             ]
         });
         TEMPLATES.as_ref()

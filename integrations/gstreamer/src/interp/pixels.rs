@@ -101,7 +101,13 @@ fn plane<'a>(
 }
 
 /// Copies `rows` rows of `row` bytes out of a strided plane.
-fn unstride(data: &[u8], stride: usize, row: usize, rows: usize, out: &mut Vec<u8>) -> Result<(), String> {
+fn unstride(
+    data: &[u8],
+    stride: usize,
+    row: usize,
+    rows: usize,
+    out: &mut Vec<u8>,
+) -> Result<(), String> {
     for y in 0..rows {
         let line = data
             .get(y * stride..y * stride + row)
@@ -220,7 +226,8 @@ pub fn from_frame(
                         continue;
                     }
                     let dst = &mut data[y * stride..y * stride + w * 4];
-                    for (x, (d, s)) in dst.chunks_exact_mut(4).zip(src.chunks_exact(3)).enumerate() {
+                    for (x, (d, s)) in dst.chunks_exact_mut(4).zip(src.chunks_exact(3)).enumerate()
+                    {
                         d[..3].copy_from_slice(s);
                         d[3] = match (fmt.layout, alpha) {
                             (Layout::Rgba, Some(a)) => a[y * w + x],
@@ -233,11 +240,13 @@ pub fn from_frame(
                 let format = fmt.yuv.expect("YUV layouts have a YUV format");
                 let planes = rgb_to_yuv(&frame.rgb, format);
                 let (cw, ch) = format.chroma.chroma_size(w, h);
-                let restride = |dst: &mut [u8], stride: usize, src: &[u8], row: usize, rows: usize| {
-                    for y in 0..rows {
-                        dst[y * stride..y * stride + row].copy_from_slice(&src[y * row..(y + 1) * row]);
-                    }
-                };
+                let restride =
+                    |dst: &mut [u8], stride: usize, src: &[u8], row: usize, rows: usize| {
+                        for y in 0..rows {
+                            dst[y * stride..y * stride + row]
+                                .copy_from_slice(&src[y * row..(y + 1) * row]);
+                        }
+                    };
                 let strides: Vec<usize> = vf.plane_stride().iter().map(|&s| s as usize).collect();
                 restride(
                     vf.plane_data_mut(0).map_err(|e| e.to_string())?,
