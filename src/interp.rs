@@ -652,11 +652,14 @@ impl Interpolator {
     /// waiting): a live caller keeps the newest pairs in flight while it waits for the older
     /// ones (`pull_behind(1)` after each push: one pair computing while the next frame comes).
     pub fn pull_behind(&mut self, recent: usize) -> Result<Option<Frame>> {
-        let window = recent
-            + self
-                .timeline
-                .dedup
-                .map_or(0, |d| d.max_hold.saturating_add(1));
+        // Held-frame outputs wait for the next drawing: without deadlines, waiting for them
+        // could wait for input that only the caller can give. Under a deadline guard a wait
+        // ends at the frame's deadline (its stand-in), so nothing is exempt.
+        let held = match (self.timeline.dedup, self.guarded.is_guarded()) {
+            (Some(d), false) => d.max_hold.saturating_add(1),
+            _ => 0,
+        };
+        let window = recent + held;
         loop {
             if self.failed {
                 return Ok(None);

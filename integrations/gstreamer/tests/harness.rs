@@ -186,10 +186,11 @@ fn pts_ms(out: &[gst::Buffer]) -> Vec<u64> {
 fn plugin_dir() -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
     let deps = exe.parent()?;
-    [deps.parent()?, deps]
+    let found = [deps.parent()?, deps]
         .into_iter()
         .find(|d| d.join("libgstbrushflow.so").exists())
-        .map(Path::to_path_buf)
+        .map(Path::to_path_buf);
+    found
 }
 
 #[test]
@@ -529,13 +530,19 @@ fn a_qos_event_steps_the_ladder_down() {
         return;
     }
     let frames = demo_frames();
-    // A budget no pair can miss: only the QoS event can make the controller step.
-    let mut h = harness(
-        &rgb_caps("RGB"),
-        &[("budget-ms", "20000"), ("quality", "balanced")],
-    );
+    // A budget and a source interval (2 fps) no level can miss on any machine: only the QoS
+    // event can make the controller step.
+    let caps = format!("video/x-raw,format=RGB,width={W},height={H},framerate=2/1");
+    let mut h = harness(&caps, &[("budget-ms", "20000"), ("quality", "balanced")]);
+    let at = |b: gst::Buffer, i: u64| {
+        let mut b = b;
+        let m = b.get_mut().unwrap();
+        m.set_pts(gst::ClockTime::from_mseconds(500 * i));
+        m.set_duration(gst::ClockTime::from_mseconds(500));
+        b
+    };
     for (i, f) in frames[..4].iter().enumerate() {
-        h.push(buffer(rgb_bytes(f), i as u64)).unwrap();
+        h.push(at(buffer(rgb_bytes(f), 0), i as u64)).unwrap();
     }
     let s0 = stats(&h);
     assert_eq!(
@@ -548,10 +555,10 @@ fn a_qos_event_steps_the_ladder_down() {
         gst::QOSType::Underflow,
         1.5,
         30_000_000,
-        gst::ClockTime::from_mseconds(60),
+        gst::ClockTime::from_mseconds(1500),
     )));
     for (i, f) in frames[4..7].iter().enumerate() {
-        h.push(buffer(rgb_bytes(f), 4 + i as u64)).unwrap();
+        h.push(at(buffer(rgb_bytes(f), 0), 4 + i as u64)).unwrap();
     }
     assert!(h.push_event(gst::event::Eos::new()));
     let s1 = stats(&h);

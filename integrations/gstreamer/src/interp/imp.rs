@@ -212,7 +212,7 @@ fn any_rate(caps: &gst::Caps) -> gst::Caps {
 
 impl BrushflowInterp {
     fn fail(&self, what: &str) -> gst::FlowError {
-        gst::element_imp_error!(self, gst::StreamError::Failed, ["brushflow: {}", what]);
+        gst::element_imp_error!(self, gst::StreamError::Failed, ("brushflow: {}", what));
         gst::FlowError::Error
     }
 
@@ -418,7 +418,7 @@ impl BrushflowInterp {
                 gst::element_imp_error!(
                     self,
                     gst::CoreError::Negotiation,
-                    ["brushflow: a buffer came before the caps"]
+                    ("brushflow: a buffer came before the caps")
                 );
                 return Err(gst::FlowError::NotNegotiated);
             };
@@ -556,7 +556,7 @@ impl BrushflowInterp {
                 gst::element_imp_error!(
                     self,
                     gst::CoreError::Negotiation,
-                    ["brushflow: caps {} are not raw video: {}", caps, e]
+                    ("brushflow: caps {} are not raw video: {}", caps, e)
                 );
                 return false;
             }
@@ -564,7 +564,7 @@ impl BrushflowInterp {
         let format = match pixels::format_of(&in_info) {
             Ok(f) => f,
             Err(e) => {
-                gst::element_imp_error!(self, gst::StreamError::Format, ["brushflow: {}", e]);
+                gst::element_imp_error!(self, gst::StreamError::Format, ("brushflow: {}", e));
                 return false;
             }
         };
@@ -579,11 +579,11 @@ impl BrushflowInterp {
                         gst::element_imp_error!(
                             self,
                             gst::CoreError::Negotiation,
-                            [
+                            (
                                 "brushflow: output rate {} x {} overflows",
                                 r,
                                 settings.factor
-                            ]
+                            )
                         );
                         return false;
                     }
@@ -597,13 +597,13 @@ impl BrushflowInterp {
             gst::element_imp_error!(
                 self,
                 gst::CoreError::Negotiation,
-                ["brushflow: downstream accepts none of {}", wide]
+                ("brushflow: downstream accepts none of {}", wide)
             );
             return false;
         }
+        out_caps.truncate();
         {
             let c = out_caps.make_mut();
-            c.truncate();
             if let Some(s) = c.structure_mut(0) {
                 if in_rate.is_none() {
                     s.set("framerate", gst::Fraction::new(0, 1));
@@ -612,14 +612,14 @@ impl BrushflowInterp {
                 }
             }
         }
-        let out_caps = out_caps.fixate();
+        out_caps.fixate();
         let out_info = match gst_video::VideoInfo::from_caps(&out_caps) {
             Ok(i) => i,
             Err(e) => {
                 gst::element_imp_error!(
                     self,
                     gst::CoreError::Negotiation,
-                    ["brushflow: output caps {}: {}", out_caps, e]
+                    ("brushflow: output caps {}: {}", out_caps, e)
                 );
                 return false;
             }
@@ -1045,7 +1045,7 @@ impl ElementImpl for BrushflowInterp {
                 gst::element_imp_error!(
                     self,
                     gst::LibraryError::Settings,
-                    ["brushflow: {}", error_chain(&e)]
+                    ("brushflow: {}", error_chain(&e))
                 );
                 return Err(gst::StateChangeError);
             }
