@@ -635,3 +635,97 @@ fn videotestsrc_through_the_element_to_fakesink_in_nv12() {
     assert_eq!(st.get::<u64>("frames-out").unwrap(), 9);
     p.set_state(gst::State::Null).unwrap();
 }
+
+#[test]
+fn factor_1_at_the_input_rate_is_passthrough() {
+    if !ready(&[]) {
+        return;
+    }
+    let frames = demo_frames();
+    let mut h = harness(&rgb_caps("RGB"), &[("factor", "1")]);
+    let inputs: Vec<gst::Buffer> = frames[..3]
+        .iter()
+        .enumerate()
+        .map(|(i, f)| buffer(rgb_bytes(f), i as u64))
+        .collect();
+    for b in &inputs {
+        h.push(b.clone()).unwrap();
+    }
+    // Passthrough: each buffer goes out at once (nothing is held for EOS).
+    let out = pull_all(&mut h);
+    assert_eq!(out.len(), 3);
+    for (a, b) in out.iter().zip(&inputs) {
+        assert_eq!(a.pts(), b.pts());
+        assert_eq!(a.duration(), b.duration());
+        assert_eq!(bytes(a), bytes(b));
+    }
+    assert_eq!(
+        stats(&h).get::<u64>("frames-in").unwrap(),
+        0,
+        "nothing went through brushflow"
+    );
+}
+
+#[test]
+fn variable_rate_input_is_timed_by_its_pts() {
+    if !ready(&[]) {
+        return;
+    }
+    let frames = demo_frames();
+    let caps = format!("video/x-raw,format=RGB,width={W},height={H},framerate=0/1");
+    let mut h = harness(&caps, &[("method", "blend")]);
+    for (i, (pts, dur)) in [(0u64, 40u64), (40, 80), (120, 40)].into_iter().enumerate() {
+        let mut b = buffer(rgb_bytes(&frames[i]), 0);
+        let m = b.get_mut().unwrap();
+        m.set_pts(gst::ClockTime::from_mseconds(pts));
+        m.set_duration(gst::ClockTime::from_mseconds(dur));
+        h.push(b).unwrap();
+    }
+    assert!(h.push_event(gst::event::Eos::new()));
+    let out = pull_all(&mut h);
+    assert_eq!(
+        pts_ms(&out),
+        vec![0, 20, 40, 80, 120],
+        "in-betweens at the middle of each step"
+    );
+    let caps = h.sinkpad().unwrap().current_caps().unwrap();
+    let rate = caps
+        .structure(0)
+        .unwrap()
+        .get::<gst::Fraction>("framerate")
+        .unwrap();
+    assert_eq!(rate, gst::Fraction::new(0, 1));
+    // The last frame keeps its input's 40 ms.
+    assert_eq!(out[4].duration().unwrap().mseconds(), 40);
+}
+
+#[test]
+fn interlaced_caps_are_refused_with_a_message() {
+    if !ready(&[]) {
+        return;
+    }
+    let mut h = Harness::new("brushflowinterp");
+    let bus = gst::Bus::new();
+    h.element().unwrap().set_bus(Some(&bus));
+    let caps: gst::Caps = format!(
+        "video/x-raw,format=I420,width={W},height={H},framerate=25/1,interlace-mode=interleaved"
+    )
+    .parse()
+    .unwrap();
+    assert!(h.push_event(gst::event::StreamStart::new("interlaced")));
+    assert!(
+        !h.push_event(gst::event::Caps::new(&caps)),
+        "interlaced caps accepted"
+    );
+    let msg = bus
+        .timed_pop_filtered(gst::ClockTime::from_seconds(5), &[gst::MessageType::Error])
+        .expect("an error on the bus");
+    let gst::MessageView::Error(e) = msg.view() else {
+        unreachable!()
+    };
+    let text = e.error().to_string();
+    assert!(
+        text.contains("interlaced") && text.contains("deinterlace"),
+        "{text}"
+    );
+}

@@ -198,6 +198,9 @@ impl InterpArgs {
             )?,
             timing,
             queue: self.queue,
+            // Held frames and cuts go into the run's own timeline (`RunOptions::timeline`); no live
+            // control in `interp`.
+            ..InterpOptions::default()
         };
         opts.validate()?;
         Ok(opts)

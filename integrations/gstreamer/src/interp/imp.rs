@@ -708,16 +708,20 @@ impl BrushflowInterp {
                     }
                 }
                 let is_eos = event.type_() == gst::EventType::Eos;
-                out.push(Out::Event(event));
-                let sent = self.send(out).is_ok();
+                if !self.send(out).is_ok() {
+                    return false;
+                }
                 if is_eos {
-                    // The totals on the bus (`gst-launch-1.0 -m` prints them).
-                    let msg = gst::message::Element::builder(self.stats())
+                    // The totals on the bus (`gst-launch-1.0 -m` prints them), before the EOS
+                    // that ends the pipeline (and gst-launch) reaches the sink.
+                    let stats = self.stats();
+                    gst::info!(CAT, imp = self, "at EOS: {}", stats);
+                    let msg = gst::message::Element::builder(stats)
                         .src(&*self.obj())
                         .build();
                     let _ = self.obj().post_message(msg);
                 }
-                sent
+                self.srcpad.push_event(event)
             }
             EventView::FlushStop(_) => {
                 self.drop_in_flight(&mut lock(&self.state));
