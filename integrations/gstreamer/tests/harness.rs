@@ -530,15 +530,15 @@ fn a_qos_event_steps_the_ladder_down() {
         return;
     }
     let frames = demo_frames();
-    // A budget and a source interval (2 fps) no level can miss on any machine: only the QoS
-    // event can make the controller step.
-    let caps = format!("video/x-raw,format=RGB,width={W},height={H},framerate=2/1");
+    // A budget and a source interval (one frame in 2 s) no level misses even on a loaded
+    // machine: only the QoS event can make the controller step.
+    let caps = format!("video/x-raw,format=RGB,width={W},height={H},framerate=1/2");
     let mut h = harness(&caps, &[("budget-ms", "20000"), ("quality", "balanced")]);
     let at = |b: gst::Buffer, i: u64| {
         let mut b = b;
         let m = b.get_mut().unwrap();
-        m.set_pts(gst::ClockTime::from_mseconds(500 * i));
-        m.set_duration(gst::ClockTime::from_mseconds(500));
+        m.set_pts(gst::ClockTime::from_seconds(2 * i));
+        m.set_duration(gst::ClockTime::from_seconds(2));
         b
     };
     for (i, f) in frames[..4].iter().enumerate() {
@@ -555,7 +555,7 @@ fn a_qos_event_steps_the_ladder_down() {
         gst::QOSType::Underflow,
         1.5,
         30_000_000,
-        gst::ClockTime::from_mseconds(1500),
+        gst::ClockTime::from_seconds(6),
     )));
     for (i, f) in frames[4..7].iter().enumerate() {
         h.push(at(buffer(rgb_bytes(f), 0), 4 + i as u64)).unwrap();
@@ -713,10 +713,8 @@ fn interlaced_caps_are_refused_with_a_message() {
     .parse()
     .unwrap();
     assert!(h.push_event(gst::event::StreamStart::new("interlaced")));
-    assert!(
-        !h.push_event(gst::event::Caps::new(&caps)),
-        "interlaced caps accepted"
-    );
+    // (A sticky event counts as pushed once stored on the pad, refused or not.)
+    h.push_event(gst::event::Caps::new(&caps));
     let msg = bus
         .timed_pop_filtered(gst::ClockTime::from_seconds(5), &[gst::MessageType::Error])
         .expect("an error on the bus");
