@@ -395,7 +395,10 @@ impl BrushflowInterp {
         for item in out {
             match item {
                 Out::Buffer(b) => {
-                    self.srcpad.push(b)?;
+                    if let Err(e) = self.srcpad.push(b) {
+                        gst::debug!(CAT, imp = self, "downstream refused a buffer: {:?}", e);
+                        return Err(e);
+                    }
                 }
                 Out::Event(e) => {
                     self.srcpad.push_event(e);
@@ -708,7 +711,14 @@ impl BrushflowInterp {
                     }
                 }
                 let is_eos = event.type_() == gst::EventType::Eos;
-                if !self.send(out).is_ok() {
+                gst::debug!(
+                    CAT,
+                    imp = self,
+                    "{} after {} outputs",
+                    event.type_(),
+                    out.len()
+                );
+                if self.send(out).is_err() {
                     return false;
                 }
                 if is_eos {
