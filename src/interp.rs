@@ -652,6 +652,18 @@ impl Interpolator {
     /// waiting): a live caller keeps the newest pairs in flight while it waits for the older
     /// ones (`pull_behind(1)` after each push: one pair computing while the next frame comes).
     pub fn pull_behind(&mut self, recent: usize) -> Result<Option<Frame>> {
+        self.pull_until(recent, None)
+    }
+
+    /// [`Interpolator::pull_behind`] that also waits for the outputs of the last `recent`
+    /// pushes, but no later than `until` (`Ok(None)` then): a live caller that is called again
+    /// at the next frame's arrival waits until just before it, so an in-between leaves as soon
+    /// as it is made.
+    pub fn pull_until(
+        &mut self,
+        recent: usize,
+        until: Option<std::time::Instant>,
+    ) -> Result<Option<Frame>> {
         // Held-frame outputs wait for the next drawing: without deadlines, waiting for them
         // could wait for input that only the caller can give. Under a deadline guard a wait
         // ends at the frame's deadline (its stand-in), so nothing is exempt.
@@ -675,6 +687,8 @@ impl Interpolator {
                     Some((item, stand_in)) => Ready::Item(item, stand_in),
                     None => Ready::Done,
                 }
+            } else if let (Some(u), true) = (until, self.owed > 0) {
+                self.guarded.next_until(&self.output, Some(next), u)
             } else {
                 self.guarded
                     .try_next(&self.output, (self.owed > 0).then_some(next))

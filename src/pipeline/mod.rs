@@ -1051,7 +1051,10 @@ impl GuardedOutput {
         next: Option<u64>,
     ) -> Option<(Result<Frame>, bool)> {
         loop {
-            let (item, stand_in) = self.wait(rx, next)?;
+            let (item, stand_in) = match self.wait(rx, next, None) {
+                Ready::Item(item, stand_in) => (item, stand_in),
+                Ready::Empty | Ready::Done => return None,
+            };
             if !self.superseded(&item, stand_in) {
                 return Some((item, stand_in));
             }
@@ -1082,28 +1085,68 @@ impl GuardedOutput {
         }
     }
 
+    /// [`GuardedOutput::next`] that waits no later than `until` ([`Ready::Empty`] then).
+    pub fn next_until(
+        &mut self,
+        rx: &Receiver<Result<Frame>>,
+        next: Option<u64>,
+        until: Instant,
+    ) -> Ready {
+        loop {
+            match self.wait(rx, next, Some(until)) {
+                Ready::Item(item, stand_in) => {
+                    if !self.superseded(&item, stand_in) {
+                        return Ready::Item(item, stand_in);
+                    }
+                }
+                other => return other,
+            }
+        }
+    }
+
     fn wait(
         &self,
         rx: &Receiver<Result<Frame>>,
         next: Option<u64>,
-    ) -> Option<(Result<Frame>, bool)> {
+        until: Option<Instant>,
+    ) -> Ready {
+        let received = |r: std::result::Result<Result<Frame>, RecvTimeoutError>| match r {
+            Ok(f) => Ready::Item(f, false),
+            Err(RecvTimeoutError::Timeout) => Ready::Empty,
+            Err(RecvTimeoutError::Disconnected) => Ready::Done,
+        };
+        // A plain receive, bounded by `until` when given.
+        let plain = |rx: &Receiver<Result<Frame>>| match until {
+            None => rx.recv().map_or(Ready::Done, |f| Ready::Item(f, false)),
+            Some(u) => received(rx.recv_deadline(u)),
+        };
         let (Some(g), Some(next)) = (&self.guard, next) else {
-            return rx.recv().ok().map(|f| (f, false));
+            return plain(rx);
         };
         let margin = self.margin();
         loop {
             let wait = match g.time_left(next) {
                 Some(left) if left <= margin => match g.stand_in(next) {
-                    Some(f) => return Some((Ok(f), true)),
-                    None => return rx.recv().ok().map(|f| (f, false)),
+                    Some(f) => return Ready::Item(Ok(f), true),
+                    None => return plain(rx),
                 },
                 Some(left) => left - margin,
                 None => GUARD_POLL,
             };
+            let wait = match until {
+                Some(u) => {
+                    let rest = u.saturating_duration_since(Instant::now());
+                    if rest.is_zero() {
+                        return Ready::Empty;
+                    }
+                    wait.min(rest)
+                }
+                None => wait,
+            };
             match rx.recv_timeout(wait) {
-                Ok(f) => return Some((f, false)),
+                Ok(f) => return Ready::Item(f, false),
                 Err(RecvTimeoutError::Timeout) => continue,
-                Err(RecvTimeoutError::Disconnected) => return None,
+                Err(RecvTimeoutError::Disconnected) => return Ready::Done,
             }
         }
     }

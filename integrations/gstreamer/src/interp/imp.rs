@@ -13,7 +13,7 @@
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{LazyLock, Mutex, MutexGuard};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use brushflow::frame::{Frame, Rational};
 use brushflow::interp::{
@@ -41,6 +41,13 @@ static CAT: LazyLock<gst::DebugCategory> = LazyLock::new(|| {
 const GAP_INTERVALS: u64 = 3;
 /// Input buffers kept for bit-exact pass-through (outputs wait for at most a few of them).
 const KEPT_INPUTS: usize = 16;
+/// With a budget, the part of a source interval a buffer's chain call waits for the newest
+/// pair's outputs (the rest is left for the buffers going downstream and the next arrival).
+const LIVE_WAIT: f64 = 0.75;
+
+fn interval_of(r: Rational) -> Option<Duration> {
+    brushflow::realtime::pacing::interval_of(r)
+}
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Settings {
@@ -336,12 +343,23 @@ impl BrushflowInterp {
         keep: usize,
         out: &mut Vec<Out>,
     ) -> Result<(), gst::FlowError> {
+        self.pull_some_until(st, keep, None, out)
+    }
+
+    /// [`Self::pull_some`] that also waits for the newest pushes' outputs until `until`.
+    fn pull_some_until(
+        &self,
+        st: &mut State,
+        keep: usize,
+        until: Option<Instant>,
+        out: &mut Vec<Out>,
+    ) -> Result<(), gst::FlowError> {
         loop {
             let Some(interp) = st.interp.as_mut() else {
                 return Ok(());
             };
             let next = interp
-                .pull_behind(keep)
+                .pull_until(keep, until)
                 .map_err(|e| self.fail(&error_chain(&e)))?;
             let Some(f) = next else { return Ok(()) };
             let fs = interp.last_frame();
@@ -414,6 +432,7 @@ impl BrushflowInterp {
         buffer: gst::Buffer,
     ) -> Result<gst::FlowSuccess, gst::FlowError> {
         let settings = *lock(&self.settings);
+        let arrived = Instant::now();
         let mut out = Vec::new();
         {
             let mut st = lock(&self.state);
@@ -504,7 +523,15 @@ impl BrushflowInterp {
             if let Some(h) = st.held.take() {
                 out.push(Out::Buffer(h));
             }
-            self.pull_some(&mut st, 1, &mut out)?;
+            // Live (a budget): the next frame is due one interval after this one; until just
+            // before then, outputs leave as soon as they are made. Otherwise only what is
+            // ready now (a file source is not held up).
+            let until = neg
+                .in_rate
+                .and_then(|r| interval_of(r))
+                .filter(|_| settings.budget_ms > 0)
+                .map(|iv| arrived + iv.mul_f64(LIVE_WAIT));
+            self.pull_some_until(&mut st, 1, until, &mut out)?;
         }
         self.send(out)
     }
