@@ -140,6 +140,9 @@ def main():
     elif init and os.path.isfile(init) and not a.smoke:
         ck = torch.load(init, weights_only=False)
         net.load_state_dict(ck["model"] if "model" in ck else ck)
+        if cfg.get("reset_gate"):
+            with torch.no_grad():
+                net.head.bias[0] = unet.GATE_BIAS0
         step = int(ck.get("step", 0)) if cfg.get("keep_step", True) else 0
         print(f"initialised from {init} (step {step})")
     log = open(os.path.join(ckpt_dir, "log.jsonl"), "a")

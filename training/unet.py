@@ -13,7 +13,10 @@ Layers: six stages (full resolution down to 1/32), each two depthwise-separable 
 (depthwise 3x3 + pointwise 1x1 + LeakyReLU 0.1; the first of stages 1-5 with stride 2); decoder:
 nearest 2x upsampling, concatenation with the skip, two depthwise-separable convolutions; head
 1x1. No GridSample, PReLU, bilinear Resize or ConvTranspose (slow in tract, ../shared/STACK.md).
-The head starts at zero with gate bias GATE_BIAS0, so the untrained network is the prior.
+The head starts at zero with gate bias GATE_BIAS0 = 0, so the untrained network gives the mean
+of the prior's in-between and the composite. (A start at the prior alone, bias -6, was tried
+first: the gate's logit moves by about the learning rate per Adam step, so 250 steps left it
+at the prior, +0.003 dB on validation.)
 """
 import torch
 import torch.nn as nn
@@ -23,7 +26,7 @@ IN_CHANNELS = 24
 OUT_CHANNELS = 4
 RESIDUAL_BOUND = 0.25
 PAD = 32
-GATE_BIAS0 = -6.0
+GATE_BIAS0 = 0.0
 WIDTHS = (16, 32, 64, 160, 320, 512)
 
 
