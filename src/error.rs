@@ -149,6 +149,22 @@ pub enum Error {
     /// does not build (the `composite` method then falls back to the CPU path).
     #[error("GPU: {0}")]
     Gpu(String),
+    /// The memory a run needs is over what the operating system lets the process use
+    /// (checked before the working set is allocated: on stable Rust a failed allocation
+    /// aborts the process).
+    #[error("{what}: {width}x{height} frames need about {need_mib} MiB of memory, but {limit}")]
+    MemoryLimit {
+        /// The input, as the user names it.
+        what: String,
+        /// Frame width.
+        width: usize,
+        /// Frame height.
+        height: usize,
+        /// The estimated working set, MiB.
+        need_mib: u64,
+        /// The limit, where it comes from and how much of it is in use, in words.
+        limit: String,
+    },
     /// The run was stopped by Ctrl-C / SIGTERM after the frames in flight were written.
     #[error("interrupted: stopped reading input after finishing the frames in flight; the output is complete with {written} frames")]
     Interrupted {

@@ -15,7 +15,7 @@ use crate::io::v4l2;
 use crate::io::{open_sink, open_source, SinkOptions, Source, SourceOptions};
 use crate::os::lock_memory;
 use crate::pipeline::timing::Timing;
-use crate::pipeline::{self, RunOptions, StopFlag};
+use crate::pipeline::{self, memory, RunOptions, StopFlag};
 use crate::realtime::capture::{capture_capacity, Capture};
 use crate::realtime::controller::{Clock, MonotonicClock};
 use crate::realtime::ladder::Ladder;
@@ -60,6 +60,9 @@ pub struct LiveOptions {
     pub trace: bool,
     /// Folder output: replace an existing non-empty folder at the end (else it is refused).
     pub overwrite: bool,
+    /// Damaged input frames are held (or kept as ffmpeg decoded them) with a warning instead
+    /// of ending the stream ([`SourceOptions::keep_going`]); counted in the summary.
+    pub keep_going: bool,
     /// Stops intake when set (the binary sets it on Ctrl-C); the frames in flight are finished.
     pub stop: StopFlag,
 }
@@ -75,18 +78,32 @@ pub fn run_live(args: &LiveOptions) -> Result<()> {
     )?;
     lopts.quiet = args.quiet;
     lopts.controller.trace = args.trace;
+    let sopts = SourceOptions {
+        sequence_rate: args.input_fps,
+        warnings: !args.quiet,
+        keep_going: args.keep_going,
+        ..SourceOptions::default()
+    };
     let source: Box<dyn Source> = if v4l2::is_device_path(&args.input) {
         let copts = v4l2::CaptureOptions::parse(args.size.as_deref(), args.format.as_deref())?;
         v4l2::open_capture(&args.input, &copts)?
     } else {
-        let sopts = SourceOptions {
-            sequence_rate: args.input_fps,
-            warnings: !args.quiet,
-            ..SourceOptions::default()
-        };
         open_source(&args.input, &sopts)?
     };
     let info = source.info().clone();
+    // Before anything frame-sized exists: the ladder's calibration runs the best level, so
+    // its working set must fit the memory limits.
+    memory::check(
+        &info.name,
+        info.width,
+        info.height,
+        memory::working_set(
+            info.width,
+            info.height,
+            memory::PER_PIXEL_BEST,
+            source.depth() > 8,
+        ),
+    )?;
     let rate = Timing::Factor(args.factor).output_rate(info.rate)?;
     let sink = open_sink(
         &args.output,
@@ -176,6 +193,12 @@ pub fn run_live(args: &LiveOptions) -> Result<()> {
         Ok(r) => {
             if !args.quiet && (r.held > 0 || r.cuts > 0) {
                 eprintln!("held source frames: {}, timestamp cuts: {}", r.held, r.cuts);
+            }
+            if !args.quiet && args.keep_going {
+                eprintln!(
+                    "damaged frames: {} (held or kept as decoded, --keep-going)",
+                    sopts.damaged.count()
+                );
             }
             Ok(())
         }

@@ -72,6 +72,8 @@ impl FlowField {
             ));
         }
         let (w, h) = (w as usize, h as usize);
+        // The frame limits of every other input hold here too (before the field is allocated).
+        crate::io::Limits::default().check(what, w, h)?;
         let need = 12 + w * h * 8;
         if bytes.len() < need {
             return Err(Error::format(

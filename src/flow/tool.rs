@@ -29,10 +29,7 @@ pub struct FlowToolOptions {
 }
 
 fn load_luma(path: &Path) -> Result<GrayF32> {
-    let img = image::open(path).map_err(|e| Error::Image {
-        path: path.into(),
-        source: e,
-    })?;
+    let img = crate::io::images::decode_image(path, &crate::io::Limits::default())?;
     Ok(luma(&rgb8_to_f32(&img.to_rgb8())))
 }
 

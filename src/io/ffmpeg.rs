@@ -50,37 +50,58 @@ fn spawn(cmd: &mut Command, program: &Path, path: &Path) -> Result<Child> {
     })
 }
 
-/// Collects the last [`STDERR_TAIL`] bytes of a child's stderr on a thread.
+/// Collects the last [`STDERR_TAIL`] bytes of a child's stderr on a thread, and its lines as
+/// they come (at most [`STDERR_LINES`] waiting to be taken).
 struct StderrTail {
     buf: Arc<Mutex<Vec<u8>>>,
+    lines: Arc<Mutex<Vec<String>>>,
     thread: Option<JoinHandle<()>>,
 }
+
+/// Lines of a child's stderr kept until [`StderrTail::take_lines`] takes them.
+const STDERR_LINES: usize = 64;
 
 impl StderrTail {
     fn new(child: &mut Child) -> StderrTail {
         let buf = Arc::new(Mutex::new(Vec::new()));
+        let lines = Arc::new(Mutex::new(Vec::new()));
         let mut err = child.stderr.take();
-        let b = buf.clone();
+        let (b, l) = (buf.clone(), lines.clone());
         let thread = std::thread::Builder::new()
             .name("ffmpeg-stderr".into())
             .spawn(move || {
-                if let Some(e) = err.as_mut() {
-                    let mut chunk = [0u8; 4096];
-                    while let Ok(n) = e.read(&mut chunk) {
-                        if n == 0 {
-                            break;
-                        }
-                        let mut v = b.lock().unwrap_or_else(|p| p.into_inner());
-                        v.extend_from_slice(&chunk[..n]);
-                        if v.len() > 4 * STDERR_TAIL {
-                            let cut = v.len() - STDERR_TAIL;
-                            v.drain(..cut);
+                let Some(e) = err.as_mut() else {
+                    return;
+                };
+                let mut chunk = [0u8; 4096];
+                let mut line = Vec::new();
+                while let Ok(n) = e.read(&mut chunk) {
+                    if n == 0 {
+                        break;
+                    }
+                    let mut v = b.lock().unwrap_or_else(|p| p.into_inner());
+                    v.extend_from_slice(&chunk[..n]);
+                    if v.len() > 4 * STDERR_TAIL {
+                        let cut = v.len() - STDERR_TAIL;
+                        v.drain(..cut);
+                    }
+                    drop(v);
+                    for &c in &chunk[..n] {
+                        if c == b'\n' || c == b'\r' {
+                            push_line(&l, &mut line);
+                        } else if line.len() < 1000 {
+                            line.push(c);
                         }
                     }
                 }
+                push_line(&l, &mut line);
             })
             .ok();
-        StderrTail { buf, thread }
+        StderrTail {
+            buf,
+            lines,
+            thread,
+        }
     }
 
     fn text(&mut self) -> String {
@@ -90,6 +111,29 @@ impl StderrTail {
         let v = self.buf.lock().unwrap_or_else(|p| p.into_inner());
         let start = v.len().saturating_sub(STDERR_TAIL);
         String::from_utf8_lossy(&v[start..]).trim().to_string()
+    }
+
+    /// The lines printed since the last call (all of them once `wait_end`: after the child
+    /// has exited, the reading thread is joined first).
+    fn take_lines(&mut self, wait_end: bool) -> Vec<String> {
+        if wait_end {
+            if let Some(t) = self.thread.take() {
+                let _ = t.join();
+            }
+        }
+        std::mem::take(&mut *self.lines.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+fn push_line(lines: &Mutex<Vec<String>>, line: &mut Vec<u8>) {
+    let text = String::from_utf8_lossy(line).trim().to_string();
+    line.clear();
+    if text.is_empty() {
+        return;
+    }
+    let mut l = lines.lock().unwrap_or_else(|p| p.into_inner());
+    if l.len() < STDERR_LINES {
+        l.push(text);
     }
 }
 
@@ -322,6 +366,9 @@ pub struct FfmpegSource {
     /// Presentation times of a variable-frame-rate stream (from 0), in frame order; `None`
     /// for a constant rate (times are index / rate).
     times: Option<Vec<Rational>>,
+    warn_decode: bool,
+    keep_going: bool,
+    damaged: super::Damaged,
 }
 
 /// The presentation times of the first video stream's packets, sorted and made relative to
@@ -404,7 +451,45 @@ impl FfmpegSource {
             done: false,
             path: path.to_path_buf(),
             times: probe_times(path, opts, p.rate),
+            warn_decode: opts.warnings,
+            keep_going: opts.keep_going,
+            damaged: opts.damaged.clone(),
         })
+    }
+
+    /// What ffmpeg printed while decoding up to now (it runs at `-v error`, so every line is
+    /// an error it met: a damaged packet, a broken container): an error naming the file and
+    /// the frame being read, or under `--keep-going` one warning per frame, counted.
+    /// `at_end`: the stream has ended (ffmpeg has exited).
+    fn check_decoder_errors(&mut self, at_end: bool) -> Result<()> {
+        let lines = self.stderr.take_lines(at_end);
+        if lines.is_empty() {
+            return Ok(());
+        }
+        // ffmpeg decodes a little ahead of the frames read from its pipe: the error belongs to
+        // this frame or one of the next few.
+        let at = if at_end {
+            format!("after frame {} (the last)", self.next.saturating_sub(1))
+        } else {
+            format!("around frame {}", self.next.saturating_sub(1))
+        };
+        let said = lines.join(" | ");
+        if self.keep_going {
+            self.damaged.add();
+            if self.warn_decode {
+                eprintln!(
+                    "warning: {}: {at} (0-based): ffmpeg reported a decoding error: {said}; kept as ffmpeg decoded it (--keep-going)",
+                    self.path.display()
+                );
+            }
+            return Ok(());
+        }
+        Err(Error::format(
+            self.path.display().to_string(),
+            format!(
+                "{at} (0-based): ffmpeg reported a decoding error: {said} (the input is damaged; --keep-going goes on with a warning)"
+            ),
+        ))
     }
 
     fn read_frame(&mut self) -> Result<Option<Frame>> {
@@ -420,6 +505,7 @@ impl FfmpegSource {
         if buf.is_empty() {
             let status = self.child.wait().ok();
             if status.is_some_and(|s| s.success()) {
+                self.check_decoder_errors(true)?;
                 if self.next == 0 {
                     return Err(Error::format(
                         self.path.display().to_string(),
@@ -500,6 +586,7 @@ impl FfmpegSource {
             )
         };
         self.next += 1;
+        self.check_decoder_errors(false)?;
         Ok(Some(frame))
     }
 }

@@ -39,27 +39,42 @@ pub struct Decoded {
 
 /// Reads one image file and converts it to 8-bit RGB (errors name the file).
 pub fn read_image(path: &Path, limits: &Limits) -> Result<Decoded> {
-    let mut reader = ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    let mut il = image::Limits::default();
-    il.max_image_width = Some(limits.max_width.min(u32::MAX as usize) as u32);
-    il.max_image_height = Some(limits.max_height.min(u32::MAX as usize) as u32);
-    il.max_alloc = Some((limits.max_pixels as u64).saturating_mul(16));
-    reader.limits(il);
-    let format = reader.format();
-    let img = reader.decode().map_err(|e| Error::Image {
+    Ok(to_rgb(decode_image(path, limits)?))
+}
+
+/// Decodes one image file under `limits`: the size its header claims is checked before any
+/// pixel is allocated, and a JPEG or PNG that ends before its end marker is an error (errors
+/// name the file).
+pub fn decode_image(path: &Path, limits: &Limits) -> Result<DynamicImage> {
+    let image_err = |e| Error::Image {
         path: path.to_path_buf(),
         source: e,
-    })?;
+    };
+    let reader = || -> Result<ImageReader<std::io::BufReader<std::fs::File>>> {
+        let mut reader = ImageReader::open(path)
+            .map_err(|e| Error::io(path, e))?
+            .with_guessed_format()
+            .map_err(|e| Error::io(path, e))?;
+        let mut il = image::Limits::default();
+        il.max_image_width = Some(limits.max_width.min(u32::MAX as usize) as u32);
+        il.max_image_height = Some(limits.max_height.min(u32::MAX as usize) as u32);
+        il.max_alloc = Some((limits.max_pixels as u64).saturating_mul(16));
+        reader.limits(il);
+        Ok(reader)
+    };
+    // The header alone first: a frame over `limits` is refused before its pixels exist.
+    let (w, h) = reader()?.into_dimensions().map_err(image_err)?;
+    limits.check(&path.display().to_string(), w as usize, h as usize)?;
+    let reader = reader()?;
+    let format = reader.format();
+    let img = reader.decode().map_err(image_err)?;
     check_complete(path, format)?;
     limits.check(
         &path.display().to_string(),
         img.width() as usize,
         img.height() as usize,
     )?;
-    Ok(to_rgb(img))
+    Ok(img)
 }
 
 /// Bytes at the end of a file searched for its format's end marker (trailing padding after the
@@ -242,10 +257,17 @@ pub struct ImageSequence {
     next: usize,
     info: StreamInfo,
     limits: Limits,
-    first: Option<(PathBuf, u32, u32)>,
+    /// The file the stream's size was read from.
+    size_from: PathBuf,
     warnings: bool,
     warned: Vec<&'static str>,
     failed: bool,
+    keep_going: bool,
+    damaged: super::Damaged,
+    /// The last frame that decoded (held in place of a damaged one under `keep_going`).
+    last_good: Option<Frame>,
+    /// A good frame read ahead (index, frame) to stand in for damaged frames before it.
+    ahead: Option<(usize, Frame)>,
 }
 
 impl ImageSequence {
@@ -268,12 +290,24 @@ impl ImageSequence {
                 ),
             ));
         }
-        let (w, h) = image::image_dimensions(&files[0]).map_err(|e| Error::Image {
-            path: files[0].clone(),
-            source: e,
-        })?;
-        opts.limits
-            .check(&files[0].display().to_string(), w as usize, h as usize)?;
+        // The size is the first file's (under --keep-going the first whose header reads).
+        let dims = |f: &PathBuf| -> Result<(u32, u32)> {
+            let (w, h) = image::image_dimensions(f).map_err(|e| Error::Image {
+                path: f.clone(),
+                source: e,
+            })?;
+            opts.limits
+                .check(&f.display().to_string(), w as usize, h as usize)?;
+            Ok((w, h))
+        };
+        let (w, h, size_from) = match dims(&files[0]) {
+            Ok((w, h)) => (w, h, files[0].clone()),
+            Err(e) if opts.keep_going => files[1..]
+                .iter()
+                .find_map(|f| dims(f).ok().map(|(w, h)| (w, h, f.clone())))
+                .ok_or(e)?,
+            Err(e) => return Err(e),
+        };
         let info = StreamInfo {
             width: w as usize,
             height: h as usize,
@@ -288,10 +322,14 @@ impl ImageSequence {
             next: 0,
             info,
             limits: opts.limits,
-            first: None,
+            size_from,
             warnings: opts.warnings,
             warned: Vec::new(),
             failed: false,
+            keep_going: opts.keep_going,
+            damaged: opts.damaged.clone(),
+            last_good: None,
+            ahead: None,
         })
     }
 
@@ -304,16 +342,16 @@ impl ImageSequence {
         let path = &self.files[i];
         let d = read_image(path, &self.limits)?;
         let (w, h) = d.rgb.dimensions();
-        match &self.first {
-            None => self.first = Some((path.clone(), w, h)),
-            Some((p0, w0, h0)) if (*w0, *h0) != (w, h) => {
-                return Err(Error::mismatch("frame size mismatch", format!(
+        let (w0, h0) = (self.info.width, self.info.height);
+        if (w0, h0) != (w as usize, h as usize) {
+            return Err(Error::mismatch(
+                "frame size mismatch",
+                format!(
                     "{} is {w0}x{h0} but {} is {w}x{h} (every frame must have the first frame's size)",
-                    p0.display(),
+                    self.size_from.display(),
                     path.display()
-                )));
-            }
-            Some(_) => {}
+                ),
+            ));
         }
         for c in &d.converted {
             if self.warnings && !self.warned.contains(c) {
@@ -335,6 +373,37 @@ impl ImageSequence {
     }
 }
 
+impl ImageSequence {
+    /// Frame `i`: the one read ahead, or read now.
+    fn read_or_ahead(&mut self, i: usize) -> Result<Frame> {
+        match self.ahead.take() {
+            Some((j, f)) if j == i => Ok(f),
+            other => {
+                self.ahead = other;
+                self.read(i)
+            }
+        }
+    }
+
+    /// Under `keep_going`, what stands in for the damaged frame `i`: the last good frame,
+    /// else the next one that decodes (read ahead and kept).
+    fn stand_in(&mut self, i: usize) -> Option<Frame> {
+        if let Some(f) = &self.last_good {
+            return Some(f.clone());
+        }
+        if let Some((_, f)) = &self.ahead {
+            return Some(f.clone());
+        }
+        for j in i + 1..self.files.len() {
+            if let Ok(f) = self.read(j) {
+                self.ahead = Some((j, f.clone()));
+                return Some(f);
+            }
+        }
+        None
+    }
+}
+
 impl Iterator for ImageSequence {
     type Item = Result<Frame>;
     fn next(&mut self) -> Option<Result<Frame>> {
@@ -343,9 +412,36 @@ impl Iterator for ImageSequence {
         }
         let i = self.next;
         self.next += 1;
-        let r = self.read(i);
-        self.failed = r.is_err();
-        Some(r)
+        match self.read_or_ahead(i) {
+            Ok(f) => {
+                self.last_good = Some(f.clone());
+                Some(Ok(f))
+            }
+            Err(e) if self.keep_going => match self.stand_in(i) {
+                Some(mut held) => {
+                    held.index = i as u64;
+                    held.pts = match Rational::from_int(i as u64).checked_div(self.info.rate) {
+                        Some(p) => p,
+                        None => return Some(Err(Error::Overflow("presentation time"))),
+                    };
+                    self.damaged.add();
+                    if self.warnings {
+                        eprintln!(
+                            "warning: frame {i}: {e}: held (a neighbouring frame repeated, --keep-going)"
+                        );
+                    }
+                    Some(Ok(held))
+                }
+                None => {
+                    self.failed = true;
+                    Some(Err(e))
+                }
+            },
+            Err(e) => {
+                self.failed = true;
+                Some(Err(e))
+            }
+        }
     }
 }
 

@@ -138,6 +138,32 @@ pub struct SourceOptions {
     pub ffmpeg: PathBuf,
     /// Print conversion warnings (gray, 16-bit, alpha) to stderr.
     pub warnings: bool,
+    /// Per-frame decode errors do not end the run (`--keep-going`): a damaged image file or a
+    /// truncated last y4m frame is replaced by the frame before it (a held frame; the next
+    /// good one when no frame before it decoded), and an error ffmpeg reports while decoding a
+    /// container is a warning; each is counted in [`SourceOptions::damaged`]. Off by default:
+    /// damaged input is an error naming the file and the frame.
+    pub keep_going: bool,
+    /// The count of damaged frames the source went past under `keep_going` (shared: read it
+    /// after the run).
+    pub damaged: Damaged,
+}
+
+/// How many damaged frames a source went past ([`SourceOptions::keep_going`]); clones share
+/// one count.
+#[derive(Clone, Debug, Default)]
+pub struct Damaged(std::sync::Arc<std::sync::atomic::AtomicU64>);
+
+impl Damaged {
+    /// Damaged frames so far.
+    pub fn count(&self) -> u64 {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Counts one more.
+    pub fn add(&self) {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 impl Default for SourceOptions {
@@ -149,6 +175,8 @@ impl Default for SourceOptions {
             range: None,
             ffmpeg: PathBuf::from("ffmpeg"),
             warnings: true,
+            keep_going: false,
+            damaged: Damaged::default(),
         }
     }
 }

@@ -185,9 +185,22 @@ pub fn rgb24_to_rgb(data: &[u8], width: usize, height: usize) -> Result<RgbImage
 
 /// Decodes one MJPEG buffer (a JPEG image); its size must be `width` x `height` when given.
 pub fn mjpeg_to_rgb(data: &[u8], size: Option<(usize, usize)>) -> Result<RgbImage> {
-    let img = image::load_from_memory_with_format(data, image::ImageFormat::Jpeg)
-        .map_err(|e| Error::format("MJPEG frame", format!("not a decodable JPEG ({e})")))?
-        .to_rgb8();
+    let bad = |e| Error::format("MJPEG frame", format!("not a decodable JPEG ({e})"));
+    let reader = || {
+        image::ImageReader::with_format(std::io::Cursor::new(data), image::ImageFormat::Jpeg)
+    };
+    // The size its header claims is checked before the pixels are allocated.
+    let (w, h) = reader().into_dimensions().map_err(bad)?;
+    crate::io::Limits::default().check("MJPEG frame", w as usize, h as usize)?;
+    if let Some((ew, eh)) = size {
+        if (w as usize, h as usize) != (ew, eh) {
+            return Err(Error::mismatch(
+                "MJPEG frame",
+                format!("{w}x{h}, the stream is {ew}x{eh}"),
+            ));
+        }
+    }
+    let img = reader().decode().map_err(bad)?.to_rgb8();
     if let Some((w, h)) = size {
         if (img.width() as usize, img.height() as usize) != (w, h) {
             return Err(Error::mismatch(
@@ -460,6 +473,7 @@ fn start_capture(path: &Path, opts: &CaptureOptions) -> Result<Box<dyn Source>> 
             format!("the device reports an empty frame size {width}x{height}"),
         ));
     }
+    crate::io::Limits::default().check(&path.display().to_string(), width, height)?;
     let stride = fmt.stride as usize;
     let rate = dev
         .params()

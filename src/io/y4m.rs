@@ -272,6 +272,8 @@ pub struct Y4mReader<R: BufRead> {
     max_header: usize,
     next_index: u64,
     done: bool,
+    /// The last read ended in a truncated frame (the stream stopped inside its samples).
+    truncated: bool,
 }
 
 impl<R: BufRead> Y4mReader<R> {
@@ -289,7 +291,13 @@ impl<R: BufRead> Y4mReader<R> {
             max_header: opts.limits.max_header_bytes,
             next_index: 0,
             done: false,
+            truncated: false,
         })
+    }
+
+    /// True when the read that ended the stream found a truncated frame.
+    pub fn truncated(&self) -> bool {
+        self.truncated
     }
 
     /// The stream header.
@@ -375,6 +383,7 @@ impl<R: BufRead> Y4mReader<R> {
             .read_to_end(&mut data)
             .map_err(|e| Error::io(&self.what, e))?;
         if data.len() < size {
+            self.truncated = true;
             return Err(Error::format(
                 &what,
                 format!(
@@ -391,6 +400,11 @@ impl<R: BufRead> Y4mReader<R> {
 pub struct Y4mSource {
     reader: Y4mReader<Box<dyn BufRead + Send>>,
     info: StreamInfo,
+    keep_going: bool,
+    warnings: bool,
+    damaged: super::Damaged,
+    /// The last frame read (held in place of a truncated last frame under `keep_going`).
+    last: Option<Frame>,
 }
 
 impl Y4mSource {
@@ -439,7 +453,14 @@ impl Y4mSource {
             frames: None,
             name: what.to_string(),
         };
-        Ok(Y4mSource { reader, info })
+        Ok(Y4mSource {
+            reader,
+            info,
+            keep_going: opts.keep_going,
+            warnings: opts.warnings,
+            damaged: opts.damaged.clone(),
+            last: None,
+        })
     }
 }
 
@@ -460,6 +481,35 @@ impl Iterator for Y4mSource {
     type Item = Result<Frame>;
     fn next(&mut self) -> Option<Result<Frame>> {
         let index = self.reader.next_index;
+        let r = self.read_frame(index);
+        match r {
+            Some(Ok(f)) => {
+                self.last = Some(f.clone());
+                Some(Ok(f))
+            }
+            // --keep-going: a stream cut inside its last frame ends with that frame held.
+            Some(Err(e)) if self.keep_going && self.reader.truncated() && self.last.is_some() => {
+                let mut held = self.last.take()?;
+                held.index = index;
+                held.pts = match Rational::from_int(index).checked_div(self.info.rate) {
+                    Some(p) => p,
+                    None => return Some(Err(Error::Overflow("presentation time"))),
+                };
+                self.damaged.add();
+                if self.warnings {
+                    eprintln!(
+                        "warning: {e}: held (the frame before it repeated, --keep-going)"
+                    );
+                }
+                Some(Ok(held))
+            }
+            other => other,
+        }
+    }
+}
+
+impl Y4mSource {
+    fn read_frame(&mut self, index: u64) -> Option<Result<Frame>> {
         if self.reader.depth() > 8 {
             return match self.reader.read_deep() {
                 Ok(None) => self.no_frames(index),

@@ -308,10 +308,7 @@ pub fn load_categories(path: &Path) -> Result<BTreeMap<String, String>> {
 
 /// Reads an 8-bit RGB image (any format `image` decodes; alpha dropped).
 pub fn read_rgb8(path: &Path) -> Result<image::RgbImage> {
-    let img = image::open(path).map_err(|e| Error::Image {
-        path: path.into(),
-        source: e,
-    })?;
+    let img = crate::io::images::decode_image(path, &crate::io::Limits::default())?;
     Ok(img.to_rgb8())
 }
 

@@ -36,6 +36,7 @@ use crate::method::{Keyframe, Method, Pair, StreamState};
 use crate::{Error, Result};
 use timing::{Planner, Slot, Timing};
 
+pub mod memory;
 pub mod timeline;
 pub mod timing;
 

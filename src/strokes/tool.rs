@@ -86,21 +86,7 @@ pub fn run_analyze(args: &AnalyzeOptions) -> Result<()> {
 
 /// Reads an image file as an RGB working image; the error names the file.
 fn read_rgb(path: &Path) -> Result<crate::frame::RgbF32> {
-    let dynimg = image::ImageReader::open(path)
-        .map_err(|e| Error::Io {
-            path: path.to_path_buf(),
-            source: e,
-        })?
-        .with_guessed_format()
-        .map_err(|e| Error::Io {
-            path: path.to_path_buf(),
-            source: e,
-        })?
-        .decode()
-        .map_err(|e| Error::Image {
-            path: path.into(),
-            source: e,
-        })?;
+    let dynimg = crate::io::images::decode_image(path, &crate::io::Limits::default())?;
     Ok(crate::frame::rgb8_to_f32(&dynimg.to_rgb8()))
 }
 

@@ -1,7 +1,9 @@
-//! Damaged and awkward inputs (issue 22): each case is written from a fixed seed into a scratch
-//! folder and run through `brushflow interp` to an image-folder output. A refused input exits
-//! with status 1 and a message naming the file and the cause, and leaves nothing under the
-//! output name (no folder, no temporary sibling); an accepted one gives the complete output.
+//! Damaged and awkward inputs (issue 22): the cases of tests/bad/ (written from fixed seeds by
+//! examples/make_bad_inputs.rs, listed with their expectations in tests/bad/cases.tsv) run
+//! through `brushflow interp` to an image-folder output. A refused input exits with status 1
+//! and a message naming the file and the cause, and leaves nothing under the output name (no
+//! folder, no temporary sibling); an accepted one gives the complete output. A container whose
+//! decoder reports errors is refused (or, with `--keep-going`, warned about and counted).
 //! Also the all-or-nothing output folder: a non-empty folder is refused without `--overwrite`,
 //! a failed `--overwrite` run keeps the old folder, a successful one replaces it, segments add
 //! their frames to one folder, and after a SIGKILL only the temporary is left, which the next
@@ -40,58 +42,6 @@ fn png_bytes(img: &image::RgbImage) -> Vec<u8> {
     img.write_to(&mut std::io::Cursor::new(&mut v), image::ImageFormat::Png)
         .unwrap();
     v
-}
-
-fn jpeg_bytes(img: &image::RgbImage) -> Vec<u8> {
-    let mut v = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut v, 90)
-        .encode_image(img)
-        .unwrap();
-    v
-}
-
-fn crc32(data: &[u8]) -> u32 {
-    let mut c = 0xFFFF_FFFFu32;
-    for &b in data {
-        c ^= b as u32;
-        for _ in 0..8 {
-            c = if c & 1 != 0 {
-                (c >> 1) ^ 0xEDB8_8320
-            } else {
-                c >> 1
-            };
-        }
-    }
-    !c
-}
-
-/// A PNG whose IHDR claims `w` x `h` (valid CRC) followed by a tiny IDAT and IEND: a size bomb.
-fn png_claiming(w: u32, h: u32) -> Vec<u8> {
-    let mut v = b"\x89PNG\r\n\x1a\n".to_vec();
-    let chunk = |v: &mut Vec<u8>, kind: &[u8], data: &[u8]| {
-        v.extend_from_slice(&(data.len() as u32).to_be_bytes());
-        let mut body = kind.to_vec();
-        body.extend_from_slice(data);
-        v.extend_from_slice(&body);
-        v.extend_from_slice(&crc32(&body).to_be_bytes());
-    };
-    let mut ihdr = Vec::new();
-    ihdr.extend_from_slice(&w.to_be_bytes());
-    ihdr.extend_from_slice(&h.to_be_bytes());
-    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
-    chunk(&mut v, b"IHDR", &ihdr);
-    chunk(
-        &mut v,
-        b"IDAT",
-        &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
-    );
-    chunk(&mut v, b"IEND", &[]);
-    v
-}
-
-/// The offset of the first chunk of `kind` in a PNG (at its length field).
-fn chunk_at(png: &[u8], kind: &[u8]) -> usize {
-    png.windows(4).position(|w| w == kind).unwrap() - 4
 }
 
 fn y4m_header(w: u32, h: u32) -> Vec<u8> {
@@ -166,313 +116,210 @@ fn complete_pngs(dir: &Path, w: u32, h: u32) -> usize {
     names.len()
 }
 
-#[test]
-fn damaged_inputs_are_refused_naming_the_file_and_leave_no_output() {
-    let root = scratch("bad_inputs");
-    let good = png_bytes(&rgb(24, 16, 3));
-    let jpeg = jpeg_bytes(&rgb(24, 16, 4));
-    assert_eq!(jpeg[jpeg.len() - 2..], [0xFF, 0xD9]);
-    let mut garbage = Vec::new();
-    let mut g = Lcg(22);
-    garbage.extend((0..3000).map(|_| g.next()));
-    let mut bad_crc = good.clone();
-    let idat = chunk_at(&bad_crc, b"IDAT");
-    let len = u32::from_be_bytes(bad_crc[idat..idat + 4].try_into().unwrap()) as usize;
-    bad_crc[idat + 8 + len] ^= 0x55; // first byte of the IDAT's CRC
-    let jpeg_dir = |name: &str, bad: Vec<u8>| {
-        folder(
-            &root,
-            name,
-            &[
-                ("1.jpg", jpeg.clone()),
-                ("2.jpg", jpeg_bytes(&rgb(24, 16, 5))),
-                ("3.jpg", bad),
-            ],
-        )
-    };
+/// One case of tests/bad/cases.tsv (see examples/make_bad_inputs.rs).
+struct Case {
+    name: String,
+    input: PathBuf,
+    args: Vec<String>,
+    /// `None`: refused; `Some((w, h, n))`: `n` complete PNGs of `w` x `h`.
+    ok: Option<(u32, u32, usize)>,
+    /// Words stderr must hold (`a|b`: either).
+    words: Vec<String>,
+}
 
-    // (case, input, words the message must hold: the file and the cause)
-    let cases: Vec<(&str, PathBuf, Vec<&str>)> = vec![
-        (
-            "png_truncated",
-            two_good_then(
-                &root,
-                "png_truncated",
-                "3.png",
-                good[..good.len() / 2].to_vec(),
-            ),
-            vec!["3.png", "end of file"],
-        ),
-        (
-            "png_no_iend",
-            two_good_then(
-                &root,
-                "png_no_iend",
-                "3.png",
-                good[..good.len() - 12].to_vec(),
-            ),
-            vec!["3.png", "end of file|IEND"],
-        ),
-        (
-            "png_zero_bytes",
-            two_good_then(&root, "png_zero_bytes", "3.png", Vec::new()),
-            vec!["3.png", "end of file"],
-        ),
-        (
-            "png_garbage",
-            two_good_then(&root, "png_garbage", "3.png", garbage.clone()),
-            vec!["3.png", "signature"],
-        ),
-        (
-            "png_bad_crc",
-            two_good_then(&root, "png_bad_crc", "3.png", bad_crc),
-            vec!["3.png", "CRC"],
-        ),
-        (
-            "png_other_size",
-            two_good_then(&root, "png_other_size", "3.png", png_bytes(&rgb(20, 16, 6))),
-            vec!["3.png", "20x16", "24x16"],
-        ),
-        (
-            "png_size_bomb",
-            two_good_then(
-                &root,
-                "png_size_bomb",
-                "3.png",
-                png_claiming(100_000, 100_000),
-            ),
-            vec!["3.png", "limit"],
-        ),
-        (
-            "png_size_bomb_first",
-            folder(
-                &root,
-                "png_size_bomb_first",
-                &[
-                    ("1.png", png_claiming(60_000, 60_000)),
-                    ("2.png", good.clone()),
-                ],
-            ),
-            vec!["1.png", "60000x60000", "over the limit"],
-        ),
-        (
-            "not_an_image",
-            two_good_then(
-                &root,
-                "not_an_image",
-                "3.png",
-                b"this is a text file\n".to_vec(),
-            ),
-            vec!["3.png", "signature"],
-        ),
-        (
-            "jpeg_truncated",
-            jpeg_dir("jpeg_truncated", jpeg[..jpeg.len() * 2 / 3].to_vec()),
-            vec!["3.jpg", "Not enough bytes|truncated"],
-        ),
-        (
-            // Cut inside the entropy-coded scan, a few bytes before the end: the decoder
-            // fills the rest in; the missing end marker gives it away.
-            "jpeg_cut_in_scan",
-            jpeg_dir("jpeg_cut_in_scan", jpeg[..jpeg.len() - 24].to_vec()),
-            vec!["3.jpg", "Not enough bytes|FF D9"],
-        ),
-        (
-            "jpeg_no_eoi",
-            jpeg_dir("jpeg_no_eoi", jpeg[..jpeg.len() - 2].to_vec()),
-            vec!["3.jpg", "FF D9"],
-        ),
-        (
-            "empty_folder",
-            folder(&root, "empty_folder", &[]),
-            vec!["empty_folder", "no image files"],
-        ),
-        (
-            "only_hidden_and_text",
-            folder(
-                &root,
-                "only_hidden_and_text",
-                &[(".1.png", good.clone()), ("notes.txt", b"x".to_vec())],
-            ),
-            vec!["only_hidden_and_text", "no image files"],
-        ),
-    ];
-    let mut files: Vec<(&str, &str, Vec<u8>, Vec<&str>)> = vec![
-        (
-            "y4m_bad_signature",
-            "y4m_bad_signature.y4m",
-            b"YUV4MPEG3 W4 H4 F25:1\nFRAME\n".to_vec(),
-            vec!["y4m_bad_signature.y4m", "YUV4MPEG2"],
-        ),
-        (
-            "y4m_bad_width",
-            "y4m_bad_width.y4m",
-            b"YUV4MPEG2 Wx H4 F25:1\n".to_vec(),
-            vec!["y4m_bad_width.y4m"],
-        ),
-        (
-            "y4m_zero_rate",
-            "y4m_zero_rate.y4m",
-            b"YUV4MPEG2 W4 H4 F0:1\nFRAME\n".to_vec(),
-            vec!["y4m_zero_rate.y4m"],
-        ),
-        (
-            "y4m_zero_size",
-            "y4m_zero_size.y4m",
-            b"YUV4MPEG2 W0 H4 F25:1\n".to_vec(),
-            vec!["y4m_zero_size.y4m", "0x4"],
-        ),
-        (
-            "y4m_size_bomb",
-            "y4m_size_bomb.y4m",
-            b"YUV4MPEG2 W99999999 H99999999 F25:1\nFRAME\n".to_vec(),
-            vec!["y4m_size_bomb.y4m", "over the limit"],
-        ),
-        (
-            "y4m_no_frames",
-            "y4m_no_frames.y4m",
-            y4m_header(8, 6),
-            vec!["y4m_no_frames.y4m", "no frames"],
-        ),
-        (
-            "y4m_truncated_frame",
-            "y4m_truncated_frame.y4m",
-            {
-                let mut v = y4m(8, 6, 3);
-                v.truncate(v.len() - 40);
-                v
-            },
-            vec!["y4m_truncated_frame.y4m", "frame 2"],
-        ),
-        (
-            "y4m_zero_bytes",
-            "y4m_zero_bytes.y4m",
-            Vec::new(),
-            vec!["y4m_zero_bytes.y4m"],
-        ),
-    ];
-    let mut all = cases;
-    for (case, file, bytes, want) in files.drain(..) {
-        let p = root.join(file);
-        std::fs::write(&p, bytes).unwrap();
-        all.push((case, p, want));
+fn bad_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/bad")
+}
+
+fn cases() -> Vec<Case> {
+    let dir = bad_dir();
+    let text = std::fs::read_to_string(dir.join("cases.tsv")).expect("tests/bad/cases.tsv");
+    let mut v = Vec::new();
+    for line in text.lines().filter(|l| !l.starts_with('#') && !l.is_empty()) {
+        let f: Vec<&str> = line.split('\t').collect();
+        assert_eq!(f.len(), 4, "cases.tsv: {line}");
+        let args = match f[2] {
+            "-" => Vec::new(),
+            a => a.split(' ').map(String::from).collect(),
+        };
+        let (kind, words) = f[3].split_once(' ').unwrap_or((f[3], ""));
+        let mut words: Vec<String> = words
+            .split(';')
+            .filter(|w| !w.is_empty())
+            .map(String::from)
+            .collect();
+        let ok = match kind {
+            "refuse" => None,
+            "ok" => {
+                // `ok WxH N[;word...]`
+                let (size, n) = words[0].split_once(' ').expect("ok WxH N");
+                let (w, h) = size.split_once('x').expect("WxH");
+                let ok = Some((w.parse().unwrap(), h.parse().unwrap(), n.parse().unwrap()));
+                words.remove(0);
+                ok
+            }
+            other => panic!("cases.tsv: unknown expectation {other}"),
+        };
+        v.push(Case {
+            name: f[0].to_string(),
+            input: dir.join(f[1]),
+            args,
+            ok,
+            words,
+        });
     }
+    v
+}
+
+/// Walks tests/bad/ (written by `bash tools/make_bad_inputs.sh` from fixed seeds): each input
+/// through `brushflow interp` to an image-folder output. A refused input exits with status 1
+/// and one error message naming the file and the cause, and leaves nothing under the output
+/// name (no folder, no temporary sibling); an accepted one (awkward sizes, gray, RGBA, 16-bit,
+/// or a damaged frame under `--keep-going`) gives the complete output. No panic anywhere.
+#[test]
+fn every_input_in_tests_bad_is_refused_or_converted_as_listed() {
+    let root = scratch("bad_inputs");
+    let all = cases();
+    // Every file and folder of tests/bad is a case (nothing there goes unchecked).
+    let listed: Vec<PathBuf> = all.iter().map(|c| c.input.clone()).collect();
+    for e in std::fs::read_dir(bad_dir()).unwrap() {
+        let p = e.unwrap().path();
+        assert!(
+            p.ends_with("cases.tsv") || listed.contains(&p),
+            "{} is in tests/bad but not in cases.tsv",
+            p.display()
+        );
+    }
+    assert!(all.len() >= 60, "only {} cases", all.len());
     let mut failures = Vec::new();
-    for (case, input, want) in &all {
-        let out_name = format!("out_{case}");
-        let o = interp(input, &root.join(&out_name), &[]);
+    for c in &all {
+        let out_name = format!("out_{}", c.name);
+        let args: Vec<&str> = c.args.iter().map(String::as_str).collect();
+        let o = interp_loud(&c.input, &root.join(&out_name), &args);
         let e = stderr(&o);
         let mut why = Vec::new();
-        if o.status.code() != Some(1) {
-            why.push(format!("exit {:?}", o.status.code()));
+        if e.contains("panicked") {
+            why.push("panicked".to_string());
         }
-        if !e.starts_with("error: ") || e.contains("panicked") {
-            why.push("not one error message".into());
-        }
-        for w in want {
+        for w in &c.words {
             if !w.split('|').any(|alt| e.contains(alt)) {
                 why.push(format!("message lacks `{w}`"));
             }
         }
         let left = leftovers(&root, &out_name);
-        if !left.is_empty() {
-            why.push(format!("left behind: {left:?}"));
+        match c.ok {
+            None => {
+                if o.status.code() != Some(1) {
+                    why.push(format!("exit {:?}", o.status.code()));
+                }
+                let errors = e.lines().filter(|l| l.starts_with("error: ")).count();
+                if errors != 1 {
+                    why.push(format!("{errors} error lines, not one"));
+                }
+                if !left.is_empty() {
+                    why.push(format!("left behind: {left:?}"));
+                }
+            }
+            Some((w, h, n)) => {
+                if !o.status.success() {
+                    why.push(format!("exit {:?}", o.status.code()));
+                } else {
+                    let got = complete_pngs(&root.join(&out_name), w, h);
+                    if got != n {
+                        why.push(format!("{got} frames, not {n}"));
+                    }
+                }
+                if left != [out_name.clone()] {
+                    why.push(format!("output names: {left:?}"));
+                }
+            }
         }
-        println!("{case}: exit {:?}: {}", o.status.code(), e.trim_end());
+        println!("{}: exit {:?}: {}", c.name, o.status.code(), e.trim_end());
         if !why.is_empty() {
-            failures.push(format!("{case}: {} ({})", why.join(", "), e.trim_end()));
+            failures.push(format!("{}: {} ({})", c.name, why.join(", "), e.trim_end()));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// `interp` without `-q`: warnings and the summary are part of what is checked.
+fn interp_loud(input: &Path, output: &Path, extra: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(["interp", "--method", "blend", "-i"])
+        .arg(input)
+        .arg("-o")
+        .arg(output)
+        .args(extra)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap()
+}
+
+/// A container whose decoder reports errors (an MJPEG AVI with one frame's scan damaged): an
+/// error naming the file, the frame and what ffmpeg said, leaving no output; with
+/// `--keep-going` a warning naming them, the run completes and the summary counts it.
 #[test]
-fn awkward_but_valid_inputs_give_complete_outputs() {
-    let root = scratch("awkward_inputs");
-    let three = |name: &str, f: &dyn Fn(u64) -> Vec<u8>, ext: &str| {
-        let files: Vec<(String, Vec<u8>)> = (1..=3).map(|i| (format!("{i}.{ext}"), f(i))).collect();
-        let refs: Vec<(&str, Vec<u8>)> =
-            files.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
-        folder(&root, name, &refs)
-    };
-    let enc = |img: image::DynamicImage| {
-        let mut v = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut v), image::ImageFormat::Png)
-            .unwrap();
-        v
-    };
-    let cases: Vec<(&str, PathBuf, (u32, u32))> = vec![
-        (
-            "one_pixel",
-            three("one_pixel", &|i| png_bytes(&rgb(1, 1, i)), "png"),
-            (1, 1),
-        ),
-        (
-            "odd_size",
-            three("odd_size", &|i| png_bytes(&rgb(7, 5, i)), "png"),
-            (7, 5),
-        ),
-        (
-            "one_row",
-            three("one_row", &|i| png_bytes(&rgb(9, 1, i)), "png"),
-            (9, 1),
-        ),
-        (
-            "gray",
-            three(
-                "gray",
-                &|i| enc(image::DynamicImage::ImageRgb8(rgb(12, 10, i)).grayscale()),
-                "png",
-            ),
-            (12, 10),
-        ),
-        (
-            "rgba",
-            three(
-                "rgba",
-                &|i| {
-                    enc(image::DynamicImage::ImageRgb8(rgb(12, 10, i))
-                        .to_rgba8()
-                        .into())
-                },
-                "png",
-            ),
-            (12, 10),
-        ),
-        (
-            "sixteen_bit",
-            three(
-                "sixteen_bit",
-                &|i| {
-                    enc(image::DynamicImage::ImageRgb8(rgb(12, 10, i))
-                        .to_rgb16()
-                        .into())
-                },
-                "png",
-            ),
-            (12, 10),
-        ),
-        (
-            "jpeg",
-            three("jpeg", &|i| jpeg_bytes(&rgb(16, 8, i)), "jpg"),
-            (16, 8),
-        ),
-    ];
-    let y4m_in = root.join("odd.y4m");
-    std::fs::write(&y4m_in, y4m(5, 3, 3)).unwrap();
-    let mut all = cases;
-    all.push(("y4m_odd", y4m_in, (5, 3)));
-    for (case, input, (w, h)) in &all {
-        let out_name = format!("out_{case}");
-        let out = root.join(&out_name);
-        let o = interp(input, &out, &[]);
-        assert!(o.status.success(), "{case}: {}", stderr(&o));
-        assert!(!stderr(&o).contains("panicked"), "{case}");
-        // 3 frames at factor 2: 5 outputs, all complete, and no temporary sibling.
-        assert_eq!(complete_pngs(&out, *w, *h), 5, "{case}");
-        assert_eq!(leftovers(&root, &out_name), [out_name.clone()], "{case}");
+fn a_container_whose_decoder_reports_errors_is_an_error_or_with_keep_going_a_warning() {
+    if !crate::support::have_ffmpeg() {
+        return;
     }
+    let root = scratch("damaged_container");
+    let clip = root.join("clip.avi");
+    crate::support::cli::ffmpeg(&[
+        "-f",
+        "lavfi",
+        "-i",
+        "testsrc=size=64x48:rate=10",
+        "-frames:v",
+        "10",
+        "-c:v",
+        "mjpeg",
+        "-q:v",
+        "3",
+        clip.to_str().unwrap(),
+    ]);
+    let mut bytes = std::fs::read(&clip).unwrap();
+    // The fifth JPEG's start-of-scan: overwrite its scan data with a fixed pattern.
+    let sos: Vec<usize> = bytes
+        .windows(2)
+        .enumerate()
+        .filter(|(_, w)| w == &[0xFF, 0xDA])
+        .map(|(i, _)| i)
+        .collect();
+    assert!(sos.len() >= 10, "{} scans", sos.len());
+    for k in sos[4] + 20..sos[4] + 400 {
+        bytes[k] = if k % 3 == 0 {
+            0xFF
+        } else {
+            bytes[k].wrapping_mul(7).wrapping_add(13)
+        };
+    }
+    let bad = root.join("damaged.avi");
+    std::fs::write(&bad, &bytes).unwrap();
+
+    let o = interp_loud(&bad, &root.join("out"), &[]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("damaged.avi") && e.contains("frame") && e.contains("ffmpeg reported"),
+        "{e}"
+    );
+    assert!(e.contains("--keep-going"), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    assert!(leftovers(&root, "out").is_empty());
+
+    let o = interp_loud(&bad, &root.join("kept"), &["--keep-going"]);
+    let e = stderr(&o);
+    assert!(o.status.success(), "{e}");
+    assert!(
+        e.contains("warning: ") && e.contains("damaged.avi") && e.contains("frame"),
+        "{e}"
+    );
+    assert!(e.contains("damaged frames: "), "{e}");
+    assert!(!e.contains("damaged frames: 0"), "{e}");
+    // 10 frames at factor 2.
+    assert_eq!(complete_pngs(&root.join("kept"), 64, 48), 19);
     let _ = std::fs::remove_dir_all(&root);
 }
 

@@ -1,7 +1,8 @@
 //! Faults while writing (issue 22): a full disk (a per-file size limit, `RLIMIT_FSIZE`, with SIGXFSZ
 //! ignored so that writes fail with EFBIG instead of killing the process) gives one clear error
 //! and leaves nothing under the output name; an ffmpeg encoder that dies is reported with what
-//! it printed, and its half-written file is removed.
+//! it printed, and its half-written file is removed; a memory limit (`RLIMIT_AS`) too small for
+//! the frame size is refused before the run starts, naming the need and the limit.
 
 use std::os::unix::fs::PermissionsExt;
 use std::os::unix::process::CommandExt;
@@ -123,5 +124,78 @@ fn a_dying_ffmpeg_is_reported_with_what_it_printed() {
         "left {:?}",
         leftovers(&root, "out.mkv")
     );
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// `brushflow ARGS` with the address space limited to `limit` bytes (`RLIMIT_AS`, as
+/// `prlimit --as=` or `ulimit -v` set it).
+fn with_address_space_limit(args: &[&str], limit: u64) -> Output {
+    let mut cmd = Command::new(BIN);
+    cmd.args(args).stdin(Stdio::null());
+    // SAFETY: between fork and exec only an async-signal-safe call (setrlimit) is made.
+    unsafe {
+        cmd.pre_exec(move || {
+            let lim = libc::rlimit {
+                rlim_cur: limit,
+                rlim_max: limit,
+            };
+            if libc::setrlimit(libc::RLIMIT_AS, &lim) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.output().unwrap()
+}
+
+#[test]
+fn a_memory_limit_too_small_for_the_frame_size_is_refused_up_front() {
+    let root = scratch("memory_limit");
+    // A 4K stream header (its frames are never read: the check comes first).
+    let big = root.join("uhd.y4m");
+    std::fs::write(
+        &big,
+        b"YUV4MPEG2 W3840 H2160 F30:1 Ip A1:1 C420jpeg\nFRAME\n".as_slice(),
+    )
+    .unwrap();
+    let small = root.join("small.y4m");
+    std::fs::write(&small, y4m(64, 48, 4)).unwrap();
+    let limit = 1536u64 << 20;
+    for cmd in ["live", "interp"] {
+        let out = root.join(format!("{cmd}.y4m"));
+        let args = [
+            cmd,
+            "-q",
+            "--backend",
+            "cpu",
+            "-i",
+            big.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        let o = with_address_space_limit(&args, limit);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{cmd}: {err}");
+        assert!(!err.contains("panicked"), "{cmd}: {err}");
+        for want in ["uhd.y4m", "3840x2160", "need about", "RLIMIT_AS", "1536 MiB"] {
+            assert!(err.contains(want), "{cmd}: `{want}` missing: {err}");
+        }
+        assert!(leftovers(&root, &format!("{cmd}.y4m")).is_empty(), "{cmd}");
+        // Frames that fit run under the same limit.
+        let args = [
+            cmd,
+            "-q",
+            "--backend",
+            "cpu",
+            "-i",
+            small.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        let o = with_address_space_limit(&args, limit);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{cmd} on 64x48 under the limit: {err}");
+        assert!(out.is_file(), "{cmd}");
+    }
     let _ = std::fs::remove_dir_all(&root);
 }

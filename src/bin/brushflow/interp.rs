@@ -8,7 +8,7 @@ use brushflow::frame::{f32_to_rgb8, rgb8_to_f32, Chroma, Matrix, Range, Rational
 use brushflow::interp::{interpolate_pair, InterpOptions, Timing, METHODS};
 use brushflow::io::images::{read_image, IMAGE_EXTENSIONS};
 use brushflow::io::{self, open_sink, open_source, Limits, SinkOptions, Source, SourceOptions};
-use brushflow::pipeline::{self, RunOptions, StopFlag};
+use brushflow::pipeline::{self, memory, RunOptions, StopFlag};
 use brushflow::{Error, Result};
 use clap::builder::PossibleValue;
 use clap::{Args, ValueEnum};
@@ -177,6 +177,13 @@ pub struct InterpArgs {
     /// (--start/--frames) add their frames to the folder without it.
     #[arg(long)]
     pub overwrite: bool,
+
+    /// Damaged input frames do not stop the run: a frame that does not decode (a damaged image
+    /// file, a truncated last y4m frame) is replaced by the frame before it (a held frame), an
+    /// error ffmpeg reports while decoding a container is a warning; each is named in a warning
+    /// and counted in the summary. Off by default: damaged input is an error.
+    #[arg(long)]
+    pub keep_going: bool,
 }
 
 impl InterpArgs {
@@ -215,6 +222,7 @@ impl InterpArgs {
                 RangeArg::Full => Range::Full,
             }),
             warnings: !self.quiet,
+            keep_going: self.keep_going,
             ..SourceOptions::default()
         }
     }
@@ -257,6 +265,17 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     };
     term::refuse_terminal_stdout(&output)?;
     let info = source.info().clone();
+    // Before anything frame-sized exists: does the working set fit the memory limits?
+    let per_pixel = match args.quality {
+        QualityArg::Best => memory::PER_PIXEL_BEST,
+        _ => memory::PER_PIXEL,
+    };
+    memory::check(
+        &info.name,
+        info.width,
+        info.height,
+        memory::working_set(info.width, info.height, per_pixel, source.depth() > 8),
+    )?;
     let rate = opts.timing.output_rate(info.rate)?;
     let plan =
         crate::args::timeline_plan(args.dedup, args.gap_cut, args.start, args.frames, info.rate)?;
@@ -367,6 +386,12 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
             report.written,
             rate,
             output.display()
+        );
+    }
+    if !args.quiet && args.keep_going {
+        eprintln!(
+            "brushflow: damaged frames: {} (held or kept as decoded, --keep-going)",
+            sopts.damaged.count()
         );
     }
     Ok(())

@@ -64,6 +64,10 @@ pub struct LiveArgs {
     /// Folder output: replace an existing non-empty folder (swapped in by rename at the end).
     #[arg(long)]
     pub overwrite: bool,
+    /// Damaged input frames do not stop the stream: each is replaced by the frame before it (a
+    /// held frame) or, from ffmpeg, kept as decoded, with a warning; counted in the summary.
+    #[arg(long)]
+    pub keep_going: bool,
 }
 
 /// Runs `brushflow live`.
@@ -90,6 +94,7 @@ pub fn run_live(a: LiveArgs) -> Result<()> {
         backend: a.backend,
         trace: trace(a.trace),
         overwrite: a.overwrite,
+        keep_going: a.keep_going,
         stop,
     })
 }
