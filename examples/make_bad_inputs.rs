@@ -115,7 +115,7 @@ fn y4m(w: u32, h: u32, c: &str, frames: usize) -> Vec<u8> {
         "mono" => w * h,
         _ => w * h + 2 * cw * ch,
     };
-    let deep = c.contains('p');
+    let deep = c.ends_with("p10");
     let mut v = y4m_header(w as u32, h as u32, c);
     let mut g = Lcg(7);
     for _ in 0..frames {
@@ -186,7 +186,9 @@ fn write_cases(root: &Path) {
     std::fs::create_dir_all(root).expect("tests/bad");
     let mut o = Out {
         root: root.to_path_buf(),
-        cases: String::from("# case\tinput\targs\texpect (written by examples/make_bad_inputs.rs)\n"),
+        cases: String::from(
+            "# case\tinput\targs\texpect (written by examples/make_bad_inputs.rs)\n",
+        ),
     };
     let good = png_bytes(&rgb(24, 16, 3));
     let jpeg = jpeg_bytes(&rgb(24, 16, 4));
@@ -214,26 +216,49 @@ fn write_cases(root: &Path) {
 
     // Damaged image folders: refused, naming the file and the cause.
     let png_cases: Vec<(&str, Vec<u8>, &str)> = vec![
-        ("png_truncated", good[..good.len() / 2].to_vec(), "3.png;end of file"),
-        ("png_no_iend", good[..good.len() - 12].to_vec(), "3.png;end of file|IEND"),
+        (
+            "png_truncated",
+            good[..good.len() / 2].to_vec(),
+            "3.png;end of file",
+        ),
+        (
+            "png_no_iend",
+            good[..good.len() - 12].to_vec(),
+            "3.png;end of file|IEND",
+        ),
         ("png_zero_bytes", Vec::new(), "3.png;end of file"),
         ("png_garbage", garbage.clone(), "3.png;signature"),
         ("png_bad_crc", bad_crc, "3.png;CRC"),
-        ("png_other_size", png_bytes(&rgb(20, 16, 6)), "3.png;20x16;24x16"),
-        ("png_size_bomb", png_claiming(100_000, 100_000), "3.png;limit"),
+        (
+            "png_other_size",
+            png_bytes(&rgb(20, 16, 6)),
+            "3.png;20x16;24x16",
+        ),
+        (
+            "png_size_bomb",
+            png_claiming(100_000, 100_000),
+            "3.png;limit",
+        ),
         (
             "png_size_bomb_pixels",
             png_claiming(16_384, 16_384),
             "3.png;limit",
         ),
-        ("not_an_image", b"this is a text file\n".to_vec(), "3.png;signature"),
+        (
+            "not_an_image",
+            b"this is a text file\n".to_vec(),
+            "3.png;signature",
+        ),
     ];
     for (name, bad, want) in png_cases {
         o.folder(name, &two_good("3.png", bad), "", &format!("refuse {want}"));
     }
     o.folder(
         "png_size_bomb_first",
-        &[("1.png", png_claiming(60_000, 60_000)), ("2.png", good.clone())],
+        &[
+            ("1.png", png_claiming(60_000, 60_000)),
+            ("2.png", good.clone()),
+        ],
         "",
         "refuse 1.png;60000x60000;over the limit",
     );
@@ -319,25 +344,109 @@ fn write_cases(root: &Path) {
     bad_marker.extend_from_slice(b"FRAMX\n");
     bad_marker.extend_from_slice(&[0; 144]);
     let y4m_cases: Vec<(&str, Vec<u8>, &str, &str)> = vec![
-        ("y4m_bad_signature", b"YUV4MPEG3 W4 H4 F25:1\nFRAME\n".to_vec(), "", "YUV4MPEG2"),
-        ("y4m_bad_width", b"YUV4MPEG2 Wx H4 F25:1\n".to_vec(), "", "`Wx`"),
-        ("y4m_negative_height", b"YUV4MPEG2 W4 H-4 F25:1\n".to_vec(), "", "`H-4`"),
-        ("y4m_no_height", b"YUV4MPEG2 W4 F25:1\nFRAME\n".to_vec(), "", "lacks the required field H"),
-        ("y4m_no_rate", b"YUV4MPEG2 W4 H4\nFRAME\n".to_vec(), "", "lacks the required field F"),
-        ("y4m_zero_rate", b"YUV4MPEG2 W4 H4 F0:1\nFRAME\n".to_vec(), "", "zero"),
-        ("y4m_rate_no_den", b"YUV4MPEG2 W4 H4 F25\nFRAME\n".to_vec(), "", "`F25`"),
-        ("y4m_zero_size", b"YUV4MPEG2 W0 H4 F25:1\n".to_vec(), "", "0x4"),
-        ("y4m_size_bomb", b"YUV4MPEG2 W99999999 H99999999 F25:1\nFRAME\n".to_vec(), "", "over the limit"),
-        ("y4m_size_bomb_pixels", b"YUV4MPEG2 W16384 H16384 F25:1\nFRAME\n".to_vec(), "", "over the limit of"),
-        ("y4m_interlaced", b"YUV4MPEG2 W4 H4 F25:1 It\nFRAME\n".to_vec(), "", "interlaced"),
-        ("y4m_chroma_411", b"YUV4MPEG2 W4 H4 F25:1 C411\nFRAME\n".to_vec(), "", "C411"),
-        ("y4m_depth_17", b"YUV4MPEG2 W4 H4 F25:1 C420p17\nFRAME\n".to_vec(), "", "8 to 16 bits"),
-        ("y4m_non_ascii_tag", "YUV4MPEG2 W4 H4 F25:1 \u{e9}t\u{e9}\nFRAME\n".as_bytes().to_vec(), "", "`\u{e9}t\u{e9}`"),
-        ("y4m_not_utf8", b"YUV4MPEG2 W4 H4 F25:1 X\xff\xfe\nFRAME\n".to_vec(), "", "not ASCII"),
-        ("y4m_header_too_long", long_line, "", "longer than 4096 bytes"),
-        ("y4m_header_no_newline", b"YUV4MPEG2 W4 H4 F25:1".to_vec(), "", "ends inside a header line"),
+        (
+            "y4m_bad_signature",
+            b"YUV4MPEG3 W4 H4 F25:1\nFRAME\n".to_vec(),
+            "",
+            "YUV4MPEG2",
+        ),
+        (
+            "y4m_bad_width",
+            b"YUV4MPEG2 Wx H4 F25:1\n".to_vec(),
+            "",
+            "`Wx`",
+        ),
+        (
+            "y4m_negative_height",
+            b"YUV4MPEG2 W4 H-4 F25:1\n".to_vec(),
+            "",
+            "`H-4`",
+        ),
+        (
+            "y4m_no_height",
+            b"YUV4MPEG2 W4 F25:1\nFRAME\n".to_vec(),
+            "",
+            "lacks the required field H",
+        ),
+        (
+            "y4m_no_rate",
+            b"YUV4MPEG2 W4 H4\nFRAME\n".to_vec(),
+            "",
+            "lacks the required field F",
+        ),
+        (
+            "y4m_zero_rate",
+            b"YUV4MPEG2 W4 H4 F0:1\nFRAME\n".to_vec(),
+            "",
+            "zero",
+        ),
+        (
+            "y4m_rate_no_den",
+            b"YUV4MPEG2 W4 H4 F25\nFRAME\n".to_vec(),
+            "",
+            "`F25`",
+        ),
+        (
+            "y4m_zero_size",
+            b"YUV4MPEG2 W0 H4 F25:1\n".to_vec(),
+            "",
+            "0x4",
+        ),
+        (
+            "y4m_size_bomb",
+            b"YUV4MPEG2 W99999999 H99999999 F25:1\nFRAME\n".to_vec(),
+            "",
+            "over the limit",
+        ),
+        (
+            "y4m_size_bomb_pixels",
+            b"YUV4MPEG2 W16384 H16384 F25:1\nFRAME\n".to_vec(),
+            "",
+            "over the limit of",
+        ),
+        (
+            "y4m_interlaced",
+            b"YUV4MPEG2 W4 H4 F25:1 It\nFRAME\n".to_vec(),
+            "",
+            "interlaced",
+        ),
+        (
+            "y4m_chroma_411",
+            b"YUV4MPEG2 W4 H4 F25:1 C411\nFRAME\n".to_vec(),
+            "",
+            "C411",
+        ),
+        (
+            "y4m_depth_17",
+            b"YUV4MPEG2 W4 H4 F25:1 C420p17\nFRAME\n".to_vec(),
+            "",
+            "8 to 16 bits",
+        ),
+        (
+            "y4m_not_utf8",
+            b"YUV4MPEG2 W4 H4 F25:1 X\xff\xfe\nFRAME\n".to_vec(),
+            "",
+            "not ASCII",
+        ),
+        (
+            "y4m_header_too_long",
+            long_line,
+            "",
+            "longer than 4096 bytes",
+        ),
+        (
+            "y4m_header_no_newline",
+            b"YUV4MPEG2 W4 H4 F25:1".to_vec(),
+            "",
+            "ends inside a header line",
+        ),
         ("y4m_no_frames", y4m_header(8, 6, "444"), "", "no frames"),
-        ("y4m_bad_frame_marker", bad_marker, "", "frame 2;`FRAME` marker"),
+        (
+            "y4m_bad_frame_marker",
+            bad_marker,
+            "",
+            "frame 2;`FRAME` marker",
+        ),
         (
             "y4m_truncated_frame",
             {
@@ -349,7 +458,12 @@ fn write_cases(root: &Path) {
             "frame 2;truncated",
         ),
         ("y4m_zero_bytes", Vec::new(), "", "empty stream"),
-        ("y4m_garbage", garbage.clone(), "", "not a y4m stream|not ASCII"),
+        (
+            "y4m_garbage",
+            garbage.clone(),
+            "",
+            "not a y4m stream|not ASCII",
+        ),
     ];
     for (name, bytes, args, want) in y4m_cases {
         let file = format!("{name}.y4m");
@@ -370,13 +484,32 @@ fn write_cases(root: &Path) {
     // Awkward but valid: complete outputs (3 frames at factor 2: 5 PNGs).
     let enc_png = |img: image::DynamicImage| encode(img, image::ImageFormat::Png);
     let awkward: Vec<(&str, Vec<(String, Vec<u8>)>, &str)> = vec![
-        ("one_pixel", three(&|i| png_bytes(&rgb(1, 1, i)), "png"), "ok 1x1 5"),
-        ("odd_size", three(&|i| png_bytes(&rgb(7, 5, i)), "png"), "ok 7x5 5"),
-        ("one_row", three(&|i| png_bytes(&rgb(9, 1, i)), "png"), "ok 9x1 5"),
-        ("one_column", three(&|i| png_bytes(&rgb(1, 9, i)), "png"), "ok 1x9 5"),
+        (
+            "one_pixel",
+            three(&|i| png_bytes(&rgb(1, 1, i)), "png"),
+            "ok 1x1 5",
+        ),
+        (
+            "odd_size",
+            three(&|i| png_bytes(&rgb(7, 5, i)), "png"),
+            "ok 7x5 5",
+        ),
+        (
+            "one_row",
+            three(&|i| png_bytes(&rgb(9, 1, i)), "png"),
+            "ok 9x1 5",
+        ),
+        (
+            "one_column",
+            three(&|i| png_bytes(&rgb(1, 9, i)), "png"),
+            "ok 1x9 5",
+        ),
         (
             "gray",
-            three(&|i| enc_png(image::DynamicImage::ImageRgb8(rgb(12, 10, i)).grayscale()), "png"),
+            three(
+                &|i| enc_png(image::DynamicImage::ImageRgb8(rgb(12, 10, i)).grayscale()),
+                "png",
+            ),
             "ok 12x10 5;gray converted",
         ),
         (
@@ -396,23 +529,57 @@ fn write_cases(root: &Path) {
         ),
         (
             "rgba",
-            three(&|i| enc_png(image::DynamicImage::ImageRgb8(rgb(12, 10, i)).to_rgba8().into()), "png"),
+            three(
+                &|i| {
+                    enc_png(
+                        image::DynamicImage::ImageRgb8(rgb(12, 10, i))
+                            .to_rgba8()
+                            .into(),
+                    )
+                },
+                "png",
+            ),
             "ok 12x10 5;alpha",
         ),
         (
             "sixteen_bit",
-            three(&|i| enc_png(image::DynamicImage::ImageRgb8(rgb(12, 10, i)).to_rgb16().into()), "png"),
+            three(
+                &|i| {
+                    enc_png(
+                        image::DynamicImage::ImageRgb8(rgb(12, 10, i))
+                            .to_rgb16()
+                            .into(),
+                    )
+                },
+                "png",
+            ),
             "ok 12x10 5",
         ),
         (
             "sixteen_bit_rgba",
-            three(&|i| enc_png(image::DynamicImage::ImageRgb8(rgb(12, 10, i)).to_rgba16().into()), "png"),
+            three(
+                &|i| {
+                    enc_png(
+                        image::DynamicImage::ImageRgb8(rgb(12, 10, i))
+                            .to_rgba16()
+                            .into(),
+                    )
+                },
+                "png",
+            ),
             "ok 12x10 5",
         ),
-        ("jpeg", three(&|i| jpeg_bytes(&rgb(16, 8, i)), "jpg"), "ok 16x8 5"),
+        (
+            "jpeg",
+            three(&|i| jpeg_bytes(&rgb(16, 8, i)), "jpg"),
+            "ok 16x8 5",
+        ),
         (
             "bmp",
-            three(&|i| encode(rgb(6, 5, i).into(), image::ImageFormat::Bmp), "bmp"),
+            three(
+                &|i| encode(rgb(6, 5, i).into(), image::ImageFormat::Bmp),
+                "bmp",
+            ),
             "ok 6x5 5",
         ),
     ];
@@ -426,6 +593,16 @@ fn write_cases(root: &Path) {
         ("y4m_gray", y4m(6, 4, "mono", 3), "ok 6x4 5"),
         ("y4m_10bit_odd", y4m(5, 3, "420p10", 3), "ok 5x3 5"),
         ("y4m_one_frame", y4m(4, 4, "444", 1), "ok 4x4 1"),
+        // An unknown tag that starts with a two-byte character (fuzzing found the panic).
+        (
+            "y4m_non_ascii_tag",
+            {
+                let v = y4m(4, 4, "444", 3);
+                let nl = v.iter().position(|&c| c == b'\n').expect("header");
+                [&v[..nl], " \u{428}4 \u{e9}t\u{e9}".as_bytes(), &v[nl..]].concat()
+            },
+            "ok 4x4 5",
+        ),
     ];
     for (name, bytes, expect) in y4m_ok {
         o.file(name, &format!("{name}.y4m"), &bytes, "", expect);
@@ -459,13 +636,33 @@ fn write_fuzz_seeds(dir: &Path) {
     };
     put("images", "png", &with(0, png_bytes(&img)));
     put("images", "jpg", &with(1, jpeg_bytes(&img)));
-    put("images", "bmp", &with(3, encode(img.clone().into(), image::ImageFormat::Bmp)));
-    put("images", "tif", &with(4, encode(img.clone().into(), image::ImageFormat::Tiff)));
-    put("images", "webp", &with(6, encode(img.clone().into(), image::ImageFormat::WebP)));
+    put(
+        "images",
+        "bmp",
+        &with(3, encode(img.clone().into(), image::ImageFormat::Bmp)),
+    );
+    put(
+        "images",
+        "tif",
+        &with(4, encode(img.clone().into(), image::ImageFormat::Tiff)),
+    );
+    put(
+        "images",
+        "webp",
+        &with(6, encode(img.clone().into(), image::ImageFormat::WebP)),
+    );
     put(
         "images",
         "png16_rgba",
-        &with(0, encode(image::DynamicImage::ImageRgb8(img.clone()).to_rgba16().into(), image::ImageFormat::Png)),
+        &with(
+            0,
+            encode(
+                image::DynamicImage::ImageRgb8(img.clone())
+                    .to_rgba16()
+                    .into(),
+                image::ImageFormat::Png,
+            ),
+        ),
     );
     let mut two = with(0, png_bytes(&img));
     two.extend_from_slice(b"NEXT");

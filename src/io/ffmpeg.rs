@@ -97,11 +97,7 @@ impl StderrTail {
                 push_line(&l, &mut line);
             })
             .ok();
-        StderrTail {
-            buf,
-            lines,
-            thread,
-        }
+        StderrTail { buf, lines, thread }
     }
 
     fn text(&mut self) -> String {
@@ -478,7 +474,7 @@ impl FfmpegSource {
             self.damaged.add();
             if self.warn_decode {
                 eprintln!(
-                    "warning: {}: {at} (0-based): ffmpeg reported a decoding error: {said}; kept as ffmpeg decoded it (--keep-going)",
+                    "warning: {}: {at} (0-based): ffmpeg reported a decoding error: {said}; going on with what ffmpeg decoded (a frame it could not decode at all is missing; --keep-going)",
                     self.path.display()
                 );
             }

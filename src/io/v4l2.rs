@@ -186,9 +186,8 @@ pub fn rgb24_to_rgb(data: &[u8], width: usize, height: usize) -> Result<RgbImage
 /// Decodes one MJPEG buffer (a JPEG image); its size must be `width` x `height` when given.
 pub fn mjpeg_to_rgb(data: &[u8], size: Option<(usize, usize)>) -> Result<RgbImage> {
     let bad = |e| Error::format("MJPEG frame", format!("not a decodable JPEG ({e})"));
-    let reader = || {
-        image::ImageReader::with_format(std::io::Cursor::new(data), image::ImageFormat::Jpeg)
-    };
+    let reader =
+        || image::ImageReader::with_format(std::io::Cursor::new(data), image::ImageFormat::Jpeg);
     // The size its header claims is checked before the pixels are allocated.
     let (w, h) = reader().into_dimensions().map_err(bad)?;
     crate::io::Limits::default().check("MJPEG frame", w as usize, h as usize)?;

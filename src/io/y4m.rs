@@ -119,7 +119,9 @@ pub fn parse_header_deep(
     let mut depth = 8u8;
     let (mut tag_matrix, mut tag_range) = (None, None);
     for tok in tokens {
-        let (key, val) = tok.split_at(1);
+        // The tag is the first character, which need not be one byte (fuzzing found `Ш4`).
+        let split = tok.chars().next().map_or(0, char::len_utf8);
+        let (key, val) = tok.split_at(split);
         match key {
             "W" => w = Some(val.parse::<usize>().map_err(|_| bad(tok))?),
             "H" => h = Some(val.parse::<usize>().map_err(|_| bad(tok))?),
@@ -497,9 +499,7 @@ impl Iterator for Y4mSource {
                 };
                 self.damaged.add();
                 if self.warnings {
-                    eprintln!(
-                        "warning: {e}: held (the frame before it repeated, --keep-going)"
-                    );
+                    eprintln!("warning: {e}: held (the frame before it repeated, --keep-going)");
                 }
                 Some(Ok(held))
             }

@@ -29,7 +29,11 @@ pub const ADDRESS_SPACE_SLACK: u64 = 64 << 20;
 /// pixel ([`PER_PIXEL`], [`PER_PIXEL_BEST`]); 16-bit sources (`deep`) need a quarter more.
 pub fn working_set(width: usize, height: usize, per_pixel: u64, deep: bool) -> u64 {
     let pixels = (width as u64).saturating_mul(height as u64);
-    let per = if deep { per_pixel + per_pixel / 4 } else { per_pixel };
+    let per = if deep {
+        per_pixel + per_pixel / 4
+    } else {
+        per_pixel
+    };
     BASE_BYTES.saturating_add(pixels.saturating_mul(per))
 }
 
@@ -59,7 +63,11 @@ pub fn check_against(
         limit,
     };
     if let Some((limit, used)) = limits.address_space {
-        if used.saturating_add(need).saturating_add(ADDRESS_SPACE_SLACK) > limit {
+        if used
+            .saturating_add(need)
+            .saturating_add(ADDRESS_SPACE_SLACK)
+            > limit
+        {
             return Err(refuse(format!(
                 "the address-space limit (RLIMIT_AS, `ulimit -v`) is {} MiB with {} MiB of it in \
                  use: raise the limit or give smaller frames",

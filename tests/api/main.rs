@@ -9,6 +9,7 @@ mod support;
 mod flow_api;
 mod flow_eval;
 mod flow_motion;
+mod fuzz_regressions;
 mod gpu_composite;
 mod gpu_kernels;
 mod gpu_learned;

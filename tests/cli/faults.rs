@@ -177,7 +177,13 @@ fn a_memory_limit_too_small_for_the_frame_size_is_refused_up_front() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{cmd}: {err}");
         assert!(!err.contains("panicked"), "{cmd}: {err}");
-        for want in ["uhd.y4m", "3840x2160", "need about", "RLIMIT_AS", "1536 MiB"] {
+        for want in [
+            "uhd.y4m",
+            "3840x2160",
+            "need about",
+            "RLIMIT_AS",
+            "1536 MiB",
+        ] {
             assert!(err.contains(want), "{cmd}: `{want}` missing: {err}");
         }
         assert!(leftovers(&root, &format!("{cmd}.y4m")).is_empty(), "{cmd}");
