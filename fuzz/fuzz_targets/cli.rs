@@ -16,7 +16,12 @@ fn rate_uses(r: Rational, q: Rational) {
     if !r.is_zero() {
         let _ = (r.floor(), r.ceil());
     }
-    let _ = (r.checked_add(q), r.checked_sub(q), r.checked_mul(q), r.checked_div(q));
+    let _ = (
+        r.checked_add(q),
+        r.checked_sub(q),
+        r.checked_mul(q),
+        r.checked_div(q),
+    );
     let timing = Timing::Fps(r);
     if timing.validate().is_ok() {
         let _ = timing.output_rate(q);
