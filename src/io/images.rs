@@ -414,7 +414,9 @@ impl Iterator for ImageSequence {
         self.next += 1;
         match self.read_or_ahead(i) {
             Ok(f) => {
-                self.last_good = Some(f.clone());
+                if self.keep_going {
+                    self.last_good = Some(f.clone());
+                }
                 Some(Ok(f))
             }
             Err(e) if self.keep_going => match self.stand_in(i) {

@@ -486,7 +486,9 @@ impl Iterator for Y4mSource {
         let r = self.read_frame(index);
         match r {
             Some(Ok(f)) => {
-                self.last = Some(f.clone());
+                if self.keep_going {
+                    self.last = Some(f.clone());
+                }
                 Some(Ok(f))
             }
             // --keep-going: a stream cut inside its last frame ends with that frame held.
