@@ -228,15 +228,10 @@ fn write_time_unet(
     Ok(true)
 }
 
-/// Runs `brushflow dataset`.
-pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
-    if let Some(pd) = &args.prior {
-        return run_dataset_unet(args, pd);
-    }
-    let m = Composite::new(CompositeOptions::preset(args.quality))?;
-    let sopts = StrokeOptions::default();
-    let mut names: Vec<String> = std::fs::read_dir(&args.triplets)
-        .map_err(|e| Error::io(&args.triplets, e))?
+/// The sorted names of the triplet folders (`<name>/frame2.png`) under `dir`; none is an error.
+fn triplet_names(dir: &Path) -> Result<Vec<String>> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
         .filter_map(|e| e.ok())
         .filter(|e| e.path().join("frame2.png").is_file())
         .map(|e| e.file_name().to_string_lossy().into_owned())
@@ -244,10 +239,40 @@ pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
     names.sort();
     if names.is_empty() {
         return Err(Error::format(
-            args.triplets.display().to_string(),
+            dir.display().to_string(),
             "no <name>/frame2.png triplets found",
         ));
     }
+    Ok(names)
+}
+
+/// One triplet folder: I0, the truth, I1 (checked to be one size), t of frame2 and t of the
+/// optional frame2b.
+#[allow(clippy::type_complexity)]
+fn read_triplet(dir: &Path) -> Result<(RgbF32, RgbF32, RgbF32, f64, Option<f64>)> {
+    let (t, tb) = times(&meta(dir)?);
+    let (i0, gt, i1) = (
+        read_rgb(&dir.join("frame1.png"))?,
+        read_rgb(&dir.join("frame2.png"))?,
+        read_rgb(&dir.join("frame3.png"))?,
+    );
+    if i0.dim() != i1.dim() || gt.dim() != i0.dim() {
+        return Err(Error::mismatch(
+            dir.display().to_string(),
+            "frames differ in size",
+        ));
+    }
+    Ok((i0, gt, i1, t, tb))
+}
+
+/// Runs `brushflow dataset`.
+pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
+    if let Some(pd) = &args.prior {
+        return run_dataset_unet(args, pd);
+    }
+    let m = Composite::new(CompositeOptions::preset(args.quality))?;
+    let sopts = StrokeOptions::default();
+    let names = triplet_names(&args.triplets)?;
     let (mut written, mut skipped) = (0usize, 0usize);
     for name in &names {
         let dir = args.triplets.join(name);
@@ -256,19 +281,7 @@ pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
             continue;
         }
         std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
-        let md = meta(&dir)?;
-        let (t, tb) = times(&md);
-        let (i0, gt, i1) = (
-            read_rgb(&dir.join("frame1.png"))?,
-            read_rgb(&dir.join("frame2.png"))?,
-            read_rgb(&dir.join("frame3.png"))?,
-        );
-        if i0.dim() != i1.dim() || gt.dim() != i0.dim() {
-            return Err(Error::mismatch(
-                dir.display().to_string(),
-                "frames differ in size",
-            ));
-        }
+        let (i0, gt, i1, t, tb) = read_triplet(&dir)?;
         let keys: Vec<_> = [&i0, &i1].iter().map(|k| k.view()).collect();
         let kf: Vec<ArrayD<f32>> = [&i0, &i1]
             .iter()
@@ -328,19 +341,7 @@ fn run_dataset_unet(args: &DatasetOptions, prior_dir: &Path) -> Result<()> {
     let prior = crate::model::prior::Prior::open(prior_dir)?;
     let sopts = StrokeOptions::default();
     let hash = crate::model::unet::inputs_hash();
-    let mut names: Vec<String> = std::fs::read_dir(&args.triplets)
-        .map_err(|e| Error::io(&args.triplets, e))?
-        .filter_map(|e| e.ok())
-        .filter(|e| e.path().join("frame2.png").is_file())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    names.sort();
-    if names.is_empty() {
-        return Err(Error::format(
-            args.triplets.display().to_string(),
-            "no <name>/frame2.png triplets found",
-        ));
-    }
+    let names = triplet_names(&args.triplets)?;
     let (mut written, mut skipped, mut kept) = (0usize, 0usize, 0usize);
     let t_start = std::time::Instant::now();
     for (k, name) in names.iter().enumerate() {
@@ -356,19 +357,7 @@ fn run_dataset_unet(args: &DatasetOptions, prior_dir: &Path) -> Result<()> {
             }
         }
         std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
-        let md = meta(&dir)?;
-        let (t, tb) = times(&md);
-        let (i0, gt, i1) = (
-            read_rgb(&dir.join("frame1.png"))?,
-            read_rgb(&dir.join("frame2.png"))?,
-            read_rgb(&dir.join("frame3.png"))?,
-        );
-        if i0.dim() != i1.dim() || gt.dim() != i0.dim() {
-            return Err(Error::mismatch(
-                dir.display().to_string(),
-                "frames differ in size",
-            ));
-        }
+        let (i0, gt, i1, t, tb) = read_triplet(&dir)?;
         let (h, w, _) = i0.dim();
         let win = crop_window(name, h, w, args.crop);
         let (k0, k1) = (key(0, i0.clone(), &m)?, key(1, i1.clone(), &m)?);
