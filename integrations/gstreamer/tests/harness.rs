@@ -91,7 +91,22 @@ fn reference_opts() -> InterpOptions {
 
 /// All outputs of the library's Interpolator over `frames` at factor 2.
 fn reference(frames: &[Frame]) -> Vec<Frame> {
-    let mut interp = Interpolator::new(&reference_opts(), Rational::from_int(25)).unwrap();
+    reference_with(&reference_opts(), frames)
+}
+
+/// [`reference`] with the method `kind` (balanced, CPU) instead of the element's default.
+fn reference_of(kind: MethodKind, frames: &[Frame]) -> Vec<Frame> {
+    let mut opts = reference_opts();
+    opts.method = MethodSpec {
+        quiet: true,
+        ..MethodSpec::new(kind, Quality::Balanced).on(brushflow::gpu::Backend::Cpu)
+    };
+    reference_with(&opts, frames)
+}
+
+/// All outputs of the library's Interpolator with `opts` over `frames` (timed at 25 fps).
+fn reference_with(opts: &InterpOptions, frames: &[Frame]) -> Vec<Frame> {
+    let mut interp = Interpolator::new(opts, Rational::from_int(25)).unwrap();
     let mut out = Vec::new();
     for f in frames {
         let mut f = f.clone();
@@ -233,8 +248,11 @@ fn gst_inspect_lists_the_element_and_its_properties() {
         "factor",
         "budget-ms",
         "dedup",
+        "level",
         "stats",
         "GstBrushflowMethod",
+        "GstBrushflowLevel",
+        "composite-half",
         "composite",
         "I420",
         "NV12",
@@ -727,4 +745,265 @@ fn interlaced_caps_are_refused_with_a_message() {
         text.contains("interlaced") && text.contains("deinterlace"),
         "{text}"
     );
+}
+
+#[test]
+fn a_method_change_while_playing_takes_effect_at_the_next_pair() {
+    if !ready(&[]) {
+        return;
+    }
+    let frames = demo_frames();
+    let mut h = harness(&rgb_caps("RGB"), &[("method", "blend")]);
+    assert_eq!(
+        h.element().unwrap().current_state(),
+        gst::State::Playing,
+        "the harness runs the element PLAYING"
+    );
+    for (i, f) in frames[..4].iter().enumerate() {
+        h.push(buffer(rgb_bytes(f), i as u64)).unwrap();
+    }
+    // Frame 3 is in; the pair (3, 4) is the next one.
+    h.element()
+        .unwrap()
+        .set_property_from_str("method", "composite");
+    for (i, f) in frames[4..8].iter().enumerate() {
+        h.push(buffer(rgb_bytes(f), 4 + i as u64)).unwrap();
+    }
+    assert!(h.push_event(gst::event::Eos::new()));
+    let out = pull_all(&mut h);
+    // One stream, no restart: 8 sources (frame 3 once) and 7 in-betweens at 20 ms steps.
+    assert_eq!(out.len(), 15);
+    assert_eq!(pts_ms(&out), (0..15).map(|k| k * 20).collect::<Vec<_>>());
+    let blend = reference_of(MethodKind::Blend, &frames[..4]);
+    let composite = reference_of(MethodKind::Composite, &frames[3..8]);
+    assert_eq!((blend.len(), composite.len()), (7, 9));
+    for (k, b) in out.iter().enumerate() {
+        if k % 2 == 0 {
+            assert_eq!(
+                bytes(b),
+                rgb_bytes(&frames[k / 2]),
+                "output {k} is a source"
+            );
+        } else if k < 6 {
+            assert_eq!(bytes(b), rgb_bytes(&blend[k]), "in-between {k}: blend");
+        } else {
+            assert_eq!(
+                bytes(b),
+                rgb_bytes(&composite[k - 6]),
+                "in-between {k}: composite from the pair (3, 4) on"
+            );
+        }
+    }
+    // Different methods give different pixels here (else the test shows nothing).
+    assert_ne!(
+        rgb_bytes(&reference_of(MethodKind::Blend, &frames[3..5])[1]),
+        rgb_bytes(&composite[1])
+    );
+    let st = stats(&h);
+    assert_eq!(st.get::<u64>("frames-out").unwrap(), 15, "{st}");
+    assert_eq!(st.get::<u64>("restarts").unwrap(), 1, "only the EOS: {st}");
+}
+
+#[test]
+fn a_factor_change_while_playing_renegotiates_the_output_rate() {
+    if !ready(&[]) {
+        return;
+    }
+    let frames = demo_frames();
+    let mut h = harness(&rgb_caps("RGB"), &[("method", "blend")]);
+    for (i, f) in frames[..4].iter().enumerate() {
+        h.push(buffer(rgb_bytes(f), i as u64)).unwrap();
+    }
+    h.element().unwrap().set_property("factor", 3u32);
+    for (i, f) in frames[4..8].iter().enumerate() {
+        h.push(buffer(rgb_bytes(f), 4 + i as u64)).unwrap();
+    }
+    assert!(h.push_event(gst::event::Eos::new()));
+    let out = pull_all(&mut h);
+    let caps = h.sinkpad().unwrap().current_caps().unwrap();
+    assert_eq!(
+        caps.structure(0)
+            .unwrap()
+            .get::<gst::Fraction>("framerate")
+            .unwrap(),
+        gst::Fraction::new(75, 1),
+        "the new output rate went downstream"
+    );
+    // 4 frames at factor 2 (7 outputs, frame 3 keeping its 40 ms), then 4 at factor 3 (10).
+    assert_eq!(out.len(), 17);
+    let us: Vec<u64> = out.iter().map(|b| b.pts().unwrap().useconds()).collect();
+    let mut want: Vec<u64> = (0..7).map(|k| k * 20_000).collect();
+    want.extend((0..10).map(|k| 160_000 + (k * 40_000 + 1) / 3));
+    for (got, want) in us.iter().zip(&want) {
+        assert!(got.abs_diff(*want) <= 1, "PTS {us:?} vs {want:?}");
+    }
+    assert_eq!(out[6].duration().unwrap().mseconds(), 40);
+    // The stream stays gapless and as long as the input (8 x 40 ms).
+    for w in out.windows(2) {
+        let end = w[0].pts().unwrap() + w[0].duration().unwrap();
+        assert!(end.nseconds().abs_diff(w[1].pts().unwrap().nseconds()) <= 1_000);
+    }
+    let last = out.last().unwrap();
+    let end = last.pts().unwrap() + last.duration().unwrap();
+    assert!(end.nseconds().abs_diff(320_000_000) <= 1_000, "{end}");
+    for k in [0usize, 3, 6, 9] {
+        assert_eq!(
+            bytes(&out[7 + k]),
+            rgb_bytes(&frames[4 + k / 3]),
+            "source at {k}"
+        );
+    }
+}
+
+#[test]
+fn a_flushing_seek_restarts_at_the_new_segment_without_blending_across_it() {
+    if !ready(&[]) {
+        return;
+    }
+    let frames = demo_frames();
+    let mut h = harness(&rgb_caps("RGB"), &[("method", "blend")]);
+    for (i, f) in frames[..4].iter().enumerate() {
+        h.push(buffer(rgb_bytes(f), i as u64)).unwrap();
+    }
+    let before = pull_all(&mut h);
+    // What a flushing seek upstream sends: FLUSH_START, FLUSH_STOP, a new segment, then
+    // buffers from the seek position (here frames 8.. at 1 s).
+    assert!(h.push_event(gst::event::FlushStart::new()));
+    assert!(h.push_event(gst::event::FlushStop::new(true)));
+    let mut seg = gst::FormattedSegment::<gst::ClockTime>::new();
+    seg.set_start(gst::ClockTime::from_seconds(1));
+    seg.set_time(gst::ClockTime::from_seconds(1));
+    assert!(h.push_event(gst::event::Segment::new(&seg)));
+    let pts = |k: u64| gst::ClockTime::from_seconds(1) + gst::ClockTime::from_nseconds(k * MS40);
+    for (k, f) in frames[8..12].iter().enumerate() {
+        let mut b = buffer(rgb_bytes(f), 0);
+        b.get_mut().unwrap().set_pts(pts(k as u64));
+        h.push(b).unwrap();
+    }
+    assert!(h.push_event(gst::event::Eos::new()));
+    let after = pull_all(&mut h);
+    // Nothing made from the frames before the flush comes after it.
+    assert_eq!(after.len(), 7, "4 frames and 3 in-betweens after the seek");
+    assert_eq!(
+        pts_ms(&after),
+        (0..7).map(|k| 1000 + k * 20).collect::<Vec<_>>()
+    );
+    assert_eq!(bytes(&after[0]), rgb_bytes(&frames[8]));
+    assert!(after[0].flags().contains(gst::BufferFlags::DISCONT));
+    let want = reference_of(MethodKind::Blend, &frames[8..12]);
+    for k in 0..7 {
+        assert_eq!(
+            bytes(&after[k]),
+            rgb_bytes(&want[k]),
+            "output {k} after the seek"
+        );
+    }
+    assert!(before.iter().all(|b| b.pts().unwrap().mseconds() < 160));
+    assert_eq!(after[6].duration().unwrap().mseconds(), 40);
+}
+
+#[test]
+fn a_seek_in_a_playing_pipeline_restarts_interpolation_at_the_seek_position() {
+    if !ready(&["videotestsrc", "fakesink"]) {
+        return;
+    }
+    use std::sync::{Arc, Mutex};
+    let p = gst::parse::launch(
+        "videotestsrc pattern=ball ! video/x-raw,format=RGB,width=64,height=48,framerate=25/1 \
+         ! brushflowinterp method=blend ! fakesink name=sink signal-handoffs=true sync=false",
+    )
+    .unwrap()
+    .downcast::<gst::Pipeline>()
+    .unwrap();
+    let seen: Arc<Mutex<Vec<(u64, bool)>>> = Arc::default();
+    let sink = p.by_name("sink").unwrap();
+    {
+        let seen = seen.clone();
+        sink.connect("handoff", false, move |args| {
+            let b = args[1].get::<gst::Buffer>().unwrap();
+            let discont = b.flags().contains(gst::BufferFlags::DISCONT);
+            seen.lock()
+                .unwrap()
+                .push((b.pts().unwrap().mseconds(), discont));
+            None
+        });
+    }
+    p.set_state(gst::State::Playing).unwrap();
+    let t0 = std::time::Instant::now();
+    while seen.lock().unwrap().len() < 20 {
+        assert!(t0.elapsed().as_secs() < 30, "no output in 30 s");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // Seek to 10 s, stopping at 10.4 s: ten source frames, 10.00 .. 10.36 s.
+    p.seek(
+        1.0,
+        gst::SeekFlags::FLUSH | gst::SeekFlags::ACCURATE,
+        gst::SeekType::Set,
+        gst::ClockTime::from_seconds(10),
+        gst::SeekType::Set,
+        gst::ClockTime::from_mseconds(10_400),
+    )
+    .expect("the seek is accepted");
+    let bus = p.bus().unwrap();
+    let msg = bus
+        .timed_pop_filtered(
+            gst::ClockTime::from_seconds(30),
+            &[gst::MessageType::Eos, gst::MessageType::Error],
+        )
+        .expect("EOS after the seek's stop");
+    assert_eq!(msg.type_(), gst::MessageType::Eos, "{msg:?}");
+    p.set_state(gst::State::Null).unwrap();
+    let seen = seen.lock().unwrap().clone();
+    let first = seen
+        .iter()
+        .position(|&(ms, _)| ms >= 10_000)
+        .expect("outputs after the seek");
+    let (before, after) = seen.split_at(first);
+    assert!(before.len() >= 20);
+    // Before: one gapless run from 0 at 20 ms steps (cut wherever the flush came).
+    for (k, &(ms, _)) in before.iter().enumerate() {
+        assert_eq!(ms, 20 * k as u64, "output {k} before the seek");
+    }
+    // After: the ten frames from 10 s and nine in-betweens among them only; nothing made from
+    // a frame before the seek, and the first output marked DISCONT.
+    let ms: Vec<u64> = after.iter().map(|&(ms, _)| ms).collect();
+    assert_eq!(ms, (0..19).map(|k| 10_000 + 20 * k).collect::<Vec<_>>());
+    assert!(after[0].1, "the first output after the seek is DISCONT");
+    assert!(after[1..].iter().all(|&(_, d)| !d));
+}
+
+#[test]
+fn a_pinned_level_runs_every_pair_at_it_without_the_controller() {
+    if !ready(&[]) {
+        return;
+    }
+    let frames = demo_frames();
+    // A budget no level misses even on a loaded machine (one frame in 2 s).
+    let caps = format!("video/x-raw,format=RGB,width={W},height={H},framerate=1/2");
+    let mut h = harness(
+        &caps,
+        &[("budget-ms", "20000"), ("level", "composite-half")],
+    );
+    for (i, f) in frames[..5].iter().enumerate() {
+        let mut b = buffer(rgb_bytes(f), 0);
+        let m = b.get_mut().unwrap();
+        m.set_pts(gst::ClockTime::from_seconds(2 * i as u64));
+        m.set_duration(gst::ClockTime::from_seconds(2));
+        h.push(b).unwrap();
+    }
+    // A QoS event would step a controller down; a pinned level has none.
+    assert!(h.push_upstream_event(gst::event::Qos::new(
+        gst::QOSType::Underflow,
+        1.5,
+        30_000_000,
+        gst::ClockTime::from_seconds(6),
+    )));
+    assert!(h.push_event(gst::event::Eos::new()));
+    assert_eq!(pull_all(&mut h).len(), 9);
+    let st = stats(&h);
+    let levels = st.get::<gst::Structure>("levels").unwrap();
+    assert_eq!(levels.n_fields(), 1, "{st}");
+    assert_eq!(levels.get::<u64>("composite-half").unwrap(), 4, "{st}");
+    assert_eq!(st.get::<u64>("steps-down").unwrap(), 0, "{st}");
+    assert_eq!(st.get::<&str>("level").unwrap(), "composite-half", "{st}");
 }

@@ -26,7 +26,7 @@ use gst::prelude::*;
 use gst::subclass::prelude::*;
 
 use super::pixels::{self, Format, FORMATS};
-use super::{Backend, Method, Quality};
+use super::{Backend, Level, Method, Quality};
 
 static CAT: LazyLock<gst::DebugCategory> = LazyLock::new(|| {
     gst::DebugCategory::new(
@@ -56,6 +56,7 @@ struct Settings {
     backend: Backend,
     factor: u32,
     budget_ms: u32,
+    level: Level,
     dedup: bool,
 }
 
@@ -67,6 +68,7 @@ impl Default for Settings {
             backend: Backend::Cpu,
             factor: 2,
             budget_ms: 0,
+            level: Level::Auto,
             dedup: true,
         }
     }
@@ -103,6 +105,9 @@ impl Settings {
             },
             live: (self.budget_ms > 0).then(|| LiveControl {
                 budget: Duration::from_millis(self.budget_ms as u64),
+                level: self.level.pinned(),
+                // The controller's steps and their reasons on stderr (as `live --trace`).
+                trace: std::env::var_os("BRUSHFLOW_TRACE_CONTROLLER").is_some_and(|v| v != "0"),
                 ..LiveControl::default()
             }),
             ..InterpOptions::default()
@@ -972,6 +977,14 @@ impl ObjectImpl for BrushflowInterp {
                     .default_value(d.budget_ms)
                     .flags(live)
                     .build(),
+                glib::ParamSpecEnum::builder_with_default("level", d.level)
+                    .nick("Level")
+                    .blurb(
+                        "With a budget: auto (the latency controller chooses) or one ladder \
+                         level pinned, as brushflow live --level",
+                    )
+                    .flags(live)
+                    .build(),
                 glib::ParamSpecBoolean::builder("dedup")
                     .nick("Held frames")
                     .blurb("Interpolate through held frames (animation on twos), as interp --dedup auto")
@@ -1000,6 +1013,7 @@ impl ObjectImpl for BrushflowInterp {
             "backend" => s.backend = value.get().expect("type checked upstream"),
             "factor" => s.factor = value.get().expect("type checked upstream"),
             "budget-ms" => s.budget_ms = value.get().expect("type checked upstream"),
+            "level" => s.level = value.get().expect("type checked upstream"),
             "dedup" => s.dedup = value.get().expect("type checked upstream"),
             _ => unimplemented!("property {}", pspec.name()),
         }
@@ -1017,6 +1031,7 @@ impl ObjectImpl for BrushflowInterp {
                     "backend" => s.backend.to_value(),
                     "factor" => s.factor.to_value(),
                     "budget-ms" => s.budget_ms.to_value(),
+                    "level" => s.level.to_value(),
                     "dedup" => s.dedup.to_value(),
                     _ => unimplemented!("property {}", name),
                 }

@@ -66,6 +66,44 @@ pub enum Backend {
     Gpu = 2,
 }
 
+/// `level`: with a budget, `auto` lets the latency controller choose the ladder's level per
+/// pair; any other value pins that level (as `brushflow live --level`): no controller, no
+/// stand-ins, late frames are counted deadline misses. Without a budget it has no effect.
+#[derive(Debug, Eq, PartialEq, Hash, Clone, Copy, Default, glib::Enum)]
+#[repr(i32)]
+#[enum_type(name = "GstBrushflowLevel")]
+pub enum Level {
+    /// The latency controller chooses (the default).
+    #[default]
+    #[enum_value(name = "auto: the latency controller chooses", nick = "auto")]
+    Auto = 0,
+    #[enum_value(name = "composite-best", nick = "composite-best")]
+    CompositeBest = 1,
+    #[enum_value(name = "composite-balanced", nick = "composite-balanced")]
+    CompositeBalanced = 2,
+    #[enum_value(name = "composite-fast", nick = "composite-fast")]
+    CompositeFast = 3,
+    #[enum_value(name = "composite-half", nick = "composite-half")]
+    CompositeHalf = 4,
+    #[enum_value(name = "repeat: the nearest keyframe", nick = "repeat")]
+    Repeat = 5,
+}
+
+impl Level {
+    /// The library's level, None for `auto`.
+    pub fn pinned(self) -> Option<brushflow::realtime::controller::Level> {
+        use brushflow::realtime::controller::Level as L;
+        match self {
+            Level::Auto => None,
+            Level::CompositeBest => Some(L::CompositeBest),
+            Level::CompositeBalanced => Some(L::CompositeBalanced),
+            Level::CompositeFast => Some(L::CompositeFast),
+            Level::CompositeHalf => Some(L::CompositeHalf),
+            Level::Repeat => Some(L::Repeat),
+        }
+    }
+}
+
 /// Registers `brushflowinterp` with `plugin`.
 pub fn register(plugin: &gst::Plugin) -> Result<(), glib::BoolError> {
     gst::Element::register(
