@@ -45,7 +45,7 @@ fn bench_flow(c: &mut Criterion) {
         g.sample_size(10)
             .warm_up_time(Duration::from_millis(200))
             .measurement_time(Duration::from_secs(1));
-        for q in ["fast", "balanced", "best"] {
+        for q in ["fast", "balanced"] {
             let o = FlowOptions::from_name(q).unwrap();
             g.bench_function(format!("bidirectional_{q}"), |bch| {
                 bch.iter(|| bidirectional(&a, &b, &o).unwrap())
@@ -79,7 +79,7 @@ fn cpu_ms() -> f64 {
 /// figures measured the same way (median wall, mean CPU).
 fn cpu_times() {
     let Some(dev) = dev() else { return };
-    let presets = std::env::var("BRUSHFLOW_BENCH_PRESETS").unwrap_or("fast,balanced,best".into());
+    let presets = std::env::var("BRUSHFLOW_BENCH_PRESETS").unwrap_or("fast,balanced".into());
     let overrides = std::env::var("BRUSHFLOW_BENCH_OVERRIDE").unwrap_or_default();
     for (size, dir) in [
         ("640x360", "triplets/anim_sintel_alley1_final_f0001"),
@@ -94,8 +94,6 @@ fn cpu_times() {
                 println!("({q} with overrides {overrides})");
             }
             let n = match (q, size) {
-                ("best", "1280x720") => 2,
-                ("best", _) => 3,
                 (_, "1280x720") => 12,
                 _ => 40,
             };

@@ -220,7 +220,7 @@ fn main() {
             "--quality" => {
                 sopt = match v.as_str() {
                     "fast" => SynthOptions::fast(),
-                    "best" => SynthOptions::best(),
+                    "best" | "strokes" => SynthOptions::with_stroke_targets(),
                     _ => SynthOptions::balanced(),
                 }
             }

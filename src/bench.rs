@@ -49,7 +49,7 @@ pub struct BenchOptions {
     pub factor: u32,
     /// Seconds to run.
     pub duration: f64,
-    /// Pin one quality level (composite-best, composite-balanced, composite-fast,
+    /// Pin one quality level (composite-balanced, composite-fast,
     /// composite-half, repeat): no controller.
     pub level: Option<String>,
     /// Run the stages one after another on one thread (the overlap baseline).

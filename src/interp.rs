@@ -110,14 +110,6 @@ impl InterpOptions {
         }
     }
 
-    /// Preset: the best settings.
-    pub fn best() -> Self {
-        InterpOptions {
-            method: MethodSpec::new(MethodKind::Composite, Quality::Best),
-            ..Default::default()
-        }
-    }
-
     /// Checks every field; the error names the field and the allowed values.
     pub fn validate(&self) -> Result<()> {
         self.timing.validate()?;
@@ -166,7 +158,6 @@ impl InterpOptions {
 /// The ladder rung of a composite quality preset (the top of a live ladder).
 pub fn level_of_quality(q: Quality) -> Level {
     match q {
-        Quality::Best => Level::CompositeBest,
         Quality::Balanced => Level::CompositeBalanced,
         Quality::Fast => Level::CompositeFast,
     }

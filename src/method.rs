@@ -140,7 +140,8 @@ pub trait Method: Send + Sync {
     }
 }
 
-/// Quality preset passed to the method.
+/// Quality preset passed to the method. (A third, `Best`, was removed: on the dev set the
+/// composite at it scored below `Balanced`; docs/TUNING.md, "Why there is no `best`".)
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum Quality {
     /// Fastest settings.
@@ -148,8 +149,6 @@ pub enum Quality {
     /// The default trade-off.
     #[default]
     Balanced,
-    /// Best quality, slowest.
-    Best,
 }
 
 /// Runs one pair through a method directly (no threads): analyse both, flow, synth, post.

@@ -53,7 +53,8 @@ impl Method for Costly {
 fn controller_steps_down_under_a_slowed_stage_and_back_up_after() {
     let clock = Arc::new(ManualClock::new());
     let slow = Arc::new(AtomicBool::new(false));
-    let costs = [20u64, 14, 10, 5];
+    // composite-balanced, -fast, -half (ms a pair); `repeat` costs nothing.
+    let costs = [20u64, 10, 5];
     let mut methods: Vec<Option<Arc<dyn Method>>> = costs
         .iter()
         .map(|&ms| {
@@ -110,7 +111,7 @@ fn controller_steps_down_under_a_slowed_stage_and_back_up_after() {
     let at = |k: u64| levels.iter().find(|(kk, _)| *kk == k).unwrap().1;
     assert_eq!(
         at(50),
-        Level::CompositeBest,
+        Level::CompositeBalanced,
         "starts at the top with headroom"
     );
     let worst = levels
@@ -121,11 +122,11 @@ fn controller_steps_down_under_a_slowed_stage_and_back_up_after() {
         .unwrap();
     assert!(
         worst >= Level::CompositeFast.rank(),
-        "4x slower synth (80 ms at best) must push the level to composite-fast or below, got {worst}"
+        "4x slower synth (80 ms at the top) must push the level to composite-fast or below, got {worst}"
     );
     assert_eq!(
         at(n - 1),
-        Level::CompositeBest,
+        Level::CompositeBalanced,
         "back at the top after the slow phase"
     );
     let (down, up) = ladder.steps();
@@ -150,7 +151,8 @@ fn calibration_starts_at_the_best_level_with_headroom() {
         let clock = Arc::new(ManualClock::new());
         let slow = Arc::new(AtomicBool::new(false));
         let calls = Arc::new(AtomicU64::new(0));
-        let costs = [300u64, 60, fast_ms, 5];
+        // composite-balanced, -fast, -half.
+        let costs = [60u64, fast_ms, 5];
         let mut methods: Vec<Option<Arc<dyn Method>>> = costs
             .iter()
             .map(|&ms| {
@@ -181,8 +183,8 @@ fn calibration_starts_at_the_best_level_with_headroom() {
             "fast at {fast_ms} ms"
         );
         // Each measured level runs twice when its first run fits the budget (warm), once
-        // otherwise: composite-best (300 ms) is never run.
-        let runs: u64 = costs[4 - measured..]
+        // otherwise; nothing above the first level that cannot keep up is run.
+        let runs: u64 = costs[costs.len() - measured..]
             .iter()
             .map(|&c| if c < 66 { 2 } else { 1 })
             .sum();
@@ -391,7 +393,8 @@ fn a_frame_late_for_its_deadline_goes_out_as_its_stand_in() {
     let n = 8u64;
     let stall = 3u64;
     let m: Arc<dyn Method> = Arc::new(StallOnce { stall, ms: 400 });
-    let mut methods: Vec<Option<Arc<dyn Method>>> = (0..4).map(|_| Some(m.clone())).collect();
+    let mut methods: Vec<Option<Arc<dyn Method>>> =
+        (0..Level::ALL.len() - 1).map(|_| Some(m.clone())).collect();
     methods.push(None);
     let recorder = Arc::new(Recorder::new());
     let clock: Arc<dyn Clock> = Arc::new(brushflow::realtime::controller::MonotonicClock::new());
@@ -510,7 +513,7 @@ fn an_error_in_any_stage_names_stage_and_frame_through_the_ladder() {
         ("synth", "output frame 11"),
         ("post", "output frame 11"),
     ] {
-        let mut methods: Vec<Option<Arc<dyn Method>>> = vec![None; 5];
+        let mut methods: Vec<Option<Arc<dyn Method>>> = vec![None; Level::ALL.len()];
         methods[Level::CompositeFast.rank()] = Some(Arc::new(FailAt { stage, at: 5 }));
         let opts = LadderOptions {
             factor: 2,

@@ -5,7 +5,7 @@
 #   tools/arch_identical.sh check  BIN DIR   run BIN again, diff against DIR (exit 1 on a change)
 #
 # It runs the bundled `interp` demo (sha256 of every output file) and `brushflow eval` on the dev
-# triplets for composite at fast / balanced / best, for `--method learned`, and `--sequences`
+# triplets for composite at fast / balanced, for `--method learned`, and `--sequences`
 # (the JSON with timing fields removed, and the sha256 of every saved prediction).
 set -euo pipefail
 mode=${1:?record|check}
@@ -50,7 +50,6 @@ run_eval() { # name, args...
 }
 run_eval fast --triplets "$dev/triplets" --method composite --quality fast
 run_eval balanced --triplets "$dev/triplets" --method composite --quality balanced
-run_eval best --triplets "$dev/triplets" --method composite --quality best
 run_eval learned --triplets "$dev/triplets" --method learned
 run_eval sequences --sequences "$dev/sequences" --method composite
 

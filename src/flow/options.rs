@@ -1,5 +1,8 @@
 //! Options of the flow estimator and of the bidirectional masks, with the named quality presets
-//! `fast`, `balanced` (the default) and `best` shared with `--quality` of `interp`.
+//! `fast` and `balanced` (the default) shared with `--quality` of `interp`. A third preset,
+//! `best` (full-resolution search, weaker smoothness), was removed: on the dev set it scored
+//! below `balanced` (docs/TUNING.md, "Why there is no `best`"); its parameters live on as
+//! [`FlowOptions::dense`], the reference flow of `brushflow eval`'s flow-based metrics.
 
 use crate::error::{Error, Result};
 
@@ -11,21 +14,25 @@ pub enum Quality {
     /// Default: work stops at half resolution (upsampled from there).
     #[default]
     Balanced,
-    /// Densest grid, patch search down to full resolution.
-    Best,
 }
 
 impl Quality {
-    /// Parses `fast`, `balanced` or `best`.
+    /// Parses `fast` or `balanced` (`best` is refused with the reason it went).
     pub fn from_name(name: &str) -> Result<Quality> {
         match name {
             "fast" => Ok(Quality::Fast),
             "balanced" => Ok(Quality::Balanced),
-            "best" => Ok(Quality::Best),
+            "best" => Err(Error::UnknownName {
+                what: "quality preset",
+                name: "best".into(),
+                expected: "fast or balanced (best was removed: it measured worse than balanced; \
+                           see docs/TUNING.md)"
+                    .into(),
+            }),
             other => Err(Error::UnknownName {
-                what: "flow quality",
+                what: "quality preset",
                 name: other.to_string(),
-                expected: "fast, balanced or best".into(),
+                expected: "fast or balanced".into(),
             }),
         }
     }
@@ -34,7 +41,6 @@ impl Quality {
         match self {
             Quality::Fast => "fast",
             Quality::Balanced => "balanced",
-            Quality::Best => "best",
         }
     }
 }
@@ -95,7 +101,6 @@ impl FlowOptions {
     /// |----------|-------|--------|--------------|----------|-------------|--------------------------|---------------------|----------|
     /// | fast     | 8     | 4      | 2            | 2        | yes         | 5 x 4                    | 30, 5, 5            | 0        |
     /// | balanced | 8     | 3      | 1            | 2        | yes         | 4 x 5                    | 30, 5, 5            | 0        |
-    /// | best     | 8     | 2      | 0            | 25       | yes         | 5 x 5                    | 20, 5, 10           | 0        |
     ///
     /// `fast` and `balanced` stop at quarter and half resolution like OpenCV's DIS FAST and
     /// MEDIUM and are brought to full resolution by one bilinear step. Few Gauss-Newton
@@ -130,19 +135,27 @@ impl FlowOptions {
                 sor_iterations: 4,
                 ..base
             },
-            Quality::Best => FlowOptions {
-                patch_stride: 2,
-                var_iterations: 5,
-                finest_scale: 0,
-                gd_iterations: 25,
-                alpha: 20.0,
-                gamma: 10.0,
-                ..base
-            },
         }
     }
 
-    /// The preset named `fast`, `balanced` or `best`.
+    /// Dense full-resolution settings (stride 2, search down to scale 0, 25 Gauss-Newton
+    /// iterations, refinement 5 x 5 with alpha 20, gamma 10): the reference flow of `brushflow
+    /// eval`'s flow-based temporal metrics, and once the `best` preset (removed: its
+    /// weaker smoothness speckles occlusions, and on the dev set the composite on it scored
+    /// below `balanced`; docs/TUNING.md).
+    pub fn dense() -> FlowOptions {
+        FlowOptions {
+            patch_stride: 2,
+            var_iterations: 5,
+            finest_scale: 0,
+            gd_iterations: 25,
+            alpha: 20.0,
+            gamma: 10.0,
+            ..FlowOptions::preset(Quality::Balanced)
+        }
+    }
+
+    /// The preset named `fast` or `balanced`.
     pub fn from_name(name: &str) -> Result<FlowOptions> {
         Quality::from_name(name).map(FlowOptions::preset)
     }

@@ -354,7 +354,7 @@ fn bidir_wall_vs_cpu() {
     };
     let (a, b) = (ld("frame2.png"), ld("frame3.png"));
     let n = 20;
-    for (q, name) in ["fast", "balanced", "best"]
+    for (q, name) in ["fast", "balanced"]
         .into_iter()
         .flat_map(|q| ["bidirectional", "two estimates", "masks only"].map(|n| (q, n)))
     {

@@ -17,7 +17,8 @@ pub struct FlowToolOptions {
     pub b: PathBuf,
     /// Output `.flo` of the flow A -> B.
     pub output: PathBuf,
-    /// Quality preset: fast, balanced or best.
+    /// Quality preset: fast or balanced, or `dense` ([`FlowOptions::dense`], the slow
+    /// full-resolution settings `eval` measures temporal metrics with).
     pub quality: String,
     /// Also write a colour-wheel PNG of the flow A -> B.
     pub viz: Option<PathBuf>,
@@ -64,7 +65,10 @@ fn write_masks(dir: &Path, tag: &str, m: &FlowMasks) -> Result<()> {
 /// Runs `brushflow flow`: reads A and B, estimates the flow with the chosen preset and writes
 /// the requested outputs. Errors name the offending file or option.
 pub fn run_flow_tool(args: &FlowToolOptions) -> Result<()> {
-    let opts = FlowOptions::from_name(&args.quality)?;
+    let opts = match args.quality.as_str() {
+        "dense" => FlowOptions::dense(),
+        q => FlowOptions::from_name(q)?,
+    };
     let a = load_luma(&args.a)?;
     let b = load_luma(&args.b)?;
     if a.dim() != b.dim() {

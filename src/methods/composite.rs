@@ -60,13 +60,11 @@ impl CompositeOptions {
         let name = match q {
             Quality::Fast => "fast",
             Quality::Balanced => "balanced",
-            Quality::Best => "best",
         };
         let flow = FlowOptions::from_name(name).expect("preset names are valid");
         let synth = match q {
             Quality::Fast => SynthOptions::fast(),
             Quality::Balanced => SynthOptions::balanced(),
-            Quality::Best => SynthOptions::best(),
         };
         let use_strokes = synth.uses_stroke_targets();
         // `fast` skips the anti-aliasing pass (about a fifth of synthesis + post).

@@ -29,7 +29,7 @@ impl PriorMethod {
     pub fn scale_for(quality: Quality) -> f64 {
         match quality {
             Quality::Fast => 0.5,
-            Quality::Balanced | Quality::Best => 1.0,
+            Quality::Balanced => 1.0,
         }
     }
 

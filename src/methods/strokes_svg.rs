@@ -109,7 +109,6 @@ impl StrokeRecorder {
         let name = match quality {
             Quality::Fast => "fast",
             Quality::Balanced => "balanced",
-            Quality::Best => "best",
         };
         StrokeRecorder {
             inner,

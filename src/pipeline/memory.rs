@@ -18,7 +18,8 @@ pub const BASE_BYTES: u64 = 64 << 20;
 /// Bytes per pixel of the working set at the `fast` and `balanced` presets.
 pub const PER_PIXEL: u64 = 700;
 
-/// Bytes per pixel of the working set at the `best` preset (and of `live`).
+/// Bytes per pixel of the working set of `live` (the ladder's methods side by side; once also
+/// of the removed `best` preset, whence the name).
 pub const PER_PIXEL_BEST: u64 = 1200;
 
 /// Room an address-space limit must leave beyond the estimate (threads started later, their

@@ -1,8 +1,9 @@
 //! The latency controller: picks a quality level per keyframe pair so that output frames meet
 //! their deadlines, and says so every time it changes its mind.
 //!
-//! Takes a latency budget, the quality ladder of `DESIGN.md` ([`Level`]: `composite-best` ->
-//! `composite-balanced` -> `composite-fast` -> `composite-half` -> `repeat`) and, after each
+//! Takes a latency budget, the quality ladder of `DESIGN.md` ([`Level`]: `composite-balanced`
+//! -> `composite-fast` -> `composite-half` -> `repeat`; DESIGN.md's `composite-best` went with
+//! the `best` preset) and, after each
 //! emitted in-between, the end-to-end latency it had (from the arrival of the pair's later
 //! keyframe to emission). Gives the level for the next pair. It steps down one level when the
 //! current level's recent latency (an exponentially weighted mean, plus any miss) says the next
@@ -76,8 +77,6 @@ impl Clock for ManualClock {
 /// One rung of the quality ladder, best first.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Level {
-    /// `composite` with the `best` preset.
-    CompositeBest,
     /// `composite` with the `balanced` preset.
     CompositeBalanced,
     /// `composite` with the `fast` preset.
@@ -90,8 +89,7 @@ pub enum Level {
 
 impl Level {
     /// Every level, best first.
-    pub const ALL: [Level; 5] = [
-        Level::CompositeBest,
+    pub const ALL: [Level; 4] = [
         Level::CompositeBalanced,
         Level::CompositeFast,
         Level::CompositeHalf,
@@ -101,7 +99,6 @@ impl Level {
     /// The name used everywhere (`--level`, bench JSON).
     pub fn name(self) -> &'static str {
         match self {
-            Level::CompositeBest => "composite-best",
             Level::CompositeBalanced => "composite-balanced",
             Level::CompositeFast => "composite-fast",
             Level::CompositeHalf => "composite-half",
@@ -146,7 +143,7 @@ pub struct ControllerOptions {
     /// it cannot keep up with the source (its stages share the cores, so their times add up),
     /// however short each frame's own latency looks. Default None.
     pub interval: Option<Duration>,
-    /// Highest (best) level the controller may use. Default `composite-best`.
+    /// Highest (best) level the controller may use. Default `composite-balanced`.
     pub top: Level,
     /// Print each step, miss and calibration to stderr with its reason (`--trace`, for users
     /// finding out why a stream degrades). Default off.
@@ -163,7 +160,7 @@ impl Default for ControllerOptions {
             smoothing: 0.3,
             memory: 120,
             interval: None,
-            top: Level::CompositeBest,
+            top: Level::CompositeBalanced,
             trace: false,
         }
     }

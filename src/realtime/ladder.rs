@@ -294,7 +294,6 @@ pub fn level_method(
         .build()
     };
     Ok(match level {
-        Level::CompositeBest => Some(composite(Quality::Best)?),
         Level::CompositeBalanced => Some(composite(Quality::Balanced)?),
         Level::CompositeFast => Some(composite(Quality::Fast)?),
         Level::CompositeHalf => Some(Arc::new(HalfRes::new(composite(Quality::Fast)?))),

@@ -250,9 +250,10 @@ impl SynthOptions {
     pub fn uses_stroke_targets(&self) -> bool {
         self.stroke_targets && !self.ablate.stroke_targets && !self.ablate.select
     }
-    /// Costliest preset: adds the stroke targets and the flow smoothing at t (together on the
-    /// dev triplets: LPIPS -0.0003, PSNR -0.02 dB against `balanced`; see the synth report).
-    pub fn best() -> Self {
+    /// `balanced` plus the stroke targets and the flow smoothing at t: the synthesis of the
+    /// removed `best` preset (together on the dev triplets with stand-in flows: LPIPS -0.0003,
+    /// PSNR -0.02 dB against `balanced`; see the synth report), for experiments and ablations.
+    pub fn with_stroke_targets() -> Self {
         SynthOptions {
             stroke_targets: true,
             flow_smooth: true,

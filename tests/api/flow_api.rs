@@ -39,7 +39,7 @@ fn flo_round_trip_is_exact() {
 
 #[test]
 fn presets_parse_and_validate() {
-    for q in ["fast", "balanced", "best"] {
+    for q in ["fast", "balanced"] {
         let o = FlowOptions::from_name(q).unwrap();
         o.validate().unwrap();
         assert_eq!(o, FlowOptions::preset(Quality::from_name(q).unwrap()));
@@ -49,7 +49,13 @@ fn presets_parse_and_validate() {
         FlowOptions::preset(Quality::Balanced)
     );
     let e = FlowOptions::from_name("ultra").unwrap_err().to_string();
-    assert!(e.contains("fast, balanced or best"), "{e}");
+    assert!(e.contains("fast or balanced"), "{e}");
+    // The removed preset is refused with the reason, and its settings live on as `dense`.
+    let e = FlowOptions::from_name("best").unwrap_err().to_string();
+    assert!(e.contains("removed") && e.contains("balanced"), "{e}");
+    let d = FlowOptions::dense();
+    d.validate().unwrap();
+    assert_eq!((d.finest_scale, d.patch_stride), (0, 2));
     let bad = FlowOptions {
         patch_size: 7,
         ..FlowOptions::default()

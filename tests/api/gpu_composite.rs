@@ -93,7 +93,7 @@ fn gpu_in_between_matches_in_every_preset_and_with_histmatch() {
     let (a, _, b) = triplet(&dev, "stylized_fox_udnie_f0004");
     let pairs = vec![(crop(&a, 200, 100, 130, 90), crop(&b, 200, 100, 130, 90))];
     compare_stream(Quality::Fast, "", &pairs, &[0.5]);
-    compare_stream(Quality::Best, "", &pairs, &[0.3]);
+    compare_stream(Quality::Balanced, "", &pairs, &[0.3]);
     compare_stream(Quality::Balanced, "rigidity,select", &pairs, &[0.5]);
     // The presets leave histogram matching off: build one with it on through the options.
     use brushflow::methods::{Composite, CompositeOptions};

@@ -486,7 +486,6 @@ fn options_are_validated() {
         assert!(Interpolator::new(&o, Rational::from_int(25)).is_err());
     }
     InterpOptions::fast().validate().unwrap();
-    InterpOptions::best().validate().unwrap();
     let e = MethodKind::parse("nope").err().unwrap().to_string();
     assert!(e.contains("blend"), "{e}");
 }

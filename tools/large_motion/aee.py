@@ -2,7 +2,7 @@
 """AEE per displacement band on a rendered large-motion set (issue 19, "Measure": flow).
 
     python3 tools/large_motion/aee.py DEST --brushflow BIN [--out-dir tools/large_motion/baseline]
-        [--methods dis_medium,dis_fast,bf_fast,bf_balanced,bf_best] [--threads 2] [--keep-flows DIR]
+        [--methods dis_medium,dis_fast,bf_fast,bf_balanced,bf_dense] [--threads 2] [--keep-flows DIR]
 
 For every triplet DEST/triplets/<name> the flow frame1 -> frame3 is estimated by each method and compared
 with the exact DEST/triplets/<name>/flow13.flo (see README.md, "Flow convention"):
@@ -48,9 +48,9 @@ from check import read_flo  # noqa: E402  (the set's own .flo reader)
 
 BANDS = ["disp-lt20", "disp-20-60", "disp-60-120", "disp-gt120"]
 SPEEDS = [("s0-10", 0.0, 10.0), ("s10-40", 10.0, 40.0), ("s40+", 40.0, np.inf)]
-ALL_METHODS = ["dis_medium", "dis_fast", "bf_fast", "bf_balanced", "bf_best"]
+ALL_METHODS = ["dis_medium", "dis_fast", "bf_fast", "bf_balanced", "bf_dense"]
 LABELS = {"dis_medium": "OpenCV DIS MEDIUM", "dis_fast": "OpenCV DIS FAST", "bf_fast": "brushflow fast",
-          "bf_balanced": "brushflow balanced", "bf_best": "brushflow best"}
+          "bf_balanced": "brushflow balanced", "bf_dense": "brushflow dense (eval's reference flow)"}
 
 
 def write_flo(path, flow):

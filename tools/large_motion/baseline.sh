@@ -4,7 +4,7 @@
 #
 #   bash tools/large_motion/baseline.sh STAGE [STAGE ...]     stages, in order:
 #     peers      run_peer.py opencv_dis ffmpeg_mci rife4_torch rife_torch on $DEST/triplets -> $PRED/<peer>/
-#     bf         brushflow eval --method composite --quality fast|balanced|best --save-pred $PRED/bf_<q>
+#     bf         brushflow eval --method composite --quality fast|balanced --save-pred $PRED/bf_<q>
 #     bfseq      brushflow eval --sequences ... --method composite --quality q (its own tLP)
 #     score      ../shared/peers/score.py on every run above -> $RES/score-*.json
 #     crosscheck brushflow eval --pred $PRED/rife4_torch and opencv_dis (brushflow's scorer on peers' frames)
@@ -41,7 +41,7 @@ export OMP_NUM_THREADS=2
 RIFE_ENV=(env TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1)
 N=(nice -n 10)
 PEERS=(opencv_dis ffmpeg_mci rife4_torch rife_torch)
-QS=(fast balanced best)
+QS=(fast balanced)
 mkdir -p "$PRED" "$RES" "$OUT"
 
 peer_env() { if [ "$1" = rife_torch ]; then echo "${RIFE_ENV[@]}"; fi; }
@@ -121,11 +121,10 @@ for stage in "$@"; do
         --panel "opencv_dis=$PRED/opencv_dis" --panel-key opencv_dis \
         --scores "$RES/score-peers.json" --scores "$RES/score-bf.json" --out "$RES/sheets-$b"
     done
-    # the three presets side by side on the worst four (no inputs row)
+    # the two presets side by side on the worst four (no inputs row)
     "$PY" "$HERE/sheet.py" "$DEST/triplets" --rank "$RES/score-bf.json" --rank-label bf_balanced --worst 4 --no-inputs \
       --panel "brushflow fast=$PRED/bf_fast" --panel-key bf_fast --panel "brushflow balanced=$PRED/bf_balanced" \
-      --panel-key bf_balanced --panel "brushflow best=$PRED/bf_best" --panel-key bf_best \
-      --scores "$RES/score-bf.json" --out "$RES/sheets-presets" ;;
+      --panel-key bf_balanced --scores "$RES/score-bf.json" --out "$RES/sheets-presets" ;;
   *) echo "unknown stage $stage"; exit 2 ;;
   esac
 done

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 BANDS = ["disp-lt20", "disp-20-60", "disp-60-120", "disp-gt120"]
-ORDER = ["bf_fast", "bf_balanced", "bf_best", "opencv_dis", "ffmpeg_mci", "rife4_torch", "rife_torch"]
+ORDER = ["bf_fast", "bf_balanced", "opencv_dis", "ffmpeg_mci", "rife4_torch", "rife_torch"]
 METRICS = ["psnr", "ssim", "lpips_alex", "sharpness"]
 
 

@@ -99,8 +99,6 @@ pub enum QualityArg {
     /// The default trade-off.
     #[default]
     Balanced,
-    /// Best quality, slowest.
-    Best,
 }
 
 impl From<QualityArg> for Quality {
@@ -108,7 +106,6 @@ impl From<QualityArg> for Quality {
         match q {
             QualityArg::Fast => Quality::Fast,
             QualityArg::Balanced => Quality::Balanced,
-            QualityArg::Best => Quality::Best,
         }
     }
 }

@@ -110,7 +110,8 @@ pub struct InterpArgs {
     #[arg(long, value_name = "LIST", default_value = "")]
     pub ablate: String,
 
-    /// Quality preset passed to the method.
+    /// Quality preset passed to the method (`best` was removed: it measured worse than
+    /// `balanced`; docs/TUNING.md).
     #[arg(long, value_enum, default_value_t = QualityArg::Balanced)]
     pub quality: QualityArg,
 
@@ -278,10 +279,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     term::refuse_terminal_stdout(&output)?;
     let info = source.info().clone();
     // Before anything frame-sized exists: does the working set fit the memory limits?
-    let per_pixel = match args.quality {
-        QualityArg::Best => memory::PER_PIXEL_BEST,
-        _ => memory::PER_PIXEL,
-    };
+    let per_pixel = memory::PER_PIXEL;
     memory::check(
         &info.name,
         info.width,

@@ -120,7 +120,7 @@ pub struct BenchArgs {
     /// Seconds to run.
     #[arg(long, default_value_t = 30.0)]
     pub duration: f64,
-    /// Pin one quality level (composite-best, composite-balanced, composite-fast,
+    /// Pin one quality level (composite-balanced, composite-fast,
     /// composite-half, repeat): no controller.
     #[arg(long, value_name = "NAME")]
     pub level: Option<String>,

@@ -30,7 +30,8 @@ pub struct FlowArgs {
     /// Output `.flo` of the flow A -> B.
     #[arg(long, short)]
     pub output: PathBuf,
-    /// Quality preset: fast, balanced or best.
+    /// Flow settings: the preset fast or balanced, or dense (full resolution, slow: the
+    /// reference flow of eval's temporal metrics).
     #[arg(long, default_value = "balanced")]
     pub quality: String,
     /// Also write a colour-wheel PNG of the flow A -> B.
@@ -264,16 +265,13 @@ pub struct EvalArgs {
 }
 
 fn parse_quality(q: Option<&str>) -> Result<Quality> {
-    match q.unwrap_or("balanced") {
-        "fast" => Ok(Quality::Fast),
-        "balanced" => Ok(Quality::Balanced),
-        "best" => Ok(Quality::Best),
-        other => Err(Error::UnknownName {
-            what: "quality",
-            name: other.to_string(),
-            expected: "fast, balanced or best".into(),
-        }),
-    }
+    // The flow presets' names are the method's (one parser, one message for `best`).
+    Ok(
+        match brushflow::flow::Quality::from_name(q.unwrap_or("balanced"))? {
+            brushflow::flow::Quality::Fast => Quality::Fast,
+            brushflow::flow::Quality::Balanced => Quality::Balanced,
+        },
+    )
 }
 
 pub fn run_eval(mut a: EvalArgs) -> Result<()> {
@@ -299,8 +297,8 @@ pub fn run_eval(mut a: EvalArgs) -> Result<()> {
         let m = method.as_ref().expect("predictor only used with --method");
         interpolate_pair(m.as_ref(), i0, i1, t)
     };
-    let best = FlowOptions::from_name("best")?;
-    let flow_fn = |x: &GrayF32, y: &GrayF32| flow::estimate_flow(x, y, &best, None);
+    let dense = FlowOptions::dense();
+    let flow_fn = |x: &GrayF32, y: &GrayF32| flow::estimate_flow(x, y, &dense, None);
     let sopts = StrokeOptions::default();
     let mask_fn = |img: &RgbF32| -> Result<ndarray::Array2<bool>> {
         let f = strokes::analyze(img, &sopts)?;

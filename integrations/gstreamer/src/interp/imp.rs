@@ -86,7 +86,6 @@ impl Settings {
         let quality = match self.quality {
             Quality::Fast => brushflow::Quality::Fast,
             Quality::Balanced => brushflow::Quality::Balanced,
-            Quality::Best => brushflow::Quality::Best,
         };
         let backend = match self.backend {
             Backend::Auto => brushflow::gpu::Backend::Auto,

@@ -45,8 +45,6 @@ pub enum Quality {
     #[default]
     #[enum_value(name = "balanced", nick = "balanced")]
     Balanced = 1,
-    #[enum_value(name = "best", nick = "best")]
-    Best = 2,
 }
 
 /// `backend`: where the composite levels run.
@@ -77,8 +75,6 @@ pub enum Level {
     #[default]
     #[enum_value(name = "auto: the latency controller chooses", nick = "auto")]
     Auto = 0,
-    #[enum_value(name = "composite-best", nick = "composite-best")]
-    CompositeBest = 1,
     #[enum_value(name = "composite-balanced", nick = "composite-balanced")]
     CompositeBalanced = 2,
     #[enum_value(name = "composite-fast", nick = "composite-fast")]
@@ -95,7 +91,6 @@ impl Level {
         use brushflow::realtime::controller::Level as L;
         match self {
             Level::Auto => None,
-            Level::CompositeBest => Some(L::CompositeBest),
             Level::CompositeBalanced => Some(L::CompositeBalanced),
             Level::CompositeFast => Some(L::CompositeFast),
             Level::CompositeHalf => Some(L::CompositeHalf),
