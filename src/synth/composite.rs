@@ -478,10 +478,10 @@ mod fma {
                     near(sx, wm),
                 );
                 let e = _mm256_i32gather_ps::<4>(me.as_ptr(), idx);
-                let base = px.as_ptr() as *const f32;
-                let lanes4 = _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28);
-                let conf = _mm256_i32gather_ps::<4>(base.add(2), lanes4);
-                let cov = _mm256_i32gather_ps::<4>(base.add(3), lanes4);
+                // Lanes 2 and 3 of the eight splat pixels (four loads and a transpose: a
+                // gather with constant strides costs several times that).
+                let lanes = crate::simd::load_aos4(px.as_ptr());
+                let (conf, cov) = (lanes[2], lanes[3]);
                 let c = _mm256_mul_ps(
                     _mm256_mul_ps(
                         _mm256_min_ps(cov, one),
