@@ -1040,6 +1040,15 @@ impl ObjectImpl for BrushflowInterp {
 
     fn constructed(&self) {
         self.parent_constructed();
+        // As the `brushflow` binary does first thing: glibc keeps freed frame-sized blocks for
+        // reuse instead of unmapping them, so the stages' planes are not faulted in page by
+        // page for every pair (measured in gst-launch at composite-fast, 640x360, 15 s: 491k
+        // minor faults without, 53k with). Process-wide, once; RSS then stays at its peak.
+        static RETAIN: std::sync::Once = std::sync::Once::new();
+        RETAIN.call_once(|| {
+            let taken = brushflow::alloc::retain_freed_memory();
+            gst::debug!(CAT, "allocator keeps freed memory: {}", taken);
+        });
         let obj = self.obj();
         obj.add_pad(&self.sinkpad).unwrap();
         obj.add_pad(&self.srcpad).unwrap();
