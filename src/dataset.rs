@@ -213,8 +213,15 @@ fn write_time_unet(
     win: [usize; 4],
 ) -> Result<bool> {
     let scale = crate::methods::PriorMethod::scale_for(Quality::Balanced);
-    let Some(x) =
-        crate::methods::unet_inputs_for(m, prior, scale, pair, t, &mut StreamState::default())?
+    let Some(x) = crate::methods::unet_inputs_with(
+        m,
+        prior,
+        scale,
+        pair,
+        t,
+        &mut StreamState::default(),
+        crate::model::unet::UNET_IN_V3,
+    )?
     else {
         return Ok(false);
     };
@@ -333,8 +340,10 @@ pub fn run_dataset(args: &DatasetOptions) -> Result<()> {
     Ok(())
 }
 
-/// `brushflow dataset --prior`: the U-Net's samples (`unet_x.npy` (24, h, w), `gt.npy`,
-/// `targets.npy`, `keys.npy`, `keyfields.npy`, the `_b` files of a second in-between, and
+/// `brushflow dataset --prior`: the U-Net's samples (`unet_x.npy` (29, h, w): the v3 inputs,
+/// whose first 24 channels are v2's, [`crate::model::unet`]; `gt.npy`, `targets.npy` (the
+/// truth's own stroke fields, for ablations only: the stroke targets are channels 24-28 of
+/// `unet_x`), `keys.npy`, `keyfields.npy`, the `_b` files of a second in-between, and
 /// `meta.json` with the inputs hash and the crop window).
 fn run_dataset_unet(args: &DatasetOptions, prior_dir: &Path) -> Result<()> {
     let m = Composite::new(CompositeOptions::preset(args.quality))?;
@@ -393,7 +402,7 @@ fn run_dataset_unet(args: &DatasetOptions, prior_dir: &Path) -> Result<()> {
             }
         }
         let mj = serde_json::json!({
-            "layout": "unet-v2", "inputs_hash": hash, "channels": crate::model::unet::UNET_IN,
+            "layout": "unet-v3", "inputs_hash": hash, "channels": crate::model::unet::UNET_IN_V3,
             "t": t, "t_b": if has_b { tb } else { None }, "height": win[2], "width": win[3],
             "frame_height": h, "frame_width": w, "crop_y0": win[0], "crop_x0": win[1],
             "quality": format!("{:?}", args.quality).to_lowercase(),

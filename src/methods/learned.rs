@@ -12,8 +12,9 @@ use crate::model::{self, features, Inputs, RefineNet};
 use crate::{Error, Result};
 
 /// `learned`: `composite` refined by the network, then `composite`'s post-processing; or, with
-/// a U-Net model ([`model::UNET_V2`]), the motion prior refined by the U-Net from the prior's
-/// candidates and the composite ([`model::unet`]).
+/// a U-Net model ([`model::UNET_V2`], or [`model::UNET_V3`] which also reads the stroke
+/// targets), the motion prior refined by the U-Net from the prior's candidates and the
+/// composite ([`model::unet`]).
 pub struct Learned {
     composite: Composite,
     net: RefineNet,
@@ -44,7 +45,7 @@ impl Learned {
         let path = model.map_or_else(model::default_model_path, Path::to_path_buf);
         let net = RefineNet::load_any(&path)?;
         let composite = Composite::new(CompositeOptions::preset(quality))?;
-        if net.interface() == model::UNET_V2 {
+        if net.interface().is_unet() {
             // The prior beside the model file, else in the default models folder.
             let beside = path.parent().map(|p| p.join(model::prior::PRIOR_DIR));
             let dir = beside
@@ -109,7 +110,9 @@ impl Learned {
         t: f64,
         stream: &mut StreamState,
     ) -> Result<RgbF32> {
-        let Some(x) = unet_inputs_for(&self.composite, prior, scale, pair, t, stream)? else {
+        let channels = self.net.interface().inputs;
+        let Some(x) = unet_inputs_with(&self.composite, prior, scale, pair, t, stream, channels)?
+        else {
             let c = self.composite.synth(pair, t, stream)?;
             return self.composite.post(pair, c, t);
         };
@@ -188,10 +191,10 @@ pub fn inputs_for(
     Ok((c, Some(inputs)))
 }
 
-/// The U-Net's input (UNET_IN, h, w) at `t` ([`model::unet::assemble`]): the composite at t and
-/// its masks (as [`inputs_for`] makes them) beside the motion prior's output at `scale`. None
-/// where the composite is final (identical keyframes, a scene cut, t at 0 or 1). The one
-/// assembly that `brushflow dataset --prior` and the U-Net's inference both run.
+/// The U-Net v2's input (UNET_IN, h, w) at `t` ([`model::unet::assemble`]): the composite at t
+/// and its masks (as [`inputs_for`] makes them) beside the motion prior's output at `scale`.
+/// None where the composite is final (identical keyframes, a scene cut, t at 0 or 1).
+/// [`unet_inputs_with`] for [`model::unet::UNET_IN`] channels.
 pub fn unet_inputs_for(
     composite: &Composite,
     prior: &model::prior::Prior,
@@ -200,6 +203,37 @@ pub fn unet_inputs_for(
     t: f64,
     stream: &mut StreamState,
 ) -> Result<Option<ndarray::Array3<f32>>> {
+    unet_inputs_with(
+        composite,
+        prior,
+        scale,
+        pair,
+        t,
+        stream,
+        model::unet::UNET_IN,
+    )
+}
+
+/// The U-Net's input with `channels` channels: [`model::unet::UNET_IN`] (v2) or
+/// [`model::unet::UNET_IN_V3`] (v2's and the stroke targets of [`model::unet::stroke_inputs`],
+/// made from the prior's flows at t). The one assembly that `brushflow dataset --prior` and the
+/// U-Net's inference both run.
+pub fn unet_inputs_with(
+    composite: &Composite,
+    prior: &model::prior::Prior,
+    scale: f64,
+    pair: &Pair,
+    t: f64,
+    stream: &mut StreamState,
+    channels: usize,
+) -> Result<Option<ndarray::Array3<f32>>> {
+    use model::unet::{UNET_IN, UNET_IN_V3};
+    if channels != UNET_IN && channels != UNET_IN_V3 {
+        return Err(Error::mismatch(
+            "U-Net inputs",
+            format!("{channels} channels asked, {UNET_IN} (v2) or {UNET_IN_V3} (v3) known"),
+        ));
+    }
     let (c, inputs) = inputs_for(composite, pair, t, stream)?;
     let Some(inp) = inputs else {
         return Ok(None);
@@ -210,7 +244,12 @@ pub fn unet_inputs_for(
         image: &c,
         masks: inp.masks.view(),
     };
-    model::unet::assemble(i0, i1, &po, &maps, t as f32).map(Some)
+    let x = model::unet::assemble(i0, i1, &po, &maps, t as f32)?;
+    if channels == UNET_IN {
+        return Ok(Some(x));
+    }
+    let st = model::unet::stroke_inputs(i0, i1, &po, t as f32)?;
+    model::unet::append_strokes(x, &st).map(Some)
 }
 
 /// The pair's synthesis context when the network refines the composite at `t`; None where the

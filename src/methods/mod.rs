@@ -17,7 +17,7 @@ mod strokes_svg;
 
 pub use blend::Blend;
 pub use composite::{Composite, CompositeOptions, KeyAnalysis, KeyAnalysisAlpha, PairAnalysis};
-pub use learned::{inputs_for, refined_context, unet_inputs_for, Learned};
+pub use learned::{inputs_for, refined_context, unet_inputs_for, unet_inputs_with, Learned};
 pub use prior::PriorMethod;
 pub use spec::{MethodInfo, MethodKind, MethodSpec, METHODS};
 pub use strokes_svg::{interpolate_pair_with_strokes, strokes_svg, StrokeRecord, StrokeRecorder};

@@ -95,7 +95,22 @@ pub const UNET_V2: NetInterface = NetInterface {
     made_by: "training/export_unet.py",
 };
 
+/// The generator v3: the U-Net of v2 with the stroke targets as five more input channels
+/// ([`unet::UNET_IN_V3`], [`unet::stroke_inputs`]).
+pub const UNET_V3: NetInterface = NetInterface {
+    inputs: unet::UNET_IN_V3,
+    outputs: unet::UNET_OUT,
+    pad: unet::UNET_PAD,
+    made_by: "training/export_unet.py",
+};
+
 impl NetInterface {
+    /// Whether this is one of the U-Net generators ([`UNET_V2`], [`UNET_V3`]), which run on
+    /// the motion prior.
+    pub fn is_unet(&self) -> bool {
+        *self == UNET_V2 || *self == UNET_V3
+    }
+
     fn describe(&self) -> String {
         format!(
             "expected one input `x` of shape 1x{}xHxW (H, W multiples of {}) and one output of \
@@ -137,8 +152,8 @@ impl RefineNet {
         Self::load_as(path, REFINE_V1)
     }
 
-    /// Loads a network of either interface, told apart by the input's channel count in the
-    /// file ([`REFINE_V1`]: 17, [`UNET_V2`]: 24).
+    /// Loads a network of any known interface, told apart by the input's channel count in the
+    /// file ([`REFINE_V1`]: 17, [`UNET_V2`]: 24, [`UNET_V3`]: 29).
     pub fn load_any(path: &Path) -> Result<Self> {
         let channels = path
             .is_file()
@@ -153,6 +168,7 @@ impl RefineNet {
             });
         match channels {
             Some(c) if c == UNET_V2.inputs => Self::load_as(path, UNET_V2),
+            Some(c) if c == UNET_V3.inputs => Self::load_as(path, UNET_V3),
             _ => Self::load_as(path, REFINE_V1),
         }
     }

@@ -17,6 +17,15 @@
 //! | 21 | mean_c abs(C - B), B = m P0 + (1 - m) P1 the prior's in-between: where the two paths disagree |
 //! | 22 | the prior's flow magnitude (abs(f_t0) + abs(f_t1)) / 2 / [`FLOW_NORM`] |
 //! | 23 | t |
+//! | 24 | generator v3 only ([`UNET_IN_V3`]): E_target, the interpolated stroke edges of eq. 12-13 ([`stroke_inputs`]) |
+//! | 25, 26 | v3: D* as cos 2 theta, sin 2 theta (the stroke-crossing orientation at t, eq. 11) |
+//! | 27 | v3: T* / [`THICKNESS_NORM`] (the stroke's full width at t) |
+//! | 28 | v3: the stroke targets' weight (0.5 + 0.5 score matched, 0.35 flow-carried, 0 no stroke) |
+//!
+//! Channels 24-28 are `synth::stroke_targets` with its default options (docs/stroke-targets.md)
+//! on the keyframes' stroke fields and on the keyframe-to-keyframe flows read from the prior's
+//! flows at t ([`keyframe_flows`]), the flows the network's candidates come from. A v2 network
+//! (24 channels) gets the first 24 only; they are the same values either way.
 //!
 //! Its output `y` has [`UNET_OUT`] channels: a gate logit g and a residual r (3, bounded to
 //! +-[`UNET_RESIDUAL_BOUND`] by a tanh inside the graph), and the in-between is
@@ -28,14 +37,25 @@
 //! these inputs (this file, the composite, the flow, the masks, the prior's glue), so a cache
 //! made by another version is detected instead of silently mixed in.
 
-use ndarray::{s, Array3, ArrayView3};
+use ndarray::{s, Array2, Array3, ArrayView3};
 
 use super::prior::PriorOutput;
+use crate::flow::FlowField;
 use crate::frame::RgbF32;
+use crate::strokes::{self, StrokeOptions};
+use crate::synth::{stroke_targets, StrokeTargetOptions};
 use crate::{Error, Result};
 
-/// Channels of the U-Net's input (see the table in the module docs).
+/// Channels of the U-Net v2's input (see the table in the module docs).
 pub const UNET_IN: usize = 24;
+/// Channels of the U-Net v3's input: v2's and the five stroke-target channels.
+pub const UNET_IN_V3: usize = UNET_IN + STROKE_CHANNELS;
+/// Stroke-target channels of v3 (24-28).
+pub const STROKE_CHANNELS: usize = 5;
+/// T* enters divided by this (pixels).
+pub const THICKNESS_NORM: f32 = 8.0;
+/// Fixed-point iterations of [`keyframe_flows`].
+const FLOW_ITERS: usize = 4;
 /// Channels of the U-Net's output: gate logit, residual (3).
 pub const UNET_OUT: usize = 4;
 /// Bound of the residual, in [0, 1] intensity units.
@@ -133,6 +153,91 @@ pub fn assemble(
     Ok(x)
 }
 
+/// Bilinear sample of `a` at (x, y), clamped to the edges.
+fn bilinear(a: &Array2<f32>, x: f32, y: f32) -> f32 {
+    let (h, w) = a.dim();
+    let x = x.clamp(0.0, (w - 1) as f32);
+    let y = y.clamp(0.0, (h - 1) as f32);
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let top = a[[y0, x0]] + fx * (a[[y0, x1]] - a[[y0, x0]]);
+    let bot = a[[y1, x0]] + fx * (a[[y1, x1]] - a[[y1, x0]]);
+    top + fy * (bot - top)
+}
+
+/// The keyframe-to-keyframe flows (V01, V10) implied by the prior's flows at t: pixel p of the
+/// in-between is I0 at p + f_t0(p) and I1 at p + f_t1(p), so D = f_t1 - f_t0 links the two.
+/// Under the prior's own linear-motion reading a pixel q of I0 is at q + t V01(q) at t, so
+/// V01(q) = D(q + t V01(q)), and V10(q) = -D(q + (1 - t) V10(q)) for q of I1; both solved by
+/// [`FLOW_ITERS`] fixed-point steps from V = +-D(q) (bilinear, edge-clamped).
+pub fn keyframe_flows(prior: &PriorOutput, t: f32) -> (FlowField, FlowField) {
+    let du = &prior.flow_t1.u - &prior.flow_t0.u;
+    let dv = &prior.flow_t1.v - &prior.flow_t0.v;
+    let (h, w) = du.dim();
+    let solve = |sign: f32, tau: f32| {
+        let mut f = FlowField::zeros(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (mut u, mut v) = (sign * du[[y, x]], sign * dv[[y, x]]);
+                for _ in 0..FLOW_ITERS {
+                    let (px, py) = (x as f32 + tau * u, y as f32 + tau * v);
+                    u = sign * bilinear(&du, px, py);
+                    v = sign * bilinear(&dv, px, py);
+                }
+                f.u[[y, x]] = u;
+                f.v[[y, x]] = v;
+            }
+        }
+        f
+    };
+    (solve(1.0, t), solve(-1.0, 1.0 - t))
+}
+
+/// The stroke-target channels of v3 (STROKE_CHANNELS, h, w): `synth::stroke_targets` of the
+/// keyframes' stroke fields (`strokes::analyze`, default options) under [`keyframe_flows`] at
+/// t: E_target, D* (cos 2 theta, sin 2 theta), T* / [`THICKNESS_NORM`], weight.
+pub fn stroke_inputs(i0: &RgbF32, i1: &RgbF32, prior: &PriorOutput, t: f32) -> Result<Array3<f32>> {
+    let sopts = StrokeOptions::default();
+    let (s0, s1) = rayon::join(
+        || strokes::analyze(i0, &sopts),
+        || strokes::analyze(i1, &sopts),
+    );
+    let (s0, s1) = (s0?, s1?);
+    let (v01, v10) = keyframe_flows(prior, t);
+    let tg = stroke_targets(&s0, &s1, &v01, &v10, t, &StrokeTargetOptions::default())?;
+    let (h, w) = tg.edges.dim();
+    let mut x = Array3::<f32>::zeros((STROKE_CHANNELS, h, w));
+    x.slice_mut(s![0, .., ..]).assign(&tg.edges);
+    x.slice_mut(s![1, .., ..]).assign(&tg.direction[0]);
+    x.slice_mut(s![2, .., ..]).assign(&tg.direction[1]);
+    x.slice_mut(s![3, .., ..])
+        .assign(&tg.thickness.mapv(|v| v / THICKNESS_NORM));
+    x.slice_mut(s![4, .., ..]).assign(&tg.weight);
+    Ok(x)
+}
+
+/// The v3 input (UNET_IN_V3, h, w): `x` of [`assemble`] (UNET_IN channels) with the
+/// [`stroke_inputs`] appended.
+pub fn append_strokes(x: Array3<f32>, strokes: &Array3<f32>) -> Result<Array3<f32>> {
+    if x.dim().0 != UNET_IN
+        || strokes.dim().0 != STROKE_CHANNELS
+        || x.dim().1 != strokes.dim().1
+        || x.dim().2 != strokes.dim().2
+    {
+        return Err(Error::mismatch(
+            "U-Net inputs",
+            format!(
+                "cannot append stroke channels {:?} to inputs {:?}",
+                strokes.dim(),
+                x.dim()
+            ),
+        ));
+    }
+    ndarray::concatenate(ndarray::Axis(0), &[x.view(), strokes.view()])
+        .map_err(|e| Error::mismatch("U-Net inputs", e.to_string()))
+}
+
 /// The padded size (height, width) the U-Net runs a `h` x `w` frame at.
 pub fn padded_size(h: usize, w: usize) -> (usize, usize) {
     (
@@ -212,6 +317,15 @@ const INPUT_SOURCES: &[&str] = &[
     include_str!("../synth/alpha.rs"),
     include_str!("../synth/standin.rs"),
     include_str!("../synth/targets.rs"),
+    include_str!("../synth/stroke_targets.rs"),
+    include_str!("../strokes/mod.rs"),
+    include_str!("../strokes/bezier.rs"),
+    include_str!("../strokes/canny.rs"),
+    include_str!("../strokes/contour.rs"),
+    include_str!("../strokes/edt.rs"),
+    include_str!("../strokes/filter.rs"),
+    include_str!("../strokes/tensor.rs"),
+    include_str!("../strokes/texture.rs"),
     include_str!("../flow/mod.rs"),
     include_str!("../flow/field.rs"),
     include_str!("../flow/finish.rs"),
@@ -280,6 +394,35 @@ mod tests {
         assert!((out[[0, 1, 1]] - 0.95).abs() < 1e-6);
         assert!((prior_image(&x)[[1, 1, 2]] - 0.5).abs() < 1e-6);
         assert!(compose(&x, Array3::<f32>::zeros((3, 32, 32)).view()).is_err());
+    }
+
+    #[test]
+    fn keyframe_flows_invert_a_translation() {
+        // A uniform motion of (6, -2) px: f_t0 = -t V, f_t1 = (1 - t) V at every pixel.
+        let (h, w, t) = (8usize, 10usize, 0.25f32);
+        let mk = |k: f32| FlowField {
+            u: Array2::from_elem((h, w), k * 6.0),
+            v: Array2::from_elem((h, w), k * -2.0),
+        };
+        let po = PriorOutput {
+            flow_t0: mk(-t),
+            flow_t1: mk(1.0 - t),
+            mask: Array2::zeros((h, w)),
+            mask_logit: Array2::zeros((h, w)),
+            warped0: RgbF32::zeros((h, w, 3)),
+            warped1: RgbF32::zeros((h, w, 3)),
+            image: RgbF32::zeros((h, w, 3)),
+        };
+        let (v01, v10) = keyframe_flows(&po, t);
+        assert!(v01.u.iter().all(|&u| (u - 6.0).abs() < 1e-5));
+        assert!(v01.v.iter().all(|&v| (v + 2.0).abs() < 1e-5));
+        assert!(v10.u.iter().all(|&u| (u + 6.0).abs() < 1e-5));
+        assert!(v10.v.iter().all(|&v| (v - 2.0).abs() < 1e-5));
+        assert!(
+            append_strokes(Array3::zeros((UNET_IN, h, w)), &Array3::zeros((5, h, w)))
+                .is_ok_and(|x| x.dim() == (UNET_IN_V3, h, w))
+        );
+        assert!(append_strokes(Array3::zeros((UNET_IN, h, w)), &Array3::zeros((5, h, 1))).is_err());
     }
 
     #[test]

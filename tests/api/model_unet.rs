@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use crate::support as common;
 use brushflow::dataset::{read_npy, run_dataset, DatasetOptions};
 use brushflow::method::{Keyframe, Method, Pair, Quality, StreamState};
-use brushflow::methods::{unet_inputs_for, Composite, CompositeOptions};
+use brushflow::methods::{unet_inputs_for, unet_inputs_with, Composite, CompositeOptions};
 use brushflow::model::{self, prior::Prior, unet, RefineNet};
 use ndarray::{Array3, Ix3, Ix4};
 
@@ -141,7 +141,8 @@ fn dataset_tensors_equal_the_inference_inputs_bit_for_bit() {
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("a/meta.json")).unwrap()).unwrap();
     assert_eq!(meta["inputs_hash"], unet::inputs_hash().as_str());
-    assert_eq!(meta["layout"], "unet-v2");
+    assert_eq!(meta["layout"], "unet-v3");
+    assert_eq!(meta["channels"], unet::UNET_IN_V3);
 
     // The same pair through the inference path.
     let m = Composite::new(CompositeOptions::preset(Quality::Balanced)).unwrap();
@@ -158,10 +159,19 @@ fn dataset_tensors_equal_the_inference_inputs_bit_for_bit() {
     let state = m.flow(&k0, &k1).unwrap();
     let pair = Pair { k0, k1, state };
     let prior = Prior::open(&prior_dir).unwrap();
-    let x = unet_inputs_for(&m, &prior, 1.0, &pair, 0.5, &mut StreamState::default())
-        .unwrap()
-        .expect("the demo pair is refined");
+    let x = unet_inputs_with(
+        &m,
+        &prior,
+        1.0,
+        &pair,
+        0.5,
+        &mut StreamState::default(),
+        unet::UNET_IN_V3,
+    )
+    .unwrap()
+    .expect("the demo pair is refined");
     assert_eq!(written.shape(), x.shape());
+    assert_eq!(x.shape()[0], unet::UNET_IN_V3);
     let differ = written
         .iter()
         .zip(x.iter())
@@ -171,4 +181,32 @@ fn dataset_tensors_equal_the_inference_inputs_bit_for_bit() {
         differ, 0,
         "{differ} values differ between dataset and inference"
     );
+    // The stroke channels carry strokes (the demo has drawn outlines): E_target somewhere,
+    // weights only in the documented levels, D* a unit doubled-angle vector where set.
+    let st = x.slice(ndarray::s![unet::UNET_IN.., .., ..]);
+    assert!(st.index_axis(ndarray::Axis(0), 0).iter().any(|&e| e > 0.5));
+    for ((&c, &s), &wt) in st
+        .index_axis(ndarray::Axis(0), 1)
+        .iter()
+        .zip(st.index_axis(ndarray::Axis(0), 2).iter())
+        .zip(st.index_axis(ndarray::Axis(0), 4).iter())
+    {
+        assert!(
+            wt == 0.0 || (0.35 - 1e-6..=1.0 + 1e-6).contains(&wt),
+            "weight {wt}"
+        );
+        if wt > 0.0 {
+            assert!((c.hypot(s) - 1.0).abs() < 1e-3, "D* ({c}, {s})");
+        }
+    }
+    // A v2 network reads the same first 24 channels, computed without the stroke targets.
+    let x2 = unet_inputs_for(&m, &prior, 1.0, &pair, 0.5, &mut StreamState::default())
+        .unwrap()
+        .expect("the demo pair is refined");
+    assert_eq!(x2.shape()[0], unet::UNET_IN);
+    let v2_part = x.slice(ndarray::s![..unet::UNET_IN, .., ..]);
+    assert!(x2
+        .iter()
+        .zip(v2_part.iter())
+        .all(|(a, b)| a.to_bits() == b.to_bits()));
 }
