@@ -1,5 +1,6 @@
-"""Reads the generator v2 samples that `brushflow dataset --prior` writes (src/dataset.rs):
-per sample unet_x.npy (24, h, w), gt.npy (h, w, 3), targets.npy (7, h, w), keys.npy
+"""Reads the generator samples that `brushflow dataset --prior` writes (src/dataset.rs):
+per sample unet_x.npy (24, h, w) in the v2 layout, (29, h, w) in v3's (the stroke targets in
+channels 24-28; a v2 network reads the first 24), gt.npy (h, w, 3), targets.npy (7, h, w), keys.npy
 (2, h, w, 3), keyfields.npy (2, 3, h, w), the `_b` files of a second in-between and meta.json
 (with the inputs hash of the code that made them)."""
 import json
@@ -25,7 +26,7 @@ def list_samples(roots, inputs_hash=None):
                 continue
             with open(mp) as f:
                 meta = json.load(f)
-            if meta.get("layout") != "unet-v2":
+            if meta.get("layout") not in ("unet-v2", "unet-v3"):
                 continue
             if inputs_hash and meta.get("inputs_hash") != inputs_hash:
                 stale.append(n)
@@ -41,15 +42,15 @@ def _f16(a):
     return torch.from_numpy(np.ascontiguousarray(a)).to(torch.float16)
 
 
-def load_sample(d):
+def load_sample(d, channels=None):
     with open(os.path.join(d, "meta.json")) as f:
         meta = json.load(f)
     g = lambda n: np.load(os.path.join(d, n + ".npy"))
     s = {"name": os.path.basename(os.path.dirname(d)) + "/" + os.path.basename(d), "t": float(meta["t"]),
-         "x": _f16(g("unet_x")), "gt": _f16(g("gt").transpose(2, 0, 1)), "targets": _f16(g("targets")),
+         "x": _f16(g("unet_x")[:channels]), "gt": _f16(g("gt").transpose(2, 0, 1)), "targets": _f16(g("targets")),
          "keys": _f16(g("keys").transpose(0, 3, 1, 2)), "keyfields": _f16(g("keyfields")), "b": None}
     if meta.get("t_b") is not None and os.path.isfile(os.path.join(d, "unet_x_b.npy")):
-        s["b"] = {"x": _f16(g("unet_x_b")), "gt": _f16(g("gt_b").transpose(2, 0, 1)),
+        s["b"] = {"x": _f16(g("unet_x_b")[:channels]), "gt": _f16(g("gt_b").transpose(2, 0, 1)),
                   "targets": _f16(g("targets_b")), "t": float(meta["t_b"])}
     return s
 
@@ -57,8 +58,9 @@ def load_sample(d):
 class Cache:
     """All samples in memory as float16 (about 6 MB per 256x256 sample)."""
 
-    def __init__(self, dirs):
+    def __init__(self, dirs, channels=None):
         self.dirs = dirs
+        self.channels = channels
         self.data = {}
 
     def __len__(self):
@@ -66,18 +68,23 @@ class Cache:
 
     def get(self, i):
         if i not in self.data:
-            self.data[i] = load_sample(self.dirs[i])
+            s = load_sample(self.dirs[i], self.channels)
+            if self.channels and s["x"].shape[0] != self.channels:
+                raise SystemExit(f"{self.dirs[i]}: {s['x'].shape[0]} input channels, the network reads {self.channels}")
+            self.data[i] = s
         return self.data[i]
 
 
-# channels swapped by time reversal (I0 <-> I1, P0 <-> P1, occlusion confidences)
+# channels swapped by time reversal (I0 <-> I1, P0 <-> P1, occlusion confidences); the stroke
+# targets (24-28) stay: the targets of the reversed pair at 1 - t are the same strokes (up to the
+# matching's order: C0's strokes are matched first)
 _REV = list(range(3, 6)) + list(range(0, 3)) + list(range(9, 12)) + list(range(6, 9)) + [12] + \
-    list(range(13, 16)) + [17, 16] + list(range(18, 24))
+    list(range(13, 16)) + [17, 16] + list(range(18, 24)) + list(range(24, 29))
 
 
 def reverse_time(x):
     """The input of the reversed pair (I1, I0) at 1 - t: channels swapped, m -> 1 - m, t -> 1 - t."""
-    y = x[_REV].clone()
+    y = x[_REV[:x.shape[0]]].clone()
     y[12] = 1 - y[12]
     y[23] = 1 - y[23]
     return y
@@ -85,7 +92,7 @@ def reverse_time(x):
 
 def crop_batch(samples, patch, rng, augment=True):
     """Random patch x patch crops (whole sample when smaller: then the batch uses the smallest
-    size), random flips and time reversal; returns float32 tensors x (B, 24, P, P), gt, targets
+    size), random flips and time reversal; returns float32 tensors x (B, C, P, P), gt, targets
     and the per-sample crop of keys / b (for L_style and L_temp)."""
     ph = min([patch] + [s["x"].shape[1] for s in samples])
     pw = min([patch] + [s["x"].shape[2] for s in samples])
@@ -111,10 +118,17 @@ def crop_batch(samples, patch, rng, augment=True):
             if fl:
                 f = lambda a: a.flip([d + (a.dim() - 3) for d in fl]) if a is not None else None
                 x, gt, tg, bx, bgt = f(x), f(gt), f(tg), f(bx), f(bgt)
+                if len(fl) == 1 and x.shape[0] > 26:
+                    # one mirror turns theta into -theta (mod pi): sin 2theta of D* changes sign
+                    x = x.clone()
+                    x[26] = -x[26]
+                    if bx is not None:
+                        bx = bx.clone()
+                        bx[26] = -bx[26]
                 ent = ent.flip([d - 1 for d in fl])
                 k = k.flip([d + 1 for d in fl])
-                # direction channel (targets[1], an angle) is not flipped consistently: L_remap
-                # is not used with these crops
+                # the truth's own direction (targets[1], an angle) is not flipped consistently:
+                # no loss reads it (L_remap reads D* from x)
             if rng.random() < 0.5:
                 x = reverse_time(x)
                 bx = reverse_time(bx) if bx is not None else None

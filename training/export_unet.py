@@ -1,9 +1,10 @@
-"""Exports a generator v2 checkpoint (training/unet.py) to ONNX and writes its golden pair.
+"""Exports a generator v2 / v3 checkpoint (training/unet.py) to ONNX and writes its golden pair.
 
     python training/export_unet.py --ckpt CKPT_DIR/best.pt --out models/brushflow-unet-v2.onnx \
-        [--golden training/golden-unet] [--fp16-weights]
+        [--golden training/golden-unet] [--sample DIR]
 
-The graph (legacy exporter, opset 17) has input `x` (1, 24, H, W) and output `y` (1, 4, H, W),
+The graph (legacy exporter, opset 17) has input `x` (1, C, H, W), C = the checkpoint's
+`in_channels` (24 for v2, 29 for v3), and output `y` (1, 4, H, W),
 H and W symbolic (tract is given concrete sizes per resolution, multiples of 32). Golden files
 for tests/api/model_unet.rs: `x.npy` (1x24x64x96, a real input when --sample is given, else
 seeded noise in the channels' ranges) and `y.npy`, PyTorch's output of this checkpoint, and
@@ -26,17 +27,18 @@ def main():
     ap.add_argument("--sample", help="a dataset sample folder (unet_x.npy) to take the golden input from")
     a = ap.parse_args()
     torch.set_num_threads(1)
-    widths = unet.WIDTHS
+    widths, in_ch = unet.WIDTHS, unet.IN_CHANNELS
     state = None
     if a.ckpt:
         ck = torch.load(a.ckpt, weights_only=False)
         state = ck["model"]
         widths = tuple(ck.get("config", {}).get("widths", widths))
-    net = unet.UNet(widths)
+        in_ch = int(state["stem.0.weight"].shape[1])
+    net = unet.UNet(widths, in_channels=in_ch)
     if state is not None:
         net.load_state_dict(state)
     net.eval()
-    x = torch.zeros(1, unet.IN_CHANNELS, 64, 96)
+    x = torch.zeros(1, in_ch, 64, 96)
     torch.onnx.export(net, (x,), a.out, input_names=["x"], output_names=["y"], opset_version=17,
                       dynamo=False, dynamic_axes={"x": {2: "h", 3: "w"}, "y": {2: "h", 3: "w"}})
     print(f"wrote {a.out} ({os.path.getsize(a.out)} bytes, {unet.count_params(net)} params, "
@@ -44,11 +46,11 @@ def main():
     if a.golden:
         os.makedirs(a.golden, exist_ok=True)
         if a.sample:
-            xs = np.load(os.path.join(a.sample, "unet_x.npy"))[:, :64, :96]
+            xs = np.load(os.path.join(a.sample, "unet_x.npy"))[:in_ch, :64, :96]
             xg = torch.from_numpy(np.ascontiguousarray(xs))[None]
         else:
             g = torch.Generator().manual_seed(7)
-            xg = torch.rand(1, unet.IN_CHANNELS, 64, 96, generator=g)
+            xg = torch.rand(1, in_ch, 64, 96, generator=g)
         with torch.no_grad():
             yg = net(xg)
             out = unet.compose(xg, yg)

@@ -189,6 +189,38 @@ def l_temp(pred_a, pred_b, m_static, w_style):
     return (m_static * w_style * ((ra - rb).abs() + (aa - ab).abs())).mean()
 
 
+def soft_distance(e):
+    """The soft distance to the nearest pixel of an edge map e in [0, 1] (B, H, W), the
+    transform of soft_thickness, clamped to T_RADIUS."""
+    r = T_RADIUS
+    ys, xs = torch.meshgrid(torch.arange(-r, r + 1.0), torch.arange(-r, r + 1.0), indexing="ij")
+    d = torch.sqrt(ys ** 2 + xs ** 2).to(e.device, e.dtype)
+    k = torch.exp(-d / T_TAU).view(1, 1, 2 * r + 1, 2 * r + 1)
+    s = F.conv2d(F.pad(e[:, None], (r,) * 4, mode="replicate"), k)[:, 0]
+    floor = math.exp(-r / T_TAU)
+    return (-T_TAU * torch.log(s + floor)).clamp(0, r)
+
+
+def l_remap_targets(pred, e_target, d_star, weight, m_high, occ_conf, lambda_t=0.1):
+    """Eq. 20 against the interpolated stroke targets (generator v3; docs/stroke-targets.md):
+    mean (1 - M_high_motion) M_occ (w ||D - D*|| + lambda_T w_R |T - T*|).
+    D = the prediction's doubled-angle structure-tensor vector (coherence-scaled), D* the
+    targets' unit (cos 2theta, sin 2theta), both where the targets' weight w > 0 and weighted
+    by w. T = soft_thickness(pred), the soft distance to the prediction's soft edges, and T* the
+    same soft distance transform of E_target (the rasterised interpolated strokes), so both
+    sides measure one quantity (the targets' T* channel is the full stroke width on the stroke
+    itself, which the dense distance field does not carry in a differentiable form); w_R = the
+    weight dilated over the transform's radius (the strokes' neighbourhood)."""
+    base = (1 - m_high) * occ_conf
+    dv = direction_vec(pred)
+    dterm = torch.sqrt(((dv - d_star) ** 2).sum(1) + 1e-6)
+    t_star = soft_distance(e_target)
+    tterm = (soft_thickness(pred) - t_star).abs()
+    r = T_RADIUS
+    w_r = F.max_pool2d(weight[:, None], 2 * r + 1, 1, r)[:, 0]
+    return (base * (weight * dterm + lambda_t * w_r * tterm)).mean()
+
+
 def l_remap(pred, d_star, t_star, m_high, occ_conf, lambda_t=0.1):
     """Eq. 20: mean (1 - M_high_motion) M_occ (||D - D*|| + lambda_T |T - T*|), D as the
     doubled-angle vector (B, 2, H, W), T clamped to T_RADIUS."""

@@ -1,6 +1,10 @@
-"""Trains the generator v2 (training/unet.py) on the samples of `brushflow dataset --prior`.
+"""Trains the generator v2 / v3 (training/unet.py) on the samples of `brushflow dataset --prior`.
 
-    python training/train_unet.py --config training/configs/unet-v2.yaml [--smoke] [--steps N]
+    python training/train_unet.py --config training/configs/unet-v3.yaml [--smoke] [--steps N]
+
+`in_channels` in the config: 24 (v2) or 29 (v3: the stroke targets as inputs); `init_from` a
+checkpoint with fewer input channels (v3 from v2's best.pt) widens the stem with zero weights,
+so step 0 computes v2's output (`val_at_start: true` logs that validation, step 0).
 
 Resumable: CKPT_DIR/last.pt (model, optimizer, step, RNG) every `ckpt_every` steps, loaded on
 start when present (else `init_from`, a committed checkpoint: weights only). Loss log
@@ -11,9 +15,11 @@ with the highest val_psnr).
 
 Losses (paper eq. 13-20; Table 1 weights in the config): rec = mean |I_t - I_gt|; style = the
 VGG-16 Gram loss of losses.StyleLoss against (1 - t) G(I0) + t G(I1) of the same crop; temp =
-eq. 19 on samples with a second in-between; geo = eq. 13 against the stroke targets' E_target
-when the samples carry them (targets channel 0 otherwise, the truth's own edges: only for
-ablation, see the config). LPIPS is how the product is judged, so it is not a loss.
+eq. 19 on samples with a second in-between; geo = eq. 13 against the interpolated stroke targets'
+E_target (input channel 24; `geo_truth_edges: true` takes the truth's own Canny edges, targets
+channel 0, instead: only for ablation); remap = eq. 20 against E_target, D* and the weight
+(losses.l_remap_targets; needs the v3 channels). LPIPS is how the product is judged, so it is
+not a loss.
 """
 import argparse
 import json
@@ -37,13 +43,22 @@ def psnr(a, b):
     return 10 * math.log10(1.0 / max(mse, 1e-12))
 
 
-def batch_losses(net, style, b, weights, use_style):
+def batch_losses(net, style, b, weights, use_style, geo_truth=False):
     x = b["x"]
     y = net(x)
     pred = unet.compose(x, y)
     terms = {"rec": losses.l_rec(pred, b["gt"])}
+    v3 = x.shape[1] >= unet.IN_CHANNELS_V3
     if weights.get("geo", 0) > 0:
-        terms["geo"] = losses.l_geo(pred, b["targets"][:, 0])
+        if geo_truth or not v3:
+            terms["geo"] = losses.l_geo(pred, b["targets"][:, 0])
+        else:
+            terms["geo"] = losses.l_geo(pred, x[:, 24])
+    if weights.get("remap", 0) > 0:
+        if not v3:
+            raise SystemExit("remap needs the stroke targets as inputs (in_channels: 29)")
+        occ = torch.maximum(x[:, 16], x[:, 17])
+        terms["remap"] = losses.l_remap_targets(pred, x[:, 24], x[:, 25:27], x[:, 28], x[:, 18], occ)
     if weights.get("style", 0) > 0 and use_style:
         style.cache = {}
         vmag = x[:, 19] * 32.0
@@ -121,8 +136,9 @@ def main():
         cfg["style_side"] = 64
     if not train_dirs:
         raise SystemExit(f"no samples under {cfg['train']} (run brushflow dataset --prior first)")
-    train, val = data.Cache(train_dirs), data.Cache(val_dirs)
-    net = unet.UNet(tuple(cfg.get("widths", unet.WIDTHS)))
+    in_ch = int(cfg.get("in_channels", unet.IN_CHANNELS))
+    train, val = data.Cache(train_dirs, in_ch), data.Cache(val_dirs, in_ch)
+    net = unet.UNet(tuple(cfg.get("widths", unet.WIDTHS)), in_channels=in_ch)
     opt = torch.optim.Adam(net.parameters(), lr=float(cfg["lr"]))
     weights = cfg["weights"]
     style = losses.StyleLoss(int(cfg.get("style_side", 128))) if weights.get("style", 0) > 0 else None
@@ -139,7 +155,7 @@ def main():
         print(f"resumed at step {step} from {last}")
     elif init and os.path.isfile(init) and not a.smoke:
         ck = torch.load(init, weights_only=False)
-        net.load_state_dict(ck["model"] if "model" in ck else ck)
+        net.load_state_dict(unet.widen_input(ck["model"] if "model" in ck else ck, in_ch))
         if cfg.get("reset_gate"):
             with torch.no_grad():
                 net.head.bias[0] = unet.GATE_BIAS0
@@ -160,6 +176,16 @@ def main():
         os.replace(tmp, path)
 
     every = int(cfg.get("style_every", 1))
+    geo_truth = bool(cfg.get("geo_truth_edges", False))
+    if cfg.get("val_at_start") and step == 0 and val and not a.smoke:
+        v = evaluate(net, val)
+        rec = {"step": 0, **{f"val_{k}": round(x, 5) for k, x in v.items()}}
+        best = v["psnr"]
+        save(os.path.join(ckpt_dir, "best.pt"))
+        rec["best"] = True
+        log.write(json.dumps(rec) + "\n")
+        log.flush()
+        print(json.dumps(rec), flush=True)
     while step < steps:
         frac = step / max(steps - 1, 1)
         lr = lr1 + 0.5 * (lr0 - lr1) * (1 + math.cos(math.pi * frac))
@@ -172,7 +198,7 @@ def main():
         w = dict(weights)
         if "style" in w:
             w["style"] = w["style"] * every
-        total, terms = batch_losses(net, style, b, w, use_style=(step % every == 0))
+        total, terms = batch_losses(net, style, b, w, use_style=(step % every == 0), geo_truth=geo_truth)
         opt.zero_grad()
         total.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)

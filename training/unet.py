@@ -1,11 +1,13 @@
-"""The generator v2 (issue 20, paper II.D): a depthwise-separable U-Net with six stages on top of
-the motion prior (mirror of src/model/unet.rs).
+"""The generator v2 / v3 (issue 20, paper II.D): a depthwise-separable U-Net with six stages on
+top of the motion prior (mirror of src/model/unet.rs).
 
 Interface (fixed by the Rust side, src/model/unet.rs): input x (B, 24, Hp, Wp) at full
 resolution, padded to a multiple of 32 by edge replication; channels 0-2 I0, 3-5 I1, 6-8 P0 and
 9-11 P1 (the prior's warped keyframes), 12 the prior's fusion mask m, 13-15 the composite C,
 16-17 occlusion confidences, 18 M_high_motion, 19 carried flow magnitude / 32, 20 mean |P0 - P1|,
-21 mean |C - B|, 22 prior flow magnitude / 32, 23 t. Output y (B, 4, Hp, Wp): a gate logit g and
+21 mean |C - B|, 22 prior flow magnitude / 32, 23 t; v3 (29 channels, IN_CHANNELS_V3) adds the
+stroke targets of synth::stroke_targets at t (docs/stroke-targets.md): 24 E_target, 25-26 D* as
+cos 2theta, sin 2theta, 27 T* / 8, 28 weight. Output y (B, 4, Hp, Wp): a gate logit g and
 a residual r bounded to +-0.25 by tanh; I_t = B + sigmoid(g) (C - B) + r with
 B = m P0 + (1 - m) P1 the prior's in-between ([`compose`]).
 
@@ -23,6 +25,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 IN_CHANNELS = 24
+IN_CHANNELS_V3 = 29
+STROKE = slice(24, 29)
 OUT_CHANNELS = 4
 RESIDUAL_BOUND = 0.25
 PAD = 32
@@ -43,6 +47,7 @@ class UNet(nn.Module):
         super().__init__()
         w = list(widths)
         self.widths = w
+        self.in_channels = in_channels
         self.stem = nn.Sequential(nn.Conv2d(in_channels, w[0], 1), nn.LeakyReLU(0.1), dws(w[0], w[0]))
         self.down = nn.ModuleList([nn.Sequential(dws(w[k - 1], w[k], 2), dws(w[k], w[k])) for k in range(1, len(w))])
         self.up = nn.ModuleList([nn.Sequential(dws(w[k + 1] + w[k], w[k]), dws(w[k], w[k]))
@@ -84,6 +89,18 @@ def pad_input(x):
     return F.pad(x, (0, wp - w, 0, hp - h), mode="replicate")
 
 
+def widen_input(state, in_channels):
+    """A state dict of a network with fewer input channels (v2: 24) widened to `in_channels`:
+    the stem's 1x1 convolution gets zero weights for the new channels, so the widened network
+    computes exactly what the old one did until training moves them."""
+    w = state["stem.0.weight"]
+    if w.shape[1] < in_channels:
+        extra = torch.zeros(w.shape[0], in_channels - w.shape[1], *w.shape[2:], dtype=w.dtype)
+        state = dict(state)
+        state["stem.0.weight"] = torch.cat([w, extra], 1)
+    return state
+
+
 def count_params(net):
     return sum(p.numel() for p in net.parameters())
 
@@ -102,12 +119,12 @@ def macs(net, h, w):
         if isinstance(m, nn.Conv2d):
             hooks.append(m.register_forward_hook(hook))
     with torch.no_grad():
-        net(torch.zeros(1, IN_CHANNELS, h, w))
+        net(torch.zeros(1, net.in_channels, h, w))
     for hk in hooks:
         hk.remove()
     return total
 
 
 if __name__ == "__main__":
-    n = UNet()
+    n = UNet(in_channels=IN_CHANNELS_V3)
     print(f"{count_params(n)} parameters, {macs(n, 384, 640) / 1e9:.2f} GMAC at 640x384")

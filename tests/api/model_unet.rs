@@ -87,6 +87,73 @@ fn compose_matches_torch() {
     assert!(worst <= 1e-6, "compose vs unet.compose: max |diff| {worst}");
 }
 
+fn golden_v3() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("training/golden-unet3")
+}
+
+fn model_file_v3() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/brushflow-unet-v3.onnx")
+}
+
+/// The generator v3 (29 channels: v2's and the stroke targets) and its golden pair (made by
+/// training/export_unet.py from the v3 checkpoint, the input a real v3 sample), or None with a
+/// SKIP line (a failure under CI=true).
+fn shipped_v3() -> Option<PathBuf> {
+    if model_file_v3().is_file() && golden_v3().join("y.npy").is_file() {
+        return Some(model_file_v3());
+    }
+    assert!(
+        !std::env::var("CI").is_ok_and(|v| v == "true"),
+        "CI=true but {} or {} is missing",
+        model_file_v3().display(),
+        golden_v3().join("y.npy").display()
+    );
+    eprintln!("SKIP: {} not shipped", model_file_v3().display());
+    None
+}
+
+#[test]
+fn v3_loads_as_its_own_interface_and_matches_torch() {
+    let Some(file) = shipped_v3() else {
+        return;
+    };
+    let net = RefineNet::load_any(&file).expect("the v3 U-Net loads");
+    assert_eq!(net.interface(), model::UNET_V3);
+    assert_eq!(net.interface().inputs, unet::UNET_IN_V3);
+    assert!(net.interface().is_unet() && model::UNET_V2.is_unet());
+    let x = read_npy(&golden_v3().join("x.npy"))
+        .unwrap()
+        .into_dimensionality::<Ix4>()
+        .unwrap();
+    assert_eq!(x.dim().1, unet::UNET_IN_V3);
+    let want = read_npy(&golden_v3().join("y.npy")).unwrap();
+    let got = net.run(x.clone()).unwrap();
+    assert_eq!(got.shape(), want.shape());
+    let worst = got
+        .iter()
+        .zip(want.iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst <= 1e-4, "tract vs torch (v3): max |diff| {worst}");
+    let x3 = x.index_axis_move(ndarray::Axis(0), 0);
+    let y = want
+        .index_axis_move(ndarray::Axis(0), 0)
+        .into_dimensionality::<Ix3>()
+        .unwrap();
+    let comp = read_npy(&golden_v3().join("compose.npy")).unwrap();
+    let out = unet::compose(&x3, y.view()).unwrap();
+    let worst = out
+        .iter()
+        .zip(comp.iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst <= 1e-6, "compose (v3): max |diff| {worst}");
+    // A 24-channel input is refused by name, not run.
+    assert!(net
+        .run(ndarray::Array4::zeros((1, unet::UNET_IN, 32, 32)))
+        .is_err());
+}
+
 #[test]
 fn a_model_with_the_wrong_channels_is_refused_by_name() {
     // The v1 file is not a U-Net: loading it as one names the file and the expected shape.
