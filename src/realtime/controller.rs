@@ -537,7 +537,9 @@ impl Controller {
     /// within `up_after` observations makes the two rungs' cost ratio (calibration measures the
     /// rungs one after another; a probe runs right after the level below, a step down right
     /// after the level above), the lower rung counted at its recent floor: the first pairs after
-    /// a step down still wait behind the level above and cost more than the level does.
+    /// a step down still wait behind the level above and cost more than the level does; at a
+    /// step down the level above is counted at its floor as well (its last cost holds the stall
+    /// that made the step).
     pub fn note_cost(&mut self, level: Level, secs: f64) {
         let r = level.rank();
         let now = self.counts.observed;
@@ -561,7 +563,13 @@ impl Controller {
                 }
             }
             if r > 0 {
-                if let (Some(above), Some(f)) = (fresh(self.cost[r - 1]), self.floor[r]) {
+                // A step down: the level above at its floor too, not at its last (smoothed)
+                // cost, which holds the stall or miss that made the step: one transient stall
+                // must not make the ratio predict an overrun for `RATIO_STALE` x `memory`
+                // observations (a real slowdown still shows when the probe measures it).
+                if let (Some(_), Some(above), Some(f)) =
+                    (fresh(self.cost[r - 1]), self.floor[r - 1], self.floor[r])
+                {
                     self.ratio[r - 1] = Some(above / f.max(1e-9));
                 }
             }
@@ -857,6 +865,44 @@ mod tests {
         assert!(c
             .ratio_over(Level::CompositeFast, Level::CompositeHalf)
             .is_some());
+    }
+
+    #[test]
+    fn one_stall_at_a_step_down_does_not_keep_the_level_above_away() {
+        // The default memory and streak; the source at 30 fps (0.85 x 33 ms = 28 ms fits).
+        let opts = ControllerOptions {
+            interval: Some(ms(33)),
+            ..ControllerOptions::default()
+        };
+        let mut c = Controller::new(opts).unwrap();
+        // Calibration: balanced 22 ms, fast 14, half 6 a pair; the stream starts at balanced.
+        c.note_cost(Level::CompositeBalanced, 0.022);
+        c.note_cost(Level::CompositeFast, 0.014);
+        c.note_cost(Level::CompositeHalf, 0.006);
+        c.set(Level::CompositeBalanced);
+        for _ in 0..100 {
+            c.note_cost(Level::CompositeBalanced, 0.022);
+            c.observe(Level::CompositeBalanced, ms(25));
+            assert_eq!(c.decide(), Level::CompositeBalanced);
+        }
+        // One stalled pair (45 ms, a miss) steps down.
+        c.note_cost(Level::CompositeBalanced, 0.045);
+        c.observe(Level::CompositeBalanced, ms(70));
+        assert_eq!(c.decide(), Level::CompositeFast);
+        // Fast keeps its 14 ms; after the backoff (memory = 120 observations) balanced is
+        // probed again: its floor (22 ms) over fast's predicts 22 ms, which fits. (Its last
+        // smoothed cost, 31 ms, would have predicted an overrun for 256 x 120 observations.)
+        let mut back = None;
+        for k in 0..400 {
+            c.note_cost(Level::CompositeFast, 0.014);
+            c.observe(Level::CompositeFast, ms(16));
+            if c.decide() == Level::CompositeBalanced {
+                back = Some(k);
+                break;
+            }
+        }
+        let k = back.unwrap_or_else(|| panic!("never back at balanced: {:?}", c.counts()));
+        assert!((100..=200).contains(&k), "back after {k} observations");
     }
 
     #[test]
