@@ -6,8 +6,9 @@
 #
 # 1. `videotestsrc is-live=true ! brushflowinterp budget-ms=66 ! fakesink sync=true` for 10 s;
 # 2. the dev sequence anim_sintel_alley1_clean (640x360) looped back and forth as a live 30 fps
-#    source, 30 -> 60 fps, budget-ms=66, for SECONDS, then `brushflow bench` on the same clip
-#    and settings right after (side by side: same machine, same minute).
+#    source of raw RGB frames (decoded once before; LIVE_PNG=1 adds a run with pngdec in the
+#    pipeline), 30 -> 60 fps, budget-ms=66, for SECONDS, then `brushflow bench` on the same
+#    clip and settings right after (side by side: same machine, same minute).
 # Each run's totals are the element message `brushflow-stats` that the element posts at EOS.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -26,19 +27,20 @@ if [ ! -d "$dev" ]; then
   echo "skipped the dev sequence: $dev not found (BRUSHFLOW_DEV=folder of the dev data)"
   exit 0
 fi
-# 1 2 .. 10 9 .. 2, as `brushflow bench` loops a clip (no jump back to the start).
-loop=$(mktemp -d)
-trap 'rm -rf "$loop"' EXIT
-n=0
-for i in $(seq 1 10) $(seq 9 -1 2); do
-  n=$((n + 1))
-  ln -s "$(realpath "$dev")/$(printf %04d "$i").png" "$loop/$(printf %04d "$n").png"
-done
+# shellcheck source=clip.sh
+. "$(dirname "$0")/clip.sh"
+clip_prepare "$dev"
 frames=$((secs * 30))
-echo "== $dev live, $secs s, 30 -> 60 fps, budget 66 ms"; uptime
-timeout -s INT $((secs + 60)) gst-launch-1.0 -e -m multifilesrc location="$loop/%04d.png" index=1 \
-  loop=true num-buffers="$frames" caps=image/png,framerate=30/1 ! pngdec ! videoconvert \
-  ! video/x-raw,format=RGB ! clocksync ! brushflowinterp budget-ms=66 ! fakesink sync=true 2>&1 | stats
+echo "== $dev live (raw RGB ${w}x${h} frames), $secs s, 30 -> 60 fps, budget 66 ms"; uptime
+# shellcheck disable=SC2046
+timeout -s INT $((secs + 60)) gst-launch-1.0 -e -m $(clip_raw_src "$frames") \
+  ! brushflowinterp budget-ms=66 ! fakesink sync=true 2>&1 | stats
+if [ -n "${LIVE_PNG:-}" ]; then
+  echo "== the same with pngdec in the pipeline (decoding shares the cores)"; uptime
+  timeout -s INT $((secs + 60)) gst-launch-1.0 -e -m multifilesrc location="$loop/%04d.png" index=1 \
+    loop=true num-buffers="$frames" caps=image/png,framerate=30/1 ! pngdec ! videoconvert \
+    ! video/x-raw,format=RGB ! clocksync ! brushflowinterp budget-ms=66 ! fakesink sync=true 2>&1 | stats
+fi
 echo "== brushflow bench, same clip and settings"; uptime
 [ -x target/release/brushflow ] || cargo build --release --bin brushflow
 target/release/brushflow bench --input "$dev" --realtime --fps-in 30 --factor 2 --budget-ms 66 \

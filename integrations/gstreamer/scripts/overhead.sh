@@ -24,21 +24,17 @@ export GST_PLUGIN_PATH="$PWD/target/release${GST_PLUGIN_PATH:+:$GST_PLUGIN_PATH}
 [ -x target/release/brushflow ] || cargo build --release --bin brushflow
 dev="${BRUSHFLOW_DEV:-../shared/data/dev}/sequences/anim_sintel_alley1_clean"
 [ -d "$dev" ] || { echo "skipped: $dev not found (BRUSHFLOW_DEV=folder of the dev data)"; exit 0; }
-loop=$(mktemp -d)
-trap 'rm -rf "$loop"' EXIT
-n=0
-for i in $(seq 1 10) $(seq 9 -1 2); do
-  n=$((n + 1))
-  ln -s "$(realpath "$dev")/$(printf %04d "$i").png" "$loop/$(printf %04d "$n").png"
-done
+# shellcheck source=clip.sh
+. "$(dirname "$0")/clip.sh"
+clip_prepare "$dev"
 frames=$((secs * 30))
 cpu() { awk '/^cpu /{print $2 + $3}' "$1"; }
 faults() { awk '/^cpu /{print $4}' "$1"; }
 pipeline() {
+  # shellcheck disable=SC2046
   /usr/bin/time -f 'cpu %U %S %R' -o "$loop/time" timeout -s INT $((secs + 60)) gst-launch-1.0 -e -m \
-    multifilesrc location="$loop/%04d.png" index=1 loop=true num-buffers="$frames" \
-    caps=image/png,framerate=30/1 ! pngdec ! videoconvert ! video/x-raw,format=RGB ! clocksync \
-    ! "$@" ! fakesink sync=true 2>&1 | grep -o 'brushflow-stats.*' | tail -n 1 || true
+    $(clip_raw_src "$frames") ! "$@" ! fakesink sync=true 2>&1 \
+    | grep -o 'brushflow-stats.*' | tail -n 1 || true
 }
 for r in $(seq 1 "$rounds"); do
   echo "== round $r: $level, $secs s, load $(cut -d' ' -f1-3 /proc/loadavg)"
