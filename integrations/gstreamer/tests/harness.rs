@@ -160,6 +160,28 @@ fn buffer(data: Vec<u8>, i: u64) -> gst::Buffer {
     b
 }
 
+/// Buffer `i` of a stream at one frame in 2 s (a source interval no level misses even on a
+/// loaded machine).
+fn every_2s(data: Vec<u8>, i: u64) -> gst::Buffer {
+    let mut b = buffer(data, 0);
+    {
+        let m = b.get_mut().unwrap();
+        m.set_pts(gst::ClockTime::from_seconds(2 * i));
+        m.set_duration(gst::ClockTime::from_seconds(2));
+    }
+    b
+}
+
+/// A QoS event from downstream: late by 30 ms at 6 s.
+fn late_30ms() -> gst::Event {
+    gst::event::Qos::new(
+        gst::QOSType::Underflow,
+        1.5,
+        30_000_000,
+        gst::ClockTime::from_seconds(6),
+    )
+}
+
 fn harness(caps: &str, props: &[(&str, &str)]) -> Harness {
     let mut h = Harness::new("brushflowinterp");
     {
@@ -553,15 +575,8 @@ fn a_qos_event_steps_the_ladder_down() {
     // machine: only the QoS event can make the controller step.
     let caps = format!("video/x-raw,format=RGB,width={W},height={H},framerate=1/2");
     let mut h = harness(&caps, &[("budget-ms", "20000"), ("quality", "balanced")]);
-    let at = |b: gst::Buffer, i: u64| {
-        let mut b = b;
-        let m = b.get_mut().unwrap();
-        m.set_pts(gst::ClockTime::from_seconds(2 * i));
-        m.set_duration(gst::ClockTime::from_seconds(2));
-        b
-    };
     for (i, f) in frames[..4].iter().enumerate() {
-        h.push(at(buffer(rgb_bytes(f), 0), i as u64)).unwrap();
+        h.push(every_2s(rgb_bytes(f), i as u64)).unwrap();
     }
     let s0 = stats(&h);
     assert_eq!(
@@ -570,14 +585,9 @@ fn a_qos_event_steps_the_ladder_down() {
         "{s0}"
     );
     let down0 = s0.get::<u64>("steps-down").unwrap();
-    assert!(h.push_upstream_event(gst::event::Qos::new(
-        gst::QOSType::Underflow,
-        1.5,
-        30_000_000,
-        gst::ClockTime::from_seconds(6),
-    )));
+    assert!(h.push_upstream_event(late_30ms()));
     for (i, f) in frames[4..7].iter().enumerate() {
-        h.push(at(buffer(rgb_bytes(f), 0), 4 + i as u64)).unwrap();
+        h.push(every_2s(rgb_bytes(f), 4 + i as u64)).unwrap();
     }
     assert!(h.push_event(gst::event::Eos::new()));
     let s1 = stats(&h);
@@ -985,19 +995,10 @@ fn a_pinned_level_runs_every_pair_at_it_without_the_controller() {
         &[("budget-ms", "20000"), ("level", "composite-half")],
     );
     for (i, f) in frames[..5].iter().enumerate() {
-        let mut b = buffer(rgb_bytes(f), 0);
-        let m = b.get_mut().unwrap();
-        m.set_pts(gst::ClockTime::from_seconds(2 * i as u64));
-        m.set_duration(gst::ClockTime::from_seconds(2));
-        h.push(b).unwrap();
+        h.push(every_2s(rgb_bytes(f), i as u64)).unwrap();
     }
     // A QoS event would step a controller down; a pinned level has none.
-    assert!(h.push_upstream_event(gst::event::Qos::new(
-        gst::QOSType::Underflow,
-        1.5,
-        30_000_000,
-        gst::ClockTime::from_seconds(6),
-    )));
+    assert!(h.push_upstream_event(late_30ms()));
     assert!(h.push_event(gst::event::Eos::new()));
     assert_eq!(pull_all(&mut h).len(), 9);
     let st = stats(&h);
