@@ -102,7 +102,12 @@ struct Template<const P: usize> {
 }
 
 #[inline(always)]
-fn prepare<const P: usize>(lv: &LevelImages, x0: usize, y0: usize) -> Template<P> {
+fn prepare<const P: usize, const F: bool>(lv: &LevelImages, x0: usize, y0: usize) -> Template<P> {
+    #[cfg(target_arch = "x86_64")]
+    if F && P == 8 {
+        // SAFETY: `F` is only set by the AVX2 + FMA entry points, after `CpuLevel::fma()`.
+        return unsafe { prepare8_fma::<P>(lv, x0, y0) };
+    }
     let w = lv.i0.w;
     let mut tp = Template::<P> {
         t: [[0.0; P]; P],
@@ -156,7 +161,19 @@ fn prepare<const P: usize>(lv: &LevelImages, x0: usize, y0: usize) -> Template<P
 
 /// `[sum W, sum gx W, sum gy W, sum W^2, sum W T]` of the target patch at top-left (xw, yw).
 #[inline(always)]
-fn sums<const P: usize>(tp: &Template<P>, i1: &Padded, xw: f32, yw: f32) -> [f32; 5] {
+fn sums<const P: usize, const F: bool>(
+    tp: &Template<P>,
+    i1: &Padded,
+    xw: f32,
+    yw: f32,
+) -> [f32; 5] {
+    #[cfg(target_arch = "x86_64")]
+    if F && P == 8 {
+        // SAFETY: `F` is only set by the AVX2 + FMA entry points, after `CpuLevel::fma()`.
+        if let Some(s) = unsafe { sums8_fma(tp, i1, xw, yw) } {
+            return s;
+        }
+    }
     let xf = floor_fast(xw);
     let yf = floor_fast(yw);
     let fx = xw - xf;
@@ -205,9 +222,194 @@ fn ssd_of<const P: usize>(tp: &Template<P>, s: &[f32; 5]) -> f32 {
     (s[3] - n * m * m - 2.0 * s[4] + tp.stt).max(0.0)
 }
 
+/// Horizontal sums of five 8-lane vectors: `[sum a, sum b, sum c, sum d, sum e]`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn hsum5(
+    a: std::arch::x86_64::__m256,
+    b: std::arch::x86_64::__m256,
+    c: std::arch::x86_64::__m256,
+    d: std::arch::x86_64::__m256,
+    e: std::arch::x86_64::__m256,
+) -> [f32; 5] {
+    use std::arch::x86_64::*;
+    // SAFETY (whole body): AVX2 is enabled in every caller.
+    unsafe {
+        let ab = _mm256_hadd_ps(a, b);
+        let cd = _mm256_hadd_ps(c, d);
+        let abcd = _mm256_hadd_ps(ab, cd);
+        let q = _mm_add_ps(
+            _mm256_castps256_ps128(abcd),
+            _mm256_extractf128_ps::<1>(abcd),
+        );
+        let e4 = _mm_add_ps(_mm256_castps256_ps128(e), _mm256_extractf128_ps::<1>(e));
+        let e2 = _mm_add_ps(e4, _mm_movehl_ps(e4, e4));
+        let e1 = _mm_add_ss(e2, _mm_movehdup_ps(e2));
+        let mut out = [0.0f32; 5];
+        _mm_storeu_ps(out.as_mut_ptr(), q);
+        out[4] = _mm_cvtss_f32(e1);
+        out
+    }
+}
+
+/// [`sums`] of an 8 x 8 template with AVX2 + FMA: one row of the patch per step, the four
+/// bilinear taps as two unaligned row loads each. `None` where the rows would leave the padded
+/// target (never for a flow from `clamp_flow`; the caller then takes the plain form).
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn sums8_fma<const P: usize>(
+    tp: &Template<P>,
+    i1: &Padded,
+    xw: f32,
+    yw: f32,
+) -> Option<[f32; 5]> {
+    use std::arch::x86_64::*;
+    debug_assert_eq!(P, 8);
+    let xf = floor_fast(xw);
+    let yf = floor_fast(yw);
+    let fx = xw - xf;
+    let fy = yw - yf;
+    let row = yf as isize + i1.pad as isize;
+    let col = xf as isize + i1.pad as isize;
+    if row < 0 || col < 0 {
+        return None;
+    }
+    let base = row as usize * i1.stride + col as usize;
+    // The last tap read: row base + 8 strides, columns up to + 8 (9 floats from the row start).
+    if base + 8 * i1.stride + 9 > i1.data.len() {
+        return None;
+    }
+    let (t, gx, gy) = (
+        tp.t.as_flattened(),
+        tp.gx.as_flattened(),
+        tp.gy.as_flattened(),
+    );
+    let d = i1.data.as_ptr();
+    // SAFETY (whole body): the bounds were checked above (rows base .. base + 8 strides, 9
+    // floats each); the template planes are 64 floats; AVX2 and FMA per the contract.
+    unsafe {
+        let w00 = _mm256_set1_ps((1.0 - fx) * (1.0 - fy));
+        let w01 = _mm256_set1_ps(fx * (1.0 - fy));
+        let w10 = _mm256_set1_ps((1.0 - fx) * fy);
+        let w11 = _mm256_set1_ps(fx * fy);
+        let mut r0 = _mm256_loadu_ps(d.add(base));
+        let mut r0s = _mm256_loadu_ps(d.add(base + 1));
+        let mut aw = _mm256_setzero_ps();
+        let mut agx = aw;
+        let mut agy = aw;
+        let mut aww = aw;
+        let mut awt = aw;
+        for i in 0..8 {
+            let o1 = base + (i + 1) * i1.stride;
+            let r1 = _mm256_loadu_ps(d.add(o1));
+            let r1s = _mm256_loadu_ps(d.add(o1 + 1));
+            let top = _mm256_fmadd_ps(w01, r0s, _mm256_mul_ps(w00, r0));
+            let wv = _mm256_fmadd_ps(w11, r1s, _mm256_fmadd_ps(w10, r1, top));
+            aw = _mm256_add_ps(aw, wv);
+            agx = _mm256_fmadd_ps(_mm256_loadu_ps(gx.as_ptr().add(8 * i)), wv, agx);
+            agy = _mm256_fmadd_ps(_mm256_loadu_ps(gy.as_ptr().add(8 * i)), wv, agy);
+            aww = _mm256_fmadd_ps(wv, wv, aww);
+            awt = _mm256_fmadd_ps(_mm256_loadu_ps(t.as_ptr().add(8 * i)), wv, awt);
+            r0 = r1;
+            r0s = r1s;
+        }
+        Some(hsum5(aw, agx, agy, aww, awt))
+    }
+}
+
+/// [`prepare`] of an 8 x 8 template with AVX2 + FMA (the same quantities, summed over 8 lanes).
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn prepare8_fma<const P: usize>(lv: &LevelImages, x0: usize, y0: usize) -> Template<P> {
+    use std::arch::x86_64::*;
+    debug_assert_eq!(P, 8);
+    let w = lv.i0.w;
+    let mut tp = Template::<P> {
+        t: [[0.0; P]; P],
+        gx: [[0.0; P]; P],
+        gy: [[0.0; P]; P],
+        hinv: [0.0; 3],
+        sgx: 0.0,
+        sgy: 0.0,
+        sgxt: 0.0,
+        sgyt: 0.0,
+        stt: 0.0,
+        ok: false,
+    };
+    // Checked once: the patch's last row ends inside every plane.
+    let last = (y0 + 7) * w + x0 + 8;
+    assert!(
+        x0 + 8 <= w
+            && last <= lv.i0.data.len()
+            && last <= lv.gx.data.len()
+            && last <= lv.gy.data.len()
+    );
+    let (pi, px, py) = (
+        lv.i0.data.as_ptr(),
+        lv.gx.data.as_ptr(),
+        lv.gy.data.as_ptr(),
+    );
+    let t = tp.t.as_flattened_mut().as_mut_ptr();
+    let gxo = tp.gx.as_flattened_mut().as_mut_ptr();
+    let gyo = tp.gy.as_flattened_mut().as_mut_ptr();
+    // SAFETY (whole body): rows y0..y0 + 8, columns x0..x0 + 8 are inside the planes (asserted
+    // above); the template planes hold 64 floats; AVX2 and FMA per the contract.
+    unsafe {
+        let z = _mm256_setzero_ps();
+        let (mut sum, mut hxx, mut hxy, mut hyy, mut sgx, mut sgy) = (z, z, z, z, z, z);
+        let mut rows = [z; 8];
+        for i in 0..8 {
+            let o = (y0 + i) * w + x0;
+            let r = _mm256_loadu_ps(pi.add(o));
+            let a = _mm256_loadu_ps(px.add(o));
+            let b = _mm256_loadu_ps(py.add(o));
+            rows[i] = r;
+            _mm256_storeu_ps(gxo.add(8 * i), a);
+            _mm256_storeu_ps(gyo.add(8 * i), b);
+            sum = _mm256_add_ps(sum, r);
+            hxx = _mm256_fmadd_ps(a, a, hxx);
+            hxy = _mm256_fmadd_ps(a, b, hxy);
+            hyy = _mm256_fmadd_ps(b, b, hyy);
+            sgx = _mm256_add_ps(sgx, a);
+            sgy = _mm256_add_ps(sgy, b);
+        }
+        let s1 = hsum5(sum, hxx, hxy, hyy, sgx);
+        let s2 = hsum5(sgy, z, z, z, z);
+        let mean = _mm256_set1_ps(s1[0] / 64.0);
+        let (mut sgxt, mut sgyt, mut stt) = (z, z, z);
+        for (i, r) in rows.iter().enumerate() {
+            let tv = _mm256_sub_ps(*r, mean);
+            _mm256_storeu_ps(t.add(8 * i), tv);
+            sgxt = _mm256_fmadd_ps(_mm256_loadu_ps(gxo.add(8 * i)), tv, sgxt);
+            sgyt = _mm256_fmadd_ps(_mm256_loadu_ps(gyo.add(8 * i)), tv, sgyt);
+            stt = _mm256_fmadd_ps(tv, tv, stt);
+        }
+        let s3 = hsum5(sgxt, sgyt, stt, z, z);
+        let (hxx, hxy, hyy) = (s1[1], s1[2], s1[3]);
+        tp.sgx = s1[4];
+        tp.sgy = s2[0];
+        tp.sgxt = s3[0];
+        tp.sgyt = s3[1];
+        tp.stt = s3[2];
+        let det = hxx * hyy - hxy * hxy;
+        // The same texture test as `prepare`.
+        if det > 1e-6 * 64.0 && det.is_finite() {
+            tp.hinv = [hyy / det, -hxy / det, hxx / det];
+            tp.ok = true;
+        }
+    }
+    tp
+}
+
 /// SSD of the template at flow (u, v) (after clamping).
 #[inline(always)]
-fn eval<const P: usize>(
+fn eval<const P: usize, const F: bool>(
     tp: &Template<P>,
     i1: &Padded,
     x0: usize,
@@ -216,7 +418,7 @@ fn eval<const P: usize>(
     v: f32,
 ) -> (f32, f32, f32) {
     let (u, v) = clamp_flow(i1, P, x0, y0, u, v);
-    let s = sums(tp, i1, x0 as f32 + u, y0 as f32 + v);
+    let s = sums::<P, F>(tp, i1, x0 as f32 + u, y0 as f32 + v);
     (u, v, ssd_of(tp, &s))
 }
 
@@ -224,7 +426,7 @@ fn eval<const P: usize>(
 /// below 0.01 px. (Returning the lowest-SSD iterate instead biases sub-pixel flow towards whole
 /// pixels: bilinear sampling blurs the target least at integer offsets.)
 #[inline(always)]
-fn descend_flow<const P: usize>(
+fn descend_flow<const P: usize, const F: bool>(
     tp: &Template<P>,
     i1: &Padded,
     x0: usize,
@@ -237,7 +439,7 @@ fn descend_flow<const P: usize>(
     let n = (P * P) as f32;
     if tp.ok {
         for _ in 0..iters {
-            let s = sums(tp, i1, x0 as f32 + u, y0 as f32 + v);
+            let s = sums::<P, F>(tp, i1, x0 as f32 + u, y0 as f32 + v);
             let m = s[0] / n;
             let bx = s[1] - m * tp.sgx - tp.sgxt;
             let by = s[2] - m * tp.sgy - tp.sgyt;
@@ -256,7 +458,7 @@ fn descend_flow<const P: usize>(
 
 /// [`descend_flow`] and the SSD at its result.
 #[inline(always)]
-fn descend<const P: usize>(
+fn descend<const P: usize, const F: bool>(
     tp: &Template<P>,
     i1: &Padded,
     x0: usize,
@@ -265,8 +467,8 @@ fn descend<const P: usize>(
     v: f32,
     iters: usize,
 ) -> (f32, f32, f32) {
-    let (u, v) = descend_flow(tp, i1, x0, y0, u, v, iters);
-    eval(tp, i1, x0, y0, u, v)
+    let (u, v) = descend_flow::<P, F>(tp, i1, x0, y0, u, v, iters);
+    eval::<P, F>(tp, i1, x0, y0, u, v)
 }
 
 /// A patch whose SSD at its flow is above this fraction of its own energy (`sum T^2` of the
@@ -309,7 +511,7 @@ pub(crate) fn wide_search(
 
 /// One patch of [`wide_search`]: the new flow where it is found.
 #[inline(always)]
-fn wide_patch<const P: usize>(
+fn wide_patch<const P: usize, const F: bool>(
     lv: &LevelImages,
     x0: usize,
     y0: usize,
@@ -317,17 +519,17 @@ fn wide_patch<const P: usize>(
     radius: isize,
     iters: usize,
 ) -> Option<[f32; 2]> {
-    let tp = prepare::<P>(lv, x0, y0);
+    let tp = prepare::<P, F>(lv, x0, y0);
     if tp.stt < WIDE_MIN_ENERGY * (P * P) as f32 {
         return None;
     }
-    let now = eval(&tp, lv.i1, x0, y0, cur[0], cur[1]);
+    let now = eval::<P, F>(&tp, lv.i1, x0, y0, cur[0], cur[1]);
     if now.2 <= POOR_FIT * tp.stt {
         return None;
     }
     let mut best = (f32::MAX, 0isize, 0isize);
     let probe = |du: isize, dv: isize, best: &mut (f32, isize, isize)| {
-        let e = eval(&tp, lv.i1, x0, y0, du as f32, dv as f32);
+        let e = eval::<P, F>(&tp, lv.i1, x0, y0, du as f32, dv as f32);
         // `eval` clamps to the sampleable area: only unclamped positions count.
         if e.0 == du as f32 && e.1 == dv as f32 && e.2 < best.0 {
             *best = (e.2, du, dv);
@@ -337,7 +539,7 @@ fn wide_patch<const P: usize>(
     let mut lattice = Vec::with_capacity((radius as usize + 1).pow(2));
     for dv in (-radius..=radius).step_by(2) {
         for du in (-radius..=radius).step_by(2) {
-            let e = eval(&tp, lv.i1, x0, y0, du as f32, dv as f32);
+            let e = eval::<P, F>(&tp, lv.i1, x0, y0, du as f32, dv as f32);
             if e.0 == du as f32 && e.1 == dv as f32 {
                 lattice.push((e.2, du, dv));
                 if e.2 < best.0 {
@@ -363,7 +565,7 @@ fn wide_patch<const P: usize>(
             probe(du, dv, &mut best);
         }
     }
-    let res = descend(&tp, lv.i1, x0, y0, best.1 as f32, best.2 as f32, iters);
+    let res = descend::<P, F>(&tp, lv.i1, x0, y0, best.1 as f32, best.2 as f32, iters);
     let cand = if res.2 <= best.0 {
         res
     } else {
@@ -373,7 +575,7 @@ fn wide_patch<const P: usize>(
 }
 
 #[inline(always)]
-fn wide_rows<const P: usize>(
+fn wide_rows<const P: usize, const F: bool>(
     lv: &LevelImages,
     grid: &Grid,
     r0: usize,
@@ -386,7 +588,7 @@ fn wide_rows<const P: usize>(
     for (r, row) in rows.chunks_mut(nc).enumerate() {
         let y0 = grid.ys[r0 + r];
         for (c, f) in row.iter_mut().enumerate() {
-            if let Some(n) = wide_patch::<P>(lv, grid.xs[c], y0, *f, radius, iters) {
+            if let Some(n) = wide_patch::<P, F>(lv, grid.xs[c], y0, *f, radius, iters) {
                 *f = n;
                 changed += 1;
             }
@@ -406,7 +608,21 @@ unsafe fn wide_rows_avx2<const P: usize>(
     radius: isize,
     iters: usize,
 ) -> usize {
-    wide_rows::<P>(lv, grid, r0, rows, radius, iters)
+    wide_rows::<P, false>(lv, grid, r0, rows, radius, iters)
+}
+
+/// [`wide_rows`] with AVX2 and the FMA patch kernels ([`sums8_fma`], [`prepare8_fma`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn wide_rows_fma<const P: usize>(
+    lv: &LevelImages,
+    grid: &Grid,
+    r0: usize,
+    rows: &mut [[f32; 2]],
+    radius: isize,
+    iters: usize,
+) -> usize {
+    wide_rows::<P, true>(lv, grid, r0, rows, radius, iters)
 }
 
 fn wide_search_p<const P: usize>(
@@ -428,13 +644,17 @@ fn wide_search_p<const P: usize>(
         .map(|(r, rows)| {
             #[cfg(target_arch = "x86_64")]
             {
+                if cpu.fma() {
+                    // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
+                    return unsafe { wide_rows_fma::<P>(lv, grid, r, rows, radius, iters) };
+                }
                 if cpu.avx2() {
                     // SAFETY: `avx2()` checked that the CPU supports AVX2.
                     return unsafe { wide_rows_avx2::<P>(lv, grid, r, rows, radius, iters) };
                 }
             }
             let _ = cpu;
-            wide_rows::<P>(lv, grid, r, rows, radius, iters)
+            wide_rows::<P, false>(lv, grid, r, rows, radius, iters)
         })
         .sum()
 }
@@ -478,7 +698,11 @@ struct Stripe<'a> {
 
 /// Runs one stripe (both sweeps) into `chunk`; `ssd` is scratch of the same length.
 #[inline(always)]
-fn search_stripe<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut [f32]) {
+fn search_stripe<const P: usize, const F: bool>(
+    st: &Stripe,
+    chunk: &mut [[f32; 2]],
+    ssd: &mut [f32],
+) {
     let (lv, grid, r0) = (st.lv, st.grid, st.r0);
     let nc = grid.xs.len();
     let nrows = chunk.len() / nc;
@@ -489,12 +713,12 @@ fn search_stripe<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut 
         for c in 0..nc {
             let x0 = grid.xs[c];
             let k = r * nc + c;
-            let tp = prepare::<P>(lv, x0, y0);
+            let tp = prepare::<P, F>(lv, x0, y0);
             let s0 = st.init[(r0 + r) * nc + c];
             if !st.propagate {
                 // No candidates to compare and no backward sweep: no SSD is needed.
                 let start = clamp_flow(lv.i1, P, x0, y0, s0[0], s0[1]);
-                let res = descend_flow(&tp, lv.i1, x0, y0, start.0, start.1, st.it1);
+                let res = descend_flow::<P, F>(&tp, lv.i1, x0, y0, start.0, start.1, st.it1);
                 let (du, dv) = (res.0 - start.0, res.1 - start.1);
                 chunk[k] = if du * du + dv * dv > maxd2 {
                     [start.0, start.1]
@@ -503,12 +727,12 @@ fn search_stripe<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut 
                 };
                 continue;
             }
-            let mut start = eval(&tp, lv.i1, x0, y0, s0[0], s0[1]);
+            let mut start = eval::<P, F>(&tp, lv.i1, x0, y0, s0[0], s0[1]);
             {
                 if c > 0 {
                     let q = chunk[k - 1];
                     if q[0] != start.0 || q[1] != start.1 {
-                        let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                        let e = eval::<P, F>(&tp, lv.i1, x0, y0, q[0], q[1]);
                         if e.2 < start.2 {
                             start = e;
                         }
@@ -517,14 +741,14 @@ fn search_stripe<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut 
                 if r > 0 {
                     let q = chunk[k - nc];
                     if q[0] != start.0 || q[1] != start.1 {
-                        let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                        let e = eval::<P, F>(&tp, lv.i1, x0, y0, q[0], q[1]);
                         if e.2 < start.2 {
                             start = e;
                         }
                     }
                 }
             }
-            let res = descend(&tp, lv.i1, x0, y0, start.0, start.1, st.it1);
+            let res = descend::<P, F>(&tp, lv.i1, x0, y0, start.0, start.1, st.it1);
             let (du, dv) = (res.0 - start.0, res.1 - start.1);
             (chunk[k], ssd[k]) = if du * du + dv * dv > maxd2 {
                 ([start.0, start.1], start.2)
@@ -542,13 +766,13 @@ fn search_stripe<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut 
         for c in (0..nc).rev() {
             let x0 = grid.xs[c];
             let k = r * nc + c;
-            let tp = prepare::<P>(lv, x0, y0);
+            let tp = prepare::<P, F>(lv, x0, y0);
             let cur = chunk[k];
             let mut start = (cur[0], cur[1], ssd[k]);
             if c + 1 < nc {
                 let q = chunk[k + 1];
                 if q[0] != start.0 || q[1] != start.1 {
-                    let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                    let e = eval::<P, F>(&tp, lv.i1, x0, y0, q[0], q[1]);
                     if e.2 < start.2 {
                         start = e;
                     }
@@ -557,14 +781,14 @@ fn search_stripe<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut 
             if r + 1 < nrows {
                 let q = chunk[k + nc];
                 if q[0] != start.0 || q[1] != start.1 {
-                    let e = eval(&tp, lv.i1, x0, y0, q[0], q[1]);
+                    let e = eval::<P, F>(&tp, lv.i1, x0, y0, q[0], q[1]);
                     if e.2 < start.2 {
                         start = e;
                     }
                 }
             }
             if st.it2 > 0 {
-                let res = descend_flow(&tp, lv.i1, x0, y0, start.0, start.1, st.it2);
+                let res = descend_flow::<P, F>(&tp, lv.i1, x0, y0, start.0, start.1, st.it2);
                 let (du, dv) = (res.0 - start.0, res.1 - start.1);
                 chunk[k] = if du * du + dv * dv > maxd2 {
                     [start.0, start.1]
@@ -582,7 +806,15 @@ fn search_stripe<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn search_stripe_avx2<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut [f32]) {
-    search_stripe::<P>(st, chunk, ssd)
+    search_stripe::<P, false>(st, chunk, ssd)
+}
+
+/// [`search_stripe`] with AVX2 and the FMA patch kernels ([`sums8_fma`], [`prepare8_fma`]):
+/// the same steps, rounded differently (`tests.rs`: `fma_patch_search_matches_portable`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn search_stripe_fma<const P: usize>(st: &Stripe, chunk: &mut [[f32; 2]], ssd: &mut [f32]) {
+    search_stripe::<P, true>(st, chunk, ssd)
 }
 
 fn search_level_p<const P: usize>(
@@ -620,13 +852,18 @@ fn search_level_p<const P: usize>(
             let mut ssd = vec![0.0f32; chunk.len()];
             #[cfg(target_arch = "x86_64")]
             {
+                if cpu.fma() {
+                    // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
+                    unsafe { search_stripe_fma::<P>(&st, chunk, &mut ssd) };
+                    return;
+                }
                 if cpu.avx2() {
                     // SAFETY: `avx2()` checked that the CPU supports AVX2.
                     unsafe { search_stripe_avx2::<P>(&st, chunk, &mut ssd) };
                     return;
                 }
             }
-            search_stripe::<P>(&st, chunk, &mut ssd);
+            search_stripe::<P, false>(&st, chunk, &mut ssd);
         });
     out
 }
@@ -715,7 +952,8 @@ pub(crate) fn search_patch_reference(
     [u as f32, v as f32]
 }
 
-/// Fast path of one patch's search without propagation (for the reference test).
+/// Fast path of one patch's search without propagation (for the reference test); `fma` takes
+/// the AVX2 + FMA patch kernels (where the CPU has them; the portable form otherwise).
 #[cfg(test)]
 pub(crate) fn fast_search_patch(
     lv: &LevelImages,
@@ -724,23 +962,48 @@ pub(crate) fn fast_search_patch(
     y0: usize,
     init: [f32; 2],
     iters: usize,
+    fma: bool,
 ) -> [f32; 2] {
-    fn go<const P: usize>(
+    fn go<const P: usize, const F: bool>(
         lv: &LevelImages,
         x0: usize,
         y0: usize,
         init: [f32; 2],
         iters: usize,
     ) -> [f32; 2] {
-        let tp = prepare::<P>(lv, x0, y0);
-        let r = descend(&tp, lv.i1, x0, y0, init[0], init[1], iters);
+        let tp = prepare::<P, F>(lv, x0, y0);
+        let r = descend::<P, F>(&tp, lv.i1, x0, y0, init[0], init[1], iters);
         [r.0, r.1]
     }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn go_fma<const P: usize>(
+        lv: &LevelImages,
+        x0: usize,
+        y0: usize,
+        init: [f32; 2],
+        iters: usize,
+    ) -> [f32; 2] {
+        go::<P, true>(lv, x0, y0, init, iters)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if fma && CpuLevel::detect().fma() {
+        // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
+        return unsafe {
+            match p {
+                4 => go_fma::<4>(lv, x0, y0, init, iters),
+                8 => go_fma::<8>(lv, x0, y0, init, iters),
+                12 => go_fma::<12>(lv, x0, y0, init, iters),
+                _ => go_fma::<16>(lv, x0, y0, init, iters),
+            }
+        };
+    }
+    let _ = fma;
     match p {
-        4 => go::<4>(lv, x0, y0, init, iters),
-        8 => go::<8>(lv, x0, y0, init, iters),
-        12 => go::<12>(lv, x0, y0, init, iters),
-        _ => go::<16>(lv, x0, y0, init, iters),
+        4 => go::<4, false>(lv, x0, y0, init, iters),
+        8 => go::<8, false>(lv, x0, y0, init, iters),
+        12 => go::<12, false>(lv, x0, y0, init, iters),
+        _ => go::<16, false>(lv, x0, y0, init, iters),
     }
 }
 

@@ -67,10 +67,12 @@ fn fast_patch_search_matches_reference() {
             (60, 50),
         ] {
             for init in [[0.0f32, 0.0], [3.0, -1.0], [-200.0, 300.0]] {
-                let f = fast_search_patch(&lv, p, x0, y0, init, 20);
                 let r = search_patch_reference(&a, &b, pad, p, x0, y0, init, 20);
-                let d = ((f[0] - r[0]).powi(2) + (f[1] - r[1]).powi(2)).sqrt();
-                worst = worst.max(d);
+                for fma in [false, true] {
+                    let f = fast_search_patch(&lv, p, x0, y0, init, 20, fma);
+                    let d = ((f[0] - r[0]).powi(2) + (f[1] - r[1]).powi(2)).sqrt();
+                    worst = worst.max(d);
+                }
             }
         }
         // Tolerance: f32 sums vs f64, compounded over 20 Gauss-Newton steps.
@@ -80,11 +82,74 @@ fn fast_patch_search_matches_reference() {
         );
         // And the search finds the displacement on an interior patch (4x4 patches of this smooth
         // texture are too ambiguous to ask that of).
-        let f = fast_search_patch(&lv, p, 40, 30, [0.0, 0.0], 20);
-        assert!(
-            p == 4 || (f[0] - 2.3).abs() < 0.05 && (f[1] + 1.6).abs() < 0.05,
-            "patch {p}: found {f:?}"
-        );
+        for fma in [false, true] {
+            let f = fast_search_patch(&lv, p, 40, 30, [0.0, 0.0], 20, fma);
+            assert!(
+                p == 4 || (f[0] - 2.3).abs() < 0.05 && (f[1] + 1.6).abs() < 0.05,
+                "patch {p}: found {f:?}"
+            );
+        }
+    }
+}
+
+/// The whole scale's search (both propagation sweeps, as the presets run it) with the AVX2 +
+/// FMA patch kernels against the bit-exact AVX2 copy of the portable form: the same flows up
+/// to rounding (f32 sums in another order), on a texture moved by a smooth non-uniform field.
+#[test]
+fn fma_patch_search_matches_portable() {
+    if !CpuLevel::detect().fma() {
+        eprintln!("skipped: this CPU has no AVX2 + FMA");
+        return;
+    }
+    let (w, h) = (160, 96);
+    let a = texture(w, h, 0.0, 0.0);
+    let b = texture(w, h, 3.4, -2.2);
+    let (gx, gy) = sobel(&a);
+    let bp = Padded::new(&b, 10);
+    let lv = LevelImages {
+        i0: &a,
+        gx: &gx,
+        gy: &gy,
+        i1: &bp,
+    };
+    for (p, s) in [(8usize, 3usize), (8, 4), (12, 4)] {
+        let grid = Grid::new(w, h, p, s);
+        let init: Vec<[f32; 2]> = (0..grid.len())
+            .map(|k| [(k % 7) as f32 * 0.5, -((k % 5) as f32) * 0.4])
+            .collect();
+        for iters in [2usize, 16] {
+            let port = super::patch::search_level(&lv, &grid, &init, iters, true, CpuLevel::Avx2);
+            let fma = super::patch::search_level(&lv, &grid, &init, iters, true, CpuLevel::Avx2Fma);
+            let worst = port
+                .iter()
+                .zip(&fma)
+                .map(|(q, f)| ((q[0] - f[0]).powi(2) + (q[1] - f[1]).powi(2)).sqrt())
+                .fold(0.0f32, f32::max);
+            let mean = port
+                .iter()
+                .zip(&fma)
+                .map(|(q, f)| ((q[0] - f[0]).powi(2) + (q[1] - f[1]).powi(2)).sqrt())
+                .sum::<f32>()
+                / port.len() as f32;
+            eprintln!("p {p} s {s} iters {iters}: mean {mean} worst {worst} px");
+            // The Gauss-Newton step subtracts sums of order 1e7 (`sum gx W` against `m sum gx`
+            // and `sum gx T`), so the order of the f32 additions moves an unconverged
+            // (2-iteration) result by about 1e-3 px either way, and may flip a propagation
+            // choice between two near-equal candidates on a few patches.
+            assert!(
+                mean < 5e-3 && worst < 0.5,
+                "p {p} s {s} iters {iters}: mean {mean} worst {worst} px"
+            );
+            let moved = fma
+                .iter()
+                .filter(|f| (f[0] - 3.4).abs() < 0.1 && (f[1] + 2.2).abs() < 0.1)
+                .count();
+            assert!(
+                moved * 10 >= fma.len() * 9,
+                "p {p} s {s}: {moved} of {}",
+                fma.len()
+            );
+        }
     }
 }
 
