@@ -1116,6 +1116,102 @@ unsafe fn densify_row_avx2<const P: usize>(
     densify_row::<P>(y, i0r, i1, grid, flows, ru, rv, acc)
 }
 
+/// [`densify_row`] of 8 x 8 patches with AVX2 + FMA: one patch row segment per vector step
+/// (the compiler leaves the generic form scalar). The same steps; the bilinear sample is fused
+/// (`tests.rs`: `fast_densify_matches_reference` runs both levels against the f64 reference).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn densify_row8_fma(
+    y: usize,
+    i0r: &[f32],
+    i1: &Padded,
+    grid: &Grid,
+    flows: &[[f32; 2]],
+    ru: &mut [f32],
+    rv: &mut [f32],
+    acc: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    const P: usize = 8;
+    let w = i0r.len();
+    let nc = grid.xs.len();
+    let (xl, xh, yl, _) = pos_bounds(i1, P);
+    let yh = (i1.h + i1.pad - 2) as f32;
+    acc[..3 * w].fill(0.0);
+    let (au, rest) = acc.split_at_mut(w);
+    let (av, aw) = rest.split_at_mut(w);
+    let step = match grid.xs.as_slice() {
+        [a, b, ..] => P.div_ceil(b - a).max(1),
+        _ => 1,
+    };
+    let one = _mm256_set1_ps(1.0);
+    let abs = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+    for (r, &py) in grid.ys.iter().enumerate() {
+        if y < py || y >= py + P {
+            continue;
+        }
+        for s0 in 0..step {
+            for c in (s0..nc).step_by(step) {
+                let x0 = grid.xs[c];
+                let [u, v] = flows[r * nc + c];
+                let xw = (x0 as f32 + u).clamp(xl, xh);
+                let yw = (y as f32 + v).clamp(yl, yh);
+                let xf = floor_fast(xw);
+                let yf = floor_fast(yw);
+                let (fx, fy) = (xw - xf, yw - yf);
+                let base = (yf as isize + i1.pad as isize) as usize * i1.stride
+                    + (xf as isize + i1.pad as isize) as usize;
+                // Bounds-checked once per patch: 9 floats of two target rows, 8 of the
+                // reference row and of each accumulator.
+                let r0 = &i1.data[base..base + P + 1];
+                let r1 = &i1.data[base + i1.stride..base + i1.stride + P + 1];
+                let a = &i0r[x0..x0 + P];
+                let (su, sv, sw) = (
+                    &mut au[x0..x0 + P],
+                    &mut av[x0..x0 + P],
+                    &mut aw[x0..x0 + P],
+                );
+                // SAFETY: every load and store below stays inside the slices just taken
+                // (offsets 0..8 and 1..9 of 9-float rows, 0..8 of 8-float slices); AVX2 and FMA
+                // are enabled on this function and checked by its caller.
+                unsafe {
+                    let (fxv, fyv) = (_mm256_set1_ps(fx), _mm256_set1_ps(fy));
+                    let (p0, p0s) = (
+                        _mm256_loadu_ps(r0.as_ptr()),
+                        _mm256_loadu_ps(r0.as_ptr().add(1)),
+                    );
+                    let (p1, p1s) = (
+                        _mm256_loadu_ps(r1.as_ptr()),
+                        _mm256_loadu_ps(r1.as_ptr().add(1)),
+                    );
+                    let top = _mm256_fmadd_ps(fxv, _mm256_sub_ps(p0s, p0), p0);
+                    let bot = _mm256_fmadd_ps(fxv, _mm256_sub_ps(p1s, p1), p1);
+                    let smp = _mm256_fmadd_ps(fyv, _mm256_sub_ps(bot, top), top);
+                    let d = _mm256_sub_ps(smp, _mm256_loadu_ps(a.as_ptr()));
+                    let wt = _mm256_div_ps(one, _mm256_max_ps(_mm256_and_ps(d, abs), one));
+                    let (pu, pv, pw) = (su.as_mut_ptr(), sv.as_mut_ptr(), sw.as_mut_ptr());
+                    _mm256_storeu_ps(
+                        pu,
+                        _mm256_fmadd_ps(wt, _mm256_set1_ps(u), _mm256_loadu_ps(pu)),
+                    );
+                    _mm256_storeu_ps(
+                        pv,
+                        _mm256_fmadd_ps(wt, _mm256_set1_ps(v), _mm256_loadu_ps(pv)),
+                    );
+                    _mm256_storeu_ps(pw, _mm256_add_ps(wt, _mm256_loadu_ps(pw)));
+                }
+            }
+        }
+    }
+    for x in 0..w {
+        if aw[x] > 0.0 {
+            ru[x] = au[x] / aw[x];
+            rv[x] = av[x] / aw[x];
+        }
+    }
+}
+
 fn densify_p<const P: usize>(
     i0: &Plane,
     i1: &Padded,
@@ -1138,6 +1234,11 @@ fn densify_p<const P: usize>(
                 let i0r = i0.row(y);
                 #[cfg(target_arch = "x86_64")]
                 {
+                    if P == 8 && cpu.fma() {
+                        // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
+                        unsafe { densify_row8_fma(y, i0r, i1, grid, flows, ru, rv, acc) };
+                        return;
+                    }
                     if cpu.avx2() {
                         // SAFETY: `avx2()` checked that the CPU supports AVX2.
                         unsafe { densify_row_avx2::<P>(y, i0r, i1, grid, flows, ru, rv, acc) };

@@ -170,19 +170,22 @@ fn fast_densify_matches_reference() {
         })
         .collect();
     let bp = Padded::new(&b, 10);
-    let mut u = Plane::zeros(w, h);
-    let mut v = Plane::zeros(w, h);
-    densify(&a, &bp, &grid, &flows, &mut u, &mut v, CpuLevel::detect());
     let (ru, rv) = densify_reference(&a, &b, &grid, &flows);
-    let worst = u
-        .data
-        .iter()
-        .zip(&ru.data)
-        .chain(v.data.iter().zip(&rv.data))
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
-    // f32 vs f64 weighted averages of flows up to 90 px: 1e-5 relative.
-    assert!(worst < 1e-3, "densify fast vs reference: {worst}");
+    // The AVX2 copy of the portable form, and the AVX2 + FMA kernel of 8 x 8 patches.
+    for cpu in [CpuLevel::Reference, CpuLevel::Avx2, CpuLevel::Avx2Fma] {
+        let mut u = Plane::zeros(w, h);
+        let mut v = Plane::zeros(w, h);
+        densify(&a, &bp, &grid, &flows, &mut u, &mut v, cpu);
+        let worst = u
+            .data
+            .iter()
+            .zip(&ru.data)
+            .chain(v.data.iter().zip(&rv.data))
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        // f32 vs f64 weighted averages of flows up to 90 px: 1e-5 relative.
+        assert!(worst < 1e-3, "densify {cpu:?} vs reference: {worst}");
+    }
 }
 
 #[test]
@@ -619,5 +622,41 @@ fn finish_matches_upsample_then_masks() {
             }
             assert!((m.occlusion_confidence[[y, x]] - r.occlusion_confidence[[y, x]]).abs() < 0.05);
         }
+    }
+}
+
+/// Diagnostic (ignored): CPU time of `bidirectional` at each preset with the AVX2 copies of
+/// the portable kernels against the AVX2 + FMA kernels, interleaved in one process so machine
+/// noise hits both alike: `cargo test --release --lib fma_vs_avx2_cpu -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn fma_vs_avx2_cpu() {
+    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/dev/triplets/anim_sintel_alley1_final_f0001");
+    let ld = |n: &str| {
+        let img = image::open(p.join(n)).unwrap().to_rgb8();
+        crate::frame::luma(&crate::frame::rgb8_to_f32(&img))
+    };
+    let (a, b) = (ld("frame2.png"), ld("frame3.png"));
+    for q in ["fast", "balanced"] {
+        let mut tot = [0.0f64; 2];
+        for _round in 0..10 {
+            for (i, cpu) in [CpuLevel::Avx2, CpuLevel::Avx2Fma].into_iter().enumerate() {
+                let o = super::FlowOptions {
+                    cpu,
+                    ..super::FlowOptions::from_name(q).unwrap()
+                };
+                let c = cpu_ms();
+                for _ in 0..4 {
+                    super::bidirectional(&a, &b, &o).unwrap();
+                }
+                tot[i] += (cpu_ms() - c) / 4.0;
+            }
+        }
+        eprintln!(
+            "{q}: avx2 {:.1} ms, avx2+fma {:.1} ms CPU per bidirectional call",
+            tot[0] / 10.0,
+            tot[1] / 10.0
+        );
     }
 }
