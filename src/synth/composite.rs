@@ -276,7 +276,6 @@ fn candidates_row_fma(
     r1: &mut [[f32; 4]],
     rw: &mut [f32],
 ) {
-    use super::warp::sample_rgba;
     const CH: usize = 64;
     let RowConsts {
         w,
@@ -311,9 +310,10 @@ fn candidates_row_fma(
                 (&mut lo[0][g..g + 8], &mut hi[0][g..g + 8]),
             );
         }
-        if bicubic {
-            for (img, ft, ro) in [(i0, tf.ft0, &mut *r0), (i1, tf.ft1, &mut *r1)] {
-                let row = y * w + x0..y * w + x0 + n;
+        // Both candidate rows as sample runs (eight pixels' positions and weights at once).
+        for (img, ft, ro) in [(i0, tf.ft0, &mut *r0), (i1, tf.ft1, &mut *r1)] {
+            let row = y * w + x0..y * w + x0 + n;
+            if bicubic {
                 super::warp::fma::bicubic_run(
                     img,
                     w,
@@ -324,11 +324,13 @@ fn candidates_row_fma(
                     &ft[row],
                     &mut ro[x0..x0 + n],
                 );
+            } else {
+                super::warp::fma::bilinear_run(img, w, h, x0, py, &ft[row], &mut ro[x0..x0 + n]);
             }
         }
-        // With the bicubic runs, the disagreement of full groups of eight at once (the same
-        // values: maxima of absolute differences); the rest per pixel.
-        let scalar_from = if bicubic { full } else { 0 };
+        // The disagreement of full groups of eight at once (the same values: maxima of
+        // absolute differences); the rest per pixel.
+        let scalar_from = full;
         for g in (0..scalar_from).step_by(8) {
             let x = x0 + g;
             let i = y * w + x;
@@ -354,32 +356,19 @@ fn candidates_row_fma(
             let (f0, f1) = (tf.ft0[i], tf.ft1[i]);
             let (sx0, sy0) = (px + f0[0], py + f0[1]);
             let (sx1, sy1) = (px + f1[0], py + f1[1]);
-            let (q0, q1) = if bicubic {
-                (r0[x], r1[x])
+            let (q0, q1) = (r0[x], r1[x]);
+            cc[0][j] = if inside(sx0, sy0, w, h) {
+                let e0 = nearest(tf.medge0, w, h, sx0, sy0);
+                tf.s0.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s0.conf(i)) * (1.0 - ew + ew * e0)
             } else {
-                let q = (
-                    sample_rgba(i0, w, h, sx0, sy0, kernel, a),
-                    sample_rgba(i1, w, h, sx1, sy1, kernel, a),
-                );
-                (r0[x], r1[x]) = q;
-                q
+                0.0
             };
-            if j < full {
-                // computed above
+            cc[1][j] = if inside(sx1, sy1, w, h) {
+                let e1 = nearest(tf.medge1, w, h, sx1, sy1);
+                tf.s1.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s1.conf(i)) * (1.0 - ew + ew * e1)
             } else {
-                cc[0][j] = if inside(sx0, sy0, w, h) {
-                    let e0 = nearest(tf.medge0, w, h, sx0, sy0);
-                    tf.s0.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s0.conf(i)) * (1.0 - ew + ew * e0)
-                } else {
-                    0.0
-                };
-                cc[1][j] = if inside(sx1, sy1, w, h) {
-                    let e1 = nearest(tf.medge1, w, h, sx1, sy1);
-                    tf.s1.cov(i).min(1.0) * (ow + (1.0 - ow) * tf.s1.conf(i)) * (1.0 - ew + ew * e1)
-                } else {
-                    0.0
-                };
-            }
+                0.0
+            };
             dd[j] = (q0[0] - q1[0])
                 .abs()
                 .max((q0[1] - q1[1]).abs())

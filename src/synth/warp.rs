@@ -211,6 +211,120 @@ pub(crate) mod fma {
         }
     }
 
+    /// Bilinear samples of the image at the pixels `x0 ..` of row `py` displaced by `ft` (one
+    /// flow per output pixel; `out` as long), borders replicated: eight pixels at a time, their
+    /// positions, taps and weights one pixel per lane, then per pixel the four taps as one
+    /// multiply and three multiply-adds of four channels. The expressions of
+    /// [`super::sample_rgba`]'s bilinear case; differs from it by the fused rounding only
+    /// (unit test: below 1e-6).
+    #[target_feature(enable = "avx2,fma")]
+    pub(crate) fn bilinear_run(
+        img: &[[f32; 4]],
+        w: usize,
+        h: usize,
+        x0: usize,
+        py: f32,
+        ft: &[[f32; 2]],
+        out: &mut [[f32; 4]],
+    ) {
+        let n = ft.len().min(out.len());
+        assert!(img.len() >= w * h && w > 0 && h > 0);
+        let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let (wm, hm) = ((w - 1) as f32, (h - 1) as f32);
+        let (wmi, hmi) = (
+            _mm256_set1_epi32(w as i32 - 1),
+            _mm256_set1_epi32(h as i32 - 1),
+        );
+        let wi = _mm256_set1_epi32(w as i32);
+        let (one, ione) = (_mm256_set1_ps(1.0), _mm256_set1_epi32(1));
+        let mut g = 0;
+        while g < n {
+            let m = (n - g).min(8);
+            let (fx, fy) = if m == 8 {
+                let p = ft[g..g + 8].as_ptr() as *const f32;
+                // SAFETY: eight two-float pixels are 16 floats.
+                let (a, b) = unsafe { (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))) };
+                let order = |v: __m256| {
+                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(v)))
+                };
+                (
+                    order(_mm256_shuffle_ps::<0x88>(a, b)),
+                    order(_mm256_shuffle_ps::<0xDD>(a, b)),
+                )
+            } else {
+                let (mut u, mut v) = ([0f32; 8], [0f32; 8]);
+                for j in 0..8 {
+                    let f = ft[g + j.min(m - 1)];
+                    (u[j], v[j]) = (f[0], f[1]);
+                }
+                // SAFETY: both arrays hold eight floats.
+                unsafe { (_mm256_loadu_ps(u.as_ptr()), _mm256_loadu_ps(v.as_ptr())) }
+            };
+            let sx = _mm256_add_ps(_mm256_add_ps(_mm256_set1_ps((x0 + g) as f32), lanes), fx);
+            let sy = _mm256_add_ps(_mm256_set1_ps(py), fy);
+            // `f32::clamp` (a NaN coordinate gives NaN there and 0 from max here: the scalar
+            // form would index with `NaN as usize` = 0 as well).
+            let xc = _mm256_min_ps(_mm256_max_ps(sx, _mm256_setzero_ps()), _mm256_set1_ps(wm));
+            let yc = _mm256_min_ps(_mm256_max_ps(sy, _mm256_setzero_ps()), _mm256_set1_ps(hm));
+            let (xi, yi) = (_mm256_cvttps_epi32(xc), _mm256_cvttps_epi32(yc));
+            let fxv = _mm256_sub_ps(xc, _mm256_cvtepi32_ps(xi));
+            let fyv = _mm256_sub_ps(yc, _mm256_cvtepi32_ps(yi));
+            let x1 = _mm256_min_epi32(_mm256_add_epi32(xi, ione), wmi);
+            let y1 = _mm256_min_epi32(_mm256_add_epi32(yi, ione), hmi);
+            let (r0, r1) = (_mm256_mullo_epi32(yi, wi), _mm256_mullo_epi32(y1, wi));
+            let (gx, gy) = (_mm256_sub_ps(one, fxv), _mm256_sub_ps(one, fyv));
+            let mut k = [[0i32; 8]; 4];
+            let mut wt = [[0f32; 8]; 4];
+            // SAFETY: every store writes eight lanes into an eight-element array.
+            unsafe {
+                for (t, v) in [
+                    _mm256_add_epi32(r0, xi),
+                    _mm256_add_epi32(r0, x1),
+                    _mm256_add_epi32(r1, xi),
+                    _mm256_add_epi32(r1, x1),
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    _mm256_storeu_si256(k[t].as_mut_ptr() as *mut __m256i, v);
+                }
+                for (t, v) in [
+                    _mm256_mul_ps(gx, gy),
+                    _mm256_mul_ps(fxv, gy),
+                    _mm256_mul_ps(gx, fyv),
+                    _mm256_mul_ps(fxv, fyv),
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    _mm256_storeu_ps(wt[t].as_mut_ptr(), v);
+                }
+            }
+            for j in 0..m {
+                // Every tap index is y w + x with x < w, y < h (clamped above): inside `img`.
+                let px = |t: usize| {
+                    let i = k[t][j] as usize;
+                    debug_assert!(i < w * h);
+                    // SAFETY: i < w h <= img.len() (asserted on entry), one four-float pixel.
+                    unsafe { _mm_loadu_ps(img.get_unchecked(i).as_ptr()) }
+                };
+                let b = |t: usize| _mm_set1_ps(wt[t][j]);
+                let v = _mm_fmadd_ps(
+                    b(3),
+                    px(3),
+                    _mm_fmadd_ps(
+                        b(2),
+                        px(2),
+                        _mm_fmadd_ps(b(1), px(1), _mm_mul_ps(b(0), px(0))),
+                    ),
+                );
+                // SAFETY: one four-float pixel.
+                unsafe { _mm_storeu_ps(out[g + j].as_mut_ptr(), v) };
+            }
+            g += m;
+        }
+    }
+
     /// Bicubic samples of the padded image at the pixels `x0 ..` of row `py` displaced by
     /// `ft` (one flow per output pixel; `out` as long), borders replicated, clamped to [0, 1]:
     /// eight pixels at a time, first their positions, window offsets and Keys weights one
@@ -440,8 +554,9 @@ pub fn warp(
 mod tests {
     use super::*;
 
-    /// The across-pixels AVX2 / FMA run against the portable sampler: within 4e-6 (rounding),
-    /// borders, runs shorter than a group and strong displacements included.
+    /// The across-pixels AVX2 / FMA runs (bicubic and bilinear) against the portable sampler:
+    /// within 4e-6 and 1e-6 (rounding), borders, runs shorter than a group and strong
+    /// displacements included.
     #[test]
     fn fma_run_matches_portable() {
         #[cfg(target_arch = "x86_64")]
@@ -463,18 +578,26 @@ mod tests {
                                 })
                                 .collect();
                             let mut out = vec![[9f32; 4]; n];
+                            let mut lin = vec![[9f32; 4]; n];
                             // SAFETY: as above.
                             unsafe {
-                                fma::bicubic_run(&rgba, w, h, &kc, x0, y as f32, &ft, &mut out)
+                                fma::bicubic_run(&rgba, w, h, &kc, x0, y as f32, &ft, &mut out);
+                                fma::bilinear_run(&rgba, w, h, x0, y as f32, &ft, &mut lin);
                             };
                             for j in 0..n {
                                 let (sx, sy) = ((x0 + j) as f32 + ft[j][0], y as f32 + ft[j][1]);
                                 let p = sample_rgba(&rgba, w, h, sx, sy, Kernel::Bicubic, a);
+                                let q = sample_rgba(&rgba, w, h, sx, sy, Kernel::Bilinear, a);
                                 for c in 0..4 {
                                     assert!(
                                         (p[c] - out[j][c]).abs() < 4e-6,
                                         "{w}x{h} a={a} ({sx}, {sy}): {p:?} {:?}",
                                         out[j]
+                                    );
+                                    assert!(
+                                        (q[c] - lin[j][c]).abs() < 1e-6,
+                                        "bilinear {w}x{h} ({sx}, {sy}): {q:?} {:?}",
+                                        lin[j]
                                     );
                                 }
                             }
