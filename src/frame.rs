@@ -69,7 +69,11 @@ pub fn rgb8_to_f32(img: &image::RgbImage) -> RgbF32 {
 pub fn f32_to_rgb8(a: &RgbF32) -> image::RgbImage {
     let (h, w, c) = a.dim();
     assert_eq!(c, 3, "RgbF32 must have 3 channels");
-    let data: Vec<u8> = a.iter().map(|&v| quantize(v)).collect();
+    // Over the contiguous slice where there is one (the usual case), so the loop vectorizes.
+    let data: Vec<u8> = match a.as_slice() {
+        Some(s) => s.iter().map(|&v| quantize(v)).collect(),
+        None => a.iter().map(|&v| quantize(v)).collect(),
+    };
     image::RgbImage::from_raw(w as u32, h as u32, data).expect("buffer size matches shape")
 }
 
@@ -81,7 +85,15 @@ pub fn quantize(v: f32) -> u8 {
 
 /// BT.601 luma (0.299 R + 0.587 G + 0.114 B) of a working image.
 pub fn luma(a: &RgbF32) -> GrayF32 {
-    let (h, w, _) = a.dim();
+    let (h, w, c) = a.dim();
+    if let (Some(s), 3) = (a.as_slice(), c) {
+        // The same expression over the contiguous pixels (no per-element index arithmetic).
+        let v: Vec<f32> = s
+            .chunks_exact(3)
+            .map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2])
+            .collect();
+        return Array2::from_shape_vec((h, w), v).expect("h w pixels");
+    }
     Array2::from_shape_fn((h, w), |(y, x)| {
         0.299 * a[[y, x, 0]] + 0.587 * a[[y, x, 1]] + 0.114 * a[[y, x, 2]]
     })
@@ -583,6 +595,45 @@ pub fn gray16_to_gray8(img: &Gray16Image) -> image::GrayImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The contiguous fast forms of `luma` and `f32_to_rgb8` equal their per-index forms (the
+    /// same expressions): a standard-layout image against the same values in a strided view.
+    #[test]
+    fn contiguous_luma_and_quantize_equal_the_indexed_forms() {
+        let (h, w) = (7, 11);
+        let img = RgbF32::from_shape_fn((h, w, 3), |(y, x, c)| {
+            ((y * 131 + x * 17 + c * 7) % 97) as f32 / 80.0 - 0.1
+        });
+        // The same pixels in every other column of a wider image: not contiguous.
+        let wide = RgbF32::from_shape_fn((h, 2 * w, 3), |(y, x, c)| {
+            if x % 2 == 0 {
+                img[[y, x / 2, c]]
+            } else {
+                f32::NAN
+            }
+        });
+        let view = wide.slice(ndarray::s![.., ..;2, ..]);
+        assert!(view.as_slice().is_none());
+        let lv = Array2::from_shape_fn((h, w), |(y, x)| {
+            0.299 * view[[y, x, 0]] + 0.587 * view[[y, x, 1]] + 0.114 * view[[y, x, 2]]
+        });
+        let l = luma(&img);
+        assert!(l
+            .iter()
+            .zip(lv.iter())
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+        // Column-major storage takes the indexed forms of both functions.
+        use ndarray::ShapeBuilder;
+        let fortran = RgbF32::from_shape_fn((h, w, 3).f(), |i| img[i]);
+        assert!(fortran.as_slice().is_none());
+        assert!(luma(&fortran)
+            .iter()
+            .zip(lv.iter())
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+        let qi: Vec<u8> = view.iter().map(|&v| quantize(v)).collect();
+        assert_eq!(f32_to_rgb8(&img).as_raw(), &qi);
+        assert_eq!(f32_to_rgb8(&fortran).as_raw(), &qi);
+    }
 
     #[test]
     fn rationals_parse_reduce_and_compare() {
