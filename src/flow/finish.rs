@@ -14,7 +14,7 @@
 
 use super::field::FlowField;
 use super::masks::{edge_row, exp_fast, FlowMasks};
-use super::options::MaskOptions;
+use super::options::{MaskOptions, MaskSet};
 use super::plane::{rows_per_task, Plane, Upsampler};
 use super::simd::{avx2_copy, dispatch};
 use ndarray::Array2;
@@ -55,6 +55,9 @@ struct Rows<'a> {
     high: &'a mut [f32],
     /// `|V|` here; [`finish_direction`] turns it into `M_static` once `max |V|` is known.
     mag: &'a mut [f32],
+    /// Every mask; false: only `fb` and `edge` (`MaskSet::FbAndEdge`; `occ`, `conf`, `high`
+    /// and `mag` are then scratch left unspecified, and the row's largest `|V|` is 0).
+    all: bool,
 }
 
 /// Row `y` of the flow and of every mask but `M_static` (its `|V|` instead); `up`, `cu`, `dn`:
@@ -89,19 +92,28 @@ fn finish_row(
     let inv_sig = 1.0 / o.occlusion_sigma;
     let inv_sv = 1.0 / o.sigma_v;
     let thr = o.occlusion_threshold;
-    for x in 0..wd {
-        let e = rf[x].sqrt();
-        rf[x] = e;
-        // A NaN error counts as occluded (`<=` is false for NaN).
-        ro[x] = !(rc[x] > 0.0 && e <= thr);
-        let q = e * inv_sig;
-        rc[x] *= exp_fast(-(q * q));
+    if r.all {
+        for x in 0..wd {
+            let e = rf[x].sqrt();
+            rf[x] = e;
+            // A NaN error counts as occluded (`<=` is false for NaN).
+            ro[x] = !(rc[x] > 0.0 && e <= thr);
+            let q = e * inv_sig;
+            rc[x] *= exp_fast(-(q * q));
+        }
+    } else {
+        for e in rf.iter_mut() {
+            *e = e.sqrt();
+        }
     }
     // Motion boundary: central differences, one-sided at the borders (as `compute_masks`).
     let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
     let sdy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
     let (uu, uv, du, dv) = (&up.0[..wd], &up.1[..wd], &dn.0[..wd], &dn.1[..wd]);
     edge_row(re, (ru, rv), (uu, uv), (du, dv), sdy, inv_sv);
+    if !r.all {
+        return 0.0;
+    }
     let (k, tau) = (o.k, o.tau);
     for x in 0..wd {
         let m = (ru[x] * ru[x] + rv[x] * rv[x]).sqrt();
@@ -326,14 +338,17 @@ fn masks_scalar(
     for x in lo..hi {
         let e = r.fb[x].sqrt();
         r.fb[x] = e;
-        r.occ[x] = !(r.conf[x] > 0.0 && e <= o.occlusion_threshold);
-        let q = e * inv_sig;
-        r.conf[x] *= exp_fast(-(q * q));
         let (xl, xr) = (x.saturating_sub(1), (x + 1).min(wd - 1));
         let sdx = if xr > xl { 1.0 / (xr - xl) as f32 } else { 0.0 };
         let (ux, vx) = ((cu.0[xr] - cu.0[xl]) * sdx, (cu.1[xr] - cu.1[xl]) * sdx);
         let (uy, vy) = ((dn.0[x] - up.0[x]) * sdy, (dn.1[x] - up.1[x]) * sdy);
         r.edge[x] = exp_fast(-(ux * ux + vx * vx + uy * uy + vy * vy).sqrt() * inv_sv);
+        if !r.all {
+            continue;
+        }
+        r.occ[x] = !(r.conf[x] > 0.0 && e <= o.occlusion_threshold);
+        let q = e * inv_sig;
+        r.conf[x] *= exp_fast(-(q * q));
         let m = (cu.0[x] * cu.0[x] + cu.1[x] * cu.1[x]).sqrt();
         r.high[x] = 1.0 / (1.0 + exp_fast(-o.k * (m - o.tau)));
         r.mag[x] = m;
@@ -413,7 +428,27 @@ unsafe fn finish_row_fma(
         }};
     }
     let mut x = 1;
-    while x < 1 + n8 {
+    // Only the forward-backward error and M_edge.
+    while !r.all && x < 1 + n8 {
+        let e = _mm256_sqrt_ps(ld!(r.fb, x));
+        let ux = _mm256_mul_ps(_mm256_sub_ps(ld!(ru, x + 1), ld!(ru, x - 1)), half);
+        let vx = _mm256_mul_ps(_mm256_sub_ps(ld!(rv, x + 1), ld!(rv, x - 1)), half);
+        let uy = _mm256_mul_ps(_mm256_sub_ps(ld!(du, x), ld!(uu, x)), sdy);
+        let vy = _mm256_mul_ps(_mm256_sub_ps(ld!(dv, x), ld!(uv, x)), sdy);
+        let g2 = _mm256_fmadd_ps(
+            vy,
+            vy,
+            _mm256_fmadd_ps(uy, uy, _mm256_fmadd_ps(vx, vx, _mm256_mul_ps(ux, ux))),
+        );
+        let edge = exp8(_mm256_xor_ps(_mm256_mul_ps(_mm256_sqrt_ps(g2), isv), neg));
+        // SAFETY: x + 8 <= 1 + n8 <= wd - 1, inside every row slice.
+        unsafe {
+            _mm256_storeu_ps(r.fb.as_mut_ptr().add(x), e);
+            _mm256_storeu_ps(r.edge.as_mut_ptr().add(x), edge);
+        }
+        x += 8;
+    }
+    while r.all && x < 1 + n8 {
         let e = _mm256_sqrt_ps(ld!(r.fb, x));
         let inside = ld!(r.conf, x);
         // Occluded unless in frame and e <= threshold (NaN: occluded).
@@ -453,7 +488,11 @@ unsafe fn finish_row_fma(
     }
     masks_scalar(c, y, up, cu, dn, &mut r, 0, 1.min(wd));
     masks_scalar(c, y, up, cu, dn, &mut r, (1 + n8).min(wd), wd);
-    max_finite(&r.mag[..wd])
+    if r.all {
+        max_finite(&r.mag[..wd])
+    } else {
+        0.0
+    }
 }
 
 /// `M_static = clamp(1 - |V| / max, 0, 1)` in place over `|V|` (1 everywhere when `max` is 0).
@@ -545,15 +584,34 @@ pub(crate) fn finish_direction(
         high_motion,
         static_region,
     } = m;
+    let all = o.set == MaskSet::All;
+    if !all {
+        // Not computed: 0 x 0 (their storage is given back).
+        *occlusion = Array2::from_elem((0, 0), false);
+        for a in [
+            &mut *occlusion_confidence,
+            &mut *high_motion,
+            &mut *static_region,
+        ] {
+            *a = Array2::zeros((0, 0));
+        }
+    }
     let mut d_u = Dest::new(&mut flow.u, h, w);
     let mut d_v = Dest::new(&mut flow.v, h, w);
-    let mut d_occ = Dest::new(occlusion, h, w);
-    let mut d_conf = Dest::new(occlusion_confidence, h, w);
     let mut d_fb = Dest::new(fb_error, h, w);
     let mut d_edge = Dest::new(edge, h, w);
-    let mut d_high = Dest::new(high_motion, h, w);
-    let mut d_stat = Dest::new(static_region, h, w);
+    let mut rest = all.then(|| {
+        (
+            Dest::new(occlusion, h, w),
+            Dest::new(occlusion_confidence, h, w),
+            Dest::new(high_motion, h, w),
+            Dest::new(static_region, h, w),
+        )
+    });
     if w > 0 && h > 0 {
+        let extra = rest
+            .as_mut()
+            .map(|(occ, conf, high, stat)| (occ.slice(), conf.slice(), high.slice(), stat.slice()));
         fill(
             v,
             opp,
@@ -561,28 +619,22 @@ pub(crate) fn finish_direction(
             h,
             factor,
             o,
-            [
-                d_u.slice(),
-                d_v.slice(),
-                d_conf.slice(),
-                d_fb.slice(),
-                d_edge.slice(),
-                d_high.slice(),
-                d_stat.slice(),
-            ],
-            d_occ.slice(),
+            [d_u.slice(), d_v.slice(), d_fb.slice(), d_edge.slice()],
+            extra,
         );
     }
     // SAFETY: `fill` wrote every element (or there are none).
     unsafe {
         d_u.done();
         d_v.done();
-        d_occ.done();
-        d_conf.done();
         d_fb.done();
         d_edge.done();
-        d_high.done();
-        d_stat.done();
+        if let Some((occ, conf, high, stat)) = rest {
+            occ.done();
+            conf.done();
+            high.done();
+            stat.done();
+        }
     }
 }
 
@@ -607,8 +659,16 @@ fn row(
     dispatch!(c.o.cpu, finish_row, finish_row_avx2, (c, y, up, cu, dn, r))
 }
 
-/// The pass of [`finish_direction`] into the outputs `[u, v, conf, fb, edge, high,
-/// static]` and `occ` (each `w h` long, `w, h >= 1`); writes every element.
+/// The outputs of [`fill`] beyond the flow, `fb` and `edge`: `occ`, `conf`, `high`, `static`.
+type Extra<'a> = (
+    &'a mut [MaybeUninit<bool>],
+    &'a mut [MaybeUninit<f32>],
+    &'a mut [MaybeUninit<f32>],
+    &'a mut [MaybeUninit<f32>],
+);
+
+/// The pass of [`finish_direction`] into the outputs `[u, v, fb, edge]` and, where given,
+/// `extra` (each `w h` long, `w, h >= 1`); writes every element of each.
 #[allow(clippy::too_many_arguments)]
 fn fill(
     v: &CoarseFlow,
@@ -617,8 +677,8 @@ fn fill(
     h: usize,
     factor: f32,
     o: &MaskOptions,
-    outs: [&mut [MaybeUninit<f32>]; 7],
-    occ: &mut [MaybeUninit<bool>],
+    outs: [&mut [MaybeUninit<f32>]; 4],
+    extra: Option<Extra<'_>>,
 ) {
     let (cw, ch) = (v.u.w, v.u.h);
     let n = cw * ch;
@@ -654,18 +714,34 @@ fn fill(
     // Every output row, computed in scratch rows and stored once (`|V|` in place of
     // `M_static`), and the largest |V|.
     let nb = bh * w;
-    let [o_u, o_v, o_conf, o_fb, o_edge, o_high, o_stat] = outs;
+    let [o_u, o_v, o_fb, o_edge] = outs;
+    let all = extra.is_some();
+    // The chunks of the optional outputs, one entry per chunk of the others either way.
+    let nchunks = o_u.len().div_ceil(nb);
+    let (extra_chunks, o_stat): (Vec<Option<Extra<'_>>>, _) = match extra {
+        Some((occ, conf, high, stat)) => {
+            // SAFETY (of the view below): `stat` is written through these chunks before
+            // the M_static pass reads it.
+            let stat_ptr: *mut [MaybeUninit<f32>] = stat;
+            let chunks = occ
+                .chunks_mut(nb)
+                .zip(conf.chunks_mut(nb))
+                .zip(high.chunks_mut(nb))
+                .zip(unsafe { &mut *stat_ptr }.chunks_mut(nb))
+                .map(|(((a, b), c), d)| Some((a, b, c, d)))
+                .collect();
+            (chunks, Some(stat_ptr))
+        }
+        None => ((0..nchunks).map(|_| None).collect(), None),
+    };
     let max = o_u
         .par_chunks_mut(nb)
         .zip(o_v.par_chunks_mut(nb))
-        .zip(occ.par_chunks_mut(nb))
-        .zip(o_conf.par_chunks_mut(nb))
         .zip(o_fb.par_chunks_mut(nb))
         .zip(o_edge.par_chunks_mut(nb))
-        .zip(o_high.par_chunks_mut(nb))
-        .zip(o_stat.par_chunks_mut(nb))
+        .zip(extra_chunks.into_par_iter())
         .enumerate()
-        .map(|(bi, (((((((bu, bv), bo), bc), bf), be), bhm), bs))| {
+        .map(|(bi, ((((bu, bv), bf), be), mut bx))| {
             // Full-size flow rows y - 1, y, y + 1 in a ring of three (row r in slot r % 3).
             let mut ring: [(Vec<f32>, Vec<f32>); 3] =
                 std::array::from_fn(|_| (vec![0.0f32; w], vec![0.0f32; w]));
@@ -700,6 +776,7 @@ fn fill(
                     edge: s_edge,
                     high: s_high,
                     mag: s_stat,
+                    all,
                 };
                 let (pu, pc, pd) = (pick(yu), pick(y), pick(yd));
                 let m = row(&c, y, pu, pc, pd, rr);
@@ -707,18 +784,23 @@ fn fill(
                 let s = i * w..(i + 1) * w;
                 put(&mut bu[s.clone()], pc.0);
                 put(&mut bv[s.clone()], pc.1);
-                put(&mut bo[s.clone()], &so);
-                put(&mut bc[s.clone()], s_conf);
                 put(&mut bf[s.clone()], s_fb);
                 put(&mut be[s.clone()], s_edge);
-                put(&mut bhm[s.clone()], s_high);
-                put(&mut bs[s], s_stat);
+                if let Some((bo, bc, bhm, bs)) = &mut bx {
+                    put(&mut bo[s.clone()], &so);
+                    put(&mut bc[s.clone()], s_conf);
+                    put(&mut bhm[s.clone()], s_high);
+                    put(&mut bs[s], s_stat);
+                }
             }
             best
         })
         .reduce(|| 0.0f32, f32::max);
-    // SAFETY: the pass above wrote every element of `o_stat`.
-    let stat = unsafe { &mut *(o_stat as *mut [MaybeUninit<f32>] as *mut [f32]) };
-    stat.par_chunks_mut(nb)
-        .for_each(|s| dispatch!(o.cpu, static_from_mag, static_from_mag_avx2, (s, max)));
+    if let Some(stat) = o_stat {
+        // SAFETY: the pass above wrote every element of `stat` (through its chunks, which
+        // are gone now).
+        let stat = unsafe { &mut *(stat as *mut [f32]) };
+        stat.par_chunks_mut(nb)
+            .for_each(|s| dispatch!(o.cpu, static_from_mag, static_from_mag_avx2, (s, max)));
+    }
 }

@@ -35,7 +35,7 @@ mod warp;
 
 pub use field::FlowField;
 pub use masks::{compute_masks, FlowMasks};
-pub use options::{FlowOptions, MaskOptions, Quality};
+pub use options::{FlowOptions, MaskOptions, MaskSet, Quality};
 pub use viz::flow_to_color;
 pub use warp::{backward_warp_bilinear, backward_warp_bilinear_rgb, backward_warp_reference};
 

@@ -239,8 +239,21 @@ pub struct MaskOptions {
     pub tau: f32,
     /// `k` of eq. 21.
     pub k: f32,
+    /// Which masks [`super::bidirectional_with`] computes (default: all).
+    pub set: MaskSet,
     /// Which kernel forms run (default: the best this CPU has).
     pub cpu: crate::cpu::CpuLevel,
+}
+
+/// Which masks of [`super::FlowMasks`] a bidirectional run computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum MaskSet {
+    /// Every mask.
+    #[default]
+    All,
+    /// Only `fb_error` and `edge` (what the `composite` synthesis reads); the other masks are
+    /// left 0 x 0, and their work is not done.
+    FbAndEdge,
 }
 
 impl Default for MaskOptions {
@@ -251,6 +264,7 @@ impl Default for MaskOptions {
             sigma_v: 1.0,
             tau: 5.0,
             k: 2.0,
+            set: MaskSet::All,
             cpu: crate::cpu::CpuLevel::detect(),
         }
     }

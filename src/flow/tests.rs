@@ -660,3 +660,52 @@ fn fma_vs_avx2_cpu() {
         );
     }
 }
+
+/// `MaskSet::FbAndEdge` (what `composite` asks for) gives the same flows, forward-backward
+/// error and M_edge as `MaskSet::All`, bit for bit, at every kernel level, leaves the other
+/// masks 0 x 0, and a `FlowPair` reused across both sets is filled right each time.
+#[test]
+fn fb_and_edge_set_equals_the_full_set() {
+    use super::options::{MaskOptions, MaskSet};
+    let (w, h) = (150, 94);
+    let a = texture(w, h, 0.0, 0.0);
+    let b = texture(w, h, 2.6, -1.3);
+    let ga = a.to_array().mapv(|v| v / 255.0);
+    let gb = b.to_array().mapv(|v| v / 255.0);
+    for cpu in [CpuLevel::Reference, CpuLevel::Avx2, CpuLevel::Avx2Fma] {
+        let fo = super::FlowOptions {
+            cpu,
+            ..super::FlowOptions::default()
+        };
+        let all = MaskOptions {
+            cpu,
+            ..MaskOptions::default()
+        };
+        let some = MaskOptions {
+            set: MaskSet::FbAndEdge,
+            ..all.clone()
+        };
+        let full = super::bidirectional_with(&ga, &gb, &fo, &all).unwrap();
+        let mut reused = super::FlowPair::empty();
+        for (mo, again) in [(&some, false), (&all, false), (&some, true)] {
+            super::bidirectional_into(&ga, &gb, &fo, mo, &mut reused).unwrap();
+            assert_eq!(reused.forward, full.forward, "{cpu:?} again {again}");
+            assert_eq!(reused.backward, full.backward);
+            for (m, f) in [
+                (&reused.forward_masks, &full.forward_masks),
+                (&reused.backward_masks, &full.backward_masks),
+            ] {
+                assert_eq!(m.fb_error, f.fb_error);
+                assert_eq!(m.edge, f.edge);
+                if mo.set == MaskSet::All {
+                    assert_eq!(m, f);
+                } else {
+                    assert_eq!(m.occlusion.dim(), (0, 0));
+                    assert_eq!(m.occlusion_confidence.dim(), (0, 0));
+                    assert_eq!(m.high_motion.dim(), (0, 0));
+                    assert_eq!(m.static_region.dim(), (0, 0));
+                }
+            }
+        }
+    }
+}

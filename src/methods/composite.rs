@@ -96,7 +96,14 @@ impl CompositeOptions {
 pub(crate) fn pair_flows(a: &GrayF32, b: &GrayF32, opts: &FlowOptions) -> Result<FlowPair> {
     let (h, w) = a.dim();
     if w >= opts.patch_size && h >= opts.patch_size {
-        return flow::bidirectional(a, b, opts);
+        // The synthesis reads the forward-backward error and M_edge only: the other masks are
+        // not computed (left 0 x 0).
+        let mopts = flow::MaskOptions {
+            set: flow::MaskSet::FbAndEdge,
+            cpu: opts.cpu,
+            ..flow::MaskOptions::default()
+        };
+        return flow::bidirectional_with(a, b, opts, &mopts);
     }
     if b.dim() != a.dim() {
         return Err(Error::mismatch(
