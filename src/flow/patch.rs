@@ -364,12 +364,12 @@ unsafe fn prepare8_fma<const P: usize>(lv: &LevelImages, x0: usize, y0: usize) -
         let z = _mm256_setzero_ps();
         let (mut sum, mut hxx, mut hxy, mut hyy, mut sgx, mut sgy) = (z, z, z, z, z, z);
         let mut rows = [z; 8];
-        for i in 0..8 {
+        for (i, slot) in rows.iter_mut().enumerate() {
             let o = (y0 + i) * w + x0;
             let r = _mm256_loadu_ps(pi.add(o));
             let a = _mm256_loadu_ps(px.add(o));
             let b = _mm256_loadu_ps(py.add(o));
-            rows[i] = r;
+            *slot = r;
             _mm256_storeu_ps(gxo.add(8 * i), a);
             _mm256_storeu_ps(gyo.add(8 * i), b);
             sum = _mm256_add_ps(sum, r);
