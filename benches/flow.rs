@@ -1,4 +1,5 @@
-//! Criterion bench of the flow stage: `bidirectional` (V01, V10 and all masks) and one-direction
+//! Criterion bench of the flow stage: `bidirectional` (V01, V10 and all masks; in the CPU-time
+//! figures also with only the masks `composite` reads, `MaskSet::FbAndEdge`) and one-direction
 //! `estimate_flow` per preset at 640x360 (Sintel alley_1) and 1280x720 (Big Buck Bunny HD), then
 //! OpenCV DIS FAST / MEDIUM timed in the same run by `benches/peers/dis_compare.py --time-only`
 //! (2 threads, as `RAYON_NUM_THREADS` defaults to the 2 cores here). Skips when ../shared is
@@ -10,7 +11,7 @@
 
 use brushflow::flow::{
     bidirectional, bidirectional_into, compute_masks, estimate_flow, FlowOptions, FlowPair,
-    MaskOptions,
+    MaskOptions, MaskSet,
 };
 use brushflow::frame::{luma, rgb8_to_f32, GrayF32};
 use criterion::{criterion_group, Criterion};
@@ -117,6 +118,24 @@ fn cpu_times() {
                 bidirectional_into(&a, &b, &o, &mo, &mut pair).unwrap();
             }
             let bi_into = (cpu_ms() - c) / n as f64;
+            // What the composite runs: only the masks it reads (fb error, M_edge), into a
+            // reused FlowPair.
+            let mc = MaskOptions {
+                set: MaskSet::FbAndEdge,
+                ..MaskOptions::default()
+            };
+            let mut cpair = FlowPair::empty();
+            bidirectional_into(&a, &b, &o, &mc, &mut cpair).unwrap();
+            let c = cpu_ms();
+            let mut cwalls = Vec::with_capacity(n);
+            for _ in 0..n {
+                let t = std::time::Instant::now();
+                bidirectional_into(&a, &b, &o, &mc, &mut cpair).unwrap();
+                cwalls.push(t.elapsed().as_secs_f64() * 1000.0);
+            }
+            let bi_comp = (cpu_ms() - c) / n as f64;
+            cwalls.sort_by(f64::total_cmp);
+            let cwall = cwalls[n / 2];
             let c = cpu_ms();
             for _ in 0..n {
                 estimate_flow(&a, &b, &o, None).unwrap();
@@ -132,6 +151,7 @@ fn cpu_times() {
             }
             let m = (cpu_ms() - c) / n as f64;
             println!("brushflow {size} {q}: bidirectional median wall {wall:.2} ms; CPU time: bidirectional {bi:.1} ms (into a reused FlowPair {bi_into:.1} ms), one direction {one:.1} ms, masks of one direction {m:.1} ms per call");
+            println!("brushflow {size} {q}: with the masks composite reads (fb error, M_edge) into a reused FlowPair: median wall {cwall:.2} ms, CPU {bi_comp:.1} ms per call");
         }
     }
 }
