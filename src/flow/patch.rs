@@ -160,8 +160,10 @@ fn prepare<const P: usize, const F: bool>(lv: &LevelImages, x0: usize, y0: usize
 }
 
 /// `[sum W, sum gx W, sum gy W, sum W^2, sum W T]` of the target patch at top-left (xw, yw).
+/// `G` false: the gradient sums are not needed (an SSD only); the FMA kernel then leaves them
+/// 0 (each other sum is the same either way).
 #[inline(always)]
-fn sums<const P: usize, const F: bool>(
+fn sums<const P: usize, const F: bool, const G: bool>(
     tp: &Template<P>,
     i1: &Padded,
     xw: f32,
@@ -170,7 +172,7 @@ fn sums<const P: usize, const F: bool>(
     #[cfg(target_arch = "x86_64")]
     if F && P == 8 {
         // SAFETY: `F` is only set by the AVX2 + FMA entry points, after `CpuLevel::fma()`.
-        if let Some(s) = unsafe { sums8_fma(tp, i1, xw, yw) } {
+        if let Some(s) = unsafe { sums8_fma::<P, G>(tp, i1, xw, yw) } {
             return s;
         }
     }
@@ -260,7 +262,7 @@ unsafe fn hsum5(
 /// The CPU must support AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn sums8_fma<const P: usize>(
+unsafe fn sums8_fma<const P: usize, const G: bool>(
     tp: &Template<P>,
     i1: &Padded,
     xw: f32,
@@ -309,8 +311,10 @@ unsafe fn sums8_fma<const P: usize>(
             let top = _mm256_fmadd_ps(w01, r0s, _mm256_mul_ps(w00, r0));
             let wv = _mm256_fmadd_ps(w11, r1s, _mm256_fmadd_ps(w10, r1, top));
             aw = _mm256_add_ps(aw, wv);
-            agx = _mm256_fmadd_ps(_mm256_loadu_ps(gx.as_ptr().add(8 * i)), wv, agx);
-            agy = _mm256_fmadd_ps(_mm256_loadu_ps(gy.as_ptr().add(8 * i)), wv, agy);
+            if G {
+                agx = _mm256_fmadd_ps(_mm256_loadu_ps(gx.as_ptr().add(8 * i)), wv, agx);
+                agy = _mm256_fmadd_ps(_mm256_loadu_ps(gy.as_ptr().add(8 * i)), wv, agy);
+            }
             aww = _mm256_fmadd_ps(wv, wv, aww);
             awt = _mm256_fmadd_ps(_mm256_loadu_ps(t.as_ptr().add(8 * i)), wv, awt);
             r0 = r1;
@@ -418,7 +422,7 @@ fn eval<const P: usize, const F: bool>(
     v: f32,
 ) -> (f32, f32, f32) {
     let (u, v) = clamp_flow(i1, P, x0, y0, u, v);
-    let s = sums::<P, F>(tp, i1, x0 as f32 + u, y0 as f32 + v);
+    let s = sums::<P, F, false>(tp, i1, x0 as f32 + u, y0 as f32 + v);
     (u, v, ssd_of(tp, &s))
 }
 
@@ -439,7 +443,7 @@ fn descend_flow<const P: usize, const F: bool>(
     let n = (P * P) as f32;
     if tp.ok {
         for _ in 0..iters {
-            let s = sums::<P, F>(tp, i1, x0 as f32 + u, y0 as f32 + v);
+            let s = sums::<P, F, true>(tp, i1, x0 as f32 + u, y0 as f32 + v);
             let m = s[0] / n;
             let bx = s[1] - m * tp.sgx - tp.sgxt;
             let by = s[2] - m * tp.sgy - tp.sgyt;
