@@ -649,10 +649,28 @@ impl Drop for PairContext {
 fn hist_distance(a: &[f32], b: &[f32]) -> f32 {
     const BINS: usize = 16;
     let hist = |img: &[f32]| {
+        // Integer counts in four interleaved copies (no chain of dependent increments of one
+        // bin in flat areas), summed at the end: the same counts as adding 1.0 per pixel (exact
+        // in f32 below 2^24 pixels per bin).
+        // The bins of 256 pixels at a time first (a loop that vectorizes; `as u32` saturates
+        // and maps NaN to 0 as `as usize` does), then the increments.
+        let mut cnt = [[[0u32; BINS]; 3]; 4];
+        let mut idx = [0u8; 768];
+        for chunk in img.chunks(768) {
+            for (d, &v) in idx.iter_mut().zip(chunk) {
+                *d = ((v.clamp(0.0, 1.0) * BINS as f32) as u32).min(BINS as u32 - 1) as u8;
+            }
+            for (k, p) in idx[..chunk.len()].chunks_exact(3).enumerate() {
+                let h = &mut cnt[k & 3];
+                for c in 0..3 {
+                    h[c][p[c] as usize] += 1;
+                }
+            }
+        }
         let mut hst = [[0f32; BINS]; 3];
-        for p in img.chunks_exact(3) {
-            for c in 0..3 {
-                hst[c][((p[c].clamp(0.0, 1.0) * BINS as f32) as usize).min(BINS - 1)] += 1.0;
+        for c in 0..3 {
+            for b in 0..BINS {
+                hst[c][b] = (cnt[0][c][b] + cnt[1][c][b] + cnt[2][c][b] + cnt[3][c][b]) as f32;
             }
         }
         hst
@@ -719,10 +737,29 @@ fn max_filter(d: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     let mut tmp = vec![0f32; w * h];
     tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         let src = &d[y * w..y * w + w];
-        for (x, o) in row.iter_mut().enumerate() {
-            *o = src[x.saturating_sub(r)..=(x + r).min(w - 1)]
+        let window = |x: usize| {
+            src[x.saturating_sub(r)..=(x + r).min(w - 1)]
                 .iter()
-                .fold(0f32, |a, &b| a.max(b));
+                .fold(0f32, |a, &b| a.max(b))
+        };
+        if w <= 2 * r + 1 {
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = window(x);
+            }
+            return;
+        }
+        // Interior windows as shifted slices (the same fold order: from 0, left to right),
+        // so the loop vectorizes; the r columns at each border clipped as above.
+        let n = w - 2 * r;
+        let out = &mut row[r..r + n];
+        out.fill(0.0);
+        for k in 0..=2 * r {
+            for (o, &v) in out.iter_mut().zip(&src[k..k + n]) {
+                *o = o.max(v);
+            }
+        }
+        for x in (0..r).chain(w - r..w) {
+            row[x] = window(x);
         }
     });
     let mut out = vec![0f32; w * h];
@@ -1354,11 +1391,53 @@ mod tests {
         }
     }
 
+    /// The histogram distance counts in integers: the same value as adding 1.0 per pixel.
+    #[test]
+    fn hist_distance_matches_float_counting() {
+        let (w, h) = (37, 23);
+        let img = |m: usize| -> Vec<f32> {
+            (0..w * h * 3)
+                .map(|i| ((i * 7919 + m * 104729) % 211) as f32 / 180.0 - 0.08)
+                .collect()
+        };
+        let (a, b) = (img(1), img(2));
+        let hist = |img: &[f32]| {
+            let mut hst = [[0f32; 16]; 3];
+            for p in img.chunks_exact(3) {
+                for c in 0..3 {
+                    hst[c][((p[c].clamp(0.0, 1.0) * 16.0) as usize).min(15)] += 1.0;
+                }
+            }
+            hst
+        };
+        let (ha, hb) = (hist(&a), hist(&b));
+        let n = (a.len() / 3) as f32;
+        let mut d = 0.0;
+        for c in 0..3 {
+            for k in 0..16 {
+                d += (ha[c][k] - hb[c][k]).abs() / n;
+            }
+        }
+        assert_eq!(hist_distance(&a, &b).to_bits(), (d / 6.0f32).to_bits());
+        assert_eq!(hist_distance(&a, &a), 0.0);
+    }
+
     #[test]
     fn max_filter_matches_brute_force() {
-        for (w, h, r) in [(13, 7, 2), (1, 1, 2), (4, 9, 3), (30, 2, 1)] {
+        // Widths below, at and above one window (2 r + 1), and negative values (the windows
+        // fold from 0).
+        for (w, h, r) in [
+            (13, 7, 2),
+            (1, 1, 2),
+            (4, 9, 3),
+            (30, 2, 1),
+            (5, 3, 2),
+            (6, 4, 2),
+            (7, 5, 3),
+            (41, 3, 2),
+        ] {
             let d: Vec<f32> = (0..w * h)
-                .map(|i| ((i * 7919) % 89) as f32 / 89.0)
+                .map(|i| ((i * 7919) % 89) as f32 / 89.0 - 0.2)
                 .collect();
             let fast = max_filter(&d, w, h, r);
             for y in 0..h {
