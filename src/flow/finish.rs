@@ -13,7 +13,7 @@
 //! same sample. The small plane stays in cache; the full-size W is never gathered.
 
 use super::field::FlowField;
-use super::masks::{edge_row, exp_fast, FlowMasks};
+use super::masks::{edge_row, exp_fast, occlusion_row, FlowMasks};
 use super::options::{MaskOptions, MaskSet};
 use super::plane::{rows_per_task, Plane, Upsampler};
 use super::simd::{avx2_copy, dispatch};
@@ -93,14 +93,7 @@ fn finish_row(
     let inv_sv = 1.0 / o.sigma_v;
     let thr = o.occlusion_threshold;
     if r.all {
-        for x in 0..wd {
-            let e = rf[x].sqrt();
-            rf[x] = e;
-            // A NaN error counts as occluded (`<=` is false for NaN).
-            ro[x] = !(rc[x] > 0.0 && e <= thr);
-            let q = e * inv_sig;
-            rc[x] *= exp_fast(-(q * q));
-        }
+        occlusion_row(rf, ro, rc, thr, inv_sig);
     } else {
         for e in rf.iter_mut() {
             *e = e.sqrt();
@@ -427,20 +420,27 @@ unsafe fn finish_row_fma(
             unsafe { _mm256_loadu_ps(s.as_ptr().add(i)) }
         }};
     }
+    // M_edge of pixels x .. x + 8 (central differences).
+    macro_rules! edge8 {
+        ($x:expr) => {{
+            let x: usize = $x;
+            let ux = _mm256_mul_ps(_mm256_sub_ps(ld!(ru, x + 1), ld!(ru, x - 1)), half);
+            let vx = _mm256_mul_ps(_mm256_sub_ps(ld!(rv, x + 1), ld!(rv, x - 1)), half);
+            let uy = _mm256_mul_ps(_mm256_sub_ps(ld!(du, x), ld!(uu, x)), sdy);
+            let vy = _mm256_mul_ps(_mm256_sub_ps(ld!(dv, x), ld!(uv, x)), sdy);
+            let g2 = _mm256_fmadd_ps(
+                vy,
+                vy,
+                _mm256_fmadd_ps(uy, uy, _mm256_fmadd_ps(vx, vx, _mm256_mul_ps(ux, ux))),
+            );
+            exp8(_mm256_xor_ps(_mm256_mul_ps(_mm256_sqrt_ps(g2), isv), neg))
+        }};
+    }
     let mut x = 1;
     // Only the forward-backward error and M_edge.
     while !r.all && x < 1 + n8 {
         let e = _mm256_sqrt_ps(ld!(r.fb, x));
-        let ux = _mm256_mul_ps(_mm256_sub_ps(ld!(ru, x + 1), ld!(ru, x - 1)), half);
-        let vx = _mm256_mul_ps(_mm256_sub_ps(ld!(rv, x + 1), ld!(rv, x - 1)), half);
-        let uy = _mm256_mul_ps(_mm256_sub_ps(ld!(du, x), ld!(uu, x)), sdy);
-        let vy = _mm256_mul_ps(_mm256_sub_ps(ld!(dv, x), ld!(uv, x)), sdy);
-        let g2 = _mm256_fmadd_ps(
-            vy,
-            vy,
-            _mm256_fmadd_ps(uy, uy, _mm256_fmadd_ps(vx, vx, _mm256_mul_ps(ux, ux))),
-        );
-        let edge = exp8(_mm256_xor_ps(_mm256_mul_ps(_mm256_sqrt_ps(g2), isv), neg));
+        let edge = edge8!(x);
         // SAFETY: x + 8 <= 1 + n8 <= wd - 1, inside every row slice.
         unsafe {
             _mm256_storeu_ps(r.fb.as_mut_ptr().add(x), e);
@@ -462,16 +462,7 @@ unsafe fn finish_row_fma(
         }
         let q = _mm256_mul_ps(e, isig);
         let conf = _mm256_mul_ps(inside, exp8(_mm256_xor_ps(_mm256_mul_ps(q, q), neg)));
-        let ux = _mm256_mul_ps(_mm256_sub_ps(ld!(ru, x + 1), ld!(ru, x - 1)), half);
-        let vx = _mm256_mul_ps(_mm256_sub_ps(ld!(rv, x + 1), ld!(rv, x - 1)), half);
-        let uy = _mm256_mul_ps(_mm256_sub_ps(ld!(du, x), ld!(uu, x)), sdy);
-        let vy = _mm256_mul_ps(_mm256_sub_ps(ld!(dv, x), ld!(uv, x)), sdy);
-        let g2 = _mm256_fmadd_ps(
-            vy,
-            vy,
-            _mm256_fmadd_ps(uy, uy, _mm256_fmadd_ps(vx, vx, _mm256_mul_ps(ux, ux))),
-        );
-        let edge = exp8(_mm256_xor_ps(_mm256_mul_ps(_mm256_sqrt_ps(g2), isv), neg));
+        let edge = edge8!(x);
         let (u, v) = (ld!(ru, x), ld!(rv, x));
         let m = _mm256_sqrt_ps(_mm256_fmadd_ps(v, v, _mm256_mul_ps(u, u)));
         let ex = exp8(_mm256_xor_ps(_mm256_mul_ps(kk, _mm256_sub_ps(m, tau)), neg));

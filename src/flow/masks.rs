@@ -32,6 +32,29 @@ pub struct FlowMasks {
     pub static_region: Array2<f32>,
 }
 
+/// From the squared forward-backward error `rf` and the in-frame flag `rc` (1 or 0) of a row:
+/// the error in px into `rf`, the hard occlusion into `ro`, the soft confidence
+/// `rc exp(-(e / sigma)^2)` into `rc` (`inv_sig = 1 / sigma`). Element-wise, vectorizable.
+#[inline(always)]
+pub(super) fn occlusion_row(
+    rf: &mut [f32],
+    ro: &mut [bool],
+    rc: &mut [f32],
+    thr: f32,
+    inv_sig: f32,
+) {
+    let n = rf.len();
+    let (ro, rc) = (&mut ro[..n], &mut rc[..n]);
+    for x in 0..n {
+        let e = rf[x].sqrt();
+        rf[x] = e;
+        // A NaN error counts as occluded (`<=` is false for NaN).
+        ro[x] = !(rc[x] > 0.0 && e <= thr);
+        let q = e * inv_sig;
+        rc[x] *= exp_fast(-(q * q));
+    }
+}
+
 /// Masks of flow `v` given the opposite flow `w` (same size). Errors on size mismatch or bad
 /// options.
 pub fn compute_masks(v: &FlowField, w: &FlowField, o: &MaskOptions) -> Result<FlowMasks> {
@@ -202,14 +225,7 @@ fn mask_row(
     let inv_sig = 1.0 / o.occlusion_sigma;
     let inv_sv = 1.0 / o.sigma_v;
     let thr = o.occlusion_threshold;
-    for x in 0..wd {
-        let e = rf[x].sqrt();
-        rf[x] = e;
-        // A NaN error counts as occluded (`<=` is false for NaN).
-        ro[x] = !(rc[x] > 0.0 && e <= thr);
-        let q = e * inv_sig;
-        rc[x] *= exp_fast(-(q * q));
-    }
+    occlusion_row(rf, ro, rc, thr, inv_sig);
     let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
     let sy = if yd > yu { 1.0 / (yd - yu) as f32 } else { 0.0 };
     let (ru, rd) = (yu * wd, yd * wd);

@@ -101,6 +101,25 @@ struct Template<const P: usize> {
     ok: bool,
 }
 
+impl<const P: usize> Template<P> {
+    /// All sums 0, no texture (filled by [`prepare`]).
+    #[inline(always)]
+    fn zeroed() -> Template<P> {
+        Template {
+            t: [[0.0; P]; P],
+            gx: [[0.0; P]; P],
+            gy: [[0.0; P]; P],
+            hinv: [0.0; 3],
+            sgx: 0.0,
+            sgy: 0.0,
+            sgxt: 0.0,
+            sgyt: 0.0,
+            stt: 0.0,
+            ok: false,
+        }
+    }
+}
+
 #[inline(always)]
 fn prepare<const P: usize, const F: bool>(lv: &LevelImages, x0: usize, y0: usize) -> Template<P> {
     #[cfg(target_arch = "x86_64")]
@@ -109,18 +128,7 @@ fn prepare<const P: usize, const F: bool>(lv: &LevelImages, x0: usize, y0: usize
         return unsafe { prepare8_fma::<P>(lv, x0, y0) };
     }
     let w = lv.i0.w;
-    let mut tp = Template::<P> {
-        t: [[0.0; P]; P],
-        gx: [[0.0; P]; P],
-        gy: [[0.0; P]; P],
-        hinv: [0.0; 3],
-        sgx: 0.0,
-        sgy: 0.0,
-        sgxt: 0.0,
-        sgyt: 0.0,
-        stt: 0.0,
-        ok: false,
-    };
+    let mut tp = Template::<P>::zeroed();
     let mut sum = 0.0f32;
     let (mut hxx, mut hxy, mut hyy) = (0.0f32, 0.0f32, 0.0f32);
     for i in 0..P {
@@ -334,18 +342,7 @@ unsafe fn prepare8_fma<const P: usize>(lv: &LevelImages, x0: usize, y0: usize) -
     use std::arch::x86_64::*;
     debug_assert_eq!(P, 8);
     let w = lv.i0.w;
-    let mut tp = Template::<P> {
-        t: [[0.0; P]; P],
-        gx: [[0.0; P]; P],
-        gy: [[0.0; P]; P],
-        hinv: [0.0; 3],
-        sgx: 0.0,
-        sgy: 0.0,
-        sgxt: 0.0,
-        sgyt: 0.0,
-        stt: 0.0,
-        ok: false,
-    };
+    let mut tp = Template::<P>::zeroed();
     // Checked once: the patch's last row ends inside every plane.
     let last = (y0 + 7) * w + x0 + 8;
     assert!(

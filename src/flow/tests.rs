@@ -410,17 +410,22 @@ fn stage_cpu() {
     });
 }
 
-/// Diagnostic (ignored): wall vs CPU time of `bidirectional` and of two `estimate_flow` calls.
-#[test]
-#[ignore]
-fn bidir_wall_vs_cpu() {
+/// Luma of frames 2 and 3 of the dev Sintel triplet (for the ignored timing diagnostics).
+fn sintel_luma_pair() -> (crate::frame::GrayF32, crate::frame::GrayF32) {
     let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/dev/triplets/anim_sintel_alley1_final_f0001");
     let ld = |n: &str| {
         let img = image::open(p.join(n)).unwrap().to_rgb8();
         crate::frame::luma(&crate::frame::rgb8_to_f32(&img))
     };
-    let (a, b) = (ld("frame2.png"), ld("frame3.png"));
+    (ld("frame2.png"), ld("frame3.png"))
+}
+
+/// Diagnostic (ignored): wall vs CPU time of `bidirectional` and of two `estimate_flow` calls.
+#[test]
+#[ignore]
+fn bidir_wall_vs_cpu() {
+    let (a, b) = sintel_luma_pair();
     let n = 20;
     for (q, name) in ["fast", "balanced"]
         .into_iter()
@@ -631,13 +636,7 @@ fn finish_matches_upsample_then_masks() {
 #[test]
 #[ignore]
 fn fma_vs_avx2_cpu() {
-    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/dev/triplets/anim_sintel_alley1_final_f0001");
-    let ld = |n: &str| {
-        let img = image::open(p.join(n)).unwrap().to_rgb8();
-        crate::frame::luma(&crate::frame::rgb8_to_f32(&img))
-    };
-    let (a, b) = (ld("frame2.png"), ld("frame3.png"));
+    let (a, b) = sintel_luma_pair();
     for q in ["fast", "balanced"] {
         let mut tot = [0.0f64; 2];
         for _round in 0..10 {

@@ -211,6 +211,32 @@ pub(crate) mod fma {
         }
     }
 
+    /// The flows `ft[g .. g + m]` (`1 <= m <= 8`) one lane per pixel, x and y components apart
+    /// (lanes past `m` repeat the last pixel).
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    fn group_flows(ft: &[[f32; 2]], g: usize, m: usize) -> (__m256, __m256) {
+        if m == 8 {
+            let p = ft[g..g + 8].as_ptr() as *const f32;
+            // SAFETY: eight two-float pixels are 16 floats.
+            let (a, b) = unsafe { (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))) };
+            let order =
+                |v: __m256| _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(v)));
+            (
+                order(_mm256_shuffle_ps::<0x88>(a, b)),
+                order(_mm256_shuffle_ps::<0xDD>(a, b)),
+            )
+        } else {
+            let (mut u, mut v) = ([0f32; 8], [0f32; 8]);
+            for j in 0..8 {
+                let f = ft[g + j.min(m - 1)];
+                (u[j], v[j]) = (f[0], f[1]);
+            }
+            // SAFETY: both arrays hold eight floats.
+            unsafe { (_mm256_loadu_ps(u.as_ptr()), _mm256_loadu_ps(v.as_ptr())) }
+        }
+    }
+
     /// Bilinear samples of the image at the pixels `x0 ..` of row `py` displaced by `ft` (one
     /// flow per output pixel; `out` as long), borders replicated: eight pixels at a time, their
     /// positions, taps and weights one pixel per lane, then per pixel the four taps as one
@@ -240,26 +266,7 @@ pub(crate) mod fma {
         let mut g = 0;
         while g < n {
             let m = (n - g).min(8);
-            let (fx, fy) = if m == 8 {
-                let p = ft[g..g + 8].as_ptr() as *const f32;
-                // SAFETY: eight two-float pixels are 16 floats.
-                let (a, b) = unsafe { (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))) };
-                let order = |v: __m256| {
-                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(v)))
-                };
-                (
-                    order(_mm256_shuffle_ps::<0x88>(a, b)),
-                    order(_mm256_shuffle_ps::<0xDD>(a, b)),
-                )
-            } else {
-                let (mut u, mut v) = ([0f32; 8], [0f32; 8]);
-                for j in 0..8 {
-                    let f = ft[g + j.min(m - 1)];
-                    (u[j], v[j]) = (f[0], f[1]);
-                }
-                // SAFETY: both arrays hold eight floats.
-                unsafe { (_mm256_loadu_ps(u.as_ptr()), _mm256_loadu_ps(v.as_ptr())) }
-            };
+            let (fx, fy) = group_flows(ft, g, m);
             let sx = _mm256_add_ps(_mm256_add_ps(_mm256_set1_ps((x0 + g) as f32), lanes), fx);
             let sy = _mm256_add_ps(_mm256_set1_ps(py), fy);
             // `f32::clamp` (a NaN coordinate gives NaN there and 0 from max here: the scalar
@@ -352,27 +359,7 @@ pub(crate) mod fma {
         let mut g = 0;
         while g < n {
             let m = (n - g).min(8);
-            // Flows of the group one lane per pixel (lanes past m repeat the last pixel).
-            let (fx, fy) = if m == 8 {
-                let p = ft[g..g + 8].as_ptr() as *const f32;
-                // SAFETY: eight two-float pixels are 16 floats.
-                let (a, b) = unsafe { (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))) };
-                let order = |v: __m256| {
-                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(v)))
-                };
-                (
-                    order(_mm256_shuffle_ps::<0x88>(a, b)),
-                    order(_mm256_shuffle_ps::<0xDD>(a, b)),
-                )
-            } else {
-                let (mut u, mut v) = ([0f32; 8], [0f32; 8]);
-                for j in 0..8 {
-                    let f = ft[g + j.min(m - 1)];
-                    (u[j], v[j]) = (f[0], f[1]);
-                }
-                // SAFETY: both arrays hold eight floats.
-                unsafe { (_mm256_loadu_ps(u.as_ptr()), _mm256_loadu_ps(v.as_ptr())) }
-            };
+            let (fx, fy) = group_flows(ft, g, m);
             // x as f32 is exact below 2^24; the scalar forms add px + f the same way.
             let sx = _mm256_add_ps(_mm256_add_ps(_mm256_set1_ps((x0 + g) as f32), lanes), fx);
             let sy = _mm256_add_ps(_mm256_set1_ps(py), fy);
