@@ -62,6 +62,7 @@ pub mod alpha;
 pub mod standin;
 
 mod composite;
+mod context_simd;
 pub(crate) mod gpu_bridge;
 mod splat;
 pub mod stroke_targets;
@@ -646,44 +647,90 @@ impl Drop for PairContext {
 }
 
 /// Colour histogram distance (mean over R, G, B of half the L1 distance of 16-bin histograms).
-fn hist_distance(a: &[f32], b: &[f32]) -> f32 {
-    const BINS: usize = 16;
-    let hist = |img: &[f32]| {
-        // Integer counts in four interleaved copies (no chain of dependent increments of one
-        // bin in flat areas), summed at the end: the same counts as adding 1.0 per pixel (exact
-        // in f32 below 2^24 pixels per bin).
-        // The bins of 256 pixels at a time first (a loop that vectorizes; `as u32` saturates
-        // and maps NaN to 0 as `as usize` does), then the increments.
-        let mut cnt = [[[0u32; BINS]; 3]; 4];
-        let mut idx = [0u8; 768];
-        for chunk in img.chunks(768) {
-            for (d, &v) in idx.iter_mut().zip(chunk) {
-                *d = ((v.clamp(0.0, 1.0) * BINS as f32) as u32).min(BINS as u32 - 1) as u8;
-            }
-            for (k, p) in idx[..chunk.len()].chunks_exact(3).enumerate() {
-                let h = &mut cnt[k & 3];
-                for c in 0..3 {
-                    h[c][p[c] as usize] += 1;
-                }
-            }
-        }
-        let mut hst = [[0f32; BINS]; 3];
-        for c in 0..3 {
-            for b in 0..BINS {
-                hst[c][b] = (cnt[0][c][b] + cnt[1][c][b] + cnt[2][c][b] + cnt[3][c][b]) as f32;
-            }
-        }
-        hst
-    };
-    let (ha, hb) = rayon::join(|| hist(a), || hist(b));
+fn hist_distance(a: &[f32], b: &[f32], cpu: crate::cpu::CpuLevel) -> f32 {
+    let (ha, hb) = rayon::join(|| histogram(a, cpu), || histogram(b, cpu));
     let n = (a.len() / 3).max(1) as f32;
     let mut d = 0.0;
     for c in 0..3 {
-        for k in 0..BINS {
+        for k in 0..HIST_BINS {
             d += (ha[c][k] - hb[c][k]).abs() / n;
         }
     }
     d / 6.0
+}
+
+/// Bins per channel of the scene-cut histograms.
+const HIST_BINS: usize = 16;
+
+/// The histogram bin of a sample: `((v.clamp(0, 1) * 16) as u32).min(15)` (`as u32` saturates
+/// and maps NaN to 0 as `as usize` does).
+#[inline(always)]
+fn hist_bin(v: f32) -> u8 {
+    ((v.clamp(0.0, 1.0) * HIST_BINS as f32) as u32).min(HIST_BINS as u32 - 1) as u8
+}
+
+/// The 16-bin histogram of each channel of interleaved RGB `img`, as float counts.
+fn histogram(img: &[f32], cpu: crate::cpu::CpuLevel) -> [[f32; HIST_BINS]; 3] {
+    // Integer counts in four interleaved copies (no chain of dependent increments of one bin
+    // in flat areas), summed at the end: the same counts as adding 1.0 per pixel (exact in f32
+    // below 2^24 pixels per bin). The bins of 256 pixels at a time first (AVX2 where the level
+    // allows: `context_simd::hist_bins_avx2`, the same bins), then the increments.
+    let mut cnt = [[[0u32; HIST_BINS]; 3]; 4];
+    let mut idx = [0u8; 768];
+    for chunk in img.chunks(768) {
+        let bins = &mut idx[..chunk.len()];
+        #[cfg(target_arch = "x86_64")]
+        if cpu.avx2() {
+            // SAFETY: `avx2()` checked the CPU; `bins` is as long as `chunk`.
+            unsafe { context_simd::hist_bins_avx2(chunk, bins) };
+        } else {
+            bins.iter_mut()
+                .zip(chunk)
+                .for_each(|(d, &v)| *d = hist_bin(v));
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = cpu;
+            bins.iter_mut()
+                .zip(chunk)
+                .for_each(|(d, &v)| *d = hist_bin(v));
+        }
+        for (k, p) in bins.chunks_exact(3).enumerate() {
+            let h = &mut cnt[k & 3];
+            for c in 0..3 {
+                h[c][p[c] as usize & (HIST_BINS - 1)] += 1;
+            }
+        }
+    }
+    let mut hst = [[0f32; HIST_BINS]; 3];
+    for c in 0..3 {
+        for b in 0..HIST_BINS {
+            hst[c][b] = (cnt[0][c][b] + cnt[1][c][b] + cnt[2][c][b] + cnt[3][c][b]) as f32;
+        }
+    }
+    hst
+}
+
+/// The support count of row `y` from pixel `x0` on (even pixels only when `x0` is even): pixels
+/// whose forward-backward error is below `occ` and whose luma `l0` differs by less than 0.1
+/// from `l1` sampled at `(x + u, y + v)`. Row slices: `u, v, e0, l0` of row `y`.
+fn supported_row(
+    l1: &[f32],
+    w: usize,
+    h: usize,
+    y: usize,
+    x0: usize,
+    (u, v, e0, l0): (&[f32], &[f32], &[f32], &[f32]),
+    occ: f32,
+) -> usize {
+    let mut s = 0;
+    for x in (x0..w).step_by(2) {
+        let (sx, sy) = (x as f32 + u[x], y as f32 + v[x]);
+        if e0[x] < occ && (standin::sample_clamped(l1, w, h, sx, sy) - l0[x]).abs() < 0.1 {
+            s += 1;
+        }
+    }
+    s
 }
 
 fn cut_stats(
@@ -705,27 +752,26 @@ fn cut_stats(
     let (l0, l1) = rayon::join(|| lum(i0), || lum(i1));
     // Every other row and column suffices for a fraction.
     let (rows, cols) = (h.div_ceil(2), w.div_ceil(2));
+    let occ = opts.occ_threshold_px;
     let supported: usize = (0..rows)
         .into_par_iter()
         .map(|yr| {
             let y = yr * 2;
-            let mut s = 0;
-            for x in (0..w).step_by(2) {
-                let i = y * w + x;
-                let (sx, sy) = (x as f32 + u[i], y as f32 + v[i]);
-                if e0[i] < opts.occ_threshold_px
-                    && (standin::sample_clamped(&l1, w, h, sx, sy) - l0[i]).abs() < 0.1
-                {
-                    s += 1;
-                }
+            let r = y * w..y * w + w;
+            let rows = (&u[r.clone()], &v[r.clone()], &e0[r.clone()], &l0[r]);
+            #[cfg(target_arch = "x86_64")]
+            if opts.cpu.avx2() && w * h < (1 << 31) {
+                // SAFETY: `avx2()` checked the CPU; the rows hold w values, l1 w * h; the
+                // flows are finite (`check_flow`).
+                return unsafe { context_simd::supported_row_avx2(&l1, w, h, y, rows, occ) };
             }
-            s
+            supported_row(&l1, w, h, y, 0, rows, occ)
         })
         .sum();
     let supported = supported as f32 / (rows * cols) as f32;
     SceneCut {
         supported,
-        hist_distance: hist_distance(i0, i1),
+        hist_distance: hist_distance(i0, i1, opts.cpu),
     }
 }
 
@@ -773,6 +819,31 @@ fn max_filter(d: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     out
 }
 
+/// One row of the rigidity inputs: `mag` the larger flow magnitude of the two directions
+/// (`flows`: u, v of V01, then of V10), `diff` the largest absolute difference of the
+/// interleaved RGB rows `i0`, `i1` over the channels (folded from 0).
+#[inline(always)]
+fn rigid_inputs_row(flows: [&[f32]; 4], i0: &[f32], i1: &[f32], mag: &mut [f32], diff: &mut [f32]) {
+    let n = mag.len();
+    let [u0, w0, u1, w1] = flows.map(|f| &f[..n]);
+    let diff = &mut diff[..n];
+    for x in 0..n {
+        mag[x] = (u0[x] * u0[x] + w0[x] * w0[x])
+            .max(u1[x] * u1[x] + w1[x] * w1[x])
+            .sqrt();
+    }
+    for ((d, a), b) in diff
+        .iter_mut()
+        .zip(i0.chunks_exact(3))
+        .zip(i1.chunks_exact(3))
+    {
+        *d = 0f32
+            .max((a[0] - b[0]).abs())
+            .max((a[1] - b[1]).abs())
+            .max((a[2] - b[2]).abs());
+    }
+}
+
 /// Temporal-rigidity weight r(x) = M_static(x) w_style(x) still(x) (inference form of eq. 19):
 /// M_static = 1 - |V|/max|V| of the pair's flows at x (eq. 18), w_style = 1 - H/H_max (entropy of
 /// the stroke fields; 1 without them), still = 1 - D/rigid_agree (clamped) with D the largest
@@ -798,17 +869,32 @@ fn rigidity_weights(
         .zip(diff.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, (rm, rd))| {
-            for x in 0..w {
-                let i = y * w + x;
-                rm[x] = (u0[i] * u0[i] + w0[i] * w0[i])
-                    .max(u1[i] * u1[i] + w1[i] * w1[i])
-                    .sqrt();
-                rd[x] = (0..3)
-                    .map(|c| (i0[i * 3 + c] - i1[i * 3 + c]).abs())
-                    .fold(0f32, f32::max);
+            let (r, c) = (y * w..y * w + w, y * w * 3..(y + 1) * w * 3);
+            let flows = [&u0[r.clone()], &w0[r.clone()], &u1[r.clone()], &w1[r]];
+            let (a, b) = (&i0[c.clone()], &i1[c]);
+            #[cfg(target_arch = "x86_64")]
+            if opts.cpu.avx2() {
+                // SAFETY: `avx2()` checked the CPU.
+                return unsafe { context_simd::rigid_inputs_row_avx2(flows, a, b, rm, rd) };
             }
+            rigid_inputs_row(flows, a, b, rm, rd);
         });
-    let vmax = mag.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
+    // The largest magnitude, eight running maxima per row (max is exact in any order, and
+    // the magnitudes are finite and >= 0): the same value as one fold from 0.
+    let vmax = mag
+        .par_chunks(w)
+        .map(|r| {
+            let mut m = [0f32; 8];
+            let mut it = r.chunks_exact(8);
+            for c in it.by_ref() {
+                for k in 0..8 {
+                    m[k] = m[k].max(c[k]);
+                }
+            }
+            it.remainder().iter().chain(&m).fold(0f32, |a, &b| a.max(b))
+        })
+        .reduce(|| 0f32, f32::max)
+        .max(1e-6);
     let diff = max_filter(&diff, w, h, RIGID_RADIUS);
     let style: Option<(Vec<f32>, Vec<f32>)> = strokes.map(|(s0, s1)| {
         let norm = |s: &StrokeFields| {
@@ -819,15 +905,30 @@ fn rigidity_weights(
         (norm(s0), norm(s1))
     });
     let agree = opts.rigid_agree.max(1e-6);
-    (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            let ms = 1.0 - mag[i] / vmax;
-            let still = (1.0 - diff[i] / agree).clamp(0.0, 1.0);
-            let ws = style.as_ref().map_or(1.0, |(a, b)| a[i].min(b[i]));
+    let mut out = vec![0f32; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let r = y * w..y * w + w;
+        let (m, d) = (&mag[r.clone()], &diff[r.clone()]);
+        let weight = |ms: f32, d: f32, ws: f32| {
+            let still = (1.0 - d / agree).clamp(0.0, 1.0);
             (ms * still * ws).clamp(0.0, 1.0)
-        })
-        .collect()
+        };
+        match &style {
+            // Per row over slices (vectorizes); the same expression per pixel.
+            None => {
+                for ((o, &m), &d) in row.iter_mut().zip(m).zip(d) {
+                    *o = weight(1.0 - m / vmax, d, 1.0);
+                }
+            }
+            Some((a, b)) => {
+                for (x, o) in row.iter_mut().enumerate() {
+                    let ws = a[y * w + x].min(b[y * w + x]);
+                    *o = weight(1.0 - m[x] / vmax, d[x], ws);
+                }
+            }
+        }
+    });
+    out
 }
 
 /// Temporal rigidity at one pixel (eq. 18-19, inference form): with weight r >= 1/2 the
@@ -1391,14 +1492,40 @@ mod tests {
         }
     }
 
-    /// The histogram distance counts in integers: the same value as adding 1.0 per pixel.
+    /// Pseudo-random values in [lo, hi) (a fixed LCG: the tests are reproducible).
+    fn noise(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
+        let mut x = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                lo + (hi - lo) * ((x >> 40) as f32 / (1u64 << 24) as f32)
+            })
+            .collect()
+    }
+
+    /// The histogram distance counts in integers, with the bins from the AVX2 kernel where the
+    /// CPU has it: the same value as adding 1.0 per pixel with the plain bin expression, also
+    /// for NaN, infinite, negative and above-1 samples and lengths that are not whole vectors.
     #[test]
     fn hist_distance_matches_float_counting() {
         let (w, h) = (37, 23);
-        let img = |m: usize| -> Vec<f32> {
-            (0..w * h * 3)
-                .map(|i| ((i * 7919 + m * 104729) % 211) as f32 / 180.0 - 0.08)
-                .collect()
+        let img = |m: u64| -> Vec<f32> {
+            let mut v = noise(w * h * 3, m, -0.08, 1.1);
+            for (k, x) in v.iter_mut().enumerate().filter(|(k, _)| k % 97 == 0) {
+                *x = [
+                    f32::NAN,
+                    f32::INFINITY,
+                    f32::NEG_INFINITY,
+                    -0.0,
+                    1.0,
+                    0.9375,
+                ][k % 6];
+            }
+            v
         };
         let (a, b) = (img(1), img(2));
         let hist = |img: &[f32]| {
@@ -1418,8 +1545,146 @@ mod tests {
                 d += (ha[c][k] - hb[c][k]).abs() / n;
             }
         }
-        assert_eq!(hist_distance(&a, &b).to_bits(), (d / 6.0f32).to_bits());
-        assert_eq!(hist_distance(&a, &a), 0.0);
+        for cpu in [
+            crate::cpu::CpuLevel::Reference,
+            crate::cpu::CpuLevel::detect(),
+        ] {
+            assert_eq!(hist_distance(&a, &b, cpu).to_bits(), (d / 6.0f32).to_bits());
+            assert_eq!(hist_distance(&a, &a, cpu), 0.0);
+            assert_eq!(histogram(&a, cpu), ha, "{cpu:?}");
+        }
+    }
+
+    /// The AVX2 support count equals the portable one on every row of random flows (some
+    /// leaving the frame, so the clamps act), masks and luma, at widths around one 16-pixel
+    /// step.
+    #[test]
+    fn supported_row_avx2_matches_portable() {
+        let cpu = crate::cpu::CpuLevel::detect();
+        if !cpu.avx2() {
+            eprintln!("skipped: this CPU has no AVX2");
+            return;
+        }
+        for (w, h) in [(16, 3), (17, 5), (47, 9), (64, 4), (5, 2)] {
+            let u = noise(w * h, 3, -20.0, 20.0);
+            let v = noise(w * h, 4, -6.0, 6.0);
+            let e0 = noise(w * h, 5, 0.0, 4.0);
+            let l0 = noise(w * h, 6, 0.0, 1.0);
+            // l1 close to l0 in places, so both outcomes of the 0.1 test occur.
+            let l1: Vec<f32> = noise(w * h, 7, -0.15, 0.15)
+                .iter()
+                .zip(&l0)
+                .map(|(a, b)| a + b)
+                .collect();
+            let (mut hits, mut total) = (0, 0);
+            for y in 0..h {
+                let r = y * w..y * w + w;
+                let rows = (&u[r.clone()], &v[r.clone()], &e0[r.clone()], &l0[r]);
+                let plain = supported_row(&l1, w, h, y, 0, rows, 2.0);
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: AVX2 checked above; rows of w values, l1 of w * h.
+                let fast = unsafe { context_simd::supported_row_avx2(&l1, w, h, y, rows, 2.0) };
+                #[cfg(not(target_arch = "x86_64"))]
+                let fast = plain;
+                assert_eq!(fast, plain, "{w}x{h} row {y}");
+                hits += plain;
+                total += w.div_ceil(2);
+            }
+            assert!(hits > 0 && hits < total, "{w}x{h}: {hits} of {total}");
+        }
+    }
+
+    /// The rigidity weights (row kernels at both levels, eight-lane maximum, per-row output
+    /// pass) equal the plain per-pixel formula bit for bit, with and without stroke fields.
+    #[test]
+    fn rigidity_weights_match_plain_formula() {
+        let (w, h) = (29, 11);
+        let flow = |s: u64| FlowField {
+            u: Array2::from_shape_vec((h, w), noise(w * h, s, -3.0, 3.0)).unwrap(),
+            v: Array2::from_shape_vec((h, w), noise(w * h, s + 1, -3.0, 3.0)).unwrap(),
+        };
+        let (v01, v10) = (flow(11), flow(13));
+        let i0 = noise(w * h * 3, 15, 0.0, 1.0);
+        let mut i1 = i0.clone();
+        // A few changed samples: the 5x5 maximum then covers part of the frame.
+        for (k, x) in i1.iter_mut().enumerate().filter(|(k, _)| k % 151 == 0) {
+            *x += 0.004 * (k % 5) as f32;
+        }
+        let fields = |s: u64| {
+            let z = || Array2::<f32>::zeros((h, w));
+            StrokeFields {
+                width: w,
+                height: h,
+                edges: Array2::zeros((h, w)),
+                contours: Vec::new(),
+                direction: z(),
+                coherence: z(),
+                thickness: z(),
+                variance: z(),
+                entropy: Array2::from_shape_vec((h, w), noise(w * h, s, 0.0, 3.0)).unwrap(),
+                alpha: z(),
+                density: z(),
+            }
+        };
+        let (f0, f1) = (fields(17), fields(19));
+        let plain = |strokes: Option<(&StrokeFields, &StrokeFields)>, agree: f32| {
+            let (u0, w0) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
+            let (u1, w1) = (v10.u.as_slice().unwrap(), v10.v.as_slice().unwrap());
+            let mag: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    (u0[i] * u0[i] + w0[i] * w0[i])
+                        .max(u1[i] * u1[i] + w1[i] * w1[i])
+                        .sqrt()
+                })
+                .collect();
+            let diff: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    (0..3)
+                        .map(|c| (i0[i * 3 + c] - i1[i * 3 + c]).abs())
+                        .fold(0f32, f32::max)
+                })
+                .collect();
+            let vmax = mag.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
+            let diff = max_filter(&diff, w, h, RIGID_RADIUS);
+            let norm = |s: &StrokeFields| {
+                let hmax = s.entropy.iter().fold(0f32, |a, &b| a.max(b)).max(1e-6);
+                s.entropy
+                    .iter()
+                    .map(|&x| 1.0 - x / hmax)
+                    .collect::<Vec<f32>>()
+            };
+            let style = strokes.map(|(a, b)| (norm(a), norm(b)));
+            (0..w * h)
+                .map(|i| {
+                    let ms = 1.0 - mag[i] / vmax;
+                    let still = (1.0 - diff[i] / agree).clamp(0.0, 1.0);
+                    let ws = style.as_ref().map_or(1.0, |(a, b)| a[i].min(b[i]));
+                    (ms * still * ws).clamp(0.0, 1.0)
+                })
+                .collect::<Vec<f32>>()
+        };
+        for cpu in [
+            crate::cpu::CpuLevel::Reference,
+            crate::cpu::CpuLevel::detect(),
+        ] {
+            let opts = SynthOptions {
+                cpu,
+                ..SynthOptions::balanced()
+            };
+            let agree = opts.rigid_agree.max(1e-6);
+            for strokes in [None, Some((&f0, &f1))] {
+                let got = rigidity_weights(&i0, &i1, w, h, &v01, &v10, strokes, &opts);
+                let want = plain(strokes, agree);
+                assert!(want.iter().any(|&r| r > 0.0 && r < 1.0), "a weak test");
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&got),
+                    bits(&want),
+                    "{cpu:?}, strokes {}",
+                    strokes.is_some()
+                );
+            }
+        }
     }
 
     #[test]
