@@ -295,9 +295,7 @@ impl Method for Composite {
             let s = stream.get_or_insert_with(PairRigidity::default);
             let key = (pair.k0.index, pair.k1.index);
             if s.pair != Some(key) {
-                s.state.reset();
-                let mut seed = (*pair.k0.image).clone();
-                s.state.apply(&pa.ctx, &mut seed);
+                s.state.seed(&pair.k0.image);
                 s.pair = Some(key);
             }
             s.state.apply(&pa.ctx, &mut out);

@@ -1369,7 +1369,11 @@ fn output_row_fma(o: &OutInputs<'_>, y: usize, ro: &mut [std::mem::MaybeUninit<f
 /// the state.
 #[derive(Clone, Debug)]
 pub struct TemporalState {
+    /// The last emitted frame's buffer (kept across [`TemporalState::reset`], so a stream that
+    /// restarts the state per pair does not allocate a frame per pair).
     prev: Option<RgbF32>,
+    /// Whether `prev` holds the last emitted frame (false after a reset).
+    live: bool,
     /// Largest change (in [0, 1] units) that a rigid pixel suppresses; default 1.5 / 255.
     pub hold: f32,
 }
@@ -1378,6 +1382,7 @@ impl Default for TemporalState {
     fn default() -> Self {
         TemporalState {
             prev: None,
+            live: false,
             hold: 1.5 / 255.0,
         }
     }
@@ -1387,7 +1392,7 @@ impl TemporalState {
     /// Applies the hold rule to `frame` (in place) and remembers it as the last emitted frame.
     pub fn apply(&mut self, ctx: &PairContext, frame: &mut RgbF32) {
         let (h, w, _) = frame.dim();
-        if let Some(prev) = &self.prev {
+        if let Some(prev) = self.prev.as_ref().filter(|_| self.live) {
             if prev.dim() == frame.dim() && (w, h) == (ctx.w, ctx.h) && !ctx.rigid.is_empty() {
                 let hold = self.hold;
                 let apply = |f: &mut [f32], p: &[f32]| {
@@ -1414,15 +1419,26 @@ impl TemporalState {
                 }
             }
         }
-        // Reuse the previous frame's buffer (no allocation per frame).
+        self.remember(frame);
+    }
+    /// Forgets the last frame (e.g. after a seek or a scene cut).
+    pub fn reset(&mut self) {
+        self.live = false;
+    }
+    /// Forgets the last frame and remembers `frame` as emitted: what [`TemporalState::reset`]
+    /// and then [`TemporalState::apply`] on a copy of `frame` do (with no last frame the hold
+    /// rule changes nothing), without the copy.
+    pub fn seed(&mut self, frame: &RgbF32) {
+        self.remember(frame);
+    }
+    /// Keeps `frame` as the last emitted one, in the previous buffer where the size allows (no
+    /// allocation per frame).
+    fn remember(&mut self, frame: &RgbF32) {
         match &mut self.prev {
             Some(p) if p.dim() == frame.dim() => p.assign(frame),
             _ => self.prev = Some(frame.clone()),
         }
-    }
-    /// Forgets the last frame (e.g. after a seek or a scene cut).
-    pub fn reset(&mut self) {
-        self.prev = None;
+        self.live = true;
     }
 }
 

@@ -116,3 +116,30 @@ fn temporal_state_holds_tiny_changes_in_rigid_pixels() {
     st.apply(&ctx, &mut big);
     assert_eq!(big, want);
 }
+
+/// `seed(k)` is `reset()` then `apply` on a copy of `k`: the frames after it are held alike,
+/// also after a reset that keeps the buffer (the stream's per-pair restart), and a reset
+/// forgets the last frame (the next frame passes unchanged).
+#[test]
+fn temporal_state_seed_equals_reset_and_apply() {
+    let (i0, i1, v01, v10) = scene();
+    let o = SynthOptions::default();
+    let ctx = PairContext::new(&i0, &i1, &v01, &v10, None, &o).unwrap();
+    let next = i0.mapv(|v| (v + 0.5 / 255.0).min(1.0));
+    let (mut a, mut b) = (TemporalState::default(), TemporalState::default());
+    for round in 0..3 {
+        a.reset();
+        let mut copy = i0.clone();
+        a.apply(&ctx, &mut copy);
+        b.seed(&i0);
+        let (mut na, mut nb) = (next.clone(), next.clone());
+        a.apply(&ctx, &mut na);
+        b.apply(&ctx, &mut nb);
+        assert_eq!(na, nb, "round {round}");
+        assert_ne!(na, next, "round {round}: nothing was held");
+    }
+    b.reset();
+    let mut after = next.clone();
+    b.apply(&ctx, &mut after);
+    assert_eq!(after, next, "a reset must forget the last frame");
+}
