@@ -508,7 +508,64 @@ fn sweep_row(
         at!(j, (ml[j], mr[j], me[j] * fu, me[j] * fd));
     }
 }
-avx2_copy!(sweep_row, sweep_row_avx2, (lay: &Layout, y: usize, o: usize, keep: f32, cu: &mut [f32], cv: &mut [f32], s: [&[f32]; 16]));
+/// [`sweep_row`] written with AVX2 intrinsics, eight slots a step over the row's `n8` slots
+/// (no remainder: `n8` is a multiple of 8): the same products and sums in the same order, no
+/// FMA, so the values are bit-identical (`avx2_refinement_equals_portable`). The compiled copy
+/// of the portable loop kept its 18 row pointers on the stack and ran a scalar tail.
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sweep_row_avx2(
+    lay: &Layout,
+    y: usize,
+    o: usize,
+    keep: f32,
+    cu: &mut [f32],
+    cv: &mut [f32],
+    s: [&[f32]; 16],
+) {
+    use std::arch::x86_64::*;
+    let n = lay.n8;
+    let [a12, r1, r2, i1, i2, lu, lv, ru, rv, au, av, bu, bv, wsl, wsc, wsu] = s.map(|a| &a[..n]);
+    let (cu, cv) = (&mut cu[..n], &mut cv[..n]);
+    let (ml, mr, me, fu, fd) = lay.masks(y, o);
+    let (ml, mr, me) = (&ml[..n], &mr[..n], &me[..n]);
+    let (vk, vfu, vfd) = (
+        _mm256_set1_ps(keep),
+        _mm256_set1_ps(fu),
+        _mm256_set1_ps(fd),
+    );
+    let mut j = 0;
+    while j < n {
+        // SAFETY: every slice holds n values (checked by the slicing above) and j + 8 <= n.
+        unsafe {
+            let ld = |a: &[f32]| _mm256_loadu_ps(a.as_ptr().add(j));
+            let (m, d) = (_mm256_add_ps, _mm256_mul_ps);
+            let e = ld(me);
+            let wl = d(ld(wsl), ld(ml));
+            let wr = d(ld(wsc), ld(mr));
+            let wu = d(ld(wsu), d(e, vfu));
+            let wd = d(ld(wsc), d(e, vfd));
+            let su = m(m(m(d(wl, ld(lu)), d(wr, ld(ru))), d(wu, ld(au))), d(wd, ld(bu)));
+            let sv = m(m(m(d(wl, ld(lv)), d(wr, ld(rv))), d(wu, ld(av))), d(wd, ld(bv)));
+            let (ou, ov) = (ld(cu), ld(cv));
+            let a = ld(a12);
+            let nu = m(
+                d(vk, ou),
+                d(ld(i1), m(_mm256_sub_ps(ld(r1), d(a, ov)), su)),
+            );
+            let nv = m(
+                d(vk, ov),
+                d(ld(i2), m(_mm256_sub_ps(ld(r2), d(a, nu)), sv)),
+            );
+            _mm256_storeu_ps(cu.as_mut_ptr().add(j), nu);
+            _mm256_storeu_ps(cv.as_mut_ptr().add(j), nv);
+        }
+        j += 8;
+    }
+}
 
 /// Refines (u, v) in place (one linearization, `prm.outer` fixed-point iterations of
 /// `prm.inner` red-black SOR sweeps each). Images are in [0, 255].
