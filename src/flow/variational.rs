@@ -471,7 +471,112 @@ fn consts_row(lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: 
         at!(j, (ml[j], mr[j], me[j] * fu, me[j] * fd));
     }
 }
-avx2_copy!(consts_row, consts_row_avx2, (lay: &Layout, y: usize, o: usize, k: &ConstK, out: &mut [f32], s: [&[f32]; 26]));
+/// [`consts_row`] written with AVX2 intrinsics, eight slots a step (no scalar tail): the same
+/// operations in the same order, no FMA (`sqrt` and division are exact in both), so the values
+/// are bit-identical (`avx2_refinement_equals_portable`).
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn consts_row_avx2(
+    lay: &Layout,
+    y: usize,
+    o: usize,
+    k: &ConstK,
+    out: &mut [f32],
+    s: [&[f32]; 26],
+) {
+    use std::arch::x86_64::*;
+    let [ix, iy, iz, ixx, ixy, iyy, ixz, iyz, nb, ngx, ngy, dc, ec, uc, vc, ul, vl, ur, vr, uu, vu, ud, vd, wsl, wsc, wsu] =
+        s.map(|a| &a[..lay.n8]);
+    let (rs, n) = (lay.rs, lay.n8);
+    let (o_a12, rest) = out.split_at_mut(rs);
+    let (o_r1, rest) = rest.split_at_mut(rs);
+    let (o_r2, rest) = rest.split_at_mut(rs);
+    let (o_i1, o_i2) = rest.split_at_mut(rs);
+    let (o_a12, o_r1, o_r2) = (
+        &mut o_a12[1..1 + n],
+        &mut o_r1[1..1 + n],
+        &mut o_r2[1..1 + n],
+    );
+    let (o_i1, o_i2) = (&mut o_i1[1..1 + n], &mut o_i2[1..1 + n]);
+    let (ml, mr, me, fu, fd) = lay.masks(y, o);
+    let (ml, mr, me) = (&ml[..n], &mr[..n], &me[..n]);
+    let (delta, gamma, om) = (
+        _mm256_set1_ps(k.delta),
+        _mm256_set1_ps(k.gamma),
+        _mm256_set1_ps(k.om),
+    );
+    let (vfu, vfd, eps2, half, tiny, sign) = (
+        _mm256_set1_ps(fu),
+        _mm256_set1_ps(fd),
+        _mm256_set1_ps(EPS * EPS),
+        _mm256_set1_ps(0.5),
+        _mm256_set1_ps(1e-12),
+        _mm256_set1_ps(-0.0),
+    );
+    let (m, d, sub) = (_mm256_add_ps, _mm256_mul_ps, _mm256_sub_ps);
+    // psi_d(s2) = 0.5 / sqrt(s2 + eps^2), as `psi_d`.
+    let psi = |s2: __m256| _mm256_div_ps(half, _mm256_sqrt_ps(m(s2, eps2)));
+    let mut j = 0;
+    while j < n {
+        // SAFETY: every slice holds n values (checked by the slicing above) and j + 8 <= n.
+        unsafe {
+            let ld = |a: &[f32]| _mm256_loadu_ps(a.as_ptr().add(j));
+            let (dk, ek) = (ld(dc), ld(ec));
+            let (vix, viy, viz) = (ld(ix), ld(iy), ld(iz));
+            let (vixx, vixy, viyy) = (ld(ixx), ld(ixy), ld(iyy));
+            let (vixz, viyz) = (ld(ixz), ld(iyz));
+            let (vnb, vngx, vngy) = (ld(nb), ld(ngx), ld(ngy));
+            let rb = m(m(viz, d(vix, dk)), d(viy, ek));
+            let wb = d(d(delta, vnb), psi(d(d(vnb, rb), rb)));
+            let rx = m(m(vixz, d(vixx, dk)), d(vixy, ek));
+            let ry = m(m(viyz, d(vixy, dk)), d(viyy, ek));
+            let pg = d(gamma, psi(m(d(d(vngx, rx), rx), d(d(vngy, ry), ry))));
+            let (wx, wy) = (d(vngx, pg), d(vngy, pg));
+            let a11 = m(m(d(d(wb, vix), vix), d(d(wx, vixx), vixx)), d(d(wy, vixy), vixy));
+            let a12 = m(m(d(d(wb, vix), viy), d(d(wx, vixx), vixy)), d(d(wy, vixy), viyy));
+            let a22 = m(m(d(d(wb, viy), viy), d(d(wx, vixy), vixy)), d(d(wy, viyy), viyy));
+            let b1 = _mm256_xor_ps(
+                m(m(d(d(wb, vix), viz), d(d(wx, vixx), vixz)), d(d(wy, vixy), viyz)),
+                sign,
+            );
+            let b2 = _mm256_xor_ps(
+                m(m(d(d(wb, viy), viz), d(d(wx, vixy), vixz)), d(d(wy, viyy), viyz)),
+                sign,
+            );
+            let e = ld(me);
+            let wl = d(ld(wsl), ld(ml));
+            let wr = d(ld(wsc), ld(mr));
+            let wu = d(ld(wsu), d(e, vfu));
+            let wd = d(ld(wsc), d(e, vfd));
+            let (pu, pv) = (ld(uc), ld(vc));
+            let r1 = m(
+                m(
+                    m(m(b1, d(wl, sub(ld(ul), pu))), d(wr, sub(ld(ur), pu))),
+                    d(wu, sub(ld(uu), pu)),
+                ),
+                d(wd, sub(ld(ud), pu)),
+            );
+            let r2 = m(
+                m(
+                    m(m(b2, d(wl, sub(ld(vl), pv))), d(wr, sub(ld(vr), pv))),
+                    d(wu, sub(ld(vu), pv)),
+                ),
+                d(wd, sub(ld(vd), pv)),
+            );
+            let sw = m(m(m(wl, wr), wu), wd);
+            let st = |o: &mut [f32], v: __m256| _mm256_storeu_ps(o.as_mut_ptr().add(j), v);
+            st(o_a12, a12);
+            st(o_r1, r1);
+            st(o_r2, r2);
+            st(o_i1, _mm256_div_ps(om, _mm256_max_ps(m(a11, sw), tiny)));
+            st(o_i2, _mm256_div_ps(om, _mm256_max_ps(m(a22, sw), tiny)));
+        }
+        j += 8;
+    }
+}
 
 /// One SOR half-sweep over a row of one colour: updates the increments `cu`, `cv` in place.
 /// `s`: the constants a12, r1, r2, i1, i2, the other colour's du, dv at the left, right, upper
