@@ -241,7 +241,89 @@ fn warp_row(i1: &Plane, y: usize, ur: &[f32], vr: &[f32], out: &mut [f32]) {
         out[x] = i1.bilinear(x as f32 + ur[x], y as f32 + vr[x]);
     }
 }
-avx2_copy!(warp_row, warp_row_avx2, (i1: &Plane, y: usize, ur: &[f32], vr: &[f32], out: &mut [f32]));
+/// [`warp_row`] written with AVX2 intrinsics and gathers, eight pixels a step: the same floor
+/// (`floor_fast`), clamped taps and products in the same order, no FMA, so the values are
+/// bit-identical. A group with a coordinate of magnitude 2^30 or more (or not finite), where
+/// the vector truncation would differ from Rust's saturating one, and the row's tail run the
+/// portable code.
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn warp_row_avx2(i1: &Plane, y: usize, ur: &[f32], vr: &[f32], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = out.len();
+    let (ur, vr) = (&ur[..n], &vr[..n]);
+    let (w, h) = (i1.w, i1.h);
+    assert!(i1.data.len() >= w * h && w * h < (1 << 31) && w > 0 && h > 0);
+    let (m, d, sub) = (_mm256_add_ps, _mm256_mul_ps, _mm256_sub_ps);
+    let (one, big, sign) = (
+        _mm256_set1_ps(1.0),
+        _mm256_set1_ps((1u32 << 30) as f32),
+        _mm256_set1_ps(-0.0),
+    );
+    let (zero_i, one_i, wm1, hm1, vw) = (
+        _mm256_setzero_si256(),
+        _mm256_set1_epi32(1),
+        _mm256_set1_epi32(w as i32 - 1),
+        _mm256_set1_epi32(h as i32 - 1),
+        _mm256_set1_epi32(w as i32),
+    );
+    let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let yf = _mm256_set1_ps(y as f32);
+    // floor_fast: t = trunc(x); t - 1 where t > x.
+    let floor = |x: __m256| {
+        let t = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(x));
+        _mm256_sub_ps(t, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(t, x), one))
+    };
+    let clamp = |v: __m256i, hi: __m256i| _mm256_min_epi32(_mm256_max_epi32(v, zero_i), hi);
+    let mut x = 0;
+    while x + 8 <= n {
+        // SAFETY: x + 8 <= n for the row slices; the gather indices are clamped into the
+        // plane.
+        let done = unsafe {
+            let xs = m(
+                m(_mm256_set1_ps(x as f32), lanes),
+                _mm256_loadu_ps(ur.as_ptr().add(x)),
+            );
+            let ys = m(yf, _mm256_loadu_ps(vr.as_ptr().add(x)));
+            // |x| < 2^30 and |y| < 2^30 (false for NaN) in every lane.
+            let ok = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_andnot_ps(sign, xs), big),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_andnot_ps(sign, ys), big),
+            );
+            if _mm256_movemask_ps(ok) != 0xff {
+                false
+            } else {
+                let (xf, yfl) = (floor(xs), floor(ys));
+                let (fx, fy) = (sub(xs, xf), sub(ys, yfl));
+                let (xi, yi) = (_mm256_cvttps_epi32(xf), _mm256_cvttps_epi32(yfl));
+                let (x0, x1) = (clamp(xi, wm1), clamp(_mm256_add_epi32(xi, one_i), wm1));
+                let (y0, y1) = (clamp(yi, hm1), clamp(_mm256_add_epi32(yi, one_i), hm1));
+                let (r0, r1) = (_mm256_mullo_epi32(y0, vw), _mm256_mullo_epi32(y1, vw));
+                let g = |i: __m256i| _mm256_i32gather_ps::<4>(i1.data.as_ptr(), i);
+                let (p00, p01) = (g(_mm256_add_epi32(r0, x0)), g(_mm256_add_epi32(r0, x1)));
+                let (p10, p11) = (g(_mm256_add_epi32(r1, x0)), g(_mm256_add_epi32(r1, x1)));
+                let gx = sub(one, fx);
+                let top = m(d(gx, p00), d(fx, p01));
+                let bot = m(d(gx, p10), d(fx, p11));
+                let r = m(d(sub(one, fy), top), d(fy, bot));
+                _mm256_storeu_ps(out.as_mut_ptr().add(x), r);
+                true
+            }
+        };
+        if !done {
+            for k in x..x + 8 {
+                out[k] = i1.bilinear(k as f32 + ur[k], y as f32 + vr[k]);
+            }
+        }
+        x += 8;
+    }
+    for k in x..n {
+        out[k] = i1.bilinear(k as f32 + ur[k], y as f32 + vr[k]);
+    }
+}
 
 /// Per-task rows of [`data_terms`]: derivatives of i0 and of the warped i1, and the data-term
 /// fields.
@@ -535,15 +617,30 @@ unsafe fn consts_row_avx2(
             let ry = m(m(viyz, d(vixy, dk)), d(viyy, ek));
             let pg = d(gamma, psi(m(d(d(vngx, rx), rx), d(d(vngy, ry), ry))));
             let (wx, wy) = (d(vngx, pg), d(vngy, pg));
-            let a11 = m(m(d(d(wb, vix), vix), d(d(wx, vixx), vixx)), d(d(wy, vixy), vixy));
-            let a12 = m(m(d(d(wb, vix), viy), d(d(wx, vixx), vixy)), d(d(wy, vixy), viyy));
-            let a22 = m(m(d(d(wb, viy), viy), d(d(wx, vixy), vixy)), d(d(wy, viyy), viyy));
+            let a11 = m(
+                m(d(d(wb, vix), vix), d(d(wx, vixx), vixx)),
+                d(d(wy, vixy), vixy),
+            );
+            let a12 = m(
+                m(d(d(wb, vix), viy), d(d(wx, vixx), vixy)),
+                d(d(wy, vixy), viyy),
+            );
+            let a22 = m(
+                m(d(d(wb, viy), viy), d(d(wx, vixy), vixy)),
+                d(d(wy, viyy), viyy),
+            );
             let b1 = _mm256_xor_ps(
-                m(m(d(d(wb, vix), viz), d(d(wx, vixx), vixz)), d(d(wy, vixy), viyz)),
+                m(
+                    m(d(d(wb, vix), viz), d(d(wx, vixx), vixz)),
+                    d(d(wy, vixy), viyz),
+                ),
                 sign,
             );
             let b2 = _mm256_xor_ps(
-                m(m(d(d(wb, viy), viz), d(d(wx, vixy), vixz)), d(d(wy, viyy), viyz)),
+                m(
+                    m(d(d(wb, viy), viz), d(d(wx, vixy), vixz)),
+                    d(d(wy, viyy), viyz),
+                ),
                 sign,
             );
             let e = ld(me);
@@ -637,11 +734,7 @@ unsafe fn sweep_row_avx2(
     let (cu, cv) = (&mut cu[..n], &mut cv[..n]);
     let (ml, mr, me, fu, fd) = lay.masks(y, o);
     let (ml, mr, me) = (&ml[..n], &mr[..n], &me[..n]);
-    let (vk, vfu, vfd) = (
-        _mm256_set1_ps(keep),
-        _mm256_set1_ps(fu),
-        _mm256_set1_ps(fd),
-    );
+    let (vk, vfu, vfd) = (_mm256_set1_ps(keep), _mm256_set1_ps(fu), _mm256_set1_ps(fd));
     let mut j = 0;
     while j < n {
         // SAFETY: every slice holds n values (checked by the slicing above) and j + 8 <= n.
@@ -653,18 +746,18 @@ unsafe fn sweep_row_avx2(
             let wr = d(ld(wsc), ld(mr));
             let wu = d(ld(wsu), d(e, vfu));
             let wd = d(ld(wsc), d(e, vfd));
-            let su = m(m(m(d(wl, ld(lu)), d(wr, ld(ru))), d(wu, ld(au))), d(wd, ld(bu)));
-            let sv = m(m(m(d(wl, ld(lv)), d(wr, ld(rv))), d(wu, ld(av))), d(wd, ld(bv)));
+            let su = m(
+                m(m(d(wl, ld(lu)), d(wr, ld(ru))), d(wu, ld(au))),
+                d(wd, ld(bu)),
+            );
+            let sv = m(
+                m(m(d(wl, ld(lv)), d(wr, ld(rv))), d(wu, ld(av))),
+                d(wd, ld(bv)),
+            );
             let (ou, ov) = (ld(cu), ld(cv));
             let a = ld(a12);
-            let nu = m(
-                d(vk, ou),
-                d(ld(i1), m(_mm256_sub_ps(ld(r1), d(a, ov)), su)),
-            );
-            let nv = m(
-                d(vk, ov),
-                d(ld(i2), m(_mm256_sub_ps(ld(r2), d(a, nu)), sv)),
-            );
+            let nu = m(d(vk, ou), d(ld(i1), m(_mm256_sub_ps(ld(r1), d(a, ov)), su)));
+            let nv = m(d(vk, ov), d(ld(i2), m(_mm256_sub_ps(ld(r2), d(a, nu)), sv)));
             _mm256_storeu_ps(cu.as_mut_ptr().add(j), nu);
             _mm256_storeu_ps(cv.as_mut_ptr().add(j), nv);
         }
@@ -977,5 +1070,54 @@ pub(crate) fn refine_reference(
     for k in 0..w * h {
         u.data[k] = (uu[k] + du[k]) as f32;
         v.data[k] = (vv[k] + dv[k]) as f32;
+    }
+}
+
+#[cfg(test)]
+mod warp_tests {
+    use super::*;
+
+    /// The AVX2 warp row equals the portable one bit for bit, with flows that leave the frame
+    /// on every side, fractional and integer positions, and lanes with huge, infinite and NaN
+    /// coordinates (those groups take the portable code).
+    #[test]
+    fn warp_row_avx2_matches_portable() {
+        if !crate::cpu::CpuLevel::detect().avx2() {
+            eprintln!("skipped: this CPU has no AVX2");
+            return;
+        }
+        for (w, h) in [(37usize, 11usize), (8, 3), (5, 7), (64, 2)] {
+            let i1 = Plane {
+                w,
+                h,
+                data: (0..w * h)
+                    .map(|k| ((k * 7919) % 255) as f32 * 0.9)
+                    .collect(),
+            };
+            for y in 0..h {
+                let ur: Vec<f32> = (0..w)
+                    .map(|x| match (x * 13 + y) % 17 {
+                        0 => 3e9,
+                        1 => f32::NAN,
+                        2 => -f32::INFINITY,
+                        3 => 2.0,
+                        k => (k as f32 - 9.0) * 1.37,
+                    })
+                    .collect();
+                let vr: Vec<f32> = (0..w)
+                    .map(|x| ((x + 3 * y) % 9) as f32 * 0.83 - 3.2)
+                    .collect();
+                let mut plain = vec![0f32; w];
+                let mut fast = vec![0f32; w];
+                warp_row(&i1, y, &ur, &vr, &mut plain);
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: AVX2 checked above.
+                unsafe {
+                    warp_row_avx2(&i1, y, &ur, &vr, &mut fast)
+                };
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fast), bits(&plain), "{w}x{h} row {y}");
+            }
+        }
     }
 }
