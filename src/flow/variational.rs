@@ -272,12 +272,19 @@ unsafe fn warp_row_avx2(i1: &Plane, y: usize, ur: &[f32], vr: &[f32], out: &mut 
     );
     let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
     let yf = _mm256_set1_ps(y as f32);
-    // floor_fast: t = trunc(x); t - 1 where t > x.
-    let floor = |x: __m256| {
-        let t = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(x));
-        _mm256_sub_ps(t, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(t, x), one))
-    };
-    let clamp = |v: __m256i, hi: __m256i| _mm256_min_epi32(_mm256_max_epi32(v, zero_i), hi);
+    // Macros, not closures (see `sweep_row_avx2`). floor_fast: t = trunc(x); t - 1 where t > x.
+    macro_rules! floor {
+        ($x:expr) => {{
+            let x = $x;
+            let t = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(x));
+            _mm256_sub_ps(t, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(t, x), one))
+        }};
+    }
+    macro_rules! clamp {
+        ($v:expr, $hi:expr) => {
+            _mm256_min_epi32(_mm256_max_epi32($v, zero_i), $hi)
+        };
+    }
     let mut x = 0;
     while x + 8 <= n {
         // SAFETY: x + 8 <= n for the row slices; the gather indices are clamped into the
@@ -296,15 +303,19 @@ unsafe fn warp_row_avx2(i1: &Plane, y: usize, ur: &[f32], vr: &[f32], out: &mut 
             if _mm256_movemask_ps(ok) != 0xff {
                 false
             } else {
-                let (xf, yfl) = (floor(xs), floor(ys));
+                let (xf, yfl) = (floor!(xs), floor!(ys));
                 let (fx, fy) = (sub(xs, xf), sub(ys, yfl));
                 let (xi, yi) = (_mm256_cvttps_epi32(xf), _mm256_cvttps_epi32(yfl));
-                let (x0, x1) = (clamp(xi, wm1), clamp(_mm256_add_epi32(xi, one_i), wm1));
-                let (y0, y1) = (clamp(yi, hm1), clamp(_mm256_add_epi32(yi, one_i), hm1));
+                let (x0, x1) = (clamp!(xi, wm1), clamp!(_mm256_add_epi32(xi, one_i), wm1));
+                let (y0, y1) = (clamp!(yi, hm1), clamp!(_mm256_add_epi32(yi, one_i), hm1));
                 let (r0, r1) = (_mm256_mullo_epi32(y0, vw), _mm256_mullo_epi32(y1, vw));
-                let g = |i: __m256i| _mm256_i32gather_ps::<4>(i1.data.as_ptr(), i);
-                let (p00, p01) = (g(_mm256_add_epi32(r0, x0)), g(_mm256_add_epi32(r0, x1)));
-                let (p10, p11) = (g(_mm256_add_epi32(r1, x0)), g(_mm256_add_epi32(r1, x1)));
+                macro_rules! g {
+                    ($i:expr) => {
+                        _mm256_i32gather_ps::<4>(i1.data.as_ptr(), $i)
+                    };
+                }
+                let (p00, p01) = (g!(_mm256_add_epi32(r0, x0)), g!(_mm256_add_epi32(r0, x1)));
+                let (p10, p11) = (g!(_mm256_add_epi32(r1, x0)), g!(_mm256_add_epi32(r1, x1)));
                 let gx = sub(one, fx);
                 let top = m(d(gx, p00), d(fx, p01));
                 let bot = m(d(gx, p10), d(fx, p11));
@@ -570,9 +581,13 @@ unsafe fn consts_row_avx2(
     s: [&[f32]; 26],
 ) {
     use std::arch::x86_64::*;
-    let [ix, iy, iz, ixx, ixy, iyy, ixz, iyz, nb, ngx, ngy, dc, ec, uc, vc, ul, vl, ur, vr, uu, vu, ud, vd, wsl, wsc, wsu] =
-        s.map(|a| &a[..lay.n8]);
     let (rs, n) = (lay.rs, lay.n8);
+    // Plain loops and macros, not closures (see `sweep_row_avx2`).
+    for a in &s {
+        assert!(a.len() >= n);
+    }
+    let [ix, iy, iz, ixx, ixy, iyy, ixz, iyz, nb, ngx, ngy, dc, ec, uc, vc, ul, vl, ur, vr, uu, vu, ud, vd, wsl, wsc, wsu] =
+        s;
     let (o_a12, rest) = out.split_at_mut(rs);
     let (o_r1, rest) = rest.split_at_mut(rs);
     let (o_r2, rest) = rest.split_at_mut(rs);
@@ -600,22 +615,30 @@ unsafe fn consts_row_avx2(
     );
     let (m, d, sub) = (_mm256_add_ps, _mm256_mul_ps, _mm256_sub_ps);
     // psi_d(s2) = 0.5 / sqrt(s2 + eps^2), as `psi_d`.
-    let psi = |s2: __m256| _mm256_div_ps(half, _mm256_sqrt_ps(m(s2, eps2)));
+    macro_rules! psi {
+        ($s2:expr) => {
+            _mm256_div_ps(half, _mm256_sqrt_ps(m($s2, eps2)))
+        };
+    }
     let mut j = 0;
     while j < n {
         // SAFETY: every slice holds n values (checked by the slicing above) and j + 8 <= n.
         unsafe {
-            let ld = |a: &[f32]| _mm256_loadu_ps(a.as_ptr().add(j));
-            let (dk, ek) = (ld(dc), ld(ec));
-            let (vix, viy, viz) = (ld(ix), ld(iy), ld(iz));
-            let (vixx, vixy, viyy) = (ld(ixx), ld(ixy), ld(iyy));
-            let (vixz, viyz) = (ld(ixz), ld(iyz));
-            let (vnb, vngx, vngy) = (ld(nb), ld(ngx), ld(ngy));
+            macro_rules! ld {
+                ($a:expr) => {
+                    _mm256_loadu_ps($a.as_ptr().add(j))
+                };
+            }
+            let (dk, ek) = (ld!(dc), ld!(ec));
+            let (vix, viy, viz) = (ld!(ix), ld!(iy), ld!(iz));
+            let (vixx, vixy, viyy) = (ld!(ixx), ld!(ixy), ld!(iyy));
+            let (vixz, viyz) = (ld!(ixz), ld!(iyz));
+            let (vnb, vngx, vngy) = (ld!(nb), ld!(ngx), ld!(ngy));
             let rb = m(m(viz, d(vix, dk)), d(viy, ek));
-            let wb = d(d(delta, vnb), psi(d(d(vnb, rb), rb)));
+            let wb = d(d(delta, vnb), psi!(d(d(vnb, rb), rb)));
             let rx = m(m(vixz, d(vixx, dk)), d(vixy, ek));
             let ry = m(m(viyz, d(vixy, dk)), d(viyy, ek));
-            let pg = d(gamma, psi(m(d(d(vngx, rx), rx), d(d(vngy, ry), ry))));
+            let pg = d(gamma, psi!(m(d(d(vngx, rx), rx), d(d(vngy, ry), ry))));
             let (wx, wy) = (d(vngx, pg), d(vngy, pg));
             let a11 = m(
                 m(d(d(wb, vix), vix), d(d(wx, vixx), vixx)),
@@ -643,33 +666,37 @@ unsafe fn consts_row_avx2(
                 ),
                 sign,
             );
-            let e = ld(me);
-            let wl = d(ld(wsl), ld(ml));
-            let wr = d(ld(wsc), ld(mr));
-            let wu = d(ld(wsu), d(e, vfu));
-            let wd = d(ld(wsc), d(e, vfd));
-            let (pu, pv) = (ld(uc), ld(vc));
+            let e = ld!(me);
+            let wl = d(ld!(wsl), ld!(ml));
+            let wr = d(ld!(wsc), ld!(mr));
+            let wu = d(ld!(wsu), d(e, vfu));
+            let wd = d(ld!(wsc), d(e, vfd));
+            let (pu, pv) = (ld!(uc), ld!(vc));
             let r1 = m(
                 m(
-                    m(m(b1, d(wl, sub(ld(ul), pu))), d(wr, sub(ld(ur), pu))),
-                    d(wu, sub(ld(uu), pu)),
+                    m(m(b1, d(wl, sub(ld!(ul), pu))), d(wr, sub(ld!(ur), pu))),
+                    d(wu, sub(ld!(uu), pu)),
                 ),
-                d(wd, sub(ld(ud), pu)),
+                d(wd, sub(ld!(ud), pu)),
             );
             let r2 = m(
                 m(
-                    m(m(b2, d(wl, sub(ld(vl), pv))), d(wr, sub(ld(vr), pv))),
-                    d(wu, sub(ld(vu), pv)),
+                    m(m(b2, d(wl, sub(ld!(vl), pv))), d(wr, sub(ld!(vr), pv))),
+                    d(wu, sub(ld!(vu), pv)),
                 ),
-                d(wd, sub(ld(vd), pv)),
+                d(wd, sub(ld!(vd), pv)),
             );
             let sw = m(m(m(wl, wr), wu), wd);
-            let st = |o: &mut [f32], v: __m256| _mm256_storeu_ps(o.as_mut_ptr().add(j), v);
-            st(o_a12, a12);
-            st(o_r1, r1);
-            st(o_r2, r2);
-            st(o_i1, _mm256_div_ps(om, _mm256_max_ps(m(a11, sw), tiny)));
-            st(o_i2, _mm256_div_ps(om, _mm256_max_ps(m(a22, sw), tiny)));
+            macro_rules! st {
+                ($o:expr, $v:expr) => {
+                    _mm256_storeu_ps($o.as_mut_ptr().add(j), $v)
+                };
+            }
+            st!(o_a12, a12);
+            st!(o_r1, r1);
+            st!(o_r2, r2);
+            st!(o_i1, _mm256_div_ps(om, _mm256_max_ps(m(a11, sw), tiny)));
+            st!(o_i2, _mm256_div_ps(om, _mm256_max_ps(m(a22, sw), tiny)));
         }
         j += 8;
     }
@@ -730,7 +757,12 @@ unsafe fn sweep_row_avx2(
 ) {
     use std::arch::x86_64::*;
     let n = lay.n8;
-    let [a12, r1, r2, i1, i2, lu, lv, ru, rv, au, av, bu, bv, wsl, wsc, wsu] = s.map(|a| &a[..n]);
+    // Plain loops and macros, not closures: `array::map` and closures called per element did
+    // not inline into this AVX2 function.
+    for a in &s {
+        assert!(a.len() >= n);
+    }
+    let [a12, r1, r2, i1, i2, lu, lv, ru, rv, au, av, bu, bv, wsl, wsc, wsu] = s;
     let (cu, cv) = (&mut cu[..n], &mut cv[..n]);
     let (ml, mr, me, fu, fd) = lay.masks(y, o);
     let (ml, mr, me) = (&ml[..n], &mr[..n], &me[..n]);
@@ -739,25 +771,35 @@ unsafe fn sweep_row_avx2(
     while j < n {
         // SAFETY: every slice holds n values (checked by the slicing above) and j + 8 <= n.
         unsafe {
-            let ld = |a: &[f32]| _mm256_loadu_ps(a.as_ptr().add(j));
+            macro_rules! ld {
+                ($a:expr) => {
+                    _mm256_loadu_ps($a.as_ptr().add(j))
+                };
+            }
             let (m, d) = (_mm256_add_ps, _mm256_mul_ps);
-            let e = ld(me);
-            let wl = d(ld(wsl), ld(ml));
-            let wr = d(ld(wsc), ld(mr));
-            let wu = d(ld(wsu), d(e, vfu));
-            let wd = d(ld(wsc), d(e, vfd));
+            let e = ld!(me);
+            let wl = d(ld!(wsl), ld!(ml));
+            let wr = d(ld!(wsc), ld!(mr));
+            let wu = d(ld!(wsu), d(e, vfu));
+            let wd = d(ld!(wsc), d(e, vfd));
             let su = m(
-                m(m(d(wl, ld(lu)), d(wr, ld(ru))), d(wu, ld(au))),
-                d(wd, ld(bu)),
+                m(m(d(wl, ld!(lu)), d(wr, ld!(ru))), d(wu, ld!(au))),
+                d(wd, ld!(bu)),
             );
             let sv = m(
-                m(m(d(wl, ld(lv)), d(wr, ld(rv))), d(wu, ld(av))),
-                d(wd, ld(bv)),
+                m(m(d(wl, ld!(lv)), d(wr, ld!(rv))), d(wu, ld!(av))),
+                d(wd, ld!(bv)),
             );
-            let (ou, ov) = (ld(cu), ld(cv));
-            let a = ld(a12);
-            let nu = m(d(vk, ou), d(ld(i1), m(_mm256_sub_ps(ld(r1), d(a, ov)), su)));
-            let nv = m(d(vk, ov), d(ld(i2), m(_mm256_sub_ps(ld(r2), d(a, nu)), sv)));
+            let (ou, ov) = (ld!(cu), ld!(cv));
+            let a = ld!(a12);
+            let nu = m(
+                d(vk, ou),
+                d(ld!(i1), m(_mm256_sub_ps(ld!(r1), d(a, ov)), su)),
+            );
+            let nv = m(
+                d(vk, ov),
+                d(ld!(i2), m(_mm256_sub_ps(ld!(r2), d(a, nu)), sv)),
+            );
             _mm256_storeu_ps(cu.as_mut_ptr().add(j), nu);
             _mm256_storeu_ps(cv.as_mut_ptr().add(j), nv);
         }
