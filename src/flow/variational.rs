@@ -360,8 +360,6 @@ struct DataCtx<'a> {
 fn data_row(d: &DataCtx, sc: &mut RowScratch, y: usize, c0: &mut [f32], c1: &mut [f32]) {
     let (lay, i0, i1w) = (d.lay, d.i0, d.i1w);
     let w = i0.w;
-    let (xm, ym) = ((w - 1) as f32, (i0.h - 1) as f32);
-    let z2 = ZETA * ZETA;
     let t = &d.ty[y];
     fn rows<'a>(p: &'a Plane, y: usize, t: &[usize; 6]) -> [&'a [f32]; 7] {
         [y, t[0], t[1], t[2], t[3], t[4], t[5]].map(|yy| p.row(yy))
@@ -369,9 +367,42 @@ fn data_row(d: &DataCtx, sc: &mut RowScratch, y: usize, c0: &mut [f32], c1: &mut
     let RowScratch { a, b, f } = sc;
     row_derivs(rows(i0, y, t), d.tx, a);
     row_derivs(rows(i1w, y, t), d.tx, b);
+    data_fields(d, y, 0, a, b, f);
+    for (c, dst) in [(0usize, c0), (1, c1)] {
+        let o = (y + c) & 1;
+        // Slots j with 2 j + o < w: all but possibly the last.
+        let m = (w - o).div_ceil(2).min(lay.hw);
+        if m == 0 {
+            continue;
+        }
+        for (fi, src) in f.iter().enumerate() {
+            let d = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + m];
+            let sv = &src[o..o + 2 * m - 1];
+            for (j, dv) in d.iter_mut().enumerate() {
+                *dv = sv[2 * j];
+            }
+        }
+    }
+}
+
+/// The data-term fields of row `y` from column `from` on, from the derivative rows `a` (of
+/// `i0`) and `b` (of the warped `i1`).
+#[inline(always)]
+fn data_fields(
+    d: &DataCtx,
+    y: usize,
+    from: usize,
+    a: &[Vec<f32>; 5],
+    b: &[Vec<f32>; 5],
+    f: &mut [Vec<f32>; D_N],
+) {
+    let (i0, i1w) = (d.i0, d.i1w);
+    let w = i0.w;
+    let (xm, ym) = ((w - 1) as f32, (i0.h - 1) as f32);
+    let z2 = ZETA * ZETA;
     let (r0, r1) = (i0.row(y), i1w.row(y));
     let (ur, vr) = (d.u.row(y), d.v.row(y));
-    for x in 0..w {
+    for x in from..w {
         let xs = x as f32 + ur[x];
         let ys = y as f32 + vr[x];
         let valid = (xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym) as u8 as f32;
@@ -392,23 +423,140 @@ fn data_row(d: &DataCtx, sc: &mut RowScratch, y: usize, c0: &mut [f32], c1: &mut
         f[D_NGX][x] = valid / (ixx * ixx + ixy * ixy + z2);
         f[D_NGY][x] = valid / (ixy * ixy + iyy * iyy + z2);
     }
+}
+/// [`data_row`] with the data-term fields and their scatter into the split layout written with
+/// AVX2 intrinsics (the derivative rows are the portable code compiled with AVX2): the same
+/// operations in the same order, no FMA, so the values are bit-identical
+/// (`avx2_refinement_equals_portable`). The compiled copy of the portable loops ran scalar.
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn data_row_avx2(
+    d: &DataCtx,
+    sc: &mut RowScratch,
+    y: usize,
+    c0: &mut [f32],
+    c1: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (lay, i0, i1w) = (d.lay, d.i0, d.i1w);
+    let w = i0.w;
+    let t = &d.ty[y];
+    let ys = [y, t[0], t[1], t[2], t[3], t[4], t[5]];
+    let (ra, rb) = (ys.map(|yy| i0.row(yy)), ys.map(|yy| i1w.row(yy)));
+    let RowScratch { a, b, f } = sc;
+    row_derivs(ra, d.tx, a);
+    row_derivs(rb, d.tx, b);
+    let (r0, r1) = (&i0.row(y)[..w], &i1w.row(y)[..w]);
+    let (ur, vr) = (&d.u.row(y)[..w], &d.v.row(y)[..w]);
+    for k in 0..5 {
+        assert!(a[k].len() >= w && b[k].len() >= w);
+    }
+    for fk in f.iter() {
+        assert!(fk.len() >= w);
+    }
+    let (m, mu, sub) = (_mm256_add_ps, _mm256_mul_ps, _mm256_sub_ps);
+    let (xm, ym) = (
+        _mm256_set1_ps((w - 1) as f32),
+        _mm256_set1_ps((i0.h - 1) as f32),
+    );
+    let (zero, one, half, z2) = (
+        _mm256_setzero_ps(),
+        _mm256_set1_ps(1.0),
+        _mm256_set1_ps(0.5),
+        _mm256_set1_ps(ZETA * ZETA),
+    );
+    let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let yf = _mm256_set1_ps(y as f32);
+    let mut x = 0;
+    while x + 8 <= w {
+        // SAFETY: every row holds w values (asserted above) and x + 8 <= w.
+        unsafe {
+            macro_rules! ld {
+                ($a:expr) => {
+                    _mm256_loadu_ps($a.as_ptr().add(x))
+                };
+            }
+            macro_rules! st {
+                ($k:expr, $v:expr) => {
+                    _mm256_storeu_ps(f[$k].as_mut_ptr().add(x), $v)
+                };
+            }
+            let xs = m(m(_mm256_set1_ps(x as f32), lanes), ld!(ur));
+            let ys = m(yf, ld!(vr));
+            let inside = _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(xs, zero),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(xs, xm),
+                ),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(ys, ym),
+                ),
+            );
+            let valid = _mm256_and_ps(inside, one);
+            let (a0, b0, a1, b1) = (ld!(a[0]), ld!(b[0]), ld!(a[1]), ld!(b[1]));
+            let ix = mu(half, m(a0, b0));
+            let iy = mu(half, m(a1, b1));
+            let ixx = mu(half, m(ld!(a[2]), ld!(b[2])));
+            let ixy = mu(half, m(ld!(a[3]), ld!(b[3])));
+            let iyy = mu(half, m(ld!(a[4]), ld!(b[4])));
+            st!(D_IX, ix);
+            st!(D_IY, iy);
+            st!(D_IZ, sub(ld!(r1), ld!(r0)));
+            st!(D_IXX, ixx);
+            st!(D_IXY, ixy);
+            st!(D_IYY, iyy);
+            st!(D_IXZ, sub(b0, a0));
+            st!(D_IYZ, sub(b1, a1));
+            st!(D_NB, _mm256_div_ps(valid, m(m(mu(ix, ix), mu(iy, iy)), z2)));
+            st!(
+                D_NGX,
+                _mm256_div_ps(valid, m(m(mu(ixx, ixx), mu(ixy, ixy)), z2))
+            );
+            st!(
+                D_NGY,
+                _mm256_div_ps(valid, m(m(mu(ixy, ixy), mu(iyy, iyy)), z2))
+            );
+        }
+        x += 8;
+    }
+    data_fields(d, y, x, a, b, f);
     for (c, dst) in [(0usize, c0), (1, c1)] {
         let o = (y + c) & 1;
         // Slots j with 2 j + o < w: all but possibly the last.
-        let m = (w - o).div_ceil(2).min(lay.hw);
-        if m == 0 {
+        let mm = (w - o).div_ceil(2).min(lay.hw);
+        if mm == 0 {
             continue;
         }
         for (fi, src) in f.iter().enumerate() {
-            let d = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + m];
-            let sv = &src[o..o + 2 * m - 1];
-            for (j, dv) in d.iter_mut().enumerate() {
-                *dv = sv[2 * j];
+            let dv = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + mm];
+            let sv = &src[o..o + 2 * mm - 1];
+            // Eight slots from 16 samples a step: the even lanes, in order.
+            let mut j = 0;
+            while j + 8 <= mm && 2 * j + 16 <= sv.len() {
+                // SAFETY: 2 j + 16 <= sv.len() and j + 8 <= dv.len().
+                unsafe {
+                    let p = sv.as_ptr().add(2 * j);
+                    let ev = _mm256_shuffle_ps::<0b10_00_10_00>(
+                        _mm256_loadu_ps(p),
+                        _mm256_loadu_ps(p.add(8)),
+                    );
+                    let ev = _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(
+                        _mm256_castps_pd(ev),
+                    ));
+                    _mm256_storeu_ps(dv.as_mut_ptr().add(j), ev);
+                }
+                j += 8;
+            }
+            for k in j..mm {
+                dv[k] = sv[2 * k];
             }
         }
     }
 }
-avx2_copy!(data_row, data_row_avx2, (d: &DataCtx, sc: &mut RowScratch, y: usize, c0: &mut [f32], c1: &mut [f32]));
 
 /// The linearized data terms of one scale, computed row by row (in parallel) and scattered into
 /// the split layout.
