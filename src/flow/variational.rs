@@ -10,13 +10,14 @@
 //! flow (the target is warped once) and minimized over the increment by fixed-point iterations
 //! on the robust weights, each solving the linear system by SOR sweeps.
 //!
-//! [`refine`] is the optimized form (slices, precomputed coefficients; its three row kernels
-//! also exist as AVX2-enabled copies of the same scalar code, picked at run time with
-//! `is_x86_feature_detected!` and tested equal to the portable ones); [`refine_reference`] is
-//! the same algorithm written plainly in f64 for the tests.
+//! [`refine`] is the optimized form (slices, precomputed coefficients; its row kernels (warp,
+//! data terms, smoothness weights, sweep constants, SOR sweep) also exist as AVX2 intrinsics
+//! forms with the same operations in the same order and no FMA, picked by the options' CPU
+//! level and tested bit-equal to the portable ones); [`refine_reference`] is the same
+//! algorithm written plainly in f64 for the tests.
 
 use super::plane::{rows_per_task, Plane};
-use super::simd::{avx2_copy, dispatch};
+use super::simd::dispatch;
 use crate::scratch::F1;
 use rayon::prelude::*;
 
@@ -640,7 +641,61 @@ fn weights_row(lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s:
         at!(j, mr[j], me[j] * fd);
     }
 }
-avx2_copy!(weights_row, weights_row_avx2, (lay: &Layout, y: usize, o: usize, alpha: f32, out: &mut [f32], s: [&[f32]; 12]));
+/// [`weights_row`] written with AVX2 intrinsics, eight slots a step (no scalar tail): the same
+/// operations in the same order, no FMA (`sqrt` and division exact), so the values are
+/// bit-identical (`avx2_refinement_equals_portable`).
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn weights_row_avx2(
+    lay: &Layout,
+    y: usize,
+    o: usize,
+    alpha: f32,
+    out: &mut [f32],
+    s: [&[f32]; 12],
+) {
+    use std::arch::x86_64::*;
+    let n = lay.n8;
+    // Plain loops and macros, not closures (see `sweep_row_avx2`).
+    for a in &s {
+        assert!(a.len() >= n);
+    }
+    let [uc, vc, dc, ec, ur, vr, dr, er, ud, vd, dd, ed] = s;
+    let out = &mut out[..n];
+    let (_, mr, me, _, fd) = lay.masks(y, o);
+    let (mr, me) = (&mr[..n], &me[..n]);
+    let (m, d, sub) = (_mm256_add_ps, _mm256_mul_ps, _mm256_sub_ps);
+    let (va, vfd, eps2, half) = (
+        _mm256_set1_ps(alpha),
+        _mm256_set1_ps(fd),
+        _mm256_set1_ps(EPS * EPS),
+        _mm256_set1_ps(0.5),
+    );
+    let mut j = 0;
+    while j < n {
+        // SAFETY: every slice holds n values (asserted above) and j + 8 <= n.
+        unsafe {
+            macro_rules! ld {
+                ($a:expr) => {
+                    _mm256_loadu_ps($a.as_ptr().add(j))
+                };
+            }
+            let (vmr, vmd) = (ld!(mr), d(ld!(me), vfd));
+            let (pu, pv) = (m(ld!(uc), ld!(dc)), m(ld!(vc), ld!(ec)));
+            let ux = d(sub(m(ld!(ur), ld!(dr)), pu), vmr);
+            let vx = d(sub(m(ld!(vr), ld!(er)), pv), vmr);
+            let uy = d(sub(m(ld!(ud), ld!(dd)), pu), vmd);
+            let vy = d(sub(m(ld!(vd), ld!(ed)), pv), vmd);
+            let s2 = m(m(m(d(ux, ux), d(uy, uy)), d(vx, vx)), d(vy, vy));
+            let psi = _mm256_div_ps(half, _mm256_sqrt_ps(m(s2, eps2)));
+            _mm256_storeu_ps(out.as_mut_ptr().add(j), d(va, psi));
+        }
+        j += 8;
+    }
+}
 
 /// Weights of one [`consts_row`] call.
 struct ConstK {
