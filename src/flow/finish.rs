@@ -236,16 +236,7 @@ unsafe fn fb_row_avx2(c: &Ctx, y: usize, ru: &[f32], rv: &[f32], rf: &mut [f32],
         let v = _mm256_loadu_ps(rv.as_ptr().add(x));
         let xs = _mm256_add_ps(_mm256_add_ps(_mm256_set1_ps(x as f32), lane), u);
         let ys = _mm256_add_ps(yv, v);
-        let inside = _mm256_and_ps(
-            _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(xs, zero),
-                _mm256_cmp_ps::<_CMP_LE_OQ>(xs, xm),
-            ),
-            _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero),
-                _mm256_cmp_ps::<_CMP_LE_OQ>(ys, ym),
-            ),
-        );
+        let inside = super::simd::in_frame_avx2(xs, ys, xm, ym);
         // `if s >= 0 { s.min(m) } else { 0 }` (NaN -> 0).
         let xc = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(xs, zero), _mm256_min_ps(xs, xm));
         let yc = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero), _mm256_min_ps(ys, ym));

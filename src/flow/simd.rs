@@ -41,3 +41,31 @@ macro_rules! avx2_copy {
 }
 
 pub(crate) use {avx2_copy, dispatch};
+
+/// All-ones lanes where `0 <= xs <= xm` and `0 <= ys <= ym` (false for NaN), as the scalar
+/// `xs >= 0.0 && xs <= xm && ys >= 0.0 && ys <= ym` of the flow kernels.
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) unsafe fn in_frame_avx2(
+    xs: std::arch::x86_64::__m256,
+    ys: std::arch::x86_64::__m256,
+    xm: std::arch::x86_64::__m256,
+    ym: std::arch::x86_64::__m256,
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let zero = _mm256_setzero_ps();
+    _mm256_and_ps(
+        _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(xs, zero),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(xs, xm),
+        ),
+        _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(ys, ym),
+        ),
+    )
+}

@@ -359,16 +359,33 @@ struct DataCtx<'a> {
 /// Row `y` of the data terms into the colour rows `c0`, `c1` (`D_N` fields each).
 #[inline(always)]
 fn data_row(d: &DataCtx, sc: &mut RowScratch, y: usize, c0: &mut [f32], c1: &mut [f32]) {
-    let (lay, i0, i1w) = (d.lay, d.i0, d.i1w);
-    let w = i0.w;
-    let t = &d.ty[y];
-    fn rows<'a>(p: &'a Plane, y: usize, t: &[usize; 6]) -> [&'a [f32]; 7] {
-        [y, t[0], t[1], t[2], t[3], t[4], t[5]].map(|yy| p.row(yy))
-    }
+    row_derivs_pair(d, sc, y);
     let RowScratch { a, b, f } = sc;
-    row_derivs(rows(i0, y, t), d.tx, a);
-    row_derivs(rows(i1w, y, t), d.tx, b);
     data_fields(d, y, 0, a, b, f);
+    scatter_fields::<false>(d.lay, y, d.i0.w, f, c0, c1);
+}
+
+/// The derivative rows of `i0` (into `sc.a`) and of the warped `i1` (into `sc.b`) at row `y`.
+#[inline(always)]
+fn row_derivs_pair(d: &DataCtx, sc: &mut RowScratch, y: usize) {
+    let t = &d.ty[y];
+    let ys = [y, t[0], t[1], t[2], t[3], t[4], t[5]];
+    row_derivs(ys.map(|yy| d.i0.row(yy)), d.tx, &mut sc.a);
+    row_derivs(ys.map(|yy| d.i1w.row(yy)), d.tx, &mut sc.b);
+}
+
+/// The fields `f` of row `y` (`w` wide) into the colour rows `c0`, `c1` of the split layout:
+/// colour `c` takes the pixels `x = 2 j + o`, `o = (y + c) % 2`. `AVX2`: eight slots a step by
+/// an even-lane shuffle (only from an AVX2 function: `data_row_avx2`); the same values.
+#[inline(always)]
+fn scatter_fields<const AVX2: bool>(
+    lay: &Layout,
+    y: usize,
+    w: usize,
+    f: &[Vec<f32>; D_N],
+    c0: &mut [f32],
+    c1: &mut [f32],
+) {
     for (c, dst) in [(0usize, c0), (1, c1)] {
         let o = (y + c) & 1;
         // Slots j with 2 j + o < w: all but possibly the last.
@@ -377,13 +394,45 @@ fn data_row(d: &DataCtx, sc: &mut RowScratch, y: usize, c0: &mut [f32], c1: &mut
             continue;
         }
         for (fi, src) in f.iter().enumerate() {
-            let d = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + m];
+            let dv = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + m];
             let sv = &src[o..o + 2 * m - 1];
-            for (j, dv) in d.iter_mut().enumerate() {
-                *dv = sv[2 * j];
+            let mut j = 0;
+            #[cfg(target_arch = "x86_64")]
+            if AVX2 {
+                // SAFETY: `AVX2` is set only by `data_row_avx2`, which runs where the CPU has
+                // AVX2.
+                j = unsafe { evens_avx2(sv, dv) };
+            }
+            for k in j..m {
+                dv[k] = sv[2 * k];
             }
         }
     }
+}
+
+/// `dv[j] = sv[2 j]` for the whole vectors of eight slots that `sv` covers; returns how many
+/// slots it wrote (the rest is the caller's).
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn evens_avx2(sv: &[f32], dv: &mut [f32]) -> usize {
+    use std::arch::x86_64::*;
+    let mut j = 0;
+    while j + 8 <= dv.len() && 2 * j + 16 <= sv.len() {
+        // SAFETY: 2 j + 16 <= sv.len() and j + 8 <= dv.len().
+        unsafe {
+            let p = sv.as_ptr().add(2 * j);
+            let ev =
+                _mm256_shuffle_ps::<0b10_00_10_00>(_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
+            let ev = _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(ev)));
+            _mm256_storeu_ps(dv.as_mut_ptr().add(j), ev);
+        }
+        j += 8;
+    }
+    j
 }
 
 /// The data-term fields of row `y` from column `from` on, from the derivative rows `a` (of
@@ -442,14 +491,10 @@ unsafe fn data_row_avx2(
     c1: &mut [f32],
 ) {
     use std::arch::x86_64::*;
-    let (lay, i0, i1w) = (d.lay, d.i0, d.i1w);
+    let (i0, i1w) = (d.i0, d.i1w);
     let w = i0.w;
-    let t = &d.ty[y];
-    let ys = [y, t[0], t[1], t[2], t[3], t[4], t[5]];
-    let (ra, rb) = (ys.map(|yy| i0.row(yy)), ys.map(|yy| i1w.row(yy)));
+    row_derivs_pair(d, sc, y);
     let RowScratch { a, b, f } = sc;
-    row_derivs(ra, d.tx, a);
-    row_derivs(rb, d.tx, b);
     let (r0, r1) = (&i0.row(y)[..w], &i1w.row(y)[..w]);
     let (ur, vr) = (&d.u.row(y)[..w], &d.v.row(y)[..w]);
     for k in 0..5 {
@@ -463,8 +508,7 @@ unsafe fn data_row_avx2(
         _mm256_set1_ps((w - 1) as f32),
         _mm256_set1_ps((i0.h - 1) as f32),
     );
-    let (zero, one, half, z2) = (
-        _mm256_setzero_ps(),
+    let (one, half, z2) = (
         _mm256_set1_ps(1.0),
         _mm256_set1_ps(0.5),
         _mm256_set1_ps(ZETA * ZETA),
@@ -487,17 +531,7 @@ unsafe fn data_row_avx2(
             }
             let xs = m(m(_mm256_set1_ps(x as f32), lanes), ld!(ur));
             let ys = m(yf, ld!(vr));
-            let inside = _mm256_and_ps(
-                _mm256_and_ps(
-                    _mm256_cmp_ps::<_CMP_GE_OQ>(xs, zero),
-                    _mm256_cmp_ps::<_CMP_LE_OQ>(xs, xm),
-                ),
-                _mm256_and_ps(
-                    _mm256_cmp_ps::<_CMP_GE_OQ>(ys, zero),
-                    _mm256_cmp_ps::<_CMP_LE_OQ>(ys, ym),
-                ),
-            );
-            let valid = _mm256_and_ps(inside, one);
+            let valid = _mm256_and_ps(super::simd::in_frame_avx2(xs, ys, xm, ym), one);
             let (a0, b0, a1, b1) = (ld!(a[0]), ld!(b[0]), ld!(a[1]), ld!(b[1]));
             let ix = mu(half, m(a0, b0));
             let iy = mu(half, m(a1, b1));
@@ -525,38 +559,7 @@ unsafe fn data_row_avx2(
         x += 8;
     }
     data_fields(d, y, x, a, b, f);
-    for (c, dst) in [(0usize, c0), (1, c1)] {
-        let o = (y + c) & 1;
-        // Slots j with 2 j + o < w: all but possibly the last.
-        let mm = (w - o).div_ceil(2).min(lay.hw);
-        if mm == 0 {
-            continue;
-        }
-        for (fi, src) in f.iter().enumerate() {
-            let dv = &mut dst[fi * lay.rs + 1..fi * lay.rs + 1 + mm];
-            let sv = &src[o..o + 2 * mm - 1];
-            // Eight slots from 16 samples a step: the even lanes, in order.
-            let mut j = 0;
-            while j + 8 <= mm && 2 * j + 16 <= sv.len() {
-                // SAFETY: 2 j + 16 <= sv.len() and j + 8 <= dv.len().
-                unsafe {
-                    let p = sv.as_ptr().add(2 * j);
-                    let ev = _mm256_shuffle_ps::<0b10_00_10_00>(
-                        _mm256_loadu_ps(p),
-                        _mm256_loadu_ps(p.add(8)),
-                    );
-                    let ev = _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(
-                        _mm256_castps_pd(ev),
-                    ));
-                    _mm256_storeu_ps(dv.as_mut_ptr().add(j), ev);
-                }
-                j += 8;
-            }
-            for k in j..mm {
-                dv[k] = sv[2 * k];
-            }
-        }
-    }
+    scatter_fields::<true>(d.lay, y, w, f, c0, c1);
 }
 
 /// The linearized data terms of one scale, computed row by row (in parallel) and scattered into
