@@ -24,6 +24,7 @@
 mod field;
 mod finish;
 mod masks;
+mod matches;
 mod options;
 mod patch;
 mod plane;
@@ -235,6 +236,8 @@ fn coarse_direction(
     sc: Scales,
     o: &FlowOptions,
     init: Option<&FlowField>,
+    pm: &PairMatches,
+    reversed: bool,
 ) -> (Plane, Plane) {
     let p = o.patch_size;
     let var = var_params(o);
@@ -276,34 +279,155 @@ fn coarse_direction(
             gy: &a.grads[s].1,
             i1: &b.padded[s],
         };
-        let mut found = patch::search_level(
-            &lv,
-            &grid,
-            &start,
-            o.gd_iterations,
-            o.spatial_propagation,
-            o.cpu,
-        );
+        // One search pass from `init`; after a jump (wide search, seeds) it spreads what was
+        // found to the neighbours.
+        let spread = |init: &[[f32; 2]]| {
+            patch::search_level(
+                &lv,
+                &grid,
+                init,
+                o.gd_iterations,
+                o.spatial_propagation,
+                o.cpu,
+            )
+        };
+        let mut found = spread(&start);
         if o.wide_search > 0 && s == wide_scale(a.dims[0], sc) {
             let radius = o.wide_search >> s;
             let changed =
                 patch::wide_search(&lv, &grid, &mut found, radius, o.gd_iterations, o.cpu);
             if changed > 0 {
-                // Spread what was found to the neighbours.
-                found = patch::search_level(
+                found = spread(&found);
+            }
+        }
+        if o.match_seeds && o.wide_search > 0 && s == pm.search {
+            // Seeds from sparse matches for the patches still badly explained.
+            let poor = patch::poor_patches(&lv, &grid, &found, o.cpu);
+            if poor.len() >= 8 && poor.len() * 100 >= grid.len() * MIN_POOR_PERCENT {
+                let seeds = pm.seeds(reversed, (i0.w, i0.h), &grid, &poor, o.cpu);
+                let changed = patch::candidate_search(
                     &lv,
                     &grid,
-                    &found,
+                    &mut found,
+                    &poor,
+                    &seeds,
                     o.gd_iterations,
-                    o.spatial_propagation,
                     o.cpu,
                 );
+                if changed > 0 {
+                    found = spread(&found);
+                }
             }
         }
         patch::densify(i0, &b.padded[s], &grid, &found, &mut fu, &mut fv, o.cpu);
         variational::refine(i0, i1, &mut fu, &mut fv, &var);
     }
     (fu, fv)
+}
+
+/// Fewest badly fitting patches at the seeded scale, in percent of its patches, for which the
+/// sparse matches are computed (below it the pair costs what it did without them).
+const MIN_POOR_PERCENT: usize = 2;
+
+/// The sparse-match features of a pair (`matches::features`), each image's computed at most
+/// once, by whichever direction asks first, and shared by both.
+struct PairMatches<'a> {
+    a: &'a Prepared,
+    b: &'a Prepared,
+    /// Scale of the descriptors.
+    feat: usize,
+    /// Scale whose patch search the matches seed.
+    search: usize,
+    radius: usize,
+    fa: std::sync::OnceLock<matches::Features>,
+    fb: std::sync::OnceLock<matches::Features>,
+}
+
+impl<'a> PairMatches<'a> {
+    /// The features of a run with these options: descriptors one scale finer than the scale
+    /// they seed, which is one finer than the wide search's.
+    fn new(a: &'a Prepared, b: &'a Prepared, sc: Scales, o: &FlowOptions) -> PairMatches<'a> {
+        let ws = wide_scale(a.dims[0], sc);
+        let search = ws.saturating_sub(1).clamp(sc.finest, sc.coarsest);
+        // `levels[0]` holds data only when the search reaches scale 0.
+        let feat = if search >= 2 { search - 1 } else { search };
+        PairMatches {
+            a,
+            b,
+            feat,
+            search,
+            radius: o.wide_search >> feat,
+            fa: std::sync::OnceLock::new(),
+            fb: std::sync::OnceLock::new(),
+        }
+    }
+
+    /// The seeds of the patch search at scale `search` (`grid`, frame `w x h`) of the
+    /// direction from A (from B when `reversed`): matches of the reference image's features
+    /// near the badly fitting patches `poor`. The features are computed sequentially on first
+    /// use (no rayon inside the once-cells: a task waiting for one must not be the one that
+    /// would run it).
+    fn seeds(
+        &self,
+        reversed: bool,
+        (w, h): (usize, usize),
+        grid: &Grid,
+        poor: &[u32],
+        cpu: crate::cpu::CpuLevel,
+    ) -> patch::Seeds {
+        let get_a = || {
+            self.fa
+                .get_or_init(|| matches::features(&self.a.levels[self.feat], cpu))
+        };
+        let get_b = || {
+            self.fb
+                .get_or_init(|| matches::features(&self.b.levels[self.feat], cpu))
+        };
+        // Each direction computes its own reference's features first.
+        let (fr, ft) = if reversed {
+            let r = get_b();
+            (r, get_a())
+        } else {
+            let r = get_a();
+            (r, get_b())
+        };
+        // Pixel centres: x at scale `feat` is (x + 0.5) f - 0.5 at scale `search`.
+        let f = 2f32.powi(self.feat as i32 - self.search as i32);
+        // Where a seed can reach a poor patch: a mask over the search scale in 4-pixel cells.
+        let reach = patch::Seeds::reach(grid.p);
+        let (mw, mh) = (w / 4 + 1, h / 4 + 1);
+        let mut near = vec![false; mw * mh];
+        let r = (reach / 4.0).ceil() as isize + 1;
+        let nc = grid.xs.len();
+        for &k in poor {
+            let k = k as usize;
+            let cx = ((grid.xs[k % nc] + grid.p / 2) / 4) as isize;
+            let cy = ((grid.ys[k / nc] + grid.p / 2) / 4) as isize;
+            for y in (cy - r).max(0)..=(cy + r).min(mh as isize - 1) {
+                for x in (cx - r).max(0)..=(cx + r).min(mw as isize - 1) {
+                    near[y as usize * mw + x as usize] = true;
+                }
+            }
+        }
+        let wanted = |x: usize, y: usize| {
+            let xs = ((x as f32 + 0.5) * f - 0.5).max(0.0) as usize / 4;
+            let ys = ((y as f32 + 0.5) * f - 0.5).max(0.0) as usize / 4;
+            near[ys.min(mh - 1) * mw + xs.min(mw - 1)]
+        };
+        let m = matches::match_features(fr, ft, self.radius, wanted, cpu);
+        let pts: Vec<[f32; 4]> = m
+            .iter()
+            .map(|m| {
+                [
+                    (m.xa + 0.5) * f - 0.5,
+                    (m.ya + 0.5) * f - 0.5,
+                    (m.xb - m.xa) * f,
+                    (m.yb - m.ya) * f,
+                ]
+            })
+            .collect();
+        patch::Seeds::new(&pts, w, h, grid.p)
+    }
 }
 
 /// The scale of the exhaustive search for badly fitting patches: the finest one whose longer
@@ -338,7 +462,8 @@ fn run_direction(
     init: Option<&FlowField>,
     out: &mut FlowField,
 ) {
-    let (fu, fv) = coarse_direction(a, b, sc, o, init);
+    let pm = PairMatches::new(a, b, sc, o);
+    let (fu, fv) = coarse_direction(a, b, sc, o, init, &pm, false);
     to_full(a, b, sc, o, (&fu, &fv), out);
     fu.recycle();
     fv.recycle();
@@ -495,9 +620,10 @@ pub fn bidirectional_into(
         forward_masks,
         backward_masks,
     } = out;
+    let pm = PairMatches::new(&pa, &pb, sc, opts);
     let ((fu, fv), (bu, bv)) = rayon::join(
-        || coarse_direction(&pa, &pb, sc, opts, None),
-        || coarse_direction(&pb, &pa, sc, opts, None),
+        || coarse_direction(&pa, &pb, sc, opts, None, &pm, false),
+        || coarse_direction(&pb, &pa, sc, opts, None, &pm, true),
     );
     if opts.full_res_iterations == 0 {
         // The masks in the same pass as the upsampling (`finish`).

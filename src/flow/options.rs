@@ -84,6 +84,11 @@ pub struct FlowOptions {
     /// patches covers at its scale (`patch::wide_search`); 0 turns it off. Default 240: an
     /// object crossing a 640-pixel frame in three keyframes.
     pub wide_search: usize,
+    /// Seed the patch search one scale finer than the wide search with sparse descriptor
+    /// matches (`matches.rs`: steered BRIEF on Harris corners, mutual and ratio-tested) where
+    /// at least 2% of the patches stay badly explained; the matches reach as far as
+    /// `wide_search` (0 turns both off). Finds layers moving farther than the pyramid sees.
+    pub match_seeds: bool,
     /// Which kernel forms run (default: the best this CPU has).
     pub cpu: crate::cpu::CpuLevel,
 }
@@ -97,10 +102,10 @@ impl Default for FlowOptions {
 impl FlowOptions {
     /// The parameters of a named preset.
     ///
-    /// | preset   | patch | stride | finest scale | GN iters | propagation | refinement (outer x SOR) | alpha, delta, gamma | full-res |
-    /// |----------|-------|--------|--------------|----------|-------------|--------------------------|---------------------|----------|
-    /// | fast     | 8     | 4      | 2            | 2        | yes         | 5 x 4                    | 30, 5, 5            | 0        |
-    /// | balanced | 8     | 3      | 1            | 2        | yes         | 4 x 5                    | 30, 5, 5            | 0        |
+    /// | preset   | patch | stride | finest scale | GN iters | propagation | refinement (outer x SOR) | alpha, delta, gamma | full-res | match seeds |
+    /// |----------|-------|--------|--------------|----------|-------------|--------------------------|---------------------|----------|-------------|
+    /// | fast     | 8     | 4      | 2            | 2        | yes         | 5 x 4                    | 30, 5, 5            | 0        | no          |
+    /// | balanced | 8     | 3      | 1            | 2        | yes         | 4 x 5                    | 30, 5, 5            | 0        | yes         |
     ///
     /// `fast` and `balanced` stop at quarter and half resolution like OpenCV's DIS FAST and
     /// MEDIUM and are brought to full resolution by one bilinear step. Few Gauss-Newton
@@ -124,6 +129,7 @@ impl FlowOptions {
             gamma: 5.0,
             full_res_iterations: 0,
             wide_search: 240,
+            match_seeds: true,
             cpu: crate::cpu::CpuLevel::detect(),
         };
         match q {
@@ -133,13 +139,16 @@ impl FlowOptions {
                 finest_scale: 2,
                 var_iterations: 5,
                 sor_iterations: 4,
+                // +3.2 ms on a 10.5 ms bidirectional flow at 640x360: too much for the live
+                // preset (docs/TUNING.md, "Sparse-match seeds").
+                match_seeds: false,
                 ..base
             },
         }
     }
 
     /// Dense full-resolution settings (stride 2, search down to scale 0, 25 Gauss-Newton
-    /// iterations, refinement 5 x 5 with alpha 20, gamma 10): the reference flow of `brushflow
+    /// iterations, refinement 5 x 5 with alpha 20, gamma 10, no match seeds): the reference flow of `brushflow
     /// eval`'s flow-based temporal metrics, and once the `best` preset (removed: its
     /// weaker smoothness speckles occlusions, and on the dev set the composite on it scored
     /// below `balanced`; docs/TUNING.md).
@@ -151,6 +160,8 @@ impl FlowOptions {
             gd_iterations: 25,
             alpha: 20.0,
             gamma: 10.0,
+            // A reference for metrics stays as it was measured against (the seeds came later).
+            match_seeds: false,
             ..FlowOptions::preset(Quality::Balanced)
         }
     }

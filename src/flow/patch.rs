@@ -660,6 +660,288 @@ fn wide_search_p<const P: usize>(
         .sum()
 }
 
+/// A candidate-search result replaces the flow only if its SSD is below this fraction of the
+/// template's energy and below [`SEED_GAIN`] of the old SSD. Looser than the wide search's
+/// [`WIDE_FIT`] / [`WIDE_GAIN`]: a seed is evidence of its own (a verified match nearby), and
+/// the translation-only patch of a rotating or scaling layer never fits as well as a still one.
+const SEED_FIT: f32 = 0.4;
+const SEED_GAIN: f32 = 0.7;
+/// Seeds whose point lies within this many patch sizes of a patch's centre are its candidates.
+const SEED_REACH: f32 = 2.0;
+/// At most this many (the nearest) seeds are tried per patch.
+const SEED_MAX: usize = 8;
+/// A seed flow is tried only where at least this many seeds within reach agree with it (within
+/// 1 pixel in each component): one stray match moves nothing.
+const SEED_SUPPORT: usize = 2;
+/// ... and only where it differs from the patch's flow by at least half a patch side: nearer
+/// flows are the Gauss-Newton search's business, the seeds are for jumps it cannot make.
+const SEED_JUMP: f32 = 0.5;
+
+/// Seed flows (from sparse matches) bucketed by position, for [`candidate_search`].
+pub(crate) struct Seeds {
+    cell: f32,
+    nx: usize,
+    ny: usize,
+    /// `(x, y, u, v)` per bucket, pixels of the search scale.
+    buckets: Vec<Vec<[f32; 4]>>,
+}
+
+impl Seeds {
+    /// Buckets `pts` (`(x, y, u, v)`, pixels of a `w x h` scale) for patches of side `p`.
+    pub fn new(pts: &[[f32; 4]], w: usize, h: usize, p: usize) -> Seeds {
+        let cell = Seeds::reach(p);
+        let nx = (w as f32 / cell).ceil().max(1.0) as usize;
+        let ny = (h as f32 / cell).ceil().max(1.0) as usize;
+        let mut buckets = vec![Vec::new(); nx * ny];
+        for s in pts {
+            if !(s.iter().all(|v| v.is_finite())) {
+                continue;
+            }
+            let bx = ((s[0] / cell).max(0.0) as usize).min(nx - 1);
+            let by = ((s[1] / cell).max(0.0) as usize).min(ny - 1);
+            buckets[by * nx + bx].push(*s);
+        }
+        Seeds {
+            cell,
+            nx,
+            ny,
+            buckets,
+        }
+    }
+
+    /// How far (pixels of the search scale) a seed reaches for patches of side `p`.
+    pub fn reach(p: usize) -> f32 {
+        SEED_REACH * p as f32
+    }
+
+    /// The flows of the (at most [`SEED_MAX`]) nearest seeds within reach of `(cx, cy)`,
+    /// nearest first (ties by flow, so the order is fixed), without near-duplicates.
+    fn near(&self, cx: f32, cy: f32) -> Vec<[f32; 2]> {
+        let bx = (cx / self.cell).max(0.0) as isize;
+        let by = (cy / self.cell).max(0.0) as isize;
+        let mut c: Vec<(f32, [f32; 2])> = Vec::new();
+        for y in by - 1..=by + 1 {
+            for x in bx - 1..=bx + 1 {
+                if x < 0 || y < 0 || x as usize >= self.nx || y as usize >= self.ny {
+                    continue;
+                }
+                for s in &self.buckets[y as usize * self.nx + x as usize] {
+                    let d2 = (s[0] - cx).powi(2) + (s[1] - cy).powi(2);
+                    if d2 <= self.cell * self.cell {
+                        c.push((d2, [s[2], s[3]]));
+                    }
+                }
+            }
+        }
+        c.sort_by(|a, b| {
+            a.0.total_cmp(&b.0)
+                .then(a.1[0].total_cmp(&b.1[0]))
+                .then(a.1[1].total_cmp(&b.1[1]))
+        });
+        let mut out: Vec<[f32; 2]> = Vec::with_capacity(SEED_MAX);
+        for &(_, f) in &c {
+            if c.iter()
+                .filter(|g| (g.1[0] - f[0]).abs() <= 1.0 && (g.1[1] - f[1]).abs() <= 1.0)
+                .count()
+                < SEED_SUPPORT
+            {
+                continue;
+            }
+            if out.len() == SEED_MAX {
+                break;
+            }
+            if out
+                .iter()
+                .all(|g| (g[0] - f[0]).abs() > 0.5 || (g[1] - f[1]).abs() > 0.5)
+            {
+                out.push(f);
+            }
+        }
+        out
+    }
+}
+
+/// Whether patch (x0, y0) with flow `cur` is badly explained (as [`wide_patch`] decides).
+#[inline(always)]
+fn poor_patch<const P: usize, const F: bool>(
+    lv: &LevelImages,
+    x0: usize,
+    y0: usize,
+    cur: [f32; 2],
+) -> bool {
+    let tp = prepare::<P, F>(lv, x0, y0);
+    tp.stt >= WIDE_MIN_ENERGY * (P * P) as f32
+        && eval::<P, F>(&tp, lv.i1, x0, y0, cur[0], cur[1]).2 > POOR_FIT * tp.stt
+}
+
+/// One patch of [`candidate_search`]: the best seed flow after Gauss-Newton, where it explains
+/// the patch well enough and clearly better than its flow ([`SEED_FIT`], [`SEED_GAIN`]).
+#[inline(always)]
+fn seed_patch<const P: usize, const F: bool>(
+    lv: &LevelImages,
+    x0: usize,
+    y0: usize,
+    cur: [f32; 2],
+    seeds: &Seeds,
+    iters: usize,
+) -> Option<[f32; 2]> {
+    let tp = prepare::<P, F>(lv, x0, y0);
+    let now = eval::<P, F>(&tp, lv.i1, x0, y0, cur[0], cur[1]);
+    let half = (P / 2) as f32;
+    let mut best = (0.0f32, 0.0f32, f32::MAX);
+    let jump = SEED_JUMP * P as f32;
+    for f in seeds.near(x0 as f32 + half, y0 as f32 + half) {
+        if (f[0] - cur[0]).hypot(f[1] - cur[1]) < jump {
+            continue;
+        }
+        let r = descend::<P, F>(&tp, lv.i1, x0, y0, f[0], f[1], iters);
+        if r.2 < best.2 {
+            best = r;
+        }
+    }
+    (best.2 < SEED_GAIN * now.2 && best.2 < SEED_FIT * tp.stt).then_some([best.0, best.1])
+}
+
+/// The work of [`poor_patches`] (`seeds` None: `Some(flow)` for each badly explained patch of
+/// `which`) and of [`candidate_search`] (the new flow of each patch of `which`, where a seed
+/// gives one). A plain loop, no closures: a closure inside the target-feature copies below
+/// would be compiled without their features.
+#[inline(always)]
+fn seed_work<const P: usize, const F: bool>(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &[[f32; 2]],
+    which: &[u32],
+    seeds: Option<&Seeds>,
+    iters: usize,
+) -> Vec<Option<[f32; 2]>> {
+    let nc = grid.xs.len();
+    let mut out = Vec::with_capacity(which.len());
+    for &k in which {
+        let k = k as usize;
+        let (x0, y0, f) = (grid.xs[k % nc], grid.ys[k / nc], found[k]);
+        out.push(match seeds {
+            None => poor_patch::<P, F>(lv, x0, y0, f).then_some(f),
+            Some(sd) => seed_patch::<P, F>(lv, x0, y0, f, sd, iters),
+        });
+    }
+    out
+}
+
+/// [`seed_work`] compiled with AVX2 (same values; see [`super::simd`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn seed_work_avx2<const P: usize>(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &[[f32; 2]],
+    which: &[u32],
+    seeds: Option<&Seeds>,
+    iters: usize,
+) -> Vec<Option<[f32; 2]>> {
+    seed_work::<P, false>(lv, grid, found, which, seeds, iters)
+}
+
+/// [`seed_work`] with AVX2 and the FMA patch kernels.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn seed_work_fma<const P: usize>(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &[[f32; 2]],
+    which: &[u32],
+    seeds: Option<&Seeds>,
+    iters: usize,
+) -> Vec<Option<[f32; 2]>> {
+    seed_work::<P, true>(lv, grid, found, which, seeds, iters)
+}
+
+fn seed_work_p<const P: usize>(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &[[f32; 2]],
+    which: &[u32],
+    seeds: Option<&Seeds>,
+    iters: usize,
+    cpu: CpuLevel,
+) -> Vec<Option<[f32; 2]>> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if cpu.fma() {
+            // SAFETY: `fma()` checked that the CPU supports AVX2 and FMA.
+            return unsafe { seed_work_fma::<P>(lv, grid, found, which, seeds, iters) };
+        }
+        if cpu.avx2() {
+            // SAFETY: `avx2()` checked that the CPU supports AVX2.
+            return unsafe { seed_work_avx2::<P>(lv, grid, found, which, seeds, iters) };
+        }
+    }
+    let _ = cpu;
+    seed_work::<P, false>(lv, grid, found, which, seeds, iters)
+}
+
+/// [`seed_work`] for the grid's patch size, patches in parallel chunks (the result does not
+/// depend on the thread count).
+fn seed_work_par(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &[[f32; 2]],
+    which: &[u32],
+    seeds: Option<&Seeds>,
+    iters: usize,
+    cpu: CpuLevel,
+) -> Vec<Option<[f32; 2]>> {
+    let run = |part: &[u32]| match grid.p {
+        4 => seed_work_p::<4>(lv, grid, found, part, seeds, iters, cpu),
+        8 => seed_work_p::<8>(lv, grid, found, part, seeds, iters, cpu),
+        12 => seed_work_p::<12>(lv, grid, found, part, seeds, iters, cpu),
+        16 => seed_work_p::<16>(lv, grid, found, part, seeds, iters, cpu),
+        p => unreachable!("patch size {p} is rejected by FlowOptions::validate"),
+    };
+    which.par_chunks(64).flat_map_iter(run).collect()
+}
+
+/// The patches (indices into the grid) whose flow `found[k]` leaves them badly explained (SSD
+/// above [`POOR_FIT`] of a template with at least [`WIDE_MIN_ENERGY`] per pixel).
+pub(crate) fn poor_patches(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &[[f32; 2]],
+    cpu: CpuLevel,
+) -> Vec<u32> {
+    let all: Vec<u32> = (0..found.len() as u32).collect();
+    let res = seed_work_par(lv, grid, found, &all, None, 0, cpu);
+    all.into_iter()
+        .zip(res)
+        .filter_map(|(k, r)| r.map(|_| k))
+        .collect()
+}
+
+/// Tries the seed flows near each patch of `which` (from [`poor_patches`]) as starts of the
+/// Gauss-Newton search and takes the best where it explains the patch well enough
+/// ([`SEED_FIT`]) and clearly better than its flow did ([`SEED_GAIN`]). Returns how many patches changed. Seeds come from
+/// sparse matches (`super::matches`), so displacements of any size are found where a match
+/// lies on the same object; patches in parallel, the result independent of the thread count.
+pub(crate) fn candidate_search(
+    lv: &LevelImages,
+    grid: &Grid,
+    found: &mut [[f32; 2]],
+    which: &[u32],
+    seeds: &Seeds,
+    iters: usize,
+    cpu: CpuLevel,
+) -> usize {
+    let res = seed_work_par(lv, grid, found, which, Some(seeds), iters, cpu);
+    let mut changed = 0;
+    for (&k, r) in which.iter().zip(res) {
+        if let Some(f) = r {
+            found[k as usize] = f;
+            changed += 1;
+        }
+    }
+    changed
+}
+
 /// Searches every patch of one scale. `init[k]` is the start flow of patch k (row-major over
 /// the grid). With `propagate`, patch rows are processed in fixed stripes: a forward sweep
 /// (candidates: start, left, upper neighbour) and a backward sweep (current, right, lower),

@@ -708,3 +708,97 @@ fn fb_and_edge_set_equals_the_full_set() {
         }
     }
 }
+
+/// The seeded candidate search: the AVX2 copy equals the portable code bit for bit, the FMA
+/// kernels stay within the patch search's tolerance, and seeds at the true displacement (too far
+/// for Gauss-Newton from zero) are taken where the patches fit badly, stray single seeds are not.
+#[test]
+fn seeded_candidate_search_levels_agree_and_find_the_jump() {
+    let (w, h) = (160, 96);
+    let (du, dv) = (13.0f32, -9.0f32);
+    let a = texture(w, h, 0.0, 0.0);
+    let b = texture(w, h, du, dv);
+    let (gx, gy) = sobel(&a);
+    let bp = Padded::new(&b, 10);
+    let lv = LevelImages {
+        i0: &a,
+        gx: &gx,
+        gy: &gy,
+        i1: &bp,
+    };
+    let grid = Grid::new(w, h, 8, 4);
+    let found = vec![[0.0f32, 0.0]; grid.len()];
+    // Pairs of agreeing seeds near the truth on a lattice, and single stray ones elsewhere.
+    let mut pts = Vec::new();
+    let mut k = 0.0;
+    for y in (8..h - 8).step_by(12) {
+        for x in (8..w - 8).step_by(12) {
+            let (x, y) = (x as f32, y as f32);
+            pts.push([x, y, du + 0.3, dv - 0.2]);
+            pts.push([x + 2.0, y + 1.0, du - 0.2, dv + 0.4]);
+            // No two strays agree (2.5 px apart in u).
+            pts.push([x + 5.0, y + 5.0, -25.0 - 2.5 * k, 17.0]);
+            k += 1.0;
+        }
+    }
+    let seeds = super::patch::Seeds::new(&pts, w, h, 8);
+    let mut runs = Vec::new();
+    for cpu in [CpuLevel::Reference, CpuLevel::Avx2, CpuLevel::Avx2Fma] {
+        let poor = super::patch::poor_patches(&lv, &grid, &found, cpu);
+        let mut f = found.clone();
+        let changed = super::patch::candidate_search(&lv, &grid, &mut f, &poor, &seeds, 4, cpu);
+        runs.push((poor, changed, f));
+    }
+    let (poor, changed, f) = &runs[0];
+    assert!(
+        poor.len() * 2 > grid.len(),
+        "{} of {} poor",
+        poor.len(),
+        grid.len()
+    );
+    assert!(
+        *changed * 10 >= poor.len() * 8,
+        "{changed} of {} changed",
+        poor.len()
+    );
+    // Patches whose true match lies inside the frame (at the borders the truth is clamped).
+    let nc = grid.xs.len();
+    let inside = |k: usize| {
+        let (x0, y0) = (grid.xs[k % nc] as f32, grid.ys[k / nc] as f32);
+        x0 + du >= 0.0 && x0 + du + 8.0 <= w as f32 && y0 + dv >= 0.0 && y0 + dv + 8.0 <= h as f32
+    };
+    let taken: Vec<usize> = (0..f.len())
+        .filter(|&k| inside(k) && f[k] != [0.0, 0.0])
+        .collect();
+    let near = taken
+        .iter()
+        .filter(|&&k| (f[k][0] - du).hypot(f[k][1] - dv) < 0.5)
+        .count();
+    assert!(
+        taken.len() * 2 > grid.len(),
+        "{} interior patches changed",
+        taken.len()
+    );
+    // Every interior patch that changed took the (supported) truth: no stray seed was taken.
+    assert_eq!(near, taken.len(), "{near} of {} at the truth", taken.len());
+    if CpuLevel::detect().avx2() {
+        assert_eq!(runs[0], runs[1], "AVX2 copy differs from the portable code");
+    }
+    if CpuLevel::detect().fma() {
+        assert_eq!(runs[0].0, runs[2].0, "poor patches differ with FMA");
+        // Away from the clamped borders the two agree to rounding, except where two seeds
+        // end nearly equally good and rounding picks the other one (both at the truth).
+        let d: Vec<f32> = (0..f.len())
+            .filter(|&k| inside(k))
+            .map(|k| (runs[0].2[k][0] - runs[2].2[k][0]).hypot(runs[0].2[k][1] - runs[2].2[k][1]))
+            .collect();
+        let worst = d.iter().copied().fold(0.0f32, f32::max);
+        let same = d.iter().filter(|&&e| e < 2e-3).count();
+        assert!(worst < 1.0, "FMA vs portable differ by {worst} px");
+        assert!(
+            same * 100 >= d.len() * 95,
+            "FMA equals portable on {same} of {}",
+            d.len()
+        );
+    }
+}

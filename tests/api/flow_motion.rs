@@ -168,3 +168,51 @@ fn occlusion_marks_uncovered_background() {
     let e = (f.u[[ly + side / 2, lx + side / 2]] - mv as f32).abs();
     assert!(e < 0.5, "layer flow error {e}");
 }
+
+/// A textured layer (cut from another painting) moving far over a still painting, at 640x360:
+/// the fraction of the layer's interior whose forward flow is within 2 px of the truth, with and
+/// without the sparse-match seeds.
+fn far_layer_found(dev: &std::path::Path, match_seeds: bool) -> f64 {
+    let s = source(dev, "starry_night_google.jpg");
+    let t = source(dev, "wesnoth_swamp-01.jpg");
+    let (w, h) = (640usize, 360usize);
+    let (lx, ly, side) = (120usize, 110usize, 110usize);
+    let (du, dv) = (150usize, 40usize);
+    let frame = |ox: usize, oy: usize| {
+        Array2::from_shape_fn((h, w), |(y, x)| {
+            if y >= ly + oy && y < ly + oy + side && x >= lx + ox && x < lx + ox + side {
+                t[[250 + y - ly - oy, 250 + x - lx - ox]]
+            } else {
+                s[[200 + y, 200 + x]]
+            }
+        })
+    };
+    let (a, b) = (frame(0, 0), frame(du, dv));
+    let o = FlowOptions {
+        match_seeds,
+        ..FlowOptions::default()
+    };
+    let f = estimate_flow(&a, &b, &o, None).unwrap();
+    let (mut n, mut good) = (0usize, 0usize);
+    for y in ly + 10..ly + side - 10 {
+        for x in lx + 10..lx + side - 10 {
+            n += 1;
+            let e = (f.u[[y, x]] - du as f32).hypot(f.v[[y, x]] - dv as f32);
+            good += (e < 2.0) as usize;
+        }
+    }
+    good as f64 / n as f64
+}
+
+#[test]
+fn a_layer_moving_far_is_found_by_the_match_seeds() {
+    let dev = require_dev!();
+    let with = far_layer_found(&dev, true);
+    let without = far_layer_found(&dev, false);
+    println!("layer moving (150, 40) px: within 2 px with seeds {with:.2}, without {without:.2}");
+    assert!(
+        with > 0.8,
+        "with the seeds only {with} of the layer is found"
+    );
+    assert!(with > without + 0.3, "seeds {with} vs no seeds {without}");
+}
