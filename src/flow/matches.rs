@@ -143,6 +143,9 @@ fn harris(s: &Plane) -> Vec<f32> {
     r
 }
 
+/// The tests of a descriptor: pairs of pixel offsets `(dx, dy)` from the corner.
+type Pattern = [[(i8, i8); 2]; 64 * WORDS];
+
 /// Orientation bins of the steered tests (ORB uses 30; 32 keeps the bin index a shift).
 const ANGLES: usize = 32;
 
@@ -150,9 +153,8 @@ const ANGLES: usize = 32;
 /// (sigma = window side / 5, as in BRIEF's G II), clamped to the window; a fixed sequence. Then
 /// the pattern rotated to each of [`ANGLES`] orientations (rounded, clamped to the window), as
 /// pixel offsets.
-fn patterns() -> &'static [[[(i8, i8); 2]; 64 * WORDS]; ANGLES] {
-    static P: std::sync::OnceLock<[[[(i8, i8); 2]; 64 * WORDS]; ANGLES]> =
-        std::sync::OnceLock::new();
+fn patterns() -> &'static [Pattern; ANGLES] {
+    static P: std::sync::OnceLock<[Pattern; ANGLES]> = std::sync::OnceLock::new();
     P.get_or_init(|| {
         // xorshift64*: fixed seed, so the descriptor is the same in every run.
         let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
@@ -173,7 +175,7 @@ fn patterns() -> &'static [[[(i8, i8); 2]; 64 * WORDS]; ANGLES] {
         for t in base.iter_mut() {
             *t = [(gauss(), gauss()), (gauss(), gauss())];
         }
-        let mut out = [[[(0i8, 0i8); 2]; 64 * WORDS]; ANGLES];
+        let mut out: [Pattern; ANGLES] = [[[(0, 0); 2]; 64 * WORDS]; ANGLES];
         for (k, rot) in out.iter_mut().enumerate() {
             let th = k as f64 * std::f64::consts::TAU / ANGLES as f64;
             let (sn, cs) = th.sin_cos();
