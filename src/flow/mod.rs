@@ -303,7 +303,7 @@ fn coarse_direction(
         if o.match_seeds && o.wide_search > 0 && s == pm.search {
             // Seeds from sparse matches for the patches still badly explained.
             let poor = patch::poor_patches(&lv, &grid, &found, o.cpu);
-            if poor.len() >= 8 && poor.len() * 100 >= grid.len() * MIN_POOR_PERCENT {
+            if poor.len() >= 8 && poor.len() as f32 >= o.match_seeds_gate * grid.len() as f32 {
                 let seeds = pm.seeds(reversed, (i0.w, i0.h), &grid, &poor, o.cpu);
                 let changed = patch::candidate_search(
                     &lv,
@@ -324,10 +324,6 @@ fn coarse_direction(
     }
     (fu, fv)
 }
-
-/// Fewest badly fitting patches at the seeded scale, in percent of its patches, for which the
-/// sparse matches are computed (below it the pair costs what it did without them).
-const MIN_POOR_PERCENT: usize = 2;
 
 /// The sparse-match features of a pair (`matches::features`), each image's computed at most
 /// once, by whichever direction asks first, and shared by both.

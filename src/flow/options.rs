@@ -86,9 +86,13 @@ pub struct FlowOptions {
     pub wide_search: usize,
     /// Seed the patch search one scale finer than the wide search with sparse descriptor
     /// matches (`matches.rs`: steered BRIEF on Harris corners, mutual and ratio-tested) where
-    /// at least 2% of the patches stay badly explained; the matches reach as far as
-    /// `wide_search` (0 turns both off). Finds layers moving farther than the pyramid sees.
+    /// at least `match_seeds_gate` of the patches stay badly explained; the matches reach as
+    /// far as `wide_search` (0 turns both off). Finds layers moving farther than the pyramid
+    /// sees.
     pub match_seeds: bool,
+    /// Fraction of badly fitting patches at the seeded scale from which the seeds run, in
+    /// [0, 1] (`balanced` 0.02, `fast` 0.1: pairs below it cost what they cost without).
+    pub match_seeds_gate: f32,
     /// Which kernel forms run (default: the best this CPU has).
     pub cpu: crate::cpu::CpuLevel,
 }
@@ -104,8 +108,8 @@ impl FlowOptions {
     ///
     /// | preset   | patch | stride | finest scale | GN iters | propagation | refinement (outer x SOR) | alpha, delta, gamma | full-res | match seeds |
     /// |----------|-------|--------|--------------|----------|-------------|--------------------------|---------------------|----------|-------------|
-    /// | fast     | 8     | 4      | 2            | 2        | yes         | 5 x 4                    | 30, 5, 5            | 0        | no          |
-    /// | balanced | 8     | 3      | 1            | 2        | yes         | 4 x 5                    | 30, 5, 5            | 0        | yes         |
+    /// | fast     | 8     | 4      | 2            | 2        | yes         | 5 x 4                    | 30, 5, 5            | 0        | >= 10% poor |
+    /// | balanced | 8     | 3      | 1            | 2        | yes         | 4 x 5                    | 30, 5, 5            | 0        | >= 2% poor  |
     ///
     /// `fast` and `balanced` stop at quarter and half resolution like OpenCV's DIS FAST and
     /// MEDIUM and are brought to full resolution by one bilinear step. Few Gauss-Newton
@@ -130,6 +134,7 @@ impl FlowOptions {
             full_res_iterations: 0,
             wide_search: 240,
             match_seeds: true,
+            match_seeds_gate: 0.02,
             cpu: crate::cpu::CpuLevel::detect(),
         };
         match q {
@@ -139,9 +144,10 @@ impl FlowOptions {
                 finest_scale: 2,
                 var_iterations: 5,
                 sor_iterations: 4,
-                // +3.2 ms on a 10.5 ms bidirectional flow at 640x360: too much for the live
-                // preset (docs/TUNING.md, "Sparse-match seeds").
-                match_seeds: false,
+                // Only where a tenth of the patches fit badly: on every pair they cost 3.2 ms of a
+                // 10.5 ms bidirectional flow at 640x360, too much for the live preset
+                // (docs/TUNING.md, "Sparse-match seeds").
+                match_seeds_gate: 0.1,
                 ..base
             },
         }
@@ -199,6 +205,12 @@ impl FlowOptions {
                     self.finest_scale
                 ));
             }
+        }
+        if !(0.0..=1.0).contains(&self.match_seeds_gate) {
+            return bad(format!(
+                "match_seeds_gate {} (expected 0..=1)",
+                self.match_seeds_gate
+            ));
         }
         if self.wide_search > 4096 {
             return bad(format!(
