@@ -75,6 +75,22 @@ fn presets_parse_and_validate() {
         ..FlowOptions::default()
     };
     assert!(bad.validate().is_err());
+    for gate in [-0.1f32, 1.5, f32::NAN] {
+        let bad = FlowOptions {
+            match_seeds_gate: gate,
+            ..FlowOptions::default()
+        };
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("match_seeds_gate"), "{e}");
+    }
+    // The seeds run in both presets, from fewer badly fitting patches in `balanced`; never in
+    // the metrics' reference flow.
+    let (b, f) = (
+        FlowOptions::preset(Quality::Balanced),
+        FlowOptions::preset(Quality::Fast),
+    );
+    assert!(b.match_seeds && f.match_seeds && b.match_seeds_gate < f.match_seeds_gate);
+    assert!(!d.match_seeds);
     let bad = MaskOptions {
         sigma_v: 0.0,
         ..MaskOptions::default()
