@@ -671,8 +671,14 @@ const SEED_REACH: f32 = 2.0;
 /// At most this many (the nearest) seeds are tried per patch.
 const SEED_MAX: usize = 8;
 /// A seed flow is tried only where at least this many seeds within reach agree with it (within
-/// 1 pixel in each component): one stray match moves nothing.
+/// `1 + SEED_SLOPE d` pixels in each component, `d` the distance between the two seeds' points):
+/// one stray match moves nothing.
 const SEED_SUPPORT: usize = 2;
+/// How much two seeds' flows may differ per pixel between their points and still support each
+/// other: matches on one rotating or scaling layer differ by about (angle + scale change) times
+/// their distance (0.3: up to ~17 degrees or 30% between keyframes; with 0, seeds had to agree
+/// within a pixel, and a layer turning 28 degrees kept few: docs/TUNING.md "Seed support").
+const SEED_SLOPE: f32 = 0.3;
 /// ... and only where it differs from the patch's flow by at least half a patch side: nearer
 /// flows are the Gauss-Newton search's business, the seeds are for jumps it cannot make.
 const SEED_JUMP: f32 = 0.5;
@@ -719,7 +725,7 @@ impl Seeds {
     fn near(&self, cx: f32, cy: f32) -> Vec<[f32; 2]> {
         let bx = (cx / self.cell).max(0.0) as isize;
         let by = (cy / self.cell).max(0.0) as isize;
-        let mut c: Vec<(f32, [f32; 2])> = Vec::new();
+        let mut c: Vec<(f32, [f32; 2], [f32; 2])> = Vec::new();
         for y in by - 1..=by + 1 {
             for x in bx - 1..=bx + 1 {
                 if x < 0 || y < 0 || x as usize >= self.nx || y as usize >= self.ny {
@@ -728,7 +734,7 @@ impl Seeds {
                 for s in &self.buckets[y as usize * self.nx + x as usize] {
                     let d2 = (s[0] - cx).powi(2) + (s[1] - cy).powi(2);
                     if d2 <= self.cell * self.cell {
-                        c.push((d2, [s[2], s[3]]));
+                        c.push((d2, [s[2], s[3]], [s[0], s[1]]));
                     }
                 }
             }
@@ -739,9 +745,12 @@ impl Seeds {
                 .then(a.1[1].total_cmp(&b.1[1]))
         });
         let mut out: Vec<[f32; 2]> = Vec::with_capacity(SEED_MAX);
-        for &(_, f) in &c {
+        for &(_, f, p) in &c {
             if c.iter()
-                .filter(|g| (g.1[0] - f[0]).abs() <= 1.0 && (g.1[1] - f[1]).abs() <= 1.0)
+                .filter(|g| {
+                    let tol = 1.0 + SEED_SLOPE * (g.2[0] - p[0]).hypot(g.2[1] - p[1]);
+                    (g.1[0] - f[0]).abs() <= tol && (g.1[1] - f[1]).abs() <= tol
+                })
                 .count()
                 < SEED_SUPPORT
             {
@@ -1570,4 +1579,41 @@ pub(crate) fn densify_reference(
         }
     }
     (ou, ov)
+}
+
+#[cfg(test)]
+mod seed_tests {
+    use super::*;
+
+    /// Seeds on a turning layer (flows that change linearly with position, as a rotation by
+    /// ~14 degrees makes them) support each other and are tried; a lone seed still is not, and
+    /// seeds on a still layer agree as before.
+    #[test]
+    fn seeds_on_a_turning_layer_support_each_other() {
+        let (w, h, p) = (200, 120, 8);
+        // Rotation about (100, 60) by 0.25 rad: flow = (R - I)(x - c), |d flow| = 0.25 |d x|.
+        let (cs, sn) = (0.25f32.cos(), 0.25f32.sin());
+        let rot = |x: f32, y: f32| {
+            let (dx, dy) = (x - 100.0, y - 60.0);
+            [cs * dx - sn * dy - dx + 30.0, sn * dx + cs * dy - dy]
+        };
+        let mut pts = Vec::new();
+        for (x, y) in [(60.0, 40.0), (70.0, 46.0), (66.0, 52.0)] {
+            let f = rot(x, y);
+            pts.push([x, y, f[0], f[1]]);
+        }
+        // A lone seed far from the others' flows, and a still pair elsewhere.
+        pts.push([150.0, 80.0, -40.0, 12.0]);
+        pts.push([150.0, 30.0, 5.0, 0.0]);
+        pts.push([154.0, 33.0, 5.2, -0.3]);
+        let seeds = Seeds::new(&pts, w, h, p);
+        let near = seeds.near(65.0, 46.0);
+        assert_eq!(near.len(), 3, "turning layer: {near:?}");
+        // Before the slope tolerance (agreement within 1 px) none of them had support.
+        let apart = (rot(60.0, 40.0)[0] - rot(70.0, 46.0)[0]).abs();
+        assert!(apart > 1.0, "the test's seeds differ by {apart} px only");
+        assert!(seeds.near(150.0, 82.0).is_empty(), "a lone seed was tried");
+        // The still pair agrees within half a pixel: one candidate (near-duplicates dropped).
+        assert_eq!(seeds.near(152.0, 31.0), vec![[5.0, 0.0]]);
+    }
 }

@@ -736,8 +736,9 @@ fn seeded_candidate_search_levels_agree_and_find_the_jump() {
             let (x, y) = (x as f32, y as f32);
             pts.push([x, y, du + 0.3, dv - 0.2]);
             pts.push([x + 2.0, y + 1.0, du - 0.2, dv + 0.4]);
-            // No two strays agree (2.5 px apart in u).
-            pts.push([x + 5.0, y + 5.0, -25.0 - 2.5 * k, 17.0]);
+            // No two strays agree (12 px apart in u or more: beyond the support tolerance
+            // `1 + SEED_SLOPE d` of any two seeds within reach of one patch).
+            pts.push([x + 5.0, y + 5.0, -25.0 + 12.0 * (k % 5.0), 17.0]);
             k += 1.0;
         }
     }
