@@ -128,6 +128,43 @@ def style_weights(vmag):
     return 1 - vmag / mx
 
 
+class PerceptualLoss(torch.nn.Module):
+    """VGG-16 feature reconstruction (Johnson et al. 2016): sum over relu1_1, relu2_1, relu3_1,
+    relu4_1 of mean |phi_l(pred) - phi_l(gt)| / mean |phi_l(gt)| (each layer relative to the
+    truth's own feature magnitude, so the four layers weigh alike). Same frozen VGG-16 as L_style;
+    an L_rec in feature space that rewards the sharp texture pixel L1 averages away. It is not
+    LPIPS (a different network, no learned linear layers); LPIPS stays the judge only."""
+
+    LAYERS = 4
+
+    def __init__(self):
+        super().__init__()
+        from nets import VggGram
+        self.vgg = VggGram()
+        for p in self.vgg.parameters():
+            p.requires_grad_(False)
+
+    def features(self, x):
+        h = (x - self.vgg.mean) / self.vgg.std
+        feats, i = [], 0
+        for bi, n in enumerate(self.vgg.BLOCKS[:self.LAYERS]):
+            if bi > 0:
+                h = F.max_pool2d(h, 2, 2)
+            for k in range(n if bi < self.LAYERS - 1 else 1):
+                h = F.relu(F.conv2d(h, getattr(self.vgg, f"w{i}").float(), getattr(self.vgg, f"b{i}").float(), padding=1))
+                i += 1
+                if k == 0:
+                    feats.append(h)
+            i += (n - 1) if bi == self.LAYERS - 1 else 0
+        return feats
+
+    def forward(self, pred, gt):
+        with torch.no_grad():
+            fg = self.features(gt)
+        fp = self.features(pred)
+        return sum((a - b).abs().mean() / b.abs().mean().clamp(min=1e-6) for a, b in zip(fp, fg)) / len(fg)
+
+
 class StyleLoss(torch.nn.Module):
     """Eq. 14-16 with VGG-16 (stand-in for VGG-19): sum_l (1/5) ||G_gen^l - G_target^l||_F^2
     (relative to ||G_target^l||_F^2, see forward),

@@ -11,11 +11,13 @@ start when present (else `init_from`, a committed checkpoint: weights only). Los
 CKPT_DIR/log.jsonl (one JSON line per `log_every` steps; validation lines carry `val_l1`,
 `val_psnr` of the network and `val_l1_prior` / `val_psnr_prior`, `val_psnr_composite` of its two
 inputs, on the validation split, which is what checkpoints are chosen on: `best.pt` is the step
-with the highest val_psnr).
+with the highest val_psnr, or with `select: lpips` the lowest val_lpips, LPIPS-alex of the 8-bit
+output, logged with the prior's and the composite's).
 
 Losses (paper eq. 13-20; Table 1 weights in the config): rec = mean |I_t - I_gt|; style = the
 VGG-16 Gram loss of losses.StyleLoss against (1 - t) G(I0) + t G(I1) of the same crop; temp =
-eq. 19 on samples with a second in-between; geo = eq. 13 against the interpolated stroke targets'
+eq. 19 on samples with a second in-between; perc = losses.PerceptualLoss (VGG-16 feature L1
+against the truth, relative per layer; v4); geo = eq. 13 against the interpolated stroke targets'
 E_target (input channel 24; `geo_truth_edges: true` takes the truth's own Canny edges, targets
 channel 0, instead: only for ablation); remap = eq. 20 against E_target, D* and the weight
 (losses.l_remap_targets; needs the v3 channels). LPIPS is how the product is judged, so it is
@@ -37,17 +39,21 @@ import data_unet as data
 import losses
 import unet
 
+import nets  # models/export (on the path through losses)
+
 
 def psnr(a, b):
     mse = ((a - b) ** 2).mean().item()
     return 10 * math.log10(1.0 / max(mse, 1e-12))
 
 
-def batch_losses(net, style, b, weights, use_style, geo_truth=False):
+def batch_losses(net, style, b, weights, use_style, geo_truth=False, perc=None):
     x = b["x"]
     y = net(x)
     pred = unet.compose(x, y)
     terms = {"rec": losses.l_rec(pred, b["gt"])}
+    if weights.get("perc", 0) > 0:
+        terms["perc"] = perc(pred, b["gt"])
     v3 = x.shape[1] >= unet.IN_CHANNELS_V3
     if weights.get("geo", 0) > 0:
         if geo_truth or not v3:
@@ -77,9 +83,14 @@ def batch_losses(net, style, b, weights, use_style, geo_truth=False):
     return total, terms
 
 
-def evaluate(net, cache, limit=None):
+def evaluate(net, cache, limit=None, lpips_net=None):
+    """Validation means; with `lpips_net` (nets.LpipsAlexTaps) also LPIPS-alex of the network, the
+    prior and the composite: for choosing checkpoints on the pool's validation split only (never
+    a loss, never dev)."""
     net.eval()
     acc = {"l1": 0.0, "psnr": 0.0, "l1_prior": 0.0, "psnr_prior": 0.0, "psnr_composite": 0.0}
+    if lpips_net is not None:
+        acc.update({"lpips": 0.0, "lpips_prior": 0.0, "lpips_composite": 0.0})
     n = len(cache) if limit is None else min(limit, len(cache))
     with torch.no_grad():
         for i in range(n):
@@ -95,6 +106,11 @@ def evaluate(net, cache, limit=None):
             acc["l1_prior"] += (b - gt).abs().mean().item()
             acc["psnr_prior"] += psnr(b, gt)
             acc["psnr_composite"] += psnr(x[:, 13:16].clamp(0, 1), gt)
+            if lpips_net is not None:
+                tg = lpips_net(gt * 2 - 1)
+                for k, img in (("lpips", pred), ("lpips_prior", b), ("lpips_composite", x[:, 13:16])):
+                    q = (img.clamp(0, 1) * 255).round() / 255  # the 8-bit frame the product writes
+                    acc[k] += nets.lpips_from_taps(lpips_net(q * 2 - 1), tg)
     net.train()
     return {k: v / max(n, 1) for k, v in acc.items()}
 
@@ -142,6 +158,15 @@ def main():
     opt = torch.optim.Adam(net.parameters(), lr=float(cfg["lr"]))
     weights = cfg["weights"]
     style = losses.StyleLoss(int(cfg.get("style_side", 128))) if weights.get("style", 0) > 0 else None
+    perc = losses.PerceptualLoss() if weights.get("perc", 0) > 0 else None
+    # checkpoint choice on the validation split: highest PSNR (default) or lowest LPIPS-alex
+    select = cfg.get("select", "psnr")
+    if select not in ("psnr", "lpips"):
+        raise SystemExit(f"select: {select!r} is neither psnr nor lpips")
+    lpips_net = nets.LpipsAlexTaps() if select == "lpips" else None
+
+    def score(v):
+        return v["psnr"] if select == "psnr" else -v["lpips"]
     step, best = 0, -1e9
     last = os.path.join(ckpt_dir, "last.pt")
     init = cfg.get("init_from")
@@ -178,9 +203,9 @@ def main():
     every = int(cfg.get("style_every", 1))
     geo_truth = bool(cfg.get("geo_truth_edges", False))
     if cfg.get("val_at_start") and step == 0 and val and not a.smoke:
-        v = evaluate(net, val)
+        v = evaluate(net, val, lpips_net=lpips_net)
         rec = {"step": 0, **{f"val_{k}": round(x, 5) for k, x in v.items()}}
-        best = v["psnr"]
+        best = score(v)
         save(os.path.join(ckpt_dir, "best.pt"))
         rec["best"] = True
         log.write(json.dumps(rec) + "\n")
@@ -198,7 +223,7 @@ def main():
         w = dict(weights)
         if "style" in w:
             w["style"] = w["style"] * every
-        total, terms = batch_losses(net, style, b, w, use_style=(step % every == 0), geo_truth=geo_truth)
+        total, terms = batch_losses(net, style, b, w, use_style=(step % every == 0), geo_truth=geo_truth, perc=perc)
         opt.zero_grad()
         total.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -223,10 +248,10 @@ def main():
                 val.dirs.extend(newv)
                 best = -1e9  # a larger validation set: best is re-established on it
         if val and (step % int(cfg.get("val_every", 200)) == 0 or step == steps):
-            v = evaluate(net, val)
+            v = evaluate(net, val, lpips_net=lpips_net)
             rec = {"step": step, **{f"val_{k}": round(x, 5) for k, x in v.items()}}
-            if v["psnr"] > best:
-                best = v["psnr"]
+            if score(v) > best:
+                best = score(v)
                 save(os.path.join(ckpt_dir, "best.pt"))
                 rec["best"] = True
             save()

@@ -82,7 +82,12 @@ class LpipsAlexTaps(torch.nn.Module):
         for i, (w, b) in enumerate(convs):
             self.register_buffer(f"w{i}", w)
             self.register_buffer(f"b{i}", b)
-        sd = torch.load(Path(weights) / ALEX_LIN, map_location="cpu", weights_only=True)
+        try:
+            sd = torch.load(Path(weights) / ALEX_LIN, map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError:
+            # torch >= 2.16 refuses the legacy (pre-zip) format of alex.pth under weights_only;
+            # the file is the hash-pinned lpips 0.1.4 wheel's (models/export/weights.txt).
+            sd = torch.load(Path(weights) / ALEX_LIN, map_location="cpu", weights_only=False)
         for i in range(5):
             lin = sd[f"lin{i}.model.1.weight"].float().reshape(1, -1, 1, 1)
             if float(lin.min()) < 0:

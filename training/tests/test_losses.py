@@ -144,3 +144,21 @@ def test_renderer_flow_is_exact():
     q = p.center + (pp @ r.T) / p.zoom(s) + p.pan * s
     inside = (x2[..., 0] > 1) & (x2[..., 0] < 62) & (x2[..., 1] > 1) & (x2[..., 1] < 62)
     assert np.abs(q - q0)[inside].max() < 1e-3
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/tmp/peers_weights"), reason="VGG-16 weights not unpacked")
+def test_perceptual_loss_is_the_vgg_features_and_zero_on_the_truth():
+    p = losses.PerceptualLoss()
+    torch.manual_seed(0)
+    x = torch.rand(2, 3, 48, 48)
+    # Its features are VggGram's relu1_1 .. relu4_1, computed only up to conv4_1.
+    for a, b in zip(p.features(x), p.vgg.features(x)[:4]):
+        assert torch.equal(a, b)
+    assert p(x, x).item() == 0.0
+    near = (x + 0.01 * torch.randn_like(x)).clamp(0, 1)
+    far = (x + 0.1 * torch.randn_like(x)).clamp(0, 1)
+    assert 0 < p(near, x).item() < p(far, x).item()
+    # Gradients reach the prediction, not the truth.
+    y = near.clone().requires_grad_(True)
+    p(y, x).backward()
+    assert y.grad.abs().sum() > 0
