@@ -11,7 +11,7 @@
 //! 1. flow to t by forward splatting with a soft fb-error z-buffer, the cracks a stretching flow
 //!    leaves closed from their window (`splat_fill`), holes filled from the other direction,
 //!    then push-pull;
-//! 2. bicubic (Keys, a = -0.5) backward warp of both keyframes (bilinear in `fast`);
+//! 2. bicubic (Keys, a = -0.5) backward warp of both keyframes;
 //! 3. compositing that blends agreeing candidates by (1 - t, t) and confidence and selects where
 //!    they disagree (soft a^p selection, weight map box-smoothed);
 //! 4. stroke targets (opt-in, `best`): keyframe edges / Bezier contour points carried to t
@@ -244,10 +244,12 @@ impl SynthOptions {
             cpu: crate::cpu::CpuLevel::detect(),
         }
     }
-    /// Cheapest preset: bilinear warp, no selection smoothing.
+    /// Cheapest preset: no selection smoothing. The warp stays bicubic as in `balanced`: a
+    /// bilinear one cost 0.6 ms less per in-between at 640x360 (6.91 against 7.58 ms over 13
+    /// dev pairs) but blurred texture, dev LPIPS 0.0911 against 0.0786 (the pans 0.041 against
+    /// 0.017; docs/TUNING.md "The fast preset's warp").
     pub fn fast() -> Self {
         SynthOptions {
-            kernel: Kernel::Bilinear,
             select_smooth: 0,
             ..Self::balanced()
         }
