@@ -808,7 +808,198 @@ fn seed_patch<const P: usize, const F: bool>(
             best = r;
         }
     }
+    if best.2 < f32::MAX && !(best.2 < SEED_GAIN * now.2 && best.2 < SEED_FIT * tp.stt) {
+        // The translation-only fit of a turning or scaling layer's patch fails even from the
+        // right start: refine the best start with an affine patch warp, keep its centre flow.
+        if let Some(a) = affine_fit::<P>(&tp, lv.i1, x0, y0, [best.0, best.1], AFFINE_ITERS) {
+            if a.2 < best.2 {
+                best = a;
+            }
+        }
+    }
     (best.2 < SEED_GAIN * now.2 && best.2 < SEED_FIT * tp.stt).then_some([best.0, best.1])
+}
+
+/// Gauss-Newton iterations of [`affine_fit`].
+const AFFINE_ITERS: usize = 10;
+
+/// Bilinear sample of the padded target at image position (x, y), clamped into the padding.
+#[inline(always)]
+fn padded_bilinear(i1: &Padded, x: f32, y: f32) -> f32 {
+    let pad = i1.pad as f32;
+    let xs = (x + pad).clamp(0.0, (i1.stride - 1) as f32 - 1e-3);
+    let ys = (y + pad).clamp(0.0, (i1.h + 2 * i1.pad - 1) as f32 - 1e-3);
+    let (xf, yf) = (xs.floor(), ys.floor());
+    let (fx, fy) = (xs - xf, ys - yf);
+    let (xi, yi) = (xf as usize, yf as usize);
+    let xi1 = (xi + 1).min(i1.stride - 1);
+    let yi1 = (yi + 1).min(i1.h + 2 * i1.pad - 1);
+    let at = |x: usize, y: usize| i1.data[y * i1.stride + x];
+    (1.0 - fy) * ((1.0 - fx) * at(xi, yi) + fx * at(xi1, yi))
+        + fy * ((1.0 - fx) * at(xi, yi1) + fx * at(xi1, yi1))
+}
+
+/// Inverse-compositional affine fit (Baker and Matthews 2004) of the patch at (x0, y0), from the
+/// translation `start`: the warp `d -> c + t + M d` of the patch's offsets `d` from its centre
+/// `c`, with the template's gradients as the Jacobian's image part. Returns the centre's flow
+/// `t` and the mean-normalized SSD there (as [`eval`] measures a translation), or None where the
+/// patch has no texture, the system is singular or the warp turns implausible (`|M - I|` entries
+/// above [`AFFINE_MAX_DEV`]). Plain scalar code, the same in every CPU copy.
+fn affine_fit<const P: usize>(
+    tp: &Template<P>,
+    i1: &Padded,
+    x0: usize,
+    y0: usize,
+    start: [f32; 2],
+    iters: usize,
+) -> Option<(f32, f32, f32)> {
+    if !tp.ok {
+        return None;
+    }
+    let c = (P as f32 - 1.0) / 2.0;
+    let (cx, cy) = (x0 as f32 + c, y0 as f32 + c);
+    // Jacobian rows and the Hessian (f64), fixed over the iterations.
+    // The residual is mean-normalized (a brightness offset is not a mismatch), so the Jacobian
+    // is too: its patch mean is subtracted.
+    let mut h = [[0f64; 6]; 6];
+    let mut jac = [[[0f32; 6]; P]; P];
+    let mut jm = [0f32; 6];
+    for i in 0..P {
+        for j in 0..P {
+            let (dx, dy) = (j as f32 - c, i as f32 - c);
+            let (gx, gy) = (tp.gx[i][j], tp.gy[i][j]);
+            jac[i][j] = [gx, gy, gx * dx, gx * dy, gy * dx, gy * dy];
+            for (a, m) in jm.iter_mut().enumerate() {
+                *m += jac[i][j][a] / (P * P) as f32;
+            }
+        }
+    }
+    for row in jac.iter_mut() {
+        for r in row.iter_mut() {
+            for a in 0..6 {
+                r[a] -= jm[a];
+            }
+            for a in 0..6 {
+                for b in 0..6 {
+                    h[a][b] += r[a] as f64 * r[b] as f64;
+                }
+            }
+        }
+    }
+    let n = (P * P) as f32;
+    let mut t = start;
+    let mut m = [[1f32, 0.0], [0.0, 1.0]];
+    let residuals = |t: [f32; 2], m: [[f32; 2]; 2], e: &mut [[f32; P]; P]| {
+        let mut sum = 0f32;
+        for i in 0..P {
+            for j in 0..P {
+                let (dx, dy) = (j as f32 - c, i as f32 - c);
+                let x = cx + t[0] + m[0][0] * dx + m[0][1] * dy;
+                let y = cy + t[1] + m[1][0] * dx + m[1][1] * dy;
+                e[i][j] = padded_bilinear(i1, x, y);
+                sum += e[i][j];
+            }
+        }
+        let mean = sum / n;
+        let mut ssd = 0f32;
+        for i in 0..P {
+            for j in 0..P {
+                e[i][j] -= mean + tp.t[i][j];
+                ssd += e[i][j] * e[i][j];
+            }
+        }
+        ssd
+    };
+    let mut e = [[0f32; P]; P];
+    for _ in 0..iters {
+        residuals(t, m, &mut e);
+        let mut b = [0f64; 6];
+        for i in 0..P {
+            for j in 0..P {
+                for (a, bv) in b.iter_mut().enumerate() {
+                    *bv += jac[i][j][a] as f64 * e[i][j] as f64;
+                }
+            }
+        }
+        let dp = solve6(h, b)?;
+        // W <- W o W(dp)^-1: M' = M N, t' = t - M N dt, N = (I + dA)^-1.
+        let (a11, a12, a21, a22) = (1.0 + dp[2], dp[3], dp[4], 1.0 + dp[5]);
+        let det = a11 * a22 - a12 * a21;
+        if det.abs() < 1e-6 {
+            return None;
+        }
+        let nn = [[a22 / det, -a12 / det], [-a21 / det, a11 / det]];
+        let mn = [
+            [
+                m[0][0] as f64 * nn[0][0] + m[0][1] as f64 * nn[1][0],
+                m[0][0] as f64 * nn[0][1] + m[0][1] as f64 * nn[1][1],
+            ],
+            [
+                m[1][0] as f64 * nn[0][0] + m[1][1] as f64 * nn[1][0],
+                m[1][0] as f64 * nn[0][1] + m[1][1] as f64 * nn[1][1],
+            ],
+        ];
+        let dt = [
+            mn[0][0] * dp[0] + mn[0][1] * dp[1],
+            mn[1][0] * dp[0] + mn[1][1] * dp[1],
+        ];
+        t = [t[0] - dt[0] as f32, t[1] - dt[1] as f32];
+        m = [
+            [mn[0][0] as f32, mn[0][1] as f32],
+            [mn[1][0] as f32, mn[1][1] as f32],
+        ];
+        if !(t[0].is_finite() && t[1].is_finite())
+            || (m[0][0] - 1.0).abs() > AFFINE_MAX_DEV
+            || m[0][1].abs() > AFFINE_MAX_DEV
+            || m[1][0].abs() > AFFINE_MAX_DEV
+            || (m[1][1] - 1.0).abs() > AFFINE_MAX_DEV
+        {
+            return None;
+        }
+        if dp.iter().map(|v| v * v).sum::<f64>() < 1e-8 {
+            break;
+        }
+    }
+    let (u, v) = clamp_flow(i1, P, x0, y0, t[0], t[1]);
+    let ssd = residuals([u, v], m, &mut e);
+    Some((u, v, ssd))
+}
+
+/// Largest deviation of an affine patch warp's matrix from the identity in [`affine_fit`]: a
+/// turn of about 35 degrees or a scale change of 60 %.
+const AFFINE_MAX_DEV: f32 = 0.6;
+
+/// Solves the 6x6 system `h x = b` by Gaussian elimination with partial pivoting; None where it
+/// is singular.
+fn solve6(mut h: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
+    let scale = (0..6).map(|k| h[k][k].abs()).fold(0.0, f64::max);
+    if !(scale > 0.0) {
+        return None;
+    }
+    for k in 0..6 {
+        let p = (k..6).max_by(|&a, &c| h[a][k].abs().total_cmp(&h[c][k].abs()))?;
+        if h[p][k].abs() < 1e-9 * scale {
+            return None;
+        }
+        h.swap(k, p);
+        b.swap(k, p);
+        for r in k + 1..6 {
+            let f = h[r][k] / h[k][k];
+            for cc in k..6 {
+                h[r][cc] -= f * h[k][cc];
+            }
+            b[r] -= f * b[k];
+        }
+    }
+    let mut x = [0f64; 6];
+    for k in (0..6).rev() {
+        let mut s = b[k];
+        for cc in k + 1..6 {
+            s -= h[k][cc] * x[cc];
+        }
+        x[k] = s / h[k][k];
+    }
+    Some(x)
 }
 
 /// The work of [`poor_patches`] (`seeds` None: `Some(flow)` for each badly explained patch of
@@ -1615,5 +1806,93 @@ mod seed_tests {
         assert!(seeds.near(150.0, 82.0).is_empty(), "a lone seed was tried");
         // The still pair agrees within half a pixel: one candidate (near-duplicates dropped).
         assert_eq!(seeds.near(152.0, 31.0), vec![[5.0, 0.0]]);
+    }
+
+    /// A patch of a layer turned by 0.3 rad (17 degrees) and moved: from a start 1.8 px off, the
+    /// affine fit finds the centre flow within 0.1 px and leaves a twentieth of the residual the
+    /// translation-only fit leaves even from the true centre flow; on a pure translation it
+    /// finds the translation.
+    #[test]
+    fn affine_fit_follows_a_turning_patch() {
+        let (w, h) = (96usize, 96usize);
+        let tex = |x: f32, y: f32| {
+            128.0
+                + 40.0 * (0.21 * x + 0.11 * y).sin()
+                + 30.0 * (0.17 * y - 0.09 * x).cos()
+                + 20.0 * (0.05 * x + 0.19 * y).sin()
+        };
+        let (c, t, ang) = ([48.0f32, 48.0], [6.0f32, -4.0], 0.3f32);
+        let (cs, sn) = (ang.cos(), ang.sin());
+        // I1(q) = I0(p) for q = c + t + R (p - c).
+        let i0 = Plane {
+            w,
+            h,
+            data: (0..w * h)
+                .map(|k| tex((k % w) as f32, (k / w) as f32))
+                .collect(),
+        };
+        let i1 = Plane {
+            w,
+            h,
+            data: (0..w * h)
+                .map(|k| {
+                    let (qx, qy) = ((k % w) as f32 - c[0] - t[0], (k / w) as f32 - c[1] - t[1]);
+                    tex(c[0] + cs * qx + sn * qy, c[1] - sn * qx + cs * qy)
+                })
+                .collect(),
+        };
+        let (gx, gy) = super::super::plane::sobel(&i0);
+        let pad = Padded::new(&i1, 16);
+        let lv = LevelImages {
+            i0: &i0,
+            gx: &gx,
+            gy: &gy,
+            i1: &pad,
+        };
+        // A patch whose centre (x0 + 3.5, y0 + 3.5) lies 12 px from the turn's centre.
+        let (x0, y0) = (56usize, 40usize);
+        let pc = [x0 as f32 + 3.5 - c[0], y0 as f32 + 3.5 - c[1]];
+        let truth = [
+            t[0] + cs * pc[0] - sn * pc[1] - pc[0],
+            t[1] + sn * pc[0] + cs * pc[1] - pc[1],
+        ];
+        let tp = prepare::<8, false>(&lv, x0, y0);
+        let tr = descend::<8, false>(&tp, &pad, x0, y0, truth[0], truth[1], 8);
+        let af = affine_fit::<8>(
+            &tp,
+            &pad,
+            x0,
+            y0,
+            [truth[0] + 1.5, truth[1] - 1.0],
+            AFFINE_ITERS,
+        )
+        .expect("a textured patch fits");
+        let err = (af.0 - truth[0]).hypot(af.1 - truth[1]);
+        assert!(
+            err < 0.1,
+            "affine centre flow off by {err} px ({af:?} vs {truth:?})"
+        );
+        // The translation leaves the turn's residual; the affine warp explains the patch.
+        assert!(
+            af.2 < 0.01 * tp.stt && af.2 * 20.0 < tr.2,
+            "affine SSD {} vs translation {} (template energy {})",
+            af.2,
+            tr.2,
+            tp.stt
+        );
+        // A pure translation: both fits agree.
+        let i2 = Plane {
+            w,
+            h,
+            data: (0..w * h)
+                .map(|k| tex((k % w) as f32 - 3.25, (k / w) as f32 + 2.5))
+                .collect(),
+        };
+        let pad2 = Padded::new(&i2, 16);
+        let af2 = affine_fit::<8>(&tp, &pad2, x0, y0, [2.0, -1.0], AFFINE_ITERS).unwrap();
+        assert!(
+            (af2.0 - 3.25).abs() < 0.05 && (af2.1 + 2.5).abs() < 0.05,
+            "{af2:?}"
+        );
     }
 }
