@@ -7,19 +7,22 @@
 use std::sync::Arc;
 
 use crate::flow::{self, FlowOptions, FlowPair};
-use crate::frame::{luma, GrayF32, RgbF32};
+use crate::frame::{GrayF32, RgbF32};
 use crate::method::{KeyState, Keyframe, Method, Pair, PairState, Quality, StreamState};
 use crate::post::{self, PostOptions};
 use crate::strokes::{self, StrokeFields, StrokeOptions};
-use crate::synth::{self, Ablate, PairContext, PairMasks, SynthOptions, TemporalState};
+use crate::synth::{self, Ablate, KeyParts, PairContext, PairMasks, SynthOptions, TemporalState};
 use crate::{Error, Result};
 
 /// What `analyse` keeps per keyframe: its luma (for the flow) and its stroke fields.
 pub struct KeyAnalysis {
-    /// BT.601 luma in [0, 1].
-    pub gray: GrayF32,
+    /// BT.601 luma in [0, 1] (the flow's input).
+    pub gray: Arc<GrayF32>,
     /// Stroke fields (None when the method does not use them).
     pub strokes: Option<StrokeFields>,
+    /// What the pair context needs of this keyframe alone, computed once for both of its
+    /// pairs.
+    parts: Arc<KeyParts>,
 }
 
 /// What `analyse_alpha` keeps per keyframe with alpha: the analysis of the premultiplied
@@ -241,13 +244,18 @@ impl Method for Composite {
     }
 
     fn analyse(&self, frame: &RgbF32) -> Result<KeyState> {
-        let gray = luma(frame);
+        let parts = Arc::new(KeyParts::new(frame, self.opts.synth.cpu)?);
+        let gray = parts.luma().clone();
         let strokes = if self.opts.use_strokes {
             Some(strokes::analyze(frame, &self.opts.strokes)?)
         } else {
             None
         };
-        Ok(Arc::new(KeyAnalysis { gray, strokes }))
+        Ok(Arc::new(KeyAnalysis {
+            gray,
+            strokes,
+            parts,
+        }))
     }
 
     fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
@@ -269,9 +277,11 @@ impl Method for Composite {
             (Some(s0), Some(s1)) => Some((s0, s1)),
             _ => None,
         };
-        let ctx = PairContext::from_owned(
+        let ctx = PairContext::from_parts(
             k0.image.clone(),
             k1.image.clone(),
+            a0.parts.clone(),
+            a1.parts.clone(),
             forward,
             backward,
             masks,
@@ -332,7 +342,8 @@ impl Method for Composite {
                 ),
             ));
         }
-        let mut gray = luma(premultiplied);
+        let parts = Arc::new(KeyParts::new(premultiplied, self.opts.synth.cpu)?);
+        let mut gray = (**parts.luma()).clone();
         gray.zip_mut_with(&*alpha, |g, &a| *g = 0.5 * (*g + a));
         let strokes = if self.opts.use_strokes {
             Some(strokes::analyze(premultiplied, &self.opts.strokes)?)
@@ -340,7 +351,11 @@ impl Method for Composite {
             None
         };
         Ok(Arc::new(KeyAnalysisAlpha {
-            key: KeyAnalysis { gray, strokes },
+            key: KeyAnalysis {
+                gray: Arc::new(gray),
+                strokes,
+                parts,
+            },
             alpha,
         }))
     }

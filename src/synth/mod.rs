@@ -363,9 +363,10 @@ pub struct PairContext {
     /// Temporal-rigidity weight per pixel (eq. 18-19), 0 when rigidity is ablated.
     rigid: Vec<f32>,
     targets: Option<targets::PairTargets>,
-    /// The keyframes in the sampling layout (`warp::to_rgba`).
-    rgba0: Vec<[f32; 4]>,
-    rgba1: Vec<[f32; 4]>,
+    /// What the context needs of each keyframe alone (its sampling layout, luma, histogram):
+    /// shared with the neighbouring pair in a stream.
+    k0: Arc<KeyParts>,
+    k1: Arc<KeyParts>,
     /// The t-independent splat weights of each keyframe's pixels (`splat::source_weights`).
     src0: Vec<[f32; 4]>,
     src1: Vec<[f32; 4]>,
@@ -381,6 +382,72 @@ pub struct SceneCut {
     pub supported: f32,
     /// Colour-histogram distance of I0 and I1 (0 = same, 1 = disjoint).
     pub hist_distance: f32,
+}
+
+/// What a [`PairContext`] needs of one keyframe alone: the keyframe in the samplers' padded
+/// four-lane layout, its BT.601 luma (the same expression as [`crate::frame::luma`]) and its
+/// 16-bin colour histograms (the scene-cut test). In a stream every keyframe belongs to two
+/// pairs; computed once per keyframe (the composite method does it in its `analyse` stage) and
+/// shared, they are not recomputed per pair. [`PairContext::from_owned`] computes them itself.
+pub struct KeyParts {
+    w: usize,
+    h: usize,
+    rgba: Vec<[f32; 4]>,
+    luma: Arc<Array2<f32>>,
+    hist: [[f32; HIST_BINS]; 3],
+}
+
+impl KeyParts {
+    /// The parts of keyframe `img` (an RGB image, any layout), with the kernel forms of `cpu`.
+    pub fn new(img: &RgbF32, cpu: crate::cpu::CpuLevel) -> Result<KeyParts> {
+        let (h, w, c) = img.dim();
+        if c != 3 || w == 0 || h == 0 {
+            return Err(Error::mismatch(
+                "synthesis",
+                format!("keyframe is {w}x{h}x{c}, expected a non-empty RGB image"),
+            ));
+        }
+        let std = img.as_standard_layout();
+        let a = std.as_slice().expect("standard layout");
+        let (rgba, (luma, hist)) = rayon::join(
+            || warp::to_rgba(a),
+            || {
+                rayon::join(
+                    || {
+                        let mut l = vec![0f32; w * h];
+                        l.par_chunks_mut(w)
+                            .zip(a.par_chunks_exact(3 * w))
+                            .for_each(|(o, row)| {
+                                for (o, p) in o.iter_mut().zip(row.chunks_exact(3)) {
+                                    *o = 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2];
+                                }
+                            });
+                        Array2::from_shape_vec((h, w), l).expect("h w pixels")
+                    },
+                    || histogram(a, cpu),
+                )
+            },
+        );
+        Ok(KeyParts {
+            w,
+            h,
+            rgba,
+            luma: Arc::new(luma),
+            hist,
+        })
+    }
+
+    /// The keyframe's BT.601 luma (bit for bit [`crate::frame::luma`] of it), shared.
+    pub fn luma(&self) -> &Arc<Array2<f32>> {
+        &self.luma
+    }
+}
+
+impl Drop for KeyParts {
+    /// The sampling layout goes back to the scratch pool for the next keyframe.
+    fn drop(&mut self) {
+        scratch::F4.give(std::mem::take(&mut self.rgba));
+    }
 }
 
 /// `a` itself when it is in standard layout, else a standard-layout copy.
@@ -483,11 +550,40 @@ impl PairContext {
         )
     }
 
-    /// Builds the context from shared keyframes and owned flows and masks (the stream's path:
-    /// nothing is copied when they are in standard layout).
+    /// Builds the context from shared keyframes and owned flows and masks (nothing is copied
+    /// when they are in standard layout).
     pub fn from_owned(
         i0: Arc<RgbF32>,
         i1: Arc<RgbF32>,
+        v01: FlowField,
+        v10: FlowField,
+        masks: PairMasks,
+        strokes: Option<(&StrokeFields, &StrokeFields)>,
+        opts: &SynthOptions,
+    ) -> Result<Self> {
+        opts.validate()?;
+        let (k0, k1) = if Arc::ptr_eq(&i0, &i1) {
+            let k = Arc::new(KeyParts::new(&i0, opts.cpu)?);
+            (k.clone(), k)
+        } else {
+            let (k0, k1) = rayon::join(
+                || KeyParts::new(&i0, opts.cpu),
+                || KeyParts::new(&i1, opts.cpu),
+            );
+            (Arc::new(k0?), Arc::new(k1?))
+        };
+        Self::from_parts(i0, i1, k0, k1, v01, v10, masks, strokes, opts)
+    }
+
+    /// [`PairContext::from_owned`] with the keyframes' [`KeyParts`] computed before (the
+    /// stream's path: each keyframe's once, shared by its two pairs). `k0` and `k1` must be
+    /// the parts of `i0` and `i1`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_parts(
+        i0: Arc<RgbF32>,
+        i1: Arc<RgbF32>,
+        k0: Arc<KeyParts>,
+        k1: Arc<KeyParts>,
         v01: FlowField,
         v10: FlowField,
         masks: PairMasks,
@@ -508,6 +604,17 @@ impl PairContext {
                 "synthesis",
                 format!("keyframe I1 is {w1}x{h1}x{c1}, expected {w}x{h}x3 like I0"),
             ));
+        }
+        for (name, k) in [("I0", &k0), ("I1", &k1)] {
+            if (k.w, k.h) != (w, h) {
+                return Err(Error::mismatch(
+                    "synthesis",
+                    format!(
+                        "the parts of keyframe {name} are {}x{}, expected {w}x{h}",
+                        k.w, k.h
+                    ),
+                ));
+            }
         }
         check_flow("V01", &v01, w, h)?;
         check_flow("V10", &v10, w, h)?;
@@ -558,7 +665,7 @@ impl PairContext {
         let (i0, i1) = (standard3(i0), standard3(i1));
         let (a0, a1) = (i0.as_slice().unwrap(), i1.as_slice().unwrap());
         let identical = Arc::ptr_eq(&i0, &i1) || a0 == a1;
-        let cut_stats = cut_stats(a0, a1, w, h, &v01, &masks, opts);
+        let cut_stats = cut_stats((&k0, &k1), w, h, &v01, &masks, opts);
         let cut = (cut_stats.supported < opts.cut_supported_min
             && cut_stats.hist_distance > opts.cut_hist_min)
             .then_some(cut_stats);
@@ -567,21 +674,16 @@ impl PairContext {
         } else {
             rigidity_weights(a0, a1, w, h, &v01, &v10, strokes, opts)
         };
-        let ((rgba0, rgba1), (src0, src1)) = rayon::join(
-            || rayon::join(|| warp::to_rgba(a0), || warp::to_rgba(a1)),
-            || {
-                let sw = |f: &FlowField, e: &Array2<f32>| {
-                    splat::source_weights(
-                        f.u.as_slice().unwrap(),
-                        f.v.as_slice().unwrap(),
-                        e.as_slice().unwrap(),
-                        opts.splat_depth_px,
-                        opts.occ_threshold_px,
-                    )
-                };
-                rayon::join(|| sw(&v01, &masks.fb_err0), || sw(&v10, &masks.fb_err1))
-            },
-        );
+        let sw = |f: &FlowField, e: &Array2<f32>| {
+            splat::source_weights(
+                f.u.as_slice().unwrap(),
+                f.v.as_slice().unwrap(),
+                e.as_slice().unwrap(),
+                opts.splat_depth_px,
+                opts.occ_threshold_px,
+            )
+        };
+        let (src0, src1) = rayon::join(|| sw(&v01, &masks.fb_err0), || sw(&v10, &masks.fb_err1));
         let targets = if !opts.uses_stroke_targets() {
             None
         } else {
@@ -597,8 +699,8 @@ impl PairContext {
             masks,
             rigid,
             targets,
-            rgba0,
-            rgba1,
+            k0,
+            k1,
             src0,
             src1,
             identical,
@@ -647,8 +749,6 @@ impl Drop for PairContext {
     /// The per-pixel buffers go back to the scratch pool for the next pair.
     fn drop(&mut self) {
         for b in [
-            std::mem::take(&mut self.rgba0),
-            std::mem::take(&mut self.rgba1),
             std::mem::take(&mut self.src0),
             std::mem::take(&mut self.src1),
         ] {
@@ -658,9 +758,15 @@ impl Drop for PairContext {
 }
 
 /// Colour histogram distance (mean over R, G, B of half the L1 distance of 16-bin histograms).
+#[cfg(test)]
 fn hist_distance(a: &[f32], b: &[f32], cpu: crate::cpu::CpuLevel) -> f32 {
     let (ha, hb) = rayon::join(|| histogram(a, cpu), || histogram(b, cpu));
-    let n = (a.len() / 3).max(1) as f32;
+    hist_distance_of(&ha, &hb, a.len() / 3)
+}
+
+/// [`hist_distance`] of the histograms `ha`, `hb` of two images of `n` pixels.
+fn hist_distance_of(ha: &[[f32; HIST_BINS]; 3], hb: &[[f32; HIST_BINS]; 3], n: usize) -> f32 {
+    let n = n.max(1) as f32;
     let mut d = 0.0;
     for c in 0..3 {
         for k in 0..HIST_BINS {
@@ -686,6 +792,36 @@ fn histogram(img: &[f32], cpu: crate::cpu::CpuLevel) -> [[f32; HIST_BINS]; 3] {
     // in flat areas), summed at the end: the same counts as adding 1.0 per pixel (exact in f32
     // below 2^24 pixels per bin). The bins of 256 pixels at a time first (AVX2 where the level
     // allows: `context_simd::hist_bins_avx2`, the same bins), then the increments.
+    // Rows of chunks in parallel, their integer counts summed (exact in any order).
+    let cnt = img
+        .par_chunks(768 * 64)
+        .map(|part| histogram_counts(part, cpu))
+        .reduce(
+            || [[[0u32; HIST_BINS]; 3]; 4],
+            |mut a, b| {
+                for (a, b) in a
+                    .iter_mut()
+                    .flatten()
+                    .flatten()
+                    .zip(b.iter().flatten().flatten())
+                {
+                    *a += b;
+                }
+                a
+            },
+        );
+    let mut hst = [[0f32; HIST_BINS]; 3];
+    for c in 0..3 {
+        for b in 0..HIST_BINS {
+            hst[c][b] = (cnt[0][c][b] + cnt[1][c][b] + cnt[2][c][b] + cnt[3][c][b]) as f32;
+        }
+    }
+    hst
+}
+
+/// The integer counts of [`histogram`] over `img` (a multiple of 768 samples long, or the
+/// image's last part), in four interleaved copies.
+fn histogram_counts(img: &[f32], cpu: crate::cpu::CpuLevel) -> [[[u32; HIST_BINS]; 3]; 4] {
     let mut cnt = [[[0u32; HIST_BINS]; 3]; 4];
     let mut idx = [0u8; 768];
     for chunk in img.chunks(768) {
@@ -713,13 +849,7 @@ fn histogram(img: &[f32], cpu: crate::cpu::CpuLevel) -> [[f32; HIST_BINS]; 3] {
             }
         }
     }
-    let mut hst = [[0f32; HIST_BINS]; 3];
-    for c in 0..3 {
-        for b in 0..HIST_BINS {
-            hst[c][b] = (cnt[0][c][b] + cnt[1][c][b] + cnt[2][c][b] + cnt[3][c][b]) as f32;
-        }
-    }
-    hst
+    cnt
 }
 
 /// The support count of row `y` from pixel `x0` on (even pixels only when `x0` is even): pixels
@@ -745,8 +875,7 @@ fn supported_row(
 }
 
 fn cut_stats(
-    i0: &[f32],
-    i1: &[f32],
+    (k0, k1): (&KeyParts, &KeyParts),
     w: usize,
     h: usize,
     v01: &FlowField,
@@ -755,12 +884,10 @@ fn cut_stats(
 ) -> SceneCut {
     let (u, v) = (v01.u.as_slice().unwrap(), v01.v.as_slice().unwrap());
     let e0 = masks.fb_err0.as_slice().unwrap();
-    let lum = |img: &[f32]| -> Vec<f32> {
-        img.par_chunks_exact(3)
-            .map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2])
-            .collect()
-    };
-    let (l0, l1) = rayon::join(|| lum(i0), || lum(i1));
+    let (l0, l1) = (
+        k0.luma.as_slice().expect("standard layout"),
+        k1.luma.as_slice().expect("standard layout"),
+    );
     // Every other row and column suffices for a fraction.
     let (rows, cols) = (h.div_ceil(2), w.div_ceil(2));
     let occ = opts.occ_threshold_px;
@@ -774,15 +901,15 @@ fn cut_stats(
             if opts.cpu.avx2() && w * h < (1 << 31) {
                 // SAFETY: `avx2()` checked the CPU; the rows hold w values, l1 w * h; the
                 // flows are finite (`check_flow`).
-                return unsafe { context_simd::supported_row_avx2(&l1, w, h, y, rows, occ) };
+                return unsafe { context_simd::supported_row_avx2(l1, w, h, y, rows, occ) };
             }
-            supported_row(&l1, w, h, y, 0, rows, occ)
+            supported_row(l1, w, h, y, 0, rows, occ)
         })
         .sum();
     let supported = supported as f32 / (rows * cols) as f32;
     SceneCut {
         supported,
-        hist_distance: hist_distance(i0, i1, opts.cpu),
+        hist_distance: hist_distance_of(&k0.hist, &k1.hist, w * h),
     }
 }
 
@@ -1010,8 +1137,8 @@ pub(crate) fn time_candidates<'a>(
         target_bias: inputs.bias.as_deref(),
     };
     let cand = composite::candidates(
-        &ctx.rgba0,
-        &ctx.rgba1,
+        &ctx.k0.rgba,
+        &ctx.k1.rgba,
         w,
         h,
         t,
@@ -1184,8 +1311,8 @@ pub fn synthesize(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Result<RgbF
         w1: &cand.w1,
         i0,
         i1,
-        rgba0: &ctx.rgba0,
-        rgba1: &ctx.rgba1,
+        rgba0: &ctx.k0.rgba,
+        rgba1: &ctx.k1.rgba,
         rigid,
         vmag: &vmag,
     };
@@ -1533,7 +1660,8 @@ mod tests {
     /// for NaN, infinite, negative and above-1 samples and lengths that are not whole vectors.
     #[test]
     fn hist_distance_matches_float_counting() {
-        let (w, h) = (37, 23);
+        // More than one parallel part of 768 x 64 samples, the last one partial.
+        let (w, h) = (211, 97);
         let img = |m: u64| -> Vec<f32> {
             let mut v = noise(w * h * 3, m, -0.08, 1.1);
             for (k, x) in v.iter_mut().enumerate().filter(|(k, _)| k % 97 == 0) {
@@ -1573,6 +1701,77 @@ mod tests {
             assert_eq!(hist_distance(&a, &b, cpu).to_bits(), (d / 6.0f32).to_bits());
             assert_eq!(hist_distance(&a, &a, cpu), 0.0);
             assert_eq!(histogram(&a, cpu), ha, "{cpu:?}");
+        }
+    }
+
+    /// A context built from keyframe parts computed before (the stream's path) is the context
+    /// `from_owned` builds: the parts' luma is `frame::luma` bit for bit, and both contexts
+    /// give the same scene-cut measures and the same in-between, bit for bit.
+    #[test]
+    fn context_from_parts_equals_from_owned() {
+        let (w, h) = (67, 41);
+        let img = |s: u64| {
+            Arc::new(Array3::from_shape_vec((h, w, 3), noise(w * h * 3, s, 0.0, 1.0)).unwrap())
+        };
+        let (i0, i1) = (img(3), img(4));
+        let flow = |s: u64| FlowField {
+            u: Array2::from_shape_vec((h, w), noise(w * h, s, -4.0, 4.0)).unwrap(),
+            v: Array2::from_shape_vec((h, w), noise(w * h, s + 1, -4.0, 4.0)).unwrap(),
+        };
+        let (v01, v10) = (flow(5), flow(7));
+        let masks = standin::pair_masks(&v01, &v10).unwrap();
+        for opts in [SynthOptions::balanced(), SynthOptions::fast()] {
+            let (k0, k1) = (
+                Arc::new(KeyParts::new(&i0, opts.cpu).unwrap()),
+                Arc::new(KeyParts::new(&i1, opts.cpu).unwrap()),
+            );
+            assert_eq!(**k0.luma(), crate::frame::luma(&i0));
+            let a = PairContext::from_owned(
+                i0.clone(),
+                i1.clone(),
+                v01.clone(),
+                v10.clone(),
+                masks.clone(),
+                None,
+                &opts,
+            )
+            .unwrap();
+            let b = PairContext::from_parts(
+                i0.clone(),
+                i1.clone(),
+                k0.clone(),
+                k1.clone(),
+                v01.clone(),
+                v10.clone(),
+                masks.clone(),
+                None,
+                &opts,
+            )
+            .unwrap();
+            assert_eq!(a.cut_stats(), b.cut_stats());
+            let (oa, ob) = (
+                synthesize(&a, 0.4, &opts).unwrap(),
+                synthesize(&b, 0.4, &opts).unwrap(),
+            );
+            assert!(oa
+                .iter()
+                .zip(ob.iter())
+                .all(|(x, y)| x.to_bits() == y.to_bits()));
+            // Parts of another size are refused.
+            let small =
+                Arc::new(KeyParts::new(&Arc::new(Array3::zeros((5, 5, 3))), opts.cpu).unwrap());
+            assert!(PairContext::from_parts(
+                i0.clone(),
+                i1.clone(),
+                small,
+                k1,
+                v01.clone(),
+                v10.clone(),
+                masks.clone(),
+                None,
+                &opts,
+            )
+            .is_err());
         }
     }
 
