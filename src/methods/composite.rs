@@ -151,7 +151,12 @@ pub struct Composite {
 
 impl Composite {
     /// `composite` with the given options (validated here).
-    pub fn new(opts: CompositeOptions) -> Result<Self> {
+    pub fn new(mut opts: CompositeOptions) -> Result<Self> {
+        // A flow searched at full resolution carries detail finer than the half-size splat
+        // keeps (`SynthOptions::half_splat`): splat it per pixel.
+        if opts.flow.finest_scale == 0 || opts.flow.full_res_iterations > 0 {
+            opts.synth.half_splat = false;
+        }
         opts.flow.validate()?;
         opts.strokes.validate()?;
         opts.synth.validate()?;

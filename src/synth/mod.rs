@@ -68,6 +68,7 @@ pub(crate) mod gpu_bridge;
 mod splat;
 pub mod stroke_targets;
 mod targets;
+mod time_half;
 mod warp;
 
 pub use stroke_targets::{
@@ -174,8 +175,16 @@ pub struct SynthOptions {
     /// Box radius (px) over which the selection weight is smoothed (0 = none).
     pub select_smooth: usize,
     /// Radius (px) of the window that closes a splat's stretch cracks (0 = none; see
-    /// `splat::fill_gaps`).
+    /// `splat::fill_gaps`; half of it, rounded up, at half size).
     pub splat_fill: usize,
+    /// Splat the flows to t at half size (2x2 means of the flows and splat weights, the flows
+    /// at t brought back by one bilinear step; `time_half`) instead of per pixel: on in both
+    /// presets (better on the dev and large-motion sets, and cheaper), meant for flows with no
+    /// detail finer than 2 pixels, as the estimator's presets give (searched at half or quarter
+    /// size); exact flows with one-pixel steps lose up to 2 pixels at each motion edge (the
+    /// `composite` method turns it off for a flow searched at full size). Read when the
+    /// [`PairContext`] is built.
+    pub half_splat: bool,
     /// Flow failure: below this fraction of flow-supported pixels the pair degrades fully to
     /// the plain keyframe blend (1 - t) I0 + t I1 ...
     pub fail_supported_lo: f32,
@@ -228,6 +237,7 @@ impl SynthOptions {
             select_power: 4.0,
             select_smooth: 2,
             splat_fill: 2,
+            half_splat: true,
             select_gated: true,
             flow_smooth: false,
             fail_supported_lo: 0.1,
@@ -367,9 +377,12 @@ pub struct PairContext {
     /// shared with the neighbouring pair in a stream.
     k0: Arc<KeyParts>,
     k1: Arc<KeyParts>,
-    /// The t-independent splat weights of each keyframe's pixels (`splat::source_weights`).
+    /// The t-independent splat weights of each keyframe's pixels (`splat::source_weights`), at
+    /// half size with [`SynthOptions::half_splat`] (`time_half::sources_half`).
     src0: Vec<[f32; 4]>,
     src1: Vec<[f32; 4]>,
+    /// The keyframes' flows at half size where the splat runs there.
+    half: Option<time_half::HalfFlows>,
     identical: bool,
     cut_stats: SceneCut,
     cut: Option<SceneCut>,
@@ -674,16 +687,36 @@ impl PairContext {
         } else {
             rigidity_weights(a0, a1, w, h, &v01, &v10, strokes, opts)
         };
-        let sw = |f: &FlowField, e: &Array2<f32>| {
-            splat::source_weights(
-                f.u.as_slice().unwrap(),
-                f.v.as_slice().unwrap(),
-                e.as_slice().unwrap(),
-                opts.splat_depth_px,
-                opts.occ_threshold_px,
-            )
+        let (depth, thr) = (opts.splat_depth_px, opts.occ_threshold_px);
+        let (src0, src1, half) = if opts.half_splat && w >= 2 && h >= 2 {
+            let sh = |f: &FlowField, e: &Array2<f32>| {
+                time_half::sources_half(f, e, (w, h), (depth, thr))
+            };
+            let ((u0, v0, src0), (u1, v1, src1)) =
+                rayon::join(|| sh(&v01, &masks.fb_err0), || sh(&v10, &masks.fb_err1));
+            let (w2, h2) = (time_half::half(w), time_half::half(h));
+            let hf = time_half::HalfFlows {
+                w2,
+                h2,
+                u0,
+                v0,
+                u1,
+                v1,
+            };
+            (src0, src1, Some(hf))
+        } else {
+            let sw = |f: &FlowField, e: &Array2<f32>| {
+                splat::source_weights(
+                    f.u.as_slice().unwrap(),
+                    f.v.as_slice().unwrap(),
+                    e.as_slice().unwrap(),
+                    depth,
+                    thr,
+                )
+            };
+            let (s0, s1) = rayon::join(|| sw(&v01, &masks.fb_err0), || sw(&v10, &masks.fb_err1));
+            (s0, s1, None)
         };
-        let (src0, src1) = rayon::join(|| sw(&v01, &masks.fb_err0), || sw(&v10, &masks.fb_err1));
         let targets = if !opts.uses_stroke_targets() {
             None
         } else {
@@ -703,6 +736,7 @@ impl PairContext {
             k1,
             src0,
             src1,
+            half,
             identical,
             cut_stats,
             cut,
@@ -753,6 +787,9 @@ impl Drop for PairContext {
             std::mem::take(&mut self.src1),
         ] {
             scratch::F4.give(b);
+        }
+        if let Some(hf) = self.half.take() {
+            hf.recycle();
         }
     }
 }
@@ -1166,63 +1203,26 @@ pub(crate) fn time_candidates<'a>(
 /// Steps 1 and 4 of the synthesis at one t (splats, flows at t, stroke-target bias).
 pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> TimeInputs {
     let (w, h) = (ctx.w, ctx.h);
-    let n = w * h;
-    // Each splat with its cracks closed (the second splat's scatter overlaps the first's fill).
-    let splat = |f: &FlowField, src: &[[f32; 4]], s: f32| {
-        let mut raw = splat::splat_raw(
-            f.u.as_slice().unwrap(),
-            f.v.as_slice().unwrap(),
-            src,
-            w,
-            h,
-            s,
-            opts.cpu,
-        );
-        splat::fill_gaps(&mut raw, w, h, opts.splat_fill);
-        raw
+    let ((mut ft0, mut ft1), (s0, s1), vmag) = match &ctx.half {
+        Some(hf) => time_half::flows_at_t_half(ctx, hf, t, opts),
+        None => {
+            fn uv(f: &FlowField) -> (&[f32], &[f32]) {
+                (f.u.as_slice().unwrap(), f.v.as_slice().unwrap())
+            }
+            flows_at_t(
+                (uv(&ctx.v01), &ctx.src0),
+                (uv(&ctx.v10), &ctx.src1),
+                (w, h),
+                opts.splat_fill,
+                t,
+                opts,
+            )
+        }
     };
-    let (raw0, raw1) = rayon::join(
-        || splat(&ctx.v01, &ctx.src0, t),
-        || splat(&ctx.v10, &ctx.src1, 1.0 - t),
-    );
-    // Backward flows at t to each keyframe: each from its own splat, else from the other's
-    // (linear motion: F_t0 = t V10, F_t1 = (1 - t) V01 of the pixel passing x), else push-pull.
-    // Every element of these four is written below (holes get zeros), so no zero fill. The
-    // splats are normalized in the same pass (in place of their sums).
-    let mut ft0 = scratch::F2.take_dirty(n);
-    let mut ft1 = scratch::F2.take_dirty(n);
-    let mut wt = scratch::F1.take_dirty(n);
-    let mut vmag = scratch::F1.take_dirty(n);
-    let (mut sp0, mut sp1) = (scratch::F4.take_dirty(n), scratch::F4.take_dirty(n));
-    ft0.par_chunks_mut(w)
-        .zip(ft1.par_chunks_mut(w))
-        .zip(wt.par_chunks_mut(w))
-        .zip(vmag.par_chunks_mut(w))
-        .zip(sp0.par_chunks_mut(w).zip(sp1.par_chunks_mut(w)))
-        .enumerate()
-        .for_each(|(y, ((((ft0, ft1), wt), vmag), (sp0, sp1)))| {
-            let out = splat::FlowsRow {
-                ft0,
-                ft1,
-                wt,
-                vmag,
-                sp0,
-                sp1,
-            };
-            splat::flows_at_t_row((&raw0, &raw1), t, y, out, opts.cpu);
-        });
-    for r in [raw0, raw1] {
-        scratch::F4.give(r.acc);
-        scratch::F1.give(r.cov);
-    }
-    let (s0, s1) = (splat::Splat { px: sp0 }, splat::Splat { px: sp1 });
-    splat::push_pull_fill(&mut ft0, &wt, w, h);
-    splat::push_pull_fill(&mut ft1, &wt, w, h);
     if opts.flow_smooth {
         ft0 = splat::smooth3(&ft0, &s0, w, h);
         ft1 = splat::smooth3(&ft1, &s1, w, h);
     }
-    scratch::F1.give(wt);
     let thr = opts.occ_threshold_px;
     let bias = ctx
         .targets
@@ -1258,6 +1258,68 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
         vmag,
         bias,
     }
+}
+
+/// Flows at t of one frame size (full, or half for `time_half`): both splats (each keyframe's
+/// flow `(u, v)` with its source weights), their cracks closed (window radius `fill`), the
+/// backward flows at t to each keyframe with push-pull filled holes, both normalized splats
+/// and the motion magnitude.
+#[allow(clippy::type_complexity)]
+pub(crate) fn flows_at_t(
+    ((u0, v0), src0): ((&[f32], &[f32]), &[[f32; 4]]),
+    ((u1, v1), src1): ((&[f32], &[f32]), &[[f32; 4]]),
+    (w, h): (usize, usize),
+    fill: usize,
+    t: f32,
+    opts: &SynthOptions,
+) -> (
+    (Vec<[f32; 2]>, Vec<[f32; 2]>),
+    (splat::Splat, splat::Splat),
+    Vec<f32>,
+) {
+    let n = w * h;
+    // Each splat with its cracks closed (the second splat's scatter overlaps the first's fill).
+    let splat = |u: &[f32], v: &[f32], src: &[[f32; 4]], s: f32| {
+        let mut raw = splat::splat_raw(u, v, src, w, h, s, opts.cpu);
+        splat::fill_gaps(&mut raw, w, h, fill);
+        raw
+    };
+    let (raw0, raw1) = rayon::join(|| splat(u0, v0, src0, t), || splat(u1, v1, src1, 1.0 - t));
+    // Backward flows at t to each keyframe: each from its own splat, else from the other's
+    // (linear motion: F_t0 = t V10, F_t1 = (1 - t) V01 of the pixel passing x), else push-pull.
+    // Every element of these four is written below (holes get zeros), so no zero fill. The
+    // splats are normalized in the same pass (in place of their sums).
+    let mut ft0 = scratch::F2.take_dirty(n);
+    let mut ft1 = scratch::F2.take_dirty(n);
+    let mut wt = scratch::F1.take_dirty(n);
+    let mut vmag = scratch::F1.take_dirty(n);
+    let (mut sp0, mut sp1) = (scratch::F4.take_dirty(n), scratch::F4.take_dirty(n));
+    ft0.par_chunks_mut(w)
+        .zip(ft1.par_chunks_mut(w))
+        .zip(wt.par_chunks_mut(w))
+        .zip(vmag.par_chunks_mut(w))
+        .zip(sp0.par_chunks_mut(w).zip(sp1.par_chunks_mut(w)))
+        .enumerate()
+        .for_each(|(y, ((((ft0, ft1), wt), vmag), (sp0, sp1)))| {
+            let out = splat::FlowsRow {
+                ft0,
+                ft1,
+                wt,
+                vmag,
+                sp0,
+                sp1,
+            };
+            splat::flows_at_t_row((&raw0, &raw1), t, y, out, opts.cpu);
+        });
+    for r in [raw0, raw1] {
+        scratch::F4.give(r.acc);
+        scratch::F1.give(r.cov);
+    }
+    let (s0, s1) = (splat::Splat { px: sp0 }, splat::Splat { px: sp1 });
+    splat::push_pull_fill(&mut ft0, &wt, w, h);
+    splat::push_pull_fill(&mut ft1, &wt, w, h);
+    scratch::F1.give(wt);
+    ((ft0, ft1), (s0, s1), vmag)
 }
 
 /// Flow-failure weight of the pair: 1 = the plain keyframe blend, 0 = the composite.

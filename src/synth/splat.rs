@@ -58,13 +58,17 @@ pub(crate) fn source_weights(
         .zip(u.par_iter())
         .zip(v.par_iter())
         .zip(err.par_iter())
-        .for_each(|(((o, &u), &v), &e)| {
-            let e = e.min(DEPTH_MAX_PX);
-            let z = occ_conf(e, depth_px);
-            let g = occ_conf(e, thr_px);
-            *o = [z * u, z * v, z * g, z];
-        });
+        .for_each(|(((o, &u), &v), &e)| *o = source_weight(u, v, e, depth_px, thr_px));
     out
+}
+
+/// One source pixel of [`source_weights`]: flow (u, v), fb error e.
+#[inline(always)]
+pub(crate) fn source_weight(u: f32, v: f32, e: f32, depth_px: f32, thr_px: f32) -> [f32; 4] {
+    let e = e.min(DEPTH_MAX_PX);
+    let z = occ_conf(e, depth_px);
+    let g = occ_conf(e, thr_px);
+    [z * u, z * v, z * g, z]
 }
 
 /// The raw sums of a splat before normalization: per target pixel `[sum z u, sum z v,

@@ -210,41 +210,54 @@ fn textured_layer_over_textured_background_leaves_no_ghost() {
             v10.u[[y, lx0 + dx + x]] = -(dx as f32);
         }
     }
-    let opts = SynthOptions::default();
-    let ctx = PairContext::new(&i0, &i1, &v01, &v10, None, &opts).unwrap();
-    let out = synthesize(&ctx, t, &opts).unwrap();
-    // Uncovered: where the layer was in I0 but no longer is at t (visible in I1 only).
-    let mut sad = 0f64;
-    let mut n = 0;
-    for y in ly + 1..ly + 39 {
-        for x in lx0 + 1..xt - 1 {
-            for c in 0..3 {
-                sad += ((out[[y, x, c]] - truth[[y, x, c]]).abs() * 255.0) as f64;
-                n += 1;
+    // The flows here are exact, with one-pixel steps at the layer's edges: the full-size
+    // splat keeps the whole layer; the half-size one (`half_splat`, the presets' choice for
+    // the estimator's flows, which carry no detail finer than their 2- or 4-pixel search scale)
+    // blends the flows at t over the two pixels at each edge, so there only the layer's
+    // interior is held to the bar. Neither leaves a ghost where the layer was.
+    for half_splat in [false, true] {
+        let opts = SynthOptions {
+            half_splat,
+            ..SynthOptions::default()
+        };
+        let ctx = PairContext::new(&i0, &i1, &v01, &v10, None, &opts).unwrap();
+        let out = synthesize(&ctx, t, &opts).unwrap();
+        // Uncovered: where the layer was in I0 but no longer is at t (visible in I1 only).
+        let mut sad = 0f64;
+        let mut n = 0;
+        for y in ly + 1..ly + 39 {
+            for x in lx0 + 1..xt - 1 {
+                for c in 0..3 {
+                    sad += ((out[[y, x, c]] - truth[[y, x, c]]).abs() * 255.0) as f64;
+                    n += 1;
+                }
             }
         }
-    }
-    let mae = sad / n as f64;
-    let mut se = 0f64;
-    let mut m = 0;
-    for y in ly..ly + 40 {
-        for x in xt..xt + 40 {
-            for c in 0..3 {
-                se += (((out[[y, x, c]] - truth[[y, x, c]]) * 255.0) as f64).powi(2);
-                m += 1;
+        let mae = sad / n as f64;
+        let edge = if half_splat { 2 } else { 0 };
+        let mut se = 0f64;
+        let mut m = 0;
+        for y in ly + edge..ly + 40 - edge {
+            for x in xt + edge..xt + 40 - edge {
+                for c in 0..3 {
+                    se += (((out[[y, x, c]] - truth[[y, x, c]]) * 255.0) as f64).powi(2);
+                    m += 1;
+                }
             }
         }
+        let layer_psnr = 10.0 * (255f64.powi(2) / (se / m as f64).max(1e-12)).log10();
+        eprintln!(
+            "half_splat {half_splat}: uncovered MAE {mae:.3} grey levels, layer PSNR {layer_psnr:.2} dB"
+        );
+        assert!(
+            mae <= 2.0,
+            "half_splat {half_splat}: uncovered region MAE {mae:.3} grey levels (ghost), expected <= 2"
+        );
+        assert!(
+            layer_psnr >= 35.0,
+            "half_splat {half_splat}: layer PSNR {layer_psnr:.2} dB, expected >= 35"
+        );
     }
-    let layer_psnr = 10.0 * (255f64.powi(2) / (se / m as f64).max(1e-12)).log10();
-    eprintln!("uncovered MAE {mae:.3} grey levels, layer PSNR {layer_psnr:.2} dB");
-    assert!(
-        mae <= 2.0,
-        "uncovered region MAE {mae:.3} grey levels (ghost), expected <= 2"
-    );
-    assert!(
-        layer_psnr >= 35.0,
-        "layer PSNR {layer_psnr:.2} dB, expected >= 35"
-    );
 }
 
 #[test]

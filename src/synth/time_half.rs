@@ -1,0 +1,322 @@
+//! The flows at t from a half-resolution splat ([`SynthOptions::half_splat`], on in both
+//! presets).
+//!
+//! The pair's flow is searched at half (`balanced`) or quarter (`fast`) resolution and brought
+//! to full size by a bilinear step, so splatting it per full-resolution pixel spends most of
+//! the synthesis on interpolated values. Here each keyframe's flow and splat weights are
+//! averaged over 2x2 cells once per pair (in the context), and per t splatted, crack-filled,
+//! turned into flows at t and push-pull filled at half size (the same steps as the full-size
+//! path, `super::flows_at_t`, on a quarter of the pixels); one bilinear step brings the flows
+//! at t, the splats' confidences and the motion magnitude back to full size. The warps and the
+//! compositor still run per full-resolution pixel. Measured against the full-size splat on the
+//! dev triplets and the large-motion set (docs/TUNING.md, "Half-size splat"): better or equal
+//! at both presets, and cheaper.
+
+use super::splat::{self, Splat};
+use super::{PairContext, SynthOptions};
+use crate::flow::FlowField;
+use crate::scratch;
+use ndarray::Array2;
+use rayon::prelude::*;
+
+/// Both keyframes' flows at half size (in half-size pixels), t-independent: made once per
+/// pair by [`sources_half`]; their splat weights are the context's `src0`, `src1`.
+pub(crate) struct HalfFlows {
+    pub w2: usize,
+    pub h2: usize,
+    pub u0: Vec<f32>,
+    pub v0: Vec<f32>,
+    pub u1: Vec<f32>,
+    pub v1: Vec<f32>,
+}
+
+impl HalfFlows {
+    /// The buffers go back to the scratch pool.
+    pub fn recycle(self) {
+        for b in [self.u0, self.v0, self.u1, self.v1] {
+            scratch::F1.give(b);
+        }
+    }
+}
+
+/// Half size of a frame side.
+pub(crate) fn half(n: usize) -> usize {
+    n.div_ceil(2)
+}
+
+/// One keyframe's half-size splat inputs: over each 2x2 cell of the full-size frame (cells
+/// clipped at the frame's edge repeat their last row or column), the mean flow in half-size
+/// pixels and the mean of the full-size source weights `splat::source_weight` (z u, z v in
+/// half-size pixels, z g, z).
+pub(crate) fn sources_half(
+    f: &FlowField,
+    err: &Array2<f32>,
+    (w, h): (usize, usize),
+    (depth_px, thr_px): (f32, f32),
+) -> (Vec<f32>, Vec<f32>, Vec<[f32; 4]>) {
+    let (u, v) = (f.u.as_slice().unwrap(), f.v.as_slice().unwrap());
+    let e = err.as_slice().unwrap();
+    let (w2, h2) = (half(w), half(h));
+    let n2 = w2 * h2;
+    let mut u2 = scratch::F1.take_dirty(n2); // every element is written
+    let mut v2 = scratch::F1.take_dirty(n2);
+    let mut s2 = scratch::F4.take_dirty(n2);
+    u2.par_chunks_mut(w2)
+        .zip(v2.par_chunks_mut(w2))
+        .zip(s2.par_chunks_mut(w2))
+        .enumerate()
+        .for_each(|(y2, ((ru, rv), rs))| {
+            let ys = [2 * y2, (2 * y2 + 1).min(h - 1)];
+            for x2 in 0..w2 {
+                let xs = [2 * x2, (2 * x2 + 1).min(w - 1)];
+                let (mut su, mut sv, mut ss) = (0f32, 0f32, [0f32; 4]);
+                for &y in &ys {
+                    for &x in &xs {
+                        let i = y * w + x;
+                        su += u[i];
+                        sv += v[i];
+                        let q = splat::source_weight(u[i], v[i], e[i], depth_px, thr_px);
+                        for c in 0..4 {
+                            ss[c] += q[c];
+                        }
+                    }
+                }
+                // Means (/4), flows in half-size pixels (/2 more).
+                ru[x2] = su * 0.125;
+                rv[x2] = sv * 0.125;
+                rs[x2] = [ss[0] * 0.125, ss[1] * 0.125, ss[2] * 0.25, ss[3] * 0.25];
+            }
+        });
+    (u2, v2, s2)
+}
+
+/// The bilinear taps on a half-size side of `n2` pixels of full-size coordinate `x`: lower
+/// neighbour, upper neighbour, weight of the upper one. Pixel centres: full-size x lies at
+/// x / 2 - 1/4 on the half-size grid (clamped to its first and last pixel).
+#[inline(always)]
+pub(crate) fn tap(x: usize, n2: usize) -> (usize, usize, f32) {
+    let s = (x as f32 * 0.5 - 0.25).clamp(0.0, (n2 - 1) as f32);
+    let i0 = s as usize;
+    (i0, (i0 + 1).min(n2 - 1), s - i0 as f32)
+}
+
+/// Row `y` of the bilinear upsampling of half-size `src` (`w2` pixels of `C` interleaved
+/// channels per row) to a full-size row `out` (`xt`: the taps of every column), each channel
+/// times `scale[c]`: first the two half-size rows blended into `vr` (vertical), then the
+/// columns.
+#[inline(always)]
+fn up_row<const C: usize>(
+    src: &[f32],
+    w2: usize,
+    (ya, yb, fy): (usize, usize, f32),
+    xt: &[(usize, usize, f32)],
+    scale: [f32; C],
+    vr: &mut [f32],
+    out: &mut [f32],
+) {
+    let rw = w2 * C;
+    let (a, b) = (&src[ya * rw..ya * rw + rw], &src[yb * rw..yb * rw + rw]);
+    for ((o, &pa), &pb) in vr.iter_mut().zip(a).zip(b) {
+        *o = pa + fy * (pb - pa);
+    }
+    for (o, &(xa, xb, fx)) in out.chunks_exact_mut(C).zip(xt) {
+        let (pa, pb) = (&vr[xa * C..xa * C + C], &vr[xb * C..xb * C + C]);
+        for c in 0..C {
+            o[c] = scale[c] * (pa[c] + fx * (pb[c] - pa[c]));
+        }
+    }
+}
+
+/// [`up_row`] over a whole frame, rows in parallel: the full-size `w x h` image of half-size
+/// `src` (both with `C` interleaved channels).
+fn upsample<const C: usize>(
+    src: &[f32],
+    (w2, h2): (usize, usize),
+    (w, h): (usize, usize),
+    scale: [f32; C],
+    out: &mut [f32],
+) {
+    let xt: Vec<(usize, usize, f32)> = (0..w).map(|x| tap(x, w2)).collect();
+    out[..w * h * C]
+        .par_chunks_mut(w * C)
+        .enumerate()
+        .for_each_init(
+            || vec![0f32; w2 * C],
+            |vr, (y, row)| up_row(src, w2, tap(y, h2), &xt, scale, vr, row),
+        );
+}
+
+/// The flows at t, both splats and the motion magnitude at full size from the half-size
+/// splat of the context's [`HalfFlows`] (see the module's notes).
+#[allow(clippy::type_complexity)]
+pub(crate) fn flows_at_t_half(
+    ctx: &PairContext,
+    hf: &HalfFlows,
+    t: f32,
+    opts: &SynthOptions,
+) -> ((Vec<[f32; 2]>, Vec<[f32; 2]>), (Splat, Splat), Vec<f32>) {
+    let (w, h) = (ctx.w, ctx.h);
+    let (w2, h2) = (hf.w2, hf.h2);
+    let ((f0, f1), (s0, s1), m) = super::flows_at_t(
+        ((&hf.u0, &hf.v0), &ctx.src0),
+        ((&hf.u1, &hf.v1), &ctx.src1),
+        (w2, h2),
+        opts.splat_fill.div_ceil(2),
+        t,
+        opts,
+    );
+    let n = w * h;
+    let mut ft0 = scratch::F2.take_dirty(n); // every element is written by `upsample`
+    let mut ft1 = scratch::F2.take_dirty(n);
+    let mut vmag = scratch::F1.take_dirty(n);
+    let (mut p0, mut p1) = (scratch::F4.take_dirty(n), scratch::F4.take_dirty(n));
+    let (d, e) = ((w2, h2), (w, h));
+    // Flows (and the splats' flow parts) in full-size pixels: twice the half-size values.
+    let (fs, ss) = ([2.0, 2.0], [2.0, 2.0, 1.0, 1.0]);
+    rayon::join(
+        || {
+            rayon::join(
+                || upsample(f0.as_flattened(), d, e, fs, ft0.as_flattened_mut()),
+                || upsample(f1.as_flattened(), d, e, fs, ft1.as_flattened_mut()),
+            )
+        },
+        || {
+            rayon::join(
+                || {
+                    upsample(s0.px.as_flattened(), d, e, ss, p0.as_flattened_mut());
+                    upsample(&m, d, e, [2.0], &mut vmag);
+                },
+                || upsample(s1.px.as_flattened(), d, e, ss, p1.as_flattened_mut()),
+            )
+        },
+    );
+    for b in [f0, f1] {
+        scratch::F2.give(b);
+    }
+    scratch::F1.give(m);
+    scratch::F4.give(s0.px);
+    scratch::F4.give(s1.px);
+    ((ft0, ft1), (Splat { px: p0 }, Splat { px: p1 }), vmag)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The upsampling keeps a constant exactly and reproduces a linear ramp between the
+    /// border columns (bilinear on the half-size pixel centres), at odd and even sizes.
+    #[test]
+    fn upsample_keeps_constants_and_ramps() {
+        for (w, h) in [(9, 7), (10, 6), (2, 2)] {
+            let (w2, h2) = (half(w), half(h));
+            let src: Vec<[f32; 2]> = (0..w2 * h2)
+                .map(|i| [3.5, 2.0 * (i % w2) as f32 + 0.5])
+                .collect();
+            let mut out = vec![[0f32; 2]; w * h];
+            upsample(
+                src.as_flattened(),
+                (w2, h2),
+                (w, h),
+                [1.0, 1.0],
+                out.as_flattened_mut(),
+            );
+            for y in 0..h {
+                for x in 0..w {
+                    let o = out[y * w + x];
+                    assert_eq!(o[0], 3.5, "{w}x{h} at {x},{y}");
+                    // Half-size column c holds 2 c + 0.5, the full-size centre of its cell:
+                    // inside the first and last centres the ramp is x itself.
+                    let want = (x as f32).clamp(0.5, 2.0 * (w2 - 1) as f32 + 0.5);
+                    assert!((o[1] - want).abs() < 1e-5, "{w}x{h} at {x},{y}: {}", o[1]);
+                }
+            }
+        }
+    }
+
+    /// A uniform translation: the half-size sources are the full-size weights with the flow
+    /// halved, and the flows at t, the splats' coverage and the motion magnitude at full size
+    /// are those of the full-size path away from the borders the motion uncovers.
+    #[test]
+    fn half_splat_of_a_translation_matches_the_full_one() {
+        let (w, h) = (40, 30);
+        let (du, dv) = (3.0f32, -2.0f32);
+        let flow = |a: f32, b: f32| FlowField {
+            u: Array2::from_elem((h, w), a),
+            v: Array2::from_elem((h, w), b),
+        };
+        let (v01, v10) = (flow(du, dv), flow(-du, -dv));
+        let err = Array2::from_elem((h, w), 0.3f32);
+        let (u2, v2, s2) = sources_half(&v01, &err, (w, h), (0.5, 2.0));
+        let q = splat::source_weight(du, dv, 0.3, 0.5, 2.0);
+        assert!(u2.iter().all(|&u| u == du * 0.5) && v2.iter().all(|&v| v == dv * 0.5));
+        for p in &s2 {
+            let want = [q[0] * 0.5, q[1] * 0.5, q[2], q[3]];
+            for c in 0..4 {
+                assert!((p[c] - want[c]).abs() < 1e-6, "{p:?} vs {want:?}");
+            }
+        }
+        let (f, b) = (
+            FlowField {
+                u: Array2::from_elem((h, w), du),
+                v: Array2::from_elem((h, w), dv),
+            },
+            FlowField {
+                u: Array2::from_elem((h, w), -du),
+                v: Array2::from_elem((h, w), -dv),
+            },
+        );
+        let img = |s: f32| {
+            std::sync::Arc::new(ndarray::Array3::from_shape_fn((h, w, 3), |(y, x, c)| {
+                ((x * 7 + y * 3 + c) as f32 * s).sin() * 0.5 + 0.5
+            }))
+        };
+        let masks = super::super::PairMasks {
+            fb_err0: err.clone(),
+            fb_err1: err.clone(),
+            m_edge0: Array2::ones((h, w)),
+            m_edge1: Array2::ones((h, w)),
+        };
+        let t = 0.5;
+        let mut inputs = vec![];
+        for half_splat in [false, true] {
+            let opts = SynthOptions {
+                half_splat,
+                ..SynthOptions::fast()
+            };
+            let ctx = PairContext::from_owned(
+                img(0.1),
+                img(0.1),
+                f.clone(),
+                b.clone(),
+                masks.clone(),
+                None,
+                &opts,
+            )
+            .unwrap();
+            assert_eq!(ctx.half.is_some(), half_splat);
+            inputs.push(super::super::time_inputs(&ctx, t, &opts));
+        }
+        let (full, halfi) = (&inputs[0], &inputs[1]);
+        let mut compared = 0;
+        for y in 4..h - 4 {
+            for x in 4..w - 4 {
+                let i = y * w + x;
+                for c in 0..2 {
+                    assert!(
+                        (full.ft0[i][c] - halfi.ft0[i][c]).abs() < 1e-4,
+                        "ft0 at {x},{y}"
+                    );
+                    assert!(
+                        (full.ft1[i][c] - halfi.ft1[i][c]).abs() < 1e-4,
+                        "ft1 at {x},{y}"
+                    );
+                }
+                assert!((full.vmag[i] - halfi.vmag[i]).abs() < 1e-4);
+                assert!((full.s0.cov(i) - halfi.s0.cov(i)).abs() < 1e-4);
+                assert!((full.s1.conf(i) - halfi.s1.conf(i)).abs() < 1e-4);
+                compared += 1;
+            }
+        }
+        assert!(compared > 500);
+    }
+}
