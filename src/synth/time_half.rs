@@ -119,6 +119,46 @@ fn up_row<const C: usize>(
     for ((o, &pa), &pb) in vr.iter_mut().zip(a).zip(b) {
         *o = pa + fy * (pb - pa);
     }
+    let w = out.len() / C;
+    if w != 2 * w2 && w != 2 * w2 - 1 {
+        // Not a half size of this row (only the tests make such rows): the taps as given.
+        return up_cols(vr, xt, scale, out);
+    }
+    // The taps of `tap` on a half-size row, in closed form: column 0 is half-size pixel 0
+    // (weight 0 on pixel 1), columns 2k + 1 and 2k + 2 lie between pixels k and k + 1 at
+    // weights 1/4 and 3/4, and the last column of an even row is the last pixel. The same
+    // expression as `up_cols`, so the same values (unit test).
+    for c in 0..C {
+        out[c] = scale[c] * (vr[c] + 0.0 * (vr[C.min(vr.len() - C) + c] - vr[c]));
+    }
+    let pairs = w2.saturating_sub(1);
+    for (k, o) in out[C..].chunks_mut(2 * C).take(pairs).enumerate() {
+        let (pa, pb) = (&vr[k * C..k * C + C], &vr[(k + 1) * C..(k + 2) * C]);
+        for c in 0..C {
+            o[c] = scale[c] * (pa[c] + 0.25 * (pb[c] - pa[c]));
+        }
+        if o.len() == 2 * C {
+            for c in 0..C {
+                o[C + c] = scale[c] * (pa[c] + 0.75 * (pb[c] - pa[c]));
+            }
+        }
+    }
+    if w == 2 * w2 && w2 > 0 && w > 1 {
+        let last = (w2 - 1) * C;
+        let o = &mut out[(w - 1) * C..];
+        for c in 0..C {
+            o[c] = scale[c] * (vr[last + c] + 0.0 * (vr[last + c] - vr[last + c]));
+        }
+    }
+}
+
+/// The columns of [`up_row`] from explicit taps (the reference of its closed form).
+fn up_cols<const C: usize>(
+    vr: &[f32],
+    xt: &[(usize, usize, f32)],
+    scale: [f32; C],
+    out: &mut [f32],
+) {
     for (o, &(xa, xb, fx)) in out.chunks_exact_mut(C).zip(xt) {
         let (pa, pb) = (&vr[xa * C..xa * C + C], &vr[xb * C..xb * C + C]);
         for c in 0..C {
@@ -230,6 +270,38 @@ mod tests {
                     assert!((o[1] - want).abs() < 1e-5, "{w}x{h} at {x},{y}: {}", o[1]);
                 }
             }
+        }
+    }
+
+    /// The closed-form columns of `up_row` equal the explicit taps bit for bit, at even and odd
+    /// widths and one, two and four channels.
+    #[test]
+    fn up_row_closed_form_equals_taps() {
+        fn check<const C: usize>(w: usize) {
+            let w2 = half(w);
+            let mut seed = 0x9e37_79b9u32 ^ (w as u32 * 31 + C as u32);
+            let mut rnd = || {
+                seed ^= seed << 13;
+                seed ^= seed >> 17;
+                seed ^= seed << 5;
+                (seed % 20001) as f32 / 1000.0 - 10.0
+            };
+            let src: Vec<f32> = (0..2 * w2 * C).map(|_| rnd()).collect();
+            let xt: Vec<(usize, usize, f32)> = (0..w).map(|x| tap(x, w2)).collect();
+            let scale = [1.5f32; C];
+            let mut vr = vec![0f32; w2 * C];
+            let mut fast = vec![0f32; w * C];
+            up_row(&src, w2, (0, 1, 0.3), &xt, scale, &mut vr, &mut fast);
+            let mut slow = vec![0f32; w * C];
+            up_cols(&vr, &xt, scale, &mut slow);
+            for (k, (a, b)) in fast.iter().zip(&slow).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "w {w} C {C} at {k}");
+            }
+        }
+        for w in [1, 2, 3, 4, 9, 10, 33, 64] {
+            check::<1>(w);
+            check::<2>(w);
+            check::<4>(w);
         }
     }
 
