@@ -65,28 +65,44 @@ pub(crate) fn sources_half(
         .zip(v2.par_chunks_mut(w2))
         .zip(s2.par_chunks_mut(w2))
         .enumerate()
-        .for_each(|(y2, ((ru, rv), rs))| {
-            let ys = [2 * y2, (2 * y2 + 1).min(h - 1)];
-            for x2 in 0..w2 {
-                let xs = [2 * x2, (2 * x2 + 1).min(w - 1)];
-                let (mut su, mut sv, mut ss) = (0f32, 0f32, [0f32; 4]);
-                for &y in &ys {
-                    for &x in &xs {
-                        let i = y * w + x;
-                        su += u[i];
-                        sv += v[i];
-                        let q = splat::source_weight(u[i], v[i], e[i], depth_px, thr_px);
-                        for c in 0..4 {
-                            ss[c] += q[c];
-                        }
+        .for_each_init(
+            || vec![[0f32; 4]; 2 * w],
+            |q, (y2, ((ru, rv), rs))| {
+                let ys = [2 * y2, (2 * y2 + 1).min(h - 1)];
+                // The source weights of both full-size rows first (one pass per row over
+                // contiguous slices), then the cells.
+                for (k, &y) in ys.iter().enumerate() {
+                    let r = y * w..y * w + w;
+                    for (((o, &u), &v), &e) in q[k * w..k * w + w]
+                        .iter_mut()
+                        .zip(&u[r.clone()])
+                        .zip(&v[r.clone()])
+                        .zip(&e[r])
+                    {
+                        *o = splat::source_weight(u, v, e, depth_px, thr_px);
                     }
                 }
-                // Means (/4), flows in half-size pixels (/2 more).
-                ru[x2] = su * 0.125;
-                rv[x2] = sv * 0.125;
-                rs[x2] = [ss[0] * 0.125, ss[1] * 0.125, ss[2] * 0.25, ss[3] * 0.25];
-            }
-        });
+                for x2 in 0..w2 {
+                    let xs = [2 * x2, (2 * x2 + 1).min(w - 1)];
+                    let (mut su, mut sv, mut ss) = (0f32, 0f32, [0f32; 4]);
+                    for (k, &y) in ys.iter().enumerate() {
+                        for &x in &xs {
+                            let i = y * w + x;
+                            su += u[i];
+                            sv += v[i];
+                            let qi = &q[k * w + x];
+                            for c in 0..4 {
+                                ss[c] += qi[c];
+                            }
+                        }
+                    }
+                    // Means (/4), flows in half-size pixels (/2 more).
+                    ru[x2] = su * 0.125;
+                    rv[x2] = sv * 0.125;
+                    rs[x2] = [ss[0] * 0.125, ss[1] * 0.125, ss[2] * 0.25, ss[3] * 0.25];
+                }
+            },
+        );
     (u2, v2, s2)
 }
 
