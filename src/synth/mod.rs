@@ -492,8 +492,15 @@ fn check_flow(name: &str, f: &FlowField, w: usize, h: usize) -> Result<()> {
             ),
         ));
     }
+    // Per chunk an OR over "all exponent bits set" (infinite or NaN): no early exit, so the
+    // loop vectorizes.
+    let non_finite = |c: &[f32]| {
+        c.iter().fold(0u32, |m, v| {
+            m | ((v.to_bits() & 0x7f80_0000) == 0x7f80_0000) as u32
+        }) != 0
+    };
     let finite = |a: &Array2<f32>| match a.as_slice() {
-        Some(s) => s.par_chunks(4096).all(|c| c.iter().all(|v| v.is_finite())),
+        Some(s) => !s.par_chunks(16384).any(non_finite),
         None => a.iter().all(|v| v.is_finite()),
     };
     // The common case (all finite) is checked in parallel; the position only on failure.
@@ -1763,6 +1770,34 @@ mod tests {
             assert_eq!(hist_distance(&a, &b, cpu).to_bits(), (d / 6.0f32).to_bits());
             assert_eq!(hist_distance(&a, &a, cpu), 0.0);
             assert_eq!(histogram(&a, cpu), ha, "{cpu:?}");
+        }
+    }
+
+    /// The flows' finiteness check finds one infinite or NaN value anywhere (past the first
+    /// parallel chunk too) and says where; finite flows (large and negative values, -0.0,
+    /// subnormals) pass.
+    #[test]
+    fn check_flow_finds_non_finite_values() {
+        let (w, h) = (300, 200);
+        let mut f = FlowField::zeros(w, h);
+        f.u[[0, 1]] = -0.0;
+        f.u[[5, 6]] = f32::MAX;
+        f.v[[7, 8]] = -f32::MAX;
+        f.v[[9, 9]] = f32::MIN_POSITIVE / 4.0;
+        check_flow("V01", &f, w, h).unwrap();
+        for (x, y) in [(0, 0), (299, 199), (123, 150)] {
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                for comp in 0..2 {
+                    let mut g = f.clone();
+                    if comp == 0 {
+                        g.u[[y, x]] = bad;
+                    } else {
+                        g.v[[y, x]] = bad;
+                    }
+                    let e = check_flow("V01", &g, w, h).unwrap_err().to_string();
+                    assert!(e.contains(&format!("x={x}, y={y}")), "{e}");
+                }
+            }
         }
     }
 
