@@ -152,11 +152,14 @@ pub struct Composite {
 impl Composite {
     /// `composite` with the given options (validated here).
     pub fn new(mut opts: CompositeOptions) -> Result<Self> {
-        // A flow searched at full resolution carries detail finer than the half-size splat
-        // keeps (`SynthOptions::half_splat`): splat it per pixel.
-        if opts.flow.finest_scale == 0 || opts.flow.full_res_iterations > 0 {
-            opts.synth.half_splat = false;
-        }
+        // The splat no coarser than the flow's own detail (`SynthOptions::splat_scale`): at
+        // most its finest searched scale, per pixel for a flow refined at full resolution.
+        let finest = if opts.flow.full_res_iterations > 0 {
+            0
+        } else {
+            opts.flow.finest_scale
+        };
+        opts.synth.splat_scale = opts.synth.splat_scale.min(finest);
         opts.flow.validate()?;
         opts.strokes.validate()?;
         opts.synth.validate()?;

@@ -177,14 +177,15 @@ pub struct SynthOptions {
     /// Radius (px) of the window that closes a splat's stretch cracks (0 = none; see
     /// `splat::fill_gaps`; half of it, rounded up, at half size).
     pub splat_fill: usize,
-    /// Splat the flows to t at half size (2x2 means of the flows and splat weights, the flows
-    /// at t brought back by one bilinear step; `time_half`) instead of per pixel: on in both
-    /// presets (better on the dev and large-motion sets, and cheaper), meant for flows with no
-    /// detail finer than 2 pixels, as the estimator's presets give (searched at half or quarter
-    /// size); exact flows with one-pixel steps lose up to 2 pixels at each motion edge (the
-    /// `composite` method turns it off for a flow searched at full size). Read when the
-    /// [`PairContext`] is built.
-    pub half_splat: bool,
+    /// Splat the flows to t at 1 / 2^`splat_scale` size (0 = per pixel, 1 = half, 2 = quarter:
+    /// means of the flows and splat weights over 2x2 or 4x4 cells, the flows at t brought back
+    /// by one bilinear step; `time_half`). Both presets use 1: better on the dev and
+    /// large-motion sets than per pixel, and cheaper. Meant for flows with no detail finer than
+    /// that scale; exact flows with one-pixel steps lose up to 2 pixels at each motion edge
+    /// (the `composite` method caps it at its flow's finest searched scale). 2 scored better
+    /// still with `fast` but leaves a ghost with exact flows (docs/TUNING.md, "Coarse splat").
+    /// Read when the [`PairContext`] is built.
+    pub splat_scale: usize,
     /// Flow failure: below this fraction of flow-supported pixels the pair degrades fully to
     /// the plain keyframe blend (1 - t) I0 + t I1 ...
     pub fail_supported_lo: f32,
@@ -237,7 +238,7 @@ impl SynthOptions {
             select_power: 4.0,
             select_smooth: 2,
             splat_fill: 2,
-            half_splat: true,
+            splat_scale: 1,
             select_gated: true,
             flow_smooth: false,
             fail_supported_lo: 0.1,
@@ -320,6 +321,7 @@ impl SynthOptions {
             self.splat_fill <= splat::GAP_MAX_R,
             "splat_fill (expected 0 ..= 4)",
         )?;
+        chk(self.splat_scale <= 2, "splat_scale (expected 0 ..= 2)")?;
         chk(
             (0.0..=1.0).contains(&self.fail_supported_lo)
                 && self.fail_supported_hi >= self.fail_supported_lo
@@ -378,7 +380,7 @@ pub struct PairContext {
     k0: Arc<KeyParts>,
     k1: Arc<KeyParts>,
     /// The t-independent splat weights of each keyframe's pixels (`splat::source_weights`), at
-    /// half size with [`SynthOptions::half_splat`] (`time_half::sources_half`).
+    /// the splat's size with [`SynthOptions::splat_scale`] (`time_half::sources_half`).
     src0: Vec<[f32; 4]>,
     src1: Vec<[f32; 4]>,
     /// The keyframes' flows at half size where the splat runs there.
@@ -695,16 +697,18 @@ impl PairContext {
             rigidity_weights(a0, a1, w, h, &v01, &v10, strokes, opts)
         };
         let (depth, thr) = (opts.splat_depth_px, opts.occ_threshold_px);
-        let (src0, src1, half) = if opts.half_splat && w >= 2 && h >= 2 {
-            let sh = |f: &FlowField, e: &Array2<f32>| {
-                time_half::sources_half(f, e, (w, h), (depth, thr))
+        let f = 1usize << opts.splat_scale;
+        let (src0, src1, half) = if f > 1 && w >= 2 && h >= 2 {
+            let sh = |fl: &FlowField, e: &Array2<f32>| {
+                time_half::sources_half(fl, e, (w, h), f, (depth, thr))
             };
             let ((u0, v0, src0), (u1, v1, src1)) =
                 rayon::join(|| sh(&v01, &masks.fb_err0), || sh(&v10, &masks.fb_err1));
-            let (w2, h2) = (time_half::half(w), time_half::half(h));
+            let (w2, h2) = (time_half::coarse(w, f), time_half::coarse(h, f));
             let hf = time_half::HalfFlows {
                 w2,
                 h2,
+                f,
                 u0,
                 v0,
                 u1,

@@ -1,16 +1,16 @@
-//! The flows at t from a half-resolution splat ([`SynthOptions::half_splat`], on in both
-//! presets).
+//! The flows at t from a coarser splat ([`SynthOptions::splat_scale`]: half size in
+//! `balanced`, quarter size in `fast`, the scale each preset's flow is searched at).
 //!
 //! The pair's flow is searched at half (`balanced`) or quarter (`fast`) resolution and brought
 //! to full size by a bilinear step, so splatting it per full-resolution pixel spends most of
 //! the synthesis on interpolated values. Here each keyframe's flow and splat weights are
-//! averaged over 2x2 cells once per pair (in the context), and per t splatted, crack-filled,
-//! turned into flows at t and push-pull filled at half size (the same steps as the full-size
-//! path, `super::flows_at_t`, on a quarter of the pixels); one bilinear step brings the flows
-//! at t, the splats' confidences and the motion magnitude back to full size. The warps and the
-//! compositor still run per full-resolution pixel. Measured against the full-size splat on the
-//! dev triplets and the large-motion set (docs/TUNING.md, "Half-size splat"): better or equal
-//! at both presets, and cheaper.
+//! averaged over f x f cells (f = 2 or 4) once per pair (in the context), and per t splatted,
+//! crack-filled, turned into flows at t and push-pull filled at that size (the same steps as
+//! the full-size path, `super::flows_at_t`, on 1/f^2 of the pixels); one bilinear step brings
+//! the flows at t, the splats' confidences and the motion magnitude back to full size. The
+//! warps and the compositor still run per full-resolution pixel. Measured against the
+//! full-size splat on the dev triplets and the large-motion set (docs/TUNING.md, "Coarse
+//! splat"): better at both presets, and cheaper.
 
 use super::splat::{self, Splat};
 use super::{PairContext, SynthOptions};
@@ -19,11 +19,13 @@ use crate::scratch;
 use ndarray::Array2;
 use rayon::prelude::*;
 
-/// Both keyframes' flows at half size (in half-size pixels), t-independent: made once per
+/// Both keyframes' flows at the splat's size (in its pixels), t-independent: made once per
 /// pair by [`sources_half`]; their splat weights are the context's `src0`, `src1`.
 pub(crate) struct HalfFlows {
     pub w2: usize,
     pub h2: usize,
+    /// How many times smaller than the frame (2 or 4).
+    pub f: usize,
     pub u0: Vec<f32>,
     pub v0: Vec<f32>,
     pub u1: Vec<f32>,
@@ -39,24 +41,28 @@ impl HalfFlows {
     }
 }
 
-/// Half size of a frame side.
-pub(crate) fn half(n: usize) -> usize {
-    n.div_ceil(2)
+/// A frame side at the splat's size, `f` times smaller (rounded up).
+pub(crate) fn coarse(n: usize, f: usize) -> usize {
+    n.div_ceil(f)
 }
 
-/// One keyframe's half-size splat inputs: over each 2x2 cell of the full-size frame (cells
-/// clipped at the frame's edge repeat their last row or column), the mean flow in half-size
-/// pixels and the mean of the full-size source weights `splat::source_weight` (z u, z v in
-/// half-size pixels, z g, z).
+/// One keyframe's splat inputs at `f` times smaller size (`f` 2 or 4): over each f x f cell
+/// of the full-size frame (cells clipped at the frame's edge repeat their last row or column),
+/// the mean flow in coarse pixels and the mean of the full-size source weights
+/// `splat::source_weight` (z u, z v in coarse pixels, z g, z).
 pub(crate) fn sources_half(
-    f: &FlowField,
+    fl: &FlowField,
     err: &Array2<f32>,
     (w, h): (usize, usize),
+    f: usize,
     (depth_px, thr_px): (f32, f32),
 ) -> (Vec<f32>, Vec<f32>, Vec<[f32; 4]>) {
-    let (u, v) = (f.u.as_slice().unwrap(), f.v.as_slice().unwrap());
+    assert!(f == 2 || f == 4, "splat factor 2 or 4");
+    let (u, v) = (fl.u.as_slice().unwrap(), fl.v.as_slice().unwrap());
     let e = err.as_slice().unwrap();
-    let (w2, h2) = (half(w), half(h));
+    let (w2, h2) = (coarse(w, f), coarse(h, f));
+    // Means (/f^2), flows in coarse pixels (/f more): exact powers of two.
+    let (mf, mw) = (1.0 / (f * f * f) as f32, 1.0 / (f * f) as f32);
     let n2 = w2 * h2;
     let mut u2 = scratch::F1.take_dirty(n2); // every element is written
     let mut v2 = scratch::F1.take_dirty(n2);
@@ -66,11 +72,12 @@ pub(crate) fn sources_half(
         .zip(s2.par_chunks_mut(w2))
         .enumerate()
         .for_each_init(
-            || vec![[0f32; 4]; 2 * w],
+            || vec![[0f32; 4]; f * w],
             |q, (y2, ((ru, rv), rs))| {
-                let ys = [2 * y2, (2 * y2 + 1).min(h - 1)];
-                // The source weights of both full-size rows first (one pass per row over
-                // contiguous slices), then the cells.
+                let cell = |i: usize, n: usize| [0, 1, 2, 3].map(|k| (f * i + k).min(n - 1));
+                let ys = &cell(y2, h)[..f];
+                // The source weights of the cell's full-size rows first (one pass per row
+                // over contiguous slices), then the cells.
                 for (k, &y) in ys.iter().enumerate() {
                     let r = y * w..y * w + w;
                     for (((o, &u), &v), &e) in q[k * w..k * w + w]
@@ -83,10 +90,10 @@ pub(crate) fn sources_half(
                     }
                 }
                 for x2 in 0..w2 {
-                    let xs = [2 * x2, (2 * x2 + 1).min(w - 1)];
+                    let xs = &cell(x2, w)[..f];
                     let (mut su, mut sv, mut ss) = (0f32, 0f32, [0f32; 4]);
                     for (k, &y) in ys.iter().enumerate() {
-                        for &x in &xs {
+                        for &x in xs {
                             let i = y * w + x;
                             su += u[i];
                             sv += v[i];
@@ -96,34 +103,37 @@ pub(crate) fn sources_half(
                             }
                         }
                     }
-                    // Means (/4), flows in half-size pixels (/2 more).
-                    ru[x2] = su * 0.125;
-                    rv[x2] = sv * 0.125;
-                    rs[x2] = [ss[0] * 0.125, ss[1] * 0.125, ss[2] * 0.25, ss[3] * 0.25];
+                    ru[x2] = su * mf;
+                    rv[x2] = sv * mf;
+                    rs[x2] = [ss[0] * mf, ss[1] * mf, ss[2] * mw, ss[3] * mw];
                 }
             },
         );
     (u2, v2, s2)
 }
 
-/// The bilinear taps on a half-size side of `n2` pixels of full-size coordinate `x`: lower
-/// neighbour, upper neighbour, weight of the upper one. Pixel centres: full-size x lies at
-/// x / 2 - 1/4 on the half-size grid (clamped to its first and last pixel).
+/// The bilinear taps on a side of `n2` pixels `f` times smaller of full-size coordinate `x`:
+/// lower neighbour, upper neighbour, weight of the upper one. Pixel centres: full-size x lies
+/// at (x + 1/2) / f - 1/2 on the coarse grid (x / 2 - 1/4 for f = 2), clamped to its first and
+/// last pixel.
 #[inline(always)]
-pub(crate) fn tap(x: usize, n2: usize) -> (usize, usize, f32) {
-    let s = (x as f32 * 0.5 - 0.25).clamp(0.0, (n2 - 1) as f32);
+pub(crate) fn tap(x: usize, n2: usize, f: usize) -> (usize, usize, f32) {
+    let r = 1.0 / f as f32;
+    let s = (x as f32 * r + (0.5 * r - 0.5)).clamp(0.0, (n2 - 1) as f32);
     let i0 = s as usize;
     (i0, (i0 + 1).min(n2 - 1), s - i0 as f32)
 }
 
-/// Row `y` of the bilinear upsampling of half-size `src` (`w2` pixels of `C` interleaved
-/// channels per row) to a full-size row `out` (`xt`: the taps of every column), each channel
-/// times `scale[c]`: first the two half-size rows blended into `vr` (vertical), then the
+/// Row `y` of the bilinear upsampling of coarse `src` (`w2` pixels of `C` interleaved channels
+/// per row, `f` times smaller) to a full-size row `out` (`xt`: the taps of every column), each
+/// channel times `scale[c]`: first the two coarse rows blended into `vr` (vertical), then the
 /// columns.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn up_row<const C: usize>(
     src: &[f32],
     w2: usize,
+    f: usize,
     (ya, yb, fy): (usize, usize, f32),
     xt: &[(usize, usize, f32)],
     scale: [f32; C],
@@ -136,9 +146,10 @@ fn up_row<const C: usize>(
         *o = pa + fy * (pb - pa);
     }
     let w = out.len() / C;
-    if w != 2 * w2 && w != 2 * w2 - 1 {
-        // Not a half size of this row (only the tests make such rows): the taps as given.
-        return up_cols(vr, xt, scale, out);
+    if f != 2 || (w != 2 * w2 && w != 2 * w2 - 1) {
+        // Other factors (and rows of other sizes, which only the tests make): the taps as
+        // given, in runs of columns between the same two coarse pixels.
+        return up_runs(vr, xt, scale, out);
     }
     // The taps of `tap` on a half-size row, in closed form: column 0 is half-size pixel 0
     // (weight 0 on pixel 1), columns 2k + 1 and 2k + 2 lie between pixels k and k + 1 at
@@ -168,7 +179,37 @@ fn up_row<const C: usize>(
     }
 }
 
-/// The columns of [`up_row`] from explicit taps (the reference of its closed form).
+/// The columns of [`up_row`] in runs of equal taps (the two coarse pixels held while their
+/// columns are written); the same expression as [`up_cols`], so the same values (unit test).
+fn up_runs<const C: usize>(
+    vr: &[f32],
+    xt: &[(usize, usize, f32)],
+    scale: [f32; C],
+    out: &mut [f32],
+) {
+    let mut x = 0;
+    while x < xt.len() {
+        let (xa, xb, _) = xt[x];
+        let end = x + xt[x..]
+            .iter()
+            .take_while(|t| (t.0, t.1) == (xa, xb))
+            .count();
+        let mut pa = [0f32; C];
+        let mut pb = [0f32; C];
+        pa.copy_from_slice(&vr[xa * C..xa * C + C]);
+        pb.copy_from_slice(&vr[xb * C..xb * C + C]);
+        for (o, t) in out[x * C..end * C].chunks_exact_mut(C).zip(&xt[x..end]) {
+            let fx = t.2;
+            for c in 0..C {
+                o[c] = scale[c] * (pa[c] + fx * (pb[c] - pa[c]));
+            }
+        }
+        x = end;
+    }
+}
+
+/// The columns of [`up_row`] from explicit taps (the reference of its faster forms).
+#[cfg(test)]
 fn up_cols<const C: usize>(
     vr: &[f32],
     xt: &[(usize, usize, f32)],
@@ -183,22 +224,22 @@ fn up_cols<const C: usize>(
     }
 }
 
-/// [`up_row`] over a whole frame, rows in parallel: the full-size `w x h` image of half-size
-/// `src` (both with `C` interleaved channels).
+/// [`up_row`] over a whole frame, rows in parallel: the full-size `w x h` image of coarse
+/// `src` (`f` times smaller, both with `C` interleaved channels).
 fn upsample<const C: usize>(
     src: &[f32],
-    (w2, h2): (usize, usize),
+    (w2, h2, f): (usize, usize, usize),
     (w, h): (usize, usize),
     scale: [f32; C],
     out: &mut [f32],
 ) {
-    let xt: Vec<(usize, usize, f32)> = (0..w).map(|x| tap(x, w2)).collect();
+    let xt: Vec<(usize, usize, f32)> = (0..w).map(|x| tap(x, w2, f)).collect();
     out[..w * h * C]
         .par_chunks_mut(w * C)
         .enumerate()
         .for_each_init(
             || vec![0f32; w2 * C],
-            |vr, (y, row)| up_row(src, w2, tap(y, h2), &xt, scale, vr, row),
+            |vr, (y, row)| up_row(src, w2, f, tap(y, h2, f), &xt, scale, vr, row),
         );
 }
 
@@ -212,12 +253,12 @@ pub(crate) fn flows_at_t_half(
     opts: &SynthOptions,
 ) -> ((Vec<[f32; 2]>, Vec<[f32; 2]>), (Splat, Splat), Vec<f32>) {
     let (w, h) = (ctx.w, ctx.h);
-    let (w2, h2) = (hf.w2, hf.h2);
+    let (w2, h2, f) = (hf.w2, hf.h2, hf.f);
     let ((f0, f1), (s0, s1), m) = super::flows_at_t(
         ((&hf.u0, &hf.v0), &ctx.src0),
         ((&hf.u1, &hf.v1), &ctx.src1),
         (w2, h2),
-        opts.splat_fill.div_ceil(2),
+        opts.splat_fill.div_ceil(f),
         t,
         opts,
     );
@@ -226,9 +267,10 @@ pub(crate) fn flows_at_t_half(
     let mut ft1 = scratch::F2.take_dirty(n);
     let mut vmag = scratch::F1.take_dirty(n);
     let (mut p0, mut p1) = (scratch::F4.take_dirty(n), scratch::F4.take_dirty(n));
-    let (d, e) = ((w2, h2), (w, h));
-    // Flows (and the splats' flow parts) in full-size pixels: twice the half-size values.
-    let (fs, ss) = ([2.0, 2.0], [2.0, 2.0, 1.0, 1.0]);
+    let (d, e) = ((w2, h2, f), (w, h));
+    // Flows (and the splats' flow parts) in full-size pixels: f times the coarse values.
+    let g = f as f32;
+    let (fs, ss) = ([g, g], [g, g, 1.0, 1.0]);
     rayon::join(
         || {
             rayon::join(
@@ -240,7 +282,7 @@ pub(crate) fn flows_at_t_half(
             rayon::join(
                 || {
                     upsample(s0.px.as_flattened(), d, e, ss, p0.as_flattened_mut());
-                    upsample(&m, d, e, [2.0], &mut vmag);
+                    upsample(&m, d, e, [g], &mut vmag);
                 },
                 || upsample(s1.px.as_flattened(), d, e, ss, p1.as_flattened_mut()),
             )
@@ -264,14 +306,14 @@ mod tests {
     #[test]
     fn upsample_keeps_constants_and_ramps() {
         for (w, h) in [(9, 7), (10, 6), (2, 2)] {
-            let (w2, h2) = (half(w), half(h));
+            let (w2, h2) = (coarse(w, 2), coarse(h, 2));
             let src: Vec<[f32; 2]> = (0..w2 * h2)
                 .map(|i| [3.5, 2.0 * (i % w2) as f32 + 0.5])
                 .collect();
             let mut out = vec![[0f32; 2]; w * h];
             upsample(
                 src.as_flattened(),
-                (w2, h2),
+                (w2, h2, 2),
                 (w, h),
                 [1.0, 1.0],
                 out.as_flattened_mut(),
@@ -289,12 +331,12 @@ mod tests {
         }
     }
 
-    /// The closed-form columns of `up_row` equal the explicit taps bit for bit, at even and odd
-    /// widths and one, two and four channels.
+    /// The closed-form columns of `up_row` (factor 2) and its runs (factor 4) equal the
+    /// explicit taps bit for bit, at even and odd widths and one, two and four channels.
     #[test]
     fn up_row_closed_form_equals_taps() {
-        fn check<const C: usize>(w: usize) {
-            let w2 = half(w);
+        fn check<const C: usize>(w: usize, f: usize) {
+            let w2 = coarse(w, f);
             let mut seed = 0x9e37_79b9u32 ^ (w as u32 * 31 + C as u32);
             let mut rnd = || {
                 seed ^= seed << 13;
@@ -303,29 +345,31 @@ mod tests {
                 (seed % 20001) as f32 / 1000.0 - 10.0
             };
             let src: Vec<f32> = (0..2 * w2 * C).map(|_| rnd()).collect();
-            let xt: Vec<(usize, usize, f32)> = (0..w).map(|x| tap(x, w2)).collect();
+            let xt: Vec<(usize, usize, f32)> = (0..w).map(|x| tap(x, w2, f)).collect();
             let scale = [1.5f32; C];
             let mut vr = vec![0f32; w2 * C];
             let mut fast = vec![0f32; w * C];
-            up_row(&src, w2, (0, 1, 0.3), &xt, scale, &mut vr, &mut fast);
+            up_row(&src, w2, f, (0, 1, 0.3), &xt, scale, &mut vr, &mut fast);
             let mut slow = vec![0f32; w * C];
             up_cols(&vr, &xt, scale, &mut slow);
             for (k, (a, b)) in fast.iter().zip(&slow).enumerate() {
-                assert_eq!(a.to_bits(), b.to_bits(), "w {w} C {C} at {k}");
+                assert_eq!(a.to_bits(), b.to_bits(), "w {w} f {f} C {C} at {k}");
             }
         }
-        for w in [1, 2, 3, 4, 9, 10, 33, 64] {
-            check::<1>(w);
-            check::<2>(w);
-            check::<4>(w);
+        for f in [2, 4] {
+            for w in [1, 2, 3, 4, 5, 9, 10, 33, 64, 67] {
+                check::<1>(w, f);
+                check::<2>(w, f);
+                check::<4>(w, f);
+            }
         }
     }
 
-    /// A uniform translation: the half-size sources are the full-size weights with the flow
-    /// halved, and the flows at t, the splats' coverage and the motion magnitude at full size
+    /// A uniform translation: the coarse sources (half and quarter size) are the full-size
+    /// weights with the flow scaled down, and the flows at t, the splats' coverage and the motion magnitude at full size
     /// are those of the full-size path away from the borders the motion uncovers.
     #[test]
-    fn half_splat_of_a_translation_matches_the_full_one() {
+    fn coarse_splats_of_a_translation_match_the_full_one() {
         let (w, h) = (40, 30);
         let (du, dv) = (3.0f32, -2.0f32);
         let flow = |a: f32, b: f32| FlowField {
@@ -334,13 +378,16 @@ mod tests {
         };
         let (v01, v10) = (flow(du, dv), flow(-du, -dv));
         let err = Array2::from_elem((h, w), 0.3f32);
-        let (u2, v2, s2) = sources_half(&v01, &err, (w, h), (0.5, 2.0));
         let q = splat::source_weight(du, dv, 0.3, 0.5, 2.0);
-        assert!(u2.iter().all(|&u| u == du * 0.5) && v2.iter().all(|&v| v == dv * 0.5));
-        for p in &s2 {
-            let want = [q[0] * 0.5, q[1] * 0.5, q[2], q[3]];
-            for c in 0..4 {
-                assert!((p[c] - want[c]).abs() < 1e-6, "{p:?} vs {want:?}");
+        for f in [2usize, 4] {
+            let (u2, v2, s2) = sources_half(&v01, &err, (w, h), f, (0.5, 2.0));
+            let r = 1.0 / f as f32;
+            assert!(u2.iter().all(|&u| u == du * r) && v2.iter().all(|&v| v == dv * r));
+            for p in &s2 {
+                let want = [q[0] * r, q[1] * r, q[2], q[3]];
+                for c in 0..4 {
+                    assert!((p[c] - want[c]).abs() < 1e-6, "{p:?} vs {want:?}");
+                }
             }
         }
         let (f, b) = (
@@ -366,9 +413,9 @@ mod tests {
         };
         let t = 0.5;
         let mut inputs = vec![];
-        for half_splat in [false, true] {
+        for splat_scale in [0, 1, 2] {
             let opts = SynthOptions {
-                half_splat,
+                splat_scale,
                 ..SynthOptions::fast()
             };
             let ctx = PairContext::from_owned(
@@ -381,30 +428,37 @@ mod tests {
                 &opts,
             )
             .unwrap();
-            assert_eq!(ctx.half.is_some(), half_splat);
+            assert_eq!(
+                ctx.half.as_ref().map(|h| h.f),
+                [None, Some(2), Some(4)][splat_scale]
+            );
             inputs.push(super::super::time_inputs(&ctx, t, &opts));
         }
-        let (full, halfi) = (&inputs[0], &inputs[1]);
+        let full = &inputs[0];
         let mut compared = 0;
-        for y in 4..h - 4 {
-            for x in 4..w - 4 {
-                let i = y * w + x;
-                for c in 0..2 {
-                    assert!(
-                        (full.ft0[i][c] - halfi.ft0[i][c]).abs() < 1e-4,
-                        "ft0 at {x},{y}"
-                    );
-                    assert!(
-                        (full.ft1[i][c] - halfi.ft1[i][c]).abs() < 1e-4,
-                        "ft1 at {x},{y}"
-                    );
+        for (k, halfi) in inputs[1..].iter().enumerate() {
+            // Away from the frame's edge, which the motion uncovers: 4 px and one coarse cell.
+            let m = 4 + (2 << k);
+            for y in m..h - m {
+                for x in m..w - m {
+                    let i = y * w + x;
+                    for c in 0..2 {
+                        assert!(
+                            (full.ft0[i][c] - halfi.ft0[i][c]).abs() < 1e-4,
+                            "ft0 at {x},{y}"
+                        );
+                        assert!(
+                            (full.ft1[i][c] - halfi.ft1[i][c]).abs() < 1e-4,
+                            "ft1 at {x},{y}"
+                        );
+                    }
+                    assert!((full.vmag[i] - halfi.vmag[i]).abs() < 1e-4);
+                    assert!((full.s0.cov(i) - halfi.s0.cov(i)).abs() < 1e-4);
+                    assert!((full.s1.conf(i) - halfi.s1.conf(i)).abs() < 1e-4);
+                    compared += 1;
                 }
-                assert!((full.vmag[i] - halfi.vmag[i]).abs() < 1e-4);
-                assert!((full.s0.cov(i) - halfi.s0.cov(i)).abs() < 1e-4);
-                assert!((full.s1.conf(i) - halfi.s1.conf(i)).abs() < 1e-4);
-                compared += 1;
             }
         }
-        assert!(compared > 500);
+        assert!(compared > 800);
     }
 }

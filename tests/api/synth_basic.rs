@@ -211,13 +211,14 @@ fn textured_layer_over_textured_background_leaves_no_ghost() {
         }
     }
     // The flows here are exact, with one-pixel steps at the layer's edges: the full-size
-    // splat keeps the whole layer; the half-size one (`half_splat`, the presets' choice for
-    // the estimator's flows, which carry no detail finer than their 2- or 4-pixel search scale)
-    // blends the flows at t over the two pixels at each edge, so there only the layer's
-    // interior is held to the bar. Neither leaves a ghost where the layer was.
-    for half_splat in [false, true] {
+    // splat keeps the whole layer; the half-size one (`splat_scale` 1, the presets' choice for
+    // the estimator's flows, which carry no detail finer than their 2- or 4-pixel search
+    // scale) blends the flows at t over the two pixels at each edge, so there only the layer's
+    // interior is held to the bar. Neither leaves a ghost where the layer was. (The
+    // quarter-size splat, `splat_scale` 2, does here: uncovered MAE 21.5, docs/TUNING.md.)
+    for splat_scale in [0, 1] {
         let opts = SynthOptions {
-            half_splat,
+            splat_scale,
             ..SynthOptions::default()
         };
         let ctx = PairContext::new(&i0, &i1, &v01, &v10, None, &opts).unwrap();
@@ -234,7 +235,7 @@ fn textured_layer_over_textured_background_leaves_no_ghost() {
             }
         }
         let mae = sad / n as f64;
-        let edge = if half_splat { 2 } else { 0 };
+        let edge = [0, 2][splat_scale];
         let mut se = 0f64;
         let mut m = 0;
         for y in ly + edge..ly + 40 - edge {
@@ -247,15 +248,15 @@ fn textured_layer_over_textured_background_leaves_no_ghost() {
         }
         let layer_psnr = 10.0 * (255f64.powi(2) / (se / m as f64).max(1e-12)).log10();
         eprintln!(
-            "half_splat {half_splat}: uncovered MAE {mae:.3} grey levels, layer PSNR {layer_psnr:.2} dB"
+            "splat_scale {splat_scale}: uncovered MAE {mae:.3} grey levels, layer PSNR {layer_psnr:.2} dB"
         );
         assert!(
             mae <= 2.0,
-            "half_splat {half_splat}: uncovered region MAE {mae:.3} grey levels (ghost), expected <= 2"
+            "splat_scale {splat_scale}: uncovered region MAE {mae:.3} grey levels (ghost), expected <= 2"
         );
         assert!(
             layer_psnr >= 35.0,
-            "half_splat {half_splat}: layer PSNR {layer_psnr:.2} dB, expected >= 35"
+            "splat_scale {splat_scale}: layer PSNR {layer_psnr:.2} dB, expected >= 35"
         );
     }
 }
