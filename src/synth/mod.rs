@@ -10,7 +10,8 @@
 //! Steps (paper equations as inference-time counterparts):
 //! 1. flow to t by forward splatting with a soft fb-error z-buffer, the cracks a stretching flow
 //!    leaves closed from their window (`splat_fill`), holes filled from the other direction,
-//!    then push-pull;
+//!    then push-pull; in the presets at half size, brought back by one bilinear step
+//!    (`splat_scale`, `time_half`);
 //! 2. bicubic (Keys, a = -0.5) backward warp of both keyframes;
 //! 3. compositing that blends agreeing candidates by (1 - t, t) and confidence and selects where
 //!    they disagree (soft a^p selection, weight map box-smoothed);
