@@ -314,7 +314,7 @@ const INPUT_SOURCES: &[&str] = &[
     include_str!("../synth/composite.rs"),
     include_str!("../synth/warp.rs"),
     include_str!("../synth/splat.rs"),
-    include_str!("../synth/time_half.rs"),
+    include_str!("../synth/coarse_splat.rs"),
     include_str!("../synth/context_simd.rs"),
     include_str!("../synth/alpha.rs"),
     include_str!("../synth/standin.rs"),

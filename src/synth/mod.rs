@@ -11,7 +11,7 @@
 //! 1. flow to t by forward splatting with a soft fb-error z-buffer, the cracks a stretching flow
 //!    leaves closed from their window (`splat_fill`), holes filled from the other direction,
 //!    then push-pull; in the presets at half size, brought back by one bilinear step
-//!    (`splat_scale`, `time_half`);
+//!    (`splat_scale`, `coarse_splat`);
 //! 2. bicubic (Keys, a = -0.5) backward warp of both keyframes;
 //! 3. compositing that blends agreeing candidates by (1 - t, t) and confidence and selects where
 //!    they disagree (soft a^p selection, weight map box-smoothed);
@@ -63,13 +63,13 @@
 pub mod alpha;
 pub mod standin;
 
+mod coarse_splat;
 mod composite;
 mod context_simd;
 pub(crate) mod gpu_bridge;
 mod splat;
 pub mod stroke_targets;
 mod targets;
-mod time_half;
 mod warp;
 
 pub use stroke_targets::{
@@ -180,7 +180,7 @@ pub struct SynthOptions {
     pub splat_fill: usize,
     /// Splat the flows to t at 1 / 2^`splat_scale` size (0 = per pixel, 1 = half, 2 = quarter:
     /// means of the flows and splat weights over 2x2 or 4x4 cells, the flows at t brought back
-    /// by one bilinear step; `time_half`). Both presets use 1: better on the dev and
+    /// by one bilinear step; `coarse_splat`). Both presets use 1: better on the dev and
     /// large-motion sets than per pixel, and cheaper. Meant for flows with no detail finer than
     /// that scale; exact flows with one-pixel steps lose up to 2 pixels at each motion edge
     /// (the `composite` method caps it at its flow's finest searched scale). 2 scored better
@@ -381,11 +381,11 @@ pub struct PairContext {
     k0: Arc<KeyParts>,
     k1: Arc<KeyParts>,
     /// The t-independent splat weights of each keyframe's pixels (`splat::source_weights`), at
-    /// the splat's size with [`SynthOptions::splat_scale`] (`time_half::sources_half`).
+    /// the splat's size with [`SynthOptions::splat_scale`] (`coarse_splat::coarse_sources`).
     src0: Vec<[f32; 4]>,
     src1: Vec<[f32; 4]>,
-    /// The keyframes' flows at half size where the splat runs there.
-    half: Option<time_half::HalfFlows>,
+    /// The keyframes' flows at the splat's size where it runs coarser than per pixel.
+    coarse: Option<coarse_splat::CoarseFlows>,
     identical: bool,
     cut_stats: SceneCut,
     cut: Option<SceneCut>,
@@ -482,6 +482,25 @@ fn standard3(a: Arc<RgbF32>) -> Arc<RgbF32> {
     } else {
         Arc::new(a.as_standard_layout().into_owned())
     }
+}
+
+/// Both keyframes non-empty RGB images of one size.
+fn check_keyframes(i0: &RgbF32, i1: &RgbF32) -> Result<()> {
+    let (h, w, c) = i0.dim();
+    if c != 3 || w == 0 || h == 0 {
+        return Err(Error::mismatch(
+            "synthesis",
+            format!("keyframe I0 is {w}x{h}x{c}, expected a non-empty RGB image"),
+        ));
+    }
+    if i1.dim() != (h, w, 3) {
+        let (h1, w1, c1) = i1.dim();
+        return Err(Error::mismatch(
+            "synthesis",
+            format!("keyframe I1 is {w1}x{h1}x{c1}, expected {w}x{h}x3 like I0"),
+        ));
+    }
+    Ok(())
 }
 
 fn check_flow(name: &str, f: &FlowField, w: usize, h: usize) -> Result<()> {
@@ -585,6 +604,8 @@ impl PairContext {
         opts: &SynthOptions,
     ) -> Result<Self> {
         opts.validate()?;
+        // The keyframes named in the error before their parts are made.
+        check_keyframes(&i0, &i1)?;
         let (k0, k1) = if Arc::ptr_eq(&i0, &i1) {
             let k = Arc::new(KeyParts::new(&i0, opts.cpu)?);
             (k.clone(), k)
@@ -614,20 +635,8 @@ impl PairContext {
         opts: &SynthOptions,
     ) -> Result<Self> {
         opts.validate()?;
-        let (h, w, c) = i0.dim();
-        if c != 3 || w == 0 || h == 0 {
-            return Err(Error::mismatch(
-                "synthesis",
-                format!("keyframe I0 is {w}x{h}x{c}, expected a non-empty RGB image"),
-            ));
-        }
-        if i1.dim() != (h, w, 3) {
-            let (h1, w1, c1) = i1.dim();
-            return Err(Error::mismatch(
-                "synthesis",
-                format!("keyframe I1 is {w1}x{h1}x{c1}, expected {w}x{h}x3 like I0"),
-            ));
-        }
+        check_keyframes(&i0, &i1)?;
+        let (h, w, _) = i0.dim();
         for (name, k) in [("I0", &k0), ("I1", &k1)] {
             if (k.w, k.h) != (w, h) {
                 return Err(Error::mismatch(
@@ -699,14 +708,14 @@ impl PairContext {
         };
         let (depth, thr) = (opts.splat_depth_px, opts.occ_threshold_px);
         let f = 1usize << opts.splat_scale;
-        let (src0, src1, half) = if f > 1 && w >= 2 && h >= 2 {
+        let (src0, src1, coarse) = if f > 1 && w >= 2 && h >= 2 {
             let sh = |fl: &FlowField, e: &Array2<f32>| {
-                time_half::sources_half(fl, e, (w, h), f, (depth, thr))
+                coarse_splat::coarse_sources(fl, e, (w, h), f, (depth, thr))
             };
             let ((u0, v0, src0), (u1, v1, src1)) =
                 rayon::join(|| sh(&v01, &masks.fb_err0), || sh(&v10, &masks.fb_err1));
-            let (w2, h2) = (time_half::coarse(w, f), time_half::coarse(h, f));
-            let hf = time_half::HalfFlows {
+            let (w2, h2) = (coarse_splat::coarse(w, f), coarse_splat::coarse(h, f));
+            let hf = coarse_splat::CoarseFlows {
                 w2,
                 h2,
                 f,
@@ -748,7 +757,7 @@ impl PairContext {
             k1,
             src0,
             src1,
-            half,
+            coarse,
             identical,
             cut_stats,
             cut,
@@ -800,7 +809,7 @@ impl Drop for PairContext {
         ] {
             scratch::F4.give(b);
         }
-        if let Some(hf) = self.half.take() {
+        if let Some(hf) = self.coarse.take() {
             hf.recycle();
         }
     }
@@ -1215,8 +1224,8 @@ pub(crate) fn time_candidates<'a>(
 /// Steps 1 and 4 of the synthesis at one t (splats, flows at t, stroke-target bias).
 pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> TimeInputs {
     let (w, h) = (ctx.w, ctx.h);
-    let ((mut ft0, mut ft1), (s0, s1), vmag) = match &ctx.half {
-        Some(hf) => time_half::flows_at_t_half(ctx, hf, t, opts),
+    let ((mut ft0, mut ft1), (s0, s1), vmag) = match &ctx.coarse {
+        Some(hf) => coarse_splat::flows_at_t_coarse(ctx, hf, t, opts),
         None => {
             fn uv(f: &FlowField) -> (&[f32], &[f32]) {
                 (f.u.as_slice().unwrap(), f.v.as_slice().unwrap())
@@ -1272,7 +1281,7 @@ pub(crate) fn time_inputs(ctx: &PairContext, t: f32, opts: &SynthOptions) -> Tim
     }
 }
 
-/// Flows at t of one frame size (full, or half for `time_half`): both splats (each keyframe's
+/// Flows at t of one frame size (full, or half for `coarse_splat`): both splats (each keyframe's
 /// flow `(u, v)` with its source weights), their cracks closed (window radius `fill`), the
 /// backward flows at t to each keyframe with push-pull filled holes, both normalized splats
 /// and the motion magnitude.
@@ -1859,6 +1868,21 @@ mod tests {
                 .iter()
                 .zip(ob.iter())
                 .all(|(x, y)| x.to_bits() == y.to_bits()));
+            // A keyframe of another size is named as such (before any parts are made).
+            let other = Arc::new(Array3::<f32>::zeros((h, w + 1, 3)));
+            let e = PairContext::from_owned(
+                i0.clone(),
+                other,
+                v01.clone(),
+                v10.clone(),
+                masks.clone(),
+                None,
+                &opts,
+            )
+            .err()
+            .expect("refused")
+            .to_string();
+            assert!(e.contains("keyframe I1 is"), "{e}");
             // Parts of another size are refused.
             let small =
                 Arc::new(KeyParts::new(&Arc::new(Array3::zeros((5, 5, 3))), opts.cpu).unwrap());

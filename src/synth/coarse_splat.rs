@@ -20,8 +20,8 @@ use ndarray::Array2;
 use rayon::prelude::*;
 
 /// Both keyframes' flows at the splat's size (in its pixels), t-independent: made once per
-/// pair by [`sources_half`]; their splat weights are the context's `src0`, `src1`.
-pub(crate) struct HalfFlows {
+/// pair by [`coarse_sources`]; their splat weights are the context's `src0`, `src1`.
+pub(crate) struct CoarseFlows {
     pub w2: usize,
     pub h2: usize,
     /// How many times smaller than the frame (2 or 4).
@@ -32,7 +32,7 @@ pub(crate) struct HalfFlows {
     pub v1: Vec<f32>,
 }
 
-impl HalfFlows {
+impl CoarseFlows {
     /// The buffers go back to the scratch pool.
     pub fn recycle(self) {
         for b in [self.u0, self.v0, self.u1, self.v1] {
@@ -50,7 +50,7 @@ pub(crate) fn coarse(n: usize, f: usize) -> usize {
 /// of the full-size frame (cells clipped at the frame's edge repeat their last row or column),
 /// the mean flow in coarse pixels and the mean of the full-size source weights
 /// `splat::source_weight` (z u, z v in coarse pixels, z g, z).
-pub(crate) fn sources_half(
+pub(crate) fn coarse_sources(
     fl: &FlowField,
     err: &Array2<f32>,
     (w, h): (usize, usize),
@@ -174,7 +174,8 @@ fn up_row<const C: usize>(
         let last = (w2 - 1) * C;
         let o = &mut out[(w - 1) * C..];
         for c in 0..C {
-            o[c] = scale[c] * (vr[last + c] + 0.0 * (vr[last + c] - vr[last + c]));
+            // pa + 0 (pb - pa) with pb = pa: pa + 0.0, as the taps give it (-0.0 included).
+            o[c] = scale[c] * (vr[last + c] + 0.0);
         }
     }
 }
@@ -243,12 +244,12 @@ fn upsample<const C: usize>(
         );
 }
 
-/// The flows at t, both splats and the motion magnitude at full size from the half-size
-/// splat of the context's [`HalfFlows`] (see the module's notes).
+/// The flows at t, both splats and the motion magnitude at full size from the coarse
+/// splat of the context's [`CoarseFlows`] (see the module's notes).
 #[allow(clippy::type_complexity)]
-pub(crate) fn flows_at_t_half(
+pub(crate) fn flows_at_t_coarse(
     ctx: &PairContext,
-    hf: &HalfFlows,
+    hf: &CoarseFlows,
     t: f32,
     opts: &SynthOptions,
 ) -> ((Vec<[f32; 2]>, Vec<[f32; 2]>), (Splat, Splat), Vec<f32>) {
@@ -380,7 +381,7 @@ mod tests {
         let err = Array2::from_elem((h, w), 0.3f32);
         let q = splat::source_weight(du, dv, 0.3, 0.5, 2.0);
         for f in [2usize, 4] {
-            let (u2, v2, s2) = sources_half(&v01, &err, (w, h), f, (0.5, 2.0));
+            let (u2, v2, s2) = coarse_sources(&v01, &err, (w, h), f, (0.5, 2.0));
             let r = 1.0 / f as f32;
             assert!(u2.iter().all(|&u| u == du * r) && v2.iter().all(|&v| v == dv * r));
             for p in &s2 {
@@ -429,7 +430,7 @@ mod tests {
             )
             .unwrap();
             assert_eq!(
-                ctx.half.as_ref().map(|h| h.f),
+                ctx.coarse.as_ref().map(|h| h.f),
                 [None, Some(2), Some(4)][splat_scale]
             );
             inputs.push(super::super::time_inputs(&ctx, t, &opts));
