@@ -12,7 +12,11 @@
 //! be too slow recently, nor predicted to miss (the running latency scaled by the ratio of the two
 //! levels' measured per-pair costs), nor predicted not to keep up with the source (the running
 //! level's live cost times that ratio over [`INTERVAL_FIT`] of the source interval); a skipped
-//! probe waits for another good streak. The last rung above `repeat` is left only when its cost
+//! probe waits for another good streak. A level that has been keeping up (its floor cost fits)
+//! rides out one isolated stall (a miss, a last-moment repeat or a slow mean) without a step:
+//! its running mean starts over, and a second slow decision within `memory` observations (after
+//! [`STALL_GRACE`] for the first one's backlog) steps down; a downstream-late hint always
+//! does. The last rung above `repeat` is left only when its cost
 //! does not fit, not for misses or a slow mean alone: a stall must not stop the interpolation.
 //! Every step and every missed deadline is counted ([`ControllerCounts`]).
 //! Time is read through the [`Clock`] trait so tests drive it with a [`ManualClock`]. No paper
@@ -213,6 +217,8 @@ pub struct ControllerCounts {
     pub probes_skipped: u64,
     /// Downstream-late hints received ([`Controller::downstream_late`]).
     pub late_hints: u64,
+    /// Slow decisions ridden out at the level as one isolated stall ([`STALL_GRACE`]).
+    pub stalls_ridden: u64,
 }
 
 /// Good streaks (of `up_after` frames each) `repeat` waits before trying the last rung again
@@ -236,6 +242,11 @@ pub const START_HEADROOM: f64 = 2.0;
 /// a level that does not keep up turns a few frames into stand-ins and grows the buffer pools
 /// by that level's working set.
 pub const RATIO_STALE: u64 = 256;
+
+/// Observations after a stall ridden out at a level (see [`Controller::decide`]) during which
+/// further slow decisions count as the same stall: the frames that waited behind it drain
+/// first (or are skipped as late), and their latency says nothing new about the level.
+pub const STALL_GRACE: u64 = 4;
 
 /// The latency controller (see the module docs).
 #[derive(Clone, Debug)]
@@ -263,6 +274,11 @@ pub struct Controller {
     ratio: [Option<f64>; 4],
     /// Per level: the lowest recent per-pair cost (seconds), creeping up 2% a noted pair.
     floor: [Option<f64>; 5],
+    /// The observation count at which the running level last rode out a stall (None since it
+    /// was set).
+    stall_at: Option<u64>,
+    /// A downstream-late hint arrived since the last decision (it always steps down).
+    late_hint: bool,
     counts: ControllerCounts,
 }
 
@@ -282,6 +298,8 @@ impl Controller {
             cost: [None; 5],
             ratio: [None; 4],
             floor: [None; 5],
+            stall_at: None,
+            late_hint: false,
             counts: ControllerCounts::default(),
         })
     }
@@ -367,6 +385,7 @@ impl Controller {
         }
         self.counts.late_hints += 1;
         self.missed = true;
+        self.late_hint = true;
         self.good_streak = 0;
         if self.opts.trace {
             eprintln!(
@@ -403,7 +422,35 @@ impl Controller {
         } else {
             slow
         };
-        if slow && rank + 1 < Level::ALL.len() {
+        if slow && !last_rung && rank + 1 < Level::ALL.len() && self.rides_out_stall() {
+            // One stall at a level that keeps up: its frames that could not be made went out
+            // as their stand-ins; stepping down would cost the level for its whole probe wait
+            // and gain nothing once the stall has passed. The running mean starts over, so a
+            // level that really got too slow shows again within a few frames.
+            if self.opts.trace
+                && self
+                    .stall_at
+                    .is_none_or(|at| self.counts.observed - at > STALL_GRACE)
+            {
+                eprintln!(
+                    "controller: {} rides out a stall at observation {} (mean {:.1} ms, missed {}, floor {:.1} ms)",
+                    self.current.name(),
+                    self.counts.observed,
+                    self.mean.unwrap_or(0.0) * 1e3,
+                    self.missed,
+                    self.floor[rank].unwrap_or(0.0) * 1e3
+                );
+            }
+            if self
+                .stall_at
+                .is_none_or(|at| self.counts.observed - at > STALL_GRACE)
+            {
+                self.stall_at = Some(self.counts.observed);
+                self.counts.stalls_ridden += 1;
+            }
+            self.mean = None;
+            self.good_streak = 0;
+        } else if slow && rank + 1 < Level::ALL.len() {
             self.too_slow_at[rank] = Some(self.counts.observed);
             self.failures[rank] = (self.failures[rank] + 1).min(7);
             // One rung, or past the rungs below whose measured cost is known not to fit.
@@ -468,7 +515,45 @@ impl Controller {
             }
         }
         self.missed = false;
+        self.late_hint = false;
         self.current
+    }
+
+    /// Whether a slow decision at the running level (not the last rung above `repeat`) is an
+    /// isolated stall to ride out rather than a reason to step down: no downstream-late hint
+    /// (downstream's word always steps down), the level run for `up_after` frames or more since
+    /// it was set (a level just stepped to has shown nothing yet), its recent floor cost within
+    /// the limit of [`Controller::known_too_slow`] (the level keeps up when nothing stalls),
+    /// and no earlier stall at the level within `memory` observations, except one at most
+    /// [`STALL_GRACE`] observations ago (the same stall still draining). A second stall
+    /// within `memory` steps down.
+    fn rides_out_stall(&self) -> bool {
+        if self.late_hint || self.at_level < self.opts.up_after {
+            return false;
+        }
+        let Some(floor) = self.floor[self.current.rank()] else {
+            return false;
+        };
+        if floor > self.fit_limit() {
+            return false;
+        }
+        match self.stall_at {
+            None => true,
+            Some(at) => {
+                let since = self.counts.observed.saturating_sub(at);
+                since <= STALL_GRACE || since >= self.opts.memory
+            }
+        }
+    }
+
+    /// The per-pair cost a level may have and still keep up: `down_fraction` of the budget, or
+    /// [`INTERVAL_FIT`] of the source interval when that is less.
+    fn fit_limit(&self) -> f64 {
+        let mut limit = self.opts.down_fraction * self.opts.budget.as_secs_f64();
+        if let Some(iv) = self.opts.interval {
+            limit = limit.min(INTERVAL_FIT * iv.as_secs_f64());
+        }
+        limit
     }
 
     /// True when stepping up to `up` is predicted to miss: the current running mean latency,
@@ -590,10 +675,7 @@ impl Controller {
     /// when given (a hopeless cost keeps its long wait).
     fn known_too_slow_within(&self, level: Level, wait: Option<u64>) -> bool {
         let budget = self.opts.budget.as_secs_f64();
-        let mut limit = self.opts.down_fraction * budget;
-        if let Some(iv) = self.opts.interval {
-            limit = limit.min(INTERVAL_FIT * iv.as_secs_f64());
-        }
+        let limit = self.fit_limit();
         let backoff = wait
             .unwrap_or(self.opts.memory << self.failures[level.rank()].saturating_sub(1).min(6));
         self.cost[level.rank()].is_some_and(|(c, at)| {
@@ -643,6 +725,7 @@ impl Controller {
         self.mean = None;
         self.good_streak = 0;
         self.at_level = 0;
+        self.stall_at = None;
     }
 }
 
@@ -885,7 +968,18 @@ mod tests {
             c.observe(Level::CompositeBalanced, ms(25));
             assert_eq!(c.decide(), Level::CompositeBalanced);
         }
-        // One stalled pair (45 ms, a miss) steps down.
+        // One stalled pair (45 ms, a miss) is ridden out: balanced keeps up when nothing
+        // stalls (its floor, 22 ms, fits).
+        c.note_cost(Level::CompositeBalanced, 0.045);
+        c.observe(Level::CompositeBalanced, ms(70));
+        assert_eq!(c.decide(), Level::CompositeBalanced);
+        assert_eq!(c.counts().stalls_ridden, 1);
+        for _ in 0..10 {
+            c.note_cost(Level::CompositeBalanced, 0.022);
+            c.observe(Level::CompositeBalanced, ms(25));
+            assert_eq!(c.decide(), Level::CompositeBalanced);
+        }
+        // A second one within `memory` observations steps down.
         c.note_cost(Level::CompositeBalanced, 0.045);
         c.observe(Level::CompositeBalanced, ms(70));
         assert_eq!(c.decide(), Level::CompositeFast);
@@ -903,6 +997,94 @@ mod tests {
         }
         let k = back.unwrap_or_else(|| panic!("never back at balanced: {:?}", c.counts()));
         assert!((100..=200).contains(&k), "back after {k} observations");
+    }
+
+    /// A controller at balanced on a 30 fps source whose levels cost 22 / 14 / 6 ms a pair,
+    /// after `n` calm pairs.
+    fn calm_at_balanced(n: usize) -> Controller {
+        let mut c = Controller::new(ControllerOptions {
+            interval: Some(ms(33)),
+            ..ControllerOptions::default()
+        })
+        .unwrap();
+        c.note_cost(Level::CompositeBalanced, 0.022);
+        c.note_cost(Level::CompositeFast, 0.014);
+        c.note_cost(Level::CompositeHalf, 0.006);
+        c.set(Level::CompositeBalanced);
+        for _ in 0..n {
+            c.note_cost(Level::CompositeBalanced, 0.022);
+            c.observe(Level::CompositeBalanced, ms(25));
+            assert_eq!(c.decide(), Level::CompositeBalanced);
+        }
+        c
+    }
+
+    #[test]
+    fn isolated_stalls_are_ridden_out_and_a_lasting_slowdown_steps_down() {
+        let mut c = calm_at_balanced(30);
+        // A stall: two frames made late went out as stand-ins, the next waited behind them.
+        c.note_cost(Level::CompositeBalanced, 0.060);
+        c.fell_back(Level::CompositeBalanced);
+        c.observe(Level::CompositeBalanced, ms(64));
+        assert_eq!(c.decide(), Level::CompositeBalanced);
+        c.fell_back(Level::CompositeBalanced);
+        c.observe(Level::CompositeBalanced, ms(60));
+        assert_eq!(c.decide(), Level::CompositeBalanced);
+        // The backlog drains within the grace: still the same stall.
+        c.note_cost(Level::CompositeBalanced, 0.022);
+        c.observe(Level::CompositeBalanced, ms(58));
+        assert_eq!(c.decide(), Level::CompositeBalanced);
+        assert_eq!(c.counts().stalls_ridden, 1);
+        assert_eq!(c.counts().steps_down, 0);
+        // Calm for longer than `memory`: the next stall is isolated again.
+        for _ in 0..130 {
+            c.note_cost(Level::CompositeBalanced, 0.022);
+            c.observe(Level::CompositeBalanced, ms(25));
+            assert_eq!(c.decide(), Level::CompositeBalanced);
+        }
+        c.fell_back(Level::CompositeBalanced);
+        c.observe(Level::CompositeBalanced, ms(30));
+        assert_eq!(c.decide(), Level::CompositeBalanced);
+        assert_eq!(c.counts().stalls_ridden, 2);
+        // The machine gets slower for good: the latency stays high after the grace, and the
+        // level steps down within a few frames.
+        let mut down = None;
+        for k in 0..20 {
+            c.note_cost(Level::CompositeBalanced, 0.030);
+            c.observe(Level::CompositeBalanced, ms(62));
+            if c.decide() == Level::CompositeFast {
+                down = Some(k);
+                break;
+            }
+        }
+        let k = down.unwrap_or_else(|| panic!("never stepped down: {:?}", c.counts()));
+        assert!(
+            k <= STALL_GRACE as usize + 1,
+            "stepped down after {k} slow frames"
+        );
+        assert_eq!(c.counts().steps_down, 1);
+    }
+
+    #[test]
+    fn a_level_that_does_not_keep_up_or_a_late_hint_steps_down_at_once() {
+        // Balanced's floor cost over the interval's fit (0.85 x 33 ms): no stall to ride out.
+        let mut c = calm_at_balanced(0);
+        for _ in 0..30 {
+            c.note_cost(Level::CompositeBalanced, 0.031);
+            c.observe(Level::CompositeBalanced, ms(40));
+            c.decide();
+        }
+        assert_eq!(c.level(), Level::CompositeBalanced);
+        c.fell_back(Level::CompositeBalanced);
+        c.observe(Level::CompositeBalanced, ms(40));
+        assert_eq!(c.decide(), Level::CompositeFast);
+        assert_eq!(c.counts().stalls_ridden, 0);
+        // Downstream's word always steps down, whatever the costs.
+        let mut c = calm_at_balanced(30);
+        c.downstream_late(ms(20));
+        c.observe(Level::CompositeBalanced, ms(25));
+        assert_eq!(c.decide(), Level::CompositeFast);
+        assert_eq!(c.counts().stalls_ridden, 0);
     }
 
     #[test]
