@@ -14,9 +14,9 @@
 //! level's live cost times that ratio over [`INTERVAL_FIT`] of the source interval); a skipped
 //! probe waits for another good streak. A level that has been keeping up (its floor cost fits)
 //! rides out one isolated stall (a miss, a last-moment repeat or a slow mean) without a step:
-//! its running mean starts over, and a second slow decision within `memory` observations (after
-//! [`STALL_GRACE`] for the first one's backlog) steps down; a downstream-late hint always
-//! does. The last rung above `repeat` is left only when its cost
+//! its running mean starts over, the stall lasts until an in-between of the level comes out
+//! quick again (at most [`STALL_LONGEST`] observations), and a second stall within `memory`
+//! observations steps down; a downstream-late hint always does. The last rung above `repeat` is left only when its cost
 //! does not fit, not for misses or a slow mean alone: a stall must not stop the interpolation.
 //! Every step and every missed deadline is counted ([`ControllerCounts`]).
 //! Time is read through the [`Clock`] trait so tests drive it with a [`ManualClock`]. No paper
@@ -217,7 +217,7 @@ pub struct ControllerCounts {
     pub probes_skipped: u64,
     /// Downstream-late hints received ([`Controller::downstream_late`]).
     pub late_hints: u64,
-    /// Slow decisions ridden out at the level as one isolated stall ([`STALL_GRACE`]).
+    /// Slow decisions ridden out at the level as one isolated stall ([`STALL_LONGEST`]).
     pub stalls_ridden: u64,
 }
 
@@ -243,10 +243,11 @@ pub const START_HEADROOM: f64 = 2.0;
 /// by that level's working set.
 pub const RATIO_STALE: u64 = 256;
 
-/// Observations after a stall ridden out at a level (see [`Controller::decide`]) during which
-/// further slow decisions count as the same stall: the frames that waited behind it drain
-/// first (or are skipped as late), and their latency says nothing new about the level.
-pub const STALL_GRACE: u64 = 4;
+/// Observations a stall ridden out at a level (see [`Controller::decide`]) may last: until an
+/// in-between of the level comes out under `up_fraction` of the budget again, further slow
+/// decisions are the same stall (the frames that waited behind it drain, or are skipped as
+/// late); one lasting longer than this is no stall, and the level steps down.
+pub const STALL_LONGEST: u64 = 24;
 
 /// The latency controller (see the module docs).
 #[derive(Clone, Debug)]
@@ -277,6 +278,9 @@ pub struct Controller {
     /// The observation count at which the running level last rode out a stall (None since it
     /// was set).
     stall_at: Option<u64>,
+    /// That stall still lasts: no in-between of the level under `up_fraction` of the budget
+    /// since.
+    stall_open: bool,
     /// A downstream-late hint arrived since the last decision (it always steps down).
     late_hint: bool,
     counts: ControllerCounts,
@@ -299,6 +303,7 @@ impl Controller {
             ratio: [None; 4],
             floor: [None; 5],
             stall_at: None,
+            stall_open: false,
             late_hint: false,
             counts: ControllerCounts::default(),
         })
@@ -344,6 +349,7 @@ impl Controller {
         });
         self.missed |= miss;
         if l < self.opts.up_fraction * budget {
+            self.stall_open = false;
             self.good_streak += 1;
             // A level whose per-pair cost exceeds the source interval has good streaks only
             // while its backlog builds up: they do not clear its failures (its backoff keeps
@@ -427,25 +433,19 @@ impl Controller {
             // as their stand-ins; stepping down would cost the level for its whole probe wait
             // and gain nothing once the stall has passed. The running mean starts over, so a
             // level that really got too slow shows again within a few frames.
-            if self.opts.trace
-                && self
-                    .stall_at
-                    .is_none_or(|at| self.counts.observed - at > STALL_GRACE)
-            {
-                eprintln!(
-                    "controller: {} rides out a stall at observation {} (mean {:.1} ms, missed {}, floor {:.1} ms)",
-                    self.current.name(),
-                    self.counts.observed,
-                    self.mean.unwrap_or(0.0) * 1e3,
-                    self.missed,
-                    self.floor[rank].unwrap_or(0.0) * 1e3
-                );
-            }
-            if self
-                .stall_at
-                .is_none_or(|at| self.counts.observed - at > STALL_GRACE)
-            {
+            if !self.stall_open {
+                if self.opts.trace {
+                    eprintln!(
+                        "controller: {} rides out a stall at observation {} (mean {:.1} ms, missed {}, floor {:.1} ms)",
+                        self.current.name(),
+                        self.counts.observed,
+                        self.mean.unwrap_or(0.0) * 1e3,
+                        self.missed,
+                        self.floor[rank].unwrap_or(0.0) * 1e3
+                    );
+                }
                 self.stall_at = Some(self.counts.observed);
+                self.stall_open = true;
                 self.counts.stalls_ridden += 1;
             }
             self.mean = None;
@@ -524,8 +524,8 @@ impl Controller {
     /// (downstream's word always steps down), the level run for `up_after` frames or more since
     /// it was set (a level just stepped to has shown nothing yet), its recent floor cost within
     /// the limit of [`Controller::known_too_slow`] (the level keeps up when nothing stalls),
-    /// and no earlier stall at the level within `memory` observations, except one at most
-    /// [`STALL_GRACE`] observations ago (the same stall still draining). A second stall
+    /// and either the stall ridden out last still lasting, for at most [`STALL_LONGEST`]
+    /// observations, or no stall at the level within `memory` observations. A second stall
     /// within `memory` steps down.
     fn rides_out_stall(&self) -> bool {
         if self.late_hint || self.at_level < self.opts.up_after {
@@ -541,7 +541,11 @@ impl Controller {
             None => true,
             Some(at) => {
                 let since = self.counts.observed.saturating_sub(at);
-                since <= STALL_GRACE || since >= self.opts.memory
+                if self.stall_open {
+                    since <= STALL_LONGEST
+                } else {
+                    since >= self.opts.memory
+                }
             }
         }
     }
@@ -726,6 +730,7 @@ impl Controller {
         self.good_streak = 0;
         self.at_level = 0;
         self.stall_at = None;
+        self.stall_open = false;
     }
 }
 
@@ -1030,9 +1035,14 @@ mod tests {
         c.fell_back(Level::CompositeBalanced);
         c.observe(Level::CompositeBalanced, ms(60));
         assert_eq!(c.decide(), Level::CompositeBalanced);
-        // The backlog drains within the grace: still the same stall.
-        c.note_cost(Level::CompositeBalanced, 0.022);
-        c.observe(Level::CompositeBalanced, ms(58));
+        // The backlog drains: still the same stall until a frame comes out quick again.
+        for _ in 0..8 {
+            c.note_cost(Level::CompositeBalanced, 0.022);
+            c.observe(Level::CompositeBalanced, ms(58));
+            assert_eq!(c.decide(), Level::CompositeBalanced);
+        }
+        c.fell_back(Level::CompositeBalanced);
+        c.observe(Level::CompositeBalanced, ms(50));
         assert_eq!(c.decide(), Level::CompositeBalanced);
         assert_eq!(c.counts().stalls_ridden, 1);
         assert_eq!(c.counts().steps_down, 0);
@@ -1046,10 +1056,10 @@ mod tests {
         c.observe(Level::CompositeBalanced, ms(30));
         assert_eq!(c.decide(), Level::CompositeBalanced);
         assert_eq!(c.counts().stalls_ridden, 2);
-        // The machine gets slower for good: the latency stays high after the grace, and the
-        // level steps down within a few frames.
+        // The machine gets slower for good: the latency stays high, the stall does not end,
+        // and the level steps down after `STALL_LONGEST` frames.
         let mut down = None;
-        for k in 0..20 {
+        for k in 0..40 {
             c.note_cost(Level::CompositeBalanced, 0.030);
             c.observe(Level::CompositeBalanced, ms(62));
             if c.decide() == Level::CompositeFast {
@@ -1059,7 +1069,7 @@ mod tests {
         }
         let k = down.unwrap_or_else(|| panic!("never stepped down: {:?}", c.counts()));
         assert!(
-            k <= STALL_GRACE as usize + 1,
+            k <= STALL_LONGEST as usize,
             "stepped down after {k} slow frames"
         );
         assert_eq!(c.counts().steps_down, 1);
