@@ -1,4 +1,5 @@
-//! Streaming: the latency controller under an artificially slowed stage (injected clock),
+//! Streaming: the latency controller under an artificially slowed stage (injected clock), a
+//! pair behind its deadline made at a lower level,
 //! ordering / completeness / bounded memory under a slow sink and a slow stage, errors naming
 //! stage and frame through the quality ladder, V4L2 pixel-format decoding on real image content,
 //! the missing-device error, and the bench report layout.
@@ -137,6 +138,94 @@ fn controller_steps_down_under_a_slowed_stage_and_back_up_after() {
     assert_eq!(total, n - 1, "every in-between counted at a level");
     // Misses happen only around the switch into the slow phase, and are all counted.
     assert!(s.deadline_misses < 20, "misses {}", s.deadline_misses);
+}
+
+/// A level stand-in whose flow "takes" `cost` on a manual clock (its synth is the blend).
+struct FlowCostly {
+    cost: Duration,
+    clock: Arc<ManualClock>,
+}
+
+impl Method for FlowCostly {
+    fn name(&self) -> &str {
+        "flow-costly"
+    }
+    fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
+        self.clock.advance(self.cost);
+        Blend.flow(k0, k1)
+    }
+    fn synth(&self, pair: &Pair, t: f64, s: &mut StreamState) -> Result<RgbF32> {
+        Blend.synth(pair, t, s)
+    }
+}
+
+#[test]
+fn a_pair_behind_at_its_level_is_made_at_a_lower_level_that_ends_in_time() {
+    let clock = Arc::new(ManualClock::new());
+    // composite-balanced, -fast, -half (ms a pair's flow).
+    let mut methods: Vec<Option<Arc<dyn Method>>> = [40u64, 10, 5]
+        .iter()
+        .map(|&ms| {
+            Some(Arc::new(FlowCostly {
+                cost: Duration::from_millis(ms),
+                clock: clock.clone(),
+            }) as Arc<dyn Method>)
+        })
+        .collect();
+    methods.push(None);
+    let recorder = Arc::new(Recorder::new());
+    let opts = LadderOptions {
+        factor: 2,
+        budget: Some(Duration::from_millis(66)),
+        ..LadderOptions::default()
+    };
+    let dyn_clock: Arc<dyn Clock> = clock.clone();
+    let ladder = Ladder::with_methods(opts, methods, dyn_clock, recorder.clone()).unwrap();
+    let (a, b) = (
+        Arc::new(RgbF32::from_elem((4, 4, 3), 0.2)),
+        Arc::new(RgbF32::from_elem((4, 4, 3), 0.8)),
+    );
+    assert_eq!(
+        ladder.calibrate(&a, &b).unwrap(),
+        Level::CompositeBalanced,
+        "40 ms a pair fits 0.85 x 66 ms"
+    );
+    let key = |k: u64, img: &Arc<RgbF32>| {
+        Arc::new(Keyframe {
+            index: k,
+            pts: Rational::from_int(k),
+            image: img.clone(),
+            state: ladder.analyse(img).unwrap(),
+        })
+    };
+    let mut stream = StreamState::default();
+    let mut run_pair = |k0: Arc<Keyframe>, k1: Arc<Keyframe>, late: Duration| {
+        // The later keyframe arrived `late` before its pair's work starts (a backlog).
+        ladder.arrived(k0.index, clock.now());
+        ladder.arrived(k1.index, clock.now());
+        clock.advance(late);
+        let state = ladder.flow(&k0, &k1).unwrap();
+        let pair = Pair { k0, k1, state };
+        let out = ladder.synth(&pair, 0.5, &mut stream).unwrap();
+        ladder.post(&pair, out, 0.5).unwrap()
+    };
+    // 25 ms behind: balanced would end at 25 + 40 ms + the 6 ms guard > 66 ms; fast ends at 41.
+    let out = run_pair(key(0, &a), key(1, &b), Duration::from_millis(25));
+    assert_eq!(ladder.level_of(1), Some(Level::CompositeFast));
+    assert!(
+        out.iter().all(|&v| (v - 0.5).abs() < 1e-6),
+        "made by the level (the blend), not repeated"
+    );
+    // 58 ms behind: no level ends in time (fast at 74, half at 69 ms): repeated.
+    let out = run_pair(key(1, &b), key(2, &a), Duration::from_millis(58));
+    assert!(
+        out.iter().all(|&v| (v - 0.2).abs() < 1e-6),
+        "t = 0.5 repeats the later keyframe"
+    );
+    let s = recorder.summary(Duration::from_secs(1), 0, 0, Duration::from_millis(66));
+    assert_eq!(s.levels.get("composite-fast"), Some(&1), "{:?}", s.levels);
+    assert_eq!(s.levels.get("repeat"), Some(&1), "{:?}", s.levels);
+    assert_eq!(s.steps.fallbacks, 1, "{:?}", s.steps);
 }
 
 /// Calibration on a manual clock: the levels are timed bottom-up up to the first that cannot

@@ -6,8 +6,11 @@
 //! ([`Ladder::arrived`], called by the source side); gives in-betweens at the level the
 //! controller picked, and, for each emitted output frame ([`Ladder::emitted`], called by the sink
 //! side), its end-to-end latency: from the arrival of the pair's later keyframe (source frames:
-//! their own arrival) to emission. A frame whose level would miss its deadline by the level's
-//! recent synthesis time is made by `repeat` instead (counted as a fallback). [`HalfRes`] runs a
+//! their own arrival) to emission. A pair whose work at its level would end after its
+//! in-betweens' deadline (a backlog) is made at the best lower level whose measured cost ends in
+//! time, or by `repeat` when none does; a frame whose level would miss its deadline by the
+//! level's recent synthesis time is made by `repeat` instead (both counted as fallbacks of the
+//! level to the controller, the repeats also as last-moment repeats). [`HalfRes`] runs a
 //! method at half the working resolution (2x2 box downscale, bilinear upscale). No paper
 //! equation lives here.
 
@@ -324,8 +327,8 @@ struct LadderPair {
     /// analysis per pair in a stream), part of the pair's cost.
     analyse_s: f64,
     inner: Option<Pair>,
-    /// The pair came too late for its level (a backlog): its in-betweens are `repeat`
-    /// fallbacks, counted as last-moment repeats.
+    /// The pair came too late for its level and every lower one (a backlog): its in-betweens
+    /// are `repeat` fallbacks, counted as last-moment repeats.
     late: bool,
     fallback: Mutex<HashSet<u64>>,
 }
@@ -738,6 +741,23 @@ impl Ladder {
         }
     }
 
+    /// The best level below `level` (not `repeat`) with a method and a measured per-pair cost
+    /// at which a pair whose later keyframe is `k1` and whose work starts at `now` ends in time
+    /// (not [`Ladder::behind`]); None when there is none.
+    fn in_time_below(&self, k1: u64, level: Level, now: Duration) -> Option<Level> {
+        Level::ALL[level.rank() + 1..]
+            .iter()
+            .copied()
+            .filter(|&l| l != Level::Repeat && self.methods[l.rank()].is_some())
+            .find(|&l| {
+                let known = match &*self.control() {
+                    Mode::Control(c) => c.last_cost(l).is_some(),
+                    Mode::Pinned(_) => false,
+                };
+                known && !self.behind(k1, l, now)
+            })
+    }
+
     fn timed<T>(&self, stage: &'static str, f: impl FnOnce() -> T) -> T {
         let t0 = self.clock.now();
         let out = f();
@@ -780,16 +800,37 @@ impl Method for Ladder {
     fn flow(&self, k0: &Keyframe, k1: &Keyframe) -> Result<PairState> {
         let t0 = self.clock.now();
         self.timed("flow", || {
-            let level = match &mut *self.control() {
+            let decided = match &mut *self.control() {
                 Mode::Control(c) => c.decide(),
                 Mode::Pinned(l) => *l,
             };
-            self.pair_levels.set(k0.index, level.rank() as u64);
             // Behind the stream (a backlog after a stall): when this pair's work at its level
-            // would end after its in-betweens' deadline, skip it; the deadline guard has their
-            // stand-ins out already, or will, and the pipeline catches up instead of computing
-            // frames nobody will see.
-            let late = level != Level::Repeat && self.behind(k1.index, level, t0);
+            // would end after its in-betweens' deadline, it is made at the best lower level
+            // whose measured cost ends in time (which also drains the backlog), or skipped when
+            // none does; the deadline guard has their stand-ins out already, or will, and the
+            // pipeline catches up instead of computing frames nobody will see.
+            let mut level = decided;
+            let mut late = level != Level::Repeat && self.behind(k1.index, level, t0);
+            if late {
+                if let Some(lower) = self.in_time_below(k1.index, level, t0) {
+                    if self.opts.controller.trace {
+                        eprintln!(
+                            "ladder: pair {} behind at {}, made at {}",
+                            k0.index,
+                            level.name(),
+                            lower.name()
+                        );
+                    }
+                    // The decided level could not make the pair: the controller hears it as
+                    // it hears a last-moment repeat.
+                    if let Mode::Control(c) = &mut *self.control() {
+                        c.fell_back(level);
+                    }
+                    level = lower;
+                    late = false;
+                }
+            }
+            self.pair_levels.set(k0.index, level.rank() as u64);
             let inner = if level == Level::Repeat || late {
                 None
             } else {
