@@ -12,8 +12,8 @@
 //! be too slow recently, nor predicted to miss (the running latency scaled by the ratio of the two
 //! levels' measured per-pair costs), nor predicted not to keep up with the source (the running
 //! level's live cost times that ratio over [`INTERVAL_FIT`] of the source interval); a skipped
-//! probe waits for another good streak. A level that has been keeping up (its floor cost fits)
-//! rides out one isolated stall (a miss, a last-moment repeat or a slow mean) without a step:
+//! probe waits for another good streak. A level that has been keeping up with room to spare (its
+//! floor cost within [`RIDE_FIT`] of the limit) rides out one isolated stall (a miss, a last-moment repeat or a slow mean) without a step:
 //! its running mean starts over, the stall lasts until an in-between of the level comes out
 //! quick again (at most [`STALL_LONGEST`] observations), and a second stall within `memory`
 //! observations steps down; a downstream-late hint always does. The last rung above `repeat` is left only when its cost
@@ -248,6 +248,13 @@ pub const RATIO_STALE: u64 = 256;
 /// decisions are the same stall (the frames that waited behind it drain, or are skipped as
 /// late); one lasting longer than this is no stall, and the level steps down.
 pub const STALL_LONGEST: u64 = 24;
+
+/// A level rides out a stall only when its floor cost is within this fraction of the cost that
+/// keeps up (see [`Controller::decide`]): a backlog drains by the interval less the cost per
+/// pair, and a level near the limit drains so slowly that one stall becomes many late frames
+/// (measured on the dev Sintel clip live at 30 -> 60 fps: riding out at balanced's 0.7-0.9 of the
+/// limit gave 3-4% of in-betweens as repeats, against 1-2% stepping down).
+pub const RIDE_FIT: f64 = 0.7;
 
 /// The latency controller (see the module docs).
 #[derive(Clone, Debug)]
@@ -523,7 +530,8 @@ impl Controller {
     /// isolated stall to ride out rather than a reason to step down: no downstream-late hint
     /// (downstream's word always steps down), the level run for `up_after` frames or more since
     /// it was set (a level just stepped to has shown nothing yet), its recent floor cost within
-    /// the limit of [`Controller::known_too_slow`] (the level keeps up when nothing stalls),
+    /// [`RIDE_FIT`] of the limit of [`Controller::known_too_slow`] (the level keeps up with room
+    /// to drain a backlog when nothing stalls),
     /// and either the stall ridden out last still lasting, for at most [`STALL_LONGEST`]
     /// observations, or no stall at the level within `memory` observations. A second stall
     /// within `memory` steps down.
@@ -534,7 +542,7 @@ impl Controller {
         let Some(floor) = self.floor[self.current.rank()] else {
             return false;
         };
-        if floor > self.fit_limit() {
+        if floor > RIDE_FIT * self.fit_limit() {
             return false;
         }
         match self.stall_at {
@@ -973,21 +981,12 @@ mod tests {
             c.observe(Level::CompositeBalanced, ms(25));
             assert_eq!(c.decide(), Level::CompositeBalanced);
         }
-        // One stalled pair (45 ms, a miss) is ridden out: balanced keeps up when nothing
-        // stalls (its floor, 22 ms, fits).
-        c.note_cost(Level::CompositeBalanced, 0.045);
-        c.observe(Level::CompositeBalanced, ms(70));
-        assert_eq!(c.decide(), Level::CompositeBalanced);
-        assert_eq!(c.counts().stalls_ridden, 1);
-        for _ in 0..10 {
-            c.note_cost(Level::CompositeBalanced, 0.022);
-            c.observe(Level::CompositeBalanced, ms(25));
-            assert_eq!(c.decide(), Level::CompositeBalanced);
-        }
-        // A second one within `memory` observations steps down.
+        // One stalled pair (45 ms, a miss) steps down: balanced's floor (22 ms) fits 0.85 x
+        // 33 ms but leaves too little room to drain a backlog (over 0.7 of that).
         c.note_cost(Level::CompositeBalanced, 0.045);
         c.observe(Level::CompositeBalanced, ms(70));
         assert_eq!(c.decide(), Level::CompositeFast);
+        assert_eq!(c.counts().stalls_ridden, 0);
         // Fast keeps its 14 ms; after the backoff (memory = 120 observations) balanced is
         // probed again: its floor (22 ms) over fast's predicts 22 ms, which fits. (Its last
         // smoothed cost, 31 ms, would have predicted an overrun for 256 x 120 observations.)
@@ -1004,7 +1003,7 @@ mod tests {
         assert!((100..=200).contains(&k), "back after {k} observations");
     }
 
-    /// A controller at balanced on a 30 fps source whose levels cost 22 / 14 / 6 ms a pair,
+    /// A controller at balanced on a 30 fps source whose levels cost 16 / 10 / 5 ms a pair,
     /// after `n` calm pairs.
     fn calm_at_balanced(n: usize) -> Controller {
         let mut c = Controller::new(ControllerOptions {
@@ -1012,12 +1011,12 @@ mod tests {
             ..ControllerOptions::default()
         })
         .unwrap();
-        c.note_cost(Level::CompositeBalanced, 0.022);
-        c.note_cost(Level::CompositeFast, 0.014);
-        c.note_cost(Level::CompositeHalf, 0.006);
+        c.note_cost(Level::CompositeBalanced, 0.016);
+        c.note_cost(Level::CompositeFast, 0.010);
+        c.note_cost(Level::CompositeHalf, 0.005);
         c.set(Level::CompositeBalanced);
         for _ in 0..n {
-            c.note_cost(Level::CompositeBalanced, 0.022);
+            c.note_cost(Level::CompositeBalanced, 0.016);
             c.observe(Level::CompositeBalanced, ms(25));
             assert_eq!(c.decide(), Level::CompositeBalanced);
         }
@@ -1037,7 +1036,7 @@ mod tests {
         assert_eq!(c.decide(), Level::CompositeBalanced);
         // The backlog drains: still the same stall until a frame comes out quick again.
         for _ in 0..8 {
-            c.note_cost(Level::CompositeBalanced, 0.022);
+            c.note_cost(Level::CompositeBalanced, 0.016);
             c.observe(Level::CompositeBalanced, ms(58));
             assert_eq!(c.decide(), Level::CompositeBalanced);
         }
@@ -1048,7 +1047,7 @@ mod tests {
         assert_eq!(c.counts().steps_down, 0);
         // Calm for longer than `memory`: the next stall is isolated again.
         for _ in 0..130 {
-            c.note_cost(Level::CompositeBalanced, 0.022);
+            c.note_cost(Level::CompositeBalanced, 0.016);
             c.observe(Level::CompositeBalanced, ms(25));
             assert_eq!(c.decide(), Level::CompositeBalanced);
         }
@@ -1077,7 +1076,8 @@ mod tests {
 
     #[test]
     fn a_level_that_does_not_keep_up_or_a_late_hint_steps_down_at_once() {
-        // Balanced's floor cost over the interval's fit (0.85 x 33 ms): no stall to ride out.
+        // Balanced's floor cost over the interval's fit (0.85 x 33 ms): no stall to ride out
+        // (one at 0.7-1 of it: `one_stall_at_a_step_down_does_not_keep_the_level_above_away`).
         let mut c = calm_at_balanced(0);
         for _ in 0..30 {
             c.note_cost(Level::CompositeBalanced, 0.031);
