@@ -55,6 +55,162 @@ pub(crate) fn coarse_sources(
     err: &Array2<f32>,
     (w, h): (usize, usize),
     f: usize,
+    dt: (f32, f32),
+) -> (Vec<f32>, Vec<f32>, Vec<[f32; 4]>) {
+    coarse_sources_on(
+        fl,
+        err,
+        (w, h),
+        f,
+        dt,
+        crate::cpu::CpuLevel::detect().avx2(),
+    )
+}
+
+/// [`coarse_sources`] with the AVX2 build of its rows where `avx2` (equal bits either way).
+fn coarse_sources_on(
+    fl: &FlowField,
+    err: &Array2<f32>,
+    (w, h): (usize, usize),
+    f: usize,
+    (depth_px, thr_px): (f32, f32),
+    avx2: bool,
+) -> (Vec<f32>, Vec<f32>, Vec<[f32; 4]>) {
+    assert!(f == 2 || f == 4, "splat factor 2 or 4");
+    let (u, v) = (fl.u.as_slice().unwrap(), fl.v.as_slice().unwrap());
+    let e = err.as_slice().unwrap();
+    let (w2, h2) = (coarse(w, f), coarse(h, f));
+    let n2 = w2 * h2;
+    let mut u2 = scratch::F1.take_dirty(n2); // every element is written
+    let mut v2 = scratch::F1.take_dirty(n2);
+    let mut s2 = scratch::F4.take_dirty(n2);
+    let src = CellSrc {
+        u,
+        v,
+        e,
+        w,
+        h,
+        depth_px,
+        thr_px,
+    };
+    u2.par_chunks_mut(w2)
+        .zip(v2.par_chunks_mut(w2))
+        .zip(s2.par_chunks_mut(w2))
+        .enumerate()
+        .for_each_init(
+            || vec![[0f32; 4]; f * w],
+            |q, (y2, ((ru, rv), rs))| match f {
+                2 => cell_row::<2>(&src, y2, q, (ru, rv, rs), avx2),
+                _ => cell_row::<4>(&src, y2, q, (ru, rv, rs), avx2),
+            },
+        );
+    (u2, v2, s2)
+}
+
+/// The full-size inputs of [`coarse_sources`].
+struct CellSrc<'a> {
+    u: &'a [f32],
+    v: &'a [f32],
+    e: &'a [f32],
+    w: usize,
+    h: usize,
+    depth_px: f32,
+    thr_px: f32,
+}
+
+/// Row `y2` of [`coarse_sources`] at factor `F`, compiled for AVX2 where `avx2` (the same
+/// arithmetic in the same order: equal bits).
+fn cell_row<const F: usize>(
+    s: &CellSrc,
+    y2: usize,
+    q: &mut [[f32; 4]],
+    out: (&mut [f32], &mut [f32], &mut [[f32; 4]]),
+    avx2: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: the CPU supports AVX2 (checked by the caller through `CpuLevel`).
+        return unsafe { cell_row_avx2::<F>(s, y2, q, out) };
+    }
+    let _ = avx2;
+    cell_row_body::<F>(s, y2, q, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn cell_row_avx2<const F: usize>(
+    s: &CellSrc,
+    y2: usize,
+    q: &mut [[f32; 4]],
+    out: (&mut [f32], &mut [f32], &mut [[f32; 4]]),
+) {
+    cell_row_body::<F>(s, y2, q, out)
+}
+
+/// The plain row of [`coarse_sources_reference`] with the cell size a constant and the cells that lie
+/// wholly inside the frame summed without clamping (same terms, same order).
+#[inline(always)]
+fn cell_row_body<const F: usize>(
+    s: &CellSrc,
+    y2: usize,
+    q: &mut [[f32; 4]],
+    (ru, rv, rs): (&mut [f32], &mut [f32], &mut [[f32; 4]]),
+) {
+    let (w, h) = (s.w, s.h);
+    // Means (/f^2), flows in coarse pixels (/f more): exact powers of two.
+    let (mf, mw) = (1.0 / (F * F * F) as f32, 1.0 / (F * F) as f32);
+    let ys: [usize; F] = std::array::from_fn(|k| (F * y2 + k).min(h - 1));
+    for (k, &y) in ys.iter().enumerate() {
+        let r = y * w..y * w + w;
+        for (((o, &u), &v), &e) in q[k * w..k * w + w]
+            .iter_mut()
+            .zip(&s.u[r.clone()])
+            .zip(&s.v[r.clone()])
+            .zip(&s.e[r])
+        {
+            *o = splat::source_weight(u, v, e, s.depth_px, s.thr_px);
+        }
+    }
+    let rows_u: [&[f32]; F] = std::array::from_fn(|k| &s.u[ys[k] * w..ys[k] * w + w]);
+    let rows_v: [&[f32]; F] = std::array::from_fn(|k| &s.v[ys[k] * w..ys[k] * w + w]);
+    let rows_q: [&[[f32; 4]]; F] = std::array::from_fn(|k| &q[k * w..k * w + w]);
+    // Plain loops, no closure: a closure here would be compiled without the target features
+    // of [`cell_row_avx2`].
+    let whole = w / F;
+    for (x2, ((u2, v2), s2)) in ru
+        .iter_mut()
+        .zip(rv.iter_mut())
+        .zip(rs.iter_mut())
+        .enumerate()
+    {
+        let xs: [usize; F] = if x2 < whole {
+            std::array::from_fn(|j| F * x2 + j)
+        } else {
+            std::array::from_fn(|j| (F * x2 + j).min(w - 1))
+        };
+        let (mut su, mut sv, mut ss) = (0f32, 0f32, [0f32; 4]);
+        for k in 0..F {
+            for &x in &xs {
+                su += rows_u[k][x];
+                sv += rows_v[k][x];
+                let qi = &rows_q[k][x];
+                for c in 0..4 {
+                    ss[c] += qi[c];
+                }
+            }
+        }
+        *u2 = su * mf;
+        *v2 = sv * mf;
+        *s2 = [ss[0] * mf, ss[1] * mf, ss[2] * mw, ss[3] * mw];
+    }
+}
+
+#[cfg(test)]
+pub(crate) fn coarse_sources_reference(
+    fl: &FlowField,
+    err: &Array2<f32>,
+    (w, h): (usize, usize),
+    f: usize,
     (depth_px, thr_px): (f32, f32),
 ) -> (Vec<f32>, Vec<f32>, Vec<[f32; 4]>) {
     assert!(f == 2 || f == 4, "splat factor 2 or 4");
@@ -302,6 +458,39 @@ pub(crate) fn flows_at_t_coarse(
 mod tests {
     use super::*;
 
+    /// The row-specialized, AVX2-built cell means equal the plain reference bit for bit, at
+    /// factors 2 and 4, odd and even sizes (cells clipped at the edges), both builds.
+    #[test]
+    fn coarse_sources_equal_their_reference() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for (w, h) in [(37, 23), (40, 16), (5, 3), (1, 1)] {
+            let u = Array2::from_shape_fn((h, w), |_| 40.0 * rnd() - 20.0);
+            let v = Array2::from_shape_fn((h, w), |_| 30.0 * rnd() - 15.0);
+            let err = Array2::from_shape_fn((h, w), |_| 6.0 * rnd());
+            let fl = FlowField { u, v };
+            for f in [2, 4] {
+                let want = coarse_sources_reference(&fl, &err, (w, h), f, (0.5, 2.0));
+                for avx2 in [false, crate::cpu::CpuLevel::detect().avx2()] {
+                    let got = coarse_sources_on(&fl, &err, (w, h), f, (0.5, 2.0), avx2);
+                    let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&got.0), bits(&want.0), "u {w}x{h} f {f} avx2 {avx2}");
+                    assert_eq!(bits(&got.1), bits(&want.1), "v {w}x{h} f {f} avx2 {avx2}");
+                    assert_eq!(
+                        bits(got.2.as_flattened()),
+                        bits(want.2.as_flattened()),
+                        "weights {w}x{h} f {f} avx2 {avx2}"
+                    );
+                }
+            }
+        }
+    }
+
     /// The upsampling keeps a constant exactly and reproduces a linear ramp between the
     /// border columns (bilinear on the half-size pixel centres), at odd and even sizes.
     #[test]
@@ -377,7 +566,7 @@ mod tests {
             u: Array2::from_elem((h, w), a),
             v: Array2::from_elem((h, w), b),
         };
-        let (v01, v10) = (flow(du, dv), flow(-du, -dv));
+        let v01 = flow(du, dv);
         let err = Array2::from_elem((h, w), 0.3f32);
         let q = splat::source_weight(du, dv, 0.3, 0.5, 2.0);
         for f in [2usize, 4] {
