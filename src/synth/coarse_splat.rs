@@ -205,6 +205,8 @@ fn cell_row_body<const F: usize>(
     }
 }
 
+/// Plain reference of [`coarse_sources`]: every cell's taps clamped and summed through
+/// indexing (its equality test is `coarse_sources_equal_their_reference`).
 #[cfg(test)]
 pub(crate) fn coarse_sources_reference(
     fl: &FlowField,
